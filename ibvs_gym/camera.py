@@ -1,0 +1,108 @@
+"""The pinhole camera: pixels (u, v) <-> normalized coordinates (x, y) and projection of 3-D points.
+
+Conventions: x = (u - cx) / fx, y = (v - cy) / fy; a point (X, Y, Z) in the camera frame (Z along the
+optical axis, x right, y down, as in ViSP and OpenCV) projects to x = X / Z, y = Y / Z. Pixel (0, 0) is
+the centre of the top-left pixel, so a point is in view when 0 <= u <= width - 1 and
+0 <= v <= height - 1 (ViSP's convention).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+#: Points closer than this along the optical axis are rejected (m).
+MIN_DEPTH = 1e-6
+
+
+@dataclass(frozen=True)
+class PinholeCamera:
+    """An undistorted pinhole camera.
+
+    Args:
+        fx: focal length along u, pixels (> 0).
+        fy: focal length along v, pixels (> 0).
+        cx: principal point u, pixels.
+        cy: principal point v, pixels.
+        width: image width, pixels (> 0).
+        height: image height, pixels (> 0).
+    """
+
+    fx: float = 800.0
+    fy: float = 800.0
+    cx: float = 320.0
+    cy: float = 240.0
+    width: int = 640
+    height: int = 480
+
+    def __post_init__(self) -> None:
+        for name in ("fx", "fy", "cx", "cy"):
+            value = getattr(self, name)
+            if not np.isfinite(value):
+                raise ValueError(f"{name} must be finite, got {value}")
+        for name in ("fx", "fy"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"{name} must be > 0 pixels, got {getattr(self, name)}")
+        for name in ("width", "height"):
+            value = getattr(self, name)
+            if int(value) != value or value <= 0:
+                raise ValueError(f"{name} must be a positive integer number of pixels, got {value}")
+
+    @property
+    def K(self) -> np.ndarray:
+        """The 3x3 intrinsic matrix."""
+        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+
+    def normalize(self, uv: np.ndarray) -> np.ndarray:
+        """Pixels (..., 2) -> normalized coordinates (..., 2)."""
+        uv = _check_last(uv, 2, "uv")
+        return (uv - (self.cx, self.cy)) / (self.fx, self.fy)
+
+    def to_pixels(self, xy: np.ndarray) -> np.ndarray:
+        """Normalized coordinates (..., 2) -> pixels (..., 2)."""
+        xy = _check_last(xy, 2, "xy")
+        return xy * (self.fx, self.fy) + (self.cx, self.cy)
+
+    def project(self, P_c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Project points given in the camera frame.
+
+        Args:
+            P_c: (..., N, 3) points in the camera frame, m.
+
+        Returns:
+            xy (..., N, 2) normalized coordinates and Z (..., N) depths, m.
+
+        Raises:
+            ValueError: if a point is behind the camera (Z <= 0) or closer than MIN_DEPTH.
+        """
+        p = _check_last(P_c, 3, "P_c")
+        z = p[..., 2]
+        check_depth(z, "P_c")
+        return p[..., :2] / z[..., None], z.copy()
+
+    def in_view(self, uv: np.ndarray, margin: float = 0.0) -> np.ndarray:
+        """Whether pixels (..., 2) lie in the image, at least ``margin`` pixels from its border."""
+        uv = _check_last(uv, 2, "uv")
+        u, v = uv[..., 0], uv[..., 1]
+        return (u >= margin) & (u <= self.width - 1 - margin) & (v >= margin) & (v <= self.height - 1 - margin)
+
+
+def _check_last(a: np.ndarray, k: int, name: str) -> np.ndarray:
+    arr = np.asarray(a, dtype=np.float64)
+    if arr.shape[-1:] != (k,):
+        raise ValueError(f"{name} must have shape (..., {k}), got {arr.shape}")
+    if not np.isfinite(arr).all():
+        raise ValueError(f"{name} must be finite")
+    return arr
+
+
+def check_depth(Z: np.ndarray, name: str = "Z") -> None:
+    """Raise a clear ValueError if a depth is non-finite, not positive, or below MIN_DEPTH."""
+    z = np.asarray(Z)
+    if not np.isfinite(z).all():
+        raise ValueError(f"{name}: depths must be finite")
+    if (z <= 0).any():
+        raise ValueError(f"{name}: a point is behind the camera (Z <= 0, min Z = {z.min():.3g} m)")
+    if (z < MIN_DEPTH).any():
+        raise ValueError(f"{name}: a point is too close to the camera (Z < {MIN_DEPTH} m, min Z = {z.min():.3g} m)")

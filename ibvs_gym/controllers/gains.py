@@ -1,0 +1,68 @@
+"""Control gains: constant, or adaptive as in ViSP's vpAdaptiveGain."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class AdaptiveGain:
+    """A gain that is high near convergence and low far from it.
+
+    lambda(x) = (l0 - linf) * exp(-slope0 * x / (l0 - linf)) + linf, evaluated on x = ||L^+ e||_inf
+    by IBVS (as ViSP's vpServo does), so lambda(0) = l0, lambda(inf) = linf and lambda'(0) = -slope0.
+
+    Args:
+        gain_at_zero: l0, the gain when the error vanishes (> 0).
+        gain_at_inf: linf, the gain for a very large error (> 0, <= gain_at_zero).
+        slope_at_zero: slope0, minus the slope of lambda at zero (>= 0).
+
+    References:
+        ViSP, vpAdaptiveGain::initStandard and vpAdaptiveGain::value.
+    """
+
+    gain_at_zero: float
+    gain_at_inf: float
+    slope_at_zero: float
+
+    def __post_init__(self) -> None:
+        for name in ("gain_at_zero", "gain_at_inf", "slope_at_zero"):
+            value = getattr(self, name)
+            if not math.isfinite(value) or value < 0:
+                raise ValueError(f"{name} must be finite and >= 0, got {value}")
+        if self.gain_at_inf <= 0:
+            raise ValueError(f"gain_at_inf must be > 0, got {self.gain_at_inf}")
+        if self.gain_at_inf > self.gain_at_zero:
+            raise ValueError(f"gain_at_inf ({self.gain_at_inf}) must not exceed gain_at_zero ({self.gain_at_zero})")
+
+    def __call__(self, x: np.ndarray | float) -> np.ndarray:
+        """The gain at error magnitude(s) x >= 0."""
+        a = self.gain_at_zero - self.gain_at_inf
+        x = np.asarray(x, dtype=np.float64)
+        if a == 0.0:
+            return np.full_like(x, self.gain_at_inf)
+        return a * np.exp(-self.slope_at_zero * x / a) + self.gain_at_inf
+
+
+Gain = float | AdaptiveGain
+
+
+def check_gain(gain: object, name: str = "gain") -> Gain:
+    """Validate a constant (finite, > 0) or adaptive gain."""
+    if isinstance(gain, AdaptiveGain):
+        return gain
+    if isinstance(gain, bool) or not isinstance(gain, int | float | np.floating | np.integer):
+        raise ValueError(f"{name} must be a positive float or an AdaptiveGain, got {gain!r}")
+    if not math.isfinite(gain) or gain <= 0:
+        raise ValueError(f"{name} must be finite and > 0, got {gain}")
+    return float(gain)
+
+
+def evaluate_gain(gain: Gain, x: np.ndarray) -> np.ndarray:
+    """Gain per batch row for error magnitudes x (B,)."""
+    if isinstance(gain, AdaptiveGain):
+        return gain(x)
+    return np.full(x.shape, gain)

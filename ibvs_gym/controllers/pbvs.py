@@ -1,0 +1,165 @@
+"""Position-based visual servoing from the pose estimated on the observed points.
+
+PBVS sees what IBVS sees: the normalized features of the known target. The pose of the target in the
+current camera frame, and in the desired one, is estimated from them with OpenCV's ``solvePnP``
+(IPPE for coplanar targets, SQPnP otherwise), so pixel noise reaches the pose as it would on a robot.
+With R = R_cd_c and theta u its rotation vector, the laws are (camera frame, order v then w):
+
+- ``translation="camera"``: s = (t_cd_c, theta u), v = -lambda R^T t_cd_c, w = -lambda theta u; the
+  camera centre moves on a straight line (Chaumette & Hutchinson 2006, eqs. 24-25).
+- ``translation="object"``: s = (t_c_o, theta u), v = -lambda ((t_cd_o - t_c_o) + [t_c_o]x theta u),
+  w = -lambda theta u; the target origin moves on a straight line in the image (eqs. 22-23).
+
+Both use L_thetau ~ I for the rotation, as ViSP's vpFeatureThetaU-based tutorials do.
+
+References:
+    Chaumette & Hutchinson, "Visual servo control, Part I: Basic approaches", IEEE RAM 2006, sec. V.
+    Collins & Bartoli, "Infinitesimal plane-based pose estimation", IJCV 2014 (IPPE).
+"""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+
+from ibvs_gym import _kernels
+from ibvs_gym.controllers._common import check_limit, check_object_points, check_points
+from ibvs_gym.controllers.gains import Gain, check_gain, evaluate_gain
+from ibvs_gym.geometry import se3, so3
+
+TRANSLATIONS = ("camera", "object")
+
+
+def estimate_pose(object_points: np.ndarray, xy: np.ndarray) -> np.ndarray:
+    """T_c_o (4, 4) of a known target from its normalized image points, by PnP.
+
+    Args:
+        object_points: (N, 3) target points in its frame, m (N >= 4; coplanar uses IPPE).
+        xy: (N, 2) normalized image coordinates of the same points.
+
+    Returns:
+        (4, 4) estimated object pose in the camera frame.
+
+    Raises:
+        ValueError: if the points are too few or the solver fails.
+    """
+    p = check_object_points(object_points)
+    if p.shape[0] < 4:
+        raise ValueError(f"object_points: PnP needs at least 4 points, got {p.shape[0]}")
+    ok, rvec, tvec = cv2.solvePnP(
+        p,
+        np.ascontiguousarray(xy, dtype=np.float64).reshape(-1, 1, 2),
+        np.eye(3),  # normalized coordinates: K = I
+        None,
+        flags=cv2.SOLVEPNP_IPPE if _coplanar(p) else cv2.SOLVEPNP_SQPNP,
+    )
+    if not ok or not (np.isfinite(rvec).all() and np.isfinite(tvec).all()):
+        raise ValueError("xy: PnP found no pose for these points")
+    return se3.from_translation_thetau(tvec.reshape(3), rvec.reshape(3))
+
+
+def _coplanar(p: np.ndarray) -> bool:
+    s = np.linalg.svd(p - p.mean(axis=0), compute_uv=False)
+    return bool(s[-1] <= 1e-9 * max(s[0], 1e-300))
+
+
+class PBVS:
+    """PBVS on the pose estimated from the observed points of a known target.
+
+    Args:
+        object_points: (N, 3) target points in its frame, m (N >= 4).
+        gain: lambda, a positive float (1/s) or an ``AdaptiveGain`` evaluated on ||e||_inf.
+        translation: ``"camera"`` (straight camera path) or ``"object"`` (straight target path in
+            the image); see the module docstring.
+        max_linear: optional limit on |vx|, |vy|, |vz| (m/s), applied by one common factor.
+        max_angular: optional limit on |wx|, |wy|, |wz| (rad/s).
+    """
+
+    def __init__(
+        self,
+        object_points: np.ndarray,
+        gain: Gain = 0.5,
+        *,
+        translation: str = "camera",
+        max_linear: float | None = None,
+        max_angular: float | None = None,
+    ) -> None:
+        if translation not in TRANSLATIONS:
+            raise ValueError(f"translation must be one of {TRANSLATIONS}, got {translation!r}")
+        self.object_points = check_object_points(object_points)
+        if self.object_points.shape[0] < 4:
+            raise ValueError(f"object_points: PBVS needs at least 4 points, got {self.object_points.shape[0]}")
+        self.gain = check_gain(gain)
+        self.translation = translation
+        self.max_linear = check_limit(max_linear, "max_linear")
+        self.max_angular = check_limit(max_angular, "max_angular")
+        self._desired_key: bytes | None = None
+        self._T_cd_o = np.eye(4)
+        #: The pose error (t, theta u) of the last call, (6,) or (B, 6).
+        self.error: np.ndarray | None = None
+
+    def __repr__(self) -> str:
+        return f"PBVS(translation={self.translation!r}, gain={self.gain!r})"
+
+    def reset(self, mask: np.ndarray | None = None) -> None:
+        """PBVS keeps no state between calls but the cached desired pose; present for symmetry with IBVS."""
+
+    def control(
+        self,
+        xy: np.ndarray,
+        Z: np.ndarray | float | None,
+        xy_star: np.ndarray,
+        Z_star: np.ndarray | float | None = None,
+    ) -> np.ndarray:
+        """The camera twist that servos the estimated pose to the desired one.
+
+        Args:
+            xy: (N, 2) or (B, N, 2) current normalized features.
+            Z: ignored (the pose comes from the features alone); accepted so that PBVS and IBVS
+                are interchangeable.
+            xy_star: (N, 2) desired normalized features (the desired pose is estimated from them).
+            Z_star: ignored, as Z.
+
+        Returns:
+            (6,) or (B, 6) twist (m/s, rad/s) in the camera frame.
+        """
+        pts, single = check_points(xy, "xy")
+        star, _ = check_points(xy_star, "xy_star")
+        if pts.shape[1] != self.object_points.shape[0]:
+            raise ValueError(f"xy must have {self.object_points.shape[0]} points, got {pts.shape[1]}")
+        if star.shape[1:] != pts.shape[1:] or star.shape[0] not in (1, pts.shape[0]):
+            raise ValueError(f"xy_star must match xy's shape {pts.shape[1:]}, got {np.shape(xy_star)}")
+        stars = np.broadcast_to(star, pts.shape)
+        err = np.empty((pts.shape[0], 6))
+        e_out = np.empty((pts.shape[0], 6))
+        for b in range(pts.shape[0]):  # OpenCV has no batched PnP
+            err[b], e_out[b] = self._error(pts[b], stars[b])
+        lam = evaluate_gain(self.gain, np.abs(err).max(axis=1))
+        twist = -lam[:, None] * e_out
+        if self.max_linear < math.inf or self.max_angular < math.inf:
+            twist = _kernels.saturate(np.ascontiguousarray(twist), self.max_linear, self.max_angular)
+        self.error = err[0] if single else err
+        return twist[0] if single else twist
+
+    def _desired_pose(self, xy_star: np.ndarray) -> np.ndarray:
+        key = xy_star.tobytes()
+        if key != self._desired_key:
+            self._T_cd_o = estimate_pose(self.object_points, xy_star)
+            self._desired_key = key
+        return self._T_cd_o
+
+    def _error(self, xy: np.ndarray, xy_star: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(the task error s - s*, the direction e such that twist = -lambda e)."""
+        T_c_o = estimate_pose(self.object_points, xy)
+        T_cd_o = self._desired_pose(xy_star)
+        T_cd_c = T_cd_o @ se3.inverse(T_c_o)
+        tu = so3.log(T_cd_c[:3, :3])
+        if self.translation == "camera":
+            t = T_cd_c[:3, 3]
+            v = T_cd_c[:3, :3].T @ t
+            return np.concatenate([t, tu]), np.concatenate([v, tu])
+        t_c_o, t_cd_o = T_c_o[:3, 3], T_cd_o[:3, 3]
+        v = (t_cd_o - t_c_o) + np.cross(t_c_o, tu)
+        return np.concatenate([t_c_o - t_cd_o, tu]), np.concatenate([v, tu])

@@ -1,0 +1,247 @@
+"""The kinematic closed-loop simulator: a free-flying camera in front of static target points.
+
+It does what ViSP's ``vpSimulatorCamera`` does: the commanded camera twist is saturated by one
+common factor (default 1 m/s and 90 deg/s, ViSP's defaults) and integrated exactly over ``dt`` in the
+camera frame, ``T_w_c <- T_w_c @ se3.exp(twist * dt)``; the target pose ``T_w_o`` stays fixed unless a
+target twist is given. Everything is batched over B independent cameras, and the same code serves a
+single camera (B = 1). The environments reuse it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+from ibvs_gym import _kernels
+from ibvs_gym.camera import MIN_DEPTH, PinholeCamera
+from ibvs_gym.controllers._common import check_limit, check_object_points
+from ibvs_gym.geometry._batch import as_batch
+
+#: ViSP's vpSimulatorCamera limits: 1 m/s and 90 deg/s on each axis.
+VISP_MAX_LINEAR = 1.0
+VISP_MAX_ANGULAR = math.radians(90.0)
+
+
+class Controller(Protocol):
+    """Anything with ``control(xy, Z, xy_star, Z_star) -> twist`` (IBVS, PBVS)."""
+
+    def control(self, xy: np.ndarray, Z: np.ndarray, xy_star: np.ndarray, Z_star: np.ndarray) -> np.ndarray: ...
+
+
+def square_target(side: float = 0.2) -> np.ndarray:
+    """The four corners (4, 3) of a square of the given side (m) in the plane z = 0 of its frame.
+
+    The default is ViSP's tutorial-ibvs-4pts target, (+-0.1, +-0.1, 0), in ViSP's order.
+    """
+    h = side / 2
+    return np.array([[-h, -h, 0.0], [h, -h, 0.0], [h, h, 0.0], [-h, h, 0.0]])
+
+
+class KinematicSim:
+    """B free-flying cameras, each looking at its own copy of a rigid target.
+
+    Args:
+        object_points: (N, 3) target points in the object frame, m.
+        dt: sampling time, s (> 0).
+        max_linear: saturation of |vx|, |vy|, |vz|, m/s (None: no limit).
+        max_angular: saturation of |wx|, |wy|, |wz|, rad/s (None: no limit).
+    """
+
+    def __init__(
+        self,
+        object_points: np.ndarray,
+        dt: float = 0.04,
+        max_linear: float | None = VISP_MAX_LINEAR,
+        max_angular: float | None = VISP_MAX_ANGULAR,
+    ) -> None:
+        if not (math.isfinite(dt) and dt > 0):
+            raise ValueError(f"dt must be finite and > 0 s, got {dt}")
+        self.object_points = check_object_points(object_points)
+        self.dt = float(dt)
+        self.max_linear = check_limit(max_linear, "max_linear")
+        self.max_angular = check_limit(max_angular, "max_angular")
+        self.T_w_c = np.eye(4)[None].copy()
+        self.T_w_o = np.eye(4)[None].copy()
+        self.target_twist = np.zeros((1, 6))
+        self._points = self.object_points[None].copy()
+
+    @property
+    def batch_size(self) -> int:
+        return self.T_w_c.shape[0]
+
+    def reset(self, T_c_o: np.ndarray, T_w_c: np.ndarray | None = None, target_twist: np.ndarray | None = None) -> None:
+        """Place the cameras: object poses in the camera frames (B, 4, 4) or (4, 4).
+
+        Args:
+            T_c_o: (4, 4) or (B, 4, 4) object pose in each camera frame.
+            T_w_c: camera poses in the world, identity by default (as in ViSP's tutorial).
+            target_twist: (6,) or (B, 6) twist of the target in its own frame (m/s, rad/s); zero
+                (static) by default.
+        """
+        t_c_o, _ = as_batch(T_c_o, (4, 4), "T_c_o")
+        b = t_c_o.shape[0]
+        t_w_c = np.broadcast_to(np.eye(4), (b, 4, 4)) if T_w_c is None else as_batch(T_w_c, (4, 4), "T_w_c")[0]
+        if t_w_c.shape[0] != b:
+            raise ValueError(f"T_w_c must have {b} poses to match T_c_o, got {t_w_c.shape[0]}")
+        self.T_w_c = np.ascontiguousarray(t_w_c, dtype=np.float64).copy()
+        self.T_w_o = self.T_w_c @ t_c_o
+        tw = np.zeros((b, 6)) if target_twist is None else as_batch(target_twist, (6,), "target_twist")[0]
+        self.target_twist = np.ascontiguousarray(np.broadcast_to(tw, (b, 6)))
+        self._points = np.ascontiguousarray(np.broadcast_to(self.object_points, (b, *self.object_points.shape)))
+
+    @property
+    def T_c_o(self) -> np.ndarray:
+        """(B, 4, 4) object poses in the camera frames."""
+        r = np.swapaxes(self.T_w_c[:, :3, :3], 1, 2)
+        out = np.zeros_like(self.T_w_c)
+        out[:, :3, :3] = r @ self.T_w_o[:, :3, :3]
+        out[:, :3, 3] = np.einsum("bij,bj->bi", r, self.T_w_o[:, :3, 3] - self.T_w_c[:, :3, 3])
+        out[:, 3, 3] = 1.0
+        return out
+
+    def observe(self) -> tuple[np.ndarray, np.ndarray]:
+        """True normalized features (B, N, 2) and depths (B, N); xy is non-finite where Z = 0."""
+        return _kernels.project_points(self.T_w_c, self.T_w_o, self._points)
+
+    def step(self, twist: np.ndarray) -> np.ndarray:
+        """Apply camera twists (B, 6) for one dt after saturation; return the twists applied.
+
+        Raises:
+            ValueError: if a twist is not finite or has the wrong shape.
+        """
+        tw = np.asarray(twist, dtype=np.float64)
+        if tw.shape != (self.batch_size, 6):
+            tw = tw.reshape(self.batch_size, 6) if tw.size == 6 * self.batch_size else tw
+            if tw.shape != (self.batch_size, 6):
+                raise ValueError(f"twist must have shape ({self.batch_size}, 6), got {np.shape(twist)}")
+        if not np.isfinite(tw).all():
+            raise ValueError("twist must be finite")
+        applied = _kernels.saturate(np.ascontiguousarray(tw), self.max_linear, self.max_angular)
+        self.T_w_c = _kernels.integrate_body(self.T_w_c, applied, self.dt)
+        if self.target_twist.any():
+            self.T_w_o = _kernels.integrate_body(self.T_w_o, self.target_twist, self.dt)
+        return applied
+
+
+@dataclass
+class ServoResult:
+    """The record of one closed-loop servo run (see ``run_servo``).
+
+    ``iterations`` counts control-law calls minus one, as ViSP's tutorial does: the number of pose
+    updates before the error fell below the tolerance.
+    """
+
+    converged: bool
+    reason: str  # "converged", "max_iterations", "behind_camera", "too_close", "too_far", "out_of_view"
+    iterations: int
+    final_error: float  # ||s - s*||^2 at the last observation
+    errors: np.ndarray  # (K,) ||s - s*||^2 per observation
+    poses: np.ndarray  # (K, 4, 4) T_w_c per observation
+    twists: np.ndarray  # (K - 1, 6) applied (saturated) twists
+    min_depth: float  # smallest point depth seen, m
+    max_depth: float  # largest point depth seen, m (the IBVS retreat shows here)
+    path_length: float  # camera centre path length, m
+    straight_line: float  # distance from the first to the last camera centre, m
+    xy: np.ndarray = field(repr=False)  # (K, N, 2) observed features
+
+
+def desired_features(object_points: np.ndarray, T_cd_o: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Normalized features (N, 2) and depths (N,) of the target seen from the desired pose."""
+    p = check_object_points(object_points)
+    t, _ = as_batch(T_cd_o, (4, 4), "T_cd_o")
+    xy, z = _kernels.project_points(np.eye(4)[None], np.ascontiguousarray(t[:1]), p[None])
+    if (z <= MIN_DEPTH).any():
+        raise ValueError("T_cd_o: a target point is behind or too close to the desired camera")
+    return xy[0], z[0]
+
+
+def run_servo(
+    controller: Controller,
+    object_points: np.ndarray,
+    T_c_o: np.ndarray,
+    T_cd_o: np.ndarray,
+    *,
+    dt: float = 0.04,
+    tol: float = 1e-4,
+    max_iterations: int = 2000,
+    max_linear: float | None = VISP_MAX_LINEAR,
+    max_angular: float | None = VISP_MAX_ANGULAR,
+    max_depth: float = 100.0,
+    camera: PinholeCamera | None = None,
+) -> ServoResult:
+    """Servo one camera from T_c_o towards the view of T_cd_o, as ViSP's tutorial-ibvs-4pts does.
+
+    Each iteration observes the true features and depths, calls the controller, stops when
+    ||s - s*||^2 < tol, and otherwise applies the (saturated) twist for dt.
+
+    Args:
+        controller: an object with ``control(xy, Z, xy_star, Z_star)`` returning a (6,) twist.
+        object_points: (N, 3) target points in the object frame, m.
+        T_c_o: (4, 4) initial object pose in the camera frame.
+        T_cd_o: (4, 4) object pose in the desired camera frame.
+        dt: sampling time, s.
+        tol: stop when ||s - s*||^2 < tol (normalized units squared).
+        max_iterations: give up after this many pose updates.
+        max_linear, max_angular: twist saturation (m/s, rad/s), ViSP's simulator defaults.
+        max_depth: stop with reason "too_far" when a point is farther than this, m.
+        camera: if given, stop with reason "out_of_view" when a point leaves its image.
+
+    Returns:
+        The ServoResult of the run.
+    """
+    if int(max_iterations) != max_iterations or max_iterations < 0:
+        raise ValueError(f"max_iterations must be a non-negative integer, got {max_iterations}")
+    if not (math.isfinite(tol) and tol > 0):
+        raise ValueError(f"tol must be finite and > 0, got {tol}")
+    sim = KinematicSim(object_points, dt=dt, max_linear=max_linear, max_angular=max_angular)
+    sim.reset(T_c_o)
+    xy_star, z_star = desired_features(sim.object_points, T_cd_o)
+    s_star = xy_star.reshape(-1)
+    errors, poses, twists, xys = [], [], [], []
+    zmin, zmax = math.inf, 0.0
+    reason = "max_iterations"
+    for k in range(int(max_iterations) + 1):
+        xy, z = sim.observe()
+        xy, z = xy[0], z[0]
+        poses.append(sim.T_w_c[0].copy())
+        zmin, zmax = min(zmin, float(z.min())), max(zmax, float(z.max()))
+        if (z <= 0).any():
+            reason = "behind_camera"
+            break
+        if (z < MIN_DEPTH).any():
+            reason = "too_close"
+            break
+        if (z > max_depth).any():
+            reason = "too_far"
+            break
+        xys.append(xy)
+        err = float(np.sum((xy.reshape(-1) - s_star) ** 2))
+        errors.append(err)
+        if camera is not None and not camera.in_view(camera.to_pixels(xy)).all():
+            reason = "out_of_view"
+            break
+        twist = controller.control(xy, z, xy_star, z_star)
+        if err < tol:
+            reason = "converged"
+            break
+        if k == max_iterations:
+            break
+        twists.append(sim.step(twist[None])[0])
+    centres = np.array([p[:3, 3] for p in poses])
+    return ServoResult(
+        converged=reason == "converged",
+        reason=reason,
+        iterations=len(twists),
+        final_error=errors[-1] if errors else math.nan,
+        errors=np.array(errors),
+        poses=np.array(poses),
+        twists=np.array(twists).reshape(-1, 6),
+        min_depth=zmin,
+        max_depth=zmax,
+        path_length=float(np.linalg.norm(np.diff(centres, axis=0), axis=1).sum()),
+        straight_line=float(np.linalg.norm(centres[-1] - centres[0])),
+        xy=np.array(xys).reshape(-1, sim.object_points.shape[0], 2),
+    )
