@@ -367,8 +367,41 @@ def lstsq(l: np.ndarray, e: np.ndarray, damping: float, rcond: float) -> np.ndar
 MODE_CURRENT, MODE_DESIRED, MODE_MEAN, MODE_MPJ = 0, 1, 2, 3
 
 
+# Status codes of the fused kernels (0 = ok); the Python wrappers turn them into ValueErrors.
+OK, BAD_XY, BAD_XY_STAR, BAD_Z, BAD_Z_STAR, Z_BEHIND, Z_STAR_BEHIND, Z_CLOSE, Z_STAR_CLOSE, BAD_TWIST = range(10)
+
+
 @nb.njit(**_OPTS)
-def ibvs_direction(
+def _check_row(xy: np.ndarray, z: np.ndarray, use_z: bool, min_depth: float, star: bool) -> int:
+    for k in range(xy.shape[0]):
+        if not (math.isfinite(xy[k, 0]) and math.isfinite(xy[k, 1])):
+            return BAD_XY_STAR if star else BAD_XY
+        if use_z:
+            zk = z[k]
+            if not math.isfinite(zk):
+                return BAD_Z_STAR if star else BAD_Z
+            if zk <= 0.0:
+                return Z_STAR_BEHIND if star else Z_BEHIND
+            if zk < min_depth:
+                return Z_STAR_CLOSE if star else Z_CLOSE
+    return OK
+
+
+@nb.njit(**_OPTS)
+def _saturate_row(twist: np.ndarray, max_linear: float, max_angular: float) -> None:
+    scale = 1.0
+    for j in range(6):
+        lim = max_linear if j < 3 else max_angular
+        a = abs(twist[j])
+        if a > lim and lim / a < scale:
+            scale = lim / a
+    if scale < 1.0:
+        for j in range(6):
+            twist[j] *= scale
+
+
+@nb.njit(**_OPTS)
+def ibvs_law(
     xy: np.ndarray,
     z: np.ndarray,
     xy_star: np.ndarray,
@@ -376,37 +409,70 @@ def ibvs_direction(
     mode: int,
     damping: float,
     rcond: float,
-) -> tuple[np.ndarray, np.ndarray]:
-    """e1 = L^+ (s - s*) for each batch row, and the feature error e (B, 2N).
+    gain0: float,
+    gain_inf: float,
+    slope0: float,
+    max_linear: float,
+    max_angular: float,
+    min_depth: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int, int]:
+    """The IBVS twist -lambda(||e1||_inf) e1, e1 = L^+ (s - s*), saturated, for each batch row.
 
-    xy, xy_star: (B, N, 2); z, z_star: (B, N). mode: MODE_CURRENT (L(s, Z)), MODE_DESIRED
-    (L(s*, Z*)), MODE_MEAN (L = (L + L*)/2) or MODE_MPJ (e1 = (L^+ e + L*^+ e)/2).
+    xy: (B, N, 2); z: (B, N) or (1, N); xy_star: (B, N, 2) or (1, N, 2); z_star like z. mode:
+    MODE_CURRENT (L(s, Z)), MODE_DESIRED (L(s*, Z*)), MODE_MEAN (L = (L + L*)/2) or MODE_MPJ
+    (e1 = (L^+ e + L*^+ e)/2). The gain is ViSP's adaptive law (gain0 - gain_inf) exp(-slope0 x /
+    (gain0 - gain_inf)) + gain_inf, a constant when gain0 == gain_inf. Inputs are checked here, in the
+    same pass: the returned (status, row) is (OK, -1) or the first failing check.
+
+    Returns:
+        twist (B, 6), e1 (B, 6), gain (B,), feature error e (B, 2N), status, row.
     """
     nb_, n = xy.shape[0], xy.shape[1]
+    twist = np.empty((nb_, 6))
     e1 = np.empty((nb_, 6))
+    lam = np.empty(nb_)
     err = np.empty((nb_, 2 * n))
     l = np.empty((2 * n, 6))
     tmp = np.empty(6)
+    use_z = mode != MODE_DESIRED
+    use_zs = mode != MODE_CURRENT
+    a = gain0 - gain_inf
     for b in range(nb_):
+        bs = b if xy_star.shape[0] > 1 else 0
+        bz = b if z.shape[0] > 1 else 0
+        bzs = b if z_star.shape[0] > 1 else 0
+        status = _check_row(xy[b], z[bz], use_z, min_depth, False)
+        if status == OK:
+            status = _check_row(xy_star[bs], z_star[bzs], use_zs, min_depth, True)
+        if status != OK:
+            return twist, e1, lam, err, status, b
         for k in range(n):
-            err[b, 2 * k] = xy[b, k, 0] - xy_star[b, k, 0]
-            err[b, 2 * k + 1] = xy[b, k, 1] - xy_star[b, k, 1]
-        if mode == MODE_CURRENT:
-            _interaction_into(xy[b], z[b], l, 1.0, False)
-        elif mode == MODE_DESIRED:
-            _interaction_into(xy_star[b], z_star[b], l, 1.0, False)
+            err[b, 2 * k] = xy[b, k, 0] - xy_star[bs, k, 0]
+            err[b, 2 * k + 1] = xy[b, k, 1] - xy_star[bs, k, 1]
+        if mode == MODE_DESIRED:
+            _interaction_into(xy_star[bs], z_star[bzs], l, 1.0, False)
         elif mode == MODE_MEAN:
-            _interaction_into(xy[b], z[b], l, 0.5, False)
-            _interaction_into(xy_star[b], z_star[b], l, 0.5, True)
+            _interaction_into(xy[b], z[bz], l, 0.5, False)
+            _interaction_into(xy_star[bs], z_star[bzs], l, 0.5, True)
         else:
-            _interaction_into(xy[b], z[b], l, 1.0, False)
+            _interaction_into(xy[b], z[bz], l, 1.0, False)
         _lstsq_one(l, err[b], damping, rcond, e1[b])
         if mode == MODE_MPJ:
-            _interaction_into(xy_star[b], z_star[b], l, 1.0, False)
+            _interaction_into(xy_star[bs], z_star[bzs], l, 1.0, False)
             _lstsq_one(l, err[b], damping, rcond, tmp)
             for j in range(6):
                 e1[b, j] = 0.5 * (e1[b, j] + tmp[j])
-    return e1, err
+        if a == 0.0:
+            lam[b] = gain_inf
+        else:
+            x = 0.0
+            for j in range(6):
+                x = max(x, abs(e1[b, j]))
+            lam[b] = a * math.exp(-slope0 * x / a) + gain_inf
+        for j in range(6):
+            twist[b, j] = -lam[b] * e1[b, j]
+        _saturate_row(twist[b], max_linear, max_angular)
+    return twist, e1, lam, err, OK, -1
 
 
 @nb.njit(**_OPTS)
@@ -415,16 +481,9 @@ def saturate(twist: np.ndarray, max_linear: float, max_angular: float) -> np.nda
 
     ViSP's vpRobot::saturateVelocities: the direction of the twist is kept.
     """
-    out = np.empty_like(twist)
+    out = twist.copy()
     for b in range(twist.shape[0]):
-        scale = 1.0
-        for j in range(6):
-            lim = max_linear if j < 3 else max_angular
-            a = abs(twist[b, j])
-            if a > lim and lim / a < scale:
-                scale = lim / a
-        for j in range(6):
-            out[b, j] = twist[b, j] * scale
+        _saturate_row(out[b], max_linear, max_angular)
     return out
 
 
@@ -447,3 +506,19 @@ def integrate_body(t_w_c: np.ndarray, twist: np.ndarray, dt: float) -> np.ndarra
                     + t_w_c[b, i, 3] * step[3, j]
                 )
     return out
+
+
+@nb.njit(**_OPTS)
+def step_cameras(
+    t_w_c: np.ndarray, twist: np.ndarray, dt: float, max_linear: float, max_angular: float
+) -> tuple[np.ndarray, np.ndarray, int]:
+    """Saturate the (B, 6) twists and integrate them in the body frame; (new poses, applied, status).
+
+    status is OK, or BAD_TWIST (poses unchanged) when a twist is not finite.
+    """
+    for b in range(twist.shape[0]):
+        for j in range(6):
+            if not math.isfinite(twist[b, j]):
+                return t_w_c, twist, BAD_TWIST
+    applied = saturate(twist, max_linear, max_angular)
+    return integrate_body(t_w_c, applied, dt), applied, OK

@@ -151,3 +151,11 @@ def test_run_servo_failure_reasons():
         sim = KinematicSim(TARGET)
         sim.reset(T_C_O)
         sim.step(np.full((1, 6), np.nan))
+
+
+@pytest.mark.parametrize("deg", [0.0, 45.0, 90.0, 170.0, 180.0])
+def test_pose_estimate_of_fronto_parallel_rotations(deg):
+    """IPPE alone returns NaN for some of these (OpenCV 5.1); the estimate must not."""
+    T = se3.from_translation_thetau([0, 0, 0.75], [0, 0, np.radians(deg)])
+    xy, _ = desired_features(TARGET, T)
+    np.testing.assert_allclose(estimate_pose(TARGET, xy), T, atol=1e-7)

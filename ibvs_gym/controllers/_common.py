@@ -7,7 +7,7 @@ import math
 import numpy as np
 
 from ibvs_gym import _kernels
-from ibvs_gym.camera import check_depth
+from ibvs_gym.camera import MIN_DEPTH
 from ibvs_gym.geometry._batch import as_batch
 
 
@@ -22,15 +22,49 @@ def check_points(xy: object, name: str) -> tuple[np.ndarray, bool]:
     return np.ascontiguousarray(a[None] if single else a), single
 
 
-def check_depths(Z: np.ndarray | float, shape: tuple[int, int], name: str) -> np.ndarray:
-    """Depths broadcast to (B, N), checked finite, in front of the camera and not too close."""
+def as_points(xy: object, name: str) -> tuple[np.ndarray, bool]:
+    """(N, 2) or (B, N, 2) points -> ((B, N, 2) C-contiguous float64, was_single), shape-checked only.
+
+    The values are checked by the compiled kernel that consumes them (see raise_status).
+    """
+    a = np.asarray(xy, dtype=np.float64)
+    single = a.ndim == 2
+    if single:
+        a = a[None]
+    if a.ndim != 3 or a.shape[2] != 2 or a.shape[1] < 1:
+        raise ValueError(f"{name} must have shape (N, 2) or (B, N, 2), got {np.shape(xy)}")
+    return (a if a.flags.c_contiguous else np.ascontiguousarray(a)), single
+
+
+def as_depths(Z: object, b: int, n: int, name: str) -> np.ndarray:
+    """A scalar, (N,), (1, N) or (B, N) depths -> (1, N) or (B, N) C-contiguous float64, shape-checked."""
     a = np.asarray(Z, dtype=np.float64)
-    try:
-        a = np.broadcast_to(a, shape)
-    except ValueError:
-        raise ValueError(f"{name} must broadcast to shape {shape}, got {np.shape(Z)}") from None
-    check_depth(a, name)
-    return np.ascontiguousarray(a)
+    if a.ndim == 0:
+        a = np.full((1, n), float(a))
+    elif a.ndim == 1:
+        a = a[None]
+    if a.ndim != 2 or a.shape[1] != n or a.shape[0] not in (1, b):
+        raise ValueError(f"{name} must be a scalar or have shape ({n},) or ({b}, {n}), got {np.shape(Z)}")
+    return a if a.flags.c_contiguous else np.ascontiguousarray(a)
+
+
+_STATUS = {
+    _kernels.BAD_XY: "xy must be finite",
+    _kernels.BAD_XY_STAR: "xy_star must be finite",
+    _kernels.BAD_Z: "Z: depths must be finite",
+    _kernels.BAD_Z_STAR: "Z_star: depths must be finite",
+    _kernels.Z_BEHIND: "Z: a point is behind the camera (Z <= 0)",
+    _kernels.Z_STAR_BEHIND: "Z_star: a point is behind the camera (Z <= 0)",
+    _kernels.Z_CLOSE: f"Z: a point is too close to the camera (Z < {MIN_DEPTH} m)",
+    _kernels.Z_STAR_CLOSE: f"Z_star: a point is too close to the camera (Z < {MIN_DEPTH} m)",
+    _kernels.BAD_TWIST: "twist must be finite",
+}
+
+
+def raise_status(status: int, row: int, single: bool) -> None:
+    """Raise the ValueError that a kernel's status code stands for."""
+    where = "" if single or row < 0 else f" (batch row {row})"
+    raise ValueError(_STATUS[status] + where)
 
 
 def check_object_points(points: np.ndarray) -> np.ndarray:

@@ -25,8 +25,9 @@ import math
 import numpy as np
 
 from ibvs_gym import _kernels
-from ibvs_gym.controllers._common import check_depths, check_limit, check_points
-from ibvs_gym.controllers.gains import Gain, check_gain, evaluate_gain
+from ibvs_gym.camera import MIN_DEPTH
+from ibvs_gym.controllers._common import as_depths, as_points, check_limit, raise_status
+from ibvs_gym.controllers.gains import AdaptiveGain, Gain, check_gain
 
 INTERACTIONS = {
     "current": _kernels.MODE_CURRENT,
@@ -84,6 +85,10 @@ class IBVS:
         self.max_linear = check_limit(max_linear, "max_linear")
         self.max_angular = check_limit(max_angular, "max_angular")
         self._mode = INTERACTIONS[interaction]
+        g = self.gain
+        self._gain_params = (
+            (g.gain_at_zero, g.gain_at_inf, g.slope_at_zero) if isinstance(g, AdaptiveGain) else (g, g, 0.0)
+        )
         self._e1_initial: np.ndarray | None = None
         #: The feature error s - s* of the last call, (2N,) or (B, 2N).
         self.error: np.ndarray | None = None
@@ -123,27 +128,32 @@ class IBVS:
             ValueError: on bad shapes, non-finite input, a missing depth, or a point behind or too
                 close to the camera.
         """
-        pts, single = check_points(xy, "xy")
+        pts, single = as_points(xy, "xy")
         b, n = pts.shape[0], pts.shape[1]
-        star, _ = check_points(xy_star, "xy_star")
-        if star.shape[1:] != (n, 2) or star.shape[0] not in (1, b):
+        star, _ = as_points(xy_star, "xy_star")
+        if star.shape[1] != n or star.shape[0] not in (1, b):
             raise ValueError(f"xy_star must have shape ({n}, 2) or ({b}, {n}, 2), got {np.shape(xy_star)}")
-        star = np.ascontiguousarray(np.broadcast_to(star, pts.shape))
-        needs_z = self.interaction != "desired"
-        needs_z_star = self.interaction != "current"
-        if Z is None and needs_z:
-            raise ValueError(f"Z (current depths) is required for interaction={self.interaction!r}")
-        if Z_star is None and needs_z_star:
-            raise ValueError(f"Z_star (desired depths) is required for interaction={self.interaction!r}")
-        ones = np.ones((b, n))
-        z = check_depths(Z, (b, n), "Z") if Z is not None and needs_z else ones
-        zs = check_depths(Z_star, (b, n), "Z_star") if Z_star is not None and needs_z_star else ones
-        e1, err = _kernels.ibvs_direction(pts, z, star, zs, self._mode, self.damping, self.rcond)
-        lam = evaluate_gain(self.gain, np.abs(e1).max(axis=1))
-        twist = -lam[:, None] * e1
-        if self.continuous_start is not None:
+        if Z is None:
+            if self._mode != _kernels.MODE_DESIRED:
+                raise ValueError(f"Z (current depths) is required for interaction={self.interaction!r}")
+            z = np.ones((1, n))
+        else:
+            z = as_depths(Z, b, n, "Z")
+        if Z_star is None:
+            if self._mode != _kernels.MODE_CURRENT:
+                raise ValueError(f"Z_star (desired depths) is required for interaction={self.interaction!r}")
+            zs = np.ones((1, n))
+        else:
+            zs = as_depths(Z_star, b, n, "Z_star")
+        smooth = self.continuous_start is not None
+        twist, e1, lam, err, status, row = _kernels.ibvs_law(
+            pts, z, star, zs, self._mode, self.damping, self.rcond, *self._gain_params,
+            math.inf if smooth else self.max_linear, math.inf if smooth else self.max_angular, MIN_DEPTH,
+        )  # fmt: skip
+        if status != _kernels.OK:
+            raise_status(status, row, single)
+        if smooth:
             twist += self._continuous_start_term(e1, lam, b, t)
-        if self.max_linear < math.inf or self.max_angular < math.inf:
             twist = _kernels.saturate(twist, self.max_linear, self.max_angular)
         self.error = err[0] if single else err
         return twist[0] if single else twist

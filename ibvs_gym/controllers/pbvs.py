@@ -48,16 +48,15 @@ def estimate_pose(object_points: np.ndarray, xy: np.ndarray) -> np.ndarray:
     p = check_object_points(object_points)
     if p.shape[0] < 4:
         raise ValueError(f"object_points: PnP needs at least 4 points, got {p.shape[0]}")
-    ok, rvec, tvec = cv2.solvePnP(
-        p,
-        np.ascontiguousarray(xy, dtype=np.float64).reshape(-1, 1, 2),
-        np.eye(3),  # normalized coordinates: K = I
-        None,
-        flags=cv2.SOLVEPNP_IPPE if _coplanar(p) else cv2.SOLVEPNP_SQPNP,
-    )
-    if not ok or not (np.isfinite(rvec).all() and np.isfinite(tvec).all()):
-        raise ValueError("xy: PnP found no pose for these points")
-    return se3.from_translation_thetau(tvec.reshape(3), rvec.reshape(3))
+    image = np.ascontiguousarray(xy, dtype=np.float64).reshape(-1, 1, 2)
+    # OpenCV 5.1's IPPE returns NaN for some exactly fronto-parallel views of a square (a rotation
+    # of 45 or 170 deg about the optical axis): SQPnP, which also handles planar targets, steps in.
+    flags = (cv2.SOLVEPNP_IPPE, cv2.SOLVEPNP_SQPNP) if _coplanar(p) else (cv2.SOLVEPNP_SQPNP, cv2.SOLVEPNP_ITERATIVE)
+    for flag in flags:
+        ok, rvec, tvec = cv2.solvePnP(p, image, np.eye(3), None, flags=flag)  # normalized: K = I
+        if ok and np.isfinite(rvec).all() and np.isfinite(tvec).all():
+            return se3.from_translation_thetau(tvec.reshape(3), rvec.reshape(3))
+    raise ValueError("xy: PnP found no pose for these points")
 
 
 def _coplanar(p: np.ndarray) -> bool:
@@ -112,6 +111,7 @@ class PBVS:
         Z: np.ndarray | float | None,
         xy_star: np.ndarray,
         Z_star: np.ndarray | float | None = None,
+        t: float | np.ndarray | None = None,
     ) -> np.ndarray:
         """The camera twist that servos the estimated pose to the desired one.
 
@@ -121,6 +121,7 @@ class PBVS:
                 are interchangeable.
             xy_star: (N, 2) desired normalized features (the desired pose is estimated from them).
             Z_star: ignored, as Z.
+            t: ignored (PBVS has no time-dependent term); accepted as IBVS accepts it.
 
         Returns:
             (6,) or (B, 6) twist (m/s, rad/s) in the camera frame.

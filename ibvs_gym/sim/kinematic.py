@@ -17,7 +17,7 @@ import numpy as np
 
 from ibvs_gym import _kernels
 from ibvs_gym.camera import MIN_DEPTH, PinholeCamera
-from ibvs_gym.controllers._common import check_limit, check_object_points
+from ibvs_gym.controllers._common import check_limit, check_object_points, raise_status
 from ibvs_gym.geometry._batch import as_batch
 
 #: ViSP's vpSimulatorCamera limits: 1 m/s and 90 deg/s on each axis.
@@ -26,9 +26,13 @@ VISP_MAX_ANGULAR = math.radians(90.0)
 
 
 class Controller(Protocol):
-    """Anything with ``control(xy, Z, xy_star, Z_star) -> twist`` (IBVS, PBVS)."""
+    """Anything with ``control(xy, Z, xy_star, Z_star, t) -> twist`` (IBVS, PBVS)."""
 
-    def control(self, xy: np.ndarray, Z: np.ndarray, xy_star: np.ndarray, Z_star: np.ndarray) -> np.ndarray: ...
+    def control(
+        self, xy: np.ndarray, Z: np.ndarray, xy_star: np.ndarray, Z_star: np.ndarray, t: float
+    ) -> np.ndarray: ...
+
+    def reset(self) -> None: ...
 
 
 def square_target(side: float = 0.2) -> np.ndarray:
@@ -66,6 +70,7 @@ class KinematicSim:
         self.T_w_c = np.eye(4)[None].copy()
         self.T_w_o = np.eye(4)[None].copy()
         self.target_twist = np.zeros((1, 6))
+        self._moving = False
         self._points = self.object_points[None].copy()
 
     @property
@@ -90,6 +95,7 @@ class KinematicSim:
         self.T_w_o = self.T_w_c @ t_c_o
         tw = np.zeros((b, 6)) if target_twist is None else as_batch(target_twist, (6,), "target_twist")[0]
         self.target_twist = np.ascontiguousarray(np.broadcast_to(tw, (b, 6)))
+        self._moving = bool(self.target_twist.any())
         self._points = np.ascontiguousarray(np.broadcast_to(self.object_points, (b, *self.object_points.shape)))
 
     @property
@@ -109,19 +115,20 @@ class KinematicSim:
     def step(self, twist: np.ndarray) -> np.ndarray:
         """Apply camera twists (B, 6) for one dt after saturation; return the twists applied.
 
+        The pose update is T_w_c <- T_w_c @ se3.exp(twist * dt), with twist saturated by one factor.
+
         Raises:
             ValueError: if a twist is not finite or has the wrong shape.
         """
         tw = np.asarray(twist, dtype=np.float64)
         if tw.shape != (self.batch_size, 6):
-            tw = tw.reshape(self.batch_size, 6) if tw.size == 6 * self.batch_size else tw
-            if tw.shape != (self.batch_size, 6):
-                raise ValueError(f"twist must have shape ({self.batch_size}, 6), got {np.shape(twist)}")
-        if not np.isfinite(tw).all():
-            raise ValueError("twist must be finite")
-        applied = _kernels.saturate(np.ascontiguousarray(tw), self.max_linear, self.max_angular)
-        self.T_w_c = _kernels.integrate_body(self.T_w_c, applied, self.dt)
-        if self.target_twist.any():
+            raise ValueError(f"twist must have shape ({self.batch_size}, 6), got {np.shape(twist)}")
+        if not tw.flags.c_contiguous:
+            tw = np.ascontiguousarray(tw)
+        self.T_w_c, applied, status = _kernels.step_cameras(self.T_w_c, tw, self.dt, self.max_linear, self.max_angular)
+        if status != _kernels.OK:
+            raise_status(status, -1, True)
+        if self._moving:
             self.T_w_o = _kernels.integrate_body(self.T_w_o, self.target_twist, self.dt)
         return applied
 
@@ -178,7 +185,8 @@ def run_servo(
     ||s - s*||^2 < tol, and otherwise applies the (saturated) twist for dt.
 
     Args:
-        controller: an object with ``control(xy, Z, xy_star, Z_star)`` returning a (6,) twist.
+        controller: an object with ``control(xy, Z, xy_star, Z_star, t)`` returning a (6,) twist; t is
+            the time since the start, s (used by IBVS's continuous start).
         object_points: (N, 3) target points in the object frame, m.
         T_c_o: (4, 4) initial object pose in the camera frame.
         T_cd_o: (4, 4) object pose in the desired camera frame.
@@ -198,6 +206,7 @@ def run_servo(
         raise ValueError(f"tol must be finite and > 0, got {tol}")
     sim = KinematicSim(object_points, dt=dt, max_linear=max_linear, max_angular=max_angular)
     sim.reset(T_c_o)
+    controller.reset()
     xy_star, z_star = desired_features(sim.object_points, T_cd_o)
     s_star = xy_star.reshape(-1)
     errors, poses, twists, xys = [], [], [], []
@@ -223,7 +232,7 @@ def run_servo(
         if camera is not None and not camera.in_view(camera.to_pixels(xy)).all():
             reason = "out_of_view"
             break
-        twist = controller.control(xy, z, xy_star, z_star)
+        twist = controller.control(xy, z, xy_star, z_star, t=k * sim.dt)
         if err < tol:
             reason = "converged"
             break
