@@ -5,13 +5,14 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ibvs_gym import _kernels
 from ibvs_gym.camera import MIN_DEPTH
 from ibvs_gym.geometry._batch import as_batch
 
 
-def check_points(xy: object, name: str) -> tuple[np.ndarray, bool]:
+def check_points(xy: ArrayLike, name: str) -> tuple[np.ndarray, bool]:
     """(N, 2) or (B, N, 2) finite normalized points -> ((B, N, 2) float64, was_single)."""
     a = np.asarray(xy, dtype=np.float64)
     if a.ndim not in (2, 3) or a.shape[-1] != 2:
@@ -22,7 +23,7 @@ def check_points(xy: object, name: str) -> tuple[np.ndarray, bool]:
     return np.ascontiguousarray(a[None] if single else a), single
 
 
-def as_points(xy: object, name: str) -> tuple[np.ndarray, bool]:
+def as_points(xy: ArrayLike, name: str) -> tuple[np.ndarray, bool]:
     """(N, 2) or (B, N, 2) points -> ((B, N, 2) C-contiguous float64, was_single), shape-checked only.
 
     The values are checked by the compiled kernel that consumes them (see raise_status).
@@ -36,7 +37,7 @@ def as_points(xy: object, name: str) -> tuple[np.ndarray, bool]:
     return (a if a.flags.c_contiguous else np.ascontiguousarray(a)), single
 
 
-def as_depths(Z: object, b: int, n: int, name: str) -> np.ndarray:
+def as_depths(Z: ArrayLike, b: int, n: int, name: str) -> np.ndarray:
     """A scalar, (N,), (1, N) or (B, N) depths -> (1, N) or (B, N) C-contiguous float64, shape-checked."""
     a = np.asarray(Z, dtype=np.float64)
     if a.ndim == 0:
@@ -67,7 +68,7 @@ def raise_status(status: int, row: int, single: bool) -> None:
     raise ValueError(_STATUS[status] + where)
 
 
-def check_object_points(points: np.ndarray) -> np.ndarray:
+def check_object_points(points: ArrayLike) -> np.ndarray:
     """Object points (N, 3) in the object frame, N >= 1, finite."""
     p, lead = as_batch(points, (3,), "object_points")
     if len(lead) != 1 or p.shape[0] < 1:
