@@ -1,3 +1,28 @@
-"""ibvs-gym: a Gymnasium benchmark for learned versus analytic visual servoing."""
+"""ibvs-gym: a Gymnasium benchmark for learned versus analytic visual servoing.
+
+Importing the package registers the environments (namespace ``ibvs_gym``, version ``-v0``); the
+math layers (geometry, camera, features, controllers, sim) never import gymnasium themselves.
+"""
+
+from gymnasium.envs.registration import register, registry
 
 __version__ = "0.1.0"
+
+#: The registered environment ids.
+ENV_IDS = ("ibvs_gym/PointServo-v0", "ibvs_gym/PointServoGoal-v0", "ibvs_gym/PointTracking-v0")
+MAX_EPISODE_STEPS = 250
+
+_ENTRY_POINTS = {
+    "ibvs_gym/PointServo-v0": ("PointServoEnv", "PointServoVectorEnv"),
+    "ibvs_gym/PointServoGoal-v0": ("PointServoGoalEnv", None),
+    "ibvs_gym/PointTracking-v0": ("PointTrackingEnv", "PointTrackingVectorEnv"),
+}
+
+for _id, (_single, _vector) in _ENTRY_POINTS.items():
+    if _id not in registry:
+        register(
+            id=_id,
+            entry_point=f"ibvs_gym.envs.point_servo:{_single}",
+            vector_entry_point=None if _vector is None else f"ibvs_gym.envs.vector:{_vector}",
+            max_episode_steps=MAX_EPISODE_STEPS,
+        )

@@ -1,0 +1,201 @@
+"""The natively batched vector environment (the SB3 adapter is in ``ibvs_gym.envs.sb3``).
+
+``PointServoVectorEnv`` steps all its sub-environments in one compiled call (no per-env Python loop
+on the step path; resets loop over the rows that reset only, each drawing from its own generator).
+Sub-env i of ``reset(seed=s)`` is seeded with s + i, as gymnasium's SyncVectorEnv does, so with the
+same seeds its rollouts equal those of N single ``PointServoEnv``s exactly.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, ClassVar
+
+import numpy as np
+from gymnasium import spaces
+from gymnasium.utils import seeding
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+
+from ibvs_gym.camera import PinholeCamera
+from ibvs_gym.envs import _kernels as K
+from ibvs_gym.envs.core import ServoCore, TaskConfig
+
+_REASONS = np.array(K.REASONS, dtype=object)
+
+
+class PointServoVectorEnv(VectorEnv):
+    """``num_envs`` PointServo episodes stepped together (see PointServoEnv for the task).
+
+    Args:
+        num_envs: number of sub-environments (>= 1).
+        max_episode_steps: truncation horizon per episode (the registration's, 250); None: never.
+        autoreset_mode: ``AutoresetMode.NEXT_STEP`` (gymnasium's default: a finished sub-env is reset
+            by the next ``step``, whose action for it is ignored) or ``AutoresetMode.SAME_STEP`` (reset
+            at once; the last observation and info go to ``info["final_obs"]``, ``info["final_info"]``).
+        **kwargs: every argument of PointServoEnv but ``render_mode`` and ``render_scale``.
+    """
+
+    metadata: ClassVar[dict[str, Any]] = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}
+    _terminate_on_success = True
+    _default_tier = "nominal"
+
+    def __init__(
+        self,
+        num_envs: int = 1,
+        max_episode_steps: int | None = 250,
+        autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
+        *,
+        camera: PinholeCamera | None = None,
+        object_points: np.ndarray | None = None,
+        n_points: int = 4,
+        desired_pose: np.ndarray | None = None,
+        dt: float = 0.04,
+        max_linear: float = 1.0,
+        max_angular: float = math.pi / 2,
+        success_tolerance_px: float = 2.0,
+        tier: str | None = None,
+        pixel_noise: float | None = None,
+        depth_bias: float | None = None,
+        depth_noise: float | None = None,
+        intrinsics_error: float | None = None,
+        action_latency: int | None = None,
+        feature_dropout: float | None = None,
+        render_mode: None = None,
+    ) -> None:
+        if isinstance(num_envs, bool) or not isinstance(num_envs, int | np.integer) or num_envs < 1:
+            raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
+        if max_episode_steps is not None and (int(max_episode_steps) != max_episode_steps or max_episode_steps < 1):
+            raise ValueError(f"max_episode_steps must be an integer >= 1 or None, got {max_episode_steps!r}")
+        try:
+            self.autoreset_mode = AutoresetMode(autoreset_mode)
+        except ValueError:
+            raise ValueError(f"autoreset_mode must be NEXT_STEP or SAME_STEP, got {autoreset_mode!r}") from None
+        if self.autoreset_mode == AutoresetMode.DISABLED:
+            raise ValueError("autoreset_mode must be NEXT_STEP or SAME_STEP, got DISABLED")
+        if render_mode is not None:
+            raise ValueError("render_mode: the vector env does not render; render a single PointServoEnv")
+        self.config = TaskConfig.build(
+            camera=camera, object_points=object_points, n_points=n_points, desired_pose=desired_pose, dt=dt,
+            max_linear=max_linear, max_angular=max_angular, success_tolerance_px=success_tolerance_px,
+            tier=self._default_tier if tier is None else tier, pixel_noise=pixel_noise, depth_bias=depth_bias,
+            depth_noise=depth_noise, intrinsics_error=intrinsics_error, action_latency=action_latency,
+            feature_dropout=feature_dropout, terminate_on_success=self._terminate_on_success,
+        )  # fmt: skip
+        self.metadata = {**self.metadata, "autoreset_mode": self.autoreset_mode}
+        self.num_envs = int(num_envs)
+        self.max_episode_steps = None if max_episode_steps is None else int(max_episode_steps)
+        self.render_mode = None
+        self.core = ServoCore(self.config, self.num_envs)
+        low, high = self.config.obs_bounds()
+        self.single_observation_space = spaces.Box(low, high, dtype=np.float32)
+        self.single_action_space = spaces.Box(-1.0, 1.0, (6,), np.float32)
+        self.observation_space = batch_space(self.single_observation_space, self.num_envs)
+        self.action_space = batch_space(self.single_action_space, self.num_envs)
+        self._rngs: list[np.random.Generator] | None = None
+        self._elapsed = np.zeros(self.num_envs, dtype=np.int64)
+        self._autoreset = np.zeros(self.num_envs, dtype=bool)
+        self._truncated = np.zeros(self.num_envs, dtype=bool)
+        self._all = np.arange(self.num_envs, dtype=np.int64)
+
+    # ------------------------------------------------------------------------------------------
+    def reset(
+        self, *, seed: int | list[int | None] | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        """Reset all sub-envs, or those in ``options["reset_mask"]``; see the class docstring for seeds.
+
+        ``options["T_c_o"]``: (4, 4) or (num_envs or mask-count, 4, 4) initial object poses.
+        """
+        options = dict(options or {})
+        mask = options.pop("reset_mask", None)
+        rows = self._all if mask is None else np.flatnonzero(np.asarray(mask, dtype=bool))
+        if mask is not None and np.shape(mask) != (self.num_envs,):
+            raise ValueError(f"options['reset_mask'] must have shape ({self.num_envs},), got {np.shape(mask)}")
+        if seed is None:
+            seeds: list[int | None] = [None] * self.num_envs
+        elif isinstance(seed, int | np.integer):
+            seeds = [int(seed) + i for i in range(self.num_envs)]
+        else:
+            seeds = list(seed)
+            if len(seeds) != self.num_envs:
+                raise ValueError(f"seed must be an int, None or a list of {self.num_envs} seeds, got {len(seeds)}")
+        if self._rngs is None:
+            self._rngs = [seeding.np_random(s)[0] for s in seeds]
+        else:
+            for i, s in enumerate(seeds):
+                if s is not None:
+                    self._rngs[i] = seeding.np_random(s)[0]
+        self._reset_rows(rows, options)
+        self._autoreset[rows] = False
+        return self.core.obs.copy(), self._infos(np.ones(self.num_envs, dtype=bool))
+
+    def _reset_rows(self, rows: np.ndarray, options: dict[str, Any] | None = None) -> None:
+        assert self._rngs is not None
+        self.core.reset_rows(rows, [self._rngs[i] for i in rows], options)
+        self._elapsed[rows] = 0
+
+    def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+        if self._rngs is None:
+            raise RuntimeError("call reset() before step()")
+        a = np.asarray(actions, dtype=np.float64)
+        if a.shape != (self.num_envs, 6):
+            raise ValueError(f"actions must have shape ({self.num_envs}, 6), got {a.shape}")
+        core = self.core
+        core.step(a)
+        self._elapsed += 1
+        terminated = core.terminated.copy()
+        if self.max_episode_steps is None:
+            truncated = np.zeros(self.num_envs, dtype=bool)
+        else:
+            # as gymnasium's TimeLimit: truncated at the horizon even on a terminal step
+            truncated = self._elapsed >= self.max_episode_steps
+        rewards = core.reward.copy()
+        if self.autoreset_mode == AutoresetMode.NEXT_STEP:
+            rows = np.flatnonzero(self._autoreset)
+            if rows.size:
+                self._reset_rows(rows)
+                rewards[rows] = 0.0
+                terminated[rows] = False
+                truncated[rows] = False
+            self._autoreset = terminated | truncated
+            return core.obs.copy(), rewards, terminated, truncated, self._infos(np.ones(self.num_envs, dtype=bool))
+        # SAME_STEP
+        done = terminated | truncated
+        infos = self._infos(np.ones(self.num_envs, dtype=bool))
+        rows = np.flatnonzero(done)
+        if rows.size:
+            final_obs = np.empty(self.num_envs, dtype=object)
+            for i in rows:  # only the rows that finished
+                final_obs[i] = core.obs[i].copy()
+            final_info = {k: v.copy() for k, v in self._infos(done).items()}
+            self._reset_rows(rows)
+            infos = self._infos(np.ones(self.num_envs, dtype=bool))
+            infos.update({"final_obs": final_obs, "_final_obs": done, "final_info": final_info, "_final_info": done})
+        return core.obs.copy(), rewards, terminated, truncated, infos
+
+    def _infos(self, mask: np.ndarray) -> dict[str, Any]:
+        """gymnasium's vector info layout: one array a key, with its ``_key`` mask."""
+        c = self.core
+        values: dict[str, np.ndarray] = {
+            "is_success": c.success.copy(),
+            "pixel_error": c.pixel_error.copy(),
+            "pixel_error_max": c.pixel_error_max.copy(),
+            "failure_reason": _REASONS[c.reason],
+            "depth": c.depth.copy(),
+            "camera_displacement": np.linalg.norm(c.T_w_c[:, :3, 3], axis=1),
+            "step": c.step_count.copy(),
+        }
+        for j, name in enumerate(K.TERMS):
+            values[f"reward_{name}"] = c.terms[:, j].copy()
+        out: dict[str, Any] = {}
+        for k, v in values.items():
+            out[k] = v
+            out[f"_{k}"] = mask
+        return out
+
+
+class PointTrackingVectorEnv(PointServoVectorEnv):
+    """The batched PointTracking (tier ``tracking`` by default; no termination on success)."""
+
+    _terminate_on_success = False
+    _default_tier = "tracking"

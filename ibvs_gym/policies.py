@@ -1,0 +1,200 @@
+"""The analytic controllers as policies with stable-baselines3's ``predict`` signature.
+
+They read only the observation (the same array an agent gets: noisy, held-when-dropped features
+normalized with the believed intrinsics, depth estimates, desired features and depths) and their
+twist goes through the same action scaling as the agent's: action = twist / limits, scaled by one
+common factor into [-1, 1] so the direction is kept, after which the env's per-axis clip is a no-op.
+Nothing privileged is used; PBVS uses the target's geometry, which any PBVS implementation needs.
+
+Anything with ``predict`` works with SB3's ``evaluate_policy`` and the ibvs-gym benchmark, IBVS and
+PPO alike.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from ibvs_gym.camera import MIN_DEPTH
+from ibvs_gym.controllers import IBVS, PBVS
+from ibvs_gym.controllers.gains import Gain
+
+#: Depth estimates are floored here before they reach the interaction matrix (a clipped estimate of
+#: 0 m would otherwise be rejected as a point at the camera centre).
+DEPTH_FLOOR = 1e-3
+
+
+class ObservationLayout:
+    """Slices of the flat PointServo observation for n points (see PointServoEnv's table)."""
+
+    def __init__(self, obs_dim: int) -> None:
+        n, rem = divmod(obs_dim - 6, 7)
+        if rem or n < 1:
+            raise ValueError(f"observation_space: a PointServo observation has 7 n + 6 entries, got {obs_dim}")
+        self.n = n
+
+    def split(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(B, 7n + 6) -> xy (B, n, 2), Z (B, n), xy* (B, n, 2), Z* (B, n), as float64."""
+        n, b = self.n, obs.shape[0]
+        o = obs.astype(np.float64)
+        xy = o[:, : 2 * n].reshape(b, n, 2)
+        xy_star = o[:, 2 * n : 4 * n].reshape(b, n, 2)
+        z = np.maximum(o[:, 4 * n : 5 * n], DEPTH_FLOOR)
+        z_star = np.maximum(o[:, 5 * n : 6 * n], DEPTH_FLOOR)
+        return np.ascontiguousarray(xy), z, np.ascontiguousarray(xy_star), z_star
+
+
+class _AnalyticPolicy:
+    """Shared predict(): observation -> controller twist -> action in [-1, 1]^6."""
+
+    def __init__(self, observation_space: Any, action_space: Any, max_linear: float, max_angular: float) -> None:
+        space = observation_space["observation"] if hasattr(observation_space, "spaces") else observation_space
+        if getattr(action_space, "shape", None) != (6,):
+            raise ValueError(f"action_space must have shape (6,), got {getattr(action_space, 'shape', None)}")
+        for name, value in (("max_linear", max_linear), ("max_angular", max_angular)):
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be finite and > 0, got {value}")
+        self.observation_space = observation_space
+        self.action_space = action_space
+        self.layout = ObservationLayout(int(np.prod(space.shape)))
+        self.limits = np.r_[np.full(3, max_linear), np.full(3, max_angular)]
+        self.dt = 0.04
+        self._t: np.ndarray | None = None
+
+    @classmethod
+    def _limits_of(cls, env: Any) -> tuple[float, float, float]:
+        cfg = env.unwrapped.config
+        return cfg.max_linear, cfg.max_angular, cfg.dt
+
+    def _twist(
+        self, xy: np.ndarray, z: np.ndarray, xy_star: np.ndarray, z_star: np.ndarray, t: np.ndarray
+    ) -> np.ndarray:
+        raise NotImplementedError
+
+    def predict(
+        self,
+        observation: np.ndarray | dict[str, np.ndarray],
+        state: tuple[np.ndarray, ...] | None = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = True,
+    ) -> tuple[np.ndarray, tuple[np.ndarray, ...] | None]:
+        """Actions (B, 6) (or (6,) for one observation) for observations (B, 7n + 6) or (7n + 6,).
+
+        ``episode_start`` (B,) restarts the time of the continuous start for those rows (SB3 passes it
+        in ``evaluate_policy``); ``state`` is returned unchanged; the policy is deterministic.
+        """
+        obs = observation["observation"] if isinstance(observation, dict) else observation
+        obs = np.asarray(obs)
+        single = obs.ndim == 1
+        batch = obs[None] if single else obs
+        if batch.ndim != 2:
+            raise ValueError(f"observation must have shape (7n + 6,) or (B, 7n + 6), got {obs.shape}")
+        if not np.isfinite(batch).all():
+            raise ValueError("observation must be finite")
+        b = batch.shape[0]
+        if self._t is None or self._t.shape[0] != b:
+            self._t = np.zeros(b)
+        if episode_start is not None:
+            self._t[np.asarray(episode_start, dtype=bool).reshape(b)] = 0.0
+        twist = self._twist(*self.layout.split(batch), self._t)
+        self._t += self.dt
+        action = twist / self.limits
+        peak = np.abs(action).max(axis=1, keepdims=True)
+        action = action / np.maximum(peak, 1.0)
+        action = action.astype(np.float32)
+        return (action[0] if single else action), state
+
+    def reset(self) -> None:
+        """Restart the continuous-start clocks of every row."""
+        self._t = None
+
+
+class IBVSPolicy(_AnalyticPolicy):
+    """IBVS as a policy: every interaction choice and gain option of ``ibvs_gym.controllers.IBVS``.
+
+    Args:
+        observation_space: the env's observation space (flat Box or the Goal env's Dict).
+        action_space: the env's action space, Box(-1, 1, (6,)).
+        interaction: "current", "desired", "mean" or "mpj".
+        gain: lambda (1/s), a float or an AdaptiveGain.
+        max_linear, max_angular: the env's twist per unit action (m/s, rad/s).
+        dt: the env's control period, s (the clock of the continuous start).
+        **ibvs_options: rcond, damping, continuous_start of IBVS.
+    """
+
+    def __init__(
+        self,
+        observation_space: Any,
+        action_space: Any,
+        interaction: str = "current",
+        gain: Gain = 1.0,
+        *,
+        max_linear: float = 1.0,
+        max_angular: float = math.pi / 2,
+        dt: float = 0.04,
+        **ibvs_options: Any,
+    ) -> None:
+        super().__init__(observation_space, action_space, max_linear, max_angular)
+        self.dt = float(dt)
+        self.controller = IBVS(interaction, gain, **ibvs_options)
+
+    @classmethod
+    def from_env(cls, env: Any, interaction: str = "current", gain: Gain = 1.0, **ibvs_options: Any) -> IBVSPolicy:
+        """Build from an env (its spaces, twist limits and dt)."""
+        lin, ang, dt = cls._limits_of(env)
+        return cls(env.observation_space, env.action_space, interaction, gain, max_linear=lin, max_angular=ang,
+                   dt=dt, **ibvs_options)  # fmt: skip
+
+    def __repr__(self) -> str:
+        c = self.controller
+        return f"IBVSPolicy(interaction={c.interaction!r}, gain={c.gain!r})"
+
+    def _twist(
+        self, xy: np.ndarray, z: np.ndarray, xy_star: np.ndarray, z_star: np.ndarray, t: np.ndarray
+    ) -> np.ndarray:
+        return self.controller.control(xy, np.maximum(z, MIN_DEPTH), xy_star, z_star, t=t)
+
+
+class PBVSPolicy(_AnalyticPolicy):
+    """PBVS as a policy: the pose estimated by PnP from the observed features.
+
+    Args:
+        observation_space, action_space: the env's spaces.
+        object_points: (n, 3) the target's geometry in its frame, m (``env.unwrapped.config.object_points``).
+        gain: lambda (1/s), a float or an AdaptiveGain.
+        translation: "camera" or "object" (see ``ibvs_gym.controllers.PBVS``).
+        max_linear, max_angular: the env's twist per unit action (m/s, rad/s).
+    """
+
+    def __init__(
+        self,
+        observation_space: Any,
+        action_space: Any,
+        object_points: np.ndarray,
+        gain: Gain = 1.0,
+        *,
+        translation: str = "camera",
+        max_linear: float = 1.0,
+        max_angular: float = math.pi / 2,
+    ) -> None:
+        super().__init__(observation_space, action_space, max_linear, max_angular)
+        self.controller = PBVS(object_points, gain, translation=translation)
+        if self.controller.object_points.shape[0] != self.layout.n:
+            raise ValueError(f"object_points must have {self.layout.n} points to match the observation")
+
+    @classmethod
+    def from_env(cls, env: Any, gain: Gain = 1.0, translation: str = "camera") -> PBVSPolicy:
+        lin, ang, _ = cls._limits_of(env)
+        return cls(env.observation_space, env.action_space, env.unwrapped.config.object_points, gain,
+                   translation=translation, max_linear=lin, max_angular=ang)  # fmt: skip
+
+    def __repr__(self) -> str:
+        return f"PBVSPolicy(translation={self.controller.translation!r}, gain={self.controller.gain!r})"
+
+    def _twist(
+        self, xy: np.ndarray, z: np.ndarray, xy_star: np.ndarray, z_star: np.ndarray, t: np.ndarray
+    ) -> np.ndarray:
+        # PnP per row; the desired pose is cached by the controller while xy_star stays the same
+        return np.array([self.controller.control(xy[i], None, xy_star[i]) for i in range(xy.shape[0])])

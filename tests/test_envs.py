@@ -1,0 +1,266 @@
+"""The environments: gymnasium's and SB3's checkers, determinism, vector = single, rewards, docs."""
+
+import inspect
+import math
+import pickle
+import re
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env as gym_check_env
+from gymnasium.vector import AutoresetMode
+from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+import ibvs_gym
+from ibvs_gym.envs import PointServoEnv, PointServoGoalEnv, PointServoVectorEnv, PointTrackingEnv
+from ibvs_gym.envs import _kernels as K
+from ibvs_gym.geometry import se3
+from ibvs_gym.policies import IBVSPolicy
+from ibvs_gym.sim import desired_features, square_target
+
+NOISY_KW = {"tier": "noisy"}
+
+
+@pytest.mark.parametrize("env_id", ibvs_gym.ENV_IDS)
+def test_checkers_pass_without_warnings(env_id):
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        gym_check_env(gym.make(env_id).unwrapped, skip_render_check=False)
+        sb3_check_env(gym.make(env_id).unwrapped, warn=True)
+        gym_check_env(gym.make(env_id, tier="noisy").unwrapped)
+
+
+@pytest.mark.parametrize("env_id", ibvs_gym.ENV_IDS)
+def test_registration(env_id):
+    spec = gym.spec(env_id)
+    assert spec.max_episode_steps == ibvs_gym.MAX_EPISODE_STEPS
+    env = gym.make(env_id)
+    assert isinstance(env, gym.wrappers.TimeLimit) or any(isinstance(w, gym.wrappers.TimeLimit) for w in _wrappers(env))
+
+
+def _wrappers(env):
+    while isinstance(env, gym.Wrapper):
+        yield env
+        env = env.env
+
+
+def test_make_vec_returns_the_native_env():
+    venv = gym.make_vec("ibvs_gym/PointServo-v0", num_envs=4, vectorization_mode="vector_entry_point")
+    assert isinstance(venv.unwrapped, PointServoVectorEnv)
+    assert venv.unwrapped.max_episode_steps == ibvs_gym.MAX_EPISODE_STEPS
+    obs, _ = venv.reset(seed=0)
+    assert obs.shape == (4, 34) and obs.dtype == np.float32
+
+
+def _rollout(env, seed, steps, action_seed=0):
+    rng = np.random.default_rng(action_seed)
+    out = []
+    obs, info = env.reset(seed=seed)
+    out.append((obs, 0.0, info))
+    for _ in range(steps):
+        obs, r, te, tr, info = env.step(rng.uniform(-0.3, 0.3, 6).astype(np.float32))
+        out.append((obs, r, info))
+        if te or tr:
+            obs, info = env.reset()
+            out.append((obs, 0.0, info))
+    return out
+
+
+@pytest.mark.parametrize("env_id", ibvs_gym.ENV_IDS)
+def test_two_rollouts_with_the_same_seed_are_identical(env_id):
+    a = _rollout(gym.make(env_id, tier="noisy"), 7, 300)
+    b = _rollout(gym.make(env_id, tier="noisy"), 7, 300)
+    c = _rollout(gym.make(env_id, tier="noisy"), 8, 300)
+    for (oa, ra, ia), (ob, rb, ib) in zip(a, b, strict=True):
+        if isinstance(oa, dict):
+            oa, ob = oa["observation"], ob["observation"]
+        np.testing.assert_array_equal(oa, ob)
+        assert ra == rb and ia == ib
+    first = lambda r: r[0][0]["observation"] if isinstance(r[0][0], dict) else r[0][0]  # noqa: E731
+    assert not np.array_equal(first(a), first(c))
+
+
+@pytest.mark.parametrize("env_id", ibvs_gym.ENV_IDS)
+def test_pickling(env_id):
+    env = gym.make(env_id, tier="noisy")
+    env.reset(seed=3)
+    env.step(np.zeros(6, np.float32))
+    clone = pickle.loads(pickle.dumps(env))
+    a = np.full(6, 0.1, np.float32)
+    o1, r1, *_ = env.step(a)
+    o2, r2, *_ = clone.step(a)
+    np.testing.assert_array_equal(o1["observation"] if isinstance(o1, dict) else o1,
+                                  o2["observation"] if isinstance(o2, dict) else o2)  # fmt: skip
+    assert r1 == r2
+
+
+@pytest.mark.parametrize("tier", ["nominal", "noisy", "tracking"])
+@pytest.mark.parametrize("mode", [AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP])
+def test_vector_env_equals_single_envs(tier, mode):
+    n, steps = 6, 320
+    venv = PointServoVectorEnv(n, max_episode_steps=60, autoreset_mode=mode, tier=tier)
+    singles = [gym.wrappers.TimeLimit(PointServoEnv(tier=tier), 60) for _ in range(n)]
+    rng = np.random.default_rng(1)
+    vobs, _ = venv.reset(seed=100)
+    sobs = np.array([e.reset(seed=100 + i)[0] for i, e in enumerate(singles)])
+    np.testing.assert_array_equal(vobs, sobs)
+    pending = np.zeros(n, dtype=bool)  # NEXT_STEP: the single env resets on the next step
+    episodes = 0
+    for _ in range(steps):
+        actions = rng.uniform(-0.4, 0.4, (n, 6)).astype(np.float32)
+        vobs, vr, vte, vtr, vinfo = venv.step(actions)
+        for i, env in enumerate(singles):
+            if mode == AutoresetMode.NEXT_STEP and pending[i]:
+                o, info = env.reset()
+                r, te, tr = 0.0, False, False
+                pending[i] = False
+            else:
+                o, r, te, tr, info = env.step(actions[i])
+                if te or tr:
+                    episodes += 1
+                    if mode == AutoresetMode.NEXT_STEP:
+                        pending[i] = True
+                    else:
+                        np.testing.assert_array_equal(vinfo["final_obs"][i], o)
+                        assert vinfo["final_info"]["is_success"][i] == info["is_success"]
+                        o, info = env.reset()
+            np.testing.assert_array_equal(vobs[i], o)
+            assert (vr[i], vte[i], vtr[i]) == (r, te, tr)
+            assert vinfo["pixel_error"][i] == info["pixel_error"]
+            assert vinfo["failure_reason"][i] == info["failure_reason"]
+    assert episodes >= n  # the comparison went through resets
+
+
+def test_reward_is_the_sum_of_its_terms():
+    env = gym.make("ibvs_gym/PointServo-v0", tier="noisy")
+    seen = set()
+    for _obs, r, info in _rollout(env, 0, 600):
+        terms = [info[f"reward_{t}"] for t in K.TERMS]
+        assert r == pytest.approx(sum(terms), abs=1e-12)
+        seen.update(t for t, v in zip(K.TERMS, terms, strict=True) if v != 0)
+    assert {"progress", "failure", "action"} <= seen
+
+
+def test_success_terminates_with_the_bonus():
+    env = gym.make("ibvs_gym/PointServo-v0")
+    policy = IBVSPolicy.from_env(env)
+    obs, info = env.reset(seed=5)
+    total_progress = 0.0
+    e0 = info["pixel_error"]
+    for _ in range(250):
+        obs, _, te, tr, info = env.step(policy.predict(obs)[0])
+        total_progress += info["reward_progress"]
+        if te or tr:
+            break
+    assert te and info["is_success"] and info["reward_success"] == 10.0
+    assert info["pixel_error_max"] < 2.0
+    assert total_progress == pytest.approx(math.log1p(e0) - math.log1p(info["pixel_error"]), rel=1e-9)
+
+
+def test_reset_replays_an_explicit_pose():
+    T_c_o = se3.from_translation_thetau([0.15, -0.1, 1.0], np.radians([10.0, -10.0, 50.0]))
+    env = PointServoEnv()
+    obs, _ = env.reset(seed=0, options={"T_c_o": T_c_o})
+    xy, Z = desired_features(square_target(0.2), T_c_o)
+    np.testing.assert_allclose(obs[:8], xy.reshape(-1), rtol=1e-6)
+    np.testing.assert_allclose(obs[16:20], Z, rtol=1e-6)
+    with pytest.raises(ValueError, match="options"):
+        env.reset(options={"pose": T_c_o})
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"tier": "hard"}, r"^tier "),
+        ({"pixel_noise": -1.0}, r"^pixel_noise "),
+        ({"depth_bias": 1.5}, r"^depth_bias "),
+        ({"action_latency": 1.5}, r"^action_latency "),
+        ({"feature_dropout": 1.0}, r"^feature_dropout "),
+        ({"dt": 0.0}, r"^dt "),
+        ({"max_linear": -1.0}, r"^max_linear "),
+        ({"success_tolerance_px": 0.0}, r"^success_tolerance_px "),
+        ({"n_points": 3}, r"^n_points "),
+        ({"render_mode": "human"}, r"^render_mode "),
+    ],
+)
+def test_constructor_rejects_bad_arguments(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        PointServoEnv(**kwargs)
+
+
+def test_step_rejects_bad_actions_and_clips_large_ones():
+    env = PointServoEnv()
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match=r"^action must be finite"):
+        env.step(np.array([np.nan, 0, 0, 0, 0, 0]))
+    with pytest.raises(ValueError, match=r"^action must have shape"):
+        env.step(np.zeros(5))
+    a, b = PointServoEnv(), PointServoEnv()
+    a.reset(seed=1)
+    b.reset(seed=1)
+    big = np.array([5.0, -3.0, 0.2, 0.0, 9.0, -0.5])
+    np.testing.assert_array_equal(a.step(big)[0], b.step(np.clip(big, -1, 1))[0])
+
+
+def test_render_rgb_array():
+    env = gym.make("ibvs_gym/PointServo-v0", render_mode="rgb_array")
+    env.reset(seed=0)
+    f0 = env.render()
+    assert f0.shape == (240, 320, 3) and f0.dtype == np.uint8
+    for _ in range(5):
+        env.step(np.full(6, 0.2, np.float32))
+    f1 = env.render()
+    assert not np.array_equal(f0, f1)
+    assert env.metadata["render_fps"] == 25
+
+
+def _table_names(doc):
+    """(name, type, default) of each row of the docstring's Arguments table."""
+    section = doc.split("## Arguments", 1)[1].split("##", 1)[0]
+    rows = []
+    for line in section.splitlines():
+        cells = [c.strip() for c in re.split(r"(?<!\\)\|", line.strip())[1:-1]]
+        if len(cells) == 4 and cells[0].startswith("`"):
+            rows.append((cells[0].strip("`"), cells[1], cells[2].strip("`")))
+    return rows
+
+
+def test_arguments_table_equals_the_signature():
+    rows = _table_names(PointServoEnv.__doc__)
+    params = inspect.signature(PointServoEnv.__init__).parameters
+    names = [p for p in params if p != "self"]
+    assert [r[0] for r in rows] == names
+    for name, typ, default in rows:
+        assert typ.replace("\\|", "|") == params[name].annotation, name
+        expected = params[name].default
+        assert eval(default, {"math": math}) == expected, name  # a literal from our own table
+
+
+def test_goal_env_compute_reward_on_batches():
+    env = PointServoGoalEnv()
+    obs, _ = env.reset(seed=0)
+    ach = np.repeat(obs["achieved_goal"][None], 5, axis=0)
+    des = np.repeat(obs["desired_goal"][None], 5, axis=0)
+    des[2] = ach[2]
+    r = env.compute_reward(ach, des, [{}] * 5)
+    assert r.shape == (5,)
+    np.testing.assert_array_equal(r, [-1, -1, 0, -1, -1])
+    obs, reward, *_, info = env.step(np.zeros(6, np.float32))
+    assert reward == env.compute_reward(obs["achieved_goal"], obs["desired_goal"], info) == info["reward_goal"]
+
+
+def test_tracking_never_terminates_on_success():
+    env = gym.make("ibvs_gym/PointTracking-v0")
+    policy = IBVSPolicy.from_env(env)
+    obs, _ = env.reset(seed=2)
+    successes = 0
+    for _ in range(250):
+        obs, _, te, tr, info = env.step(policy.predict(obs)[0])
+        successes += info["is_success"]
+        assert not te or info["failure_reason"]
+        if te or tr:
+            break
+    assert isinstance(env.unwrapped, PointTrackingEnv)
+    assert info["step"] == 250 or info["failure_reason"]
