@@ -16,7 +16,7 @@ import numpy as np
 from ibvs_gym.camera import PinholeCamera
 from ibvs_gym.controllers._common import check_limit, check_object_points
 from ibvs_gym.envs import _kernels as K
-from ibvs_gym.envs.scenarios import Noise, Tier, get_tier
+from ibvs_gym.envs.scenarios import MOTION_DRAWS, Noise, Tier, get_tier
 from ibvs_gym.geometry._batch import as_batch
 from ibvs_gym.sim.kinematic import desired_features, square_target
 
@@ -205,23 +205,24 @@ class ServoCore:
         unknown = set(options or ()) - {"T_c_o"}
         if unknown:
             raise ValueError(f"options: unknown keys {sorted(unknown)}; the env takes 'T_c_o'")
-        e = c.noise.intrinsics_error
-        for i, (row, rng) in enumerate(zip(rows, rngs, strict=True)):
-            T_c_o = c.tier.sample_pose(rng, c.camera, c.object_points, c.T_cd_o, c.margin_px)
-            if explicit is not None:
-                T_c_o = explicit[min(i, explicit.shape[0] - 1)]
-            self.initial_T_c_o[row] = T_c_o
-            self.T_w_c[row] = np.eye(4)
-            self.T_w_o[row] = T_c_o
-            const, amp, omega, phase = c.tier.sample_motion(rng, c.dt)
-            self.twist_const[row], self.twist_amp[row] = const, amp
-            self.twist_omega[row], self.twist_phase[row] = omega, phase
-            d = rng.uniform(-e, e, 4) if e > 0 else np.zeros(4)
-            self.k_believed[row] = self.k_true * (1.0 + d)
-            b = c.noise.depth_bias
-            self.depth_bias[row] = rng.uniform(-b, b, n) if b > 0 else 0.0
-            self.seed[row] = rng.integers(0, 2**63, dtype=np.uint64)
         r = np.asarray(rows, dtype=np.int64)
+        if len(rngs) != r.size:
+            raise ValueError(f"rngs: one generator per row, got {len(rngs)} for {r.size} rows")
+        T_c_o = c.tier.sample_poses(rngs, c.camera, c.object_points, c.T_cd_o, c.margin_px)
+        if explicit is not None:
+            T_c_o = np.broadcast_to(explicit, T_c_o.shape)
+        # then, per row, one call for the other uniforms and one for the noise stream's seed
+        u = np.array([rng.random(MOTION_DRAWS + 4 + n) for rng in rngs]).reshape(r.size, -1)
+        seeds = np.array([rng.integers(0, 2**63, dtype=np.uint64) for rng in rngs], dtype=np.uint64)
+        self.initial_T_c_o[r] = T_c_o
+        self.T_w_c[r] = np.eye(4)
+        self.T_w_o[r] = T_c_o
+        const, amp, omega, phase = c.tier.motion(u[:, :MOTION_DRAWS])
+        self.twist_const[r], self.twist_amp[r], self.twist_omega[r], self.twist_phase[r] = const, amp, omega, phase
+        e = c.noise.intrinsics_error
+        self.k_believed[r] = self.k_true * (1.0 + e * (2 * u[:, MOTION_DRAWS : MOTION_DRAWS + 4] - 1))
+        self.depth_bias[r] = c.noise.depth_bias * (2 * u[:, MOTION_DRAWS + 4 :] - 1)
+        self.seed[r] = seeds
         kb = self.k_believed[r]
         self.xy_star_obs[r] = (self.uv_star[None] - kb[:, None, 2:]) / kb[:, None, :2]
         self.step_count[r] = 0

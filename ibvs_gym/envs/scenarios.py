@@ -28,8 +28,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ibvs_gym import _kernels
 from ibvs_gym.camera import PinholeCamera
-from ibvs_gym.geometry import se3
 
 
 @dataclass(frozen=True)
@@ -90,47 +90,71 @@ class Tier:
     tracking: bool = False
     border_px: tuple[float, float] | None = None  # fov_critical: the closest point's distance to the border
 
-    def sample_pose(
+    def sample_poses(
         self,
-        rng: np.random.Generator,
+        rngs: list[np.random.Generator],
         camera: PinholeCamera,
         object_points: np.ndarray,
         T_cd_o: np.ndarray,
         margin_px: float,
     ) -> np.ndarray:
-        """Draw T_c_o (4, 4) by rejection until every point is in view (and the tier's border rule holds)."""
+        """Draw one T_c_o (4, 4) per generator, by rejection until every point is in view (and the
+        tier's border rule holds). Returns (len(rngs), 4, 4).
+
+        Each try takes 7 uniforms from its row's generator (one call), so a row's draws do not depend
+        on the other rows: B rows sampled together equal B rows sampled one by one.
+        """
+        k = len(rngs)
+        out = np.empty((k, 4, 4))
+        pending = np.arange(k)
+        lo_roll, hi_roll = np.radians(self.roll_deg)
         for _ in range(10_000):
-            t = np.array([rng.uniform(-self.lateral, self.lateral), rng.uniform(-self.lateral, self.lateral), 0.0])
-            t[2] = rng.uniform(*self.depth)
-            roll = math.radians(rng.uniform(*self.roll_deg)) * rng.choice((-1.0, 1.0))
-            tilt = np.radians(rng.uniform(-self.tilt_deg, self.tilt_deg, 2))
-            # rotate about the target centre as seen from the desired pose, then offset
-            delta = np.r_[t, tilt, roll]
-            T_c_o = se3.exp(delta) @ T_cd_o
-            P_c = object_points @ T_c_o[:3, :3].T + T_c_o[:3, 3]
-            if (P_c[:, 2] <= 0.05).any():
-                continue
-            uv = camera.to_pixels(P_c[:, :2] / P_c[:, 2:])
-            if not camera.in_view(uv, margin=margin_px).all():
-                continue
+            u = np.array([rngs[i].random(7) for i in pending])
+            delta = np.empty((pending.size, 6))
+            delta[:, :2] = (2 * u[:, :2] - 1) * self.lateral
+            delta[:, 2] = self.depth[0] + u[:, 2] * (self.depth[1] - self.depth[0])
+            delta[:, 3:5] = (2 * u[:, 3:5] - 1) * math.radians(self.tilt_deg)
+            delta[:, 5] = (lo_roll + u[:, 5] * (hi_roll - lo_roll)) * np.where(u[:, 6] < 0.5, -1.0, 1.0)
+            # T_c_o = exp(delta) @ T_cd_o: offsets and rotations in the desired camera frame
+            T = _kernels.se3_exp(delta) @ T_cd_o
+            P = np.einsum("bij,nj->bni", T[:, :3, :3], object_points) + T[:, None, :3, 3]
+            z = P[..., 2]
+            ok = (z > 0.05).all(axis=1)
+            uv = np.where(ok[:, None, None], P[..., :2] / np.where(z > 0.05, z, 1.0)[..., None], -1e9)
+            uv = uv * (camera.fx, camera.fy) + (camera.cx, camera.cy)
+            border = np.minimum(
+                np.minimum(uv[..., 0], camera.width - 1 - uv[..., 0]),
+                np.minimum(uv[..., 1], camera.height - 1 - uv[..., 1]),
+            ).min(axis=1)
+            ok &= border >= margin_px
             if self.border_px is not None:
-                border = np.min(np.c_[uv, camera.width - 1 - uv[:, 0], camera.height - 1 - uv[:, 1]])
-                if not (self.border_px[0] <= border <= self.border_px[1]):
-                    continue
-            return T_c_o
+                ok &= (border >= self.border_px[0]) & (border <= self.border_px[1])
+            out[pending[ok]] = T[ok]
+            pending = pending[~ok]
+            if pending.size == 0:
+                return out
         raise RuntimeError(f"tier {self.name!r}: no initial pose with the target in view after 10000 draws")
 
-    def sample_motion(self, rng: np.random.Generator, dt: float) -> tuple[np.ndarray, np.ndarray, float, float]:
-        """(constant twist, sinusoid amplitude, angular frequency rad/step-time, phase) of the target."""
-        zero = np.zeros(6)
+    def motion(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Target motions of rows from their uniforms u (k, MOTION_DRAWS): (constant twist (k, 6),
+        sinusoid amplitude (k, 6), angular frequency (k,) rad/s, phase (k,) rad); zero if static."""
+        k = u.shape[0]
+        zero6, zero = np.zeros((k, 6)), np.zeros(k)
         if not self.tracking:
-            return zero, zero, 0.0, 0.0
+            return zero6, zero6, zero, zero
         lim = np.r_[np.full(3, 0.03), np.full(3, 0.05)]
-        if rng.uniform() < 0.5:
-            return rng.uniform(-lim, lim), zero, 0.0, 0.0
-        amp = rng.uniform(-2 * lim, 2 * lim)
-        period = rng.uniform(4.0, 10.0)
-        return zero, amp, 2 * math.pi / period, rng.uniform(0, 2 * math.pi)
+        values = (2 * u[:, 1:7] - 1) * lim
+        constant = u[:, 0] < 0.5
+        period = 4.0 + 6.0 * u[:, 7]
+        return (
+            np.where(constant[:, None], values, 0.0),
+            np.where(constant[:, None], 0.0, 2 * values),
+            np.where(constant, 0.0, 2 * math.pi / period),
+            np.where(constant, 0.0, 2 * math.pi * u[:, 8]),
+        )
+
+
+MOTION_DRAWS = 9
 
 
 TIERS: dict[str, Tier] = {

@@ -1,0 +1,96 @@
+"""Speed of the environments and the batched baseline policy, measured side by side in one run.
+
+- ``env.step`` of one ``gym.make("ibvs_gym/PointServo-v0")`` (with gymnasium's wrappers), steps/s;
+- the native vector env at 1024 envs against gymnasium's ``SyncVectorEnv`` of the same env, env-steps/s;
+- ``IBVSPolicy.predict`` on a batch of 1024 observations, decisions/s.
+
+Actions are drawn once beforehand (small, so episodes last); each figure is the best of several
+repeats, and the ratios use numbers from this run only.
+
+Targets (issue 3): >= 20 k steps/s single, the native vector env >= 50x SyncVectorEnv and
+>= 2 M env-steps/s, >= 300 k IBVS decisions/s.
+
+Usage: ``.venv/bin/python benchmarks/env_speed.py [--repeats 5] [--envs 1024]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import gymnasium as gym
+import numpy as np
+
+import ibvs_gym  # noqa: F401 - registers the envs
+from ibvs_gym.policies import IBVSPolicy
+
+
+def best(fn, repeats: int) -> float:
+    """Best seconds of fn() over repeats."""
+    out = np.inf
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        out = min(out, time.perf_counter() - t0)
+    return out
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--envs", type=int, default=1024)
+    args = parser.parse_args()
+    n, r = args.envs, args.repeats
+    rng = np.random.default_rng(0)
+
+    env = gym.make("ibvs_gym/PointServo-v0")
+    env.reset(seed=0)
+    acts = rng.uniform(-0.05, 0.05, (2000, 6)).astype(np.float32)
+
+    def single() -> None:
+        for a in acts:
+            _, _, te, tr, _ = env.step(a)
+            if te or tr:
+                env.reset()
+
+    t_single = best(single, r) / len(acts)
+
+    native = gym.make_vec("ibvs_gym/PointServo-v0", num_envs=n, vectorization_mode="vector_entry_point")
+    native.reset(seed=0)
+    vacts = rng.uniform(-0.05, 0.05, (50, n, 6)).astype(np.float32)
+
+    def native_steps() -> None:
+        for a in vacts:
+            native.step(a)
+
+    t_native = best(native_steps, r) / (len(vacts) * n)
+
+    sync = gym.make_vec("ibvs_gym/PointServo-v0", num_envs=n, vectorization_mode="sync")
+    sync.reset(seed=0)
+
+    def sync_steps() -> None:
+        for a in vacts[:5]:
+            sync.step(a)
+
+    t_sync = best(sync_steps, max(1, r // 2)) / (5 * n)
+
+    obs, _ = native.reset(seed=1)
+    policy = IBVSPolicy(native.single_observation_space, native.single_action_space, "current")
+    t_policy = best(lambda: [policy.predict(obs) for _ in range(20)], r) / (20 * n)
+
+    print(f"ibvs-gym environment speed, best of {r} repeats, {n} envs for the vector figures\n")
+    print(f"| {'what':52} | {'per second':>14} |")
+    print(f"|{'-' * 54}|{'-' * 16}|")
+    print(f"| {'gym.make PointServo-v0: env.step':52} | {1 / t_single:14,.0f} |")
+    print(f"| {'native vector env (vector_entry_point): env-steps':52} | {1 / t_native:14,.0f} |")
+    print(f"| {'SyncVectorEnv of the same env: env-steps':52} | {1 / t_sync:14,.0f} |")
+    print(f"| {'IBVSPolicy.predict, batched: decisions':52} | {1 / t_policy:14,.0f} |")
+    print()
+    print(f"single env.step:            {1 / t_single:12,.0f} steps/s      (target >= 20,000)")
+    print(f"native vs SyncVectorEnv:    {t_sync / t_native:12.1f}x            (target >= 50x)")
+    print(f"native vector env:          {1 / t_native:12,.0f} env-steps/s  (target >= 2,000,000)")
+    print(f"batched IBVS policy:        {1 / t_policy:12,.0f} decisions/s  (target >= 300,000)")
+
+
+if __name__ == "__main__":
+    main()
