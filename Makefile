@@ -7,7 +7,7 @@ STAMP := $(VENV)/.installed
 MVTB := machinevision-toolbox-python==2.4.1
 export MUJOCO_GL ?= egl
 
-.PHONY: test test-slow test-all benchmark speed lint venv clean
+.PHONY: test test-slow test-all benchmark readme-tables speed lint venv clean
 
 venv: $(STAMP)
 
@@ -39,8 +39,12 @@ lint: $(STAMP)
 benchmark: $(STAMP)
 	$(PY) agents/benchmark.py
 
+readme-tables: $(STAMP)
+	$(PY) agents/benchmark.py --readme README.md
+
 speed: $(STAMP)
 	$(PY) benchmarks/speed.py
+	$(PY) benchmarks/env_speed.py
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache .mypy_cache

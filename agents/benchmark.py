@@ -1,17 +1,24 @@
 """The ibvs-gym benchmark (``make benchmark``).
 
-At this stage: the analytic comparison. Every IBVS variant and PBVS servo the published cases (ViSP's
-tutorial-ibvs-4pts starts, Chaumette's pure rotations about the optical axis) and a seeded sample of
-random start poses in the kinematic simulator; the tables say whether each run converged or why not,
-the iterations, the final error, the largest depth reached and the camera path length. The tables are
-printed and written, with every run, to ``results/analytic/`` (markdown and JSON, written atomically).
+Two parts, both printed and written (atomically) under ``--out`` (default ``results/``):
 
-Usage: ``.venv/bin/python agents/benchmark.py [--episodes 200] [--seed 0] [--out results/analytic]``
+1. ``analytic``: every IBVS variant and PBVS servo the published cases (ViSP's tutorial-ibvs-4pts
+   starts, Chaumette's pure rotations about the optical axis) and a seeded sample of random start
+   poses in the kinematic simulator: converged or why not, iterations, final error, largest depth,
+   camera path length (``analytic/report.md``, ``analytic/runs.json``).
+2. ``env``: the baseline policies through ``PointServoVectorEnv`` on every scenario tier, with paired
+   seeds (every policy sees the same episodes; evaluation seeds start at 10**6, training seeds stay
+   below): success with its 95 % Wilson interval, steps to converge, final pixel error, failure
+   reasons, depth excursion (``env/report.md``, ``env/episodes.csv``, ``env/episodes.json``).
+
+Usage: ``.venv/bin/python agents/benchmark.py [--parts analytic,env] [--episodes 200] [--seed 0]``
 """
 
 from __future__ import annotations
 
 import argparse
+import csv
+import io
 import json
 import math
 import os
@@ -27,7 +34,10 @@ from scipy.stats import binomtest
 
 from ibvs_gym.camera import PinholeCamera
 from ibvs_gym.controllers import IBVS, PBVS, AdaptiveGain
+from ibvs_gym.envs import TIERS, PointServoVectorEnv
+from ibvs_gym.evaluation import Episode, evaluate, summarize
 from ibvs_gym.geometry import se3
+from ibvs_gym.policies import IBVSPolicy, PBVSPolicy
 from ibvs_gym.sim import ServoResult, desired_features, run_servo, square_target
 
 TARGET = square_target(0.2)
@@ -130,45 +140,26 @@ def git_commit() -> str:
         return "unknown"
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description="IBVS/PBVS analytic benchmark")
-    parser.add_argument("--episodes", type=int, default=200, help="random start poses (default 200)")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the random starts (default 0)")
-    parser.add_argument("--out", type=Path, default=Path("results/analytic"), help="output folder")
-    args = parser.parse_args(argv)
-    if args.episodes < 1:
-        parser.error("--episodes must be >= 1")
-    t0 = time.perf_counter()
+def analytic_part(episodes: int, seed: int, out: Path) -> str:
+    """The kinematic comparison of the analytic controllers; returns the markdown report."""
     ctrls = controllers()
-
     case_rows = []
     for case, T in published_cases().items():
         for name, ctrl in ctrls.items():
             case_rows.append(Row.of(case, name, run_servo(ctrl, TARGET, T, T_CD_O, max_iterations=3000)))
 
-    starts = random_starts(args.episodes, np.random.default_rng(args.seed))
+    starts = random_starts(episodes, np.random.default_rng(seed))
     random_rows: dict[str, list[Row]] = {name: [] for name in ctrls}
     for i, T in enumerate(starts):
         for name, ctrl in ctrls.items():
             r = run_servo(ctrl, TARGET, T, T_CD_O, max_iterations=1500, camera=CAMERA)
             random_rows[name].append(Row.of(f"random {i}", name, r))
 
-    fmt = lambda x, spec=".3g": "-" if not math.isfinite(x) else format(x, spec)  # noqa: E731
     table1 = markdown(
         ["case", "controller", "result", "iterations", "final ||e||^2", "max depth (m)", "path (m)"],
-        [
-            [
-                r.case,
-                r.controller,
-                r.reason,
-                str(r.iterations),
-                fmt(r.final_error),
-                fmt(r.max_depth),
-                fmt(r.path_length),
-            ]
-            for r in case_rows
-        ],
-    )
+        [[r.case, r.controller, r.reason, str(r.iterations), fmt(r.final_error), fmt(r.max_depth), fmt(r.path_length)]
+         for r in case_rows],
+    )  # fmt: skip
     agg = []
     for name, rows in random_rows.items():
         ok = [r for r in rows if r.reason == "converged"]
@@ -177,51 +168,154 @@ def main(argv: list[str] | None = None) -> int:
         for r in rows:
             if r.reason != "converged":
                 fails[r.reason] = fails.get(r.reason, 0) + 1
-        med = lambda xs: float(np.median(xs)) if xs else math.nan  # noqa: E731
         agg.append([
             name,
             f"{100 * len(ok) / len(rows):.1f} [{100 * lo:.1f}, {100 * hi:.1f}]",
-            fmt(med([r.iterations for r in ok]), ".0f"),
-            fmt(med([r.max_depth for r in ok])),
-            fmt(med([r.path_ratio for r in ok])),
+            fmt(median([r.iterations for r in ok]), ".0f"),
+            fmt(median([r.max_depth for r in ok])),
+            fmt(median([r.path_ratio for r in ok])),
             ", ".join(f"{k} {v}" for k, v in sorted(fails.items())) or "-",
         ])  # fmt: skip
     table2 = markdown(
-        [
-            "controller",
-            "success % [95% Wilson]",
-            "median iterations",
-            "median max depth (m)",
-            "median path / straight",
-            "failures",
-        ],
+        ["controller", "success % [95% Wilson]", "median iterations", "median max depth (m)",
+         "median path / straight", "failures"],
         agg,
-    )
+    )  # fmt: skip
     header = (
-        f"# Analytic IBVS/PBVS benchmark\n\ncommit {git_commit()}, `agents/benchmark.py --episodes {args.episodes} "
-        f"--seed {args.seed}`; kinematic camera, dt = 0.04 s, saturation 1 m/s and 90 deg/s, stop at "
+        f"# Analytic IBVS/PBVS benchmark\n\ncommit {git_commit()}, `agents/benchmark.py --episodes {episodes} "
+        f"--seed {seed}`; kinematic camera, dt = 0.04 s, saturation 1 m/s and 90 deg/s, stop at "
         f"||s - s*||^2 < 1e-4.\n"
     )
     report = (
         f"{header}\n## Published cases (no field-of-view limit, as in ViSP's tutorial)\n\n{table1}\n\n"
         f"## {len(starts)} random starts (640x480 image, f = 800 px; leaving the image fails)\n\n{table2}\n"
     )
-    print(report)
-    write_atomic(args.out / "report.md", report)
-    write_atomic(
-        args.out / "runs.json",
-        json.dumps(
-            {
-                "commit": git_commit(),
-                "argv": sys.argv,
-                "seed": args.seed,
-                "published": [vars(r) for r in case_rows],
-                "random": [vars(r) for rows in random_rows.values() for r in rows],
-            },
-            indent=1,
-        ),
+    write_atomic(out / "analytic" / "report.md", report)
+    payload = {
+        "commit": git_commit(),
+        "argv": sys.argv,
+        "seed": seed,
+        "published": [vars(r) for r in case_rows],
+        "random": [vars(r) for rows in random_rows.values() for r in rows],
+    }
+    write_atomic(out / "analytic" / "runs.json", json.dumps(payload, indent=1))
+    return report
+
+
+#: Evaluation seeds start here; training runs use seeds below it, so the two never share an episode.
+EVAL_SEED_BASE = 10**6
+
+
+def env_policies(venv: PointServoVectorEnv) -> dict[str, object]:
+    """The baseline policies of the env benchmark, built from the env's spaces and configuration."""
+    obs_space, act_space = venv.single_observation_space, venv.single_action_space
+    lim = {"max_linear": venv.config.max_linear, "max_angular": venv.config.max_angular}
+    pts = venv.config.object_points
+    return {
+        "IBVS current": IBVSPolicy(obs_space, act_space, "current", 1.0, **lim),
+        "IBVS desired": IBVSPolicy(obs_space, act_space, "desired", 1.0, **lim),
+        "IBVS mean": IBVSPolicy(obs_space, act_space, "mean", 1.0, **lim),
+        "IBVS mpj": IBVSPolicy(obs_space, act_space, "mpj", 1.0, **lim),
+        "IBVS current adaptive": IBVSPolicy(obs_space, act_space, "current", AdaptiveGain(4.0, 0.4, 30.0), **lim),
+        "PBVS camera": PBVSPolicy(obs_space, act_space, pts, 1.0, translation="camera", **lim),
+    }
+
+
+def env_part(episodes: int, seed: int, out: Path) -> str:
+    """The baseline policies through the env on every tier; returns the markdown report."""
+    from tqdm import tqdm  # the progress bar, on stderr
+
+    template = PointServoVectorEnv(1)
+    records: list[Episode] = []
+    jobs = [(tier, name) for tier in TIERS for name in env_policies(template)]
+    for tier, name in tqdm(jobs, desc="env benchmark", file=sys.stderr):
+        policy = env_policies(template)[name]
+        records += evaluate(policy, name, tier, episodes, EVAL_SEED_BASE + seed)
+    rows = []
+    for tier, name in jobs:
+        s = summarize([r for r in records if r.tier == tier and r.policy == name])
+        rows.append([
+            tier,
+            name,
+            f"{100 * s['success']:.1f} [{100 * s['wilson_low']:.1f}, {100 * s['wilson_high']:.1f}]",
+            f"{fmt(s['steps_median'], '.0f')} / {fmt(s['steps_p95'], '.0f')}",
+            f"{fmt(s['error_p50'], '.2f')} / {fmt(s['error_p95'], '.2f')}",
+            fmt(s["depth_excursion_median"], ".2f"),
+            ", ".join(f"{k} {v}" for k, v in sorted(s["failures"].items())) or "-",
+        ])  # fmt: skip
+    table = markdown(
+        ["tier", "policy", "success % [95% Wilson]", "steps p50 / p95", "final px error p50 / p95",
+         "max depth / start", "failures"],
+        rows,
+    )  # fmt: skip
+    report = (
+        f"# Baseline policies in PointServo-v0\n\ncommit {git_commit()}, `agents/benchmark.py --episodes "
+        f"{episodes} --seed {seed}`; {episodes} paired episodes per tier (seeds {EVAL_SEED_BASE + seed} + i), "
+        f"250-step limit, success when every point is within 2 px. Steps over successes; final pixel error "
+        f"over all episodes (behind-camera failures excluded).\n\n{table}\n"
     )
-    print(f"wrote {args.out}/report.md and runs.json in {time.perf_counter() - t0:.1f} s", file=sys.stderr)
+    write_atomic(out / "env" / "report.md", report)
+    fields = list(records[0].as_dict())
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=fields)
+    writer.writeheader()
+    for r in records:
+        writer.writerow(r.as_dict())
+    write_atomic(out / "env" / "episodes.csv", buf.getvalue())
+    write_atomic(out / "env" / "episodes.json", json.dumps([r.as_dict() for r in records], indent=0))
+    return report
+
+
+def update_readme(path: Path, reports: dict[str, str]) -> None:
+    """Replace the text between ``<!-- benchmark:NAME -->`` and ``<!-- /benchmark:NAME -->`` with the
+    report NAME, its top-level heading dropped (the README has its own)."""
+    text = path.read_text()
+    for name, report in reports.items():
+        begin, end = f"<!-- benchmark:{name} -->", f"<!-- /benchmark:{name} -->"
+        if begin not in text or end not in text:
+            raise SystemExit(f"--readme: {path} has no {begin} ... {end} markers")
+        body = "\n".join(line for line in report.splitlines() if not line.startswith("# ")).strip()
+        body = body.replace("\n## ", "\n### ")
+        head, rest = text.split(begin, 1)
+        text = f"{head}{begin}\n{body}\n{end}{rest.split(end, 1)[1]}"
+    write_atomic(path, text)
+
+
+def fmt(x: float, spec: str = ".3g") -> str:
+    return "-" if not math.isfinite(x) else format(x, spec)
+
+
+def median(xs: list[float]) -> float:
+    return float(np.median(xs)) if xs else math.nan
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description="The ibvs-gym benchmark")
+    parser.add_argument("--parts", default="analytic,env", help="comma-separated: analytic, env (default both)")
+    parser.add_argument("--episodes", type=int, default=200, help="episodes per tier / random starts (200)")
+    parser.add_argument("--seed", type=int, default=0, help="seed offset of the episodes (default 0)")
+    parser.add_argument("--out", type=Path, default=Path("results"), help="output folder (default results/)")
+    parser.add_argument(
+        "--readme", type=Path, default=None, help="also replace the generated tables between the markers in this README"
+    )
+    args = parser.parse_args(argv)
+    parts = [p.strip() for p in args.parts.split(",") if p.strip()]
+    unknown = set(parts) - {"analytic", "env"}
+    if unknown:
+        parser.error(f"--parts: unknown {sorted(unknown)}; choose from analytic, env")
+    if args.episodes < 1:
+        parser.error("--episodes must be >= 1")
+    t0 = time.perf_counter()
+    reports = {}
+    if "analytic" in parts:
+        reports["analytic"] = analytic_part(args.episodes, args.seed, args.out)
+        print(reports["analytic"])
+    if "env" in parts:
+        reports["env"] = env_part(args.episodes, args.seed, args.out)
+        print(reports["env"])
+    if args.readme is not None:
+        update_readme(args.readme, reports)
+    print(f"wrote {args.out}/ in {time.perf_counter() - t0:.1f} s", file=sys.stderr)
     return 0
 
 

@@ -1,0 +1,185 @@
+"""Policy evaluation on the scenario tiers, with paired seeds and per-episode records.
+
+Every policy evaluated with the same ``seed`` sees the same episodes: episode i of a tier is the first
+episode of sub-env i of a ``PointServoVectorEnv`` reset with ``seed`` (so seeded ``seed + i``). The
+metrics are computed from the true state and ``info``, never from the reward.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+from typing import Any, Protocol
+
+import numpy as np
+from scipy.stats import binomtest
+
+from ibvs_gym.envs.vector import PointServoVectorEnv, PointTrackingVectorEnv
+from ibvs_gym.geometry import so3
+
+
+class Predictor(Protocol):
+    """SB3's PolicyPredictor: IBVSPolicy, PBVSPolicy, a PPO model, ..."""
+
+    def predict(
+        self, observation: np.ndarray, state: Any = None, episode_start: Any = None, deterministic: bool = True
+    ) -> tuple[np.ndarray, Any]: ...
+
+
+@dataclass
+class Episode:
+    """One evaluated episode (all lengths in m, angles in deg, errors in px)."""
+
+    policy: str
+    tier: str
+    episode: int
+    seed: int
+    success: bool
+    outcome: str  # "success", "truncated", or the failure reason
+    steps: int
+    final_pixel_error: float
+    initial_pixel_error: float
+    initial_rotation_deg: float  # rotation about the optical axis between the start and the desired view
+    initial_depth: float
+    max_depth: float
+    min_depth: float
+    path_length: float
+    straight_line: float
+    effort: float  # sum over steps of ||action||^2 dt (normalized action units, s)
+
+    def as_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def evaluate(
+    policy: Predictor,
+    name: str,
+    tier: str,
+    episodes: int,
+    seed: int,
+    *,
+    max_episode_steps: int = 250,
+    env_kwargs: dict[str, Any] | None = None,
+) -> list[Episode]:
+    """Run one episode per sub-env of a native vector env and record it.
+
+    Args:
+        policy: anything with SB3's ``predict`` on batched observations.
+        name: the policy's name in the records.
+        tier: the scenario tier.
+        episodes: number of episodes (sub-envs), >= 1.
+        seed: sub-env i is seeded ``seed + i``; the same seed pairs the episodes across policies.
+        max_episode_steps: the time limit, steps.
+        env_kwargs: further PointServoEnv arguments (noise overrides, camera, ...).
+
+    Returns:
+        The episodes in order.
+    """
+    if episodes < 1:
+        raise ValueError(f"episodes must be >= 1, got {episodes}")
+    cls = PointTrackingVectorEnv if tier == "tracking" else PointServoVectorEnv
+    venv = cls(episodes, max_episode_steps=max_episode_steps, tier=tier, **(env_kwargs or {}))
+    core = venv.core
+    obs, info = venv.reset(seed=seed)
+    dt = venv.config.dt
+    start = core.T_w_c[:, :3, 3].copy()
+    prev = start.copy()
+    path = np.zeros(episodes)
+    effort = np.zeros(episodes)
+    dmax, dmin = info["depth"].copy(), info["depth"].copy()
+    e0 = info["pixel_error"].copy()
+    rel = core.initial_T_c_o[:, :3, :3] @ venv.config.T_cd_o[:3, :3].T
+    rot0 = np.degrees(np.abs(so3.log(rel)[:, 2]))
+    depth0 = _initial_depths(core)  # now: autoreset overwrites the rows' initial poses later
+    done = np.zeros(episodes, dtype=bool)
+    success = np.zeros(episodes, dtype=bool)
+    outcome = np.empty(episodes, dtype=object)
+    steps = np.zeros(episodes, dtype=np.int64)
+    final_err = np.zeros(episodes)
+    end_pos = start.copy()
+    episode_start = np.ones(episodes, dtype=bool)
+    while not done.all():
+        action, _ = policy.predict(obs, episode_start=episode_start, deterministic=True)
+        episode_start[:] = False
+        action = np.asarray(action, dtype=np.float64).reshape(episodes, 6)
+        obs, _, te, tr, info = venv.step(action)
+        live = ~done
+        pos = core.T_w_c[:, :3, 3]
+        path[live] += np.linalg.norm(pos[live] - prev[live], axis=1)
+        prev = pos.copy()
+        effort[live] += (np.clip(action[live], -1, 1) ** 2).sum(axis=1) * dt
+        dmax[live] = np.maximum(dmax[live], info["depth"][live])
+        dmin[live] = np.minimum(dmin[live], info["depth"][live])
+        new = (te | tr) & live
+        if new.any():
+            success[new] = info["is_success"][new]
+            reasons = info["failure_reason"][new]
+            outcome[new] = np.where(reasons != "", reasons, np.where(success[new], "success", "truncated"))
+            steps[new] = info["step"][new]
+            final_err[new] = info["pixel_error"][new]
+            end_pos[new] = pos[new]
+            done |= new
+    straight = np.linalg.norm(end_pos - start, axis=1)
+    return [
+        Episode(
+            policy=name,
+            tier=tier,
+            episode=i,
+            seed=seed + i,
+            success=bool(success[i]),
+            outcome=str(outcome[i]),
+            steps=int(steps[i]),
+            final_pixel_error=float(final_err[i]),
+            initial_pixel_error=float(e0[i]),
+            initial_rotation_deg=float(rot0[i]),
+            initial_depth=float(depth0[i]),
+            max_depth=float(dmax[i]),
+            min_depth=float(dmin[i]),
+            path_length=float(path[i]),
+            straight_line=float(straight[i]),
+            effort=float(effort[i]),
+        )
+        for i in range(episodes)
+    ]
+
+
+def _initial_depths(core: Any) -> np.ndarray:
+    """Largest depth of the target points at the start of each episode (m)."""
+    T = core.initial_T_c_o
+    P = np.einsum("bij,nj->bni", T[:, :3, :3], core.cfg.object_points) + T[:, None, :3, 3]
+    return P[..., 2].max(axis=1)
+
+
+def wilson(successes: int, n: int, confidence: float = 0.95) -> tuple[float, float]:
+    """The Wilson score interval of a success rate (scipy's binomtest)."""
+    ci = binomtest(successes, n).proportion_ci(confidence_level=confidence, method="wilson")
+    return float(ci.low), float(ci.high)
+
+
+def summarize(records: list[Episode]) -> dict[str, Any]:
+    """Success rate with its 95 % Wilson interval, steps (median, p95 over successes), final pixel error
+    (p50, p95 over all finite), failure counts, median depth excursion, path ratio and effort."""
+    n = len(records)
+    ok = [r for r in records if r.success]
+    lo, hi = wilson(len(ok), n)
+    finite = [r.final_pixel_error for r in records if math.isfinite(r.final_pixel_error)]
+    outcomes: dict[str, int] = {}
+    for r in records:
+        if not r.success:
+            outcomes[r.outcome] = outcomes.get(r.outcome, 0) + 1
+    pct = lambda xs, q: float(np.percentile(xs, q)) if xs else math.nan  # noqa: E731
+    ratios = [r.path_length / r.straight_line for r in ok if r.straight_line > 1e-6]
+    return {
+        "n": n,
+        "success": len(ok) / n,
+        "wilson_low": lo,
+        "wilson_high": hi,
+        "steps_median": pct([r.steps for r in ok], 50),
+        "steps_p95": pct([r.steps for r in ok], 95),
+        "error_p50": pct(finite, 50),
+        "error_p95": pct(finite, 95),
+        "failures": outcomes,
+        "depth_excursion_median": pct([r.max_depth / r.initial_depth for r in records], 50),
+        "path_ratio_median": pct(ratios, 50),
+        "effort_median": pct([r.effort for r in records], 50),
+    }

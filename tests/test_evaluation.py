@@ -1,0 +1,87 @@
+"""Paired evaluation and its statistics; video recording of the rendered env."""
+
+import math
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import ibvs_gym  # noqa: F401
+from ibvs_gym.envs import PointServoVectorEnv
+from ibvs_gym.evaluation import Episode, evaluate, summarize, wilson
+from ibvs_gym.policies import IBVSPolicy, PBVSPolicy
+
+
+def _policies():
+    v = PointServoVectorEnv(1)
+    s = (v.single_observation_space, v.single_action_space)
+    return IBVSPolicy(*s, "current"), PBVSPolicy(*s, v.config.object_points)
+
+
+def test_policies_see_the_same_episodes():
+    ibvs, pbvs = _policies()
+    a = evaluate(ibvs, "ibvs", "nominal", 20, seed=123)
+    b = evaluate(pbvs, "pbvs", "nominal", 20, seed=123)
+    c = evaluate(ibvs, "ibvs", "nominal", 20, seed=124)
+    for x, y in zip(a, b, strict=True):
+        assert (x.initial_pixel_error, x.initial_depth, x.initial_rotation_deg) == (
+            y.initial_pixel_error, y.initial_depth, y.initial_rotation_deg
+        )  # fmt: skip
+    assert a[0].initial_pixel_error != c[0].initial_pixel_error
+    assert a[1].initial_pixel_error == c[0].initial_pixel_error  # seed + i: shifted by one
+
+
+def test_episode_records_match_a_single_env_rollout():
+    ibvs, _ = _policies()
+    rec = evaluate(ibvs, "ibvs", "nominal", 3, seed=40)[2]
+    env = gym.make("ibvs_gym/PointServo-v0")
+    policy = IBVSPolicy.from_env(env)
+    obs, info = env.reset(seed=42)
+    assert info["pixel_error"] == rec.initial_pixel_error
+    prev, path, done = np.zeros(3), 0.0, False
+    while not done:
+        obs, _, te, tr, info = env.step(policy.predict(obs)[0])
+        pos = env.unwrapped.core.T_w_c[0, :3, 3].copy()
+        path += np.linalg.norm(pos - prev)
+        prev, done = pos, te or tr
+    assert (rec.success, rec.steps) == (info["is_success"], info["step"])
+    assert rec.final_pixel_error == info["pixel_error"]
+    assert rec.path_length == pytest.approx(path, rel=1e-12)
+    assert rec.path_length >= rec.straight_line
+
+
+def test_wilson_interval_closed_form():
+    k, n, z = 37, 50, 1.959963984540054
+    p = k / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z / (1 + z * z / n) * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n))
+    assert wilson(k, n) == pytest.approx((centre - half, centre + half), rel=1e-9)
+
+
+def test_summarize():
+    def ep(success, steps, err, outcome):
+        return Episode("p", "t", 0, 0, success, outcome, steps, err, 10.0, 0.0, 1.0, 1.2, 0.9, 1.0, 0.5, 0.1)
+
+    records = [ep(True, 100, 1.0, "success"), ep(True, 120, 1.5, "success"), ep(False, 250, 9.0, "truncated"),
+               ep(False, 30, math.inf, "behind_camera")]  # fmt: skip
+    s = summarize(records)
+    assert s["success"] == 0.5 and s["steps_median"] == 110
+    assert s["error_p50"] == 1.5  # the behind-camera episode has no finite error
+    assert s["failures"] == {"truncated": 1, "behind_camera": 1}
+    assert s["path_ratio_median"] == 2.0
+
+
+@pytest.mark.slow
+def test_record_video(tmp_path):
+    env = gym.wrappers.RecordVideo(
+        gym.make("ibvs_gym/PointServo-v0", render_mode="rgb_array"), str(tmp_path / "videos"), disable_logger=True
+    )
+    policy = IBVSPolicy.from_env(env)
+    obs, _ = env.reset(seed=0)
+    done = False
+    while not done:
+        obs, _, te, tr, _ = env.step(policy.predict(obs)[0])
+        done = te or tr
+    env.close()
+    videos = list((tmp_path / "videos").glob("*.mp4"))
+    assert len(videos) == 1 and videos[0].stat().st_size > 1000
