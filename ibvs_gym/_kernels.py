@@ -185,6 +185,15 @@ def se3_log(t: np.ndarray) -> np.ndarray:
 # Projection and interaction matrix
 # --------------------------------------------------------------------------------------------
 @nb.njit(**_OPTS)
+def relative_pose(wc: np.ndarray, wo: np.ndarray, rco: np.ndarray, tco: np.ndarray) -> None:
+    """R_c_o = R_w_c^T R_w_o and t_c_o = R_w_c^T (t_w_o - t_w_c) of two (4, 4) poses, into rco, tco."""
+    for i in range(3):
+        for j in range(3):
+            rco[i, j] = wc[0, i] * wo[0, j] + wc[1, i] * wo[1, j] + wc[2, i] * wo[2, j]
+        tco[i] = wc[0, i] * (wo[0, 3] - wc[0, 3]) + wc[1, i] * (wo[1, 3] - wc[1, 3]) + wc[2, i] * (wo[2, 3] - wc[2, 3])
+
+
+@nb.njit(**_OPTS)
 def project_points(t_w_c: np.ndarray, t_w_o: np.ndarray, p_o: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Normalized coordinates and depths of object points seen from the camera.
 
@@ -198,15 +207,7 @@ def project_points(t_w_c: np.ndarray, t_w_o: np.ndarray, p_o: np.ndarray) -> tup
     rco = np.empty((3, 3))
     tco = np.empty(3)
     for b in range(nb_):
-        wc = t_w_c[b]
-        wo = t_w_o[b]
-        # R_c_o = R_w_c^T R_w_o, t_c_o = R_w_c^T (t_w_o - t_w_c)
-        for i in range(3):
-            for j in range(3):
-                rco[i, j] = wc[0, i] * wo[0, j] + wc[1, i] * wo[1, j] + wc[2, i] * wo[2, j]
-            tco[i] = (
-                wc[0, i] * (wo[0, 3] - wc[0, 3]) + wc[1, i] * (wo[1, 3] - wc[1, 3]) + wc[2, i] * (wo[2, 3] - wc[2, 3])
-            )
+        relative_pose(t_w_c[b], t_w_o[b], rco, tco)
         for k in range(n):
             px, py, pz = p_o[b, k, 0], p_o[b, k, 1], p_o[b, k, 2]
             cx = rco[0, 0] * px + rco[0, 1] * py + rco[0, 2] * pz + tco[0]

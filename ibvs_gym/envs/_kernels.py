@@ -19,7 +19,7 @@ import math
 import numba as nb
 import numpy as np
 
-from ibvs_gym._kernels import _se3_exp_into
+from ibvs_gym._kernels import _se3_exp_into, relative_pose
 
 _OPTS = {"cache": True, "nogil": True, "error_model": "numpy"}
 
@@ -109,14 +109,7 @@ def observe(
     tco = np.empty(3)
     for r in range(rows.shape[0]):
         b = rows[r]
-        wc = t_w_c[b]
-        wo = t_w_o[b]
-        for i in range(3):
-            for j in range(3):
-                rco[i, j] = wc[0, i] * wo[0, j] + wc[1, i] * wo[1, j] + wc[2, i] * wo[2, j]
-            tco[i] = (
-                wc[0, i] * (wo[0, 3] - wc[0, 3]) + wc[1, i] * (wo[1, 3] - wc[1, 3]) + wc[2, i] * (wo[2, 3] - wc[2, 3])
-            )
+        relative_pose(t_w_c[b], t_w_o[b], rco, tco)
         why = NONE
         err_sum = 0.0
         err_max = 0.0

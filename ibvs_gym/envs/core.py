@@ -18,7 +18,7 @@ from ibvs_gym.controllers._common import check_limit, check_object_points
 from ibvs_gym.envs import _kernels as K
 from ibvs_gym.envs.scenarios import MOTION_DRAWS, Noise, Tier, get_tier
 from ibvs_gym.geometry._batch import as_batch
-from ibvs_gym.sim.kinematic import desired_features, square_target
+from ibvs_gym.sim.kinematic import desired_features, relative_poses, square_target
 
 DEFAULT_T_CD_O = np.array([[1.0, 0, 0, 0], [0, 1.0, 0, 0], [0, 0, 1.0, 0.75], [0, 0, 0, 1.0]])
 
@@ -277,9 +277,4 @@ class ServoCore:
 
     def T_c_o(self) -> np.ndarray:
         """(B, 4, 4) true object poses in the camera frames."""
-        r = np.swapaxes(self.T_w_c[:, :3, :3], 1, 2)
-        out = np.zeros_like(self.T_w_c)
-        out[:, :3, :3] = r @ self.T_w_o[:, :3, :3]
-        out[:, :3, 3] = np.einsum("bij,bj->bi", r, self.T_w_o[:, :3, 3] - self.T_w_c[:, :3, 3])
-        out[:, 3, 3] = 1.0
-        return out
+        return relative_poses(self.T_w_c, self.T_w_o)

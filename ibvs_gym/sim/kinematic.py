@@ -44,6 +44,16 @@ def square_target(side: float = 0.2) -> np.ndarray:
     return np.array([[-h, -h, 0.0], [h, -h, 0.0], [h, h, 0.0], [-h, h, 0.0]])
 
 
+def relative_poses(T_w_c: np.ndarray, T_w_o: np.ndarray) -> np.ndarray:
+    """T_c_o = T_w_c^-1 T_w_o for (B, 4, 4) camera and object poses."""
+    r = np.swapaxes(T_w_c[:, :3, :3], 1, 2)
+    out = np.zeros_like(T_w_c)
+    out[:, :3, :3] = r @ T_w_o[:, :3, :3]
+    out[:, :3, 3] = np.einsum("bij,bj->bi", r, T_w_o[:, :3, 3] - T_w_c[:, :3, 3])
+    out[:, 3, 3] = 1.0
+    return out
+
+
 class KinematicSim:
     """B free-flying cameras, each looking at its own copy of a rigid target.
 
@@ -101,12 +111,7 @@ class KinematicSim:
     @property
     def T_c_o(self) -> np.ndarray:
         """(B, 4, 4) object poses in the camera frames."""
-        r = np.swapaxes(self.T_w_c[:, :3, :3], 1, 2)
-        out = np.zeros_like(self.T_w_c)
-        out[:, :3, :3] = r @ self.T_w_o[:, :3, :3]
-        out[:, :3, 3] = np.einsum("bij,bj->bi", r, self.T_w_o[:, :3, 3] - self.T_w_c[:, :3, 3])
-        out[:, 3, 3] = 1.0
-        return out
+        return relative_poses(self.T_w_c, self.T_w_o)
 
     def observe(self) -> tuple[np.ndarray, np.ndarray]:
         """True normalized features (B, N, 2) and depths (B, N); xy is non-finite where Z = 0."""
