@@ -183,3 +183,45 @@ def summarize(records: list[Episode]) -> dict[str, Any]:
         "path_ratio_median": pct(ratios, 50),
         "effort_median": pct([r.effort for r in records], 50),
     }
+
+
+@dataclass
+class Trajectory:
+    """One episode step by step: true pixels (T+1, N, 2), desired pixels (N, 2), mean pixel error
+    (T+1,), camera centres in the world (T+1, 3), and the outcome."""
+
+    uv: np.ndarray
+    uv_star: np.ndarray
+    pixel_error: np.ndarray
+    camera: np.ndarray
+    outcome: str
+
+
+def rollout(policy: Predictor, tier: str, seed: int, *, env_kwargs: dict[str, Any] | None = None,
+            max_episode_steps: int = 250) -> Trajectory:  # fmt: skip
+    """Run one episode (the episode ``evaluate(..., seed=seed)`` calls episode 0) and record it."""
+    cls = PointTrackingVectorEnv if tier == "tracking" else PointServoVectorEnv
+    venv = cls(1, max_episode_steps=max_episode_steps, tier=tier, **(env_kwargs or {}))
+    core = venv.core
+    obs, info = venv.reset(seed=seed)
+
+    def pixels() -> np.ndarray:
+        T = core.T_c_o()[0]
+        P = core.cfg.object_points @ T[:3, :3].T + T[:3, 3]
+        z = np.where(P[:, 2] > 1e-9, P[:, 2], np.nan)
+        return core.cfg.camera.to_pixels(np.nan_to_num(P[:, :2] / z[:, None], nan=-1e6))
+
+    uv, err, cam = [pixels()], [info["pixel_error"][0]], [core.T_w_c[0, :3, 3].copy()]
+    start = np.ones(1, dtype=bool)
+    while True:
+        action, _ = policy.predict(obs, episode_start=start, deterministic=True)
+        start[:] = False
+        obs, _, te, tr, info = venv.step(np.asarray(action).reshape(1, 6))
+        uv.append(pixels())
+        err.append(info["pixel_error"][0])
+        cam.append(core.T_w_c[0, :3, 3].copy())
+        if te[0] or tr[0]:  # NEXT_STEP autoreset: the reset comes with the next step, not this one
+            reason = info["failure_reason"][0]
+            outcome = reason or ("success" if info["is_success"][0] else "truncated")
+            break
+    return Trajectory(np.array(uv), core.uv_star.copy(), np.array(err), np.array(cam), outcome)

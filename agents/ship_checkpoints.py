@@ -1,0 +1,50 @@
+"""Copy the final policies of finished runs into checkpoints/<env>/ with a manifest (weights only).
+
+Usage: .venv/bin/python agents/ship_checkpoints.py --results runs/sweep/results.json [--dest checkpoints/PointServo-v0]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+from pathlib import Path
+
+from ibvs_gym.rl.train import load_run, write_atomic, write_text
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--results", type=Path, required=True, help="the JSON written by agents/sweep.py --out")
+    parser.add_argument("--dest", type=Path, default=Path("checkpoints/PointServo-v0"))
+    args = parser.parse_args(argv)
+    entries = []
+    for r in json.loads(args.results.read_text()):
+        run = Path(r["run"])
+        model, cfg = load_run(run)
+        algo = "residual_ppo" if cfg.residual else "ppo"
+        name = f"{algo}_seed{r['seed']}"
+        write_atomic(args.dest / f"{name}.zip", lambda tmp, m=model: m.policy.save(tmp))
+        shutil.copyfile(run / "learning_curve.csv", args.dest / f"{name}_learning_curve.csv")
+        entries.append({
+            "file": f"{name}.zip",
+            "algo": algo,
+            "seed": int(r["seed"]),
+            "config": r["config"],
+            "env_id": cfg.env_id,
+            "env_kwargs": cfg.env_kwargs,
+            "residual": cfg.residual,
+            "residual_scale": cfg.residual_scale,
+            "timesteps": int(model.num_timesteps),
+            "validation_success": r["success"],
+            "command": f"python agents/train_ppo.py --env {cfg.env_id} --config {r['config']} --seed {r['seed']}",
+            "commit": (run / "git_commit.txt").read_text().strip(),
+            "learning_curve": f"{name}_learning_curve.csv",
+        })  # fmt: skip
+    write_text(args.dest / "manifest.json", json.dumps({"checkpoints": entries}, indent=1) + "\n")
+    print(f"shipped {len(entries)} policies to {args.dest}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,43 @@
+"""Run (config x seed) training-and-evaluation jobs: local processes by default, Ray with --address.
+
+Example (the shipped checkpoints):
+    .venv/bin/python agents/sweep.py --configs configs/ppo.yaml configs/residual_ppo.yaml --seeds 0 1 2 3 4
+    .venv/bin/python agents/sweep.py ... --address local        # a local Ray instance
+    .venv/bin/python agents/sweep.py ... --address ray://head:10001
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from ibvs_gym.rl.sweep import Job, sweep
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--configs", nargs="+", type=Path, default=[Path("configs/ppo.yaml")])
+    parser.add_argument("--env", default="ibvs_gym/PointServo-v0")
+    parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2, 3, 4])
+    parser.add_argument("--runs-dir", type=Path, default=Path("runs"))
+    parser.add_argument("--total-timesteps", type=int, default=None)
+    parser.add_argument("--eval-episodes", type=int, default=500)
+    parser.add_argument("--workers", type=int, default=2, help="parallel jobs (local processes or local Ray)")
+    parser.add_argument("--address", default=None, help="Ray address, or 'local' for a local Ray instance")
+    parser.add_argument("--out", type=Path, default=None, help="write the results as JSON here")
+    args = parser.parse_args(argv)
+    jobs = [Job(str(c), args.env, s, str(args.runs_dir), args.total_timesteps, args.eval_episodes)
+            for c in args.configs for s in args.seeds]  # fmt: skip
+    results = sweep(jobs, args.address, args.workers)
+    for r in results:
+        print(f"{r['config']:28} seed {r['seed']}: success {100 * r['success']:.1f} %  ({r['run']})")
+    if args.out is not None:
+        from ibvs_gym.rl.train import write_text
+
+        write_text(args.out, json.dumps(results, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,60 @@
+"""Train PPO (or residual PPO) on an ibvs-gym env: a thin CLI over ``ibvs_gym.rl.train``.
+
+Examples:
+    .venv/bin/python agents/train_ppo.py --env ibvs_gym/PointServo-v0 --config configs/ppo.yaml --seed 0
+    .venv/bin/python agents/train_ppo.py --env ibvs_gym/PointServo-v0 --config configs/residual_ppo.yaml --seed 0
+    .venv/bin/python agents/train_ppo.py --resume runs/PointServo-v0__ppo__0__20261213-020000
+    .venv/bin/python agents/train_ppo.py ... --ship checkpoints/PointServo-v0/ppo_seed0.zip
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+from ibvs_gym.rl.config import load_config
+from ibvs_gym.rl.train import train, write_atomic
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--env", default="ibvs_gym/PointServo-v0", help="env id (a key of the config file)")
+    parser.add_argument("--config", type=Path, default=Path("configs/ppo.yaml"), help="YAML keyed by env id")
+    parser.add_argument("--seed", type=int, default=0, help="training seed (default 0)")
+    parser.add_argument("--runs-dir", type=Path, default=Path("runs"), help="where run folders go (default runs/)")
+    parser.add_argument("--resume", type=Path, default=None, help="continue this run folder from its last checkpoint")
+    parser.add_argument("--total-timesteps", type=int, default=None, help="override the config's budget")
+    parser.add_argument("--ship", type=Path, default=None, help="also write the final policy (weights only) here")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.add_argument("--no-tensorboard", action="store_true", help="no TensorBoard logs")
+    args = parser.parse_args(argv)
+    if args.resume is not None:
+        from ibvs_gym.rl.train import load_run_config
+
+        cfg, seed = load_run_config(args.resume)
+    else:
+        cfg, seed = load_config(args.config, args.env), args.seed
+    if args.total_timesteps is not None:
+        from dataclasses import replace
+
+        cfg = replace(cfg, total_timesteps=args.total_timesteps)
+    command = sys.argv if argv is None else ["agents/train_ppo.py", *argv]
+    run = train(cfg, seed, args.runs_dir, resume=args.resume, progress_bar=not args.no_progress,
+                tensorboard=not args.no_tensorboard, argv=command)  # fmt: skip
+    print(f"run folder: {run}")
+    print((run / "learning_curve.csv").read_text())
+    if args.ship is not None:
+        from ibvs_gym.rl.train import load_run
+
+        model, _ = load_run(run)
+        write_atomic(args.ship, lambda tmp: model.policy.save(tmp))
+        print(f"shipped the policy to {args.ship}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

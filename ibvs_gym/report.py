@@ -1,0 +1,126 @@
+"""Statistics across training seeds (rliable) and the benchmark's plots (matplotlib, Agg)."""
+
+from __future__ import annotations
+
+import math
+import warnings
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ibvs_gym.evaluation import Episode, Trajectory
+
+
+def iqm_interval(per_seed: Sequence[float], reps: int = 5000, seed: int = 0) -> tuple[float, float, float]:
+    """Interquartile mean across seeds and its 95 % stratified-bootstrap interval (rliable).
+
+    Args:
+        per_seed: one score per training seed (e.g. the success rate of each seed's policy).
+        reps: bootstrap replications.
+        seed: the bootstrap's random seed (the interval is reproducible).
+    """
+    from rliable import library as rly
+    from rliable import metrics
+
+    scores = {"x": np.asarray(per_seed, dtype=np.float64).reshape(-1, 1)}
+    # rliable passes its legacy RandomState on to arch, which warns about it (not our call to change)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", FutureWarning)
+        point, ci = rly.get_interval_estimates(
+            scores, lambda s: np.array([metrics.aggregate_iqm(s)]), reps=reps, random_state=np.random.RandomState(seed)
+        )
+    return float(point["x"][0]), float(ci["x"][0, 0]), float(ci["x"][1, 0])
+
+
+def _plt() -> Any:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def success_vs_rotation(records: list[Episode], policies: list[str], path: Path, bin_deg: float = 15.0) -> None:
+    """Success rate against the initial rotation about the optical axis, one line per policy."""
+    plt = _plt()
+    edges = np.arange(0.0, 180.0 + bin_deg, bin_deg)
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for name in policies:
+        rs = [r for r in records if r.policy == name]
+        if not rs:
+            continue
+        rot = np.array([r.initial_rotation_deg for r in rs])
+        ok = np.array([r.success for r in rs])
+        idx = np.clip(np.digitize(rot, edges) - 1, 0, len(edges) - 2)
+        rate = [ok[idx == k].mean() if (idx == k).any() else np.nan for k in range(len(edges) - 1)]
+        ax.plot(0.5 * (edges[1:] + edges[:-1]), 100 * np.array(rate), marker="o", label=name)
+    ax.set_xlabel("initial rotation about the optical axis (deg)")
+    ax.set_ylabel("success (%)")
+    ax.set_ylim(-2, 102)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def image_trajectories(trajs: dict[str, Trajectory], width: int, height: int, path: Path) -> None:
+    """The image-plane paths of the points under each policy on the same episode."""
+    plt = _plt()
+    fig, axes = plt.subplots(1, len(trajs), figsize=(4.2 * len(trajs), 3.6), squeeze=False)
+    for ax, (name, t) in zip(axes[0], trajs.items(), strict=True):
+        for k in range(t.uv.shape[1]):
+            ax.plot(t.uv[:, k, 0], t.uv[:, k, 1], lw=1)
+            ax.plot(*t.uv[0, k], "o", color="k", ms=3)
+        ax.plot(t.uv_star[:, 0], t.uv_star[:, 1], "+", color="g", ms=10, mew=2)
+        ax.set_xlim(0, width - 1)
+        ax.set_ylim(height - 1, 0)
+        ax.set_aspect("equal")
+        ax.set_title(f"{name}: {t.outcome}", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def error_curves(curves: dict[str, list[np.ndarray]], path: Path) -> None:
+    """Median (and interquartile band) of the mean pixel error against the step, per policy."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for name, runs in curves.items():
+        n = max(len(r) for r in runs)
+        padded = np.full((len(runs), n), np.nan)
+        for i, r in enumerate(runs):
+            padded[i, : len(r)] = r
+            padded[i, len(r) :] = r[-1] if math.isfinite(r[-1]) else np.nan  # an ended episode keeps its error
+        med = np.nanmedian(padded, axis=0)
+        lo, hi = np.nanpercentile(padded, 25, axis=0), np.nanpercentile(padded, 75, axis=0)
+        steps = np.arange(n)
+        ax.semilogy(steps, med, label=name)
+        ax.fill_between(steps, lo, hi, alpha=0.2)
+    ax.set_xlabel("step (dt = 0.04 s)")
+    ax.set_ylabel("mean pixel error (px)")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def camera_paths(trajs: dict[str, Trajectory], path: Path) -> None:
+    """3-D camera-centre paths of each policy on the same episode (world = initial camera frame)."""
+    plt = _plt()
+    fig = plt.figure(figsize=(6, 5))
+    ax = fig.add_subplot(projection="3d")
+    for name, t in trajs.items():
+        ax.plot(t.camera[:, 0], t.camera[:, 1], t.camera[:, 2], label=f"{name} ({t.outcome})")
+    ax.scatter([0], [0], [0], color="k", s=10)
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_zlabel("z (m)")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

@@ -1,0 +1,134 @@
+"""Training configurations: YAML keyed by env id, loaded with ``yaml.safe_load`` into dataclasses that
+reject unknown keys (rl-zoo3's layout, CleanRL's explicitness). Floats are written like ``5.0e-4``."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+
+@dataclass(frozen=True)
+class PPOHyperparams:
+    """stable-baselines3 PPO's hyperparameters, and the policy network's."""
+
+    n_envs: int = 512
+    n_steps: int = 32
+    batch_size: int = 4096
+    n_epochs: int = 10
+    learning_rate: float = 5.0e-4
+    #: "constant", or "linear": decays to 0 at total_timesteps (SB3's progress_remaining)
+    learning_rate_schedule: str = "linear"
+    gamma: float = 0.98
+    gae_lambda: float = 0.95
+    clip_range: float = 0.2
+    ent_coef: float = 0.0
+    vf_coef: float = 0.5
+    max_grad_norm: float = 0.5
+    net_arch: tuple[int, ...] = (256, 256)
+    log_std_init: float = -1.0
+    #: the feature error s - s* enters the network as sign(e) log(1 + |e| * error_scale) (see features.py)
+    error_scale: float = 800.0
+    normalize_reward: bool = True
+    #: "error_gain": mean action f(obs) - f(obs at e = 0) (ErrorGainPolicy, no steady-state offset);
+    #: "mlp": SB3's free mean
+    policy: str = "error_gain"
+
+    def __post_init__(self) -> None:
+        positive_ints = ("n_envs", "n_steps", "batch_size", "n_epochs")
+        for name in positive_ints:
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ValueError(f"ppo.{name} must be an integer >= 1, got {v!r}")
+        for name in ("learning_rate", "clip_range", "vf_coef", "max_grad_norm", "error_scale"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
+                raise ValueError(f"ppo.{name} must be a finite number > 0, got {v!r}")
+        for name in ("gamma", "gae_lambda"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and 0 < v <= 1):
+                raise ValueError(f"ppo.{name} must be in (0, 1], got {v!r}")
+        if self.policy not in ("error_gain", "mlp"):
+            raise ValueError(f"ppo.policy must be 'error_gain' or 'mlp', got {self.policy!r}")
+        if self.learning_rate_schedule not in ("constant", "linear"):
+            raise ValueError(
+                f"ppo.learning_rate_schedule must be 'constant' or 'linear', got {self.learning_rate_schedule!r}"
+            )
+        if (self.n_envs * self.n_steps) % self.batch_size:
+            raise ValueError(
+                f"ppo.batch_size ({self.batch_size}) must divide n_envs * n_steps ({self.n_envs * self.n_steps})"
+            )
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """One training job: the env, the budget, evaluation and checkpoints, PPO's hyperparameters."""
+
+    env_id: str
+    total_timesteps: int = 1_000_000
+    env_kwargs: dict[str, Any] = field(default_factory=dict)
+    #: residual PPO: the action is IBVS's (interaction current, gain 1) plus residual_scale * the agent's
+    residual: bool = False
+    residual_scale: float = 0.3
+    eval_every: int = 200_000
+    eval_episodes: int = 500
+    checkpoint_every: int = 200_000
+    ppo: PPOHyperparams = field(default_factory=PPOHyperparams)
+
+    def __post_init__(self) -> None:
+        for name in ("total_timesteps", "eval_every", "eval_episodes", "checkpoint_every"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ValueError(f"{name} must be an integer >= 1, got {v!r}")
+        if not (math.isfinite(self.residual_scale) and self.residual_scale > 0):
+            raise ValueError(f"residual_scale must be finite and > 0, got {self.residual_scale!r}")
+        if not isinstance(self.env_kwargs, dict):
+            raise ValueError(f"env_kwargs must be a mapping, got {type(self.env_kwargs).__name__}")
+
+    def to_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d["ppo"]["net_arch"] = list(self.ppo.net_arch)
+        return d
+
+
+def _build(cls: type, data: dict[str, Any], where: str) -> Any:
+    if not isinstance(data, dict):
+        raise ValueError(f"{where}: expected a mapping, got {type(data).__name__}")
+    known = {f.name for f in fields(cls)}
+    unknown = sorted(set(data) - known)
+    if unknown:
+        raise ValueError(f"{where}: unknown keys {unknown}; allowed: {sorted(known)}")
+    return cls(**data)
+
+
+def config_from_dict(env_id: str, data: dict[str, Any], where: str = "config") -> TrainConfig:
+    """A TrainConfig from a mapping (one env id's entry of the YAML file)."""
+    data = dict(data or {})
+    ppo = dict(data.pop("ppo", {}) or {})
+    if "net_arch" in ppo:
+        ppo["net_arch"] = tuple(ppo["net_arch"])
+    return _build(TrainConfig, {**data, "env_id": env_id, "ppo": _build(PPOHyperparams, ppo, f"{where}: ppo")}, where)
+
+
+def load_config(path: str | Path, env_id: str) -> TrainConfig:
+    """The entry for ``env_id`` of a YAML file keyed by env id.
+
+    Raises:
+        ValueError: if the env id is missing, a key is unknown, or a value is out of range.
+    """
+    text = Path(path).read_text()
+    doc = yaml.safe_load(text) or {}
+    if env_id not in doc:
+        raise ValueError(f"{path}: no entry for env id {env_id!r}; it has {sorted(doc)}")
+    return config_from_dict(env_id, doc[env_id], where=f"{path}: {env_id}")
+
+
+def dump_config(cfg: TrainConfig) -> str:
+    """The resolved config as YAML, keyed by its env id (loadable by load_config)."""
+    d = cfg.to_dict()
+    env_id = d.pop("env_id")
+    return yaml.safe_dump({env_id: d}, sort_keys=False)

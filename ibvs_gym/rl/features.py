@@ -1,0 +1,102 @@
+"""The policy network's input layer for PointServo observations.
+
+A plain MLP sees s and s* side by side and must learn their difference to pixel precision from raw
+normalized coordinates (a 2 px error is 0.0025 at f = 800 px). This extractor hands it the feature
+error e = s - s* directly, as sign(e) log(1 + |e| * error_scale), which is about linear in pixels near
+the goal and compresses large errors, next to e itself and the rest of the observation. It only
+re-expresses the observation (nothing privileged). Measured: with it the tuned PPO config reaches
+100 % nominal success by 0.64 M steps; without it (VecNormalize on the raw observation) PPO stays
+below 1 % at 1 M steps, median error 2.8 px.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import torch
+from stable_baselines3.common.distributions import DiagGaussianDistribution, Distribution
+from stable_baselines3.common.policies import ActorCriticPolicy
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, MlpExtractor
+from stable_baselines3.common.type_aliases import Schedule
+from torch import nn
+
+from ibvs_gym.policies import ObservationLayout
+
+
+class FeatureErrorExtractor(BaseFeaturesExtractor):
+    """[log-scaled e, e / 100 * error_scale, s, s*, depths, desired depths, flags, previous action].
+
+    Args:
+        observation_space: the PointServo observation space, Box(7n + 6).
+        error_scale: normalized-to-pixel factor of the error (about the focal length, px).
+    """
+
+    def __init__(self, observation_space: gym.spaces.Box, error_scale: float = 800.0) -> None:
+        n = ObservationLayout(int(observation_space.shape[0])).n
+        super().__init__(observation_space, features_dim=11 * n + 6)
+        self.n = n
+        self.error_scale = float(error_scale)
+
+    def forward(self, observations: torch.Tensor) -> torch.Tensor:
+        n = self.n
+        s, s_star = observations[:, : 2 * n], observations[:, 2 * n : 4 * n]
+        e = (s - s_star) * self.error_scale
+        log_e = torch.sign(e) * torch.log1p(e.abs())
+        return torch.cat([log_e, e / 100.0, s, s_star, observations[:, 4 * n :]], dim=1)
+
+
+class _PairedExtractor(MlpExtractor):
+    """SB3's MlpExtractor whose actor also runs on the features with the error zeroed: the actor latent
+    is [h(features), h(features at e = 0)], so that the action head can take their difference."""
+
+    def __init__(self, n2: int, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self.n2 = n2
+        self.hidden_dim_pi = self.latent_dim_pi
+        self.latent_dim_pi *= 2
+
+    def forward(self, features: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        return self.forward_actor(features), self.forward_critic(features)
+
+    def forward_actor(self, features: torch.Tensor) -> torch.Tensor:
+        at_goal = features.clone()
+        at_goal[:, : 2 * self.n2] = 0.0  # both error blocks of FeatureErrorExtractor
+        return torch.cat([self.policy_net(features), self.policy_net(at_goal)], dim=1)
+
+
+class ErrorGainPolicy(ActorCriticPolicy):
+    """An actor-critic whose mean action is f(obs) - f(obs with e = 0), f an MLP with a linear head.
+
+    Why: with a free mean a(obs) the deterministic policy settles where a(obs) = 0, a few pixels from
+    the goal, at a spot that moves from one checkpoint to the next (measured: every validation episode
+    of a seed ended at the same 3.74 px, another seed's at 1.56 px, so success flipped between 3 % and
+    98 %). Here e = 0 gives a = 0 exactly, as for IBVS's -lambda L^+ e, while f stays a free MLP. The
+    critic is unchanged. Needs FeatureErrorExtractor.
+    """
+
+    def _build_mlp_extractor(self) -> None:
+        extractor = self.features_extractor
+        if not isinstance(extractor, FeatureErrorExtractor):
+            raise ValueError("ErrorGainPolicy needs features_extractor_class=FeatureErrorExtractor")
+        self.mlp_extractor = _PairedExtractor(
+            2 * extractor.n, self.features_dim, net_arch=self.net_arch, activation_fn=self.activation_fn,
+            device=self.device,
+        )  # fmt: skip
+
+    def _build(self, lr_schedule: Schedule) -> None:
+        super()._build(lr_schedule)
+        ext = self.mlp_extractor
+        assert isinstance(ext, _PairedExtractor)
+        self.action_net = nn.Linear(ext.hidden_dim_pi, 6)
+        if self.ortho_init:
+            nn.init.orthogonal_(self.action_net.weight, gain=0.01)
+            nn.init.zeros_(self.action_net.bias)
+        self.optimizer = self.optimizer_class(self.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)
+
+    def _get_action_dist_from_latent(self, latent_pi: torch.Tensor) -> Distribution:
+        ext = self.mlp_extractor
+        assert isinstance(ext, _PairedExtractor) and isinstance(self.action_dist, DiagGaussianDistribution)
+        h, h0 = latent_pi[:, : ext.hidden_dim_pi], latent_pi[:, ext.hidden_dim_pi :]
+        mean = self.action_net(h) - self.action_net(h0)  # the bias cancels: a = W (h - h0)
+        return self.action_dist.proba_distribution(mean, self.log_std)

@@ -1,0 +1,74 @@
+"""Residual PPO: the agent's action is added to the IBVS action.
+
+The applied action is clip(a_IBVS + residual_scale * a_agent, -1, 1), where a_IBVS is what
+``IBVSPolicy`` (interaction "current", gain 1) outputs for the same observation: the agent starts from a
+working controller and learns corrections. ``ResidualVecEnv`` applies it during training;
+``ResidualPolicy`` applies it at evaluation, with the same function.
+
+References:
+    Johannink et al., "Residual reinforcement learning for robot control", ICRA 2019;
+    Silver et al., "Residual policy learning", arXiv:1812.06298, 2018.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
+
+from ibvs_gym.policies import IBVSPolicy
+
+
+def residual_action(base: np.ndarray, agent: np.ndarray, scale: float) -> np.ndarray:
+    """clip(base + scale * agent, -1, 1) in float32."""
+    return np.clip(np.asarray(base, np.float64) + scale * np.clip(agent, -1, 1), -1.0, 1.0).astype(np.float32)
+
+
+def base_policy(observation_space: Any, action_space: Any, env_kwargs: dict[str, Any] | None = None) -> IBVSPolicy:
+    """The IBVS policy under the residual, with the env's twist limits."""
+    kw = env_kwargs or {}
+    return IBVSPolicy(
+        observation_space, action_space, "current", 1.0,
+        max_linear=kw.get("max_linear", 1.0), max_angular=kw.get("max_angular", np.pi / 2), dt=kw.get("dt", 0.04),
+    )  # fmt: skip
+
+
+class ResidualVecEnv(VecEnvWrapper):
+    """A VecEnv whose actions are residuals on top of IBVS (see the module docstring)."""
+
+    def __init__(self, venv: VecEnv, scale: float, env_kwargs: dict[str, Any] | None = None) -> None:
+        super().__init__(venv)
+        self.scale = float(scale)
+        self.base = base_policy(venv.observation_space, venv.action_space, env_kwargs)
+        self._obs: np.ndarray | None = None
+
+    def reset(self) -> np.ndarray:
+        self._obs = self.venv.reset()
+        return self._obs
+
+    def step_async(self, actions: np.ndarray) -> None:
+        assert self._obs is not None, "reset() first"
+        base, _ = self.base.predict(self._obs)
+        self.venv.step_async(residual_action(base, actions, self.scale))
+
+    def step_wait(self) -> Any:
+        obs, rewards, dones, infos = self.venv.step_wait()
+        self._obs = obs
+        return obs, rewards, dones, infos
+
+
+class ResidualPolicy:
+    """An SB3 predictor for a trained residual model: IBVS plus the scaled residual."""
+
+    def __init__(self, model: Any, scale: float, env_kwargs: dict[str, Any] | None = None) -> None:
+        self.model = model
+        self.scale = float(scale)
+        self.base = base_policy(model.observation_space, model.action_space, env_kwargs)
+
+    def predict(
+        self, observation: np.ndarray, state: Any = None, episode_start: Any = None, deterministic: bool = True
+    ) -> tuple[np.ndarray, Any]:
+        base, _ = self.base.predict(observation, episode_start=episode_start)
+        delta, _ = self.model.predict(observation, deterministic=deterministic)
+        return residual_action(base, delta, self.scale), state

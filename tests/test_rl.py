@@ -1,0 +1,174 @@
+"""Agents: configs, training with checkpoints and resume, residual PPO, the sweep, rl-zoo3."""
+
+import json
+import os
+import subprocess
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from ibvs_gym.envs import PointServoVectorEnv
+from ibvs_gym.rl.config import PPOHyperparams, config_from_dict, dump_config, load_config
+from ibvs_gym.rl.features import FeatureErrorExtractor
+from ibvs_gym.rl.residual import ResidualPolicy, residual_action
+
+ROOT = Path(__file__).parent.parent
+SMALL = {"n_envs": 8, "n_steps": 32, "batch_size": 64, "n_epochs": 1, "net_arch": [32, 32]}
+
+
+def small_config(tmp_path, total=512, residual=False):
+    cfg = config_from_dict(
+        "ibvs_gym/PointServo-v0",
+        {"total_timesteps": total, "eval_every": 256, "eval_episodes": 8, "checkpoint_every": 256,
+         "residual": residual, "ppo": SMALL},
+    )  # fmt: skip
+    return cfg
+
+
+def test_shipped_yaml_configs_load():
+    for path in (ROOT / "configs" / "ppo.yaml", ROOT / "configs" / "residual_ppo.yaml"):
+        cfg = load_config(path, "ibvs_gym/PointServo-v0")
+        assert cfg.total_timesteps <= 1_000_000
+        assert cfg.ppo.n_envs * cfg.ppo.n_steps % cfg.ppo.batch_size == 0
+        again = dump_config(cfg)
+        (path.parent / ".roundtrip.yaml").write_text(again)
+        try:
+            assert load_config(path.parent / ".roundtrip.yaml", "ibvs_gym/PointServo-v0") == cfg
+        finally:
+            (path.parent / ".roundtrip.yaml").unlink()
+
+
+def test_config_rejects_unknown_keys_and_bad_values(tmp_path):
+    with pytest.raises(ValueError, match=r"unknown keys \['lr'\]"):
+        config_from_dict("ibvs_gym/PointServo-v0", {"ppo": {"lr": 1.0}})
+    with pytest.raises(ValueError, match=r"unknown keys \['epochs'\]"):
+        config_from_dict("ibvs_gym/PointServo-v0", {"epochs": 3})
+    with pytest.raises(ValueError, match=r"ppo.gamma"):
+        PPOHyperparams(gamma=1.5)
+    with pytest.raises(ValueError, match=r"ppo.batch_size"):
+        PPOHyperparams(n_envs=3, n_steps=5, batch_size=4)
+    p = tmp_path / "c.yaml"
+    p.write_text("ibvs_gym/PointServo-v0:\n  ppo:\n    learning_rate: 3e-4\n")  # PyYAML reads 3e-4 as a string
+    with pytest.raises(ValueError, match=r"ppo.learning_rate"):
+        load_config(p, "ibvs_gym/PointServo-v0")
+    with pytest.raises(ValueError, match=r"no entry for env id"):
+        load_config(p, "ibvs_gym/PointTracking-v0")
+
+
+def test_feature_extractor_exposes_the_error():
+    venv = PointServoVectorEnv(4)
+    obs, _ = venv.reset(seed=0)
+    ext = FeatureErrorExtractor(venv.single_observation_space, error_scale=800.0)
+    out = ext(torch.as_tensor(obs))
+    assert out.shape == (4, ext.features_dim)
+    e = (obs[:, :8] - obs[:, 8:16]) * 800.0
+    np.testing.assert_allclose(out[:, :8].numpy(), np.sign(e) * np.log1p(np.abs(e)), rtol=1e-5)
+    np.testing.assert_allclose(out[:, -26:].numpy(), obs[:, 8:], rtol=1e-6)
+
+
+def test_error_gain_policy_is_still_at_the_goal():
+    """The mean action is M(obs) phi(e): zero when the features are at their desired positions."""
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import VecMonitor
+
+    from ibvs_gym.envs.sb3 import SB3VecEnvAdapter
+    from ibvs_gym.rl.features import ErrorGainPolicy
+
+    venv = VecMonitor(SB3VecEnvAdapter(PointServoVectorEnv(4)))
+    model = PPO(ErrorGainPolicy, venv, n_steps=16, batch_size=64, seed=0, device="cpu",
+                policy_kwargs={"features_extractor_class": FeatureErrorExtractor, "net_arch": [16, 16]})  # fmt: skip
+    obs = venv.reset()
+    with torch.no_grad():  # make the gain large so that a non-zero error gives a clear action
+        model.policy.action_net.weight.mul_(100.0)
+    at_goal = obs.copy()
+    at_goal[:, :8] = at_goal[:, 8:16]
+    np.testing.assert_array_equal(model.predict(at_goal, deterministic=True)[0], 0.0)
+    assert np.abs(model.predict(obs, deterministic=True)[0]).max() > 1e-3
+    model.learn(64)  # trains (evaluate_actions and the rollout go through the same head)
+
+
+def test_residual_action_is_ibvs_plus_the_scaled_residual():
+    base = np.array([[0.5, -0.9, 0, 0, 0, 0.2]], np.float32)
+    agent = np.array([[1.0, -1.0, 3.0, 0, 0, -1.0]], np.float32)
+    np.testing.assert_allclose(residual_action(base, agent, 0.3), [[0.8, -1.0, 0.3, 0, 0, -0.1]], atol=1e-7)
+
+    class Zero:
+        observation_space = PointServoVectorEnv(1).single_observation_space
+        action_space = PointServoVectorEnv(1).single_action_space
+
+        def predict(self, obs, deterministic=True):
+            return np.zeros((len(obs), 6), np.float32), None
+
+    from ibvs_gym.policies import IBVSPolicy
+
+    venv = PointServoVectorEnv(4)
+    obs, _ = venv.reset(seed=1)
+    ibvs = IBVSPolicy(venv.single_observation_space, venv.single_action_space)
+    np.testing.assert_array_equal(ResidualPolicy(Zero(), 0.3).predict(obs)[0], ibvs.predict(obs)[0])
+
+
+def _vecnormalize_count(run):
+    import pickle
+
+    last = json.loads((run / "checkpoints" / "last.json").read_text())
+    with open(run / "checkpoints" / last["vecnormalize"], "rb") as f:
+        return pickle.load(f).ret_rms.count
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("residual", [False, True])
+def test_train_checkpoints_and_resume_continue_where_they_stopped(tmp_path, residual):
+    from ibvs_gym.rl.train import load_run, train
+
+    cfg = small_config(tmp_path, total=512, residual=residual)
+    run = train(cfg, 3, tmp_path, progress_bar=False, tensorboard=True, argv=["test"])
+    for name in ("config.yaml", "command.txt", "git_commit.txt", "seed.txt", "learning_curve.csv"):
+        assert (run / name).exists(), name
+    assert load_config(run / "config.yaml", "ibvs_gym/PointServo-v0") == cfg
+    assert any((run / "tb").rglob("events.out.tfevents.*"))
+    model, _ = load_run(run)
+    assert json.loads((run / "checkpoints" / "last.json").read_text())["step"] == model.num_timesteps >= 512
+    adam = model.policy.optimizer.state_dict()["state"]
+    assert adam and int(adam[0]["step"]) > 0  # the optimizer's state is in the checkpoint
+    count = _vecnormalize_count(run)
+    assert count > 0
+    assert not list((run / "checkpoints").glob(".*"))  # no temporary (half-written) files left
+    # resume: from the last complete checkpoint on to a larger budget
+    resumed = train(replace(cfg, total_timesteps=1024), 3, tmp_path, resume=run, progress_bar=False, tensorboard=False)
+    assert resumed == run
+    model2, _ = load_run(run)
+    assert model2.num_timesteps >= 1024
+    adam2 = model2.policy.optimizer.state_dict()["state"]
+    assert int(adam2[0]["step"]) > int(adam[0]["step"])  # the optimizer went on, it was not rebuilt
+    assert _vecnormalize_count(run) > count + 256  # the normalization statistics went on too
+    steps = [int(line.split(",")[0]) for line in (run / "learning_curve.csv").read_text().splitlines()[1:]]
+    assert steps == sorted(steps) and steps[0] < 512 < steps[-1]  # one curve, continued, not restarted
+    with pytest.raises(ValueError, match="seed"):
+        train(cfg, 4, tmp_path, resume=run, progress_bar=False, tensorboard=False)
+
+
+@pytest.mark.slow
+def test_sweep_on_local_ray(tmp_path):
+    from ibvs_gym.rl.sweep import Job, sweep
+
+    cfg_path = tmp_path / "tiny.yaml"
+    cfg_path.write_text(dump_config(small_config(tmp_path, total=256)))
+    jobs = [Job(str(cfg_path), "ibvs_gym/PointServo-v0", s, str(tmp_path / "runs"), None, 8) for s in (0, 1)]
+    results = sweep(jobs, address="local", workers=2)
+    assert [r["seed"] for r in results] == [0, 1]
+    assert all(0.0 <= r["success"] <= 1.0 and r["timesteps"] >= 256 for r in results)
+    assert len({r["run"] for r in results}) == 2
+
+
+@pytest.mark.slow
+def test_rl_zoo3_trains_with_our_hyperparameter_file(tmp_path):
+    cmd = [sys.executable, "-m", "rl_zoo3.train", "--algo", "ppo", "--env", "ibvs_gym/PointServo-v0",
+           "--gym-packages", "ibvs_gym", "-conf", str(ROOT / "configs" / "rl_zoo3" / "ppo.yml"), "-n", "4096",
+           "-f", str(tmp_path), "--eval-freq", "-1", "--device", "cpu"]  # fmt: skip
+    out = subprocess.run(cmd, capture_output=True, text=True, timeout=600, cwd=tmp_path, env={**os.environ})
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert list(tmp_path.rglob("ibvs_gym-PointServo-v0.zip"))
