@@ -54,7 +54,7 @@ class _PairedExtractor(MlpExtractor):
         super().__init__(*args, **kwargs)
         self.n2 = n2
         self.hidden_dim_pi = self.latent_dim_pi
-        self.latent_dim_pi *= 2
+        self.latent_dim_pi = 2 * self.latent_dim_pi + 1
 
     def forward(self, features: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         return self.forward_actor(features), self.forward_critic(features)
@@ -62,17 +62,30 @@ class _PairedExtractor(MlpExtractor):
     def forward_actor(self, features: torch.Tensor) -> torch.Tensor:
         at_goal = features.clone()
         at_goal[:, : 2 * self.n2] = 0.0  # both error blocks of FeatureErrorExtractor
-        return torch.cat([self.policy_net(features), self.policy_net(at_goal)], dim=1)
+        # the largest pixel distance of a point to its goal (the second block is e * error_scale / 100)
+        e_px = 100.0 * features[:, self.n2 : 2 * self.n2].reshape(features.shape[0], -1, 2)
+        worst = e_px.norm(dim=-1).max(dim=1, keepdim=True).values
+        return torch.cat([self.policy_net(features), self.policy_net(at_goal), worst], dim=1)
+
+
+#: Exploration of ErrorGainPolicy: the std is scaled by w / (w + NOISE_PX) + NOISE_FLOOR, w the largest
+#: pixel error of a point (0.19 at 2 px, 0.02 at the goal, 0.93 at 150 px).
+NOISE_PX = 10.0
+NOISE_FLOOR = 0.02
 
 
 class ErrorGainPolicy(ActorCriticPolicy):
-    """An actor-critic whose mean action is f(obs) - f(obs with e = 0), f an MLP with a linear head.
+    """An actor-critic whose mean action is f(obs) - f(obs with e = 0), f an MLP with a linear head,
+    and whose exploration noise shrinks as the features near their goal.
 
     Why: with a free mean a(obs) the deterministic policy settles where a(obs) = 0, a few pixels from
     the goal, at a spot that moves from one checkpoint to the next (measured: every validation episode
     of a seed ended at the same 3.74 px, another seed's at 1.56 px, so success flipped between 3 % and
-    98 %). Here e = 0 gives a = 0 exactly, as for IBVS's -lambda L^+ e, while f stays a free MLP. The
-    critic is unchanged. Needs FeatureErrorExtractor.
+    98 %). Here e = 0 gives a = 0 exactly, as for IBVS's -lambda L^+ e, while f stays a free MLP.
+    And a fixed std of about 0.2 (0.2 m/s) jitters the camera by ~10 px a step, five times the success
+    tolerance, so near the goal the noise is scaled down with the error (a Gaussian policy with a
+    state-dependent std; PPO's log-probabilities and entropy use it as is). The critic is unchanged.
+    Needs FeatureErrorExtractor.
     """
 
     def _build_mlp_extractor(self) -> None:
@@ -97,6 +110,9 @@ class ErrorGainPolicy(ActorCriticPolicy):
     def _get_action_dist_from_latent(self, latent_pi: torch.Tensor) -> Distribution:
         ext = self.mlp_extractor
         assert isinstance(ext, _PairedExtractor) and isinstance(self.action_dist, DiagGaussianDistribution)
-        h, h0 = latent_pi[:, : ext.hidden_dim_pi], latent_pi[:, ext.hidden_dim_pi :]
+        k = ext.hidden_dim_pi
+        h, h0, worst = latent_pi[:, :k], latent_pi[:, k : 2 * k], latent_pi[:, 2 * k :]
         mean = self.action_net(h) - self.action_net(h0)  # the bias cancels: a = W (h - h0)
-        return self.action_dist.proba_distribution(mean, self.log_std)
+        # exploration shrinks near the goal: std = exp(log_std) * (w / (w + NOISE_PX) + NOISE_FLOOR)
+        log_std = self.log_std + torch.log(worst / (worst + NOISE_PX) + NOISE_FLOOR)
+        return self.action_dist.proba_distribution(mean, log_std)

@@ -104,6 +104,19 @@ def run_name(cfg: TrainConfig, seed: int) -> str:
     return f"{cfg.env_id.split('/')[-1]}__{algo}__{seed}__{time.strftime('%Y%m%d-%H%M%S')}"
 
 
+def new_folder(path: Path) -> Path:
+    """Create ``path``, or ``path-2``, ``path-3``, ... if two runs start in the same second."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    for k in range(1, 1000):
+        candidate = path if k == 1 else path.with_name(f"{path.name}-{k}")
+        try:
+            candidate.mkdir()
+            return candidate
+        except FileExistsError:
+            continue
+    raise FileExistsError(f"{path}: too many runs with this name")
+
+
 class Checkpoints(BaseCallback):
     """Every ``every`` steps (and at the end): the model and the VecNormalize statistics, atomically,
     then ``last.json``. Keeps the newest ``keep`` checkpoints."""
@@ -123,7 +136,7 @@ class Checkpoints(BaseCallback):
         return True
 
     def save(self) -> Path:
-        step = self.num_timesteps
+        step = self.model.num_timesteps
         model_path = self.folder / f"step_{step}.zip"
         stats_path = self.folder / f"step_{step}_vecnormalize.pkl"
         write_atomic(model_path, lambda tmp: self.model.save(tmp))
@@ -206,8 +219,7 @@ def train(
         raise ValueError(f"seed must be in [0, {MAX_TRAIN_SEED}) so training never meets evaluation seeds, got {seed}")
     torch.set_num_threads(1)
     if resume is None:
-        run = runs_dir / run_name(cfg, seed)
-        run.mkdir(parents=True, exist_ok=False)
+        run = new_folder(runs_dir / run_name(cfg, seed))
         write_text(run / "config.yaml", dump_config(cfg))
         write_text(run / "command.txt", shlex.join(argv if argv is not None else sys.argv) + "\n")
         write_text(run / "git_commit.txt", git_commit() + "\n")
@@ -243,10 +255,14 @@ def train(
     checkpoints = Checkpoints(ckpt_dir, cfg.checkpoint_every)
     evaluation = EvalAgainstIBVS(cfg, run / "learning_curve.csv", cfg.eval_every, cfg.eval_episodes)
     remaining = cfg.total_timesteps - model.num_timesteps
-    if remaining > 0:
-        model.learn(remaining, callback=[checkpoints, evaluation], reset_num_timesteps=False,
-                    progress_bar=progress_bar, tb_log_name="ppo")  # fmt: skip
     checkpoints.model = model
+    if remaining > 0:
+        try:
+            model.learn(remaining, callback=[checkpoints, evaluation], reset_num_timesteps=False,
+                        progress_bar=progress_bar, tb_log_name="ppo")  # fmt: skip
+        except KeyboardInterrupt:
+            checkpoints.save()  # a complete checkpoint at the step reached; --resume goes on from it
+            raise
     if not (ckpt_dir / f"step_{model.num_timesteps}.zip").exists():
         checkpoints.save()
     return run
