@@ -10,7 +10,8 @@ import json
 import shutil
 from pathlib import Path
 
-from ibvs_gym.rl.train import load_run, write_atomic, write_text
+from ibvs_gym._io import write_atomic, write_text
+from ibvs_gym.rl.train import load_run
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -33,7 +33,7 @@ def main(argv: list[str] | None = None) -> int:
     for r in results:
         print(f"{r['config']:28} seed {r['seed']}: success {100 * r['success']:.1f} %  ({r['run']})")
     if args.out is not None:
-        from ibvs_gym.rl.train import write_text
+        from ibvs_gym._io import write_text
 
         write_text(args.out, json.dumps(results, indent=1))
     return 0

@@ -16,8 +16,9 @@ from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
+from ibvs_gym._io import write_atomic
 from ibvs_gym.rl.config import load_config
-from ibvs_gym.rl.train import train, write_atomic
+from ibvs_gym.rl.train import train
 
 
 def main(argv: list[str] | None = None) -> int:

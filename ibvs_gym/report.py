@@ -43,6 +43,12 @@ def _plt() -> Any:
     return plt
 
 
+def _save(fig: Any, path: Path) -> None:
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    _plt().close(fig)
+
+
 def success_vs_rotation(records: list[Episode], policies: list[str], path: Path, bin_deg: float = 15.0) -> None:
     """Success rate against the initial rotation about the optical axis, one line per policy."""
     plt = _plt()
@@ -62,9 +68,7 @@ def success_vs_rotation(records: list[Episode], policies: list[str], path: Path,
     ax.set_ylim(-2, 102)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _save(fig, path)
 
 
 def image_trajectories(trajs: dict[str, Trajectory], width: int, height: int, path: Path) -> None:
@@ -80,9 +84,7 @@ def image_trajectories(trajs: dict[str, Trajectory], width: int, height: int, pa
         ax.set_ylim(height - 1, 0)
         ax.set_aspect("equal")
         ax.set_title(f"{name}: {t.outcome}", fontsize=9)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _save(fig, path)
 
 
 def error_curves(curves: dict[str, list[np.ndarray]], path: Path) -> None:
@@ -104,9 +106,7 @@ def error_curves(curves: dict[str, list[np.ndarray]], path: Path) -> None:
     ax.set_ylabel("mean pixel error (px)")
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _save(fig, path)
 
 
 def camera_paths(trajs: dict[str, Trajectory], path: Path) -> None:
@@ -121,6 +121,28 @@ def camera_paths(trajs: dict[str, Trajectory], path: Path) -> None:
     ax.set_ylabel("y (m)")
     ax.set_zlabel("z (m)")
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _save(fig, path)
+
+
+def learning_curves(curves: dict[str, list[list[dict[str, str]]]], path: Path) -> None:
+    """Validation success against training steps, one thin line per seed and the mean per algorithm."""
+    plt = _plt()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for i, (algo, runs) in enumerate(curves.items()):
+        color = f"C{i}"
+        for run in runs:
+            ax.plot(
+                [int(r["timesteps"]) for r in run], [100 * float(r["success"]) for r in run], color=color, alpha=0.3
+            )
+        n = min(len(r) for r in runs)
+        steps = [int(runs[0][k]["timesteps"]) for k in range(n)]
+        mean = [100 * np.mean([float(run[k]["success"]) for run in runs]) for k in range(n)]
+        ax.plot(steps, mean, color=color, lw=2, marker="o", label=f"{algo} (mean of {len(runs)} seeds)")
+    ax.axhline(95, color="k", ls=":", lw=1, label="95 % target")
+    ax.set_xlabel("environment steps")
+    ax.set_ylabel("validation success, nominal (%)")
+    ax.set_ylim(-2, 102)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    _save(fig, path)

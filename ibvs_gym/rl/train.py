@@ -12,11 +12,9 @@ checkpoint behind and ``resume`` continues from the last complete one.
 from __future__ import annotations
 
 import json
-import os
 import shlex
 import subprocess
 import sys
-import tempfile
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -28,6 +26,7 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import VecEnv, VecMonitor, VecNormalize
 
+from ibvs_gym._io import write_atomic, write_text
 from ibvs_gym.envs.sb3 import SB3VecEnvAdapter
 from ibvs_gym.envs.vector import PointServoVectorEnv, PointTrackingVectorEnv
 from ibvs_gym.evaluation import evaluate
@@ -70,24 +69,6 @@ def learning_rate(p: Any) -> float | Callable[[float], float]:
 def predictor(model: PPO, cfg: TrainConfig) -> Any:
     """What the benchmark evaluates: the model itself, or IBVS plus the model's residual."""
     return ResidualPolicy(model, cfg.residual_scale, cfg.env_kwargs) if cfg.residual else model
-
-
-def write_atomic(path: Path, write: Callable[[str], None]) -> None:
-    """Call write(tmp) on a temporary path beside ``path``, then rename it into place."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=path.suffix)
-    os.close(fd)
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
-def write_text(path: Path, text: str) -> None:
-    write_atomic(path, lambda tmp: Path(tmp).write_text(text))
 
 
 def git_commit() -> str:
