@@ -23,6 +23,9 @@ def main(argv: list[str] | None = None) -> int:
     for r in json.loads(args.results.read_text()):
         run = Path(r["run"])
         model, cfg = load_run(run)
+        expected = "ErrorGainPolicy" if cfg.ppo.policy == "error_gain" else "ActorCriticPolicy"
+        if type(model.policy).__name__ != expected:
+            raise SystemExit(f"{run}: the policy is a {type(model.policy).__name__}, the config says {expected}")
         algo = "residual_ppo" if cfg.residual else "ppo"
         name = f"{algo}_seed{r['seed']}"
         write_atomic(args.dest / f"{name}.zip", lambda tmp, m=model: m.policy.save(tmp))
@@ -34,6 +37,8 @@ def main(argv: list[str] | None = None) -> int:
             "config": r["config"],
             "env_id": cfg.env_id,
             "env_kwargs": cfg.env_kwargs,
+            "policy": cfg.ppo.policy,
+            "policy_class": type(model.policy).__name__,
             "residual": cfg.residual,
             "residual_scale": cfg.residual_scale,
             "timesteps": int(model.num_timesteps),

@@ -172,3 +172,51 @@ def test_rl_zoo3_trains_with_our_hyperparameter_file(tmp_path):
     out = subprocess.run(cmd, capture_output=True, text=True, timeout=600, cwd=tmp_path, env={**os.environ})
     assert out.returncode == 0, out.stderr[-2000:]
     assert list(tmp_path.rglob("ibvs_gym-PointServo-v0.zip"))
+
+
+@pytest.mark.slow
+def test_training_command_reproduces_the_shipped_checkpoint(tmp_path):
+    """Re-run the manifest's command for PPO seed 0 and compare validation success (Wilson 95 %)."""
+    from ibvs_gym.evaluation import evaluate, wilson
+    from ibvs_gym.rl.shipped import load_policy, read_manifest
+    from ibvs_gym.rl.train import VALIDATION_SEED, load_run, predictor, train
+
+    folder = ROOT / "checkpoints" / "PointServo-v0"
+    entry = next(e for e in read_manifest(folder) if e["algo"] == "ppo" and e["seed"] == 0)
+    assert entry["command"].split()[-2:] == ["--seed", "0"]
+    cfg = load_config(ROOT / entry["config"], entry["env_id"])
+    run = train(cfg, 0, tmp_path, progress_bar=False, tensorboard=False)
+    model, cfg = load_run(run)
+    n = cfg.eval_episodes
+    ours = np.mean([r.success for r in evaluate(predictor(model, cfg), "x", "nominal", n, VALIDATION_SEED)])
+    shipped = np.mean([r.success for r in evaluate(load_policy(folder, entry), "y", "nominal", n, VALIDATION_SEED)])
+    assert shipped == pytest.approx(entry["validation_success"], abs=1e-12)
+    lo, hi = wilson(round(shipped * n), n)
+    assert lo <= ours <= hi
+
+
+@pytest.mark.parametrize("residual", [False, True])
+def test_shipped_policy_acts_as_the_trained_model(tmp_path, residual):
+    """ship_checkpoints writes weights only; loading them gives the same actions as the run's model."""
+    from ibvs_gym.rl.shipped import load_policies, read_manifest
+    from ibvs_gym.rl.train import load_run, predictor, train
+
+    sys.path.insert(0, str(ROOT / "agents"))
+    import ship_checkpoints
+
+    cfg = replace(small_config(tmp_path, total=256, residual=residual), eval_every=10**6, checkpoint_every=10**6)
+    run = train(cfg, 5, tmp_path / "runs", progress_bar=False, tensorboard=False)
+    results = tmp_path / "results.json"
+    results.write_text(json.dumps([{"config": "tiny.yaml", "seed": 5, "run": str(run), "success": 0.0}]))
+    assert ship_checkpoints.main(["--results", str(results), "--dest", str(tmp_path / "ck")]) == 0
+    entry = read_manifest(tmp_path / "ck")[0]
+    assert entry["policy_class"] == "ErrorGainPolicy" and entry["residual"] == residual
+    ((algo, [(seed, shipped)]),) = load_policies(tmp_path / "ck").items()
+    assert seed == 5 and algo == ("Residual PPO" if residual else "PPO")
+    model, cfg = load_run(run)
+    obs, _ = PointServoVectorEnv(16).reset(seed=9)
+    np.testing.assert_array_equal(shipped.predict(obs, deterministic=True)[0],
+                                  predictor(model, cfg).predict(obs, deterministic=True)[0])  # fmt: skip
+    assert (tmp_path / "ck" / entry["file"]).stat().st_size < (
+        run / "checkpoints" / f"step_{model.num_timesteps}.zip"
+    ).stat().st_size

@@ -13,6 +13,7 @@ from typing import Any
 
 from stable_baselines3.common.policies import ActorCriticPolicy
 
+from ibvs_gym.rl.features import ErrorGainPolicy
 from ibvs_gym.rl.residual import ResidualPolicy
 
 ALGOS = {"ppo": "PPO", "residual_ppo": "Residual PPO"}
@@ -27,7 +28,11 @@ def read_manifest(folder: Path) -> list[dict[str, Any]]:
 
 def load_policy(folder: Path, entry: dict[str, Any]) -> Any:
     """An SB3 predictor for one manifest entry."""
-    policy = ActorCriticPolicy.load(str(Path(folder) / entry["file"]), device="cpu")
+    # BasePolicy.load rebuilds the class it is called on: it must be the one that was saved
+    cls = ErrorGainPolicy if entry.get("policy", "error_gain") == "error_gain" else ActorCriticPolicy
+    policy = cls.load(str(Path(folder) / entry["file"]), device="cpu")
+    if type(policy) is not cls:
+        raise ValueError(f"{entry['file']}: expected a {cls.__name__}, got {type(policy).__name__}")
     if entry["residual"]:
         return ResidualPolicy(policy, entry["residual_scale"], entry.get("env_kwargs") or {})
     return policy
