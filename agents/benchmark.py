@@ -6,10 +6,13 @@ Two parts, both printed and written (atomically) under ``--out`` (default ``resu
    starts, Chaumette's pure rotations about the optical axis) and a seeded sample of random start
    poses in the kinematic simulator: converged or why not, iterations, final error, largest depth,
    camera path length (``analytic/report.md``, ``analytic/runs.json``).
-2. ``env``: the baseline policies through ``PointServoVectorEnv`` on every scenario tier, with paired
-   seeds (every policy sees the same episodes; evaluation seeds start at 10**6, training seeds stay
-   below): success with its 95 % Wilson interval, steps to converge, final pixel error, failure
-   reasons, depth excursion (``env/report.md``, ``env/episodes.csv``, ``env/episodes.json``).
+2. ``env``: the baseline policies, a zero-action reference and the shipped PPO and residual PPO
+   checkpoints through ``PointServoVectorEnv`` on every scenario tier, with paired seeds (every policy
+   sees the same episodes; evaluation seeds start at 10**6, training seeds stay below): success (95 %
+   Wilson interval, or for the learned policies the IQM over training seeds with rliable's bootstrap
+   interval), steps to converge, final pixel error, failure reasons, depth excursion, path length
+   against the straight line, control effort, the goal check, and plots (``env/report.md``,
+   ``env/episodes.csv``, ``env/episodes.json``, ``env/plots/``).
 
 Usage: ``.venv/bin/python agents/benchmark.py [--parts analytic,env] [--episodes 200] [--seed 0]``
 """
@@ -21,10 +24,8 @@ import csv
 import io
 import json
 import math
-import os
 import subprocess
 import sys
-import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -32,10 +33,11 @@ from pathlib import Path
 import numpy as np
 from scipy.stats import binomtest
 
+from ibvs_gym._io import write_text
 from ibvs_gym.camera import PinholeCamera
 from ibvs_gym.controllers import IBVS, PBVS, AdaptiveGain
 from ibvs_gym.envs import TIERS, PointServoVectorEnv
-from ibvs_gym.evaluation import Episode, evaluate, summarize
+from ibvs_gym.evaluation import Episode, evaluate, rollout, summarize
 from ibvs_gym.geometry import se3
 from ibvs_gym.policies import IBVSPolicy, PBVSPolicy
 from ibvs_gym.sim import ServoResult, desired_features, run_servo, square_target
@@ -118,19 +120,6 @@ def markdown(headers: list[str], rows: list[list[str]]) -> str:
     return "\n".join([line(headers), "|" + "|".join("-" * (w + 2) for w in widths) + "|", *map(line, rows)])
 
 
-def write_atomic(path: Path, text: str) -> None:
-    """Write via a temporary file and rename, so a crash never leaves half a results file."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        os.unlink(tmp)
-        raise
-
-
 def git_commit() -> str:
     try:
         return subprocess.run(
@@ -190,7 +179,7 @@ def analytic_part(episodes: int, seed: int, out: Path) -> str:
         f"{header}\n## Published cases (no field-of-view limit, as in ViSP's tutorial)\n\n{table1}\n\n"
         f"## {len(starts)} random starts (640x480 image, f = 800 px; leaving the image fails)\n\n{table2}\n"
     )
-    write_atomic(out / "analytic" / "report.md", report)
+    write_text(out / "analytic" / "report.md", report)
     payload = {
         "commit": git_commit(),
         "argv": sys.argv,
@@ -198,7 +187,7 @@ def analytic_part(episodes: int, seed: int, out: Path) -> str:
         "published": [vars(r) for r in case_rows],
         "random": [vars(r) for rows in random_rows.values() for r in rows],
     }
-    write_atomic(out / "analytic" / "runs.json", json.dumps(payload, indent=1))
+    write_text(out / "analytic" / "runs.json", json.dumps(payload, indent=1))
     return report
 
 
@@ -221,49 +210,162 @@ def env_policies(venv: PointServoVectorEnv) -> dict[str, object]:
     }
 
 
-def env_part(episodes: int, seed: int, out: Path) -> str:
-    """The baseline policies through the env on every tier; returns the markdown report."""
+def zero_policy(venv: PointServoVectorEnv) -> object:
+    """The do-nothing reference: action 0 (the camera holds still)."""
+
+    class Zero:
+        def predict(self, observation, state=None, episode_start=None, deterministic=True):
+            obs = np.asarray(observation)
+            return np.zeros((*obs.shape[:-1], 6), np.float32), state
+
+    return Zero()
+
+
+def env_part(episodes: int, seed: int, out: Path, checkpoints: Path | None) -> str:
+    """The baseline and learned policies through the env on every tier; returns the markdown report."""
     from tqdm import tqdm  # the progress bar, on stderr
 
+    from ibvs_gym.report import camera_paths, error_curves, image_trajectories, iqm_interval, success_vs_rotation
+
     template = PointServoVectorEnv(1)
+    analytic = {**env_policies(template), "zero action": zero_policy(template)}
+    learned: dict[str, list[tuple[int, object]]] = {}
+    if checkpoints is not None:
+        from ibvs_gym.rl.shipped import load_policies
+
+        learned = load_policies(checkpoints)
+    jobs = [(tier, name, None) for tier in TIERS for name in analytic]
+    jobs += [(tier, algo, s) for tier in TIERS for algo, seeds in learned.items() for s, _ in seeds]
     records: list[Episode] = []
-    jobs = [(tier, name) for tier in TIERS for name in env_policies(template)]
-    for tier, name in tqdm(jobs, desc="env benchmark", file=sys.stderr):
-        policy = env_policies(template)[name]
-        records += evaluate(policy, name, tier, episodes, EVAL_SEED_BASE + seed)
-    rows = []
-    for tier, name in jobs:
-        s = summarize([r for r in records if r.tier == tier and r.policy == name])
-        rows.append([
-            tier,
-            name,
-            f"{100 * s['success']:.1f} [{100 * s['wilson_low']:.1f}, {100 * s['wilson_high']:.1f}]",
-            f"{fmt(s['steps_median'], '.0f')} / {fmt(s['steps_p95'], '.0f')}",
-            f"{fmt(s['error_p50'], '.2f')} / {fmt(s['error_p95'], '.2f')}",
-            fmt(s["depth_excursion_median"], ".2f"),
-            ", ".join(f"{k} {v}" for k, v in sorted(s["failures"].items())) or "-",
-        ])  # fmt: skip
+    for tier, name, s in tqdm(jobs, desc="env benchmark", file=sys.stderr):
+        policy = analytic[name] if s is None else dict(learned[name])[s]
+        label = name if s is None else f"{name} seed {s}"
+        recs = evaluate(policy, label, tier, episodes, EVAL_SEED_BASE + seed)
+        records += recs
+    rows, best = [], {}
+    names = list(analytic) + list(learned)
+    for tier in TIERS:
+        for name in names:
+            seeds = [s for s, _ in learned.get(name, [])]
+            labels = [name] if not seeds else [f"{name} seed {s}" for s in seeds]
+            recs = [r for r in records if r.tier == tier and r.policy in labels]
+            s_ = summarize(recs)
+            if seeds:
+                per_seed = [np.mean([r.success for r in recs if r.policy == lab]) for lab in labels]
+                iqm, lo, hi = iqm_interval(per_seed)
+                success = f"{100 * iqm:.1f} [{100 * lo:.1f}, {100 * hi:.1f}] IQM of {len(seeds)} seeds"
+            else:
+                iqm = s_["success"]
+                success = f"{100 * iqm:.1f} [{100 * s_['wilson_low']:.1f}, {100 * s_['wilson_high']:.1f}]"
+            best[(tier, name)] = (iqm, s_["error_p50"])
+            rows.append([
+                tier, name, success,
+                f"{fmt(s_['steps_median'], '.0f')} / {fmt(s_['steps_p95'], '.0f')}",
+                f"{fmt(s_['error_p50'], '.2f')} / {fmt(s_['error_p95'], '.2f')}",
+                fmt(s_["depth_excursion_median"], ".2f"), fmt(s_["path_ratio_median"], ".2f"),
+                fmt(s_["effort_median"], ".2f"),
+                ", ".join(f"{k} {v}" for k, v in sorted(s_["failures"].items())) or "-",
+            ])  # fmt: skip
     table = markdown(
-        ["tier", "policy", "success % [95% Wilson]", "steps p50 / p95", "final px error p50 / p95",
-         "max depth / start", "failures"],
+        ["tier", "policy", "success % [95% CI]", "steps p50 / p95", "final px error p50 / p95",
+         "max depth / start", "path / straight", "effort", "failures"],
         rows,
     )  # fmt: skip
+    goal = goal_check(best, list(analytic), list(learned))
+    out_plots = out / "env" / "plots"
+    out_plots.mkdir(parents=True, exist_ok=True)
+    shown = ["IBVS current", "IBVS mean", "PBVS camera"]
+    rot_records = [r for r in records if r.tier in ("nominal", "large_rotation")]
+    for algo in learned:
+        for r in rot_records:
+            if r.policy.startswith(f"{algo} seed "):
+                r.policy = algo  # pool the seeds for the plot
+    success_vs_rotation(rot_records, shown + list(learned), out_plots / "success_vs_rotation.png")
+    compare = {"IBVS current": analytic["IBVS current"]}
+    for algo, seeds in learned.items():
+        compare[f"{algo} seed {seeds[0][0]}"] = seeds[0][1]
+    for tier in ("nominal", "large_rotation"):
+        trajs = {name: rollout(p, tier, EVAL_SEED_BASE + seed) for name, p in compare.items()}
+        image_trajectories(trajs, template.config.camera.width, template.config.camera.height,
+                           out_plots / f"image_trajectories_{tier}.png")  # fmt: skip
+        camera_paths(trajs, out_plots / f"camera_paths_{tier}.png")
+    curves = {name: [rollout(p, "nominal", EVAL_SEED_BASE + seed + i).pixel_error for i in range(30)]
+              for name, p in compare.items()}  # fmt: skip
+    error_curves(curves, out_plots / "error_curves_nominal.png")
     report = (
-        f"# Baseline policies in PointServo-v0\n\ncommit {git_commit()}, `agents/benchmark.py --episodes "
-        f"{episodes} --seed {seed}`; {episodes} paired episodes per tier (seeds {EVAL_SEED_BASE + seed} + i), "
-        f"250-step limit, success when every point is within 2 px. Steps over successes; final pixel error "
-        f"over all episodes (behind-camera failures excluded).\n\n{table}\n"
+        f"# Policies in PointServo-v0\n\ncommit {git_commit()}, `agents/benchmark.py --episodes {episodes} "
+        f"--seed {seed}`; {episodes} paired episodes per tier and policy (seeds {EVAL_SEED_BASE + seed} + i, "
+        f"disjoint from training and validation), 250-step limit, success when every point is within 2 px. "
+        f"Success: 95 % Wilson interval for the analytic policies; for the learned ones the interquartile "
+        f"mean over training seeds with its 95 % stratified-bootstrap interval (rliable), their other "
+        f"columns pooled over seeds. Steps over successes; final pixel error over all episodes "
+        f"(behind-camera failures excluded); effort = sum of ||a||^2 dt.\n\n{table}\n\n{goal}\n\n"
+        f"Plots in `{out_plots}`: success_vs_rotation.png, image_trajectories_*.png, camera_paths_*.png, "
+        f"error_curves_nominal.png.\n"
     )
-    write_atomic(out / "env" / "report.md", report)
+    write_text(out / "env" / "report.md", report)
     fields = list(records[0].as_dict())
     buf = io.StringIO()
     writer = csv.DictWriter(buf, fieldnames=fields)
     writer.writeheader()
     for r in records:
         writer.writerow(r.as_dict())
-    write_atomic(out / "env" / "episodes.csv", buf.getvalue())
-    write_atomic(out / "env" / "episodes.json", json.dumps([r.as_dict() for r in records], indent=0))
+    write_text(out / "env" / "episodes.csv", buf.getvalue())
+    write_text(out / "env" / "episodes.json", json.dumps([r.as_dict() for r in records], indent=0))
     return report
+
+
+def learning_part(checkpoints: Path, out: Path) -> str:
+    """The shipped runs' learning curves: validation success against steps, per seed and on average."""
+    import csv as csv_
+
+    from ibvs_gym.report import learning_curves
+    from ibvs_gym.rl.shipped import ALGOS, read_manifest
+
+    curves: dict[str, list[list[dict[str, str]]]] = {}
+    for entry in read_manifest(checkpoints):
+        with open(checkpoints / entry["learning_curve"]) as f:
+            curves.setdefault(ALGOS[entry["algo"]], []).append(list(csv_.DictReader(f)))
+    rows = []
+    for algo, runs in curves.items():
+        steps = [int(r["timesteps"]) for r in runs[0]]
+        for k, step in enumerate(steps):
+            vals = [float(run[k]["success"]) for run in runs if len(run) > k]
+            walls = [float(run[k]["wall_s"]) for run in runs if len(run) > k]
+            ibvs = 100 * float(runs[0][k]["ibvs_success"])
+            rows.append([algo, f"{step:,}", f"{100 * np.mean(vals):.1f}", f"{100 * min(vals):.1f}",
+                         f"{100 * max(vals):.1f}", f"{max(walls):.0f}", f"{ibvs:.1f}"])  # fmt: skip
+    table = markdown(["algorithm", "steps", "validation success % (mean of seeds)", "worst seed", "best seed",
+                      "wall s (slowest seed)", "IBVS current"], rows)  # fmt: skip
+    learning_curves(curves, out / "env" / "plots" / "learning_curve.png")
+    report = (
+        f"# Learning curves of the shipped runs\n\n{sum(len(r) for r in curves.values())} runs from "
+        f"`agents/sweep.py` (2 jobs at a time on the 2 cores, so the wall times are those of a shared "
+        f"machine); success on the 500 validation episodes of the nominal tier.\n\n{table}\n"
+    )
+    write_text(out / "env" / "learning_curve.md", report)
+    return report
+
+
+def goal_check(best: dict[tuple[str, str], tuple[float, float]], analytic: list[str], learned: list[str]) -> str:
+    """The project's goal, reported as it is: a learned policy within 1 point of the best IBVS variant
+    on nominal, >= 20 points above it on large_rotation and noisy, final error <= 2x IBVS's."""
+    if not learned:
+        return "Goal check: no learned policies evaluated."
+    ibvs = [n for n in analytic if n.startswith("IBVS")]
+    lines = ["**Goal check** (learned vs the best IBVS variant per tier; success IQM, median final error):", ""]
+    for algo in learned:
+        for tier, need in (("nominal", -1.0), ("large_rotation", 20.0), ("noisy", 20.0)):
+            top = max(ibvs, key=lambda n: best[(tier, n)][0])
+            (s_l, e_l), (s_i, e_i) = best[(tier, algo)], best[(tier, top)]
+            gap = 100 * (s_l - s_i)
+            ok = gap >= need and (not math.isfinite(e_i) or e_l <= 2 * e_i)
+            want = "within 1 point" if need < 0 else f">= {need:.0f} points above"
+            lines.append(
+                f"- {algo}, {tier}: {100 * s_l:.1f} % vs {top} {100 * s_i:.1f} % ({gap:+.1f} points; goal "
+                f"{want}); error {e_l:.2f} vs {e_i:.2f} px: **{'met' if ok else 'not met'}**"
+            )
+    return "\n".join(lines)
 
 
 def update_readme(path: Path, reports: dict[str, str]) -> None:
@@ -278,7 +380,7 @@ def update_readme(path: Path, reports: dict[str, str]) -> None:
         body = body.replace("\n## ", "\n### ")
         head, rest = text.split(begin, 1)
         text = f"{head}{begin}\n{body}\n{end}{rest.split(end, 1)[1]}"
-    write_atomic(path, text)
+    write_text(path, text)
 
 
 def fmt(x: float, spec: str = ".3g") -> str:
@@ -295,6 +397,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--episodes", type=int, default=200, help="episodes per tier / random starts (200)")
     parser.add_argument("--seed", type=int, default=0, help="seed offset of the episodes (default 0)")
     parser.add_argument("--out", type=Path, default=Path("results"), help="output folder (default results/)")
+    parser.add_argument("--checkpoints", type=Path, default=Path("checkpoints/PointServo-v0"),
+                        help="the shipped learned policies (default checkpoints/PointServo-v0)")  # fmt: skip
+    parser.add_argument("--no-learned", action="store_true", help="evaluate the analytic policies only")
     parser.add_argument(
         "--readme", type=Path, default=None, help="also replace the generated tables between the markers in this README"
     )
@@ -311,7 +416,10 @@ def main(argv: list[str] | None = None) -> int:
         reports["analytic"] = analytic_part(args.episodes, args.seed, args.out)
         print(reports["analytic"])
     if "env" in parts:
-        reports["env"] = env_part(args.episodes, args.seed, args.out)
+        ckpt = None if args.no_learned else args.checkpoints
+        reports["env"] = env_part(args.episodes, args.seed, args.out, ckpt)
+        if ckpt is not None:
+            reports["learning"] = learning_part(ckpt, args.out)
         print(reports["env"])
     if args.readme is not None:
         update_readme(args.readme, reports)
