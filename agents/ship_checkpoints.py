@@ -26,7 +26,7 @@ def main(argv: list[str] | None = None) -> int:
         expected = "ErrorGainPolicy" if cfg.ppo.policy == "error_gain" else "ActorCriticPolicy"
         if type(model.policy).__name__ != expected:
             raise SystemExit(f"{run}: the policy is a {type(model.policy).__name__}, the config says {expected}")
-        algo = "residual_ppo" if cfg.residual else "ppo"
+        algo = ("residual_ppo" if cfg.residual else "ppo") + ("_mixed" if cfg.tiers else "")
         name = f"{algo}_seed{r['seed']}"
         write_atomic(args.dest / f"{name}.zip", lambda tmp, m=model: m.policy.save(tmp))
         shutil.copyfile(run / "learning_curve.csv", args.dest / f"{name}_learning_curve.csv")
@@ -37,6 +37,7 @@ def main(argv: list[str] | None = None) -> int:
             "config": r["config"],
             "env_id": cfg.env_id,
             "env_kwargs": cfg.env_kwargs,
+            "tiers": cfg.tiers,
             "policy": cfg.ppo.policy,
             "policy_class": type(model.policy).__name__,
             "residual": cfg.residual,

@@ -71,6 +71,8 @@ class TrainConfig:
     env_id: str
     total_timesteps: int = 1_000_000
     env_kwargs: dict[str, Any] = field(default_factory=dict)
+    #: train on a mixture of tiers: {tier: share of n_envs}; empty: the env_kwargs' tier alone
+    tiers: dict[str, float] = field(default_factory=dict)
     #: residual PPO: the action is IBVS's (interaction current, gain 1) plus residual_scale * the agent's
     residual: bool = False
     residual_scale: float = 0.3
@@ -86,6 +88,15 @@ class TrainConfig:
                 raise ValueError(f"{name} must be an integer >= 1, got {v!r}")
         if not (math.isfinite(self.residual_scale) and self.residual_scale > 0):
             raise ValueError(f"residual_scale must be finite and > 0, got {self.residual_scale!r}")
+        if self.tiers:
+            from ibvs_gym.envs.scenarios import get_tier
+
+            for name, share in self.tiers.items():
+                get_tier(name)
+                if not (isinstance(share, int | float) and share > 0):
+                    raise ValueError(f"tiers: the share of {name!r} must be > 0, got {share!r}")
+            if "tier" in self.env_kwargs:
+                raise ValueError("env_kwargs: give either a 'tier' or a 'tiers' mixture, not both")
         if not isinstance(self.env_kwargs, dict):
             raise ValueError(f"env_kwargs must be a mapping, got {type(self.env_kwargs).__name__}")
 

@@ -16,7 +16,12 @@ from stable_baselines3.common.policies import ActorCriticPolicy
 from ibvs_gym.rl.features import ErrorGainPolicy
 from ibvs_gym.rl.residual import ResidualPolicy
 
-ALGOS = {"ppo": "PPO", "residual_ppo": "Residual PPO"}
+ALGOS = {
+    "ppo": "PPO",
+    "residual_ppo": "Residual PPO",
+    "ppo_mixed": "PPO mixed tiers",
+    "residual_ppo_mixed": "Residual PPO mixed tiers",
+}
 
 
 def read_manifest(folder: Path) -> list[dict[str, Any]]:

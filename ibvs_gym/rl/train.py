@@ -33,6 +33,7 @@ from ibvs_gym.evaluation import evaluate
 from ibvs_gym.policies import IBVSPolicy
 from ibvs_gym.rl.config import TrainConfig, dump_config
 from ibvs_gym.rl.features import ErrorGainPolicy, FeatureErrorExtractor
+from ibvs_gym.rl.mixture import ConcatVecEnv
 from ibvs_gym.rl.residual import ResidualPolicy, ResidualVecEnv
 
 #: The validation episodes of the evaluation callback: seeds VALIDATION_SEED + i. Training seeds stay
@@ -49,8 +50,20 @@ def vector_env_class(env_id: str) -> type[PointServoVectorEnv]:
 
 
 def make_training_env(cfg: TrainConfig) -> VecNormalize:
-    """The native vector env as an SB3 VecEnv, monitored, residual if asked, reward-normalized."""
-    venv: VecEnv = VecMonitor(SB3VecEnvAdapter(vector_env_class(cfg.env_id)(cfg.ppo.n_envs, **cfg.env_kwargs)))
+    """The native vector env (or a mixture of tiers) as an SB3 VecEnv, monitored, residual if asked,
+    reward-normalized."""
+    cls = vector_env_class(cfg.env_id)
+    if cfg.tiers:
+        total = sum(cfg.tiers.values())
+        counts = [max(1, round(cfg.ppo.n_envs * share / total)) for share in cfg.tiers.values()]
+        counts[0] += cfg.ppo.n_envs - sum(counts)  # the first tier takes the rounding
+        parts = [
+            SB3VecEnvAdapter(cls(k, tier=tier, **cfg.env_kwargs)) for tier, k in zip(cfg.tiers, counts, strict=True)
+        ]
+        base: VecEnv = ConcatVecEnv(parts)
+    else:
+        base = SB3VecEnvAdapter(cls(cfg.ppo.n_envs, **cfg.env_kwargs))
+    venv: VecEnv = VecMonitor(base)
     if cfg.residual:
         venv = ResidualVecEnv(venv, cfg.residual_scale, cfg.env_kwargs)
     return VecNormalize(
@@ -81,7 +94,7 @@ def git_commit() -> str:
 
 
 def run_name(cfg: TrainConfig, seed: int) -> str:
-    algo = "residual_ppo" if cfg.residual else "ppo"
+    algo = ("residual_ppo" if cfg.residual else "ppo") + ("_mixed" if cfg.tiers else "")
     return f"{cfg.env_id.split('/')[-1]}__{algo}__{seed}__{time.strftime('%Y%m%d-%H%M%S')}"
 
 
