@@ -220,3 +220,32 @@ def test_shipped_policy_acts_as_the_trained_model(tmp_path, residual):
     assert (tmp_path / "ck" / entry["file"]).stat().st_size < (
         run / "checkpoints" / f"step_{model.num_timesteps}.zip"
     ).stat().st_size
+
+
+def test_mixture_of_tiers_concatenates_native_envs():
+    from ibvs_gym.envs.sb3 import SB3VecEnvAdapter
+    from ibvs_gym.rl.mixture import ConcatVecEnv
+    from ibvs_gym.rl.train import make_training_env
+
+    parts = [SB3VecEnvAdapter(PointServoVectorEnv(3, tier=t)) for t in ("nominal", "large_rotation")]
+    mix = ConcatVecEnv(parts)
+    alone = [SB3VecEnvAdapter(PointServoVectorEnv(3, tier=t)) for t in ("nominal", "large_rotation")]
+    mix.seed(10)
+    alone[0].seed(10)
+    alone[1].seed(13)  # the second part continues the seed count
+    np.testing.assert_array_equal(mix.reset(), np.concatenate([a.reset() for a in alone]))
+    actions = np.random.default_rng(0).uniform(-0.2, 0.2, (6, 6)).astype(np.float32)
+    for _ in range(5):
+        obs, rew, done, infos = mix.step(actions)
+        ref = [a.step(actions[3 * k : 3 * k + 3]) for k, a in enumerate(alone)]
+        np.testing.assert_array_equal(obs, np.concatenate([r[0] for r in ref]))
+        np.testing.assert_array_equal(rew, np.concatenate([r[1] for r in ref]))
+        np.testing.assert_array_equal(done, np.concatenate([r[2] for r in ref]))
+        assert len(infos) == 6
+    cfg = config_from_dict("ibvs_gym/PointServo-v0", {"tiers": {"nominal": 2, "noisy": 1}, "ppo": SMALL})
+    venv = make_training_env(cfg)
+    assert venv.num_envs == 8
+    with pytest.raises(ValueError, match=r"^tier "):
+        config_from_dict("ibvs_gym/PointServo-v0", {"tiers": {"hard": 1.0}})
+    with pytest.raises(ValueError, match=r"either a 'tier' or a 'tiers'"):
+        config_from_dict("ibvs_gym/PointServo-v0", {"tiers": {"nominal": 1.0}, "env_kwargs": {"tier": "noisy"}})
