@@ -361,9 +361,11 @@ def goal_check(best: dict[tuple[str, str], tuple[float, float]], analytic: list[
             gap = 100 * (s_l - s_i)
             ok = gap >= need and (not math.isfinite(e_i) or e_l <= 2 * e_i)
             want = "within 1 point" if need < 0 else f">= {need:.0f} points above"
+            s_c = best[(tier, "IBVS current")][0]
             lines.append(
                 f"- {algo}, {tier}: {100 * s_l:.1f} % vs {top} {100 * s_i:.1f} % ({gap:+.1f} points; goal "
-                f"{want}); error {e_l:.2f} vs {e_i:.2f} px: **{'met' if ok else 'not met'}**"
+                f"{want}); error {e_l:.2f} vs {e_i:.2f} px: **{'met' if ok else 'not met'}** "
+                f"(vs IBVS current {100 * s_c:.1f} %: {100 * (s_l - s_c):+.1f} points)"
             )
     return "\n".join(lines)
 

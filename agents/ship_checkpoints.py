@@ -1,6 +1,7 @@
 """Copy the final policies of finished runs into checkpoints/<env>/ with a manifest (weights only).
 
-Usage: .venv/bin/python agents/ship_checkpoints.py --results runs/sweep/results.json [--dest checkpoints/PointServo-v0]
+Usage: .venv/bin/python agents/ship_checkpoints.py --results runs/sweep/results.json [more.json ...]
+       [--dest checkpoints/PointServo-v0]  (the manifest lists exactly the runs given)
 """
 
 from __future__ import annotations
@@ -16,11 +17,13 @@ from ibvs_gym.rl.train import load_run
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--results", type=Path, required=True, help="the JSON written by agents/sweep.py --out")
+    parser.add_argument("--results", type=Path, nargs="+", required=True,
+                        help="the JSON files written by agents/sweep.py --out")  # fmt: skip
     parser.add_argument("--dest", type=Path, default=Path("checkpoints/PointServo-v0"))
     args = parser.parse_args(argv)
     entries = []
-    for r in json.loads(args.results.read_text()):
+    results = [r for path in args.results for r in json.loads(path.read_text())]
+    for r in results:
         run = Path(r["run"])
         model, cfg = load_run(run)
         expected = "ErrorGainPolicy" if cfg.ppo.policy == "error_gain" else "ActorCriticPolicy"
