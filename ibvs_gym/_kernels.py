@@ -353,15 +353,6 @@ def _lstsq_one(l: np.ndarray, e: np.ndarray, damping: float, rcond: float, out: 
     return True
 
 
-@nb.njit(**_OPTS)
-def lstsq(l: np.ndarray, e: np.ndarray, damping: float, rcond: float) -> np.ndarray:
-    """(B, M, 6), (B, M) -> (B, 6) least-squares solutions (see _lstsq_one)."""
-    out = np.empty((l.shape[0], l.shape[2]))
-    for b in range(l.shape[0]):
-        _lstsq_one(l[b], e[b], damping, rcond, out[b])
-    return out
-
-
 # --------------------------------------------------------------------------------------------
 # IBVS control law, fused (the hot path of the simulator and the vector env)
 # --------------------------------------------------------------------------------------------

@@ -16,6 +16,7 @@ from scipy.stats import binomtest
 
 from ibvs_gym.envs.vector import PointServoVectorEnv, PointTrackingVectorEnv
 from ibvs_gym.geometry import so3
+from ibvs_gym.sim.kinematic import transform_points
 
 
 class Predictor(Protocol):
@@ -51,6 +52,12 @@ class Episode:
         return asdict(self)
 
 
+def _vector_env(n: int, tier: str, max_episode_steps: int, env_kwargs: dict[str, Any] | None) -> PointServoVectorEnv:
+    """n sub-envs of the tier; tracking ones do not terminate on success."""
+    cls = PointTrackingVectorEnv if tier == "tracking" else PointServoVectorEnv
+    return cls(n, max_episode_steps=max_episode_steps, tier=tier, **(env_kwargs or {}))
+
+
 def evaluate(
     policy: Predictor,
     name: str,
@@ -77,8 +84,7 @@ def evaluate(
     """
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
-    cls = PointTrackingVectorEnv if tier == "tracking" else PointServoVectorEnv
-    venv = cls(episodes, max_episode_steps=max_episode_steps, tier=tier, **(env_kwargs or {}))
+    venv = _vector_env(episodes, tier, max_episode_steps, env_kwargs)
     core = venv.core
     obs, info = venv.reset(seed=seed)
     dt = venv.config.dt
@@ -90,7 +96,8 @@ def evaluate(
     e0 = info["pixel_error"].copy()
     rel = core.initial_T_c_o[:, :3, :3] @ venv.config.T_cd_o[:3, :3].T
     rot0 = np.degrees(np.abs(so3.log(rel)[:, 2]))
-    depth0 = _initial_depths(core)  # now: autoreset overwrites the rows' initial poses later
+    # now: autoreset overwrites the rows' initial poses later
+    depth0 = transform_points(core.initial_T_c_o, core.cfg.object_points)[..., 2].max(axis=1)
     done = np.zeros(episodes, dtype=bool)
     success = np.zeros(episodes, dtype=bool)
     outcome = np.empty(episodes, dtype=object)
@@ -143,13 +150,6 @@ def evaluate(
     ]
 
 
-def _initial_depths(core: Any) -> np.ndarray:
-    """Largest depth of the target points at the start of each episode (m)."""
-    T = core.initial_T_c_o
-    P = np.einsum("bij,nj->bni", T[:, :3, :3], core.cfg.object_points) + T[:, None, :3, 3]
-    return P[..., 2].max(axis=1)
-
-
 def wilson(successes: int, n: int, confidence: float = 0.95) -> tuple[float, float]:
     """The Wilson score interval of a success rate (scipy's binomtest)."""
     ci = binomtest(successes, n).proportion_ci(confidence_level=confidence, method="wilson")
@@ -200,24 +200,17 @@ class Trajectory:
 def rollout(policy: Predictor, tier: str, seed: int, *, env_kwargs: dict[str, Any] | None = None,
             max_episode_steps: int = 250) -> Trajectory:  # fmt: skip
     """Run one episode (the episode ``evaluate(..., seed=seed)`` calls episode 0) and record it."""
-    cls = PointTrackingVectorEnv if tier == "tracking" else PointServoVectorEnv
-    venv = cls(1, max_episode_steps=max_episode_steps, tier=tier, **(env_kwargs or {}))
+    venv = _vector_env(1, tier, max_episode_steps, env_kwargs)
     core = venv.core
     obs, info = venv.reset(seed=seed)
 
-    def pixels() -> np.ndarray:
-        T = core.T_c_o()[0]
-        P = core.cfg.object_points @ T[:3, :3].T + T[:3, 3]
-        z = np.where(P[:, 2] > 1e-9, P[:, 2], np.nan)
-        return core.cfg.camera.to_pixels(np.nan_to_num(P[:, :2] / z[:, None], nan=-1e6))
-
-    uv, err, cam = [pixels()], [info["pixel_error"][0]], [core.T_w_c[0, :3, 3].copy()]
+    uv, err, cam = [core.true_pixels(0)], [info["pixel_error"][0]], [core.T_w_c[0, :3, 3].copy()]
     start = np.ones(1, dtype=bool)
     while True:
         action, _ = policy.predict(obs, episode_start=start, deterministic=True)
         start[:] = False
         obs, _, te, tr, info = venv.step(np.asarray(action).reshape(1, 6))
-        uv.append(pixels())
+        uv.append(core.true_pixels(0))
         err.append(info["pixel_error"][0])
         cam.append(core.T_w_c[0, :3, 3].copy())
         if te[0] or tr[0]:  # NEXT_STEP autoreset: the reset comes with the next step, not this one

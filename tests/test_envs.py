@@ -264,3 +264,15 @@ def test_tracking_never_terminates_on_success():
             break
     assert isinstance(env.unwrapped, PointTrackingEnv)
     assert info["step"] == 250 or info["failure_reason"]
+
+
+def test_counter_based_noise_is_standard_normal_and_indexable():
+    from scipy import stats
+
+    x = K.hash_normals(np.uint64(12345), 0, 200_000)
+    assert stats.kstest(x, "norm").pvalue > 1e-3
+    assert abs(x.mean()) < 0.01 and abs(x.std() - 1) < 0.01
+    np.testing.assert_array_equal(K.hash_normals(np.uint64(12345), 1000, 10), x[1000:1010])  # any position
+    y = K.hash_normals(np.uint64(12346), 0, 200_000)
+    assert abs(np.corrcoef(x, y)[0, 1]) < 0.01  # neighbouring seeds give unrelated streams
+    assert abs(np.corrcoef(x[:-1], x[1:])[0, 1]) < 0.01

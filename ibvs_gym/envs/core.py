@@ -18,7 +18,7 @@ from ibvs_gym.controllers._common import check_limit, check_object_points
 from ibvs_gym.envs import _kernels as K
 from ibvs_gym.envs.scenarios import MOTION_DRAWS, Noise, Tier, get_tier
 from ibvs_gym.geometry._batch import as_batch
-from ibvs_gym.sim.kinematic import desired_features, relative_poses, square_target
+from ibvs_gym.sim.kinematic import desired_features, relative_poses, square_target, transform_points
 
 DEFAULT_T_CD_O = np.array([[1.0, 0, 0, 0], [0, 1.0, 0, 0], [0, 0, 1.0, 0.75], [0, 0, 0, 1.0]])
 
@@ -278,3 +278,10 @@ class ServoCore:
     def T_c_o(self) -> np.ndarray:
         """(B, 4, 4) true object poses in the camera frames."""
         return relative_poses(self.T_w_c, self.T_w_o)
+
+    def true_pixels(self, row: int) -> np.ndarray:
+        """True pixels (N, 2) of row's points, for rendering and analysis; a point at Z <= 1e-9 is put
+        far outside the image (-1e9, -1e9) rather than made non-finite."""
+        P = transform_points(self.T_c_o()[row : row + 1], self.cfg.object_points)[0]
+        z = np.where(P[:, 2] > 1e-9, P[:, 2], np.nan)
+        return self.cfg.camera.to_pixels(np.nan_to_num(P[:, :2] / z[:, None], nan=-1e9))

@@ -192,18 +192,11 @@ class PointServoEnv(gym.Env):
         if a.shape != (6,):
             raise ValueError(f"action must have shape (6,), got {a.shape}")
         if self.render_mode is not None:
-            self._trail.append(self._current_pixels())
+            self._trail.append(self._core.true_pixels(0))
             del self._trail[:-MAX_TRAIL]
         self._core.step(a[None])
         c = self._core
         return self._obs(), float(c.reward[0]), bool(c.terminated[0]), False, _info(c, 0)
-
-    def _current_pixels(self) -> np.ndarray:
-        """True pixels of the points (for rendering only)."""
-        T = self._core.T_c_o()[0]
-        P = self._config.object_points @ T[:3, :3].T + T[:3, 3]
-        z = np.where(P[:, 2] > 1e-9, P[:, 2], np.nan)
-        return self._config.camera.to_pixels(np.nan_to_num(P[:, :2] / z[:, None], nan=-1e9))
 
     def render(self) -> np.ndarray | None:
         if self.render_mode is None:
@@ -211,7 +204,7 @@ class PointServoEnv(gym.Env):
             return None
         cam = self._config.camera
         return render.frame(
-            cam.width, cam.height, self.render_scale, self._core.uv_star, self._current_pixels(), self._trail
+            cam.width, cam.height, self.render_scale, self._core.uv_star, self._core.true_pixels(0), self._trail
         )
 
 

@@ -30,6 +30,7 @@ import numpy as np
 
 from ibvs_gym import _kernels
 from ibvs_gym.camera import PinholeCamera
+from ibvs_gym.sim.kinematic import transform_points
 
 
 @dataclass(frozen=True)
@@ -117,7 +118,7 @@ class Tier:
             delta[:, 5] = (lo_roll + u[:, 5] * (hi_roll - lo_roll)) * np.where(u[:, 6] < 0.5, -1.0, 1.0)
             # T_c_o = exp(delta) @ T_cd_o: offsets and rotations in the desired camera frame
             T = _kernels.se3_exp(delta) @ T_cd_o
-            P = np.einsum("bij,nj->bni", T[:, :3, :3], object_points) + T[:, None, :3, 3]
+            P = transform_points(T, object_points)
             z = P[..., 2]
             ok = (z > 0.05).all(axis=1)
             uv = np.where(ok[:, None, None], P[..., :2] / np.where(z > 0.05, z, 1.0)[..., None], -1e9)

@@ -54,6 +54,11 @@ def relative_poses(T_w_c: np.ndarray, T_w_o: np.ndarray) -> np.ndarray:
     return out
 
 
+def transform_points(T: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Points (N, 3) of frame b mapped through (B, 4, 4) transforms T_a_b: (B, N, 3) in frame a."""
+    return np.einsum("bij,nj->bni", T[:, :3, :3], points) + T[:, None, :3, 3]
+
+
 class KinematicSim:
     """B free-flying cameras, each looking at its own copy of a rigid target.
 
