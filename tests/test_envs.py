@@ -276,3 +276,15 @@ def test_counter_based_noise_is_standard_normal_and_indexable():
     y = K.hash_normals(np.uint64(12346), 0, 200_000)
     assert abs(np.corrcoef(x, y)[0, 1]) < 0.01  # neighbouring seeds give unrelated streams
     assert abs(np.corrcoef(x[:-1], x[1:])[0, 1]) < 0.01
+
+
+def test_vector_env_takes_the_single_env_arguments():
+    """The two constructors list their arguments explicitly (for the docs); keep them in step."""
+    single = inspect.signature(PointServoEnv.__init__).parameters
+    vector = inspect.signature(PointServoVectorEnv.__init__).parameters
+    shared = [p for p in single if p not in ("self", "render_mode", "render_scale")]
+    for name in shared:
+        assert name in vector, name
+        if name != "tier":  # the vector env's None means the class's default tier
+            assert vector[name].default == single[name].default, name
+            assert vector[name].annotation == single[name].annotation, name
