@@ -12,8 +12,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-#: Points closer than this along the optical axis are rejected (m).
-MIN_DEPTH = 1e-6
+from ibvs_gym._checks import MIN_DEPTH, check_depth, check_last
+
+__all__ = ["MIN_DEPTH", "PinholeCamera", "check_depth"]
 
 
 @dataclass(frozen=True)
@@ -56,12 +57,12 @@ class PinholeCamera:
 
     def normalize(self, uv: np.ndarray) -> np.ndarray:
         """Pixels (..., 2) -> normalized coordinates (..., 2)."""
-        uv = _check_last(uv, 2, "uv")
+        uv = check_last(uv, 2, "uv")
         return (uv - (self.cx, self.cy)) / (self.fx, self.fy)
 
     def to_pixels(self, xy: np.ndarray) -> np.ndarray:
         """Normalized coordinates (..., 2) -> pixels (..., 2)."""
-        xy = _check_last(xy, 2, "xy")
+        xy = check_last(xy, 2, "xy")
         return xy * (self.fx, self.fy) + (self.cx, self.cy)
 
     def project(self, P_c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -76,33 +77,13 @@ class PinholeCamera:
         Raises:
             ValueError: if a point is behind the camera (Z <= 0) or closer than MIN_DEPTH.
         """
-        p = _check_last(P_c, 3, "P_c")
+        p = check_last(P_c, 3, "P_c")
         z = p[..., 2]
         check_depth(z, "P_c")
         return p[..., :2] / z[..., None], z.copy()
 
     def in_view(self, uv: np.ndarray, margin: float = 0.0) -> np.ndarray:
         """Whether pixels (..., 2) lie in the image, at least ``margin`` pixels from its border."""
-        uv = _check_last(uv, 2, "uv")
+        uv = check_last(uv, 2, "uv")
         u, v = uv[..., 0], uv[..., 1]
         return (u >= margin) & (u <= self.width - 1 - margin) & (v >= margin) & (v <= self.height - 1 - margin)
-
-
-def _check_last(a: np.ndarray, k: int, name: str) -> np.ndarray:
-    arr = np.asarray(a, dtype=np.float64)
-    if arr.shape[-1:] != (k,):
-        raise ValueError(f"{name} must have shape (..., {k}), got {arr.shape}")
-    if not np.isfinite(arr).all():
-        raise ValueError(f"{name} must be finite")
-    return arr
-
-
-def check_depth(Z: np.ndarray, name: str = "Z") -> None:
-    """Raise a clear ValueError if a depth is non-finite, not positive, or below MIN_DEPTH."""
-    z = np.asarray(Z)
-    if not np.isfinite(z).all():
-        raise ValueError(f"{name}: depths must be finite")
-    if (z <= 0).any():
-        raise ValueError(f"{name}: a point is behind the camera (Z <= 0, min Z = {z.min():.3g} m)")
-    if (z < MIN_DEPTH).any():
-        raise ValueError(f"{name}: a point is too close to the camera (Z < {MIN_DEPTH} m, min Z = {z.min():.3g} m)")

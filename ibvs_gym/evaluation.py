@@ -15,8 +15,7 @@ import numpy as np
 from scipy.stats import binomtest
 
 from ibvs_gym.envs.vector import PointServoVectorEnv, PointTrackingVectorEnv
-from ibvs_gym.geometry import so3
-from ibvs_gym.sim.kinematic import transform_points
+from ibvs_gym.geometry import so3, transform_points
 
 
 class Predictor(Protocol):

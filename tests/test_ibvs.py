@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from ibvs_gym import _kernels
 from ibvs_gym.controllers import IBVS, AdaptiveGain, saturate_twist
+from ibvs_gym.controllers.kernels import lstsq_one
 from ibvs_gym.features import point_interaction_matrix, stack_features
 from ibvs_gym.geometry import se3
 from ibvs_gym.sim import desired_features, run_servo, square_target
@@ -127,7 +127,7 @@ def test_rank_deficient_matrix_takes_the_svd_path(rng):
         L = point_interaction_matrix(xy, Z)
         e = rng.normal(size=L.shape[0])
         out = np.empty(6)
-        assert _kernels._lstsq_one(L, e, 0.0, 1e-6, out)  # True: the SVD fallback ran
+        assert lstsq_one(L, e, 0.0, 1e-6, out)  # True: the SVD fallback ran
         np.testing.assert_allclose(out, np.linalg.pinv(L, rcond=1e-6) @ e, rtol=1e-9, atol=1e-12)
 
 
@@ -136,7 +136,7 @@ def test_well_conditioned_matrix_takes_the_cholesky_path(rng):
     L = point_interaction_matrix(xy[0], Z[0])
     e = rng.normal(size=8)
     out = np.empty(6)
-    assert not _kernels._lstsq_one(L, e, 0.0, 1e-6, out)
+    assert not lstsq_one(L, e, 0.0, 1e-6, out)
     np.testing.assert_allclose(out, np.linalg.lstsq(L, e, rcond=None)[0], rtol=1e-9, atol=1e-13)
 
 
@@ -148,7 +148,7 @@ def test_threshold_drops_small_singular_values(rng):
     L = U @ np.diag(s) @ V.T
     e = rng.normal(size=8)
     out = np.empty(6)
-    assert _kernels._lstsq_one(L, e, 0.0, 1e-6, out)
+    assert lstsq_one(L, e, 0.0, 1e-6, out)
     expected = V[:, :5] @ (U[:, :5].T @ e)
     np.testing.assert_allclose(out, expected, atol=1e-9)
 

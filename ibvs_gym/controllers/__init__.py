@@ -1,8 +1,8 @@
 """Analytic visual-servo controllers (pure math: numpy, numba, OpenCV for PnP; no gym)."""
 
-from ibvs_gym.controllers._common import saturate_twist
 from ibvs_gym.controllers.gains import AdaptiveGain
 from ibvs_gym.controllers.ibvs import IBVS
+from ibvs_gym.controllers.law import lstsq, saturate_twist, servo_law
 from ibvs_gym.controllers.pbvs import PBVS, estimate_pose
 
-__all__ = ["IBVS", "PBVS", "AdaptiveGain", "estimate_pose", "saturate_twist"]
+__all__ = ["IBVS", "PBVS", "AdaptiveGain", "estimate_pose", "lstsq", "saturate_twist", "servo_law"]

@@ -7,6 +7,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ibvs_gym.controllers.kernels import gain_values
+
 
 @dataclass(frozen=True)
 class AdaptiveGain:
@@ -40,11 +42,15 @@ class AdaptiveGain:
 
     def __call__(self, x: np.ndarray | float) -> np.ndarray:
         """The gain at error magnitude(s) x >= 0."""
-        a = self.gain_at_zero - self.gain_at_inf
         x = np.asarray(x, dtype=np.float64)
-        if a == 0.0:
-            return np.full_like(x, self.gain_at_inf)
-        return a * np.exp(-self.slope_at_zero * x / a) + self.gain_at_inf
+        flat = np.ascontiguousarray(x.reshape(-1))
+        a = self.gain_at_zero - self.gain_at_inf
+        return gain_values(a, self.gain_at_inf, self.slope_at_zero, flat).reshape(x.shape)
+
+    @property
+    def kernel_parameters(self) -> tuple[float, float, float]:
+        """(gain0, gain_inf, slope0) as the compiled laws take them."""
+        return self.gain_at_zero, self.gain_at_inf, self.slope_at_zero
 
 
 Gain = float | AdaptiveGain
@@ -59,6 +65,11 @@ def check_gain(gain: object, name: str = "gain") -> Gain:
     if not math.isfinite(gain) or gain <= 0:
         raise ValueError(f"{name} must be finite and > 0, got {gain}")
     return float(gain)
+
+
+def gain_parameters(gain: Gain) -> tuple[float, float, float]:
+    """(gain0, gain_inf, slope0) of a constant or adaptive gain, as the compiled laws take them."""
+    return gain.kernel_parameters if isinstance(gain, AdaptiveGain) else (gain, gain, 0.0)
 
 
 def evaluate_gain(gain: Gain, x: np.ndarray) -> np.ndarray:

@@ -24,17 +24,13 @@ import math
 
 import numpy as np
 
-from ibvs_gym import _kernels
-from ibvs_gym.camera import MIN_DEPTH
-from ibvs_gym.controllers._common import as_depths, as_points, check_limit, raise_status
-from ibvs_gym.controllers.gains import AdaptiveGain, Gain, check_gain
+from ibvs_gym._checks import MIN_DEPTH, OK, as_depths, as_points, check_limit, raise_status
+from ibvs_gym.controllers import kernels
+from ibvs_gym.controllers.gains import Gain, check_gain, gain_parameters
+from ibvs_gym.controllers.law import _check_rcond_damping
 
-INTERACTIONS = {
-    "current": _kernels.MODE_CURRENT,
-    "desired": _kernels.MODE_DESIRED,
-    "mean": _kernels.MODE_MEAN,
-    "mpj": _kernels.MODE_MPJ,
-}
+#: The interaction choices by name, with their kernel mode numbers (defined once, in the kernels).
+INTERACTIONS = {name: mode for mode, name in enumerate(kernels.INTERACTIONS)}
 
 
 class IBVS:
@@ -71,10 +67,7 @@ class IBVS:
     ) -> None:
         if interaction not in INTERACTIONS:
             raise ValueError(f"interaction must be one of {sorted(INTERACTIONS)}, got {interaction!r}")
-        if not (math.isfinite(rcond) and 0.0 <= rcond < 1.0):
-            raise ValueError(f"rcond must be in [0, 1), got {rcond}")
-        if not (math.isfinite(damping) and damping >= 0.0):
-            raise ValueError(f"damping must be finite and >= 0, got {damping}")
+        _check_rcond_damping(rcond, damping)
         if continuous_start is not None and not (math.isfinite(continuous_start) and continuous_start > 0):
             raise ValueError(f"continuous_start must be finite and > 0 (or None), got {continuous_start}")
         self.interaction = interaction
@@ -85,10 +78,7 @@ class IBVS:
         self.max_linear = check_limit(max_linear, "max_linear")
         self.max_angular = check_limit(max_angular, "max_angular")
         self._mode = INTERACTIONS[interaction]
-        g = self.gain
-        self._gain_params = (
-            (g.gain_at_zero, g.gain_at_inf, g.slope_at_zero) if isinstance(g, AdaptiveGain) else (g, g, 0.0)
-        )
+        self._gain_params = gain_parameters(self.gain)
         self._e1_initial: np.ndarray | None = None
         #: The feature error s - s* of the last call, (2N,) or (B, 2N).
         self.error: np.ndarray | None = None
@@ -134,27 +124,27 @@ class IBVS:
         if star.shape[1] != n or star.shape[0] not in (1, b):
             raise ValueError(f"xy_star must have shape ({n}, 2) or ({b}, {n}, 2), got {np.shape(xy_star)}")
         if Z is None:
-            if self._mode != _kernels.MODE_DESIRED:
+            if self._mode != kernels.MODE_DESIRED:
                 raise ValueError(f"Z (current depths) is required for interaction={self.interaction!r}")
             z = np.ones((1, n))
         else:
             z = as_depths(Z, b, n, "Z")
         if Z_star is None:
-            if self._mode != _kernels.MODE_CURRENT:
+            if self._mode != kernels.MODE_CURRENT:
                 raise ValueError(f"Z_star (desired depths) is required for interaction={self.interaction!r}")
             zs = np.ones((1, n))
         else:
             zs = as_depths(Z_star, b, n, "Z_star")
         smooth = self.continuous_start is not None
-        twist, e1, lam, err, status, row = _kernels.ibvs_law(
+        twist, e1, lam, err, status, row = kernels.ibvs_law(
             pts, z, star, zs, self._mode, self.damping, self.rcond, *self._gain_params,
             math.inf if smooth else self.max_linear, math.inf if smooth else self.max_angular, MIN_DEPTH,
         )  # fmt: skip
-        if status != _kernels.OK:
+        if status != OK:
             raise_status(status, row, single)
         if smooth:
             twist += self._continuous_start_term(e1, lam, b, t)
-            twist = _kernels.saturate(twist, self.max_linear, self.max_angular)
+            twist = kernels.saturate(twist, self.max_linear, self.max_angular)
         self.error = err[0] if single else err
         return twist[0] if single else twist
 

@@ -24,8 +24,8 @@ import math
 import cv2
 import numpy as np
 
-from ibvs_gym import _kernels
-from ibvs_gym.controllers._common import check_limit, check_object_points, check_points
+from ibvs_gym._checks import check_limit, check_object_points, check_points
+from ibvs_gym.controllers import kernels
 from ibvs_gym.controllers.gains import Gain, check_gain, evaluate_gain
 from ibvs_gym.geometry import se3, so3
 
@@ -140,7 +140,7 @@ class PBVS:
         lam = evaluate_gain(self.gain, np.abs(err).max(axis=1))
         twist = -lam[:, None] * e_out
         if self.max_linear < math.inf or self.max_angular < math.inf:
-            twist = _kernels.saturate(np.ascontiguousarray(twist), self.max_linear, self.max_angular)
+            twist = kernels.saturate(np.ascontiguousarray(twist), self.max_linear, self.max_angular)
         self.error = err[0] if single else err
         return twist[0] if single else twist
 

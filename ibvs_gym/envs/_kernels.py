@@ -19,7 +19,7 @@ import math
 import numba as nb
 import numpy as np
 
-from ibvs_gym._kernels import _se3_exp_into, relative_pose
+from ibvs_gym.geometry.kernels import relative_pose, right_multiply, se3_exp_into
 
 _OPTS = {"cache": True, "nogil": True, "error_model": "numpy"}
 
@@ -214,8 +214,8 @@ def advance(
             else:
                 applied[b, j] = a
             xi[j] = applied[b, j] * limits[j] * dt
-        _se3_exp_into(xi, step_t)
-        _right_multiply(t_w_c[b], step_t, tmp)
+        se3_exp_into(xi, step_t)
+        right_multiply(t_w_c[b], step_t, tmp)
         moving = twist_omega[b] != 0.0
         for j in range(6):
             moving = moving or twist_const[b, j] != 0.0 or twist_amp[b, j] != 0.0
@@ -223,21 +223,10 @@ def advance(
             phase = twist_omega[b] * step[b] * dt + twist_phase[b]
             for j in range(6):
                 xi[j] = (twist_const[b, j] + twist_amp[b, j] * math.sin(phase)) * dt
-            _se3_exp_into(xi, step_t)
-            _right_multiply(t_w_o[b], step_t, tmp)
+            se3_exp_into(xi, step_t)
+            right_multiply(t_w_o[b], step_t, tmp)
         step[b] += 1
     return True
-
-
-@nb.njit(**_OPTS)
-def _right_multiply(a: np.ndarray, b: np.ndarray, tmp: np.ndarray) -> None:
-    """a <- a @ b for 4x4 homogeneous matrices."""
-    for i in range(4):
-        for j in range(4):
-            tmp[i, j] = a[i, 0] * b[0, j] + a[i, 1] * b[1, j] + a[i, 2] * b[2, j] + a[i, 3] * b[3, j]
-    for i in range(4):
-        for j in range(4):
-            a[i, j] = tmp[i, j]
 
 
 @nb.njit(**_OPTS)

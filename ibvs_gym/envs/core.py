@@ -13,12 +13,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ibvs_gym._checks import as_batch, check_limit, check_object_points
 from ibvs_gym.camera import PinholeCamera
-from ibvs_gym.controllers._common import check_limit, check_object_points
 from ibvs_gym.envs import _kernels as K
 from ibvs_gym.envs.scenarios import MOTION_DRAWS, Noise, Tier, get_tier
-from ibvs_gym.geometry._batch import as_batch
-from ibvs_gym.sim.kinematic import desired_features, relative_poses, square_target, transform_points
+from ibvs_gym.geometry import relative_poses, transform_points
+from ibvs_gym.sim.kinematic import desired_features, square_target
 
 DEFAULT_T_CD_O = np.array([[1.0, 0, 0, 0], [0, 1.0, 0, 0], [0, 0, 1.0, 0.75], [0, 0, 0, 1.0]])
 

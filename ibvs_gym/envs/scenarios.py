@@ -28,9 +28,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ibvs_gym import _kernels
 from ibvs_gym.camera import PinholeCamera
-from ibvs_gym.sim.kinematic import transform_points
+from ibvs_gym.geometry import se3, transform_points
 
 
 @dataclass(frozen=True)
@@ -117,7 +116,7 @@ class Tier:
             delta[:, 3:5] = (2 * u[:, 3:5] - 1) * math.radians(self.tilt_deg)
             delta[:, 5] = (lo_roll + u[:, 5] * (hi_roll - lo_roll)) * np.where(u[:, 6] < 0.5, -1.0, 1.0)
             # T_c_o = exp(delta) @ T_cd_o: offsets and rotations in the desired camera frame
-            T = _kernels.se3_exp(delta) @ T_cd_o
+            T = se3.exp(delta) @ T_cd_o
             P = transform_points(T, object_points)
             z = P[..., 2]
             ok = (z > 0.05).all(axis=1)

@@ -16,8 +16,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ibvs_gym import _kernels
-from ibvs_gym.camera import check_depth
+from ibvs_gym._checks import check_depth
+from ibvs_gym.features import kernels
 
 
 def point_interaction_matrix(xy: np.ndarray, Z: np.ndarray) -> np.ndarray:
@@ -44,7 +44,7 @@ def point_interaction_matrix(xy: np.ndarray, Z: np.ndarray) -> np.ndarray:
         raise ValueError("xy must be finite")
     check_depth(z_a, "Z")
     lead, n = xy_a.shape[:-2], xy_a.shape[-2]
-    out = _kernels.interaction_matrix(
+    out = kernels.interaction_matrix(
         np.ascontiguousarray(xy_a.reshape(-1, n, 2)), np.ascontiguousarray(z_a.reshape(-1, n))
     )
     return out.reshape((*lead, 2 * n, 6))

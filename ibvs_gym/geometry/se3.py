@@ -14,9 +14,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ibvs_gym import _kernels
-from ibvs_gym.geometry import so3
-from ibvs_gym.geometry._batch import as_batch, batched
+from ibvs_gym._checks import as_batch, batched
+from ibvs_gym.geometry import kernels, so3
 
 
 def exp(xi: np.ndarray) -> np.ndarray:
@@ -28,7 +27,7 @@ def exp(xi: np.ndarray) -> np.ndarray:
     Returns:
         (..., 4, 4) homogeneous transforms.
     """
-    return batched(_kernels.se3_exp, xi, (6,), "xi")
+    return batched(kernels.se3_exp, xi, (6,), "xi")
 
 
 def log(T: np.ndarray) -> np.ndarray:
@@ -40,7 +39,7 @@ def log(T: np.ndarray) -> np.ndarray:
     Returns:
         (..., 6) twists (v, w).
     """
-    return batched(_kernels.se3_log, T, (4, 4), "T")
+    return batched(kernels.se3_log, T, (4, 4), "T")
 
 
 def inverse(T: np.ndarray) -> np.ndarray:

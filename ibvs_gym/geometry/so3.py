@@ -12,8 +12,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ibvs_gym import _kernels
-from ibvs_gym.geometry._batch import as_batch, batched
+from ibvs_gym._checks import as_batch, batched
+from ibvs_gym.geometry import kernels
 
 
 def skew(w: np.ndarray) -> np.ndarray:
@@ -44,7 +44,7 @@ def exp(w: np.ndarray) -> np.ndarray:
     Returns:
         (..., 3, 3) rotation matrices.
     """
-    return batched(_kernels.so3_exp, w, (3,), "w")
+    return batched(kernels.so3_exp, w, (3,), "w")
 
 
 def log(R: np.ndarray) -> np.ndarray:
@@ -56,7 +56,7 @@ def log(R: np.ndarray) -> np.ndarray:
     Returns:
         (..., 3) rotation vectors, rad, with norm in [0, pi].
     """
-    return batched(_kernels.so3_log, R, (3, 3), "R")
+    return batched(kernels.so3_log, R, (3, 3), "R")
 
 
 def inverse(R: np.ndarray) -> np.ndarray:

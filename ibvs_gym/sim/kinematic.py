@@ -4,7 +4,13 @@ It does what ViSP's ``vpSimulatorCamera`` does: the commanded camera twist is sa
 common factor (default 1 m/s and 90 deg/s, ViSP's defaults) and integrated exactly over ``dt`` in the
 camera frame, ``T_w_c <- T_w_c @ se3.exp(twist * dt)``; the target pose ``T_w_o`` stays fixed unless a
 target twist is given. Everything is batched over B independent cameras, and the same code serves a
-single camera (B = 1). The environments reuse it.
+single camera (B = 1).
+
+The environments do not step this class: their plant (``ibvs_gym.envs.plant``) clips and scales a
+normalized action instead of saturating a twist, delays it by the action latency and moves the target
+along a sinusoidal twist, but it integrates with the same compiled kernel
+(``ibvs_gym.geometry.kernels.se3_exp_into``), and ``tests/test_plant.py`` shows that the two give the
+same poses for the same twists.
 """
 
 from __future__ import annotations
@@ -15,10 +21,25 @@ from typing import Protocol
 
 import numpy as np
 
-from ibvs_gym import _kernels
-from ibvs_gym.camera import MIN_DEPTH, PinholeCamera
-from ibvs_gym.controllers._common import check_limit, check_object_points, raise_status
-from ibvs_gym.geometry._batch import as_batch
+from ibvs_gym._checks import BAD_TWIST, MIN_DEPTH, OK, as_batch, check_limit, check_object_points, raise_status
+from ibvs_gym._numba import njit
+from ibvs_gym.camera import PinholeCamera
+from ibvs_gym.controllers.kernels import saturate
+from ibvs_gym.features.kernels import project_points
+from ibvs_gym.geometry.frames import relative_poses, transform_points
+from ibvs_gym.geometry.kernels import integrate_body
+
+__all__ = [
+    "VISP_MAX_ANGULAR",
+    "VISP_MAX_LINEAR",
+    "KinematicSim",
+    "ServoResult",
+    "desired_features",
+    "relative_poses",
+    "run_servo",
+    "square_target",
+    "transform_points",
+]
 
 #: ViSP's vpSimulatorCamera limits: 1 m/s and 90 deg/s on each axis.
 VISP_MAX_LINEAR = 1.0
@@ -44,19 +65,20 @@ def square_target(side: float = 0.2) -> np.ndarray:
     return np.array([[-h, -h, 0.0], [h, -h, 0.0], [h, h, 0.0], [-h, h, 0.0]])
 
 
-def relative_poses(T_w_c: np.ndarray, T_w_o: np.ndarray) -> np.ndarray:
-    """T_c_o = T_w_c^-1 T_w_o for (B, 4, 4) camera and object poses."""
-    r = np.swapaxes(T_w_c[:, :3, :3], 1, 2)
-    out = np.zeros_like(T_w_c)
-    out[:, :3, :3] = r @ T_w_o[:, :3, :3]
-    out[:, :3, 3] = np.einsum("bij,bj->bi", r, T_w_o[:, :3, 3] - T_w_c[:, :3, 3])
-    out[:, 3, 3] = 1.0
-    return out
+@njit
+def step_cameras(
+    t_w_c: np.ndarray, twist: np.ndarray, dt: float, max_linear: float, max_angular: float
+) -> tuple[np.ndarray, np.ndarray, int]:
+    """Saturate the (B, 6) twists and integrate them in the body frame; (new poses, applied, status).
 
-
-def transform_points(T: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """Points (N, 3) of frame b mapped through (B, 4, 4) transforms T_a_b: (B, N, 3) in frame a."""
-    return np.einsum("bij,nj->bni", T[:, :3, :3], points) + T[:, None, :3, 3]
+    status is OK, or BAD_TWIST (poses unchanged) when a twist is not finite.
+    """
+    for b in range(twist.shape[0]):
+        for j in range(6):
+            if not math.isfinite(twist[b, j]):
+                return t_w_c, twist, BAD_TWIST
+    applied = saturate(twist, max_linear, max_angular)
+    return integrate_body(t_w_c, applied, dt), applied, OK
 
 
 class KinematicSim:
@@ -120,7 +142,7 @@ class KinematicSim:
 
     def observe(self) -> tuple[np.ndarray, np.ndarray]:
         """True normalized features (B, N, 2) and depths (B, N); xy is non-finite where Z = 0."""
-        return _kernels.project_points(self.T_w_c, self.T_w_o, self._points)
+        return project_points(self.T_w_c, self.T_w_o, self._points)
 
     def step(self, twist: np.ndarray) -> np.ndarray:
         """Apply camera twists (B, 6) for one dt after saturation; return the twists applied.
@@ -135,11 +157,11 @@ class KinematicSim:
             raise ValueError(f"twist must have shape ({self.batch_size}, 6), got {np.shape(twist)}")
         if not tw.flags.c_contiguous:
             tw = np.ascontiguousarray(tw)
-        self.T_w_c, applied, status = _kernels.step_cameras(self.T_w_c, tw, self.dt, self.max_linear, self.max_angular)
-        if status != _kernels.OK:
+        self.T_w_c, applied, status = step_cameras(self.T_w_c, tw, self.dt, self.max_linear, self.max_angular)
+        if status != OK:
             raise_status(status, -1, True)
         if self._moving:
-            self.T_w_o = _kernels.integrate_body(self.T_w_o, self.target_twist, self.dt)
+            self.T_w_o = integrate_body(self.T_w_o, self.target_twist, self.dt)
         return applied
 
 
@@ -169,7 +191,7 @@ def desired_features(object_points: np.ndarray, T_cd_o: np.ndarray) -> tuple[np.
     """Normalized features (N, 2) and depths (N,) of the target seen from the desired pose."""
     p = check_object_points(object_points)
     t, _ = as_batch(T_cd_o, (4, 4), "T_cd_o")
-    xy, z = _kernels.project_points(np.eye(4)[None], np.ascontiguousarray(t[:1]), p[None])
+    xy, z = project_points(np.eye(4)[None], np.ascontiguousarray(t[:1]), p[None])
     if (z <= MIN_DEPTH).any():
         raise ValueError("T_cd_o: a target point is behind or too close to the desired camera")
     return xy[0], z[0]
