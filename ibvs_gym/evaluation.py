@@ -2,7 +2,8 @@
 
 Every policy evaluated with the same ``seed`` sees the same episodes: episode i of a tier is the first
 episode of sub-env i of a ``PointServoVectorEnv`` reset with ``seed`` (so seeded ``seed + i``). The
-metrics are computed from the true state and ``info``, never from the reward.
+metrics are computed from the env's documented ``true_state()`` and ``info``, never from the reward
+or the env's internals, so any env with ``true_state()`` and the same ``info`` keys can be evaluated.
 """
 
 from __future__ import annotations
@@ -84,19 +85,19 @@ def evaluate(
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
     venv = _vector_env(episodes, tier, max_episode_steps, env_kwargs)
-    core = venv.core
     obs, info = venv.reset(seed=seed)
     dt = venv.config.dt
-    start = core.T_w_c[:, :3, 3].copy()
+    truth = venv.true_state()
+    start = truth.T_w_c[:, :3, 3].copy()
     prev = start.copy()
     path = np.zeros(episodes)
     effort = np.zeros(episodes)
     dmax, dmin = info["depth"].copy(), info["depth"].copy()
     e0 = info["pixel_error"].copy()
-    rel = core.initial_T_c_o[:, :3, :3] @ venv.config.T_cd_o[:3, :3].T
+    rel = truth.initial_T_c_o[:, :3, :3] @ truth.T_cd_o[:3, :3].T
     rot0 = np.degrees(np.abs(so3.log(rel)[:, 2]))
     # now: autoreset overwrites the rows' initial poses later
-    depth0 = transform_points(core.initial_T_c_o, core.cfg.object_points)[..., 2].max(axis=1)
+    depth0 = transform_points(truth.initial_T_c_o, truth.object_points)[..., 2].max(axis=1)
     done = np.zeros(episodes, dtype=bool)
     success = np.zeros(episodes, dtype=bool)
     outcome = np.empty(episodes, dtype=object)
@@ -110,7 +111,7 @@ def evaluate(
         action = np.asarray(action, dtype=np.float64).reshape(episodes, 6)
         obs, _, te, tr, info = venv.step(action)
         live = ~done
-        pos = core.T_w_c[:, :3, 3]
+        pos = venv.true_state().T_w_c[:, :3, 3]
         path[live] += np.linalg.norm(pos[live] - prev[live], axis=1)
         prev = pos.copy()
         effort[live] += (np.clip(action[live], -1, 1) ** 2).sum(axis=1) * dt
@@ -200,20 +201,20 @@ def rollout(policy: Predictor, tier: str, seed: int, *, env_kwargs: dict[str, An
             max_episode_steps: int = 250) -> Trajectory:  # fmt: skip
     """Run one episode (the episode ``evaluate(..., seed=seed)`` calls episode 0) and record it."""
     venv = _vector_env(1, tier, max_episode_steps, env_kwargs)
-    core = venv.core
     obs, info = venv.reset(seed=seed)
-
-    uv, err, cam = [core.true_pixels(0)], [info["pixel_error"][0]], [core.T_w_c[0, :3, 3].copy()]
+    truth = venv.true_state()
+    uv, err, cam = [truth.uv[0]], [info["pixel_error"][0]], [truth.T_w_c[0, :3, 3]]
     start = np.ones(1, dtype=bool)
     while True:
         action, _ = policy.predict(obs, episode_start=start, deterministic=True)
         start[:] = False
         obs, _, te, tr, info = venv.step(np.asarray(action).reshape(1, 6))
-        uv.append(core.true_pixels(0))
+        truth = venv.true_state()
+        uv.append(truth.uv[0])
         err.append(info["pixel_error"][0])
-        cam.append(core.T_w_c[0, :3, 3].copy())
+        cam.append(truth.T_w_c[0, :3, 3])
         if te[0] or tr[0]:  # NEXT_STEP autoreset: the reset comes with the next step, not this one
             reason = info["failure_reason"][0]
             outcome = reason or ("success" if info["is_success"][0] else "truncated")
             break
-    return Trajectory(np.array(uv), core.uv_star.copy(), np.array(err), np.array(cam), outcome)
+    return Trajectory(np.array(uv), truth.uv_star, np.array(err), np.array(cam), outcome)

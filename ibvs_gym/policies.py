@@ -20,37 +20,19 @@ import numpy as np
 from ibvs_gym.camera import MIN_DEPTH
 from ibvs_gym.controllers import IBVS, PBVS
 from ibvs_gym.controllers.gains import Gain
+from ibvs_gym.envs.layout import ObservationLayout
+
+__all__ = ["DEPTH_FLOOR", "IBVSPolicy", "ObservationLayout", "PBVSPolicy"]
 
 #: Depth estimates are floored here before they reach the interaction matrix (a clipped estimate of
 #: 0 m would otherwise be rejected as a point at the camera centre).
 DEPTH_FLOOR = 1e-3
 
 
-class ObservationLayout:
-    """Slices of the flat PointServo observation for n points (see PointServoEnv's table)."""
-
-    def __init__(self, obs_dim: int) -> None:
-        n, rem = divmod(obs_dim - 6, 7)
-        if rem or n < 1:
-            raise ValueError(f"observation_space: a PointServo observation has 7 n + 6 entries, got {obs_dim}")
-        self.n = n
-
-    def split(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """(B, 7n + 6) -> xy (B, n, 2), Z (B, n), xy* (B, n, 2), Z* (B, n), as float64."""
-        n, b = self.n, obs.shape[0]
-        o = obs.astype(np.float64)
-        xy = o[:, : 2 * n].reshape(b, n, 2)
-        xy_star = o[:, 2 * n : 4 * n].reshape(b, n, 2)
-        z = np.maximum(o[:, 4 * n : 5 * n], DEPTH_FLOOR)
-        z_star = np.maximum(o[:, 5 * n : 6 * n], DEPTH_FLOOR)
-        return np.ascontiguousarray(xy), z, np.ascontiguousarray(xy_star), z_star
-
-
 class _AnalyticPolicy:
     """Shared predict(): observation -> controller twist -> action in [-1, 1]^6."""
 
     def __init__(self, observation_space: Any, action_space: Any, max_linear: float, max_angular: float) -> None:
-        space = observation_space["observation"] if hasattr(observation_space, "spaces") else observation_space
         if getattr(action_space, "shape", None) != (6,):
             raise ValueError(f"action_space must have shape (6,), got {getattr(action_space, 'shape', None)}")
         for name, value in (("max_linear", max_linear), ("max_angular", max_angular)):
@@ -58,7 +40,7 @@ class _AnalyticPolicy:
                 raise ValueError(f"{name} must be finite and > 0, got {value}")
         self.observation_space = observation_space
         self.action_space = action_space
-        self.layout = ObservationLayout(int(np.prod(space.shape)))
+        self.layout = ObservationLayout.from_space(observation_space)
         self.limits = np.r_[np.full(3, max_linear), np.full(3, max_angular)]
         self.dt = 0.04
         self._t: np.ndarray | None = None
@@ -67,6 +49,14 @@ class _AnalyticPolicy:
     def _limits_of(cls, env: Any) -> tuple[float, float, float]:
         cfg = env.unwrapped.config
         return cfg.max_linear, cfg.max_angular, cfg.dt
+
+    def inputs(self, observation: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """What the controller is given of (B, 7n + 6) observations: xy (B, n, 2), Z (B, n), xy* (B, n, 2)
+        and Z* (B, n), float64, depths floored at DEPTH_FLOOR."""
+        blocks = self.layout.split(observation)
+        z = np.maximum(blocks["z"], DEPTH_FLOOR)
+        z_star = np.maximum(blocks["z_star"], DEPTH_FLOOR)
+        return blocks["xy"], z, blocks["xy_star"], z_star
 
     def _twist(
         self, xy: np.ndarray, z: np.ndarray, xy_star: np.ndarray, z_star: np.ndarray, t: np.ndarray
@@ -98,7 +88,7 @@ class _AnalyticPolicy:
             self._t = np.zeros(b)
         if episode_start is not None:
             self._t[np.asarray(episode_start, dtype=bool).reshape(b)] = 0.0
-        twist = self._twist(*self.layout.split(batch), self._t)
+        twist = self._twist(*self.inputs(batch), self._t)
         self._t += self.dt
         action = twist / self.limits
         peak = np.abs(action).max(axis=1, keepdims=True)

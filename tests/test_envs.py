@@ -15,7 +15,8 @@ from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 import ibvs_gym
 from ibvs_gym.envs import PointServoEnv, PointServoGoalEnv, PointServoVectorEnv, PointTrackingEnv
-from ibvs_gym.envs import _kernels as K
+from ibvs_gym.envs.sensor import hash_normals
+from ibvs_gym.envs.task import TERMS
 from ibvs_gym.geometry import se3
 from ibvs_gym.policies import IBVSPolicy
 from ibvs_gym.sim import desired_features, square_target
@@ -129,6 +130,7 @@ def test_vector_env_equals_single_envs(tier, mode):
             np.testing.assert_array_equal(vobs[i], o)
             assert (vr[i], vte[i], vtr[i]) == (r, te, tr)
             assert vinfo["pixel_error"][i] == info["pixel_error"]
+            assert vinfo["camera_displacement"][i] == info["camera_displacement"]  # bitwise
             assert vinfo["failure_reason"][i] == info["failure_reason"]
     assert episodes >= n  # the comparison went through resets
 
@@ -137,9 +139,9 @@ def test_reward_is_the_sum_of_its_terms():
     env = gym.make("ibvs_gym/PointServo-v0", tier="noisy")
     seen = set()
     for _obs, r, info in _rollout(env, 0, 600):
-        terms = [info[f"reward_{t}"] for t in K.TERMS]
+        terms = [info[f"reward_{t}"] for t in TERMS]
         assert r == pytest.approx(sum(terms), abs=1e-12)
-        seen.update(t for t, v in zip(K.TERMS, terms, strict=True) if v != 0)
+        seen.update(t for t, v in zip(TERMS, terms, strict=True) if v != 0)
     assert {"progress", "failure", "action"} <= seen
 
 
@@ -269,11 +271,11 @@ def test_tracking_never_terminates_on_success():
 def test_counter_based_noise_is_standard_normal_and_indexable():
     from scipy import stats
 
-    x = K.hash_normals(np.uint64(12345), 0, 200_000)
+    x = hash_normals(np.uint64(12345), 0, 200_000)
     assert stats.kstest(x, "norm").pvalue > 1e-3
     assert abs(x.mean()) < 0.01 and abs(x.std() - 1) < 0.01
-    np.testing.assert_array_equal(K.hash_normals(np.uint64(12345), 1000, 10), x[1000:1010])  # any position
-    y = K.hash_normals(np.uint64(12346), 0, 200_000)
+    np.testing.assert_array_equal(hash_normals(np.uint64(12345), 1000, 10), x[1000:1010])  # any position
+    y = hash_normals(np.uint64(12346), 0, 200_000)
     assert abs(np.corrcoef(x, y)[0, 1]) < 0.01  # neighbouring seeds give unrelated streams
     assert abs(np.corrcoef(x[:-1], x[1:])[0, 1]) < 0.01
 

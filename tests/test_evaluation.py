@@ -41,7 +41,7 @@ def test_episode_records_match_a_single_env_rollout():
     prev, path, done = np.zeros(3), 0.0, False
     while not done:
         obs, _, te, tr, info = env.step(policy.predict(obs)[0])
-        pos = env.unwrapped.core.T_w_c[0, :3, 3].copy()
+        pos = env.unwrapped.true_state().T_w_c[0, :3, 3].copy()
         path += np.linalg.norm(pos - prev)
         prev, done = pos, te or tr
     assert (rec.success, rec.steps) == (info["is_success"], info["step"])

@@ -97,7 +97,7 @@ def test_policy_action_keeps_the_twist_direction():
 
 
 def _split(policy, obs):
-    return policy.layout.split(obs)
+    return policy.inputs(obs)
 
 
 def test_policy_rejects_bad_input():

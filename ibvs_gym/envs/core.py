@@ -1,9 +1,17 @@
-"""The batched servo task shared by the single and the vector environments.
+"""The batched episodes shared by the single and the vector environments.
 
-``ServoCore`` holds B independent episodes: the camera and target poses, the per-episode noise
-draws, the latency queues and the held observations. ``reset_rows`` draws new episodes for some rows,
-each from its own ``np.random.Generator``; ``step`` advances every row with compiled kernels. A
-single env is a ServoCore with B = 1, so a vector env's rows and N single envs run the same code.
+``ServoCore`` holds B independent episodes and is composed of three parts, each in its own module:
+
+- a plant (``plant.KinematicPlant``): the camera and target poses, the actuator (clip, latency,
+  scaling) and the integration;
+- a sensor (``sensor.PointSensor``): projection, pixel and depth noise, dropout, believed intrinsics,
+  and the observation it writes through the ``layout.ObservationLayout``;
+- a task (``task.ServoTask``): errors, success, failure and the reward with its weights.
+
+``reset_rows`` draws new episodes for some rows, each from its own ``np.random.Generator`` (the tier
+in ``scenarios`` draws the start); ``step`` advances every row with compiled kernels. A single env is
+a ServoCore with B = 1, so a vector env's rows and N single envs run the same code. Analysis reads the
+true state through ``true_state()`` (a ``TrueState``), never the parts' arrays.
 """
 
 from __future__ import annotations
@@ -15,9 +23,12 @@ import numpy as np
 
 from ibvs_gym._checks import as_batch, check_limit, check_object_points
 from ibvs_gym.camera import PinholeCamera
-from ibvs_gym.envs import _kernels as K
+from ibvs_gym.envs.layout import ObservationLayout
+from ibvs_gym.envs.plant import KinematicPlant
 from ibvs_gym.envs.scenarios import MOTION_DRAWS, Noise, Tier, get_tier
-from ibvs_gym.geometry import relative_poses, transform_points
+from ibvs_gym.envs.sensor import PointSensor
+from ibvs_gym.envs.task import RewardWeights, ServoTask
+from ibvs_gym.geometry import transform_points
 from ibvs_gym.sim.kinematic import desired_features, square_target
 
 DEFAULT_T_CD_O = np.array([[1.0, 0, 0, 0], [0, 1.0, 0, 0], [0, 0, 1.0, 0.75], [0, 0, 0, 1.0]])
@@ -49,9 +60,7 @@ class TaskConfig:
     margin_px: float
     z_min: float
     z_max: float
-    success_bonus: float
-    failure_penalty: float
-    action_cost: float
+    reward_weights: RewardWeights
     terminate_on_success: bool
 
     @classmethod
@@ -74,6 +83,9 @@ class TaskConfig:
         action_latency: int | None,
         feature_dropout: float | None,
         terminate_on_success: bool,
+        success_bonus: float = 10.0,
+        failure_penalty: float = 10.0,
+        action_cost: float = 0.01,
     ) -> TaskConfig:
         cam = PinholeCamera() if camera is None else camera
         if not isinstance(cam, PinholeCamera):
@@ -112,9 +124,7 @@ class TaskConfig:
             margin_px=5.0,
             z_min=0.05,
             z_max=5.0,
-            success_bonus=10.0,
-            failure_penalty=10.0,
-            action_cost=0.01,
+            reward_weights=RewardWeights(success_bonus, failure_penalty, action_cost),
             terminate_on_success=bool(terminate_on_success),
         )
 
@@ -123,8 +133,13 @@ class TaskConfig:
         return self.object_points.shape[0]
 
     @property
+    def layout(self) -> ObservationLayout:
+        """The layout of the flat observation."""
+        return ObservationLayout(self.n_points)
+
+    @property
     def obs_dim(self) -> int:
-        return 7 * self.n_points + 6
+        return self.layout.dim
 
     @property
     def xy_bound(self) -> float:
@@ -133,16 +148,40 @@ class TaskConfig:
         return 2.0 * max(c.width, c.height) / min(c.fx, c.fy)
 
     def obs_bounds(self) -> tuple[np.ndarray, np.ndarray]:
-        n = self.n_points
-        b = self.xy_bound
-        low = np.r_[np.full(4 * n, -b), np.zeros(3 * n), -np.ones(6)].astype(np.float32)
-        high = np.r_[np.full(4 * n, b), np.full(2 * n, 2 * self.z_max), np.ones(n), np.ones(6)].astype(np.float32)
-        return low, high
+        """float32 (low, high) of the flat observation space."""
+        return self.layout.bounds(self.xy_bound, self.z_max)
 
     @property
     def limits(self) -> np.ndarray:
         """(6,) twist per unit action: (max_linear x3, max_angular x3)."""
         return np.r_[np.full(3, self.max_linear), np.full(3, self.max_angular)]
+
+
+@dataclass(frozen=True)
+class TrueState:
+    """The privileged true state of B episodes, for analysis and rendering (never observed).
+
+    Attributes:
+        T_w_c: (B, 4, 4) camera poses in the world (the world is the camera's frame at the start).
+        T_w_o: (B, 4, 4) target poses in the world.
+        T_c_o: (B, 4, 4) target poses in the camera frames.
+        initial_T_c_o: (B, 4, 4) the target poses in the camera frames at the episodes' starts.
+        T_cd_o: (4, 4) the target pose in the desired camera frame.
+        object_points: (N, 3) the target points in the target frame, m.
+        uv: (B, N, 2) true pixels of the points; a point at Z <= 1e-9 is put at (-1e9, -1e9).
+        uv_star: (N, 2) desired pixels.
+        step: (B,) steps since each episode's start.
+    """
+
+    T_w_c: np.ndarray
+    T_w_o: np.ndarray
+    T_c_o: np.ndarray
+    initial_T_c_o: np.ndarray
+    T_cd_o: np.ndarray
+    object_points: np.ndarray
+    uv: np.ndarray
+    uv_star: np.ndarray
+    step: np.ndarray
 
 
 class ServoCore:
@@ -151,42 +190,32 @@ class ServoCore:
     def __init__(self, config: TaskConfig, batch: int) -> None:
         self.cfg = c = config
         self.B = b = int(batch)
-        n = c.n_points
         cam = c.camera
-        self.k_true = np.array([cam.fx, cam.fy, cam.cx, cam.cy])
         xy_star, z_star = desired_features(c.object_points, c.T_cd_o)
         self.uv_star = cam.to_pixels(xy_star)
         self.z_star = z_star.copy()
         self.limits = c.limits
-        self.T_w_c = np.tile(np.eye(4), (b, 1, 1))
-        self.T_w_o = np.tile(c.T_cd_o, (b, 1, 1))
-        self.twist_const = np.zeros((b, 6))
-        self.twist_amp = np.zeros((b, 6))
-        self.twist_omega = np.zeros(b)
-        self.twist_phase = np.zeros(b)
-        self.step_count = np.zeros(b, dtype=np.int64)
-        self.seed = np.zeros(b, dtype=np.uint64)
-        self.k_believed = np.tile(self.k_true, (b, 1))
-        self.depth_bias = np.zeros((b, n))
-        self.xy_star_obs = np.tile(xy_star, (b, 1, 1))
-        self.queue = np.zeros((b, c.noise.action_latency, 6))
-        self.prev_action = np.zeros((b, 6))
-        self.applied = np.zeros((b, 6))
-        self.held_xy = np.zeros((b, n, 2))
-        self.held_z = np.zeros((b, n))
-        self.visible = np.ones((b, n))
-        self.prev_error = np.zeros(b)
-        self.obs = np.zeros((b, c.obs_dim), dtype=np.float32)
-        self.pixel_error = np.zeros(b)
-        self.pixel_error_max = np.zeros(b)
-        self.depth = np.zeros(b)
-        self.reason = np.zeros(b, dtype=np.int64)
-        self.terms = np.zeros((b, len(K.TERMS)))
-        self.reward = np.zeros(b)
-        self.success = np.zeros(b, dtype=bool)
-        self.terminated = np.zeros(b, dtype=bool)
+        self.layout = c.layout
+        self.plant = KinematicPlant(b, c.object_points, c.limits, c.dt, c.noise.action_latency)
+        self.sensor = PointSensor(b, cam, c.noise, self.layout, c.xy_bound, c.z_max, self.uv_star, z_star)
+        self.task = ServoTask(b, cam, self.uv_star, c.success_tolerance_px, c.z_min, c.z_max, c.reward_weights,
+                              c.terminate_on_success)  # fmt: skip
+        self.obs = np.zeros((b, self.layout.dim), dtype=np.float32)
         self.initial_T_c_o = np.tile(np.eye(4), (b, 1, 1))
         self._all_rows = np.arange(b, dtype=np.int64)
+
+    # The true poses and the task's outputs, read by the envs' info and by the tests.
+    @property
+    def T_w_c(self) -> np.ndarray:
+        return self.plant.T_w_c
+
+    @property
+    def T_w_o(self) -> np.ndarray:
+        return self.plant.T_w_o
+
+    @property
+    def step_count(self) -> np.ndarray:
+        return self.plant.step_count
 
     # ------------------------------------------------------------------------------------------
     def reset_rows(self, rows: np.ndarray, rngs: list[np.random.Generator], options: dict | None = None) -> None:
@@ -196,7 +225,6 @@ class ServoCore:
         initial pose, so that published cases can be replayed; the other draws are unchanged.
         """
         c = self.cfg
-        n = c.n_points
         explicit = None
         if options and options.get("T_c_o") is not None:
             explicit, _ = as_batch(options["T_c_o"], (4, 4), "options['T_c_o']")
@@ -212,44 +240,23 @@ class ServoCore:
         if explicit is not None:
             T_c_o = np.broadcast_to(explicit, T_c_o.shape)
         # then, per row, one call for the other uniforms and one for the noise stream's seed
-        u = np.array([rng.random(MOTION_DRAWS + 4 + n) for rng in rngs]).reshape(r.size, -1)
+        u = np.array([rng.random(MOTION_DRAWS + self.sensor.draws) for rng in rngs]).reshape(r.size, -1)
         seeds = np.array([rng.integers(0, 2**63, dtype=np.uint64) for rng in rngs], dtype=np.uint64)
         self.initial_T_c_o[r] = T_c_o
-        self.T_w_c[r] = np.eye(4)
-        self.T_w_o[r] = T_c_o
-        const, amp, omega, phase = c.tier.motion(u[:, :MOTION_DRAWS])
-        self.twist_const[r], self.twist_amp[r], self.twist_omega[r], self.twist_phase[r] = const, amp, omega, phase
-        e = c.noise.intrinsics_error
-        self.k_believed[r] = self.k_true * (1.0 + e * (2 * u[:, MOTION_DRAWS : MOTION_DRAWS + 4] - 1))
-        self.depth_bias[r] = c.noise.depth_bias * (2 * u[:, MOTION_DRAWS + 4 :] - 1)
-        self.seed[r] = seeds
-        kb = self.k_believed[r]
-        self.xy_star_obs[r] = (self.uv_star[None] - kb[:, None, 2:]) / kb[:, None, :2]
-        self.step_count[r] = 0
-        self.queue[r] = 0.0
-        self.prev_action[r] = 0.0
-        self.visible[r] = 1.0
+        self.plant.reset_rows(r, T_c_o, c.tier.motion(u[:, :MOTION_DRAWS]))
+        self.sensor.reset_rows(r, u[:, MOTION_DRAWS:], seeds)
         self._observe(r)
-        self.prev_error[r] = self.pixel_error[r]
-        self.terms[r] = 0.0
-        self.reward[r] = 0.0
-        self.success[r] = (self.reason[r] == K.NONE) & (self.pixel_error_max[r] < c.success_tolerance_px)
-        self.terminated[r] = False
+        self.task.start_rows(r)
 
     def _observe(self, rows: np.ndarray) -> None:
-        c = self.cfg
-        nz = c.noise
-        K.observe(
-            rows, self.T_w_c, self.T_w_o, c.object_points, self.k_true, self.k_believed, self.uv_star,
-            self.xy_star_obs, self.z_star, self.seed, self.step_count, self.depth_bias,
-            nz.pixel_noise, nz.depth_noise, nz.feature_dropout, self.held_xy, self.held_z, self.visible,
-            self.prev_action, float(c.camera.width), float(c.camera.height), c.z_min, c.z_max, c.xy_bound,
-            self.obs, self.pixel_error, self.pixel_error_max, self.depth, self.reason,
-        )  # fmt: skip
+        p = self.plant
+        points_c = p.camera_points(rows)
+        self.task.assess(rows, points_c)
+        self.sensor.observe(rows, points_c, p.step_count, p.prev_action, self.obs)
 
     def step(self, action: np.ndarray) -> None:
-        """Advance every row by one dt with actions (B, 6) in [-1, 1] (clipped); fills obs, reward,
-        terms, success, terminated, reason, pixel_error, depth.
+        """Advance every row by one dt with actions (B, 6) in [-1, 1] (clipped); fills obs and the task's
+        reward, terms, success, terminated, reason, pixel_error, depth.
 
         Raises:
             ValueError: if the actions have the wrong shape or are not finite.
@@ -261,27 +268,36 @@ class ServoCore:
                 raise ValueError(f"action must have shape ({self.B}, 6) or (6,), got {np.shape(action)}")
         if not a.flags.c_contiguous:
             a = np.ascontiguousarray(a)
-        c = self.cfg
-        ok = K.advance(
-            a, self.queue, self.limits, c.dt, self.T_w_c, self.T_w_o, self.twist_const, self.twist_amp,
-            self.twist_omega, self.twist_phase, self.step_count, self.prev_action, self.applied,
-        )  # fmt: skip
-        if not ok:
+        if not self.plant.advance(a):
             raise ValueError("action must be finite")
         self._observe(self._all_rows)
-        K.rewards(
-            self.pixel_error, self.pixel_error_max, self.prev_error, self.reason, self.prev_action,
-            c.success_tolerance_px, c.success_bonus, c.failure_penalty, c.action_cost, c.terminate_on_success,
-            self.terms, self.reward, self.success, self.terminated,
-        )  # fmt: skip
+        self.task.score(self.plant.prev_action)
 
     def T_c_o(self) -> np.ndarray:
         """(B, 4, 4) true object poses in the camera frames."""
-        return relative_poses(self.T_w_c, self.T_w_o)
+        return self.plant.T_c_o()
 
     def true_pixels(self, row: int) -> np.ndarray:
         """True pixels (N, 2) of row's points, for rendering and analysis; a point at Z <= 1e-9 is put
         far outside the image (-1e9, -1e9) rather than made non-finite."""
-        P = transform_points(self.T_c_o()[row : row + 1], self.cfg.object_points)[0]
-        z = np.where(P[:, 2] > 1e-9, P[:, 2], np.nan)
-        return self.cfg.camera.to_pixels(np.nan_to_num(P[:, :2] / z[:, None], nan=-1e9))
+        return self._pixels(self.T_c_o()[row : row + 1])[0]
+
+    def _pixels(self, T_c_o: np.ndarray) -> np.ndarray:
+        P = transform_points(T_c_o, self.cfg.object_points)
+        z = np.where(P[..., 2] > 1e-9, P[..., 2], np.nan)
+        return self.cfg.camera.to_pixels(np.nan_to_num(P[..., :2] / z[..., None], nan=-1e9))
+
+    def true_state(self) -> TrueState:
+        """A copy of the true state of every row (see TrueState)."""
+        T_c_o = self.T_c_o()
+        return TrueState(
+            T_w_c=self.plant.T_w_c.copy(),
+            T_w_o=self.plant.T_w_o.copy(),
+            T_c_o=T_c_o,
+            initial_T_c_o=self.initial_T_c_o.copy(),
+            T_cd_o=self.cfg.T_cd_o.copy(),
+            object_points=self.cfg.object_points.copy(),
+            uv=self._pixels(T_c_o),
+            uv_star=self.uv_star.copy(),
+            step=self.plant.step_count.copy(),
+        )

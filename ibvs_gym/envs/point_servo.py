@@ -10,26 +10,29 @@ import numpy as np
 from gymnasium import spaces
 
 from ibvs_gym.camera import PinholeCamera
-from ibvs_gym.envs import _kernels as K
 from ibvs_gym.envs import render
-from ibvs_gym.envs.core import ServoCore, TaskConfig
+from ibvs_gym.envs.core import ServoCore, TaskConfig, TrueState
+from ibvs_gym.envs.task import REASONS, TERMS
 
 MAX_TRAIL = 400
 
 
 def _info(core: ServoCore, i: int) -> dict[str, Any]:
     """The info dict of row i: success, errors, failure reason, reward terms and geometry."""
+    task, plant = core.task, core.plant
+    x, y, z = plant.T_w_c[i, :3, 3].tolist()
     info: dict[str, Any] = {
-        "is_success": bool(core.success[i]),
-        "pixel_error": float(core.pixel_error[i]),
-        "pixel_error_max": float(core.pixel_error_max[i]),
-        "failure_reason": K.REASONS[core.reason[i]],
-        "depth": float(core.depth[i]),
-        "camera_displacement": float(np.linalg.norm(core.T_w_c[i, :3, 3])),
-        "step": int(core.step_count[i]),
+        "is_success": bool(task.success[i]),
+        "pixel_error": float(task.pixel_error[i]),
+        "pixel_error_max": float(task.pixel_error_max[i]),
+        "failure_reason": REASONS[task.reason[i]],
+        "depth": float(task.depth[i]),
+        # the vector env's formula, in the same order of operations: the two agree bitwise
+        "camera_displacement": math.sqrt(x * x + y * y + z * z),
+        "step": int(plant.step_count[i]),
     }
-    for j, name in enumerate(K.TERMS):
-        info[f"reward_{name}"] = float(core.terms[i, j])
+    for j, name in enumerate(TERMS):
+        info[f"reward_{name}"] = float(task.terms[i, j])
     return info
 
 
@@ -76,9 +79,9 @@ class PointServoEnv(gym.Env):
     The reward is the sum of four terms, each also in `info`:
     - `reward_progress`: log(1 + e_prev) - log(1 + e), e the true mean pixel distance of the points to
       their desired positions (an episode's sum is log((1 + e_0) / (1 + e_T)));
-    - `reward_success`: +10 on the step that reaches success;
-    - `reward_failure`: -10 on the step that fails;
-    - `reward_action`: -0.01 ||a||^2.
+    - `reward_success`: +`success_bonus` (10) on the step that reaches success;
+    - `reward_failure`: -`failure_penalty` (10) on the step that fails;
+    - `reward_action`: -`action_cost` (0.01) ||a||^2.
     The benchmark's metrics use `info["is_success"]`, `info["pixel_error"]` and the poses, never the reward.
 
     ## Starting State
@@ -114,6 +117,9 @@ class PointServoEnv(gym.Env):
     | `intrinsics_error`     | float \| None          | `None`         | relative error bound of the believed fx, fy, cx, cy; None: the tier's |
     | `action_latency`       | int \| None            | `None`         | steps between an action and its effect; None: the tier's |
     | `feature_dropout`      | float \| None          | `None`         | probability that a point is unobserved at a step; None: the tier's |
+    | `success_bonus`        | float                  | `10.0`         | reward on the step that reaches success (>= 0) |
+    | `failure_penalty`      | float                  | `10.0`         | penalty on the step that fails (>= 0) |
+    | `action_cost`          | float                  | `0.01`         | weight c of the action cost -c \|\|a\|\|^2 (>= 0) |
     | `render_scale`         | float                  | `0.5`          | size of the rendered frame relative to the camera image |
 
     ## Version History
@@ -140,6 +146,9 @@ class PointServoEnv(gym.Env):
         intrinsics_error: float | None = None,
         action_latency: int | None = None,
         feature_dropout: float | None = None,
+        success_bonus: float = 10.0,
+        failure_penalty: float = 10.0,
+        action_cost: float = 0.01,
         render_scale: float = 0.5,
     ) -> None:
         self._config = TaskConfig.build(
@@ -147,7 +156,8 @@ class PointServoEnv(gym.Env):
             max_linear=max_linear, max_angular=max_angular, success_tolerance_px=success_tolerance_px, tier=tier,
             pixel_noise=pixel_noise, depth_bias=depth_bias, depth_noise=depth_noise,
             intrinsics_error=intrinsics_error, action_latency=action_latency, feature_dropout=feature_dropout,
-            terminate_on_success=self._terminate_on_success,
+            terminate_on_success=self._terminate_on_success, success_bonus=success_bonus,
+            failure_penalty=failure_penalty, action_cost=action_cost,
         )  # fmt: skip
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
@@ -175,8 +185,15 @@ class PointServoEnv(gym.Env):
 
     @property
     def core(self) -> ServoCore:
-        """The batched state (B = 1): true poses for analysis, never part of the observation."""
+        """The batched episode (B = 1): plant, sensor and task. Analysis should use ``true_state()``."""
         return self._core
+
+    def true_state(self) -> TrueState:
+        """The privileged true state (poses, true pixels, target geometry), with a batch axis of 1.
+
+        For analysis, plots and the benchmark's metrics; it is never part of the observation.
+        """
+        return self._core.true_state()
 
     def _obs(self) -> Any:
         return self._core.obs[0].copy()
@@ -195,8 +212,8 @@ class PointServoEnv(gym.Env):
             self._trail.append(self._core.true_pixels(0))
             del self._trail[:-MAX_TRAIL]
         self._core.step(a[None])
-        c = self._core
-        return self._obs(), float(c.reward[0]), bool(c.terminated[0]), False, _info(c, 0)
+        task = self._core.task
+        return self._obs(), float(task.reward[0]), bool(task.terminated[0]), False, _info(self._core, 0)
 
     def render(self) -> np.ndarray | None:
         if self.render_mode is None:
@@ -251,19 +268,19 @@ class PointServoGoalEnv(PointServoEnv):
     """
 
     def _make_observation_space(self, low: np.ndarray, high: np.ndarray) -> spaces.Space:
-        n2 = 2 * self._config.n_points
+        s, s_star = self._config.layout.slice("xy"), self._config.layout.slice("xy_star")
         return spaces.Dict(
             {
                 "observation": spaces.Box(low, high, dtype=np.float32),
-                "achieved_goal": spaces.Box(low[:n2], high[:n2], dtype=np.float32),
-                "desired_goal": spaces.Box(low[n2 : 2 * n2], high[n2 : 2 * n2], dtype=np.float32),
+                "achieved_goal": spaces.Box(low[s], high[s], dtype=np.float32),
+                "desired_goal": spaces.Box(low[s_star], high[s_star], dtype=np.float32),
             }
         )
 
     def _obs(self) -> dict[str, np.ndarray]:
         flat = self._core.obs[0].copy()
-        n2 = 2 * self._config.n_points
-        return {"observation": flat, "achieved_goal": flat[:n2].copy(), "desired_goal": flat[n2 : 2 * n2].copy()}
+        s, s_star = self._config.layout.slice("xy"), self._config.layout.slice("xy_star")
+        return {"observation": flat, "achieved_goal": flat[s].copy(), "desired_goal": flat[s_star].copy()}
 
     def compute_reward(self, achieved_goal: np.ndarray, desired_goal: np.ndarray, info: Any) -> np.ndarray:
         """0 where every point is within tolerance (pixels), else -1; achieved/desired (..., 2n)."""

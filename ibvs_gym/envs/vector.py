@@ -18,10 +18,10 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from ibvs_gym.camera import PinholeCamera
-from ibvs_gym.envs import _kernels as K
-from ibvs_gym.envs.core import ServoCore, TaskConfig
+from ibvs_gym.envs.core import ServoCore, TaskConfig, TrueState
+from ibvs_gym.envs.task import REASONS, TERMS
 
-_REASONS = np.array(K.REASONS, dtype=object)
+_REASONS = np.array(REASONS, dtype=object)
 
 
 class PointServoVectorEnv(VectorEnv):
@@ -61,6 +61,9 @@ class PointServoVectorEnv(VectorEnv):
         intrinsics_error: float | None = None,
         action_latency: int | None = None,
         feature_dropout: float | None = None,
+        success_bonus: float = 10.0,
+        failure_penalty: float = 10.0,
+        action_cost: float = 0.01,
         render_mode: None = None,
     ) -> None:
         if isinstance(num_envs, bool) or not isinstance(num_envs, int | np.integer) or num_envs < 1:
@@ -81,6 +84,7 @@ class PointServoVectorEnv(VectorEnv):
             tier=self._default_tier if tier is None else tier, pixel_noise=pixel_noise, depth_bias=depth_bias,
             depth_noise=depth_noise, intrinsics_error=intrinsics_error, action_latency=action_latency,
             feature_dropout=feature_dropout, terminate_on_success=self._terminate_on_success,
+            success_bonus=success_bonus, failure_penalty=failure_penalty, action_cost=action_cost,
         )  # fmt: skip
         self.metadata = {**self.metadata, "autoreset_mode": self.autoreset_mode}
         self.num_envs = int(num_envs)
@@ -97,6 +101,14 @@ class PointServoVectorEnv(VectorEnv):
         self._autoreset = np.zeros(self.num_envs, dtype=bool)
         self._truncated = np.zeros(self.num_envs, dtype=bool)
         self._all = np.arange(self.num_envs, dtype=np.int64)
+
+    def true_state(self) -> TrueState:
+        """The privileged true state of every sub-env (poses, true pixels, target geometry).
+
+        For analysis, plots and the benchmark's metrics; it is never part of the observation. Under
+        NEXT_STEP autoreset a finished sub-env keeps its last state until the next ``step``.
+        """
+        return self.core.true_state()
 
     # ------------------------------------------------------------------------------------------
     def reset(
@@ -143,13 +155,13 @@ class PointServoVectorEnv(VectorEnv):
         core = self.core
         core.step(a)
         self._elapsed += 1
-        terminated = core.terminated.copy()
+        terminated = core.task.terminated.copy()
         if self.max_episode_steps is None:
             truncated = np.zeros(self.num_envs, dtype=bool)
         else:
             # as gymnasium's TimeLimit: truncated at the horizon even on a terminal step
             truncated = self._elapsed >= self.max_episode_steps
-        rewards = core.reward.copy()
+        rewards = core.task.reward.copy()
         if self.autoreset_mode == AutoresetMode.NEXT_STEP:
             rows = np.flatnonzero(self._autoreset)
             if rows.size:
@@ -175,18 +187,18 @@ class PointServoVectorEnv(VectorEnv):
 
     def _infos(self, mask: np.ndarray) -> dict[str, Any]:
         """gymnasium's vector info layout: one array a key, with its ``_key`` mask."""
-        c = self.core
+        c, task = self.core, self.core.task
         values: dict[str, np.ndarray] = {
-            "is_success": c.success.copy(),
-            "pixel_error": c.pixel_error.copy(),
-            "pixel_error_max": c.pixel_error_max.copy(),
-            "failure_reason": _REASONS[c.reason],
-            "depth": c.depth.copy(),
-            "camera_displacement": np.linalg.norm(c.T_w_c[:, :3, 3], axis=1),
+            "is_success": task.success.copy(),
+            "pixel_error": task.pixel_error.copy(),
+            "pixel_error_max": task.pixel_error_max.copy(),
+            "failure_reason": _REASONS[task.reason],
+            "depth": task.depth.copy(),
+            "camera_displacement": np.sqrt(np.square(c.T_w_c[:, :3, 3]).sum(axis=1)),  # as the single env's
             "step": c.step_count.copy(),
         }
-        for j, name in enumerate(K.TERMS):
-            values[f"reward_{name}"] = c.terms[:, j].copy()
+        for j, name in enumerate(TERMS):
+            values[f"reward_{name}"] = task.terms[:, j].copy()
         out: dict[str, Any] = {}
         for k, v in values.items():
             out[k] = v

@@ -21,7 +21,7 @@ from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, MlpExtr
 from stable_baselines3.common.type_aliases import Schedule
 from torch import nn
 
-from ibvs_gym.policies import ObservationLayout
+from ibvs_gym.envs.layout import ObservationLayout
 
 
 class FeatureErrorExtractor(BaseFeaturesExtractor):
@@ -33,17 +33,21 @@ class FeatureErrorExtractor(BaseFeaturesExtractor):
     """
 
     def __init__(self, observation_space: gym.spaces.Box, error_scale: float = 800.0) -> None:
-        n = ObservationLayout(int(observation_space.shape[0])).n
+        layout = ObservationLayout.from_space(observation_space)
+        n = layout.n
         super().__init__(observation_space, features_dim=11 * n + 6)
         self.n = n
+        self._s, self._s_star = layout.slice("xy"), layout.slice("xy_star")
+        self._rest = slice(layout.slice("z").start, layout.dim)  # depths, desired depths, flags, action
+        if self._s_star.start != self._s.stop or self._rest.start != self._s_star.stop:
+            raise ValueError("observation_space: FeatureErrorExtractor needs the blocks xy, xy_star, then the rest")
         self.error_scale = float(error_scale)
 
     def forward(self, observations: torch.Tensor) -> torch.Tensor:
-        n = self.n
-        s, s_star = observations[:, : 2 * n], observations[:, 2 * n : 4 * n]
+        s, s_star = observations[:, self._s], observations[:, self._s_star]
         e = (s - s_star) * self.error_scale
         log_e = torch.sign(e) * torch.log1p(e.abs())
-        return torch.cat([log_e, e / 100.0, s, s_star, observations[:, 4 * n :]], dim=1)
+        return torch.cat([log_e, e / 100.0, s, s_star, observations[:, self._rest]], dim=1)
 
 
 class _PairedExtractor(MlpExtractor):
