@@ -24,22 +24,19 @@ import csv
 import io
 import json
 import math
-import subprocess
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
-from scipy.stats import binomtest
 
-from ibvs_gym._io import write_text
+from ibvs_gym._io import git_commit, write_text
+from ibvs_gym.baselines import BASELINES, VISP_TUTORIAL_GAIN
 from ibvs_gym.camera import PinholeCamera
-from ibvs_gym.controllers import IBVS, PBVS, AdaptiveGain
 from ibvs_gym.envs import TIERS, PointServoVectorEnv
-from ibvs_gym.evaluation import Episode, evaluate, rollout, summarize
+from ibvs_gym.evaluation import Episode, evaluate, rollout, summarize, wilson
 from ibvs_gym.geometry import se3
-from ibvs_gym.policies import IBVSPolicy, PBVSPolicy
 from ibvs_gym.sim import ServoResult, desired_features, run_servo, square_target
 
 TARGET = square_target(0.2)
@@ -49,17 +46,11 @@ CAMERA = PinholeCamera(fx=800, fy=800, cx=320, cy=240, width=640, height=480)
 
 
 def controllers() -> dict[str, object]:
-    """The analytic baselines, by the name the tables use."""
+    """Every registered baseline as a controller, by the name the tables use; the constant gains at
+    ViSP's tutorial lambda (see ``ibvs_gym.baselines``)."""
     return {
-        "IBVS current": IBVS("current", 0.5),
-        "IBVS desired": IBVS("desired", 0.5),
-        "IBVS mean": IBVS("mean", 0.5),
-        "IBVS mpj": IBVS("mpj", 0.5),
-        "IBVS current adaptive": IBVS("current", AdaptiveGain(4.0, 0.4, 30.0)),
-        "IBVS current continuous": IBVS("current", 0.5, continuous_start=4.0),
-        "IBVS current DLS": IBVS("current", 0.5, damping=0.05),
-        "PBVS camera": PBVS(TARGET, 0.5, translation="camera"),
-        "PBVS object": PBVS(TARGET, 0.5, translation="object"),
+        name: b.controller(TARGET, gain=VISP_TUTORIAL_GAIN if isinstance(b.gain, float) else None)
+        for name, b in BASELINES.items()
     }
 
 
@@ -91,12 +82,6 @@ def random_starts(n: int, rng: np.random.Generator) -> np.ndarray:
     return np.array(out)
 
 
-def wilson(k: int, n: int) -> tuple[float, float]:
-    """95 % Wilson score interval of a success rate (scipy)."""
-    ci = binomtest(k, n).proportion_ci(confidence_level=0.95, method="wilson")
-    return float(ci.low), float(ci.high)
-
-
 @dataclass
 class Row:
     case: str
@@ -118,15 +103,6 @@ def markdown(headers: list[str], rows: list[list[str]]) -> str:
     widths = [max(len(h), *(len(r[i]) for r in rows)) for i, h in enumerate(headers)]
     line = lambda cells: "| " + " | ".join(c.ljust(w) for c, w in zip(cells, widths, strict=True)) + " |"  # noqa: E731
     return "\n".join([line(headers), "|" + "|".join("-" * (w + 2) for w in widths) + "|", *map(line, rows)])
-
-
-def git_commit() -> str:
-    try:
-        return subprocess.run(
-            ["git", "describe", "--always", "--dirty", "--abbrev=12"], capture_output=True, text=True, check=True
-        ).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
 
 
 def analytic_part(episodes: int, seed: int, out: Path) -> str:
@@ -196,18 +172,8 @@ EVAL_SEED_BASE = 10**6
 
 
 def env_policies(venv: PointServoVectorEnv) -> dict[str, object]:
-    """The baseline policies of the env benchmark, built from the env's spaces and configuration."""
-    obs_space, act_space = venv.single_observation_space, venv.single_action_space
-    lim = {"max_linear": venv.config.max_linear, "max_angular": venv.config.max_angular}
-    pts = venv.config.object_points
-    return {
-        "IBVS current": IBVSPolicy(obs_space, act_space, "current", 1.0, **lim),
-        "IBVS desired": IBVSPolicy(obs_space, act_space, "desired", 1.0, **lim),
-        "IBVS mean": IBVSPolicy(obs_space, act_space, "mean", 1.0, **lim),
-        "IBVS mpj": IBVSPolicy(obs_space, act_space, "mpj", 1.0, **lim),
-        "IBVS current adaptive": IBVSPolicy(obs_space, act_space, "current", AdaptiveGain(4.0, 0.4, 30.0), **lim),
-        "PBVS camera": PBVSPolicy(obs_space, act_space, pts, 1.0, translation="camera", **lim),
-    }
+    """The registered baselines that the env benchmark evaluates, built from the env."""
+    return {name: b.policy(venv) for name, b in BASELINES.items() if b.in_env}
 
 
 def zero_policy(venv: PointServoVectorEnv) -> object:
@@ -275,11 +241,7 @@ def env_part(episodes: int, seed: int, out: Path, checkpoints: Path | None) -> s
     out_plots = out / "env" / "plots"
     out_plots.mkdir(parents=True, exist_ok=True)
     shown = ["IBVS current", "IBVS mean", "PBVS camera"]
-    rot_records = [r for r in records if r.tier in ("nominal", "large_rotation")]
-    for algo in learned:
-        for r in rot_records:
-            if r.policy.startswith(f"{algo} seed "):
-                r.policy = algo  # pool the seeds for the plot
+    rot_records = pool_seeds([r for r in records if r.tier in ("nominal", "large_rotation")], list(learned))
     success_vs_rotation(rot_records, shown + list(learned), out_plots / "success_vs_rotation.png")
     compare = {"IBVS current": analytic["IBVS current"]}
     for algo, seeds in learned.items():
@@ -313,6 +275,16 @@ def env_part(episodes: int, seed: int, out: Path, checkpoints: Path | None) -> s
     write_text(out / "env" / "episodes.csv", buf.getvalue())
     write_text(out / "env" / "episodes.json", json.dumps([r.as_dict() for r in records], indent=0))
     return report
+
+
+def pool_seeds(records: list[Episode], algos: list[str]) -> list[Episode]:
+    """Copies of the records with "ALGO seed S" relabelled "ALGO", for plots that pool the seeds; the
+    records themselves (and so episodes.csv) keep their seed labels."""
+    out = []
+    for r in records:
+        algo = next((a for a in algos if r.policy.startswith(f"{a} seed ")), None)
+        out.append(r if algo is None else replace(r, policy=algo))
+    return out
 
 
 def learning_part(checkpoints: Path, out: Path) -> str:

@@ -1,8 +1,9 @@
 """Residual PPO: the agent's action is added to the IBVS action.
 
-The applied action is clip(a_IBVS + residual_scale * a_agent, -1, 1), where a_IBVS is what
-``IBVSPolicy`` (interaction "current", gain 1) outputs for the same observation: the agent starts from a
-working controller and learns corrections. ``ResidualVecEnv`` applies it during training;
+The applied action is clip(a_IBVS + residual_scale * a_agent, -1, 1), where a_IBVS is what the
+registered baseline ``BASE`` ("IBVS current", ``ibvs_gym.baselines``) outputs for the same observation,
+with the twist limits and dt of the env it acts in: the agent starts from a working controller and
+learns corrections. ``ResidualVecEnv`` applies it during training;
 ``ResidualPolicy`` applies it at evaluation, with the same function.
 
 References:
@@ -17,6 +18,8 @@ from typing import Any
 import numpy as np
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 
+from ibvs_gym import baselines
+from ibvs_gym.envs.vector import PointServoVectorEnv
 from ibvs_gym.policies import IBVSPolicy
 
 
@@ -25,13 +28,16 @@ def residual_action(base: np.ndarray, agent: np.ndarray, scale: float) -> np.nda
     return np.clip(np.asarray(base, np.float64) + scale * np.clip(agent, -1, 1), -1.0, 1.0).astype(np.float32)
 
 
-def base_policy(observation_space: Any, action_space: Any, env_kwargs: dict[str, Any] | None = None) -> IBVSPolicy:
-    """The IBVS policy under the residual, with the env's twist limits."""
-    kw = env_kwargs or {}
-    return IBVSPolicy(
-        observation_space, action_space, "current", 1.0,
-        max_linear=kw.get("max_linear", 1.0), max_angular=kw.get("max_angular", np.pi / 2), dt=kw.get("dt", 0.04),
-    )  # fmt: skip
+#: The registered baseline under the residual.
+BASE = "IBVS current"
+
+
+def base_policy(env_kwargs: dict[str, Any] | None = None) -> IBVSPolicy:
+    """The IBVS policy under the residual, built from the env that ``env_kwargs`` make (its spaces,
+    twist limits and dt, with the env's own defaults for what ``env_kwargs`` leave out)."""
+    policy = baselines.policy(BASE, PointServoVectorEnv(1, **(env_kwargs or {})))
+    assert isinstance(policy, IBVSPolicy)
+    return policy
 
 
 class ResidualVecEnv(VecEnvWrapper):
@@ -40,7 +46,7 @@ class ResidualVecEnv(VecEnvWrapper):
     def __init__(self, venv: VecEnv, scale: float, env_kwargs: dict[str, Any] | None = None) -> None:
         super().__init__(venv)
         self.scale = float(scale)
-        self.base = base_policy(venv.observation_space, venv.action_space, env_kwargs)
+        self.base = base_policy(env_kwargs)
         self._obs: np.ndarray | None = None
 
     def reset(self) -> np.ndarray:
@@ -64,7 +70,7 @@ class ResidualPolicy:
     def __init__(self, model: Any, scale: float, env_kwargs: dict[str, Any] | None = None) -> None:
         self.model = model
         self.scale = float(scale)
-        self.base = base_policy(model.observation_space, model.action_space, env_kwargs)
+        self.base = base_policy(env_kwargs)
 
     def predict(
         self, observation: np.ndarray, state: Any = None, episode_start: Any = None, deterministic: bool = True

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import json
 import shlex
-import subprocess
 import sys
 import time
 from collections.abc import Callable
@@ -26,11 +25,11 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import VecEnv, VecMonitor, VecNormalize
 
-from ibvs_gym._io import write_atomic, write_text
+from ibvs_gym import baselines
+from ibvs_gym._io import git_commit, write_atomic, write_text
 from ibvs_gym.envs.sb3 import SB3VecEnvAdapter
 from ibvs_gym.envs.vector import PointServoVectorEnv, PointTrackingVectorEnv
 from ibvs_gym.evaluation import evaluate
-from ibvs_gym.policies import IBVSPolicy
 from ibvs_gym.rl.config import TrainConfig, dump_config
 from ibvs_gym.rl.features import ErrorGainPolicy, FeatureErrorExtractor
 from ibvs_gym.rl.mixture import ConcatVecEnv
@@ -82,15 +81,6 @@ def learning_rate(p: Any) -> float | Callable[[float], float]:
 def predictor(model: PPO, cfg: TrainConfig) -> Any:
     """What the benchmark evaluates: the model itself, or IBVS plus the model's residual."""
     return ResidualPolicy(model, cfg.residual_scale, cfg.env_kwargs) if cfg.residual else model
-
-
-def git_commit() -> str:
-    try:
-        out = subprocess.run(["git", "describe", "--always", "--dirty", "--abbrev=12"], capture_output=True, text=True,
-                             check=True, cwd=Path(__file__).resolve().parent)  # fmt: skip
-        return out.stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
 
 
 def run_name(cfg: TrainConfig, seed: int) -> str:
@@ -159,8 +149,7 @@ class EvalAgainstIBVS(BaseCallback):
     def _on_training_start(self) -> None:
         self._next = (self.num_timesteps // self.every + 1) * self.every
         venv = vector_env_class(self.cfg.env_id)(1, **self.cfg.env_kwargs)
-        ibvs = IBVSPolicy(venv.single_observation_space, venv.single_action_space, "current", 1.0,
-                          max_linear=venv.config.max_linear, max_angular=venv.config.max_angular)  # fmt: skip
+        ibvs = baselines.policy("IBVS current", venv)
         self.ibvs_success = self._success(ibvs)
         if not self.curve.exists():
             write_text(self.curve, "timesteps,wall_s,success,median_pixel_error,ibvs_success\n")

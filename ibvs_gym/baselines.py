@@ -1,0 +1,108 @@
+"""The one registry of named analytic baselines: each controller with its options and its gain.
+
+The benchmark's analytic part (``sim.run_servo`` on published cases) builds ``controller(name)``s
+from it, its env part and the residual PPO build ``policy(name, env)``s, so a name means the same
+controller everywhere. A new baseline is one entry here.
+
+Gains: ``gain`` is lambda (1/s) in the envs (dt = 0.04 s, twist limits 1 m/s and 90 deg/s per unit
+action). The analytic part replays ViSP's tutorial-ibvs-4pts, whose iteration counts it compares
+with ViSP's, at the tutorial's own lambda = ``VISP_TUTORIAL_GAIN`` for the constant-gain entries.
+These gains are not tuned: the honest-benchmark issue tunes them on validation seeds.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from types import MappingProxyType
+from typing import Any
+
+import numpy as np
+
+from ibvs_gym.controllers import IBVS, PBVS, AdaptiveGain
+from ibvs_gym.controllers.gains import Gain
+from ibvs_gym.policies import IBVSPolicy, PBVSPolicy
+
+#: ViSP tutorial-ibvs-4pts's lambda, used by the analytic part for the constant-gain baselines.
+VISP_TUTORIAL_GAIN = 0.5
+
+
+@dataclass(frozen=True)
+class Baseline:
+    """A named analytic controller.
+
+    Args:
+        kind: "ibvs" (``controllers.IBVS``) or "pbvs" (``controllers.PBVS``).
+        gain: lambda in the envs, a float (1/s) or an AdaptiveGain.
+        options: the controller's other arguments (interaction, damping, continuous_start, translation).
+        in_env: whether the env benchmark evaluates it.
+    """
+
+    kind: str
+    gain: Gain
+    options: MappingProxyType = field(default_factory=lambda: MappingProxyType({}))
+    in_env: bool = True
+
+    def __post_init__(self) -> None:
+        if self.kind not in ("ibvs", "pbvs"):
+            raise ValueError(f"kind must be 'ibvs' or 'pbvs', got {self.kind!r}")
+        object.__setattr__(self, "options", MappingProxyType(dict(self.options)))
+
+    def controller(self, object_points: np.ndarray | None = None, gain: Gain | None = None) -> IBVS | PBVS:
+        """The controller (PBVS needs the target's ``object_points``), at ``gain`` or the entry's."""
+        g = self.gain if gain is None else gain
+        if self.kind == "ibvs":
+            return IBVS(gain=g, **self.options)
+        if object_points is None:
+            raise ValueError("object_points: PBVS needs the target's geometry")
+        return PBVS(object_points, g, **self.options)
+
+    def policy(self, env: Any, gain: Gain | None = None) -> IBVSPolicy | PBVSPolicy:
+        """The controller as an SB3-style policy of ``env`` (a single or vector env): its spaces, twist
+        limits, dt and, for PBVS, the target's geometry."""
+        g = self.gain if gain is None else gain
+        cfg = env.unwrapped.config
+        single = hasattr(env, "single_observation_space")
+        obs_space = env.single_observation_space if single else env.observation_space
+        act_space = env.single_action_space if single else env.action_space
+        lim = {"max_linear": cfg.max_linear, "max_angular": cfg.max_angular}
+        if self.kind == "ibvs":
+            opts = dict(self.options)
+            interaction = opts.pop("interaction", "current")
+            return IBVSPolicy(obs_space, act_space, interaction, g, dt=cfg.dt, **lim, **opts)
+        return PBVSPolicy(obs_space, act_space, cfg.object_points, g, **lim, **self.options)
+
+
+def _entry(kind: str, gain: Gain = 1.0, in_env: bool = True, **options: Any) -> Baseline:
+    return Baseline(kind, gain, MappingProxyType(options), in_env)
+
+
+BASELINES: MappingProxyType[str, Baseline] = MappingProxyType(
+    {
+        "IBVS current": _entry("ibvs", interaction="current"),
+        "IBVS desired": _entry("ibvs", interaction="desired"),
+        "IBVS mean": _entry("ibvs", interaction="mean"),
+        "IBVS mpj": _entry("ibvs", interaction="mpj"),
+        "IBVS current adaptive": _entry("ibvs", AdaptiveGain(4.0, 0.4, 30.0), interaction="current"),
+        "IBVS current continuous": _entry("ibvs", in_env=False, interaction="current", continuous_start=4.0),
+        "IBVS current DLS": _entry("ibvs", in_env=False, interaction="current", damping=0.05),
+        "PBVS camera": _entry("pbvs", translation="camera"),
+        "PBVS object": _entry("pbvs", in_env=False, translation="object"),
+    }
+)
+
+
+def get(name: str) -> Baseline:
+    """The registered baseline ``name``."""
+    if name not in BASELINES:
+        raise ValueError(f"baseline must be one of {sorted(BASELINES)}, got {name!r}")
+    return BASELINES[name]
+
+
+def controller(name: str, object_points: np.ndarray | None = None, gain: Gain | None = None) -> IBVS | PBVS:
+    """``get(name).controller(object_points, gain)``."""
+    return get(name).controller(object_points, gain)
+
+
+def policy(name: str, env: Any, gain: Gain | None = None) -> IBVSPolicy | PBVSPolicy:
+    """``get(name).policy(env, gain)``."""
+    return get(name).policy(env, gain)

@@ -1,0 +1,94 @@
+"""The baseline registry, the residual's base policy, and the benchmark's episodes.csv labels."""
+
+import csv
+import importlib.util
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ibvs_gym import baselines
+from ibvs_gym.controllers import IBVS, PBVS
+from ibvs_gym.envs import PointServoEnv, PointServoVectorEnv
+from ibvs_gym.policies import IBVSPolicy, PBVSPolicy
+from ibvs_gym.rl.residual import base_policy
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _benchmark_module():
+    """agents/benchmark.py as a module (registered, as its dataclasses need)."""
+    if "ibvs_benchmark_cli" not in sys.modules:
+        spec = importlib.util.spec_from_file_location("ibvs_benchmark_cli", ROOT / "agents" / "benchmark.py")
+        module = importlib.util.module_from_spec(spec)
+        sys.modules["ibvs_benchmark_cli"] = module
+        spec.loader.exec_module(module)
+    return sys.modules["ibvs_benchmark_cli"]
+
+
+@pytest.mark.parametrize("name", list(baselines.BASELINES))
+def test_every_baseline_builds_a_controller_and_a_policy_from_the_env(name):
+    env = PointServoEnv(max_linear=0.5, max_angular=1.0, dt=0.02)
+    b = baselines.get(name)
+    ctrl = b.controller(env.config.object_points)
+    assert isinstance(ctrl, IBVS if b.kind == "ibvs" else PBVS)
+    policy = baselines.policy(name, env)
+    assert isinstance(policy, IBVSPolicy if b.kind == "ibvs" else PBVSPolicy)
+    np.testing.assert_array_equal(policy.limits, [0.5, 0.5, 0.5, 1.0, 1.0, 1.0])  # read from the env
+    if b.kind == "ibvs":
+        assert policy.dt == 0.02
+        assert policy.controller.interaction == b.options["interaction"]
+    assert policy.controller.gain == b.gain
+    obs, _ = env.reset(seed=0)
+    action, _ = policy.predict(obs)
+    assert action.shape == (6,) and np.isfinite(action).all()
+
+
+def test_vector_env_policy_uses_the_single_spaces():
+    venv = PointServoVectorEnv(3)
+    policy = baselines.policy("IBVS mean", venv)
+    assert policy.observation_space == venv.single_observation_space
+
+
+def test_registry_rejects_unknown_names_and_pbvs_without_a_target():
+    with pytest.raises(ValueError, match=r"^baseline must be one of"):
+        baselines.get("IBVS median")
+    with pytest.raises(ValueError, match=r"^object_points"):
+        baselines.controller("PBVS camera")
+
+
+def test_residual_base_policy_reads_limits_and_dt_from_the_env():
+    base = base_policy({"max_linear": 0.4, "max_angular": 2.0, "dt": 0.05, "n_points": 6})
+    np.testing.assert_array_equal(base.limits, [0.4, 0.4, 0.4, 2.0, 2.0, 2.0])
+    assert base.dt == 0.05 and base.layout.n == 6
+    default = base_policy()
+    np.testing.assert_array_equal(default.limits, [1.0, 1.0, 1.0, math.pi / 2, math.pi / 2, math.pi / 2])
+
+
+def test_analytic_part_uses_the_registry_at_the_visp_gain():
+    ctrls = _benchmark_module().controllers()
+    assert list(ctrls) == list(baselines.BASELINES)
+    assert ctrls["IBVS current"].gain == baselines.VISP_TUTORIAL_GAIN
+    assert ctrls["IBVS current adaptive"].gain == baselines.get("IBVS current adaptive").gain
+
+
+def test_episodes_csv_keeps_the_seed_of_every_learned_row(tmp_path, monkeypatch):
+    """The plots pool the seeds; the CSV must still say which seed each learned episode came from."""
+    import ibvs_gym.rl.shipped as shipped
+
+    bench = _benchmark_module()
+    venv = PointServoVectorEnv(1)
+    fake = {"PPO": [(0, baselines.policy("IBVS current", venv)), (3, baselines.policy("IBVS mean", venv))]}
+    monkeypatch.setattr(shipped, "load_policies", lambda folder: fake)
+    monkeypatch.setattr(
+        bench, "TIERS", {k: v for k, v in bench.TIERS.items() if k in ("nominal", "large_rotation", "noisy")}
+    )
+    bench.env_part(2, 0, tmp_path, checkpoints=tmp_path)
+    with open(tmp_path / "env" / "episodes.csv") as f:
+        rows = list(csv.DictReader(f))
+    learned = [r for r in rows if r["policy"].startswith("PPO")]
+    assert len(learned) == 3 * 2 * 2  # 3 tiers x 2 seeds x 2 episodes
+    assert sorted({r["policy"] for r in learned}) == ["PPO seed 0", "PPO seed 3"]
+    assert all(r["policy"] in ("PPO seed 0", "PPO seed 3") for r in learned)
