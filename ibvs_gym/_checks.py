@@ -145,3 +145,11 @@ def check_limit(value: float | None, name: str) -> float:
     if not math.isfinite(value) or value <= 0:
         raise ValueError(f"{name} must be finite and > 0 (or None for no limit), got {value}")
     return float(value)
+
+
+def check_rcond_damping(rcond: float, damping: float) -> None:
+    """The pseudo-inverse's relative threshold rcond in [0, 1) and the damping mu >= 0, both finite."""
+    if not (math.isfinite(rcond) and 0.0 <= rcond < 1.0):
+        raise ValueError(f"rcond must be in [0, 1), got {rcond}")
+    if not (math.isfinite(damping) and damping >= 0.0):
+        raise ValueError(f"damping must be finite and >= 0, got {damping}")

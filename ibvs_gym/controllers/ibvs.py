@@ -24,10 +24,9 @@ import math
 
 import numpy as np
 
-from ibvs_gym._checks import MIN_DEPTH, OK, as_depths, as_points, check_limit, raise_status
+from ibvs_gym._checks import MIN_DEPTH, OK, as_depths, as_points, check_limit, check_rcond_damping, raise_status
 from ibvs_gym.controllers import kernels
 from ibvs_gym.controllers.gains import Gain, check_gain, gain_parameters
-from ibvs_gym.controllers.law import _check_rcond_damping
 
 #: The interaction choices by name, with their kernel mode numbers (defined once, in the kernels).
 INTERACTIONS = {name: mode for mode, name in enumerate(kernels.INTERACTIONS)}
@@ -67,7 +66,7 @@ class IBVS:
     ) -> None:
         if interaction not in INTERACTIONS:
             raise ValueError(f"interaction must be one of {sorted(INTERACTIONS)}, got {interaction!r}")
-        _check_rcond_damping(rcond, damping)
+        check_rcond_damping(rcond, damping)
         if continuous_start is not None and not (math.isfinite(continuous_start) and continuous_start > 0):
             raise ValueError(f"continuous_start must be finite and > 0 (or None), got {continuous_start}")
         self.interaction = interaction

@@ -14,21 +14,12 @@ References:
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 from numpy.typing import ArrayLike
 
-from ibvs_gym._checks import check_limit
+from ibvs_gym._checks import check_limit, check_rcond_damping
 from ibvs_gym.controllers import kernels
 from ibvs_gym.controllers.gains import Gain, check_gain, gain_parameters
-
-
-def _check_rcond_damping(rcond: float, damping: float) -> None:
-    if not (math.isfinite(rcond) and 0.0 <= rcond < 1.0):
-        raise ValueError(f"rcond must be in [0, 1), got {rcond}")
-    if not (math.isfinite(damping) and damping >= 0.0):
-        raise ValueError(f"damping must be finite and >= 0, got {damping}")
 
 
 def _matrices(L: ArrayLike, name: str) -> tuple[np.ndarray, bool]:
@@ -57,7 +48,7 @@ def lstsq(L: ArrayLike, e: ArrayLike, rcond: float = 1e-6, damping: float = 0.0)
     Returns:
         (k,) or (B, k) solutions.
     """
-    _check_rcond_damping(rcond, damping)
+    check_rcond_damping(rcond, damping)
     mats, single = _matrices(L, "L")
     rhs = np.asarray(e, dtype=np.float64)
     rhs = rhs[None] if single else rhs
@@ -100,7 +91,7 @@ def servo_law(
     if interaction not in kernels.INTERACTIONS:
         raise ValueError(f"interaction must be one of {sorted(kernels.INTERACTIONS)}, got {interaction!r}")
     mode = kernels.INTERACTIONS.index(interaction)
-    _check_rcond_damping(rcond, damping)
+    check_rcond_damping(rcond, damping)
     params = gain_parameters(check_gain(gain))
     lin, ang = check_limit(max_linear, "max_linear"), check_limit(max_angular, "max_angular")
     err = np.asarray(e, dtype=np.float64)
