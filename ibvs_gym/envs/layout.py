@@ -17,6 +17,7 @@ the layout is defined here and nowhere else.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Any
 
 import numpy as np
@@ -59,23 +60,26 @@ class ObservationLayout:
         return 7 * self.n + 6
 
     @property
+    def sizes(self) -> tuple[int, ...]:
+        """The number of entries of each block, in BLOCKS order."""
+        n = self.n
+        return (2 * n, 2 * n, n, n, n, 6)
+
+    @property
     def offsets(self) -> np.ndarray:
         """(6,) int64 start of each block, in BLOCKS order (what the compiled writer takes)."""
         return np.cumsum((0, *self.sizes[:-1]), dtype=np.int64)
+
+    @cached_property
+    def _slices(self) -> dict[str, slice]:
+        starts = self.offsets.tolist()
+        return {k: slice(a, a + size) for k, a, size in zip(BLOCKS, starts, self.sizes, strict=True)}
 
     def slice(self, block: str) -> slice:
         """The slice of a block (one of BLOCKS) in the flat observation."""
         if block not in BLOCKS:
             raise ValueError(f"block must be one of {BLOCKS}, got {block!r}")
-        i = BLOCKS.index(block)
-        start = int(self.offsets[i])
-        return slice(start, start + self.sizes[i])
-
-    @property
-    def sizes(self) -> tuple[int, ...]:
-        """The number of entries of each block, in BLOCKS order."""
-        n = self.n
-        return (2 * n, 2 * n, n, n, n, 6)
+        return self._slices[block]
 
     def bounds(self, xy_bound: float, z_max: float) -> tuple[np.ndarray, np.ndarray]:
         """float32 (low, high) of the observation space: |x|, |y| <= xy_bound, depths in [0, 2 z_max]."""
@@ -90,7 +94,7 @@ class ObservationLayout:
         if o.ndim != 2 or o.shape[1] != self.dim:
             raise ValueError(f"observation must have shape (B, {self.dim}), got {np.shape(obs)}")
         b = o.shape[0]
-        out = {k: o[:, self.slice(k)] for k in BLOCKS}
+        out = {k: o[:, sl] for k, sl in self._slices.items()}
         out["xy"] = np.ascontiguousarray(out["xy"]).reshape(b, self.n, 2)
         out["xy_star"] = np.ascontiguousarray(out["xy_star"]).reshape(b, self.n, 2)
         return out
