@@ -24,7 +24,10 @@ import csv
 import io
 import json
 import math
+import os
+import shutil
 import sys
+import tempfile
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -155,6 +158,7 @@ def analytic_part(episodes: int, seed: int, out: Path) -> str:
         f"{header}\n## Published cases (no field-of-view limit, as in ViSP's tutorial)\n\n{table1}\n\n"
         f"## {len(starts)} random starts (640x480 image, f = 800 px; leaving the image fails)\n\n{table2}\n"
     )
+    print(report, flush=True)  # before anything is written: a failed write loses no result
     write_text(out / "analytic" / "report.md", report)
     payload = {
         "commit": git_commit(),
@@ -238,6 +242,27 @@ def env_part(episodes: int, seed: int, out: Path, checkpoints: Path | None) -> s
         rows,
     )  # fmt: skip
     goal = goal_check(best, list(analytic), list(learned))
+    report = (
+        f"# Policies in PointServo-v0\n\ncommit {git_commit()}, `agents/benchmark.py --episodes {episodes} "
+        f"--seed {seed}`; {episodes} paired episodes per tier and policy (seeds {EVAL_SEED_BASE + seed} + i, "
+        f"disjoint from training and validation), 250-step limit, success when every point is within 2 px. "
+        f"Success: 95 % Wilson interval for the analytic policies; for the learned ones the interquartile "
+        f"mean over training seeds with its 95 % stratified-bootstrap interval (rliable), their other "
+        f"columns pooled over seeds. Steps over successes; final pixel error over all episodes "
+        f"(behind-camera failures excluded); effort = sum of ||a||^2 dt.\n\n{table}\n\n{goal}\n\n"
+        f"Plots in `env/plots/` of the output folder: success_vs_rotation.png, image_trajectories_*.png, "
+        f"camera_paths_*.png, error_curves_nominal.png.\n"
+    )
+    print(report, flush=True)  # before anything is written: a failed write loses no result
+    write_text(out / "env" / "report.md", report)
+    fields = list(records[0].as_dict())
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=fields)
+    writer.writeheader()
+    for r in records:
+        writer.writerow(r.as_dict())
+    write_text(out / "env" / "episodes.csv", buf.getvalue())
+    write_text(out / "env" / "episodes.json", json.dumps([r.as_dict() for r in records], indent=0))
     out_plots = out / "env" / "plots"
     out_plots.mkdir(parents=True, exist_ok=True)
     shown = ["IBVS current", "IBVS mean", "PBVS camera"]
@@ -254,26 +279,6 @@ def env_part(episodes: int, seed: int, out: Path, checkpoints: Path | None) -> s
     curves = {name: [rollout(p, "nominal", EVAL_SEED_BASE + seed + i).pixel_error for i in range(30)]
               for name, p in compare.items()}  # fmt: skip
     error_curves(curves, out_plots / "error_curves_nominal.png")
-    report = (
-        f"# Policies in PointServo-v0\n\ncommit {git_commit()}, `agents/benchmark.py --episodes {episodes} "
-        f"--seed {seed}`; {episodes} paired episodes per tier and policy (seeds {EVAL_SEED_BASE + seed} + i, "
-        f"disjoint from training and validation), 250-step limit, success when every point is within 2 px. "
-        f"Success: 95 % Wilson interval for the analytic policies; for the learned ones the interquartile "
-        f"mean over training seeds with its 95 % stratified-bootstrap interval (rliable), their other "
-        f"columns pooled over seeds. Steps over successes; final pixel error over all episodes "
-        f"(behind-camera failures excluded); effort = sum of ||a||^2 dt.\n\n{table}\n\n{goal}\n\n"
-        f"Plots in `{out_plots}`: success_vs_rotation.png, image_trajectories_*.png, camera_paths_*.png, "
-        f"error_curves_nominal.png.\n"
-    )
-    write_text(out / "env" / "report.md", report)
-    fields = list(records[0].as_dict())
-    buf = io.StringIO()
-    writer = csv.DictWriter(buf, fieldnames=fields)
-    writer.writeheader()
-    for r in records:
-        writer.writerow(r.as_dict())
-    write_text(out / "env" / "episodes.csv", buf.getvalue())
-    write_text(out / "env" / "episodes.json", json.dumps([r.as_dict() for r in records], indent=0))
     return report
 
 
@@ -309,13 +314,14 @@ def learning_part(checkpoints: Path, out: Path) -> str:
                          f"{100 * max(vals):.1f}", f"{max(walls):.0f}", f"{ibvs:.1f}"])  # fmt: skip
     table = markdown(["algorithm", "steps", "validation success % (mean of seeds)", "worst seed", "best seed",
                       "wall s (slowest seed)", "IBVS current"], rows)  # fmt: skip
-    learning_curves(curves, out / "env" / "plots" / "learning_curve.png")
     report = (
         f"# Learning curves of the shipped runs\n\n{sum(len(r) for r in curves.values())} runs from "
         f"`agents/sweep.py` (2 jobs at a time on the 2 cores, so the wall times are those of a shared "
         f"machine); success on the 500 validation episodes of the nominal tier.\n\n{table}\n"
     )
+    print(report, flush=True)
     write_text(out / "env" / "learning_curve.md", report)
+    learning_curves(curves, out / "env" / "plots" / "learning_curve.png")
     return report
 
 
@@ -365,6 +371,25 @@ def median(xs: list[float]) -> float:
     return float(np.median(xs)) if xs else math.nan
 
 
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def replace_folder(new: Path, dest: Path) -> None:
+    """Put the folder ``new`` at ``dest`` by renames: the old ``dest`` (if any) is moved aside first and
+    removed after, so ``dest`` is at every moment either the old folder, absent, or the new one."""
+    old = None
+    if dest.exists():
+        old = Path(tempfile.mkdtemp(dir=dest.parent, prefix=f".{dest.name}.old-"))
+        os.rmdir(old)
+        os.replace(dest, old)
+    os.replace(new, dest)
+    if old is not None:
+        shutil.rmtree(old, ignore_errors=True)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description="The ibvs-gym benchmark")
     parser.add_argument("--parts", default="analytic,env", help="comma-separated: analytic, env (default both)")
@@ -386,15 +411,24 @@ def main(argv: list[str] | None = None) -> int:
         parser.error("--episodes must be >= 1")
     t0 = time.perf_counter()
     reports = {}
-    if "analytic" in parts:
-        reports["analytic"] = analytic_part(args.episodes, args.seed, args.out)
-        print(reports["analytic"])
-    if "env" in parts:
-        ckpt = None if args.no_learned else args.checkpoints
-        reports["env"] = env_part(args.episodes, args.seed, args.out, ckpt)
-        if ckpt is not None:
-            reports["learning"] = learning_part(ckpt, args.out)
-        print(reports["env"])
+    # Every file goes into a fresh folder beside --out, renamed into place as a whole at the end: a
+    # kill or a failed write never leaves --out with files of two runs (it holds this run's parts only).
+    out = Path(args.out).absolute()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    stage = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}.partial-"))
+    try:
+        if "analytic" in parts:
+            reports["analytic"] = analytic_part(args.episodes, args.seed, stage)
+        if "env" in parts:
+            ckpt = None if args.no_learned else args.checkpoints
+            reports["env"] = env_part(args.episodes, args.seed, stage, ckpt)
+            if ckpt is not None:
+                reports["learning"] = learning_part(ckpt, stage)
+        os.chmod(stage, 0o777 & ~_umask())  # mkdtemp makes it 0700
+        replace_folder(stage, out)
+    except BaseException:
+        shutil.rmtree(stage, ignore_errors=True)
+        raise
     if args.readme is not None:
         update_readme(args.readme, reports)
     print(f"wrote {args.out}/ in {time.perf_counter() - t0:.1f} s", file=sys.stderr)

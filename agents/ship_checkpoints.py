@@ -1,5 +1,8 @@
 """Copy the final policies of finished runs into checkpoints/<env>/ with a manifest (weights only).
 
+Each policy is written as NAME.safetensors (its tensors) and NAME.json (its description), the format
+``ibvs_gym.rl.policy_io`` loads without unpickling anything.
+
 Usage: .venv/bin/python agents/ship_checkpoints.py --results runs/sweep/results.json [more.json ...]
        [--dest checkpoints/PointServo-v0]  (the manifest lists exactly the runs given)
 """
@@ -11,7 +14,8 @@ import json
 import shutil
 from pathlib import Path
 
-from ibvs_gym._io import write_atomic, write_text
+from ibvs_gym._io import write_text
+from ibvs_gym.rl.policy_io import save_policy
 from ibvs_gym.rl.train import load_run
 
 
@@ -31,10 +35,11 @@ def main(argv: list[str] | None = None) -> int:
             raise SystemExit(f"{run}: the policy is a {type(model.policy).__name__}, the config says {expected}")
         algo = ("residual_ppo" if cfg.residual else "ppo") + ("_mixed" if cfg.tiers else "")
         name = f"{algo}_seed{r['seed']}"
-        write_atomic(args.dest / f"{name}.zip", lambda tmp, m=model: m.policy.save(tmp))
+        save_policy(model.policy, args.dest / f"{name}.safetensors", args.dest / f"{name}.json")
         shutil.copyfile(run / "learning_curve.csv", args.dest / f"{name}_learning_curve.csv")
         entries.append({
-            "file": f"{name}.zip",
+            "weights": f"{name}.safetensors",
+            "description": f"{name}.json",
             "algo": algo,
             "seed": int(r["seed"]),
             "config": r["config"],

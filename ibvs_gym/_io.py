@@ -18,11 +18,19 @@ def write_atomic(path: Path, write: Callable[[str], None]) -> None:
     os.close(fd)
     try:
         write(tmp)
+        # mkstemp makes the file 0600: give it the target's mode, or a new file's under the umask
+        os.chmod(tmp, path.stat().st_mode & 0o7777 if path.exists() else 0o666 & ~_umask())
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
             os.unlink(tmp)
         raise
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
 
 
 def write_text(path: Path, text: str) -> None:
@@ -38,3 +46,21 @@ def git_commit() -> str:
         return out.stdout.strip()
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
+
+
+def resolve_inside(folder: Path, name: object, what: str) -> Path:
+    """``folder / name`` for a relative ``name`` that stays inside ``folder`` (symlinks resolved).
+
+    Raises:
+        ValueError: naming ``what`` when ``name`` is not a string, is absolute, or leaves the folder.
+    """
+    if not isinstance(name, str) or not name or "\x00" in name:
+        raise ValueError(f"{what}: expected a file name inside {folder}, got {name!r}")
+    rel = Path(name)
+    if rel.is_absolute() or ".." in rel.parts:
+        raise ValueError(f"{what}: {name!r} is not a path inside {folder}")
+    base = Path(folder).resolve()
+    target = (base / rel).resolve()
+    if not target.is_relative_to(base):
+        raise ValueError(f"{what}: {name!r} resolves to {target}, outside {folder}")
+    return target

@@ -10,6 +10,7 @@ from typing import Any
 
 import numpy as np
 
+from ibvs_gym._io import write_atomic
 from ibvs_gym.evaluation import Episode, Trajectory
 
 
@@ -44,9 +45,12 @@ def _plt() -> Any:
 
 
 def _save(fig: Any, path: Path) -> None:
+    """Save atomically (a failed write leaves no partial image) and close the figure."""
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    _plt().close(fig)
+    try:
+        write_atomic(Path(path), lambda tmp: fig.savefig(tmp, dpi=110, format=Path(path).suffix.lstrip(".")))
+    finally:
+        _plt().close(fig)
 
 
 def success_vs_rotation(records: list[Episode], policies: list[str], path: Path, bin_deg: float = 15.0) -> None:

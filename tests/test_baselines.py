@@ -1,9 +1,7 @@
 """The baseline registry, the residual's base policy, and the benchmark's episodes.csv labels."""
 
 import csv
-import importlib.util
 import math
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -16,16 +14,6 @@ from ibvs_gym.policies import IBVSPolicy, PBVSPolicy
 from ibvs_gym.rl.residual import base_policy
 
 ROOT = Path(__file__).resolve().parent.parent
-
-
-def _benchmark_module():
-    """agents/benchmark.py as a module (registered, as its dataclasses need)."""
-    if "ibvs_benchmark_cli" not in sys.modules:
-        spec = importlib.util.spec_from_file_location("ibvs_benchmark_cli", ROOT / "agents" / "benchmark.py")
-        module = importlib.util.module_from_spec(spec)
-        sys.modules["ibvs_benchmark_cli"] = module
-        spec.loader.exec_module(module)
-    return sys.modules["ibvs_benchmark_cli"]
 
 
 @pytest.mark.parametrize("name", list(baselines.BASELINES))
@@ -67,18 +55,18 @@ def test_residual_base_policy_reads_limits_and_dt_from_the_env():
     np.testing.assert_array_equal(default.limits, [1.0, 1.0, 1.0, math.pi / 2, math.pi / 2, math.pi / 2])
 
 
-def test_analytic_part_uses_the_registry_at_the_visp_gain():
-    ctrls = _benchmark_module().controllers()
+def test_analytic_part_uses_the_registry_at_the_visp_gain(benchmark_cli):
+    ctrls = benchmark_cli.controllers()
     assert list(ctrls) == list(baselines.BASELINES)
     assert ctrls["IBVS current"].gain == baselines.VISP_TUTORIAL_GAIN
     assert ctrls["IBVS current adaptive"].gain == baselines.get("IBVS current adaptive").gain
 
 
-def test_episodes_csv_keeps_the_seed_of_every_learned_row(tmp_path, monkeypatch):
+def test_episodes_csv_keeps_the_seed_of_every_learned_row(tmp_path, monkeypatch, benchmark_cli):
     """The plots pool the seeds; the CSV must still say which seed each learned episode came from."""
     import ibvs_gym.rl.shipped as shipped
 
-    bench = _benchmark_module()
+    bench = benchmark_cli
     venv = PointServoVectorEnv(1)
     fake = {"PPO": [(0, baselines.policy("IBVS current", venv)), (3, baselines.policy("IBVS mean", venv))]}
     monkeypatch.setattr(shipped, "load_policies", lambda folder: fake)

@@ -217,9 +217,10 @@ def test_shipped_policy_acts_as_the_trained_model(tmp_path, residual):
     obs, _ = PointServoVectorEnv(16).reset(seed=9)
     np.testing.assert_array_equal(shipped.predict(obs, deterministic=True)[0],
                                   predictor(model, cfg).predict(obs, deterministic=True)[0])  # fmt: skip
-    assert (tmp_path / "ck" / entry["file"]).stat().st_size < (
+    assert (tmp_path / "ck" / entry["weights"]).stat().st_size < (
         run / "checkpoints" / f"step_{model.num_timesteps}.zip"
-    ).stat().st_size
+    ).stat().st_size  # weights only, no optimizer state
+    assert not list((tmp_path / "ck").glob("*.zip"))  # tensors and JSON, no pickle
 
 
 def test_mixture_of_tiers_concatenates_native_envs():

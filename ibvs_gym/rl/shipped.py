@@ -1,8 +1,10 @@
-"""The shipped checkpoints: policy weights (no optimizer) with a manifest of how each was made.
+"""The shipped policies: weights as tensors with a JSON description, and a manifest of how each was made.
 
-``checkpoints/<env>/manifest.json`` lists, for each file, the algorithm, the seed, the config, the exact
-training command, the commit it was trained at and its validation success. ``load_policies`` turns
-them into SB3 predictors for the benchmark (residual ones wrapped with IBVS underneath).
+``checkpoints/<env>/manifest.json`` lists, for each policy, its ``weights`` (``.safetensors``) and
+``description`` (``.json``, see ``ibvs_gym.rl.policy_io``), the algorithm, the seed, the config, the
+exact training command, the commit it was trained at and its validation success. ``load_policies``
+turns them into SB3 predictors for the benchmark (residual ones wrapped with IBVS underneath). Nothing
+is unpickled, and every file the manifest names must lie inside its folder.
 """
 
 from __future__ import annotations
@@ -11,9 +13,8 @@ import json
 from pathlib import Path
 from typing import Any
 
-from stable_baselines3.common.policies import ActorCriticPolicy
-
-from ibvs_gym.rl.features import ErrorGainPolicy
+from ibvs_gym._io import resolve_inside
+from ibvs_gym.rl.policy_io import load_policy_files
 from ibvs_gym.rl.residual import ResidualPolicy
 
 ALGOS = {
@@ -25,20 +26,39 @@ ALGOS = {
 
 
 def read_manifest(folder: Path) -> list[dict[str, Any]]:
+    """The manifest's entries, each checked: known algorithm, files inside the folder."""
     path = Path(folder) / "manifest.json"
     if not path.exists():
         raise FileNotFoundError(f"{path}: no shipped checkpoints (see agents/ship_checkpoints.py)")
-    return json.loads(path.read_text())["checkpoints"]
+    try:
+        entries = json.loads(path.read_text())["checkpoints"]
+    except (json.JSONDecodeError, KeyError, TypeError) as exc:
+        raise ValueError(f"{path}: not a manifest with a 'checkpoints' list ({exc})") from None
+    if not isinstance(entries, list):
+        raise ValueError(f"{path}: 'checkpoints' must be a list")
+    for i, e in enumerate(entries):
+        where = f"{path}: checkpoints[{i}]"
+        if not isinstance(e, dict):
+            raise ValueError(f"{where} must be an object")
+        if "file" in e and "weights" not in e:
+            raise ValueError(f"{where}: {e['file']!r} is a pickled SB3 zip; convert it with agents/convert_policy.py")
+        if e.get("algo") not in ALGOS:
+            raise ValueError(f"{where}['algo'] must be one of {sorted(ALGOS)}, got {e.get('algo')!r}")
+        for key in ("weights", "description", "learning_curve"):
+            if key in e:
+                resolve_inside(Path(folder), e[key], f"{where}[{key!r}]")
+    return entries
 
 
 def load_policy(folder: Path, entry: dict[str, Any]) -> Any:
-    """An SB3 predictor for one manifest entry."""
-    # BasePolicy.load rebuilds the class it is called on: it must be the one that was saved
-    cls = ErrorGainPolicy if entry.get("policy", "error_gain") == "error_gain" else ActorCriticPolicy
-    policy = cls.load(str(Path(folder) / entry["file"]), device="cpu")
-    if type(policy) is not cls:
-        raise ValueError(f"{entry['file']}: expected a {cls.__name__}, got {type(policy).__name__}")
-    if entry["residual"]:
+    """An SB3 predictor for one manifest entry (tensors and JSON only; paths kept inside ``folder``)."""
+    weights = resolve_inside(Path(folder), entry.get("weights"), "weights")
+    description = resolve_inside(Path(folder), entry.get("description"), "description")
+    policy = load_policy_files(weights, description)
+    expected = entry.get("policy_class")
+    if expected is not None and type(policy).__name__ != expected:
+        raise ValueError(f"{entry['weights']}: expected a {expected}, got {type(policy).__name__}")
+    if entry.get("residual"):
         return ResidualPolicy(policy, entry["residual_scale"], entry.get("env_kwargs") or {})
     return policy
 

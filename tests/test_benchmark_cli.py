@@ -1,0 +1,51 @@
+"""The benchmark's output folder is replaced as a whole: never mixed, never half-written."""
+
+import stat
+
+import pytest
+
+
+def _run(cli, out, seed):
+    return cli.main(["--parts", "analytic", "--episodes", "2", "--seed", str(seed), "--out", str(out)])
+
+
+def test_a_failed_run_leaves_the_previous_results_untouched(tmp_path, monkeypatch, benchmark_cli, capsys):
+    out = tmp_path / "results"
+    assert _run(benchmark_cli, out, 0) == 0
+    first = (out / "analytic" / "report.md").read_text()
+    assert "--seed 0" in first and stat.S_IMODE(out.stat().st_mode) & 0o055  # not left at mkdtemp's 0700
+
+    def fail(*args, **kwargs):
+        raise OSError("disk full")
+
+    monkeypatch.setattr(benchmark_cli, "env_part", fail)
+    with pytest.raises(OSError, match="disk full"):
+        benchmark_cli.main(["--parts", "analytic,env", "--episodes", "2", "--seed", "1", "--out", str(out)])
+    assert "--seed 1" in capsys.readouterr().out  # the computed report was printed before anything failed
+    assert (out / "analytic" / "report.md").read_text() == first  # the old run, whole
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["results"]  # no partial folder left behind
+
+
+def test_a_new_run_replaces_the_whole_folder(tmp_path, benchmark_cli):
+    out = tmp_path / "results"
+    out.mkdir()
+    (out / "stale.txt").write_text("from another run")
+    assert _run(benchmark_cli, out, 1) == 0
+    assert not (out / "stale.txt").exists()
+    assert "--seed 1" in (out / "analytic" / "report.md").read_text()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["results"]
+
+
+def test_the_output_folder_is_created_before_any_computation(tmp_path, monkeypatch, benchmark_cli):
+    """So an unwritable --out fails at once instead of after the computation (root cannot test the
+    read-only folder itself: it writes anywhere)."""
+    out = tmp_path / "results"
+    seen = []
+
+    def analytic_part(episodes, seed, stage):
+        seen.append(stage.exists() and stage.parent == tmp_path and stage.name.startswith(".results.partial-"))
+        return "report"
+
+    monkeypatch.setattr(benchmark_cli, "analytic_part", analytic_part)
+    assert _run(benchmark_cli, out, 0) == 0
+    assert seen == [True]

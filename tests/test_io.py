@@ -1,0 +1,37 @@
+"""Atomic writes keep file modes; paths named by files stay inside their folder."""
+
+import os
+import stat
+
+import pytest
+
+from ibvs_gym._io import resolve_inside, write_text
+
+
+def test_atomic_write_keeps_the_mode_of_the_file_it_replaces(tmp_path):
+    path = tmp_path / "README.md"
+    path.write_text("old")
+    os.chmod(path, 0o644)
+    write_text(path, "new")
+    assert path.read_text() == "new" and stat.S_IMODE(path.stat().st_mode) == 0o644
+    os.chmod(path, 0o640)
+    write_text(path, "newer")
+    assert stat.S_IMODE(path.stat().st_mode) == 0o640
+
+
+def test_a_new_file_gets_the_umask_default(tmp_path):
+    old = os.umask(0o022)
+    try:
+        write_text(tmp_path / "new.txt", "x")
+    finally:
+        os.umask(old)
+    assert stat.S_IMODE((tmp_path / "new.txt").stat().st_mode) == 0o644
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no temporary file left
+
+
+def test_resolve_inside(tmp_path):
+    (tmp_path / "a").mkdir()
+    assert resolve_inside(tmp_path, "a/b.json", "file") == (tmp_path / "a" / "b.json").resolve()
+    for bad in ("../x", "/x", "a/../../x", "", None, 5):
+        with pytest.raises(ValueError, match=r"^file"):
+            resolve_inside(tmp_path, bad, "file")
