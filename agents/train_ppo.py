@@ -4,7 +4,7 @@ Examples:
     .venv/bin/python agents/train_ppo.py --env ibvs_gym/PointServo-v0 --config configs/ppo.yaml --seed 0
     .venv/bin/python agents/train_ppo.py --env ibvs_gym/PointServo-v0 --config configs/residual_ppo.yaml --seed 0
     .venv/bin/python agents/train_ppo.py --resume runs/PointServo-v0__ppo__0__20261213-020000
-    .venv/bin/python agents/train_ppo.py ... --ship checkpoints/PointServo-v0/ppo_seed0.zip
+    .venv/bin/python agents/train_ppo.py ... --ship my_policies/ppo_seed0  (writes .safetensors and .json)
 """
 
 from __future__ import annotations
@@ -16,7 +16,6 @@ from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-from ibvs_gym._io import write_atomic
 from ibvs_gym.rl.config import load_config
 from ibvs_gym.rl.train import train
 
@@ -29,7 +28,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--runs-dir", type=Path, default=Path("runs"), help="where run folders go (default runs/)")
     parser.add_argument("--resume", type=Path, default=None, help="continue this run folder from its last checkpoint")
     parser.add_argument("--total-timesteps", type=int, default=None, help="override the config's budget")
-    parser.add_argument("--ship", type=Path, default=None, help="also write the final policy (weights only) here")
+    parser.add_argument("--ship", type=Path, default=None,
+                        help="also write the final policy as PATH.safetensors and PATH.json")  # fmt: skip
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument("--no-tensorboard", action="store_true", help="no TensorBoard logs")
     args = parser.parse_args(argv)
@@ -49,11 +49,16 @@ def main(argv: list[str] | None = None) -> int:
     print(f"run folder: {run}")
     print((run / "learning_curve.csv").read_text())
     if args.ship is not None:
+        from ibvs_gym.rl.policy_io import save_policy
         from ibvs_gym.rl.train import load_run
 
         model, _ = load_run(run)
-        write_atomic(args.ship, lambda tmp: model.policy.save(tmp))
-        print(f"shipped the policy to {args.ship}")
+        weights, description = (
+            args.ship.with_name(args.ship.name + ".safetensors"),
+            args.ship.with_name(args.ship.name + ".json"),
+        )
+        save_policy(model.policy, weights, description)
+        print(f"shipped the policy to {weights} and {description}")
     return 0
 
 

@@ -112,11 +112,8 @@ def test_residual_action_is_ibvs_plus_the_scaled_residual():
 
 
 def _vecnormalize_count(run):
-    import pickle
-
     last = json.loads((run / "checkpoints" / "last.json").read_text())
-    with open(run / "checkpoints" / last["vecnormalize"], "rb") as f:
-        return pickle.load(f).ret_rms.count
+    return json.loads((run / "checkpoints" / last["state"]).read_text())["ret_rms"]["count"]
 
 
 @pytest.mark.slow
@@ -218,7 +215,7 @@ def test_shipped_policy_acts_as_the_trained_model(tmp_path, residual):
     np.testing.assert_array_equal(shipped.predict(obs, deterministic=True)[0],
                                   predictor(model, cfg).predict(obs, deterministic=True)[0])  # fmt: skip
     assert (tmp_path / "ck" / entry["weights"]).stat().st_size < (
-        run / "checkpoints" / f"step_{model.num_timesteps}.zip"
+        run / "checkpoints" / f"step_{model.num_timesteps}.safetensors"
     ).stat().st_size  # weights only, no optimizer state
     assert not list((tmp_path / "ck").glob("*.zip"))  # tensors and JSON, no pickle
 
@@ -250,3 +247,101 @@ def test_mixture_of_tiers_concatenates_native_envs():
         config_from_dict("ibvs_gym/PointServo-v0", {"tiers": {"hard": 1.0}})
     with pytest.raises(ValueError, match=r"either a 'tier' or a 'tiers'"):
         config_from_dict("ibvs_gym/PointServo-v0", {"tiers": {"nominal": 1.0}, "env_kwargs": {"tier": "noisy"}})
+
+
+def _train_process(args, env=None):
+    cmd = [sys.executable, str(ROOT / "agents" / "train_ppo.py"), "--no-progress", "--no-tensorboard", *args]
+    return subprocess.Popen(cmd, env={**os.environ, **(env or {})}, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+
+
+def _kill_when(proc, condition, timeout=300.0):
+    """SIGKILL ``proc`` as soon as ``condition()`` holds (fails if the process ends first)."""
+    import signal
+    import time
+
+    t0 = time.monotonic()
+    while not condition():
+        if proc.poll() is not None:
+            raise AssertionError(f"the run ended before the kill point: {proc.communicate()[1].decode()[-2000:]}")
+        assert time.monotonic() - t0 < timeout, "the kill point was never reached"
+        time.sleep(0.02)
+    proc.send_signal(signal.SIGKILL)
+    proc.communicate()  # reaps it and closes its stderr pipe
+
+
+def _final_state(run):
+    from safetensors.torch import load_file
+
+    last = json.loads((run / "checkpoints" / "last.json").read_text())
+    tensors = load_file(str(run / "checkpoints" / last["weights"]))
+    state = json.loads((run / "checkpoints" / last["state"]).read_text())
+    rows = [line.split(",") for line in (run / "learning_curve.csv").read_text().splitlines()]
+    curve = [[c for i, c in enumerate(r) if i != 1] for r in rows]  # every column but wall_s
+    return last["step"], tensors, state, curve
+
+
+@pytest.mark.slow
+def test_runs_killed_at_any_point_resume_to_the_uninterrupted_result(tmp_path):
+    """SIGKILL right after the folder appears, inside a checkpoint write (an injected delay between
+    the tensors and last.json) and between checkpoints; each resume goes on from the last complete
+    checkpoint, and the final checkpoint and curve equal an uninterrupted run's."""
+    import torch
+
+    from ibvs_gym.rl.checkpoint import DELAY_ENV
+
+    cfg_path = tmp_path / "tiny.yaml"
+    cfg_path.write_text(dump_config(small_config(tmp_path, total=1280)))
+    base = ["--config", str(cfg_path), "--seed", "3"]
+    ref = _train_process([*base, "--runs-dir", str(tmp_path / "ref")])
+    err = ref.communicate()[1]
+    assert ref.returncode == 0, err.decode()[-2000:]
+    (ref_run,) = (tmp_path / "ref").iterdir()
+
+    runs = tmp_path / "killed"
+    run = lambda: next((p for p in runs.iterdir() if not p.name.startswith(".")), None) if runs.exists() else None  # noqa: E731
+    last_step = lambda: json.loads((run() / "checkpoints" / "last.json").read_text())["step"] \
+        if run() and (run() / "checkpoints" / "last.json").exists() else 0  # noqa: E731  # fmt: skip
+    # 1. right after the run folder appears, before any checkpoint
+    _kill_when(_train_process([*base, "--runs-dir", str(runs)]), lambda: run() is not None)
+    assert (run() / "config.yaml").exists() and last_step() == 0  # the folder appears whole
+    # 2. inside the checkpoint write at 512: its tensors and state are on disk, last.json still says 256
+    slow = {DELAY_ENV: "3"}
+    _kill_when(
+        _train_process(["--resume", str(run())], slow), lambda: (run() / "checkpoints" / "step_512.json").exists()
+    )
+    assert last_step() == 256
+    # 3. between checkpoints, soon after the one at 768
+    _kill_when(_train_process(["--resume", str(run())]), lambda: last_step() >= 768)
+    # 4. to the end
+    done = _train_process(["--resume", str(run())])
+    err = done.communicate()[1]
+    assert done.returncode == 0, err.decode()[-2000:]
+    step, tensors, state, curve = _final_state(run())
+    ref_step, ref_tensors, ref_state, ref_curve = _final_state(ref_run)
+    assert step == ref_step >= 1280
+    assert set(tensors) == set(ref_tensors)
+    for k in tensors:
+        assert torch.equal(tensors[k], ref_tensors[k]), k  # weights and Adam state, bitwise
+    assert state["ret_rms"] == ref_state["ret_rms"]
+    assert curve == ref_curve  # one row per evaluation step, same values
+    steps = [int(r[0]) for r in curve[1:]]
+    assert steps == sorted(set(steps)) and len(steps) == 5
+    walls = [float(line.split(",")[1]) for line in (run() / "learning_curve.csv").read_text().splitlines()[1:]]
+    assert walls == sorted(walls)  # cumulative over the resumes
+    assert not [p for p in (run() / "checkpoints").iterdir() if p.name.startswith(".")]
+
+
+def test_rejected_arguments_leave_no_run_folder(tmp_path):
+    from ibvs_gym.rl.train import train
+
+    runs = tmp_path / "runs"
+    cfg = small_config(tmp_path)
+    with pytest.raises(ValueError, match="env_id"):
+        train(replace(cfg, env_id="ibvs_gym/PointServoGoal-v0"), 0, runs, progress_bar=False, tensorboard=False)
+    with pytest.raises(ValueError, match="tier"):
+        train(replace(cfg, env_kwargs={"tier": "hard"}), 0, runs, progress_bar=False, tensorboard=False)
+    with pytest.raises(ValueError, match="seed"):
+        train(cfg, -1, runs, progress_bar=False, tensorboard=False)
+    with pytest.raises(ValueError, match="not a run folder"):
+        train(cfg, 0, runs, resume=tmp_path, progress_bar=False, tensorboard=False)
+    assert not runs.exists() or not list(runs.iterdir())

@@ -2,18 +2,21 @@
 
 A run folder ``{env}__{algo}__{seed}__{time}`` holds ``config.yaml`` (the resolved config),
 ``command.txt``, ``git_commit.txt``, ``seed.txt``, ``learning_curve.csv`` (success on the fixed
-validation set next to the IBVS baseline's), TensorBoard logs in ``tb/``, and ``checkpoints/`` with
-``step_N.zip`` (model, optimizer and step count) and ``step_N_vecnormalize.pkl`` (reward
-normalization statistics). Every file is written to a temporary name and renamed, and
-``checkpoints/last.json`` names the newest complete checkpoint, so an interrupt never leaves half a
-checkpoint behind and ``resume`` continues from the last complete one.
+validation set next to the IBVS baseline's, one row per evaluation step, ``wall_s`` cumulative over
+resumes), TensorBoard logs in ``tb/``, and ``checkpoints/`` (``ibvs_gym.rl.checkpoint``: tensors and
+JSON, nothing pickled). The folder appears whole (its metadata is written into a temporary folder
+that is then renamed), only after the configuration has been checked by building the env and the
+model. Checkpoints are restart points, so ``resume`` from a kill at any moment continues from the last
+complete checkpoint and computes what the uninterrupted run computes: the same weights, the same
+curve rows (the curve up to the checkpoint is restored from it, later rows recomputed).
 """
 
 from __future__ import annotations
 
-import json
+import os
 import shlex
 import sys
+import tempfile
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -26,10 +29,11 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import VecEnv, VecMonitor, VecNormalize
 
 from ibvs_gym import baselines
-from ibvs_gym._io import git_commit, write_atomic, write_text
+from ibvs_gym._io import git_commit, write_text
 from ibvs_gym.envs.sb3 import SB3VecEnvAdapter
 from ibvs_gym.envs.vector import PointServoVectorEnv, PointTrackingVectorEnv
 from ibvs_gym.evaluation import evaluate
+from ibvs_gym.rl.checkpoint import latest, read_checkpoint, restart_point, restore, save_checkpoint
 from ibvs_gym.rl.config import TrainConfig, dump_config
 from ibvs_gym.rl.features import ErrorGainPolicy, FeatureErrorExtractor
 from ibvs_gym.rl.mixture import ConcatVecEnv
@@ -88,72 +92,79 @@ def run_name(cfg: TrainConfig, seed: int) -> str:
     return f"{cfg.env_id.split('/')[-1]}__{algo}__{seed}__{time.strftime('%Y%m%d-%H%M%S')}"
 
 
-def new_folder(path: Path) -> Path:
-    """Create ``path``, or ``path-2``, ``path-3``, ... if two runs start in the same second."""
-    path.parent.mkdir(parents=True, exist_ok=True)
+def publish_folder(stage: Path, path: Path) -> Path:
+    """Rename the prepared folder ``stage`` to ``path``, or ``path-2``, ``path-3``, ... if taken."""
     for k in range(1, 1000):
         candidate = path if k == 1 else path.with_name(f"{path.name}-{k}")
-        try:
-            candidate.mkdir()
-            return candidate
-        except FileExistsError:
+        if candidate.exists():
             continue
+        try:
+            stage.rename(candidate)
+            return candidate
+        except OSError:
+            if candidate.exists():
+                continue
+            raise
     raise FileExistsError(f"{path}: too many runs with this name")
 
 
 class Checkpoints(BaseCallback):
-    """Every ``every`` steps (and at the end): the model and the VecNormalize statistics, atomically,
-    then ``last.json``. Keeps the newest ``keep`` checkpoints."""
+    """A checkpoint (``ibvs_gym.rl.checkpoint``) at the first rollout boundary after every ``every``
+    steps, then a restart point; the newest ``keep`` checkpoints are kept."""
 
-    def __init__(self, folder: Path, every: int, keep: int = 3) -> None:
+    def __init__(self, folder: Path, every: int, seed: int, curve: EvalAgainstIBVS, keep: int = 3) -> None:
         super().__init__()
-        self.folder, self.every, self.keep = folder, every, keep
+        self.folder, self.every, self.seed, self.curve, self.keep = folder, every, seed, curve, keep
         self._next = every
 
     def _on_training_start(self) -> None:
         self._next = (self.num_timesteps // self.every + 1) * self.every
 
     def _on_step(self) -> bool:
-        if self.num_timesteps >= self._next:
-            self.save()
-            self._next += self.every
         return True
 
+    def _on_rollout_start(self) -> None:
+        if self.num_timesteps >= self._next:
+            self.save()
+            restart_point(self.model, self.seed)
+            self._next = (self.num_timesteps // self.every + 1) * self.every
+
     def save(self) -> Path:
-        step = self.model.num_timesteps
-        model_path = self.folder / f"step_{step}.zip"
-        stats_path = self.folder / f"step_{step}_vecnormalize.pkl"
-        write_atomic(model_path, lambda tmp: self.model.save(tmp))
-        env = self.model.get_env()
-        assert isinstance(env, VecNormalize)
-        write_atomic(stats_path, lambda tmp: env.save(tmp))
-        write_text(self.folder / "last.json", json.dumps({"step": step, "model": model_path.name,
-                                                          "vecnormalize": stats_path.name}))  # fmt: skip
-        old = sorted(self.folder.glob("step_*.zip"), key=lambda p: int(p.stem.split("_")[1]))[: -self.keep]
-        for p in old:
-            p.unlink(missing_ok=True)
-            (self.folder / f"{p.stem}_vecnormalize.pkl").unlink(missing_ok=True)
-        return model_path
+        path = save_checkpoint(self.folder, self.model, self.curve.rows, self.curve.wall_s())
+        steps = sorted(int(p.stem.split("_")[1]) for p in self.folder.glob("step_*.json"))
+        for old in steps[: -self.keep]:
+            for suffix in (".safetensors", ".json"):
+                (self.folder / f"step_{old}{suffix}").unlink(missing_ok=True)
+        return path
 
 
 class EvalAgainstIBVS(BaseCallback):
     """Every ``every`` steps: success on the fixed validation set (nominal tier), logged next to the
-    IBVS baseline's success on the same episodes, and appended to ``learning_curve.csv``."""
+    IBVS baseline's success on the same episodes; the rows are kept (``rows``, restored on resume) and
+    ``learning_curve.csv`` is rewritten whole at each one."""
+
+    HEADER = "timesteps,wall_s,success,median_pixel_error,ibvs_success\n"
 
     def __init__(self, cfg: TrainConfig, curve: Path, every: int, episodes: int) -> None:
         super().__init__()
         self.cfg, self.curve, self.every, self.episodes = cfg, curve, every, episodes
         self._next = every
         self.ibvs_success = float("nan")
+        self.rows: list[dict[str, Any]] = []
+        self.wall_offset = 0.0
+        self._t0 = time.perf_counter()
+
+    def wall_s(self) -> float:
+        """Training wall time so far, s, summed over the run's resumes."""
+        return self.wall_offset + time.perf_counter() - self._t0
 
     def _on_training_start(self) -> None:
         self._next = (self.num_timesteps // self.every + 1) * self.every
         venv = vector_env_class(self.cfg.env_id)(1, **self.cfg.env_kwargs)
         ibvs = baselines.policy("IBVS current", venv)
         self.ibvs_success = self._success(ibvs)
-        if not self.curve.exists():
-            write_text(self.curve, "timesteps,wall_s,success,median_pixel_error,ibvs_success\n")
         self._t0 = time.perf_counter()
+        self._write()
 
     def _success(self, policy: Any) -> float:
         recs = evaluate(policy, "eval", "nominal", self.episodes, VALIDATION_SEED, env_kwargs=self.cfg.env_kwargs)
@@ -163,7 +174,7 @@ class EvalAgainstIBVS(BaseCallback):
     def _on_step(self) -> bool:
         if self.num_timesteps >= self._next:
             self.evaluate_now()
-            self._next += self.every
+            self._next = (self.num_timesteps // self.every + 1) * self.every
         return True
 
     def evaluate_now(self) -> float:
@@ -171,9 +182,42 @@ class EvalAgainstIBVS(BaseCallback):
         self.logger.record("eval/success_rate", success)
         self.logger.record("eval/median_pixel_error", self._last_error)
         self.logger.record("eval/ibvs_success_rate", self.ibvs_success)
-        row = f"{self.num_timesteps},{time.perf_counter() - self._t0:.1f},{success:.4f},{self._last_error:.4f},"
-        write_text(self.curve, self.curve.read_text() + row + f"{self.ibvs_success:.4f}\n")
+        self.rows.append({"timesteps": int(self.num_timesteps), "wall_s": round(self.wall_s(), 1),
+                          "success": round(success, 4), "median_pixel_error": round(self._last_error, 4),
+                          "ibvs_success": round(self.ibvs_success, 4)})  # fmt: skip
+        self._write()
         return success
+
+    def _write(self) -> None:
+        lines = [",".join(f"{r[k]}" if k == "timesteps" else f"{r[k]:.{1 if k == 'wall_s' else 4}f}"
+                          for k in self.HEADER.strip().split(",")) for r in self.rows]  # fmt: skip
+        write_text(self.curve, self.HEADER + "".join(line + "\n" for line in lines))
+
+
+def build_model(cfg: TrainConfig, seed: int, venv: VecNormalize, tb: str | None) -> PPO:
+    """A new PPO of the configuration on ``venv`` (seeded with ``seed``)."""
+    p = cfg.ppo
+    return PPO(
+        ErrorGainPolicy if p.policy == "error_gain" else "MlpPolicy", venv, n_steps=p.n_steps,
+        batch_size=p.batch_size, n_epochs=p.n_epochs,
+        learning_rate=learning_rate(p), gamma=p.gamma, gae_lambda=p.gae_lambda, clip_range=p.clip_range,
+        ent_coef=p.ent_coef, vf_coef=p.vf_coef, max_grad_norm=p.max_grad_norm, seed=seed, device="cpu",
+        tensorboard_log=tb,
+        policy_kwargs={
+            "net_arch": list(p.net_arch), "log_std_init": p.log_std_init,
+            "features_extractor_class": FeatureErrorExtractor,
+            "features_extractor_kwargs": {"error_scale": p.error_scale},
+        },
+    )  # fmt: skip
+
+
+def _remove_stale_temporaries(run: Path) -> None:
+    """Temporary files of interrupted atomic writes (``.NAME.XXXX``) in the run and its checkpoints."""
+    for folder in (run, run / "checkpoints"):
+        if folder.is_dir():
+            for p in folder.iterdir():
+                if p.is_file() and p.name.startswith("."):
+                    p.unlink(missing_ok=True)
 
 
 def train(
@@ -193,62 +237,69 @@ def train(
         seed: the training seed (0 <= seed < MAX_TRAIN_SEED); sub-env i starts from seed + i.
         runs_dir: where new run folders go.
         resume: an existing run folder to continue from its last complete checkpoint (its own
-            config.yaml and seed are then used; ``cfg`` and ``seed`` must match them).
+            config.yaml and seed are then used; ``seed`` must match it). A folder without a complete
+            checkpoint starts again from step 0.
         progress_bar: SB3's progress bar (tqdm and rich).
         tensorboard: TensorBoard logging into the run's ``tb/``.
         argv: the command line to record (default sys.argv).
     """
-    if not (0 <= seed < MAX_TRAIN_SEED):
-        raise ValueError(f"seed must be in [0, {MAX_TRAIN_SEED}) so training never meets evaluation seeds, got {seed}")
+    if isinstance(seed, bool) or not isinstance(seed, int) or not (0 <= seed < MAX_TRAIN_SEED):
+        raise ValueError(
+            f"seed must be an integer in [0, {MAX_TRAIN_SEED}) so training never meets evaluation seeds, got {seed!r}"
+        )
     torch.set_num_threads(1)
-    if resume is None:
-        run = new_folder(runs_dir / run_name(cfg, seed))
-        write_text(run / "config.yaml", dump_config(cfg))
-        write_text(run / "command.txt", shlex.join(argv if argv is not None else sys.argv) + "\n")
-        write_text(run / "git_commit.txt", git_commit() + "\n")
-        write_text(run / "seed.txt", f"{seed}\n")
-    else:
+    if resume is not None:
         run = Path(resume)
+        for name in ("config.yaml", "seed.txt"):
+            if not (run / name).is_file():
+                raise ValueError(f"resume: {run} is not a run folder (no {name})")
         recorded = int((run / "seed.txt").read_text())
         if recorded != seed:
             raise ValueError(f"resume: the run {run} was trained with seed {recorded}, not {seed}")
-    ckpt_dir = run / "checkpoints"
+    # everything is built, so every argument is checked, before anything is written
     venv = make_training_env(cfg)
-    if resume is not None and (ckpt_dir / "last.json").exists():
-        last = json.loads((ckpt_dir / "last.json").read_text())
-        venv = VecNormalize.load(str(ckpt_dir / last["vecnormalize"]), venv.venv)
-        model = PPO.load(ckpt_dir / last["model"], env=venv, device="cpu")
-        model.set_random_seed(seed + last["step"])
-        if tensorboard:
-            model.tensorboard_log = str(run / "tb")
-    else:
-        p = cfg.ppo
-        model = PPO(
-            ErrorGainPolicy if p.policy == "error_gain" else "MlpPolicy", venv, n_steps=p.n_steps,
-            batch_size=p.batch_size, n_epochs=p.n_epochs,
-            learning_rate=learning_rate(p), gamma=p.gamma, gae_lambda=p.gae_lambda, clip_range=p.clip_range,
-            ent_coef=p.ent_coef, vf_coef=p.vf_coef, max_grad_norm=p.max_grad_norm, seed=seed, device="cpu",
-            tensorboard_log=str(run / "tb") if tensorboard else None,
-            policy_kwargs={
-                "net_arch": list(p.net_arch), "log_std_init": p.log_std_init,
-                "features_extractor_class": FeatureErrorExtractor,
-                "features_extractor_kwargs": {"error_scale": p.error_scale},
-            },
-        )  # fmt: skip
-    checkpoints = Checkpoints(ckpt_dir, cfg.checkpoint_every)
+    if resume is None:
+        runs_dir.mkdir(parents=True, exist_ok=True)
+        stage = Path(tempfile.mkdtemp(dir=runs_dir, prefix=".new-run-"))
+        write_text(stage / "config.yaml", dump_config(cfg))
+        write_text(stage / "command.txt", shlex.join(argv if argv is not None else sys.argv) + "\n")
+        write_text(stage / "git_commit.txt", git_commit() + "\n")
+        write_text(stage / "seed.txt", f"{seed}\n")
+        os.chmod(stage, 0o777 & ~_umask())
+        run = publish_folder(stage, runs_dir / run_name(cfg, seed))
+    ckpt_dir = run / "checkpoints"
+    _remove_stale_temporaries(run)
+    model = build_model(cfg, seed, venv, str(run / "tb") if tensorboard else None)
     evaluation = EvalAgainstIBVS(cfg, run / "learning_curve.csv", cfg.eval_every, cfg.eval_episodes)
-    remaining = cfg.total_timesteps - model.num_timesteps
+    found = latest(ckpt_dir) if resume is not None else None
+    if found is not None:
+        tensors, state = read_checkpoint(*found)
+        restore(model, tensors, state)
+        evaluation.rows = [dict(r) for r in state["curve"]]
+        evaluation.wall_offset = float(state["wall_s"])
+        restart_point(model, seed)
+    checkpoints = Checkpoints(ckpt_dir, cfg.checkpoint_every, seed, evaluation)
     checkpoints.model = model
+    evaluation.model = model
+    remaining = cfg.total_timesteps - model.num_timesteps
     if remaining > 0:
         try:
-            model.learn(remaining, callback=[checkpoints, evaluation], reset_num_timesteps=False,
+            model.learn(remaining, callback=[evaluation, checkpoints], reset_num_timesteps=False,
                         progress_bar=progress_bar, tb_log_name="ppo")  # fmt: skip
         except KeyboardInterrupt:
-            checkpoints.save()  # a complete checkpoint at the step reached; --resume goes on from it
+            # a complete checkpoint at the step reached (mid-rollout: a resume from it is valid but
+            # not bitwise the uninterrupted run, whose next restart point comes later)
+            checkpoints.save()
             raise
-    if not (ckpt_dir / f"step_{model.num_timesteps}.zip").exists():
+    if not (ckpt_dir / f"step_{model.num_timesteps}.json").exists():
         checkpoints.save()
     return run
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
 
 
 def load_run_config(run: Path) -> tuple[TrainConfig, int]:
@@ -257,13 +308,23 @@ def load_run_config(run: Path) -> tuple[TrainConfig, int]:
 
     from ibvs_gym.rl.config import load_config
 
+    if not (run / "config.yaml").is_file():
+        raise ValueError(f"{run} is not a run folder (no config.yaml)")
     env_id = next(iter(yaml.safe_load((run / "config.yaml").read_text())))
     return load_config(run / "config.yaml", env_id), int((run / "seed.txt").read_text())
 
 
 def load_run(run: Path, step: int | None = None) -> tuple[PPO, TrainConfig]:
-    """The model of a run's last (or given) checkpoint, with its config."""
-    cfg, _ = load_run_config(run)
+    """The model of a run's last (or given) checkpoint, with its config (no unpickling)."""
+    cfg, seed = load_run_config(run)
     ckpt = run / "checkpoints"
-    name = f"step_{step}.zip" if step is not None else json.loads((ckpt / "last.json").read_text())["model"]
-    return PPO.load(ckpt / name, device="cpu"), cfg
+    if step is None:
+        found = latest(ckpt)
+        if found is None:
+            raise FileNotFoundError(f"{ckpt}: no complete checkpoint")
+    else:
+        found = (ckpt / f"step_{int(step)}.safetensors", ckpt / f"step_{int(step)}.json")
+    tensors, state = read_checkpoint(*found)
+    model = build_model(cfg, seed, make_training_env(cfg), None)
+    restore(model, tensors, state)
+    return model, cfg
