@@ -8,7 +8,6 @@ codes and their messages live here, once, and ``raise_status`` turns a code into
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -66,7 +65,7 @@ def as_batch(x: object, trailing: tuple[int, ...], name: str) -> tuple[np.ndarra
     Raises:
         ValueError: naming ``name`` when the shape is wrong or a value is not finite.
     """
-    a = np.asarray(x, dtype=np.float64)
+    a = as_array(x, name)
     k = len(trailing)
     if a.ndim < k or a.shape[a.ndim - k :] != trailing:
         raise ValueError(f"{name} must have shape (..., {', '.join(map(str, trailing))}), got {a.shape}")
@@ -76,16 +75,9 @@ def as_batch(x: object, trailing: tuple[int, ...], name: str) -> tuple[np.ndarra
     return np.ascontiguousarray(a.reshape((-1, *trailing))), lead
 
 
-def batched(kernel: Callable[[np.ndarray], np.ndarray], x: object, trailing: tuple[int, ...], name: str) -> np.ndarray:
-    """Apply a flat-batch kernel to ``x`` with any leading axes."""
-    flat, lead = as_batch(x, trailing, name)
-    out = kernel(flat)
-    return out.reshape(lead + out.shape[1:])
-
-
 def check_last(a: ArrayLike, k: int, name: str) -> np.ndarray:
     """A finite float64 array of shape (..., k)."""
-    arr = np.asarray(a, dtype=np.float64)
+    arr = as_array(a, name)
     if arr.shape[-1:] != (k,):
         raise ValueError(f"{name} must have shape (..., {k}), got {arr.shape}")
     if not np.isfinite(arr).all():
@@ -95,7 +87,7 @@ def check_last(a: ArrayLike, k: int, name: str) -> np.ndarray:
 
 def check_points(xy: ArrayLike, name: str) -> tuple[np.ndarray, bool]:
     """(N, 2) or (B, N, 2) finite normalized points -> ((B, N, 2) float64, was_single)."""
-    a = np.asarray(xy, dtype=np.float64)
+    a = as_array(xy, name)
     if a.ndim not in (2, 3) or a.shape[-1] != 2:
         raise ValueError(f"{name} must have shape (N, 2) or (B, N, 2), got {a.shape}")
     if not np.isfinite(a).all():
@@ -109,7 +101,7 @@ def as_points(xy: ArrayLike, name: str) -> tuple[np.ndarray, bool]:
 
     The values are checked by the compiled kernel that consumes them (see raise_status).
     """
-    a = np.asarray(xy, dtype=np.float64)
+    a = as_array(xy, name)
     single = a.ndim == 2
     if single:
         a = a[None]
@@ -120,7 +112,7 @@ def as_points(xy: ArrayLike, name: str) -> tuple[np.ndarray, bool]:
 
 def as_depths(Z: ArrayLike, b: int, n: int, name: str) -> np.ndarray:
     """A scalar, (N,), (1, N) or (B, N) depths -> (1, N) or (B, N) C-contiguous float64, shape-checked."""
-    a = np.asarray(Z, dtype=np.float64)
+    a = as_array(Z, name)
     if a.ndim == 0:
         a = np.full((1, n), float(a))
     elif a.ndim == 1:
@@ -130,7 +122,7 @@ def as_depths(Z: ArrayLike, b: int, n: int, name: str) -> np.ndarray:
     return a if a.flags.c_contiguous else np.ascontiguousarray(a)
 
 
-def check_object_points(points: ArrayLike) -> np.ndarray:
+def check_object_points(points: object) -> np.ndarray:
     """Object points (N, 3) in the object frame, N >= 1, finite."""
     p, lead = as_batch(points, (3,), "object_points")
     if len(lead) != 1 or p.shape[0] < 1:
@@ -142,14 +134,90 @@ def check_limit(value: float | None, name: str) -> float:
     """A twist limit: None (no limit) or a finite value > 0."""
     if value is None:
         return math.inf
-    if not math.isfinite(value) or value <= 0:
-        raise ValueError(f"{name} must be finite and > 0 (or None for no limit), got {value}")
-    return float(value)
+    return as_float(value, name, low=0.0, low_open=True)
 
 
 def check_rcond_damping(rcond: float, damping: float) -> None:
     """The pseudo-inverse's relative threshold rcond in [0, 1) and the damping mu >= 0, both finite."""
-    if not (math.isfinite(rcond) and 0.0 <= rcond < 1.0):
+    if as_float(rcond, "rcond", low=0.0, high=1.0) >= 1.0:
         raise ValueError(f"rcond must be in [0, 1), got {rcond}")
-    if not (math.isfinite(damping) and damping >= 0.0):
-        raise ValueError(f"damping must be finite and >= 0, got {damping}")
+    as_float(damping, "damping", low=0.0, high=1e6)
+
+
+# --------------------------------------------------------------------------------------------
+# Scalars, arrays and poses from user input: a TypeError or ValueError that names the parameter
+# --------------------------------------------------------------------------------------------
+def as_float(
+    value: object,
+    name: str,
+    *,
+    low: float = -math.inf,
+    high: float = math.inf,
+    low_open: bool = False,
+    unit: str = "",
+) -> float:
+    """A finite real number in [low, high] (or (low, high] with ``low_open``); bools, strings, None,
+    complex and non-finite values are refused."""
+    if isinstance(value, bool | np.bool_) or not isinstance(value, int | float | np.integer | np.floating):
+        raise TypeError(f"{name} must be a real number{unit and ' (' + unit + ')'}, got {type(value).__name__}")
+    v = float(value)
+    lo_ok = v > low if low_open else v >= low
+    if not (math.isfinite(v) and lo_ok and v <= high):
+        lo = "(" if low_open else "["
+        raise ValueError(f"{name} must be finite and in {lo}{low:g}, {high:g}]{unit and ' ' + unit}, got {value!r}")
+    return v
+
+
+def as_int(value: object, name: str, *, low: int = 0, high: int | None = None) -> int:
+    """An integer (not a bool) in [low, high]."""
+    if isinstance(value, bool | np.bool_) or not isinstance(value, int | np.integer):
+        raise TypeError(f"{name} must be an integer, got {type(value).__name__}")
+    v = int(value)
+    if v < low or (high is not None and v > high):
+        raise ValueError(f"{name} must be an integer in [{low}, {'inf' if high is None else high}], got {v}")
+    return v
+
+
+def as_array(value: object, name: str) -> np.ndarray:
+    """A real float64 array from numbers, lists or arrays; ragged, dict, string, object or complex input
+    raises an error that names the parameter."""
+    if isinstance(value, str | bytes | dict) or value is None:
+        raise TypeError(f"{name} must be an array of numbers, got {type(value).__name__}")
+    try:
+        raw = np.asarray(value)
+    except (ValueError, TypeError) as exc:
+        raise ValueError(f"{name} must be a regular (not ragged) array of numbers ({exc})") from None
+    if raw.dtype == object or raw.dtype.kind not in "biuf":
+        raise TypeError(f"{name} must be an array of real numbers, got dtype {raw.dtype}")
+    return raw.astype(np.float64)
+
+
+#: How far a rotation may be from orthonormal (||R^T R - I||_max), and a pose's bottom row from [0 0 0 1].
+SO3_TOL = 1e-6
+
+
+def check_rotations(R: np.ndarray, name: str) -> None:
+    """Every (..., 3, 3) matrix is a rotation: R^T R = I within SO3_TOL and det R = +1."""
+    gram = np.swapaxes(R, -1, -2) @ R
+    if (np.abs(gram - np.eye(3)) > SO3_TOL).any():
+        raise ValueError(f"{name} must be a rotation (orthonormal within {SO3_TOL}); got a scaled or sheared matrix")
+    if (np.linalg.det(R) <= 0).any():
+        raise ValueError(f"{name} must be a rotation (det +1), got a reflection")
+
+
+def check_poses(T: np.ndarray, name: str) -> None:
+    """Every (..., 4, 4) matrix is a rigid transform: a rotation block and the bottom row [0, 0, 0, 1]."""
+    if (np.abs(T[..., 3, :] - (0.0, 0.0, 0.0, 1.0)) > SO3_TOL).any():
+        raise ValueError(f"{name} must be a homogeneous transform (bottom row [0, 0, 0, 1])")
+    check_rotations(T[..., :3, :3], name)
+
+
+def as_pose(value: object, name: str) -> np.ndarray:
+    """One rigid transform (4, 4), float64, checked."""
+    T = as_array(value, name)
+    if T.shape != (4, 4):
+        raise ValueError(f"{name} must be one (4, 4) homogeneous transform, got shape {T.shape}")
+    if not np.isfinite(T).all():
+        raise ValueError(f"{name} must be finite")
+    check_poses(T, name)
+    return T

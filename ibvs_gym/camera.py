@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ibvs_gym._checks import MIN_DEPTH, check_depth, check_last
+from ibvs_gym._checks import MIN_DEPTH, as_float, as_int, check_depth, check_last
 
 __all__ = ["MIN_DEPTH", "PinholeCamera", "check_depth"]
 
@@ -22,12 +22,12 @@ class PinholeCamera:
     """An undistorted pinhole camera.
 
     Args:
-        fx: focal length along u, pixels (> 0).
-        fy: focal length along v, pixels (> 0).
-        cx: principal point u, pixels.
-        cy: principal point v, pixels.
-        width: image width, pixels (> 0).
-        height: image height, pixels (> 0).
+        fx: focal length along u, pixels, in [1, 1e7].
+        fy: focal length along v, pixels, in [1, 1e7].
+        cx: principal point u, pixels (finite, |cx| <= 1e7).
+        cy: principal point v, pixels (finite, |cy| <= 1e7).
+        width: image width, pixels, an integer in [1, 100000].
+        height: image height, pixels, an integer in [1, 100000].
     """
 
     fx: float = 800.0
@@ -38,17 +38,12 @@ class PinholeCamera:
     height: int = 480
 
     def __post_init__(self) -> None:
-        for name in ("fx", "fy", "cx", "cy"):
-            value = getattr(self, name)
-            if not np.isfinite(value):
-                raise ValueError(f"{name} must be finite, got {value}")
         for name in ("fx", "fy"):
-            if getattr(self, name) <= 0:
-                raise ValueError(f"{name} must be > 0 pixels, got {getattr(self, name)}")
+            object.__setattr__(self, name, as_float(getattr(self, name), name, low=1.0, high=1e7, unit="pixels"))
+        for name in ("cx", "cy"):
+            object.__setattr__(self, name, as_float(getattr(self, name), name, low=-1e7, high=1e7, unit="pixels"))
         for name in ("width", "height"):
-            value = getattr(self, name)
-            if int(value) != value or value <= 0:
-                raise ValueError(f"{name} must be a positive integer number of pixels, got {value}")
+            object.__setattr__(self, name, as_int(getattr(self, name), name, low=1, high=100_000))
 
     @property
     def K(self) -> np.ndarray:

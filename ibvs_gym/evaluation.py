@@ -15,6 +15,7 @@ from typing import Any, Protocol
 import numpy as np
 from scipy.stats import binomtest
 
+from ibvs_gym._checks import as_int
 from ibvs_gym.envs.vector import PointServoVectorEnv, PointTrackingVectorEnv
 from ibvs_gym.geometry import so3, transform_points
 
@@ -82,8 +83,11 @@ def evaluate(
     Returns:
         The episodes in order.
     """
-    if episodes < 1:
-        raise ValueError(f"episodes must be >= 1, got {episodes}")
+    episodes = as_int(episodes, "episodes", low=1, high=10**7)
+    seed = as_int(seed, "seed", low=0, high=2**62)
+    max_episode_steps = as_int(max_episode_steps, "max_episode_steps", low=1)
+    if not hasattr(policy, "predict"):
+        raise TypeError(f"policy must have SB3's predict(), got {type(policy).__name__}")
     venv = _vector_env(episodes, tier, max_episode_steps, env_kwargs)
     obs, info = venv.reset(seed=seed)
     dt = venv.config.dt

@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from ibvs_gym._checks import as_array, as_float
 from ibvs_gym.camera import MIN_DEPTH
 from ibvs_gym.controllers import IBVS, PBVS
 from ibvs_gym.controllers.gains import Gain
@@ -35,9 +36,8 @@ class _AnalyticPolicy:
     def __init__(self, observation_space: Any, action_space: Any, max_linear: float, max_angular: float) -> None:
         if getattr(action_space, "shape", None) != (6,):
             raise ValueError(f"action_space must have shape (6,), got {getattr(action_space, 'shape', None)}")
-        for name, value in (("max_linear", max_linear), ("max_angular", max_angular)):
-            if not (math.isfinite(value) and value > 0):
-                raise ValueError(f"{name} must be finite and > 0, got {value}")
+        max_linear = as_float(max_linear, "max_linear", low=0.0, high=1e3, low_open=True, unit="m/s")
+        max_angular = as_float(max_angular, "max_angular", low=0.0, high=1e3, low_open=True, unit="rad/s")
         self.observation_space = observation_space
         self.action_space = action_space
         self.layout = ObservationLayout.from_space(observation_space)
@@ -76,18 +76,23 @@ class _AnalyticPolicy:
         in ``evaluate_policy``); ``state`` is returned unchanged; the policy is deterministic.
         """
         obs = observation["observation"] if isinstance(observation, dict) else observation
-        obs = np.asarray(obs)
+        obs = as_array(obs, "observation")
         single = obs.ndim == 1
         batch = obs[None] if single else obs
-        if batch.ndim != 2:
-            raise ValueError(f"observation must have shape (7n + 6,) or (B, 7n + 6), got {obs.shape}")
+        if batch.ndim != 2 or batch.shape[1] != self.layout.dim:
+            raise ValueError(
+                f"observation must have shape ({self.layout.dim},) or (B, {self.layout.dim}), got {obs.shape}"
+            )
         if not np.isfinite(batch).all():
             raise ValueError("observation must be finite")
         b = batch.shape[0]
         if self._t is None or self._t.shape[0] != b:
             self._t = np.zeros(b)
         if episode_start is not None:
-            self._t[np.asarray(episode_start, dtype=bool).reshape(b)] = 0.0
+            starts = as_array(episode_start, "episode_start")
+            if starts.size != b:
+                raise ValueError(f"episode_start must have {b} entries, got shape {starts.shape}")
+            self._t[starts.reshape(b) != 0] = 0.0
         twist = self._twist(*self.inputs(batch), self._t)
         self._t += self.dt
         action = twist / self.limits
@@ -127,7 +132,7 @@ class IBVSPolicy(_AnalyticPolicy):
         **ibvs_options: Any,
     ) -> None:
         super().__init__(observation_space, action_space, max_linear, max_angular)
-        self.dt = float(dt)
+        self.dt = as_float(dt, "dt", low=0.0, high=10.0, low_open=True, unit="s")
         self.controller = IBVS(interaction, gain, **ibvs_options)
 
     @classmethod

@@ -92,7 +92,7 @@ def test_camera_round_trip_and_projection(rng):
     ],
 )
 def test_camera_rejects_bad_intrinsics(kwargs, name):
-    with pytest.raises(ValueError, match=rf"^{name} "):
+    with pytest.raises((ValueError, TypeError), match=rf"^{name} "):
         PinholeCamera(**kwargs)
 
 

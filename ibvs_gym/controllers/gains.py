@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 
+from ibvs_gym._checks import as_array, as_float
 from ibvs_gym.controllers.kernels import gain_values
 
 
@@ -32,9 +32,7 @@ class AdaptiveGain:
 
     def __post_init__(self) -> None:
         for name in ("gain_at_zero", "gain_at_inf", "slope_at_zero"):
-            value = getattr(self, name)
-            if not math.isfinite(value) or value < 0:
-                raise ValueError(f"{name} must be finite and >= 0, got {value}")
+            object.__setattr__(self, name, as_float(getattr(self, name), name, low=0.0, high=1e6, unit="1/s"))
         if self.gain_at_inf <= 0:
             raise ValueError(f"gain_at_inf must be > 0, got {self.gain_at_inf}")
         if self.gain_at_inf > self.gain_at_zero:
@@ -42,7 +40,9 @@ class AdaptiveGain:
 
     def __call__(self, x: np.ndarray | float) -> np.ndarray:
         """The gain at error magnitude(s) x >= 0."""
-        x = np.asarray(x, dtype=np.float64)
+        x = as_array(x, "x")
+        if not (np.isfinite(x).all() and (x >= 0).all()):
+            raise ValueError("x: error magnitudes must be finite and >= 0")
         flat = np.ascontiguousarray(x.reshape(-1))
         a = self.gain_at_zero - self.gain_at_inf
         return gain_values(a, self.gain_at_inf, self.slope_at_zero, flat).reshape(x.shape)
@@ -61,10 +61,8 @@ def check_gain(gain: object, name: str = "gain") -> Gain:
     if isinstance(gain, AdaptiveGain):
         return gain
     if isinstance(gain, bool) or not isinstance(gain, int | float | np.floating | np.integer):
-        raise ValueError(f"{name} must be a positive float or an AdaptiveGain, got {gain!r}")
-    if not math.isfinite(gain) or gain <= 0:
-        raise ValueError(f"{name} must be finite and > 0, got {gain}")
-    return float(gain)
+        raise ValueError(f"{name} must be a positive float or an AdaptiveGain, got {gain!r:.60}")
+    return as_float(gain, name, low=0.0, high=1e6, low_open=True, unit="1/s")
 
 
 def gain_parameters(gain: Gain) -> tuple[float, float, float]:

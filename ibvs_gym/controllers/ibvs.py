@@ -24,7 +24,16 @@ import math
 
 import numpy as np
 
-from ibvs_gym._checks import MIN_DEPTH, OK, as_depths, as_points, check_limit, check_rcond_damping, raise_status
+from ibvs_gym._checks import (
+    MIN_DEPTH,
+    OK,
+    as_depths,
+    as_float,
+    as_points,
+    check_limit,
+    check_rcond_damping,
+    raise_status,
+)
 from ibvs_gym.controllers import kernels
 from ibvs_gym.controllers.gains import Gain, check_gain, gain_parameters
 
@@ -64,11 +73,11 @@ class IBVS:
         max_linear: float | None = None,
         max_angular: float | None = None,
     ) -> None:
-        if interaction not in INTERACTIONS:
+        if not isinstance(interaction, str) or interaction not in INTERACTIONS:
             raise ValueError(f"interaction must be one of {sorted(INTERACTIONS)}, got {interaction!r}")
         check_rcond_damping(rcond, damping)
-        if continuous_start is not None and not (math.isfinite(continuous_start) and continuous_start > 0):
-            raise ValueError(f"continuous_start must be finite and > 0 (or None), got {continuous_start}")
+        if continuous_start is not None:
+            continuous_start = as_float(continuous_start, "continuous_start", low=0.0, low_open=True, unit="1/s")
         self.interaction = interaction
         self.gain = check_gain(gain)
         self.rcond = float(rcond)

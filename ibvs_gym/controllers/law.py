@@ -17,13 +17,13 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike
 
-from ibvs_gym._checks import check_limit, check_rcond_damping
+from ibvs_gym._checks import as_array, check_last, check_limit, check_rcond_damping
 from ibvs_gym.controllers import kernels
 from ibvs_gym.controllers.gains import Gain, check_gain, gain_parameters
 
 
 def _matrices(L: ArrayLike, name: str) -> tuple[np.ndarray, bool]:
-    a = np.asarray(L, dtype=np.float64)
+    a = as_array(L, name)
     single = a.ndim == 2
     a = a[None] if single else a
     if a.ndim != 3 or a.shape[1] < 1 or a.shape[2] < 1:
@@ -50,7 +50,7 @@ def lstsq(L: ArrayLike, e: ArrayLike, rcond: float = 1e-6, damping: float = 0.0)
     """
     check_rcond_damping(rcond, damping)
     mats, single = _matrices(L, "L")
-    rhs = np.asarray(e, dtype=np.float64)
+    rhs = as_array(e, "e")
     rhs = rhs[None] if single else rhs
     if rhs.shape != mats.shape[:2]:
         want = f"({mats.shape[1]},)" if single else str(mats.shape[:2])
@@ -88,13 +88,13 @@ def servo_law(
     Returns:
         (6,) or (B, 6) twists in the camera frame.
     """
-    if interaction not in kernels.INTERACTIONS:
+    if not isinstance(interaction, str) or interaction not in kernels.INTERACTIONS:
         raise ValueError(f"interaction must be one of {sorted(kernels.INTERACTIONS)}, got {interaction!r}")
     mode = kernels.INTERACTIONS.index(interaction)
     check_rcond_damping(rcond, damping)
     params = gain_parameters(check_gain(gain))
     lin, ang = check_limit(max_linear, "max_linear"), check_limit(max_angular, "max_angular")
-    err = np.asarray(e, dtype=np.float64)
+    err = as_array(e, "e")
     single = err.ndim == 1
     err = np.ascontiguousarray(err[None] if single else err)
     if err.ndim != 2:
@@ -123,11 +123,7 @@ def servo_law(
 def saturate_twist(twist: np.ndarray, max_linear: float, max_angular: float) -> np.ndarray:
     """Scale twists (..., 6) by one common factor so that every |v_i| <= max_linear [m/s] and every
     |w_i| <= max_angular [rad/s]; the direction is kept (ViSP's vpRobot::saturateVelocities)."""
-    a = np.asarray(twist, dtype=np.float64)
-    if a.shape[-1:] != (6,):
-        raise ValueError(f"twist must have shape (..., 6), got {a.shape}")
-    if not np.isfinite(a).all():
-        raise ValueError("twist must be finite")
+    a = check_last(twist, 6, "twist")
     lin = check_limit(max_linear, "max_linear")
     ang = check_limit(max_angular, "max_angular")
     return kernels.saturate(np.ascontiguousarray(a.reshape(-1, 6)), lin, ang).reshape(a.shape)

@@ -45,18 +45,37 @@ def estimate_pose(object_points: np.ndarray, xy: np.ndarray) -> np.ndarray:
     Raises:
         ValueError: if the points are too few or the solver fails.
     """
-    p = check_object_points(object_points)
-    if p.shape[0] < 4:
-        raise ValueError(f"object_points: PnP needs at least 4 points, got {p.shape[0]}")
-    image = np.ascontiguousarray(xy, dtype=np.float64).reshape(-1, 1, 2)
+    p = check_pnp_points(object_points)
+    pts, single = check_points(xy, "xy")
+    if not single or pts.shape[1] != p.shape[0]:
+        raise ValueError(f"xy must have shape ({p.shape[0]}, 2) to match object_points, got {np.shape(xy)}")
+    view = pts[0]
+    sv = np.linalg.svd(view - view.mean(axis=0), compute_uv=False)
+    if sv[-1] <= 1e-9 * max(sv[0], 1e-300) or sv[0] < 1e-12:
+        raise ValueError("xy: the image points are coincident or collinear; PnP needs a non-degenerate view")
+    image = np.ascontiguousarray(view).reshape(-1, 1, 2)
     # OpenCV 5.1's IPPE returns NaN for some exactly fronto-parallel views of a square (a rotation
     # of 45 or 170 deg about the optical axis): SQPnP, which also handles planar targets, steps in.
     flags = (cv2.SOLVEPNP_IPPE, cv2.SOLVEPNP_SQPNP) if _coplanar(p) else (cv2.SOLVEPNP_SQPNP, cv2.SOLVEPNP_ITERATIVE)
     for flag in flags:
-        ok, rvec, tvec = cv2.solvePnP(p, image, np.eye(3), None, flags=flag)  # normalized: K = I
+        try:
+            ok, rvec, tvec = cv2.solvePnP(p, image, np.eye(3), None, flags=flag)  # normalized: K = I
+        except cv2.error:
+            continue  # the next solver, or the ValueError below
         if ok and np.isfinite(rvec).all() and np.isfinite(tvec).all():
             return se3.from_translation_thetau(tvec.reshape(3), rvec.reshape(3))
     raise ValueError("xy: PnP found no pose for these points")
+
+
+def check_pnp_points(object_points: object) -> np.ndarray:
+    """Target points (N, 3) that determine a pose: N >= 4, not coincident, not all on one line."""
+    p = check_object_points(object_points)
+    if p.shape[0] < 4:
+        raise ValueError(f"object_points: PnP needs at least 4 points, got {p.shape[0]}")
+    s = np.linalg.svd(p - p.mean(axis=0), compute_uv=False)
+    if s[1] <= 1e-9 * max(s[0], 1e-300):
+        raise ValueError("object_points: the points are coincident or collinear; PnP needs them to span a plane")
+    return p
 
 
 def _coplanar(p: np.ndarray) -> bool:
@@ -85,11 +104,9 @@ class PBVS:
         max_linear: float | None = None,
         max_angular: float | None = None,
     ) -> None:
-        if translation not in TRANSLATIONS:
+        if not isinstance(translation, str) or translation not in TRANSLATIONS:
             raise ValueError(f"translation must be one of {TRANSLATIONS}, got {translation!r}")
-        self.object_points = check_object_points(object_points)
-        if self.object_points.shape[0] < 4:
-            raise ValueError(f"object_points: PBVS needs at least 4 points, got {self.object_points.shape[0]}")
+        self.object_points = check_pnp_points(object_points)
         self.gain = check_gain(gain)
         self.translation = translation
         self.max_linear = check_limit(max_linear, "max_linear")

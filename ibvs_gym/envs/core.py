@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ibvs_gym._checks import as_batch, check_limit, check_object_points
+from ibvs_gym._checks import as_array, as_batch, as_float, as_int, as_pose, check_object_points, check_poses
 from ibvs_gym.camera import PinholeCamera
 from ibvs_gym.envs.layout import ObservationLayout
 from ibvs_gym.envs.plant import KinematicPlant
@@ -34,10 +34,21 @@ from ibvs_gym.sim.kinematic import desired_features, square_target
 DEFAULT_T_CD_O = np.array([[1.0, 0, 0, 0], [0, 1.0, 0, 0], [0, 0, 1.0, 0.75], [0, 0, 0, 1.0]])
 
 
+def check_target_points(points: object) -> np.ndarray:
+    """(n, 3) target points, 4 <= n <= 1000, finite, neither coincident nor all on one line (a view of
+    them must determine the camera's pose)."""
+    pts = check_object_points(points)
+    if not 4 <= pts.shape[0] <= 1000:
+        raise ValueError(f"object_points must hold 4 to 1000 points, got {pts.shape[0]}")
+    s = np.linalg.svd(pts - pts.mean(axis=0), compute_uv=False)
+    if s[1] <= 1e-6 * max(s[0], 1e-12) or s[0] < 1e-6:
+        raise ValueError("object_points: the points are coincident or collinear (they must span a plane)")
+    return pts
+
+
 def polygon_target(n_points: int, radius: float = 0.1 * math.sqrt(2)) -> np.ndarray:
     """n points (n, 3) on a circle in the plane z = 0; n = 4 gives ViSP's tutorial square."""
-    if isinstance(n_points, bool) or not isinstance(n_points, int | np.integer) or n_points < 4:
-        raise ValueError(f"n_points must be an integer >= 4, got {n_points!r}")
+    n_points = as_int(n_points, "n_points", low=4, high=1000)
     if n_points == 4:
         return square_target(0.2)
     a = 2 * np.pi * np.arange(n_points) / n_points + np.pi / 4
@@ -90,17 +101,19 @@ class TaskConfig:
         cam = PinholeCamera() if camera is None else camera
         if not isinstance(cam, PinholeCamera):
             raise ValueError(f"camera must be a PinholeCamera, got {type(cam).__name__}")
-        pts = polygon_target(n_points) if object_points is None else check_object_points(object_points)
-        if pts.shape[0] < 4:
-            raise ValueError(f"object_points must hold at least 4 points, got {pts.shape[0]}")
-        T_cd_o = DEFAULT_T_CD_O.copy() if desired_pose is None else as_batch(desired_pose, (4, 4), "desired_pose")[0][0]
+        pts = polygon_target(n_points) if object_points is None else check_target_points(object_points)
+        T_cd_o = DEFAULT_T_CD_O.copy() if desired_pose is None else as_pose(desired_pose, "desired_pose")
+        P = transform_points(T_cd_o[None], pts)[0]
+        if (P[:, 2] <= 0.05).any():
+            raise ValueError("desired_pose: a target point is behind the desired camera or closer than 0.05 m")
         xy_star, _ = desired_features(pts, T_cd_o)
         if not cam.in_view(cam.to_pixels(xy_star)).all():
             raise ValueError("desired_pose: the target is not entirely in the image at the desired pose")
-        if not (isinstance(dt, int | float) and math.isfinite(dt) and dt > 0):
-            raise ValueError(f"dt must be finite and > 0 s, got {dt!r}")
-        if not (math.isfinite(success_tolerance_px) and success_tolerance_px > 0):
-            raise ValueError(f"success_tolerance_px must be finite and > 0, got {success_tolerance_px!r}")
+        dt = as_float(dt, "dt", low=0.0, high=10.0, low_open=True, unit="s")
+        success_tolerance_px = as_float(success_tolerance_px, "success_tolerance_px", low=0.0, high=1e4,
+                                        low_open=True, unit="px")  # fmt: skip
+        max_linear = as_float(max_linear, "max_linear", low=0.0, high=1e3, low_open=True, unit="m/s")
+        max_angular = as_float(max_angular, "max_angular", low=0.0, high=1e3, low_open=True, unit="rad/s")
         t = get_tier(tier)
         overrides = {
             "pixel_noise": pixel_noise,
@@ -116,8 +129,8 @@ class TaskConfig:
             object_points=pts,
             T_cd_o=T_cd_o,
             dt=float(dt),
-            max_linear=check_limit(max_linear, "max_linear"),
-            max_angular=check_limit(max_angular, "max_angular"),
+            max_linear=max_linear,
+            max_angular=max_angular,
             success_tolerance_px=float(success_tolerance_px),
             tier=t,
             noise=noise,
@@ -225,11 +238,15 @@ class ServoCore:
         initial pose, so that published cases can be replayed; the other draws are unchanged.
         """
         c = self.cfg
+        if options is not None and not isinstance(options, dict):
+            raise TypeError(f"options must be a dict or None, got {type(options).__name__}")
         explicit = None
         if options and options.get("T_c_o") is not None:
-            explicit, _ = as_batch(options["T_c_o"], (4, 4), "options['T_c_o']")
-            if explicit.shape[0] not in (1, len(rows)):
-                raise ValueError(f"options['T_c_o'] must hold 1 or {len(rows)} poses, got {explicit.shape[0]}")
+            explicit, lead = as_batch(options["T_c_o"], (4, 4), "options['T_c_o']")
+            if len(lead) > 1 or explicit.shape[0] not in (1, len(rows)):
+                raise ValueError(f"options['T_c_o'] must hold 1 or {len(rows)} poses, got shape {(*lead, 4, 4)}")
+            check_poses(explicit, "options['T_c_o']")
+            self._check_start(explicit)
         unknown = set(options or ()) - {"T_c_o"}
         if unknown:
             raise ValueError(f"options: unknown keys {sorted(unknown)}; the env takes 'T_c_o'")
@@ -248,6 +265,23 @@ class ServoCore:
         self._observe(r)
         self.task.start_rows(r)
 
+    def _check_start(self, T_c_o: np.ndarray) -> None:
+        """Refuse explicit start poses (k, 4, 4) from which the episode would fail at once, with why."""
+        c = self.cfg
+        P = transform_points(T_c_o, c.object_points)
+        z = P[..., 2]
+        why = None
+        if (z <= 0).any():
+            why = "a target point is behind the camera"
+        elif (z < c.z_min).any():
+            why = f"a target point is closer than z_min = {c.z_min} m"
+        elif (z > c.z_max).any():
+            why = f"a target point is farther than z_max = {c.z_max} m"
+        elif not c.camera.in_view(c.camera.to_pixels(P[..., :2] / z[..., None])).all():
+            why = "a target point is outside the image"
+        if why is not None:
+            raise ValueError(f"options['T_c_o']: {why} at the start, so the episode would fail at once")
+
     def _observe(self, rows: np.ndarray) -> None:
         p = self.plant
         points_c = p.camera_points(rows)
@@ -261,7 +295,7 @@ class ServoCore:
         Raises:
             ValueError: if the actions have the wrong shape or are not finite.
         """
-        a = np.asarray(action, dtype=np.float64)
+        a = as_array(action, "action")
         if a.shape != (self.B, 6):
             a = a.reshape(self.B, 6) if a.size == 6 * self.B else a
             if a.shape != (self.B, 6):

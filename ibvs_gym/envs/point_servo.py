@@ -9,6 +9,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from ibvs_gym._checks import as_array, as_float
 from ibvs_gym.camera import PinholeCamera
 from ibvs_gym.envs import render
 from ibvs_gym.envs.core import ServoCore, TaskConfig, TrueState
@@ -161,8 +162,10 @@ class PointServoEnv(gym.Env):
         )  # fmt: skip
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
-        if not (math.isfinite(render_scale) and 0 < render_scale <= 4):
-            raise ValueError(f"render_scale must be in (0, 4], got {render_scale!r}")
+        render_scale = as_float(render_scale, "render_scale", low=0.0, high=4.0, low_open=True)
+        cam = self._config.camera
+        if round(min(cam.width, cam.height) * render_scale) < 16:
+            raise ValueError(f"render_scale: {render_scale!r} makes frames smaller than 16 px")
         self.render_mode = render_mode
         self.render_scale = float(render_scale)
         self.metadata = {**self.metadata, "render_fps": round(1.0 / self._config.dt)}
@@ -172,6 +175,7 @@ class PointServoEnv(gym.Env):
         self.action_space = spaces.Box(-1.0, 1.0, (6,), np.float32)
         self._trail: list[np.ndarray] = []
         self._rows = np.zeros(1, dtype=np.int64)
+        self._was_reset = False
 
     _terminate_on_success = True
 
@@ -201,11 +205,14 @@ class PointServoEnv(gym.Env):
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
         super().reset(seed=seed)
         self._core.reset_rows(self._rows, [self.np_random], options)
+        self._was_reset = True
         self._trail = []
         return self._obs(), _info(self._core, 0)
 
     def step(self, action: np.ndarray) -> tuple[Any, float, bool, bool, dict[str, Any]]:
-        a = np.asarray(action, dtype=np.float64)
+        if not self._was_reset:
+            raise RuntimeError("call reset() before step()")
+        a = as_array(action, "action")
         if a.shape != (6,):
             raise ValueError(f"action must have shape (6,), got {a.shape}")
         if self.render_mode is not None:
@@ -284,8 +291,16 @@ class PointServoGoalEnv(PointServoEnv):
 
     def compute_reward(self, achieved_goal: np.ndarray, desired_goal: np.ndarray, info: Any) -> np.ndarray:
         """0 where every point is within tolerance (pixels), else -1; achieved/desired (..., 2n)."""
-        a = np.asarray(achieved_goal, dtype=np.float64)
-        d = np.asarray(desired_goal, dtype=np.float64)
+        a = as_array(achieved_goal, "achieved_goal")
+        d = as_array(desired_goal, "desired_goal")
+        n2 = 2 * self._config.n_points
+        for name, g in (("achieved_goal", a), ("desired_goal", d)):
+            if g.ndim < 1 or g.shape[-1] != n2:
+                raise ValueError(f"{name} must have shape (..., {n2}), got {g.shape}")
+            if not np.isfinite(g).all():
+                raise ValueError(f"{name} must be finite")
+        if a.shape != d.shape:
+            raise ValueError(f"achieved_goal and desired_goal must have the same shape, got {a.shape} and {d.shape}")
         cam = self._config.camera
         diff = (a - d).reshape((*a.shape[:-1], -1, 2)) * (cam.fx, cam.fy)
         far = np.sqrt((diff**2).sum(axis=-1)).max(axis=-1) >= self._config.success_tolerance_px

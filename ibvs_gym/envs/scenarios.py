@@ -65,11 +65,15 @@ class Noise:
         }
         for name, (lo, hi) in checks.items():
             value = getattr(self, name)
-            if not (isinstance(value, int | float) and math.isfinite(value) and lo <= value < hi):
+            if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
+                raise TypeError(f"{name} must be a real number in [{lo}, {hi}), got {type(value).__name__}")
+            if not (math.isfinite(value) and lo <= value < hi):
                 raise ValueError(f"{name} must be in [{lo}, {hi}), got {value!r}")
+            object.__setattr__(self, name, float(value))
         lat = self.action_latency
-        if isinstance(lat, bool) or not isinstance(lat, int | np.integer) or lat < 0:
-            raise ValueError(f"action_latency must be an integer >= 0 steps, got {lat!r}")
+        if isinstance(lat, bool) or not isinstance(lat, int | np.integer) or not 0 <= lat <= 1000:
+            raise ValueError(f"action_latency must be an integer in [0, 1000] steps, got {lat!r}")
+        object.__setattr__(self, "action_latency", int(lat))
 
 
 NOISY = Noise(
@@ -167,6 +171,7 @@ TIERS: dict[str, Tier] = {
 
 
 def get_tier(name: str) -> Tier:
-    if name not in TIERS:
+    """The tier called ``name`` (a key of TIERS)."""
+    if not isinstance(name, str) or name not in TIERS:
         raise ValueError(f"tier must be one of {sorted(TIERS)}, got {name!r}")
     return TIERS[name]

@@ -17,6 +17,7 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
+from ibvs_gym._checks import as_array, as_int
 from ibvs_gym.camera import PinholeCamera
 from ibvs_gym.envs.core import ServoCore, TaskConfig, TrueState
 from ibvs_gym.envs.task import REASONS, TERMS
@@ -66,10 +67,9 @@ class PointServoVectorEnv(VectorEnv):
         action_cost: float = 0.01,
         render_mode: None = None,
     ) -> None:
-        if isinstance(num_envs, bool) or not isinstance(num_envs, int | np.integer) or num_envs < 1:
-            raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
-        if max_episode_steps is not None and (int(max_episode_steps) != max_episode_steps or max_episode_steps < 1):
-            raise ValueError(f"max_episode_steps must be an integer >= 1 or None, got {max_episode_steps!r}")
+        num_envs = as_int(num_envs, "num_envs", low=1, high=10**7)
+        if max_episode_steps is not None:
+            max_episode_steps = as_int(max_episode_steps, "max_episode_steps", low=1)
         try:
             self.autoreset_mode = AutoresetMode(autoreset_mode)
         except ValueError:
@@ -118,6 +118,8 @@ class PointServoVectorEnv(VectorEnv):
 
         ``options["T_c_o"]``: (4, 4) or (num_envs or mask-count, 4, 4) initial object poses.
         """
+        if options is not None and not isinstance(options, dict):
+            raise TypeError(f"options must be a dict or None, got {type(options).__name__}")
         options = dict(options or {})
         mask = options.pop("reset_mask", None)
         rows = self._all if mask is None else np.flatnonzero(np.asarray(mask, dtype=bool))
@@ -125,12 +127,18 @@ class PointServoVectorEnv(VectorEnv):
             raise ValueError(f"options['reset_mask'] must have shape ({self.num_envs},), got {np.shape(mask)}")
         if seed is None:
             seeds: list[int | None] = [None] * self.num_envs
-        elif isinstance(seed, int | np.integer):
+        elif isinstance(seed, int | np.integer) and not isinstance(seed, bool):
             seeds = [int(seed) + i for i in range(self.num_envs)]
-        else:
+        elif isinstance(seed, list | tuple):
             seeds = list(seed)
-            if len(seeds) != self.num_envs:
-                raise ValueError(f"seed must be an int, None or a list of {self.num_envs} seeds, got {len(seeds)}")
+            if len(seeds) != self.num_envs or not all(
+                s is None or (isinstance(s, int | np.integer) and not isinstance(s, bool)) for s in seeds
+            ):
+                raise ValueError(
+                    f"seed must be an int, None or a list of {self.num_envs} ints or None, got {seed!r:.80}"
+                )
+        else:
+            raise TypeError(f"seed must be an int, None or a list of {self.num_envs} ints, got {type(seed).__name__}")
         if self._rngs is None:
             self._rngs = [seeding.np_random(s)[0] for s in seeds]
         else:
@@ -149,7 +157,7 @@ class PointServoVectorEnv(VectorEnv):
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
         if self._rngs is None:
             raise RuntimeError("call reset() before step()")
-        a = np.asarray(actions, dtype=np.float64)
+        a = as_array(actions, "actions")
         if a.shape != (self.num_envs, 6):
             raise ValueError(f"actions must have shape ({self.num_envs}, 6), got {a.shape}")
         core = self.core

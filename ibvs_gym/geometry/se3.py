@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ibvs_gym._checks import as_batch, batched
+from ibvs_gym._checks import as_batch, check_poses, check_rotations
 from ibvs_gym.geometry import kernels, so3
 
 
@@ -27,7 +27,12 @@ def exp(xi: np.ndarray) -> np.ndarray:
     Returns:
         (..., 4, 4) homogeneous transforms.
     """
-    return batched(kernels.se3_exp, xi, (6,), "xi")
+    flat, lead = as_batch(xi, (6,), "xi")
+    so3.check_angle(flat[:, 3:], "xi")
+    if (np.abs(flat[:, :3]) > 1e150).any():
+        raise ValueError("xi: translations must be at most 1e150")
+    out = kernels.se3_exp(flat)
+    return out.reshape(lead + out.shape[1:])
 
 
 def log(T: np.ndarray) -> np.ndarray:
@@ -39,12 +44,16 @@ def log(T: np.ndarray) -> np.ndarray:
     Returns:
         (..., 6) twists (v, w).
     """
-    return batched(kernels.se3_log, T, (4, 4), "T")
+    flat, lead = as_batch(T, (4, 4), "T")
+    check_poses(flat, "T")
+    out = kernels.se3_log(flat)
+    return out.reshape(lead + out.shape[1:])
 
 
 def inverse(T: np.ndarray) -> np.ndarray:
     """Inverse transforms: (R, t) -> (R^T, -R^T t). T: (..., 4, 4)."""
     flat, lead = as_batch(T, (4, 4), "T")
+    check_poses(flat, "T")
     out = np.zeros_like(flat)
     rt = np.swapaxes(flat[:, :3, :3], -1, -2)
     out[:, :3, :3] = rt
@@ -65,6 +74,7 @@ def adjoint(T: np.ndarray) -> np.ndarray:
         (..., 6, 6) adjoint matrices.
     """
     flat, lead = as_batch(T, (4, 4), "T")
+    check_poses(flat, "T")
     r = flat[:, :3, :3]
     out = np.zeros((flat.shape[0], 6, 6))
     out[:, :3, :3] = r
@@ -79,6 +89,7 @@ def from_rt(R: np.ndarray, t: np.ndarray) -> np.ndarray:
     tt, lead_t = as_batch(t, (3,), "t")
     if lead != lead_t:
         raise ValueError(f"R and t must have the same leading shape, got {lead} and {lead_t}")
+    check_rotations(r, "R")
     out = np.zeros((r.shape[0], 4, 4))
     out[:, :3, :3] = r
     out[:, :3, 3] = tt

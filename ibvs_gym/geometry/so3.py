@@ -12,8 +12,18 @@ from __future__ import annotations
 
 import numpy as np
 
-from ibvs_gym._checks import as_batch, batched
+from ibvs_gym._checks import as_batch, check_last, check_rotations
 from ibvs_gym.geometry import kernels
+
+#: Rotation vectors longer than this are refused: their angle has lost all precision (and |w|^2 would
+#: overflow near 1e154), so exp would return noise or NaN.
+MAX_ANGLE = 1e8
+
+
+def check_angle(w: np.ndarray, name: str) -> None:
+    """Refuse rotation vectors (B, 3) with |w| > MAX_ANGLE rad."""
+    if (np.abs(w) > MAX_ANGLE).any():
+        raise ValueError(f"{name}: rotation angles must be at most {MAX_ANGLE:g} rad")
 
 
 def skew(w: np.ndarray) -> np.ndarray:
@@ -25,9 +35,7 @@ def skew(w: np.ndarray) -> np.ndarray:
     Returns:
         (..., 3, 3) skew-symmetric matrices.
     """
-    a = np.asarray(w, dtype=np.float64)
-    if a.shape[-1:] != (3,):
-        raise ValueError(f"w must have shape (..., 3), got {a.shape}")
+    a = check_last(w, 3, "w")
     out = np.zeros((*a.shape[:-1], 3, 3))
     out[..., 0, 1], out[..., 0, 2] = -a[..., 2], a[..., 1]
     out[..., 1, 0], out[..., 1, 2] = a[..., 2], -a[..., 0]
@@ -44,7 +52,10 @@ def exp(w: np.ndarray) -> np.ndarray:
     Returns:
         (..., 3, 3) rotation matrices.
     """
-    return batched(kernels.so3_exp, w, (3,), "w")
+    flat, lead = as_batch(w, (3,), "w")
+    check_angle(flat, "w")
+    out = kernels.so3_exp(flat)
+    return out.reshape(lead + out.shape[1:])
 
 
 def log(R: np.ndarray) -> np.ndarray:
@@ -56,16 +67,21 @@ def log(R: np.ndarray) -> np.ndarray:
     Returns:
         (..., 3) rotation vectors, rad, with norm in [0, pi].
     """
-    return batched(kernels.so3_log, R, (3, 3), "R")
+    flat, lead = as_batch(R, (3, 3), "R")
+    check_rotations(flat, "R")
+    out = kernels.so3_log(flat)
+    return out.reshape(lead + out.shape[1:])
 
 
 def inverse(R: np.ndarray) -> np.ndarray:
     """Inverse rotations (the transposes). R: (..., 3, 3)."""
     flat, lead = as_batch(R, (3, 3), "R")
+    check_rotations(flat, "R")
     return np.swapaxes(flat, -1, -2).reshape((*lead, 3, 3)).copy()
 
 
 def adjoint(R: np.ndarray) -> np.ndarray:
     """Adjoint of SO(3): Ad_R = R, so that R [w]x R^T = [R w]x. R: (..., 3, 3)."""
     flat, lead = as_batch(R, (3, 3), "R")
+    check_rotations(flat, "R")
     return flat.reshape((*lead, 3, 3)).copy()

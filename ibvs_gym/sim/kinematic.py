@@ -21,7 +21,18 @@ from typing import Protocol
 
 import numpy as np
 
-from ibvs_gym._checks import BAD_TWIST, MIN_DEPTH, OK, as_batch, check_limit, check_object_points, raise_status
+from ibvs_gym._checks import (
+    BAD_TWIST,
+    MIN_DEPTH,
+    OK,
+    as_array,
+    as_batch,
+    as_float,
+    as_int,
+    check_limit,
+    check_object_points,
+    raise_status,
+)
 from ibvs_gym._numba import njit
 from ibvs_gym.camera import PinholeCamera
 from ibvs_gym.controllers.kernels import saturate
@@ -98,10 +109,8 @@ class KinematicSim:
         max_linear: float | None = VISP_MAX_LINEAR,
         max_angular: float | None = VISP_MAX_ANGULAR,
     ) -> None:
-        if not (math.isfinite(dt) and dt > 0):
-            raise ValueError(f"dt must be finite and > 0 s, got {dt}")
+        self.dt = as_float(dt, "dt", low=0.0, high=10.0, low_open=True, unit="s")
         self.object_points = check_object_points(object_points)
-        self.dt = float(dt)
         self.max_linear = check_limit(max_linear, "max_linear")
         self.max_angular = check_limit(max_angular, "max_angular")
         self.T_w_c = np.eye(4)[None].copy()
@@ -152,7 +161,7 @@ class KinematicSim:
         Raises:
             ValueError: if a twist is not finite or has the wrong shape.
         """
-        tw = np.asarray(twist, dtype=np.float64)
+        tw = as_array(twist, "twist")
         if tw.shape != (self.batch_size, 6):
             raise ValueError(f"twist must have shape ({self.batch_size}, 6), got {np.shape(twist)}")
         if not tw.flags.c_contiguous:
@@ -232,10 +241,9 @@ def run_servo(
     Returns:
         The ServoResult of the run.
     """
-    if int(max_iterations) != max_iterations or max_iterations < 0:
-        raise ValueError(f"max_iterations must be a non-negative integer, got {max_iterations}")
-    if not (math.isfinite(tol) and tol > 0):
-        raise ValueError(f"tol must be finite and > 0, got {tol}")
+    max_iterations = as_int(max_iterations, "max_iterations", low=0, high=10**8)
+    tol = as_float(tol, "tol", low=0.0, low_open=True)
+    max_depth = as_float(max_depth, "max_depth", low=0.0, low_open=True, unit="m")
     sim = KinematicSim(object_points, dt=dt, max_linear=max_linear, max_angular=max_angular)
     sim.reset(T_c_o)
     controller.reset()
