@@ -93,7 +93,7 @@ BASELINES: MappingProxyType[str, Baseline] = MappingProxyType(
 
 def get(name: str) -> Baseline:
     """The registered baseline ``name``."""
-    if name not in BASELINES:
+    if not isinstance(name, str) or name not in BASELINES:
         raise ValueError(f"baseline must be one of {sorted(BASELINES)}, got {name!r}")
     return BASELINES[name]
 

@@ -80,5 +80,6 @@ class PinholeCamera:
     def in_view(self, uv: np.ndarray, margin: float = 0.0) -> np.ndarray:
         """Whether pixels (..., 2) lie in the image, at least ``margin`` pixels from its border."""
         uv = check_last(uv, 2, "uv")
+        margin = as_float(margin, "margin", low=-1e7, high=1e7, unit="px")
         u, v = uv[..., 0], uv[..., 1]
         return (u >= margin) & (u <= self.width - 1 - margin) & (v >= margin) & (v <= self.height - 1 - margin)

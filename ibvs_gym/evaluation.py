@@ -16,6 +16,7 @@ import numpy as np
 from scipy.stats import binomtest
 
 from ibvs_gym._checks import as_int
+from ibvs_gym.envs.scenarios import get_tier
 from ibvs_gym.envs.vector import PointServoVectorEnv, PointTrackingVectorEnv
 from ibvs_gym.geometry import so3, transform_points
 
@@ -83,6 +84,7 @@ def evaluate(
     Returns:
         The episodes in order.
     """
+    get_tier(tier)
     episodes = as_int(episodes, "episodes", low=1, high=10**7)
     seed = as_int(seed, "seed", low=0, high=2**62)
     max_episode_steps = as_int(max_episode_steps, "max_episode_steps", low=1)

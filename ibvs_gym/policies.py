@@ -50,6 +50,13 @@ class _AnalyticPolicy:
         cfg = env.unwrapped.config
         return cfg.max_linear, cfg.max_angular, cfg.dt
 
+    @staticmethod
+    def _spaces_of(env: Any) -> tuple[Any, Any]:
+        """A single env's spaces, or a vector env's single-env spaces."""
+        if hasattr(env, "single_observation_space"):
+            return env.single_observation_space, env.single_action_space
+        return env.observation_space, env.action_space
+
     def inputs(self, observation: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """What the controller is given of (B, 7n + 6) observations: xy (B, n, 2), Z (B, n), xy* (B, n, 2)
         and Z* (B, n), float64, depths floored at DEPTH_FLOOR."""
@@ -75,7 +82,11 @@ class _AnalyticPolicy:
         ``episode_start`` (B,) restarts the time of the continuous start for those rows (SB3 passes it
         in ``evaluate_policy``); ``state`` is returned unchanged; the policy is deterministic.
         """
-        obs = observation["observation"] if isinstance(observation, dict) else observation
+        if isinstance(observation, dict):
+            if "observation" not in observation:
+                raise ValueError("observation: a dict observation must hold the key 'observation' (the Goal env's)")
+            observation = observation["observation"]
+        obs = observation
         obs = as_array(obs, "observation")
         single = obs.ndim == 1
         batch = obs[None] if single else obs
@@ -139,8 +150,8 @@ class IBVSPolicy(_AnalyticPolicy):
     def from_env(cls, env: Any, interaction: str = "current", gain: Gain = 1.0, **ibvs_options: Any) -> IBVSPolicy:
         """Build from an env (its spaces, twist limits and dt)."""
         lin, ang, dt = cls._limits_of(env)
-        return cls(env.observation_space, env.action_space, interaction, gain, max_linear=lin, max_angular=ang,
-                   dt=dt, **ibvs_options)  # fmt: skip
+        return cls(*cls._spaces_of(env), interaction, gain, max_linear=lin, max_angular=ang, dt=dt,
+                   **ibvs_options)  # fmt: skip
 
     def __repr__(self) -> str:
         c = self.controller
@@ -182,8 +193,8 @@ class PBVSPolicy(_AnalyticPolicy):
     @classmethod
     def from_env(cls, env: Any, gain: Gain = 1.0, translation: str = "camera") -> PBVSPolicy:
         lin, ang, _ = cls._limits_of(env)
-        return cls(env.observation_space, env.action_space, env.unwrapped.config.object_points, gain,
-                   translation=translation, max_linear=lin, max_angular=ang)  # fmt: skip
+        return cls(*cls._spaces_of(env), env.unwrapped.config.object_points, gain, translation=translation,
+                   max_linear=lin, max_angular=ang)  # fmt: skip
 
     def __repr__(self) -> str:
         return f"PBVSPolicy(translation={self.controller.translation!r}, gain={self.controller.gain!r})"

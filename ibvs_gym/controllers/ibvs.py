@@ -27,6 +27,7 @@ import numpy as np
 from ibvs_gym._checks import (
     MIN_DEPTH,
     OK,
+    as_array,
     as_depths,
     as_float,
     as_points,
@@ -159,7 +160,10 @@ class IBVS:
     def _continuous_start_term(self, e1: np.ndarray, lam: np.ndarray, b: int, t: object) -> np.ndarray:
         if t is None:
             raise ValueError("t (time since the start, s) is required when continuous_start is set")
-        tt = np.broadcast_to(np.asarray(t, dtype=np.float64), (b,))
+        tt = as_array(t, "t")
+        if tt.size not in (1, b):
+            raise ValueError(f"t must be a scalar or have {b} entries, got shape {tt.shape}")
+        tt = np.broadcast_to(tt.reshape(-1), (b,))
         if not np.isfinite(tt).all() or (tt < 0).any():
             raise ValueError(f"t must be finite and >= 0, got {t}")
         if self._e1_initial is None or self._e1_initial.shape != e1.shape:

@@ -32,7 +32,7 @@ from ibvs_gym.geometry import se3, so3
 TRANSLATIONS = ("camera", "object")
 
 
-def estimate_pose(object_points: np.ndarray, xy: np.ndarray) -> np.ndarray:
+def estimate_pose(object_points: np.ndarray, xy: np.ndarray, name: str = "xy") -> np.ndarray:
     """T_c_o (4, 4) of a known target from its normalized image points, by PnP.
 
     Args:
@@ -46,13 +46,13 @@ def estimate_pose(object_points: np.ndarray, xy: np.ndarray) -> np.ndarray:
         ValueError: if the points are too few or the solver fails.
     """
     p = check_pnp_points(object_points)
-    pts, single = check_points(xy, "xy")
+    pts, single = check_points(xy, name)
     if not single or pts.shape[1] != p.shape[0]:
-        raise ValueError(f"xy must have shape ({p.shape[0]}, 2) to match object_points, got {np.shape(xy)}")
+        raise ValueError(f"{name} must have shape ({p.shape[0]}, 2) to match object_points, got {np.shape(xy)}")
     view = pts[0]
     sv = np.linalg.svd(view - view.mean(axis=0), compute_uv=False)
     if sv[-1] <= 1e-9 * max(sv[0], 1e-300) or sv[0] < 1e-12:
-        raise ValueError("xy: the image points are coincident or collinear; PnP needs a non-degenerate view")
+        raise ValueError(f"{name}: the image points are coincident or collinear; PnP needs a non-degenerate view")
     image = np.ascontiguousarray(view).reshape(-1, 1, 2)
     # OpenCV 5.1's IPPE returns NaN for some exactly fronto-parallel views of a square (a rotation
     # of 45 or 170 deg about the optical axis): SQPnP, which also handles planar targets, steps in.
@@ -64,7 +64,7 @@ def estimate_pose(object_points: np.ndarray, xy: np.ndarray) -> np.ndarray:
             continue  # the next solver, or the ValueError below
         if ok and np.isfinite(rvec).all() and np.isfinite(tvec).all():
             return se3.from_translation_thetau(tvec.reshape(3), rvec.reshape(3))
-    raise ValueError("xy: PnP found no pose for these points")
+    raise ValueError(f"{name}: PnP found no pose for these points")
 
 
 def check_pnp_points(object_points: object) -> np.ndarray:
@@ -164,7 +164,7 @@ class PBVS:
     def _desired_pose(self, xy_star: np.ndarray) -> np.ndarray:
         key = xy_star.tobytes()
         if key != self._desired_key:
-            self._T_cd_o = estimate_pose(self.object_points, xy_star)
+            self._T_cd_o = estimate_pose(self.object_points, xy_star, "xy_star")
             self._desired_key = key
         return self._T_cd_o
 

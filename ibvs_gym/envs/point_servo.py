@@ -9,7 +9,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from ibvs_gym._checks import as_array, as_float
+from ibvs_gym._checks import as_array, as_float, as_int
 from ibvs_gym.camera import PinholeCamera
 from ibvs_gym.envs import render
 from ibvs_gym.envs.core import ServoCore, TaskConfig, TrueState
@@ -203,6 +203,8 @@ class PointServoEnv(gym.Env):
         return self._core.obs[0].copy()
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
+        if seed is not None:
+            seed = as_int(seed, "seed", low=0)
         super().reset(seed=seed)
         self._core.reset_rows(self._rows, [self.np_random], options)
         self._was_reset = True

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ibvs_gym._checks import check_depth
+from ibvs_gym._checks import as_array, check_depth, check_last
 from ibvs_gym.features import kernels
 
 
@@ -34,8 +34,8 @@ def point_interaction_matrix(xy: np.ndarray, Z: np.ndarray) -> np.ndarray:
         ValueError: on mismatched shapes, non-finite values, or a point behind or too close to
             the camera.
     """
-    xy_a = np.asarray(xy, dtype=np.float64)
-    z_a = np.asarray(Z, dtype=np.float64)
+    xy_a = as_array(xy, "xy")
+    z_a = as_array(Z, "Z")
     if xy_a.ndim < 2 or xy_a.shape[-1] != 2:
         raise ValueError(f"xy must have shape (..., N, 2), got {xy_a.shape}")
     if z_a.shape != xy_a.shape[:-1]:
@@ -52,5 +52,7 @@ def point_interaction_matrix(xy: np.ndarray, Z: np.ndarray) -> np.ndarray:
 
 def stack_features(xy: np.ndarray) -> np.ndarray:
     """The feature vector s (..., 2N) = (x0, y0, x1, y1, ...) of points (..., N, 2)."""
-    a = np.asarray(xy, dtype=np.float64)
+    a = check_last(xy, 2, "xy")
+    if a.ndim < 2:
+        raise ValueError(f"xy must have shape (..., N, 2), got {a.shape}")
     return a.reshape((*a.shape[:-2], -1))

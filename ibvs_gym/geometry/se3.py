@@ -102,4 +102,9 @@ def from_translation_thetau(t: np.ndarray, thetau: np.ndarray) -> np.ndarray:
 
     The same as ViSP's ``vpHomogeneousMatrix(tx, ty, tz, tux, tuy, tuz)``.
     """
-    return from_rt(so3.exp(thetau), t)
+    tu, lead = as_batch(thetau, (3,), "thetau")
+    tt, lead_t = as_batch(t, (3,), "t")
+    if lead != lead_t:
+        raise ValueError(f"t and thetau must have the same leading shape, got {lead_t} and {lead}")
+    so3.check_angle(tu, "thetau")
+    return from_rt(so3.exp(tu).reshape((*lead, 3, 3)), tt.reshape((*lead, 3)))

@@ -31,6 +31,7 @@ from ibvs_gym._checks import (
     as_int,
     check_limit,
     check_object_points,
+    check_poses,
     raise_status,
 )
 from ibvs_gym._numba import njit
@@ -133,8 +134,10 @@ class KinematicSim:
                 (static) by default.
         """
         t_c_o, _ = as_batch(T_c_o, (4, 4), "T_c_o")
+        check_poses(t_c_o, "T_c_o")
         b = t_c_o.shape[0]
         t_w_c = np.broadcast_to(np.eye(4), (b, 4, 4)) if T_w_c is None else as_batch(T_w_c, (4, 4), "T_w_c")[0]
+        check_poses(t_w_c, "T_w_c")
         if t_w_c.shape[0] != b:
             raise ValueError(f"T_w_c must have {b} poses to match T_c_o, got {t_w_c.shape[0]}")
         self.T_w_c = np.ascontiguousarray(t_w_c, dtype=np.float64).copy()
@@ -199,10 +202,13 @@ class ServoResult:
 def desired_features(object_points: np.ndarray, T_cd_o: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Normalized features (N, 2) and depths (N,) of the target seen from the desired pose."""
     p = check_object_points(object_points)
-    t, _ = as_batch(T_cd_o, (4, 4), "T_cd_o")
+    t, lead = as_batch(T_cd_o, (4, 4), "T_cd_o")
+    if lead != ():
+        raise ValueError(f"T_cd_o must be one (4, 4) transform, got shape {(*lead, 4, 4)}")
+    check_poses(t, "T_cd_o")
     xy, z = project_points(np.eye(4)[None], np.ascontiguousarray(t[:1]), p[None])
     if (z <= MIN_DEPTH).any():
-        raise ValueError("T_cd_o: a target point is behind or too close to the desired camera")
+        raise ValueError("T_cd_o: a target point (object_points) is behind or too close to the desired camera")
     return xy[0], z[0]
 
 

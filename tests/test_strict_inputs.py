@@ -1,0 +1,181 @@
+"""Strict inputs: every public entry point, fed bad values one argument at a time, either raises a
+clear TypeError/ValueError that names the argument, or returns a finite result (hypothesis)."""
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from ibvs_gym import baselines
+from ibvs_gym.camera import PinholeCamera
+from ibvs_gym.controllers import IBVS, PBVS, AdaptiveGain, estimate_pose, lstsq, saturate_twist, servo_law
+from ibvs_gym.envs import PointServoEnv, PointServoGoalEnv, PointServoVectorEnv
+from ibvs_gym.evaluation import evaluate
+from ibvs_gym.features import point_interaction_matrix, stack_features
+from ibvs_gym.geometry import se3, so3
+from ibvs_gym.policies import IBVSPolicy
+from ibvs_gym.sim import KinematicSim, desired_features, run_servo, square_target
+
+TARGET = square_target(0.2)
+T_CD_O = se3.from_translation_thetau([0, 0, 0.75], [0, 0, 0])
+T_C_O = se3.from_translation_thetau([0.05, -0.02, 0.9], [0.05, -0.05, 0.3])
+XY, Z = desired_features(TARGET, T_C_O)
+XYS, ZS = desired_features(TARGET, T_CD_O)
+VENV = PointServoVectorEnv(1)
+OBS, _ = VENV.reset(seed=0)
+
+BAD = [
+    None, "x", "1.0", True, math.nan, math.inf, -math.inf, -1.0, 0.0, 1e300, -1e300, 3, 1 + 2j,
+    [1.0, [2.0, 3.0]], {"a": 1}, [], np.zeros(0), np.zeros((2, 2, 2)), np.full((4, 4), np.nan),
+    np.eye(4) * 2, np.diag([1.0, 1.0, -1.0, 1.0]), np.zeros((4, 4)), np.zeros((3, 3)), -np.eye(3),
+    np.array([1e200, 0.0, 0.0]), np.zeros((4, 3)), np.ones((4, 3)), np.zeros(35), np.zeros((2, 34)),
+    np.array([1 + 1j] * 6), ["nominal"], np.zeros((4, 2)), np.ones(6) * 1e308,
+]  # fmt: skip
+
+
+def _finite(value):
+    """Every number reachable in a result is finite (arrays, tuples, dicts, floats)."""
+    if isinstance(value, dict):
+        return all(_finite(v) for v in value.values())
+    if isinstance(value, tuple | list):
+        return all(_finite(v) for v in value)
+    if isinstance(value, np.ndarray) and value.dtype.kind in "fc":
+        return bool(np.isfinite(value).all())
+    if isinstance(value, float):
+        return math.isfinite(value)
+    return True
+
+
+def _run_env(env):
+    obs, _ = env.reset(seed=1)
+    out = [obs]
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        obs, r, *_ = env.step(rng.uniform(-1, 1, 6).astype(np.float32))
+        out += [obs, r]
+    return out
+
+
+def _env_policy(**kw):
+    env = PointServoEnv()
+    return IBVSPolicy(env.observation_space, env.action_space, **kw).predict(OBS[0])
+
+
+CASES = {
+    "so3.exp": (lambda w: so3.exp(w), {"w": [0.1, 0.2, 0.3]}),
+    "so3.log": (lambda R: so3.log(R), {"R": np.eye(3)}),
+    "so3.skew": (lambda w: so3.skew(w), {"w": [0.1, 0.2, 0.3]}),
+    "so3.inverse": (lambda R: so3.inverse(R), {"R": np.eye(3)}),
+    "se3.exp": (lambda xi: se3.exp(xi), {"xi": np.ones(6) * 0.1}),
+    "se3.log": (lambda T: se3.log(T), {"T": T_C_O}),
+    "se3.inverse": (lambda T: se3.inverse(T), {"T": T_C_O}),
+    "se3.adjoint": (lambda T: se3.adjoint(T), {"T": T_C_O}),
+    "se3.from_rt": (lambda R, t: se3.from_rt(R, t), {"R": np.eye(3), "t": [0.0, 0.0, 1.0]}),
+    "se3.from_translation_thetau": (lambda t, thetau: se3.from_translation_thetau(t, thetau),
+                                    {"t": [0.0, 0.0, 1.0], "thetau": [0.0, 0.1, 0.0]}),
+    "PinholeCamera": (lambda **k: PinholeCamera(**k), {"fx": 800.0, "fy": 800.0, "cx": 320.0, "cy": 240.0,
+                                                      "width": 640, "height": 480}),
+    "camera.normalize": (lambda uv: PinholeCamera().normalize(uv), {"uv": [[320.0, 240.0]]}),
+    "camera.to_pixels": (lambda xy: PinholeCamera().to_pixels(xy), {"xy": [[0.1, 0.2]]}),
+    "camera.project": (lambda P_c: PinholeCamera().project(P_c), {"P_c": [[0.1, 0.2, 1.0]]}),
+    "camera.in_view": (lambda uv, margin: PinholeCamera().in_view(uv, margin), {"uv": [[1.0, 2.0]], "margin": 5.0}),
+    "point_interaction_matrix": (lambda xy, Z: point_interaction_matrix(xy, Z), {"xy": XY, "Z": Z}),
+    "stack_features": (lambda xy: stack_features(xy), {"xy": XY}),
+    "IBVS": (lambda **k: IBVS(**k).control(XY, Z, XYS, ZS),
+             {"interaction": "current", "gain": 0.5, "rcond": 1e-6, "damping": 0.0, "max_linear": 1.0}),
+    "IBVS.control": (lambda **k: IBVS("mean").control(**k), {"xy": XY, "Z": Z, "xy_star": XYS, "Z_star": ZS}),
+    "IBVS.continuous": (lambda continuous_start, t: IBVS(continuous_start=continuous_start).control(XY, Z, XYS, t=t),
+                        {"continuous_start": 4.0, "t": 0.1}),
+    "AdaptiveGain": (lambda **k: AdaptiveGain(**k)(1.0),
+                     {"gain_at_zero": 4.0, "gain_at_inf": 0.4, "slope_at_zero": 30.0}),
+    "PBVS": (lambda **k: PBVS(**k).control(XY, None, XYS),
+             {"object_points": TARGET, "gain": 0.5, "translation": "camera", "max_angular": 1.0}),
+    "PBVS.control": (lambda xy, xy_star: PBVS(TARGET).control(xy, None, xy_star), {"xy": XY, "xy_star": XYS}),
+    "estimate_pose": (lambda object_points, xy: estimate_pose(object_points, xy), {"object_points": TARGET, "xy": XY}),
+    "lstsq": (lambda L, e, rcond, damping: lstsq(L, e, rcond, damping),
+              {"L": np.eye(6), "e": np.ones(6), "rcond": 1e-6, "damping": 0.0}),
+    "servo_law": (lambda e, L, gain: servo_law(e, L, gain=gain), {"e": np.ones(8), "L": np.ones((8, 6)), "gain": 1.0}),
+    "saturate_twist": (lambda twist, max_linear, max_angular: saturate_twist(twist, max_linear, max_angular),
+                       {"twist": np.ones(6), "max_linear": 1.0, "max_angular": 1.0}),
+    "KinematicSim": (lambda object_points, dt: KinematicSim(object_points, dt).step(np.zeros((1, 6))),
+                     {"object_points": TARGET, "dt": 0.04}),
+    "KinematicSim.reset": (lambda T_c_o, target_twist: KinematicSim(TARGET).reset(T_c_o, target_twist=target_twist),
+                           {"T_c_o": T_C_O, "target_twist": np.zeros(6)}),
+    "run_servo": (lambda T_c_o, T_cd_o, dt, tol, max_iterations, max_depth: run_servo(
+        IBVS(), TARGET, T_c_o, T_cd_o, dt=dt, tol=tol, max_iterations=max_iterations, max_depth=max_depth).final_error,
+        {"T_c_o": T_C_O, "T_cd_o": T_CD_O, "dt": 0.04, "tol": 1e-4, "max_iterations": 20, "max_depth": 10.0}),
+    "desired_features": (lambda object_points, T_cd_o: desired_features(object_points, T_cd_o),
+                         {"object_points": TARGET, "T_cd_o": T_CD_O}),
+    "PointServoEnv": (lambda **k: _run_env(PointServoEnv(**k)), {
+        "camera": None, "object_points": None, "n_points": 4, "desired_pose": None, "dt": 0.04, "max_linear": 1.0,
+        "max_angular": 1.5, "success_tolerance_px": 2.0, "tier": "noisy", "pixel_noise": None, "depth_bias": None,
+        "depth_noise": None, "intrinsics_error": None, "action_latency": None, "feature_dropout": None,
+        "success_bonus": 10.0, "failure_penalty": 10.0, "action_cost": 0.01, "render_scale": 0.5}),
+    "PointServoEnv.reset": (lambda seed, options: PointServoEnv().reset(seed=seed, options=options),
+                            {"seed": 0, "options": {"T_c_o": T_C_O}}),
+    "PointServoEnv.step": (lambda action: _step_single(action), {"action": np.zeros(6)}),
+    "PointServoVectorEnv": (lambda num_envs, max_episode_steps: PointServoVectorEnv(num_envs, max_episode_steps).reset(
+        seed=0), {"num_envs": 2, "max_episode_steps": 10}),
+    "PointServoVectorEnv.reset": (lambda seed, options: PointServoVectorEnv(2).reset(seed=seed, options=options),
+                                  {"seed": 0, "options": None}),
+    "compute_reward": (lambda achieved_goal, desired_goal: PointServoGoalEnv().compute_reward(
+        achieved_goal, desired_goal, {}), {"achieved_goal": np.zeros(8), "desired_goal": np.zeros(8)}),
+    "IBVSPolicy": (lambda **k: _env_policy(**k), {"interaction": "current", "gain": 1.0, "max_linear": 1.0,
+                                                  "max_angular": 1.5, "dt": 0.04}),
+    "IBVSPolicy.predict": (lambda observation: IBVSPolicy.from_env(VENV).predict(observation), {"observation": OBS}),
+    "baselines.policy": (lambda name: baselines.policy(name, VENV), {"name": "IBVS current"}),
+    "evaluate": (lambda tier, episodes, seed: evaluate(IBVSPolicy.from_env(VENV), "p", tier, episodes, seed,
+                                                       max_episode_steps=5),
+                 {"tier": "nominal", "episodes": 2, "seed": 0}),
+}  # fmt: skip
+
+
+def _step_single(action):
+    env = PointServoEnv()
+    env.reset(seed=0)
+    return env.step(action)
+
+
+def _check(case, param, value):
+    fn, valid = CASES[case]
+    kwargs = {**valid, param: value}
+    try:
+        result = fn(**kwargs)
+    except (TypeError, ValueError) as exc:
+        message = str(exc)
+        names = {param, param.replace("_", " ")} | ({"baseline"} if param == "name" else set())
+        assert any(n in message for n in names), f"{case}({param}={value!r:.40}): unclear error {exc!r}"
+        return
+    assert _finite(result), f"{case}({param}={value!r:.40}) returned a non-finite result"
+
+
+def test_the_valid_calls_work():
+    for case, (fn, valid) in CASES.items():
+        assert _finite(fn(**valid)), case
+
+
+PAIRS = [(case, param) for case, (_, valid) in CASES.items() for param in valid]
+
+
+@pytest.mark.parametrize(("case", "param"), PAIRS, ids=[f"{c}-{p}" for c, p in PAIRS])
+def test_every_bad_value_is_refused_clearly_or_harmless(case, param):
+    for value in BAD:
+        _check(case, param, value)
+
+
+@settings(max_examples=1500, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    pair=st.sampled_from(PAIRS),
+    value=st.one_of(
+        st.floats(allow_nan=True, allow_infinity=True),
+        st.integers(-(10**20), 10**20),
+        st.text(max_size=5),
+        st.lists(st.floats(allow_nan=True, allow_infinity=True), max_size=8).map(np.array),
+        st.lists(st.floats(-1e6, 1e6), min_size=9, max_size=9).map(lambda v: np.array(v).reshape(3, 3)),
+        st.lists(st.floats(-1e3, 1e3), min_size=16, max_size=16).map(lambda v: np.array(v).reshape(4, 4)),
+    ),
+)
+def test_random_values_are_refused_clearly_or_harmless(pair, value):
+    _check(*pair, value)
