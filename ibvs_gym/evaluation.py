@@ -15,7 +15,7 @@ from typing import Any, Protocol
 import numpy as np
 from scipy.stats import binomtest
 
-from ibvs_gym._checks import as_int
+from ibvs_gym._checks import as_float, as_int
 from ibvs_gym.envs.scenarios import get_tier
 from ibvs_gym.envs.vector import PointServoVectorEnv, PointTrackingVectorEnv
 from ibvs_gym.geometry import so3, transform_points
@@ -158,6 +158,9 @@ def evaluate(
 
 def wilson(successes: int, n: int, confidence: float = 0.95) -> tuple[float, float]:
     """The Wilson score interval of a success rate (scipy's binomtest)."""
+    n = as_int(n, "n", low=1)
+    successes = as_int(successes, "successes", low=0, high=n)
+    confidence = as_float(confidence, "confidence", low=0.0, high=1.0, low_open=True)
     ci = binomtest(successes, n).proportion_ci(confidence_level=confidence, method="wilson")
     return float(ci.low), float(ci.high)
 
@@ -206,6 +209,8 @@ class Trajectory:
 def rollout(policy: Predictor, tier: str, seed: int, *, env_kwargs: dict[str, Any] | None = None,
             max_episode_steps: int = 250) -> Trajectory:  # fmt: skip
     """Run one episode (the episode ``evaluate(..., seed=seed)`` calls episode 0) and record it."""
+    get_tier(tier)
+    seed = as_int(seed, "seed", low=0, high=2**62)
     venv = _vector_env(1, tier, max_episode_steps, env_kwargs)
     obs, info = venv.reset(seed=seed)
     truth = venv.true_state()

@@ -11,11 +11,12 @@ from hypothesis import strategies as st
 from ibvs_gym import baselines
 from ibvs_gym.camera import PinholeCamera
 from ibvs_gym.controllers import IBVS, PBVS, AdaptiveGain, estimate_pose, lstsq, saturate_twist, servo_law
-from ibvs_gym.envs import PointServoEnv, PointServoGoalEnv, PointServoVectorEnv
-from ibvs_gym.evaluation import evaluate
+from ibvs_gym.envs import Noise, ObservationLayout, PointServoEnv, PointServoGoalEnv, PointServoVectorEnv, RewardWeights
+from ibvs_gym.evaluation import evaluate, rollout, wilson
 from ibvs_gym.features import point_interaction_matrix, stack_features
 from ibvs_gym.geometry import se3, so3
 from ibvs_gym.policies import IBVSPolicy
+from ibvs_gym.rl.residual import residual_action
 from ibvs_gym.sim import KinematicSim, desired_features, run_servo, square_target
 
 TARGET = square_target(0.2)
@@ -129,7 +130,25 @@ CASES = {
     "evaluate": (lambda tier, episodes, seed: evaluate(IBVSPolicy.from_env(VENV), "p", tier, episodes, seed,
                                                        max_episode_steps=5),
                  {"tier": "nominal", "episodes": 2, "seed": 0}),
+    "wilson": (lambda successes, n: wilson(successes, n), {"successes": 3, "n": 10}),
+    "Noise": (lambda **k: Noise(**k), {"pixel_noise": 1.0, "depth_bias": 0.1, "depth_noise": 0.01,
+                                      "intrinsics_error": 0.01, "action_latency": 1, "feature_dropout": 0.01}),
+    "RewardWeights": (lambda **k: RewardWeights(**k), {"success_bonus": 1.0, "failure_penalty": 1.0,
+                                                      "action_cost": 0.1}),
+    "ObservationLayout": (lambda n: ObservationLayout(n).bounds(1.0, 5.0), {"n": 4}),
+    "ObservationLayout.from_dim": (lambda obs_dim: ObservationLayout.from_dim(obs_dim).dim, {"obs_dim": 34}),
+    "rollout": (lambda tier, seed: rollout(IBVSPolicy.from_env(VENV), tier, seed, max_episode_steps=3).pixel_error,
+                {"tier": "nominal", "seed": 0}),
+    "residual_action": (lambda base, agent, scale: residual_action(base, agent, scale),
+                        {"base": np.zeros((1, 6)), "agent": np.zeros((1, 6)), "scale": 0.3}),
+    "render": (lambda render_scale: _render(render_scale), {"render_scale": 0.5}),
 }  # fmt: skip
+
+
+def _render(render_scale):
+    env = PointServoEnv(render_mode="rgb_array", render_scale=render_scale)
+    env.reset(seed=0)
+    return env.render()
 
 
 def _step_single(action):

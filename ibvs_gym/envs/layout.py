@@ -42,18 +42,23 @@ class ObservationLayout:
             raise ValueError(f"n must be an integer >= 1 (the number of points), got {self.n!r}")
 
     @classmethod
-    def from_dim(cls, obs_dim: int) -> ObservationLayout:
-        """The layout of a flat observation with ``obs_dim`` = 7 n + 6 entries."""
+    def from_dim(cls, obs_dim: int, name: str = "obs_dim") -> ObservationLayout:
+        """The layout of a flat observation with ``obs_dim`` = 7 n + 6 entries (``name`` for errors)."""
+        if isinstance(obs_dim, bool) or not isinstance(obs_dim, int | np.integer):
+            raise TypeError(f"{name} must be an integer, got {type(obs_dim).__name__}")
         n, rem = divmod(int(obs_dim) - 6, 7)
         if rem or n < 1:
-            raise ValueError(f"observation_space: a PointServo observation has 7 n + 6 entries, got {obs_dim}")
+            raise ValueError(f"{name}: a PointServo observation has 7 n + 6 entries, got {obs_dim}")
         return cls(n)
 
     @classmethod
     def from_space(cls, space: Any) -> ObservationLayout:
         """The layout of a flat Box space, or of the ``observation`` entry of the Goal env's Dict."""
         box = space["observation"] if hasattr(space, "spaces") else space
-        return cls.from_dim(int(np.prod(box.shape)))
+        shape = getattr(box, "shape", None)
+        if shape is None:
+            raise TypeError(f"observation_space must be a Box (or the Goal env's Dict), got {type(space).__name__}")
+        return cls.from_dim(int(np.prod(shape)), "observation_space")
 
     @property
     def dim(self) -> int:

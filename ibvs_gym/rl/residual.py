@@ -19,13 +19,19 @@ import numpy as np
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 
 from ibvs_gym import baselines
+from ibvs_gym._checks import as_array, as_float
 from ibvs_gym.envs.vector import PointServoVectorEnv
 from ibvs_gym.policies import IBVSPolicy
 
 
 def residual_action(base: np.ndarray, agent: np.ndarray, scale: float) -> np.ndarray:
-    """clip(base + scale * agent, -1, 1) in float32."""
-    return np.clip(np.asarray(base, np.float64) + scale * np.clip(agent, -1, 1), -1.0, 1.0).astype(np.float32)
+    """clip(base + scale * agent, -1, 1) in float32 (base and agent: (B, 6) or (6,) finite actions)."""
+    b, a = as_array(base, "base"), as_array(agent, "agent")
+    for name, x in (("base", b), ("agent", a)):
+        if x.shape[-1:] != (6,) or not np.isfinite(x).all():
+            raise ValueError(f"{name} must be finite actions of shape (..., 6), got shape {x.shape}")
+    scale = as_float(scale, "scale", low=0.0, high=1e3)
+    return np.clip(b + scale * np.clip(a, -1, 1), -1.0, 1.0).astype(np.float32)
 
 
 #: The registered baseline under the residual.
