@@ -34,7 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ibvs_gym._io import git_commit, write_text
+from ibvs_gym._io import default_mode, git_commit, write_text
 from ibvs_gym.baselines import BASELINES, VISP_TUTORIAL_GAIN
 from ibvs_gym.camera import PinholeCamera
 from ibvs_gym.envs import TIERS, PointServoVectorEnv
@@ -371,12 +371,6 @@ def median(xs: list[float]) -> float:
     return float(np.median(xs)) if xs else math.nan
 
 
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
-
-
 def replace_folder(new: Path, dest: Path) -> None:
     """Put the folder ``new`` at ``dest`` by renames: the old ``dest`` (if any) is moved aside first and
     removed after, so ``dest`` is at every moment either the old folder, absent, or the new one."""
@@ -424,7 +418,7 @@ def main(argv: list[str] | None = None) -> int:
             reports["env"] = env_part(args.episodes, args.seed, stage, ckpt)
             if ckpt is not None:
                 reports["learning"] = learning_part(ckpt, stage)
-        os.chmod(stage, 0o777 & ~_umask())  # mkdtemp makes it 0700
+        os.chmod(stage, default_mode(directory=True))  # mkdtemp makes it 0700
         replace_folder(stage, out)
     except BaseException:
         shutil.rmtree(stage, ignore_errors=True)

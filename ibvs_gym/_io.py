@@ -19,7 +19,7 @@ def write_atomic(path: Path, write: Callable[[str], None]) -> None:
     try:
         write(tmp)
         # mkstemp makes the file 0600: give it the target's mode, or a new file's under the umask
-        os.chmod(tmp, path.stat().st_mode & 0o7777 if path.exists() else 0o666 & ~_umask())
+        os.chmod(tmp, path.stat().st_mode & 0o7777 if path.exists() else default_mode())
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
@@ -27,10 +27,11 @@ def write_atomic(path: Path, write: Callable[[str], None]) -> None:
         raise
 
 
-def _umask() -> int:
+def default_mode(directory: bool = False) -> int:
+    """The mode a new file (0o666) or folder (0o777) gets under the current umask."""
     mask = os.umask(0)
     os.umask(mask)
-    return mask
+    return (0o777 if directory else 0o666) & ~mask
 
 
 def write_text(path: Path, text: str) -> None:

@@ -29,7 +29,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import VecEnv, VecMonitor, VecNormalize
 
 from ibvs_gym import baselines
-from ibvs_gym._io import git_commit, write_text
+from ibvs_gym._io import default_mode, git_commit, write_text
 from ibvs_gym.envs.sb3 import SB3VecEnvAdapter
 from ibvs_gym.envs.vector import PointServoVectorEnv, PointTrackingVectorEnv
 from ibvs_gym.evaluation import evaluate
@@ -265,7 +265,7 @@ def train(
         write_text(stage / "command.txt", shlex.join(argv if argv is not None else sys.argv) + "\n")
         write_text(stage / "git_commit.txt", git_commit() + "\n")
         write_text(stage / "seed.txt", f"{seed}\n")
-        os.chmod(stage, 0o777 & ~_umask())
+        os.chmod(stage, default_mode(directory=True))
         run = publish_folder(stage, runs_dir / run_name(cfg, seed))
     ckpt_dir = run / "checkpoints"
     _remove_stale_temporaries(run)
@@ -294,12 +294,6 @@ def train(
     if not (ckpt_dir / f"step_{model.num_timesteps}.json").exists():
         checkpoints.save()
     return run
-
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
 
 
 def load_run_config(run: Path) -> tuple[TrainConfig, int]:
