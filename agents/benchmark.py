@@ -35,7 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from ibvs_gym._io import default_mode, git_commit, write_text
-from ibvs_gym.baselines import BASELINES, VISP_TUTORIAL_GAIN
+from ibvs_gym.baselines import BASELINES, VISP_TUTORIAL_GAIN, tuned_policy
 from ibvs_gym.camera import PinholeCamera
 from ibvs_gym.envs import TIERS, PointServoVectorEnv
 from ibvs_gym.evaluation import Episode, evaluate, rollout, summarize, wilson
@@ -198,24 +198,33 @@ def env_part(episodes: int, seed: int, out: Path, checkpoints: Path | None) -> s
     from ibvs_gym.report import camera_paths, error_curves, image_trajectories, iqm_interval, success_vs_rotation
 
     template = PointServoVectorEnv(1)
-    analytic = {**env_policies(template), "zero action": zero_policy(template)}
+    # per tier: the registry's default gains (labelled "untuned"), the gains tuned for the tier on
+    # tuning seeds of their own (ibvs_gym.tuning), and the do-nothing reference
+    analytic: dict[str, dict[str, object]] = {}
+    for tier in TIERS:
+        analytic[tier] = {f"{name} (untuned)": p for name, p in env_policies(template).items()}
+        analytic[tier].update(
+            {f"{name} (tuned)": tuned_policy(name, template, tier) for name in env_policies(template)}
+        )
+        analytic[tier]["zero action"] = zero_policy(template)
     learned: dict[str, list[tuple[int, object]]] = {}
     if checkpoints is not None:
         from ibvs_gym.rl.shipped import load_policies
 
         learned = load_policies(checkpoints)
-    jobs = [(tier, name, None) for tier in TIERS for name in analytic]
+    jobs = [(tier, name, None) for tier in TIERS for name in analytic[tier]]
     jobs += [(tier, algo, s) for tier in TIERS for algo, seeds in learned.items() for s, _ in seeds]
     records: list[Episode] = []
-    for tier, name, s in tqdm(jobs, desc="env benchmark", file=sys.stderr):
-        policy = analytic[name] if s is None else dict(learned[name])[s]
+    bar = tqdm(jobs, desc="env benchmark", file=sys.stderr)
+    for tier, name, s in bar:
+        bar.set_postfix_str(f"{tier}: {name}" + ("" if s is None else f" seed {s}"))
+        policy = analytic[tier][name] if s is None else dict(learned[name])[s]
         label = name if s is None else f"{name} seed {s}"
         recs = evaluate(policy, label, tier, episodes, EVAL_SEED_BASE + seed)
         records += recs
     rows, best = [], {}
-    names = list(analytic) + list(learned)
     for tier in TIERS:
-        for name in names:
+        for name in list(analytic[tier]) + list(learned):
             seeds = [s for s, _ in learned.get(name, [])]
             labels = [name] if not seeds else [f"{name} seed {s}" for s in seeds]
             recs = [r for r in records if r.tier == tier and r.policy in labels]
@@ -241,11 +250,14 @@ def env_part(episodes: int, seed: int, out: Path, checkpoints: Path | None) -> s
          "max depth / start", "path / straight", "effort", "failures"],
         rows,
     )  # fmt: skip
-    goal = goal_check(best, list(analytic), list(learned))
+    goal = goal_check(best, [n for n in analytic["nominal"] if n.endswith("(tuned)")], list(learned))
     report = (
         f"# Policies in PointServo-v0\n\ncommit {git_commit()}, `agents/benchmark.py --episodes {episodes} "
         f"--seed {seed}`; {episodes} paired episodes per tier and policy (seeds {EVAL_SEED_BASE + seed} + i, "
         f"disjoint from training and validation), 250-step limit, success when every point is within 2 px. "
+        f"Analytic baselines twice: at the registry's default gains (untuned) and at the gains tuned for the "
+        f"tier on tuning episodes of their own (tuned; grid and choice in `ibvs_gym/data/tuned_baselines.json`, "
+        f"`agents/tune_baselines.py`). "
         f"Success: 95 % Wilson interval for the analytic policies; for the learned ones the interquartile "
         f"mean over training seeds with its 95 % stratified-bootstrap interval (rliable), their other "
         f"columns pooled over seeds. Steps over successes; final pixel error over all episodes "
@@ -265,19 +277,19 @@ def env_part(episodes: int, seed: int, out: Path, checkpoints: Path | None) -> s
     write_text(out / "env" / "episodes.json", json.dumps([r.as_dict() for r in records], indent=0))
     out_plots = out / "env" / "plots"
     out_plots.mkdir(parents=True, exist_ok=True)
-    shown = ["IBVS current", "IBVS mean", "PBVS camera"]
+    shown = ["IBVS current (tuned)", "IBVS mean (tuned)", "PBVS camera (tuned)"]
     rot_records = pool_seeds([r for r in records if r.tier in ("nominal", "large_rotation")], list(learned))
     success_vs_rotation(rot_records, shown + list(learned), out_plots / "success_vs_rotation.png")
-    compare = {"IBVS current": analytic["IBVS current"]}
-    for algo, seeds in learned.items():
-        compare[f"{algo} seed {seeds[0][0]}"] = seeds[0][1]
+    first = {f"{algo} seed {seeds[0][0]}": seeds[0][1] for algo, seeds in learned.items()}
+    compare = {tier: {"IBVS current (tuned)": analytic[tier]["IBVS current (tuned)"], **first}
+               for tier in ("nominal", "large_rotation")}  # fmt: skip
     for tier in ("nominal", "large_rotation"):
-        trajs = {name: rollout(p, tier, EVAL_SEED_BASE + seed) for name, p in compare.items()}
+        trajs = {name: rollout(p, tier, EVAL_SEED_BASE + seed) for name, p in compare[tier].items()}
         image_trajectories(trajs, template.config.camera.width, template.config.camera.height,
                            out_plots / f"image_trajectories_{tier}.png")  # fmt: skip
         camera_paths(trajs, out_plots / f"camera_paths_{tier}.png")
     curves = {name: [rollout(p, "nominal", EVAL_SEED_BASE + seed + i).pixel_error for i in range(30)]
-              for name, p in compare.items()}  # fmt: skip
+              for name, p in compare["nominal"].items()}  # fmt: skip
     error_curves(curves, out_plots / "error_curves_nominal.png")
     return report
 
@@ -290,6 +302,37 @@ def pool_seeds(records: list[Episode], algos: list[str]) -> list[Episode]:
         algo = next((a for a in algos if r.policy.startswith(f"{a} seed ")), None)
         out.append(r if algo is None else replace(r, policy=algo))
     return out
+
+
+def tuning_report() -> str:
+    """The tuned gains per tier (ibvs_gym/data/tuned_baselines.json) as markdown: choice and grid."""
+    from ibvs_gym.baselines import TUNED_PATH
+
+    table = json.loads(TUNED_PATH.read_text())
+    show = lambda g: (f"adaptive({g['gain_at_zero']:g}, {g['gain_at_inf']:g}, {g['slope_at_zero']:g})"  # noqa: E731
+                      if isinstance(g, dict) else f"{g:g}")  # fmt: skip
+    rows = []
+    for tier, res in table["tiers"].items():
+        for name, r in res.items():
+            near = sorted(r["grid"], key=lambda x: (-x["success"], x["steps_mean"]))[1:3]
+            rows.append([tier, name, show(r["gain"]), f"{100 * r['success']:.1f}", f"{r['steps_mean']:.1f}",
+                         "; ".join(f"{show(x['gain'])}: {100 * x['success']:.1f} %, {x['steps_mean']:.1f}"
+                                   for x in near)])  # fmt: skip
+    g = table["grids"]
+    adaptive = g["adaptive"]
+    return (
+        f"# Tuned baselines\n\n`{table['command'].strip()}` at commit {table['commit']}: every env baseline on "
+        f"{table['episodes']} tuning episodes per tier and grid point (seeds {table['seed']} + i, disjoint from "
+        f"training, validation and test), under the env's twist limits. Grids: IBVS gain {g['gain']}; PBVS "
+        f"gain {g['pbvs_gain']}; adaptive gain (l0, l_inf, slope0) over l0 {adaptive['gain_at_zero']}, l_inf "
+        f"{adaptive['gain_at_inf']}, slope0 {adaptive['slope_at_zero']} with l_inf <= l0. Selection: "
+        f"{table['selection']}. Steps: mean steps to success over all tuning episodes, a failure counting as "
+        f"the 250-step limit (tracking never ends early).\n\n"
+        + markdown(
+            ["tier", "baseline", "tuned gain", "success %", "mean steps", "next best (gain: success, steps)"], rows
+        )
+        + "\n"
+    )
 
 
 def learning_part(checkpoints: Path, out: Path) -> str:
@@ -325,25 +368,25 @@ def learning_part(checkpoints: Path, out: Path) -> str:
     return report
 
 
-def goal_check(best: dict[tuple[str, str], tuple[float, float]], analytic: list[str], learned: list[str]) -> str:
-    """The project's goal, reported as it is: a learned policy within 1 point of the best IBVS variant
-    on nominal, >= 20 points above it on large_rotation and noisy, final error <= 2x IBVS's."""
+def goal_check(best: dict[tuple[str, str], tuple[float, float]], tuned: list[str], learned: list[str]) -> str:
+    """The project's goal, reported as it is: a learned policy within 1 point of the best tuned analytic
+    baseline on nominal, >= 20 points above it on large_rotation and noisy, final error <= 2x its."""
     if not learned:
         return "Goal check: no learned policies evaluated."
-    ibvs = [n for n in analytic if n.startswith("IBVS")]
-    lines = ["**Goal check** (learned vs the best IBVS variant per tier; success IQM, median final error):", ""]
+    lines = ["**Goal check** (learned vs the best tuned analytic baseline per tier; success IQM, median final "
+             "error):", ""]  # fmt: skip
     for algo in learned:
         for tier, need in (("nominal", -1.0), ("large_rotation", 20.0), ("noisy", 20.0)):
-            top = max(ibvs, key=lambda n: best[(tier, n)][0])
+            top = max(tuned, key=lambda n: best[(tier, n)][0])
             (s_l, e_l), (s_i, e_i) = best[(tier, algo)], best[(tier, top)]
             gap = 100 * (s_l - s_i)
             ok = gap >= need and (not math.isfinite(e_i) or e_l <= 2 * e_i)
             want = "within 1 point" if need < 0 else f">= {need:.0f} points above"
-            s_c = best[(tier, "IBVS current")][0]
+            s_c = best[(tier, "IBVS current (untuned)")][0]
             lines.append(
                 f"- {algo}, {tier}: {100 * s_l:.1f} % vs {top} {100 * s_i:.1f} % ({gap:+.1f} points; goal "
                 f"{want}); error {e_l:.2f} vs {e_i:.2f} px: **{'met' if ok else 'not met'}** "
-                f"(vs IBVS current {100 * s_c:.1f} %: {100 * (s_l - s_c):+.1f} points)"
+                f"(vs IBVS current untuned {100 * s_c:.1f} %: {100 * (s_l - s_c):+.1f} points)"
             )
     return "\n".join(lines)
 
@@ -415,6 +458,8 @@ def main(argv: list[str] | None = None) -> int:
             reports["analytic"] = analytic_part(args.episodes, args.seed, stage)
         if "env" in parts:
             ckpt = None if args.no_learned else args.checkpoints
+            reports["tuning"] = tuning_report()
+            write_text(stage / "env" / "tuning.md", reports["tuning"])
             reports["env"] = env_part(args.episodes, args.seed, stage, ckpt)
             if ckpt is not None:
                 reports["learning"] = learning_part(ckpt, stage)

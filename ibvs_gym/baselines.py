@@ -7,12 +7,16 @@ controller everywhere. A new baseline is one entry here.
 Gains: ``gain`` is lambda (1/s) in the envs (dt = 0.04 s, twist limits 1 m/s and 90 deg/s per unit
 action). The analytic part replays ViSP's tutorial-ibvs-4pts, whose iteration counts it compares
 with ViSP's, at the tutorial's own lambda = ``VISP_TUTORIAL_GAIN`` for the constant-gain entries.
-These gains are not tuned: the honest-benchmark issue tunes them on validation seeds.
+These registry gains are defaults; ``tuned_gain(name, tier)`` gives the gain tuned per tier on seeds
+of their own (``ibvs_gym.tuning``, ``agents/tune_baselines.py``), which the benchmark compares with.
 """
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass, field
+from functools import lru_cache
+from pathlib import Path
 from types import MappingProxyType
 from typing import Any
 
@@ -106,3 +110,33 @@ def controller(name: str, object_points: np.ndarray | None = None, gain: Gain | 
 def policy(name: str, env: Any, gain: Gain | None = None) -> IBVSPolicy | PBVSPolicy:
     """``get(name).policy(env, gain)``."""
     return get(name).policy(env, gain)
+
+
+#: The tuned gains (``agents/tune_baselines.py`` writes it; package data, read as JSON).
+TUNED_PATH = Path(__file__).resolve().parent / "data" / "tuned_baselines.json"
+
+
+@lru_cache(maxsize=1)
+def _tuned_table() -> dict[str, Any]:
+    if not TUNED_PATH.exists():
+        raise FileNotFoundError(f"{TUNED_PATH}: no tuned gains (run agents/tune_baselines.py)")
+    table = json.loads(TUNED_PATH.read_text())
+    if not isinstance(table, dict) or not isinstance(table.get("tiers"), dict):
+        raise ValueError(f"{TUNED_PATH}: not a tuned-baselines table")
+    return table
+
+
+def tuned_gain(name: str, tier: str) -> Gain:
+    """The gain chosen for baseline ``name`` on ``tier`` by the tuning (``ibvs_gym.tuning``)."""
+    from ibvs_gym.tuning import gain_from_json
+
+    get(name)
+    tiers = _tuned_table()["tiers"]
+    if not isinstance(tier, str) or tier not in tiers or name not in tiers[tier]:
+        raise ValueError(f"tier: no tuned gain of {name!r} for tier {tier!r} (tuned tiers: {sorted(tiers)})")
+    return gain_from_json(tiers[tier][name]["gain"])
+
+
+def tuned_policy(name: str, env: Any, tier: str) -> IBVSPolicy | PBVSPolicy:
+    """``policy(name, env)`` at the gain tuned for ``tier``."""
+    return policy(name, env, tuned_gain(name, tier))

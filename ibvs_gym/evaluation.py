@@ -54,7 +54,7 @@ class Episode:
         return asdict(self)
 
 
-def _vector_env(n: int, tier: str, max_episode_steps: int, env_kwargs: dict[str, Any] | None) -> PointServoVectorEnv:
+def vector_env(n: int, tier: str, max_episode_steps: int, env_kwargs: dict[str, Any] | None) -> PointServoVectorEnv:
     """n sub-envs of the tier; tracking ones do not terminate on success."""
     cls = PointTrackingVectorEnv if tier == "tracking" else PointServoVectorEnv
     return cls(n, max_episode_steps=max_episode_steps, tier=tier, **(env_kwargs or {}))
@@ -90,7 +90,7 @@ def evaluate(
     max_episode_steps = as_int(max_episode_steps, "max_episode_steps", low=1)
     if not hasattr(policy, "predict"):
         raise TypeError(f"policy must have SB3's predict(), got {type(policy).__name__}")
-    venv = _vector_env(episodes, tier, max_episode_steps, env_kwargs)
+    venv = vector_env(episodes, tier, max_episode_steps, env_kwargs)
     obs, info = venv.reset(seed=seed)
     dt = venv.config.dt
     truth = venv.true_state()
@@ -211,7 +211,7 @@ def rollout(policy: Predictor, tier: str, seed: int, *, env_kwargs: dict[str, An
     """Run one episode (the episode ``evaluate(..., seed=seed)`` calls episode 0) and record it."""
     get_tier(tier)
     seed = as_int(seed, "seed", low=0, high=2**62)
-    venv = _vector_env(1, tier, max_episode_steps, env_kwargs)
+    venv = vector_env(1, tier, max_episode_steps, env_kwargs)
     obs, info = venv.reset(seed=seed)
     truth = venv.true_state()
     uv, err, cam = [truth.uv[0]], [info["pixel_error"][0]], [truth.T_w_c[0, :3, 3]]

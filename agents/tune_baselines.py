@@ -1,0 +1,62 @@
+"""Tune every env baseline per tier (``ibvs_gym.tuning``) and write the table the benchmark reads.
+
+Writes ``ibvs_gym/data/tuned_baselines.json`` (the chosen gain per tier and baseline, with the
+whole grid's scores, the seeds and the commit) and prints the grid as markdown.
+
+Usage: .venv/bin/python agents/tune_baselines.py [--episodes 200] [--tiers nominal,noisy]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+
+from ibvs_gym._io import git_commit, write_text
+from ibvs_gym.baselines import TUNED_PATH
+from ibvs_gym.envs import TIERS
+from ibvs_gym.tuning import GRIDS, TUNING_SEED, tune
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--episodes", type=int, default=200, help="tuning episodes per tier and grid point")
+    parser.add_argument("--tiers", default=",".join(TIERS), help="comma-separated tiers (default all)")
+    args = parser.parse_args(argv)
+    tiers = [t for t in args.tiers.split(",") if t]
+    unknown = set(tiers) - set(TIERS)
+    if unknown:
+        parser.error(f"--tiers: unknown {sorted(unknown)}")
+    if args.episodes < 10:
+        parser.error("--episodes must be >= 10")
+    t0 = time.perf_counter()
+    results = {}
+    for tier in tiers:
+        results[tier] = tune(tier, episodes=args.episodes, progress=lambda m: print(m, file=sys.stderr, flush=True))
+    table = {
+        "commit": git_commit(),
+        "command": "agents/tune_baselines.py " + " ".join(argv if argv is not None else sys.argv[1:]),
+        "episodes": args.episodes,
+        "seed": TUNING_SEED,
+        "selection": "max success, then min mean steps (failures count 250), then the smaller gain",
+        "grids": GRIDS,
+        "tiers": results,
+    }
+    lines = [
+        "| tier | baseline | tuned gain | success % | mean steps | grid (gain: success %) |",
+        "|---|---|---|---|---|---|",
+    ]
+    for tier, res in results.items():
+        for name, r in res.items():
+            cells = ", ".join(f"{json.dumps(g['gain'])}: {100 * g['success']:.0f}" for g in r["grid"])
+            lines.append(f"| {tier} | {name} | {json.dumps(r['gain'])} | {100 * r['success']:.1f} | "
+                         f"{r['steps_mean']:.1f} | {cells} |")  # fmt: skip
+    print("\n".join(lines))
+    write_text(TUNED_PATH, json.dumps(table, indent=1) + "\n")
+    print(f"wrote {TUNED_PATH} in {time.perf_counter() - t0:.0f} s", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,101 @@
+"""Tuning the analytic baselines per scenario tier, on seeds that no benchmark or training episode uses.
+
+Each registered baseline that the env benchmark evaluates is run over a documented grid (``GRIDS``:
+the gain; for the adaptive gain its three parameters) on ``episodes`` tuning episodes per tier (seeds
+``TUNING_SEED + i``; training < 10**6 <= test < 2 * 10**6 <= validation < 3 * 10**6 <= notebooks <
+TUNING_SEED), under the env's own twist limits and action scaling. The chosen setting maximises the
+success rate, then minimises the mean time to success counting a failure as the episode limit (not
+survivor-biased), then prefers the smaller gain. ``tune`` returns every grid point's score, so the
+report can show the whole grid, and ``ibvs_gym/data/tuned_baselines.json`` keeps the choice with its
+provenance; ``ibvs_gym.baselines.tuned(name, tier)`` reads it.
+"""
+
+from __future__ import annotations
+
+import itertools
+from collections.abc import Callable, Iterator
+from typing import Any
+
+import numpy as np
+
+from ibvs_gym.baselines import BASELINES, Baseline
+from ibvs_gym.controllers import AdaptiveGain
+from ibvs_gym.controllers.gains import Gain
+from ibvs_gym.envs.scenarios import get_tier
+from ibvs_gym.evaluation import evaluate, vector_env
+
+TUNING_SEED = 4 * 10**6
+
+#: The grids: constant gains (1/s) for every IBVS and PBVS entry; for the adaptive entry (l0, l_inf,
+#: slope0) with l_inf <= l0. At dt = 0.04 s a gain of 25 moves a linear error to zero in one step and
+#: 50 is the discrete-time stability limit, so the grids reach past the deadbeat gain (40) to show
+#: where the optimum lies rather than stop at an edge.
+GRIDS: dict[str, Any] = {
+    "gain": [0.5, 1.0, 2.0, 4.0, 8.0, 12.0, 16.0, 20.0, 25.0, 32.0, 40.0],
+    "pbvs_gain": [0.5, 1.0, 2.0, 4.0, 8.0, 16.0, 25.0, 40.0],
+    "adaptive": {"gain_at_zero": [4.0, 8.0, 16.0, 25.0, 40.0], "gain_at_inf": [0.5, 1.0, 2.0, 4.0],
+                 "slope_at_zero": [10.0, 30.0, 100.0]},
+}  # fmt: skip
+
+
+def grid(baseline: Baseline) -> Iterator[Gain]:
+    """The gains tried for a baseline (constant, or AdaptiveGain for an adaptive entry)."""
+    if isinstance(baseline.gain, AdaptiveGain):
+        g = GRIDS["adaptive"]
+        for l0, linf, slope in itertools.product(g["gain_at_zero"], g["gain_at_inf"], g["slope_at_zero"]):
+            if linf <= l0:
+                yield AdaptiveGain(l0, linf, slope)
+    else:
+        yield from GRIDS["pbvs_gain" if baseline.kind == "pbvs" else "gain"]
+
+
+def gain_to_json(gain: Gain) -> float | dict[str, float]:
+    if isinstance(gain, AdaptiveGain):
+        return {"gain_at_zero": gain.gain_at_zero, "gain_at_inf": gain.gain_at_inf, "slope_at_zero": gain.slope_at_zero}
+    return float(gain)
+
+
+def gain_from_json(value: Any) -> Gain:
+    """The inverse of gain_to_json (checked by the gain's own constructor)."""
+    if isinstance(value, dict):
+        if set(value) != {"gain_at_zero", "gain_at_inf", "slope_at_zero"}:
+            raise ValueError(f"gain: an adaptive gain needs gain_at_zero, gain_at_inf, slope_at_zero, got {value!r}")
+        return AdaptiveGain(**value)
+    return float(value)
+
+
+def score(records: list[Any], limit: int) -> tuple[float, float]:
+    """(success rate, mean steps to success with failures counted as ``limit``)."""
+    ok = np.array([r.success for r in records])
+    steps = np.array([r.steps if r.success else limit for r in records], dtype=np.float64)
+    return float(ok.mean()), float(steps.mean())
+
+
+def tune(
+    tier: str,
+    names: list[str] | None = None,
+    episodes: int = 200,
+    max_episode_steps: int = 250,
+    progress: Callable[[str], None] | None = None,
+) -> dict[str, dict[str, Any]]:
+    """Tune the env baselines on one tier; {name: {"gain", "success", "steps_mean", "grid": [...]}}."""
+    get_tier(tier)
+    template = vector_env(1, tier, max_episode_steps, None)
+    out: dict[str, dict[str, Any]] = {}
+    for name in names or [n for n, b in BASELINES.items() if b.in_env]:
+        b = BASELINES[name]
+        rows = []
+        for gain in grid(b):
+            recs = evaluate(b.policy(template, gain), name, tier, episodes, TUNING_SEED,
+                            max_episode_steps=max_episode_steps)  # fmt: skip
+            success, steps = score(recs, max_episode_steps)
+            rows.append({"gain": gain_to_json(gain), "success": success, "steps_mean": steps})
+            if progress is not None:
+                progress(f"{tier} {name} gain {gain_to_json(gain)}: success {100 * success:.1f} %, steps {steps:.1f}")
+        best = max(rows, key=lambda r: (r["success"], -r["steps_mean"], -_size(r["gain"])))
+        out[name] = {**best, "grid": rows}
+    return out
+
+
+def _size(gain: float | dict[str, float]) -> float:
+    return gain["gain_at_zero"] if isinstance(gain, dict) else gain

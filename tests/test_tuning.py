@@ -1,0 +1,55 @@
+"""The tuned baselines: the shipped table covers every tier and baseline and its choices follow the rule."""
+
+import json
+from types import SimpleNamespace
+
+import pytest
+
+from ibvs_gym import baselines
+from ibvs_gym.controllers import AdaptiveGain
+from ibvs_gym.envs import TIERS, PointServoVectorEnv
+from ibvs_gym.tuning import GRIDS, TUNING_SEED, gain_from_json, gain_to_json, grid, score, tune
+
+
+def test_score_counts_failures_at_the_limit():
+    recs = [SimpleNamespace(success=True, steps=10), SimpleNamespace(success=False, steps=3)]
+    assert score(recs, 250) == (0.5, 130.0)  # not the survivor-biased 10
+
+
+def test_grids():
+    assert list(grid(baselines.get("IBVS current"))) == GRIDS["gain"]
+    assert list(grid(baselines.get("PBVS camera"))) == GRIDS["pbvs_gain"]
+    adaptive = list(grid(baselines.get("IBVS current adaptive")))
+    assert all(isinstance(g, AdaptiveGain) and g.gain_at_inf <= g.gain_at_zero for g in adaptive)
+    assert len(adaptive) == sum(1 for a in GRIDS["adaptive"]["gain_at_zero"] for b in GRIDS["adaptive"]["gain_at_inf"]
+                                if b <= a) * len(GRIDS["adaptive"]["slope_at_zero"])  # fmt: skip
+    for g in [2.0, AdaptiveGain(8.0, 1.0, 30.0)]:
+        assert gain_from_json(json.loads(json.dumps(gain_to_json(g)))) == g
+
+
+def test_the_shipped_table_covers_every_tier_and_follows_its_rule():
+    table = json.loads(baselines.TUNED_PATH.read_text())
+    assert table["seed"] == TUNING_SEED and table["episodes"] >= 200
+    env_names = [n for n, b in baselines.BASELINES.items() if b.in_env]
+    assert set(table["tiers"]) == set(TIERS)
+    for tier, res in table["tiers"].items():
+        assert set(res) == set(env_names), tier
+        for name, r in res.items():
+            rows = r["grid"]
+            assert [x["gain"] for x in rows] == [gain_to_json(g) for g in grid(baselines.get(name))]
+            size = lambda g: g["gain_at_zero"] if isinstance(g, dict) else g  # noqa: E731
+            best = max(rows, key=lambda x: (x["success"], -x["steps_mean"], -size(x["gain"])))
+            assert r["gain"] == best["gain"] and r["success"] == best["success"], (tier, name)
+            assert baselines.tuned_gain(name, tier) == gain_from_json(r["gain"])
+    with pytest.raises(ValueError, match=r"^tier"):
+        baselines.tuned_gain("IBVS current", "hard")
+
+
+def test_tuning_reproduces_a_shipped_choice():
+    """Re-running one tier's tuning for one baseline gives the table's scores (it is deterministic)."""
+    table = json.loads(baselines.TUNED_PATH.read_text())
+    shipped = table["tiers"]["nominal"]["IBVS mean"]
+    again = tune("nominal", ["IBVS mean"], episodes=table["episodes"])["IBVS mean"]
+    assert again["grid"] == shipped["grid"]
+    policy = baselines.tuned_policy("IBVS mean", PointServoVectorEnv(1), "nominal")
+    assert policy.controller.gain == gain_from_json(shipped["gain"])
