@@ -41,6 +41,7 @@ from ibvs_gym.envs import TIERS, PointServoVectorEnv
 from ibvs_gym.evaluation import Episode, evaluate, rollout, summarize, wilson
 from ibvs_gym.geometry import se3
 from ibvs_gym.sim import ServoResult, desired_features, run_servo, square_target
+from ibvs_gym.stats import hierarchical_interval, mcnemar, time_to_success, wilcoxon_error
 
 TARGET = square_target(0.2)
 Z_STAR = 0.75
@@ -103,7 +104,7 @@ class Row:
 
 
 def markdown(headers: list[str], rows: list[list[str]]) -> str:
-    widths = [max(len(h), *(len(r[i]) for r in rows)) for i, h in enumerate(headers)]
+    widths = [max([len(h), *(len(r[i]) for r in rows)]) for i, h in enumerate(headers)]
     line = lambda cells: "| " + " | ".join(c.ljust(w) for c, w in zip(cells, widths, strict=True)) + " |"  # noqa: E731
     return "\n".join([line(headers), "|" + "|".join("-" * (w + 2) for w in widths) + "|", *map(line, rows)])
 
@@ -195,7 +196,14 @@ def env_part(episodes: int, seed: int, out: Path, checkpoints: Path | None) -> s
     """The baseline and learned policies through the env on every tier; returns the markdown report."""
     from tqdm import tqdm  # the progress bar, on stderr
 
-    from ibvs_gym.report import camera_paths, error_curves, image_trajectories, iqm_interval, success_vs_rotation
+    from ibvs_gym.report import (
+        camera_paths,
+        error_curves,
+        image_trajectories,
+        iqm_interval,
+        success_vs_rotation,
+        time_to_success_curves,
+    )
 
     template = PointServoVectorEnv(1)
     # per tier: the registry's default gains (labelled "untuned"), the gains tuned for the tier on
@@ -222,35 +230,46 @@ def env_part(episodes: int, seed: int, out: Path, checkpoints: Path | None) -> s
         label = name if s is None else f"{name} seed {s}"
         recs = evaluate(policy, label, tier, episodes, EVAL_SEED_BASE + seed)
         records += recs
-    rows, best = [], {}
+    rows, best, outcomes, track = [], {}, {}, []
     for tier in TIERS:
         for name in list(analytic[tier]) + list(learned):
             seeds = [s for s, _ in learned.get(name, [])]
             labels = [name] if not seeds else [f"{name} seed {s}" for s in seeds]
             recs = [r for r in records if r.tier == tier and r.policy in labels]
+            per = [sorted((r for r in recs if r.policy == lab), key=lambda r: r.episode) for lab in labels]
+            S = np.array([[float(r.success) for r in p] for p in per])  # (seeds, episodes), paired by episode
+            E = np.array([[r.final_pixel_error for r in p] for p in per])
             s_ = summarize(recs)
             if seeds:
-                per_seed = [np.mean([r.success for r in recs if r.policy == lab]) for lab in labels]
-                iqm, lo, hi = iqm_interval(per_seed)
-                success = f"{100 * iqm:.1f} [{100 * lo:.1f}, {100 * hi:.1f}] IQM of {len(seeds)} seeds"
+                mean, lo, hi = hierarchical_interval(S)
+                iqm, _, _ = iqm_interval(S.mean(axis=1))
+                success = f"{100 * mean:.1f} [{100 * lo:.1f}, {100 * hi:.1f}], IQM {100 * iqm:.1f}"
             else:
-                iqm = s_["success"]
-                success = f"{100 * iqm:.1f} [{100 * s_['wilson_low']:.1f}, {100 * s_['wilson_high']:.1f}]"
-            best[(tier, name)] = (iqm, s_["error_p50"])
+                mean = s_["success"]
+                success = f"{100 * mean:.1f} [{100 * s_['wilson_low']:.1f}, {100 * s_['wilson_high']:.1f}]"
+            tts = time_to_success([r.steps for r in recs], [r.success for r in recs], 250)
+            t50 = int(np.argmax(tts >= 0.5)) if tts[-1] >= 0.5 else math.nan
+            best[(tier, name)] = (mean, s_["error_p50"], t50)
+            outcomes[(tier, name)] = (S, E, tts)
             rows.append([
-                tier, name, success,
-                f"{fmt(s_['steps_median'], '.0f')} / {fmt(s_['steps_p95'], '.0f')}",
-                f"{fmt(s_['error_p50'], '.2f')} / {fmt(s_['error_p95'], '.2f')}",
+                tier, name, success, f"{100 * tts[25]:.0f} / {100 * tts[50]:.0f} / {100 * tts[100]:.0f}",
+                fmt(t50, ".0f"), f"{fmt(s_['error_p50'], '.2f')} / {fmt(s_['error_p95'], '.2f')}",
                 fmt(s_["depth_excursion_median"], ".2f"), fmt(s_["path_ratio_median"], ".2f"),
                 fmt(s_["effort_median"], ".2f"),
                 ", ".join(f"{k} {v}" for k, v in sorted(s_["failures"].items())) or "-",
             ])  # fmt: skip
+            if TIERS[tier].tracking:
+                rms = [r.rms_pixel_error for r in recs if math.isfinite(r.rms_pixel_error)]
+                within = 100 * np.mean([r.time_in_tolerance for r in recs])
+                track.append([name, fmt(median(rms), ".2f"), f"{within:.1f}", f"{100 * mean:.1f}"])
     table = markdown(
-        ["tier", "policy", "success % [95% CI]", "steps p50 / p95", "final px error p50 / p95",
-         "max depth / start", "path / straight", "effort", "failures"],
+        ["tier", "policy", "success % [95% CI]", "solved by step 25 / 50 / 100 (%)", "time to success p50",
+         "final px error p50 / p95", "max depth / start", "path / straight", "effort", "failures"],
         rows,
     )  # fmt: skip
-    goal = goal_check(best, [n for n in analytic["nominal"] if n.endswith("(tuned)")], list(learned))
+    track_table = markdown(["policy", "RMS px error over the episode (median)", "time within tolerance %",
+                            "within tolerance at the last step %"], track)  # fmt: skip
+    goal = goal_check(best, outcomes, [n for n in analytic["nominal"] if n.endswith("(tuned)")], list(learned))
     report = (
         f"# Policies in PointServo-v0\n\ncommit {git_commit()}, `agents/benchmark.py --episodes {episodes} "
         f"--seed {seed}`; {episodes} paired episodes per tier and policy (seeds {EVAL_SEED_BASE + seed} + i, "
@@ -258,12 +277,15 @@ def env_part(episodes: int, seed: int, out: Path, checkpoints: Path | None) -> s
         f"Analytic baselines twice: at the registry's default gains (untuned) and at the gains tuned for the "
         f"tier on tuning episodes of their own (tuned; grid and choice in `ibvs_gym/data/tuned_baselines.json`, "
         f"`agents/tune_baselines.py`). "
-        f"Success: 95 % Wilson interval for the analytic policies; for the learned ones the interquartile "
-        f"mean over training seeds with its 95 % stratified-bootstrap interval (rliable), their other "
-        f"columns pooled over seeds. Steps over successes; final pixel error over all episodes "
-        f"(behind-camera failures excluded); effort = sum of ||a||^2 dt.\n\n{table}\n\n{goal}\n\n"
-        f"Plots in `env/plots/` of the output folder: success_vs_rotation.png, image_trajectories_*.png, "
-        f"camera_paths_*.png, error_curves_nominal.png.\n"
+        f"Success: 95 % Wilson interval for the analytic policies; for the learned ones the mean over training "
+        f"seeds and episodes with a 95 % hierarchical-bootstrap interval (seeds, then episodes within seeds; "
+        f"`ibvs_gym.stats`) and rliable's IQM over seeds; their other columns pooled over seeds. Solved by step "
+        f"t: the fraction of all episodes that reached success by then (time-to-success curve; a failure never "
+        f"counts); time to success p50: the step by which half of all episodes were solved. Final pixel "
+        f"error over all episodes (behind-camera failures excluded); effort = sum of ||a||^2 dt.\n\n{table}\n\n"
+        f"Tracking (the target moves; episodes never end on success):\n\n{track_table}\n\n{goal}\n\n"
+        f"Plots in `env/plots/` of the output folder: success_vs_rotation.png, time_to_success_*.png, "
+        f"image_trajectories_*.png, camera_paths_*.png, error_curves_nominal.png.\n"
     )
     print(report, flush=True)  # before anything is written: a failed write loses no result
     write_text(out / "env" / "report.md", report)
@@ -291,6 +313,11 @@ def env_part(episodes: int, seed: int, out: Path, checkpoints: Path | None) -> s
     curves = {name: [rollout(p, "nominal", EVAL_SEED_BASE + seed + i).pixel_error for i in range(30)]
               for name, p in compare["nominal"].items()}  # fmt: skip
     error_curves(curves, out_plots / "error_curves_nominal.png")
+    tuned = [n for n in analytic["nominal"] if n.endswith("(tuned)")]
+    for tier in ("nominal", "large_rotation", "noisy"):
+        top = max(tuned, key=lambda n: best[(tier, n)][0])
+        shown_curves = {n: outcomes[(tier, n)][2] for n in [top, "IBVS current (untuned)", *learned]}
+        time_to_success_curves(shown_curves, tier, out_plots / f"time_to_success_{tier}.png")
     return report
 
 
@@ -368,25 +395,40 @@ def learning_part(checkpoints: Path, out: Path) -> str:
     return report
 
 
-def goal_check(best: dict[tuple[str, str], tuple[float, float]], tuned: list[str], learned: list[str]) -> str:
-    """The project's goal, reported as it is: a learned policy within 1 point of the best tuned analytic
-    baseline on nominal, >= 20 points above it on large_rotation and noisy, final error <= 2x its."""
+def goal_check(
+    best: dict[tuple[str, str], tuple[float, float, float]],
+    outcomes: dict[tuple[str, str], tuple[np.ndarray, np.ndarray, np.ndarray]],
+    tuned: list[str],
+    learned: list[str],
+) -> str:
+    """The project's goal, from paired tests against the best tuned analytic baseline of each tier:
+    on nominal, success within 1 point and the time to success p50 within 20 % of the baseline's; on
+    large_rotation and noisy, >= 10 points more success with an exact McNemar p < 0.01 on the paired
+    (seed, episode) outcomes; everywhere, a median final error at most 2x the baseline's."""
     if not learned:
         return "Goal check: no learned policies evaluated."
-    lines = ["**Goal check** (learned vs the best tuned analytic baseline per tier; success IQM, median final "
-             "error):", ""]  # fmt: skip
+    lines = ["**Goal check** (learned vs the best tuned analytic baseline per tier, on the same episodes):", ""]
     for algo in learned:
-        for tier, need in (("nominal", -1.0), ("large_rotation", 20.0), ("noisy", 20.0)):
+        for tier, need in (("nominal", -1.0), ("large_rotation", 10.0), ("noisy", 10.0)):
             top = max(tuned, key=lambda n: best[(tier, n)][0])
-            (s_l, e_l), (s_i, e_i) = best[(tier, algo)], best[(tier, top)]
+            (s_l, e_l, t_l), (s_i, e_i, t_i) = best[(tier, algo)], best[(tier, top)]
+            S_l, E_l, _ = outcomes[(tier, algo)]
+            S_i, E_i, _ = outcomes[(tier, top)]
+            n_li, n_il, p = mcnemar(S_l, S_i[0])
+            d_err, p_err = wilcoxon_error(E_l, E_i[0])
             gap = 100 * (s_l - s_i)
-            ok = gap >= need and (not math.isfinite(e_i) or e_l <= 2 * e_i)
-            want = "within 1 point" if need < 0 else f">= {need:.0f} points above"
-            s_c = best[(tier, "IBVS current (untuned)")][0]
+            err_ok = not math.isfinite(e_i) or e_l <= 2 * e_i
+            if need < 0:
+                ok = gap >= need and err_ok and math.isfinite(t_l) and t_l <= 1.2 * t_i
+                want = "within 1 point, time to success within 20 %"
+            else:
+                ok = gap >= need and p < 0.01 and err_ok
+                want = f">= {need:.0f} points above with McNemar p < 0.01"
             lines.append(
-                f"- {algo}, {tier}: {100 * s_l:.1f} % vs {top} {100 * s_i:.1f} % ({gap:+.1f} points; goal "
-                f"{want}); error {e_l:.2f} vs {e_i:.2f} px: **{'met' if ok else 'not met'}** "
-                f"(vs IBVS current untuned {100 * s_c:.1f} %: {100 * (s_l - s_c):+.1f} points)"
+                f"- {algo}, {tier}: {100 * s_l:.1f} % vs {top} {100 * s_i:.1f} % ({gap:+.1f} points; solved by "
+                f"one only: {n_li} vs {n_il}, McNemar p = {p:.2g}); time to success p50 {fmt(t_l, '.0f')} vs "
+                f"{fmt(t_i, '.0f')} steps; final error {e_l:.2f} vs {e_i:.2f} px (paired median difference "
+                f"{d_err:+.2f}, Wilcoxon p = {p_err:.2g}); goal {want}: **{'met' if ok else 'not met'}**"
             )
     return "\n".join(lines)
 

@@ -49,6 +49,8 @@ class Episode:
     path_length: float
     straight_line: float
     effort: float  # sum over steps of ||action||^2 dt (normalized action units, s)
+    rms_pixel_error: float = math.nan  # RMS over the episode's steps of the mean pixel error (inf if behind)
+    time_in_tolerance: float = math.nan  # fraction of the episode's steps with every point within tolerance
 
     def as_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -98,6 +100,8 @@ def evaluate(
     prev = start.copy()
     path = np.zeros(episodes)
     effort = np.zeros(episodes)
+    sq_error = np.zeros(episodes)
+    in_tol = np.zeros(episodes)
     dmax, dmin = info["depth"].copy(), info["depth"].copy()
     e0 = info["pixel_error"].copy()
     rel = truth.initial_T_c_o[:, :3, :3] @ truth.T_cd_o[:3, :3].T
@@ -121,6 +125,8 @@ def evaluate(
         path[live] += np.linalg.norm(pos[live] - prev[live], axis=1)
         prev = pos.copy()
         effort[live] += (np.clip(action[live], -1, 1) ** 2).sum(axis=1) * dt
+        sq_error[live] += info["pixel_error"][live] ** 2
+        in_tol[live] += info["is_success"][live]
         dmax[live] = np.maximum(dmax[live], info["depth"][live])
         dmin[live] = np.minimum(dmin[live], info["depth"][live])
         new = (te | tr) & live
@@ -151,6 +157,8 @@ def evaluate(
             path_length=float(path[i]),
             straight_line=float(straight[i]),
             effort=float(effort[i]),
+            rms_pixel_error=float(math.sqrt(sq_error[i] / max(steps[i], 1))),
+            time_in_tolerance=float(in_tol[i] / max(steps[i], 1)),
         )
         for i in range(episodes)
     ]

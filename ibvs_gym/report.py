@@ -113,6 +113,21 @@ def error_curves(curves: dict[str, list[np.ndarray]], path: Path) -> None:
     _save(fig, path)
 
 
+def time_to_success_curves(curves: dict[str, np.ndarray], tier: str, path: Path) -> None:
+    """The fraction of episodes solved by step t, one line per policy (failures never count)."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for name, curve in curves.items():
+        ax.step(np.arange(len(curve)), 100 * np.asarray(curve), where="post", label=name)
+    ax.set_xlabel("step (dt = 0.04 s)")
+    ax.set_ylabel("episodes solved (%)")
+    ax.set_title(f"time to success, {tier}", fontsize=9)
+    ax.set_ylim(-2, 102)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    _save(fig, path)
+
+
 def camera_paths(trajs: dict[str, Trajectory], path: Path) -> None:
     """3-D camera-centre paths of each policy on the same episode (world = initial camera frame)."""
     plt = _plt()

@@ -50,6 +50,23 @@ def test_episode_records_match_a_single_env_rollout():
     assert rec.path_length >= rec.straight_line
 
 
+def test_tracking_records_the_error_over_the_whole_episode():
+    ibvs, _ = _policies()
+    rec = evaluate(ibvs, "ibvs", "tracking", 2, seed=50)[1]
+    env = gym.make("ibvs_gym/PointTracking-v0")
+    policy = IBVSPolicy.from_env(env)
+    obs, _ = env.reset(seed=51)
+    errors, within, done = [], [], False
+    while not done:
+        obs, _, te, tr, info = env.step(policy.predict(obs)[0])
+        errors.append(info["pixel_error"])
+        within.append(info["is_success"])
+        done = te or tr
+    assert rec.steps == len(errors)
+    assert rec.rms_pixel_error == pytest.approx(np.sqrt(np.mean(np.square(errors))), rel=1e-12)
+    assert rec.time_in_tolerance == pytest.approx(np.mean(within), abs=1e-12)
+
+
 def test_wilson_interval_closed_form():
     k, n, z = 37, 50, 1.959963984540054
     p = k / n
