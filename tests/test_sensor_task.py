@@ -144,6 +144,24 @@ def test_depth_bias_is_bounded_constant_per_episode_and_uniform():
     assert stats.kstest(b, "uniform", args=(-beta, 2 * beta)).pvalue > 1e-3
 
 
+def test_correlated_depth_scale_is_common_to_the_points_bounded_and_uniform():
+    scale = 0.2
+    obs, truth = _still_rollout(steps=5, n_envs=200, depth_scale=scale)
+    _, z = _true_pixels(truth)
+    ratio = obs[..., 16:20].astype(np.float64) / z[None] - 1.0  # (steps, envs, points)
+    np.testing.assert_allclose(ratio, np.broadcast_to(ratio[:, :, :1], ratio.shape), atol=2e-6)  # one per episode
+    np.testing.assert_allclose(ratio, np.broadcast_to(ratio[0], ratio.shape), atol=2e-6)  # constant in time
+    c = ratio[0, :, 0]
+    assert np.abs(c).max() <= scale + 1e-6
+    assert stats.kstest(c, "uniform", args=(-scale, 2 * scale)).pvalue > 1e-3
+
+
+def test_the_correlated_scale_leaves_the_other_tiers_episodes_unchanged():
+    a, _ = _still_rollout(steps=3, n_envs=4, pixel_noise=1.0, depth_bias=0.2)
+    b, _ = _still_rollout(steps=3, n_envs=4, pixel_noise=1.0, depth_bias=0.2, depth_scale=0.0)
+    np.testing.assert_array_equal(a, b)
+
+
 def test_believed_intrinsics_are_an_affine_map_of_the_true_features_within_the_bound():
     eps = 0.05
     obs, truth = _still_rollout(steps=2, n_envs=64, intrinsics_error=eps)

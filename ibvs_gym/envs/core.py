@@ -89,6 +89,7 @@ class TaskConfig:
         tier: str,
         pixel_noise: float | None,
         depth_bias: float | None,
+        depth_scale: float | None,
         depth_noise: float | None,
         intrinsics_error: float | None,
         action_latency: int | None,
@@ -118,6 +119,7 @@ class TaskConfig:
         overrides = {
             "pixel_noise": pixel_noise,
             "depth_bias": depth_bias,
+            "depth_scale": depth_scale,
             "depth_noise": depth_noise,
             "intrinsics_error": intrinsics_error,
             "action_latency": action_latency,

@@ -114,6 +114,7 @@ class PointServoEnv(gym.Env):
     | `tier`                 | str                    | `"nominal"`    | scenario tier: initial poses, default noise, target motion |
     | `pixel_noise`          | float \| None          | `None`         | pixel noise sigma, px; None: the tier's |
     | `depth_bias`           | float \| None          | `None`         | relative depth bias bound per point and episode; None: the tier's |
+    | `depth_scale`          | float \| None          | `None`         | relative bound of one depth scale common to all points, per episode; None: the tier's |
     | `depth_noise`          | float \| None          | `None`         | relative per-step depth noise sigma; None: the tier's |
     | `intrinsics_error`     | float \| None          | `None`         | relative error bound of the believed fx, fy, cx, cy; None: the tier's |
     | `action_latency`       | int \| None            | `None`         | steps between an action and its effect; None: the tier's |
@@ -143,6 +144,7 @@ class PointServoEnv(gym.Env):
         tier: str = "nominal",
         pixel_noise: float | None = None,
         depth_bias: float | None = None,
+        depth_scale: float | None = None,
         depth_noise: float | None = None,
         intrinsics_error: float | None = None,
         action_latency: int | None = None,
@@ -155,7 +157,7 @@ class PointServoEnv(gym.Env):
         self._config = TaskConfig.build(
             camera=camera, object_points=object_points, n_points=n_points, desired_pose=desired_pose, dt=dt,
             max_linear=max_linear, max_angular=max_angular, success_tolerance_px=success_tolerance_px, tier=tier,
-            pixel_noise=pixel_noise, depth_bias=depth_bias, depth_noise=depth_noise,
+            pixel_noise=pixel_noise, depth_bias=depth_bias, depth_scale=depth_scale, depth_noise=depth_noise,
             intrinsics_error=intrinsics_error, action_latency=action_latency, feature_dropout=feature_dropout,
             terminate_on_success=self._terminate_on_success, success_bonus=success_bonus,
             failure_penalty=failure_penalty, action_cost=action_cost,

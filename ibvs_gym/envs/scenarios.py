@@ -12,8 +12,15 @@ frame is T_c_o = exp(delta) @ T_cd_o with delta drawn as below (translation in m
 | `fov_critical`   | +-0.35       | -0.1 .. +0.5 | +-30                   | +-10 | none  | static  |
 | `noisy`          | as nominal   |              |                        |      | NOISY | static  |
 | `tracking`       | as nominal   |              |                        |      | none  | moving  |
+| `large_rotation_noisy` | as large_rotation |     |                        |      | NOISY | static  |
+| `flip_noisy`     | +-0.03       | -0.1 .. +0.2 | +-(175 .. 180)         | +-5  | NOISY | static  |
+| `border_roll_noisy` | +-0.35    | -0.1 .. +0.5 | +-(60 .. 150)          | +-10 | NOISY | static  |
+| `noisy_correlated` | as nominal |              |                        |      | NOISY_CORRELATED | static |
 
-`fov_critical` keeps only starts whose closest point is 5-40 px from the image border.
+`fov_critical` and `border_roll_noisy` keep only starts whose closest point is 5-40 px from the image
+border. NOISY_CORRELATED: NOISY with the per-point depth bias replaced by one depth scale per episode,
++-20 %. The last four are the separating tiers, where tuned analytic laws fail in different ways
+(the retreat, the 180 deg singularity, the image border, correlated depth errors).
 
 NOISY: pixel noise sigma 1 px, depth bias +-20 % per point and episode, depth noise 2 %, intrinsics
 error +-5 % (fx, fy, cx, cy each, per episode), one step of action latency, 2 % feature dropout.
@@ -40,6 +47,9 @@ class Noise:
         pixel_noise: sigma of the Gaussian pixel noise on each coordinate, px (>= 0).
         depth_bias: the depth estimate of each point is scaled by 1 + b, b ~ U(-depth_bias,
             depth_bias) drawn per point and episode (0 <= depth_bias < 1).
+        depth_scale: every depth estimate of an episode is also scaled by one common 1 + c,
+            c ~ U(-depth_scale, depth_scale) drawn per episode: a correlated error, as of a wrong
+            target size or stereo baseline (0 <= depth_scale < 1).
         depth_noise: relative sigma of the per-step depth noise (>= 0).
         intrinsics_error: the believed fx, fy, cx, cy used to normalize the observation are the true
             ones times 1 + d, d ~ U(-e, e) drawn per parameter and episode (0 <= e < 0.5).
@@ -50,6 +60,7 @@ class Noise:
 
     pixel_noise: float = 0.0
     depth_bias: float = 0.0
+    depth_scale: float = 0.0
     depth_noise: float = 0.0
     intrinsics_error: float = 0.0
     action_latency: int = 0
@@ -59,6 +70,7 @@ class Noise:
         checks = {
             "pixel_noise": (0.0, math.inf),
             "depth_bias": (0.0, 1.0),
+            "depth_scale": (0.0, 1.0),
             "depth_noise": (0.0, 1.0),
             "intrinsics_error": (0.0, 0.5),
             "feature_dropout": (0.0, 1.0),
@@ -161,13 +173,29 @@ class Tier:
 MOTION_DRAWS = 9
 
 
+#: NOISY with the per-point depth bias replaced by one correlated depth scale of the same bound.
+NOISY_CORRELATED = Noise(
+    pixel_noise=1.0, depth_scale=0.2, depth_noise=0.02, intrinsics_error=0.05, action_latency=1, feature_dropout=0.02
+)
+
+
 TIERS: dict[str, Tier] = {
     "nominal": Tier("nominal", 0.15, (-0.2, 0.6), (0.0, 60.0), 15.0),
     "large_rotation": Tier("large_rotation", 0.03, (-0.1, 0.2), (90.0, 179.0), 5.0),
     "fov_critical": Tier("fov_critical", 0.35, (-0.1, 0.5), (0.0, 30.0), 10.0, border_px=(5.0, 40.0)),
     "noisy": Tier("noisy", 0.15, (-0.2, 0.6), (0.0, 60.0), 15.0, noise=NOISY),
     "tracking": Tier("tracking", 0.15, (-0.2, 0.6), (0.0, 60.0), 15.0, tracking=True),
+    # the separating tiers: where the tuned analytic laws fail in different ways
+    "large_rotation_noisy": Tier("large_rotation_noisy", 0.03, (-0.1, 0.2), (90.0, 179.0), 5.0, noise=NOISY),
+    "flip_noisy": Tier("flip_noisy", 0.03, (-0.1, 0.2), (175.0, 180.0), 5.0, noise=NOISY),
+    "border_roll_noisy": Tier(
+        "border_roll_noisy", 0.35, (-0.1, 0.5), (60.0, 150.0), 10.0, noise=NOISY, border_px=(5.0, 40.0)
+    ),
+    "noisy_correlated": Tier("noisy_correlated", 0.15, (-0.2, 0.6), (0.0, 60.0), 15.0, noise=NOISY_CORRELATED),
 }
+
+#: The tiers on which the goal check asks a learned policy to beat the tuned analytic baselines.
+SEPARATING_TIERS = ("large_rotation_noisy", "flip_noisy", "border_roll_noisy", "noisy_correlated")
 
 
 def get_tier(name: str) -> Tier:

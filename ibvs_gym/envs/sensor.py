@@ -7,7 +7,8 @@
    its last observed value is held and its visibility flag is 0;
 3. pixel noise: u, v += sigma N(0, 1) each;
 4. depth: Z (1 + b_k) (1 + sigma_z N(0, 1)), with b_k ~ U(-depth_bias, depth_bias) drawn per point and
-   episode;
+   episode; with a correlated depth scale, (1 + b_k) becomes (1 + b_k)(1 + c), c ~ U(-depth_scale,
+   depth_scale) drawn once per episode;
 5. normalization with the *believed* intrinsics fx, fy, cx, cy, each the true one times 1 + d,
    d ~ U(-intrinsics_error, intrinsics_error) per parameter and episode (the desired features too);
 6. the values are clipped into the observation space and written through the ``ObservationLayout``.
@@ -165,14 +166,19 @@ class PointSensor:
 
     @property
     def draws(self) -> int:
-        """Uniforms a reset takes per row: 4 intrinsics factors, then one depth bias per point."""
-        return 4 + self.layout.n
+        """Uniforms a reset takes per row: 4 intrinsics factors, one depth bias per point, then the
+        correlated depth scale only when it is used (so the other tiers' episodes are unchanged)."""
+        return 4 + self.layout.n + (1 if self.noise.depth_scale > 0 else 0)
 
     def reset_rows(self, rows: np.ndarray, u: np.ndarray, seeds: np.ndarray) -> None:
         """Draw the rows' episode constants from uniforms u (k, draws) and their noise-stream seeds."""
         e = self.noise.intrinsics_error
         self.k_believed[rows] = self.k_true * (1.0 + e * (2 * u[:, :4] - 1))
-        self.depth_bias[rows] = self.noise.depth_bias * (2 * u[:, 4:] - 1)
+        n = self.layout.n
+        self.depth_bias[rows] = self.noise.depth_bias * (2 * u[:, 4 : 4 + n] - 1)
+        if self.noise.depth_scale > 0:
+            common = self.noise.depth_scale * (2 * u[:, 4 + n] - 1)
+            self.depth_bias[rows] = (1.0 + self.depth_bias[rows]) * (1.0 + common[:, None]) - 1.0
         self.seed[rows] = seeds
         kb = self.k_believed[rows]
         self.xy_star_obs[rows] = (self.uv_star[None] - kb[:, None, 2:]) / kb[:, None, :2]

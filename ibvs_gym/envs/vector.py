@@ -58,6 +58,7 @@ class PointServoVectorEnv(VectorEnv):
         tier: str | None = None,
         pixel_noise: float | None = None,
         depth_bias: float | None = None,
+        depth_scale: float | None = None,
         depth_noise: float | None = None,
         intrinsics_error: float | None = None,
         action_latency: int | None = None,
@@ -82,6 +83,7 @@ class PointServoVectorEnv(VectorEnv):
             camera=camera, object_points=object_points, n_points=n_points, desired_pose=desired_pose, dt=dt,
             max_linear=max_linear, max_angular=max_angular, success_tolerance_px=success_tolerance_px,
             tier=self._default_tier if tier is None else tier, pixel_noise=pixel_noise, depth_bias=depth_bias,
+            depth_scale=depth_scale,
             depth_noise=depth_noise, intrinsics_error=intrinsics_error, action_latency=action_latency,
             feature_dropout=feature_dropout, terminate_on_success=self._terminate_on_success,
             success_bonus=success_bonus, failure_penalty=failure_penalty, action_cost=action_cost,
@@ -128,11 +130,11 @@ class PointServoVectorEnv(VectorEnv):
         if seed is None:
             seeds: list[int | None] = [None] * self.num_envs
         elif isinstance(seed, int | np.integer) and not isinstance(seed, bool):
-            seeds = [int(seed) + i for i in range(self.num_envs)]
+            seeds = [as_int(seed, "seed", low=0) + i for i in range(self.num_envs)]
         elif isinstance(seed, list | tuple):
             seeds = list(seed)
             if len(seeds) != self.num_envs or not all(
-                s is None or (isinstance(s, int | np.integer) and not isinstance(s, bool)) for s in seeds
+                s is None or (isinstance(s, int | np.integer) and not isinstance(s, bool) and s >= 0) for s in seeds
             ):
                 raise ValueError(
                     f"seed must be an int, None or a list of {self.num_envs} ints or None, got {seed!r:.80}"
