@@ -233,7 +233,7 @@ def env_part(episodes: int, seed: int, out: Path, checkpoints: Path | None) -> s
         label = name if s is None else f"{name} seed {s}"
         recs = evaluate(policy, label, tier, episodes, EVAL_SEED_BASE + seed)
         records += recs
-    rows, best, outcomes, track = [], {}, {}, []
+    rows, best, outcomes, track, servo = [], {}, {}, [], []
     for tier in TIERS:
         for name in list(analytic[tier]) + list(learned):
             seeds = [s for s, _ in learned.get(name, [])]
@@ -261,6 +261,14 @@ def env_part(episodes: int, seed: int, out: Path, checkpoints: Path | None) -> s
                 fmt(s_["effort_median"], ".2f"),
                 ", ".join(f"{k} {v}" for k, v in sorted(s_["failures"].items())) or "-",
             ])  # fmt: skip
+            if tier in ("nominal", *SEPARATING_TIERS) and (name.endswith("(tuned)") or seeds):
+                med = lambda key, recs=recs: median([getattr(r, key) for r in recs if math.isfinite(getattr(r, key))])  # noqa: E731
+                servo.append([
+                    tier, name, fmt(med("peak_action"), ".2f"),
+                    f"{100 * np.mean([r.saturated_fraction for r in recs]):.0f}", fmt(med("image_straightness"), ".2f"),
+                    fmt(med("min_border_px"), ".0f"), fmt(med("max_cond_L"), ".0f"),
+                    f"{fmt(med('final_position_error_mm'), '.1f')} / {fmt(med('final_rotation_error_deg'), '.2f')}",
+                ])  # fmt: skip
             if TIERS[tier].tracking:
                 rms = [r.rms_pixel_error for r in recs if math.isfinite(r.rms_pixel_error)]
                 within = 100 * np.mean([r.time_in_tolerance for r in recs])
@@ -272,6 +280,11 @@ def env_part(episodes: int, seed: int, out: Path, checkpoints: Path | None) -> s
     )  # fmt: skip
     track_table = markdown(["policy", "RMS px error over the episode (median)", "time within tolerance %",
                             "within tolerance at the last step %"], track)  # fmt: skip
+    servo_table = markdown(
+        ["tier", "policy", "peak abs(a)", "steps at a twist limit %", "image path / chord", "min border px",
+         "max cond(L)", "final camera error mm / deg"],
+        servo,
+    )  # fmt: skip
     goal = goal_check(best, outcomes, [n for n in analytic["nominal"] if n.endswith("(tuned)")], list(learned))
     report = (
         f"# Policies in PointServo-v0\n\ncommit {git_commit()}, `agents/benchmark.py --episodes {episodes} "
@@ -286,6 +299,8 @@ def env_part(episodes: int, seed: int, out: Path, checkpoints: Path | None) -> s
         f"t: the fraction of all episodes that reached success by then (time-to-success curve; a failure never "
         f"counts); time to success p50: the step by which half of all episodes were solved. Final pixel "
         f"error over all episodes (behind-camera failures excluded); effort = sum of ||a||^2 dt.\n\n{table}\n\n"
+        f"Servoing metrics (medians over episodes; cond(L) of the true point interaction matrix along the "
+        f"path; the final camera pose error against the desired pose):\n\n{servo_table}\n\n"
         f"Tracking (the target moves; episodes never end on success):\n\n{track_table}\n\n{goal}\n\n"
         f"Plots in `env/plots/` of the output folder: success_vs_rotation.png, time_to_success_*.png, "
         f"image_trajectories_*.png, camera_paths_*.png, error_curves_nominal.png.\n"

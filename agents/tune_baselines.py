@@ -31,11 +31,14 @@ def main(argv: list[str] | None = None) -> int:
     if args.episodes < 10:
         parser.error("--episodes must be >= 10")
     t0 = time.perf_counter()
+    commit = git_commit()  # of the code that runs, taken before it runs
+    if commit.endswith("-dirty"):
+        print(f"warning: uncommitted changes ({commit}); the table's provenance will say so", file=sys.stderr)
     results = {}
     for tier in tiers:
         results[tier] = tune(tier, episodes=args.episodes, progress=lambda m: print(m, file=sys.stderr, flush=True))
     table = {
-        "commit": git_commit(),
+        "commit": commit,
         "command": "agents/tune_baselines.py " + " ".join(argv if argv is not None else sys.argv[1:]),
         "episodes": args.episodes,
         "seed": TUNING_SEED,

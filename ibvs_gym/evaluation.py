@@ -51,6 +51,13 @@ class Episode:
     effort: float  # sum over steps of ||action||^2 dt (normalized action units, s)
     rms_pixel_error: float = math.nan  # RMS over the episode's steps of the mean pixel error (inf if behind)
     time_in_tolerance: float = math.nan  # fraction of the episode's steps with every point within tolerance
+    peak_action: float = math.nan  # largest |a_i| commanded (1: at a twist limit)
+    saturated_fraction: float = math.nan  # fraction of steps with some |a_i| >= 0.999
+    image_straightness: float = math.nan  # median over points of image path length / start-to-end distance
+    min_border_px: float = math.nan  # closest approach of a point to the image border, px (true pixels)
+    max_cond_L: float = math.nan  # largest condition number of the true interaction matrix on the path
+    final_position_error_mm: float = math.nan  # camera position error at the end, mm
+    final_rotation_error_deg: float = math.nan  # camera rotation error at the end, deg
 
     def as_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -102,6 +109,16 @@ def evaluate(
     effort = np.zeros(episodes)
     sq_error = np.zeros(episodes)
     in_tol = np.zeros(episodes)
+    peak = np.zeros(episodes)
+    saturated = np.zeros(episodes)
+    cam = venv.config.camera
+    uv_prev = truth.uv.copy()
+    uv_start = truth.uv.copy()
+    uv_end = truth.uv.copy()
+    image_path = np.zeros(truth.uv.shape[:2])
+    border = _border(truth.uv, cam)
+    cond = _conditioning(truth)
+    final_pose = truth.T_c_o.copy()
     dmax, dmin = info["depth"].copy(), info["depth"].copy()
     e0 = info["pixel_error"].copy()
     rel = truth.initial_T_c_o[:, :3, :3] @ truth.T_cd_o[:3, :3].T
@@ -121,8 +138,18 @@ def evaluate(
         action = np.asarray(action, dtype=np.float64).reshape(episodes, 6)
         obs, _, te, tr, info = venv.step(action)
         live = ~done
-        pos = venv.true_state().T_w_c[:, :3, 3]
+        now = venv.true_state()
+        pos = now.T_w_c[:, :3, 3]
         path[live] += np.linalg.norm(pos[live] - prev[live], axis=1)
+        a_max = np.abs(action).max(axis=1)
+        peak[live] = np.maximum(peak[live], a_max[live])
+        saturated[live] += a_max[live] >= 0.999
+        visible = now.uv > -1e8  # points behind the camera are parked at -1e9
+        step_len = np.where(visible.all(axis=2), np.linalg.norm(now.uv - uv_prev, axis=2), 0.0)
+        image_path[live] += step_len[live]
+        uv_prev = now.uv.copy()
+        border[live] = np.minimum(border[live], _border(now.uv, cam)[live])
+        cond[live] = np.maximum(cond[live], _conditioning(now)[live])
         prev = pos.copy()
         effort[live] += (np.clip(action[live], -1, 1) ** 2).sum(axis=1) * dt
         sq_error[live] += info["pixel_error"][live] ** 2
@@ -137,8 +164,16 @@ def evaluate(
             steps[new] = info["step"][new]
             final_err[new] = info["pixel_error"][new]
             end_pos[new] = pos[new]
+            uv_end[new] = now.uv[new]
+            final_pose[new] = now.T_c_o[new]
             done |= new
     straight = np.linalg.norm(end_pos - start, axis=1)
+    chord = np.linalg.norm(uv_end - uv_start, axis=2)
+    straightness = np.median(np.where(chord > 1.0, image_path / np.maximum(chord, 1e-12), np.nan), axis=1)
+    # the camera's pose error: T_cd_c = T_cd_o T_c_o^-1 (identity at the goal)
+    T_cd_c = truth.T_cd_o[None] @ np.linalg.inv(final_pose)
+    pos_err = 1000 * np.linalg.norm(T_cd_c[:, :3, 3], axis=1)
+    rot_err = np.degrees(np.linalg.norm(so3.log(_orthonormal(T_cd_c[:, :3, :3])), axis=1))
     return [
         Episode(
             policy=name,
@@ -159,9 +194,48 @@ def evaluate(
             effort=float(effort[i]),
             rms_pixel_error=float(math.sqrt(sq_error[i] / max(steps[i], 1))),
             time_in_tolerance=float(in_tol[i] / max(steps[i], 1)),
+            peak_action=float(peak[i]),
+            saturated_fraction=float(saturated[i] / max(steps[i], 1)),
+            image_straightness=float(straightness[i]),
+            min_border_px=float(border[i]),
+            max_cond_L=float(cond[i]),
+            final_position_error_mm=float(pos_err[i]),
+            final_rotation_error_deg=float(rot_err[i]),
         )
         for i in range(episodes)
     ]
+
+
+def _border(uv: np.ndarray, camera: Any) -> np.ndarray:
+    """(B,) smallest distance of a point to the image border, px (negative outside the image)."""
+    u, v = uv[..., 0], uv[..., 1]
+    d = np.minimum(np.minimum(u, camera.width - 1 - u), np.minimum(v, camera.height - 1 - v))
+    return d.min(axis=1)
+
+
+def _conditioning(truth: Any) -> np.ndarray:
+    """(B,) condition number of the true point interaction matrix (inf with a point behind the camera)."""
+    P = transform_points(truth.T_c_o, truth.object_points)
+    z = P[..., 2]
+    ok = (z > 1e-6).all(axis=1)
+    zs = np.where(z > 1e-6, z, 1.0)
+    x, y = P[..., 0] / zs, P[..., 1] / zs
+    iz = 1.0 / zs
+    zero = np.zeros_like(x)
+    rows_x = np.stack([-iz, zero, x * iz, x * y, -(1 + x * x), y], axis=-1)
+    rows_y = np.stack([zero, -iz, y * iz, 1 + y * y, -x * y, -x], axis=-1)
+    L = np.stack([rows_x, rows_y], axis=2).reshape(z.shape[0], -1, 6)
+    ev = np.linalg.eigvalsh(np.swapaxes(L, 1, 2) @ L)  # squared singular values, ascending
+    cond = np.sqrt(ev[:, -1] / np.maximum(ev[:, 0], 1e-300))
+    return np.where(ok, cond, np.inf)
+
+
+def _orthonormal(R: np.ndarray) -> np.ndarray:
+    """The nearest rotations (SVD) of products that drifted from SO(3) by rounding."""
+    u, _, vt = np.linalg.svd(R)
+    d = np.sign(np.linalg.det(u @ vt))
+    u[..., :, -1] *= d[..., None]
+    return u @ vt
 
 
 def wilson(successes: int, n: int, confidence: float = 0.95) -> tuple[float, float]:

@@ -38,16 +38,44 @@ def test_episode_records_match_a_single_env_rollout():
     policy = IBVSPolicy.from_env(env)
     obs, info = env.reset(seed=42)
     assert info["pixel_error"] == rec.initial_pixel_error
-    prev, path, done = np.zeros(3), 0.0, False
+    prev, path, done, actions = np.zeros(3), 0.0, False, []
+    truth = env.unwrapped.true_state()
+    uvs, conds = [truth.uv[0]], [_cond(truth)]
     while not done:
-        obs, _, te, tr, info = env.step(policy.predict(obs)[0])
-        pos = env.unwrapped.true_state().T_w_c[0, :3, 3].copy()
+        a = policy.predict(obs)[0]
+        actions.append(a)
+        obs, _, te, tr, info = env.step(a)
+        truth = env.unwrapped.true_state()
+        pos = truth.T_w_c[0, :3, 3].copy()
         path += np.linalg.norm(pos - prev)
         prev, done = pos, te or tr
+        uvs.append(truth.uv[0])
+        conds.append(_cond(truth))
     assert (rec.success, rec.steps) == (info["is_success"], info["step"])
     assert rec.final_pixel_error == info["pixel_error"]
     assert rec.path_length == pytest.approx(path, rel=1e-12)
     assert rec.path_length >= rec.straight_line
+    # the servoing metrics, recomputed from the true state with plain numpy
+    uv = np.array(uvs)
+    assert rec.peak_action == pytest.approx(np.abs(actions).max(), rel=1e-6)
+    border = np.minimum(np.minimum(uv[..., 0], 639 - uv[..., 0]), np.minimum(uv[..., 1], 479 - uv[..., 1])).min()
+    assert rec.min_border_px == pytest.approx(border, rel=1e-9)
+    lengths = np.linalg.norm(np.diff(uv, axis=0), axis=2).sum(axis=0)
+    chords = np.linalg.norm(uv[-1] - uv[0], axis=1)
+    assert rec.image_straightness == pytest.approx(np.median(lengths / chords), rel=1e-9)
+    assert rec.max_cond_L == pytest.approx(max(conds), rel=1e-6)
+    T_cd_c = truth.T_cd_o @ np.linalg.inv(truth.T_c_o[0])
+    assert rec.final_position_error_mm == pytest.approx(1000 * np.linalg.norm(T_cd_c[:3, 3]), rel=1e-9)
+    angle = np.degrees(np.arccos(np.clip((np.trace(T_cd_c[:3, :3]) - 1) / 2, -1, 1)))
+    assert rec.final_rotation_error_deg == pytest.approx(angle, abs=1e-5)
+    assert rec.success and rec.final_position_error_mm < 5.0  # 2 px at 0.75 m is a few mm
+
+
+def _cond(truth):
+    from ibvs_gym.features import point_interaction_matrix
+
+    P = (truth.T_c_o[0, :3, :3] @ truth.object_points.T).T + truth.T_c_o[0, :3, 3]
+    return np.linalg.cond(point_interaction_matrix(P[:, :2] / P[:, 2:], P[:, 2]))
 
 
 def test_tracking_records_the_error_over_the_whole_episode():
