@@ -19,8 +19,10 @@ frame is T_c_o = exp(delta) @ T_cd_o with delta drawn as below (translation in m
 
 `fov_critical` and `border_roll_noisy` keep only starts whose closest point is 5-40 px from the image
 border. NOISY_CORRELATED: NOISY with the per-point depth bias replaced by one depth scale per episode,
-+-20 %. The last four are the separating tiers, where tuned analytic laws fail in different ways
-(the retreat, the 180 deg singularity, the image border, correlated depth errors).
++-20 %. The last four were built to separate the methods; once the baselines are tuned, two do
+(large_rotation_noisy: the best tuned law, mpj, 88 %; flip_noisy: mean 75.5 %) and are the goal
+check's tiers (``SEPARATING_TIERS``); border_roll_noisy (mpj 97.5 %) and noisy_correlated (100 %) do
+not and stay as robustness tiers.
 
 NOISY: pixel noise sigma 1 px, depth bias +-20 % per point and episode, depth noise 2 %, intrinsics
 error +-5 % (fx, fy, cx, cy each, per episode), one step of action latency, 2 % feature dropout.
@@ -194,8 +196,12 @@ TIERS: dict[str, Tier] = {
     "noisy_correlated": Tier("noisy_correlated", 0.15, (-0.2, 0.6), (0.0, 60.0), 15.0, noise=NOISY_CORRELATED),
 }
 
-#: The tiers on which the goal check asks a learned policy to beat the tuned analytic baselines.
-SEPARATING_TIERS = ("large_rotation_noisy", "flip_noisy", "border_roll_noisy", "noisy_correlated")
+#: The tiers on which the goal check asks a learned policy to beat the tuned analytic baselines: those
+#: where the best tuned analytic law stays below 90 % on the tuning episodes (large_rotation_noisy: mpj
+#: 88 %; flip_noisy: mean 75.5 %). border_roll_noisy (mpj 97.5 %) and noisy_correlated (every IBVS law
+#: 100 %: a common depth scale only rescales the translation gain) were built to separate and do not,
+#: once tuned; they stay as robustness tiers.
+SEPARATING_TIERS = ("large_rotation_noisy", "flip_noisy")
 
 
 def get_tier(name: str) -> Tier:
