@@ -193,7 +193,7 @@ def zero_policy(venv: PointServoVectorEnv) -> object:
     return Zero()
 
 
-def env_part(episodes: int, seed: int, out: Path, checkpoints: Path | None) -> str:
+def env_part(episodes: int, seed: int, out: Path, checkpoints: Path | None, tiers: list[str] | None = None) -> str:
     """The baseline and learned policies through the env on every tier; returns the markdown report."""
     from tqdm import tqdm  # the progress bar, on stderr
 
@@ -206,11 +206,12 @@ def env_part(episodes: int, seed: int, out: Path, checkpoints: Path | None) -> s
         time_to_success_curves,
     )
 
+    tiers = list(TIERS) if tiers is None else tiers
     template = PointServoVectorEnv(1)
     # per tier: the registry's default gains (labelled "untuned"), the gains tuned for the tier on
     # tuning seeds of their own (ibvs_gym.tuning), and the do-nothing reference
     analytic: dict[str, dict[str, object]] = {}
-    for tier in TIERS:
+    for tier in tiers:
         # the untuned rows only where the earlier tables had them
         untuned = env_policies(template) if tier not in SEPARATING_TIERS else {}
         analytic[tier] = {f"{name} (untuned)": p for name, p in untuned.items()}
@@ -223,8 +224,8 @@ def env_part(episodes: int, seed: int, out: Path, checkpoints: Path | None) -> s
         from ibvs_gym.rl.shipped import load_policies
 
         learned = load_policies(checkpoints)
-    jobs = [(tier, name, None) for tier in TIERS for name in analytic[tier]]
-    jobs += [(tier, algo, s) for tier in TIERS for algo, seeds in learned.items() for s, _ in seeds]
+    jobs = [(tier, name, None) for tier in tiers for name in analytic[tier]]
+    jobs += [(tier, algo, s) for tier in tiers for algo, seeds in learned.items() for s, _ in seeds]
     records: list[Episode] = []
     bar = tqdm(jobs, desc="env benchmark", file=sys.stderr)
     for tier, name, s in bar:
@@ -234,7 +235,7 @@ def env_part(episodes: int, seed: int, out: Path, checkpoints: Path | None) -> s
         recs = evaluate(policy, label, tier, episodes, EVAL_SEED_BASE + seed)
         records += recs
     rows, best, outcomes, track, servo = [], {}, {}, [], []
-    for tier in TIERS:
+    for tier in tiers:
         for name in list(analytic[tier]) + list(learned):
             seeds = [s for s, _ in learned.get(name, [])]
             labels = [name] if not seeds else [f"{name} seed {s}" for s in seeds]
@@ -285,7 +286,8 @@ def env_part(episodes: int, seed: int, out: Path, checkpoints: Path | None) -> s
          "max cond(L)", "final camera error mm / deg"],
         servo,
     )  # fmt: skip
-    goal = goal_check(best, outcomes, [n for n in analytic["nominal"] if n.endswith("(tuned)")], list(learned))
+    tuned_names = [n for n in next(iter(analytic.values())) if n.endswith("(tuned)")]
+    goal = goal_check(best, outcomes, tuned_names, list(learned), tiers)
     report = (
         f"# Policies in PointServo-v0\n\ncommit {git_commit()}, `agents/benchmark.py --episodes {episodes} "
         f"--seed {seed}`; {episodes} paired episodes per tier and policy (seeds {EVAL_SEED_BASE + seed} + i, "
@@ -322,17 +324,18 @@ def env_part(episodes: int, seed: int, out: Path, checkpoints: Path | None) -> s
     success_vs_rotation(rot_records, shown + list(learned), out_plots / "success_vs_rotation.png")
     first = {f"{algo} seed {seeds[0][0]}": seeds[0][1] for algo, seeds in learned.items()}
     compare = {tier: {"IBVS current (tuned)": analytic[tier]["IBVS current (tuned)"], **first}
-               for tier in ("nominal", "large_rotation")}  # fmt: skip
-    for tier in ("nominal", "large_rotation"):
+               for tier in ("nominal", "large_rotation") if tier in tiers}  # fmt: skip
+    for tier in [t for t in ("nominal", "large_rotation") if t in tiers]:
         trajs = {name: rollout(p, tier, EVAL_SEED_BASE + seed) for name, p in compare[tier].items()}
         image_trajectories(trajs, template.config.camera.width, template.config.camera.height,
                            out_plots / f"image_trajectories_{tier}.png")  # fmt: skip
         camera_paths(trajs, out_plots / f"camera_paths_{tier}.png")
-    curves = {name: [rollout(p, "nominal", EVAL_SEED_BASE + seed + i).pixel_error for i in range(30)]
-              for name, p in compare["nominal"].items()}  # fmt: skip
-    error_curves(curves, out_plots / "error_curves_nominal.png")
-    tuned = [n for n in analytic["nominal"] if n.endswith("(tuned)")]
-    for tier in ("nominal", "noisy", *SEPARATING_TIERS):
+    if "nominal" in tiers:
+        curves = {name: [rollout(p, "nominal", EVAL_SEED_BASE + seed + i).pixel_error for i in range(30)]
+                  for name, p in compare["nominal"].items()}  # fmt: skip
+        error_curves(curves, out_plots / "error_curves_nominal.png")
+    tuned = tuned_names
+    for tier in [t for t in ("nominal", "noisy", *SEPARATING_TIERS) if t in tiers]:
         top = max(tuned, key=lambda n: best[(tier, n)][0])
         shown_curves = {n: outcomes[(tier, n)][2] for n in [top, "IBVS current (tuned)", *learned]}
         time_to_success_curves(shown_curves, tier, out_plots / f"time_to_success_{tier}.png")
@@ -418,6 +421,7 @@ def goal_check(
     outcomes: dict[tuple[str, str], tuple[np.ndarray, np.ndarray, np.ndarray]],
     tuned: list[str],
     learned: list[str],
+    tiers: list[str],
 ) -> str:
     """The project's goal, from paired tests against the best tuned analytic baseline of each tier:
     on nominal, success within 1 point and the time to success p50 within 20 % of the baseline's; on
@@ -428,6 +432,8 @@ def goal_check(
     lines = ["**Goal check** (learned vs the best tuned analytic baseline per tier, on the same episodes):", ""]
     for algo in learned:
         for tier, need in (("nominal", -1.0), *((t, 10.0) for t in SEPARATING_TIERS)):
+            if tier not in tiers:
+                continue
             top = max(tuned, key=lambda n: best[(tier, n)][0])
             (s_l, e_l, t_l), (s_i, e_i, t_i) = best[(tier, algo)], best[(tier, top)]
             S_l, E_l, _ = outcomes[(tier, algo)]
@@ -496,6 +502,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--checkpoints", type=Path, default=Path("checkpoints/PointServo-v0"),
                         help="the shipped learned policies (default checkpoints/PointServo-v0)")  # fmt: skip
     parser.add_argument("--no-learned", action="store_true", help="evaluate the analytic policies only")
+    parser.add_argument("--tiers", default=None, help="comma-separated tiers of the env part (default all)")
     parser.add_argument(
         "--readme", type=Path, default=None, help="also replace the generated tables between the markers in this README"
     )
@@ -506,6 +513,9 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"--parts: unknown {sorted(unknown)}; choose from analytic, env")
     if args.episodes < 1:
         parser.error("--episodes must be >= 1")
+    tiers = None if args.tiers is None else [t for t in args.tiers.split(",") if t]
+    if tiers is not None and (not tiers or set(tiers) - set(TIERS)):
+        parser.error(f"--tiers: choose from {', '.join(TIERS)}")
     t0 = time.perf_counter()
     reports = {}
     # Every file goes into a fresh folder beside --out, renamed into place as a whole at the end: a
@@ -520,7 +530,7 @@ def main(argv: list[str] | None = None) -> int:
             ckpt = None if args.no_learned else args.checkpoints
             reports["tuning"] = tuning_report()
             write_text(stage / "env" / "tuning.md", reports["tuning"])
-            reports["env"] = env_part(args.episodes, args.seed, stage, ckpt)
+            reports["env"] = env_part(args.episodes, args.seed, stage, ckpt, tiers)
             if ckpt is not None:
                 reports["learning"] = learning_part(ckpt, stage)
         os.chmod(stage, default_mode(directory=True))  # mkdtemp makes it 0700
