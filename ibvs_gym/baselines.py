@@ -24,7 +24,7 @@ import numpy as np
 
 from ibvs_gym.controllers import IBVS, PBVS, AdaptiveGain
 from ibvs_gym.controllers.gains import Gain
-from ibvs_gym.policies import IBVSPolicy, PBVSPolicy
+from ibvs_gym.policies import IBVSPolicy, PBVSPolicy, env_spaces
 
 #: ViSP tutorial-ibvs-4pts's lambda, used by the analytic part for the constant-gain baselines.
 VISP_TUTORIAL_GAIN = 0.5
@@ -65,9 +65,7 @@ class Baseline:
         limits, dt and, for PBVS, the target's geometry."""
         g = self.gain if gain is None else gain
         cfg = env.unwrapped.config
-        single = hasattr(env, "single_observation_space")
-        obs_space = env.single_observation_space if single else env.observation_space
-        act_space = env.single_action_space if single else env.action_space
+        obs_space, act_space = env_spaces(env)
         lim = {"max_linear": cfg.max_linear, "max_angular": cfg.max_angular}
         if self.kind == "ibvs":
             opts = dict(self.options)

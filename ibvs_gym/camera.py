@@ -77,6 +77,12 @@ class PinholeCamera:
         check_depth(z, "P_c")
         return p[..., :2] / z[..., None], z.copy()
 
+    def border_distance(self, uv: np.ndarray) -> np.ndarray:
+        """Distance (..., N) of pixels (..., N, 2) to the nearest image border, px (< 0 outside the image);
+        no validation (for hot paths given pixels this package computed)."""
+        u, v = uv[..., 0], uv[..., 1]
+        return np.minimum(np.minimum(u, self.width - 1 - u), np.minimum(v, self.height - 1 - v))
+
     def in_view(self, uv: np.ndarray, margin: float = 0.0) -> np.ndarray:
         """Whether pixels (..., 2) lie in the image, at least ``margin`` pixels from its border."""
         uv = check_last(uv, 2, "uv")

@@ -18,6 +18,7 @@ from scipy.stats import binomtest
 from ibvs_gym._checks import as_float, as_int
 from ibvs_gym.envs.scenarios import get_tier
 from ibvs_gym.envs.vector import PointServoVectorEnv, PointTrackingVectorEnv
+from ibvs_gym.features import point_interaction_matrix
 from ibvs_gym.geometry import so3, transform_points
 
 
@@ -208,23 +209,16 @@ def evaluate(
 
 def _border(uv: np.ndarray, camera: Any) -> np.ndarray:
     """(B,) smallest distance of a point to the image border, px (negative outside the image)."""
-    u, v = uv[..., 0], uv[..., 1]
-    d = np.minimum(np.minimum(u, camera.width - 1 - u), np.minimum(v, camera.height - 1 - v))
-    return d.min(axis=1)
+    return camera.border_distance(uv).min(axis=1)
 
 
 def _conditioning(truth: Any) -> np.ndarray:
     """(B,) condition number of the true point interaction matrix (inf with a point behind the camera)."""
-    P = transform_points(truth.T_c_o, truth.object_points)
+    P = truth.points_c
     z = P[..., 2]
     ok = (z > 1e-6).all(axis=1)
-    zs = np.where(z > 1e-6, z, 1.0)
-    x, y = P[..., 0] / zs, P[..., 1] / zs
-    iz = 1.0 / zs
-    zero = np.zeros_like(x)
-    rows_x = np.stack([-iz, zero, x * iz, x * y, -(1 + x * x), y], axis=-1)
-    rows_y = np.stack([zero, -iz, y * iz, 1 + y * y, -x * y, -x], axis=-1)
-    L = np.stack([rows_x, rows_y], axis=2).reshape(z.shape[0], -1, 6)
+    zs = np.where(ok[:, None], z, 1.0)  # rows with a point behind get a dummy, then inf
+    L = point_interaction_matrix(P[..., :2] / zs[..., None], zs)
     ev = np.linalg.eigvalsh(np.swapaxes(L, 1, 2) @ L)  # squared singular values, ascending
     cond = np.sqrt(ev[:, -1] / np.maximum(ev[:, 0], 1e-300))
     return np.where(ok, cond, np.inf)

@@ -23,11 +23,18 @@ from ibvs_gym.controllers import IBVS, PBVS
 from ibvs_gym.controllers.gains import Gain
 from ibvs_gym.envs.layout import ObservationLayout
 
-__all__ = ["DEPTH_FLOOR", "IBVSPolicy", "ObservationLayout", "PBVSPolicy"]
+__all__ = ["DEPTH_FLOOR", "IBVSPolicy", "ObservationLayout", "PBVSPolicy", "env_spaces"]
 
 #: Depth estimates are floored here before they reach the interaction matrix (a clipped estimate of
 #: 0 m would otherwise be rejected as a point at the camera centre).
 DEPTH_FLOOR = 1e-3
+
+
+def env_spaces(env: Any) -> tuple[Any, Any]:
+    """(observation space, action space) of a single env, or a vector env's single-env spaces."""
+    if hasattr(env, "single_observation_space"):
+        return env.single_observation_space, env.single_action_space
+    return env.observation_space, env.action_space
 
 
 class _AnalyticPolicy:
@@ -49,13 +56,6 @@ class _AnalyticPolicy:
     def _limits_of(cls, env: Any) -> tuple[float, float, float]:
         cfg = env.unwrapped.config
         return cfg.max_linear, cfg.max_angular, cfg.dt
-
-    @staticmethod
-    def _spaces_of(env: Any) -> tuple[Any, Any]:
-        """A single env's spaces, or a vector env's single-env spaces."""
-        if hasattr(env, "single_observation_space"):
-            return env.single_observation_space, env.single_action_space
-        return env.observation_space, env.action_space
 
     def inputs(self, observation: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """What the controller is given of (B, 7n + 6) observations: xy (B, n, 2), Z (B, n), xy* (B, n, 2)
@@ -150,7 +150,7 @@ class IBVSPolicy(_AnalyticPolicy):
     def from_env(cls, env: Any, interaction: str = "current", gain: Gain = 1.0, **ibvs_options: Any) -> IBVSPolicy:
         """Build from an env (its spaces, twist limits and dt)."""
         lin, ang, dt = cls._limits_of(env)
-        return cls(*cls._spaces_of(env), interaction, gain, max_linear=lin, max_angular=ang, dt=dt,
+        return cls(*env_spaces(env), interaction, gain, max_linear=lin, max_angular=ang, dt=dt,
                    **ibvs_options)  # fmt: skip
 
     def __repr__(self) -> str:
@@ -193,7 +193,7 @@ class PBVSPolicy(_AnalyticPolicy):
     @classmethod
     def from_env(cls, env: Any, gain: Gain = 1.0, translation: str = "camera") -> PBVSPolicy:
         lin, ang, _ = cls._limits_of(env)
-        return cls(*cls._spaces_of(env), env.unwrapped.config.object_points, gain, translation=translation,
+        return cls(*env_spaces(env), env.unwrapped.config.object_points, gain, translation=translation,
                    max_linear=lin, max_angular=ang)  # fmt: skip
 
     def __repr__(self) -> str:

@@ -27,7 +27,7 @@ from ibvs_gym.envs.layout import ObservationLayout
 from ibvs_gym.envs.plant import KinematicPlant
 from ibvs_gym.envs.scenarios import MOTION_DRAWS, Noise, Tier, get_tier
 from ibvs_gym.envs.sensor import PointSensor
-from ibvs_gym.envs.task import RewardWeights, ServoTask
+from ibvs_gym.envs.task import REASONS, RewardWeights, ServoTask
 from ibvs_gym.geometry import transform_points
 from ibvs_gym.sim.kinematic import desired_features, square_target
 
@@ -183,6 +183,7 @@ class TrueState:
         initial_T_c_o: (B, 4, 4) the target poses in the camera frames at the episodes' starts.
         T_cd_o: (4, 4) the target pose in the desired camera frame.
         object_points: (N, 3) the target points in the target frame, m.
+        points_c: (B, N, 3) the target points in the camera frames, m.
         uv: (B, N, 2) true pixels of the points; a point at Z <= 1e-9 is put at (-1e9, -1e9).
         uv_star: (N, 2) desired pixels.
         step: (B,) steps since each episode's start.
@@ -194,6 +195,7 @@ class TrueState:
     initial_T_c_o: np.ndarray
     T_cd_o: np.ndarray
     object_points: np.ndarray
+    points_c: np.ndarray
     uv: np.ndarray
     uv_star: np.ndarray
     step: np.ndarray
@@ -268,21 +270,16 @@ class ServoCore:
         self.task.start_rows(r)
 
     def _check_start(self, T_c_o: np.ndarray) -> None:
-        """Refuse explicit start poses (k, 4, 4) from which the episode would fail at once, with why."""
-        c = self.cfg
-        P = transform_points(T_c_o, c.object_points)
-        z = P[..., 2]
-        why = None
-        if (z <= 0).any():
-            why = "a target point is behind the camera"
-        elif (z < c.z_min).any():
-            why = f"a target point is closer than z_min = {c.z_min} m"
-        elif (z > c.z_max).any():
-            why = f"a target point is farther than z_max = {c.z_max} m"
-        elif not c.camera.in_view(c.camera.to_pixels(P[..., :2] / z[..., None])).all():
-            why = "a target point is outside the image"
-        if why is not None:
-            raise ValueError(f"options['T_c_o']: {why} at the start, so the episode would fail at once")
+        """Refuse explicit start poses (k, 4, 4) from which the episode would fail at once, with why
+        (the task's own failure test, so the two cannot disagree)."""
+        P = np.ascontiguousarray(transform_points(T_c_o, self.cfg.object_points))
+        k = P.shape[0]
+        reason = np.zeros(k, dtype=np.int64)
+        self.task.failure_reasons(P, reason)
+        if reason.any():
+            why = REASONS[int(reason[np.flatnonzero(reason)[0]])].replace("_", " ")
+            raise ValueError(f"options['T_c_o']: the start fails at once ({why}); choose a pose with the "
+                             f"target in view, {self.cfg.z_min} to {self.cfg.z_max} m away")  # fmt: skip
 
     def _observe(self, rows: np.ndarray) -> None:
         p = self.plant
@@ -316,16 +313,17 @@ class ServoCore:
     def true_pixels(self, row: int) -> np.ndarray:
         """True pixels (N, 2) of row's points, for rendering and analysis; a point at Z <= 1e-9 is put
         far outside the image (-1e9, -1e9) rather than made non-finite."""
-        return self._pixels(self.T_c_o()[row : row + 1])[0]
+        return self._pixels(transform_points(self.T_c_o()[row : row + 1], self.cfg.object_points))[0]
 
-    def _pixels(self, T_c_o: np.ndarray) -> np.ndarray:
-        P = transform_points(T_c_o, self.cfg.object_points)
+    def _pixels(self, P: np.ndarray) -> np.ndarray:
+        """True pixels of camera-frame points (..., N, 3); Z <= 1e-9 goes to (-1e9, -1e9)."""
         z = np.where(P[..., 2] > 1e-9, P[..., 2], np.nan)
         return self.cfg.camera.to_pixels(np.nan_to_num(P[..., :2] / z[..., None], nan=-1e9))
 
     def true_state(self) -> TrueState:
         """A copy of the true state of every row (see TrueState)."""
         T_c_o = self.T_c_o()
+        P = transform_points(T_c_o, self.cfg.object_points)
         return TrueState(
             T_w_c=self.plant.T_w_c.copy(),
             T_w_o=self.plant.T_w_o.copy(),
@@ -333,7 +331,8 @@ class ServoCore:
             initial_T_c_o=self.initial_T_c_o.copy(),
             T_cd_o=self.cfg.T_cd_o.copy(),
             object_points=self.cfg.object_points.copy(),
-            uv=self._pixels(T_c_o),
+            points_c=P,
+            uv=self._pixels(P),
             uv_star=self.uv_star.copy(),
             step=self.plant.step_count.copy(),
         )

@@ -140,10 +140,7 @@ class Tier:
             ok = (z > 0.05).all(axis=1)
             uv = np.where(ok[:, None, None], P[..., :2] / np.where(z > 0.05, z, 1.0)[..., None], -1e9)
             uv = uv * (camera.fx, camera.fy) + (camera.cx, camera.cy)
-            border = np.minimum(
-                np.minimum(uv[..., 0], camera.width - 1 - uv[..., 0]),
-                np.minimum(uv[..., 1], camera.height - 1 - uv[..., 1]),
-            ).min(axis=1)
+            border = camera.border_distance(uv).min(axis=1)
             ok &= border >= margin_px
             if self.border_px is not None:
                 ok &= (border >= self.border_px[0]) & (border <= self.border_px[1])

@@ -193,6 +193,13 @@ class ServoTask:
         assess(rows, points_c, self.k_true, self.uv_star, self._limits, self.pixel_error, self.pixel_error_max,
                self.depth, self.reason)  # fmt: skip
 
+    def failure_reasons(self, points_c: np.ndarray, reason: np.ndarray) -> None:
+        """The failure reason (k,) of k camera-frame point sets (k, N, 3), without touching the rows."""
+        k = points_c.shape[0]
+        scratch = np.zeros(k)
+        assess(np.arange(k, dtype=np.int64), points_c, self.k_true, self.uv_star, self._limits, scratch.copy(),
+               scratch.copy(), scratch.copy(), reason)  # fmt: skip
+
     def start_rows(self, rows: np.ndarray) -> None:
         """After ``assess`` at a reset: no reward yet, the error is the progress reference."""
         self.prev_error[rows] = self.pixel_error[rows]
