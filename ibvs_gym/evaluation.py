@@ -95,7 +95,7 @@ def evaluate(
         The episodes in order.
     """
     get_tier(tier)
-    episodes = as_int(episodes, "episodes", low=1, high=10**7)
+    episodes = as_int(episodes, "episodes", low=1, high=100_000)  # one sub-env each: ~2 kB a row
     seed = as_int(seed, "seed", low=0, high=2**62)
     max_episode_steps = as_int(max_episode_steps, "max_episode_steps", low=1)
     if not hasattr(policy, "predict"):

@@ -43,7 +43,7 @@ def hierarchical_interval(
 ) -> tuple[float, float, float]:
     """(mean success, low, high) over a (seeds, episodes) 0/1 matrix, by a two-stage bootstrap."""
     s = _matrix(success, "success")
-    reps = as_int(reps, "reps", low=100, high=10**7)
+    reps = as_int(reps, "reps", low=100, high=100_000)  # the index array is reps x seeds x episodes
     rng = np.random.default_rng(as_int(seed, "seed", low=0))
     k, n = s.shape
     seeds = rng.integers(0, k, size=(reps, k))

@@ -38,8 +38,10 @@ class ObservationLayout:
     n: int
 
     def __post_init__(self) -> None:
-        if isinstance(self.n, bool) or not isinstance(self.n, int | np.integer) or self.n < 1:
-            raise ValueError(f"n must be an integer >= 1 (the number of points), got {self.n!r}")
+        if isinstance(self.n, bool) or not isinstance(self.n, int | np.integer) or not 1 <= self.n <= 1000:
+            raise ValueError(
+                f"n must be an integer in [1, 1000] (the number of points, as the envs allow), got {self.n!r}"
+            )
 
     @classmethod
     def from_dim(cls, obs_dim: int, name: str = "obs_dim") -> ObservationLayout:
@@ -47,7 +49,7 @@ class ObservationLayout:
         if isinstance(obs_dim, bool) or not isinstance(obs_dim, int | np.integer):
             raise TypeError(f"{name} must be an integer, got {type(obs_dim).__name__}")
         n, rem = divmod(int(obs_dim) - 6, 7)
-        if rem or n < 1:
+        if rem or not 1 <= n <= 1000:
             raise ValueError(f"{name}: a PointServo observation has 7 n + 6 entries, got {obs_dim}")
         return cls(n)
 

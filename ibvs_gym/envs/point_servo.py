@@ -307,7 +307,7 @@ class PointServoGoalEnv(PointServoEnv):
             raise ValueError(f"achieved_goal and desired_goal must have the same shape, got {a.shape} and {d.shape}")
         cam = self._config.camera
         diff = (a - d).reshape((*a.shape[:-1], -1, 2)) * (cam.fx, cam.fy)
-        far = np.sqrt((diff**2).sum(axis=-1)).max(axis=-1) >= self._config.success_tolerance_px
+        far = np.hypot(diff[..., 0], diff[..., 1]).max(axis=-1) >= self._config.success_tolerance_px  # no overflow
         return -far.astype(np.float64)
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:

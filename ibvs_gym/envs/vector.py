@@ -68,7 +68,7 @@ class PointServoVectorEnv(VectorEnv):
         action_cost: float = 0.01,
         render_mode: None = None,
     ) -> None:
-        num_envs = as_int(num_envs, "num_envs", low=1, high=10**7)
+        num_envs = as_int(num_envs, "num_envs", low=1, high=100_000)  # ~2 kB of state a sub-env
         if max_episode_steps is not None:
             max_episode_steps = as_int(max_episode_steps, "max_episode_steps", low=1)
         try:

@@ -269,12 +269,12 @@ def run_servo(
         if (z < MIN_DEPTH).any():
             reason = "too_close"
             break
-        if (z > max_depth).any():
-            reason = "too_far"
-            break
         xys.append(xy)
         err = float(np.sum((xy.reshape(-1) - s_star) ** 2))
         errors.append(err)
+        if (z > max_depth).any():  # after the error: the features are still defined, so it is recorded
+            reason = "too_far"
+            break
         if camera is not None and not camera.in_view(camera.to_pixels(xy)).all():
             reason = "out_of_view"
             break
