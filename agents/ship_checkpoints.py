@@ -16,7 +16,14 @@ from pathlib import Path
 
 from ibvs_gym._io import write_text
 from ibvs_gym.rl.policy_io import save_policy
+from ibvs_gym.rl.shipped import ALGOS, check_clean_commit
 from ibvs_gym.rl.train import load_run
+
+
+def _wall_s(run: Path) -> float:
+    """The training wall time of a run, s: the last row of its learning curve."""
+    rows = (run / "learning_curve.csv").read_text().strip().splitlines()[1:]
+    return float(rows[-1].split(",")[1]) if rows else float("nan")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -27,13 +34,18 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     entries = []
     results = [r for path in args.results for r in json.loads(path.read_text())]
+    for r in results:  # every run from a clean commit before anything is written
+        check_clean_commit((Path(r["run"]) / "git_commit.txt").read_text().strip(), f"{r['run']}/git_commit.txt")
     for r in results:
         run = Path(r["run"])
         model, cfg = load_run(run)
         expected = "ErrorGainPolicy" if cfg.ppo.policy == "error_gain" else "ActorCriticPolicy"
         if type(model.policy).__name__ != expected:
             raise SystemExit(f"{run}: the policy is a {type(model.policy).__name__}, the config says {expected}")
-        algo = ("residual_ppo" if cfg.residual else "ppo") + ("_mixed" if cfg.tiers else "")
+        algo = Path(r["config"]).stem  # configs/<algo>.yaml
+        if algo not in ALGOS:
+            raise SystemExit(f"{r['config']}: the config's name must be one of {sorted(ALGOS)}")
+        commit = (run / "git_commit.txt").read_text().strip()
         name = f"{algo}_seed{r['seed']}"
         save_policy(model.policy, args.dest / f"{name}.safetensors", args.dest / f"{name}.json")
         shutil.copyfile(run / "learning_curve.csv", args.dest / f"{name}_learning_curve.csv")
@@ -50,10 +62,14 @@ def main(argv: list[str] | None = None) -> int:
             "policy_class": type(model.policy).__name__,
             "residual": cfg.residual,
             "residual_scale": cfg.residual_scale,
+            "residual_base": cfg.residual_base,
+            "residual_gain": cfg.residual_gain,
+            "validation_tier": cfg.validation_tier,
             "timesteps": int(model.num_timesteps),
             "validation_success": r["success"],
             "command": f"python agents/train_ppo.py --env {cfg.env_id} --config {r['config']} --seed {r['seed']}",
-            "commit": (run / "git_commit.txt").read_text().strip(),
+            "commit": commit,
+            "wall_s": _wall_s(run),
             "learning_curve": f"{name}_learning_curve.csv",
         })  # fmt: skip
     write_text(args.dest / "manifest.json", json.dumps({"checkpoints": entries}, indent=1) + "\n")

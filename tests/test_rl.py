@@ -30,9 +30,9 @@ def small_config(tmp_path, total=512, residual=False):
 
 
 def test_shipped_yaml_configs_load():
-    for path in (ROOT / "configs" / "ppo.yaml", ROOT / "configs" / "residual_ppo.yaml"):
+    for path in sorted((ROOT / "configs").glob("*.yaml")):
         cfg = load_config(path, "ibvs_gym/PointServo-v0")
-        assert cfg.total_timesteps <= 1_000_000
+        assert cfg.total_timesteps <= 2_000_000
         assert cfg.ppo.n_envs * cfg.ppo.n_steps % cfg.ppo.batch_size == 0
         again = dump_config(cfg)
         (path.parent / ".roundtrip.yaml").write_text(again)
@@ -40,6 +40,15 @@ def test_shipped_yaml_configs_load():
             assert load_config(path.parent / ".roundtrip.yaml", "ibvs_gym/PointServo-v0") == cfg
         finally:
             (path.parent / ".roundtrip.yaml").unlink()
+
+
+def test_config_rejects_a_residual_base_that_is_no_ibvs_baseline():
+    with pytest.raises(ValueError, match="residual_base"):
+        config_from_dict("ibvs_gym/PointServo-v0", {"residual_base": "PBVS camera"})
+    with pytest.raises(ValueError, match="residual_gain"):
+        config_from_dict("ibvs_gym/PointServo-v0", {"residual_gain": -1.0})
+    with pytest.raises(ValueError, match="tier"):
+        config_from_dict("ibvs_gym/PointServo-v0", {"validation_tier": "nope"})
 
 
 def test_config_rejects_unknown_keys_and_bad_values(tmp_path):
@@ -109,6 +118,11 @@ def test_residual_action_is_ibvs_plus_the_scaled_residual():
     obs, _ = venv.reset(seed=1)
     ibvs = IBVSPolicy(venv.single_observation_space, venv.single_action_space)
     np.testing.assert_array_equal(ResidualPolicy(Zero(), 0.3).predict(obs)[0], ibvs.predict(obs)[0])
+    # another base: IBVS mean at gain 8, the base of configs/residual_ppo_separating.yaml
+    mean = IBVSPolicy(venv.single_observation_space, venv.single_action_space, "mean", 8.0)
+    got = ResidualPolicy(Zero(), 0.3, None, "IBVS mean", 8.0).predict(obs)[0]
+    np.testing.assert_array_equal(got, mean.predict(obs)[0])
+    assert np.abs(got - ibvs.predict(obs)[0]).max() > 1e-3
 
 
 def _vecnormalize_count(run):
@@ -204,10 +218,18 @@ def test_shipped_policy_acts_as_the_trained_model(tmp_path, residual):
     cfg = replace(small_config(tmp_path, total=256, residual=residual), eval_every=10**6, checkpoint_every=10**6)
     run = train(cfg, 5, tmp_path / "runs", progress_bar=False, tensorboard=False)
     results = tmp_path / "results.json"
-    results.write_text(json.dumps([{"config": "tiny.yaml", "seed": 5, "run": str(run), "success": 0.0}]))
+    name = "residual_ppo.yaml" if residual else "ppo.yaml"
+    results.write_text(json.dumps([{"config": name, "seed": 5, "run": str(run), "success": 0.0}]))
+    # a run made from a modified checkout is not shipped (the test's own checkout may be either)
+    (run / "git_commit.txt").write_text("0123456789ab-dirty\n")
+    with pytest.raises(ValueError, match="not a clean commit"):
+        ship_checkpoints.main(["--results", str(results), "--dest", str(tmp_path / "ck")])
+    assert not (tmp_path / "ck" / "manifest.json").exists()
+    (run / "git_commit.txt").write_text("0123456789ab\n")
     assert ship_checkpoints.main(["--results", str(results), "--dest", str(tmp_path / "ck")]) == 0
     entry = read_manifest(tmp_path / "ck")[0]
     assert entry["policy_class"] == "ErrorGainPolicy" and entry["residual"] == residual
+    assert entry["commit"] == "0123456789ab" and entry["residual_base"] == "IBVS current"
     ((algo, [(seed, shipped)]),) = load_policies(tmp_path / "ck").items()
     assert seed == 5 and algo == ("Residual PPO" if residual else "PPO")
     model, cfg = load_run(run)

@@ -73,9 +73,14 @@ class TrainConfig:
     env_kwargs: dict[str, Any] = field(default_factory=dict)
     #: train on a mixture of tiers: {tier: share of n_envs}; empty: the env_kwargs' tier alone
     tiers: dict[str, float] = field(default_factory=dict)
-    #: residual PPO: the action is IBVS's (interaction current, gain 1) plus residual_scale * the agent's
+    #: residual PPO: the action is IBVS's (``residual_base`` at ``residual_gain``, by default IBVS current
+    #: at its registry gain 1) plus residual_scale * the agent's
     residual: bool = False
     residual_scale: float = 0.3
+    residual_base: str = "IBVS current"
+    residual_gain: float | None = None
+    #: the tier of the validation episodes (learning_curve.csv)
+    validation_tier: str = "nominal"
     eval_every: int = 200_000
     eval_episodes: int = 500
     checkpoint_every: int = 200_000
@@ -88,9 +93,16 @@ class TrainConfig:
                 raise ValueError(f"{name} must be an integer >= 1, got {v!r}")
         if not (math.isfinite(self.residual_scale) and self.residual_scale > 0):
             raise ValueError(f"residual_scale must be finite and > 0, got {self.residual_scale!r}")
-        if self.tiers:
-            from ibvs_gym.envs.scenarios import get_tier
+        from ibvs_gym import baselines
+        from ibvs_gym.envs.scenarios import get_tier
 
+        if self.residual_base not in baselines.BASELINES or baselines.BASELINES[self.residual_base].kind != "ibvs":
+            raise ValueError(f"residual_base must be a registered IBVS baseline, got {self.residual_base!r}")
+        g = self.residual_gain
+        if g is not None and not (isinstance(g, int | float) and not isinstance(g, bool) and 0 < g < 1e3):
+            raise ValueError(f"residual_gain must be a number in (0, 1000) or null, got {g!r}")
+        get_tier(self.validation_tier)
+        if self.tiers:
             for name, share in self.tiers.items():
                 get_tier(name)
                 if not (isinstance(share, int | float) and share > 0):

@@ -1,10 +1,11 @@
 """Residual PPO: the agent's action is added to the IBVS action.
 
-The applied action is clip(a_IBVS + residual_scale * a_agent, -1, 1), where a_IBVS is what the
-registered baseline ``BASE`` ("IBVS current", ``ibvs_gym.baselines``) outputs for the same observation,
-with the twist limits and dt of the env it acts in: the agent starts from a working controller and
-learns corrections. ``ResidualVecEnv`` applies it during training;
-``ResidualPolicy`` applies it at evaluation, with the same function.
+The applied action is clip(a_IBVS + residual_scale * a_agent, -1, 1), where a_IBVS is what a
+registered IBVS baseline (``ibvs_gym.baselines``; by default ``BASE`` = "IBVS current" at its registry
+gain, a config can name another and its gain) outputs for the same observation, with the twist limits
+and dt of the env it acts in: the agent starts from a working controller and learns corrections.
+``ResidualVecEnv`` applies it during training; ``ResidualPolicy`` applies it at evaluation, with the
+same function.
 
 References:
     Johannink et al., "Residual reinforcement learning for robot control", ICRA 2019;
@@ -34,14 +35,23 @@ def residual_action(base: np.ndarray, agent: np.ndarray, scale: float) -> np.nda
     return np.clip(b + scale * np.clip(a, -1, 1), -1.0, 1.0).astype(np.float32)
 
 
-#: The registered baseline under the residual.
+#: The registered baseline under the residual unless a config names another.
 BASE = "IBVS current"
 
 
-def base_policy(env_kwargs: dict[str, Any] | None = None) -> IBVSPolicy:
-    """The IBVS policy under the residual, built from the env that ``env_kwargs`` make (its spaces,
-    twist limits and dt, with the env's own defaults for what ``env_kwargs`` leave out)."""
-    policy = baselines.policy(BASE, PointServoVectorEnv(1, **(env_kwargs or {})))
+def base_policy(env_kwargs: dict[str, Any] | None = None, base: str = BASE, gain: float | None = None) -> IBVSPolicy:
+    """The IBVS policy ``base`` (at ``gain``, or its registry gain) under the residual, built from the
+    env that ``env_kwargs`` make (its spaces, twist limits and dt, with the env's own defaults for what
+    ``env_kwargs`` leave out).
+
+    Raises:
+        ValueError: if ``base`` is not a registered IBVS baseline, or ``gain`` is not finite and > 0.
+    """
+    if baselines.get(base).kind != "ibvs":
+        raise ValueError(f"base must be a registered IBVS baseline, got the {baselines.get(base).kind} {base!r}")
+    if gain is not None:
+        gain = as_float(gain, "gain", low=0.0, high=1e3, low_open=True)
+    policy = baselines.policy(base, PointServoVectorEnv(1, **(env_kwargs or {})), gain)
     assert isinstance(policy, IBVSPolicy)
     return policy
 
@@ -49,10 +59,11 @@ def base_policy(env_kwargs: dict[str, Any] | None = None) -> IBVSPolicy:
 class ResidualVecEnv(VecEnvWrapper):
     """A VecEnv whose actions are residuals on top of IBVS (see the module docstring)."""
 
-    def __init__(self, venv: VecEnv, scale: float, env_kwargs: dict[str, Any] | None = None) -> None:
+    def __init__(self, venv: VecEnv, scale: float, env_kwargs: dict[str, Any] | None = None,
+                 base: str = BASE, gain: float | None = None) -> None:  # fmt: skip
         super().__init__(venv)
         self.scale = float(scale)
-        self.base = base_policy(env_kwargs)
+        self.base = base_policy(env_kwargs, base, gain)
         self._obs: np.ndarray | None = None
 
     def reset(self) -> np.ndarray:
@@ -73,10 +84,11 @@ class ResidualVecEnv(VecEnvWrapper):
 class ResidualPolicy:
     """An SB3 predictor for a trained residual model: IBVS plus the scaled residual."""
 
-    def __init__(self, model: Any, scale: float, env_kwargs: dict[str, Any] | None = None) -> None:
+    def __init__(self, model: Any, scale: float, env_kwargs: dict[str, Any] | None = None,
+                 base: str = BASE, gain: float | None = None) -> None:  # fmt: skip
         self.model = model
         self.scale = float(scale)
-        self.base = base_policy(env_kwargs)
+        self.base = base_policy(env_kwargs, base, gain)
 
     def predict(
         self, observation: np.ndarray, state: Any = None, episode_start: Any = None, deterministic: bool = True

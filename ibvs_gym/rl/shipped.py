@@ -22,7 +22,17 @@ ALGOS = {
     "residual_ppo": "Residual PPO",
     "ppo_mixed": "PPO mixed tiers",
     "residual_ppo_mixed": "Residual PPO mixed tiers",
+    "ppo_separating": "PPO separating tiers",
+    "residual_ppo_separating": "Residual PPO separating tiers",
 }
+
+
+def check_clean_commit(commit: object, where: str) -> str:
+    """The commit a shipped policy was trained at; a ``-dirty`` (or missing) one is refused: its
+    training code is not in the history."""
+    if not isinstance(commit, str) or not commit or commit == "unknown" or commit.endswith("-dirty"):
+        raise ValueError(f"{where}: commit {commit!r} is not a clean commit; retrain from a clean checkout")
+    return commit
 
 
 def read_manifest(folder: Path) -> list[dict[str, Any]]:
@@ -59,7 +69,9 @@ def load_policy(folder: Path, entry: dict[str, Any]) -> Any:
     if expected is not None and type(policy).__name__ != expected:
         raise ValueError(f"{entry['weights']}: expected a {expected}, got {type(policy).__name__}")
     if entry.get("residual"):
-        return ResidualPolicy(policy, entry["residual_scale"], entry.get("env_kwargs") or {})
+        base = entry.get("residual_base", "IBVS current")
+        return ResidualPolicy(policy, entry["residual_scale"], entry.get("env_kwargs") or {}, base,
+                              entry.get("residual_gain"))  # fmt: skip
     return policy
 
 

@@ -27,7 +27,8 @@ class Job:
 
 
 def run_job(job: Job) -> dict[str, Any]:
-    """Train one (config, seed) and evaluate its final policy on the nominal validation set."""
+    """Train one (config, seed) and evaluate its final policy on the validation set of its config's
+    validation tier."""
     from dataclasses import replace
 
     from ibvs_gym.evaluation import evaluate
@@ -39,7 +40,7 @@ def run_job(job: Job) -> dict[str, Any]:
         cfg = replace(cfg, total_timesteps=job.total_timesteps)
     run = train(cfg, job.seed, Path(job.runs_dir), progress_bar=False, tensorboard=False)
     model, cfg = load_run(run)
-    recs = evaluate(predictor(model, cfg), "final", "nominal", job.eval_episodes, VALIDATION_SEED,
+    recs = evaluate(predictor(model, cfg), "final", cfg.validation_tier, job.eval_episodes, VALIDATION_SEED,
                     env_kwargs=cfg.env_kwargs)  # fmt: skip
     return {
         "config": job.config,

@@ -68,7 +68,7 @@ def make_training_env(cfg: TrainConfig) -> VecNormalize:
         base = SB3VecEnvAdapter(cls(cfg.ppo.n_envs, **cfg.env_kwargs))
     venv: VecEnv = VecMonitor(base)
     if cfg.residual:
-        venv = ResidualVecEnv(venv, cfg.residual_scale, cfg.env_kwargs)
+        venv = ResidualVecEnv(venv, cfg.residual_scale, cfg.env_kwargs, cfg.residual_base, cfg.residual_gain)
     return VecNormalize(
         venv, norm_obs=False, norm_reward=cfg.ppo.normalize_reward, gamma=cfg.ppo.gamma, clip_reward=10.0
     )
@@ -84,7 +84,9 @@ def learning_rate(p: Any) -> float | Callable[[float], float]:
 
 def predictor(model: PPO, cfg: TrainConfig) -> Any:
     """What the benchmark evaluates: the model itself, or IBVS plus the model's residual."""
-    return ResidualPolicy(model, cfg.residual_scale, cfg.env_kwargs) if cfg.residual else model
+    if not cfg.residual:
+        return model
+    return ResidualPolicy(model, cfg.residual_scale, cfg.env_kwargs, cfg.residual_base, cfg.residual_gain)
 
 
 def run_name(cfg: TrainConfig, seed: int) -> str:
@@ -139,7 +141,7 @@ class Checkpoints(BaseCallback):
 
 
 class EvalAgainstIBVS(BaseCallback):
-    """Every ``every`` steps: success on the fixed validation set (nominal tier), logged next to the
+    """Every ``every`` steps: success on the fixed validation set (the config's validation tier), logged next to the
     IBVS baseline's success on the same episodes; the rows are kept (``rows``, restored on resume) and
     ``learning_curve.csv`` is rewritten whole at each one."""
 
@@ -167,7 +169,8 @@ class EvalAgainstIBVS(BaseCallback):
         self._write()
 
     def _success(self, policy: Any) -> float:
-        recs = evaluate(policy, "eval", "nominal", self.episodes, VALIDATION_SEED, env_kwargs=self.cfg.env_kwargs)
+        recs = evaluate(policy, "eval", self.cfg.validation_tier, self.episodes, VALIDATION_SEED,
+                        env_kwargs=self.cfg.env_kwargs)  # fmt: skip
         self._last_error = float(np.median([r.final_pixel_error for r in recs]))
         return float(np.mean([r.success for r in recs]))
 
