@@ -39,9 +39,9 @@ from ibvs_gym.baselines import BASELINES, VISP_TUTORIAL_GAIN, tuned_policy
 from ibvs_gym.camera import PinholeCamera
 from ibvs_gym.envs import TIERS, PointServoVectorEnv
 from ibvs_gym.envs.scenarios import SEPARATING_TIERS
-from ibvs_gym.evaluation import Episode, evaluate, rollout, summarize, wilson
+from ibvs_gym.evaluation import Episode, evaluate, evaluate_batch, rollout, summarize, wilson
 from ibvs_gym.geometry import se3
-from ibvs_gym.sim import ServoResult, desired_features, run_servo, square_target
+from ibvs_gym.sim import ServoResult, desired_features, run_servo, run_servo_batch, square_target
 from ibvs_gym.stats import hierarchical_interval, mcnemar, time_to_success, wilcoxon_error
 
 TARGET = square_target(0.2)
@@ -119,11 +119,10 @@ def analytic_part(episodes: int, seed: int, out: Path) -> str:
             case_rows.append(Row.of(case, name, run_servo(ctrl, TARGET, T, T_CD_O, max_iterations=3000)))
 
     starts = random_starts(episodes, np.random.default_rng(seed))
-    random_rows: dict[str, list[Row]] = {name: [] for name in ctrls}
-    for i, T in enumerate(starts):
-        for name, ctrl in ctrls.items():
-            r = run_servo(ctrl, TARGET, T, T_CD_O, max_iterations=1500, camera=CAMERA)
-            random_rows[name].append(Row.of(f"random {i}", name, r))
+    random_rows: dict[str, list[Row]] = {}
+    for name, ctrl in ctrls.items():  # all starts in one batched loop (equal to one run_servo each)
+        results = run_servo_batch(ctrl, TARGET, starts, T_CD_O, max_iterations=1500, camera=CAMERA)
+        random_rows[name] = [Row.of(f"random {i}", name, r) for i, r in enumerate(results)]
 
     table1 = markdown(
         ["case", "controller", "result", "iterations", "final ||e||^2", "max depth (m)", "path (m)"],
@@ -193,7 +192,8 @@ def zero_policy(venv: PointServoVectorEnv) -> object:
     return Zero()
 
 
-def env_part(episodes: int, seed: int, out: Path, checkpoints: Path | None, tiers: list[str] | None = None) -> str:
+def env_part(episodes: int, seed: int, out: Path, checkpoints: Path | None, tiers: list[str] | None = None,
+             max_seeds: int | None = None) -> str:  # fmt: skip
     """The baseline and learned policies through the env on every tier; returns the markdown report."""
     from tqdm import tqdm  # the progress bar, on stderr
 
@@ -223,17 +223,21 @@ def env_part(episodes: int, seed: int, out: Path, checkpoints: Path | None, tier
     if checkpoints is not None:
         from ibvs_gym.rl.shipped import load_policies
 
-        learned = load_policies(checkpoints)
-    jobs = [(tier, name, None) for tier in tiers for name in analytic[tier]]
-    jobs += [(tier, algo, s) for tier in tiers for algo, seeds in learned.items() for s, _ in seeds]
+        learned = {algo: seeds[:max_seeds] for algo, seeds in load_policies(checkpoints).items()}
+    # the analytic policies tier by tier (their gains differ per tier); each learned policy on every
+    # tier at once (evaluate_batch: one forward pass a step for all tiers)
     records: list[Episode] = []
-    bar = tqdm(jobs, desc="env benchmark", file=sys.stderr)
-    for tier, name, s in bar:
-        bar.set_postfix_str(f"{tier}: {name}" + ("" if s is None else f" seed {s}"))
-        policy = analytic[tier][name] if s is None else dict(learned[name])[s]
-        label = name if s is None else f"{name} seed {s}"
-        recs = evaluate(policy, label, tier, episodes, EVAL_SEED_BASE + seed)
-        records += recs
+    jobs = [(tier, name) for tier in tiers for name in analytic[tier]]
+    for tier, name in (bar := tqdm(jobs, desc="env part, analytic", file=sys.stderr)):
+        bar.set_postfix_str(f"{tier}: {name}")
+        records += evaluate(analytic[tier][name], name, tier, episodes, EVAL_SEED_BASE + seed)
+    runs = [(tier, None) for tier in tiers]
+    jobs_l = [(algo, s, p) for algo, seeds in learned.items() for s, p in seeds]
+    for algo, s, policy in (bar := tqdm(jobs_l, desc="env part, learned", file=sys.stderr)):
+        bar.set_postfix_str(f"{algo} seed {s}")
+        # the shipped networks are stateless: acting on the running rows only gives the same actions
+        for recs in evaluate_batch(policy, f"{algo} seed {s}", runs, episodes, EVAL_SEED_BASE + seed, live_only=True):
+            records += recs
     rows, best, outcomes, track, servo = [], {}, {}, [], []
     for tier in tiers:
         for name in list(analytic[tier]) + list(learned):
@@ -339,6 +343,49 @@ def env_part(episodes: int, seed: int, out: Path, checkpoints: Path | None, tier
         top = max(tuned, key=lambda n: best[(tier, n)][0])
         shown_curves = {n: outcomes[(tier, n)][2] for n in [top, "IBVS current (tuned)", *learned]}
         time_to_success_curves(shown_curves, tier, out_plots / f"time_to_success_{tier}.png")
+    return report
+
+
+#: The analytic policies of the robustness curves, at their gains tuned on the ``noisy`` tier (whose
+#: noise the axes span); the learned ones enter with their first training seed.
+ROBUST_ANALYTIC = ("IBVS current", "IBVS mean", "IBVS mpj", "PBVS camera")
+
+
+def robustness_part(episodes: int, seed: int, out: Path, checkpoints: Path | None) -> str:
+    """Success and final error against one noise level at a time (``ibvs_gym.robustness``), on the
+    nominal tier's start poses; returns the markdown report, plots in env/plots/robustness_*.png."""
+    from ibvs_gym.report import robustness_curves
+    from ibvs_gym.robustness import AXES, curve, sweep
+
+    template = PointServoVectorEnv(1)
+    policies: dict[str, object] = {f"{n} (tuned on noisy)": tuned_policy(n, template, "noisy") for n in ROBUST_ANALYTIC}
+    if checkpoints is not None:
+        from ibvs_gym.rl.shipped import load_policies
+
+        policies.update(
+            {f"{algo} seed {seeds[0][0]}": seeds[0][1] for algo, seeds in load_policies(checkpoints).items()}
+        )
+    # all of them stateless (no continuous start among the analytic ones): act on running rows only
+    results = sweep(policies, episodes, EVAL_SEED_BASE + seed, live_only=True)
+    sections = []
+    for name, per_policy in results.items():
+        axis = AXES[name]
+        curves = {p: curve(levels) for p, levels in per_policy.items()}
+        rows = [
+            [p, *(f"{100 * s_:.0f} / {fmt(e_, '.2f')}" for s_, e_ in zip(*c, strict=True))] for p, c in curves.items()
+        ]
+        table = markdown(["policy", *(f"{axis.kwarg} = {lv:g}" for lv in axis.levels)], rows)
+        sections.append(f"## {axis.label}\n\nsuccess % / median final px error per level:\n\n{table}\n")
+        robustness_curves(curves, axis.levels, axis.label, out / "env" / "plots" / f"robustness_{name}.png")
+    report = (
+        f"# Robustness curves\n\ncommit {git_commit()}: {episodes} episodes per level and policy on the nominal "
+        f"tier's start poses (seeds {EVAL_SEED_BASE + seed} + i, the same at every level), one noise varied at a "
+        f"time with every other at zero (`ibvs_gym.robustness`); the analytic policies at their gains tuned on the "
+        f"noisy tier, the learned ones at their first training seed. Plots: `env/plots/robustness_*.png`; the "
+        f"rotation axis is `env/plots/success_vs_rotation.png`.\n\n" + "\n".join(sections)
+    )
+    print(report, flush=True)
+    write_text(out / "env" / "robustness.md", report)
     return report
 
 
@@ -493,31 +540,57 @@ def replace_folder(new: Path, dest: Path) -> None:
         shutil.rmtree(old, ignore_errors=True)
 
 
+#: What --quick sets (later arguments win, so these override the command line's).
+QUICK = ("--episodes", "30", "--tiers", "nominal,large_rotation_noisy,flip_noisy", "--robust-episodes", "10")
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description="The ibvs-gym benchmark")
-    parser.add_argument("--parts", default="analytic,env", help="comma-separated: analytic, env (default both)")
+    parser.add_argument("--parts", default="analytic,env,robustness",
+                        help="comma-separated: analytic, env, robustness (default all three)")  # fmt: skip
     parser.add_argument("--episodes", type=int, default=200, help="episodes per tier / random starts (200)")
     parser.add_argument("--seed", type=int, default=0, help="seed offset of the episodes (default 0)")
     parser.add_argument("--out", type=Path, default=Path("results"), help="output folder (default results/)")
     parser.add_argument("--checkpoints", type=Path, default=Path("checkpoints/PointServo-v0"),
                         help="the shipped learned policies (default checkpoints/PointServo-v0)")  # fmt: skip
     parser.add_argument("--no-learned", action="store_true", help="evaluate the analytic policies only")
+    parser.add_argument("--robust-episodes", type=int, default=100, help="episodes per robustness level (100)")
     parser.add_argument("--tiers", default=None, help="comma-separated tiers of the env part (default all)")
     parser.add_argument(
         "--readme", type=Path, default=None, help="also replace the generated tables between the markers in this README"
     )
+    quick = f"a smoke run in under 30 s: {' '.join(QUICK)}, and each learned policy's first seed"
+    parser.add_argument("--quick", action="store_true", help=quick)
     args = parser.parse_args(argv)
+    if args.quick:
+        args = parser.parse_args([*(argv if argv is not None else sys.argv[1:]), *QUICK])
     parts = [p.strip() for p in args.parts.split(",") if p.strip()]
-    unknown = set(parts) - {"analytic", "env"}
+    unknown = set(parts) - {"analytic", "env", "robustness"}
     if unknown:
-        parser.error(f"--parts: unknown {sorted(unknown)}; choose from analytic, env")
+        parser.error(f"--parts: unknown {sorted(unknown)}; choose from analytic, env, robustness")
     if args.episodes < 1:
         parser.error("--episodes must be >= 1")
+    if args.robust_episodes < 1:
+        parser.error("--robust-episodes must be >= 1")
     tiers = None if args.tiers is None else [t for t in args.tiers.split(",") if t]
     if tiers is not None and (not tiers or set(tiers) - set(TIERS)):
         parser.error(f"--tiers: choose from {', '.join(TIERS)}")
     t0 = time.perf_counter()
+    if not args.no_learned:
+        import torch
+
+        # one thread: the learned policies' batches are small and this machine has 2 cores (torch's
+        # default of one thread per core loses to the other work on them)
+        torch.set_num_threads(1)
     reports = {}
+    laps: list[str] = []
+    last = [t0]
+
+    def lap(part: str) -> None:
+        now = time.perf_counter()
+        laps.append(f"{part} {now - last[0]:.1f} s")
+        last[0] = now
+
     # Every file goes into a fresh folder beside --out, renamed into place as a whole at the end: a
     # kill or a failed write never leaves --out with files of two runs (it holds this run's parts only).
     out = Path(args.out).absolute()
@@ -526,13 +599,19 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if "analytic" in parts:
             reports["analytic"] = analytic_part(args.episodes, args.seed, stage)
+            lap("analytic")
         if "env" in parts:
             ckpt = None if args.no_learned else args.checkpoints
             reports["tuning"] = tuning_report()
             write_text(stage / "env" / "tuning.md", reports["tuning"])
-            reports["env"] = env_part(args.episodes, args.seed, stage, ckpt, tiers)
+            reports["env"] = env_part(args.episodes, args.seed, stage, ckpt, tiers, 1 if args.quick else None)
             if ckpt is not None:
                 reports["learning"] = learning_part(ckpt, stage)
+            lap("env")
+        if "robustness" in parts:
+            ckpt = None if args.no_learned else args.checkpoints
+            reports["robustness"] = robustness_part(args.robust_episodes, args.seed, stage, ckpt)
+            lap("robustness")
         os.chmod(stage, default_mode(directory=True))  # mkdtemp makes it 0700
         replace_folder(stage, out)
     except BaseException:
@@ -540,7 +619,7 @@ def main(argv: list[str] | None = None) -> int:
         raise
     if args.readme is not None:
         update_readme(args.readme, reports)
-    print(f"wrote {args.out}/ in {time.perf_counter() - t0:.1f} s", file=sys.stderr)
+    print(f"wrote {args.out}/ in {time.perf_counter() - t0:.1f} s ({', '.join(laps)})", file=sys.stderr)
     return 0
 
 

@@ -13,6 +13,7 @@ from dataclasses import asdict, dataclass
 from typing import Any, Protocol
 
 import numpy as np
+from gymnasium.vector import AutoresetMode
 from scipy.stats import binomtest
 
 from ibvs_gym._checks import as_float, as_int
@@ -64,10 +65,15 @@ class Episode:
         return asdict(self)
 
 
-def vector_env(n: int, tier: str, max_episode_steps: int, env_kwargs: dict[str, Any] | None) -> PointServoVectorEnv:
-    """n sub-envs of the tier; tracking ones do not terminate on success."""
+def vector_env(
+    n: int, tier: str, max_episode_steps: int, env_kwargs: dict[str, Any] | None, autoreset: bool = True
+) -> PointServoVectorEnv:
+    """n sub-envs of the tier; tracking ones do not terminate on success. ``autoreset=False``: the
+    sub-envs are never reset by ``step`` (AutoresetMode.DISABLED), for a caller that records only
+    each sub-env's first episode."""
     cls = PointTrackingVectorEnv if tier == "tracking" else PointServoVectorEnv
-    return cls(n, max_episode_steps=max_episode_steps, tier=tier, **(env_kwargs or {}))
+    mode = AutoresetMode.NEXT_STEP if autoreset else AutoresetMode.DISABLED
+    return cls(n, max_episode_steps=max_episode_steps, autoreset_mode=mode, tier=tier, **(env_kwargs or {}))
 
 
 def evaluate(
@@ -94,117 +100,184 @@ def evaluate(
     Returns:
         The episodes in order.
     """
-    get_tier(tier)
+    return evaluate_batch(policy, name, [(tier, env_kwargs)], episodes, seed, max_episode_steps=max_episode_steps)[0]
+
+
+def evaluate_batch(
+    policy: Predictor,
+    name: str,
+    runs: list[tuple[str, dict[str, Any] | None]],
+    episodes: int,
+    seed: int,
+    *,
+    max_episode_steps: int = 250,
+    live_only: bool = False,
+) -> list[list[Episode]]:
+    """``evaluate`` of several (tier, env_kwargs) runs at once: one vector env per run, stepped in
+    lockstep, and one ``policy.predict`` per step on all their observations together. The episodes are
+    those of ``evaluate(policy, name, tier, episodes, seed, env_kwargs=...)`` of each run (same seeds);
+    a network evaluates one large batch much faster than the runs one by one, which is what this is for
+    (a network's floating-point result may depend on the batch size in the last bits).
+
+    ``live_only=True`` calls ``predict`` on the rows whose episode is still running only: for a
+    stateless predictor (a PPO network) the same actions for less work. A stateful one (SB3's
+    ``state``, e.g. a recurrent policy) must see every row: keep the default.
+
+    Returns:
+        The episodes of each run, in the order of ``runs``.
+    """
+    if not isinstance(runs, list | tuple) or not runs:
+        raise ValueError(f"runs must be a non-empty list of (tier, env_kwargs) pairs, got {runs!r}")
+    for run in runs:
+        if not (isinstance(run, tuple) and len(run) == 2 and (run[1] is None or isinstance(run[1], dict))):
+            raise ValueError(f"runs: each run must be a (tier, env_kwargs or None) pair, got {run!r}")
+        get_tier(run[0])
     episodes = as_int(episodes, "episodes", low=1, high=100_000)  # one sub-env each: ~2 kB a row
     seed = as_int(seed, "seed", low=0, high=2**62)
     max_episode_steps = as_int(max_episode_steps, "max_episode_steps", low=1)
     if not hasattr(policy, "predict"):
         raise TypeError(f"policy must have SB3's predict(), got {type(policy).__name__}")
-    venv = vector_env(episodes, tier, max_episode_steps, env_kwargs)
-    obs, info = venv.reset(seed=seed)
-    dt = venv.config.dt
-    truth = venv.true_state()
-    start = truth.T_w_c[:, :3, 3].copy()
-    prev = start.copy()
-    path = np.zeros(episodes)
-    effort = np.zeros(episodes)
-    sq_error = np.zeros(episodes)
-    in_tol = np.zeros(episodes)
-    peak = np.zeros(episodes)
-    saturated = np.zeros(episodes)
-    cam = venv.config.camera
-    uv_prev = truth.uv.copy()
-    uv_start = truth.uv.copy()
-    uv_end = truth.uv.copy()
-    image_path = np.zeros(truth.uv.shape[:2])
-    border = _border(truth.uv, cam)
-    cond = _conditioning(truth)
-    final_pose = truth.T_c_o.copy()
-    dmax, dmin = info["depth"].copy(), info["depth"].copy()
-    e0 = info["pixel_error"].copy()
-    rel = truth.initial_T_c_o[:, :3, :3] @ truth.T_cd_o[:3, :3].T
-    rot0 = np.degrees(np.abs(so3.log(rel)[:, 2]))
-    # now: autoreset overwrites the rows' initial poses later
-    depth0 = transform_points(truth.initial_T_c_o, truth.object_points)[..., 2].max(axis=1)
-    done = np.zeros(episodes, dtype=bool)
-    success = np.zeros(episodes, dtype=bool)
-    outcome = np.empty(episodes, dtype=object)
-    steps = np.zeros(episodes, dtype=np.int64)
-    final_err = np.zeros(episodes)
-    end_pos = start.copy()
-    episode_start = np.ones(episodes, dtype=bool)
-    while not done.all():
-        action, _ = policy.predict(obs, episode_start=episode_start, deterministic=True)
+    # no autoreset: only each sub-env's first episode is recorded, the resets would be thrown away
+    venvs = [vector_env(episodes, tier, max_episode_steps, kwargs, autoreset=False) for tier, kwargs in runs]
+    recorders, obs = [], []
+    for venv in venvs:
+        o, info = venv.reset(seed=seed)
+        recorders.append(_Recorder(venv, info))
+        obs.append(o)
+    episode_start = np.ones(episodes * len(venvs), dtype=bool)
+    while not all(r.done.all() for r in recorders):
+        if live_only:
+            live = ~np.concatenate([r.done for r in recorders])
+            action = np.zeros((len(live), 6))
+            a, _ = policy.predict(np.concatenate(obs)[live], episode_start=episode_start[live], deterministic=True)
+            action[live] = np.asarray(a, dtype=np.float64).reshape(-1, 6)
+        else:
+            action, _ = policy.predict(np.concatenate(obs), episode_start=episode_start, deterministic=True)
         episode_start[:] = False
-        action = np.asarray(action, dtype=np.float64).reshape(episodes, 6)
-        obs, _, te, tr, info = venv.step(action)
-        live = ~done
-        now = venv.true_state()
+        action = np.asarray(action, dtype=np.float64).reshape(len(venvs), episodes, 6)
+        for k, (venv, rec) in enumerate(zip(venvs, recorders, strict=True)):
+            # a run whose episodes have all ended steps on (in its ended episodes, not recorded), so
+            # that every row keeps its place in the batch
+            obs[k], _, te, tr, info = venv.step(action[k])
+            rec.step(action[k], te, tr, info)
+    return [rec.episodes(name, tier, seed) for (tier, _), rec in zip(runs, recorders, strict=True)]
+
+
+class _Recorder:
+    """The per-episode metrics of one vector env's first episode per sub-env, step by step."""
+
+    def __init__(self, venv: PointServoVectorEnv, info: dict[str, Any]) -> None:
+        episodes = venv.num_envs
+        self.venv = venv
+        self.dt = venv.config.dt
+        self.cam = venv.config.camera
+        truth = venv.true_state()
+        self.truth = truth
+        self.start = truth.T_w_c[:, :3, 3].copy()
+        self.prev = self.start.copy()
+        self.path = np.zeros(episodes)
+        self.effort = np.zeros(episodes)
+        self.sq_error = np.zeros(episodes)
+        self.in_tol = np.zeros(episodes)
+        self.peak = np.zeros(episodes)
+        self.saturated = np.zeros(episodes)
+        self.uv_prev = truth.uv.copy()
+        self.uv_start = truth.uv.copy()
+        self.uv_end = truth.uv.copy()
+        self.image_path = np.zeros(truth.uv.shape[:2])
+        self.border = _border(truth.uv, self.cam)
+        self.cond = _conditioning(truth)
+        self.final_pose = truth.T_c_o.copy()
+        self.dmax, self.dmin = info["depth"].copy(), info["depth"].copy()
+        self.e0 = info["pixel_error"].copy()
+        rel = truth.initial_T_c_o[:, :3, :3] @ truth.T_cd_o[:3, :3].T
+        self.rot0 = np.degrees(np.abs(so3.log(rel)[:, 2]))
+        # now: autoreset overwrites the rows' initial poses later
+        self.depth0 = transform_points(truth.initial_T_c_o, truth.object_points)[..., 2].max(axis=1)
+        self.done = np.zeros(episodes, dtype=bool)
+        self.success = np.zeros(episodes, dtype=bool)
+        self.outcome = np.empty(episodes, dtype=object)
+        self.steps = np.zeros(episodes, dtype=np.int64)
+        self.final_err = np.zeros(episodes)
+        self.end_pos = self.start.copy()
+
+    def step(self, action: np.ndarray, te: np.ndarray, tr: np.ndarray, info: dict[str, Any]) -> None:
+        """Record the step that ``action`` (B, 6) made (``te``, ``tr``, ``info``: what it returned)."""
+        live = ~self.done
+        if not live.any():
+            return
+        now = self.venv.true_state()
         pos = now.T_w_c[:, :3, 3]
-        path[live] += np.linalg.norm(pos[live] - prev[live], axis=1)
+        self.path[live] += np.linalg.norm(pos[live] - self.prev[live], axis=1)
         a_max = np.abs(action).max(axis=1)
-        peak[live] = np.maximum(peak[live], a_max[live])
-        saturated[live] += a_max[live] >= 0.999
+        self.peak[live] = np.maximum(self.peak[live], a_max[live])
+        self.saturated[live] += a_max[live] >= 0.999
         visible = now.uv > -1e8  # points behind the camera are parked at -1e9
-        step_len = np.where(visible.all(axis=2), np.linalg.norm(now.uv - uv_prev, axis=2), 0.0)
-        image_path[live] += step_len[live]
-        uv_prev = now.uv.copy()
-        border[live] = np.minimum(border[live], _border(now.uv, cam)[live])
-        cond[live] = np.maximum(cond[live], _conditioning(now)[live])
-        prev = pos.copy()
-        effort[live] += (np.clip(action[live], -1, 1) ** 2).sum(axis=1) * dt
-        sq_error[live] += info["pixel_error"][live] ** 2
-        in_tol[live] += info["is_success"][live]
-        dmax[live] = np.maximum(dmax[live], info["depth"][live])
-        dmin[live] = np.minimum(dmin[live], info["depth"][live])
+        step_len = np.where(visible.all(axis=2), np.linalg.norm(now.uv - self.uv_prev, axis=2), 0.0)
+        self.image_path[live] += step_len[live]
+        self.uv_prev = now.uv.copy()
+        self.border[live] = np.minimum(self.border[live], _border(now.uv, self.cam)[live])
+        self.cond[live] = np.maximum(self.cond[live], _conditioning(now)[live])
+        self.prev = pos.copy()
+        self.effort[live] += (np.clip(action[live], -1, 1) ** 2).sum(axis=1) * self.dt
+        self.sq_error[live] += info["pixel_error"][live] ** 2
+        self.in_tol[live] += info["is_success"][live]
+        self.dmax[live] = np.maximum(self.dmax[live], info["depth"][live])
+        self.dmin[live] = np.minimum(self.dmin[live], info["depth"][live])
         new = (te | tr) & live
         if new.any():
-            success[new] = info["is_success"][new]
+            self.success[new] = info["is_success"][new]
             reasons = info["failure_reason"][new]
-            outcome[new] = np.where(reasons != "", reasons, np.where(success[new], "success", "truncated"))
-            steps[new] = info["step"][new]
-            final_err[new] = info["pixel_error"][new]
-            end_pos[new] = pos[new]
-            uv_end[new] = now.uv[new]
-            final_pose[new] = now.T_c_o[new]
-            done |= new
-    straight = np.linalg.norm(end_pos - start, axis=1)
-    chord = np.linalg.norm(uv_end - uv_start, axis=2)
-    straightness = np.median(np.where(chord > 1.0, image_path / np.maximum(chord, 1e-12), np.nan), axis=1)
-    # the camera's pose error: T_cd_c = T_cd_o T_c_o^-1 (identity at the goal)
-    T_cd_c = truth.T_cd_o[None] @ np.linalg.inv(final_pose)
-    pos_err = 1000 * np.linalg.norm(T_cd_c[:, :3, 3], axis=1)
-    rot_err = np.degrees(np.linalg.norm(so3.log(_orthonormal(T_cd_c[:, :3, :3])), axis=1))
-    return [
-        Episode(
-            policy=name,
-            tier=tier,
-            episode=i,
-            seed=seed + i,
-            success=bool(success[i]),
-            outcome=str(outcome[i]),
-            steps=int(steps[i]),
-            final_pixel_error=float(final_err[i]),
-            initial_pixel_error=float(e0[i]),
-            initial_rotation_deg=float(rot0[i]),
-            initial_depth=float(depth0[i]),
-            max_depth=float(dmax[i]),
-            min_depth=float(dmin[i]),
-            path_length=float(path[i]),
-            straight_line=float(straight[i]),
-            effort=float(effort[i]),
-            rms_pixel_error=float(math.sqrt(sq_error[i] / max(steps[i], 1))),
-            time_in_tolerance=float(in_tol[i] / max(steps[i], 1)),
-            peak_action=float(peak[i]),
-            saturated_fraction=float(saturated[i] / max(steps[i], 1)),
-            image_straightness=float(straightness[i]),
-            min_border_px=float(border[i]),
-            max_cond_L=float(cond[i]),
-            final_position_error_mm=float(pos_err[i]),
-            final_rotation_error_deg=float(rot_err[i]),
-        )
-        for i in range(episodes)
-    ]
+            self.outcome[new] = np.where(reasons != "", reasons, np.where(self.success[new], "success", "truncated"))
+            self.steps[new] = info["step"][new]
+            self.final_err[new] = info["pixel_error"][new]
+            self.end_pos[new] = pos[new]
+            self.uv_end[new] = now.uv[new]
+            self.final_pose[new] = now.T_c_o[new]
+            self.done |= new
+
+    def episodes(self, name: str, tier: str, seed: int) -> list[Episode]:
+        """The recorded episodes (call once every row is done)."""
+        truth = self.truth
+        straight = np.linalg.norm(self.end_pos - self.start, axis=1)
+        chord = np.linalg.norm(self.uv_end - self.uv_start, axis=2)
+        ratio = np.where(chord > 1.0, self.image_path / np.maximum(chord, 1e-12), np.nan)
+        straightness = np.median(ratio, axis=1)
+        # the camera's pose error: T_cd_c = T_cd_o T_c_o^-1 (identity at the goal)
+        T_cd_c = truth.T_cd_o[None] @ np.linalg.inv(self.final_pose)
+        pos_err = 1000 * np.linalg.norm(T_cd_c[:, :3, 3], axis=1)
+        rot_err = np.degrees(np.linalg.norm(so3.log(_orthonormal(T_cd_c[:, :3, :3])), axis=1))
+        n = np.maximum(self.steps, 1)
+        return [
+            Episode(
+                policy=name,
+                tier=tier,
+                episode=i,
+                seed=seed + i,
+                success=bool(self.success[i]),
+                outcome=str(self.outcome[i]),
+                steps=int(self.steps[i]),
+                final_pixel_error=float(self.final_err[i]),
+                initial_pixel_error=float(self.e0[i]),
+                initial_rotation_deg=float(self.rot0[i]),
+                initial_depth=float(self.depth0[i]),
+                max_depth=float(self.dmax[i]),
+                min_depth=float(self.dmin[i]),
+                path_length=float(self.path[i]),
+                straight_line=float(straight[i]),
+                effort=float(self.effort[i]),
+                rms_pixel_error=float(math.sqrt(self.sq_error[i] / n[i])),
+                time_in_tolerance=float(self.in_tol[i] / n[i]),
+                peak_action=float(self.peak[i]),
+                saturated_fraction=float(self.saturated[i] / n[i]),
+                image_straightness=float(straightness[i]),
+                min_border_px=float(self.border[i]),
+                max_cond_L=float(self.cond[i]),
+                final_position_error_mm=float(pos_err[i]),
+                final_rotation_error_deg=float(rot_err[i]),
+            )
+            for i in range(len(self.done))
+        ]
 
 
 def _border(uv: np.ndarray, camera: Any) -> np.ndarray:

@@ -202,5 +202,5 @@ class PBVSPolicy(_AnalyticPolicy):
     def _twist(
         self, xy: np.ndarray, z: np.ndarray, xy_star: np.ndarray, z_star: np.ndarray, t: np.ndarray
     ) -> np.ndarray:
-        # PnP per row; the desired pose is cached by the controller while xy_star stays the same
-        return np.array([self.controller.control(xy[i], None, xy_star[i]) for i in range(xy.shape[0])])
+        # the controller is batched (PnP per row inside; each desired pose estimated once and cached)
+        return np.asarray(self.controller.control(xy, None, xy_star))

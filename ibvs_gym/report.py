@@ -165,3 +165,23 @@ def learning_curves(curves: dict[str, list[list[dict[str, str]]]], path: Path) -
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     _save(fig, path)
+
+
+def robustness_curves(curves: dict[str, tuple[np.ndarray, np.ndarray]], levels: Sequence[float], label: str,
+                      path: Path) -> None:  # fmt: skip
+    """Success and median final pixel error against one noise level, one line per policy
+    (``curves[name] = (success per level, error per level)``, from ``ibvs_gym.robustness.curve``)."""
+    plt = _plt()
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 3.8))
+    x = np.asarray(levels, dtype=float)
+    for name, (success, error) in curves.items():
+        a1.plot(x, 100 * np.asarray(success), marker="o", label=name)
+        a2.semilogy(x, np.asarray(error), marker="o", label=name)
+    a1.set_ylabel("success (%)")
+    a1.set_ylim(-2, 102)
+    a2.set_ylabel("final pixel error, median (px)")
+    for ax in (a1, a2):
+        ax.set_xlabel(label)
+        ax.grid(alpha=0.3, which="both")
+    a1.legend(fontsize=7)
+    _save(fig, path)

@@ -290,3 +290,32 @@ def test_vector_env_takes_the_single_env_arguments():
         if name != "tier":  # the vector env's None means the class's default tier
             assert vector[name].default == single[name].default, name
             assert vector[name].annotation == single[name].annotation, name
+
+
+def test_disabled_autoreset_leaves_finished_rows_to_the_caller():
+    """DISABLED: each row's first episode is the single env's; a finished row stepped on stays finite
+    (random twists for 260 more steps); reset_mask resets only the rows it names, each continuing its
+    own random stream as a single env's reset() does."""
+    n = 6
+    venv = PointServoVectorEnv(n, max_episode_steps=40, autoreset_mode=AutoresetMode.DISABLED, tier="noisy")
+    singles = [gym.wrappers.TimeLimit(PointServoEnv(tier="noisy"), 40) for _ in range(n)]
+    vobs, _ = venv.reset(seed=5)
+    for i, env in enumerate(singles):
+        np.testing.assert_array_equal(vobs[i], env.reset(seed=5 + i)[0])
+    rng = np.random.default_rng(3)
+    done = np.zeros(n, dtype=bool)
+    for _ in range(300):
+        actions = rng.uniform(-1, 1, (n, 6)).astype(np.float32)
+        vobs, vr, vte, vtr, _ = venv.step(actions)
+        assert np.isfinite(vobs).all() and np.isfinite(vr).all()
+        for i in np.flatnonzero(~done):
+            o, r, te, tr, _ = singles[i].step(actions[i])
+            np.testing.assert_array_equal(vobs[i], o)
+            assert (vr[i], vte[i], vtr[i]) == (r, te, tr)
+        done |= vte | vtr
+    assert done.all()
+    mask = np.arange(n) < 3
+    obs, _ = venv.reset(options={"reset_mask": mask})
+    for i in range(3):
+        np.testing.assert_array_equal(obs[i], singles[i].reset()[0])
+    np.testing.assert_array_equal(obs[3:], vobs[3:])

@@ -8,7 +8,7 @@ import pytest
 
 import ibvs_gym  # noqa: F401
 from ibvs_gym.envs import PointServoVectorEnv
-from ibvs_gym.evaluation import Episode, evaluate, summarize, wilson
+from ibvs_gym.evaluation import Episode, evaluate, evaluate_batch, summarize, wilson
 from ibvs_gym.policies import IBVSPolicy, PBVSPolicy
 
 
@@ -29,6 +29,25 @@ def test_policies_see_the_same_episodes():
         )  # fmt: skip
     assert a[0].initial_pixel_error != c[0].initial_pixel_error
     assert a[1].initial_pixel_error == c[0].initial_pixel_error  # seed + i: shifted by one
+
+
+@pytest.mark.parametrize("which", [0, 1])
+def test_a_batch_of_runs_gives_the_episodes_of_each_run_alone(which):
+    """Runs stepped in lockstep (one predict per step on all of them) record exactly what each run
+    records alone, also when one run's episodes end long before the other's (nominal vs noisy at
+    gain 1: 20-120 vs up to 250 steps)."""
+    policy = _policies()[which]
+    runs = [("nominal", None), ("noisy", None), ("nominal", {"pixel_noise": 2.0})]
+    together = evaluate_batch(policy, "p", runs, 12, seed=77)
+    for (tier, kwargs), recs in zip(runs, together, strict=True):
+        alone = evaluate(policy, "p", tier, 12, seed=77, env_kwargs=kwargs)
+        assert [r.as_dict() for r in recs] == [r.as_dict() for r in alone]
+    assert max(r.steps for r in together[1]) > max(r.steps for r in together[0]) + 50
+    # a stateless policy asked for the running rows only acts the same
+    live = evaluate_batch(policy, "p", runs, 12, seed=77, live_only=True)
+    assert [[r.as_dict() for r in x] for x in live] == [[r.as_dict() for r in x] for x in together]
+    with pytest.raises(ValueError, match="runs"):
+        evaluate_batch(policy, "p", [("nominal", 3)], 2, seed=0)
 
 
 def test_episode_records_match_a_single_env_rollout():

@@ -5,7 +5,7 @@ import pytest
 
 from ibvs_gym.controllers import IBVS, PBVS, estimate_pose
 from ibvs_gym.geometry import se3
-from ibvs_gym.sim import KinematicSim, desired_features, run_servo, square_target
+from ibvs_gym.sim import KinematicSim, desired_features, run_servo, run_servo_batch, square_target
 from ibvs_gym.sim.kinematic import VISP_MAX_ANGULAR
 
 TARGET = square_target(0.2)
@@ -159,3 +159,34 @@ def test_pose_estimate_of_fronto_parallel_rotations(deg):
     T = se3.from_translation_thetau([0, 0, 0.75], [0, 0, np.radians(deg)])
     xy, _ = desired_features(TARGET, T)
     np.testing.assert_allclose(estimate_pose(TARGET, xy), T, atol=1e-7)
+
+
+@pytest.mark.parametrize("name", ["IBVS current", "IBVS mean", "IBVS current continuous", "IBVS current DLS",
+                                  "IBVS current adaptive", "PBVS camera"])  # fmt: skip
+def test_run_servo_batch_equals_separate_runs(name):
+    """One batched loop over starts that end differently (converged early, out of view, max
+    iterations, behind the camera at the start) gives each run's record of run_servo, bit for bit."""
+    from ibvs_gym.baselines import controller
+    from ibvs_gym.camera import PinholeCamera
+
+    target = square_target(0.2)
+    T_cd_o = se3.from_translation_thetau([0, 0, 0.75], [0, 0, 0])
+    starts = np.stack([
+        se3.from_translation_thetau([0.02, -0.01, 0.8], [0.05, -0.03, 0.3]),  # easy
+        se3.from_translation_thetau([0.0, 0.0, 0.75], [0.0, 0.0, np.radians(170)]),  # large rotation
+        se3.from_translation_thetau([0.25, 0.1, 0.6], [0.1, 0.2, 0.5]),  # near the border
+        se3.from_translation_thetau([0.0, 0.0, -0.5], [0.0, 0.0, 0.0]),  # target behind the camera
+    ])  # fmt: skip
+    cam = PinholeCamera(fx=800, fy=800, cx=320, cy=240, width=640, height=480)
+    ctrl = controller(name, target)
+    kw = {"max_iterations": 120, "camera": cam}
+    batch = run_servo_batch(ctrl, target, starts, T_cd_o, **kw)
+    reasons = set()
+    for T, got in zip(starts, batch, strict=True):
+        want = run_servo(controller(name, target), target, T, T_cd_o, **kw)
+        reasons.add(want.reason)
+        assert (got.reason, got.iterations) == (want.reason, want.iterations)
+        for field in ("errors", "poses", "twists", "xy"):
+            np.testing.assert_array_equal(getattr(got, field), getattr(want, field), err_msg=field)
+        assert (got.min_depth, got.max_depth, got.path_length) == (want.min_depth, want.max_depth, want.path_length)
+    assert len(reasons) >= 3, reasons  # the runs really end differently

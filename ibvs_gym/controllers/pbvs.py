@@ -49,22 +49,49 @@ def estimate_pose(object_points: np.ndarray, xy: np.ndarray, name: str = "xy") -
     pts, single = check_points(xy, name)
     if not single or pts.shape[1] != p.shape[0]:
         raise ValueError(f"{name} must have shape ({p.shape[0]}, 2) to match object_points, got {np.shape(xy)}")
-    view = pts[0]
-    sv = np.linalg.svd(view - view.mean(axis=0), compute_uv=False)
-    if sv[-1] <= 1e-9 * max(sv[0], 1e-300) or sv[0] < 1e-12:
+    return _estimate_poses(p, pts, name)[0]
+
+
+def estimate_poses(object_points: np.ndarray, xy: np.ndarray, name: str = "xy") -> np.ndarray:
+    """T_c_o (B, 4, 4) of a known target from B views of its normalized image points (B, N, 2), by
+    PnP; ``estimate_pose`` of each view, with the inputs checked once for the batch."""
+    p = check_pnp_points(object_points)
+    pts, _ = check_points(xy, name)
+    if pts.shape[1] != p.shape[0]:
+        raise ValueError(f"{name} must have {p.shape[0]} points to match object_points, got shape {np.shape(xy)}")
+    return _estimate_poses(p, pts, name)
+
+
+def _estimate_poses(p: np.ndarray, pts: np.ndarray, name: str) -> np.ndarray:
+    """The PnP of checked inputs: object points p (N, 3), views pts (B, N, 2)."""
+    centred = pts - pts.mean(axis=1, keepdims=True)
+    sv = np.linalg.svd(centred, compute_uv=False)  # (B, 2), all views at once
+    bad = (sv[:, -1] <= 1e-9 * np.maximum(sv[:, 0], 1e-300)) | (sv[:, 0] < 1e-12)
+    if bad.any():
         raise ValueError(f"{name}: the image points are coincident or collinear; PnP needs a non-degenerate view")
-    image = np.ascontiguousarray(view).reshape(-1, 1, 2)
     # OpenCV 5.1's IPPE returns NaN for some exactly fronto-parallel views of a square (a rotation
     # of 45 or 170 deg about the optical axis): SQPnP, which also handles planar targets, steps in.
     flags = (cv2.SOLVEPNP_IPPE, cv2.SOLVEPNP_SQPNP) if _coplanar(p) else (cv2.SOLVEPNP_SQPNP, cv2.SOLVEPNP_ITERATIVE)
-    for flag in flags:
-        try:
-            ok, rvec, tvec = cv2.solvePnP(p, image, np.eye(3), None, flags=flag)  # normalized: K = I
-        except cv2.error:
-            continue  # the next solver, or the ValueError below
-        if ok and np.isfinite(rvec).all() and np.isfinite(tvec).all():
-            return se3.from_translation_thetau(tvec.reshape(3), rvec.reshape(3))
-    raise ValueError(f"{name}: PnP found no pose for these points")
+    K = np.eye(3)  # normalized coordinates
+    rvecs = np.empty((pts.shape[0], 3))
+    tvecs = np.empty((pts.shape[0], 3))
+    for b in range(pts.shape[0]):  # OpenCV has no batched PnP
+        image = np.ascontiguousarray(pts[b]).reshape(-1, 1, 2)
+        for flag in flags:
+            try:
+                ok, rvec, tvec = cv2.solvePnP(p, image, K, None, flags=flag)
+            except cv2.error:
+                continue  # the next solver, or the ValueError below
+            if ok and np.isfinite(rvec).all() and np.isfinite(tvec).all():
+                rvecs[b], tvecs[b] = rvec.reshape(3), tvec.reshape(3)
+                break
+        else:
+            raise ValueError(f"{name}: PnP found no pose for these points")
+    T = np.zeros((pts.shape[0], 4, 4))
+    T[:, :3, :3] = so3.exp(rvecs)
+    T[:, :3, 3] = tvecs
+    T[:, 3, 3] = 1.0
+    return T
 
 
 def check_pnp_points(object_points: object) -> np.ndarray:
@@ -111,8 +138,9 @@ class PBVS:
         self.translation = translation
         self.max_linear = check_limit(max_linear, "max_linear")
         self.max_angular = check_limit(max_angular, "max_angular")
-        self._desired_key: bytes | None = None
-        self._T_cd_o = np.eye(4)
+        # the desired pose of each distinct xy_star seen (one per episode when the believed intrinsics
+        # differ per episode), so that it is estimated once and not at every step
+        self._desired: dict[bytes, np.ndarray] = {}
         #: The pose error (t, theta u) of the last call, (6,) or (B, 6).
         self.error: np.ndarray | None = None
 
@@ -149,11 +177,7 @@ class PBVS:
             raise ValueError(f"xy must have {self.object_points.shape[0]} points, got {pts.shape[1]}")
         if star.shape[1:] != pts.shape[1:] or star.shape[0] not in (1, pts.shape[0]):
             raise ValueError(f"xy_star must match xy's shape {pts.shape[1:]}, got {np.shape(xy_star)}")
-        stars = np.broadcast_to(star, pts.shape)
-        err = np.empty((pts.shape[0], 6))
-        e_out = np.empty((pts.shape[0], 6))
-        for b in range(pts.shape[0]):  # OpenCV has no batched PnP
-            err[b], e_out[b] = self._error(pts[b], stars[b])
+        err, e_out = self._error(pts, np.broadcast_to(star, pts.shape))
         lam = evaluate_gain(self.gain, np.abs(err).max(axis=1))
         twist = -lam[:, None] * e_out
         if self.max_linear < math.inf or self.max_angular < math.inf:
@@ -161,23 +185,32 @@ class PBVS:
         self.error = err[0] if single else err
         return twist[0] if single else twist
 
-    def _desired_pose(self, xy_star: np.ndarray) -> np.ndarray:
-        key = xy_star.tobytes()
-        if key != self._desired_key:
-            self._T_cd_o = estimate_pose(self.object_points, xy_star, "xy_star")
-            self._desired_key = key
-        return self._T_cd_o
+    #: At most this many desired poses are kept (the cache starts over when full).
+    DESIRED_CACHE = 4096
+
+    def _desired_poses(self, xy_star: np.ndarray) -> np.ndarray:
+        """T_cd_o (B, 4, 4) of the desired views (B, N, 2), each estimated once."""
+        keys = [row.tobytes() for row in xy_star]
+        new = {k: b for b, k in enumerate(keys) if k not in self._desired}
+        if new:
+            if len(self._desired) + len(new) > self.DESIRED_CACHE:
+                self._desired.clear()
+                new = {k: b for b, k in enumerate(keys)}
+            poses = _estimate_poses(self.object_points, xy_star[list(new.values())], "xy_star")
+            self._desired.update(zip(new, poses, strict=True))
+        return np.stack([self._desired[k] for k in keys])
 
     def _error(self, xy: np.ndarray, xy_star: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(the task error s - s*, the direction e such that twist = -lambda e)."""
-        T_c_o = estimate_pose(self.object_points, xy)
-        T_cd_o = self._desired_pose(xy_star)
+        """(the task error s - s*, the direction e such that twist = -lambda e), (B, 6) each, for views
+        xy and desired views xy_star (B, N, 2)."""
+        T_c_o = _estimate_poses(self.object_points, xy, "xy")
+        T_cd_o = self._desired_poses(xy_star)
         T_cd_c = T_cd_o @ se3.inverse(T_c_o)
-        tu = so3.log(T_cd_c[:3, :3])
+        tu = so3.log(T_cd_c[:, :3, :3])
         if self.translation == "camera":
-            t = T_cd_c[:3, 3]
-            v = T_cd_c[:3, :3].T @ t
-            return np.concatenate([t, tu]), np.concatenate([v, tu])
-        t_c_o, t_cd_o = T_c_o[:3, 3], T_cd_o[:3, 3]
+            t = T_cd_c[:, :3, 3]
+            v = np.einsum("bji,bj->bi", T_cd_c[:, :3, :3], t)  # R^T t
+            return np.concatenate([t, tu], axis=1), np.concatenate([v, tu], axis=1)
+        t_c_o, t_cd_o = T_c_o[:, :3, 3], T_cd_o[:, :3, 3]
         v = (t_cd_o - t_c_o) + np.cross(t_c_o, tu)
-        return np.concatenate([t_c_o - t_cd_o, tu]), np.concatenate([v, tu])
+        return np.concatenate([t_c_o - t_cd_o, tu], axis=1), np.concatenate([v, tu], axis=1)

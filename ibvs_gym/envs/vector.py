@@ -33,7 +33,11 @@ class PointServoVectorEnv(VectorEnv):
         max_episode_steps: truncation horizon per episode (the registration's, 250); None: never.
         autoreset_mode: ``AutoresetMode.NEXT_STEP`` (gymnasium's default: a finished sub-env is reset
             by the next ``step``, whose action for it is ignored) or ``AutoresetMode.SAME_STEP`` (reset
-            at once; the last observation and info go to ``info["final_obs"]``, ``info["final_info"]``).
+            at once; the last observation and info go to ``info["final_obs"]``, ``info["final_info"]``)
+            or ``AutoresetMode.DISABLED`` (never reset by ``step``: the caller resets finished sub-envs
+            with ``reset(options={"reset_mask": ...})``; a finished sub-env stepped on keeps moving in
+            its ended episode, with its step count running on, as the evaluation does to skip resets
+            it would throw away).
         **kwargs: every argument of PointServoEnv but ``render_mode`` and ``render_scale``.
     """
 
@@ -74,9 +78,8 @@ class PointServoVectorEnv(VectorEnv):
         try:
             self.autoreset_mode = AutoresetMode(autoreset_mode)
         except ValueError:
-            raise ValueError(f"autoreset_mode must be NEXT_STEP or SAME_STEP, got {autoreset_mode!r}") from None
-        if self.autoreset_mode == AutoresetMode.DISABLED:
-            raise ValueError("autoreset_mode must be NEXT_STEP or SAME_STEP, got DISABLED")
+            modes = "NEXT_STEP, SAME_STEP or DISABLED"
+            raise ValueError(f"autoreset_mode must be {modes}, got {autoreset_mode!r}") from None
         if render_mode is not None:
             raise ValueError("render_mode: the vector env does not render; render a single PointServoEnv")
         self.config = TaskConfig.build(
@@ -180,6 +183,8 @@ class PointServoVectorEnv(VectorEnv):
                 terminated[rows] = False
                 truncated[rows] = False
             self._autoreset = terminated | truncated
+            return core.obs.copy(), rewards, terminated, truncated, self._infos(np.ones(self.num_envs, dtype=bool))
+        if self.autoreset_mode == AutoresetMode.DISABLED:
             return core.obs.copy(), rewards, terminated, truncated, self._infos(np.ones(self.num_envs, dtype=bool))
         # SAME_STEP
         done = terminated | truncated

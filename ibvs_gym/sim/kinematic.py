@@ -247,56 +247,98 @@ def run_servo(
     Returns:
         The ServoResult of the run.
     """
+    t_c_o, lead = as_batch(T_c_o, (4, 4), "T_c_o")
+    if lead != ():
+        raise ValueError(f"T_c_o must be one (4, 4) transform (run_servo_batch takes several), got {np.shape(T_c_o)}")
+    limits = {"max_linear": max_linear, "max_angular": max_angular}
+    return run_servo_batch(controller, object_points, t_c_o, T_cd_o, dt=dt, tol=tol, max_iterations=max_iterations,
+                           max_depth=max_depth, camera=camera, **limits)[0]  # fmt: skip
+
+
+def run_servo_batch(
+    controller: Controller,
+    object_points: np.ndarray,
+    T_c_o: np.ndarray,
+    T_cd_o: np.ndarray,
+    *,
+    dt: float = 0.04,
+    tol: float = 1e-4,
+    max_iterations: int = 2000,
+    max_linear: float | None = VISP_MAX_LINEAR,
+    max_angular: float | None = VISP_MAX_ANGULAR,
+    max_depth: float = 100.0,
+    camera: PinholeCamera | None = None,
+) -> list[ServoResult]:
+    """``run_servo`` from B start poses T_c_o (B, 4, 4) at once, with one batched controller call a
+    iteration: the results equal B separate ``run_servo`` runs (the controllers are batched row by
+    row). A run that has stopped holds still (zero twist) and its controller row is fed its last valid
+    observation, which it ignores, until every run has stopped.
+    """
     max_iterations = as_int(max_iterations, "max_iterations", low=0, high=10**8)
     tol = as_float(tol, "tol", low=0.0, low_open=True)
     max_depth = as_float(max_depth, "max_depth", low=0.0, low_open=True, unit="m")
     sim = KinematicSim(object_points, dt=dt, max_linear=max_linear, max_angular=max_angular)
     sim.reset(T_c_o)
+    B = sim.batch_size
     controller.reset()
     xy_star, z_star = desired_features(sim.object_points, T_cd_o)
     s_star = xy_star.reshape(-1)
-    errors, poses, twists, xys = [], [], [], []
-    zmin, zmax = math.inf, 0.0
-    reason = "max_iterations"
+    errors: list[list[float]] = [[] for _ in range(B)]
+    poses: list[list[np.ndarray]] = [[] for _ in range(B)]
+    twists: list[list[np.ndarray]] = [[] for _ in range(B)]
+    xys: list[list[np.ndarray]] = [[] for _ in range(B)]
+    zmin, zmax = np.full(B, math.inf), np.zeros(B)
+    reason = np.full(B, "max_iterations", dtype=object)
+    live = np.ones(B, dtype=bool)
+    # what a stopped row's controller is fed: its last valid view (the desired one before the first)
+    last_xy, last_z = np.tile(xy_star, (B, 1, 1)), np.tile(z_star, (B, 1))
     for k in range(int(max_iterations) + 1):
         xy, z = sim.observe()
-        xy, z = xy[0], z[0]
-        poses.append(sim.T_w_c[0].copy())
-        zmin, zmax = min(zmin, float(z.min())), max(zmax, float(z.max()))
-        if (z <= 0).any():
-            reason = "behind_camera"
+        stop = np.zeros(B, dtype=bool)  # stops before the controller call
+        for b in np.flatnonzero(live):
+            poses[b].append(sim.T_w_c[b].copy())
+            zmin[b], zmax[b] = min(zmin[b], float(z[b].min())), max(zmax[b], float(z[b].max()))
+            if (z[b] <= 0).any():
+                reason[b], stop[b] = "behind_camera", True
+                continue
+            if (z[b] < MIN_DEPTH).any():
+                reason[b], stop[b] = "too_close", True
+                continue
+            xys[b].append(xy[b])
+            errors[b].append(float(np.sum((xy[b].reshape(-1) - s_star) ** 2)))
+            if (z[b] > max_depth).any():  # after the error: the features are still defined, so it is recorded
+                reason[b], stop[b] = "too_far", True
+            elif camera is not None and not camera.in_view(camera.to_pixels(xy[b])).all():
+                reason[b], stop[b] = "out_of_view", True
+        live &= ~stop
+        if not live.any():
             break
-        if (z < MIN_DEPTH).any():
-            reason = "too_close"
+        last_xy[live], last_z[live] = xy[live], z[live]
+        twist = controller.control(last_xy, last_z, xy_star, z_star, t=k * sim.dt)
+        for b in np.flatnonzero(live):
+            if errors[b][-1] < tol:
+                reason[b] = "converged"
+                live[b] = False
+        if k == max_iterations or not live.any():
             break
-        xys.append(xy)
-        err = float(np.sum((xy.reshape(-1) - s_star) ** 2))
-        errors.append(err)
-        if (z > max_depth).any():  # after the error: the features are still defined, so it is recorded
-            reason = "too_far"
-            break
-        if camera is not None and not camera.in_view(camera.to_pixels(xy)).all():
-            reason = "out_of_view"
-            break
-        twist = controller.control(xy, z, xy_star, z_star, t=k * sim.dt)
-        if err < tol:
-            reason = "converged"
-            break
-        if k == max_iterations:
-            break
-        twists.append(sim.step(twist[None])[0])
-    centres = np.array([p[:3, 3] for p in poses])
-    return ServoResult(
-        converged=reason == "converged",
-        reason=reason,
-        iterations=len(twists),
-        final_error=errors[-1] if errors else math.nan,
-        errors=np.array(errors),
-        poses=np.array(poses),
-        twists=np.array(twists).reshape(-1, 6),
-        min_depth=zmin,
-        max_depth=zmax,
-        path_length=float(np.linalg.norm(np.diff(centres, axis=0), axis=1).sum()),
-        straight_line=float(np.linalg.norm(centres[-1] - centres[0])),
-        xy=np.array(xys).reshape(-1, sim.object_points.shape[0], 2),
-    )
+        applied = sim.step(np.where(live[:, None], twist, 0.0))
+        for b in np.flatnonzero(live):
+            twists[b].append(applied[b])
+    results = []
+    for b in range(B):
+        centres = np.array([p[:3, 3] for p in poses[b]])
+        results.append(ServoResult(
+            converged=reason[b] == "converged",
+            reason=str(reason[b]),
+            iterations=len(twists[b]),
+            final_error=errors[b][-1] if errors[b] else math.nan,
+            errors=np.array(errors[b]),
+            poses=np.array(poses[b]),
+            twists=np.array(twists[b]).reshape(-1, 6),
+            min_depth=float(zmin[b]),
+            max_depth=float(zmax[b]),
+            path_length=float(np.linalg.norm(np.diff(centres, axis=0), axis=1).sum()),
+            straight_line=float(np.linalg.norm(centres[-1] - centres[0])),
+            xy=np.array(xys[b]).reshape(-1, sim.object_points.shape[0], 2),
+        ))  # fmt: skip
+    return results

@@ -1,0 +1,88 @@
+"""Robustness curves: success and final error of a policy against one noise level at a time.
+
+Each axis varies one of the env's noise arguments (``PointServoVectorEnv(pixel_noise=...)``, ...) over
+a few levels with every other noise at zero, on a tier's start poses (``nominal`` by default): the
+curve shows where a method breaks, which one noisy tier cannot. Episode i of every level and policy is
+seeded ``seed + i``, so the start poses are the same along an axis and across policies; only the noise
+changes. The rotation axis needs no env argument: it is the initial rotation about the optical axis of
+the tiers' own episodes, binned (``ibvs_gym.report.success_vs_rotation``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from ibvs_gym._checks import as_int
+from ibvs_gym.envs.scenarios import Noise, get_tier
+from ibvs_gym.evaluation import Episode, Predictor, evaluate_batch
+
+
+@dataclass(frozen=True)
+class Axis:
+    """One noise argument of the env and the levels it takes."""
+
+    kwarg: str
+    label: str
+    levels: tuple[float, ...]
+
+
+#: The noise axes (the levels of the ``noisy`` tier, NOISY, lie inside each range).
+AXES: dict[str, Axis] = {
+    "pixel_noise": Axis("pixel_noise", "pixel noise sigma (px)", (0.0, 0.5, 1.0, 2.0, 4.0)),
+    "depth_bias": Axis("depth_bias", "per-point depth error, +- fraction of Z", (0.0, 0.1, 0.2, 0.4, 0.6)),
+    "depth_scale": Axis("depth_scale", "common depth error, +- fraction of Z", (0.0, 0.1, 0.2, 0.4, 0.6)),
+    "action_latency": Axis("action_latency", "action latency (steps of 0.04 s)", (0, 1, 2, 3, 4)),
+}
+
+
+def sweep(
+    policies: dict[str, Predictor],
+    episodes: int,
+    seed: int,
+    axes: list[str] | None = None,
+    tier: str = "nominal",
+    max_episode_steps: int = 250,
+    live_only: bool = False,
+) -> dict[str, dict[str, list[list[Episode]]]]:
+    """Evaluate every policy at every level of every axis.
+
+    Returns:
+        {axis: {policy: [records of level 0, records of level 1, ...]}}, the records tagged with the
+        tier name ``"<tier> <kwarg>=<level>"``. ``live_only``: as ``evaluate_batch``'s (for stateless
+        predictors only).
+
+    Raises:
+        ValueError: naming the axis, the tier or ``episodes`` when unknown or out of range.
+    """
+    episodes = as_int(episodes, "episodes", low=1, high=100_000)
+    get_tier(tier)
+    axes = list(AXES) if axes is None else axes
+    for name in axes:
+        if name not in AXES:
+            raise ValueError(f"axes: unknown axis {name!r}; known: {sorted(AXES)}")
+    if get_tier(tier).noise != Noise():
+        raise ValueError(f"tier: {tier!r} has noise of its own; the axes vary one noise from a noise-free tier")
+    runs = [(name, level) for name in axes for level in AXES[name].levels]
+    env_runs: list[tuple[str, dict[str, Any] | None]] = [(tier, {AXES[n].kwarg: lv}) for n, lv in runs]
+    out: dict[str, dict[str, list[list[Episode]]]] = {name: {p: [] for p in policies} for name in axes}
+    for label, policy in policies.items():  # every level of every axis in one batch (evaluate_batch)
+        batch = evaluate_batch(policy, label, env_runs, episodes, seed, max_episode_steps=max_episode_steps,
+                               live_only=live_only)  # fmt: skip
+        for (name, level), recs in zip(runs, batch, strict=True):
+            for r in recs:
+                r.tier = f"{tier} {AXES[name].kwarg}={level:g}"
+            out[name][label].append(recs)
+    return out
+
+
+def curve(levels: list[list[Episode]]) -> tuple[np.ndarray, np.ndarray]:
+    """(success rate, median final pixel error over episodes that ended in front of the camera) per level."""
+    success = np.array([np.mean([r.success for r in recs]) for recs in levels])
+    error = []
+    for recs in levels:
+        finite = [r.final_pixel_error for r in recs if np.isfinite(r.final_pixel_error)]
+        error.append(float(np.median(finite)) if finite else np.nan)
+    return success, np.array(error)
