@@ -42,7 +42,7 @@ from ibvs_gym.envs.scenarios import SEPARATING_TIERS
 from ibvs_gym.evaluation import Episode, evaluate, evaluate_batch, rollout, summarize, wilson
 from ibvs_gym.geometry import se3
 from ibvs_gym.sim import ServoResult, desired_features, run_servo, run_servo_batch, square_target
-from ibvs_gym.stats import hierarchical_interval, mcnemar, time_to_success, wilcoxon_error
+from ibvs_gym.stats import hierarchical_interval, iqm_interval, mcnemar, time_to_success, wilcoxon_error
 
 TARGET = square_target(0.2)
 Z_STAR = 0.75
@@ -192,8 +192,12 @@ def zero_policy(venv: PointServoVectorEnv) -> object:
     return Zero()
 
 
+#: The goal check's tiers: nominal (time to success) and the separating tiers (success).
+GOAL_TIERS = ("nominal", *SEPARATING_TIERS)
+
+
 def env_part(episodes: int, seed: int, out: Path, checkpoints: Path | None, tiers: list[str] | None = None,
-             max_seeds: int | None = None) -> str:  # fmt: skip
+             max_seeds: int | None = None, goal_episodes: int = 500) -> str:  # fmt: skip
     """The baseline and learned policies through the env on every tier; returns the markdown report."""
     from tqdm import tqdm  # the progress bar, on stderr
 
@@ -201,7 +205,6 @@ def env_part(episodes: int, seed: int, out: Path, checkpoints: Path | None, tier
         camera_paths,
         error_curves,
         image_trajectories,
-        iqm_interval,
         success_vs_rotation,
         time_to_success_curves,
     )
@@ -226,17 +229,20 @@ def env_part(episodes: int, seed: int, out: Path, checkpoints: Path | None, tier
         learned = {algo: seeds[:max_seeds] for algo, seeds in load_policies(checkpoints).items()}
     # the analytic policies tier by tier (their gains differ per tier); each learned policy on every
     # tier at once (evaluate_batch: one forward pass a step for all tiers)
+    # the goal tiers with at least goal_episodes, so that each seed's paired test has as many
+    count = {tier: max(episodes, goal_episodes) if tier in GOAL_TIERS else episodes for tier in tiers}
     records: list[Episode] = []
     jobs = [(tier, name) for tier in tiers for name in analytic[tier]]
     for tier, name in (bar := tqdm(jobs, desc="env part, analytic", file=sys.stderr)):
         bar.set_postfix_str(f"{tier}: {name}")
-        records += evaluate(analytic[tier][name], name, tier, episodes, EVAL_SEED_BASE + seed)
+        records += evaluate(analytic[tier][name], name, tier, count[tier], EVAL_SEED_BASE + seed)
     runs = [(tier, None) for tier in tiers]
     jobs_l = [(algo, s, p) for algo, seeds in learned.items() for s, p in seeds]
     for algo, s, policy in (bar := tqdm(jobs_l, desc="env part, learned", file=sys.stderr)):
         bar.set_postfix_str(f"{algo} seed {s}")
         # the shipped networks are stateless: acting on the running rows only gives the same actions
-        for recs in evaluate_batch(policy, f"{algo} seed {s}", runs, episodes, EVAL_SEED_BASE + seed, live_only=True):
+        counts = [count[tier] for tier in tiers]
+        for recs in evaluate_batch(policy, f"{algo} seed {s}", runs, counts, EVAL_SEED_BASE + seed, live_only=True):
             records += recs
     rows, best, outcomes, track, servo = [], {}, {}, [], []
     for tier in tiers:
@@ -294,7 +300,8 @@ def env_part(episodes: int, seed: int, out: Path, checkpoints: Path | None, tier
     goal = goal_check(best, outcomes, tuned_names, list(learned), tiers)
     report = (
         f"# Policies in PointServo-v0\n\ncommit {git_commit()}, `agents/benchmark.py --episodes {episodes} "
-        f"--seed {seed}`; {episodes} paired episodes per tier and policy (seeds {EVAL_SEED_BASE + seed} + i, "
+        f"--seed {seed}`; {episodes} paired episodes per tier and policy ({max(episodes, goal_episodes)} on the goal "
+        f"check's tiers {', '.join(GOAL_TIERS)}; seeds {EVAL_SEED_BASE + seed} + i, "
         f"disjoint from training and validation), 250-step limit, success when every point is within 2 px. "
         f"Analytic baselines twice: at the registry's default gains (untuned) and at the gains tuned for the "
         f"tier on tuning episodes of their own (tuned; grid and choice in `ibvs_gym/data/tuned_baselines.json`, "
@@ -438,9 +445,14 @@ def learning_part(checkpoints: Path, out: Path) -> str:
     from ibvs_gym.rl.shipped import ALGOS, read_manifest
 
     curves: dict[str, list[list[dict[str, str]]]] = {}
+    validation: dict[str, str] = {}
+    trained_s: dict[str, list[float]] = {}
     for entry in read_manifest(checkpoints):
+        algo = ALGOS[entry["algo"]]
         with open(checkpoints / entry["learning_curve"]) as f:
-            curves.setdefault(ALGOS[entry["algo"]], []).append(list(csv_.DictReader(f)))
+            curves.setdefault(algo, []).append(list(csv_.DictReader(f)))
+        validation[algo] = entry.get("validation_tier", "nominal")
+        trained_s.setdefault(algo, []).append(float(entry.get("wall_s", math.nan)))
     rows = []
     for algo, runs in curves.items():
         steps = [int(r["timesteps"]) for r in runs[0]]
@@ -448,14 +460,21 @@ def learning_part(checkpoints: Path, out: Path) -> str:
             vals = [float(run[k]["success"]) for run in runs if len(run) > k]
             walls = [float(run[k]["wall_s"]) for run in runs if len(run) > k]
             ibvs = 100 * float(runs[0][k]["ibvs_success"])
-            rows.append([algo, f"{step:,}", f"{100 * np.mean(vals):.1f}", f"{100 * min(vals):.1f}",
+            rows.append([algo, validation[algo], f"{step:,}", f"{100 * np.mean(vals):.1f}", f"{100 * min(vals):.1f}",
                          f"{100 * max(vals):.1f}", f"{max(walls):.0f}", f"{ibvs:.1f}"])  # fmt: skip
-    table = markdown(["algorithm", "steps", "validation success % (mean of seeds)", "worst seed", "best seed",
-                      "wall s (slowest seed)", "IBVS current"], rows)  # fmt: skip
+    table = markdown(["algorithm", "validation tier", "steps", "validation success % (mean of seeds)", "worst seed",
+                      "best seed", "wall s (slowest seed)", "IBVS current, gain 1"], rows)  # fmt: skip
+    wall_rows = [
+        [algo, f"{len(w)}", f"{min(w):.0f}", f"{np.median(w):.0f}", f"{max(w):.0f}"] for algo, w in trained_s.items()
+    ]
+    wall_table = markdown(["algorithm", "runs", "training wall s, min", "median", "max"], wall_rows)
     report = (
         f"# Learning curves of the shipped runs\n\n{sum(len(r) for r in curves.values())} runs from "
         f"`agents/sweep.py` (2 jobs at a time on the 2 cores, so the wall times are those of a shared "
-        f"machine); success on the 500 validation episodes of the nominal tier.\n\n{table}\n"
+        f"machine); success on the 500 validation episodes of each config's validation tier (seeds "
+        f"2 000 000 + i), next to IBVS current at its registry gain 1 on the same episodes.\n\n{table}\n\n"
+        f"Training wall time per config (the manifest's `wall_s`: the run's time at its last evaluation, "
+        f"evaluations included):\n\n{wall_table}\n"
     )
     print(report, flush=True)
     write_text(out / "env" / "learning_curve.md", report)
@@ -472,8 +491,10 @@ def goal_check(
 ) -> str:
     """The project's goal, from paired tests against the best tuned analytic baseline of each tier:
     on nominal, success within 1 point and the time to success p50 within 20 % of the baseline's; on
-    each separating tier (SEPARATING_TIERS), >= 10 points more success with an exact McNemar p < 0.01 on the paired
-    (seed, episode) outcomes; everywhere, a median final error at most 2x the baseline's."""
+    each separating tier (SEPARATING_TIERS), >= 10 points more success (mean over training seeds) and
+    an exact McNemar p < 0.01 for every training seed on its own (each seed's episodes are distinct and
+    paired with the baseline's; pooling the seeds would count each baseline episode once per seed);
+    everywhere, a median final error at most 2x the baseline's."""
     if not learned:
         return "Goal check: no learned policies evaluated."
     lines = ["**Goal check** (learned vs the best tuned analytic baseline per tier, on the same episodes):", ""]
@@ -485,7 +506,12 @@ def goal_check(
             (s_l, e_l, t_l), (s_i, e_i, t_i) = best[(tier, algo)], best[(tier, top)]
             S_l, E_l, _ = outcomes[(tier, algo)]
             S_i, E_i, _ = outcomes[(tier, top)]
-            n_li, n_il, p = mcnemar(S_l, S_i[0])
+            n_li, n_il, _ = mcnemar(S_l, S_i[0])  # counts pooled over seeds, for the report
+            p = max(mcnemar(row, S_i[0])[2] for row in S_l)  # the weakest seed's test
+            if need > 0 and S_l.shape[1] < 500:
+                want_n = f"; {S_l.shape[1]} episodes, fewer than the 500 the goal asks"
+            else:
+                want_n = ""
             d_err, p_err = wilcoxon_error(E_l, E_i[0])
             gap = 100 * (s_l - s_i)
             err_ok = not math.isfinite(e_i) or e_l <= 2 * e_i
@@ -493,11 +519,12 @@ def goal_check(
                 ok = gap >= need and err_ok and math.isfinite(t_l) and t_l <= 1.2 * t_i
                 want = "within 1 point, time to success within 20 %"
             else:
-                ok = gap >= need and p < 0.01 and err_ok
-                want = f">= {need:.0f} points above with McNemar p < 0.01"
+                ok = gap >= need and p < 0.01 and err_ok and not want_n
+                want = f">= {need:.0f} points above with McNemar p < 0.01 for every seed{want_n}"
             lines.append(
                 f"- {algo}, {tier}: {100 * s_l:.1f} % vs {top} {100 * s_i:.1f} % ({gap:+.1f} points; solved by "
-                f"one only: {n_li} vs {n_il}, McNemar p = {p:.2g}); time to success p50 {fmt(t_l, '.0f')} vs "
+                f"one only: {n_li} vs {n_il} over {S_l.shape[0]} seeds x {S_l.shape[1]} episodes, McNemar p of the "
+                f"weakest seed = {p:.2g}); time to success p50 {fmt(t_l, '.0f')} vs "
                 f"{fmt(t_i, '.0f')} steps; final error {e_l:.2f} vs {e_i:.2f} px (paired median difference "
                 f"{d_err:+.2f}, Wilcoxon p = {p_err:.2g}); goal {want}: **{'met' if ok else 'not met'}**"
             )
@@ -541,7 +568,8 @@ def replace_folder(new: Path, dest: Path) -> None:
 
 
 #: What --quick sets (later arguments win, so these override the command line's).
-QUICK = ("--episodes", "30", "--tiers", "nominal,large_rotation_noisy,flip_noisy", "--robust-episodes", "10")
+QUICK = ("--episodes", "30", "--goal-episodes", "30", "--tiers", "nominal,large_rotation_noisy,flip_noisy",
+         "--robust-episodes", "10")  # fmt: skip
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -554,6 +582,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--checkpoints", type=Path, default=Path("checkpoints/PointServo-v0"),
                         help="the shipped learned policies (default checkpoints/PointServo-v0)")  # fmt: skip
     parser.add_argument("--no-learned", action="store_true", help="evaluate the analytic policies only")
+    parser.add_argument("--goal-episodes", type=int, default=500,
+                        help="episodes on the goal check's tiers, at least --episodes (500)")  # fmt: skip
     parser.add_argument("--robust-episodes", type=int, default=100, help="episodes per robustness level (100)")
     parser.add_argument("--tiers", default=None, help="comma-separated tiers of the env part (default all)")
     parser.add_argument(
@@ -570,6 +600,8 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"--parts: unknown {sorted(unknown)}; choose from analytic, env, robustness")
     if args.episodes < 1:
         parser.error("--episodes must be >= 1")
+    if args.goal_episodes < 1:
+        parser.error("--goal-episodes must be >= 1")
     if args.robust_episodes < 1:
         parser.error("--robust-episodes must be >= 1")
     tiers = None if args.tiers is None else [t for t in args.tiers.split(",") if t]
@@ -604,7 +636,8 @@ def main(argv: list[str] | None = None) -> int:
             ckpt = None if args.no_learned else args.checkpoints
             reports["tuning"] = tuning_report()
             write_text(stage / "env" / "tuning.md", reports["tuning"])
-            reports["env"] = env_part(args.episodes, args.seed, stage, ckpt, tiers, 1 if args.quick else None)
+            reports["env"] = env_part(args.episodes, args.seed, stage, ckpt, tiers, 1 if args.quick else None,
+                                      args.goal_episodes)  # fmt: skip
             if ckpt is not None:
                 reports["learning"] = learning_part(ckpt, stage)
             lap("env")

@@ -9,7 +9,7 @@ or the env's internals, so any env with ``true_state()`` and the same ``info`` k
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass, fields
 from typing import Any, Protocol
 
 import numpy as np
@@ -62,7 +62,11 @@ class Episode:
     final_rotation_error_deg: float = math.nan  # camera rotation error at the end, deg
 
     def as_dict(self) -> dict[str, Any]:
-        return asdict(self)
+        # the fields one by one: dataclasses.asdict deep-copies, 20x slower on 40 000 records
+        return {name: getattr(self, name) for name in _EPISODE_FIELDS}
+
+
+_EPISODE_FIELDS = tuple(f.name for f in fields(Episode))
 
 
 def vector_env(
@@ -107,7 +111,7 @@ def evaluate_batch(
     policy: Predictor,
     name: str,
     runs: list[tuple[str, dict[str, Any] | None]],
-    episodes: int,
+    episodes: int | list[int],
     seed: int,
     *,
     max_episode_steps: int = 250,
@@ -118,6 +122,8 @@ def evaluate_batch(
     those of ``evaluate(policy, name, tier, episodes, seed, env_kwargs=...)`` of each run (same seeds);
     a network evaluates one large batch much faster than the runs one by one, which is what this is for
     (a network's floating-point result may depend on the batch size in the last bits).
+
+    ``episodes``: one count for every run, or one per run.
 
     ``live_only=True`` calls ``predict`` on the rows whose episode is still running only: for a
     stateless predictor (a PPO network) the same actions for less work. A stateful one (SB3's
@@ -132,19 +138,26 @@ def evaluate_batch(
         if not (isinstance(run, tuple) and len(run) == 2 and (run[1] is None or isinstance(run[1], dict))):
             raise ValueError(f"runs: each run must be a (tier, env_kwargs or None) pair, got {run!r}")
         get_tier(run[0])
-    episodes = as_int(episodes, "episodes", low=1, high=100_000)  # one sub-env each: ~2 kB a row
+    counts = [episodes] * len(runs) if not isinstance(episodes, list | tuple) else list(episodes)
+    if len(counts) != len(runs):
+        raise ValueError(f"episodes must be one count or one per run ({len(runs)}), got {len(counts)}")
+    counts = [as_int(n, "episodes", low=1, high=100_000) for n in counts]  # one sub-env each: ~2 kB a row
     seed = as_int(seed, "seed", low=0, high=2**62)
     max_episode_steps = as_int(max_episode_steps, "max_episode_steps", low=1)
     if not hasattr(policy, "predict"):
         raise TypeError(f"policy must have SB3's predict(), got {type(policy).__name__}")
     # no autoreset: only each sub-env's first episode is recorded, the resets would be thrown away
-    venvs = [vector_env(episodes, tier, max_episode_steps, kwargs, autoreset=False) for tier, kwargs in runs]
+    venvs = [
+        vector_env(n, tier, max_episode_steps, kwargs, autoreset=False)
+        for n, (tier, kwargs) in zip(counts, runs, strict=True)
+    ]
     recorders, obs = [], []
     for venv in venvs:
         o, info = venv.reset(seed=seed)
         recorders.append(_Recorder(venv, info))
         obs.append(o)
-    episode_start = np.ones(episodes * len(venvs), dtype=bool)
+    bounds = np.cumsum([0, *counts])
+    episode_start = np.ones(bounds[-1], dtype=bool)
     while not all(r.done.all() for r in recorders):
         if live_only:
             live = ~np.concatenate([r.done for r in recorders])
@@ -154,12 +167,13 @@ def evaluate_batch(
         else:
             action, _ = policy.predict(np.concatenate(obs), episode_start=episode_start, deterministic=True)
         episode_start[:] = False
-        action = np.asarray(action, dtype=np.float64).reshape(len(venvs), episodes, 6)
+        action = np.asarray(action, dtype=np.float64).reshape(bounds[-1], 6)
         for k, (venv, rec) in enumerate(zip(venvs, recorders, strict=True)):
             # a run whose episodes have all ended steps on (in its ended episodes, not recorded), so
             # that every row keeps its place in the batch
-            obs[k], _, te, tr, info = venv.step(action[k])
-            rec.step(action[k], te, tr, info)
+            a_k = action[bounds[k] : bounds[k + 1]]
+            obs[k], _, te, tr, info = venv.step(a_k)
+            rec.step(a_k, te, tr, info)
     return [rec.episodes(name, tier, seed) for (tier, _), rec in zip(runs, recorders, strict=True)]
 
 
@@ -186,7 +200,7 @@ class _Recorder:
         self.uv_end = truth.uv.copy()
         self.image_path = np.zeros(truth.uv.shape[:2])
         self.border = _border(truth.uv, self.cam)
-        self.cond = _conditioning(truth)
+        self.cond = _conditioning(truth.points_c)
         self.final_pose = truth.T_c_o.copy()
         self.dmax, self.dmin = info["depth"].copy(), info["depth"].copy()
         self.e0 = info["pixel_error"].copy()
@@ -216,8 +230,8 @@ class _Recorder:
         step_len = np.where(visible.all(axis=2), np.linalg.norm(now.uv - self.uv_prev, axis=2), 0.0)
         self.image_path[live] += step_len[live]
         self.uv_prev = now.uv.copy()
-        self.border[live] = np.minimum(self.border[live], _border(now.uv, self.cam)[live])
-        self.cond[live] = np.maximum(self.cond[live], _conditioning(now)[live])
+        self.border[live] = np.minimum(self.border[live], _border(now.uv[live], self.cam))
+        self.cond[live] = np.maximum(self.cond[live], _conditioning(now.points_c[live]))
         self.prev = pos.copy()
         self.effort[live] += (np.clip(action[live], -1, 1) ** 2).sum(axis=1) * self.dt
         self.sq_error[live] += info["pixel_error"][live] ** 2
@@ -285,9 +299,10 @@ def _border(uv: np.ndarray, camera: Any) -> np.ndarray:
     return camera.border_distance(uv).min(axis=1)
 
 
-def _conditioning(truth: Any) -> np.ndarray:
-    """(B,) condition number of the true point interaction matrix (inf with a point behind the camera)."""
-    P = truth.points_c
+def _conditioning(points_c: np.ndarray) -> np.ndarray:
+    """(B,) condition number of the true point interaction matrix of the camera-frame points (B, N, 3)
+    (inf with a point behind the camera)."""
+    P = points_c
     z = P[..., 2]
     ok = (z > 1e-6).all(axis=1)
     zs = np.where(ok[:, None], z, 1.0)  # rows with a point behind get a dummy, then inf

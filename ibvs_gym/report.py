@@ -1,9 +1,8 @@
-"""Statistics across training seeds (rliable) and the benchmark's plots (matplotlib, Agg)."""
+"""The benchmark's plots (matplotlib, Agg)."""
 
 from __future__ import annotations
 
 import math
-import warnings
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -12,27 +11,6 @@ import numpy as np
 
 from ibvs_gym._io import write_atomic
 from ibvs_gym.evaluation import Episode, Trajectory
-
-
-def iqm_interval(per_seed: Sequence[float], reps: int = 5000, seed: int = 0) -> tuple[float, float, float]:
-    """Interquartile mean across seeds and its 95 % stratified-bootstrap interval (rliable).
-
-    Args:
-        per_seed: one score per training seed (e.g. the success rate of each seed's policy).
-        reps: bootstrap replications.
-        seed: the bootstrap's random seed (the interval is reproducible).
-    """
-    from rliable import library as rly
-    from rliable import metrics
-
-    scores = {"x": np.asarray(per_seed, dtype=np.float64).reshape(-1, 1)}
-    # rliable passes its legacy RandomState on to arch, which warns about it (not our call to change)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", FutureWarning)
-        point, ci = rly.get_interval_estimates(
-            scores, lambda s: np.array([metrics.aggregate_iqm(s)]), reps=reps, random_state=np.random.RandomState(seed)
-        )
-    return float(point["x"][0]), float(ci["x"][0, 0]), float(ci["x"][1, 0])
 
 
 def _plt() -> Any:
@@ -54,23 +32,31 @@ def _save(fig: Any, path: Path) -> None:
 
 
 def success_vs_rotation(records: list[Episode], policies: list[str], path: Path, bin_deg: float = 15.0) -> None:
-    """Success rate against the initial rotation about the optical axis, one line per policy."""
+    """Success rate and median final pixel error against the initial rotation about the optical axis
+    (bins of ``bin_deg``), one line per policy: the rotation axis of the robustness curves."""
     plt = _plt()
     edges = np.arange(0.0, 180.0 + bin_deg, bin_deg)
-    fig, ax = plt.subplots(figsize=(7, 4))
+    fig, (ax, ax2) = plt.subplots(1, 2, figsize=(11, 4))
     for name in policies:
         rs = [r for r in records if r.policy == name]
         if not rs:
             continue
         rot = np.array([r.initial_rotation_deg for r in rs])
         ok = np.array([r.success for r in rs])
+        err = np.array([r.final_pixel_error for r in rs])
         idx = np.clip(np.digitize(rot, edges) - 1, 0, len(edges) - 2)
         rate = [ok[idx == k].mean() if (idx == k).any() else np.nan for k in range(len(edges) - 1)]
-        ax.plot(0.5 * (edges[1:] + edges[:-1]), 100 * np.array(rate), marker="o", label=name)
-    ax.set_xlabel("initial rotation about the optical axis (deg)")
+        bins = [err[(idx == k) & np.isfinite(err)] for k in range(len(edges) - 1)]
+        med = [np.median(e) if e.size else np.nan for e in bins]
+        centres = 0.5 * (edges[1:] + edges[:-1])
+        ax.plot(centres, 100 * np.array(rate), marker="o", label=name)
+        ax2.semilogy(centres, med, marker="o", label=name)
+    for a in (ax, ax2):
+        a.set_xlabel("initial rotation about the optical axis (deg)")
+        a.grid(alpha=0.3, which="both")
     ax.set_ylabel("success (%)")
     ax.set_ylim(-2, 102)
-    ax.grid(alpha=0.3)
+    ax2.set_ylabel("final pixel error, median (px)")
     ax.legend(fontsize=8)
     _save(fig, path)
 

@@ -6,6 +6,7 @@ Every policy of the benchmark is evaluated on the same episodes (episode i of a 
 - ``hierarchical_interval``: the success rate of a learned algorithm with a 95 % interval that
   includes both sources of variation, a two-stage bootstrap (resample training seeds, then episodes
   within each resampled seed); with one seed it is the episode bootstrap.
+- ``iqm_interval``: rliable's interquartile mean across seeds with its percentile-bootstrap interval.
 - ``mcnemar``: the exact McNemar test of two success vectors on the same episodes (a binomial test on
   the discordant pairs); a learned algorithm's seeds are stacked, each (seed, episode) paired with
   the analytic policy's result on that episode.
@@ -41,17 +42,45 @@ def _matrix(success: object, name: str) -> np.ndarray:
 def hierarchical_interval(
     success: object, reps: int = 10_000, seed: int = 0, confidence: float = 0.95
 ) -> tuple[float, float, float]:
-    """(mean success, low, high) over a (seeds, episodes) 0/1 matrix, by a two-stage bootstrap."""
+    """(mean success, low, high) over a (seeds, episodes) 0/1 matrix, by a two-stage bootstrap:
+    resample the seeds, then the episodes within each drawn seed, and take the percentile interval of
+    the overall mean.
+
+    Resampling n 0/1 outcomes with replacement sums to a Binomial(n, p) draw, p the seed's own rate,
+    so the second stage draws that count instead of n indices: the same bootstrap distribution
+    exactly, written by hand because it is n times less work (10 000 x 5 seeds x 500 episodes would be
+    25 M index draws per interval).
+    """
     s = _matrix(success, "success")
-    reps = as_int(reps, "reps", low=100, high=100_000)  # the index array is reps x seeds x episodes
+    reps = as_int(reps, "reps", low=100, high=1_000_000)
     rng = np.random.default_rng(as_int(seed, "seed", low=0))
     k, n = s.shape
+    rates = s.mean(axis=1)
     seeds = rng.integers(0, k, size=(reps, k))
-    episodes = rng.integers(0, n, size=(reps, k, n))
-    means = s[seeds[..., None], episodes].mean(axis=(1, 2))
+    means = rng.binomial(n, rates[seeds]).sum(axis=1) / (k * n)
     alpha = (1 - confidence) / 2
     lo, hi = np.quantile(means, [alpha, 1 - alpha])
     return float(s.mean()), float(lo), float(hi)
+
+
+def iqm_interval(
+    per_seed: object, reps: int = 5000, seed: int = 0, confidence: float = 0.95
+) -> tuple[float, float, float]:
+    """(interquartile mean, low, high) across seeds with a percentile-bootstrap interval, as rliable's
+    ``get_interval_estimates(..., metrics.aggregate_iqm)`` computes it for one task (Agarwal et al.,
+    NeurIPS 2021): the IQM is scipy's ``trim_mean(x, 0.25)``, exactly rliable's ``aggregate_iqm``.
+    Vectorized over the replications by hand (one ``trim_mean`` call on all of them): rliable calls
+    its metric once per replication, 3 s per interval at 5000 (a test checks the two agree).
+    """
+    x = as_array(per_seed, "per_seed").reshape(-1)
+    if x.size == 0 or not np.isfinite(x).all():
+        raise ValueError(f"per_seed must be finite scores, one per seed, got {x.size} values")
+    reps = as_int(reps, "reps", low=100, high=1_000_000)
+    rng = np.random.default_rng(as_int(seed, "seed", low=0))
+    boot = stats.trim_mean(x[rng.integers(0, x.size, size=(reps, x.size))], 0.25, axis=1)
+    alpha = (1 - confidence) / 2
+    lo, hi = np.percentile(boot, [100 * alpha, 100 * (1 - alpha)])
+    return float(stats.trim_mean(x, 0.25)), float(lo), float(hi)
 
 
 def mcnemar(a: object, b: object) -> tuple[int, int, float]:

@@ -48,6 +48,12 @@ def test_a_batch_of_runs_gives_the_episodes_of_each_run_alone(which):
     assert [[r.as_dict() for r in x] for x in live] == [[r.as_dict() for r in x] for x in together]
     with pytest.raises(ValueError, match="runs"):
         evaluate_batch(policy, "p", [("nominal", 3)], 2, seed=0)
+    # a count per run: the first run's 5 episodes are its first 5 of 12
+    mixed = evaluate_batch(policy, "p", runs[:2], [5, 12], seed=77)
+    assert [r.as_dict() for r in mixed[0]] == [r.as_dict() for r in together[0][:5]]
+    assert [r.as_dict() for r in mixed[1]] == [r.as_dict() for r in together[1]]
+    with pytest.raises(ValueError, match="episodes"):
+        evaluate_batch(policy, "p", runs, [5, 12], seed=77)
 
 
 def test_episode_records_match_a_single_env_rollout():

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from statsmodels.stats.contingency_tables import mcnemar as sm_mcnemar
 
-from ibvs_gym.stats import hierarchical_interval, mcnemar, time_to_success, wilcoxon_error
+from ibvs_gym.stats import hierarchical_interval, iqm_interval, mcnemar, time_to_success, wilcoxon_error
 
 
 def test_mcnemar_equals_statsmodels_exact(rng):
@@ -42,6 +42,40 @@ def test_hierarchical_interval_covers_the_true_rate(rng):
         _, lo, hi = hierarchical_interval(s, reps=1000, seed=int(rng.integers(1000)))
         hits += lo <= 0.7 <= hi
     assert hits >= 85
+
+
+def test_hierarchical_interval_equals_the_index_bootstrap_in_distribution(rng):
+    """The binomial second stage against the literal two-stage bootstrap (episode indices drawn),
+    written out here: the two intervals agree to Monte Carlo precision."""
+    s = np.vstack([(rng.random(300) < p).astype(float) for p in (0.55, 0.7, 0.8, 0.9, 0.95)])
+    k, n = s.shape
+    draw = np.random.default_rng(9)
+    means = np.empty(4000)
+    for r in range(means.size):
+        seeds = draw.integers(0, k, k)
+        means[r] = np.mean([s[j, draw.integers(0, n, n)].mean() for j in seeds])
+    lo_ref, hi_ref = np.quantile(means, [0.025, 0.975])
+    _, lo, hi = hierarchical_interval(s, reps=40_000)
+    assert abs(lo - lo_ref) < 0.01 and abs(hi - hi_ref) < 0.01, (lo, hi, lo_ref, hi_ref)
+
+
+def test_iqm_interval_agrees_with_rliable():
+    import warnings
+
+    from rliable import library as rly
+    from rliable import metrics
+
+    scores = np.array([0.62, 0.71, 0.93, 0.88, 0.40, 0.99, 0.05, 0.77])  # 8: trimming 2 a side
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", FutureWarning)  # rliable's legacy RandomState, passed on to arch
+        point, ci = rly.get_interval_estimates(
+            {"x": scores.reshape(-1, 1)}, lambda x: np.array([metrics.aggregate_iqm(x)]), reps=20_000,
+            random_state=np.random.RandomState(0),
+        )  # fmt: skip
+    iqm, lo, hi = iqm_interval(scores, reps=20_000)
+    assert iqm == pytest.approx(point["x"][0], abs=1e-12)
+    assert lo == pytest.approx(ci["x"][0, 0], abs=0.02) and hi == pytest.approx(ci["x"][1, 0], abs=0.02)
+    assert iqm_interval(np.ones(5)) == (1.0, 1.0, 1.0)
 
 
 def test_wilcoxon_and_time_to_success():
