@@ -39,7 +39,7 @@ from ibvs_gym.baselines import BASELINES, VISP_TUTORIAL_GAIN, tuned_policy
 from ibvs_gym.camera import PinholeCamera
 from ibvs_gym.envs import TIERS, PointServoVectorEnv
 from ibvs_gym.envs.scenarios import SEPARATING_TIERS
-from ibvs_gym.evaluation import Episode, evaluate, evaluate_batch, rollout, summarize, wilson
+from ibvs_gym.evaluation import Episode, evaluate_batch, rollout, summarize, wilson
 from ibvs_gym.geometry import se3
 from ibvs_gym.sim import ServoResult, desired_features, run_servo, run_servo_batch, square_target
 from ibvs_gym.stats import hierarchical_interval, iqm_interval, mcnemar, time_to_success, wilcoxon_error
@@ -213,34 +213,56 @@ def env_part(episodes: int, seed: int, out: Path, checkpoints: Path | None, tier
     template = PointServoVectorEnv(1)
     # per tier: the registry's default gains (labelled "untuned"), the gains tuned for the tier on
     # tuning seeds of their own (ibvs_gym.tuning), and the do-nothing reference
-    analytic: dict[str, dict[str, object]] = {}
+    # one policy per (row name, gain) with the tiers it serves, so that each is evaluated on all of
+    # them in one batch (evaluate_batch); the untuned rows only where the earlier tables had them
+    from ibvs_gym.baselines import tuned_gain
+    from ibvs_gym.tuning import gain_to_json
+
+    groups: dict[tuple[str, str], tuple[object, list[str]]] = {}
+    analytic: dict[str, list[str]] = {tier: [] for tier in tiers}  # the row names of each tier, in order
+    policy_of: dict[tuple[str, str], object] = {}  # (tier, row name) -> policy
     for tier in tiers:
-        # the untuned rows only where the earlier tables had them
-        untuned = env_policies(template) if tier not in SEPARATING_TIERS else {}
-        analytic[tier] = {f"{name} (untuned)": p for name, p in untuned.items()}
-        analytic[tier].update(
-            {f"{name} (tuned)": tuned_policy(name, template, tier) for name in env_policies(template)}
-        )
-        analytic[tier]["zero action"] = zero_policy(template)
+        entries: list[tuple[str, str, object]] = []
+        if tier not in SEPARATING_TIERS:
+            entries += [(f"{n} (untuned)", "default", None) for n in env_policies(template)]
+        entries += [
+            (f"{n} (tuned)", json.dumps(gain_to_json(tuned_gain(n, tier))), tier) for n in env_policies(template)
+        ]
+        entries.append(("zero action", "", None))
+        for label, key, tuned_tier in entries:
+            analytic[tier].append(label)
+            if (label, key) not in groups:
+                name = label.rsplit(" (", 1)[0]
+                if label == "zero action":
+                    policy: object = zero_policy(template)
+                elif tuned_tier is None:
+                    policy = env_policies(template)[name]
+                else:
+                    policy = tuned_policy(name, template, tuned_tier)
+                groups[(label, key)] = (policy, [])
+            groups[(label, key)][1].append(tier)
+            policy_of[(tier, label)] = groups[(label, key)][0]
     learned: dict[str, list[tuple[int, object]]] = {}
     if checkpoints is not None:
         from ibvs_gym.rl.shipped import load_policies
 
         learned = {algo: seeds[:max_seeds] for algo, seeds in load_policies(checkpoints).items()}
-    # the analytic policies tier by tier (their gains differ per tier); each learned policy on every
-    # tier at once (evaluate_batch: one forward pass a step for all tiers)
     # the goal tiers with at least goal_episodes, so that each seed's paired test has as many
     count = {tier: max(episodes, goal_episodes) if tier in GOAL_TIERS else episodes for tier in tiers}
     records: list[Episode] = []
-    jobs = [(tier, name) for tier in tiers for name in analytic[tier]]
-    for tier, name in (bar := tqdm(jobs, desc="env part, analytic", file=sys.stderr)):
-        bar.set_postfix_str(f"{tier}: {name}")
-        records += evaluate(analytic[tier][name], name, tier, count[tier], EVAL_SEED_BASE + seed)
+    # every env baseline and the learned networks are stateless (no continuous start among the
+    # baselines): acting on the running rows only gives the same actions
+    assert not any(BASELINES[n].options.get("continuous_start") for n in env_policies(template))
+    for (label, _), (policy, on) in (bar := tqdm(groups.items(), desc="env part, analytic", file=sys.stderr)):
+        bar.set_postfix_str(f"{label} on {', '.join(on)}")
+        batch = evaluate_batch(policy, label, [(t, None) for t in on], [count[t] for t in on],
+                               EVAL_SEED_BASE + seed, live_only=True)  # fmt: skip
+        for recs in batch:
+            records += recs
     runs = [(tier, None) for tier in tiers]
     jobs_l = [(algo, s, p) for algo, seeds in learned.items() for s, p in seeds]
     for algo, s, policy in (bar := tqdm(jobs_l, desc="env part, learned", file=sys.stderr)):
         bar.set_postfix_str(f"{algo} seed {s}")
-        # the shipped networks are stateless: acting on the running rows only gives the same actions
         counts = [count[tier] for tier in tiers]
         for recs in evaluate_batch(policy, f"{algo} seed {s}", runs, counts, EVAL_SEED_BASE + seed, live_only=True):
             records += recs
@@ -334,7 +356,7 @@ def env_part(episodes: int, seed: int, out: Path, checkpoints: Path | None, tier
     rot_records = pool_seeds([r for r in records if r.tier in ("nominal", "large_rotation")], list(learned))
     success_vs_rotation(rot_records, shown + list(learned), out_plots / "success_vs_rotation.png")
     first = {f"{algo} seed {seeds[0][0]}": seeds[0][1] for algo, seeds in learned.items()}
-    compare = {tier: {"IBVS current (tuned)": analytic[tier]["IBVS current (tuned)"], **first}
+    compare = {tier: {"IBVS current (tuned)": policy_of[(tier, "IBVS current (tuned)")], **first}
                for tier in ("nominal", "large_rotation") if tier in tiers}  # fmt: skip
     for tier in [t for t in ("nominal", "large_rotation") if t in tiers]:
         trajs = {name: rollout(p, tier, EVAL_SEED_BASE + seed) for name, p in compare[tier].items()}
