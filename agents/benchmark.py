@@ -41,7 +41,7 @@ from ibvs_gym.envs import TIERS, PointServoVectorEnv
 from ibvs_gym.envs.scenarios import SEPARATING_TIERS
 from ibvs_gym.evaluation import Episode, evaluate_batch, rollout, summarize, wilson
 from ibvs_gym.geometry import se3
-from ibvs_gym.sim import ServoResult, desired_features, run_servo, run_servo_batch, square_target
+from ibvs_gym.sim import ServoResult, desired_features, run_servo_batch, square_target
 from ibvs_gym.stats import hierarchical_interval, iqm_interval, mcnemar, time_to_success, wilcoxon_error
 
 TARGET = square_target(0.2)
@@ -113,10 +113,10 @@ def markdown(headers: list[str], rows: list[list[str]]) -> str:
 def analytic_part(episodes: int, seed: int, out: Path) -> str:
     """The kinematic comparison of the analytic controllers; returns the markdown report."""
     ctrls = controllers()
-    case_rows = []
-    for case, T in published_cases().items():
-        for name, ctrl in ctrls.items():
-            case_rows.append(Row.of(case, name, run_servo(ctrl, TARGET, T, T_CD_O, max_iterations=3000)))
+    cases = published_cases()
+    by_controller = {name: run_servo_batch(ctrl, TARGET, np.stack(list(cases.values())), T_CD_O, max_iterations=3000)
+                     for name, ctrl in ctrls.items()}  # fmt: skip
+    case_rows = [Row.of(case, name, by_controller[name][i]) for i, case in enumerate(cases) for name in ctrls]
 
     starts = random_starts(episodes, np.random.default_rng(seed))
     random_rows: dict[str, list[Row]] = {}
@@ -196,8 +196,17 @@ def zero_policy(venv: PointServoVectorEnv) -> object:
 GOAL_TIERS = ("nominal", *SEPARATING_TIERS)
 
 
-def env_part(episodes: int, seed: int, out: Path, checkpoints: Path | None, tiers: list[str] | None = None,
-             max_seeds: int | None = None, goal_episodes: int = 500) -> str:  # fmt: skip
+def load_learned(checkpoints: Path | None, max_seeds: int | None = None) -> dict[str, list[tuple[int, object]]]:
+    """The shipped policies ({algo: [(seed, predictor), ...]}, at most ``max_seeds`` each), or none."""
+    if checkpoints is None:
+        return {}
+    from ibvs_gym.rl.shipped import load_policies
+
+    return {algo: seeds[:max_seeds] for algo, seeds in load_policies(checkpoints).items()}
+
+
+def env_part(episodes: int, seed: int, out: Path, learned: dict[str, list[tuple[int, object]]],
+             tiers: list[str] | None = None, goal_episodes: int = 500) -> str:  # fmt: skip
     """The baseline and learned policies through the env on every tier; returns the markdown report."""
     from tqdm import tqdm  # the progress bar, on stderr
 
@@ -242,11 +251,6 @@ def env_part(episodes: int, seed: int, out: Path, checkpoints: Path | None, tier
                 groups[(label, key)] = (policy, [])
             groups[(label, key)][1].append(tier)
             policy_of[(tier, label)] = groups[(label, key)][0]
-    learned: dict[str, list[tuple[int, object]]] = {}
-    if checkpoints is not None:
-        from ibvs_gym.rl.shipped import load_policies
-
-        learned = {algo: seeds[:max_seeds] for algo, seeds in load_policies(checkpoints).items()}
     # the goal tiers with at least goal_episodes, so that each seed's paired test has as many
     count = {tier: max(episodes, goal_episodes) if tier in GOAL_TIERS else episodes for tier in tiers}
     records: list[Episode] = []
@@ -380,7 +384,7 @@ def env_part(episodes: int, seed: int, out: Path, checkpoints: Path | None, tier
 ROBUST_ANALYTIC = ("IBVS current", "IBVS mean", "IBVS mpj", "PBVS camera")
 
 
-def robustness_part(episodes: int, seed: int, out: Path, checkpoints: Path | None) -> str:
+def robustness_part(episodes: int, seed: int, out: Path, learned: dict[str, list[tuple[int, object]]]) -> str:
     """Success and final error against one noise level at a time (``ibvs_gym.robustness``), on the
     nominal tier's start poses; returns the markdown report, plots in env/plots/robustness_*.png."""
     from ibvs_gym.report import robustness_curves
@@ -388,12 +392,7 @@ def robustness_part(episodes: int, seed: int, out: Path, checkpoints: Path | Non
 
     template = PointServoVectorEnv(1)
     policies: dict[str, object] = {f"{n} (tuned on noisy)": tuned_policy(n, template, "noisy") for n in ROBUST_ANALYTIC}
-    if checkpoints is not None:
-        from ibvs_gym.rl.shipped import load_policies
-
-        policies.update(
-            {f"{algo} seed {seeds[0][0]}": seeds[0][1] for algo, seeds in load_policies(checkpoints).items()}
-        )
+    policies.update({f"{algo} seed {seeds[0][0]}": seeds[0][1] for algo, seeds in learned.items()})
     # all of them stateless (no continuous start among the analytic ones): act on running rows only
     results = sweep(policies, episodes, EVAL_SEED_BASE + seed, live_only=True)
     sections = []
@@ -654,18 +653,17 @@ def main(argv: list[str] | None = None) -> int:
         if "analytic" in parts:
             reports["analytic"] = analytic_part(args.episodes, args.seed, stage)
             lap("analytic")
+        ckpt = None if args.no_learned else args.checkpoints
+        learned = load_learned(ckpt, 1 if args.quick else None) if {"env", "robustness"} & set(parts) else {}
         if "env" in parts:
-            ckpt = None if args.no_learned else args.checkpoints
             reports["tuning"] = tuning_report()
             write_text(stage / "env" / "tuning.md", reports["tuning"])
-            reports["env"] = env_part(args.episodes, args.seed, stage, ckpt, tiers, 1 if args.quick else None,
-                                      args.goal_episodes)  # fmt: skip
+            reports["env"] = env_part(args.episodes, args.seed, stage, learned, tiers, args.goal_episodes)
             if ckpt is not None:
                 reports["learning"] = learning_part(ckpt, stage)
             lap("env")
         if "robustness" in parts:
-            ckpt = None if args.no_learned else args.checkpoints
-            reports["robustness"] = robustness_part(args.robust_episodes, args.seed, stage, ckpt)
+            reports["robustness"] = robustness_part(args.robust_episodes, args.seed, stage, learned)
             lap("robustness")
         os.chmod(stage, default_mode(directory=True))  # mkdtemp makes it 0700
         replace_folder(stage, out)

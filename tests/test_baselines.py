@@ -74,7 +74,7 @@ def test_episodes_csv_keeps_the_seed_of_every_learned_row(tmp_path, monkeypatch,
         bench, "TIERS", {k: v for k, v in bench.TIERS.items() if k in ("nominal", "large_rotation", "noisy")}
     )
     monkeypatch.setattr(bench, "SEPARATING_TIERS", ("noisy",))  # the goal check's tiers must be evaluated
-    bench.env_part(2, 0, tmp_path, checkpoints=tmp_path, goal_episodes=2)
+    bench.env_part(2, 0, tmp_path, bench.load_learned(tmp_path), goal_episodes=2)
     with open(tmp_path / "env" / "episodes.csv") as f:
         rows = list(csv.DictReader(f))
     learned = [r for r in rows if r["policy"].startswith("PPO")]

@@ -60,6 +60,8 @@ def test_round_trip_gives_bitwise_the_same_actions(tmp_path, cls, extractor):
     )
     for k, v in policy.state_dict().items():
         assert torch.equal(v, loaded.state_dict()[k]), k
+    with pytest.raises(RuntimeError, match="inference"):  # acts, never trains silently
+        loaded.optimizer.step()
 
 
 def test_shipped_policies_load_from_tensors_and_act():

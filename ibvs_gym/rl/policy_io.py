@@ -96,6 +96,23 @@ def describe(policy: ActorCriticPolicy) -> dict[str, Any]:
     }
 
 
+class InferenceOnly:
+    """The ``optimizer`` of a loaded policy: it acts, it does not train. Building torch's Adam here
+    would import torch._dynamo (3-4 s, once per process) for nothing; stepping this one fails loudly
+    instead of leaving the weights unchanged."""
+
+    def __init__(self, params: Any, **kwargs: Any) -> None:
+        del params, kwargs
+
+    def step(self, *args: Any, **kwargs: Any) -> None:
+        raise RuntimeError("a loaded policy is for inference; build a PPO model (ibvs_gym.rl.train) to train")
+
+    zero_grad = step
+
+    def state_dict(self) -> dict[str, Any]:
+        return self.step()  # type: ignore[func-returns-value]
+
+
 def build(description: dict[str, Any]) -> ActorCriticPolicy:
     """A policy with fresh weights from a description (every key checked; classes from the tables)."""
     d = description
@@ -128,6 +145,7 @@ def build(description: dict[str, Any]) -> ActorCriticPolicy:
             log_std_init=float(d["log_std_init"]), ortho_init=bool(d["ortho_init"]),
             normalize_images=bool(d["normalize_images"]), share_features_extractor=bool(d["share_features_extractor"]),
             features_extractor_class=EXTRACTORS[d["features_extractor"]], features_extractor_kwargs=dict(kwargs),
+            optimizer_class=InferenceOnly,
         )  # fmt: skip
     return policy
 
