@@ -124,6 +124,18 @@ def test_weights_that_do_not_match_the_description_are_refused(tmp_path):
         load_policy_files(tmp_path / "b.safetensors", tmp_path / "a.json")
 
 
+@pytest.mark.parametrize("commit", ["0123456789ab-dirty", "unknown", "", None])
+def test_a_manifest_entry_trained_at_a_modified_checkout_is_refused(tmp_path, commit):
+    save_policy(_policy(), tmp_path / "p.safetensors", tmp_path / "p.json")
+    entry = {"weights": "p.safetensors", "description": "p.json", "algo": "ppo", "seed": 0, "commit": commit}
+    (tmp_path / "manifest.json").write_text(json.dumps({"checkpoints": [entry]}))
+    with pytest.raises(ValueError, match="clean commit"):
+        read_manifest(tmp_path)
+    entry["commit"] = "0123456789ab"
+    (tmp_path / "manifest.json").write_text(json.dumps({"checkpoints": [entry]}))
+    assert read_manifest(tmp_path)[0]["commit"] == "0123456789ab"
+
+
 @pytest.mark.parametrize("name", ["../outside.safetensors", "/etc/passwd", "sub/../../x", "link.safetensors", 3])
 def test_manifest_paths_must_stay_inside_their_folder(tmp_path, name):
     folder = tmp_path / "ck"

@@ -2,7 +2,8 @@
 
 ``checkpoints/<env>/manifest.json`` lists, for each policy, its ``weights`` (``.safetensors``) and
 ``description`` (``.json``, see ``ibvs_gym.rl.policy_io``), the algorithm, the seed, the config, the
-exact training command, the commit it was trained at and its validation success. ``load_policies``
+exact training command, the commit it was trained at (a clean one: an entry trained at a modified
+checkout is refused) and its validation success. ``load_policies``
 turns them into SB3 predictors for the benchmark (residual ones wrapped with IBVS underneath). Nothing
 is unpickled, and every file the manifest names must lie inside its folder.
 """
@@ -57,6 +58,7 @@ def read_manifest(folder: Path) -> list[dict[str, Any]]:
         for key in ("weights", "description", "learning_curve"):
             if key in e:
                 resolve_inside(Path(folder), e[key], f"{where}[{key!r}]")
+        check_clean_commit(e.get("commit"), f"{where}['commit']")
     return entries
 
 
