@@ -75,7 +75,7 @@ def main() -> None:
     t_sync = best(sync_steps, max(1, r // 2)) / (5 * n)
 
     obs, _ = native.reset(seed=1)
-    policy = IBVSPolicy(native.single_observation_space, native.single_action_space, "current")
+    policy = IBVSPolicy.from_env(native, "current")
     t_policy = best(lambda: [policy.predict(obs) for _ in range(20)], r) / (20 * n)
 
     print(f"ibvs-gym environment speed, best of {r} repeats, {n} envs for the vector figures\n")

@@ -24,7 +24,7 @@ import numpy as np
 
 from ibvs_gym.controllers import IBVS, PBVS, AdaptiveGain
 from ibvs_gym.controllers.gains import Gain
-from ibvs_gym.policies import IBVSPolicy, PBVSPolicy, env_spaces
+from ibvs_gym.policies import IBVSPolicy, PBVSPolicy, env_config, env_spaces
 
 #: ViSP tutorial-ibvs-4pts's lambda, used by the analytic part for the constant-gain baselines.
 VISP_TUTORIAL_GAIN = 0.5
@@ -64,7 +64,7 @@ class Baseline:
         """The controller as an SB3-style policy of ``env`` (a single or vector env): its spaces, twist
         limits, dt and, for PBVS, the target's geometry."""
         g = self.gain if gain is None else gain
-        cfg = env.unwrapped.config
+        cfg = env_config(env)
         obs_space, act_space = env_spaces(env)
         lim = {"max_linear": cfg.max_linear, "max_angular": cfg.max_angular}
         if self.kind == "ibvs":

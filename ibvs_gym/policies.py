@@ -12,7 +12,6 @@ PPO alike.
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import numpy as np
@@ -28,6 +27,28 @@ __all__ = ["DEPTH_FLOOR", "IBVSPolicy", "ObservationLayout", "PBVSPolicy", "env_
 #: Depth estimates are floored here before they reach the interaction matrix (a clipped estimate of
 #: 0 m would otherwise be rejected as a point at the camera centre).
 DEPTH_FLOOR = 1e-3
+
+
+def env_config(env: Any) -> Any:
+    """The task configuration (``TaskConfig``: twist limits, dt, target, camera) of an ibvs_gym env:
+    a single env (wrapped or not), a native vector env, or a gymnasium ``SyncVectorEnv`` /
+    ``AsyncVectorEnv`` of them (whose sub-envs must share their limits and dt).
+
+    Raises:
+        TypeError: if ``env`` is not an ibvs_gym env.
+        ValueError: if the sub-envs of a vector env differ in limits or dt.
+    """
+    cfg = getattr(getattr(env, "unwrapped", env), "config", None)
+    if cfg is None and hasattr(env, "get_attr"):  # gymnasium's vector envs reach their sub-envs so
+        cfgs = env.get_attr("config")
+        keys = {(c.max_linear, c.max_angular, c.dt) for c in cfgs}
+        if len(keys) != 1:
+            raise ValueError(f"env: the sub-envs differ in (max_linear, max_angular, dt): {sorted(keys)}")
+        cfg = cfgs[0]
+    if cfg is None or not hasattr(cfg, "max_linear"):
+        raise TypeError(f"env must be an ibvs_gym env (single, vector or a gymnasium vector env of them), got "
+                        f"{type(env).__name__}")  # fmt: skip
+    return cfg
 
 
 def env_spaces(env: Any) -> tuple[Any, Any]:
@@ -54,7 +75,7 @@ class _AnalyticPolicy:
 
     @classmethod
     def _limits_of(cls, env: Any) -> tuple[float, float, float]:
-        cfg = env.unwrapped.config
+        cfg = env_config(env)
         return cfg.max_linear, cfg.max_angular, cfg.dt
 
     def inputs(self, observation: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -125,7 +146,8 @@ class IBVSPolicy(_AnalyticPolicy):
         action_space: the env's action space, Box(-1, 1, (6,)).
         interaction: "current", "desired", "mean" or "mpj".
         gain: lambda (1/s), a float or an AdaptiveGain.
-        max_linear, max_angular: the env's twist per unit action (m/s, rad/s).
+        max_linear, max_angular: the env's twist per unit action (m/s, rad/s), required: a policy
+            built for other limits than its env's acts at the wrong scale (``from_env`` reads them).
         dt: the env's control period, s (the clock of the continuous start).
         **ibvs_options: rcond, damping, continuous_start of IBVS.
     """
@@ -137,8 +159,8 @@ class IBVSPolicy(_AnalyticPolicy):
         interaction: str = "current",
         gain: Gain = 1.0,
         *,
-        max_linear: float = 1.0,
-        max_angular: float = math.pi / 2,
+        max_linear: float,
+        max_angular: float,
         dt: float = 0.04,
         **ibvs_options: Any,
     ) -> None:
@@ -171,7 +193,8 @@ class PBVSPolicy(_AnalyticPolicy):
         object_points: (n, 3) the target's geometry in its frame, m (``env.unwrapped.config.object_points``).
         gain: lambda (1/s), a float or an AdaptiveGain.
         translation: "camera" or "object" (see ``ibvs_gym.controllers.PBVS``).
-        max_linear, max_angular: the env's twist per unit action (m/s, rad/s).
+        max_linear, max_angular: the env's twist per unit action (m/s, rad/s), required (``from_env``
+            reads them).
     """
 
     def __init__(
@@ -182,8 +205,8 @@ class PBVSPolicy(_AnalyticPolicy):
         gain: Gain = 1.0,
         *,
         translation: str = "camera",
-        max_linear: float = 1.0,
-        max_angular: float = math.pi / 2,
+        max_linear: float,
+        max_angular: float,
     ) -> None:
         super().__init__(observation_space, action_space, max_linear, max_angular)
         self.controller = PBVS(object_points, gain, translation=translation)
@@ -193,7 +216,7 @@ class PBVSPolicy(_AnalyticPolicy):
     @classmethod
     def from_env(cls, env: Any, gain: Gain = 1.0, translation: str = "camera") -> PBVSPolicy:
         lin, ang, _ = cls._limits_of(env)
-        return cls(*env_spaces(env), env.unwrapped.config.object_points, gain, translation=translation,
+        return cls(*env_spaces(env), env_config(env).object_points, gain, translation=translation,
                    max_linear=lin, max_angular=ang)  # fmt: skip
 
     def __repr__(self) -> str:

@@ -14,8 +14,7 @@ from ibvs_gym.policies import IBVSPolicy, PBVSPolicy
 
 def _policies():
     v = PointServoVectorEnv(1)
-    s = (v.single_observation_space, v.single_action_space)
-    return IBVSPolicy(*s, "current"), PBVSPolicy(*s, v.config.object_points)
+    return IBVSPolicy.from_env(v, "current"), PBVSPolicy.from_env(v)
 
 
 def test_policies_see_the_same_episodes():

@@ -36,17 +36,16 @@ def run_episodes(venv, policy, seed=10_000):
 
 def test_ibvs_current_succeeds_on_nominal():
     venv = PointServoVectorEnv(1000, tier="nominal")
-    res = run_episodes(venv, IBVSPolicy(venv.single_observation_space, venv.single_action_space, "current"))
+    res = run_episodes(venv, IBVSPolicy.from_env(venv, "current"))
     assert res["success"].mean() >= 0.99
     assert binomtest(int(res["success"].sum()), 1000).proportion_ci(method="wilson").low > 0.98
 
 
 def test_large_rotation_shows_retreat_forward_motion_and_pure_rotation():
     venv = PointServoVectorEnv(200, tier="large_rotation")
-    spaces_ = (venv.single_observation_space, venv.single_action_space)
-    current = run_episodes(venv, IBVSPolicy(*spaces_, "current"))
-    desired = run_episodes(venv, IBVSPolicy(*spaces_, "desired"))
-    mean = run_episodes(venv, IBVSPolicy(*spaces_, "mean"))
+    current = run_episodes(venv, IBVSPolicy.from_env(venv, "current"))
+    desired = run_episodes(venv, IBVSPolicy.from_env(venv, "desired"))
+    mean = run_episodes(venv, IBVSPolicy.from_env(venv, "mean"))
     # L current retreats: the depth grows well past its start, often until "too_far"
     assert np.median(current["dmax"] / current["depth0"]) > 1.5
     assert (current["reason"] == "too_far").sum() > 10
@@ -88,7 +87,7 @@ def test_policies_work_on_single_envs_and_every_option(env_id):
 def test_policy_action_keeps_the_twist_direction():
     venv = PointServoVectorEnv(64, tier="nominal")
     obs, _ = venv.reset(seed=0)
-    policy = IBVSPolicy(venv.single_observation_space, venv.single_action_space, "current", gain=50.0)
+    policy = IBVSPolicy.from_env(venv, "current", gain=50.0)
     action, _ = policy.predict(obs)
     twist = policy.controller.control(*_split(policy, obs))
     ratio = action / (twist / policy.limits)
@@ -103,9 +102,32 @@ def _split(policy, obs):
 def test_policy_rejects_bad_input():
     venv = PointServoVectorEnv(2)
     spaces_ = (venv.single_observation_space, venv.single_action_space)
+    lim = {"max_linear": 1.0, "max_angular": 1.0}
     with pytest.raises(ValueError, match=r"^observation_space"):
-        IBVSPolicy(gym.spaces.Box(-1, 1, (10,)), venv.single_action_space)
+        IBVSPolicy(gym.spaces.Box(-1, 1, (10,)), venv.single_action_space, **lim)
     with pytest.raises(ValueError, match=r"^interaction"):
-        IBVSPolicy(*spaces_, "bogus")
+        IBVSPolicy(*spaces_, "bogus", **lim)
     with pytest.raises(ValueError, match=r"^observation must be finite"):
-        IBVSPolicy(*spaces_).predict(np.full((2, 34), np.nan, np.float32))
+        IBVSPolicy(*spaces_, **lim).predict(np.full((2, 34), np.nan, np.float32))
+    # built from spaces alone the env's limits are unknown: they must be given
+    with pytest.raises(TypeError, match="max_linear"):
+        IBVSPolicy(*spaces_)
+    with pytest.raises(TypeError, match="max_linear"):
+        PBVSPolicy(*spaces_, venv.config.object_points)
+
+
+@pytest.mark.parametrize("mode", ["sync", "vector_entry_point"])
+def test_from_env_reads_the_limits_of_any_vector_env(mode):
+    """gym.make_vec in both modes: the policy takes the env's limits (here a quarter of the default),
+    and acts as the same policy built from one of its sub-envs."""
+    venv = gym.make_vec("ibvs_gym/PointServo-v0", num_envs=3, vectorization_mode=mode, max_linear=0.25)
+    policy = IBVSPolicy.from_env(venv)
+    np.testing.assert_array_equal(policy.limits[:3], [0.25, 0.25, 0.25])
+    single = IBVSPolicy.from_env(gym.make("ibvs_gym/PointServo-v0", max_linear=0.25))
+    obs, _ = venv.reset(seed=4)
+    np.testing.assert_array_equal(policy.predict(obs)[0], single.predict(obs)[0])
+    pbvs = PBVSPolicy.from_env(venv)
+    assert pbvs.predict(obs)[0].shape == (3, 6)
+    venv.close()
+    with pytest.raises(TypeError, match="ibvs_gym env"):
+        IBVSPolicy.from_env(gym.make("CartPole-v1"))

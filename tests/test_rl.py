@@ -61,8 +61,15 @@ def test_config_rejects_unknown_keys_and_bad_values(tmp_path):
     with pytest.raises(ValueError, match=r"ppo.batch_size"):
         PPOHyperparams(n_envs=3, n_steps=5, batch_size=4)
     p = tmp_path / "c.yaml"
-    p.write_text("ibvs_gym/PointServo-v0:\n  ppo:\n    learning_rate: 3e-4\n")  # PyYAML reads 3e-4 as a string
+    # PyYAML reads 3e-4 as a string (YAML 1.1 wants a dot); a float field takes it as the number
+    p.write_text("ibvs_gym/PointServo-v0:\n  residual_gain: 8e0\n  ppo:\n    learning_rate: 3e-4\n")
+    cfg = load_config(p, "ibvs_gym/PointServo-v0")
+    assert cfg.ppo.learning_rate == 3e-4 and cfg.residual_gain == 8.0
+    p.write_text("ibvs_gym/PointServo-v0:\n  ppo:\n    learning_rate: fast\n")  # other strings stay refused
     with pytest.raises(ValueError, match=r"ppo.learning_rate"):
+        load_config(p, "ibvs_gym/PointServo-v0")
+    p.write_text("ibvs_gym/PointServo-v0:\n  ppo:\n    n_envs: 5e2\n")  # not for an integer field
+    with pytest.raises(ValueError, match=r"ppo.n_envs"):
         load_config(p, "ibvs_gym/PointServo-v0")
     with pytest.raises(ValueError, match=r"no entry for env id"):
         load_config(p, "ibvs_gym/PointTracking-v0")
@@ -116,10 +123,10 @@ def test_residual_action_is_ibvs_plus_the_scaled_residual():
 
     venv = PointServoVectorEnv(4)
     obs, _ = venv.reset(seed=1)
-    ibvs = IBVSPolicy(venv.single_observation_space, venv.single_action_space)
+    ibvs = IBVSPolicy.from_env(venv)
     np.testing.assert_array_equal(ResidualPolicy(Zero(), 0.3).predict(obs)[0], ibvs.predict(obs)[0])
     # another base: IBVS mean at gain 8, the base of configs/residual_ppo_separating.yaml
-    mean = IBVSPolicy(venv.single_observation_space, venv.single_action_space, "mean", 8.0)
+    mean = IBVSPolicy.from_env(venv, "mean", 8.0)
     got = ResidualPolicy(Zero(), 0.3, None, "IBVS mean", 8.0).predict(obs)[0]
     np.testing.assert_array_equal(got, mean.predict(obs)[0])
     assert np.abs(got - ibvs.predict(obs)[0]).max() > 1e-3

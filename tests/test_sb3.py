@@ -44,7 +44,7 @@ def test_adapter_seeds_reproduce():
 
 def test_ibvs_policy_through_evaluate_policy():
     venv = VecMonitor(SB3VecEnvAdapter(PointServoVectorEnv(16)))
-    policy = IBVSPolicy(venv.observation_space, venv.action_space, "current")
+    policy = IBVSPolicy(venv.observation_space, venv.action_space, "current", max_linear=1.0, max_angular=np.pi / 2)
     mean_reward, _ = evaluate_policy(policy, venv, n_eval_episodes=32, deterministic=True)
     assert mean_reward > 10.0  # a success bonus of 10 plus the progress term
 

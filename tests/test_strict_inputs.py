@@ -61,7 +61,9 @@ def _run_env(env):
 
 def _env_policy(**kw):
     env = PointServoEnv()
-    return IBVSPolicy(env.observation_space, env.action_space, **kw).predict(OBS[0])
+    return IBVSPolicy(env.observation_space, env.action_space, **{"max_linear": 1.0, "max_angular": 1.0, **kw}).predict(
+        OBS[0]
+    )
 
 
 CASES = {

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
@@ -118,13 +119,21 @@ class TrainConfig:
         return d
 
 
+_FLOAT_LITERAL = re.compile(r"^[+-]?(\d+\.?\d*|\.\d+)[eE][+-]?\d+$")
+
+
 def _build(cls: type, data: dict[str, Any], where: str) -> Any:
     if not isinstance(data, dict):
         raise ValueError(f"{where}: expected a mapping, got {type(data).__name__}")
-    known = {f.name for f in fields(cls)}
-    unknown = sorted(set(data) - known)
+    known = {f.name: f for f in fields(cls)}
+    unknown = sorted(set(data) - set(known))
     if unknown:
         raise ValueError(f"{where}: unknown keys {unknown}; allowed: {sorted(known)}")
+    data = dict(data)
+    for name, value in data.items():
+        # PyYAML follows YAML 1.1, which reads 3e-4 (no dot) as a string; rl-zoo3 users write it so
+        if "float" in str(known[name].type) and isinstance(value, str) and _FLOAT_LITERAL.match(value.strip()):
+            data[name] = float(value)
     return cls(**data)
 
 
