@@ -8,6 +8,18 @@ from gymnasium.envs.registration import register, registry
 
 __version__ = "0.1.0"
 
+
+def load_policy(name_or_path: str, folder: str | None = None):  # type: ignore[no-untyped-def]
+    """A shipped policy, ready to ``predict`` (residual ones with their IBVS base): by manifest name,
+    e.g. ``ibvs_gym.load_policy("ppo_separating_seed0")``, or by the path of its ``.safetensors``
+    file. Needs the ``rl`` extra (torch, stable-baselines3); see ``ibvs_gym.rl.shipped.load_shipped``."""
+    from pathlib import Path
+
+    from ibvs_gym.rl.shipped import load_shipped
+
+    return load_shipped(name_or_path, None if folder is None else Path(folder))
+
+
 #: The registered environment ids.
 ENV_IDS = ("ibvs_gym/PointServo-v0", "ibvs_gym/PointServoGoal-v0", "ibvs_gym/PointTracking-v0")
 MAX_EPISODE_STEPS = 250

@@ -154,3 +154,48 @@ def test_describe_names_only_known_classes():
     d = describe(_policy())
     assert d["class"] == "ErrorGainPolicy" and d["features_extractor"] == "FeatureErrorExtractor"
     assert json.loads(json.dumps(d)) == d  # plain JSON
+
+
+def test_load_policy_by_name_or_path_gives_the_benchmarks_predictor():
+    """ibvs_gym.load_policy: every shipped name loads, acts as the benchmark's loader, and residual
+    ones come with the base their manifest entry names."""
+    import ibvs_gym
+    from ibvs_gym.rl.residual import ResidualPolicy
+    from ibvs_gym.rl.shipped import ALGOS, shipped_names
+
+    obs = _observations(8)
+    by_algo = load_policies(SHIPPED)
+    entries = {Path(e["weights"]).stem: e for e in read_manifest(SHIPPED)}
+    assert sorted(shipped_names()) == sorted(entries)
+    for name, entry in entries.items():
+        policy = ibvs_gym.load_policy(name)
+        ref = dict(by_algo[ALGOS[entry["algo"]]])[entry["seed"]]
+        np.testing.assert_array_equal(
+            policy.predict(obs, deterministic=True)[0], ref.predict(obs, deterministic=True)[0]
+        )
+        assert isinstance(policy, ResidualPolicy) == bool(entry["residual"]), name
+        if entry["residual"]:
+            assert (
+                policy.base.controller.interaction
+                == {"IBVS current": "current", "IBVS mean": "mean"}[entry.get("residual_base", "IBVS current")]
+            )
+    by_path = ibvs_gym.load_policy(str(SHIPPED / "residual_ppo_separating_seed1.safetensors"))
+    assert isinstance(by_path, ResidualPolicy) and by_path.base.controller.gain == 8.0
+
+
+def test_load_policy_refuses_what_the_manifest_does_not_describe(tmp_path):
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.policies import ActorCriticPolicy
+
+    import ibvs_gym
+
+    with pytest.raises(ValueError, match="not a shipped policy"):
+        ibvs_gym.load_policy("ppo_seed99")
+    shutil.copy(SHIPPED / "ppo_seed0.safetensors", tmp_path / "ppo_seed0.safetensors")
+    with pytest.raises(FileNotFoundError, match="no shipped checkpoints"):
+        ibvs_gym.load_policy(str(tmp_path / "ppo_seed0.safetensors"))  # no manifest: base unknown
+    # SB3's own loaders fail loudly on the tensor files instead of building another network
+    with pytest.raises(ValueError, match="zip"):
+        PPO.load(SHIPPED / "ppo_seed0.safetensors")
+    with pytest.raises(KeyError):
+        ActorCriticPolicy.load(SHIPPED / "ppo_seed0.safetensors")

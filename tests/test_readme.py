@@ -30,8 +30,15 @@ def test_env_quickstart_prints_what_it_says():
     assert " ".join(_run(block)) == expected
 
 
-def test_core_quickstart_reproduces_visp():
+def test_shipped_policy_quickstart_prints_what_it_says():
     block = BLOCKS[1]
+    assert "ibvs_gym.load_policy" in block
+    expected = re.search(r"# (True \d+ [\d.]+)\n", block).group(1)
+    assert " ".join(_run(block)) == expected
+
+
+def test_core_quickstart_reproduces_visp():
+    block = BLOCKS[2]
     assert len(block.strip().splitlines()) <= 10
     reason, iterations, max_depth = _run(block)
     assert (reason, iterations) == ("converged", "191")

@@ -77,6 +77,43 @@ def load_policy(folder: Path, entry: dict[str, Any]) -> Any:
     return policy
 
 
+#: Where the shipped policies are in a checkout (the repository's checkpoints/, beside the package).
+SHIPPED = Path(__file__).resolve().parents[2] / "checkpoints" / "PointServo-v0"
+
+
+def shipped_names(folder: Path | None = None) -> list[str]:
+    """The names ``load_shipped`` accepts: each manifest entry's weights file without its suffix."""
+    folder = SHIPPED if folder is None else Path(folder)
+    return [Path(e["weights"]).stem for e in read_manifest(folder)]
+
+
+def load_shipped(name_or_path: str | Path, folder: Path | None = None) -> Any:
+    """A ready predictor (SB3's ``predict``) of a shipped policy, residual ones with their IBVS base.
+
+    Args:
+        name_or_path: a manifest name (``"ppo_seed0"``, ``"residual_ppo_separating_seed3"``; see
+            ``shipped_names()``), or the path of a ``.safetensors`` file that its folder's manifest lists.
+        folder: the checkpoints folder for a name (default: the repository's
+            ``checkpoints/PointServo-v0``).
+
+    Raises:
+        FileNotFoundError: no manifest where the policy should be.
+        ValueError: the name is not in the manifest, or the file is not one of its entries (a bare
+            network, whose residual base the manifest would have said, is loaded with
+            ``ibvs_gym.rl.policy_io.load_policy_files``).
+    """
+    path = Path(name_or_path)
+    if path.suffix == ".safetensors":
+        folder, name = path.resolve().parent, path.stem
+    else:
+        folder = SHIPPED if folder is None else Path(folder)
+        name = str(name_or_path)
+    entries = {Path(e["weights"]).stem: e for e in read_manifest(folder)}
+    if name not in entries:
+        raise ValueError(f"name_or_path: {name!r} is not a shipped policy of {folder}; known: {sorted(entries)}")
+    return load_policy(folder, entries[name])
+
+
 def load_policies(folder: Path) -> dict[str, list[tuple[int, Any]]]:
     """{"PPO": [(seed, predictor), ...], "Residual PPO": [...]} from a checkpoints folder."""
     out: dict[str, list[tuple[int, Any]]] = {}
