@@ -19,6 +19,9 @@ from ibvs_gym.rl.policy_io import save_policy
 from ibvs_gym.rl.shipped import ALGOS, check_clean_commit
 from ibvs_gym.rl.train import load_run
 
+#: The training command, as the README's commands run it (the venv's interpreter).
+TRAIN = ".venv/bin/python agents/train_ppo.py"
+
 
 def _wall_s(run: Path) -> float:
     """The training wall time of a run, s: the last row of its learning curve."""
@@ -67,7 +70,7 @@ def main(argv: list[str] | None = None) -> int:
             "validation_tier": cfg.validation_tier,
             "timesteps": int(model.num_timesteps),
             "validation_success": r["success"],
-            "command": f"python agents/train_ppo.py --env {cfg.env_id} --config {r['config']} --seed {r['seed']}",
+            "command": f"{TRAIN} --env {cfg.env_id} --config {r['config']} --seed {r['seed']}",
             "commit": commit,
             "wall_s": _wall_s(run),
             "learning_curve": f"{name}_learning_curve.csv",

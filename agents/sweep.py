@@ -29,9 +29,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     jobs = [Job(str(c), args.env, s, str(args.runs_dir), args.total_timesteps, args.eval_episodes)
             for c in args.configs for s in args.seeds]  # fmt: skip
-    results = sweep(jobs, args.address, args.workers)
-    for r in results:
-        print(f"{r['config']:28} seed {r['seed']}: success {100 * r['success']:.1f} %  ({r['run']})")
+    results = sweep(jobs, args.address, args.workers, report=lambda line: print(line, flush=True))
     if args.out is not None:
         from ibvs_gym._io import write_text
 

@@ -12,12 +12,21 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-from ibvs_gym.rl.config import load_config
-from ibvs_gym.rl.train import train
+from ibvs_gym.rl.config import TrainConfig, load_config
+from ibvs_gym.rl.train import Interrupted, train
+
+
+def override(cfg: TrainConfig, args: argparse.Namespace) -> TrainConfig:
+    """The config with the command line's overrides, checked as the YAML is (ValueError naming the key)."""
+    top = {k: getattr(args, k) for k in ("total_timesteps", "eval_every", "eval_episodes", "checkpoint_every")}
+    top = {k: v for k, v in top.items() if v is not None}
+    ppo = cfg.ppo if args.n_envs is None else replace(cfg.ppo, n_envs=args.n_envs)
+    return replace(cfg, **top, ppo=ppo)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -30,6 +39,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--total-timesteps", type=int, default=None, help="override the config's budget")
     parser.add_argument("--ship", type=Path, default=None,
                         help="also write the final policy as PATH.safetensors and PATH.json")  # fmt: skip
+    parser.add_argument("--eval-every", type=int, default=None, help="override the config's eval_every (steps)")
+    parser.add_argument("--eval-episodes", type=int, default=None, help="override the config's eval_episodes")
+    parser.add_argument("--checkpoint-every", type=int, default=None, help="override the config's checkpoint_every")
+    parser.add_argument("--n-envs", type=int, default=None, help="override the config's ppo.n_envs")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument("--no-tensorboard", action="store_true", help="no TensorBoard logs")
     args = parser.parse_args(argv)
@@ -39,13 +52,18 @@ def main(argv: list[str] | None = None) -> int:
         cfg, seed = load_run_config(args.resume)
     else:
         cfg, seed = load_config(args.config, args.env), args.seed
-    if args.total_timesteps is not None:
-        from dataclasses import replace
-
-        cfg = replace(cfg, total_timesteps=args.total_timesteps)
+    try:
+        cfg = override(cfg, args)
+    except ValueError as exc:  # the config's own checks, naming the setting
+        parser.error(str(exc))
     command = sys.argv if argv is None else ["agents/train_ppo.py", *argv]
-    run = train(cfg, seed, args.runs_dir, resume=args.resume, progress_bar=not args.no_progress,
-                tensorboard=not args.no_tensorboard, argv=command)  # fmt: skip
+    try:
+        run = train(cfg, seed, args.runs_dir, resume=args.resume, progress_bar=not args.no_progress,
+                    tensorboard=not args.no_tensorboard, argv=command)  # fmt: skip
+    except Interrupted as stop:
+        print(f"\ninterrupted; a checkpoint is in {stop.run}\nresume with: {sys.executable} agents/train_ppo.py "
+              f"--resume {stop.run}", file=sys.stderr)  # fmt: skip
+        return 130
     print(f"run folder: {run}")
     print((run / "learning_curve.csv").read_text())
     if args.ship is not None:

@@ -176,10 +176,49 @@ def test_sweep_on_local_ray(tmp_path):
     cfg_path = tmp_path / "tiny.yaml"
     cfg_path.write_text(dump_config(small_config(tmp_path, total=256)))
     jobs = [Job(str(cfg_path), "ibvs_gym/PointServo-v0", s, str(tmp_path / "runs"), None, 8) for s in (0, 1)]
-    results = sweep(jobs, address="local", workers=2)
+    lines = []
+    results = sweep(jobs, address="local", workers=2, report=lines.append)
     assert [r["seed"] for r in results] == [0, 1]
     assert all(0.0 <= r["success"] <= 1.0 and r["timesteps"] >= 256 for r in results)
     assert len({r["run"] for r in results}) == 2
+    assert len(lines) == 3 and lines[1].startswith("[1/2]") and "validation success" in lines[2]
+
+
+def test_sweep_reports_each_job_and_records_its_own_command(tmp_path):
+    """Local processes: a line as each job ends (results still in job order), TensorBoard in each
+    run, each run's command.txt the train command that reproduces it alone (not the sweep's argv),
+    and a short run (below eval_every) ends with a validation row at its last step."""
+    import shlex
+
+    from ibvs_gym.rl.sweep import Job, sweep
+
+    cfg_path = tmp_path / "tiny.yaml"
+    cfg_path.write_text(dump_config(replace(small_config(tmp_path, total=256), eval_every=10**6)))
+    jobs = [Job(str(cfg_path), "ibvs_gym/PointServo-v0", s, str(tmp_path / "runs"), 300, 8) for s in (2, 3)]
+    lines = []
+    results = sweep(jobs, workers=2, report=lines.append)
+    assert [r["seed"] for r in results] == [2, 3]
+    assert lines[0].startswith("sweep: 2 jobs") and sorted(line[:5] for line in lines[1:]) == ["[1/2]", "[2/2]"]
+    for r in results:
+        run = Path(r["run"])
+        assert any((run / "tb").rglob("events.out.tfevents.*"))
+        command = shlex.split((run / "command.txt").read_text())
+        assert command[1:2] == ["agents/train_ppo.py"] and command[-4:] == ["--runs-dir", str(tmp_path / "runs"),
+                                                                            "--total-timesteps", "300"]  # fmt: skip
+        assert command[command.index("--seed") + 1] == str(r["seed"])
+        rows = (run / "learning_curve.csv").read_text().strip().splitlines()[1:]
+        assert len(rows) == 1 and int(rows[0].split(",")[0]) == r["timesteps"]
+
+
+def test_train_cli_checks_its_overrides_as_the_yaml():
+    sys.path.insert(0, str(ROOT / "agents"))
+    import train_ppo
+
+    with pytest.raises(SystemExit) as exc:
+        train_ppo.main(["--n-envs", "3", "--total-timesteps", "10"])
+    assert exc.value.code == 2
+    with pytest.raises(SystemExit):
+        train_ppo.main(["--eval-episodes", "0"])
 
 
 @pytest.mark.slow

@@ -293,10 +293,20 @@ def train(
             # a complete checkpoint at the step reached (mid-rollout: a resume from it is valid but
             # not bitwise the uninterrupted run, whose next restart point comes later)
             checkpoints.save()
-            raise
+            raise Interrupted(run) from None
+    if not evaluation.rows or evaluation.rows[-1]["timesteps"] != model.num_timesteps:
+        evaluation.evaluate_now()  # a final row: a run shorter than eval_every still has a curve
     if not (ckpt_dir / f"step_{model.num_timesteps}.json").exists():
         checkpoints.save()
     return run
+
+
+class Interrupted(KeyboardInterrupt):
+    """Ctrl-C during ``train``: the run folder ``run`` holds a complete checkpoint to resume from."""
+
+    def __init__(self, run: Path) -> None:
+        super().__init__(str(run))
+        self.run = run
 
 
 def load_run_config(run: Path) -> tuple[TrainConfig, int]:
