@@ -5,18 +5,20 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 MVTB := machinevision-toolbox-python==2.4.1
-export MUJOCO_GL ?= egl
 
 .PHONY: test test-slow test-all benchmark readme-tables speed lint venv clean
 
 venv: $(STAMP)
 
-# torch==2.13.0 comes first, from the CPU build on this machine's disk: anything that pulls torch in
-# later (stable-baselines3) then finds it satisfied instead of downloading a CUDA build.
+# torch==2.13.0 comes first, from the CPU build: anything that pulls torch in later
+# (stable-baselines3) then finds it satisfied instead of downloading a CUDA build. Where the CPU wheel
+# comes from is pip's business: on this machine its configuration finds a local wheel; on a stock
+# Linux box give PyTorch's CPU index, `make test TORCH_PIP_ARGS="--index-url https://download.pytorch.org/whl/cpu"`.
+TORCH_PIP_ARGS ?=
 $(STAMP): requirements.lock pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
-	$(PY) -m pip install --quiet torch==2.13.0
+	$(PY) -m pip install --quiet torch==2.13.0 $(TORCH_PIP_ARGS)
 	$(PY) -m pip install --quiet -r requirements.lock
 	$(PY) -m pip install --quiet --no-deps $(MVTB)
 	$(PY) -m pip install --quiet --no-deps -e .

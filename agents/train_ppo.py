@@ -10,12 +10,9 @@ Examples:
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 from dataclasses import replace
 from pathlib import Path
-
-os.environ.setdefault("MUJOCO_GL", "egl")
 
 from ibvs_gym.rl.config import TrainConfig, load_config
 from ibvs_gym.rl.train import Interrupted, train
