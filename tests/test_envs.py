@@ -249,6 +249,7 @@ def test_goal_env_compute_reward_on_batches():
     r = env.compute_reward(ach, des, [{}] * 5)
     assert r.shape == (5,)
     np.testing.assert_array_equal(r, [-1, -1, 0, -1, -1])
+    assert not np.signbit(r[2])  # 0.0, not -0.0
     obs, reward, *_, info = env.step(np.zeros(6, np.float32))
     assert reward == env.compute_reward(obs["achieved_goal"], obs["desired_goal"], info) == info["reward_goal"]
 

@@ -269,7 +269,14 @@ class PointServoGoalEnv(PointServoEnv):
     Sparse, from the goals alone so that HER can relabel: `compute_reward(achieved, desired, info)`
     is 0 when every point of `achieved` is within `success_tolerance_px` of `desired` (distances
     converted to pixels with the camera's fx, fy) and -1 otherwise; it works on batches. The single
-    term is in `info["reward_goal"]`.
+    term is in `info["reward_goal"]`. The goals are what the agent observes (noisy features normalized
+    with the believed intrinsics), while `info["is_success"]` is the task's judgement on the true
+    pixels: on a noisy tier the two can disagree near the tolerance (the sparse reward is the
+    agent's view, `is_success` the benchmark's).
+
+    `gym.make` wraps the env, and gymnasium 1.x wrappers do not forward `compute_reward`: give
+    stable-baselines3's `check_env` the unwrapped env, `check_env(gym.make(...).unwrapped)`. HER
+    reaches it through its VecEnv's `env_method`, which works on the wrapped env.
 
     ## Arguments
     The same as PointServoEnv's (see its documentation).
@@ -308,7 +315,7 @@ class PointServoGoalEnv(PointServoEnv):
         cam = self._config.camera
         diff = (a - d).reshape((*a.shape[:-1], -1, 2)) * (cam.fx, cam.fy)
         far = np.hypot(diff[..., 0], diff[..., 1]).max(axis=-1) >= self._config.success_tolerance_px  # no overflow
-        return -far.astype(np.float64)
+        return np.where(far, -1.0, 0.0)  # not -far: that gives -0.0 on success
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
         obs, info = super().reset(seed=seed, options=options)
