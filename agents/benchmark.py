@@ -230,13 +230,12 @@ def env_part(episodes: int, seed: int, out: Path, learned: dict[str, list[tuple[
     groups: dict[tuple[str, str], tuple[object, list[str]]] = {}
     analytic: dict[str, list[str]] = {tier: [] for tier in tiers}  # the row names of each tier, in order
     policy_of: dict[tuple[str, str], object] = {}  # (tier, row name) -> policy
+    defaults = env_policies(template)  # the registry's env baselines at their default gains
     for tier in tiers:
         entries: list[tuple[str, str, object]] = []
         if tier not in SEPARATING_TIERS:
-            entries += [(f"{n} (untuned)", "default", None) for n in env_policies(template)]
-        entries += [
-            (f"{n} (tuned)", json.dumps(gain_to_json(tuned_gain(n, tier))), tier) for n in env_policies(template)
-        ]
+            entries += [(f"{n} (untuned)", "default", None) for n in defaults]
+        entries += [(f"{n} (tuned)", json.dumps(gain_to_json(tuned_gain(n, tier))), tier) for n in defaults]
         entries.append(("zero action", "", None))
         for label, key, tuned_tier in entries:
             analytic[tier].append(label)
@@ -245,7 +244,7 @@ def env_part(episodes: int, seed: int, out: Path, learned: dict[str, list[tuple[
                 if label == "zero action":
                     policy: object = zero_policy(template)
                 elif tuned_tier is None:
-                    policy = env_policies(template)[name]
+                    policy = defaults[name]
                 else:
                     policy = tuned_policy(name, template, tuned_tier)
                 groups[(label, key)] = (policy, [])
@@ -256,7 +255,7 @@ def env_part(episodes: int, seed: int, out: Path, learned: dict[str, list[tuple[
     records: list[Episode] = []
     # every env baseline and the learned networks are stateless (no continuous start among the
     # baselines): acting on the running rows only gives the same actions
-    assert not any(BASELINES[n].options.get("continuous_start") for n in env_policies(template))
+    assert not any(BASELINES[n].options.get("continuous_start") for n in defaults)
     for (label, _), (policy, on) in (bar := tqdm(groups.items(), desc="env part, analytic", file=sys.stderr)):
         bar.set_postfix_str(f"{label} on {', '.join(on)}")
         batch = evaluate_batch(policy, label, [(t, None) for t in on], [count[t] for t in on],

@@ -37,9 +37,10 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     entries = []
     results = [r for path in args.results for r in json.loads(path.read_text())]
-    for r in results:  # every run from a clean commit before anything is written
-        check_clean_commit((Path(r["run"]) / "git_commit.txt").read_text().strip(), f"{r['run']}/git_commit.txt")
-    for r in results:
+    # every run from a clean commit before anything is written
+    commits = [check_clean_commit((Path(r["run"]) / "git_commit.txt").read_text().strip(), f"{r['run']}/git_commit.txt")
+               for r in results]  # fmt: skip
+    for r, commit in zip(results, commits, strict=True):
         run = Path(r["run"])
         model, cfg = load_run(run)
         expected = "ErrorGainPolicy" if cfg.ppo.policy == "error_gain" else "ActorCriticPolicy"
@@ -48,7 +49,6 @@ def main(argv: list[str] | None = None) -> int:
         algo = Path(r["config"]).stem  # configs/<algo>.yaml
         if algo not in ALGOS:
             raise SystemExit(f"{r['config']}: the config's name must be one of {sorted(ALGOS)}")
-        commit = (run / "git_commit.txt").read_text().strip()
         name = f"{algo}_seed{r['seed']}"
         save_policy(model.policy, args.dest / f"{name}.safetensors", args.dest / f"{name}.json")
         shutil.copyfile(run / "learning_curve.csv", args.dest / f"{name}_learning_curve.csv")

@@ -100,6 +100,18 @@ def get(name: str) -> Baseline:
     return BASELINES[name]
 
 
+def get_ibvs(name: object, what: str = "baseline") -> Baseline:
+    """The registered IBVS baseline ``name`` (for what needs an IBVS law, e.g. the residual's base).
+
+    Raises:
+        ValueError: naming ``what`` if ``name`` is not a registered IBVS baseline.
+    """
+    if not isinstance(name, str) or name not in BASELINES or BASELINES[name].kind != "ibvs":
+        ibvs = sorted(n for n, b in BASELINES.items() if b.kind == "ibvs")
+        raise ValueError(f"{what} must be a registered IBVS baseline (one of {ibvs}), got {name!r}")
+    return BASELINES[name]
+
+
 def controller(name: str, object_points: np.ndarray | None = None, gain: Gain | None = None) -> IBVS | PBVS:
     """``get(name).controller(object_points, gain)``."""
     return get(name).controller(object_points, gain)

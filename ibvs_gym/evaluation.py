@@ -206,7 +206,6 @@ class _Recorder:
         self.e0 = info["pixel_error"].copy()
         rel = truth.initial_T_c_o[:, :3, :3] @ truth.T_cd_o[:3, :3].T
         self.rot0 = np.degrees(np.abs(so3.log(rel)[:, 2]))
-        # now: autoreset overwrites the rows' initial poses later
         self.depth0 = transform_points(truth.initial_T_c_o, truth.object_points)[..., 2].max(axis=1)
         self.done = np.zeros(episodes, dtype=bool)
         self.success = np.zeros(episodes, dtype=bool)

@@ -58,12 +58,12 @@ def sweep(
         ValueError: naming the axis, the tier or ``episodes`` when unknown or out of range.
     """
     episodes = as_int(episodes, "episodes", low=1, high=100_000)
-    get_tier(tier)
+    base = get_tier(tier)
     axes = list(AXES) if axes is None else axes
     for name in axes:
         if name not in AXES:
             raise ValueError(f"axes: unknown axis {name!r}; known: {sorted(AXES)}")
-    if get_tier(tier).noise != Noise():
+    if base.noise != Noise():
         raise ValueError(f"tier: {tier!r} has noise of its own; the axes vary one noise from a noise-free tier")
     runs = [(name, level) for name in axes for level in AXES[name].levels]
     env_runs: list[tuple[str, dict[str, Any] | None]] = [(tier, {AXES[n].kwarg: lv}) for n, lv in runs]

@@ -183,8 +183,7 @@ class PointServoVectorEnv(VectorEnv):
                 terminated[rows] = False
                 truncated[rows] = False
             self._autoreset = terminated | truncated
-            return core.obs.copy(), rewards, terminated, truncated, self._infos(np.ones(self.num_envs, dtype=bool))
-        if self.autoreset_mode == AutoresetMode.DISABLED:
+        if self.autoreset_mode != AutoresetMode.SAME_STEP:  # NEXT_STEP (reset above) or DISABLED (never)
             return core.obs.copy(), rewards, terminated, truncated, self._infos(np.ones(self.num_envs, dtype=bool))
         # SAME_STEP
         done = terminated | truncated

@@ -97,8 +97,7 @@ class TrainConfig:
         from ibvs_gym import baselines
         from ibvs_gym.envs.scenarios import get_tier
 
-        if self.residual_base not in baselines.BASELINES or baselines.BASELINES[self.residual_base].kind != "ibvs":
-            raise ValueError(f"residual_base must be a registered IBVS baseline, got {self.residual_base!r}")
+        baselines.get_ibvs(self.residual_base, "residual_base")
         g = self.residual_gain
         if g is not None and not (isinstance(g, int | float) and not isinstance(g, bool) and 0 < g < 1e3):
             raise ValueError(f"residual_gain must be a number in (0, 1000) or null, got {g!r}")

@@ -47,11 +47,10 @@ def base_policy(env_kwargs: dict[str, Any] | None = None, base: str = BASE, gain
     Raises:
         ValueError: if ``base`` is not a registered IBVS baseline, or ``gain`` is not finite and > 0.
     """
-    if baselines.get(base).kind != "ibvs":
-        raise ValueError(f"base must be a registered IBVS baseline, got the {baselines.get(base).kind} {base!r}")
+    entry = baselines.get_ibvs(base, "base")
     if gain is not None:
         gain = as_float(gain, "gain", low=0.0, high=1e3, low_open=True)
-    policy = baselines.policy(base, PointServoVectorEnv(1, **(env_kwargs or {})), gain)
+    policy = entry.policy(PointServoVectorEnv(1, **(env_kwargs or {})), gain)
     assert isinstance(policy, IBVSPolicy)
     return policy
 

@@ -16,7 +16,7 @@ from typing import Any
 
 from ibvs_gym._io import resolve_inside
 from ibvs_gym.rl.policy_io import load_policy_files
-from ibvs_gym.rl.residual import ResidualPolicy
+from ibvs_gym.rl.residual import BASE, ResidualPolicy
 
 ALGOS = {
     "ppo": "PPO",
@@ -71,7 +71,7 @@ def load_policy(folder: Path, entry: dict[str, Any]) -> Any:
     if expected is not None and type(policy).__name__ != expected:
         raise ValueError(f"{entry['weights']}: expected a {expected}, got {type(policy).__name__}")
     if entry.get("residual"):
-        base = entry.get("residual_base", "IBVS current")
+        base = entry.get("residual_base", BASE)  # manifests before residual_base had IBVS current
         return ResidualPolicy(policy, entry["residual_scale"], entry.get("env_kwargs") or {}, base,
                               entry.get("residual_gain"))  # fmt: skip
     return policy
