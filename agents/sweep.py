@@ -12,7 +12,8 @@ import argparse
 import json
 from pathlib import Path
 
-from ibvs_gym.rl.sweep import Job, sweep
+from ibvs_gym._io import write_text
+from ibvs_gym.rl.sweep import Job, SweepInterrupted, sweep
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -29,10 +30,13 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     jobs = [Job(str(c), args.env, s, str(args.runs_dir), args.total_timesteps, args.eval_episodes)
             for c in args.configs for s in args.seeds]  # fmt: skip
-    results = sweep(jobs, args.address, args.workers, report=lambda line: print(line, flush=True))
+    try:
+        results = sweep(jobs, args.address, args.workers, report=lambda line: print(line, flush=True))
+    except SweepInterrupted as stop:
+        if args.out is not None:  # the finished and the stopped jobs, marked "interrupted"
+            write_text(args.out, json.dumps(stop.results, indent=1))
+        return 130
     if args.out is not None:
-        from ibvs_gym._io import write_text
-
         write_text(args.out, json.dumps(results, indent=1))
     return 0
 

@@ -1,4 +1,4 @@
-"""Agents: configs, training with checkpoints and resume, residual PPO, the sweep, rl-zoo3."""
+"""Agents: configs, training with checkpoints and resume, residual PPO, the sweep (rl-zoo3: test_zoo.py)."""
 
 import json
 import os
@@ -222,16 +222,6 @@ def test_train_cli_checks_its_overrides_as_the_yaml():
 
 
 @pytest.mark.slow
-def test_rl_zoo3_trains_with_our_hyperparameter_file(tmp_path):
-    cmd = [sys.executable, "-m", "rl_zoo3.train", "--algo", "ppo", "--env", "ibvs_gym/PointServo-v0",
-           "--gym-packages", "ibvs_gym", "-conf", str(ROOT / "configs" / "rl_zoo3" / "ppo.yml"), "-n", "4096",
-           "-f", str(tmp_path), "--eval-freq", "-1", "--device", "cpu"]  # fmt: skip
-    out = subprocess.run(cmd, capture_output=True, text=True, timeout=600, cwd=tmp_path, env={**os.environ})
-    assert out.returncode == 0, out.stderr[-2000:]
-    assert list(tmp_path.rglob("ibvs_gym-PointServo-v0.zip"))
-
-
-@pytest.mark.slow
 def test_training_command_reproduces_the_shipped_checkpoint(tmp_path):
     """Re-run the manifest's command for PPO seed 0 and compare validation success (Wilson 95 %)."""
     from ibvs_gym.evaluation import evaluate, wilson
@@ -413,3 +403,64 @@ def test_rejected_arguments_leave_no_run_folder(tmp_path):
     with pytest.raises(ValueError, match="not a run folder"):
         train(cfg, 0, runs, resume=tmp_path, progress_bar=False, tensorboard=False)
     assert not runs.exists() or not list(runs.iterdir())
+
+
+def _interruptible(cmd, cwd):
+    """A child that takes SIGINT as a terminal's Ctrl-C would (even if this process ignores it)."""
+    import signal
+
+    return subprocess.Popen(cmd, cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env={**os.environ, "PYTHONPATH": str(ROOT)}, start_new_session=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))  # fmt: skip
+
+
+def _wait_for(proc, condition, timeout=120.0):
+    import time
+
+    t0 = time.monotonic()
+    while not condition():
+        assert proc.poll() is None, f"ended before the interrupt: {proc.communicate()[1][-2000:]}"
+        assert time.monotonic() - t0 < timeout, "the interrupt point was never reached"
+        time.sleep(0.05)
+
+
+def test_ctrl_c_stops_training_and_sweeps_at_a_checkpoint_with_the_resume_command(tmp_path):
+    """SIGINT to train_ppo.py, and to sweep.py alone (not its workers): exit 130, no traceback, every
+    running job at a complete checkpoint and named with its --resume command, queued jobs not started
+    (not even the one ProcessPoolExecutor had already handed to a worker)."""
+    import signal
+    import time
+
+    from ibvs_gym.rl.checkpoint import latest
+
+    cfg_path = tmp_path / "long.yaml"
+    cfg_path.write_text(dump_config(replace(small_config(tmp_path), total_timesteps=10**7, eval_every=10**7,
+                                            checkpoint_every=10**7)))  # fmt: skip
+    runs = tmp_path / "runs"
+    train = _interruptible([sys.executable, str(ROOT / "agents" / "train_ppo.py"), "--config", str(cfg_path),
+                            "--runs-dir", str(runs), "--no-tensorboard"], tmp_path)  # fmt: skip
+    _wait_for(train, lambda: any(runs.glob("PointServo*")))
+    time.sleep(3.0)  # inside model.learn
+    train.send_signal(signal.SIGINT)
+    out, err = train.communicate(timeout=120)
+    assert train.returncode == 130 and "Traceback" not in err and "Exception ignored" not in err, err[-2000:]
+    (run,) = runs.glob("PointServo*")
+    assert f"--resume {run}\n" in err
+    assert latest(run / "checkpoints") is not None
+
+    sweep_runs = tmp_path / "sweep"
+    sweep = _interruptible([sys.executable, str(ROOT / "agents" / "sweep.py"), "--configs", str(cfg_path),
+                            "--seeds", "0", "1", "2", "3", "--workers", "2", "--runs-dir", str(sweep_runs),
+                            "--out", str(tmp_path / "res.json")], tmp_path)  # fmt: skip
+    _wait_for(sweep, lambda: len(list(sweep_runs.glob("PointServo*"))) == 2)
+    time.sleep(3.0)
+    sweep.send_signal(signal.SIGINT)
+    out, err = sweep.communicate(timeout=120)
+    assert sweep.returncode == 130 and "Traceback" not in err, err[-2000:]
+    assert out.count("resume with .venv/bin/python agents/train_ppo.py --resume") == 2
+    assert "0 jobs finished, 2 stopped at a checkpoint, 2 not started" in out
+    stopped = json.loads((tmp_path / "res.json").read_text())
+    assert sorted(r["seed"] for r in stopped) == [0, 1] and all(r["interrupted"] for r in stopped)
+    for r in stopped:
+        assert latest(Path(r["run"]) / "checkpoints") is not None
+    assert len(list(sweep_runs.glob("PointServo*"))) == 2

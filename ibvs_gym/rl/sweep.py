@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import concurrent.futures as cf
 import multiprocessing as mp
+import os
+import signal
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -28,14 +30,56 @@ class Job:
     eval_episodes: int = 500
 
 
+class SweepInterrupted(KeyboardInterrupt):
+    """Ctrl-C during ``sweep``: ``results`` are the finished jobs' and, with ``"interrupted": True``,
+    those stopped at a checkpoint (their ``run`` folder resumes with ``train_ppo.py --resume``)."""
+
+    def __init__(self, results: list[dict[str, Any]]) -> None:
+        super().__init__(f"{len(results)} jobs")
+        self.results = results
+
+
+#: In a local worker: whether a job is running (SIGINT stops it once; an idle worker ignores SIGINT,
+#: so that ProcessPoolExecutor's queue loop is never interrupted and the pool stays whole).
+_busy = False
+#: In a local worker: set by the sweep on Ctrl-C, so that a job already handed to the worker's queue
+#: (ProcessPoolExecutor queues one more than it runs, beyond ``Future.cancel``) does not start.
+_stop: Any = None
+
+
+def _on_sigint(signum: int, frame: Any) -> None:
+    global _busy
+    if _busy:
+        _busy = False  # a second Ctrl-C must not interrupt the checkpoint being written
+        raise KeyboardInterrupt
+
+
+def _init_worker(stop: Any) -> None:
+    global _stop
+    _stop = stop
+    signal.signal(signal.SIGINT, _on_sigint)
+
+
 def run_job(job: Job) -> dict[str, Any]:
     """Train one (config, seed) and evaluate its final policy on the validation set of its config's
-    validation tier."""
+    validation tier. Interrupted (Ctrl-C, ``ray.cancel``), it returns the run folder with
+    ``"interrupted": True`` once the run holds a checkpoint."""
+    global _busy
+    if _stop is not None and _stop.is_set():
+        return {"config": job.config, "seed": job.seed, "not_started": True}
+    _busy = True
+    try:
+        return _train_and_evaluate(job)
+    finally:
+        _busy = False
+
+
+def _train_and_evaluate(job: Job) -> dict[str, Any]:
     from dataclasses import replace
 
     from ibvs_gym.evaluation import evaluate
     from ibvs_gym.rl.config import load_config
-    from ibvs_gym.rl.train import VALIDATION_SEED, load_run, predictor, train
+    from ibvs_gym.rl.train import VALIDATION_SEED, Interrupted, load_run, predictor, train
 
     cfg = load_config(job.config, job.env_id)
     if job.total_timesteps is not None:
@@ -46,10 +90,17 @@ def run_job(job: Job) -> dict[str, Any]:
     if job.total_timesteps is not None:
         command += ["--total-timesteps", str(job.total_timesteps)]
     t0 = time.perf_counter()
-    run = train(cfg, job.seed, Path(job.runs_dir), progress_bar=False, tensorboard=True, argv=command)
-    model, cfg = load_run(run)
-    recs = evaluate(predictor(model, cfg), "final", cfg.validation_tier, job.eval_episodes, VALIDATION_SEED,
-                    env_kwargs=cfg.env_kwargs)  # fmt: skip
+    stopped = {"config": job.config, "seed": job.seed, "interrupted": True}
+    try:
+        run = train(cfg, job.seed, Path(job.runs_dir), progress_bar=False, tensorboard=True, argv=command)
+    except Interrupted as stop:
+        return {**stopped, "run": str(stop.run)}
+    try:
+        model, cfg = load_run(run)
+        recs = evaluate(predictor(model, cfg), "final", cfg.validation_tier, job.eval_episodes, VALIDATION_SEED,
+                        env_kwargs=cfg.env_kwargs)  # fmt: skip
+    except KeyboardInterrupt:  # trained to the end: resuming only re-evaluates
+        return {**stopped, "run": str(run)}
     return {
         "config": job.config,
         "seed": job.seed,
@@ -61,7 +112,10 @@ def run_job(job: Job) -> dict[str, Any]:
 
 
 def summary(result: dict[str, Any]) -> str:
-    """One line about a finished job."""
+    """One line about a finished (or interrupted) job."""
+    if result.get("interrupted"):
+        return (f"{result['config']} seed {result['seed']}: interrupted, resume with "
+                f".venv/bin/python agents/train_ppo.py --resume {result['run']}")  # fmt: skip
     return (f"{result['config']} seed {result['seed']}: validation success {100 * result['success']:.1f} % after "
             f"{result['timesteps']:,} steps, {result['wall_s']:.0f} s ({result['run']})")  # fmt: skip
 
@@ -74,17 +128,57 @@ def sweep(
     report(f"sweep: {len(jobs)} jobs, {workers} at a time" + ("" if address is None else f", Ray at {address}"))
     results: list[dict[str, Any] | None] = [None] * len(jobs)
     if address is None:
-        with cf.ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
-            futures = {pool.submit(run_job, j): i for i, j in enumerate(jobs)}
-            for done, future in enumerate(cf.as_completed(futures), 1):
-                results[futures[future]] = r = future.result()
-                report(f"[{done}/{len(jobs)}] {summary(r)}")
-        return [r for r in results if r is not None]
+        _local(jobs, workers, results, report)
+    else:
+        _ray(jobs, address, workers, results, report)
+    return [r for r in results if r is not None]
+
+
+def _interrupted(results: list[dict[str, Any] | None], report: Callable[[str], None]) -> SweepInterrupted:
+    done = [r for r in results if r is not None]
+    for r in done:
+        if r.get("interrupted"):
+            report(summary(r))
+    report(f"sweep interrupted: {sum(not r.get('interrupted') for r in done)} jobs finished, "
+           f"{sum(bool(r.get('interrupted')) for r in done)} stopped at a checkpoint, "
+           f"{len(results) - len(done)} not started")  # fmt: skip
+    return SweepInterrupted(done)
+
+
+def _local(jobs: list[Job], workers: int, results: list[dict[str, Any] | None], report: Callable[[str], None]) -> None:
+    context = mp.get_context("spawn")
+    stop = context.Event()
+    pool = cf.ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=_init_worker, initargs=(stop,))
+    futures = {pool.submit(run_job, j): i for i, j in enumerate(jobs)}
+    try:
+        for done, future in enumerate(cf.as_completed(futures), 1):
+            results[futures[future]] = r = future.result()
+            report(f"[{done}/{len(jobs)}] {summary(r)}")
+    except KeyboardInterrupt:
+        report("interrupt: the running jobs are writing a checkpoint")
+        stop.set()
+        for f in futures:
+            f.cancel()  # the queued ones
+        # a terminal's Ctrl-C reaches the workers too; a SIGINT sent to this process alone must as well
+        # (the executor keeps its processes in a private dict; a worker takes only the first SIGINT)
+        for proc in list(getattr(pool, "_processes", {}).values()):
+            os.kill(proc.pid, signal.SIGINT)
+        for future, i in futures.items():
+            if not future.cancelled() and not (r := future.result()).get("not_started"):
+                results[i] = r
+        raise _interrupted(results, report) from None
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _ray(jobs: list[Job], address: str, workers: int, results: list[dict[str, Any] | None],
+         report: Callable[[str], None]) -> None:  # fmt: skip
     import ray
 
     ray.init(address=None if address == "local" else address, num_cpus=workers if address == "local" else None,
              include_dashboard=False, ignore_reinit_error=True)  # fmt: skip
     task = ray.remote(num_cpus=1)(run_job)
+    pending: dict[Any, int] = {}
     try:
         pending = {task.remote(j): i for i, j in enumerate(jobs)}
         done = 0
@@ -94,7 +188,16 @@ def sweep(
                 results[pending.pop(ref)] = r = ray.get(ref)
                 done += 1
                 report(f"[{done}/{len(jobs)}] {summary(r)}")
-        return [r for r in results if r is not None]
+    except KeyboardInterrupt:
+        report("interrupt: the running jobs are writing a checkpoint")
+        for ref in pending:
+            ray.cancel(ref)  # a running task gets a KeyboardInterrupt, a queued one never starts
+        for ref, i in pending.items():
+            try:
+                results[i] = ray.get(ref)
+            except ray.exceptions.TaskCancelledError:
+                pass
+        raise _interrupted(results, report) from None
     finally:
         if address == "local":
             ray.shutdown()

@@ -26,6 +26,7 @@ import numpy as np
 import torch
 from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.vec_env import VecEnv, VecMonitor, VecNormalize
 
 from ibvs_gym import baselines
@@ -197,20 +198,28 @@ class EvalAgainstIBVS(BaseCallback):
         write_text(self.curve, self.HEADER + "".join(line + "\n" for line in lines))
 
 
+def policy_class(cfg: TrainConfig) -> type[ActorCriticPolicy] | str:
+    """The policy PPO is built with: ErrorGainPolicy, or SB3's ``"MlpPolicy"``."""
+    return ErrorGainPolicy if cfg.ppo.policy == "error_gain" else "MlpPolicy"
+
+
+def policy_kwargs(cfg: TrainConfig) -> dict[str, Any]:
+    """The policy's constructor arguments (also rl-zoo3's ``policy_kwargs``, ``ibvs_gym.rl.zoo``)."""
+    p = cfg.ppo
+    return {
+        "net_arch": list(p.net_arch), "log_std_init": p.log_std_init,
+        "features_extractor_class": FeatureErrorExtractor, "features_extractor_kwargs": {"error_scale": p.error_scale},
+    }  # fmt: skip
+
+
 def build_model(cfg: TrainConfig, seed: int, venv: VecNormalize, tb: str | None) -> PPO:
     """A new PPO of the configuration on ``venv`` (seeded with ``seed``)."""
     p = cfg.ppo
     return PPO(
-        ErrorGainPolicy if p.policy == "error_gain" else "MlpPolicy", venv, n_steps=p.n_steps,
-        batch_size=p.batch_size, n_epochs=p.n_epochs,
+        policy_class(cfg), venv, n_steps=p.n_steps, batch_size=p.batch_size, n_epochs=p.n_epochs,
         learning_rate=learning_rate(p), gamma=p.gamma, gae_lambda=p.gae_lambda, clip_range=p.clip_range,
         ent_coef=p.ent_coef, vf_coef=p.vf_coef, max_grad_norm=p.max_grad_norm, seed=seed, device="cpu",
-        tensorboard_log=tb,
-        policy_kwargs={
-            "net_arch": list(p.net_arch), "log_std_init": p.log_std_init,
-            "features_extractor_class": FeatureErrorExtractor,
-            "features_extractor_kwargs": {"error_scale": p.error_scale},
-        },
+        tensorboard_log=tb, policy_kwargs=policy_kwargs(cfg),
     )  # fmt: skip
 
 
