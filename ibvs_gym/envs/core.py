@@ -310,10 +310,12 @@ class ServoCore:
         """(B, 4, 4) true object poses in the camera frames."""
         return self.plant.T_c_o()
 
-    def true_pixels(self, row: int) -> np.ndarray:
-        """True pixels (N, 2) of row's points, for rendering and analysis; a point at Z <= 1e-9 is put
-        far outside the image (-1e9, -1e9) rather than made non-finite."""
-        return self._pixels(transform_points(self.T_c_o()[row : row + 1], self.cfg.object_points))[0]
+    def true_pixels(self, row: int | None = None) -> np.ndarray:
+        """True pixels (N, 2) of row's points, or (B, N, 2) of every row's, for rendering and analysis; a
+        point at Z <= 1e-9 is put far outside the image (-1e9, -1e9) rather than made non-finite."""
+        T = self.T_c_o() if row is None else self.T_c_o()[row : row + 1]
+        uv = self._pixels(transform_points(T, self.cfg.object_points))
+        return uv if row is None else uv[0]
 
     def _pixels(self, P: np.ndarray) -> np.ndarray:
         """True pixels of camera-frame points (..., N, 3); Z <= 1e-9 goes to (-1e9, -1e9)."""

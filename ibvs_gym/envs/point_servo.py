@@ -15,8 +15,6 @@ from ibvs_gym.envs import render
 from ibvs_gym.envs.core import ServoCore, TaskConfig, TrueState
 from ibvs_gym.envs.task import REASONS, TERMS
 
-MAX_TRAIL = 400
-
 
 def _info(core: ServoCore, i: int) -> dict[str, Any]:
     """The info dict of row i: success, errors, failure reason, reward terms and geometry."""
@@ -102,7 +100,7 @@ class PointServoEnv(gym.Env):
     ## Arguments
     | Parameter              | Type                   | Default        | Description |
     |------------------------|------------------------|----------------|-------------|
-    | `render_mode`          | str \| None            | `None`         | `"rgb_array"`: the image plane with desired (green), current (red) features and trails |
+    | `render_mode`          | str \| None            | `None`         | `"rgb_array"`: the image plane (desired points green, current red, joined by grey lines; blue trails; step, error, ending) |
     | `camera`               | PinholeCamera \| None  | `None`         | true intrinsics and image size; None: 640x480, f = 800 px, centred |
     | `object_points`        | np.ndarray \| None     | `None`         | (n, 3) target points in its frame, m, n >= 4; None: `n_points` on a circle (4: ViSP's square) |
     | `n_points`             | int                    | `4`            | number of points when `object_points` is None (>= 4) |
@@ -163,7 +161,11 @@ class PointServoEnv(gym.Env):
             failure_penalty=failure_penalty, action_cost=action_cost,
         )  # fmt: skip
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
+            human = " ('human': gym.make(..., render_mode='human') adds gymnasium's HumanRendering; needs pygame)"
+            raise ValueError(
+                f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}"
+                + (human if render_mode == "human" else "")
+            )
         render_scale = as_float(render_scale, "render_scale", low=0.0, high=4.0, low_open=True)
         cam = self._config.camera
         if round(min(cam.width, cam.height) * render_scale) < 16:
@@ -175,7 +177,7 @@ class PointServoEnv(gym.Env):
         low, high = self._config.obs_bounds()
         self.observation_space = self._make_observation_space(low, high)
         self.action_space = spaces.Box(-1.0, 1.0, (6,), np.float32)
-        self._trail: list[np.ndarray] = []
+        self._trails = render.Trails(1, len(self._config.object_points))
         self._rows = np.zeros(1, dtype=np.int64)
         self._was_reset = False
 
@@ -210,7 +212,7 @@ class PointServoEnv(gym.Env):
         super().reset(seed=seed)
         self._core.reset_rows(self._rows, [self.np_random], options)
         self._was_reset = True
-        self._trail = []
+        self._trails.clear(slice(None))
         return self._obs(), _info(self._core, 0)
 
     def step(self, action: np.ndarray) -> tuple[Any, float, bool, bool, dict[str, Any]]:
@@ -220,8 +222,7 @@ class PointServoEnv(gym.Env):
         if a.shape != (6,):
             raise ValueError(f"action must have shape (6,), got {a.shape}")
         if self.render_mode is not None:
-            self._trail.append(self._core.true_pixels(0))
-            del self._trail[:-MAX_TRAIL]
+            self._trails.push(self._core.true_pixels())
         self._core.step(a[None])
         task = self._core.task
         return self._obs(), float(task.reward[0]), bool(task.terminated[0]), False, _info(self._core, 0)
@@ -230,10 +231,7 @@ class PointServoEnv(gym.Env):
         if self.render_mode is None:
             gym.logger.warn("render() called without a render_mode; pass render_mode='rgb_array'")
             return None
-        cam = self._config.camera
-        return render.frame(
-            cam.width, cam.height, self.render_scale, self._core.uv_star, self._core.true_pixels(0), self._trail
-        )
+        return render.episode_frame(self._core, 0, self._trails, self.render_scale)
 
 
 class PointTrackingEnv(PointServoEnv):

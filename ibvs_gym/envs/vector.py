@@ -11,15 +11,17 @@ from __future__ import annotations
 import math
 from typing import Any, ClassVar
 
+import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from ibvs_gym._checks import as_array, as_int
+from ibvs_gym._checks import as_array, as_float, as_int
 from ibvs_gym.camera import PinholeCamera
 from ibvs_gym.envs.core import ServoCore, TaskConfig, TrueState
+from ibvs_gym.envs.render import Trails, episode_frame
 from ibvs_gym.envs.task import REASONS, TERMS
 
 _REASONS = np.array(REASONS, dtype=object)
@@ -38,10 +40,15 @@ class PointServoVectorEnv(VectorEnv):
             with ``reset(options={"reset_mask": ...})``; a finished sub-env stepped on keeps moving in
             its ended episode, with its step count running on, as the evaluation does to skip resets
             it would throw away).
-        **kwargs: every argument of PointServoEnv but ``render_mode`` and ``render_scale``.
+        render_mode: None, or ``"rgb_array"``: ``render()`` returns a tuple of every sub-env's frame
+            (PointServoEnv's), as gymnasium's SyncVectorEnv does, so that
+            ``gymnasium.wrappers.vector.HumanRendering`` shows them as a grid;
+            ``ibvs_gym.envs.render.grid(frames)`` tiles them into one image.
+        render_scale: size of a frame relative to the camera image.
+        **kwargs: every other argument of PointServoEnv.
     """
 
-    metadata: ClassVar[dict[str, Any]] = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}
+    metadata: ClassVar[dict[str, Any]] = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": ["rgb_array"]}
     _terminate_on_success = True
     _default_tier = "nominal"
 
@@ -70,7 +77,8 @@ class PointServoVectorEnv(VectorEnv):
         success_bonus: float = 10.0,
         failure_penalty: float = 10.0,
         action_cost: float = 0.01,
-        render_mode: None = None,
+        render_mode: str | None = None,
+        render_scale: float = 0.5,
     ) -> None:
         num_envs = as_int(num_envs, "num_envs", low=1, high=100_000)  # ~2 kB of state a sub-env
         if max_episode_steps is not None:
@@ -80,8 +88,8 @@ class PointServoVectorEnv(VectorEnv):
         except ValueError:
             modes = "NEXT_STEP, SAME_STEP or DISABLED"
             raise ValueError(f"autoreset_mode must be {modes}, got {autoreset_mode!r}") from None
-        if render_mode is not None:
-            raise ValueError("render_mode: the vector env does not render; render a single PointServoEnv")
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         self.config = TaskConfig.build(
             camera=camera, object_points=object_points, n_points=n_points, desired_pose=desired_pose, dt=dt,
             max_linear=max_linear, max_angular=max_angular, success_tolerance_px=success_tolerance_px,
@@ -91,11 +99,16 @@ class PointServoVectorEnv(VectorEnv):
             feature_dropout=feature_dropout, terminate_on_success=self._terminate_on_success,
             success_bonus=success_bonus, failure_penalty=failure_penalty, action_cost=action_cost,
         )  # fmt: skip
-        self.metadata = {**self.metadata, "autoreset_mode": self.autoreset_mode}
+        render_scale = as_float(render_scale, "render_scale", low=0.0, high=4.0, low_open=True)
+        if round(min(self.config.camera.width, self.config.camera.height) * render_scale) < 16:
+            raise ValueError(f"render_scale: {render_scale!r} makes frames smaller than 16 px")
+        self.metadata = {**self.metadata, "autoreset_mode": self.autoreset_mode,
+                         "render_fps": round(1.0 / self.config.dt)}  # fmt: skip
         self.num_envs = int(num_envs)
         self.max_episode_steps = None if max_episode_steps is None else int(max_episode_steps)
-        self.render_mode = None
+        self.render_mode, self.render_scale = render_mode, float(render_scale)
         self.core = ServoCore(self.config, self.num_envs)
+        self._trails = None if render_mode is None else Trails(self.num_envs, len(self.config.object_points))
         low, high = self.config.obs_bounds()
         self.single_observation_space = spaces.Box(low, high, dtype=np.float32)
         self.single_action_space = spaces.Box(-1.0, 1.0, (6,), np.float32)
@@ -158,6 +171,8 @@ class PointServoVectorEnv(VectorEnv):
         assert self._rngs is not None
         self.core.reset_rows(rows, [self._rngs[i] for i in rows], options)
         self._elapsed[rows] = 0
+        if self._trails is not None:
+            self._trails.clear(rows)
 
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
         if self._rngs is None:
@@ -166,6 +181,8 @@ class PointServoVectorEnv(VectorEnv):
         if a.shape != (self.num_envs, 6):
             raise ValueError(f"actions must have shape ({self.num_envs}, 6), got {a.shape}")
         core = self.core
+        if self._trails is not None:
+            self._trails.push(core.true_pixels())
         core.step(a)
         self._elapsed += 1
         terminated = core.task.terminated.copy()
@@ -198,6 +215,13 @@ class PointServoVectorEnv(VectorEnv):
             infos = self._infos(np.ones(self.num_envs, dtype=bool))
             infos.update({"final_obs": final_obs, "_final_obs": done, "final_info": final_info, "_final_info": done})
         return core.obs.copy(), rewards, terminated, truncated, infos
+
+    def render(self) -> tuple[np.ndarray, ...] | None:
+        """Every sub-env's frame (see PointServoEnv.render), or None without a render_mode."""
+        if self._trails is None:
+            gym.logger.warn("render() called without a render_mode; pass render_mode='rgb_array'")
+            return None
+        return tuple(episode_frame(self.core, i, self._trails, self.render_scale) for i in range(self.num_envs))
 
     def _infos(self, mask: np.ndarray) -> dict[str, Any]:
         """gymnasium's vector info layout: one array a key, with its ``_key`` mask."""
