@@ -65,3 +65,11 @@ def resolve_inside(folder: Path, name: object, what: str) -> Path:
     if not target.is_relative_to(base):
         raise ValueError(f"{what}: {name!r} resolves to {target}, outside {folder}")
     return target
+
+
+def shipped_path(*parts: str) -> Path:
+    """A folder or file shipped with the project: inside the installed wheel (``ibvs_gym/data/...``,
+    see pyproject's force-include) or, in a checkout, at the repository's top (``checkpoints/...``,
+    ``configs/...``)."""
+    packaged = Path(__file__).resolve().parent / "data" / Path(*parts)
+    return packaged if packaged.exists() else Path(__file__).resolve().parents[1] / Path(*parts)

@@ -14,7 +14,7 @@ import json
 from pathlib import Path
 from typing import Any
 
-from ibvs_gym._io import resolve_inside
+from ibvs_gym._io import resolve_inside, shipped_path
 from ibvs_gym.rl.policy_io import load_policy_files
 from ibvs_gym.rl.residual import BASE, ResidualPolicy
 
@@ -77,8 +77,8 @@ def load_policy(folder: Path, entry: dict[str, Any]) -> Any:
     return policy
 
 
-#: Where the shipped policies are in a checkout (the repository's checkpoints/, beside the package).
-SHIPPED = Path(__file__).resolve().parents[2] / "checkpoints" / "PointServo-v0"
+#: Where the shipped policies are: in the wheel (ibvs_gym/data/checkpoints/), or the checkout's checkpoints/.
+SHIPPED = shipped_path("checkpoints", "PointServo-v0")
 
 
 def shipped_names(folder: Path | None = None) -> list[str]:

@@ -30,12 +30,13 @@ import torch
 import yaml
 from stable_baselines3.common.policies import ActorCriticPolicy
 
+from ibvs_gym._io import shipped_path
 from ibvs_gym.rl.config import TrainConfig, load_config
 from ibvs_gym.rl.policy_io import InferenceOnly
 from ibvs_gym.rl.train import policy_class, policy_kwargs
 
-#: The config the zoo module serves (the repository's configs/, beside the package).
-CONFIG = Path(__file__).resolve().parents[2] / "configs" / "ppo.yaml"
+#: The config the zoo module serves (the wheel's copy, or the checkout's configs/ppo.yaml).
+CONFIG = shipped_path("configs", "ppo.yaml")
 
 
 def zoo_hyperparams(cfg: TrainConfig) -> dict[str, Any]:
@@ -88,7 +89,7 @@ def __getattr__(name: str) -> Any:
     # built when rl-zoo3 reads it, so importing this module needs no config file
     if name == "hyperparams":
         if not CONFIG.is_file():
-            raise FileNotFoundError(f"{CONFIG}: the zoo config is made from the repository's configs/ppo.yaml")
+            raise FileNotFoundError(f"{CONFIG}: the zoo config is made from the project's configs/ppo.yaml")
         return hyperparams_from(CONFIG)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 

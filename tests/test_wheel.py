@@ -1,0 +1,48 @@
+"""The built wheel works away from the checkout: shipped policies and the zoo config travel in it."""
+
+import json
+import os
+import subprocess
+import sys
+import zipfile
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).parent.parent
+
+PROBE = """
+import json, numpy as np, gymnasium as gym, ibvs_gym
+from ibvs_gym.rl import shipped, zoo
+env = gym.make("ibvs_gym/PointServo-v0", tier="flip_noisy")
+obs = np.stack([env.reset(seed=s)[0] for s in range(8)])
+actions = {n: ibvs_gym.load_policy(n).predict(obs, deterministic=True)[0].tolist()
+           for n in ("ppo_seed0", "residual_ppo_separating_seed1")}
+print(json.dumps({"package": ibvs_gym.__file__, "shipped": str(shipped.SHIPPED), "zoo": sorted(zoo.hyperparams),
+                  "names": len(shipped.shipped_names()), "actions": actions}))
+"""
+
+
+def test_the_wheel_carries_the_shipped_policies_and_the_zoo_config(tmp_path):
+    subprocess.run([sys.executable, "-m", "pip", "wheel", str(ROOT), "--no-deps", "-q", "-w", str(tmp_path / "w")],
+                   check=True, capture_output=True)  # fmt: skip
+    (wheel,) = (tmp_path / "w").glob("ibvs_gym-*.whl")
+    site = tmp_path / "site"
+    with zipfile.ZipFile(wheel) as z:
+        z.extractall(site)
+    env = {**os.environ, "PYTHONPATH": str(site)}  # ahead of the checkout's editable install
+    out = subprocess.run([sys.executable, "-c", PROBE], cwd=tmp_path, env=env, capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr[-2000:]
+    got = json.loads(out.stdout.strip().splitlines()[-1])
+    assert got["package"].startswith(str(site)) and got["shipped"].startswith(str(site))
+    assert got["zoo"] == ["ibvs_gym/PointServo-v0", "ibvs_gym/PointTracking-v0"] and got["names"] == 20
+
+    import gymnasium as gym
+
+    import ibvs_gym
+
+    env_ = gym.make("ibvs_gym/PointServo-v0", tier="flip_noisy")
+    obs = np.stack([env_.reset(seed=s)[0] for s in range(8)])
+    for name, actions in got["actions"].items():  # the same weights as the checkout's
+        expected = ibvs_gym.load_policy(name).predict(obs, deterministic=True)[0]
+        np.testing.assert_array_equal(np.asarray(actions, dtype=np.float32), expected)
