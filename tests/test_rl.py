@@ -184,10 +184,10 @@ def test_sweep_on_local_ray(tmp_path):
     assert len(lines) == 3 and lines[1].startswith("[1/2]") and "validation success" in lines[2]
 
 
-def test_sweep_reports_each_job_and_records_its_own_command(tmp_path):
-    """Local processes: a line as each job ends (results still in job order), TensorBoard in each
-    run, each run's command.txt the train command that reproduces it alone (not the sweep's argv),
-    and a short run (below eval_every) ends with a validation row at its last step."""
+def test_sweep_reports_each_job_and_records_its_own_command(tmp_path, capfd):
+    """Local processes: a line as each job starts (from the worker) and ends (results still in job
+    order), TensorBoard in each run, each run's command.txt the train command that reproduces it alone
+    (not the sweep's argv), and a short run (below eval_every) ends with a validation row at its last step."""
     import shlex
 
     from ibvs_gym.rl.sweep import Job, sweep
@@ -208,6 +208,21 @@ def test_sweep_reports_each_job_and_records_its_own_command(tmp_path):
         assert command[command.index("--seed") + 1] == str(r["seed"])
         rows = (run / "learning_curve.csv").read_text().strip().splitlines()[1:]
         assert len(rows) == 1 and int(rows[0].split(",")[0]) == r["timesteps"]
+    err = capfd.readouterr().err  # the workers' stderr
+    for r in results:
+        assert f"{Path(r['run']).name}: training from step 0 to 300 (run folder {r['run']})" in err
+
+
+def test_progress_lines_report_steps_time_and_validation(tmp_path, capsys):
+    from ibvs_gym.rl.train import train
+
+    cfg = replace(small_config(tmp_path, total=1024), eval_every=512)
+    run = train(cfg, 0, tmp_path, progress_bar=False, progress_every=0.0, tensorboard=False)
+    lines = [line for line in capsys.readouterr().err.splitlines() if line.startswith(run.name + ": ")]
+    assert lines[0] == f"{run.name}: training from step 0 to 1,024 (run folder {run})"
+    steps = [int(line.split(": ")[1].split("/")[0].replace(",", "")) for line in lines[1:]]
+    assert len(steps) >= 1024 // 8 - 1 and steps == sorted(steps) and steps[-1] == 1024
+    assert all(line.endswith("s left") for line in lines[1:64]) and "last validation success" in lines[-1]
 
 
 def test_train_cli_checks_its_overrides_as_the_yaml():

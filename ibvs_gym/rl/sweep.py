@@ -28,6 +28,9 @@ class Job:
     runs_dir: str
     total_timesteps: int | None = None
     eval_episodes: int = 500
+    #: seconds between a running job's progress lines (on the worker's stderr, which the terminal or
+    #: Ray's log forwarding shows)
+    progress_every: float = 5.0
 
 
 class SweepInterrupted(KeyboardInterrupt):
@@ -92,7 +95,8 @@ def _train_and_evaluate(job: Job) -> dict[str, Any]:
     t0 = time.perf_counter()
     stopped = {"config": job.config, "seed": job.seed, "interrupted": True}
     try:
-        run = train(cfg, job.seed, Path(job.runs_dir), progress_bar=False, tensorboard=True, argv=command)
+        run = train(cfg, job.seed, Path(job.runs_dir), progress_bar=False, progress_every=job.progress_every,
+                    tensorboard=True, argv=command)  # fmt: skip
     except Interrupted as stop:
         return {**stopped, "run": str(stop.run)}
     try:

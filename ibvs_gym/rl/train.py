@@ -198,6 +198,39 @@ class EvalAgainstIBVS(BaseCallback):
         write_text(self.curve, self.HEADER + "".join(line + "\n" for line in lines))
 
 
+class ProgressLines(BaseCallback):
+    """One line on stderr when training starts and then every ``every`` seconds: the run, the steps done
+    of the total, the elapsed and the estimated remaining time, the last validation success. For jobs
+    without a terminal of their own (sweep workers, Ray tasks), where a progress bar would garble."""
+
+    def __init__(self, run: Path, total: int, every: float, curve: EvalAgainstIBVS) -> None:
+        super().__init__()
+        self.run, self.total, self.every, self.curve = run, total, every, curve
+        self._t0 = self._last = 0.0
+        self._start = 0
+
+    def _write(self, text: str) -> None:
+        sys.stderr.write(f"{self.run.name}: {text}\n")
+        sys.stderr.flush()
+
+    def _on_training_start(self) -> None:
+        self._t0 = self._last = time.perf_counter()
+        self._start = self.num_timesteps
+        self._write(f"training from step {self.num_timesteps:,} to {self.total:,} (run folder {self.run})")
+
+    def _on_step(self) -> bool:
+        now = time.perf_counter()
+        if now - self._last >= self.every:
+            self._last = now
+            done, elapsed = self.num_timesteps - self._start, now - self._t0
+            eta = elapsed * max(self.total - self.num_timesteps, 0) / max(done, 1)
+            last = self.curve.rows[-1]["success"] if self.curve.rows else None
+            self._write(f"{self.num_timesteps:,}/{self.total:,} steps ({100 * self.num_timesteps / self.total:.0f} %), "
+                        f"{elapsed:.0f} s, about {eta:.0f} s left"
+                        + ("" if last is None else f", last validation success {100 * last:.1f} %"))  # fmt: skip
+        return True
+
+
 def policy_class(cfg: TrainConfig) -> type[ActorCriticPolicy] | str:
     """The policy PPO is built with: ErrorGainPolicy, or SB3's ``"MlpPolicy"``."""
     return ErrorGainPolicy if cfg.ppo.policy == "error_gain" else "MlpPolicy"
@@ -239,6 +272,7 @@ def train(
     *,
     resume: Path | None = None,
     progress_bar: bool = True,
+    progress_every: float | None = None,
     tensorboard: bool = True,
     argv: list[str] | None = None,
 ) -> Path:
@@ -252,6 +286,7 @@ def train(
             config.yaml and seed are then used; ``seed`` must match it). A folder without a complete
             checkpoint starts again from step 0.
         progress_bar: SB3's progress bar (tqdm and rich).
+        progress_every: seconds between one-line progress reports on stderr (``ProgressLines``); None: none.
         tensorboard: TensorBoard logging into the run's ``tb/``.
         argv: the command line to record (default sys.argv).
     """
@@ -294,9 +329,12 @@ def train(
     checkpoints.model = model
     evaluation.model = model
     remaining = cfg.total_timesteps - model.num_timesteps
+    callbacks: list[BaseCallback] = [evaluation, checkpoints]
+    if progress_every is not None:
+        callbacks.append(ProgressLines(run, cfg.total_timesteps, progress_every, evaluation))
     if remaining > 0:
         try:
-            model.learn(remaining, callback=[evaluation, checkpoints], reset_num_timesteps=False,
+            model.learn(remaining, callback=callbacks, reset_num_timesteps=False,
                         progress_bar=progress_bar, tb_log_name="ppo")  # fmt: skip
         except KeyboardInterrupt:
             # a complete checkpoint at the step reached (mid-rollout: a resume from it is valid but
