@@ -14,6 +14,9 @@ estimate of the cost). Ratios are computed from numbers measured in this run onl
 
 Targets (issue 2): >= 10x faster than machinevision-toolbox's step, and >= 300 k iterations/s batched.
 
+A second table times the control step alone of every registered baseline controller on B = 1024
+cameras, per camera, next to plain IBVS's (issue 11: none more than 10x slower without a stated reason).
+
 Usage: ``.venv/bin/python benchmarks/speed.py [--repeats 5]`` (also ``make speed``).
 """
 
@@ -28,6 +31,7 @@ os.environ.setdefault("MPLBACKEND", "Agg")
 
 import numpy as np
 
+from ibvs_gym import baselines
 from ibvs_gym.controllers import IBVS
 from ibvs_gym.geometry import se3
 from ibvs_gym.sim import KinematicSim, desired_features, square_target
@@ -141,6 +145,30 @@ def mvtb_loop() -> Callable[[], None]:
     return step
 
 
+#: Why a controller may cost more than 10x plain IBVS's step (issue 11 asks for the reason).
+SLOW_REASONS = {"PBVS": "one OpenCV solvePnP per camera (a Python loop over the batch)"}
+
+
+def controller_steps(repeats: int, batch: int = 1024) -> list[tuple[str, float]]:
+    """(baseline name, seconds per camera) of ``control`` alone on ``batch`` cameras around the goal."""
+    rng = np.random.default_rng(0)
+    starts = [se3.from_translation_thetau([*rng.uniform(-0.1, 0.1, 2), rng.uniform(0.6, 1.2)],
+                                          [*rng.uniform(-0.2, 0.2, 2), rng.uniform(-2, 2)])
+              for _ in range(batch)]  # fmt: skip
+    views = [desired_features(TARGET, T) for T in starts]
+    xy, z = np.stack([v[0] for v in views]), np.stack([v[1] for v in views])
+    xys, zs = desired_features(TARGET, T_CD_O)
+    out = []
+    for name in baselines.BASELINES:
+        ctrl = baselines.controller(name, TARGET)
+
+        def make(ctrl=ctrl) -> Callable[[], None]:
+            return lambda: ctrl.control(xy, z, np.broadcast_to(xys, xy.shape), zs, t=0.0)
+
+        out.append((name, best_time(make, 5, repeats) / batch))
+    return out
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--repeats", type=int, default=5)
@@ -172,6 +200,15 @@ def main() -> None:
     print(f"single vs numpy reference:        {ref_single / single:6.1f}x faster")
     print(f"batched vs numpy reference:       {ref_batched / batched:6.1f}x faster")
     print(f"batched throughput:               {1 / batched:,.0f} iterations/s   (target >= 300,000)")
+    steps = controller_steps(r)
+    ibvs = dict(steps)["IBVS current"]
+    print(f"\nthe control step alone, B = 1024 cameras, per camera, best of {r} repeats\n")
+    print(f"| {'controller':26} | {'us/camera':>9} | {'x IBVS current':>14} | reason if > 10x |")
+    print(f"|{'-' * 28}|{'-' * 11}|{'-' * 16}|-----------------|")
+    for name, sec in steps:
+        ratio = sec / ibvs
+        reason = next((why for key, why in SLOW_REASONS.items() if name.startswith(key)), "") if ratio > 10 else ""
+        print(f"| {name:26} | {sec * 1e6:9.2f} | {ratio:14.1f} | {reason or '-'} |")
 
 
 if __name__ == "__main__":

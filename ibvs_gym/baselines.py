@@ -22,9 +22,14 @@ from typing import Any
 
 import numpy as np
 
-from ibvs_gym.controllers import IBVS, PBVS, AdaptiveGain
+from ibvs_gym.controllers import IBVS, PBVS, AdaptiveGain, PartitionedIBVS
 from ibvs_gym.controllers.gains import Gain
-from ibvs_gym.policies import IBVSPolicy, PBVSPolicy, env_config, env_spaces
+from ibvs_gym.policies import IBVSPolicy, PartitionedIBVSPolicy, PBVSPolicy, env_config, env_spaces
+
+#: The kinds of baseline: each one's controller and policy class.
+KINDS = ("ibvs", "pbvs", "partitioned")
+Controller = IBVS | PBVS | PartitionedIBVS
+Policy = IBVSPolicy | PBVSPolicy | PartitionedIBVSPolicy
 
 #: ViSP tutorial-ibvs-4pts's lambda, used by the analytic part for the constant-gain baselines.
 VISP_TUTORIAL_GAIN = 0.5
@@ -35,7 +40,8 @@ class Baseline:
     """A named analytic controller.
 
     Args:
-        kind: "ibvs" (``controllers.IBVS``) or "pbvs" (``controllers.PBVS``).
+        kind: "ibvs" (``controllers.IBVS``), "pbvs" (``controllers.PBVS``) or "partitioned"
+            (``controllers.PartitionedIBVS``).
         gain: lambda in the envs, a float (1/s) or an AdaptiveGain.
         options: the controller's other arguments (interaction, damping, continuous_start, translation).
         in_env: whether the env benchmark evaluates it.
@@ -47,20 +53,25 @@ class Baseline:
     in_env: bool = True
 
     def __post_init__(self) -> None:
-        if self.kind not in ("ibvs", "pbvs"):
-            raise ValueError(f"kind must be 'ibvs' or 'pbvs', got {self.kind!r}")
+        if self.kind not in KINDS:
+            raise ValueError(f"kind must be one of {KINDS}, got {self.kind!r}")
+        if self.kind == "partitioned" and not isinstance(self.gain, float):
+            raise ValueError("gain: partitioned IBVS takes a constant gain")
         object.__setattr__(self, "options", MappingProxyType(dict(self.options)))
 
-    def controller(self, object_points: np.ndarray | None = None, gain: Gain | None = None) -> IBVS | PBVS:
+    def controller(self, object_points: np.ndarray | None = None, gain: Gain | None = None) -> Controller:
         """The controller (PBVS needs the target's ``object_points``), at ``gain`` or the entry's."""
         g = self.gain if gain is None else gain
         if self.kind == "ibvs":
             return IBVS(gain=g, **self.options)
+        if self.kind == "partitioned":
+            assert isinstance(g, float)
+            return PartitionedIBVS(g, **self.options)
         if object_points is None:
             raise ValueError("object_points: PBVS needs the target's geometry")
         return PBVS(object_points, g, **self.options)
 
-    def policy(self, env: Any, gain: Gain | None = None) -> IBVSPolicy | PBVSPolicy:
+    def policy(self, env: Any, gain: Gain | None = None) -> Policy:
         """The controller as an SB3-style policy of ``env`` (a single or vector env): its spaces, twist
         limits, dt and, for PBVS, the target's geometry."""
         g = self.gain if gain is None else gain
@@ -71,6 +82,9 @@ class Baseline:
             opts = dict(self.options)
             interaction = opts.pop("interaction", "current")
             return IBVSPolicy(obs_space, act_space, interaction, g, dt=cfg.dt, **lim, **opts)
+        if self.kind == "partitioned":
+            assert isinstance(g, float)
+            return PartitionedIBVSPolicy(obs_space, act_space, g, **lim, **self.options)
         return PBVSPolicy(obs_space, act_space, cfg.object_points, g, **lim, **self.options)
 
 
@@ -87,6 +101,7 @@ BASELINES: MappingProxyType[str, Baseline] = MappingProxyType(
         "IBVS current adaptive": _entry("ibvs", AdaptiveGain(4.0, 0.4, 30.0), interaction="current"),
         "IBVS current continuous": _entry("ibvs", in_env=False, interaction="current", continuous_start=4.0),
         "IBVS current DLS": _entry("ibvs", in_env=False, interaction="current", damping=0.05),
+        "IBVS partitioned": _entry("partitioned"),
         "PBVS camera": _entry("pbvs", translation="camera"),
         "PBVS object": _entry("pbvs", in_env=False, translation="object"),
     }
@@ -112,12 +127,12 @@ def get_ibvs(name: object, what: str = "baseline") -> Baseline:
     return BASELINES[name]
 
 
-def controller(name: str, object_points: np.ndarray | None = None, gain: Gain | None = None) -> IBVS | PBVS:
+def controller(name: str, object_points: np.ndarray | None = None, gain: Gain | None = None) -> Controller:
     """``get(name).controller(object_points, gain)``."""
     return get(name).controller(object_points, gain)
 
 
-def policy(name: str, env: Any, gain: Gain | None = None) -> IBVSPolicy | PBVSPolicy:
+def policy(name: str, env: Any, gain: Gain | None = None) -> Policy:
     """``get(name).policy(env, gain)``."""
     return get(name).policy(env, gain)
 
@@ -147,6 +162,6 @@ def tuned_gain(name: str, tier: str) -> Gain:
     return gain_from_json(tiers[tier][name]["gain"])
 
 
-def tuned_policy(name: str, env: Any, tier: str) -> IBVSPolicy | PBVSPolicy:
+def tuned_policy(name: str, env: Any, tier: str) -> Policy:
     """``policy(name, env)`` at the gain tuned for ``tier``."""
     return policy(name, env, tuned_gain(name, tier))

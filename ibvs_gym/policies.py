@@ -18,11 +18,11 @@ import numpy as np
 
 from ibvs_gym._checks import as_array, as_float
 from ibvs_gym.camera import MIN_DEPTH
-from ibvs_gym.controllers import IBVS, PBVS
+from ibvs_gym.controllers import IBVS, PBVS, PartitionedIBVS
 from ibvs_gym.controllers.gains import Gain
 from ibvs_gym.envs.layout import ObservationLayout
 
-__all__ = ["DEPTH_FLOOR", "IBVSPolicy", "ObservationLayout", "PBVSPolicy", "env_spaces"]
+__all__ = ["DEPTH_FLOOR", "IBVSPolicy", "ObservationLayout", "PBVSPolicy", "PartitionedIBVSPolicy", "env_spaces"]
 
 #: Depth estimates are floored here before they reach the interaction matrix (a clipped estimate of
 #: 0 m would otherwise be rejected as a point at the camera centre).
@@ -227,3 +227,38 @@ class PBVSPolicy(_AnalyticPolicy):
     ) -> np.ndarray:
         # the controller is batched (PnP per row inside; each desired pose estimated once and cached)
         return np.asarray(self.controller.control(xy, None, xy_star))
+
+
+class PartitionedIBVSPolicy(_AnalyticPolicy):
+    """Partitioned IBVS (``ibvs_gym.controllers.PartitionedIBVS``) as a policy.
+
+    Args:
+        observation_space, action_space: the env's spaces.
+        gain: lambda (1/s) of the four-axis part; ``gain_z``, ``gain_rz`` (in ``options``) default to it.
+        max_linear, max_angular: the env's twist per unit action (m/s, rad/s), required (``from_env``
+            reads them).
+        **options: gain_z, gain_rz, interaction, residual, rcond, damping of PartitionedIBVS.
+    """
+
+    def __init__(
+        self, observation_space: Any, action_space: Any, gain: float = 1.0, *, max_linear: float,
+        max_angular: float, **options: Any,
+    ) -> None:  # fmt: skip
+        super().__init__(observation_space, action_space, max_linear, max_angular)
+        self.controller = PartitionedIBVS(gain, **options)
+        if self.layout.n < 3:
+            raise ValueError(f"observation_space: partitioned IBVS needs >= 3 points, the env has {self.layout.n}")
+
+    @classmethod
+    def from_env(cls, env: Any, gain: float = 1.0, **options: Any) -> PartitionedIBVSPolicy:
+        """Build from an env (its spaces and twist limits)."""
+        lin, ang, _ = cls._limits_of(env)
+        return cls(*env_spaces(env), gain, max_linear=lin, max_angular=ang, **options)
+
+    def __repr__(self) -> str:
+        return f"PartitionedIBVSPolicy({self.controller!r})"
+
+    def _twist(
+        self, xy: np.ndarray, z: np.ndarray, xy_star: np.ndarray, z_star: np.ndarray, t: np.ndarray
+    ) -> np.ndarray:
+        return self.controller.control(xy, np.maximum(z, MIN_DEPTH), xy_star, z_star)

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from ibvs_gym import baselines
-from ibvs_gym.controllers import IBVS, PBVS
+from ibvs_gym.controllers import IBVS, PBVS, PartitionedIBVS
 from ibvs_gym.envs import PointServoEnv, PointServoVectorEnv
-from ibvs_gym.policies import IBVSPolicy, PBVSPolicy
+from ibvs_gym.policies import IBVSPolicy, PartitionedIBVSPolicy, PBVSPolicy
 from ibvs_gym.rl.residual import base_policy
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -21,9 +21,11 @@ def test_every_baseline_builds_a_controller_and_a_policy_from_the_env(name):
     env = PointServoEnv(max_linear=0.5, max_angular=1.0, dt=0.02)
     b = baselines.get(name)
     ctrl = b.controller(env.config.object_points)
-    assert isinstance(ctrl, IBVS if b.kind == "ibvs" else PBVS)
+    classes = {"ibvs": (IBVS, IBVSPolicy), "pbvs": (PBVS, PBVSPolicy),
+               "partitioned": (PartitionedIBVS, PartitionedIBVSPolicy)}  # fmt: skip
+    assert isinstance(ctrl, classes[b.kind][0])
     policy = baselines.policy(name, env)
-    assert isinstance(policy, IBVSPolicy if b.kind == "ibvs" else PBVSPolicy)
+    assert isinstance(policy, classes[b.kind][1])
     np.testing.assert_array_equal(policy.limits, [0.5, 0.5, 0.5, 1.0, 1.0, 1.0])  # read from the env
     if b.kind == "ibvs":
         assert policy.dt == 0.02

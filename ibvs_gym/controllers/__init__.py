@@ -3,6 +3,10 @@
 from ibvs_gym.controllers.gains import AdaptiveGain
 from ibvs_gym.controllers.ibvs import IBVS
 from ibvs_gym.controllers.law import lstsq, saturate_twist, servo_law
+from ibvs_gym.controllers.partitioned import PartitionedIBVS
 from ibvs_gym.controllers.pbvs import PBVS, estimate_pose, estimate_poses
 
-__all__ = ["IBVS", "PBVS", "AdaptiveGain", "estimate_pose", "estimate_poses", "lstsq", "saturate_twist", "servo_law"]
+__all__ = [
+    "IBVS", "PBVS", "AdaptiveGain", "PartitionedIBVS", "estimate_pose", "estimate_poses", "lstsq", "saturate_twist",
+    "servo_law",
+]  # fmt: skip
