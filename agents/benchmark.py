@@ -68,7 +68,27 @@ def published_cases() -> dict[str, np.ndarray]:
         "rotation 90 deg about z": rz(90),
         "rotation 170 deg about z": rz(170),
         "rotation 180 deg about z": rz(180),
+        **canonical_tasks(),
     }
+
+
+def canonical_tasks() -> dict[str, np.ndarray]:
+    """Gans, Corke & Hutchinson's four canonical tasks (ICRA 2002) as initial poses T_c_o: the camera
+    starts moved from the desired pose by a rotation about its optical axis, a translation back along
+    it, a rotation about its y axis (an axis parallel to the image plane: the target leaves the image
+    sideways), and all of them together."""
+
+    def start(T_cd_c: np.ndarray) -> np.ndarray:  # the camera start in the desired camera frame
+        return se3.inverse(T_cd_c) @ T_CD_O
+
+    rot = lambda w: se3.from_translation_thetau([0, 0, 0], np.radians(w))  # noqa: E731
+    return {
+        "Gans 1: optical-axis rotation 160 deg": start(rot([0, 0, 160])),
+        "Gans 2: optical-axis translation, 0.75 m back": start(se3.from_translation_thetau([0, 0, -0.75], [0, 0, 0])),
+        "Gans 3: rotation 30 deg about the y axis": start(rot([0, 30, 0])),
+        "Gans 4: combined": start(se3.from_translation_thetau([0.1, -0.05, -0.3], [0, 0, 0])
+                                  @ rot([0, 0, 120]) @ rot([15, 0, 0]) @ rot([0, -10, 0])),
+    }  # fmt: skip
 
 
 def random_starts(n: int, rng: np.random.Generator) -> np.ndarray:
@@ -156,7 +176,8 @@ def analytic_part(episodes: int, seed: int, out: Path) -> str:
         f"||s - s*||^2 < 1e-4.\n"
     )
     report = (
-        f"{header}\n## Published cases (no field-of-view limit, as in ViSP's tutorial)\n\n{table1}\n\n"
+        f"{header}\n## Published cases and Gans et al.'s canonical tasks (no field-of-view limit, as in ViSP's "
+        f"tutorial)\n\n{table1}\n\n"
         f"## {len(starts)} random starts (640x480 image, f = 800 px; leaving the image fails)\n\n{table2}\n"
     )
     print(report, flush=True)  # before anything is written: a failed write loses no result

@@ -22,14 +22,26 @@ from typing import Any
 
 import numpy as np
 
-from ibvs_gym.controllers import IBVS, PBVS, AdaptiveGain, PartitionedIBVS
+from ibvs_gym.camera import PinholeCamera
+from ibvs_gym.controllers import IBVS, PBVS, AdaptiveGain, ConstrainedIBVS, PartitionedIBVS
 from ibvs_gym.controllers.gains import Gain
-from ibvs_gym.policies import IBVSPolicy, PartitionedIBVSPolicy, PBVSPolicy, env_config, env_spaces
+from ibvs_gym.policies import (
+    ConstrainedIBVSPolicy,
+    IBVSPolicy,
+    PartitionedIBVSPolicy,
+    PBVSPolicy,
+    env_config,
+    env_spaces,
+)
+from ibvs_gym.sim.kinematic import VISP_MAX_ANGULAR, VISP_MAX_LINEAR
 
 #: The kinds of baseline: each one's controller and policy class.
-KINDS = ("ibvs", "pbvs", "partitioned")
-Controller = IBVS | PBVS | PartitionedIBVS
-Policy = IBVSPolicy | PBVSPolicy | PartitionedIBVSPolicy
+KINDS = ("ibvs", "pbvs", "partitioned", "qp")
+Controller = IBVS | PBVS | PartitionedIBVS | ConstrainedIBVS
+Policy = IBVSPolicy | PBVSPolicy | PartitionedIBVSPolicy | ConstrainedIBVSPolicy
+#: The analytic part's image, and its twist limits for the QP controller (ViSP's simulator's).
+ANALYTIC_CAMERA = PinholeCamera(fx=800, fy=800, cx=320, cy=240, width=640, height=480)
+ANALYTIC_LIMITS = {"max_linear": VISP_MAX_LINEAR, "max_angular": VISP_MAX_ANGULAR}
 
 #: ViSP tutorial-ibvs-4pts's lambda, used by the analytic part for the constant-gain baselines.
 VISP_TUTORIAL_GAIN = 0.5
@@ -40,8 +52,8 @@ class Baseline:
     """A named analytic controller.
 
     Args:
-        kind: "ibvs" (``controllers.IBVS``), "pbvs" (``controllers.PBVS``) or "partitioned"
-            (``controllers.PartitionedIBVS``).
+        kind: "ibvs" (``controllers.IBVS``), "pbvs" (``controllers.PBVS``), "partitioned"
+            (``controllers.PartitionedIBVS``) or "qp" (``controllers.ConstrainedIBVS``).
         gain: lambda in the envs, a float (1/s) or an AdaptiveGain.
         options: the controller's other arguments (interaction, damping, continuous_start, translation).
         in_env: whether the env benchmark evaluates it.
@@ -55,18 +67,22 @@ class Baseline:
     def __post_init__(self) -> None:
         if self.kind not in KINDS:
             raise ValueError(f"kind must be one of {KINDS}, got {self.kind!r}")
-        if self.kind == "partitioned" and not isinstance(self.gain, float):
-            raise ValueError("gain: partitioned IBVS takes a constant gain")
+        if self.kind in ("partitioned", "qp") and not isinstance(self.gain, float):
+            raise ValueError(f"gain: a {self.kind} baseline takes a constant gain")
         object.__setattr__(self, "options", MappingProxyType(dict(self.options)))
 
     def controller(self, object_points: np.ndarray | None = None, gain: Gain | None = None) -> Controller:
-        """The controller (PBVS needs the target's ``object_points``), at ``gain`` or the entry's."""
+        """The controller (PBVS needs the target's ``object_points``), at ``gain`` or the entry's; the QP
+        one with the analytic part's image and twist limits (``ANALYTIC_CAMERA``, ``ANALYTIC_LIMITS``)."""
         g = self.gain if gain is None else gain
         if self.kind == "ibvs":
             return IBVS(gain=g, **self.options)
         if self.kind == "partitioned":
             assert isinstance(g, float)
             return PartitionedIBVS(g, **self.options)
+        if self.kind == "qp":
+            assert isinstance(g, float)
+            return ConstrainedIBVS(ANALYTIC_CAMERA, g, **ANALYTIC_LIMITS, **self.options)
         if object_points is None:
             raise ValueError("object_points: PBVS needs the target's geometry")
         return PBVS(object_points, g, **self.options)
@@ -85,6 +101,9 @@ class Baseline:
         if self.kind == "partitioned":
             assert isinstance(g, float)
             return PartitionedIBVSPolicy(obs_space, act_space, g, **lim, **self.options)
+        if self.kind == "qp":
+            assert isinstance(g, float)
+            return ConstrainedIBVSPolicy(obs_space, act_space, cfg.camera, g, dt=cfg.dt, **lim, **self.options)
         return PBVSPolicy(obs_space, act_space, cfg.object_points, g, **lim, **self.options)
 
 
@@ -102,6 +121,7 @@ BASELINES: MappingProxyType[str, Baseline] = MappingProxyType(
         "IBVS current continuous": _entry("ibvs", in_env=False, interaction="current", continuous_start=4.0),
         "IBVS current DLS": _entry("ibvs", in_env=False, interaction="current", damping=0.05),
         "IBVS partitioned": _entry("partitioned"),
+        "IBVS QP": _entry("qp", margin_px=10.0),
         "PBVS camera": _entry("pbvs", translation="camera"),
         "PBVS object": _entry("pbvs", in_env=False, translation="object"),
     }

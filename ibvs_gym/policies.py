@@ -18,11 +18,14 @@ import numpy as np
 
 from ibvs_gym._checks import as_array, as_float
 from ibvs_gym.camera import MIN_DEPTH
-from ibvs_gym.controllers import IBVS, PBVS, PartitionedIBVS
+from ibvs_gym.controllers import IBVS, PBVS, ConstrainedIBVS, PartitionedIBVS
 from ibvs_gym.controllers.gains import Gain
 from ibvs_gym.envs.layout import ObservationLayout
 
-__all__ = ["DEPTH_FLOOR", "IBVSPolicy", "ObservationLayout", "PBVSPolicy", "PartitionedIBVSPolicy", "env_spaces"]
+__all__ = [
+    "DEPTH_FLOOR", "ConstrainedIBVSPolicy", "IBVSPolicy", "ObservationLayout", "PBVSPolicy", "PartitionedIBVSPolicy",
+    "env_spaces",
+]  # fmt: skip
 
 #: Depth estimates are floored here before they reach the interaction matrix (a clipped estimate of
 #: 0 m would otherwise be rejected as a point at the camera centre).
@@ -257,6 +260,44 @@ class PartitionedIBVSPolicy(_AnalyticPolicy):
 
     def __repr__(self) -> str:
         return f"PartitionedIBVSPolicy({self.controller!r})"
+
+    def _twist(
+        self, xy: np.ndarray, z: np.ndarray, xy_star: np.ndarray, z_star: np.ndarray, t: np.ndarray
+    ) -> np.ndarray:
+        return self.controller.control(xy, np.maximum(z, MIN_DEPTH), xy_star, z_star)
+
+
+class ConstrainedIBVSPolicy(_AnalyticPolicy):
+    """IBVS as a QP under the env's per-axis twist limits and a visibility margin
+    (``ibvs_gym.controllers.ConstrainedIBVS``) as a policy.
+
+    Args:
+        observation_space, action_space: the env's spaces.
+        camera: the env's camera (the image bounds; ``env.unwrapped.config.camera``).
+        gain: lambda (1/s).
+        max_linear, max_angular: the env's twist per unit action (m/s, rad/s), required: the QP's
+            per-axis bounds, so the action is within [-1, 1] without scaling.
+        dt: the env's control period, s (the visibility constraints look one period ahead).
+        **options: margin_px, interaction of ConstrainedIBVS.
+    """
+
+    def __init__(
+        self, observation_space: Any, action_space: Any, camera: Any, gain: float = 1.0, *, max_linear: float,
+        max_angular: float, dt: float = 0.04, **options: Any,
+    ) -> None:  # fmt: skip
+        super().__init__(observation_space, action_space, max_linear, max_angular)
+        self.dt = as_float(dt, "dt", low=0.0, high=10.0, low_open=True, unit="s")
+        self.controller = ConstrainedIBVS(camera, gain, dt=self.dt, max_linear=max_linear, max_angular=max_angular,
+                                          **options)  # fmt: skip
+
+    @classmethod
+    def from_env(cls, env: Any, gain: float = 1.0, **options: Any) -> ConstrainedIBVSPolicy:
+        """Build from an env (its spaces, camera, twist limits and dt)."""
+        lin, ang, dt = cls._limits_of(env)
+        return cls(*env_spaces(env), env_config(env).camera, gain, max_linear=lin, max_angular=ang, dt=dt, **options)
+
+    def __repr__(self) -> str:
+        return f"ConstrainedIBVSPolicy({self.controller!r})"
 
     def _twist(
         self, xy: np.ndarray, z: np.ndarray, xy_star: np.ndarray, z_star: np.ndarray, t: np.ndarray

@@ -5,8 +5,9 @@ from ibvs_gym.controllers.ibvs import IBVS
 from ibvs_gym.controllers.law import lstsq, saturate_twist, servo_law
 from ibvs_gym.controllers.partitioned import PartitionedIBVS
 from ibvs_gym.controllers.pbvs import PBVS, estimate_pose, estimate_poses
+from ibvs_gym.controllers.qp import ConstrainedIBVS
 
 __all__ = [
-    "IBVS", "PBVS", "AdaptiveGain", "PartitionedIBVS", "estimate_pose", "estimate_poses", "lstsq", "saturate_twist",
-    "servo_law",
+    "IBVS", "PBVS", "AdaptiveGain", "ConstrainedIBVS", "PartitionedIBVS", "estimate_pose", "estimate_poses", "lstsq",
+    "saturate_twist", "servo_law",
 ]  # fmt: skip

@@ -1,0 +1,162 @@
+"""IBVS as a quadratic program: per-axis twist limits and image visibility as constraints.
+
+Plain IBVS computes v = -lambda L^+ e and then, if a limit is exceeded, scales the whole twist down
+(one common factor, direction kept); nothing stops a point from leaving the image. Here the twist is
+
+    v = argmin ||L v + lambda e||^2
+        subject to  |v_i| <= max_linear (i = 1..3), |v_i| <= max_angular (i = 4..6),
+                    lo + m <= s_j + dt (L v)_j <= hi - m  for every point coordinate j,
+
+the second line the visibility margin linearized over one control period: every point stays m
+pixels inside the image at the next step, to first order. When no constraint is active the solution
+is plain IBVS's -lambda L^+ e exactly (the unconstrained least squares). A point already closer to
+the border than the margin has its bound widened to where it is now (it may not move further out), so
+v = 0 is always feasible and the program always has a solution.
+
+The QP is solved by DAQP (a dual active-set solver in C, Arnström, Bemporad & Axehill, IEEE TAC 2022)
+per camera, with H = L^T L and f = lambda L^T e; the batch is a loop over cameras (the stated reason
+for the cost next to plain IBVS in ``make speed``).
+
+References:
+    Chaumette & Hutchinson, "Visual servo control, Part II", IEEE RAM 2007, sec. on optimization-based
+    control; Agravante, Claudio, Spindler & Chaumette, "Visual servoing in an optimization framework for
+    the whole-body control of humanoid robots", IEEE RA-L 2017 (IBVS with visibility constraints as a QP).
+"""
+
+from __future__ import annotations
+
+import daqp
+import numpy as np
+
+from ibvs_gym._checks import as_depths, as_float, as_points, check_depth, check_limit
+from ibvs_gym.camera import PinholeCamera
+from ibvs_gym.features.points import point_interaction_matrix
+
+INTERACTIONS = ("current", "desired", "mean")
+#: DAQP's exit flags that mean a solution (1: optimal, 2: soft optimal).
+_SOLVED = (1, 2)
+
+
+class ConstrainedIBVS:
+    """IBVS under per-axis twist limits and linearized visibility margins, as a QP (see the module docstring).
+
+    Args:
+        camera: the image (its size and intrinsics give the bounds of the normalized features).
+        gain: lambda (1/s).
+        dt: the control period, s (the visibility constraints look one period ahead).
+        margin_px: m, how far inside the image every point must stay, px.
+        max_linear, max_angular: per-axis twist limits (m/s, rad/s), required: they are constraints
+            of the program (the twist is not scaled afterwards).
+        interaction: "current" (L(s, Z)), "desired" or "mean", for the cost; the visibility constraints
+            always use L(s, Z), the one that predicts where the points go (measured on large_rotation:
+            with L* in the constraints as well, 200 of 200 episodes lost a point).
+
+    Example:
+        >>> ctrl = ConstrainedIBVS(camera, gain=4.0, dt=0.04, max_linear=1.0, max_angular=1.57)
+        >>> twist = ctrl.control(xy, Z, xy_star, Z_star)
+    """
+
+    def __init__(
+        self,
+        camera: PinholeCamera,
+        gain: float = 1.0,
+        *,
+        dt: float = 0.04,
+        margin_px: float = 10.0,
+        max_linear: float,
+        max_angular: float,
+        interaction: str = "current",
+    ) -> None:
+        if not isinstance(camera, PinholeCamera):
+            raise TypeError(f"camera must be a PinholeCamera, got {type(camera).__name__}")
+        if not isinstance(interaction, str) or interaction not in INTERACTIONS:
+            raise ValueError(f"interaction must be one of {list(INTERACTIONS)}, got {interaction!r}")
+        if isinstance(gain, bool) or not isinstance(gain, int | float | np.floating | np.integer):
+            raise ValueError(f"gain must be a positive float (1/s), got {gain!r:.60}")
+        self.camera, self.interaction = camera, interaction
+        self.gain = as_float(gain, "gain", low=0.0, high=1e6, low_open=True, unit="1/s")
+        self.dt = as_float(dt, "dt", low=0.0, high=10.0, low_open=True, unit="s")
+        self.margin_px = as_float(margin_px, "margin_px", low=0.0, high=0.5 * min(camera.width, camera.height))
+        self.max_linear = check_limit(max_linear, "max_linear")
+        self.max_angular = check_limit(max_angular, "max_angular")
+        c, m = camera, self.margin_px
+        # normalized bounds of pixels in [m, W - m] x [m, H - m]
+        self.bounds = np.array([[(m - c.cx) / c.fx, (c.width - m - c.cx) / c.fx],
+                                [(m - c.cy) / c.fy, (c.height - m - c.cy) / c.fy]])  # fmt: skip
+        #: The feature error s - s* of the last call, and how many visibility rows were active per camera.
+        self.error: np.ndarray | None = None
+        self.active: np.ndarray | None = None
+
+    def __repr__(self) -> str:
+        return f"ConstrainedIBVS(gain={self.gain!r}, margin_px={self.margin_px!r}, interaction={self.interaction!r})"
+
+    def reset(self, mask: np.ndarray | None = None) -> None:
+        """Nothing to forget: the law is memoryless (the protocol's ``reset``)."""
+        del mask
+
+    def control(
+        self,
+        xy: np.ndarray,
+        Z: np.ndarray | float | None,
+        xy_star: np.ndarray,
+        Z_star: np.ndarray | float | None = None,
+        t: float | np.ndarray | None = None,
+    ) -> np.ndarray:
+        """The camera twist, (6,) or (B, 6), for (N, 2) or (B, N, 2) current and desired normalized features
+        and their depths (as ``IBVS.control``; ``t`` unused).
+
+        Raises:
+            ValueError: on bad shapes, non-finite input, a missing depth, or a point behind the camera.
+            RuntimeError: if DAQP fails on a program (it always has the feasible point v = 0).
+        """
+        del t
+        pts, single = as_points(xy, "xy")
+        b, n = pts.shape[:2]
+        star, _ = as_points(xy_star, "xy_star")
+        if star.shape[1] != n or star.shape[0] not in (1, b):
+            raise ValueError(f"xy_star must have shape ({n}, 2) or ({b}, {n}, 2), got {np.shape(xy_star)}")
+        for name, a in (("xy", pts), ("xy_star", star)):
+            if not np.isfinite(a).all():
+                raise ValueError(f"{name} must be finite")
+        star = np.broadcast_to(star, (b, n, 2))
+        L, L_now = self._interaction(pts, Z, star, Z_star, b, n)
+        e = (pts - star).reshape(b, 2 * n)
+        s = pts.reshape(b, 2 * n)
+        lo = np.tile(self.bounds[:, 0], n)[None] - s  # (B, 2N): the allowed feature change over dt
+        hi = np.tile(self.bounds[:, 1], n)[None] - s
+        lo, hi = np.minimum(lo, 0.0), np.maximum(hi, 0.0)  # a point beyond the margin may not move further out
+        box = np.r_[np.full(3, self.max_linear), np.full(3, self.max_angular)]
+        twist = np.empty((b, 6))
+        active = np.zeros(b, dtype=np.int64)
+        for i in range(b):
+            H = L[i].T @ L[i]
+            f = self.gain * (L[i].T @ e[i])
+            A = self.dt * L_now[i]
+            x, _, flag, _ = daqp.solve(H, f, A, np.r_[box, hi[i]], np.r_[-box, lo[i]])
+            if flag not in _SOLVED:
+                raise RuntimeError(f"ConstrainedIBVS: DAQP exit flag {flag} on camera {i}")
+            twist[i] = x
+            ds = A @ x
+            active[i] = int(np.sum((ds >= hi[i] - 1e-12) | (ds <= lo[i] + 1e-12)))
+        self.error = e[0] if single else e
+        self.active = active
+        return twist[0] if single else twist
+
+    def _interaction(
+        self, pts: np.ndarray, Z: object, star: np.ndarray, Z_star: object, b: int, n: int
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(the cost's L, the constraints' L(s, Z)): the visibility rows predict where the points go, which
+        only the current features and depths do; the cost may use another interaction matrix."""
+
+        def depths(value: object, name: str, why: str) -> np.ndarray:
+            if value is None:
+                raise ValueError(f"{name} is required {why}")
+            z = as_depths(value, b, n, name)  # type: ignore[arg-type]
+            check_depth(z, name)
+            return np.broadcast_to(z, (b, n))
+
+        L_now = point_interaction_matrix(pts, depths(Z, "Z", "(the visibility constraints use L(s, Z))"))
+        if self.interaction == "current":
+            return L_now, L_now
+        L_star = point_interaction_matrix(star, depths(Z_star, "Z_star", f"for interaction={self.interaction!r}"))
+        return (L_star if self.interaction == "desired" else 0.5 * (L_now + L_star)), L_now
