@@ -274,13 +274,13 @@ def env_part(episodes: int, seed: int, out: Path, learned: dict[str, list[tuple[
     # the goal tiers with at least goal_episodes, so that each seed's paired test has as many
     count = {tier: max(episodes, goal_episodes) if tier in GOAL_TIERS else episodes for tier in tiers}
     records: list[Episode] = []
-    # every env baseline and the learned networks are stateless (no continuous start among the
-    # baselines): acting on the running rows only gives the same actions
+    # a stateless policy (policy.stateless, the learned networks too) acts on the running rows only,
+    # with the same actions; a stateful one (the tracking laws) keeps every row in its place
     assert not any(BASELINES[n].options.get("continuous_start") for n in defaults)
     for (label, _), (policy, on) in (bar := tqdm(groups.items(), desc="env part, analytic", file=sys.stderr)):
         bar.set_postfix_str(f"{label} on {', '.join(on)}")
         batch = evaluate_batch(policy, label, [(t, None) for t in on], [count[t] for t in on],
-                               EVAL_SEED_BASE + seed, live_only=True)  # fmt: skip
+                               EVAL_SEED_BASE + seed, live_only=getattr(policy, "stateless", True))  # fmt: skip
         for recs in batch:
             records += recs
     runs = [(tier, None) for tier in tiers]

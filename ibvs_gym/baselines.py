@@ -23,22 +23,23 @@ from typing import Any
 import numpy as np
 
 from ibvs_gym.camera import PinholeCamera
-from ibvs_gym.controllers import IBVS, PBVS, AdaptiveGain, ConstrainedIBVS, PartitionedIBVS
+from ibvs_gym.controllers import IBVS, PBVS, AdaptiveGain, ConstrainedIBVS, PartitionedIBVS, TrackingIBVS
 from ibvs_gym.controllers.gains import Gain
 from ibvs_gym.policies import (
     ConstrainedIBVSPolicy,
     IBVSPolicy,
     PartitionedIBVSPolicy,
     PBVSPolicy,
+    TrackingIBVSPolicy,
     env_config,
     env_spaces,
 )
 from ibvs_gym.sim.kinematic import VISP_MAX_ANGULAR, VISP_MAX_LINEAR
 
 #: The kinds of baseline: each one's controller and policy class.
-KINDS = ("ibvs", "pbvs", "partitioned", "qp")
-Controller = IBVS | PBVS | PartitionedIBVS | ConstrainedIBVS
-Policy = IBVSPolicy | PBVSPolicy | PartitionedIBVSPolicy | ConstrainedIBVSPolicy
+KINDS = ("ibvs", "pbvs", "partitioned", "qp", "tracking")
+Controller = IBVS | PBVS | PartitionedIBVS | ConstrainedIBVS | TrackingIBVS
+Policy = IBVSPolicy | PBVSPolicy | PartitionedIBVSPolicy | ConstrainedIBVSPolicy | TrackingIBVSPolicy
 #: The analytic part's image, and its twist limits for the QP controller (ViSP's simulator's).
 ANALYTIC_CAMERA = PinholeCamera(fx=800, fy=800, cx=320, cy=240, width=640, height=480)
 ANALYTIC_LIMITS = {"max_linear": VISP_MAX_LINEAR, "max_angular": VISP_MAX_ANGULAR}
@@ -53,7 +54,8 @@ class Baseline:
 
     Args:
         kind: "ibvs" (``controllers.IBVS``), "pbvs" (``controllers.PBVS``), "partitioned"
-            (``controllers.PartitionedIBVS``) or "qp" (``controllers.ConstrainedIBVS``).
+            (``controllers.PartitionedIBVS``), "qp" (``controllers.ConstrainedIBVS``) or "tracking"
+            (``controllers.TrackingIBVS``, stateful).
         gain: lambda in the envs, a float (1/s) or an AdaptiveGain.
         options: the controller's other arguments (interaction, damping, continuous_start, translation).
         in_env: whether the env benchmark evaluates it.
@@ -67,7 +69,7 @@ class Baseline:
     def __post_init__(self) -> None:
         if self.kind not in KINDS:
             raise ValueError(f"kind must be one of {KINDS}, got {self.kind!r}")
-        if self.kind in ("partitioned", "qp") and not isinstance(self.gain, float):
+        if self.kind in ("partitioned", "qp", "tracking") and not isinstance(self.gain, float):
             raise ValueError(f"gain: a {self.kind} baseline takes a constant gain")
         object.__setattr__(self, "options", MappingProxyType(dict(self.options)))
 
@@ -83,6 +85,9 @@ class Baseline:
         if self.kind == "qp":
             assert isinstance(g, float)
             return ConstrainedIBVS(ANALYTIC_CAMERA, g, **ANALYTIC_LIMITS, **self.options)
+        if self.kind == "tracking":  # its memory of the applied twist must be the saturated one
+            assert isinstance(g, float)
+            return TrackingIBVS(g, **ANALYTIC_LIMITS, **self.options)
         if object_points is None:
             raise ValueError("object_points: PBVS needs the target's geometry")
         return PBVS(object_points, g, **self.options)
@@ -104,6 +109,9 @@ class Baseline:
         if self.kind == "qp":
             assert isinstance(g, float)
             return ConstrainedIBVSPolicy(obs_space, act_space, cfg.camera, g, dt=cfg.dt, **lim, **self.options)
+        if self.kind == "tracking":
+            assert isinstance(g, float)
+            return TrackingIBVSPolicy(obs_space, act_space, g, dt=cfg.dt, **lim, **self.options)
         return PBVSPolicy(obs_space, act_space, cfg.object_points, g, **lim, **self.options)
 
 
@@ -122,6 +130,8 @@ BASELINES: MappingProxyType[str, Baseline] = MappingProxyType(
         "IBVS current DLS": _entry("ibvs", in_env=False, interaction="current", damping=0.05),
         "IBVS partitioned": _entry("partitioned"),
         "IBVS QP": _entry("qp", margin_px=10.0),
+        "IBVS tracking Kalman": _entry("tracking", estimator="kalman"),
+        "IBVS tracking integral": _entry("tracking", estimator="integral"),
         "PBVS camera": _entry("pbvs", translation="camera"),
         "PBVS object": _entry("pbvs", in_env=False, translation="object"),
     }

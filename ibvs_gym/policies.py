@@ -18,13 +18,13 @@ import numpy as np
 
 from ibvs_gym._checks import as_array, as_float
 from ibvs_gym.camera import MIN_DEPTH
-from ibvs_gym.controllers import IBVS, PBVS, ConstrainedIBVS, PartitionedIBVS
+from ibvs_gym.controllers import IBVS, PBVS, ConstrainedIBVS, PartitionedIBVS, TrackingIBVS
 from ibvs_gym.controllers.gains import Gain
 from ibvs_gym.envs.layout import ObservationLayout
 
 __all__ = [
     "DEPTH_FLOOR", "ConstrainedIBVSPolicy", "IBVSPolicy", "ObservationLayout", "PBVSPolicy", "PartitionedIBVSPolicy",
-    "env_spaces",
+    "TrackingIBVSPolicy", "env_spaces",
 ]  # fmt: skip
 
 #: Depth estimates are floored here before they reach the interaction matrix (a clipped estimate of
@@ -64,6 +64,10 @@ def env_spaces(env: Any) -> tuple[Any, Any]:
 class _AnalyticPolicy:
     """Shared predict(): observation -> controller twist -> action in [-1, 1]^6."""
 
+    #: Whether predict() may be called on any subset of rows (no memory per row); the evaluation then
+    #: skips the rows whose episode has ended (``evaluate_batch(live_only=...)``).
+    stateless = True
+
     def __init__(self, observation_space: Any, action_space: Any, max_linear: float, max_angular: float) -> None:
         if getattr(action_space, "shape", None) != (6,):
             raise ValueError(f"action_space must have shape (6,), got {getattr(action_space, 'shape', None)}")
@@ -75,6 +79,8 @@ class _AnalyticPolicy:
         self.limits = np.r_[np.full(3, max_linear), np.full(3, max_angular)]
         self.dt = 0.04
         self._t: np.ndarray | None = None
+        self._starts: np.ndarray | None = None  # predict()'s episode_start and observations, for _twist
+        self._batch = np.zeros((0, self.layout.dim))
 
     @classmethod
     def _limits_of(cls, env: Any) -> tuple[float, float, float]:
@@ -128,6 +134,8 @@ class _AnalyticPolicy:
             if starts.size != b:
                 raise ValueError(f"episode_start must have {b} entries, got shape {starts.shape}")
             self._t[starts.reshape(b) != 0] = 0.0
+        self._starts = None if episode_start is None else np.asarray(episode_start).reshape(b) != 0
+        self._batch = batch
         twist = self._twist(*self.inputs(batch), self._t)
         self._t += self.dt
         action = twist / self.limits
@@ -303,3 +311,56 @@ class ConstrainedIBVSPolicy(_AnalyticPolicy):
         self, xy: np.ndarray, z: np.ndarray, xy_star: np.ndarray, z_star: np.ndarray, t: np.ndarray
     ) -> np.ndarray:
         return self.controller.control(xy, np.maximum(z, MIN_DEPTH), xy_star, z_star)
+
+
+class TrackingIBVSPolicy(_AnalyticPolicy):
+    """IBVS with a feature-motion estimate for moving targets (``ibvs_gym.controllers.TrackingIBVS``).
+
+    Stateful: it keeps per row the previous error and the estimate; SB3's ``episode_start`` (as
+    ``evaluate_policy`` passes it) restarts the rows that begin an episode, and the rows must keep
+    their places from one call to the next (``stateless = False``). The twist applied over the last
+    period is read from the observation's previous action (clipped, as the plant applied it).
+
+    Args:
+        observation_space, action_space: the env's spaces.
+        gain: lambda (1/s).
+        estimator: "kalman" or "integral".
+        max_linear, max_angular: the env's twist per unit action (m/s, rad/s), required.
+        dt: the env's control period, s.
+        **options: process_var, measure_var, integral_gain, switch of TrackingIBVS.
+    """
+
+    stateless = False
+
+    def __init__(
+        self, observation_space: Any, action_space: Any, gain: float = 1.0, estimator: str = "kalman", *,
+        max_linear: float, max_angular: float, dt: float = 0.04, **options: Any,
+    ) -> None:  # fmt: skip
+        super().__init__(observation_space, action_space, max_linear, max_angular)
+        self.dt = as_float(dt, "dt", low=0.0, high=10.0, low_open=True, unit="s")
+        self.controller = TrackingIBVS(gain, estimator=estimator, dt=self.dt, **options)
+
+    @classmethod
+    def from_env(cls, env: Any, gain: float = 1.0, estimator: str = "kalman", **options: Any) -> TrackingIBVSPolicy:
+        """Build from an env (its spaces, twist limits and dt)."""
+        lin, ang, dt = cls._limits_of(env)
+        return cls(*env_spaces(env), gain, estimator, max_linear=lin, max_angular=ang, dt=dt, **options)
+
+    def __repr__(self) -> str:
+        return f"TrackingIBVSPolicy({self.controller!r})"
+
+    def reset(self) -> None:
+        """Forget every row's memory (and the clocks)."""
+        super().reset()
+        self.controller.reset()
+
+    def _twist(
+        self, xy: np.ndarray, z: np.ndarray, xy_star: np.ndarray, z_star: np.ndarray, t: np.ndarray
+    ) -> np.ndarray:
+        st = self.controller._state
+        if st is not None and st["e"].shape[0] != xy.shape[0]:
+            self.controller.reset()  # a new batch
+        if self._starts is not None and self._starts.any():
+            self.controller.reset(self._starts)
+        applied = self.layout.split(self._batch)["prev_action"] * self.limits
+        return self.controller.control(xy, np.maximum(z, MIN_DEPTH), xy_star, applied=applied)

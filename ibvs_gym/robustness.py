@@ -70,7 +70,7 @@ def sweep(
     out: dict[str, dict[str, list[list[Episode]]]] = {name: {p: [] for p in policies} for name in axes}
     for label, policy in policies.items():  # every level of every axis in one batch (evaluate_batch)
         batch = evaluate_batch(policy, label, env_runs, episodes, seed, max_episode_steps=max_episode_steps,
-                               live_only=live_only)  # fmt: skip
+                               live_only=live_only and getattr(policy, "stateless", True))  # fmt: skip
         for (name, level), recs in zip(runs, batch, strict=True):
             for r in recs:
                 r.tier = f"{tier} {AXES[name].kwarg}={level:g}"

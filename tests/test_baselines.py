@@ -8,9 +8,15 @@ import numpy as np
 import pytest
 
 from ibvs_gym import baselines
-from ibvs_gym.controllers import IBVS, PBVS, ConstrainedIBVS, PartitionedIBVS
+from ibvs_gym.controllers import IBVS, PBVS, ConstrainedIBVS, PartitionedIBVS, TrackingIBVS
 from ibvs_gym.envs import PointServoEnv, PointServoVectorEnv
-from ibvs_gym.policies import ConstrainedIBVSPolicy, IBVSPolicy, PartitionedIBVSPolicy, PBVSPolicy
+from ibvs_gym.policies import (
+    ConstrainedIBVSPolicy,
+    IBVSPolicy,
+    PartitionedIBVSPolicy,
+    PBVSPolicy,
+    TrackingIBVSPolicy,
+)
 from ibvs_gym.rl.residual import base_policy
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -23,7 +29,8 @@ def test_every_baseline_builds_a_controller_and_a_policy_from_the_env(name):
     ctrl = b.controller(env.config.object_points)
     classes = {"ibvs": (IBVS, IBVSPolicy), "pbvs": (PBVS, PBVSPolicy),
                "partitioned": (PartitionedIBVS, PartitionedIBVSPolicy),
-               "qp": (ConstrainedIBVS, ConstrainedIBVSPolicy)}  # fmt: skip
+               "qp": (ConstrainedIBVS, ConstrainedIBVSPolicy),
+               "tracking": (TrackingIBVS, TrackingIBVSPolicy)}  # fmt: skip
     assert isinstance(ctrl, classes[b.kind][0])
     policy = baselines.policy(name, env)
     assert isinstance(policy, classes[b.kind][1])

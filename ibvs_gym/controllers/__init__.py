@@ -6,8 +6,18 @@ from ibvs_gym.controllers.law import lstsq, saturate_twist, servo_law
 from ibvs_gym.controllers.partitioned import PartitionedIBVS
 from ibvs_gym.controllers.pbvs import PBVS, estimate_pose, estimate_poses
 from ibvs_gym.controllers.qp import ConstrainedIBVS
+from ibvs_gym.controllers.tracking import TrackingIBVS
 
 __all__ = [
-    "IBVS", "PBVS", "AdaptiveGain", "ConstrainedIBVS", "PartitionedIBVS", "estimate_pose", "estimate_poses", "lstsq",
-    "saturate_twist", "servo_law",
+    "IBVS",
+    "PBVS",
+    "AdaptiveGain",
+    "ConstrainedIBVS",
+    "PartitionedIBVS",
+    "TrackingIBVS",
+    "estimate_pose",
+    "estimate_poses",
+    "lstsq",
+    "saturate_twist",
+    "servo_law",
 ]  # fmt: skip
