@@ -23,11 +23,20 @@ from typing import Any
 import numpy as np
 
 from ibvs_gym.camera import PinholeCamera
-from ibvs_gym.controllers import IBVS, PBVS, AdaptiveGain, ConstrainedIBVS, PartitionedIBVS, TrackingIBVS
+from ibvs_gym.controllers import (
+    IBVS,
+    PBVS,
+    AdaptiveGain,
+    ConstrainedIBVS,
+    ObservedDepthIBVS,
+    PartitionedIBVS,
+    TrackingIBVS,
+)
 from ibvs_gym.controllers.gains import Gain
 from ibvs_gym.policies import (
     ConstrainedIBVSPolicy,
     IBVSPolicy,
+    ObservedDepthIBVSPolicy,
     PartitionedIBVSPolicy,
     PBVSPolicy,
     TrackingIBVSPolicy,
@@ -37,9 +46,16 @@ from ibvs_gym.policies import (
 from ibvs_gym.sim.kinematic import VISP_MAX_ANGULAR, VISP_MAX_LINEAR
 
 #: The kinds of baseline: each one's controller and policy class.
-KINDS = ("ibvs", "pbvs", "partitioned", "qp", "tracking")
-Controller = IBVS | PBVS | PartitionedIBVS | ConstrainedIBVS | TrackingIBVS
-Policy = IBVSPolicy | PBVSPolicy | PartitionedIBVSPolicy | ConstrainedIBVSPolicy | TrackingIBVSPolicy
+KINDS = ("ibvs", "pbvs", "partitioned", "qp", "tracking", "observed")
+Controller = IBVS | PBVS | PartitionedIBVS | ConstrainedIBVS | TrackingIBVS | ObservedDepthIBVS
+Policy = (
+    IBVSPolicy
+    | PBVSPolicy
+    | PartitionedIBVSPolicy
+    | ConstrainedIBVSPolicy
+    | TrackingIBVSPolicy
+    | ObservedDepthIBVSPolicy
+)
 #: The analytic part's image, and its twist limits for the QP controller (ViSP's simulator's).
 ANALYTIC_CAMERA = PinholeCamera(fx=800, fy=800, cx=320, cy=240, width=640, height=480)
 ANALYTIC_LIMITS = {"max_linear": VISP_MAX_LINEAR, "max_angular": VISP_MAX_ANGULAR}
@@ -54,8 +70,8 @@ class Baseline:
 
     Args:
         kind: "ibvs" (``controllers.IBVS``), "pbvs" (``controllers.PBVS``), "partitioned"
-            (``controllers.PartitionedIBVS``), "qp" (``controllers.ConstrainedIBVS``) or "tracking"
-            (``controllers.TrackingIBVS``, stateful).
+            (``controllers.PartitionedIBVS``), "qp" (``controllers.ConstrainedIBVS``), "tracking"
+            (``controllers.TrackingIBVS``, stateful) or "observed" (``controllers.ObservedDepthIBVS``, stateful).
         gain: lambda in the envs, a float (1/s) or an AdaptiveGain.
         options: the controller's other arguments (interaction, damping, continuous_start, translation).
         in_env: whether the env benchmark evaluates it.
@@ -69,7 +85,7 @@ class Baseline:
     def __post_init__(self) -> None:
         if self.kind not in KINDS:
             raise ValueError(f"kind must be one of {KINDS}, got {self.kind!r}")
-        if self.kind in ("partitioned", "qp", "tracking") and not isinstance(self.gain, float):
+        if self.kind not in ("ibvs", "pbvs") and not isinstance(self.gain, float):
             raise ValueError(f"gain: a {self.kind} baseline takes a constant gain")
         object.__setattr__(self, "options", MappingProxyType(dict(self.options)))
 
@@ -88,6 +104,9 @@ class Baseline:
         if self.kind == "tracking":  # its memory of the applied twist must be the saturated one
             assert isinstance(g, float)
             return TrackingIBVS(g, **ANALYTIC_LIMITS, **self.options)
+        if self.kind == "observed":
+            assert isinstance(g, float)
+            return ObservedDepthIBVS(g, **ANALYTIC_LIMITS, **self.options)
         if object_points is None:
             raise ValueError("object_points: PBVS needs the target's geometry")
         return PBVS(object_points, g, **self.options)
@@ -112,6 +131,9 @@ class Baseline:
         if self.kind == "tracking":
             assert isinstance(g, float)
             return TrackingIBVSPolicy(obs_space, act_space, g, dt=cfg.dt, **lim, **self.options)
+        if self.kind == "observed":
+            assert isinstance(g, float)
+            return ObservedDepthIBVSPolicy(obs_space, act_space, g, dt=cfg.dt, **lim, **self.options)
         return PBVSPolicy(obs_space, act_space, cfg.object_points, g, **lim, **self.options)
 
 
@@ -132,6 +154,7 @@ BASELINES: MappingProxyType[str, Baseline] = MappingProxyType(
         "IBVS QP": _entry("qp", margin_px=10.0),
         "IBVS tracking Kalman": _entry("tracking", estimator="kalman"),
         "IBVS tracking integral": _entry("tracking", estimator="integral"),
+        "IBVS observed depth": _entry("observed", window=6),
         "PBVS camera": _entry("pbvs", translation="camera"),
         "PBVS object": _entry("pbvs", in_env=False, translation="object"),
     }

@@ -18,13 +18,20 @@ import numpy as np
 
 from ibvs_gym._checks import as_array, as_float
 from ibvs_gym.camera import MIN_DEPTH
-from ibvs_gym.controllers import IBVS, PBVS, ConstrainedIBVS, PartitionedIBVS, TrackingIBVS
+from ibvs_gym.controllers import IBVS, PBVS, ConstrainedIBVS, ObservedDepthIBVS, PartitionedIBVS, TrackingIBVS
 from ibvs_gym.controllers.gains import Gain
 from ibvs_gym.envs.layout import ObservationLayout
 
 __all__ = [
-    "DEPTH_FLOOR", "ConstrainedIBVSPolicy", "IBVSPolicy", "ObservationLayout", "PBVSPolicy", "PartitionedIBVSPolicy",
-    "TrackingIBVSPolicy", "env_spaces",
+    "DEPTH_FLOOR",
+    "ConstrainedIBVSPolicy",
+    "IBVSPolicy",
+    "ObservationLayout",
+    "ObservedDepthIBVSPolicy",
+    "PBVSPolicy",
+    "PartitionedIBVSPolicy",
+    "TrackingIBVSPolicy",
+    "env_spaces",
 ]  # fmt: skip
 
 #: Depth estimates are floored here before they reach the interaction matrix (a clipped estimate of
@@ -364,3 +371,58 @@ class TrackingIBVSPolicy(_AnalyticPolicy):
             self.controller.reset(self._starts)
         applied = self.layout.split(self._batch)["prev_action"] * self.limits
         return self.controller.control(xy, np.maximum(z, MIN_DEPTH), xy_star, applied=applied)
+
+
+class ObservedDepthIBVSPolicy(_AnalyticPolicy):
+    """IBVS on depths observed from the image motion (``ibvs_gym.controllers.ObservedDepthIBVS``): the
+    observation's depth estimates only seed each episode's observer; the twist applied is read from the
+    observation's previous action, the measured points from its visibility flags. Stateful as
+    TrackingIBVSPolicy (``episode_start`` restarts rows).
+
+    Args:
+        observation_space, action_space: the env's spaces.
+        gain: lambda (1/s).
+        interaction: "current" or "mean".
+        max_linear, max_angular: the env's twist per unit action (m/s, rad/s), required.
+        dt: the env's control period, s.
+        **options: prior_std, process_std, measure_std of the DepthObserver.
+    """
+
+    stateless = False
+
+    def __init__(
+        self, observation_space: Any, action_space: Any, gain: float = 1.0, interaction: str = "current", *,
+        max_linear: float, max_angular: float, dt: float = 0.04, **options: Any,
+    ) -> None:  # fmt: skip
+        super().__init__(observation_space, action_space, max_linear, max_angular)
+        self.dt = as_float(dt, "dt", low=0.0, high=10.0, low_open=True, unit="s")
+        self.controller = ObservedDepthIBVS(gain, interaction=interaction, dt=self.dt, **options)
+
+    @classmethod
+    def from_env(
+        cls, env: Any, gain: float = 1.0, interaction: str = "current", **options: Any
+    ) -> ObservedDepthIBVSPolicy:
+        """Build from an env (its spaces, twist limits and dt)."""
+        lin, ang, dt = cls._limits_of(env)
+        return cls(*env_spaces(env), gain, interaction, max_linear=lin, max_angular=ang, dt=dt, **options)
+
+    def __repr__(self) -> str:
+        return f"ObservedDepthIBVSPolicy({self.controller!r})"
+
+    def reset(self) -> None:
+        """Forget every row's observer (and the clocks)."""
+        super().reset()
+        self.controller.reset()
+
+    def _twist(
+        self, xy: np.ndarray, z: np.ndarray, xy_star: np.ndarray, z_star: np.ndarray, t: np.ndarray
+    ) -> np.ndarray:
+        obs = self.controller.observer
+        if obs.theta is not None and obs.theta.shape[0] != xy.shape[0]:
+            self.controller.reset()  # a new batch
+        if self._starts is not None and self._starts.any() and obs.theta is not None:
+            self.controller.reset(self._starts)
+        blocks = self.layout.split(self._batch)
+        applied = blocks["prev_action"] * self.limits
+        return self.controller.control(xy, np.maximum(z, MIN_DEPTH), xy_star, z_star, applied=applied,
+                                       valid=blocks["visible"] > 0.5)  # fmt: skip

@@ -8,11 +8,12 @@ import numpy as np
 import pytest
 
 from ibvs_gym import baselines
-from ibvs_gym.controllers import IBVS, PBVS, ConstrainedIBVS, PartitionedIBVS, TrackingIBVS
+from ibvs_gym.controllers import IBVS, PBVS, ConstrainedIBVS, ObservedDepthIBVS, PartitionedIBVS, TrackingIBVS
 from ibvs_gym.envs import PointServoEnv, PointServoVectorEnv
 from ibvs_gym.policies import (
     ConstrainedIBVSPolicy,
     IBVSPolicy,
+    ObservedDepthIBVSPolicy,
     PartitionedIBVSPolicy,
     PBVSPolicy,
     TrackingIBVSPolicy,
@@ -30,7 +31,8 @@ def test_every_baseline_builds_a_controller_and_a_policy_from_the_env(name):
     classes = {"ibvs": (IBVS, IBVSPolicy), "pbvs": (PBVS, PBVSPolicy),
                "partitioned": (PartitionedIBVS, PartitionedIBVSPolicy),
                "qp": (ConstrainedIBVS, ConstrainedIBVSPolicy),
-               "tracking": (TrackingIBVS, TrackingIBVSPolicy)}  # fmt: skip
+               "tracking": (TrackingIBVS, TrackingIBVSPolicy),
+               "observed": (ObservedDepthIBVS, ObservedDepthIBVSPolicy)}  # fmt: skip
     assert isinstance(ctrl, classes[b.kind][0])
     policy = baselines.policy(name, env)
     assert isinstance(policy, classes[b.kind][1])

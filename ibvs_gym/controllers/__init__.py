@@ -1,5 +1,6 @@
 """Analytic visual-servo controllers (pure math: numpy, numba, OpenCV for PnP; no gym)."""
 
+from ibvs_gym.controllers.depth import DepthObserver, ObservedDepthIBVS
 from ibvs_gym.controllers.gains import AdaptiveGain
 from ibvs_gym.controllers.ibvs import IBVS
 from ibvs_gym.controllers.law import lstsq, saturate_twist, servo_law
@@ -13,6 +14,8 @@ __all__ = [
     "PBVS",
     "AdaptiveGain",
     "ConstrainedIBVS",
+    "DepthObserver",
+    "ObservedDepthIBVS",
     "PartitionedIBVS",
     "TrackingIBVS",
     "estimate_pose",
