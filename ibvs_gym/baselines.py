@@ -28,6 +28,7 @@ from ibvs_gym.controllers import (
     PBVS,
     AdaptiveGain,
     ConstrainedIBVS,
+    HybridVS,
     ObservedDepthIBVS,
     PartitionedIBVS,
     TrackingIBVS,
@@ -35,6 +36,7 @@ from ibvs_gym.controllers import (
 from ibvs_gym.controllers.gains import Gain
 from ibvs_gym.policies import (
     ConstrainedIBVSPolicy,
+    HybridVSPolicy,
     IBVSPolicy,
     ObservedDepthIBVSPolicy,
     PartitionedIBVSPolicy,
@@ -71,7 +73,8 @@ class Baseline:
     Args:
         kind: "ibvs" (``controllers.IBVS``), "pbvs" (``controllers.PBVS``), "partitioned"
             (``controllers.PartitionedIBVS``), "qp" (``controllers.ConstrainedIBVS``), "tracking"
-            (``controllers.TrackingIBVS``, stateful) or "observed" (``controllers.ObservedDepthIBVS``, stateful).
+            (``controllers.TrackingIBVS``, stateful), "observed" (``controllers.ObservedDepthIBVS``, stateful)
+            or "hybrid" (``controllers.HybridVS``, 2 1/2 D).
         gain: lambda in the envs, a float (1/s) or an AdaptiveGain.
         options: the controller's other arguments (interaction, damping, continuous_start, translation).
         in_env: whether the env benchmark evaluates it.
@@ -107,6 +110,9 @@ class Baseline:
         if self.kind == "observed":
             assert isinstance(g, float)
             return ObservedDepthIBVS(g, **ANALYTIC_LIMITS, **self.options)
+        if self.kind == "hybrid":
+            assert isinstance(g, float)
+            return HybridVS(g, **self.options)
         if object_points is None:
             raise ValueError("object_points: PBVS needs the target's geometry")
         return PBVS(object_points, g, **self.options)
@@ -134,6 +140,9 @@ class Baseline:
         if self.kind == "observed":
             assert isinstance(g, float)
             return ObservedDepthIBVSPolicy(obs_space, act_space, g, dt=cfg.dt, **lim, **self.options)
+        if self.kind == "hybrid":
+            assert isinstance(g, float)
+            return HybridVSPolicy(obs_space, act_space, g, **lim, **self.options)
         return PBVSPolicy(obs_space, act_space, cfg.object_points, g, **lim, **self.options)
 
 
@@ -155,6 +164,7 @@ BASELINES: MappingProxyType[str, Baseline] = MappingProxyType(
         "IBVS tracking Kalman": _entry("tracking", estimator="kalman"),
         "IBVS tracking integral": _entry("tracking", estimator="integral"),
         "IBVS observed depth": _entry("observed", window=6),
+        "2.5D hybrid": _entry("hybrid"),
         "PBVS camera": _entry("pbvs", translation="camera"),
         "PBVS object": _entry("pbvs", in_env=False, translation="object"),
     }

@@ -18,7 +18,15 @@ import numpy as np
 
 from ibvs_gym._checks import as_array, as_float
 from ibvs_gym.camera import MIN_DEPTH
-from ibvs_gym.controllers import IBVS, PBVS, ConstrainedIBVS, ObservedDepthIBVS, PartitionedIBVS, TrackingIBVS
+from ibvs_gym.controllers import (
+    IBVS,
+    PBVS,
+    ConstrainedIBVS,
+    HybridVS,
+    ObservedDepthIBVS,
+    PartitionedIBVS,
+    TrackingIBVS,
+)
 from ibvs_gym.controllers.gains import Gain
 from ibvs_gym.envs.layout import ObservationLayout
 
@@ -426,3 +434,36 @@ class ObservedDepthIBVSPolicy(_AnalyticPolicy):
         applied = blocks["prev_action"] * self.limits
         return self.controller.control(xy, np.maximum(z, MIN_DEPTH), xy_star, z_star, applied=applied,
                                        valid=blocks["visible"] > 0.5)  # fmt: skip
+
+
+class HybridVSPolicy(_AnalyticPolicy):
+    """2 1/2 D visual servoing (``ibvs_gym.controllers.HybridVS``) as a policy: the homography between the
+    observed and desired features; of the depths only the desired ones (the reference point's scale).
+
+    Args:
+        observation_space, action_space: the env's spaces.
+        gain: lambda (1/s).
+        max_linear, max_angular: the env's twist per unit action (m/s, rad/s), required.
+    """
+
+    def __init__(
+        self, observation_space: Any, action_space: Any, gain: float = 1.0, *, max_linear: float, max_angular: float
+    ) -> None:
+        super().__init__(observation_space, action_space, max_linear, max_angular)
+        if self.layout.n < 4:
+            raise ValueError(f"observation_space: the homography needs >= 4 points, the env has {self.layout.n}")
+        self.controller = HybridVS(gain)
+
+    @classmethod
+    def from_env(cls, env: Any, gain: float = 1.0) -> HybridVSPolicy:
+        """Build from an env (its spaces and twist limits)."""
+        lin, ang, _ = cls._limits_of(env)
+        return cls(*env_spaces(env), gain, max_linear=lin, max_angular=ang)
+
+    def __repr__(self) -> str:
+        return f"HybridVSPolicy({self.controller!r})"
+
+    def _twist(
+        self, xy: np.ndarray, z: np.ndarray, xy_star: np.ndarray, z_star: np.ndarray, t: np.ndarray
+    ) -> np.ndarray:
+        return self.controller.control(xy, None, xy_star, z_star)

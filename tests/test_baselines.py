@@ -8,10 +8,19 @@ import numpy as np
 import pytest
 
 from ibvs_gym import baselines
-from ibvs_gym.controllers import IBVS, PBVS, ConstrainedIBVS, ObservedDepthIBVS, PartitionedIBVS, TrackingIBVS
+from ibvs_gym.controllers import (
+    IBVS,
+    PBVS,
+    ConstrainedIBVS,
+    HybridVS,
+    ObservedDepthIBVS,
+    PartitionedIBVS,
+    TrackingIBVS,
+)
 from ibvs_gym.envs import PointServoEnv, PointServoVectorEnv
 from ibvs_gym.policies import (
     ConstrainedIBVSPolicy,
+    HybridVSPolicy,
     IBVSPolicy,
     ObservedDepthIBVSPolicy,
     PartitionedIBVSPolicy,
@@ -32,7 +41,8 @@ def test_every_baseline_builds_a_controller_and_a_policy_from_the_env(name):
                "partitioned": (PartitionedIBVS, PartitionedIBVSPolicy),
                "qp": (ConstrainedIBVS, ConstrainedIBVSPolicy),
                "tracking": (TrackingIBVS, TrackingIBVSPolicy),
-               "observed": (ObservedDepthIBVS, ObservedDepthIBVSPolicy)}  # fmt: skip
+               "observed": (ObservedDepthIBVS, ObservedDepthIBVSPolicy),
+               "hybrid": (HybridVS, HybridVSPolicy)}  # fmt: skip
     assert isinstance(ctrl, classes[b.kind][0])
     policy = baselines.policy(name, env)
     assert isinstance(policy, classes[b.kind][1])

@@ -2,6 +2,7 @@
 
 from ibvs_gym.controllers.depth import DepthObserver, ObservedDepthIBVS
 from ibvs_gym.controllers.gains import AdaptiveGain
+from ibvs_gym.controllers.hybrid import HybridVS
 from ibvs_gym.controllers.ibvs import IBVS
 from ibvs_gym.controllers.law import lstsq, saturate_twist, servo_law
 from ibvs_gym.controllers.partitioned import PartitionedIBVS
@@ -15,6 +16,7 @@ __all__ = [
     "AdaptiveGain",
     "ConstrainedIBVS",
     "DepthObserver",
+    "HybridVS",
     "ObservedDepthIBVS",
     "PartitionedIBVS",
     "TrackingIBVS",

@@ -1,0 +1,166 @@
+"""2 1/2 D (hybrid) visual servoing (Malis, Chaumette & Boudet 1999): image error of one point, its depth
+ratio and the rotation, all from the homography between the current and the desired image of a plane.
+
+The features are s = (x_r, y_r, log rho, theta u): a reference point's normalized coordinates, the log
+of its depth ratio rho = Z_r / Z_r*, and theta u of the rotation c*Rc of the current camera in the
+desired one. Their interaction matrix is block upper triangular,
+
+    L = [[L_v / (rho Z_r*), L_vw], [0, L_w]],
+    L_v = [[-1, 0, x], [0, -1, y], [0, 0, -1]],  L_vw = [[x y, -(1 + x^2), y], [1 + y^2, -x y, -x], [-y, x, 0]],
+    L_w = I - (theta/2) [u]x + (1 - sinc(theta) / sinc^2(theta/2)) [u]x^2,
+
+and v = -lambda L^-1 e decouples: w = -lambda L_w^-1 theta u (so theta u = -lambda theta u: the rotation
+follows theta u(0) exp(-lambda t)) and the translation makes (x_r, y_r, log rho) decay at the same rate,
+so the reference point moves on a straight image line. No depth is needed beyond the ratio rho (from
+the homography) and the desired depth Z_r* of the reference point, a gain-like scale.
+
+The homography comes from OpenCV: ``findHomography`` (least squares on all points, normalized image
+coordinates, so K = I) and ``decomposeHomographyMat``, whose four solutions (R, t, n) are filtered by
+``filterHomographyDecompByVisibleRefpoints`` (every point in front of both cameras, Malis & Vargas
+2007); of the two that remain, the one whose plane normal is closest to the desired optical axis is
+kept, since in every tier the target plane faces the desired camera (fronto-parallel within a few
+degrees). The reference point is the plane's point seen at the centroid of the desired image, carried
+into the current image by the homography (no feature needs to lie there): centred, so a rotation about
+the optical axis asks for no translation.
+
+References:
+    Malis, Chaumette & Boudet, "2 1/2 D visual servoing", IEEE T-RA 15(2), 1999, sec. III-IV;
+    Chaumette & Hutchinson, "Visual servo control, Part II", IEEE RAM 2007, sec. "Hybrid VS" (the
+    interaction matrix); Malis & Vargas, "Deeper understanding of the homography decomposition for
+    vision-based control", INRIA RR-6303, 2007.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from ibvs_gym._checks import as_depths, as_float, as_points, check_depth, check_limit
+from ibvs_gym.controllers import kernels
+
+
+def thetau(R: np.ndarray) -> np.ndarray:
+    """theta u (3,) of a rotation matrix (OpenCV's Rodrigues: theta in [0, pi])."""
+    return cv2.Rodrigues(np.ascontiguousarray(R))[0].reshape(3)
+
+
+def _skew(u: np.ndarray) -> np.ndarray:
+    return np.array([[0.0, -u[2], u[1]], [u[2], 0.0, -u[0]], [-u[1], u[0], 0.0]])
+
+
+def l_thetau(tu: np.ndarray) -> np.ndarray:
+    """The interaction matrix (3, 3) of theta u: d(theta u)/dt = L_w w (Chaumette & Hutchinson 2006, eq. 15)."""
+    theta = float(np.linalg.norm(tu))
+    if theta < 1e-12:
+        return np.eye(3)
+    u = _skew(tu / theta)
+    sinc = np.sinc(theta / np.pi)
+    sinc_half = np.sinc(theta / 2 / np.pi)
+    return np.eye(3) - theta / 2 * u + (1 - sinc / sinc_half**2) * (u @ u)
+
+
+def homography_motion(xy: np.ndarray, xy_star: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(c*Rc (3, 3), the Euclidean homography H (3, 3), x ~ H x*) between a desired and a current view of
+    planar points (N >= 4, normalized coordinates); see the module docstring for the solution chosen.
+
+    Raises:
+        ValueError: if the points give no homography (fewer than 4, or degenerate).
+    """
+    H, _ = cv2.findHomography(xy_star, xy, 0)
+    if H is None or not np.isfinite(H).all():
+        raise ValueError("xy: no homography between the current and desired points (collinear or too few)")
+    _, Rs, ts, ns = cv2.decomposeHomographyMat(H, np.eye(3))
+    before = np.ascontiguousarray(xy_star.reshape(-1, 1, 2), dtype=np.float32)  # the type OpenCV asks
+    after = np.ascontiguousarray(xy.reshape(-1, 1, 2), dtype=np.float32)
+    keep = cv2.filterHomographyDecompByVisibleRefpoints(Rs, ns, before, after)
+    idx = list(range(len(Rs))) if keep is None or len(keep) == 0 else [int(k) for k in np.ravel(keep)]
+    best = max(idx, key=lambda k: float(ns[k][2, 0]))  # the normal nearest the desired optical axis
+    R, t, n = Rs[best], ts[best].reshape(3), ns[best].reshape(3)
+    return R.T, R + np.outer(t, n)
+
+
+class HybridVS:
+    """2 1/2 D visual servoing from point correspondences of a planar target (see the module docstring).
+
+    Args:
+        gain: lambda (1/s).
+        max_linear, max_angular: optional limits (m/s, rad/s), applied by one common factor.
+    """
+
+    def __init__(self, gain: float = 1.0, *, max_linear: float | None = None, max_angular: float | None = None) -> None:
+        if isinstance(gain, bool) or not isinstance(gain, int | float | np.floating | np.integer):
+            raise ValueError(f"gain must be a positive float (1/s), got {gain!r:.60}")
+        self.gain = as_float(gain, "gain", low=0.0, high=1e6, low_open=True, unit="1/s")
+        self.max_linear = check_limit(max_linear, "max_linear")
+        self.max_angular = check_limit(max_angular, "max_angular")
+        #: The last call's features error (x_r - x_r*, y_r - y_r*, log rho, theta u), (6,) or (B, 6).
+        self.error: np.ndarray | None = None
+
+    def __repr__(self) -> str:
+        return f"HybridVS(gain={self.gain!r})"
+
+    def reset(self, mask: np.ndarray | None = None) -> None:
+        """Nothing to forget: the law is memoryless (the protocol's ``reset``)."""
+        del mask
+
+    def control(
+        self,
+        xy: np.ndarray,
+        Z: np.ndarray | float | None,
+        xy_star: np.ndarray,
+        Z_star: np.ndarray | float,
+        t: float | np.ndarray | None = None,
+    ) -> np.ndarray:
+        """The camera twist (6,) or (B, 6) for (N, 2) or (B, N, 2) normalized points of a plane, N >= 4.
+
+        Args:
+            xy, xy_star: current and desired features.
+            Z: unused (the law needs no current depth).
+            Z_star: desired depths (N,) or (B, N), m, or a scalar: the reference point's (interpolated on the
+                plane through the points) sets the translation's scale.
+            t: unused.
+
+        Raises:
+            ValueError: on bad shapes or values, fewer than 4 points, or no homography.
+        """
+        del Z, t
+        pts, single = as_points(xy, "xy")
+        b, n = pts.shape[:2]
+        if n < 4:
+            raise ValueError(f"xy: the homography needs at least 4 points, got {n}")
+        star, _ = as_points(xy_star, "xy_star")
+        if star.shape[1] != n or star.shape[0] not in (1, b):
+            raise ValueError(f"xy_star must have shape ({n}, 2) or ({b}, {n}, 2), got {np.shape(xy_star)}")
+        for name, a in (("xy", pts), ("xy_star", star)):
+            if not np.isfinite(a).all():
+                raise ValueError(f"{name} must be finite")
+        zs = np.broadcast_to(as_depths(Z_star, b, n, "Z_star"), (b, n))
+        check_depth(zs, "Z_star")
+        star = np.broadcast_to(star, (b, n, 2))
+        twist, errors = np.empty((b, 6)), np.empty((b, 6))
+        for i in range(b):
+            twist[i], errors[i] = self._one(pts[i], star[i], zs[i])
+        twist = kernels.saturate(twist, self.max_linear, self.max_angular)
+        self.error = errors[0] if single else errors
+        return twist[0] if single else twist
+
+    def _one(self, xy: np.ndarray, xy_star: np.ndarray, z_star: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        R_cd_c, H = homography_motion(xy, xy_star)
+        # the reference point: the plane's point seen at the desired image's centroid, carried into the
+        # current image by the homography (Z m = Z* H m*), with its desired depth on the plane through the
+        # desired points (interpolated: the plane's inverse depth is affine in x, y)
+        m_star = np.r_[xy_star.mean(axis=0), 1.0]
+        hm = H @ m_star
+        rho = float(hm[2])  # Z_r / Z_r*
+        if not rho > 0:
+            raise ValueError("xy: the homography puts the reference point behind the camera")
+        x, y = hm[0] / rho, hm[1] / rho
+        coef, *_ = np.linalg.lstsq(np.c_[xy_star, np.ones(len(xy_star))], 1.0 / z_star, rcond=None)
+        z_ref = 1.0 / float(coef @ m_star)
+        tu = thetau(R_cd_c)
+        e = np.r_[x - m_star[0], y - m_star[1], np.log(rho), tu]
+        Lv = np.array([[-1.0, 0.0, x], [0.0, -1.0, y], [0.0, 0.0, -1.0]]) / (rho * z_ref)
+        Lvw = np.array([[x * y, -(1 + x * x), y], [1 + y * y, -x * y, -x], [-y, x, 0.0]])
+        w = -self.gain * np.linalg.solve(l_thetau(tu), tu)
+        v = np.linalg.solve(Lv, -self.gain * e[:3] - Lvw @ w)
+        return np.r_[v, w], e
