@@ -149,6 +149,7 @@ def mvtb_loop() -> Callable[[], None]:
 SLOW_REASONS = {
     "PBVS": "one OpenCV solvePnP per camera (a Python loop over the batch)",
     "IBVS QP": "one DAQP quadratic program per camera (a Python loop over the batch)",
+    "2.5D hybrid": "one OpenCV homography and its decomposition per camera (a Python loop over the batch)",
 }
 
 
