@@ -48,8 +48,8 @@ from ibvs_gym.policies import (
 from ibvs_gym.sim.kinematic import VISP_MAX_ANGULAR, VISP_MAX_LINEAR
 
 #: The kinds of baseline: each one's controller and policy class.
-KINDS = ("ibvs", "pbvs", "partitioned", "qp", "tracking", "observed")
-Controller = IBVS | PBVS | PartitionedIBVS | ConstrainedIBVS | TrackingIBVS | ObservedDepthIBVS
+KINDS = ("ibvs", "pbvs", "partitioned", "qp", "tracking", "observed", "hybrid")
+Controller = IBVS | PBVS | PartitionedIBVS | ConstrainedIBVS | TrackingIBVS | ObservedDepthIBVS | HybridVS
 Policy = (
     IBVSPolicy
     | PBVSPolicy
@@ -57,6 +57,7 @@ Policy = (
     | ConstrainedIBVSPolicy
     | TrackingIBVSPolicy
     | ObservedDepthIBVSPolicy
+    | HybridVSPolicy
 )
 #: The analytic part's image, and its twist limits for the QP controller (ViSP's simulator's).
 ANALYTIC_CAMERA = PinholeCamera(fx=800, fy=800, cx=320, cy=240, width=640, height=480)
