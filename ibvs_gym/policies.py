@@ -438,7 +438,8 @@ class ObservedDepthIBVSPolicy(_AnalyticPolicy):
 
 class HybridVSPolicy(_AnalyticPolicy):
     """2 1/2 D visual servoing (``ibvs_gym.controllers.HybridVS``) as a policy: the homography between the
-    observed and desired features; of the depths only the desired ones (the reference point's scale).
+    observed and desired features; of the depths only the desired ones (the reference point's scale). A
+    view with no usable homography (degenerate under noise) gets a zero action for that step.
 
     Args:
         observation_space, action_space: the env's spaces.
@@ -452,7 +453,7 @@ class HybridVSPolicy(_AnalyticPolicy):
         super().__init__(observation_space, action_space, max_linear, max_angular)
         if self.layout.n < 4:
             raise ValueError(f"observation_space: the homography needs >= 4 points, the env has {self.layout.n}")
-        self.controller = HybridVS(gain)
+        self.controller = HybridVS(gain, on_failure="zero")
 
     @classmethod
     def from_env(cls, env: Any, gain: float = 1.0) -> HybridVSPolicy:

@@ -84,6 +84,30 @@ def test_converges_about_the_optical_axis_without_moving_off_it(deg):
     np.testing.assert_allclose(poses[:, :3, 3], 0.0, atol=1e-6)
 
 
+def test_a_pure_rotation_gives_its_rotation():
+    """With no translation H is a rotation (all singular values equal), where OpenCV's decomposition
+    returns NaN; the rotation is then H's nearest rotation (the Gans et al. task 3 start)."""
+    xy_star, z_star = observe(np.eye(4))
+    for rotvec in ((0, 30, 0), (10, -5, 40), (0, 0, 180)):
+        xy, z = observe(pose(rotvec))
+        R, H = homography_motion(xy, xy_star)
+        np.testing.assert_allclose(R, pose(rotvec)[:3, :3], atol=1e-6)
+        np.testing.assert_allclose((H @ np.c_[xy_star, np.ones(4)].T)[2], z / z_star, rtol=1e-6)
+
+
+def test_degenerate_views_raise_or_get_a_zero_twist():
+    xy_star, z_star = observe(np.eye(4))
+    line = np.c_[np.linspace(-0.1, 0.1, 4), np.zeros(4)]
+    xy = np.stack([observe(pose((0, 0, 20)))[0], line])
+    ctrl = HybridVS(1.0, on_failure="zero")
+    out = ctrl.control(xy, None, xy_star, z_star)
+    assert (out[1] == 0).all() and np.abs(out[0]).max() > 0 and ctrl.failed.tolist() == [False, True]
+    with pytest.raises(ValueError, match=r"^xy: no homography"):
+        HybridVS(1.0).control(xy, None, xy_star, z_star)
+    with pytest.raises(ValueError, match=r"^on_failure "):
+        HybridVS(on_failure="skip")
+
+
 def test_needs_no_current_depth():
     xy_star, z_star = observe(np.eye(4))
     xy, z = observe(pose((5, -5, 30), (0.05, 0.02, -0.2)))

@@ -70,10 +70,23 @@ def homography_motion(xy: np.ndarray, xy_star: np.ndarray) -> tuple[np.ndarray, 
     if H is None or not np.isfinite(H).all():
         raise ValueError("xy: no homography between the current and desired points (collinear or too few)")
     _, Rs, ts, ns = cv2.decomposeHomographyMat(H, np.eye(3))
+    finite = [
+        k for k in range(len(Rs)) if np.isfinite(Rs[k]).all() and np.isfinite(ts[k]).all() and np.isfinite(ns[k]).all()
+    ]
+    if not finite:
+        # OpenCV's decomposition divides by the spread of H's singular values, which vanishes for a pure
+        # rotation (H = R up to scale, every singular value equal): then R is H's nearest rotation, t = 0
+        U, _, Vt = np.linalg.svd(H)
+        R = U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt
+        return R.T, R
+    Rs, ts, ns = [Rs[k] for k in finite], [ts[k] for k in finite], [ns[k] for k in finite]
     before = np.ascontiguousarray(xy_star.reshape(-1, 1, 2), dtype=np.float32)  # the type OpenCV asks
     after = np.ascontiguousarray(xy.reshape(-1, 1, 2), dtype=np.float32)
     keep = cv2.filterHomographyDecompByVisibleRefpoints(Rs, ns, before, after)
     idx = list(range(len(Rs))) if keep is None or len(keep) == 0 else [int(k) for k in np.ravel(keep)]
+    m_star = np.c_[xy_star, np.ones(len(xy_star))].T
+    # in float64 as well: every point in front of the current camera (Z / Z* = (H m*)_z > 0)
+    idx = [k for k in idx if ((Rs[k] + ts[k] @ ns[k].T) @ m_star)[2].min() > 0] or idx
     best = max(idx, key=lambda k: float(ns[k][2, 0]))  # the normal nearest the desired optical axis
     R, t, n = Rs[best], ts[best].reshape(3), ns[best].reshape(3)
     return R.T, R + np.outer(t, n)
@@ -85,9 +98,20 @@ class HybridVS:
     Args:
         gain: lambda (1/s).
         max_linear, max_angular: optional limits (m/s, rad/s), applied by one common factor.
+        on_failure: what a camera whose view gives no usable homography gets: "raise" (a ValueError) or
+            "zero" (a zero twist for that camera and step, and ``failed`` says which; what a policy in a
+            noisy env wants rather than the whole batch stopping).
     """
 
-    def __init__(self, gain: float = 1.0, *, max_linear: float | None = None, max_angular: float | None = None) -> None:
+    def __init__(
+        self, gain: float = 1.0, *, max_linear: float | None = None, max_angular: float | None = None,
+        on_failure: str = "raise",
+    ) -> None:  # fmt: skip
+        if on_failure not in ("raise", "zero"):
+            raise ValueError(f"on_failure must be 'raise' or 'zero', got {on_failure!r}")
+        self.on_failure = on_failure
+        #: (B,) which cameras got the zero twist of on_failure="zero" in the last call.
+        self.failed: np.ndarray | None = None
         if isinstance(gain, bool) or not isinstance(gain, int | float | np.floating | np.integer):
             raise ValueError(f"gain must be a positive float (1/s), got {gain!r:.60}")
         self.gain = as_float(gain, "gain", low=0.0, high=1e6, low_open=True, unit="1/s")
@@ -137,9 +161,16 @@ class HybridVS:
         zs = np.broadcast_to(as_depths(Z_star, b, n, "Z_star"), (b, n))
         check_depth(zs, "Z_star")
         star = np.broadcast_to(star, (b, n, 2))
-        twist, errors = np.empty((b, 6)), np.empty((b, 6))
+        twist, errors = np.zeros((b, 6)), np.zeros((b, 6))
+        failed = np.zeros(b, dtype=bool)
         for i in range(b):
-            twist[i], errors[i] = self._one(pts[i], star[i], zs[i])
+            try:
+                twist[i], errors[i] = self._one(pts[i], star[i], zs[i])
+            except ValueError:
+                if self.on_failure == "raise":
+                    raise
+                failed[i] = True
+        self.failed = failed
         twist = kernels.saturate(twist, self.max_linear, self.max_angular)
         self.error = errors[0] if single else errors
         return twist[0] if single else twist
