@@ -19,10 +19,11 @@ frame is T_c_o = exp(delta) @ T_cd_o with delta drawn as below (translation in m
 
 `fov_critical` and `border_roll_noisy` keep only starts whose closest point is 5-40 px from the image
 border. NOISY_CORRELATED: NOISY with the per-point depth bias replaced by one depth scale per episode,
-+-20 %. The last four were built to separate the methods; once the baselines are tuned, two do
-(large_rotation_noisy: the best tuned law, mpj, 88 %; flip_noisy: mean 75.5 %) and are the goal
-check's tiers (``SEPARATING_TIERS``); border_roll_noisy (mpj 97.5 %) and noisy_correlated (100 %) do
-not and stay as robustness tiers.
++-20 %. The last four were built to separate the methods; with the IBVS laws tuned, two did
+(large_rotation_noisy: the best tuned IBVS law, mpj, 88 %; flip_noisy: partitioned IBVS 82.5 %) and are
+the goal check's tiers (``SEPARATING_TIERS``); border_roll_noisy (mpj 97.5 %) and noisy_correlated
+(100 %) did not and stay as robustness tiers. The tuned 2 1/2 D law (``controllers.HybridVS``) solves
+100 % of every static tier, so with it none separates (see the README).
 
 NOISY: pixel noise sigma 1 px, depth bias +-20 % per point and episode, depth noise 2 %, intrinsics
 error +-5 % (fx, fy, cx, cy each, per episode), one step of action latency, 2 % feature dropout.
