@@ -27,6 +27,7 @@ from ibvs_gym.controllers import (
     IBVS,
     PBVS,
     AdaptiveGain,
+    BoundaryIBVS,
     ConstrainedIBVS,
     HybridVS,
     ObservedDepthIBVS,
@@ -35,6 +36,7 @@ from ibvs_gym.controllers import (
 )
 from ibvs_gym.controllers.gains import Gain
 from ibvs_gym.policies import (
+    BoundaryIBVSPolicy,
     ConstrainedIBVSPolicy,
     HybridVSPolicy,
     IBVSPolicy,
@@ -48,8 +50,10 @@ from ibvs_gym.policies import (
 from ibvs_gym.sim.kinematic import VISP_MAX_ANGULAR, VISP_MAX_LINEAR
 
 #: The kinds of baseline: each one's controller and policy class.
-KINDS = ("ibvs", "pbvs", "partitioned", "qp", "tracking", "observed", "hybrid")
-Controller = IBVS | PBVS | PartitionedIBVS | ConstrainedIBVS | TrackingIBVS | ObservedDepthIBVS | HybridVS
+KINDS = ("ibvs", "pbvs", "partitioned", "qp", "tracking", "observed", "hybrid", "boundary")
+Controller = (
+    IBVS | PBVS | PartitionedIBVS | ConstrainedIBVS | TrackingIBVS | ObservedDepthIBVS | HybridVS | BoundaryIBVS
+)
 Policy = (
     IBVSPolicy
     | PBVSPolicy
@@ -58,6 +62,7 @@ Policy = (
     | TrackingIBVSPolicy
     | ObservedDepthIBVSPolicy
     | HybridVSPolicy
+    | BoundaryIBVSPolicy
 )
 #: The analytic part's image, and its twist limits for the QP controller (ViSP's simulator's).
 ANALYTIC_CAMERA = PinholeCamera(fx=800, fy=800, cx=320, cy=240, width=640, height=480)
@@ -74,8 +79,8 @@ class Baseline:
     Args:
         kind: "ibvs" (``controllers.IBVS``), "pbvs" (``controllers.PBVS``), "partitioned"
             (``controllers.PartitionedIBVS``), "qp" (``controllers.ConstrainedIBVS``), "tracking"
-            (``controllers.TrackingIBVS``, stateful), "observed" (``controllers.ObservedDepthIBVS``, stateful)
-            or "hybrid" (``controllers.HybridVS``, 2 1/2 D).
+            (``controllers.TrackingIBVS``, stateful), "observed" (``controllers.ObservedDepthIBVS``,
+            stateful), "hybrid" (``controllers.HybridVS``, 2 1/2 D) or "boundary" (``controllers.BoundaryIBVS``).
         gain: lambda in the envs, a float (1/s) or an AdaptiveGain.
         options: the controller's other arguments (interaction, damping, continuous_start, translation).
         in_env: whether the env benchmark evaluates it.
@@ -114,6 +119,9 @@ class Baseline:
         if self.kind == "hybrid":
             assert isinstance(g, float)
             return HybridVS(g, **self.options)
+        if self.kind == "boundary":
+            assert isinstance(g, float)
+            return BoundaryIBVS(ANALYTIC_CAMERA, g, **self.options)
         if object_points is None:
             raise ValueError("object_points: PBVS needs the target's geometry")
         return PBVS(object_points, g, **self.options)
@@ -144,6 +152,9 @@ class Baseline:
         if self.kind == "hybrid":
             assert isinstance(g, float)
             return HybridVSPolicy(obs_space, act_space, g, **lim, **self.options)
+        if self.kind == "boundary":
+            assert isinstance(g, float)
+            return BoundaryIBVSPolicy(obs_space, act_space, cfg.camera, g, **lim, **self.options)
         return PBVSPolicy(obs_space, act_space, cfg.object_points, g, **lim, **self.options)
 
 
@@ -166,6 +177,7 @@ BASELINES: MappingProxyType[str, Baseline] = MappingProxyType(
         "IBVS tracking integral": _entry("tracking", estimator="integral"),
         "IBVS observed depth": _entry("observed", window=6),
         "2.5D hybrid": _entry("hybrid"),
+        "IBVS mean boundary": _entry("boundary", interaction="mean", margin_px=40.0, potential_gain=0.1),
         "PBVS camera": _entry("pbvs", translation="camera"),
         "PBVS object": _entry("pbvs", in_env=False, translation="object"),
     }

@@ -21,6 +21,7 @@ from ibvs_gym.camera import MIN_DEPTH
 from ibvs_gym.controllers import (
     IBVS,
     PBVS,
+    BoundaryIBVS,
     ConstrainedIBVS,
     HybridVS,
     ObservedDepthIBVS,
@@ -468,3 +469,38 @@ class HybridVSPolicy(_AnalyticPolicy):
         self, xy: np.ndarray, z: np.ndarray, xy_star: np.ndarray, z_star: np.ndarray, t: np.ndarray
     ) -> np.ndarray:
         return self.controller.control(xy, None, xy_star, z_star)
+
+
+class BoundaryIBVSPolicy(_AnalyticPolicy):
+    """IBVS with a projected image-boundary potential (``ibvs_gym.controllers.BoundaryIBVS``) as a policy.
+
+    Args:
+        observation_space, action_space: the env's spaces.
+        camera: the env's camera (the image bounds; ``env.unwrapped.config.camera``).
+        gain: lambda (1/s).
+        interaction: the main task's interaction matrix.
+        max_linear, max_angular: the env's twist per unit action (m/s, rad/s), required.
+        **options: margin_px, potential_gain of BoundaryIBVS.
+    """
+
+    def __init__(
+        self, observation_space: Any, action_space: Any, camera: Any, gain: float = 1.0, interaction: str = "current",
+        *, max_linear: float, max_angular: float, **options: Any,
+    ) -> None:  # fmt: skip
+        super().__init__(observation_space, action_space, max_linear, max_angular)
+        self.controller = BoundaryIBVS(camera, gain, interaction=interaction, **options)
+
+    @classmethod
+    def from_env(cls, env: Any, gain: float = 1.0, interaction: str = "current", **options: Any) -> BoundaryIBVSPolicy:
+        """Build from an env (its spaces, camera and twist limits)."""
+        lin, ang, _ = cls._limits_of(env)
+        return cls(*env_spaces(env), env_config(env).camera, gain, interaction, max_linear=lin, max_angular=ang,
+                   **options)  # fmt: skip
+
+    def __repr__(self) -> str:
+        return f"BoundaryIBVSPolicy({self.controller!r})"
+
+    def _twist(
+        self, xy: np.ndarray, z: np.ndarray, xy_star: np.ndarray, z_star: np.ndarray, t: np.ndarray
+    ) -> np.ndarray:
+        return self.controller.control(xy, np.maximum(z, MIN_DEPTH), xy_star, z_star)

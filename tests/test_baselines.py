@@ -11,6 +11,7 @@ from ibvs_gym import baselines
 from ibvs_gym.controllers import (
     IBVS,
     PBVS,
+    BoundaryIBVS,
     ConstrainedIBVS,
     HybridVS,
     ObservedDepthIBVS,
@@ -19,6 +20,7 @@ from ibvs_gym.controllers import (
 )
 from ibvs_gym.envs import PointServoEnv, PointServoVectorEnv
 from ibvs_gym.policies import (
+    BoundaryIBVSPolicy,
     ConstrainedIBVSPolicy,
     HybridVSPolicy,
     IBVSPolicy,
@@ -42,7 +44,7 @@ def test_every_baseline_builds_a_controller_and_a_policy_from_the_env(name):
                "qp": (ConstrainedIBVS, ConstrainedIBVSPolicy),
                "tracking": (TrackingIBVS, TrackingIBVSPolicy),
                "observed": (ObservedDepthIBVS, ObservedDepthIBVSPolicy),
-               "hybrid": (HybridVS, HybridVSPolicy)}  # fmt: skip
+               "hybrid": (HybridVS, HybridVSPolicy), "boundary": (BoundaryIBVS, BoundaryIBVSPolicy)}  # fmt: skip
     assert isinstance(ctrl, classes[b.kind][0])
     policy = baselines.policy(name, env)
     assert isinstance(policy, classes[b.kind][1])

@@ -1,5 +1,6 @@
 """Analytic visual-servo controllers (pure math: numpy, numba, OpenCV for PnP; no gym)."""
 
+from ibvs_gym.controllers.boundary import BoundaryIBVS
 from ibvs_gym.controllers.depth import DepthObserver, ObservedDepthIBVS
 from ibvs_gym.controllers.gains import AdaptiveGain
 from ibvs_gym.controllers.hybrid import HybridVS
@@ -14,6 +15,7 @@ __all__ = [
     "IBVS",
     "PBVS",
     "AdaptiveGain",
+    "BoundaryIBVS",
     "ConstrainedIBVS",
     "DepthObserver",
     "HybridVS",
