@@ -32,6 +32,7 @@ from ibvs_gym.controllers import (
     HybridVS,
     ObservedDepthIBVS,
     PartitionedIBVS,
+    SecondOrderIBVS,
     TrackingIBVS,
 )
 from ibvs_gym.controllers.gains import Gain
@@ -43,6 +44,7 @@ from ibvs_gym.policies import (
     ObservedDepthIBVSPolicy,
     PartitionedIBVSPolicy,
     PBVSPolicy,
+    SecondOrderIBVSPolicy,
     TrackingIBVSPolicy,
     env_config,
     env_spaces,
@@ -50,9 +52,17 @@ from ibvs_gym.policies import (
 from ibvs_gym.sim.kinematic import VISP_MAX_ANGULAR, VISP_MAX_LINEAR
 
 #: The kinds of baseline: each one's controller and policy class.
-KINDS = ("ibvs", "pbvs", "partitioned", "qp", "tracking", "observed", "hybrid", "boundary")
+KINDS = ("ibvs", "pbvs", "partitioned", "qp", "tracking", "observed", "hybrid", "boundary", "second_order")
 Controller = (
-    IBVS | PBVS | PartitionedIBVS | ConstrainedIBVS | TrackingIBVS | ObservedDepthIBVS | HybridVS | BoundaryIBVS
+    IBVS
+    | PBVS
+    | PartitionedIBVS
+    | ConstrainedIBVS
+    | TrackingIBVS
+    | ObservedDepthIBVS
+    | HybridVS
+    | BoundaryIBVS
+    | SecondOrderIBVS
 )
 Policy = (
     IBVSPolicy
@@ -63,6 +73,7 @@ Policy = (
     | ObservedDepthIBVSPolicy
     | HybridVSPolicy
     | BoundaryIBVSPolicy
+    | SecondOrderIBVSPolicy
 )
 #: The analytic part's image, and its twist limits for the QP controller (ViSP's simulator's).
 ANALYTIC_CAMERA = PinholeCamera(fx=800, fy=800, cx=320, cy=240, width=640, height=480)
@@ -80,7 +91,8 @@ class Baseline:
         kind: "ibvs" (``controllers.IBVS``), "pbvs" (``controllers.PBVS``), "partitioned"
             (``controllers.PartitionedIBVS``), "qp" (``controllers.ConstrainedIBVS``), "tracking"
             (``controllers.TrackingIBVS``, stateful), "observed" (``controllers.ObservedDepthIBVS``,
-            stateful), "hybrid" (``controllers.HybridVS``, 2 1/2 D) or "boundary" (``controllers.BoundaryIBVS``).
+            stateful), "hybrid" (``controllers.HybridVS``, 2 1/2 D), "boundary" (``controllers.BoundaryIBVS``)
+            or "second_order" (``controllers.SecondOrderIBVS``, stateful; its gain is Kp).
         gain: lambda in the envs, a float (1/s) or an AdaptiveGain.
         options: the controller's other arguments (interaction, damping, continuous_start, translation).
         in_env: whether the env benchmark evaluates it.
@@ -122,6 +134,9 @@ class Baseline:
         if self.kind == "boundary":
             assert isinstance(g, float)
             return BoundaryIBVS(ANALYTIC_CAMERA, g, **self.options)
+        if self.kind == "second_order":
+            assert isinstance(g, float)
+            return SecondOrderIBVS(g, **ANALYTIC_LIMITS, **self.options)  # it integrates the applied twist
         if object_points is None:
             raise ValueError("object_points: PBVS needs the target's geometry")
         return PBVS(object_points, g, **self.options)
@@ -155,6 +170,9 @@ class Baseline:
         if self.kind == "boundary":
             assert isinstance(g, float)
             return BoundaryIBVSPolicy(obs_space, act_space, cfg.camera, g, **lim, **self.options)
+        if self.kind == "second_order":
+            assert isinstance(g, float)
+            return SecondOrderIBVSPolicy(obs_space, act_space, g, dt=cfg.dt, **lim, **self.options)
         return PBVSPolicy(obs_space, act_space, cfg.object_points, g, **lim, **self.options)
 
 
@@ -178,6 +196,8 @@ BASELINES: MappingProxyType[str, Baseline] = MappingProxyType(
         "IBVS observed depth": _entry("observed", window=6),
         "2.5D hybrid": _entry("hybrid"),
         "IBVS mean boundary": _entry("boundary", interaction="mean", margin_px=40.0, potential_gain=0.1),
+        # the analytic part only for now: its env row needs a tuning run of its own (Kp, not lambda)
+        "IBVS second order": _entry("second_order", 4.0, in_env=False),
         "PBVS camera": _entry("pbvs", translation="camera"),
         "PBVS object": _entry("pbvs", in_env=False, translation="object"),
     }

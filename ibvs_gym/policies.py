@@ -26,6 +26,7 @@ from ibvs_gym.controllers import (
     HybridVS,
     ObservedDepthIBVS,
     PartitionedIBVS,
+    SecondOrderIBVS,
     TrackingIBVS,
 )
 from ibvs_gym.controllers.gains import Gain
@@ -504,3 +505,44 @@ class BoundaryIBVSPolicy(_AnalyticPolicy):
         self, xy: np.ndarray, z: np.ndarray, xy_star: np.ndarray, z_star: np.ndarray, t: np.ndarray
     ) -> np.ndarray:
         return self.controller.control(xy, np.maximum(z, MIN_DEPTH), xy_star, z_star)
+
+
+class SecondOrderIBVSPolicy(_AnalyticPolicy):
+    """Second-order IBVS (``ibvs_gym.controllers.SecondOrderIBVS``) as a policy: it integrates an
+    acceleration into the twist it commands, starting each episode (``episode_start``) from rest; the
+    twist the camera has is read from the observation's previous action. Stateful.
+
+    Args:
+        observation_space, action_space: the env's spaces.
+        kp: Kp (1/s^2); Kd defaults to critical damping.
+        max_linear, max_angular: the env's twist per unit action (m/s, rad/s), required.
+        dt: the env's control period, s.
+        **options: kd, max_linear_accel, max_angular_accel of SecondOrderIBVS.
+    """
+
+    stateless = False
+
+    def __init__(
+        self, observation_space: Any, action_space: Any, kp: float = 4.0, *, max_linear: float, max_angular: float,
+        dt: float = 0.04, **options: Any,
+    ) -> None:  # fmt: skip
+        super().__init__(observation_space, action_space, max_linear, max_angular)
+        self.dt = as_float(dt, "dt", low=0.0, high=10.0, low_open=True, unit="s")
+        self.controller = SecondOrderIBVS(kp, dt=self.dt, **options)
+
+    @classmethod
+    def from_env(cls, env: Any, kp: float = 4.0, **options: Any) -> SecondOrderIBVSPolicy:
+        """Build from an env (its spaces, twist limits and dt)."""
+        lin, ang, dt = cls._limits_of(env)
+        return cls(*env_spaces(env), kp, max_linear=lin, max_angular=ang, dt=dt, **options)
+
+    def __repr__(self) -> str:
+        return f"SecondOrderIBVSPolicy({self.controller!r})"
+
+    def _twist(
+        self, xy: np.ndarray, z: np.ndarray, xy_star: np.ndarray, z_star: np.ndarray, t: np.ndarray
+    ) -> np.ndarray:
+        applied = self.layout.split(self._batch)["prev_action"] * self.limits
+        if self._starts is not None:
+            applied[self._starts] = 0.0  # an episode starts at rest
+        return self.controller.control(xy, np.maximum(z, MIN_DEPTH), xy_star, applied=applied)

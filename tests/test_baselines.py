@@ -16,6 +16,7 @@ from ibvs_gym.controllers import (
     HybridVS,
     ObservedDepthIBVS,
     PartitionedIBVS,
+    SecondOrderIBVS,
     TrackingIBVS,
 )
 from ibvs_gym.envs import PointServoEnv, PointServoVectorEnv
@@ -27,6 +28,7 @@ from ibvs_gym.policies import (
     ObservedDepthIBVSPolicy,
     PartitionedIBVSPolicy,
     PBVSPolicy,
+    SecondOrderIBVSPolicy,
     TrackingIBVSPolicy,
 )
 from ibvs_gym.rl.residual import base_policy
@@ -44,7 +46,8 @@ def test_every_baseline_builds_a_controller_and_a_policy_from_the_env(name):
                "qp": (ConstrainedIBVS, ConstrainedIBVSPolicy),
                "tracking": (TrackingIBVS, TrackingIBVSPolicy),
                "observed": (ObservedDepthIBVS, ObservedDepthIBVSPolicy),
-               "hybrid": (HybridVS, HybridVSPolicy), "boundary": (BoundaryIBVS, BoundaryIBVSPolicy)}  # fmt: skip
+               "hybrid": (HybridVS, HybridVSPolicy), "boundary": (BoundaryIBVS, BoundaryIBVSPolicy),
+               "second_order": (SecondOrderIBVS, SecondOrderIBVSPolicy)}  # fmt: skip
     assert isinstance(ctrl, classes[b.kind][0])
     policy = baselines.policy(name, env)
     assert isinstance(policy, classes[b.kind][1])

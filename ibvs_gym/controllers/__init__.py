@@ -9,6 +9,7 @@ from ibvs_gym.controllers.law import lstsq, saturate_twist, servo_law
 from ibvs_gym.controllers.partitioned import PartitionedIBVS
 from ibvs_gym.controllers.pbvs import PBVS, estimate_pose, estimate_poses
 from ibvs_gym.controllers.qp import ConstrainedIBVS
+from ibvs_gym.controllers.second_order import SecondOrderIBVS
 from ibvs_gym.controllers.tracking import TrackingIBVS
 
 __all__ = [
@@ -21,6 +22,7 @@ __all__ = [
     "HybridVS",
     "ObservedDepthIBVS",
     "PartitionedIBVS",
+    "SecondOrderIBVS",
     "TrackingIBVS",
     "estimate_pose",
     "estimate_poses",

@@ -1,0 +1,69 @@
+"""Second-order IBVS against the critically damped closed form, with an independent expm simulator."""
+
+import math
+
+import numpy as np
+import pytest
+from scipy.linalg import expm
+
+from ibvs_gym.controllers import SecondOrderIBVS
+
+SQUARE = np.array([[-0.1, -0.1, 0.0], [0.1, -0.1, 0.0], [0.1, 0.1, 0.0], [-0.1, 0.1, 0.0]])
+T_W_O = np.eye(4)
+T_W_O[2, 3] = 0.75
+
+
+def hat(xi):
+    v, w = xi[:3], xi[3:]
+    return np.array([[0, -w[2], w[1], v[0]], [w[2], 0, -w[0], v[1]], [-w[1], w[0], 0, v[2]], [0, 0, 0, 0.0]])
+
+
+def observe(T_w_c):
+    P = (np.linalg.inv(T_w_c) @ T_W_O @ np.c_[SQUARE, np.ones(4)].T).T[:, :3]
+    return P[:, :2] / P[:, 2:], P[:, 2]
+
+
+@pytest.mark.parametrize("kp", [1.0, 9.0])
+def test_small_errors_follow_the_critically_damped_closed_form(kp):
+    """From rest at a small offset, e(t) = e0 (1 + w t) exp(-w t), w = sqrt(Kp) (e'0 = 0), on a camera
+    that applies the commanded twist (dt = 2 ms, so the sampled loop is close to the continuous one)."""
+    dt, w = 0.002, math.sqrt(kp)
+    ctrl = SecondOrderIBVS(kp, dt=dt)
+    xy_star, _ = observe(np.eye(4))
+    T = expm(hat(np.array([0.004, -0.003, 0.01, 0.005, -0.004, 0.02])))
+    e0 = None
+    for k in range(int(3 / w / dt)):
+        xy, z = observe(T)
+        e = (xy - xy_star).reshape(-1)
+        e0 = e if e0 is None else e0
+        expected = e0 * (1 + w * k * dt) * math.exp(-w * k * dt)
+        assert np.linalg.norm(e - expected) < 0.02 * np.linalg.norm(e0), k
+        T = T @ expm(hat(ctrl.control(xy, z, xy_star)) * dt)
+
+
+def test_acceleration_and_twist_limits_hold():
+    ctrl = SecondOrderIBVS(25.0, max_linear_accel=0.5, max_angular_accel=1.0, max_linear=0.2, max_angular=0.3)
+    xy_star, _ = observe(np.eye(4))
+    T = expm(hat(np.array([0.1, -0.1, 0.3, 0.2, -0.1, 1.0])))
+    prev = np.zeros(6)
+    for _ in range(100):
+        xy, z = observe(T)
+        v = ctrl.control(xy, z, xy_star)
+        assert (np.abs(v - prev)[:3] <= 0.5 * 0.04 + 1e-12).all() and (np.abs(v - prev)[3:] <= 0.04 + 1e-12).all()
+        assert (np.abs(v[:3]) <= 0.2 + 1e-12).all() and (np.abs(v[3:]) <= 0.3 + 1e-12).all()
+        prev = v
+        T = T @ expm(hat(v) * 0.04)
+
+
+def test_reset_restarts_from_rest_and_bad_input():
+    xy_star, _ = observe(np.eye(4))
+    xy, z = observe(expm(hat(np.array([0.05, 0, 0, 0, 0, 0.1]))))
+    ctrl = SecondOrderIBVS(4.0)
+    first = ctrl.control(xy, z, xy_star)
+    ctrl.control(xy, z, xy_star)
+    ctrl.reset()
+    np.testing.assert_array_equal(ctrl.control(xy, z, xy_star), first)
+    with pytest.raises(ValueError, match=r"^kp "):
+        SecondOrderIBVS(0.0)
+    with pytest.raises(ValueError, match=r"^max_linear_accel "):
+        SecondOrderIBVS(max_linear_accel=-1.0)
