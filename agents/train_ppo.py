@@ -61,6 +61,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"\ninterrupted; a checkpoint is in {stop.run}\nresume with: {sys.executable} agents/train_ppo.py "
               f"--resume {stop.run}", file=sys.stderr)  # fmt: skip
         return 130
+    except KeyboardInterrupt:  # before training began: nothing to resume from
+        print("\ninterrupted before training started; no checkpoint was written", file=sys.stderr)
+        return 130
     print(f"run folder: {run}")
     print((run / "learning_curve.csv").read_text())
     if args.ship is not None:

@@ -454,8 +454,8 @@ def test_ctrl_c_stops_training_and_sweeps_at_a_checkpoint_with_the_resume_comman
     runs = tmp_path / "runs"
     train = _interruptible([sys.executable, str(ROOT / "agents" / "train_ppo.py"), "--config", str(cfg_path),
                             "--runs-dir", str(runs), "--no-tensorboard"], tmp_path)  # fmt: skip
-    _wait_for(train, lambda: any(runs.glob("PointServo*")))
-    time.sleep(3.0)  # inside model.learn
+    _wait_for(train, lambda: any(runs.glob("PointServo*/learning_curve.csv")))  # written as learn starts
+    time.sleep(2.0)
     train.send_signal(signal.SIGINT)
     out, err = train.communicate(timeout=120)
     assert train.returncode == 130 and "Traceback" not in err and "Exception ignored" not in err, err[-2000:]
@@ -467,8 +467,8 @@ def test_ctrl_c_stops_training_and_sweeps_at_a_checkpoint_with_the_resume_comman
     sweep = _interruptible([sys.executable, str(ROOT / "agents" / "sweep.py"), "--configs", str(cfg_path),
                             "--seeds", "0", "1", "2", "3", "--workers", "2", "--runs-dir", str(sweep_runs),
                             "--out", str(tmp_path / "res.json")], tmp_path)  # fmt: skip
-    _wait_for(sweep, lambda: len(list(sweep_runs.glob("PointServo*"))) == 2)
-    time.sleep(3.0)
+    _wait_for(sweep, lambda: len(list(sweep_runs.glob("PointServo*/tb"))) == 2)  # made as learn starts
+    time.sleep(2.0)
     sweep.send_signal(signal.SIGINT)
     out, err = sweep.communicate(timeout=120)
     assert sweep.returncode == 130 and "Traceback" not in err, err[-2000:]
@@ -479,3 +479,17 @@ def test_ctrl_c_stops_training_and_sweeps_at_a_checkpoint_with_the_resume_comman
     for r in stopped:
         assert latest(Path(r["run"]) / "checkpoints") is not None
     assert len(list(sweep_runs.glob("PointServo*"))) == 2
+
+
+def test_an_interrupt_before_training_counts_as_not_started(monkeypatch):
+    """Ctrl-C while a worker still builds its env and model (before model.learn, where train turns it
+    into Interrupted) leaves no checkpoint: the job is reported as not started, not as a traceback."""
+    from ibvs_gym.rl import sweep as sweep_mod
+
+    def early(job):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(sweep_mod, "_train_and_evaluate", early)
+    job = sweep_mod.Job("configs/ppo.yaml", "ibvs_gym/PointServo-v0", 0, "runs")
+    assert sweep_mod.run_job(job) == {"config": "configs/ppo.yaml", "seed": 0, "not_started": True}
+    assert sweep_mod._busy is False

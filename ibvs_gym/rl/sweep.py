@@ -66,13 +66,17 @@ def _init_worker(stop: Any) -> None:
 def run_job(job: Job) -> dict[str, Any]:
     """Train one (config, seed) and evaluate its final policy on the validation set of its config's
     validation tier. Interrupted (Ctrl-C, ``ray.cancel``), it returns the run folder with
-    ``"interrupted": True`` once the run holds a checkpoint."""
+    ``"interrupted": True`` once the run holds a checkpoint, and ``"not_started": True`` before its
+    training began (while the env and the model were being built: a run folder made by then holds no
+    checkpoint, and a resume of it starts from step 0)."""
     global _busy
     if _stop is not None and _stop.is_set():
         return {"config": job.config, "seed": job.seed, "not_started": True}
     _busy = True
     try:
         return _train_and_evaluate(job)
+    except KeyboardInterrupt:  # before model.learn (train turns an interrupt inside it into Interrupted)
+        return {"config": job.config, "seed": job.seed, "not_started": True}
     finally:
         _busy = False
 
