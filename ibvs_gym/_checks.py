@@ -221,3 +221,32 @@ def as_pose(value: object, name: str) -> np.ndarray:
         raise ValueError(f"{name} must be finite")
     check_poses(T, name)
     return T
+
+
+def as_point_pair(xy: ArrayLike, xy_star: ArrayLike) -> tuple[np.ndarray, np.ndarray, bool]:
+    """Current and desired normalized features, shape- and finite-checked: (B, N, 2) each (the desired
+    broadcast to the batch), and whether ``xy`` was one (N, 2) set (the controllers' common input)."""
+    pts, single = as_points(xy, "xy")
+    b, n = pts.shape[:2]
+    star, _ = as_points(xy_star, "xy_star")
+    if star.shape[1] != n or star.shape[0] not in (1, b):
+        raise ValueError(f"xy_star must have shape ({n}, 2) or ({b}, {n}, 2), got {np.shape(xy_star)}")
+    for name, a in (("xy", pts), ("xy_star", star)):
+        if not np.isfinite(a).all():
+            raise ValueError(f"{name} must be finite")
+    return pts, np.broadcast_to(star, (b, n, 2)), single
+
+
+def as_checked_depths(Z: ArrayLike, b: int, n: int, name: str) -> np.ndarray:
+    """(B, N) depths from a scalar, (N,), (1, N) or (B, N), each finite and >= MIN_DEPTH (``check_depth``)."""
+    z = np.broadcast_to(as_depths(Z, b, n, name), (b, n))
+    check_depth(z, name)
+    return z
+
+
+def as_twist_batch(twist: ArrayLike, b: int, name: str) -> np.ndarray:
+    """(B, 6) finite twists from (6,) (when B = 1) or (B, 6)."""
+    a = as_array(twist, name)
+    if a.size != 6 * b or a.shape[-1] != 6 or not np.isfinite(a).all():
+        raise ValueError(f"{name} must be finite with shape (6,) or ({b}, 6), got {np.shape(twist)}")
+    return a.reshape(b, 6)

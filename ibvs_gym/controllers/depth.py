@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ibvs_gym._checks import as_array, as_depths, as_float, as_int, as_points, check_depth
+from ibvs_gym._checks import as_checked_depths, as_depths, as_float, as_int, as_points, as_twist_batch
 from ibvs_gym.controllers.ibvs import IBVS
 
 #: Inverse depths are kept in [THETA_MIN, THETA_MAX] 1/m (depths 1 cm to 100 m).
@@ -103,9 +103,7 @@ class DepthObserver:
         """
         pts, _ = as_points(xy, "xy")
         b, n = pts.shape[:2]
-        z0 = as_depths(prior_Z, b, n, "prior_Z")
-        check_depth(z0, "prior_Z")
-        z0 = np.broadcast_to(z0, (b, n))
+        z0 = as_checked_depths(prior_Z, b, n, "prior_Z")
         if self.theta is None or self.theta.shape != (b, n):
             self.theta, self.var, self._xy = 1.0 / z0, (self.prior_std / z0) ** 2, pts.copy()
             self._ok = np.ones((b, n), dtype=bool) if valid is None else np.asarray(valid, dtype=bool).reshape(b, n)
@@ -114,7 +112,7 @@ class DepthObserver:
         fresh = np.isnan(self.var[:, 0])  # rows restarted by reset(mask)
         ok = np.ones((b, n), dtype=bool) if valid is None else np.asarray(valid, dtype=bool).reshape(b, n)
         if twist is not None:
-            v = as_array(twist, "twist").reshape(b, 6)
+            v = as_twist_batch(twist, b, "twist")
             self._step(pts, v, ~fresh, ok & self._ok)
         self.theta[fresh], self.var[fresh] = 1.0 / z0[fresh], (self.prior_std / z0[fresh]) ** 2
         self._xy, self._ok = pts.copy(), ok
@@ -200,7 +198,7 @@ class ObservedDepthIBVS:
         if applied is None:
             twist = self._last if self._last is not None and self._last.shape[0] == b else None
         else:
-            twist = as_array(applied, "applied").reshape(b, 6)
+            twist = as_twist_batch(applied, b, "applied")
         if self.window == 1 or self.observer.theta is None or self.observer.theta.shape != (b, n):
             est = self.observer.update(pts, z, twist, valid)
             self._sum, self._count = np.zeros((b, 6)), 0

@@ -75,3 +75,10 @@ def evaluate_gain(gain: Gain, x: np.ndarray) -> np.ndarray:
     if isinstance(gain, AdaptiveGain):
         return gain(x)
     return np.full(x.shape, gain)
+
+
+def check_constant_gain(gain: object, name: str = "gain") -> float:
+    """A constant gain: a finite float > 0 (1/s), for the laws that take no AdaptiveGain."""
+    if isinstance(gain, bool) or not isinstance(gain, int | float | np.floating | np.integer):
+        raise ValueError(f"{name} must be a positive float (1/s), got {gain!r:.60}")
+    return as_float(gain, name, low=0.0, high=1e6, low_open=True, unit="1/s")

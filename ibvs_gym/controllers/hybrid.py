@@ -35,8 +35,9 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from ibvs_gym._checks import as_depths, as_float, as_points, check_depth, check_limit
+from ibvs_gym._checks import as_checked_depths, as_point_pair, check_limit
 from ibvs_gym.controllers import kernels
+from ibvs_gym.controllers.gains import check_constant_gain
 
 
 def thetau(R: np.ndarray) -> np.ndarray:
@@ -112,9 +113,7 @@ class HybridVS:
         self.on_failure = on_failure
         #: (B,) which cameras got the zero twist of on_failure="zero" in the last call.
         self.failed: np.ndarray | None = None
-        if isinstance(gain, bool) or not isinstance(gain, int | float | np.floating | np.integer):
-            raise ValueError(f"gain must be a positive float (1/s), got {gain!r:.60}")
-        self.gain = as_float(gain, "gain", low=0.0, high=1e6, low_open=True, unit="1/s")
+        self.gain = check_constant_gain(gain)
         self.max_linear = check_limit(max_linear, "max_linear")
         self.max_angular = check_limit(max_angular, "max_angular")
         #: The last call's features error (x_r - x_r*, y_r - y_r*, log rho, theta u), (6,) or (B, 6).
@@ -148,19 +147,11 @@ class HybridVS:
             ValueError: on bad shapes or values, fewer than 4 points, or no homography.
         """
         del Z, t
-        pts, single = as_points(xy, "xy")
+        pts, star, single = as_point_pair(xy, xy_star)
         b, n = pts.shape[:2]
         if n < 4:
             raise ValueError(f"xy: the homography needs at least 4 points, got {n}")
-        star, _ = as_points(xy_star, "xy_star")
-        if star.shape[1] != n or star.shape[0] not in (1, b):
-            raise ValueError(f"xy_star must have shape ({n}, 2) or ({b}, {n}, 2), got {np.shape(xy_star)}")
-        for name, a in (("xy", pts), ("xy_star", star)):
-            if not np.isfinite(a).all():
-                raise ValueError(f"{name} must be finite")
-        zs = np.broadcast_to(as_depths(Z_star, b, n, "Z_star"), (b, n))
-        check_depth(zs, "Z_star")
-        star = np.broadcast_to(star, (b, n, 2))
+        zs = as_checked_depths(Z_star, b, n, "Z_star")
         twist, errors = np.zeros((b, 6)), np.zeros((b, 6))
         failed = np.zeros(b, dtype=bool)
         for i in range(b):

@@ -38,8 +38,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from ibvs_gym._checks import as_depths, as_float, as_points, check_depth, check_limit, check_rcond_damping
+from ibvs_gym._checks import as_checked_depths, as_float, as_point_pair, check_limit, check_rcond_damping
 from ibvs_gym.controllers import kernels
+from ibvs_gym.controllers.gains import check_constant_gain
 from ibvs_gym.controllers.law import lstsq
 from ibvs_gym.features.points import point_interaction_matrix
 
@@ -110,9 +111,7 @@ class PartitionedIBVS:
     ) -> None:
         if not isinstance(interaction, str) or interaction not in INTERACTIONS:
             raise ValueError(f"interaction must be one of {list(INTERACTIONS)}, got {interaction!r}")
-        if isinstance(gain, bool) or not isinstance(gain, int | float | np.floating | np.integer):
-            raise ValueError(f"gain must be a positive float (1/s), got {gain!r:.60}")
-        self.gain = as_float(gain, "gain", low=0.0, high=1e6, low_open=True, unit="1/s")
+        self.gain = check_constant_gain(gain)
         self.gain_z = self.gain if gain_z is None else as_float(gain_z, "gain_z", low=0.0, high=1e6, low_open=True)
         self.gain_rz = self.gain if gain_rz is None else as_float(gain_rz, "gain_rz", low=0.0, high=1e6, low_open=True)
         if residual not in ("consistent", "paper"):
@@ -159,22 +158,14 @@ class PartitionedIBVS:
                 behind or too close to the camera.
         """
         del t
-        pts, single = as_points(xy, "xy")
+        pts, star_b, single = as_point_pair(xy, xy_star)
         b, n = pts.shape[:2]
         if n < 3:
             raise ValueError(f"xy: partitioned IBVS needs at least 3 points (an area), got {n}")
-        star, _ = as_points(xy_star, "xy_star")
-        if star.shape[1] != n or star.shape[0] not in (1, b):
-            raise ValueError(f"xy_star must have shape ({n}, 2) or ({b}, {n}, 2), got {np.shape(xy_star)}")
-        for name, a in (("xy", pts), ("xy_star", star)):
-            if not np.isfinite(a).all():
-                raise ValueError(f"{name} must be finite")
         need_z, need_star = self.interaction != "desired", self.interaction != "current"
         z = self._depths(Z, b, n, "Z", need_z or Z_star is None)
         zs = self._depths(Z_star, b, n, "Z_star", need_star)
-        star_b = np.broadcast_to(star, (b, n, 2))
-        pair, order = _layout(star)
-        pair, order = np.broadcast_to(pair, (b, 2)), np.broadcast_to(order, (b, n))
+        pair, order = _layout(star_b)
         d_theta = segment_angle(pts, pair) - segment_angle(star_b, pair)
         d_theta = np.arctan2(np.sin(d_theta), np.cos(d_theta))  # wrap to [-pi, pi]
         log_ratio = np.log(polygon_sigma(star_b, order) / polygon_sigma(pts, order))  # ln(sigma* / sigma)
@@ -205,9 +196,7 @@ class PartitionedIBVS:
             if needed:
                 raise ValueError(f"{name} is required for interaction={self.interaction!r}")
             return None
-        z = as_depths(value, b, n, name)
-        check_depth(z, name)  # finite, > 0 and >= MIN_DEPTH
-        return z
+        return as_checked_depths(value, b, n, name)
 
     def _interaction(
         self, pts: np.ndarray, z: np.ndarray | None, star: np.ndarray, zs: np.ndarray | None

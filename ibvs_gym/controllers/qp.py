@@ -28,8 +28,9 @@ from __future__ import annotations
 import daqp
 import numpy as np
 
-from ibvs_gym._checks import as_depths, as_float, as_points, check_depth, check_limit
+from ibvs_gym._checks import as_checked_depths, as_float, as_point_pair, check_limit
 from ibvs_gym.camera import PinholeCamera
+from ibvs_gym.controllers.gains import check_constant_gain
 from ibvs_gym.features.points import point_interaction_matrix
 
 INTERACTIONS = ("current", "desired", "mean")
@@ -71,10 +72,8 @@ class ConstrainedIBVS:
             raise TypeError(f"camera must be a PinholeCamera, got {type(camera).__name__}")
         if not isinstance(interaction, str) or interaction not in INTERACTIONS:
             raise ValueError(f"interaction must be one of {list(INTERACTIONS)}, got {interaction!r}")
-        if isinstance(gain, bool) or not isinstance(gain, int | float | np.floating | np.integer):
-            raise ValueError(f"gain must be a positive float (1/s), got {gain!r:.60}")
         self.camera, self.interaction = camera, interaction
-        self.gain = as_float(gain, "gain", low=0.0, high=1e6, low_open=True, unit="1/s")
+        self.gain = check_constant_gain(gain)
         self.dt = as_float(dt, "dt", low=0.0, high=10.0, low_open=True, unit="s")
         self.margin_px = as_float(margin_px, "margin_px", low=0.0, high=0.5 * min(camera.width, camera.height))
         self.max_linear = check_limit(max_linear, "max_linear")
@@ -110,15 +109,8 @@ class ConstrainedIBVS:
             RuntimeError: if DAQP fails on a program (it always has the feasible point v = 0).
         """
         del t
-        pts, single = as_points(xy, "xy")
+        pts, star, single = as_point_pair(xy, xy_star)
         b, n = pts.shape[:2]
-        star, _ = as_points(xy_star, "xy_star")
-        if star.shape[1] != n or star.shape[0] not in (1, b):
-            raise ValueError(f"xy_star must have shape ({n}, 2) or ({b}, {n}, 2), got {np.shape(xy_star)}")
-        for name, a in (("xy", pts), ("xy_star", star)):
-            if not np.isfinite(a).all():
-                raise ValueError(f"{name} must be finite")
-        star = np.broadcast_to(star, (b, n, 2))
         L, L_now = self._interaction(pts, Z, star, Z_star, b, n)
         e = (pts - star).reshape(b, 2 * n)
         s = pts.reshape(b, 2 * n)
@@ -151,9 +143,7 @@ class ConstrainedIBVS:
         def depths(value: object, name: str, why: str) -> np.ndarray:
             if value is None:
                 raise ValueError(f"{name} is required {why}")
-            z = as_depths(value, b, n, name)  # type: ignore[arg-type]
-            check_depth(z, name)
-            return np.broadcast_to(z, (b, n))
+            return as_checked_depths(value, b, n, name)  # type: ignore[arg-type]
 
         L_now = point_interaction_matrix(pts, depths(Z, "Z", "(the visibility constraints use L(s, Z))"))
         if self.interaction == "current":

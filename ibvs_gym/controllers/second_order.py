@@ -24,7 +24,7 @@ import math
 
 import numpy as np
 
-from ibvs_gym._checks import as_array, as_depths, as_float, as_points, check_depth, check_limit
+from ibvs_gym._checks import as_checked_depths, as_float, as_point_pair, as_twist_batch, check_limit
 from ibvs_gym.controllers.law import lstsq
 from ibvs_gym.features.points import point_interaction_matrix
 
@@ -98,24 +98,17 @@ class SecondOrderIBVS:
             applied: (B, 6) the twist the camera has now (default: this controller's last command).
         """
         del Z_star, t
-        pts, single = as_points(xy, "xy")
+        pts, star, single = as_point_pair(xy, xy_star)
         b, n = pts.shape[:2]
-        star, _ = as_points(xy_star, "xy_star")
-        if star.shape[1] != n or star.shape[0] not in (1, b):
-            raise ValueError(f"xy_star must have shape ({n}, 2) or ({b}, {n}, 2), got {np.shape(xy_star)}")
-        for name, a in (("xy", pts), ("xy_star", star)):
-            if not np.isfinite(a).all():
-                raise ValueError(f"{name} must be finite")
-        z = np.broadcast_to(as_depths(Z, b, n, "Z"), (b, n))
-        check_depth(z, "Z")
+        z = as_checked_depths(Z, b, n, "Z")
         if applied is not None:
-            v = as_array(applied, "applied").reshape(b, 6)
+            v = as_twist_batch(applied, b, "applied")
         elif self._v is not None and self._v.shape[0] == b:
             v = self._v
         else:
             v = np.zeros((b, 6))
         L = point_interaction_matrix(pts, z)
-        e = (pts - np.broadcast_to(star, (b, n, 2))).reshape(b, 2 * n)
+        e = (pts - star).reshape(b, 2 * n)
         s_dot = np.einsum("bij,bj->bi", L, v).reshape(b, n, 2)
         z_dot = depth_rate(pts, z, v)
         L_dot = (point_interaction_matrix(pts + _H * s_dot, z + _H * z_dot)

@@ -30,8 +30,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from ibvs_gym._checks import as_array, as_depths, as_float, as_points, check_depth, check_limit
+from ibvs_gym._checks import as_checked_depths, as_float, as_point_pair, as_twist_batch, check_limit
 from ibvs_gym.controllers import kernels
+from ibvs_gym.controllers.gains import check_constant_gain
 from ibvs_gym.controllers.law import lstsq
 from ibvs_gym.features.points import point_interaction_matrix
 
@@ -67,9 +68,7 @@ class TrackingIBVS:
     ) -> None:
         if not isinstance(estimator, str) or estimator not in ESTIMATORS:
             raise ValueError(f"estimator must be one of {list(ESTIMATORS)}, got {estimator!r}")
-        if isinstance(gain, bool) or not isinstance(gain, int | float | np.floating | np.integer):
-            raise ValueError(f"gain must be a positive float (1/s), got {gain!r:.60}")
-        self.gain = as_float(gain, "gain", low=0.0, high=1e6, low_open=True, unit="1/s")
+        self.gain = check_constant_gain(gain)
         self.estimator = estimator
         self.dt = as_float(dt, "dt", low=0.0, high=10.0, low_open=True, unit="s")
         self.process_var = as_float(process_var, "process_var", low=0.0, high=1e6, low_open=True)
@@ -121,26 +120,16 @@ class TrackingIBVS:
             ValueError: on bad shapes or values, or a batch size that changes without ``reset``.
         """
         del Z_star, t
-        pts, single = as_points(xy, "xy")
+        pts, star, single = as_point_pair(xy, xy_star)
         b, n = pts.shape[:2]
-        star, _ = as_points(xy_star, "xy_star")
-        if star.shape[1] != n or star.shape[0] not in (1, b):
-            raise ValueError(f"xy_star must have shape ({n}, 2) or ({b}, {n}, 2), got {np.shape(xy_star)}")
-        for name, a in (("xy", pts), ("xy_star", star)):
-            if not np.isfinite(a).all():
-                raise ValueError(f"{name} must be finite")
-        z = as_depths(Z, b, n, "Z")
-        check_depth(z, "Z")
+        z = as_checked_depths(Z, b, n, "Z")
         st = self._rows(b, n)
-        L = point_interaction_matrix(pts, np.broadcast_to(z, (b, n)))
-        e = (pts - np.broadcast_to(star, (b, n, 2))).reshape(b, 2 * n)
+        L = point_interaction_matrix(pts, z)
+        e = (pts - star).reshape(b, 2 * n)
         if applied is None:
             v_prev = st["v"]
         else:
-            v_prev = as_array(applied, "applied")
-            if v_prev.size != 6 * b or v_prev.shape[-1] != 6 or not np.isfinite(v_prev).all():
-                raise ValueError(f"applied must be finite with shape (6,) or ({b}, 6), got {np.shape(applied)}")
-            v_prev = v_prev.reshape(b, 6)
+            v_prev = as_twist_batch(applied, b, "applied")
         seen = ~st["fresh"]
         if self.estimator == "kalman":
             self._kalman(st, seen, e, L, v_prev)
