@@ -330,13 +330,46 @@ class ConstrainedIBVSPolicy(_AnalyticPolicy):
         return self.controller.control(xy, np.maximum(z, MIN_DEPTH), xy_star, z_star)
 
 
-class TrackingIBVSPolicy(_AnalyticPolicy):
+class _StatefulPolicy(_AnalyticPolicy):
+    """A policy whose controller keeps memory per row (``controller.reset(mask)``): a batch of a new size
+    starts every row afresh, SB3's ``episode_start`` (as ``evaluate_policy`` passes it) restarts its rows,
+    and the rows must keep their places from one call to the next (``stateless = False``). The twist
+    applied over the last period is the observation's previous action (clipped, as the plant applied
+    it; zero at an episode's start)."""
+
+    stateless = False
+
+    def __init__(self, observation_space: Any, action_space: Any, max_linear: float, max_angular: float,
+                 dt: float) -> None:  # fmt: skip
+        super().__init__(observation_space, action_space, max_linear, max_angular)
+        self.dt = as_float(dt, "dt", low=0.0, high=10.0, low_open=True, unit="s")
+        self._rows = -1  # the batch size the controller's memory is for
+
+    def reset(self) -> None:
+        """Forget every row's memory (and the clocks)."""
+        super().reset()
+        self.controller.reset()
+        self._rows = -1
+
+    def _begin(self) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        """Restart the controller's rows as this call asks; (the applied twists (B, 6), the observation's blocks)."""
+        b = self._batch.shape[0]
+        if b != self._rows:
+            self.controller.reset()
+            self._rows = b
+        elif self._starts is not None and self._starts.any():
+            self.controller.reset(self._starts)
+        blocks = self.layout.split(self._batch)
+        applied = blocks["prev_action"] * self.limits
+        if self._starts is not None:
+            applied[self._starts] = 0.0
+        return applied, blocks
+
+
+class TrackingIBVSPolicy(_StatefulPolicy):
     """IBVS with a feature-motion estimate for moving targets (``ibvs_gym.controllers.TrackingIBVS``).
 
-    Stateful: it keeps per row the previous error and the estimate; SB3's ``episode_start`` (as
-    ``evaluate_policy`` passes it) restarts the rows that begin an episode, and the rows must keep
-    their places from one call to the next (``stateless = False``). The twist applied over the last
-    period is read from the observation's previous action (clipped, as the plant applied it).
+    Stateful (``_StatefulPolicy``): it keeps per row the previous error and the estimate.
 
     Args:
         observation_space, action_space: the env's spaces.
@@ -347,14 +380,11 @@ class TrackingIBVSPolicy(_AnalyticPolicy):
         **options: process_var, measure_var, integral_gain, switch of TrackingIBVS.
     """
 
-    stateless = False
-
     def __init__(
         self, observation_space: Any, action_space: Any, gain: float = 1.0, estimator: str = "kalman", *,
         max_linear: float, max_angular: float, dt: float = 0.04, **options: Any,
     ) -> None:  # fmt: skip
-        super().__init__(observation_space, action_space, max_linear, max_angular)
-        self.dt = as_float(dt, "dt", low=0.0, high=10.0, low_open=True, unit="s")
+        super().__init__(observation_space, action_space, max_linear, max_angular, dt)
         self.controller = TrackingIBVS(gain, estimator=estimator, dt=self.dt, **options)
 
     @classmethod
@@ -366,28 +396,18 @@ class TrackingIBVSPolicy(_AnalyticPolicy):
     def __repr__(self) -> str:
         return f"TrackingIBVSPolicy({self.controller!r})"
 
-    def reset(self) -> None:
-        """Forget every row's memory (and the clocks)."""
-        super().reset()
-        self.controller.reset()
-
     def _twist(
         self, xy: np.ndarray, z: np.ndarray, xy_star: np.ndarray, z_star: np.ndarray, t: np.ndarray
     ) -> np.ndarray:
-        st = self.controller._state
-        if st is not None and st["e"].shape[0] != xy.shape[0]:
-            self.controller.reset()  # a new batch
-        if self._starts is not None and self._starts.any():
-            self.controller.reset(self._starts)
-        applied = self.layout.split(self._batch)["prev_action"] * self.limits
+        applied, _ = self._begin()
         return self.controller.control(xy, np.maximum(z, MIN_DEPTH), xy_star, applied=applied)
 
 
-class ObservedDepthIBVSPolicy(_AnalyticPolicy):
+class ObservedDepthIBVSPolicy(_StatefulPolicy):
     """IBVS on depths observed from the image motion (``ibvs_gym.controllers.ObservedDepthIBVS``): the
     observation's depth estimates only seed each episode's observer; the twist applied is read from the
-    observation's previous action, the measured points from its visibility flags. Stateful as
-    TrackingIBVSPolicy (``episode_start`` restarts rows).
+    observation's previous action, the measured points from its visibility flags. Stateful
+    (``_StatefulPolicy``).
 
     Args:
         observation_space, action_space: the env's spaces.
@@ -398,14 +418,11 @@ class ObservedDepthIBVSPolicy(_AnalyticPolicy):
         **options: prior_std, process_std, measure_std of the DepthObserver.
     """
 
-    stateless = False
-
     def __init__(
         self, observation_space: Any, action_space: Any, gain: float = 1.0, interaction: str = "current", *,
         max_linear: float, max_angular: float, dt: float = 0.04, **options: Any,
     ) -> None:  # fmt: skip
-        super().__init__(observation_space, action_space, max_linear, max_angular)
-        self.dt = as_float(dt, "dt", low=0.0, high=10.0, low_open=True, unit="s")
+        super().__init__(observation_space, action_space, max_linear, max_angular, dt)
         self.controller = ObservedDepthIBVS(gain, interaction=interaction, dt=self.dt, **options)
 
     @classmethod
@@ -419,21 +436,10 @@ class ObservedDepthIBVSPolicy(_AnalyticPolicy):
     def __repr__(self) -> str:
         return f"ObservedDepthIBVSPolicy({self.controller!r})"
 
-    def reset(self) -> None:
-        """Forget every row's observer (and the clocks)."""
-        super().reset()
-        self.controller.reset()
-
     def _twist(
         self, xy: np.ndarray, z: np.ndarray, xy_star: np.ndarray, z_star: np.ndarray, t: np.ndarray
     ) -> np.ndarray:
-        obs = self.controller.observer
-        if obs.theta is not None and obs.theta.shape[0] != xy.shape[0]:
-            self.controller.reset()  # a new batch
-        if self._starts is not None and self._starts.any() and obs.theta is not None:
-            self.controller.reset(self._starts)
-        blocks = self.layout.split(self._batch)
-        applied = blocks["prev_action"] * self.limits
+        applied, blocks = self._begin()
         return self.controller.control(xy, np.maximum(z, MIN_DEPTH), xy_star, z_star, applied=applied,
                                        valid=blocks["visible"] > 0.5)  # fmt: skip
 
@@ -507,10 +513,10 @@ class BoundaryIBVSPolicy(_AnalyticPolicy):
         return self.controller.control(xy, np.maximum(z, MIN_DEPTH), xy_star, z_star)
 
 
-class SecondOrderIBVSPolicy(_AnalyticPolicy):
+class SecondOrderIBVSPolicy(_StatefulPolicy):
     """Second-order IBVS (``ibvs_gym.controllers.SecondOrderIBVS``) as a policy: it integrates an
-    acceleration into the twist it commands, starting each episode (``episode_start``) from rest; the
-    twist the camera has is read from the observation's previous action. Stateful.
+    acceleration into the twist it commands, starting each episode from rest; the twist the camera has is
+    read from the observation's previous action. Stateful (``_StatefulPolicy``).
 
     Args:
         observation_space, action_space: the env's spaces.
@@ -520,14 +526,11 @@ class SecondOrderIBVSPolicy(_AnalyticPolicy):
         **options: kd, max_linear_accel, max_angular_accel of SecondOrderIBVS.
     """
 
-    stateless = False
-
     def __init__(
         self, observation_space: Any, action_space: Any, kp: float = 4.0, *, max_linear: float, max_angular: float,
         dt: float = 0.04, **options: Any,
     ) -> None:  # fmt: skip
-        super().__init__(observation_space, action_space, max_linear, max_angular)
-        self.dt = as_float(dt, "dt", low=0.0, high=10.0, low_open=True, unit="s")
+        super().__init__(observation_space, action_space, max_linear, max_angular, dt)
         self.controller = SecondOrderIBVS(kp, dt=self.dt, **options)
 
     @classmethod
@@ -542,7 +545,5 @@ class SecondOrderIBVSPolicy(_AnalyticPolicy):
     def _twist(
         self, xy: np.ndarray, z: np.ndarray, xy_star: np.ndarray, z_star: np.ndarray, t: np.ndarray
     ) -> np.ndarray:
-        applied = self.layout.split(self._batch)["prev_action"] * self.limits
-        if self._starts is not None:
-            applied[self._starts] = 0.0  # an episode starts at rest
+        applied, _ = self._begin()
         return self.controller.control(xy, np.maximum(z, MIN_DEPTH), xy_star, applied=applied)
