@@ -14,6 +14,7 @@ of their own (``ibvs_gym.tuning``, ``agents/tune_baselines.py``), which the benc
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
@@ -111,35 +112,17 @@ class Baseline:
         object.__setattr__(self, "options", MappingProxyType(dict(self.options)))
 
     def controller(self, object_points: np.ndarray | None = None, gain: Gain | None = None) -> Controller:
-        """The controller (PBVS needs the target's ``object_points``), at ``gain`` or the entry's; the QP
-        one with the analytic part's image and twist limits (``ANALYTIC_CAMERA``, ``ANALYTIC_LIMITS``)."""
+        """The controller (PBVS needs the target's ``object_points``), at ``gain`` or the entry's; the laws
+        that need an image or twist limits get the analytic part's (``ANALYTIC_CAMERA``, ``ANALYTIC_LIMITS``)."""
         g = self.gain if gain is None else gain
         if self.kind == "ibvs":
             return IBVS(gain=g, **self.options)
-        if self.kind == "partitioned":
-            assert isinstance(g, float)
-            return PartitionedIBVS(g, **self.options)
-        if self.kind == "qp":
-            assert isinstance(g, float)
-            return ConstrainedIBVS(ANALYTIC_CAMERA, g, **ANALYTIC_LIMITS, **self.options)
-        if self.kind == "tracking":  # its memory of the applied twist must be the saturated one
-            assert isinstance(g, float)
-            return TrackingIBVS(g, **ANALYTIC_LIMITS, **self.options)
-        if self.kind == "observed":
-            assert isinstance(g, float)
-            return ObservedDepthIBVS(g, **ANALYTIC_LIMITS, **self.options)
-        if self.kind == "hybrid":
-            assert isinstance(g, float)
-            return HybridVS(g, **self.options)
-        if self.kind == "boundary":
-            assert isinstance(g, float)
-            return BoundaryIBVS(ANALYTIC_CAMERA, g, **self.options)
-        if self.kind == "second_order":
-            assert isinstance(g, float)
-            return SecondOrderIBVS(g, **ANALYTIC_LIMITS, **self.options)  # it integrates the applied twist
-        if object_points is None:
-            raise ValueError("object_points: PBVS needs the target's geometry")
-        return PBVS(object_points, g, **self.options)
+        if self.kind == "pbvs":
+            if object_points is None:
+                raise ValueError("object_points: PBVS needs the target's geometry")
+            return PBVS(object_points, g, **self.options)
+        assert isinstance(g, float)
+        return _CONTROLLERS[self.kind](g, dict(self.options))
 
     def policy(self, env: Any, gain: Gain | None = None) -> Policy:
         """The controller as an SB3-style policy of ``env`` (a single or vector env): its spaces, twist
@@ -152,28 +135,34 @@ class Baseline:
             opts = dict(self.options)
             interaction = opts.pop("interaction", "current")
             return IBVSPolicy(obs_space, act_space, interaction, g, dt=cfg.dt, **lim, **opts)
-        if self.kind == "partitioned":
-            assert isinstance(g, float)
-            return PartitionedIBVSPolicy(obs_space, act_space, g, **lim, **self.options)
-        if self.kind == "qp":
-            assert isinstance(g, float)
-            return ConstrainedIBVSPolicy(obs_space, act_space, cfg.camera, g, dt=cfg.dt, **lim, **self.options)
-        if self.kind == "tracking":
-            assert isinstance(g, float)
-            return TrackingIBVSPolicy(obs_space, act_space, g, dt=cfg.dt, **lim, **self.options)
-        if self.kind == "observed":
-            assert isinstance(g, float)
-            return ObservedDepthIBVSPolicy(obs_space, act_space, g, dt=cfg.dt, **lim, **self.options)
-        if self.kind == "hybrid":
-            assert isinstance(g, float)
-            return HybridVSPolicy(obs_space, act_space, g, **lim, **self.options)
-        if self.kind == "boundary":
-            assert isinstance(g, float)
-            return BoundaryIBVSPolicy(obs_space, act_space, cfg.camera, g, **lim, **self.options)
-        if self.kind == "second_order":
-            assert isinstance(g, float)
-            return SecondOrderIBVSPolicy(obs_space, act_space, g, dt=cfg.dt, **lim, **self.options)
-        return PBVSPolicy(obs_space, act_space, cfg.object_points, g, **lim, **self.options)
+        if self.kind == "pbvs":
+            return PBVSPolicy(obs_space, act_space, cfg.object_points, g, **lim, **self.options)
+        assert isinstance(g, float)
+        return _POLICIES[self.kind]((obs_space, act_space), cfg, g, {**lim, **self.options})
+
+
+#: How each kind beyond IBVS and PBVS is built at a constant gain: the analytic part's controller (with
+#: the image, or the twist limits that a law integrating its own output must share with the simulator),
+#: and the policy of an env's (spaces, config).
+_CONTROLLERS: dict[str, Callable[[float, dict[str, Any]], Controller]] = {
+    "partitioned": lambda g, o: PartitionedIBVS(g, **o),
+    "qp": lambda g, o: ConstrainedIBVS(ANALYTIC_CAMERA, g, **ANALYTIC_LIMITS, **o),
+    "tracking": lambda g, o: TrackingIBVS(g, **ANALYTIC_LIMITS, **o),
+    "observed": lambda g, o: ObservedDepthIBVS(g, **ANALYTIC_LIMITS, **o),
+    "hybrid": lambda g, o: HybridVS(g, **o),
+    "boundary": lambda g, o: BoundaryIBVS(ANALYTIC_CAMERA, g, **o),
+    "second_order": lambda g, o: SecondOrderIBVS(g, **ANALYTIC_LIMITS, **o),
+}
+_POLICIES: dict[str, Callable[[tuple[Any, Any], Any, float, dict[str, Any]], Policy]] = {
+    "partitioned": lambda sp, cfg, g, o: PartitionedIBVSPolicy(*sp, g, **o),
+    "qp": lambda sp, cfg, g, o: ConstrainedIBVSPolicy(*sp, cfg.camera, g, dt=cfg.dt, **o),
+    "tracking": lambda sp, cfg, g, o: TrackingIBVSPolicy(*sp, g, dt=cfg.dt, **o),
+    "observed": lambda sp, cfg, g, o: ObservedDepthIBVSPolicy(*sp, g, dt=cfg.dt, **o),
+    "hybrid": lambda sp, cfg, g, o: HybridVSPolicy(*sp, g, **o),
+    "boundary": lambda sp, cfg, g, o: BoundaryIBVSPolicy(*sp, cfg.camera, g, **o),
+    "second_order": lambda sp, cfg, g, o: SecondOrderIBVSPolicy(*sp, g, dt=cfg.dt, **o),
+}
+assert set(_CONTROLLERS) == set(_POLICIES) == set(KINDS) - {"ibvs", "pbvs"}
 
 
 def _entry(kind: str, gain: Gain = 1.0, in_env: bool = True, **options: Any) -> Baseline:
