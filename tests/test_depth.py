@@ -4,6 +4,7 @@ import math
 
 import numpy as np
 import pytest
+from expm_reference import hat
 from scipy.linalg import expm
 
 from ibvs_gym.controllers import DepthObserver, ObservedDepthIBVS
@@ -13,11 +14,6 @@ from ibvs_gym.policies import IBVSPolicy, ObservedDepthIBVSPolicy
 
 P_O = np.array([[-0.1, -0.1, 0], [0.1, -0.1, 0], [0.1, 0.1, 0], [-0.1, 0.1, 0], [0.0, 0.05, 0.05]])
 DT = 0.04
-
-
-def hat(xi):
-    v, w = xi[:3], xi[3:]
-    return np.array([[0, -w[2], w[1], v[0]], [w[2], 0, -w[0], v[1]], [-w[1], w[0], 0, v[2]], [0, 0, 0, 0.0]])
 
 
 def trajectory(twist_of, steps, noise_px=0.0, seed=0):

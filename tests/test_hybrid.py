@@ -5,6 +5,7 @@ import math
 
 import numpy as np
 import pytest
+from expm_reference import hat
 from scipy.linalg import expm
 from scipy.spatial.transform import Rotation
 
@@ -13,11 +14,6 @@ from ibvs_gym.controllers.hybrid import homography_motion
 
 SQUARE = np.array([[-0.1, -0.1, 0.0], [0.1, -0.1, 0.0], [0.1, 0.1, 0.0], [-0.1, 0.1, 0.0]])
 Z_STAR, DT = 0.75, 0.04
-
-
-def hat(xi):
-    v, w = xi[:3], xi[3:]
-    return np.array([[0, -w[2], w[1], v[0]], [w[2], 0, -w[0], v[1]], [-w[1], w[0], 0, v[2]], [0, 0, 0, 0.0]])
 
 
 def pose(rotvec_deg=(0, 0, 0), t=(0, 0, 0)):

@@ -9,6 +9,7 @@ import math
 import gymnasium as gym
 import numpy as np
 import pytest
+from expm_reference import hat
 from scipy.linalg import expm
 
 from ibvs_gym.controllers import IBVS, PartitionedIBVS
@@ -18,11 +19,6 @@ from ibvs_gym.policies import PartitionedIBVSPolicy
 Z_STAR = 0.75
 SQUARE = np.array([[-0.1, -0.1, 0.0], [0.1, -0.1, 0.0], [0.1, 0.1, 0.0], [-0.1, 0.1, 0.0]])
 DT = 0.04
-
-
-def hat(twist):
-    v, w = twist[:3], twist[3:]
-    return np.array([[0, -w[2], w[1], v[0]], [w[2], 0, -w[0], v[1]], [-w[1], w[0], 0, v[2]], [0, 0, 0, 0.0]])
 
 
 def rot(axis, deg):

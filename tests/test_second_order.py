@@ -4,6 +4,7 @@ import math
 
 import numpy as np
 import pytest
+from expm_reference import hat
 from scipy.linalg import expm
 
 from ibvs_gym.controllers import SecondOrderIBVS
@@ -11,11 +12,6 @@ from ibvs_gym.controllers import SecondOrderIBVS
 SQUARE = np.array([[-0.1, -0.1, 0.0], [0.1, -0.1, 0.0], [0.1, 0.1, 0.0], [-0.1, 0.1, 0.0]])
 T_W_O = np.eye(4)
 T_W_O[2, 3] = 0.75
-
-
-def hat(xi):
-    v, w = xi[:3], xi[3:]
-    return np.array([[0, -w[2], w[1], v[0]], [w[2], 0, -w[0], v[1]], [-w[1], w[0], 0, v[2]], [0, 0, 0, 0.0]])
 
 
 def observe(T_w_c):

@@ -6,6 +6,7 @@ T_c_o expm(hat(xi) h) p_o (the plant moves the target by T_w_o <- T_w_o exp(xi d
 
 import numpy as np
 import pytest
+from expm_reference import hat
 from scipy.linalg import expm
 
 from ibvs_gym.controllers import TrackingIBVS
@@ -14,11 +15,6 @@ from ibvs_gym.features import point_interaction_matrix
 from ibvs_gym.policies import IBVSPolicy, TrackingIBVSPolicy
 
 N_ENVS, STEPS = 60, 500
-
-
-def hat(xi):
-    v, w = xi[:3], xi[3:]
-    return np.array([[0, -w[2], w[1], v[0]], [w[2], 0, -w[0], v[1]], [-w[1], w[0], 0, v[2]], [0, 0, 0, 0.0]])
 
 
 def project(T_c_o, p_o):
