@@ -47,6 +47,7 @@ from ibvs_gym.policies import (
     PBVSPolicy,
     SecondOrderIBVSPolicy,
     TrackingIBVSPolicy,
+    accel_limits_of,
     env_config,
     env_spaces,
 )
@@ -160,7 +161,7 @@ _POLICIES: dict[str, Callable[[tuple[Any, Any], Any, float, dict[str, Any]], Pol
     "observed": lambda sp, cfg, g, o: ObservedDepthIBVSPolicy(*sp, g, dt=cfg.dt, **o),
     "hybrid": lambda sp, cfg, g, o: HybridVSPolicy(*sp, g, **o),
     "boundary": lambda sp, cfg, g, o: BoundaryIBVSPolicy(*sp, cfg.camera, g, **o),
-    "second_order": lambda sp, cfg, g, o: SecondOrderIBVSPolicy(*sp, g, dt=cfg.dt, **o),
+    "second_order": lambda sp, cfg, g, o: SecondOrderIBVSPolicy(*sp, g, dt=cfg.dt, **{**accel_limits_of(cfg), **o}),
 }
 assert set(_CONTROLLERS) == set(_POLICIES) == set(KINDS) - {"ibvs", "pbvs"}
 
@@ -185,8 +186,7 @@ BASELINES: MappingProxyType[str, Baseline] = MappingProxyType(
         "IBVS observed depth": _entry("observed", window=6),
         "2.5D hybrid": _entry("hybrid"),
         "IBVS mean boundary": _entry("boundary", interaction="mean", margin_px=40.0, potential_gain=0.1),
-        # the analytic part only for now: its env row needs a tuning run of its own (Kp, not lambda)
-        "IBVS second order": _entry("second_order", 4.0, in_env=False),
+        "IBVS second order": _entry("second_order", 4.0),
         "PBVS camera": _entry("pbvs", translation="camera"),
         "PBVS object": _entry("pbvs", in_env=False, translation="object"),
     }

@@ -49,6 +49,11 @@ __all__ = [
 DEPTH_FLOOR = 1e-3
 
 
+def accel_limits_of(cfg: Any) -> dict[str, float | None]:
+    """The acceleration limits of an env's ``TaskConfig``, as SecondOrderIBVS's keyword arguments."""
+    return {"max_linear_accel": cfg.max_linear_accel, "max_angular_accel": cfg.max_angular_accel}
+
+
 def env_config(env: Any) -> Any:
     """The task configuration (``TaskConfig``: twist limits, dt, target, camera) of an ibvs_gym env:
     a single env (wrapped or not), a native vector env, or a gymnasium ``SyncVectorEnv`` /
@@ -515,8 +520,10 @@ class BoundaryIBVSPolicy(_AnalyticPolicy):
 
 class SecondOrderIBVSPolicy(_StatefulPolicy):
     """Second-order IBVS (``ibvs_gym.controllers.SecondOrderIBVS``) as a policy: it integrates an
-    acceleration into the twist it commands, starting each episode from rest; the twist the camera has is
-    read from the observation's previous action. Stateful (``_StatefulPolicy``).
+    acceleration into the twist it commands, starting each episode from rest, saturated per axis at the
+    env's twist limits and, by default, at its acceleration limits (``max_linear_accel``,
+    ``max_angular_accel``); the twist the camera has is read from the observation's previous action.
+    Stateful (``_StatefulPolicy``).
 
     Args:
         observation_space, action_space: the env's spaces.
@@ -531,13 +538,16 @@ class SecondOrderIBVSPolicy(_StatefulPolicy):
         dt: float = 0.04, **options: Any,
     ) -> None:  # fmt: skip
         super().__init__(observation_space, action_space, max_linear, max_angular, dt)
-        self.controller = SecondOrderIBVS(kp, dt=self.dt, **options)
+        # the twist limits per axis inside the law: the integrated twist saturates as an actuator's does,
+        # and predict()'s common-factor saturation never rescales it (which would break the acceleration limits)
+        self.controller = SecondOrderIBVS(kp, dt=self.dt, max_linear=max_linear, max_angular=max_angular, **options)
 
     @classmethod
     def from_env(cls, env: Any, kp: float = 4.0, **options: Any) -> SecondOrderIBVSPolicy:
-        """Build from an env (its spaces, twist limits and dt)."""
+        """Build from an env (its spaces, twist and acceleration limits, dt)."""
         lin, ang, dt = cls._limits_of(env)
-        return cls(*env_spaces(env), kp, max_linear=lin, max_angular=ang, dt=dt, **options)
+        return cls(*env_spaces(env), kp, max_linear=lin, max_angular=ang, dt=dt,
+                   **{**accel_limits_of(env_config(env)), **options})  # fmt: skip
 
     def __repr__(self) -> str:
         return f"SecondOrderIBVSPolicy({self.controller!r})"

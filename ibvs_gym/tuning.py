@@ -30,9 +30,13 @@ TUNING_SEED = 4 * 10**6
 #: slope0) with l_inf <= l0. At dt = 0.04 s a gain of 25 moves a linear error to zero in one step and
 #: 50 is the discrete-time stability limit, so the grids reach past the deadbeat gain (40) to show
 #: where the optimum lies rather than stop at an edge.
+#: Kp (1/s^2) of the second-order law, critically damped (Kd = 2 sqrt(Kp)): sqrt(Kp) = 1 .. 30 1/s, the
+#: error's time constant 1 s .. 33 ms (a single step is 40 ms).
+KP_GRID = [1.0, 4.0, 16.0, 36.0, 64.0, 100.0, 144.0, 225.0, 400.0, 625.0, 900.0]
 GRIDS: dict[str, Any] = {
     "gain": [0.5, 1.0, 2.0, 4.0, 8.0, 12.0, 16.0, 20.0, 25.0, 32.0, 40.0],
     "pbvs_gain": [0.5, 1.0, 2.0, 4.0, 8.0, 16.0, 25.0, 40.0],
+    "kp": KP_GRID,
     "adaptive": {"gain_at_zero": [4.0, 8.0, 16.0, 25.0, 40.0], "gain_at_inf": [0.5, 1.0, 2.0, 4.0],
                  "slope_at_zero": [10.0, 30.0, 100.0]},
 }  # fmt: skip
@@ -46,7 +50,7 @@ def grid(baseline: Baseline) -> Iterator[Gain]:
             if linf <= l0:
                 yield AdaptiveGain(l0, linf, slope)
     else:
-        yield from GRIDS["pbvs_gain" if baseline.kind == "pbvs" else "gain"]
+        yield from GRIDS[{"pbvs": "pbvs_gain", "second_order": "kp"}.get(baseline.kind, "gain")]
 
 
 def gain_to_json(gain: Gain) -> float | dict[str, float]:

@@ -63,3 +63,35 @@ def test_reset_restarts_from_rest_and_bad_input():
         SecondOrderIBVS(0.0)
     with pytest.raises(ValueError, match=r"^max_linear_accel "):
         SecondOrderIBVS(max_linear_accel=-1.0)
+
+
+def test_policy_on_an_acceleration_limited_camera_respects_the_limits_and_converges():
+    """On PointServo with 2 m/s^2 and 6 rad/s^2 limits, the second-order policy (the env's limits passed
+    by from_env) commands twists the camera follows exactly (each change within the limits, checked every
+    step against its previous action), and converges on the nominal tier."""
+    from ibvs_gym.envs import PointServoVectorEnv
+    from ibvs_gym.policies import SecondOrderIBVSPolicy
+
+    n, dt = 64, 0.04
+    venv = PointServoVectorEnv(n, max_episode_steps=None, max_linear_accel=2.0, max_angular_accel=6.0)
+    policy = SecondOrderIBVSPolicy.from_env(venv, 64.0)
+    assert policy.controller.accel_limits.tolist() == [2.0] * 3 + [6.0] * 3
+    obs, _ = venv.reset(seed=5)
+    start = np.ones(n, dtype=bool)
+    done = np.zeros(n, dtype=bool)
+    prev = np.zeros((n, 6))
+    steps = np.full(n, 250)
+    for k in range(250):
+        action, _ = policy.predict(obs, episode_start=start, deterministic=True)
+        start[:] = False
+        change = np.abs(action - prev)[~done] * venv.config.limits / dt
+        # float32 actions: within their rounding (1e-7 relative) of the limits
+        assert (change[:, :3] <= 2.0 * (1 + 1e-6)).all() and (change[:, 3:] <= 6.0 * (1 + 1e-6)).all(), k
+        obs, _, term, _, info = venv.step(action)
+        np.testing.assert_allclose(venv.core.plant.applied[~done], action[~done].clip(-1, 1), rtol=0, atol=1e-6)
+        steps[term & ~done & info["is_success"]] = k + 1
+        done |= term
+        prev = action
+        if done.all():
+            break
+    assert (steps < 250).mean() >= 0.95

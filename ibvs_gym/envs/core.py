@@ -73,6 +73,9 @@ class TaskConfig:
     z_max: float
     reward_weights: RewardWeights
     terminate_on_success: bool
+    #: the largest rate of change of the linear / angular twist per axis (m/s^2, rad/s^2); None: no limit
+    max_linear_accel: float | None = None
+    max_angular_accel: float | None = None
 
     @classmethod
     def build(
@@ -98,6 +101,8 @@ class TaskConfig:
         success_bonus: float = 10.0,
         failure_penalty: float = 10.0,
         action_cost: float = 0.01,
+        max_linear_accel: float | None = None,
+        max_angular_accel: float | None = None,
     ) -> TaskConfig:
         cam = PinholeCamera() if camera is None else camera
         if not isinstance(cam, PinholeCamera):
@@ -115,6 +120,10 @@ class TaskConfig:
                                         low_open=True, unit="px")  # fmt: skip
         max_linear = as_float(max_linear, "max_linear", low=0.0, high=1e3, low_open=True, unit="m/s")
         max_angular = as_float(max_angular, "max_angular", low=0.0, high=1e3, low_open=True, unit="rad/s")
+        accel = {}
+        for name, value, unit in (("max_linear_accel", max_linear_accel, "m/s^2"),
+                                  ("max_angular_accel", max_angular_accel, "rad/s^2")):  # fmt: skip
+            accel[name] = None if value is None else as_float(value, name, low=0.0, high=1e6, low_open=True, unit=unit)
         t = get_tier(tier)
         overrides = {
             "pixel_noise": pixel_noise,
@@ -141,6 +150,7 @@ class TaskConfig:
             z_max=5.0,
             reward_weights=RewardWeights(success_bonus, failure_penalty, action_cost),
             terminate_on_success=bool(terminate_on_success),
+            **accel,
         )
 
     @property
@@ -170,6 +180,13 @@ class TaskConfig:
     def limits(self) -> np.ndarray:
         """(6,) twist per unit action: (max_linear x3, max_angular x3)."""
         return np.r_[np.full(3, self.max_linear), np.full(3, self.max_angular)]
+
+    @property
+    def accel_limits(self) -> np.ndarray:
+        """(6,) the largest rate of change of each twist axis (m/s^2 x3, rad/s^2 x3), inf where unlimited."""
+        lin = math.inf if self.max_linear_accel is None else self.max_linear_accel
+        ang = math.inf if self.max_angular_accel is None else self.max_angular_accel
+        return np.r_[np.full(3, lin), np.full(3, ang)]
 
 
 @dataclass(frozen=True)
@@ -213,7 +230,7 @@ class ServoCore:
         self.z_star = z_star.copy()
         self.limits = c.limits
         self.layout = c.layout
-        self.plant = KinematicPlant(b, c.object_points, c.limits, c.dt, c.noise.action_latency)
+        self.plant = KinematicPlant(b, c.object_points, c.limits, c.dt, c.noise.action_latency, c.accel_limits)
         self.sensor = PointSensor(b, cam, c.noise, self.layout, c.xy_bound, c.z_max, self.uv_star, z_star)
         self.task = ServoTask(b, cam, self.uv_star, c.success_tolerance_px, c.z_min, c.z_max, c.reward_weights,
                               c.terminate_on_success)  # fmt: skip

@@ -2,8 +2,10 @@
 
 ``KinematicPlant`` is the free-flying camera of PointServo: B independent rows, each a camera pose
 ``T_w_c`` and a target pose ``T_w_o``. Its actuator clips the normalized action to [-1, 1] per axis,
-delays it by ``action_latency`` steps (a FIFO per row, zeros at the start of an episode) and scales it
-to the twist limits; the camera then moves in its own frame, ``T_w_c <- T_w_c @ se3.exp(twist * dt)``,
+delays it by ``action_latency`` steps (a FIFO per row, zeros at the start of an episode), limits its
+change from the twist in effect to the acceleration limits times dt per axis (a camera or an arm that
+cannot change its velocity at once; no limit by default, and then the twist is the command exactly)
+and scales it to the twist limits; the camera then moves in its own frame, ``T_w_c <- T_w_c @ se3.exp(twist * dt)``,
 and the target along its own twist ``const + amp sin(omega t + phase)`` (zero unless the tier tracks).
 The integration is ``ibvs_gym.geometry.kernels.se3_exp_into``, the kernel behind ``se3.exp`` and
 ``ibvs_gym.sim.KinematicSim`` (``tests/test_plant.py`` checks that the two agree).
@@ -28,6 +30,7 @@ def advance(
     action: np.ndarray,
     queue: np.ndarray,
     limits: np.ndarray,
+    accel_step: np.ndarray,
     dt: float,
     t_w_c: np.ndarray,
     t_w_o: np.ndarray,
@@ -39,8 +42,10 @@ def advance(
     prev_action: np.ndarray,
     applied: np.ndarray,
 ) -> bool:
-    """Move every row one dt: clip the action to [-1, 1], delay it through the latency queue, scale it
-    to the twist limits, integrate the camera in its frame and the target along its own twist.
+    """Move every row one dt: clip the action to [-1, 1], delay it through the latency queue, move the
+    twist in effect (``applied``) towards it by at most ``accel_step`` (6,) per axis (normalized units per
+    step; inf: no limit), scale it to the twist limits, integrate the camera in its frame and the target
+    along its own twist.
 
     Returns False (and changes nothing) if an action is not finite.
     """
@@ -58,13 +63,19 @@ def advance(
             a = min(1.0, max(-1.0, action[b, j]))
             prev_action[b, j] = a
             if lat > 0:
-                applied[b, j] = queue[b, 0, j]
+                c = queue[b, 0, j]
                 for q in range(lat - 1):
                     queue[b, q, j] = queue[b, q + 1, j]
                 queue[b, lat - 1, j] = a
             else:
-                applied[b, j] = a
-            xi[j] = applied[b, j] * limits[j] * dt
+                c = a
+            # the command itself when within reach (bitwise, so no limit changes nothing)
+            if c - applied[b, j] > accel_step[j]:
+                c = applied[b, j] + accel_step[j]
+            elif applied[b, j] - c > accel_step[j]:
+                c = applied[b, j] - accel_step[j]
+            applied[b, j] = c
+            xi[j] = c * limits[j] * dt
         se3_exp_into(xi, step_t)
         right_multiply(t_w_c[b], step_t, tmp)
         moving = twist_omega[b] != 0.0
@@ -104,15 +115,21 @@ class KinematicPlant:
         limits: (6,) twist per unit action (max_linear x3 in m/s, max_angular x3 in rad/s).
         dt: control period, s.
         action_latency: steps between an action and its effect (>= 0).
+        accel_limits: (6,) the largest change of each twist axis per second (m/s^2 x3, rad/s^2 x3; inf: no
+            limit); default none.
     """
 
     def __init__(
-        self, batch: int, object_points: np.ndarray, limits: np.ndarray, dt: float, action_latency: int
-    ) -> None:
+        self, batch: int, object_points: np.ndarray, limits: np.ndarray, dt: float, action_latency: int,
+        accel_limits: np.ndarray | None = None,
+    ) -> None:  # fmt: skip
         b = int(batch)
         self.object_points = np.ascontiguousarray(object_points, dtype=np.float64)
         self.limits = np.ascontiguousarray(limits, dtype=np.float64)
         self.dt = float(dt)
+        accel = np.full(6, np.inf) if accel_limits is None else np.asarray(accel_limits, dtype=np.float64)
+        #: the largest change of the normalized twist per step, (6,)
+        self.accel_step = np.ascontiguousarray(accel * self.dt / self.limits)
         self.T_w_c = np.tile(np.eye(4), (b, 1, 1))
         self.T_w_o = np.tile(np.eye(4), (b, 1, 1))
         self.twist_const = np.zeros((b, 6))
@@ -123,7 +140,7 @@ class KinematicPlant:
         self.queue = np.zeros((b, int(action_latency), 6))
         #: the last action after clipping, (B, 6) (before the latency queue)
         self.prev_action = np.zeros((b, 6))
-        #: the action that took effect at the last step, (B, 6) in [-1, 1]
+        #: the normalized twist in effect over the last step, (B, 6) in [-1, 1]
         self.applied = np.zeros((b, 6))
         self.points_c = np.zeros((b, self.object_points.shape[0], 3))
 
@@ -131,20 +148,21 @@ class KinematicPlant:
         self, rows: np.ndarray, T_c_o: np.ndarray, motion: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
     ) -> None:
         """Start rows with the camera at the world origin, the target at T_c_o (k, 4, 4), the target
-        motion (constant twist (k, 6), amplitude (k, 6), omega (k,), phase (k,)), an empty queue."""
+        motion (constant twist (k, 6), amplitude (k, 6), omega (k,), phase (k,)), an empty queue, at rest."""
         self.T_w_c[rows] = np.eye(4)
         self.T_w_o[rows] = T_c_o
         self.twist_const[rows], self.twist_amp[rows], self.twist_omega[rows], self.twist_phase[rows] = motion
         self.step_count[rows] = 0
         self.queue[rows] = 0.0
         self.prev_action[rows] = 0.0
+        self.applied[rows] = 0.0
 
     def advance(self, action: np.ndarray) -> bool:
         """Apply (B, 6) C-contiguous float64 actions for one dt; False (nothing moved) if one is not finite."""
         return bool(
             advance(
-                action, self.queue, self.limits, self.dt, self.T_w_c, self.T_w_o, self.twist_const, self.twist_amp,
-                self.twist_omega, self.twist_phase, self.step_count, self.prev_action, self.applied,
+                action, self.queue, self.limits, self.accel_step, self.dt, self.T_w_c, self.T_w_o, self.twist_const,
+                self.twist_amp, self.twist_omega, self.twist_phase, self.step_count, self.prev_action, self.applied,
             )
         )  # fmt: skip
 

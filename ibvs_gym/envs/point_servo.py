@@ -120,6 +120,8 @@ class PointServoEnv(gym.Env):
     | `success_bonus`        | float                  | `10.0`         | reward on the step that reaches success (>= 0) |
     | `failure_penalty`      | float                  | `10.0`         | penalty on the step that fails (>= 0) |
     | `action_cost`          | float                  | `0.01`         | weight c of the action cost -c \|\|a\|\|^2 (>= 0) |
+    | `max_linear_accel`     | float \| None          | `None`         | largest change of vx, vy, vz per second, m/s^2 (the twist follows the action at most this fast); None: none |
+    | `max_angular_accel`    | float \| None          | `None`         | the same for wx, wy, wz, rad/s^2 |
     | `render_scale`         | float                  | `0.5`          | size of the rendered frame relative to the camera image |
 
     ## Version History
@@ -150,6 +152,8 @@ class PointServoEnv(gym.Env):
         success_bonus: float = 10.0,
         failure_penalty: float = 10.0,
         action_cost: float = 0.01,
+        max_linear_accel: float | None = None,
+        max_angular_accel: float | None = None,
         render_scale: float = 0.5,
     ) -> None:
         self._config = TaskConfig.build(
@@ -159,6 +163,7 @@ class PointServoEnv(gym.Env):
             intrinsics_error=intrinsics_error, action_latency=action_latency, feature_dropout=feature_dropout,
             terminate_on_success=self._terminate_on_success, success_bonus=success_bonus,
             failure_penalty=failure_penalty, action_cost=action_cost,
+            max_linear_accel=max_linear_accel, max_angular_accel=max_angular_accel,
         )  # fmt: skip
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             human = " ('human': gym.make(..., render_mode='human') adds gymnasium's HumanRendering; needs pygame)"

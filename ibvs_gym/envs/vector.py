@@ -77,6 +77,8 @@ class PointServoVectorEnv(VectorEnv):
         success_bonus: float = 10.0,
         failure_penalty: float = 10.0,
         action_cost: float = 0.01,
+        max_linear_accel: float | None = None,
+        max_angular_accel: float | None = None,
         render_mode: str | None = None,
         render_scale: float = 0.5,
     ) -> None:
@@ -98,6 +100,7 @@ class PointServoVectorEnv(VectorEnv):
             depth_noise=depth_noise, intrinsics_error=intrinsics_error, action_latency=action_latency,
             feature_dropout=feature_dropout, terminate_on_success=self._terminate_on_success,
             success_bonus=success_bonus, failure_penalty=failure_penalty, action_cost=action_cost,
+            max_linear_accel=max_linear_accel, max_angular_accel=max_angular_accel,
         )  # fmt: skip
         render_scale = as_float(render_scale, "render_scale", low=0.0, high=4.0, low_open=True)
         if round(min(self.config.camera.width, self.config.camera.height) * render_scale) < 16:
