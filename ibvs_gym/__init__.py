@@ -30,6 +30,12 @@ _ENTRY_POINTS = {
     "ibvs_gym/PointTracking-v0": ("PointTrackingEnv", "PointTrackingVectorEnv"),
 }
 
+#: The MuJoCo envs (``ibvs_gym.envs.arm_servo``; mujoco is imported when one is made).
+ARM_ENV_IDS = ("ibvs_gym/ArmServo-v0",)
+if "ibvs_gym/ArmServo-v0" not in registry:
+    register(id="ibvs_gym/ArmServo-v0", entry_point="ibvs_gym.envs.arm_servo:ArmServoEnv",
+             max_episode_steps=MAX_EPISODE_STEPS)  # fmt: skip
+
 for _id, (_single, _vector) in _ENTRY_POINTS.items():
     if _id not in registry:
         register(

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -221,7 +222,7 @@ class TrueState:
 class ServoCore:
     """B episodes of the servo task (see the module docstring)."""
 
-    def __init__(self, config: TaskConfig, batch: int) -> None:
+    def __init__(self, config: TaskConfig, batch: int, plant: Any = None) -> None:
         self.cfg = c = config
         self.B = b = int(batch)
         cam = c.camera
@@ -230,7 +231,9 @@ class ServoCore:
         self.z_star = z_star.copy()
         self.limits = c.limits
         self.layout = c.layout
-        self.plant = KinematicPlant(b, c.object_points, c.limits, c.dt, c.noise.action_latency, c.accel_limits)
+        # another plant (the MuJoCo arm) has the same methods, and a ``failure`` (B,) of its own reasons
+        self.plant = plant or KinematicPlant(b, c.object_points, c.limits, c.dt, c.noise.action_latency,
+                                             c.accel_limits)  # fmt: skip
         self.sensor = PointSensor(b, cam, c.noise, self.layout, c.xy_bound, c.z_max, self.uv_star, z_star)
         self.task = ServoTask(b, cam, self.uv_star, c.success_tolerance_px, c.z_min, c.z_max, c.reward_weights,
                               c.terminate_on_success)  # fmt: skip
@@ -277,6 +280,13 @@ class ServoCore:
         T_c_o = c.tier.sample_poses(rngs, c.camera, c.object_points, c.T_cd_o, c.margin_px)
         if explicit is not None:
             T_c_o = np.broadcast_to(explicit, T_c_o.shape)
+        reachable = getattr(self.plant, "reachable", None)
+        if reachable is not None:  # a plant with a workspace (the arm) redraws the starts it cannot take
+
+            def draw(g: list[np.random.Generator]) -> np.ndarray:
+                return c.tier.sample_poses(g, c.camera, c.object_points, c.T_cd_o, c.margin_px)
+
+            T_c_o = reachable(T_c_o, rngs, explicit is not None, draw)
         # then, per row, one call for the other uniforms and one for the noise stream's seed
         u = np.array([rng.random(MOTION_DRAWS + self.sensor.draws) for rng in rngs]).reshape(r.size, -1)
         seeds = np.array([rng.integers(0, 2**63, dtype=np.uint64) for rng in rngs], dtype=np.uint64)
@@ -302,6 +312,10 @@ class ServoCore:
         p = self.plant
         points_c = p.camera_points(rows)
         self.task.assess(rows, points_c)
+        failure = getattr(p, "failure", None)
+        if failure is not None:  # the plant's events (joint limit, contact) where the image gives none
+            reason = self.task.reason
+            reason[rows] = np.where(reason[rows] == 0, failure[rows], reason[rows])
         self.sensor.observe(rows, points_c, p.step_count, p.prev_action, self.obs)
 
     def step(self, action: np.ndarray) -> None:

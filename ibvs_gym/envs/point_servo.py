@@ -178,7 +178,7 @@ class PointServoEnv(gym.Env):
         self.render_mode = render_mode
         self.render_scale = float(render_scale)
         self.metadata = {**self.metadata, "render_fps": round(1.0 / self._config.dt)}
-        self._core = ServoCore(self._config, 1)
+        self._core = self._make_core()
         low, high = self._config.obs_bounds()
         self.observation_space = self._make_observation_space(low, high)
         self.action_space = spaces.Box(-1.0, 1.0, (6,), np.float32)
@@ -187,6 +187,9 @@ class PointServoEnv(gym.Env):
         self._was_reset = False
 
     _terminate_on_success = True
+
+    def _make_core(self) -> ServoCore:
+        return ServoCore(self._config, 1)
 
     def _make_observation_space(self, low: np.ndarray, high: np.ndarray) -> spaces.Space:
         return spaces.Box(low, high, dtype=np.float32)

@@ -25,7 +25,8 @@ from ibvs_gym.camera import PinholeCamera
 
 # Failure reasons (0 = none), in order of precedence.
 NONE, BEHIND_CAMERA, TOO_CLOSE, TOO_FAR, OUT_OF_VIEW = 0, 1, 2, 3, 4
-REASONS = ("", "behind_camera", "too_close", "too_far", "out_of_view")
+#: The failure reasons (index 0: none); the last three are the arm plant's (``ibvs_gym.arm.plant``).
+REASONS = ("", "behind_camera", "too_close", "too_far", "out_of_view", "joint_limit", "singular", "collision")
 #: The reward terms, in the order of ``ServoTask.terms``'s columns (``info["reward_<term>"]``).
 TERMS = ("progress", "success", "failure", "action")
 

@@ -1,0 +1,300 @@
+"""The eye-in-hand arm as a plant of the servo envs: the same three methods and state as
+``ibvs_gym.envs.plant.KinematicPlant`` (``reset_rows``, ``advance``, ``camera_points``, ``T_c_o``), so the
+sensor, the task, the observation and the action carry over unchanged.
+
+An action becomes a joint motion in four steps, per row:
+
+1. the actuator of the kinematic plant: clip to [-1, 1], the latency queue, the acceleration limits,
+   scaling by the twist limits: the camera twist (v, w) in the camera frame;
+2. rotated into the world, (R_w_c v, R_w_c w), the twist of the camera site (MuJoCo's ``mj_jacSite``
+   gives the site's world-frame linear and angular velocity Jacobians, after ``mj_kinematics`` and
+   ``mj_comPos`` of the current configuration);
+3. joint velocities by damped least squares, qdot = J^T (J J^T + mu^2 I)^-1 xi (Nakamura & Hanafusa,
+   1986; mu = ``damping``), scaled by a common factor to the 180 deg/s joint speed limit;
+4. integrated over the control period in ``substeps``, the Jacobian re-evaluated at each one (so that a
+   constant camera-frame twist is followed as the kinematic plant's exp(twist dt)):
+   ``mode="kinematic"`` adds qdot dt / substeps to the joint angles (``mj_kinematics`` only: fast, no
+   dynamics); ``mode="physics"`` ramps the position servos' set points along qdot and runs
+   ``mj_step`` at the model's 2 ms timestep (the arm's inertia, the servos' lag, joint limits and
+   contacts act; ``gravcomp`` on the links stands for the robot's gravity compensation).
+
+Events end the episode through the task's failure reasons: ``joint_limit`` (a joint within 0.01 rad of
+its range), ``singular`` (the smallest singular value of the camera Jacobian below ``singular_sv``) and
+``collision`` (any contact between the arm, the pedestal, the table and the plate).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+from ibvs_gym.arm.scene import JOINT_SPEED, Scene, mujoco, site_pose
+from ibvs_gym.envs.task import REASONS
+from ibvs_gym.geometry import relative_poses, se3
+
+JOINT_LIMIT, SINGULAR, COLLISION = (REASONS.index(r) for r in ("joint_limit", "singular", "collision"))
+#: About the joint configuration of the default desired camera pose (elbow up, wrist down, the pan
+#: within +-pi); ``solve_ik`` refines it for the env's desired pose.
+HOME = np.array([2.84, -1.61, 2.10, -2.06, -1.57, -0.30])
+_LIMIT_MARGIN = 0.01  # rad
+
+
+class IKFailed(ValueError):
+    """The camera pose asked for cannot be reached (within the joint limits, without contact)."""
+
+
+def camera_jacobian(model: mujoco.MjModel, data: mujoco.MjData, site: int, out: np.ndarray) -> None:
+    """out (6, nv) = [jacp; jacr] of the site, world frame (positions must be current)."""
+    mujoco.mj_jacSite(model, data, out[:3], out[3:], site)
+
+
+def _refresh(model: mujoco.MjModel, data: mujoco.MjData) -> None:
+    mujoco.mj_kinematics(model, data)
+    mujoco.mj_comPos(model, data)
+
+
+def solve_ik(
+    scene: Scene, data: mujoco.MjData, T_w_c: np.ndarray, q0: np.ndarray, iterations: int = 50, tol: float = 1e-10
+) -> np.ndarray:
+    """Joint angles that put the camera site at ``T_w_c``, by Gauss-Newton with damping from ``q0``
+    (the branch of q0 is kept: start from the desired configuration).
+
+    Raises:
+        IKFailed: if the pose is not reached within ``tol`` (squared twist norm), or the solution is
+            out of the joint ranges (with a 0.01 rad margin).
+    """
+    m = scene.model
+    J = np.empty((6, m.nv))
+    q = np.array(q0, dtype=np.float64)
+    for _ in range(iterations):
+        data.qpos[:] = q
+        _refresh(m, data)
+        T = site_pose(data, scene.camera_site)
+        err_body = se3.log(se3.inverse(T) @ T_w_c)  # the body twist from the current to the goal pose
+        R = T[:3, :3]
+        err = np.r_[R @ err_body[:3], R @ err_body[3:]]
+        if err_body @ err_body < tol:
+            break
+        camera_jacobian(m, data, scene.camera_site, J)
+        q = q + J.T @ np.linalg.solve(J @ J.T + 1e-6 * np.eye(6), err)
+    else:
+        raise IKFailed("the camera pose is out of the arm's reach")
+    lo, hi = m.jnt_range[:, 0] + _LIMIT_MARGIN, m.jnt_range[:, 1] - _LIMIT_MARGIN
+    if (q < lo).any() or (q > hi).any():
+        raise IKFailed("the camera pose needs a joint beyond its range")
+    return q
+
+
+class ArmPlant:
+    """B arms (one ``MjData`` each, one model) carrying the camera (see the module docstring).
+
+    Args:
+        batch: number of rows B.
+        scene: the compiled scene (``build_scene``).
+        object_points: (N, 3) target points in the target frame, m.
+        limits, dt, action_latency, accel_limits: as ``KinematicPlant``.
+        T_cd_o: (4, 4) the target in the desired camera frame: the home configuration is solved for it.
+        mode: "physics" (position servos, ``mj_step``) or "kinematic" (joint velocities integrated).
+        substeps: Jacobian evaluations per control period (kinematic mode); physics mode runs
+            dt / timestep MuJoCo steps and re-solves every dt / substeps.
+        damping: mu of the damped least squares.
+        singular_sv: smallest singular value of the camera Jacobian below which the episode ends.
+    """
+
+    def __init__(
+        self,
+        batch: int,
+        scene: Scene,
+        object_points: np.ndarray,
+        limits: np.ndarray,
+        dt: float,
+        action_latency: int,
+        accel_limits: np.ndarray,
+        T_cd_o: np.ndarray,
+        mode: str = "physics",
+        substeps: int = 4,
+        damping: float = 0.02,
+        singular_sv: float = 0.01,
+    ) -> None:
+        if mode not in ("physics", "kinematic"):
+            raise ValueError(f"mode must be 'physics' or 'kinematic', got {mode!r}")
+        b = int(batch)
+        self.scene = scene
+        self.model = m = scene.model
+        self.mode = mode
+        self.object_points = np.ascontiguousarray(object_points, dtype=np.float64)
+        self.limits = np.asarray(limits, dtype=np.float64)
+        self.dt = float(dt)
+        self.accel_step = np.asarray(accel_limits, dtype=np.float64) * self.dt / self.limits
+        self.substeps = int(substeps)
+        n_mj = self.dt / m.opt.timestep
+        if mode == "physics" and (abs(n_mj - round(n_mj)) > 1e-9 or round(n_mj) % self.substeps):
+            raise ValueError(f"dt: {dt} s must be a multiple of {self.substeps} MuJoCo steps of {m.opt.timestep} s")
+        self._mj_steps = round(n_mj)
+        self.damping = float(damping)
+        self.singular_sv = float(singular_sv)
+        self.datas = [mujoco.MjData(m) for _ in range(b)]
+        # As the kinematic plant's, the poses are in each episode's world: the camera's frame at its start.
+        # T_start is that frame in MuJoCo's world.
+        self.T_start = np.tile(np.eye(4), (b, 1, 1))
+        self.T_w_c = np.tile(np.eye(4), (b, 1, 1))
+        self.T_w_o = np.tile(scene.T_w_o, (b, 1, 1))
+        self.step_count = np.zeros(b, dtype=np.int64)
+        self.queue = np.zeros((b, int(action_latency), 6))
+        self.prev_action = np.zeros((b, 6))
+        self.applied = np.zeros((b, 6))
+        self.points_c = np.zeros((b, self.object_points.shape[0], 3))
+        #: starts of the tier redrawn because the arm could not take them (since construction)
+        self.redraws = 0
+        #: per row, a failure reason of the arm (index in REASONS; 0: none) at the last step
+        self.failure = np.zeros(b, dtype=np.int64)
+        self._J = np.empty((6, m.nv))
+        self._lo = m.jnt_range[:, 0] + _LIMIT_MARGIN
+        self._hi = m.jnt_range[:, 1] - _LIMIT_MARGIN
+        self.T_w_cd = scene.T_w_o @ se3.inverse(np.asarray(T_cd_o, dtype=np.float64))
+        self.q_home = solve_ik(scene, self.datas[0], self.T_w_cd, HOME)
+
+    # ------------------------------------------------------------------------------------------
+    def start_configuration(self, T_c_o: np.ndarray) -> np.ndarray:
+        """The joint angles (6,) of a start with the target at T_c_o in the camera frame (IK from the
+        home configuration); raises IKFailed when the arm cannot take it or would touch something there."""
+        d = self.datas[0]
+        q = solve_ik(self.scene, d, self.scene.T_w_o @ se3.inverse(T_c_o), self.q_home)
+        d.qpos[:] = q
+        _refresh(self.model, d)
+        mujoco.mj_collision(self.model, d)
+        if d.ncon:
+            raise IKFailed("the arm would be in contact at that start")
+        return q
+
+    def reachable(
+        self,
+        T_c_o: np.ndarray,
+        rngs: list[np.random.Generator],
+        explicit: bool,
+        draw: Callable[[list[np.random.Generator]], np.ndarray],
+    ) -> np.ndarray:
+        """The starts T_c_o (k, 4, 4) with each one the arm cannot take redrawn from its row's generator
+        (``draw``, the tier's sampler; up to 100 times, counted in ``redraws``).
+
+        Raises:
+            ValueError: for an explicit start (``explicit``) the arm cannot take, or a tier whose draws the
+                arm cannot take 100 times in a row.
+        """
+        out = np.array(T_c_o, dtype=np.float64)
+        for i in range(out.shape[0]):
+            for _ in range(100):
+                try:
+                    self.start_configuration(out[i])
+                    break
+                except IKFailed as exc:
+                    if explicit:
+                        raise ValueError(f"options['T_c_o']: {exc}") from None
+                    self.redraws += 1
+                    out[i] = draw([rngs[i]])[0]
+            else:
+                raise ValueError("tier: 100 starts in a row are out of the arm's reach")
+        return out
+
+    def reset_rows(
+        self, rows: np.ndarray, T_c_o: np.ndarray, motion: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+    ) -> None:
+        """Start rows at rest in the configurations that give T_c_o (k, 4, 4) (``start_configuration``
+        must succeed for each; the env redraws those that fail). The target is fixed to the table."""
+        if any(np.any(x != 0) for x in motion):
+            raise ValueError("tier: the arm's target is fixed to the table; a moving-target tier does not apply")
+        for i, r in enumerate(np.asarray(rows)):
+            q = self.start_configuration(T_c_o[i])
+            d = self.datas[r]
+            mujoco.mj_resetData(self.model, d)
+            d.qpos[:] = q
+            d.ctrl[:] = q
+            _refresh(self.model, d)
+            self.T_start[r] = site_pose(d, self.scene.camera_site)
+            self.T_w_c[r] = np.eye(4)
+            self.T_w_o[r] = se3.inverse(self.T_start[r]) @ self.scene.T_w_o
+        self.step_count[rows] = 0
+        self.queue[rows] = 0.0
+        self.prev_action[rows] = 0.0
+        self.applied[rows] = 0.0
+        self.failure[rows] = 0
+
+    def _actuate(self, action: np.ndarray) -> np.ndarray:
+        """The kinematic plant's actuator (clip, latency, acceleration limits): the normalized twist (B, 6)."""
+        a = np.clip(action, -1.0, 1.0)
+        self.prev_action[:] = a
+        if self.queue.shape[1]:
+            c = self.queue[:, 0].copy()
+            self.queue[:, :-1] = self.queue[:, 1:]
+            self.queue[:, -1] = a
+        else:
+            c = a
+        self.applied[:] = np.clip(c, self.applied - self.accel_step, self.applied + self.accel_step)
+        return self.applied * self.limits
+
+    def joint_velocities(self, d: mujoco.MjData, twist_c: np.ndarray) -> np.ndarray:
+        """qdot (nv,) for the camera twist (6,) in the camera frame, at d's current configuration."""
+        J = self._J
+        camera_jacobian(self.model, d, self.scene.camera_site, J)
+        R = d.site_xmat[self.scene.camera_site].reshape(3, 3)
+        xi = np.r_[R @ twist_c[:3], R @ twist_c[3:]]
+        qdot = J.T @ np.linalg.solve(J @ J.T + self.damping**2 * np.eye(6), xi)
+        peak = np.abs(qdot).max() / JOINT_SPEED
+        return qdot / max(peak, 1.0)
+
+    def advance(self, action: np.ndarray) -> bool:
+        """Apply (B, 6) actions for one dt; False (nothing moved) if one is not finite."""
+        if not np.isfinite(action).all():
+            return False
+        twist = self._actuate(action)
+        m = self.model
+        for r, d in enumerate(self.datas):
+            if self.mode == "kinematic":
+                for _ in range(self.substeps):
+                    d.qpos[:] += self.joint_velocities(d, twist[r]) * (self.dt / self.substeps)
+                    _refresh(m, d)
+            else:
+                per = self._mj_steps // self.substeps
+                for _ in range(self.substeps):
+                    _refresh(m, d)
+                    ramp = self.joint_velocities(d, twist[r]) * m.opt.timestep
+                    for _ in range(per):
+                        d.ctrl[:] += ramp
+                        mujoco.mj_step(m, d)
+                _refresh(m, d)
+            self.T_w_c[r] = se3.inverse(self.T_start[r]) @ site_pose(d, self.scene.camera_site)
+            self.failure[r] = self._event(d)
+        self.step_count += 1
+        return True
+
+    def _event(self, d: mujoco.MjData) -> int:
+        """The arm's failure reason at d's (current) configuration, 0 if none."""
+        q = d.qpos
+        if (q < self._lo).any() or (q > self._hi).any():
+            return JOINT_LIMIT
+        mujoco.mj_collision(self.model, d)
+        if d.ncon:
+            return COLLISION
+        camera_jacobian(self.model, d, self.scene.camera_site, self._J)
+        if np.linalg.svd(self._J, compute_uv=False)[-1] < self.singular_sv:
+            return SINGULAR
+        return 0
+
+    def joint_positions(self) -> np.ndarray:
+        """(B, 6) joint angles, rad."""
+        return np.array([d.qpos.copy() for d in self.datas])
+
+    def camera_points(self, rows: np.ndarray) -> np.ndarray:
+        """The target points in the camera frames, (B, N, 3) (only ``rows`` are brought up to date)."""
+        rows = np.asarray(rows)
+        T_c_o = relative_poses(self.T_w_c[rows], self.T_w_o[rows])
+        self.points_c[rows] = self.object_points @ T_c_o[:, :3, :3].transpose(0, 2, 1) + T_c_o[:, None, :3, 3]
+        return self.points_c
+
+    def T_c_o(self) -> np.ndarray:
+        """(B, 4, 4) true target poses in the camera frames."""
+        return relative_poses(self.T_w_c, self.T_w_o)
+
+
+__all__ = ["COLLISION", "HOME", "JOINT_LIMIT", "SINGULAR", "ArmPlant", "IKFailed", "solve_ik"]

@@ -1,0 +1,119 @@
+"""The eye-in-hand arm env: PointServo's task, observation and action on a MuJoCo arm."""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar
+
+import numpy as np
+
+from ibvs_gym._checks import as_float, as_int
+from ibvs_gym.envs.core import ServoCore
+from ibvs_gym.envs.point_servo import PointServoEnv
+
+
+class ArmServoEnv(PointServoEnv):
+    r"""Servo the camera on the flange of a 6-DOF arm (the UR5e's kinematics) to the target on the table.
+
+    The task, the observation, the action (a normalized camera twist in the camera frame), the rewards,
+    the tiers and the noise are PointServo-v0's (see its documentation), so that its policies and the
+    shipped PPO apply unchanged. What differs is the plant (``ibvs_gym.arm.plant.ArmPlant``): the twist
+    moves the arm through the camera's Jacobian (damped least squares, joint speeds of 180 deg/s), in
+    MuJoCo physics (position servos, 2 ms steps) or, with `mode="kinematic"`, by integrating the joint
+    velocities (no dynamics, faster). The scene (``ibvs_gym/data/mjcf/ur5e_servo.xml``): the arm on a
+    0.5 m pedestal, the camera 0.05 m along the flange's axis, the target plate on the table; at the
+    desired pose the camera looks straight down from 0.75 m.
+
+    ## Starting State
+    The tier's draw of the target pose in the camera frame, reached by inverse kinematics from the
+    desired configuration; a draw the arm cannot take (out of reach, beyond a joint range, in contact)
+    is redrawn from the episode's generator (counted in ``env.unwrapped.core.plant.redraws``).
+    Moving-target tiers (``tracking``) do not apply.
+
+    ## Episode End
+    PointServo's, and three failures of the arm (`info["failure_reason"]`): `joint_limit` (a joint
+    within 0.01 rad of its range), `singular` (the camera Jacobian's smallest singular value below
+    0.01) and `collision` (a contact between the arm, the pedestal, the table and the plate).
+
+    ## Arguments
+    PointServoEnv's (except `render_scale`), and:
+
+    | Parameter  | Type  | Default     | Description |
+    |------------|-------|-------------|-------------|
+    | `mode`     | str   | `"physics"` | `"physics"` (MuJoCo dynamics) or `"kinematic"` (joint velocities integrated) |
+    | `substeps` | int   | `4`         | Jacobian evaluations per control period |
+    | `damping`  | float | `0.02`      | damping mu of the least-squares joint velocities |
+    | `render_mode` | str \| None | `None` | `"rgb_array"`: an external view of the arm |
+    | `render_width`, `render_height` | int | `480`, `360` | the external view's size, px |
+
+    `info` adds `joint_positions` (6,), rad.
+
+    ## Version History
+    - v0: initial release.
+    """
+
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 25}
+
+    def __init__(
+        self,
+        render_mode: str | None = None,
+        *,
+        mode: str = "physics",
+        substeps: int = 4,
+        damping: float = 0.02,
+        render_width: int = 480,
+        render_height: int = 360,
+        **kwargs: Any,
+    ) -> None:
+        if mode not in ("physics", "kinematic"):
+            raise ValueError(f"mode must be 'physics' or 'kinematic', got {mode!r}")
+        self._mode = mode
+        self._substeps = as_int(substeps, "substeps", low=1, high=100)
+        self._damping = as_float(damping, "damping", low=0.0, high=1.0)
+        self._render_size = (as_int(render_width, "render_width", low=16, high=4096),
+                             as_int(render_height, "render_height", low=16, high=4096))  # fmt: skip
+        self._renderer: Any = None
+        super().__init__(render_mode=render_mode, **kwargs)
+
+    def _make_core(self) -> ServoCore:
+        from ibvs_gym.arm.plant import ArmPlant
+        from ibvs_gym.arm.scene import build_scene
+
+        c = self._config
+        scene = build_scene(c.camera, c.object_points)
+        plant = ArmPlant(1, scene, c.object_points, c.limits, c.dt, c.noise.action_latency, c.accel_limits,
+                         c.T_cd_o, mode=self._mode, substeps=self._substeps, damping=self._damping)  # fmt: skip
+        return ServoCore(c, 1, plant=plant)
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
+        obs, info = super().reset(seed=seed, options=options)
+        return obs, self._arm_info(info)
+
+    def step(self, action: np.ndarray) -> tuple[Any, float, bool, bool, dict[str, Any]]:
+        obs, reward, terminated, truncated, info = super().step(action)
+        return obs, reward, terminated, truncated, self._arm_info(info)
+
+    def _arm_info(self, info: dict[str, Any]) -> dict[str, Any]:
+        info["joint_positions"] = self._core.plant.datas[0].qpos.copy()
+        return info
+
+    def render(self) -> np.ndarray | None:
+        if self.render_mode is None:
+            return super().render()
+        import mujoco
+
+        plant = self._core.plant
+        if self._renderer is None:  # created in the process that renders, on first use
+            w, h = self._render_size
+            self._renderer = mujoco.Renderer(plant.model, h, w)
+        mujoco.mj_camlight(plant.model, plant.datas[0])  # the cameras' poses (mj_kinematics leaves them)
+        self._renderer.update_scene(plant.datas[0], plant.scene.external_camera)
+        return self._renderer.render().copy()
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+        super().close()
+
+
+__all__ = ["ArmServoEnv"]

@@ -1,0 +1,227 @@
+"""The MuJoCo eye-in-hand arm (ArmServo-v0) against independent facts: Universal Robots' DH forward
+kinematics written here in numpy, finite differences of it for the Jacobian, the free-flying camera's
+exp integration, the pinhole projection against marker centroids detected in MuJoCo's rendered images."""
+
+import math
+
+import cv2
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import ibvs_gym  # noqa: F401  (registers the envs)
+from ibvs_gym.arm.plant import HOME, IKFailed, solve_ik
+from ibvs_gym.arm.scene import T_F_C, build_scene, mujoco, site_pose
+from ibvs_gym.camera import PinholeCamera
+from ibvs_gym.envs import PointServoVectorEnv
+from ibvs_gym.envs.core import polygon_target
+from ibvs_gym.envs.scenarios import get_tier
+
+# Universal Robots' published DH parameters of the UR5e (standard convention)
+DH_D = [0.1625, 0.0, 0.0, 0.1333, 0.0997, 0.0996]
+DH_A = [0.0, -0.425, -0.3922, 0.0, 0.0, 0.0]
+DH_ALPHA = [math.pi / 2, 0.0, 0.0, math.pi / 2, -math.pi / 2, 0.0]
+T_W_BASE = np.array([[1.0, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0.5], [0, 0, 0, 1]])  # the pedestal's top
+
+
+def dh_flange(q):
+    T = T_W_BASE.copy()
+    for th, d, a, al in zip(q, DH_D, DH_A, DH_ALPHA, strict=True):
+        ct, st, ca, sa = math.cos(th), math.sin(th), math.cos(al), math.sin(al)
+        T = T @ np.array([[ct, -st * ca, st * sa, a * ct], [st, ct * ca, -ct * sa, a * st], [0, sa, ca, d],
+                          [0, 0, 0, 1]])  # fmt: skip
+    return T
+
+
+@pytest.fixture(scope="module")
+def scene():
+    return build_scene(PinholeCamera(), polygon_target(4))
+
+
+def test_flange_and_camera_follow_the_ur5e_dh_model(scene, rng):
+    d = mujoco.MjData(scene.model)
+    for _ in range(50):
+        q = rng.uniform(-math.pi, math.pi, 6)
+        d.qpos[:] = q
+        mujoco.mj_kinematics(scene.model, d)
+        np.testing.assert_allclose(site_pose(d, scene.flange_site), dh_flange(q), atol=1e-9)
+        np.testing.assert_allclose(site_pose(d, scene.camera_site), dh_flange(q) @ T_F_C, atol=1e-9)
+
+
+def test_camera_jacobian_is_the_finite_difference_of_the_dh_model(scene, rng):
+    """MuJoCo's site Jacobian (world frame, as the plant uses it) against central differences of the
+    numpy DH model: the linear rows differentiate the position, the angular rows log(R(q+h) R(q-h)^T)."""
+    from ibvs_gym.arm.plant import camera_jacobian
+
+    d = mujoco.MjData(scene.model)
+    J = np.empty((6, 6))
+    for _ in range(10):
+        q = rng.uniform(-math.pi, math.pi, 6)
+        d.qpos[:] = q
+        mujoco.mj_kinematics(scene.model, d)
+        mujoco.mj_comPos(scene.model, d)
+        camera_jacobian(scene.model, d, scene.camera_site, J)
+        h = 1e-6
+        for j in range(6):
+            dq = np.zeros(6)
+            dq[j] = h
+            Tp, Tm = dh_flange(q + dq) @ T_F_C, dh_flange(q - dq) @ T_F_C
+            lin = (Tp[:3, 3] - Tm[:3, 3]) / (2 * h)
+            W = (Tp[:3, :3] @ Tm[:3, :3].T - np.eye(3)) / (2 * h)  # skew(w) to first order
+            ang = np.array([W[2, 1] - W[1, 2], W[0, 2] - W[2, 0], W[1, 0] - W[0, 1]]) / 2
+            np.testing.assert_allclose(J[:3, j], lin, atol=1e-6)
+            np.testing.assert_allclose(J[3:, j], ang, atol=1e-6)
+
+
+def test_ik_reaches_the_desired_pose_and_keeps_its_branch(scene):
+    d = mujoco.MjData(scene.model)
+    T_cd_o = np.eye(4)
+    T_cd_o[2, 3] = 0.75
+    T_w_cd = scene.T_w_o @ np.linalg.inv(T_cd_o)
+    q = solve_ik(scene, d, T_w_cd, HOME)
+    np.testing.assert_allclose(dh_flange(q) @ T_F_C, T_w_cd, atol=1e-6)
+    np.testing.assert_allclose(T_w_cd[:3, 3], [0.45, 0.0, 0.754], atol=1e-12)  # 0.75 m above the plate
+    assert np.abs(q - HOME).max() < 0.01  # the elbow-up, wrist-down branch of HOME
+
+
+def test_kinematic_mode_moves_the_camera_as_the_free_flying_camera():
+    """The same actions from the same start: ArmServo's kinematic camera stays within 1 mm and 0.1 deg of
+    PointServo's exp(twist dt) integration over 20 steps (the Jacobian re-evaluated at 8 substeps)."""
+    arm = gym.make("ibvs_gym/ArmServo-v0", mode="kinematic", substeps=8, damping=0.0).unwrapped
+    free = PointServoVectorEnv(1, max_episode_steps=None)
+    arm.reset(seed=3)
+    start = arm.true_state().T_c_o
+    free.reset(seed=0, options={"T_c_o": start[0]})
+    actions = np.random.default_rng(0).uniform(-0.3, 0.3, (20, 6))
+    for a in actions:
+        arm.step(a.astype(np.float32))
+        free.step(a[None].astype(np.float32))
+        Ta, Tf = arm.true_state().T_w_c[0], free.true_state().T_w_c[0]
+        assert np.linalg.norm(Ta[:3, 3] - Tf[:3, 3]) < 1e-3
+        assert math.degrees(math.acos(min(1.0, (np.trace(Ta[:3, :3].T @ Tf[:3, :3]) - 1) / 2))) < 0.1
+
+
+def _marker_centroids(image):
+    red = ((image[..., 0] > 150) & (image[..., 1] < 80) & (image[..., 2] < 80)).astype(np.uint8)
+    _, _, stats, centroids = cv2.connectedComponentsWithStats(red, connectivity=8)
+    keep = stats[1:, cv2.CC_STAT_AREA] >= 4
+    return centroids[1:][keep]
+
+
+@pytest.mark.parametrize("cx, cy", [(320.0, 240.0), (300.0, 255.0)])
+def test_rendered_marker_centroids_agree_with_the_pinhole_projection(cx, cy, rng):
+    """Over 100 random nominal starts (that the arm reaches), the red markers' centroids in MuJoCo's image
+    (OpenCV connected components; pixel index i covers [i, i + 1) in continuous coordinates, so its
+    centre is i + 0.5) lie within 0.5 px of the pinhole projection of the marker sites with the
+    PinholeCamera's intrinsics, centred and off-centre (measured: the mean offset 0.003 px, the largest
+    0.18 px; a principal point of the wrong sign fails it)."""
+    cam = PinholeCamera(fx=800, fy=800, cx=cx, cy=cy, width=640, height=480)
+    pts = polygon_target(4)
+    sc = build_scene(cam, pts)
+    d = mujoco.MjData(sc.model)
+    T_cd_o = np.eye(4)
+    T_cd_o[2, 3] = 0.75
+    q_home = solve_ik(sc, d, sc.T_w_o @ np.linalg.inv(T_cd_o), HOME)
+    tier = get_tier("nominal")
+    renderer = mujoco.Renderer(sc.model, cam.height, cam.width)
+    worst, done = 0.0, 0
+    try:
+        for i in range(200):
+            T_c_o = tier.sample_poses([np.random.default_rng(i)], cam, pts, T_cd_o, 20.0)[0]
+            try:
+                d.qpos[:] = solve_ik(sc, d, sc.T_w_o @ np.linalg.inv(T_c_o), q_home)
+            except IKFailed:
+                continue  # out of the arm's reach (the env redraws these)
+            mujoco.mj_kinematics(sc.model, d)
+            mujoco.mj_camlight(sc.model, d)
+            T_c_w = np.linalg.inv(site_pose(d, sc.camera_site))
+            P = (T_c_w @ np.c_[d.site_xpos[sc.marker_sites], np.ones(4)].T).T[:, :3]
+            uv = cam.to_pixels(P[:, :2] / P[:, 2:])
+            renderer.update_scene(d, camera=sc.eye_camera)
+            found = _marker_centroids(renderer.render()) + 0.5
+            assert len(found) == 4, i
+            dist = np.linalg.norm(found[:, None] - uv[None], axis=2).min(axis=0)
+            worst = max(worst, float(dist.max()))
+            done += 1
+            if done == 100:
+                break
+    finally:
+        renderer.close()
+    assert done == 100 and worst < 0.5, worst
+
+
+def test_env_checkers_determinism_and_bad_input():
+    from gymnasium.utils.env_checker import check_env
+    from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+    env = gym.make("ibvs_gym/ArmServo-v0")
+    check_env(env.unwrapped, skip_render_check=True)
+    sb3_check_env(gym.make("ibvs_gym/ArmServo-v0").unwrapped)
+    runs = []
+    for _ in range(2):
+        e = gym.make("ibvs_gym/ArmServo-v0")
+        obs, _ = e.reset(seed=11)
+        trace = [obs]
+        rng = np.random.default_rng(1)
+        for _ in range(15):
+            trace.append(e.step(rng.uniform(-0.5, 0.5, 6).astype(np.float32))[0])
+        runs.append(np.array(trace))
+    np.testing.assert_array_equal(runs[0], runs[1])
+    with pytest.raises(ValueError, match=r"^mode "):
+        gym.make("ibvs_gym/ArmServo-v0", mode="dynamic")
+    with pytest.raises(ValueError, match=r"^substeps "):
+        gym.make("ibvs_gym/ArmServo-v0", substeps=0)
+    far = np.eye(4)
+    far[2, 3] = 3.0  # 3 m from the plate: beyond the arm's reach
+    with pytest.raises(ValueError, match=r"^options\['T_c_o'\]: .*reach"):
+        gym.make("ibvs_gym/ArmServo-v0").reset(seed=0, options={"T_c_o": far})
+    with pytest.raises(ValueError, match=r"^tier: .*fixed"):
+        gym.make("ibvs_gym/ArmServo-v0", tier="tracking").reset(seed=0)
+
+
+@pytest.mark.parametrize("mode", ["kinematic", "physics"])
+def test_rolling_about_the_optical_axis_ends_at_the_wrist_joint_limit(mode):
+    """wz alone turns the last joint (its axis is the optical axis): from the desired pose at pi/2 rad/s
+    it reaches its 2 pi range in 4 s, where the episode ends with reason joint_limit."""
+    env = gym.make("ibvs_gym/ArmServo-v0", mode=mode, max_episode_steps=None)
+    T_cd_o = np.eye(4)
+    T_cd_o[2, 3] = 0.75
+    env.reset(seed=0, options={"T_c_o": T_cd_o})
+    q0 = env.unwrapped.core.plant.datas[0].qpos[5]
+    steps = 0
+    for _ in range(200):
+        _, _, term, _, info = env.step(np.array([0, 0, 0, 0, 0, 1.0], dtype=np.float32))
+        steps += 1
+        if term:
+            break
+    assert info["failure_reason"] == "joint_limit"
+    assert info["joint_positions"][5] == pytest.approx(2 * math.pi - 0.01, abs=0.07)
+    assert (2 * math.pi - q0) / (math.pi / 2) == pytest.approx(steps * 0.04, abs=0.1)
+
+
+def test_ibvs_converges_on_the_nominal_tier_as_on_the_free_camera():
+    from ibvs_gym import baselines
+
+    env = gym.make("ibvs_gym/ArmServo-v0")
+    policy = baselines.tuned_policy("IBVS current", env, "nominal")
+    ok = []
+    for seed in range(30):
+        obs, info = env.reset(seed=seed)
+        for _ in range(250):
+            obs, _, term, trunc, info = env.step(policy.predict(obs, deterministic=True)[0])
+            if term or trunc:
+                break
+        ok.append(info["is_success"])
+    assert np.mean(ok) >= 0.95
+
+
+def test_no_mujoco_warnings_under_random_actions():
+    env = gym.make("ibvs_gym/ArmServo-v0", max_episode_steps=None)
+    rng = np.random.default_rng(0)
+    env.reset(seed=0)
+    for _ in range(2000):
+        _, _, term, _, _ = env.step(rng.uniform(-1, 1, 6).astype(np.float32))
+        if term:
+            env.reset()
+    d = env.unwrapped.core.plant.datas[0]
+    assert sum(int(w.number) for w in d.warning) == 0
