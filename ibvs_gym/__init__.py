@@ -31,10 +31,10 @@ _ENTRY_POINTS = {
 }
 
 #: The MuJoCo envs (``ibvs_gym.envs.arm_servo``; mujoco is imported when one is made).
-ARM_ENV_IDS = ("ibvs_gym/ArmServo-v0",)
-if "ibvs_gym/ArmServo-v0" not in registry:
-    register(id="ibvs_gym/ArmServo-v0", entry_point="ibvs_gym.envs.arm_servo:ArmServoEnv",
-             max_episode_steps=MAX_EPISODE_STEPS)  # fmt: skip
+ARM_ENV_IDS = ("ibvs_gym/ArmServo-v0", "ibvs_gym/EyeToHand-v0")
+for _id, _cls in zip(ARM_ENV_IDS, ("ArmServoEnv", "EyeToHandEnv"), strict=True):
+    if _id not in registry:
+        register(id=_id, entry_point=f"ibvs_gym.envs.arm_servo:{_cls}", max_episode_steps=MAX_EPISODE_STEPS)
 
 for _id, (_single, _vector) in _ENTRY_POINTS.items():
     if _id not in registry:

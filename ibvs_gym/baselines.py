@@ -50,6 +50,7 @@ from ibvs_gym.policies import (
     accel_limits_of,
     env_config,
     env_spaces,
+    eye_to_hand_of,
 )
 from ibvs_gym.sim.kinematic import VISP_MAX_ANGULAR, VISP_MAX_LINEAR
 
@@ -135,7 +136,10 @@ class Baseline:
         if self.kind == "ibvs":
             opts = dict(self.options)
             interaction = opts.pop("interaction", "current")
-            return IBVSPolicy(obs_space, act_space, interaction, g, dt=cfg.dt, **lim, **opts)
+            return IBVSPolicy(obs_space, act_space, interaction, g, dt=cfg.dt, eye_to_hand=eye_to_hand_of(cfg), **lim,
+                              **opts)  # fmt: skip
+        if eye_to_hand_of(cfg) is not None:
+            raise ValueError(f"env: eye-to-hand (EyeToHand-v0) takes the IBVS baselines only, not {self.kind}")
         if self.kind == "pbvs":
             return PBVSPolicy(obs_space, act_space, cfg.object_points, g, **lim, **self.options)
         assert isinstance(g, float)

@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from ibvs_gym._checks import as_array, as_float
+from ibvs_gym._checks import as_array, as_float, as_pose
 from ibvs_gym.camera import MIN_DEPTH
 from ibvs_gym.controllers import (
     IBVS,
@@ -30,7 +30,9 @@ from ibvs_gym.controllers import (
     TrackingIBVS,
 )
 from ibvs_gym.controllers.gains import Gain
+from ibvs_gym.controllers.pbvs import check_pnp_points, estimate_poses
 from ibvs_gym.envs.layout import ObservationLayout
+from ibvs_gym.geometry import se3
 
 __all__ = [
     "DEPTH_FLOOR",
@@ -47,6 +49,12 @@ __all__ = [
 #: Depth estimates are floored here before they reach the interaction matrix (a clipped estimate of
 #: 0 m would otherwise be rejected as a point at the camera centre).
 DEPTH_FLOOR = 1e-3
+
+
+def eye_to_hand_of(cfg: Any) -> tuple[np.ndarray, np.ndarray] | None:
+    """(object_points, T_o_e) of an eye-to-hand env's ``TaskConfig``, None for an eye-in-hand one."""
+    T_o_e = getattr(cfg, "T_o_e", None)
+    return None if T_o_e is None else (cfg.object_points, T_o_e)
 
 
 def accel_limits_of(cfg: Any) -> dict[str, float | None]:
@@ -182,6 +190,14 @@ class IBVSPolicy(_AnalyticPolicy):
         max_linear, max_angular: the env's twist per unit action (m/s, rad/s), required: a policy
             built for other limits than its env's acts at the wrong scale (``from_env`` reads them).
         dt: the env's control period, s (the clock of the continuous start).
+        eye_to_hand: (object_points (N, 3), T_o_e (4, 4)) for a fixed camera watching a target carried by
+            the end effector (EyeToHand-v0; ``from_env`` reads them): the action is then the effector's
+            twist in its own frame. The features move as s' = -L cVe v_e (the camera sees the target
+            move, not itself), so the law is ViSP's EYETOHAND_L_cVe_eJe, v_e = lambda (L cVe)^+ e =
+            -eVc v_c with v_c the eye-in-hand law's twist and cVe the twist transform of T_c_e =
+            T_c_o T_o_e, T_c_o estimated from the observed features by PnP at each step (Chaumette &
+            Hutchinson, "Visual servo control, Part II", IEEE RAM 2007, sec. "Eye-in-hand and
+            eye-to-hand systems").
         **ibvs_options: rcond, damping, continuous_start of IBVS.
     """
 
@@ -195,18 +211,23 @@ class IBVSPolicy(_AnalyticPolicy):
         max_linear: float,
         max_angular: float,
         dt: float = 0.04,
+        eye_to_hand: tuple[np.ndarray, np.ndarray] | None = None,
         **ibvs_options: Any,
     ) -> None:
         super().__init__(observation_space, action_space, max_linear, max_angular)
         self.dt = as_float(dt, "dt", low=0.0, high=10.0, low_open=True, unit="s")
         self.controller = IBVS(interaction, gain, **ibvs_options)
+        self.eye_to_hand: tuple[np.ndarray, np.ndarray] | None = None
+        if eye_to_hand is not None:
+            points, T_o_e = eye_to_hand
+            self.eye_to_hand = (check_pnp_points(points), as_pose(T_o_e, "eye_to_hand"))
 
     @classmethod
     def from_env(cls, env: Any, interaction: str = "current", gain: Gain = 1.0, **ibvs_options: Any) -> IBVSPolicy:
-        """Build from an env (its spaces, twist limits and dt)."""
+        """Build from an env (its spaces, twist limits, dt and, eye-to-hand, the effector's frame)."""
         lin, ang, dt = cls._limits_of(env)
         return cls(*env_spaces(env), interaction, gain, max_linear=lin, max_angular=ang, dt=dt,
-                   **ibvs_options)  # fmt: skip
+                   eye_to_hand=eye_to_hand_of(env_config(env)), **ibvs_options)  # fmt: skip
 
     def __repr__(self) -> str:
         c = self.controller
@@ -215,7 +236,12 @@ class IBVSPolicy(_AnalyticPolicy):
     def _twist(
         self, xy: np.ndarray, z: np.ndarray, xy_star: np.ndarray, z_star: np.ndarray, t: np.ndarray
     ) -> np.ndarray:
-        return self.controller.control(xy, np.maximum(z, MIN_DEPTH), xy_star, z_star, t=t)
+        v_c = self.controller.control(xy, np.maximum(z, MIN_DEPTH), xy_star, z_star, t=t)
+        if self.eye_to_hand is None:
+            return v_c
+        points, T_o_e = self.eye_to_hand
+        T_e_c = se3.inverse(estimate_poses(points, xy) @ T_o_e)
+        return -np.einsum("bij,bj->bi", se3.adjoint(T_e_c), v_c)
 
 
 class PBVSPolicy(_AnalyticPolicy):

@@ -11,7 +11,7 @@ import pytest
 
 import ibvs_gym  # noqa: F401  (registers the envs)
 from ibvs_gym.arm.plant import HOME, IKFailed, solve_ik
-from ibvs_gym.arm.scene import T_F_C, build_scene, mujoco, site_pose
+from ibvs_gym.arm.scene import T_F_C, T_W_O, build_scene, mujoco, site_pose
 from ibvs_gym.camera import PinholeCamera
 from ibvs_gym.envs import PointServoVectorEnv
 from ibvs_gym.envs.core import polygon_target
@@ -21,7 +21,7 @@ from ibvs_gym.envs.scenarios import get_tier
 DH_D = [0.1625, 0.0, 0.0, 0.1333, 0.0997, 0.0996]
 DH_A = [0.0, -0.425, -0.3922, 0.0, 0.0, 0.0]
 DH_ALPHA = [math.pi / 2, 0.0, 0.0, math.pi / 2, -math.pi / 2, 0.0]
-T_W_BASE = np.array([[1.0, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0.5], [0, 0, 0, 1]])  # the pedestal's top
+T_W_BASE = np.array([[1.0, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0.8], [0, 0, 0, 1]])  # the pedestal's top
 
 
 def dh_flange(q):
@@ -77,10 +77,10 @@ def test_ik_reaches_the_desired_pose_and_keeps_its_branch(scene):
     d = mujoco.MjData(scene.model)
     T_cd_o = np.eye(4)
     T_cd_o[2, 3] = 0.75
-    T_w_cd = scene.T_w_o @ np.linalg.inv(T_cd_o)
+    T_w_cd = T_W_O @ np.linalg.inv(T_cd_o)
     q = solve_ik(scene, d, T_w_cd, HOME)
     np.testing.assert_allclose(dh_flange(q) @ T_F_C, T_w_cd, atol=1e-6)
-    np.testing.assert_allclose(T_w_cd[:3, 3], [0.45, 0.0, 0.754], atol=1e-12)  # 0.75 m above the plate
+    np.testing.assert_allclose(T_w_cd[:3, 3], [0.55, 0.0, 0.754], atol=1e-12)  # 0.75 m above the plate
     assert np.abs(q - HOME).max() < 0.01  # the elbow-up, wrist-down branch of HOME
 
 
@@ -121,7 +121,7 @@ def test_rendered_marker_centroids_agree_with_the_pinhole_projection(cx, cy, rng
     d = mujoco.MjData(sc.model)
     T_cd_o = np.eye(4)
     T_cd_o[2, 3] = 0.75
-    q_home = solve_ik(sc, d, sc.T_w_o @ np.linalg.inv(T_cd_o), HOME)
+    q_home = solve_ik(sc, d, T_W_O @ np.linalg.inv(T_cd_o), HOME)
     tier = get_tier("nominal")
     renderer = mujoco.Renderer(sc.model, cam.height, cam.width)
     worst, done = 0.0, 0
@@ -129,7 +129,7 @@ def test_rendered_marker_centroids_agree_with_the_pinhole_projection(cx, cy, rng
         for i in range(200):
             T_c_o = tier.sample_poses([np.random.default_rng(i)], cam, pts, T_cd_o, 20.0)[0]
             try:
-                d.qpos[:] = solve_ik(sc, d, sc.T_w_o @ np.linalg.inv(T_c_o), q_home)
+                d.qpos[:] = solve_ik(sc, d, T_W_O @ np.linalg.inv(T_c_o), q_home)
             except IKFailed:
                 continue  # out of the arm's reach (the env redraws these)
             mujoco.mj_kinematics(sc.model, d)
@@ -225,3 +225,89 @@ def test_no_mujoco_warnings_under_random_actions():
             env.reset()
     d = env.unwrapped.core.plant.datas[0]
     assert sum(int(w.number) for w in d.warning) == 0
+
+
+def _point_interaction(xy, Z):
+    """The point interaction matrix (2N, 6), written here from the formula (Chaumette & Hutchinson 2006)."""
+    rows = []
+    for (x, y), z in zip(xy, Z, strict=True):
+        rows.append([-1 / z, 0, x / z, x * y, -(1 + x * x), y])
+        rows.append([0, -1 / z, y / z, 1 + y * y, -x * y, -x])
+    return np.array(rows)
+
+
+def _twist_transform(T):
+    """[[R, [t]x R], [0, R]] of T_a_b: a twist in b to the same motion in a."""
+    R, t = T[:3, :3], T[:3, 3]
+    tx = np.array([[0, -t[2], t[1]], [t[2], 0, -t[0]], [-t[1], t[0], 0]])
+    return np.block([[R, tx @ R], [np.zeros((3, 3)), R]])
+
+
+def test_eye_to_hand_features_move_as_minus_l_cve_ve():
+    """An effector twist v_e (the action) moves the features of the fixed camera by s' = -L cVe v_e: the
+    finite difference of one small kinematic step against the formula written here (cVe of the true
+    T_c_e = T_c_o T_o_e), while the camera does not move."""
+    env = gym.make("ibvs_gym/EyeToHand-v0", mode="kinematic", substeps=16, damping=0.0).unwrapped
+    env.reset(seed=2)
+    s0 = env.true_state()
+    T_c_e = s0.T_c_o[0] @ env.config.T_o_e
+    P = s0.points_c[0]
+    xy0, Z = P[:, :2] / P[:, 2:], P[:, 2]
+    a = np.array([0.02, -0.01, 0.015, 0.01, 0.02, -0.015])
+    env.step(a.astype(np.float32))
+    s1 = env.true_state()
+    np.testing.assert_array_equal(s1.T_w_c, s0.T_w_c)  # the camera is fixed
+    P1 = s1.points_c[0]
+    measured = ((P1[:, :2] / P1[:, 2:]) - xy0).reshape(-1) / 0.04
+    v_e = a.astype(np.float32).astype(np.float64) * env.config.limits
+    predicted = -_point_interaction(xy0, Z) @ _twist_transform(T_c_e) @ v_e
+    np.testing.assert_allclose(measured, predicted, atol=2e-3 * np.abs(predicted).max())
+
+
+def test_eye_to_hand_ibvs_is_the_visp_law_and_converges():
+    """IBVSPolicy.from_env on EyeToHand-v0 commands v_e = lambda (L cVe)^+ e (ViSP's
+    EYETOHAND_L_cVe_eJe, computed here with numpy's pinv from the true pose, the PnP estimate being
+    exact without noise), and it converges on the nominal tier; the eye-in-hand law (no transform)
+    does not."""
+    from ibvs_gym.policies import IBVSPolicy
+
+    env = gym.make("ibvs_gym/EyeToHand-v0")
+    policy = IBVSPolicy.from_env(env, "current", 4.0)
+    obs, _ = env.reset(seed=0)
+    s = env.unwrapped.true_state()
+    P = s.points_c[0]
+    xy, Z = P[:, :2] / P[:, 2:], P[:, 2]
+    xy_star = (s.uv_star - (320, 240)) / 800
+    L_cVe = _point_interaction(xy, Z) @ _twist_transform(s.T_c_o[0] @ env.unwrapped.config.T_o_e)
+    v_e = 4.0 * np.linalg.pinv(L_cVe) @ (xy - xy_star).reshape(-1)
+    expected = v_e / env.unwrapped.config.limits
+    expected /= max(1.0, np.abs(expected).max())
+    np.testing.assert_allclose(policy.predict(obs, deterministic=True)[0], expected, atol=1e-5)
+
+    def success(policy, episodes=40):
+        ok = []
+        for seed in range(episodes):
+            obs, info = env.reset(seed=seed)
+            for _ in range(250):
+                obs, _, term, trunc, info = env.step(policy.predict(obs, deterministic=True)[0])
+                if term or trunc:
+                    break
+            ok.append(info["is_success"])
+        return np.mean(ok)
+
+    assert success(policy) >= 0.95
+    in_hand = IBVSPolicy(env.observation_space, env.action_space, "current", 4.0, max_linear=1.0,
+                         max_angular=math.pi / 2)  # fmt: skip
+    assert success(in_hand, 10) == 0.0
+
+
+def test_eye_to_hand_env_checkers_and_other_baselines():
+    from gymnasium.utils.env_checker import check_env
+    from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+    from ibvs_gym import baselines
+
+    check_env(gym.make("ibvs_gym/EyeToHand-v0").unwrapped, skip_render_check=True)
+    sb3_check_env(gym.make("ibvs_gym/EyeToHand-v0").unwrapped)
+    with pytest.raises(ValueError, match=r"^env: eye-to-hand .* IBVS baselines only"):
+        baselines.policy("PBVS camera", gym.make("ibvs_gym/EyeToHand-v0"))

@@ -29,14 +29,16 @@ from collections.abc import Callable
 
 import numpy as np
 
-from ibvs_gym.arm.scene import JOINT_SPEED, Scene, mujoco, site_pose
+from ibvs_gym.arm.scene import JOINT_SPEED, T_W_FIXED_CAMERA, T_W_O, Scene, mujoco, site_pose
 from ibvs_gym.envs.task import REASONS
 from ibvs_gym.geometry import relative_poses, se3
 
 JOINT_LIMIT, SINGULAR, COLLISION = (REASONS.index(r) for r in ("joint_limit", "singular", "collision"))
-#: About the joint configuration of the default desired camera pose (elbow up, wrist down, the pan
-#: within +-pi); ``solve_ik`` refines it for the env's desired pose.
-HOME = np.array([2.84, -1.61, 2.10, -2.06, -1.57, -0.30])
+#: About the joint configuration of the default desired pose, per configuration (elbow up; eye-in-hand
+#: with the wrist down, eye-to-hand with the flange towards the fixed camera; the pan within +-pi);
+#: ``solve_ik`` refines it for the env's desired pose.
+HOME = np.array([2.897, -0.808, 2.013, -2.776, -1.571, -0.245])
+HOME_EYE_TO_HAND = np.array([2.897, -1.032, 2.02, -2.558, 1.571, -2.897])
 _LIMIT_MARGIN = 0.01  # rad
 
 
@@ -55,31 +57,39 @@ def _refresh(model: mujoco.MjModel, data: mujoco.MjData) -> None:
 
 
 def solve_ik(
-    scene: Scene, data: mujoco.MjData, T_w_c: np.ndarray, q0: np.ndarray, iterations: int = 50, tol: float = 1e-10
+    scene: Scene,
+    data: mujoco.MjData,
+    T_w_c: np.ndarray,
+    q0: np.ndarray,
+    iterations: int = 50,
+    tol: float = 1e-10,
+    site: int | None = None,
 ) -> np.ndarray:
-    """Joint angles that put the camera site at ``T_w_c``, by Gauss-Newton with damping from ``q0``
-    (the branch of q0 is kept: start from the desired configuration).
+    """Joint angles that put ``site`` (default: the camera's) at ``T_w_c``, by Gauss-Newton with damping
+    from ``q0`` (the branch of q0 is kept: start from the desired configuration).
 
     Raises:
         IKFailed: if the pose is not reached within ``tol`` (squared twist norm), or the solution is
             out of the joint ranges (with a 0.01 rad margin).
     """
     m = scene.model
+    site = scene.camera_site if site is None else site
     J = np.empty((6, m.nv))
     q = np.array(q0, dtype=np.float64)
     for _ in range(iterations):
         data.qpos[:] = q
         _refresh(m, data)
-        T = site_pose(data, scene.camera_site)
+        T = site_pose(data, site)
         err_body = se3.log(se3.inverse(T) @ T_w_c)  # the body twist from the current to the goal pose
         R = T[:3, :3]
         err = np.r_[R @ err_body[:3], R @ err_body[3:]]
         if err_body @ err_body < tol:
             break
-        camera_jacobian(m, data, scene.camera_site, J)
+        camera_jacobian(m, data, site, J)
         q = q + J.T @ np.linalg.solve(J @ J.T + 1e-6 * np.eye(6), err)
     else:
         raise IKFailed("the camera pose is out of the arm's reach")
+    q = q0 + (q - q0 + np.pi) % (2 * np.pi) - np.pi  # the same pose, each joint within pi of its start
     lo, hi = m.jnt_range[:, 0] + _LIMIT_MARGIN, m.jnt_range[:, 1] - _LIMIT_MARGIN
     if (q < lo).any() or (q > hi).any():
         raise IKFailed("the camera pose needs a joint beyond its range")
@@ -139,7 +149,7 @@ class ArmPlant:
         # T_start is that frame in MuJoCo's world.
         self.T_start = np.tile(np.eye(4), (b, 1, 1))
         self.T_w_c = np.tile(np.eye(4), (b, 1, 1))
-        self.T_w_o = np.tile(scene.T_w_o, (b, 1, 1))
+        self.T_w_o = np.tile(np.eye(4), (b, 1, 1))
         self.step_count = np.zeros(b, dtype=np.int64)
         self.queue = np.zeros((b, int(action_latency), 6))
         self.prev_action = np.zeros((b, 6))
@@ -152,15 +162,23 @@ class ArmPlant:
         self._J = np.empty((6, m.nv))
         self._lo = m.jnt_range[:, 0] + _LIMIT_MARGIN
         self._hi = m.jnt_range[:, 1] - _LIMIT_MARGIN
-        self.T_w_cd = scene.T_w_o @ se3.inverse(np.asarray(T_cd_o, dtype=np.float64))
-        self.q_home = solve_ik(scene, self.datas[0], self.T_w_cd, HOME)
+        self.eye_in_hand = scene.configuration == "eye_in_hand"
+        self.q_home = self._ik(self.datas[0], np.asarray(T_cd_o, dtype=np.float64),
+                               HOME if self.eye_in_hand else HOME_EYE_TO_HAND)  # fmt: skip
+
+    def _ik(self, d: mujoco.MjData, T_c_o: np.ndarray, q0: np.ndarray) -> np.ndarray:
+        """The joint angles that put the target at T_c_o in the camera frame: the camera site at
+        T_w_o T_c_o^-1 (eye-in-hand) or the target site at T_w_cam T_c_o (eye-to-hand)."""
+        if self.eye_in_hand:
+            return solve_ik(self.scene, d, T_W_O @ se3.inverse(T_c_o), q0)
+        return solve_ik(self.scene, d, T_W_FIXED_CAMERA @ T_c_o, q0, site=self.scene.target_site)
 
     # ------------------------------------------------------------------------------------------
     def start_configuration(self, T_c_o: np.ndarray) -> np.ndarray:
         """The joint angles (6,) of a start with the target at T_c_o in the camera frame (IK from the
         home configuration); raises IKFailed when the arm cannot take it or would touch something there."""
         d = self.datas[0]
-        q = solve_ik(self.scene, d, self.scene.T_w_o @ se3.inverse(T_c_o), self.q_home)
+        q = self._ik(d, T_c_o, self.q_home)
         d.qpos[:] = q
         _refresh(self.model, d)
         mujoco.mj_collision(self.model, d)
@@ -212,8 +230,7 @@ class ArmPlant:
             d.ctrl[:] = q
             _refresh(self.model, d)
             self.T_start[r] = site_pose(d, self.scene.camera_site)
-            self.T_w_c[r] = np.eye(4)
-            self.T_w_o[r] = se3.inverse(self.T_start[r]) @ self.scene.T_w_o
+            self._poses(r, d)
         self.step_count[rows] = 0
         self.queue[rows] = 0.0
         self.prev_action[rows] = 0.0
@@ -234,10 +251,11 @@ class ArmPlant:
         return self.applied * self.limits
 
     def joint_velocities(self, d: mujoco.MjData, twist_c: np.ndarray) -> np.ndarray:
-        """qdot (nv,) for the camera twist (6,) in the camera frame, at d's current configuration."""
+        """qdot (nv,) for the twist (6,) of the control site in its own frame (the camera's, or the flange's
+        eye-to-hand), at d's current configuration."""
         J = self._J
-        camera_jacobian(self.model, d, self.scene.camera_site, J)
-        R = d.site_xmat[self.scene.camera_site].reshape(3, 3)
+        camera_jacobian(self.model, d, self.scene.control_site, J)
+        R = d.site_xmat[self.scene.control_site].reshape(3, 3)
         xi = np.r_[R @ twist_c[:3], R @ twist_c[3:]]
         qdot = J.T @ np.linalg.solve(J @ J.T + self.damping**2 * np.eye(6), xi)
         peak = np.abs(qdot).max() / JOINT_SPEED
@@ -263,10 +281,16 @@ class ArmPlant:
                         d.ctrl[:] += ramp
                         mujoco.mj_step(m, d)
                 _refresh(m, d)
-            self.T_w_c[r] = se3.inverse(self.T_start[r]) @ site_pose(d, self.scene.camera_site)
+            self._poses(r, d)
             self.failure[r] = self._event(d)
         self.step_count += 1
         return True
+
+    def _poses(self, r: int, d: mujoco.MjData) -> None:
+        """Row r's camera and target poses in its episode's world (the camera's frame at the start)."""
+        to_world = se3.inverse(self.T_start[r])
+        self.T_w_c[r] = to_world @ site_pose(d, self.scene.camera_site)
+        self.T_w_o[r] = to_world @ site_pose(d, self.scene.target_site)
 
     def _event(self, d: mujoco.MjData) -> int:
         """The arm's failure reason at d's (current) configuration, 0 if none."""
@@ -276,7 +300,7 @@ class ArmPlant:
         mujoco.mj_collision(self.model, d)
         if d.ncon:
             return COLLISION
-        camera_jacobian(self.model, d, self.scene.camera_site, self._J)
+        camera_jacobian(self.model, d, self.scene.control_site, self._J)
         if np.linalg.svd(self._J, compute_uv=False)[-1] < self.singular_sv:
             return SINGULAR
         return 0

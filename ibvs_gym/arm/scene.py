@@ -36,7 +36,16 @@ from ibvs_gym.geometry import se3
 MJCF_PATH = Path(__file__).resolve().parent.parent / "data" / "mjcf" / "ur5e_servo.xml"
 
 #: The target frame O in the world: on the table top (z = 0.004 m, the plate's top face), z into the table.
-T_W_O = np.array([[0.0, -1.0, 0.0, 0.45], [-1.0, 0.0, 0.0, 0.0], [0.0, 0.0, -1.0, 0.004], [0.0, 0.0, 0.0, 1.0]])
+T_W_O = np.array([[0.0, -1.0, 0.0, 0.55], [-1.0, 0.0, 0.0, 0.0], [0.0, 0.0, -1.0, 0.004], [0.0, 0.0, 0.0, 1.0]])
+#: Eye-to-hand: the fixed camera's OpenCV frame in the world, 1.95 m up, 0.55 m in front of the robot,
+#: looking straight down (x_c = -y, y_c = -x, as the eye-in-hand camera at its desired pose). At the
+#: default desired pose the plate on the flange faces it from 0.75 m below, at (0.55, 0, 1.2); the nominal
+#: tier's depths move it between 0.6 and 1.4 m up. (Views along a horizontal axis put the wrist's
+#: singularity, wrist_2 = pi, in the middle of the workspace: the flange's axis then lies along wrist_1's.)
+T_W_FIXED_CAMERA = np.array([[0.0, -1.0, 0.0, 0.55], [-1.0, 0.0, 0.0, 0.0], [0.0, 0.0, -1.0, 1.95], [0, 0, 0, 1.0]])
+#: Eye-to-hand: the target frame O in the flange frame: a plate 0.2 m past the flange on a post, turned
+#: by pi about x so that z_o points back into the flange (the camera looks along z_o).
+T_F_O = np.array([[1.0, 0, 0, 0], [0, -1.0, 0, 0], [0, 0, -1.0, 0.2], [0, 0, 0, 1.0]])
 #: The joints, in the order of qpos, and their actuators (same names).
 JOINTS = ("shoulder_pan", "shoulder_lift", "elbow", "wrist_1", "wrist_2", "wrist_3")
 #: Joint speed limit of every UR5e joint, rad/s (the data sheet's 180 deg/s).
@@ -48,15 +57,27 @@ _PIXEL_PITCH = 1e-5  # m, the sensor size per pixel (any value: MuJoCo uses it w
 
 @dataclass(frozen=True)
 class Scene:
-    """The compiled scene and the ids the plant reads."""
+    """The compiled scene and the ids the plant reads.
+
+    Attributes:
+        configuration: "eye_in_hand" (the camera on the flange, the target on the table) or
+            "eye_to_hand" (the target on the flange, the camera fixed in the world).
+        camera_site: the site of the OpenCV camera frame (on the flange, or fixed).
+        control_site: the site whose twist the action commands: the camera (eye-in-hand) or the
+            flange (eye-to-hand).
+        target_site: the site of the target frame O (on the table, or on the flange).
+        eye_camera: the MuJoCo camera of the servo's images.
+    """
 
     model: mujoco.MjModel
+    configuration: str
     camera_site: int
+    control_site: int
+    target_site: int
     flange_site: int
     marker_sites: np.ndarray
     eye_camera: int
     external_camera: int
-    T_w_o: np.ndarray
 
 
 def _quat(R: np.ndarray) -> np.ndarray:
@@ -65,20 +86,56 @@ def _quat(R: np.ndarray) -> np.ndarray:
     return q
 
 
-def build_scene(camera: PinholeCamera, object_points: np.ndarray, marker_radius: float = 0.01) -> Scene:
-    """Compile the scene for ``camera`` (the flange camera's intrinsics and image) and the target's
-    ``object_points`` (N, 3) in the target frame, m (planar, z = 0, as the envs' targets)."""
+def site_frame(spec: mujoco.MjSpec, name: str) -> np.ndarray:
+    """(4, 4) a site's frame in its body's, from the spec (position and quaternion)."""
+    site = spec.site(name)
+    R = np.empty(9)
+    mujoco.mju_quat2Mat(R, np.asarray(site.quat, dtype=np.float64))
+    return se3.from_rt(R.reshape(3, 3), np.asarray(site.pos, dtype=np.float64))
+
+
+def build_scene(
+    camera: PinholeCamera, object_points: np.ndarray, marker_radius: float = 0.01, configuration: str = "eye_in_hand"
+) -> Scene:
+    """Compile the scene for ``camera`` (the servo camera's intrinsics and image) and the target's
+    ``object_points`` (N, 3) in the target frame, m (planar, z = 0, as the envs' targets).
+
+    ``configuration="eye_to_hand"`` moves the target to a plate on the flange (``T_F_O``), takes the
+    camera off the flange and fixes it in the world (``T_W_FIXED_CAMERA``) under a ceiling mount.
+    """
+    if configuration not in ("eye_in_hand", "eye_to_hand"):
+        raise ValueError(f"configuration must be 'eye_in_hand' or 'eye_to_hand', got {configuration!r}")
     pts = np.asarray(object_points, dtype=np.float64)
     if np.abs(pts[:, 2]).max() > 1e-9:
         raise ValueError("object_points: the arm scene's target is a plate; every point needs z = 0")
     spec = mujoco.MjSpec.from_file(str(MJCF_PATH))
-    target = spec.body("target")
-    target.pos = T_W_O[:3, 3]
-    target.quat = _quat(T_W_O[:3, :3])
     plate = spec.geom("plate")
-    half = max(0.2, float(np.abs(pts[:, :2]).max()) + 2 * marker_radius)
+    extent = float(np.abs(pts[:, :2]).max()) + 2 * marker_radius
+    if configuration == "eye_in_hand":
+        target = spec.body("target")
+        target.pos = T_W_O[:3, 3]
+        target.quat = _quat(T_W_O[:3, :3])
+        half = max(0.2, extent)
+    else:
+        spec.delete(spec.body("target"))
+        spec.delete(spec.geom("camera_body"))
+        T_l_o = site_frame(spec, "flange") @ T_F_O  # in the last link's frame, where the flange site is
+        target = spec.body("wrist_3_link").add_body(name="target", pos=T_l_o[:3, 3], quat=_quat(T_l_o[:3, :3]))
+        plate = target.add_geom(name="plate", type=mujoco.mjtGeom.mjGEOM_BOX, rgba=[0.95, 0.95, 0.95, 1], mass=0.2,
+                                contype=2, conaffinity=2)  # the surroundings, not the arm (see the MJCF)
+        half = max(0.11, extent)
+        world, fixed = spec.worldbody, T_W_FIXED_CAMERA
+        spec.delete(spec.camera("eye"))
+        spec.delete(spec.site("camera"))
+        world.add_camera(name="eye", pos=fixed[:3, 3], quat=_quat(fixed[:3, :3] @ np.diag([1.0, -1.0, -1.0])))
+        world.add_site(name="camera", pos=fixed[:3, 3], quat=_quat(fixed[:3, :3]), group=4)
+        # the camera's housing, behind its optical centre (visual only)
+        world.add_geom(name="camera_housing", type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.03, 0.03, 0.03],
+                       pos=fixed[:3, 3] - 0.035 * fixed[:3, 2], rgba=[0.1, 0.1, 0.1, 1], contype=0,
+                       conaffinity=0)  # fmt: skip
+    target.add_site(name="target", pos=[0.0, 0.0, 0.0], group=4)
     plate.size = [half, half, 0.002]
-    plate.pos = [0.0, 0.0, 0.002]  # below the top face (the target frame's z points into the table)
+    plate.pos = [0.0, 0.0, 0.002]  # behind the marked face (the target frame's z points into the plate)
     for i, p in enumerate(pts):
         target.add_geom(name=f"marker{i}", type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=[marker_radius, 0.0001, 0],
                         pos=[p[0], p[1], -0.0001], rgba=[1, 0, 0, 1], contype=0, conaffinity=0)  # fmt: skip
@@ -92,16 +149,19 @@ def build_scene(camera: PinholeCamera, object_points: np.ndarray, marker_radius:
     spec.visual.global_.offwidth = max(640, w)
     spec.visual.global_.offheight = max(480, h)
     model = spec.compile()
+    site = lambda name: mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, name)  # noqa: E731
     return Scene(
         model=model,
-        camera_site=mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, "camera"),
-        flange_site=mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, "flange"),
+        configuration=configuration,
+        camera_site=site("camera"),
+        control_site=site("camera" if configuration == "eye_in_hand" else "flange"),
+        target_site=site("target"),
+        flange_site=site("flange"),
         marker_sites=np.array(
             [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, f"marker{i}") for i in range(len(pts))]
         ),
         eye_camera=mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, "eye"),
         external_camera=mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, "external"),
-        T_w_o=T_W_O.copy(),
     )
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any, ClassVar
 
 import numpy as np
@@ -9,6 +10,7 @@ import numpy as np
 from ibvs_gym._checks import as_float, as_int
 from ibvs_gym.envs.core import ServoCore
 from ibvs_gym.envs.point_servo import PointServoEnv
+from ibvs_gym.geometry import se3
 
 
 class ArmServoEnv(PointServoEnv):
@@ -20,7 +22,7 @@ class ArmServoEnv(PointServoEnv):
     moves the arm through the camera's Jacobian (damped least squares, joint speeds of 180 deg/s), in
     MuJoCo physics (position servos, 2 ms steps) or, with `mode="kinematic"`, by integrating the joint
     velocities (no dynamics, faster). The scene (``ibvs_gym/data/mjcf/ur5e_servo.xml``): the arm on a
-    0.5 m pedestal, the camera 0.05 m along the flange's axis, the target plate on the table; at the
+    0.8 m pedestal, the camera 0.05 m along the flange's axis, the target plate on the table; at the
     desired pose the camera looks straight down from 0.75 m.
 
     ## Starting State
@@ -74,12 +76,16 @@ class ArmServoEnv(PointServoEnv):
         self._renderer: Any = None
         super().__init__(render_mode=render_mode, **kwargs)
 
+    _configuration = "eye_in_hand"
+
     def _make_core(self) -> ServoCore:
         from ibvs_gym.arm.plant import ArmPlant
-        from ibvs_gym.arm.scene import build_scene
+        from ibvs_gym.arm.scene import T_F_O, build_scene
 
+        if self._configuration == "eye_to_hand":
+            self._config = dataclasses.replace(self._config, T_o_e=se3.inverse(T_F_O))
         c = self._config
-        scene = build_scene(c.camera, c.object_points)
+        scene = build_scene(c.camera, c.object_points, configuration=self._configuration)
         plant = ArmPlant(1, scene, c.object_points, c.limits, c.dt, c.noise.action_latency, c.accel_limits,
                          c.T_cd_o, mode=self._mode, substeps=self._substeps, damping=self._damping)  # fmt: skip
         return ServoCore(c, 1, plant=plant)
@@ -116,4 +122,29 @@ class ArmServoEnv(PointServoEnv):
         super().close()
 
 
-__all__ = ["ArmServoEnv"]
+class EyeToHandEnv(ArmServoEnv):
+    r"""Eye-to-hand: a camera fixed beside the robot watches the target plate carried by the flange.
+
+    Everything is ArmServo-v0's (the tiers draw the plate's pose in the camera frame; the observation
+    is PointServo's layout) except:
+
+    - the scene: the plate (its markers) 0.2 m past the flange on a post, the target frame turned by
+      pi about the flange's x (``ibvs_gym.arm.scene.T_F_O``); the camera fixed 1.95 m up, 0.55 m in
+      front of the robot, looking straight down (``T_W_FIXED_CAMERA``), so that at the desired pose the
+      plate faces it 0.75 m below and the tier's depths move it between 0.6 and 1.4 m up; the plate
+      touches the table and the pedestal but not the arm's own links (a marker board on a post);
+    - the action: the normalized twist (v, w) of the end effector (the flange) in the flange frame, as
+      a robot's tool velocity command; the camera does not move. ``config.T_o_e`` (the flange in the
+      target frame) is what the eye-to-hand law needs: ``IBVSPolicy.from_env`` reads it (ViSP's
+      EYETOHAND_L_cVe_eJe: the features move as s' = -L cVe v_e, so v_e = lambda (L cVe)^+ e).
+
+    About 6 % of the nominal tier's draws are out of reach and are redrawn (``core.plant.redraws``).
+
+    ## Version History
+    - v0: initial release.
+    """
+
+    _configuration = "eye_to_hand"
+
+
+__all__ = ["ArmServoEnv", "EyeToHandEnv"]

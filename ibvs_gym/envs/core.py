@@ -77,6 +77,9 @@ class TaskConfig:
     #: the largest rate of change of the linear / angular twist per axis (m/s^2, rad/s^2); None: no limit
     max_linear_accel: float | None = None
     max_angular_accel: float | None = None
+    #: eye-to-hand (EyeToHand-v0): the end effector's frame in the target's, (4, 4); the action is then the
+    #: effector's twist in its own frame. None: the action is the camera's twist (eye-in-hand).
+    T_o_e: np.ndarray | None = None
 
     @classmethod
     def build(

@@ -1,7 +1,7 @@
 <!--
   ibvs-gym's eye-in-hand scene: a 6-DOF arm with the UR5e's kinematics and joint limits, built from
   primitive geoms (MuJoCo Menagerie's UR5e meshes are not available from a package here), on a
-  0.5 m pedestal beside a table, a camera on the flange, and a planar target plate on the table.
+  0.8 m pedestal beside a table, a camera on the flange, and a planar target plate on the table.
 
   Kinematics: Universal Robots' published standard DH parameters of the UR5e
   (d1 = 0.1625, a2 = -0.425, a3 = -0.3922, d4 = 0.1333, d5 = 0.0997, d6 = 0.0996 m;
@@ -19,6 +19,9 @@
   PinholeCamera when the scene is built (ibvs_gym.arm.scene).
 
   Markers: added by ibvs_gym.arm.scene on the plate (body "target"), one disc and one site each.
+  Contacts: the arm's links have contype = conaffinity = 1, the floor, table and pedestal 3; the
+  eye-to-hand plate carried on the flange has 2, so it touches the surroundings but not the arm
+  (a marker board on a post, whose contacts with the arm's own links are not modelled).
 -->
 <mujoco model="ibvs_gym_ur5e_servo">
   <compiler angle="radian" autolimits="true"/>
@@ -37,13 +40,13 @@
     </default>
   </default>
   <worldbody>
-    <geom name="floor" type="plane" size="2 2 0.05" pos="0 0 -0.75" rgba="0.3 0.3 0.3 1"/>
-    <geom name="table" type="box" size="0.4 0.5 0.375" pos="0.55 0 -0.375" rgba="0.55 0.45 0.35 1"/>
-    <geom name="pedestal" type="cylinder" size="0.08 0.25" pos="0 0 0.25" rgba="0.2 0.2 0.2 1"/>
-    <body name="target" pos="0.45 0 0">
+    <geom name="floor" contype="3" conaffinity="3" type="plane" size="2 2 0.05" pos="0 0 -0.75" rgba="0.3 0.3 0.3 1"/>
+    <geom name="table" contype="3" conaffinity="3" type="box" size="0.4 0.5 0.375" pos="0.55 0 -0.375" rgba="0.55 0.45 0.35 1"/>
+    <geom name="pedestal" contype="3" conaffinity="3" type="cylinder" size="0.08 0.4" pos="0 0 0.4" rgba="0.2 0.2 0.2 1"/>
+    <body name="target" pos="0.55 0 0.004">
       <geom name="plate" type="box" size="0.2 0.2 0.002" pos="0 0 0.002" rgba="0.95 0.95 0.95 1"/>
     </body>
-    <body name="base" pos="0 0 0.5">
+    <body name="base" pos="0 0 0.8">
       <body name="shoulder_link" gravcomp="1">
         <joint name="shoulder_pan"/>
         <geom class="link" name="shoulder" fromto="0 0 0.02 0 0 0.1625" size="0.06" mass="3.761"/>
@@ -75,7 +78,7 @@
         </body>
       </body>
     </body>
-    <camera name="external" pos="1.5 -1.1 1.3" xyaxes="0.6 0.8 0 -0.38 0.28 0.88"/>
+    <camera name="external" pos="2.0 -1.6 1.7" xyaxes="0.685 0.728 0 -0.274 0.258 0.926"/>
   </worldbody>
   <contact>
     <exclude body1="world" body2="shoulder_link"/>
