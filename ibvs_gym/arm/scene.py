@@ -121,8 +121,9 @@ def build_scene(
         spec.delete(spec.geom("camera_body"))
         T_l_o = site_frame(spec, "flange") @ T_F_O  # in the last link's frame, where the flange site is
         target = spec.body("wrist_3_link").add_body(name="target", pos=T_l_o[:3, 3], quat=_quat(T_l_o[:3, :3]))
-        plate = target.add_geom(name="plate", type=mujoco.mjtGeom.mjGEOM_BOX, rgba=[0.95, 0.95, 0.95, 1], mass=0.2,
-                                contype=2, conaffinity=2)  # the surroundings, not the arm (see the MJCF)
+        plate = target.add_geom(
+            name="plate", type=mujoco.mjtGeom.mjGEOM_BOX, rgba=[0.95, 0.95, 0.95, 1], mass=0.2, contype=2, conaffinity=2
+        )  # the surroundings, not the arm (see the MJCF)
         half = max(0.11, extent)
         world, fixed = spec.worldbody, T_W_FIXED_CAMERA
         spec.delete(spec.camera("eye"))
