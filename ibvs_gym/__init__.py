@@ -32,9 +32,10 @@ _ENTRY_POINTS = {
 
 #: The MuJoCo envs (``ibvs_gym.envs.arm_servo``; mujoco is imported when one is made).
 ARM_ENV_IDS = ("ibvs_gym/ArmServo-v0", "ibvs_gym/EyeToHand-v0")
-for _id, _cls in zip(ARM_ENV_IDS, ("ArmServoEnv", "EyeToHandEnv"), strict=True):
+for _id, _cls in zip(ARM_ENV_IDS, ("ArmServo", "EyeToHand"), strict=True):
     if _id not in registry:
-        register(id=_id, entry_point=f"ibvs_gym.envs.arm_servo:{_cls}", max_episode_steps=MAX_EPISODE_STEPS)
+        register(id=_id, entry_point=f"ibvs_gym.envs.arm_servo:{_cls}Env",
+                 vector_entry_point=f"ibvs_gym.envs.arm_servo:{_cls}VectorEnv", max_episode_steps=MAX_EPISODE_STEPS)  # fmt: skip
 
 for _id, (_single, _vector) in _ENTRY_POINTS.items():
     if _id not in registry:

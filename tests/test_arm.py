@@ -311,3 +311,31 @@ def test_eye_to_hand_env_checkers_and_other_baselines():
     sb3_check_env(gym.make("ibvs_gym/EyeToHand-v0").unwrapped)
     with pytest.raises(ValueError, match=r"^env: eye-to-hand .* IBVS baselines only"):
         baselines.policy("PBVS camera", gym.make("ibvs_gym/EyeToHand-v0"))
+
+
+@pytest.mark.parametrize("env_id", ["ibvs_gym/ArmServo-v0", "ibvs_gym/EyeToHand-v0"])
+def test_vector_arm_env_equals_single_envs(env_id):
+    """gym.make_vec's native vector env (one ServoCore of B arms) against B single envs with the same
+    seeds and actions, through autoresets (NEXT_STEP): bitwise the same observations and rewards."""
+    n = 3
+    venv = gym.make_vec(env_id, num_envs=n, vectorization_mode="vector_entry_point", max_episode_steps=25)
+    singles = [gym.make(env_id, max_episode_steps=25) for _ in range(n)]
+    rng = np.random.default_rng(4)
+    vobs, _ = venv.reset(seed=50)
+    np.testing.assert_array_equal(vobs, np.array([e.reset(seed=50 + i)[0] for i, e in enumerate(singles)]))
+    pending = np.zeros(n, dtype=bool)
+    episodes = 0
+    for _ in range(60):
+        actions = rng.uniform(-0.3, 0.3, (n, 6)).astype(np.float32)
+        vobs, vr, vte, vtr, _ = venv.step(actions)
+        for i, env in enumerate(singles):
+            if pending[i]:
+                o, _ = env.reset()
+                r, te, tr, pending[i] = 0.0, False, False, False
+            else:
+                o, r, te, tr, _ = env.step(actions[i])
+                pending[i] = te or tr
+                episodes += pending[i]
+            np.testing.assert_array_equal(vobs[i], o)
+            assert (vr[i], vte[i], vtr[i]) == (r, te, tr)
+    assert episodes >= n

@@ -145,6 +145,7 @@ class ArmPlant:
         self.damping = float(damping)
         self.singular_sv = float(singular_sv)
         self.datas = [mujoco.MjData(m) for _ in range(b)]
+        self._scratch = mujoco.MjData(m)  # for inverse kinematics, never a row's
         # As the kinematic plant's, the poses are in each episode's world: the camera's frame at its start.
         # T_start is that frame in MuJoCo's world.
         self.T_start = np.tile(np.eye(4), (b, 1, 1))
@@ -163,7 +164,7 @@ class ArmPlant:
         self._lo = m.jnt_range[:, 0] + _LIMIT_MARGIN
         self._hi = m.jnt_range[:, 1] - _LIMIT_MARGIN
         self.eye_in_hand = scene.configuration == "eye_in_hand"
-        self.q_home = self._ik(self.datas[0], np.asarray(T_cd_o, dtype=np.float64),
+        self.q_home = self._ik(self._scratch, np.asarray(T_cd_o, dtype=np.float64),
                                HOME if self.eye_in_hand else HOME_EYE_TO_HAND)  # fmt: skip
 
     def _ik(self, d: mujoco.MjData, T_c_o: np.ndarray, q0: np.ndarray) -> np.ndarray:
@@ -177,7 +178,7 @@ class ArmPlant:
     def start_configuration(self, T_c_o: np.ndarray) -> np.ndarray:
         """The joint angles (6,) of a start with the target at T_c_o in the camera frame (IK from the
         home configuration); raises IKFailed when the arm cannot take it or would touch something there."""
-        d = self.datas[0]
+        d = self._scratch
         q = self._ik(d, T_c_o, self.q_home)
         d.qpos[:] = q
         _refresh(self.model, d)

@@ -6,11 +6,36 @@ import dataclasses
 from typing import Any, ClassVar
 
 import numpy as np
+from gymnasium.vector import AutoresetMode
 
 from ibvs_gym._checks import as_float, as_int
-from ibvs_gym.envs.core import ServoCore
+from ibvs_gym.envs.core import ServoCore, TaskConfig
 from ibvs_gym.envs.point_servo import PointServoEnv
+from ibvs_gym.envs.vector import PointServoVectorEnv
 from ibvs_gym.geometry import se3
+
+
+def check_arm_options(mode: str, substeps: int, damping: float) -> tuple[str, int, float]:
+    """The arm envs' own arguments, checked."""
+    if mode not in ("physics", "kinematic"):
+        raise ValueError(f"mode must be 'physics' or 'kinematic', got {mode!r}")
+    return mode, as_int(substeps, "substeps", low=1, high=100), as_float(damping, "damping", low=0.0, high=1.0)
+
+
+def arm_core(
+    config: TaskConfig, batch: int, configuration: str, mode: str, substeps: int, damping: float
+) -> tuple[TaskConfig, ServoCore]:
+    """The config (eye-to-hand: with the effector's frame ``T_o_e``) and a ServoCore of B arms."""
+    from ibvs_gym.arm.plant import ArmPlant
+    from ibvs_gym.arm.scene import T_F_O, build_scene
+
+    if configuration == "eye_to_hand":
+        config = dataclasses.replace(config, T_o_e=se3.inverse(T_F_O))
+    c = config
+    scene = build_scene(c.camera, c.object_points, configuration=configuration)
+    plant = ArmPlant(batch, scene, c.object_points, c.limits, c.dt, c.noise.action_latency, c.accel_limits, c.T_cd_o,
+                     mode=mode, substeps=substeps, damping=damping)  # fmt: skip
+    return config, ServoCore(c, batch, plant=plant)
 
 
 class ArmServoEnv(PointServoEnv):
@@ -66,11 +91,7 @@ class ArmServoEnv(PointServoEnv):
         render_height: int = 360,
         **kwargs: Any,
     ) -> None:
-        if mode not in ("physics", "kinematic"):
-            raise ValueError(f"mode must be 'physics' or 'kinematic', got {mode!r}")
-        self._mode = mode
-        self._substeps = as_int(substeps, "substeps", low=1, high=100)
-        self._damping = as_float(damping, "damping", low=0.0, high=1.0)
+        self._mode, self._substeps, self._damping = check_arm_options(mode, substeps, damping)
         self._render_size = (as_int(render_width, "render_width", low=16, high=4096),
                              as_int(render_height, "render_height", low=16, high=4096))  # fmt: skip
         self._renderer: Any = None
@@ -79,16 +100,8 @@ class ArmServoEnv(PointServoEnv):
     _configuration = "eye_in_hand"
 
     def _make_core(self) -> ServoCore:
-        from ibvs_gym.arm.plant import ArmPlant
-        from ibvs_gym.arm.scene import T_F_O, build_scene
-
-        if self._configuration == "eye_to_hand":
-            self._config = dataclasses.replace(self._config, T_o_e=se3.inverse(T_F_O))
-        c = self._config
-        scene = build_scene(c.camera, c.object_points, configuration=self._configuration)
-        plant = ArmPlant(1, scene, c.object_points, c.limits, c.dt, c.noise.action_latency, c.accel_limits,
-                         c.T_cd_o, mode=self._mode, substeps=self._substeps, damping=self._damping)  # fmt: skip
-        return ServoCore(c, 1, plant=plant)
+        self._config, core = arm_core(self._config, 1, self._configuration, self._mode, self._substeps, self._damping)
+        return core
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
         obs, info = super().reset(seed=seed, options=options)
@@ -147,4 +160,37 @@ class EyeToHandEnv(ArmServoEnv):
     _configuration = "eye_to_hand"
 
 
-__all__ = ["ArmServoEnv", "EyeToHandEnv"]
+class ArmServoVectorEnv(PointServoVectorEnv):
+    """ArmServo-v0 natively vectorized: one ServoCore of B arms (one MjData each, one model), the same
+    per-row code as the single env (so the two agree step for step), autoreset and seeds as
+    PointServoVectorEnv's. The arms step one after the other: MuJoCo releases the GIL in ``mj_step``, but
+    the per-step Python work (the Jacobian solve, the pose reads) dominates at this model's size, so
+    threads would not pay on this machine's two cores.
+
+    Args:
+        num_envs, max_episode_steps, autoreset_mode, **kwargs: as PointServoVectorEnv's;
+        mode, substeps, damping: as ArmServoEnv's.
+    """
+
+    _configuration = "eye_in_hand"
+
+    def __init__(
+        self, num_envs: int = 1, max_episode_steps: int | None = 250, autoreset_mode: Any = AutoresetMode.NEXT_STEP, *,
+        mode: str = "physics", substeps: int = 4, damping: float = 0.02, **kwargs: Any,
+    ) -> None:  # fmt: skip
+        self._mode, self._substeps, self._damping = check_arm_options(mode, substeps, damping)
+        super().__init__(num_envs, max_episode_steps, autoreset_mode, **kwargs)
+
+    def _make_core(self) -> ServoCore:
+        self.config, core = arm_core(self.config, self.num_envs, self._configuration, self._mode, self._substeps,
+                                     self._damping)  # fmt: skip
+        return core
+
+
+class EyeToHandVectorEnv(ArmServoVectorEnv):
+    """EyeToHand-v0 natively vectorized (see ArmServoVectorEnv)."""
+
+    _configuration = "eye_to_hand"
+
+
+__all__ = ["ArmServoEnv", "ArmServoVectorEnv", "EyeToHandEnv", "EyeToHandVectorEnv"]

@@ -110,7 +110,7 @@ class PointServoVectorEnv(VectorEnv):
         self.num_envs = int(num_envs)
         self.max_episode_steps = None if max_episode_steps is None else int(max_episode_steps)
         self.render_mode, self.render_scale = render_mode, float(render_scale)
-        self.core = ServoCore(self.config, self.num_envs)
+        self.core = self._make_core()
         self._trails = None if render_mode is None else Trails(self.num_envs, len(self.config.object_points))
         low, high = self.config.obs_bounds()
         self.single_observation_space = spaces.Box(low, high, dtype=np.float32)
@@ -122,6 +122,9 @@ class PointServoVectorEnv(VectorEnv):
         self._autoreset = np.zeros(self.num_envs, dtype=bool)
         self._truncated = np.zeros(self.num_envs, dtype=bool)
         self._all = np.arange(self.num_envs, dtype=np.int64)
+
+    def _make_core(self) -> ServoCore:
+        return ServoCore(self.config, self.num_envs)
 
     def true_state(self) -> TrueState:
         """The privileged true state of every sub-env (poses, true pixels, target geometry).
