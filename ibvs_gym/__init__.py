@@ -34,8 +34,12 @@ _ENTRY_POINTS = {
 ARM_ENV_IDS = ("ibvs_gym/ArmServo-v0", "ibvs_gym/EyeToHand-v0")
 for _id, _cls in zip(ARM_ENV_IDS, ("ArmServo", "EyeToHand"), strict=True):
     if _id not in registry:
-        register(id=_id, entry_point=f"ibvs_gym.envs.arm_servo:{_cls}Env",
-                 vector_entry_point=f"ibvs_gym.envs.arm_servo:{_cls}VectorEnv", max_episode_steps=MAX_EPISODE_STEPS)  # fmt: skip
+        register(
+            id=_id,
+            entry_point=f"ibvs_gym.envs.arm_servo:{_cls}Env",
+            vector_entry_point=f"ibvs_gym.envs.arm_servo:{_cls}VectorEnv",
+            max_episode_steps=MAX_EPISODE_STEPS,
+        )
 
 for _id, (_single, _vector) in _ENTRY_POINTS.items():
     if _id not in registry:
