@@ -14,7 +14,7 @@ import sys
 import time
 
 from ibvs_gym._io import git_commit, write_text
-from ibvs_gym.baselines import TUNED_PATH
+from ibvs_gym.baselines import BASELINES, tuned_path
 from ibvs_gym.envs import TIERS
 from ibvs_gym.tuning import GRIDS, TUNING_SEED, tune
 
@@ -23,11 +23,20 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--episodes", type=int, default=200, help="tuning episodes per tier and grid point")
     parser.add_argument("--tiers", default=",".join(TIERS), help="comma-separated tiers (default all)")
+    parser.add_argument("--env", default=None, help="another env id (e.g. ibvs_gym/ArmServo-v0): its own table")
+    parser.add_argument("--baselines", default=None, help="comma-separated baselines (default every env one)")
     args = parser.parse_args(argv)
     tiers = [t for t in args.tiers.split(",") if t]
     unknown = set(tiers) - set(TIERS)
     if unknown:
         parser.error(f"--tiers: unknown {sorted(unknown)}")
+    names = None if args.baselines is None else [n for n in args.baselines.split(",") if n]
+    if names is not None and (not names or set(names) - {n for n, b in BASELINES.items() if b.in_env}):
+        parser.error(f"--baselines: not env baselines: {sorted(set(names) - set(BASELINES))}")
+    try:
+        path = tuned_path(args.env)
+    except ValueError as exc:
+        parser.error(f"--env: {exc}")
     if args.episodes < 10:
         parser.error("--episodes must be >= 10")
     t0 = time.perf_counter()
@@ -36,10 +45,12 @@ def main(argv: list[str] | None = None) -> int:
         print(f"warning: uncommitted changes ({commit}); the table's provenance will say so", file=sys.stderr)
     results = {}
     for tier in tiers:
-        results[tier] = tune(tier, episodes=args.episodes, progress=lambda m: print(m, file=sys.stderr, flush=True))
+        results[tier] = tune(tier, names, episodes=args.episodes, env_id=args.env,
+                             progress=lambda m: print(m, file=sys.stderr, flush=True))  # fmt: skip
     table = {
         "commit": commit,
         "command": "agents/tune_baselines.py " + " ".join(argv if argv is not None else sys.argv[1:]),
+        "env": args.env or "ibvs_gym/PointServo-v0",
         "episodes": args.episodes,
         "seed": TUNING_SEED,
         "selection": "max success, then min mean steps (failures count 250), then the smaller gain",
@@ -56,8 +67,8 @@ def main(argv: list[str] | None = None) -> int:
             lines.append(f"| {tier} | {name} | {json.dumps(r['gain'])} | {100 * r['success']:.1f} | "
                          f"{r['steps_mean']:.1f} | {cells} |")  # fmt: skip
     print("\n".join(lines))
-    write_text(TUNED_PATH, json.dumps(table, indent=1) + "\n")
-    print(f"wrote {TUNED_PATH} in {time.perf_counter() - t0:.0f} s", file=sys.stderr)
+    write_text(path, json.dumps(table, indent=1) + "\n")
+    print(f"wrote {path} in {time.perf_counter() - t0:.0f} s", file=sys.stderr)
     return 0
 
 

@@ -230,27 +230,38 @@ def policy(name: str, env: Any, gain: Gain | None = None) -> Policy:
 TUNED_PATH = Path(__file__).resolve().parent / "data" / "tuned_baselines.json"
 
 
-@lru_cache(maxsize=1)
-def _tuned_table() -> dict[str, Any]:
-    if not TUNED_PATH.exists():
-        raise FileNotFoundError(f"{TUNED_PATH}: no tuned gains (run agents/tune_baselines.py)")
-    table = json.loads(TUNED_PATH.read_text())
+def tuned_path(env_id: str | None = None) -> Path:
+    """The tuned-gains table of an env: PointServo's ``TUNED_PATH`` (None), or ``tuned_baselines_<name>.json``
+    for another registered env (``agents/tune_baselines.py --env``), e.g. the arm's."""
+    if env_id is None or env_id == "ibvs_gym/PointServo-v0":
+        return TUNED_PATH
+    if not isinstance(env_id, str) or not env_id.startswith("ibvs_gym/") or "/" in env_id[len("ibvs_gym/") :]:
+        raise ValueError(f"env_id must be a registered ibvs_gym env id, got {env_id!r}")
+    return TUNED_PATH.with_name(f"tuned_baselines_{env_id[len('ibvs_gym/') :]}.json")
+
+
+@lru_cache(maxsize=4)
+def _tuned_table(path: Path = TUNED_PATH) -> dict[str, Any]:
+    if not path.exists():
+        raise FileNotFoundError(f"{path}: no tuned gains (run agents/tune_baselines.py)")
+    table = json.loads(path.read_text())
     if not isinstance(table, dict) or not isinstance(table.get("tiers"), dict):
-        raise ValueError(f"{TUNED_PATH}: not a tuned-baselines table")
+        raise ValueError(f"{path}: not a tuned-baselines table")
     return table
 
 
-def tuned_gain(name: str, tier: str) -> Gain:
-    """The gain chosen for baseline ``name`` on ``tier`` by the tuning (``ibvs_gym.tuning``)."""
+def tuned_gain(name: str, tier: str, env_id: str | None = None) -> Gain:
+    """The gain chosen for baseline ``name`` on ``tier`` of ``env_id`` (default PointServo) by the tuning
+    (``ibvs_gym.tuning``)."""
     from ibvs_gym.tuning import gain_from_json
 
     get(name)
-    tiers = _tuned_table()["tiers"]
+    tiers = _tuned_table(tuned_path(env_id))["tiers"]
     if not isinstance(tier, str) or tier not in tiers or name not in tiers[tier]:
         raise ValueError(f"tier: no tuned gain of {name!r} for tier {tier!r} (tuned tiers: {sorted(tiers)})")
     return gain_from_json(tiers[tier][name]["gain"])
 
 
-def tuned_policy(name: str, env: Any, tier: str) -> Policy:
-    """``policy(name, env)`` at the gain tuned for ``tier``."""
-    return policy(name, env, tuned_gain(name, tier))
+def tuned_policy(name: str, env: Any, tier: str, env_id: str | None = None) -> Policy:
+    """``policy(name, env)`` at the gain tuned for ``tier`` of ``env_id`` (default PointServo)."""
+    return policy(name, env, tuned_gain(name, tier, env_id))

@@ -12,7 +12,9 @@ import math
 from dataclasses import dataclass, fields
 from typing import Any, Protocol
 
+import gymnasium as gym
 import numpy as np
+from gymnasium.envs.registration import load_env_creator
 from gymnasium.vector import AutoresetMode
 from scipy.stats import binomtest
 
@@ -70,12 +72,25 @@ _EPISODE_FIELDS = tuple(f.name for f in fields(Episode))
 
 
 def vector_env(
-    n: int, tier: str, max_episode_steps: int, env_kwargs: dict[str, Any] | None, autoreset: bool = True
+    n: int,
+    tier: str,
+    max_episode_steps: int,
+    env_kwargs: dict[str, Any] | None,
+    autoreset: bool = True,
+    env_id: str | None = None,
 ) -> PointServoVectorEnv:
     """n sub-envs of the tier; tracking ones do not terminate on success. ``autoreset=False``: the
     sub-envs are never reset by ``step`` (AutoresetMode.DISABLED), for a caller that records only
-    each sub-env's first episode."""
-    cls = PointTrackingVectorEnv if tier == "tracking" else PointServoVectorEnv
+    each sub-env's first episode. ``env_id``: another registered ibvs_gym env with a native vector form
+    (its ``vector_entry_point``, e.g. "ibvs_gym/ArmServo-v0"); default PointServo (PointTracking for
+    the tracking tier)."""
+    if env_id is None:
+        cls: Any = PointTrackingVectorEnv if tier == "tracking" else PointServoVectorEnv
+    else:
+        spec = gym.spec(env_id) if isinstance(env_id, str) else None
+        if spec is None or not str(spec.id).startswith("ibvs_gym/") or spec.vector_entry_point is None:
+            raise ValueError(f"env_id: an ibvs_gym env with a native vector form, got {env_id!r}")
+        cls = load_env_creator(spec.vector_entry_point)
     mode = AutoresetMode.NEXT_STEP if autoreset else AutoresetMode.DISABLED
     return cls(n, max_episode_steps=max_episode_steps, autoreset_mode=mode, tier=tier, **(env_kwargs or {}))
 
@@ -89,6 +104,7 @@ def evaluate(
     *,
     max_episode_steps: int = 250,
     env_kwargs: dict[str, Any] | None = None,
+    env_id: str | None = None,
 ) -> list[Episode]:
     """Run one episode per sub-env of a native vector env and record it.
 
@@ -100,11 +116,13 @@ def evaluate(
         seed: sub-env i is seeded ``seed + i``; the same seed pairs the episodes across policies.
         max_episode_steps: the time limit, steps.
         env_kwargs: further PointServoEnv arguments (noise overrides, camera, ...).
+        env_id: the env (``vector_env``'s); default PointServo.
 
     Returns:
         The episodes in order.
     """
-    return evaluate_batch(policy, name, [(tier, env_kwargs)], episodes, seed, max_episode_steps=max_episode_steps)[0]
+    return evaluate_batch(policy, name, [(tier, env_kwargs)], episodes, seed, max_episode_steps=max_episode_steps,
+                          env_id=env_id)[0]  # fmt: skip
 
 
 def evaluate_batch(
@@ -116,6 +134,7 @@ def evaluate_batch(
     *,
     max_episode_steps: int = 250,
     live_only: bool = False,
+    env_id: str | None = None,
 ) -> list[list[Episode]]:
     """``evaluate`` of several (tier, env_kwargs) runs at once: one vector env per run, stepped in
     lockstep, and one ``policy.predict`` per step on all their observations together. The episodes are
@@ -124,6 +143,8 @@ def evaluate_batch(
     (a network's floating-point result may depend on the batch size in the last bits).
 
     ``episodes``: one count for every run, or one per run.
+
+    ``env_id``: the env of every run (``vector_env``'s; default PointServo).
 
     ``live_only=True`` calls ``predict`` on the rows whose episode is still running only: for a
     stateless predictor (a PPO network) the same actions for less work. A stateful one (SB3's
@@ -148,7 +169,7 @@ def evaluate_batch(
         raise TypeError(f"policy must have SB3's predict(), got {type(policy).__name__}")
     # no autoreset: only each sub-env's first episode is recorded, the resets would be thrown away
     venvs = [
-        vector_env(n, tier, max_episode_steps, kwargs, autoreset=False)
+        vector_env(n, tier, max_episode_steps, kwargs, autoreset=False, env_id=env_id)
         for n, (tier, kwargs) in zip(counts, runs, strict=True)
     ]
     recorders, obs = [], []

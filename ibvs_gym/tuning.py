@@ -81,17 +81,19 @@ def tune(
     episodes: int = 200,
     max_episode_steps: int = 250,
     progress: Callable[[str], None] | None = None,
+    env_id: str | None = None,
 ) -> dict[str, dict[str, Any]]:
-    """Tune the env baselines on one tier; {name: {"gain", "success", "steps_mean", "grid": [...]}}."""
+    """Tune the env baselines on one tier of ``env_id`` (default PointServo);
+    {name: {"gain", "success", "steps_mean", "grid": [...]}}."""
     get_tier(tier)
-    template = vector_env(1, tier, max_episode_steps, None)
+    template = vector_env(1, tier, max_episode_steps, None, env_id=env_id)
     out: dict[str, dict[str, Any]] = {}
     for name in names or [n for n, b in BASELINES.items() if b.in_env]:
         b = BASELINES[name]
         rows = []
         for gain in grid(b):
             recs = evaluate(b.policy(template, gain), name, tier, episodes, TUNING_SEED,
-                            max_episode_steps=max_episode_steps)  # fmt: skip
+                            max_episode_steps=max_episode_steps, env_id=env_id)  # fmt: skip
             success, steps = score(recs, max_episode_steps)
             rows.append({"gain": gain_to_json(gain), "success": success, "steps_mean": steps})
             if progress is not None:

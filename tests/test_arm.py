@@ -339,3 +339,26 @@ def test_vector_arm_env_equals_single_envs(env_id):
             np.testing.assert_array_equal(vobs[i], o)
             assert (vr[i], vte[i], vtr[i]) == (r, te, tr)
     assert episodes >= n
+
+
+def test_evaluate_and_tuned_gains_reach_the_arm_envs():
+    """evaluate(env_id=...) runs the arm's native vector env: episode i is the single env seeded seed + i
+    (same outcome and steps); the tuned tables are per env, and a bad env id is refused by name."""
+    from ibvs_gym import baselines
+    from ibvs_gym.evaluation import evaluate, vector_env
+
+    policy = baselines.policy("IBVS mean", vector_env(1, "nominal", 250, None, env_id="ibvs_gym/ArmServo-v0"), 8.0)
+    recs = evaluate(policy, "mean", "nominal", 4, 70, env_id="ibvs_gym/ArmServo-v0")
+    env = gym.make("ibvs_gym/ArmServo-v0")
+    for i, rec in enumerate(recs):
+        obs, info = env.reset(seed=70 + i)
+        for k in range(250):
+            obs, _, term, trunc, info = env.step(policy.predict(obs, deterministic=True)[0])
+            if term or trunc:
+                break
+        assert (rec.success, rec.steps) == (info["is_success"], k + 1)
+    assert baselines.tuned_path("ibvs_gym/ArmServo-v0").name == "tuned_baselines_ArmServo-v0.json"
+    with pytest.raises(ValueError, match=r"^env_id "):
+        baselines.tuned_path("ArmServo")
+    with pytest.raises(ValueError, match=r"^env_id: "):
+        vector_env(1, "nominal", 250, None, env_id="CartPole-v1")
