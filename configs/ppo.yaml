@@ -35,3 +35,30 @@ ibvs_gym/PointTracking-v0:
     learning_rate_schedule: linear
     gamma: 0.98
     net_arch: [256, 256]
+
+# The MuJoCo arm (physics mode), PointServo's hyperparameters with fewer sub-envs: the arms step at
+# about 2000 env-steps/s on this machine (PointServo: 2.5 M), so 128 envs x 32 steps a rollout.
+ibvs_gym/ArmServo-v0:
+  total_timesteps: 500000
+  env_kwargs: {}
+  residual: false
+  eval_every: 100000
+  eval_episodes: 200
+  checkpoint_every: 100000
+  ppo:
+    n_envs: 128
+    n_steps: 32
+    batch_size: 4096
+    n_epochs: 10
+    learning_rate: 5.0e-4
+    learning_rate_schedule: linear
+    gamma: 0.98
+    gae_lambda: 0.95
+    clip_range: 0.2
+    ent_coef: 0.0
+    vf_coef: 0.5
+    max_grad_norm: 0.5
+    net_arch: [256, 256]
+    log_std_init: -1.0
+    error_scale: 800.0
+    normalize_reward: true

@@ -69,7 +69,7 @@ def compare(zoo, ours):
 
 def test_zoo_hyperparams_follow_the_config_and_refuse_what_the_zoo_cannot_do():
     cfg = load_config(CONFIG, ENV)
-    assert set(hyperparams_from(CONFIG)) == {ENV, "ibvs_gym/PointTracking-v0"}
+    assert set(hyperparams_from(CONFIG)) == {ENV, "ibvs_gym/PointTracking-v0", "ibvs_gym/ArmServo-v0"}
     const = zoo_hyperparams(replace(cfg, ppo=replace(cfg.ppo, learning_rate_schedule="constant")))
     assert const["learning_rate"] == cfg.ppo.learning_rate
     assert zoo_hyperparams(replace(cfg, ppo=replace(cfg.ppo, normalize_reward=False)))["normalize"] is False

@@ -46,11 +46,26 @@ VALIDATION_SEED = 2 * 10**6
 MAX_TRAIN_SEED = 10**6 - 10**5
 
 
+#: The natively batched envs PPO trains on (the arm's are imported when asked for: they need mujoco).
+TRAINABLE = ("ibvs_gym/PointServo-v0", "ibvs_gym/PointTracking-v0", "ibvs_gym/ArmServo-v0", "ibvs_gym/EyeToHand-v0")
+
+
 def vector_env_class(env_id: str) -> type[PointServoVectorEnv]:
-    classes = {"ibvs_gym/PointServo-v0": PointServoVectorEnv, "ibvs_gym/PointTracking-v0": PointTrackingVectorEnv}
-    if env_id not in classes:
-        raise ValueError(f"env_id must be one of {sorted(classes)} (the natively batched envs), got {env_id!r}")
-    return classes[env_id]
+    if env_id not in TRAINABLE:
+        raise ValueError(f"env_id must be one of {sorted(TRAINABLE)} (the natively batched envs), got {env_id!r}")
+    if env_id == "ibvs_gym/PointServo-v0":
+        return PointServoVectorEnv
+    if env_id == "ibvs_gym/PointTracking-v0":
+        return PointTrackingVectorEnv
+    from ibvs_gym.envs.arm_servo import ArmServoVectorEnv, EyeToHandVectorEnv
+
+    return ArmServoVectorEnv if env_id == "ibvs_gym/ArmServo-v0" else EyeToHandVectorEnv
+
+
+def evaluation_env_id(env_id: str) -> str | None:
+    """``evaluate``'s env_id for a trained env: None for PointServo and PointTracking (its default picks
+    by tier), the id itself for the others."""
+    return None if env_id in ("ibvs_gym/PointServo-v0", "ibvs_gym/PointTracking-v0") else env_id
 
 
 def make_training_env(cfg: TrainConfig) -> VecNormalize:
@@ -171,7 +186,7 @@ class EvalAgainstIBVS(BaseCallback):
 
     def _success(self, policy: Any) -> float:
         recs = evaluate(policy, "eval", self.cfg.validation_tier, self.episodes, VALIDATION_SEED,
-                        env_kwargs=self.cfg.env_kwargs)  # fmt: skip
+                        env_kwargs=self.cfg.env_kwargs, env_id=evaluation_env_id(self.cfg.env_id))  # fmt: skip
         self._last_error = float(np.median([r.final_pixel_error for r in recs]))
         return float(np.mean([r.success for r in recs]))
 
