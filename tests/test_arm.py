@@ -352,11 +352,13 @@ def test_evaluate_and_tuned_gains_reach_the_arm_envs():
     env = gym.make("ibvs_gym/ArmServo-v0")
     for i, rec in enumerate(recs):
         obs, info = env.reset(seed=70 + i)
-        for k in range(250):
+        steps = 0
+        for _ in range(250):
             obs, _, term, trunc, info = env.step(policy.predict(obs, deterministic=True)[0])
+            steps += 1
             if term or trunc:
                 break
-        assert (rec.success, rec.steps) == (info["is_success"], k + 1)
+        assert (rec.success, rec.steps) == (info["is_success"], steps)
     assert baselines.tuned_path("ibvs_gym/ArmServo-v0").name == "tuned_baselines_ArmServo-v0.json"
     with pytest.raises(ValueError, match=r"^env_id "):
         baselines.tuned_path("ArmServo")
