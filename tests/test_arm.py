@@ -4,12 +4,12 @@ exp integration, the pinhole projection against marker centroids detected in MuJ
 
 import math
 
-import cv2
 import gymnasium as gym
 import numpy as np
 import pytest
 
 import ibvs_gym  # noqa: F401  (registers the envs)
+from ibvs_gym.arm.detect import detect
 from ibvs_gym.arm.plant import HOME, IKFailed, solve_ik
 from ibvs_gym.arm.scene import T_F_C, T_W_O, build_scene, mujoco, site_pose
 from ibvs_gym.camera import PinholeCamera
@@ -101,20 +101,13 @@ def test_kinematic_mode_moves_the_camera_as_the_free_flying_camera():
         assert math.degrees(math.acos(min(1.0, (np.trace(Ta[:3, :3].T @ Tf[:3, :3]) - 1) / 2))) < 0.1
 
 
-def _marker_centroids(image):
-    red = ((image[..., 0] > 150) & (image[..., 1] < 80) & (image[..., 2] < 80)).astype(np.uint8)
-    _, _, stats, centroids = cv2.connectedComponentsWithStats(red, connectivity=8)
-    keep = stats[1:, cv2.CC_STAT_AREA] >= 4
-    return centroids[1:][keep]
-
-
 @pytest.mark.parametrize("cx, cy", [(320.0, 240.0), (300.0, 255.0)])
 def test_rendered_marker_centroids_agree_with_the_pinhole_projection(cx, cy, rng):
-    """Over 100 random nominal starts (that the arm reaches), the red markers' centroids in MuJoCo's image
-    (OpenCV connected components; pixel index i covers [i, i + 1) in continuous coordinates, so its
-    centre is i + 0.5) lie within 0.5 px of the pinhole projection of the marker sites with the
-    PinholeCamera's intrinsics, centred and off-centre (measured: the mean offset 0.003 px, the largest
-    0.18 px; a principal point of the wrong sign fails it)."""
+    """Over 100 random nominal starts (that the arm reaches), each marker's centroid detected in MuJoCo's
+    image (``detect``: its hue, OpenCV connected components; pixel index i covers [i, i + 1) in
+    continuous coordinates, so its centre is i + 0.5) lies within 0.5 px of the pinhole projection of
+    its site with the PinholeCamera's intrinsics, centred and off-centre (measured: the mean offset
+    0.003 px, the largest 0.18 px; a principal point of the wrong sign fails it)."""
     cam = PinholeCamera(fx=800, fy=800, cx=cx, cy=cy, width=640, height=480)
     pts = polygon_target(4)
     sc = build_scene(cam, pts)
@@ -138,10 +131,9 @@ def test_rendered_marker_centroids_agree_with_the_pinhole_projection(cx, cy, rng
             P = (T_c_w @ np.c_[d.site_xpos[sc.marker_sites], np.ones(4)].T).T[:, :3]
             uv = cam.to_pixels(P[:, :2] / P[:, 2:])
             renderer.update_scene(d, camera=sc.eye_camera)
-            found = _marker_centroids(renderer.render()) + 0.5
-            assert len(found) == 4, i
-            dist = np.linalg.norm(found[:, None] - uv[None], axis=2).min(axis=0)
-            worst = max(worst, float(dist.max()))
+            found, ok = detect(renderer.render(), 4)
+            assert ok.all(), i
+            worst = max(worst, float(np.linalg.norm(found - uv, axis=1).max()))  # point by point
             done += 1
             if done == 100:
                 break
@@ -364,3 +356,38 @@ def test_evaluate_and_tuned_gains_reach_the_arm_envs():
         baselines.tuned_path("ArmServo")
     with pytest.raises(ValueError, match=r"^env_id: "):
         vector_env(1, "nominal", 250, None, env_id="CartPole-v1")
+
+
+def test_rendered_features_match_the_projected_ones_and_report_what_is_hidden():
+    """features="rendered": the observation's features (detected in the rendered image) agree with
+    "projected" (the pinhole model) within 0.5 px, step by step along an IBVS episode that converges;
+    a marker the detector cannot see is reported not found and unobserved (visibility 0, held)."""
+    from ibvs_gym import baselines
+
+    rendered = gym.make("ibvs_gym/ArmServo-v0", features="rendered")
+    projected = gym.make("ibvs_gym/ArmServo-v0")
+    policy = baselines.policy("IBVS mean", rendered, 8.0)
+    o_r, info = rendered.reset(seed=5)
+    o_p, _ = projected.reset(seed=5)
+    layout = rendered.unwrapped.config.layout
+    assert info["features_found"] == 4
+    for _ in range(60):
+        xy_r, xy_p = layout.split(o_r[None])["xy"][0], layout.split(o_p[None])["xy"][0]
+        assert np.abs(xy_r - xy_p).max() * 800 < 0.5
+        a = policy.predict(o_r, deterministic=True)[0]
+        o_r, _, term, _, info = rendered.step(a)
+        o_p, *_ = projected.step(a)
+        if term:
+            break
+    assert info["is_success"]
+    # marker 2 painted the plate's colour (as if hidden): not found, so not observed and held
+    plant = rendered.unwrapped.core.plant
+    o_r, _ = rendered.reset(seed=6)
+    before = layout.split(o_r[None])["xy"][0, 2].copy()
+    plant.model.geom_rgba[mujoco.mj_name2id(plant.model, mujoco.mjtObj.mjOBJ_GEOM, "marker2")] = [0.95, 0.95, 0.95, 1]
+    o_r, _, _, _, info = rendered.step(np.array([0.05, 0, 0, 0, 0, 0], dtype=np.float32))
+    blocks = layout.split(o_r[None])
+    assert info["features_found"] == 3
+    assert blocks["visible"][0].tolist() == [1, 1, 0, 1]
+    np.testing.assert_array_equal(blocks["xy"][0, 2], before)
+    rendered.close()

@@ -18,8 +18,11 @@ env = gym.make("ibvs_gym/PointServo-v0", tier="flip_noisy")
 obs = np.stack([env.reset(seed=s)[0] for s in range(8)])
 actions = {n: ibvs_gym.load_policy(n).predict(obs, deterministic=True)[0].tolist()
            for n in ("ppo_seed0", "residual_ppo_separating_seed1")}
+arm = gym.make("ibvs_gym/ArmServo-v0")  # its MJCF is package data too
+arm_obs = arm.reset(seed=0)[0].tolist()
 print(json.dumps({"package": ibvs_gym.__file__, "shipped": str(shipped.SHIPPED), "zoo": sorted(zoo.hyperparams),
-                  "names": len(shipped.shipped_names()), "actions": actions}))
+                  "names": len(shipped.shipped_names()), "actions": actions, "arm": arm_obs,
+                  "mjcf": str(__import__("ibvs_gym.arm.scene").arm.scene.MJCF_PATH)}))
 """
 
 
@@ -35,12 +38,14 @@ def test_the_wheel_carries_the_shipped_policies_and_the_zoo_config(tmp_path):
     assert out.returncode == 0, out.stderr[-2000:]
     got = json.loads(out.stdout.strip().splitlines()[-1])
     assert got["package"].startswith(str(site)) and got["shipped"].startswith(str(site))
-    assert got["zoo"] == ["ibvs_gym/PointServo-v0", "ibvs_gym/PointTracking-v0"] and got["names"] == 20
+    assert got["zoo"] == ["ibvs_gym/ArmServo-v0", "ibvs_gym/PointServo-v0", "ibvs_gym/PointTracking-v0"]
+    assert got["names"] == 20 and got["mjcf"].startswith(str(site))
 
     import gymnasium as gym
 
     import ibvs_gym
 
+    np.testing.assert_array_equal(got["arm"], gym.make("ibvs_gym/ArmServo-v0").reset(seed=0)[0])
     env_ = gym.make("ibvs_gym/PointServo-v0", tier="flip_noisy")
     obs = np.stack([env_.reset(seed=s)[0] for s in range(8)])
     for name, actions in got["actions"].items():  # the same weights as the checkout's

@@ -110,6 +110,9 @@ class ArmPlant:
             dt / timestep MuJoCo steps and re-solves every dt / substeps.
         damping: mu of the damped least squares.
         singular_sv: smallest singular value of the camera Jacobian below which the episode ends.
+        features: "projected" (the marker sites through the pinhole model: the sensor projects the
+            points) or "rendered" (``measure``: the markers detected in the eye camera's image,
+            ``ibvs_gym.arm.detect``).
     """
 
     def __init__(
@@ -126,9 +129,12 @@ class ArmPlant:
         substeps: int = 4,
         damping: float = 0.02,
         singular_sv: float = 0.01,
+        features: str = "projected",
     ) -> None:
         if mode not in ("physics", "kinematic"):
             raise ValueError(f"mode must be 'physics' or 'kinematic', got {mode!r}")
+        if features not in ("projected", "rendered"):
+            raise ValueError(f"features must be 'projected' or 'rendered', got {features!r}")
         b = int(batch)
         self.scene = scene
         self.model = m = scene.model
@@ -146,6 +152,11 @@ class ArmPlant:
         self.singular_sv = float(singular_sv)
         self.datas = [mujoco.MjData(m) for _ in range(b)]
         self._scratch = mujoco.MjData(m)  # for inverse kinematics, never a row's
+        n = self.object_points.shape[0]
+        #: the sensor's measurement (ServoCore calls it when set): the detected pixels and found flags
+        self.measure = self._measure if features == "rendered" else None
+        self._uv, self._found = np.zeros((b, n, 2)), np.zeros((b, n), dtype=np.bool_)
+        self._renderers: dict[tuple[int, int], mujoco.Renderer] = {}
         # As the kinematic plant's, the poses are in each episode's world: the camera's frame at its start.
         # T_start is that frame in MuJoCo's world.
         self.T_start = np.tile(np.eye(4), (b, 1, 1))
@@ -305,6 +316,40 @@ class ArmPlant:
         if np.linalg.svd(self._J, compute_uv=False)[-1] < self.singular_sv:
             return SINGULAR
         return 0
+
+    def render_eye(self, row: int, width: int | None = None, height: int | None = None) -> np.ndarray:
+        """Row's view of the servo camera, (H, W, 3) uint8 (default: the camera's own image size; another
+        size keeps its field of view). The renderers are made on first use, in the calling process."""
+        m, cam = self.model, self.scene.eye_camera
+        w = int(m.cam_resolution[cam][0]) if width is None else int(width)
+        h = int(m.cam_resolution[cam][1]) if height is None else int(height)
+        renderer = self._renderers.get((w, h))
+        if renderer is None:
+            renderer = self._renderers[(w, h)] = mujoco.Renderer(m, h, w)
+        d = self.datas[row]
+        mujoco.mj_camlight(m, d)  # the cameras' poses (mj_kinematics leaves them)
+        renderer.update_scene(d, camera=cam)
+        return renderer.render()
+
+    def _measure(self, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The markers detected in the rows' rendered images: pixels (B, N, 2) and found flags (B, N)."""
+        from ibvs_gym.arm.detect import detect
+
+        n = self.object_points.shape[0]
+        for r in np.asarray(rows):
+            self._uv[r], self._found[r] = detect(self.render_eye(int(r)), n)
+        return self._uv, self._found
+
+    @property
+    def features_found(self) -> np.ndarray:
+        """(B,) markers the detector found at the last observation (rendered features)."""
+        return self._found.sum(axis=1)
+
+    def close(self) -> None:
+        """Release the renderers (their GL contexts)."""
+        for renderer in self._renderers.values():
+            renderer.close()
+        self._renderers.clear()
 
     def joint_positions(self) -> np.ndarray:
         """(B, 6) joint angles, rad."""

@@ -7,8 +7,9 @@ an env's camera and target.
   table: R_w_o has columns (0, -1, 0), (-1, 0, 0), (0, 0, -1), so at the default desired pose
   T_cd_o (0.75 m straight ahead) the camera looks straight down from 0.75 m above the plate, with its
   x axis along the world's -y;
-- adds one marker per target point: a red disc 0.2 mm thick whose top face holds the point, and a
-  site at the point (the projected features read the sites);
+- adds one marker per target point: a disc 0.2 mm thick whose top face holds the point, in a hue of
+  its own (``detect.marker_rgb``; red for all beyond 12 markers), and a site at the point (the projected
+  features read the sites);
 - sets the flange camera's intrinsics exactly from the PinholeCamera: ``resolution`` (W, H),
   ``focal_pixel`` (fx, fy), ``principal_pixel`` = (W/2 - cx, H/2 - cy) and a ``sensor_size`` of
   10 um pixels (MuJoCo needs the three together; its image centre is W/2 in continuous pixel
@@ -30,6 +31,7 @@ import numpy as np
 os.environ.setdefault("MUJOCO_GL", "egl")
 import mujoco  # after MUJOCO_GL, which it reads at import
 
+from ibvs_gym.arm.detect import MAX_MARKERS, marker_rgb
 from ibvs_gym.camera import PinholeCamera
 from ibvs_gym.geometry import se3
 
@@ -137,9 +139,11 @@ def build_scene(
     target.add_site(name="target", pos=[0.0, 0.0, 0.0], group=4)
     plate.size = [half, half, 0.002]
     plate.pos = [0.0, 0.0, 0.002]  # behind the marked face (the target frame's z points into the plate)
+    # each marker its own hue (the rendered features' detector tells them apart by it), red beyond 12
+    colors = marker_rgb(len(pts)) if len(pts) <= MAX_MARKERS else np.tile([1.0, 0.0, 0.0], (len(pts), 1))
     for i, p in enumerate(pts):
         target.add_geom(name=f"marker{i}", type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=[marker_radius, 0.0001, 0],
-                        pos=[p[0], p[1], -0.0001], rgba=[1, 0, 0, 1], contype=0, conaffinity=0)  # fmt: skip
+                        pos=[p[0], p[1], -0.0001], rgba=[*colors[i], 1], contype=0, conaffinity=0)  # fmt: skip
         target.add_site(name=f"marker{i}", pos=[p[0], p[1], 0.0], size=[0.002, 0, 0], group=4)  # not drawn
     eye = spec.camera("eye")
     w, h = camera.width, camera.height

@@ -15,15 +15,18 @@ from ibvs_gym.envs.vector import PointServoVectorEnv
 from ibvs_gym.geometry import se3
 
 
-def check_arm_options(mode: str, substeps: int, damping: float) -> tuple[str, int, float]:
-    """The arm envs' own arguments, checked."""
+def check_arm_options(mode: str, substeps: int, damping: float, features: str) -> dict[str, Any]:
+    """The arm envs' own arguments, checked: ArmPlant's keyword arguments."""
     if mode not in ("physics", "kinematic"):
         raise ValueError(f"mode must be 'physics' or 'kinematic', got {mode!r}")
-    return mode, as_int(substeps, "substeps", low=1, high=100), as_float(damping, "damping", low=0.0, high=1.0)
+    if features not in ("projected", "rendered"):
+        raise ValueError(f"features must be 'projected' or 'rendered', got {features!r}")
+    return {"mode": mode, "substeps": as_int(substeps, "substeps", low=1, high=100),
+            "damping": as_float(damping, "damping", low=0.0, high=1.0), "features": features}  # fmt: skip
 
 
 def arm_core(
-    config: TaskConfig, batch: int, configuration: str, mode: str, substeps: int, damping: float
+    config: TaskConfig, batch: int, configuration: str, options: dict[str, Any]
 ) -> tuple[TaskConfig, ServoCore]:
     """The config (eye-to-hand: with the effector's frame ``T_o_e``) and a ServoCore of B arms."""
     from ibvs_gym.arm.plant import ArmPlant
@@ -34,7 +37,7 @@ def arm_core(
     c = config
     scene = build_scene(c.camera, c.object_points, configuration=configuration)
     plant = ArmPlant(batch, scene, c.object_points, c.limits, c.dt, c.noise.action_latency, c.accel_limits, c.T_cd_o,
-                     mode=mode, substeps=substeps, damping=damping)  # fmt: skip
+                     **options)  # fmt: skip
     return config, ServoCore(c, batch, plant=plant)
 
 
@@ -69,10 +72,15 @@ class ArmServoEnv(PointServoEnv):
     | `mode`     | str   | `"physics"` | `"physics"` (MuJoCo dynamics) or `"kinematic"` (joint velocities integrated) |
     | `substeps` | int   | `4`         | Jacobian evaluations per control period |
     | `damping`  | float | `0.02`      | damping mu of the least-squares joint velocities |
+    | `features` | str   | `"projected"` | `"projected"`: the marker sites, pinhole-projected; `"rendered"`: below |
     | `render_mode` | str \| None | `None` | `"rgb_array"`: an external view of the arm |
     | `render_width`, `render_height` | int | `480`, `360` | the external view's size, px |
 
-    `info` adds `joint_positions` (6,), rad.
+    With `features="rendered"` the pixels are the markers detected in the camera's rendered image
+    (``ibvs_gym.arm.detect``, at most 12 markers); one not found (hidden by the arm, out of the image)
+    is not observed: its visibility flag is 0 and its last value is held.
+
+    `info` adds `joint_positions` (6,), rad, and with rendered features `features_found` (markers detected).
 
     ## Version History
     - v0: initial release.
@@ -87,11 +95,12 @@ class ArmServoEnv(PointServoEnv):
         mode: str = "physics",
         substeps: int = 4,
         damping: float = 0.02,
+        features: str = "projected",
         render_width: int = 480,
         render_height: int = 360,
         **kwargs: Any,
     ) -> None:
-        self._mode, self._substeps, self._damping = check_arm_options(mode, substeps, damping)
+        self._arm = check_arm_options(mode, substeps, damping, features)
         self._render_size = (as_int(render_width, "render_width", low=16, high=4096),
                              as_int(render_height, "render_height", low=16, high=4096))  # fmt: skip
         self._renderer: Any = None
@@ -100,7 +109,7 @@ class ArmServoEnv(PointServoEnv):
     _configuration = "eye_in_hand"
 
     def _make_core(self) -> ServoCore:
-        self._config, core = arm_core(self._config, 1, self._configuration, self._mode, self._substeps, self._damping)
+        self._config, core = arm_core(self._config, 1, self._configuration, self._arm)
         return core
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
@@ -112,7 +121,10 @@ class ArmServoEnv(PointServoEnv):
         return obs, reward, terminated, truncated, self._arm_info(info)
 
     def _arm_info(self, info: dict[str, Any]) -> dict[str, Any]:
-        info["joint_positions"] = self._core.plant.datas[0].qpos.copy()
+        plant = self._core.plant
+        info["joint_positions"] = plant.datas[0].qpos.copy()
+        if plant.measure is not None:
+            info["features_found"] = int(plant.features_found[0])
         return info
 
     def render(self) -> np.ndarray | None:
@@ -132,6 +144,7 @@ class ArmServoEnv(PointServoEnv):
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
+        self._core.plant.close()
         super().close()
 
 
@@ -176,15 +189,18 @@ class ArmServoVectorEnv(PointServoVectorEnv):
 
     def __init__(
         self, num_envs: int = 1, max_episode_steps: int | None = 250, autoreset_mode: Any = AutoresetMode.NEXT_STEP, *,
-        mode: str = "physics", substeps: int = 4, damping: float = 0.02, **kwargs: Any,
+        mode: str = "physics", substeps: int = 4, damping: float = 0.02, features: str = "projected", **kwargs: Any,
     ) -> None:  # fmt: skip
-        self._mode, self._substeps, self._damping = check_arm_options(mode, substeps, damping)
+        self._arm = check_arm_options(mode, substeps, damping, features)
         super().__init__(num_envs, max_episode_steps, autoreset_mode, **kwargs)
 
     def _make_core(self) -> ServoCore:
-        self.config, core = arm_core(self.config, self.num_envs, self._configuration, self._mode, self._substeps,
-                                     self._damping)  # fmt: skip
+        self.config, core = arm_core(self.config, self.num_envs, self._configuration, self._arm)
         return core
+
+    def close(self, **kwargs: Any) -> None:
+        self.core.plant.close()
+        super().close(**kwargs)
 
 
 class EyeToHandVectorEnv(ArmServoVectorEnv):

@@ -319,7 +319,9 @@ class ServoCore:
         if failure is not None:  # the plant's events (joint limit, contact) where the image gives none
             reason = self.task.reason
             reason[rows] = np.where(reason[rows] == 0, failure[rows], reason[rows])
-        self.sensor.observe(rows, points_c, p.step_count, p.prev_action, self.obs)
+        measure = getattr(p, "measure", None)  # a plant whose features come from its rendered images
+        measured = None if measure is None else measure(rows)
+        self.sensor.observe(rows, points_c, p.step_count, p.prev_action, self.obs, measured)
 
     def step(self, action: np.ndarray) -> None:
         """Advance every row by one dt with actions (B, 6) in [-1, 1] (clipped); fills obs and the task's

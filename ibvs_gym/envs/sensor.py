@@ -2,7 +2,8 @@
 
 ``PointSensor`` turns the target points in the camera frame (from the plant) into the observation:
 
-1. projection with the *true* intrinsics to pixels (u, v);
+1. projection with the *true* intrinsics to pixels (u, v) (or, for the arm envs' rendered features,
+   the pixels a detector found in the rendered image; a point it did not find is not observed);
 2. dropout: with probability ``feature_dropout`` a point is not observed at a step (never at step 0);
    its last observed value is held and its visibility flag is 0;
 3. pixel noise: u, v += sigma N(0, 1) each;
@@ -85,8 +86,13 @@ def sense(
     held_xy: np.ndarray,
     held_z: np.ndarray,
     visible: np.ndarray,
+    measured: np.ndarray,
+    found: np.ndarray,
+    use_measured: bool,
 ) -> None:
-    """Steps 1-5 of the module docstring for the rows listed in ``rows``.
+    """Steps 1-5 of the module docstring for the rows listed in ``rows``; with ``use_measured``, step 1's
+    pixels are ``measured`` (B, N, 2) where ``found`` (B, N) and the point is not observed elsewhere (a
+    detector's output: the rendered features of the arm envs).
 
     p_c: (B, N, 3) points in the camera frames; k_true (4,) and k_believed (B, 4): fx, fy, cx, cy;
     seed, step: (B,) noise stream seeds and step counts; depth_bias (B, N); noise: (pixel sigma px,
@@ -106,8 +112,14 @@ def sense(
             X, Y, Z = p_c[b, k, 0], p_c[b, k, 1], p_c[b, k, 2]
             if Z <= 0.0:
                 continue
-            u = fx * X / Z + cx
-            v = fy * Y / Z + cy
+            if use_measured:
+                if not found[b, k]:
+                    visible[b, k] = 0.0
+                    continue
+                u, v = measured[b, k, 0], measured[b, k, 1]
+            else:
+                u = fx * X / Z + cx
+                v = fy * Y / Z + cy
             idx = base + np.uint64(k * DRAWS_PER_POINT)
             if dropout > 0.0 and step[b] > 0 and uniform(s, np.uint64(2) * idx + np.uint64(7)) < dropout:
                 visible[b, k] = 0.0
@@ -163,6 +175,7 @@ class PointSensor:
         self.held_xy = np.zeros((b, n, 2))
         self.held_z = np.zeros((b, n))
         self.visible = np.ones((b, n))
+        self._no_uv, self._no_found = np.zeros((1, n, 2)), np.zeros((1, n), dtype=np.bool_)
 
     @property
     def draws(self) -> int:
@@ -185,10 +198,18 @@ class PointSensor:
         self.visible[rows] = 1.0
 
     def observe(
-        self, rows: np.ndarray, points_c: np.ndarray, step: np.ndarray, prev_action: np.ndarray, obs: np.ndarray
+        self,
+        rows: np.ndarray,
+        points_c: np.ndarray,
+        step: np.ndarray,
+        prev_action: np.ndarray,
+        obs: np.ndarray,
+        measured: tuple[np.ndarray, np.ndarray] | None = None,
     ) -> None:
-        """Sense the rows' points (B, N, 3) at their step counts and write their observations (B, dim)."""
+        """Sense the rows' points (B, N, 3) at their step counts and write their observations (B, dim);
+        ``measured``: detected pixels (B, N, 2) and found flags (B, N) replacing the projection."""
+        uv, found = (self._no_uv, self._no_found) if measured is None else measured
         sense(rows, points_c, self.k_true, self.k_believed, self.seed, step, self.depth_bias, self._noise,
-              self._bounds, self.held_xy, self.held_z, self.visible)  # fmt: skip
+              self._bounds, self.held_xy, self.held_z, self.visible, uv, found, measured is not None)  # fmt: skip
         write_observation(rows, self._offsets, self.held_xy, self.xy_star_obs, self.held_z, self.z_star,
                           self.visible, prev_action, obs)  # fmt: skip
