@@ -31,8 +31,8 @@ _ENTRY_POINTS = {
 }
 
 #: The MuJoCo envs (``ibvs_gym.envs.arm_servo``; mujoco is imported when one is made).
-ARM_ENV_IDS = ("ibvs_gym/ArmServo-v0", "ibvs_gym/EyeToHand-v0")
-for _id, _cls in zip(ARM_ENV_IDS, ("ArmServo", "EyeToHand"), strict=True):
+ARM_ENV_IDS = ("ibvs_gym/ArmServo-v0", "ibvs_gym/EyeToHand-v0", "ibvs_gym/ArmServoPixels-v0")
+for _id, _cls in zip(ARM_ENV_IDS[:2], ("ArmServo", "EyeToHand"), strict=True):
     if _id not in registry:
         register(
             id=_id,
@@ -40,6 +40,9 @@ for _id, _cls in zip(ARM_ENV_IDS, ("ArmServo", "EyeToHand"), strict=True):
             vector_entry_point=f"ibvs_gym.envs.arm_servo:{_cls}VectorEnv",
             max_episode_steps=MAX_EPISODE_STEPS,
         )
+if "ibvs_gym/ArmServoPixels-v0" not in registry:  # single: SB3's DummyVecEnv batches it
+    register(id="ibvs_gym/ArmServoPixels-v0", entry_point="ibvs_gym.envs.arm_servo:ArmServoPixelsEnv",
+             max_episode_steps=MAX_EPISODE_STEPS)  # fmt: skip
 
 for _id, (_single, _vector) in _ENTRY_POINTS.items():
     if _id not in registry:

@@ -195,7 +195,8 @@ class IBVSPolicy(_AnalyticPolicy):
             twist in its own frame. The features move as s' = -L cVe v_e (the camera sees the target
             move, not itself), so the law is ViSP's EYETOHAND_L_cVe_eJe, v_e = lambda (L cVe)^+ e =
             -eVc v_c with v_c the eye-in-hand law's twist and cVe the twist transform of T_c_e =
-            T_c_o T_o_e, T_c_o estimated from the observed features by PnP at each step (Chaumette &
+            T_c_o T_o_e, T_c_o estimated from the observed features by PnP at each step (from the
+            desired features where the view is degenerate) (Chaumette &
             Hutchinson, "Visual servo control, Part II", IEEE RAM 2007, sec. "Eye-in-hand and
             eye-to-hand systems").
         **ibvs_options: rcond, damping, continuous_start of IBVS.
@@ -240,7 +241,17 @@ class IBVSPolicy(_AnalyticPolicy):
         if self.eye_to_hand is None:
             return v_c
         points, T_o_e = self.eye_to_hand
-        T_e_c = se3.inverse(estimate_poses(points, xy) @ T_o_e)
+        # a view PnP cannot use (the points collinear: an ended episode's clipped features, or heavy
+        # noise) takes the pose of the desired view instead, as L* stands in for L
+        centred = xy - xy.mean(axis=1, keepdims=True)
+        sv = np.linalg.svd(centred, compute_uv=False)
+        usable = (sv[:, -1] > 1e-6 * np.maximum(sv[:, 0], 1e-300)) & (sv[:, 0] > 1e-9)
+        T_c_o = np.empty((xy.shape[0], 4, 4))
+        if usable.any():
+            T_c_o[usable] = estimate_poses(points, xy[usable])
+        if not usable.all():
+            T_c_o[~usable] = estimate_poses(points, xy_star[~usable])
+        T_e_c = se3.inverse(T_c_o @ T_o_e)
         return -np.einsum("bij,bj->bi", se3.adjoint(T_e_c), v_c)
 
 

@@ -391,3 +391,49 @@ def test_rendered_features_match_the_projected_ones_and_report_what_is_hidden():
     assert blocks["visible"][0].tolist() == [1, 1, 0, 1]
     np.testing.assert_array_equal(blocks["xy"][0, 2], before)
     rendered.close()
+
+
+def test_pixel_env_checkers_and_a_cnn_policy_saved_as_tensors(tmp_path):
+    """ArmServoPixels-v0: uint8 channel-last images (and the Dict variant) pass both checkers; SB3's
+    CnnPolicy on it is saved as tensors plus JSON and loaded back (no pickle) acting identically."""
+    from gymnasium.utils.env_checker import check_env
+    from stable_baselines3.common.env_checker import check_env as sb3_check_env
+    from stable_baselines3.common.policies import ActorCriticCnnPolicy
+
+    from ibvs_gym.rl.policy_io import load_policy_files, save_policy
+
+    env = gym.make("ibvs_gym/ArmServoPixels-v0")
+    assert env.observation_space == gym.spaces.Box(0, 255, (84, 112, 3), np.uint8)
+    check_env(env.unwrapped, skip_render_check=True)
+    sb3_check_env(gym.make("ibvs_gym/ArmServoPixels-v0").unwrapped)
+    sb3_check_env(gym.make("ibvs_gym/ArmServoPixels-v0", observation="dict").unwrapped)
+    obs, _ = env.reset(seed=1)
+    assert obs.std() > 10  # a real image: the plate, the markers, the table
+    with pytest.raises(ValueError, match=r"^observation "):
+        gym.make("ibvs_gym/ArmServoPixels-v0", observation="gray")
+    from stable_baselines3.common.preprocessing import is_image_space
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecTransposeImage
+
+    venv = VecTransposeImage(DummyVecEnv([lambda: gym.make("ibvs_gym/ArmServoPixels-v0")]))
+    assert is_image_space(venv.observation_space)
+    policy = ActorCriticCnnPolicy(venv.observation_space, venv.action_space, lambda _: 1e-4)
+    save_policy(policy, tmp_path / "p.safetensors", tmp_path / "p.json")
+    loaded = load_policy_files(tmp_path / "p.safetensors", tmp_path / "p.json")
+    act = [p.predict(obs, deterministic=True)[0] for p in (loaded, policy)]
+    np.testing.assert_array_equal(*act)
+    env.close()
+
+
+def test_eye_to_hand_policy_survives_a_degenerate_view():
+    """Collinear observed points (as an ended episode's clipped features) fall back to the desired view's
+    pose for cVe instead of failing the whole batch; the other rows are unchanged."""
+    from ibvs_gym.policies import IBVSPolicy
+
+    env = gym.make("ibvs_gym/EyeToHand-v0")
+    policy = IBVSPolicy.from_env(env, "current", 4.0)
+    obs, _ = env.reset(seed=0)
+    bad = obs.copy()
+    bad[:8] = np.repeat([0.1, 0.1, 0.2, 0.2, 0.3, 0.3, 0.4, 0.4], 1)  # four points on a line
+    both = policy.predict(np.stack([obs, bad]), deterministic=True)[0]
+    np.testing.assert_array_equal(both[0], policy.predict(obs[None], deterministic=True)[0][0])
+    assert np.isfinite(both[1]).all()

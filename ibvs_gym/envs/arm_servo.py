@@ -6,6 +6,7 @@ import dataclasses
 from typing import Any, ClassVar
 
 import numpy as np
+from gymnasium import spaces
 from gymnasium.vector import AutoresetMode
 
 from ibvs_gym._checks import as_float, as_int
@@ -148,6 +149,56 @@ class ArmServoEnv(PointServoEnv):
         super().close()
 
 
+class ArmServoPixelsEnv(ArmServoEnv):
+    r"""ArmServo-v0 observed through its camera's pixels: for CNN policies.
+
+    ## Observation Space
+    `observation="image"` (default): `Box(0, 255, (H, W, 3), uint8)`, channel-last as SB3's
+    CnnPolicy expects (it transposes to channel-first itself), the flange camera's view rendered at
+    `image_size` = (W, H), default (112, 84): the camera's 4:3 field of view at 84 px high.
+    The goal is not in the image: the desired view is the same in every episode (the desired pose is
+    the env's), so a policy learns it; an agent that needs it explicitly takes `observation="dict"`:
+    `Dict(image=that Box, features=PointServo's flat observation)` (desired features s*, depths and
+    the previous action included), for SB3's MultiInputPolicy.
+
+    Everything else (action, rewards, tiers, episode end, arguments) is ArmServo-v0's; `features`
+    chooses how the `features` part of the Dict variant and the analytic baselines see the markers.
+
+    ## Version History
+    - v0: initial release.
+    """
+
+    def __init__(
+        self,
+        render_mode: str | None = None,
+        *,
+        image_size: tuple[int, int] = (112, 84),
+        observation: str = "image",
+        **kwargs: Any,
+    ) -> None:
+        if observation not in ("image", "dict"):
+            raise ValueError(f"observation must be 'image' or 'dict', got {observation!r}")
+        if not (isinstance(image_size, tuple | list) and len(image_size) == 2):
+            raise ValueError(f"image_size must be (width, height), got {image_size!r}")
+        self._image = (as_int(image_size[0], "image_size", low=36, high=1024),
+                       as_int(image_size[1], "image_size", low=36, high=1024))  # fmt: skip
+        self._observation = observation
+        super().__init__(render_mode, **kwargs)
+
+    def _make_observation_space(self, low: np.ndarray, high: np.ndarray) -> spaces.Space:
+        w, h = self._image
+        image = spaces.Box(0, 255, (h, w, 3), np.uint8)
+        if self._observation == "image":
+            return image
+        return spaces.Dict({"image": image, "features": spaces.Box(low, high, dtype=np.float32)})
+
+    def _obs(self) -> Any:
+        image = self._core.plant.render_eye(0, *self._image).copy()
+        if self._observation == "image":
+            return image
+        return {"image": image, "features": self._core.obs[0].copy()}
+
+
 class EyeToHandEnv(ArmServoEnv):
     r"""Eye-to-hand: a camera fixed beside the robot watches the target plate carried by the flange.
 
@@ -209,4 +260,4 @@ class EyeToHandVectorEnv(ArmServoVectorEnv):
     _configuration = "eye_to_hand"
 
 
-__all__ = ["ArmServoEnv", "ArmServoVectorEnv", "EyeToHandEnv", "EyeToHandVectorEnv"]
+__all__ = ["ArmServoEnv", "ArmServoPixelsEnv", "ArmServoVectorEnv", "EyeToHandEnv", "EyeToHandVectorEnv"]

@@ -21,8 +21,8 @@ import numpy as np
 import torch
 from gymnasium import spaces
 from safetensors.torch import load_file, save_file
-from stable_baselines3.common.policies import ActorCriticPolicy
-from stable_baselines3.common.torch_layers import FlattenExtractor
+from stable_baselines3.common.policies import ActorCriticCnnPolicy, ActorCriticPolicy
+from stable_baselines3.common.torch_layers import FlattenExtractor, NatureCNN
 from torch import nn
 
 from ibvs_gym._io import write_atomic, write_text
@@ -32,8 +32,10 @@ FORMAT = "ibvs-gym-policy/1"
 POLICY_CLASSES: dict[str, type[ActorCriticPolicy]] = {
     "ErrorGainPolicy": ErrorGainPolicy,
     "ActorCriticPolicy": ActorCriticPolicy,
+    "ActorCriticCnnPolicy": ActorCriticCnnPolicy,  # SB3's CnnPolicy, for ArmServoPixels-v0
 }
-EXTRACTORS: dict[str, type] = {"FeatureErrorExtractor": FeatureErrorExtractor, "FlattenExtractor": FlattenExtractor}
+EXTRACTORS: dict[str, type] = {"FeatureErrorExtractor": FeatureErrorExtractor, "FlattenExtractor": FlattenExtractor,
+                               "NatureCNN": NatureCNN}  # fmt: skip
 ACTIVATIONS: dict[str, type[nn.Module]] = {
     "Tanh": nn.Tanh, "ReLU": nn.ReLU, "ELU": nn.ELU, "LeakyReLU": nn.LeakyReLU, "GELU": nn.GELU, "SiLU": nn.SiLU,
 }  # fmt: skip
@@ -52,8 +54,12 @@ def _name_of(table: dict[str, Any], cls: type, what: str) -> str:
 
 
 def _box(space: Any, what: str) -> dict[str, Any]:
-    if not isinstance(space, spaces.Box) or space.dtype != np.float32:
-        raise ValueError(f"{what}: only float32 Box spaces are saved, got {space}")
+    if not isinstance(space, spaces.Box) or space.dtype not in (np.float32, np.uint8):
+        raise ValueError(f"{what}: only float32 and uint8 (image) Box spaces are saved, got {space}")
+    if space.dtype == np.uint8:  # an image: the bounds are 0 and 255 everywhere
+        if not ((space.low == 0).all() and (space.high == 255).all()):
+            raise ValueError(f"{what}: a uint8 space is saved as an image, Box(0, 255), got {space}")
+        return {"shape": list(space.shape), "dtype": "uint8"}
     low, high = space.low.astype(np.float64), space.high.astype(np.float64)
     if not (np.isfinite(low).all() and np.isfinite(high).all()):
         raise ValueError(f"{what}: the bounds must be finite to be saved")
@@ -61,8 +67,13 @@ def _box(space: Any, what: str) -> dict[str, Any]:
 
 
 def _unbox(d: Any, what: str) -> spaces.Box:
+    if isinstance(d, dict) and set(d) == {"shape", "dtype"} and d["dtype"] == "uint8":
+        shape = tuple(int(k) for k in d["shape"])
+        if len(shape) != 3 or not all(0 < k <= 4096 for k in shape):
+            raise ValueError(f"{what}: an image space has 3 dimensions, got {shape}")
+        return spaces.Box(0, 255, shape, np.uint8)
     if not isinstance(d, dict) or set(d) != {"shape", "low", "high"}:
-        raise ValueError(f"{what}: expected {{shape, low, high}}, got {d!r:.80}")
+        raise ValueError(f"{what}: expected {{shape, low, high}} or {{shape, dtype: uint8}}, got {d!r:.80}")
     shape = tuple(int(k) for k in d["shape"])
     low = np.asarray(d["low"], dtype=np.float64)
     high = np.asarray(d["high"], dtype=np.float64)
@@ -153,7 +164,9 @@ def build(description: dict[str, Any]) -> ActorCriticPolicy:
 def save_policy(policy: ActorCriticPolicy, weights: Path, description: Path) -> None:
     """Write the weights (safetensors) and the description (JSON), each atomically."""
     desc = describe(policy)
-    state = {k: v.detach().cpu().contiguous() for k, v in policy.state_dict().items()}
+    # cloned: a shared feature extractor (SB3's CnnPolicy) lists one tensor under three keys, which
+    # safetensors refuses to alias; each key gets its copy, and loading assigns the same values to all
+    state = {k: v.detach().cpu().clone().contiguous() for k, v in policy.state_dict().items()}
     write_atomic(Path(weights), lambda tmp: save_file(state, tmp, metadata={"format": FORMAT}))
     write_text(Path(description), json.dumps(desc, indent=1, allow_nan=False) + "\n")
 

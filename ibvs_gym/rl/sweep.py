@@ -86,7 +86,7 @@ def _train_and_evaluate(job: Job) -> dict[str, Any]:
 
     from ibvs_gym.evaluation import evaluate
     from ibvs_gym.rl.config import load_config
-    from ibvs_gym.rl.train import VALIDATION_SEED, Interrupted, load_run, predictor, train
+    from ibvs_gym.rl.train import VALIDATION_SEED, Interrupted, evaluation_env_id, load_run, predictor, train
 
     cfg = load_config(job.config, job.env_id)
     if job.total_timesteps is not None:
@@ -106,7 +106,7 @@ def _train_and_evaluate(job: Job) -> dict[str, Any]:
     try:
         model, cfg = load_run(run)
         recs = evaluate(predictor(model, cfg), "final", cfg.validation_tier, job.eval_episodes, VALIDATION_SEED,
-                        env_kwargs=cfg.env_kwargs)  # fmt: skip
+                        env_kwargs=cfg.env_kwargs, env_id=evaluation_env_id(cfg.env_id))  # fmt: skip
     except KeyboardInterrupt:  # trained to the end: resuming only re-evaluates
         return {**stopped, "run": str(run)}
     return {
