@@ -1,6 +1,6 @@
 """The ibvs-gym benchmark (``make benchmark``).
 
-Two parts, both printed and written (atomically) under ``--out`` (default ``results/``):
+Four parts, each printed and all written (atomically) under ``--out`` (default ``results/``):
 
 1. ``analytic``: every IBVS variant and PBVS servo the published cases (ViSP's tutorial-ibvs-4pts
    starts, Chaumette's pure rotations about the optical axis) and a seeded sample of random start
@@ -13,8 +13,12 @@ Two parts, both printed and written (atomically) under ``--out`` (default ``resu
    interval), steps to converge, final pixel error, failure reasons, depth excursion, path length
    against the straight line, control effort, the goal check, and plots (``env/report.md``,
    ``env/episodes.csv``, ``env/episodes.json``, ``env/plots/``).
+3. ``robustness``: success against each noise source's level (``robustness/``).
+4. ``arm``: the MuJoCo envs (ArmServo-v0, EyeToHand-v0): the baselines tuned on the arm, the shipped
+   PointServo PPO zero-shot, the PPO trained on the arm, IBVS from rendered features; success, steps,
+   final error and the failures by reason (``arm/report.md``, ``arm/episodes.csv``).
 
-Usage: ``.venv/bin/python agents/benchmark.py [--parts analytic,env] [--episodes 200] [--seed 0]``
+Usage: ``.venv/bin/python agents/benchmark.py [--parts analytic,env,robustness,arm] [--episodes 200] [--seed 0]``
 """
 
 from __future__ import annotations
@@ -367,13 +371,7 @@ def env_part(episodes: int, seed: int, out: Path, learned: dict[str, list[tuple[
     )
     print(report, flush=True)  # before anything is written: a failed write loses no result
     write_text(out / "env" / "report.md", report)
-    fields = list(records[0].as_dict())
-    buf = io.StringIO()
-    writer = csv.DictWriter(buf, fieldnames=fields)
-    writer.writeheader()
-    for r in records:
-        writer.writerow(r.as_dict())
-    write_text(out / "env" / "episodes.csv", buf.getvalue())
+    write_text(out / "env" / "episodes.csv", episodes_csv(records))
     write_text(out / "env" / "episodes.json", json.dumps([r.as_dict() for r in records], indent=0))
     out_plots = out / "env" / "plots"
     out_plots.mkdir(parents=True, exist_ok=True)
@@ -436,6 +434,96 @@ def robustness_part(episodes: int, seed: int, out: Path, learned: dict[str, list
     print(report, flush=True)
     write_text(out / "env" / "robustness.md", report)
     return report
+
+
+#: The arm part: each MuJoCo env, its tiers, and the baselines tuned on it (tuned_baselines_<env>.json).
+ARM_ENVS = {
+    "ibvs_gym/ArmServo-v0": (("nominal", "large_rotation", "fov_critical", "noisy"),
+                             ("IBVS current", "IBVS mean", "IBVS mpj", "IBVS partitioned", "2.5D hybrid",
+                              "PBVS camera")),
+    "ibvs_gym/EyeToHand-v0": (("nominal", "large_rotation"), ("IBVS current", "IBVS mean", "IBVS mpj")),
+}  # fmt: skip
+ARM_CHECKPOINTS = Path("checkpoints/ArmServo-v0")
+ARM_REASONS = ("joint_limit", "singular", "collision", "out_of_view")
+
+
+def arm_part(episodes: int, seed: int, out: Path, learned: dict[str, list[tuple[int, object]]],
+             arm_checkpoints: Path | None) -> str:  # fmt: skip
+    """The MuJoCo arm envs: the baselines tuned on each, the shipped PointServo PPO zero-shot, the PPO
+    trained on ArmServo-v0, and IBVS from rendered features; returns the markdown report."""
+    from tqdm import tqdm
+
+    from ibvs_gym.baselines import tuned_gain
+    from ibvs_gym.evaluation import vector_env
+    from ibvs_gym.rl.shipped import load_policies
+
+    arm_learned = {} if arm_checkpoints is None or not arm_checkpoints.exists() else load_policies(arm_checkpoints)
+    jobs: list[tuple[str, str, str, object, dict | None]] = []  # (env, tier, row, policy, env_kwargs)
+    for env_id, (tiers, names) in ARM_ENVS.items():
+        for tier in tiers:
+            template = vector_env(1, tier, 250, None, env_id=env_id)
+            for name in names:
+                jobs.append((env_id, tier, f"{name} (tuned on the arm, {tuned_gain(name, tier, env_id)!r})",
+                             tuned_policy(name, template, tier, env_id), None))  # fmt: skip
+            if env_id == "ibvs_gym/ArmServo-v0":
+                for algo, seeds in learned.items():
+                    if algo == "PPO":
+                        jobs += [(env_id, tier, f"PPO seed {s} (PointServo, zero-shot)", p, None) for s, p in seeds]
+                for algo, seeds in arm_learned.items():
+                    jobs += [(env_id, tier, f"{algo} seed {s} (trained on ArmServo)", p, None) for s, p in seeds]
+    # IBVS from the markers detected in the rendered images, on nominal (a 640x480 render a step)
+    template = vector_env(1, "nominal", 250, {"features": "rendered"}, env_id="ibvs_gym/ArmServo-v0")
+    jobs.append(
+        (
+            "ibvs_gym/ArmServo-v0",
+            "nominal",
+            "IBVS current, rendered features (tuned on the arm)",
+            tuned_policy("IBVS current", template, "nominal", "ibvs_gym/ArmServo-v0"),
+            {"features": "rendered"},
+        )
+    )
+    rows, records = [], []
+    for env_id, tier, label, policy, kwargs in (bar := tqdm(jobs, desc="arm part", file=sys.stderr)):
+        bar.set_postfix_str(f"{env_id[9:]} {tier} {label}")
+        recs = evaluate_batch(policy, label, [(tier, kwargs)], episodes, EVAL_SEED_BASE + seed, env_id=env_id,
+                              live_only=getattr(policy, "stateless", True))[0]  # fmt: skip
+        records += [replace(r, tier=f"{env_id[9:]}:{tier}") for r in recs]
+        m = summarize(recs)
+        f = m["failures"]
+        other = sum(v for k, v in f.items() if k not in ARM_REASONS)
+        rows.append([env_id[9:], tier, label, f"{100 * m['success']:.1f} [{100 * m['wilson_low']:.1f}, "
+                     f"{100 * m['wilson_high']:.1f}]", fmt(m["steps_median"], ".0f"), fmt(m["error_p50"], ".2f"),
+                     *[str(f.get(k, 0)) for k in ARM_REASONS], str(other)])  # fmt: skip
+    (out / "arm").mkdir(parents=True, exist_ok=True)
+    write_text(out / "arm" / "episodes.csv", episodes_csv(records))
+    table = markdown(["env", "tier", "policy", "success % [95 % Wilson]", "steps p50", "final error p50 (px)",
+                      *ARM_REASONS, "other (timeout, depth)"], rows)  # fmt: skip
+    report = "\n".join(
+        [
+            "# The MuJoCo arm envs",
+            "",
+            f"{episodes} episodes per row, seeds {EVAL_SEED_BASE + seed} + i (the same starts for every policy of a "
+            "tier); the baselines at the gains tuned on the arm itself (`agents/tune_baselines.py --env`, 100 "
+            "tuning episodes, other seeds), the PointServo PPO as shipped (never trained on the arm), the PPO "
+            "trained on ArmServo-v0 (`checkpoints/ArmServo-v0`). Starts the arm cannot take are redrawn (the "
+            "same redraws for every policy). Failures by reason: the arm's (joint limit, singularity, contact) "
+            "and the image's.",
+            "",
+            table,
+        ]
+    )
+    write_text(out / "arm" / "report.md", report + "\n")
+    return report
+
+
+def episodes_csv(records: list[Episode]) -> str:
+    """The records as CSV (the Episode fields in order)."""
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=list(records[0].as_dict()) if records else ["policy"])
+    w.writeheader()
+    for r in records:
+        w.writerow(r.as_dict())
+    return buf.getvalue()
 
 
 def pool_seeds(records: list[Episode], algos: list[str]) -> list[Episode]:
@@ -611,13 +699,13 @@ def replace_folder(new: Path, dest: Path) -> None:
 
 #: What --quick sets (later arguments win, so these override the command line's).
 QUICK = ("--episodes", "30", "--goal-episodes", "30", "--tiers", "nominal,large_rotation_noisy,flip_noisy",
-         "--robust-episodes", "10")  # fmt: skip
+         "--robust-episodes", "10", "--arm-episodes", "5")  # fmt: skip
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description="The ibvs-gym benchmark")
-    parser.add_argument("--parts", default="analytic,env,robustness",
-                        help="comma-separated: analytic, env, robustness (default all three)")  # fmt: skip
+    parser.add_argument("--parts", default="analytic,env,robustness,arm",
+                        help="comma-separated: analytic, env, robustness, arm (default all four)")  # fmt: skip
     parser.add_argument("--episodes", type=int, default=200, help="episodes per tier / random starts (200)")
     parser.add_argument("--seed", type=int, default=0, help="seed offset of the episodes (default 0)")
     parser.add_argument("--out", type=Path, default=Path("results"), help="output folder (default results/)")
@@ -627,6 +715,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--goal-episodes", type=int, default=500,
                         help="episodes on the goal check's tiers, at least --episodes (500)")  # fmt: skip
     parser.add_argument("--robust-episodes", type=int, default=100, help="episodes per robustness level (100)")
+    parser.add_argument("--arm-episodes", type=int, default=100, help="episodes per row of the arm part (100)")
     parser.add_argument("--tiers", default=None, help="comma-separated tiers of the env part (default all)")
     parser.add_argument(
         "--readme", type=Path, default=None, help="also replace the generated tables between the markers in this README"
@@ -637,15 +726,17 @@ def main(argv: list[str] | None = None) -> int:
     if args.quick:
         args = parser.parse_args([*(argv if argv is not None else sys.argv[1:]), *QUICK])
     parts = [p.strip() for p in args.parts.split(",") if p.strip()]
-    unknown = set(parts) - {"analytic", "env", "robustness"}
+    unknown = set(parts) - {"analytic", "env", "robustness", "arm"}
     if unknown:
-        parser.error(f"--parts: unknown {sorted(unknown)}; choose from analytic, env, robustness")
+        parser.error(f"--parts: unknown {sorted(unknown)}; choose from analytic, env, robustness, arm")
     if args.episodes < 1:
         parser.error("--episodes must be >= 1")
     if args.goal_episodes < 1:
         parser.error("--goal-episodes must be >= 1")
     if args.robust_episodes < 1:
         parser.error("--robust-episodes must be >= 1")
+    if args.arm_episodes < 1:
+        parser.error("--arm-episodes must be >= 1")
     tiers = None if args.tiers is None else [t for t in args.tiers.split(",") if t]
     if tiers is not None and (not tiers or set(tiers) - set(TIERS)):
         parser.error(f"--tiers: choose from {', '.join(TIERS)}")
@@ -675,7 +766,7 @@ def main(argv: list[str] | None = None) -> int:
             reports["analytic"] = analytic_part(args.episodes, args.seed, stage)
             lap("analytic")
         ckpt = None if args.no_learned else args.checkpoints
-        learned = load_learned(ckpt, 1 if args.quick else None) if {"env", "robustness"} & set(parts) else {}
+        learned = load_learned(ckpt, 1 if args.quick else None) if {"env", "robustness", "arm"} & set(parts) else {}
         if "env" in parts:
             reports["tuning"] = tuning_report()
             write_text(stage / "env" / "tuning.md", reports["tuning"])
@@ -686,6 +777,10 @@ def main(argv: list[str] | None = None) -> int:
         if "robustness" in parts:
             reports["robustness"] = robustness_part(args.robust_episodes, args.seed, stage, learned)
             lap("robustness")
+        if "arm" in parts:
+            arm_ckpt = None if args.no_learned else ARM_CHECKPOINTS
+            reports["arm"] = arm_part(args.arm_episodes, args.seed, stage, learned, arm_ckpt)
+            lap("arm")
         os.chmod(stage, default_mode(directory=True))  # mkdtemp makes it 0700
         replace_folder(stage, out)
     except BaseException:

@@ -49,3 +49,20 @@ def test_the_output_folder_is_created_before_any_computation(tmp_path, monkeypat
     monkeypatch.setattr(benchmark_cli, "analytic_part", analytic_part)
     assert _run(benchmark_cli, out, 0) == 0
     assert seen == [True]
+
+
+def test_the_arm_part_reports_every_env_tier_and_baseline(tmp_path, benchmark_cli):
+    """Two episodes a row: one row per (env, tier, tuned baseline) and the rendered-features row, each row's
+    successes and failures by reason adding up to its episodes, the episodes in arm/episodes.csv."""
+    report = benchmark_cli.arm_part(2, 0, tmp_path, {}, None)
+    rows = [line.split("|")[1:-1] for line in report.splitlines() if line.startswith("| ") and "---" not in line][1:]
+    expected = sum(len(tiers) * len(names) for tiers, names in benchmark_cli.ARM_ENVS.values()) + 1
+    assert len(rows) == expected
+    for row in rows:
+        cells = [c.strip() for c in row]
+        success = float(cells[3].split()[0])
+        failures = sum(int(c) for c in cells[6:])
+        assert round(success / 50) + failures == 2, cells
+    assert {c.strip() for r in rows for c in r[:1]} == {"ArmServo-v0", "EyeToHand-v0"}
+    lines = (tmp_path / "arm" / "episodes.csv").read_text().strip().splitlines()
+    assert len(lines) == 1 + 2 * expected
