@@ -437,3 +437,40 @@ def test_eye_to_hand_policy_survives_a_degenerate_view():
     both = policy.predict(np.stack([obs, bad]), deterministic=True)[0]
     np.testing.assert_array_equal(both[0], policy.predict(obs[None], deterministic=True)[0][0])
     assert np.isfinite(both[1]).all()
+
+
+@pytest.mark.slow
+def test_no_mujoco_warnings_in_a_hundred_thousand_random_action_steps():
+    """The issue's bar: 10^5 steps of uniform random actions (full twist limits), physics mode, episodes
+    reset as they end; MuJoCo counts no warning of any kind (instability, contact or constraint overflow)."""
+    venv = gym.make_vec("ibvs_gym/ArmServo-v0", num_envs=20, vectorization_mode="vector_entry_point")
+    rng = np.random.default_rng(0)
+    venv.reset(seed=0)
+    for _ in range(5000):
+        venv.step(rng.uniform(-1, 1, (20, 6)).astype(np.float32))
+    counts = [int(w.number) for d in venv.unwrapped.core.plant.datas for w in d.warning]
+    assert sum(counts) == 0
+
+
+def test_render_gives_the_external_view_and_records_video(tmp_path):
+    """render_mode="rgb_array": an external view of the arm (render_width x render_height) that changes
+    as the arm moves; RecordVideo writes an episode with it."""
+    env = gym.make("ibvs_gym/ArmServo-v0", render_mode="rgb_array", render_width=160, render_height=120)
+    env.reset(seed=0)
+    first = env.render()
+    assert first.shape == (120, 160, 3) and first.dtype == np.uint8
+    for _ in range(10):
+        env.step(np.array([0.5, 0, 0, 0, 0, 0], dtype=np.float32))
+    assert np.abs(env.render().astype(int) - first).sum() > 0
+    env.close()
+    env = gym.make("ibvs_gym/ArmServo-v0", render_mode="rgb_array", render_width=160, render_height=120,
+                   max_episode_steps=8)  # fmt: skip
+    env = gym.wrappers.RecordVideo(env, str(tmp_path / "video"), episode_trigger=lambda _: True, disable_logger=True)
+    env.reset(seed=0)
+    done = False
+    while not done:
+        _, _, term, trunc, _ = env.step(np.zeros(6, dtype=np.float32))
+        done = term or trunc
+    env.close()
+    (video,) = (tmp_path / "video").glob("*.mp4")
+    assert video.stat().st_size > 1000
