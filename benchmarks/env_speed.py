@@ -2,7 +2,9 @@
 
 - ``env.step`` of one ``gym.make("ibvs_gym/PointServo-v0")`` (with gymnasium's wrappers), steps/s;
 - the native vector env at 1024 envs against gymnasium's ``SyncVectorEnv`` of the same env, env-steps/s;
-- ``IBVSPolicy.predict`` on a batch of 1024 observations, decisions/s.
+- ``IBVSPolicy.predict`` on a batch of 1024 observations, decisions/s;
+- the MuJoCo arm envs (native vector ArmServo in physics and kinematic mode, EyeToHand, rendered
+  features, pixel observations), env-steps/s.
 
 Actions are drawn once beforehand (small, so episodes last); each figure is the best of several
 repeats, and the ratios use numbers from this run only.
@@ -32,6 +34,33 @@ def best(fn, repeats: int) -> float:
         t0 = time.perf_counter()
         fn()
         out = min(out, time.perf_counter() - t0)
+    return out
+
+
+#: The arm envs measured: (label, env id, kwargs, vector?).
+ARM_CASES = [
+    ("ArmServo-v0 physics, native vector: env-steps", "ibvs_gym/ArmServo-v0", {}, True),
+    ("ArmServo-v0 kinematic, native vector: env-steps", "ibvs_gym/ArmServo-v0", {"mode": "kinematic"}, True),
+    ("EyeToHand-v0 physics, native vector: env-steps", "ibvs_gym/EyeToHand-v0", {}, True),
+    ("ArmServo-v0, rendered features: env.step", "ibvs_gym/ArmServo-v0", {"features": "rendered"}, False),
+    ("ArmServoPixels-v0 (112x84 images): env.step", "ibvs_gym/ArmServoPixels-v0", {}, False),
+]
+
+
+def arm_speeds(repeats: int, n: int = 16) -> list[tuple[str, float]]:
+    """Env-steps/s of the MuJoCo envs (ARM_CASES): native vector envs of n arms, single envs."""
+    vacts = np.random.default_rng(0).uniform(-0.05, 0.05, (20, n, 6)).astype(np.float32)
+    out = []
+    for label, env_id, kwargs, vector in ARM_CASES:
+        if vector:
+            env = gym.make_vec(env_id, num_envs=n, vectorization_mode="vector_entry_point", **kwargs)
+            steps, acts = len(vacts) * n, vacts
+        else:
+            env = gym.make(env_id, **kwargs)
+            steps, acts = len(vacts), vacts[:, 0]
+        env.reset(seed=0)
+        out.append((label, steps / best(lambda e=env, a=acts: [e.step(x) for x in a], repeats)))
+        env.close()
     return out
 
 
@@ -85,6 +114,12 @@ def main() -> None:
     print(f"| {'native vector env (vector_entry_point): env-steps':52} | {1 / t_native:14,.0f} |")
     print(f"| {'SyncVectorEnv of the same env: env-steps':52} | {1 / t_sync:14,.0f} |")
     print(f"| {'IBVSPolicy.predict, batched: decisions':52} | {1 / t_policy:14,.0f} |")
+    print()
+    print(f"MuJoCo arm envs, best of {r} repeats (16 envs for the vector figures)\n")
+    print(f"| {'what':52} | {'per second':>14} |")
+    print(f"|{'-' * 54}|{'-' * 16}|")
+    for what, per_s in arm_speeds(r):
+        print(f"| {what:52} | {per_s:14,.0f} |")
     print()
     print(f"single env.step:            {1 / t_single:12,.0f} steps/s      (target >= 20,000)")
     print(f"native vs SyncVectorEnv:    {t_sync / t_native:12.1f}x            (target >= 50x)")
