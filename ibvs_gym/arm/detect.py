@@ -31,14 +31,18 @@ def marker_rgb(n: int) -> np.ndarray:
 def detect(image: np.ndarray, n: int, min_area: int = 3) -> tuple[np.ndarray, np.ndarray]:
     """The n markers' centroids (n, 2), px, and whether each was found (n,) in an RGB uint8 image (H, W, 3)."""
     hsv = cv2.cvtColor(image, cv2.COLOR_RGB2HSV)
-    hue = hsv[..., 0].astype(np.int16)
-    vivid = (hsv[..., 1] >= 150) & (hsv[..., 2] >= 60)
     uv = np.zeros((n, 2))
     found = np.zeros(n, dtype=bool)
     half = min(5, 90 // n)
-    for i, h in enumerate(np.round(180.0 * np.arange(n) / n).astype(np.int16)):
-        d = np.abs(hue - h)
-        mask = (vivid & (np.minimum(d, 180 - d) <= half)).astype(np.uint8)
+    for i, h in enumerate(np.round(180.0 * np.arange(n) / n).astype(int).tolist()):
+        # saturated and bright pixels within `half` of the marker's hue (cv2.inRange: 10x numpy's masks),
+        # the hue circle's wrap at 0/180 taken as a second range
+        lo, hi = h - half, h + half
+        mask = cv2.inRange(hsv, (max(lo, 0), 150, 60), (min(hi, 179), 255, 255))
+        if lo < 0:
+            mask |= cv2.inRange(hsv, (180 + lo, 150, 60), (179, 255, 255))
+        if hi > 179:
+            mask |= cv2.inRange(hsv, (0, 150, 60), (hi - 180, 255, 255))
         count, _, stats, centroids = cv2.connectedComponentsWithStats(mask, connectivity=8)
         if count < 2:
             continue
