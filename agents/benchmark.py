@@ -38,7 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ibvs_gym._io import default_mode, git_commit, write_text
+from ibvs_gym._io import default_mode, git_commit, shipped_path, write_text
 from ibvs_gym.baselines import BASELINES, VISP_TUTORIAL_GAIN, tuned_policy
 from ibvs_gym.camera import PinholeCamera
 from ibvs_gym.envs import TIERS, PointServoVectorEnv
@@ -443,7 +443,7 @@ ARM_ENVS = {
                               "PBVS camera")),
     "ibvs_gym/EyeToHand-v0": (("nominal", "large_rotation"), ("IBVS current", "IBVS mean", "IBVS mpj")),
 }  # fmt: skip
-ARM_CHECKPOINTS = Path("checkpoints/ArmServo-v0")
+ARM_CHECKPOINTS = shipped_path("checkpoints", "ArmServo-v0")
 ARM_REASONS = ("joint_limit", "singular", "collision", "out_of_view")
 
 

@@ -474,3 +474,25 @@ def test_render_gives_the_external_view_and_records_video(tmp_path):
     env.close()
     (video,) = (tmp_path / "video").glob("*.mp4")
     assert video.stat().st_size > 1000
+
+
+def test_the_shipped_arm_ppo_loads_as_tensors_and_servos_the_arm():
+    """checkpoints/ArmServo-v0: the PPO trained on the arm (manifest, weights only) converges on its own
+    nominal episodes; its manifest says where it came from."""
+    from ibvs_gym._io import shipped_path
+    from ibvs_gym.rl.shipped import load_policies, read_manifest
+
+    folder = shipped_path("checkpoints", "ArmServo-v0")
+    (entry,) = read_manifest(folder)
+    assert entry["env_id"] == "ibvs_gym/ArmServo-v0" and entry["validation_success"] >= 0.95
+    ((seed, policy),) = load_policies(folder)["PPO"]
+    env = gym.make("ibvs_gym/ArmServo-v0")
+    ok = []
+    for s in range(10):
+        obs, info = env.reset(seed=10**6 + s)
+        for _ in range(250):
+            obs, _, term, trunc, info = env.step(policy.predict(obs, deterministic=True)[0])
+            if term or trunc:
+                break
+        ok.append(info["is_success"])
+    assert seed == 0 and np.mean(ok) >= 0.9
