@@ -496,3 +496,23 @@ def test_the_shipped_arm_ppo_loads_as_tensors_and_servos_the_arm():
                 break
         ok.append(info["is_success"])
     assert seed == 0 and np.mean(ok) >= 0.9
+
+
+def test_the_shipped_pixel_policy_loads_as_tensors_and_acts_on_images():
+    """checkpoints/ArmServoPixels-v0: the CnnPolicy PPO (tensors and JSON, no pickle) acts on the env's
+    channel-last uint8 images; its result file records the budget and the IBVS reference."""
+    import json
+
+    from ibvs_gym._io import shipped_path
+    from ibvs_gym.rl.policy_io import load_policy_files
+
+    folder = shipped_path("checkpoints", "ArmServoPixels-v0")
+    policy = load_policy_files(folder / "ppo_pixels_seed0.safetensors", folder / "ppo_pixels_seed0.json")
+    env = gym.make("ibvs_gym/ArmServoPixels-v0")
+    obs, _ = env.reset(seed=0)
+    action = policy.predict(obs, deterministic=True)[0]
+    assert action.shape == (6,) and np.isfinite(action).all()
+    result = json.loads((folder / "ppo_pixels_seed0_result.json").read_text())
+    assert result["timesteps"] >= 100_000 and result["episodes"] == 100
+    assert set(result["cnn_ppo"]) == set(result["ibvs_current_rendered_tuned"])
+    env.close()
