@@ -720,7 +720,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--readme", type=Path, default=None, help="also replace the generated tables between the markers in this README"
     )
-    quick = f"a smoke run in under 30 s: {' '.join(QUICK)}, and each learned policy's first seed"
+    quick = f"a smoke run in under a minute: {' '.join(QUICK)}, and each learned policy's first seed"
     parser.add_argument("--quick", action="store_true", help=quick)
     args = parser.parse_args(argv)
     if args.quick:
