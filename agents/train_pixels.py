@@ -2,7 +2,8 @@
 
 The config (``configs/pixels/ppo_cnn.yaml``, YAML, every key checked) gives the budget and the PPO
 settings; the policy is written as tensors plus a JSON description (``ibvs_gym.rl.policy_io``, loaded
-without unpickling) under ``--out``, with ``result.json``: the validation success (Wilson interval),
+without unpickling) under ``--out``, with ``NAME_result.json`` (the repository keeps only the result:
+the weights are over its 5 MB bound for tracked files): the validation success (Wilson interval),
 median steps and final error on ``eval_episodes`` nominal episodes, next to tuned IBVS from the rendered
 features on the same seeds. Environments: SB3's DummyVecEnv of single envs (one process: on two cores
 a SubprocVecEnv is slower).

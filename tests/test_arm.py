@@ -354,8 +354,9 @@ def test_evaluate_and_tuned_gains_reach_the_arm_envs():
     assert baselines.tuned_path("ibvs_gym/ArmServo-v0").name == "tuned_baselines_ArmServo-v0.json"
     with pytest.raises(ValueError, match=r"^env_id "):
         baselines.tuned_path("ArmServo")
-    with pytest.raises(ValueError, match=r"^env_id: "):
-        vector_env(1, "nominal", 250, None, env_id="CartPole-v1")
+    for bad in ("CartPole-v1", "ibvs_gym/NoSuchEnv-v0"):
+        with pytest.raises(ValueError, match=r"^env_id: "):
+            vector_env(1, "nominal", 250, None, env_id=bad)
 
 
 def test_rendered_features_match_the_projected_ones_and_report_what_is_hidden():
@@ -418,6 +419,11 @@ def test_pixel_env_checkers_and_a_cnn_policy_saved_as_tensors(tmp_path):
     assert is_image_space(venv.observation_space)
     policy = ActorCriticCnnPolicy(venv.observation_space, venv.action_space, lambda _: 1e-4)
     save_policy(policy, tmp_path / "p.safetensors", tmp_path / "p.json")
+    from safetensors.torch import load_file
+
+    keys = set(load_file(str(tmp_path / "p.safetensors")))  # the shared extractor written once
+    assert any(k.startswith("features_extractor.") for k in keys)
+    assert not any(k.startswith(("pi_features_extractor.", "vf_features_extractor.")) for k in keys)
     loaded = load_policy_files(tmp_path / "p.safetensors", tmp_path / "p.json")
     act = [p.predict(obs, deterministic=True)[0] for p in (loaded, policy)]
     np.testing.assert_array_equal(*act)
@@ -498,21 +504,14 @@ def test_the_shipped_arm_ppo_loads_as_tensors_and_servos_the_arm():
     assert seed == 0 and np.mean(ok) >= 0.9
 
 
-def test_the_shipped_pixel_policy_loads_as_tensors_and_acts_on_images():
-    """checkpoints/ArmServoPixels-v0: the CnnPolicy PPO (tensors and JSON, no pickle) acts on the env's
-    channel-last uint8 images; its result file records the budget and the IBVS reference."""
+def test_the_pixel_policy_result_is_recorded():
+    """checkpoints/ArmServoPixels-v0 keeps the CnnPolicy run's result (its weights, 9.5 MB, stay out of
+    the repository: agents/train_pixels.py makes them again): budget, commit, and the IBVS reference."""
     import json
 
     from ibvs_gym._io import shipped_path
-    from ibvs_gym.rl.policy_io import load_policy_files
 
     folder = shipped_path("checkpoints", "ArmServoPixels-v0")
-    policy = load_policy_files(folder / "ppo_pixels_seed0.safetensors", folder / "ppo_pixels_seed0.json")
-    env = gym.make("ibvs_gym/ArmServoPixels-v0")
-    obs, _ = env.reset(seed=0)
-    action = policy.predict(obs, deterministic=True)[0]
-    assert action.shape == (6,) and np.isfinite(action).all()
     result = json.loads((folder / "ppo_pixels_seed0_result.json").read_text())
-    assert result["timesteps"] >= 100_000 and result["episodes"] == 100
+    assert result["timesteps"] >= 100_000 and result["episodes"] == 100 and not result["commit"].endswith("dirty")
     assert set(result["cnn_ppo"]) == set(result["ibvs_current_rendered_tuned"])
-    env.close()

@@ -161,12 +161,27 @@ def build(description: dict[str, Any]) -> ActorCriticPolicy:
     return policy
 
 
+def aliases(state: dict[str, torch.Tensor]) -> set[str]:
+    """The keys of a state dict that name a tensor an earlier key already names: a shared feature
+    extractor (SB3's CnnPolicy) lists its weights as features_extractor.*, pi_features_extractor.* and
+    vf_features_extractor.*, one tensor under three keys."""
+    seen: set[tuple[int, tuple[int, ...]]] = set()
+    out = set()
+    for k, v in state.items():
+        key = (v.data_ptr(), tuple(v.shape))
+        if key in seen:
+            out.add(k)
+        seen.add(key)
+    return out
+
+
 def save_policy(policy: ActorCriticPolicy, weights: Path, description: Path) -> None:
-    """Write the weights (safetensors) and the description (JSON), each atomically."""
+    """Write the weights (safetensors) and the description (JSON), each atomically. A tensor named by
+    several keys is written once, under its first (the rebuilt policy shares it again)."""
     desc = describe(policy)
-    # cloned: a shared feature extractor (SB3's CnnPolicy) lists one tensor under three keys, which
-    # safetensors refuses to alias; each key gets its copy, and loading assigns the same values to all
-    state = {k: v.detach().cpu().clone().contiguous() for k, v in policy.state_dict().items()}
+    full = policy.state_dict()
+    shared = aliases(full)
+    state = {k: v.detach().cpu().contiguous() for k, v in full.items() if k not in shared}
     write_atomic(Path(weights), lambda tmp: save_file(state, tmp, metadata={"format": FORMAT}))
     write_text(Path(description), json.dumps(desc, indent=1, allow_nan=False) + "\n")
 
@@ -182,13 +197,16 @@ def load_policy_files(weights: Path, description: Path) -> ActorCriticPolicy:
         state = load_file(str(weights), device="cpu")
     except Exception as exc:  # safetensors raises its own error types for a malformed file
         raise ValueError(f"{weights}: not a safetensors file ({exc})") from None
-    expected = policy.state_dict()
+    full = policy.state_dict()
+    shared = aliases(full)  # loaded through the key they alias
+    expected = {k: v for k, v in full.items() if k not in shared}
     if set(state) != set(expected):
         raise ValueError(f"{weights}: tensors {sorted(set(state) ^ set(expected))} do not match the description")
     for k, v in state.items():
         if v.shape != expected[k].shape or v.dtype != expected[k].dtype:
             raise ValueError(f"{weights}: tensor {k!r} has shape {tuple(v.shape)}, expected {tuple(expected[k].shape)}")
-    policy.load_state_dict(state, strict=True)
+    missing, unexpected = policy.load_state_dict(state, strict=False)
+    assert set(missing) == shared and not unexpected  # the checks above leave nothing else
     policy.set_training_mode(False)
     return policy
 
