@@ -87,7 +87,10 @@ def vector_env(
     if env_id is None:
         cls: Any = PointTrackingVectorEnv if tier == "tracking" else PointServoVectorEnv
     else:
-        spec = gym.spec(env_id) if isinstance(env_id, str) else None
+        try:
+            spec = gym.spec(env_id) if isinstance(env_id, str) else None
+        except gym.error.Error:  # not registered: the same error as any other wrong id
+            spec = None
         if spec is None or not str(spec.id).startswith("ibvs_gym/") or spec.vector_entry_point is None:
             raise ValueError(f"env_id: an ibvs_gym env with a native vector form, got {env_id!r}")
         cls = load_env_creator(spec.vector_entry_point)
