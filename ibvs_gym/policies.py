@@ -128,7 +128,9 @@ class _AnalyticPolicy:
     def _twist(
         self, xy: np.ndarray, z: np.ndarray, xy_star: np.ndarray, z_star: np.ndarray, t: np.ndarray
     ) -> np.ndarray:
-        raise NotImplementedError
+        """The controller's twist (B, 6) from the observation's inputs (depths floored at MIN_DEPTH); the
+        policies whose law takes other inputs override it."""
+        return self.controller.control(xy, np.maximum(z, MIN_DEPTH), xy_star, z_star)
 
     def predict(
         self,
@@ -328,11 +330,6 @@ class PartitionedIBVSPolicy(_AnalyticPolicy):
     def __repr__(self) -> str:
         return f"PartitionedIBVSPolicy({self.controller!r})"
 
-    def _twist(
-        self, xy: np.ndarray, z: np.ndarray, xy_star: np.ndarray, z_star: np.ndarray, t: np.ndarray
-    ) -> np.ndarray:
-        return self.controller.control(xy, np.maximum(z, MIN_DEPTH), xy_star, z_star)
-
 
 class ConstrainedIBVSPolicy(_AnalyticPolicy):
     """IBVS as a QP under the env's per-axis twist limits and a visibility margin
@@ -365,11 +362,6 @@ class ConstrainedIBVSPolicy(_AnalyticPolicy):
 
     def __repr__(self) -> str:
         return f"ConstrainedIBVSPolicy({self.controller!r})"
-
-    def _twist(
-        self, xy: np.ndarray, z: np.ndarray, xy_star: np.ndarray, z_star: np.ndarray, t: np.ndarray
-    ) -> np.ndarray:
-        return self.controller.control(xy, np.maximum(z, MIN_DEPTH), xy_star, z_star)
 
 
 class _StatefulPolicy(_AnalyticPolicy):
@@ -407,6 +399,14 @@ class _StatefulPolicy(_AnalyticPolicy):
             applied[self._starts] = 0.0
         return applied, blocks
 
+    def _twist(
+        self, xy: np.ndarray, z: np.ndarray, xy_star: np.ndarray, z_star: np.ndarray, t: np.ndarray
+    ) -> np.ndarray:
+        """The controller's twist from the features, current depths and the applied twist (the laws that
+        take more, the observed-depth one, override it)."""
+        applied, _ = self._begin()
+        return self.controller.control(xy, np.maximum(z, MIN_DEPTH), xy_star, applied=applied)
+
 
 class TrackingIBVSPolicy(_StatefulPolicy):
     """IBVS with a feature-motion estimate for moving targets (``ibvs_gym.controllers.TrackingIBVS``).
@@ -437,12 +437,6 @@ class TrackingIBVSPolicy(_StatefulPolicy):
 
     def __repr__(self) -> str:
         return f"TrackingIBVSPolicy({self.controller!r})"
-
-    def _twist(
-        self, xy: np.ndarray, z: np.ndarray, xy_star: np.ndarray, z_star: np.ndarray, t: np.ndarray
-    ) -> np.ndarray:
-        applied, _ = self._begin()
-        return self.controller.control(xy, np.maximum(z, MIN_DEPTH), xy_star, applied=applied)
 
 
 class ObservedDepthIBVSPolicy(_StatefulPolicy):
@@ -549,11 +543,6 @@ class BoundaryIBVSPolicy(_AnalyticPolicy):
     def __repr__(self) -> str:
         return f"BoundaryIBVSPolicy({self.controller!r})"
 
-    def _twist(
-        self, xy: np.ndarray, z: np.ndarray, xy_star: np.ndarray, z_star: np.ndarray, t: np.ndarray
-    ) -> np.ndarray:
-        return self.controller.control(xy, np.maximum(z, MIN_DEPTH), xy_star, z_star)
-
 
 class SecondOrderIBVSPolicy(_StatefulPolicy):
     """Second-order IBVS (``ibvs_gym.controllers.SecondOrderIBVS``) as a policy: it integrates an
@@ -588,9 +577,3 @@ class SecondOrderIBVSPolicy(_StatefulPolicy):
 
     def __repr__(self) -> str:
         return f"SecondOrderIBVSPolicy({self.controller!r})"
-
-    def _twist(
-        self, xy: np.ndarray, z: np.ndarray, xy_star: np.ndarray, z_star: np.ndarray, t: np.ndarray
-    ) -> np.ndarray:
-        applied, _ = self._begin()
-        return self.controller.control(xy, np.maximum(z, MIN_DEPTH), xy_star, applied=applied)
