@@ -30,6 +30,7 @@ from collections.abc import Callable
 import numpy as np
 
 from ibvs_gym.arm.scene import JOINT_SPEED, T_W_FIXED_CAMERA, T_W_O, Scene, mujoco, site_pose
+from ibvs_gym.envs.plant import actuate
 from ibvs_gym.envs.task import REASONS
 from ibvs_gym.geometry import relative_poses, se3
 
@@ -142,7 +143,7 @@ class ArmPlant:
         self.object_points = np.ascontiguousarray(object_points, dtype=np.float64)
         self.limits = np.asarray(limits, dtype=np.float64)
         self.dt = float(dt)
-        self.accel_step = np.asarray(accel_limits, dtype=np.float64) * self.dt / self.limits
+        self.accel_step = np.ascontiguousarray(np.asarray(accel_limits, dtype=np.float64) * self.dt / self.limits)
         self.substeps = int(substeps)
         n_mj = self.dt / m.opt.timestep
         if mode == "physics" and (abs(n_mj - round(n_mj)) > 1e-9 or round(n_mj) % self.substeps):
@@ -250,16 +251,9 @@ class ArmPlant:
         self.failure[rows] = 0
 
     def _actuate(self, action: np.ndarray) -> np.ndarray:
-        """The kinematic plant's actuator (clip, latency, acceleration limits): the normalized twist (B, 6)."""
-        a = np.clip(action, -1.0, 1.0)
-        self.prev_action[:] = a
-        if self.queue.shape[1]:
-            c = self.queue[:, 0].copy()
-            self.queue[:, :-1] = self.queue[:, 1:]
-            self.queue[:, -1] = a
-        else:
-            c = a
-        self.applied[:] = np.clip(c, self.applied - self.accel_step, self.applied + self.accel_step)
+        """The kinematic plant's actuator (clip, latency, acceleration limits): the twist (B, 6)."""
+        actuate(np.ascontiguousarray(action, dtype=np.float64), self.queue, self.accel_step, self.prev_action,
+                self.applied)  # fmt: skip
         return self.applied * self.limits
 
     def joint_velocities(self, d: mujoco.MjData, twist_c: np.ndarray) -> np.ndarray:
@@ -286,13 +280,12 @@ class ArmPlant:
                     _refresh(m, d)
             else:
                 per = self._mj_steps // self.substeps
-                for _ in range(self.substeps):
-                    _refresh(m, d)
+                for _ in range(self.substeps):  # positions are current here (reset and each substep refresh them)
                     ramp = self.joint_velocities(d, twist[r]) * m.opt.timestep
                     for _ in range(per):
                         d.ctrl[:] += ramp
                         mujoco.mj_step(m, d)
-                _refresh(m, d)
+                    _refresh(m, d)  # mj_step leaves them one step old
             self._poses(r, d)
             self.failure[r] = self._event(d)
         self.step_count += 1

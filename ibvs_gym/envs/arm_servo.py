@@ -17,11 +17,7 @@ from ibvs_gym.geometry import se3
 
 
 def check_arm_options(mode: str, substeps: int, damping: float, features: str) -> dict[str, Any]:
-    """The arm envs' own arguments, checked: ArmPlant's keyword arguments."""
-    if mode not in ("physics", "kinematic"):
-        raise ValueError(f"mode must be 'physics' or 'kinematic', got {mode!r}")
-    if features not in ("projected", "rendered"):
-        raise ValueError(f"features must be 'projected' or 'rendered', got {features!r}")
+    """The arm envs' own arguments as ArmPlant's keyword arguments (it checks ``mode`` and ``features``)."""
     return {"mode": mode, "substeps": as_int(substeps, "substeps", low=1, high=100),
             "damping": as_float(damping, "damping", low=0.0, high=1.0), "features": features}  # fmt: skip
 

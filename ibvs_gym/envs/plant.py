@@ -26,6 +26,42 @@ from ibvs_gym.geometry.kernels import relative_pose, right_multiply, se3_exp_int
 
 
 @njit
+def actuate_row(
+    b: int, action: np.ndarray, queue: np.ndarray, accel_step: np.ndarray, prev_action: np.ndarray,
+    applied: np.ndarray,
+) -> None:  # fmt: skip
+    """Row b's actuator: clip the action to [-1, 1] (``prev_action``), delay it through the latency queue
+    (B, latency, 6), and move the twist in effect (``applied``, normalized) towards it by at most
+    ``accel_step`` (6,) per axis (inf: no limit)."""
+    lat = queue.shape[1]
+    for j in range(6):
+        a = min(1.0, max(-1.0, action[b, j]))
+        prev_action[b, j] = a
+        if lat > 0:
+            c = queue[b, 0, j]
+            for q in range(lat - 1):
+                queue[b, q, j] = queue[b, q + 1, j]
+            queue[b, lat - 1, j] = a
+        else:
+            c = a
+        # the command itself when within reach (bitwise, so no limit changes nothing)
+        if c - applied[b, j] > accel_step[j]:
+            c = applied[b, j] + accel_step[j]
+        elif applied[b, j] - c > accel_step[j]:
+            c = applied[b, j] - accel_step[j]
+        applied[b, j] = c
+
+
+@njit
+def actuate(
+    action: np.ndarray, queue: np.ndarray, accel_step: np.ndarray, prev_action: np.ndarray, applied: np.ndarray
+) -> None:
+    """``actuate_row`` of every row: the actuator alone, for a plant that moves otherwise (the MuJoCo arm)."""
+    for b in range(action.shape[0]):
+        actuate_row(b, action, queue, accel_step, prev_action, applied)
+
+
+@njit
 def advance(
     action: np.ndarray,
     queue: np.ndarray,
@@ -54,28 +90,13 @@ def advance(
         for j in range(6):
             if not math.isfinite(action[b, j]):
                 return False
-    lat = queue.shape[1]
     xi = np.empty(6)
     step_t = np.empty((4, 4))
     tmp = np.empty((4, 4))
     for b in range(nb_):
+        actuate_row(b, action, queue, accel_step, prev_action, applied)
         for j in range(6):
-            a = min(1.0, max(-1.0, action[b, j]))
-            prev_action[b, j] = a
-            if lat > 0:
-                c = queue[b, 0, j]
-                for q in range(lat - 1):
-                    queue[b, q, j] = queue[b, q + 1, j]
-                queue[b, lat - 1, j] = a
-            else:
-                c = a
-            # the command itself when within reach (bitwise, so no limit changes nothing)
-            if c - applied[b, j] > accel_step[j]:
-                c = applied[b, j] + accel_step[j]
-            elif applied[b, j] - c > accel_step[j]:
-                c = applied[b, j] - accel_step[j]
-            applied[b, j] = c
-            xi[j] = c * limits[j] * dt
+            xi[j] = applied[b, j] * limits[j] * dt
         se3_exp_into(xi, step_t)
         right_multiply(t_w_c[b], step_t, tmp)
         moving = twist_omega[b] != 0.0
