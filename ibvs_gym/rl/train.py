@@ -22,8 +22,10 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 import torch
+from gymnasium.envs.registration import load_env_creator
 from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.policies import ActorCriticPolicy
@@ -32,7 +34,7 @@ from stable_baselines3.common.vec_env import VecEnv, VecMonitor, VecNormalize
 from ibvs_gym import baselines
 from ibvs_gym._io import default_mode, git_commit, write_text
 from ibvs_gym.envs.sb3 import SB3VecEnvAdapter
-from ibvs_gym.envs.vector import PointServoVectorEnv, PointTrackingVectorEnv
+from ibvs_gym.envs.vector import PointServoVectorEnv
 from ibvs_gym.evaluation import evaluate
 from ibvs_gym.rl.checkpoint import latest, read_checkpoint, restart_point, restore, save_checkpoint
 from ibvs_gym.rl.config import TrainConfig, dump_config
@@ -51,15 +53,10 @@ TRAINABLE = ("ibvs_gym/PointServo-v0", "ibvs_gym/PointTracking-v0", "ibvs_gym/Ar
 
 
 def vector_env_class(env_id: str) -> type[PointServoVectorEnv]:
+    """The native vector env class of a trainable env: its registration's ``vector_entry_point``."""
     if env_id not in TRAINABLE:
         raise ValueError(f"env_id must be one of {sorted(TRAINABLE)} (the natively batched envs), got {env_id!r}")
-    if env_id == "ibvs_gym/PointServo-v0":
-        return PointServoVectorEnv
-    if env_id == "ibvs_gym/PointTracking-v0":
-        return PointTrackingVectorEnv
-    from ibvs_gym.envs.arm_servo import ArmServoVectorEnv, EyeToHandVectorEnv
-
-    return ArmServoVectorEnv if env_id == "ibvs_gym/ArmServo-v0" else EyeToHandVectorEnv
+    return load_env_creator(gym.spec(env_id).vector_entry_point)  # type: ignore[no-any-return]
 
 
 def evaluation_env_id(env_id: str) -> str | None:
