@@ -200,3 +200,11 @@ def test_every_bad_value_is_refused_clearly_or_harmless(case, param):
 )
 def test_random_values_are_refused_clearly_or_harmless(pair, value):
     _check(*pair, value)
+
+
+def test_a_subnormal_dt_is_refused_by_name():
+    """Found by the random-values test: dt = 2.2e-309 passed the (0, 10] check and 1/dt (the render
+    fps) overflowed; dt now starts at 1 us."""
+    for make in (PointServoEnv, PointServoVectorEnv):
+        with pytest.raises(ValueError, match=r"^dt must be finite and in \[1e-06, 10\] s"):
+            make(dt=2.2e-309)

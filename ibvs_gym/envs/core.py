@@ -119,7 +119,7 @@ class TaskConfig:
         xy_star, _ = desired_features(pts, T_cd_o)
         if not cam.in_view(cam.to_pixels(xy_star)).all():
             raise ValueError("desired_pose: the target is not entirely in the image at the desired pose")
-        dt = as_float(dt, "dt", low=0.0, high=10.0, low_open=True, unit="s")
+        dt = as_float(dt, "dt", low=1e-6, high=10.0, unit="s")  # from 1 us: 1/dt (the render fps) stays finite
         success_tolerance_px = as_float(success_tolerance_px, "success_tolerance_px", low=0.0, high=1e4,
                                         low_open=True, unit="px")  # fmt: skip
         max_linear = as_float(max_linear, "max_linear", low=0.0, high=1e3, low_open=True, unit="m/s")
