@@ -23,7 +23,7 @@ TESTS = ["tests/test_sensor_task.py", "tests/test_plant.py"]
 
 #: (name, file, original text, mutated text): the eight bugs the seams issue found surviving the tests.
 MUTATIONS = [
-    ("latency ignored", "ibvs_gym/envs/plant.py", "            if lat > 0:\n", "            if False:\n"),
+    ("latency ignored", "ibvs_gym/envs/plant.py", "        if lat > 0:\n", "        if False:\n"),
     ("pixel noise x10", "ibvs_gym/envs/sensor.py", "u += pixel_noise * normal(s, idx)", "u += 10.0 * pixel_noise * normal(s, idx)"),
     ("intrinsics error dropped", "ibvs_gym/envs/sensor.py", "self.k_true * (1.0 + e * (2 * u[:, :4] - 1))", "self.k_true * (1.0 + 0.0 * e * (2 * u[:, :4] - 1))"),
     ("dropout writes zeros instead of holding", "ibvs_gym/envs/sensor.py", "                visible[b, k] = 0.0\n                continue\n",
