@@ -4,13 +4,15 @@
 - the native vector env at 1024 envs against gymnasium's ``SyncVectorEnv`` of the same env, env-steps/s;
 - ``IBVSPolicy.predict`` on a batch of 1024 observations, decisions/s;
 - the MuJoCo arm envs (native vector ArmServo in physics and kinematic mode, EyeToHand, rendered
-  features, pixel observations), env-steps/s.
+  features at 64x64 to 640x480, pixel observations), env-steps/s, and MuJoCo's raw ``mj_step`` rate on
+  the arm's model as the ceiling of the physics mode.
 
 Actions are drawn once beforehand (small, so episodes last); each figure is the best of several
 repeats, and the ratios use numbers from this run only.
 
 Targets (issue 3): >= 20 k steps/s single, the native vector env >= 50x SyncVectorEnv and
->= 2 M env-steps/s, >= 300 k IBVS decisions/s.
+>= 2 M env-steps/s, >= 300 k IBVS decisions/s. Issue 12: ArmServo-v0 >= 3,000 env-steps/s without
+rendering (both modes), rendered features >= 500 env-steps/s at 64x64.
 
 Usage: ``.venv/bin/python benchmarks/env_speed.py [--repeats 5] [--envs 1024]``
 """
@@ -24,6 +26,8 @@ import gymnasium as gym
 import numpy as np
 
 import ibvs_gym  # noqa: F401 - registers the envs
+from ibvs_gym.arm.scene import mujoco
+from ibvs_gym.camera import PinholeCamera
 from ibvs_gym.policies import IBVSPolicy
 
 
@@ -37,12 +41,26 @@ def best(fn, repeats: int) -> float:
     return out
 
 
+def _camera(width: int, height: int) -> PinholeCamera:
+    """PointServo's default camera (f = 800 px at 640x480, centred) scaled to width x height."""
+    f = 800.0 * width / 640.0
+    return PinholeCamera(fx=f, fy=f, cx=width / 2, cy=height / 2, width=width, height=height)
+
+
 #: The arm envs measured: (label, env id, kwargs, vector?).
 ARM_CASES = [
     ("ArmServo-v0 physics, native vector: env-steps", "ibvs_gym/ArmServo-v0", {}, True),
     ("ArmServo-v0 kinematic, native vector: env-steps", "ibvs_gym/ArmServo-v0", {"mode": "kinematic"}, True),
     ("EyeToHand-v0 physics, native vector: env-steps", "ibvs_gym/EyeToHand-v0", {}, True),
-    ("ArmServo-v0, rendered features: env.step", "ibvs_gym/ArmServo-v0", {"features": "rendered"}, False),
+    *[
+        (
+            f"ArmServo-v0, rendered features {w}x{h}: env.step",
+            "ibvs_gym/ArmServo-v0",
+            {"features": "rendered", "camera": _camera(w, h)},
+            False,
+        )
+        for w, h in ((64, 64), (84, 84), (160, 120), (640, 480))
+    ],
     ("ArmServoPixels-v0 (112x84 images): env.step", "ibvs_gym/ArmServoPixels-v0", {}, False),
 ]
 
@@ -62,6 +80,18 @@ def arm_speeds(repeats: int, n: int = 16) -> list[tuple[str, float]]:
         out.append((label, steps / best(lambda e=env, a=acts: [e.step(x) for x in a], repeats)))
         env.close()
     return out
+
+
+def mj_step_ceiling(repeats: int) -> tuple[float, float]:
+    """MuJoCo's raw rate on the arm's model: mj_step calls/s (one MjData, nstep=1000 in one call), and the
+    env-steps/s they allow (the physics mode runs dt / timestep mj_steps per env step)."""
+    env = gym.make("ibvs_gym/ArmServo-v0")
+    env.reset(seed=0)
+    plant = env.unwrapped.core.plant
+    m, d = plant.model, plant.datas[0]
+    per_s = 1000 / best(lambda: mujoco.mj_step(m, d, 1000), repeats)
+    env.close()
+    return per_s, per_s / round(plant.dt / m.opt.timestep)
 
 
 def main() -> None:
@@ -116,10 +146,21 @@ def main() -> None:
     print(f"| {'IBVSPolicy.predict, batched: decisions':52} | {1 / t_policy:14,.0f} |")
     print()
     print(f"MuJoCo arm envs, best of {r} repeats (16 envs for the vector figures)\n")
-    print(f"| {'what':52} | {'per second':>14} |")
-    print(f"|{'-' * 54}|{'-' * 16}|")
-    for what, per_s in arm_speeds(r):
-        print(f"| {what:52} | {per_s:14,.0f} |")
+    print(f"| {'what':60} | {'per second':>14} |")
+    print(f"|{'-' * 62}|{'-' * 16}|")
+    speeds = dict(arm_speeds(r))
+    for what, per_s in speeds.items():
+        print(f"| {what:60} | {per_s:14,.0f} |")
+    mj_per_s, ceiling = mj_step_ceiling(r)
+    print(f"| {'raw mj_step of the arm model (one MjData): calls':60} | {mj_per_s:14,.0f} |")
+    print(f"| {'  the env-steps/s it allows (dt / timestep steps each)':60} | {ceiling:14,.0f} |")
+    print()
+    physics, kinematic = (speeds[f"ArmServo-v0 {m}, native vector: env-steps"] for m in ("physics", "kinematic"))
+    for label, rate in (("physics", physics), ("kinematic", kinematic)):
+        what = f"ArmServo {label} / mj_step ceiling:"
+        print(f"{what:37} {rate / ceiling:6.2f}   ({rate:,.0f} env-steps/s, target >= 3,000)")
+    rendered = speeds["ArmServo-v0, rendered features 64x64: env.step"]
+    print(f"rendered features 64x64:              {rendered:,.0f} env-steps/s (target >= 500)")
     print()
     print(f"single env.step:            {1 / t_single:12,.0f} steps/s      (target >= 20,000)")
     print(f"native vs SyncVectorEnv:    {t_sync / t_native:12.1f}x            (target >= 50x)")

@@ -84,6 +84,35 @@ def test_ik_reaches_the_desired_pose_and_keeps_its_branch(scene):
     assert np.abs(q - HOME).max() < 0.01  # the elbow-up, wrist-down branch of HOME
 
 
+def test_compiled_least_squares_and_singularity_check_against_numpy(rng):
+    """The plant's kernels against numpy written apart: qdot = J^T solve(J J^T + mu^2 I, (R v, R w)),
+    scaled to the joint speed; the smallest singular value's test against the SVD; the site pose."""
+    from ibvs_gym.arm.kernels import dls_joint_velocities, singular_below, site_pose_in
+    from ibvs_gym.geometry import se3
+
+    out = np.empty(6)
+    for trial in range(200):
+        J = rng.normal(size=(6, 6)) * rng.uniform(0.05, 2.0)
+        R = se3.exp(np.r_[0.0, 0.0, 0.0, rng.normal(size=3)])[:3, :3]
+        twist, mu, speed = rng.normal(size=6), rng.uniform(0.0, 0.1), rng.uniform(0.5, 20.0)
+        xi = np.r_[R @ twist[:3], R @ twist[3:]]
+        want = J.T @ np.linalg.solve(J @ J.T + mu**2 * np.eye(6), xi)
+        want = want / max(np.abs(want).max() / speed, 1.0)
+        dls_joint_velocities(J, R, twist, mu, speed, out)
+        np.testing.assert_allclose(out, want, rtol=1e-9, atol=1e-12, err_msg=str(trial))
+        # J with a chosen smallest singular value, either side of the threshold
+        U, _, Vt = np.linalg.svd(rng.normal(size=(6, 6)))
+        sv = np.r_[rng.uniform(0.5, 2.0, 5), rng.choice([0.0099, 0.0101, 1e-5])]
+        Js = U @ np.diag(sv) @ Vt
+        assert singular_below(Js, 0.01) == (np.linalg.svd(Js, compute_uv=False)[-1] < 0.01), sv
+        T_inv, T = (se3.exp(rng.normal(size=6)) for _ in range(2))
+        pose = np.empty((4, 4))
+        site_pose_in(T_inv, T[:3, :3].ravel(), T[:3, 3].copy(), pose)
+        np.testing.assert_allclose(pose, T_inv @ T, atol=1e-12)
+    with pytest.raises(ValueError, match="damping"):
+        dls_joint_velocities(np.zeros((6, 6)), np.eye(3), np.ones(6), 0.0, 1.0, out)
+
+
 def test_kinematic_mode_moves_the_camera_as_the_free_flying_camera():
     """The same actions from the same start: ArmServo's kinematic camera stays within 1 mm and 0.1 deg of
     PointServo's exp(twist dt) integration over 20 steps (the Jacobian re-evaluated at 8 substeps)."""
@@ -101,14 +130,17 @@ def test_kinematic_mode_moves_the_camera_as_the_free_flying_camera():
         assert math.degrees(math.acos(min(1.0, (np.trace(Ta[:3, :3].T @ Tf[:3, :3]) - 1) / 2))) < 0.1
 
 
-@pytest.mark.parametrize("cx, cy", [(320.0, 240.0), (300.0, 255.0)])
-def test_rendered_marker_centroids_agree_with_the_pinhole_projection(cx, cy, rng):
+@pytest.mark.parametrize(
+    "f, cx, cy, width, height", [(800, 320.0, 240.0, 640, 480), (800, 300.0, 255.0, 640, 480), (80, 30.0, 33.0, 64, 64)]
+)
+def test_rendered_marker_centroids_agree_with_the_pinhole_projection(f, cx, cy, width, height, rng):
     """Over 100 random nominal starts (that the arm reaches), each marker's centroid detected in MuJoCo's
     image (``detect``: its hue, OpenCV connected components; pixel index i covers [i, i + 1) in
     continuous coordinates, so its centre is i + 0.5) lies within 0.5 px of the pinhole projection of
-    its site with the PinholeCamera's intrinsics, centred and off-centre (measured: the mean offset
-    0.003 px, the largest 0.18 px; a principal point of the wrong sign fails it)."""
-    cam = PinholeCamera(fx=800, fy=800, cx=cx, cy=cy, width=640, height=480)
+    its site with the PinholeCamera's intrinsics, centred and off-centre, and in a 64x64 image (its
+    markers larger: ``marker_radius_for``). Measured at 640x480: the mean offset 0.003 px, the largest
+    0.18 px; a principal point of the wrong sign fails it."""
+    cam = PinholeCamera(fx=f, fy=f, cx=cx, cy=cy, width=width, height=height)
     pts = polygon_target(4)
     sc = build_scene(cam, pts)
     d = mujoco.MjData(sc.model)

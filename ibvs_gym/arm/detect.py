@@ -1,15 +1,17 @@
 """Marker detection in rendered images: the "rendered" features of the arm envs.
 
 Each marker has its own hue (``marker_rgb``: N hues evenly spaced, full saturation), so that a detected
-blob names its point without a correspondence search. ``detect`` thresholds the image in HSV (OpenCV's
-hue in [0, 180)) around each marker's hue, keeps saturated and bright pixels (the arm, the table and the
-plate are far less saturated), and returns the centroid of the largest 8-connected component
+blob names its point without a correspondence search. ``detect`` keeps the saturated and bright pixels
+(the arm, the table and the plate are far less saturated) whose hue (OpenCV's, in [0, 180)) is near a
+marker's, and returns the centroid of the largest 8-connected component
 (``cv2.connectedComponentsWithStats``) of each marker, in PinholeCamera's continuous pixel coordinates
 (pixel index i covers [i, i + 1), so a centroid index c is at c + 0.5). A marker with fewer than
 ``min_area`` pixels is not found: hidden by the arm, out of the image, or too far to see.
 """
 
 from __future__ import annotations
+
+import functools
 
 import cv2
 import numpy as np
@@ -28,26 +30,44 @@ def marker_rgb(n: int) -> np.ndarray:
     return cv2.cvtColor(hsv, cv2.COLOR_HSV2RGB)[0].astype(np.float64) / 255.0
 
 
-def detect(image: np.ndarray, n: int, min_area: int = 3) -> tuple[np.ndarray, np.ndarray]:
-    """The n markers' centroids (n, 2), px, and whether each was found (n,) in an RGB uint8 image (H, W, 3)."""
-    hsv = cv2.cvtColor(image, cv2.COLOR_RGB2HSV)
-    uv = np.zeros((n, 2))
-    found = np.zeros(n, dtype=bool)
+@functools.lru_cache(maxsize=MAX_MARKERS)
+def _hue_index(n: int) -> np.ndarray:
+    """A lookup table (256,) uint8: the marker whose hue is within ``min(5, 90 // n)`` of an OpenCV hue
+    (the hue circle wraps at 180), 255 for none."""
+    lut = np.full(256, 255, dtype=np.uint8)
     half = min(5, 90 // n)
     for i, h in enumerate(np.round(180.0 * np.arange(n) / n).astype(int).tolist()):
-        # saturated and bright pixels within `half` of the marker's hue (cv2.inRange: 10x numpy's masks),
-        # the hue circle's wrap at 0/180 taken as a second range
-        lo, hi = h - half, h + half
-        mask = cv2.inRange(hsv, (max(lo, 0), 150, 60), (min(hi, 179), 255, 255))
-        if lo < 0:
-            mask |= cv2.inRange(hsv, (180 + lo, 150, 60), (179, 255, 255))
-        if hi > 179:
-            mask |= cv2.inRange(hsv, (0, 150, 60), (hi - 180, 255, 255))
-        count, _, stats, centroids = cv2.connectedComponentsWithStats(mask, connectivity=8)
-        if count < 2:
-            continue
-        k = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
-        if stats[k, cv2.CC_STAT_AREA] >= min_area:
-            uv[i] = centroids[k] + 0.5
-            found[i] = True
+        lut[[(h + d) % 180 for d in range(-half, half + 1)]] = i
+    return lut
+
+
+def detect(image: np.ndarray, n: int, min_area: int = 3) -> tuple[np.ndarray, np.ndarray]:
+    """The n markers' centroids (n, 2), px, and whether each was found (n,) in an RGB uint8 image (H, W, 3).
+
+    One pass: the saturated and bright pixels whose hue names a marker (``cv2.inRange`` and a hue lookup
+    table), their 8-connected components (one ``cv2.connectedComponentsWithStats``: the markers never
+    touch in the image), each component given to the marker most of its pixels name, and the largest
+    component of each marker kept. Measured against one threshold and one labelling per marker: the same
+    centroids, 1.8x faster at 640x480 (``benchmarks/env_speed.py`` prints the rendered-features rates).
+    """
+    hsv = cv2.cvtColor(image, cv2.COLOR_RGB2HSV)
+    index = cv2.LUT(np.ascontiguousarray(hsv[..., 0]), _hue_index(n))
+    mask = cv2.inRange(hsv, (0, 150, 60), (179, 255, 255))
+    mask[index == 255] = 0
+    uv = np.zeros((n, 2))
+    found = np.zeros(n, dtype=bool)
+    count, labels, stats, centroids = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    if count < 2:
+        return uv, found
+    ys, xs = np.nonzero(mask)
+    votes = np.bincount(labels[ys, xs] * n + index[ys, xs], minlength=count * n).reshape(count, n)
+    owner = votes.argmax(axis=1)
+    area = stats[:, cv2.CC_STAT_AREA]
+    for i in range(n):
+        ks = np.flatnonzero(owner[1:] == i) + 1
+        if ks.size:
+            k = ks[np.argmax(area[ks])]
+            if area[k] >= min_area:
+                uv[i] = centroids[k] + 0.5
+                found[i] = True
     return uv, found

@@ -14,9 +14,9 @@ An action becomes a joint motion in four steps, per row:
 4. integrated over the control period in ``substeps``, the Jacobian re-evaluated at each one (so that a
    constant camera-frame twist is followed as the kinematic plant's exp(twist dt)):
    ``mode="kinematic"`` adds qdot dt / substeps to the joint angles (``mj_kinematics`` only: fast, no
-   dynamics); ``mode="physics"`` ramps the position servos' set points along qdot and runs
-   ``mj_step`` at the model's 2 ms timestep (the arm's inertia, the servos' lag, joint limits and
-   contacts act; ``gravcomp`` on the links stands for the robot's gravity compensation).
+   dynamics); ``mode="physics"`` gives qdot to the joints' integrated-velocity servos (their set points
+   ramp along it) and runs ``mj_step`` at the model's 2 ms timestep (the arm's inertia, the servos' lag,
+   joint limits and contacts act; ``gravcomp`` on the links stands for the robot's gravity compensation).
 
 Events end the episode through the task's failure reasons: ``joint_limit`` (a joint within 0.01 rad of
 its range), ``singular`` (the smallest singular value of the camera Jacobian below ``singular_sv``) and
@@ -29,6 +29,7 @@ from collections.abc import Callable
 
 import numpy as np
 
+from ibvs_gym.arm.kernels import dls_joint_velocities, singular_below, site_pose_in
 from ibvs_gym.arm.scene import JOINT_SPEED, T_W_FIXED_CAMERA, T_W_O, Scene, mujoco, site_pose
 from ibvs_gym.envs.plant import actuate
 from ibvs_gym.envs.task import REASONS
@@ -106,7 +107,7 @@ class ArmPlant:
         object_points: (N, 3) target points in the target frame, m.
         limits, dt, action_latency, accel_limits: as ``KinematicPlant``.
         T_cd_o: (4, 4) the target in the desired camera frame: the home configuration is solved for it.
-        mode: "physics" (position servos, ``mj_step``) or "kinematic" (joint velocities integrated).
+        mode: "physics" (integrated-velocity servos, ``mj_step``) or "kinematic" (joint velocities integrated).
         substeps: Jacobian evaluations per control period (kinematic mode); physics mode runs
             dt / timestep MuJoCo steps and re-solves every dt / substeps.
         damping: mu of the damped least squares.
@@ -161,6 +162,7 @@ class ArmPlant:
         # As the kinematic plant's, the poses are in each episode's world: the camera's frame at its start.
         # T_start is that frame in MuJoCo's world.
         self.T_start = np.tile(np.eye(4), (b, 1, 1))
+        self._T_start_inv = self.T_start.copy()
         self.T_w_c = np.tile(np.eye(4), (b, 1, 1))
         self.T_w_o = np.tile(np.eye(4), (b, 1, 1))
         self.step_count = np.zeros(b, dtype=np.int64)
@@ -173,6 +175,7 @@ class ArmPlant:
         #: per row, a failure reason of the arm (index in REASONS; 0: none) at the last step
         self.failure = np.zeros(b, dtype=np.int64)
         self._J = np.empty((6, m.nv))
+        self._qdot = np.empty(m.nv)
         self._lo = m.jnt_range[:, 0] + _LIMIT_MARGIN
         self._hi = m.jnt_range[:, 1] - _LIMIT_MARGIN
         self.eye_in_hand = scene.configuration == "eye_in_hand"
@@ -240,9 +243,10 @@ class ArmPlant:
             d = self.datas[r]
             mujoco.mj_resetData(self.model, d)
             d.qpos[:] = q
-            d.ctrl[:] = q
+            d.act[:] = q  # the servos' set points
             _refresh(self.model, d)
             self.T_start[r] = site_pose(d, self.scene.camera_site)
+            self._T_start_inv[r] = se3.inverse(self.T_start[r])
             self._poses(r, d)
         self.step_count[rows] = 0
         self.queue[rows] = 0.0
@@ -258,14 +262,12 @@ class ArmPlant:
 
     def joint_velocities(self, d: mujoco.MjData, twist_c: np.ndarray) -> np.ndarray:
         """qdot (nv,) for the twist (6,) of the control site in its own frame (the camera's, or the flange's
-        eye-to-hand), at d's current configuration."""
-        J = self._J
-        camera_jacobian(self.model, d, self.scene.control_site, J)
-        R = d.site_xmat[self.scene.control_site].reshape(3, 3)
-        xi = np.r_[R @ twist_c[:3], R @ twist_c[3:]]
-        qdot = J.T @ np.linalg.solve(J @ J.T + self.damping**2 * np.eye(6), xi)
-        peak = np.abs(qdot).max() / JOINT_SPEED
-        return qdot / max(peak, 1.0)
+        eye-to-hand), at d's current configuration (``kernels.dls_joint_velocities``; the result is a
+        buffer of the plant, overwritten by the next call)."""
+        J, site = self._J, self.scene.control_site
+        camera_jacobian(self.model, d, site, J)
+        dls_joint_velocities(J, d.site_xmat[site].reshape(3, 3), twist_c, self.damping, JOINT_SPEED, self._qdot)
+        return self._qdot
 
     def advance(self, action: np.ndarray) -> bool:
         """Apply (B, 6) actions for one dt; False (nothing moved) if one is not finite."""
@@ -273,6 +275,9 @@ class ArmPlant:
             return False
         twist = self._actuate(action)
         m = self.model
+        # The rows step one after the other. Threads over them (MuJoCo releases the GIL in mj_step) were
+        # measured slower: 7.8 k -> 6.1 k env-steps/s in physics mode with 2 threads on 64 arms, the
+        # Python work of each substep contending for the GIL.
         for r, d in enumerate(self.datas):
             if self.mode == "kinematic":
                 for _ in range(self.substeps):
@@ -281,10 +286,8 @@ class ArmPlant:
             else:
                 per = self._mj_steps // self.substeps
                 for _ in range(self.substeps):  # positions are current here (reset and each substep refresh them)
-                    ramp = self.joint_velocities(d, twist[r]) * m.opt.timestep
-                    for _ in range(per):
-                        d.ctrl[:] += ramp
-                        mujoco.mj_step(m, d)
+                    d.ctrl[:] = self.joint_velocities(d, twist[r])
+                    mujoco.mj_step(m, d, per)
                     _refresh(m, d)  # mj_step leaves them one step old
             self._poses(r, d)
             self.failure[r] = self._event(d)
@@ -293,9 +296,9 @@ class ArmPlant:
 
     def _poses(self, r: int, d: mujoco.MjData) -> None:
         """Row r's camera and target poses in its episode's world (the camera's frame at the start)."""
-        to_world = se3.inverse(self.T_start[r])
-        self.T_w_c[r] = to_world @ site_pose(d, self.scene.camera_site)
-        self.T_w_o[r] = to_world @ site_pose(d, self.scene.target_site)
+        T_inv, s = self._T_start_inv[r], self.scene
+        site_pose_in(T_inv, d.site_xmat[s.camera_site], d.site_xpos[s.camera_site], self.T_w_c[r])
+        site_pose_in(T_inv, d.site_xmat[s.target_site], d.site_xpos[s.target_site], self.T_w_o[r])
 
     def _event(self, d: mujoco.MjData) -> int:
         """The arm's failure reason at d's (current) configuration, 0 if none."""
@@ -306,7 +309,7 @@ class ArmPlant:
         if d.ncon:
             return COLLISION
         camera_jacobian(self.model, d, self.scene.control_site, self._J)
-        if np.linalg.svd(self._J, compute_uv=False)[-1] < self.singular_sv:
+        if singular_below(self._J, self.singular_sv):
             return SINGULAR
         return 0
 

@@ -7,7 +7,8 @@ an env's camera and target.
   table: R_w_o has columns (0, -1, 0), (-1, 0, 0), (0, 0, -1), so at the default desired pose
   T_cd_o (0.75 m straight ahead) the camera looks straight down from 0.75 m above the plate, with its
   x axis along the world's -y;
-- adds one marker per target point: a disc 0.2 mm thick whose top face holds the point, in a hue of
+- adds one marker per target point: a disc 0.2 mm thick (1 cm radius; larger for a short focal length,
+  ``marker_radius_for``) whose top face holds the point, in a hue of
   its own (``detect.marker_rgb``; red for all beyond 12 markers), and a site at the point (the projected
   features read the sites);
 - sets the flange camera's intrinsics exactly from the PinholeCamera: ``resolution`` (W, H),
@@ -17,7 +18,11 @@ an env's camera and target.
   against the pinhole projection for a centred and an off-centre principal point).
 
 MuJoCo is imported here with ``MUJOCO_GL`` defaulting to ``egl`` (headless); set it to ``osmesa``
-before importing ibvs_gym.arm to render in software.
+before importing ibvs_gym.arm to render in software. ``LP_NUM_THREADS`` defaults to ``0``: Mesa's
+software rasterizer (llvmpipe, the renderer of a machine without a GPU) then draws in the calling thread,
+which halves the time of the envs' small renders (measured here: 0.7 ms instead of 1.5 ms for a 64x64
+frame, the same at 640x480); set it before importing ibvs_gym.arm to choose otherwise. A GPU driver
+ignores it.
 """
 
 from __future__ import annotations
@@ -29,6 +34,7 @@ from pathlib import Path
 import numpy as np
 
 os.environ.setdefault("MUJOCO_GL", "egl")
+os.environ.setdefault("LP_NUM_THREADS", "0")
 import mujoco  # after MUJOCO_GL, which it reads at import
 
 from ibvs_gym.arm.detect import MAX_MARKERS, marker_rgb
@@ -96,11 +102,24 @@ def site_frame(spec: mujoco.MjSpec, name: str) -> np.ndarray:
     return se3.from_rt(R.reshape(3, 3), np.asarray(site.pos, dtype=np.float64))
 
 
+def marker_radius_for(camera: PinholeCamera, object_points: np.ndarray) -> float:
+    """The markers' radius, m: 1 cm, or 2.5 px at 1 m for a camera of short focal length (a 64x64 image:
+    f = 80 px gives 3.1 cm, so that the detector still sees about 20 pixels of each marker), at most a
+    quarter of the smallest distance between two points."""
+    pts = np.asarray(object_points, dtype=np.float64)
+    gaps = np.linalg.norm(pts[:, None, :2] - pts[None, :, :2], axis=-1)[np.triu_indices(len(pts), 1)]
+    return min(max(0.01, 2.5 / min(camera.fx, camera.fy)), 0.25 * float(gaps.min()))
+
+
 def build_scene(
-    camera: PinholeCamera, object_points: np.ndarray, marker_radius: float = 0.01, configuration: str = "eye_in_hand"
+    camera: PinholeCamera,
+    object_points: np.ndarray,
+    marker_radius: float | None = None,
+    configuration: str = "eye_in_hand",
 ) -> Scene:
     """Compile the scene for ``camera`` (the servo camera's intrinsics and image) and the target's
-    ``object_points`` (N, 3) in the target frame, m (planar, z = 0, as the envs' targets).
+    ``object_points`` (N, 3) in the target frame, m (planar, z = 0, as the envs' targets). The markers'
+    radius, m, is ``marker_radius`` (None: ``marker_radius_for(camera, object_points)``).
 
     ``configuration="eye_to_hand"`` moves the target to a plate on the flange (``T_F_O``), takes the
     camera off the flange and fixes it in the world (``T_W_FIXED_CAMERA``) under a ceiling mount.
@@ -110,7 +129,11 @@ def build_scene(
     pts = np.asarray(object_points, dtype=np.float64)
     if np.abs(pts[:, 2]).max() > 1e-9:
         raise ValueError("object_points: the arm scene's target is a plate; every point needs z = 0")
+    if marker_radius is None:
+        marker_radius = marker_radius_for(camera, pts)
     spec = mujoco.MjSpec.from_file(str(MJCF_PATH))
+    for actuator in spec.actuators:  # a step's force from its set point at the step's end (see the MJCF)
+        actuator.actearly = True
     plate = spec.geom("plate")
     extent = float(np.abs(pts[:, :2]).max()) + 2 * marker_radius
     if configuration == "eye_in_hand":

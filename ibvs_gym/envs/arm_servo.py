@@ -224,12 +224,12 @@ class ArmServoVectorEnv(PointServoVectorEnv):
     """ArmServo-v0 natively vectorized: one ServoCore of B arms (one MjData each, one model), the same
     per-row code as the single env (so the two agree step for step), autoreset and seeds as
     PointServoVectorEnv's. The arms step one after the other: MuJoCo releases the GIL in ``mj_step``, but
-    the per-step Python work (the Jacobian solve, the pose reads) dominates at this model's size, so
-    threads would not pay on this machine's two cores.
+    threads over the arms were measured slower on this machine's two cores (``ArmPlant.advance``), the
+    per-substep Python work contending for the GIL.
 
     Args:
         num_envs, max_episode_steps, autoreset_mode, **kwargs: as PointServoVectorEnv's;
-        mode, substeps, damping: as ArmServoEnv's.
+        mode, substeps, damping, features: as ArmServoEnv's.
     """
 
     _configuration = "eye_in_hand"

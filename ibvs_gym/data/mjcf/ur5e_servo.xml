@@ -18,6 +18,11 @@
   (looks along -z, y up: R_mj = R_cv diag(1, -1, -1)). Its intrinsics are set from the env's
   PinholeCamera when the scene is built (ibvs_gym.arm.scene).
 
+  Actuators: one integrated-velocity servo per joint (intvelocity: the control is a joint speed, the
+  activation its integral, the set point of a position servo of gain kp, critically damped); the env
+  sets the joint speeds of each substep and runs mj_step with nstep. ibvs_gym.arm.scene sets actearly on
+  them (an attribute of <general> only in MJCF), so that a step's force uses the set point at its end.
+
   Markers: added by ibvs_gym.arm.scene on the plate (body "target"), one disc and one site each.
   Contacts: the arm's links have contype = conaffinity = 1, the floor, table and pedestal 3; the
   eye-to-hand plate carried on the flange has 2, so it touches the surroundings but not the arm
@@ -34,7 +39,7 @@
   <default>
     <joint axis="0 0 1" range="-6.28319 6.28319" armature="0.1" damping="1"/>
     <geom contype="1" conaffinity="1" friction="0.8 0.02 0.01"/>
-    <position kp="2000" dampratio="1" ctrlrange="-6.28319 6.28319"/>
+    <intvelocity kp="2000" dampratio="1" actrange="-6.28319 6.28319"/>
     <default class="link">
       <geom type="capsule" rgba="0.49 0.678 0.8 1"/>
     </default>
@@ -84,11 +89,11 @@
     <exclude body1="world" body2="shoulder_link"/>
   </contact>
   <actuator>
-    <position name="shoulder_pan" joint="shoulder_pan" kp="5000"/>
-    <position name="shoulder_lift" joint="shoulder_lift" kp="5000"/>
-    <position name="elbow" joint="elbow" kp="5000" ctrlrange="-3.14159 3.14159"/>
-    <position name="wrist_1" joint="wrist_1"/>
-    <position name="wrist_2" joint="wrist_2"/>
-    <position name="wrist_3" joint="wrist_3"/>
+    <intvelocity name="shoulder_pan" joint="shoulder_pan" kp="5000"/>
+    <intvelocity name="shoulder_lift" joint="shoulder_lift" kp="5000"/>
+    <intvelocity name="elbow" joint="elbow" kp="5000" actrange="-3.14159 3.14159"/>
+    <intvelocity name="wrist_1" joint="wrist_1"/>
+    <intvelocity name="wrist_2" joint="wrist_2"/>
+    <intvelocity name="wrist_3" joint="wrist_3"/>
   </actuator>
 </mujoco>
