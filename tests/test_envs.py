@@ -250,6 +250,9 @@ def test_goal_env_compute_reward_on_batches():
     assert r.shape == (5,)
     np.testing.assert_array_equal(r, [-1, -1, 0, -1, -1])
     assert not np.signbit(r[2])  # 0.0, not -0.0
+    huge = ach[:1].astype(np.float64)
+    huge[0, -1] = 1e306  # finite, but its pixel difference overflows: far, without a warning
+    np.testing.assert_array_equal(env.compute_reward(huge, des[:1], [{}]), [-1.0])
     obs, reward, *_, info = env.step(np.zeros(6, np.float32))
     assert reward == env.compute_reward(obs["achieved_goal"], obs["desired_goal"], info) == info["reward_goal"]
 

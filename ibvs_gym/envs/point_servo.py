@@ -319,8 +319,9 @@ class PointServoGoalEnv(PointServoEnv):
         if a.shape != d.shape:
             raise ValueError(f"achieved_goal and desired_goal must have the same shape, got {a.shape} and {d.shape}")
         cam = self._config.camera
-        diff = (a - d).reshape((*a.shape[:-1], -1, 2)) * (cam.fx, cam.fy)
-        far = np.hypot(diff[..., 0], diff[..., 1]).max(axis=-1) >= self._config.success_tolerance_px  # no overflow
+        with np.errstate(over="ignore"):  # a difference beyond the float range is inf: far, as it should be
+            diff = (a - d).reshape((*a.shape[:-1], -1, 2)) * (cam.fx, cam.fy)
+            far = np.hypot(diff[..., 0], diff[..., 1]).max(axis=-1) >= self._config.success_tolerance_px
         return np.where(far, -1.0, 0.0)  # not -far: that gives -0.0 on success
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
