@@ -223,6 +223,58 @@ def test_rolling_about_the_optical_axis_ends_at_the_wrist_joint_limit(mode):
     assert (2 * math.pi - q0) / (math.pi / 2) == pytest.approx(steps * 0.04, abs=0.1)
 
 
+def test_mink_ik_is_the_least_squares_inside_the_limits_and_stops_the_arm_at_them():
+    """ik="mink" (a QP with the joint ranges and speeds as constraints): away from the limits its joint
+    velocities are the damped least squares' (to first order in the substep: measured 3e-6 relative);
+    rolled about the optical axis, the last joint stops short of its 2 pi range instead of ending the
+    episode there (with ik="dls" it ends with joint_limit, the test above), and servoing converges."""
+    from ibvs_gym import baselines
+    from ibvs_gym.arm.plant import MinkIK
+
+    env = gym.make("ibvs_gym/ArmServo-v0", mode="kinematic", ik="mink", max_episode_steps=None)
+    T_cd_o = np.eye(4)
+    T_cd_o[2, 3] = 0.75
+    env.reset(seed=0, options={"T_c_o": T_cd_o})
+    plant = env.unwrapped.core.plant
+    d = plant.datas[0]
+    solver = MinkIK(plant.scene, plant.dt / plant.substeps, plant.damping, 0.02)
+    rng = np.random.default_rng(5)
+    for _ in range(20):
+        twist = rng.uniform(-0.2, 0.2, 6)
+        dls = ArmPlant_dls(plant, d, twist)
+        np.testing.assert_allclose(solver.solve(d, twist), dls, atol=2e-5 * np.abs(dls).max())
+    q5, steps, term = [], 0, False
+    while not term and steps < 150:  # 6 s at pi/2 rad/s: beyond the 4 s to the range
+        _, _, term, _, info = env.step(np.array([0, 0, 0, 0, 0, 1.0], dtype=np.float32))
+        q5.append(info["joint_positions"][5])
+        steps += 1
+    # the wrist stops 0.02 rad short of its range; the QP then rolls the camera with the other joints,
+    # which translates it, until the target leaves the image: an image failure, not the arm's
+    assert steps > 105 and info["failure_reason"] == "out_of_view", (steps, info["failure_reason"])
+    assert 2 * math.pi - 0.03 < max(q5) < 2 * math.pi - 0.01, max(q5)
+    with pytest.raises(ValueError, match=r"^ik must be"):
+        gym.make("ibvs_gym/ArmServo-v0", ik="qp")
+    env = gym.make("ibvs_gym/ArmServo-v0", ik="mink")
+    gain = baselines.tuned_gain("IBVS mean", "nominal", "ibvs_gym/ArmServo-v0")
+    policy = baselines.policy("IBVS mean", env, gain)
+    for seed in range(3):
+        obs, info = env.reset(seed=seed)
+        for _ in range(250):
+            obs, _, term, trunc, info = env.step(policy.predict(obs, deterministic=True)[0])
+            if term or trunc:
+                break
+        assert info["is_success"], (seed, info.get("failure_reason"))
+
+
+def ArmPlant_dls(plant, d, twist):
+    """The plant's damped least squares (ik="dls") at d, computed by numpy apart from the kernel."""
+    J = np.empty((6, plant.model.nv))
+    mujoco.mj_jacSite(plant.model, d, J[:3], J[3:], plant.scene.control_site)
+    R = d.site_xmat[plant.scene.control_site].reshape(3, 3)
+    qdot = J.T @ np.linalg.solve(J @ J.T + plant.damping**2 * np.eye(6), np.r_[R @ twist[:3], R @ twist[3:]])
+    return qdot / max(np.abs(qdot).max() / math.pi, 1.0)
+
+
 def test_ibvs_converges_on_the_nominal_tier_as_on_the_free_camera():
     from ibvs_gym import baselines
 

@@ -30,7 +30,7 @@ from collections.abc import Callable
 import numpy as np
 
 from ibvs_gym.arm.kernels import dls_joint_velocities, singular_below, site_pose_in
-from ibvs_gym.arm.scene import JOINT_SPEED, T_W_FIXED_CAMERA, T_W_O, Scene, mujoco, site_pose
+from ibvs_gym.arm.scene import JOINT_SPEED, JOINTS, T_W_FIXED_CAMERA, T_W_O, Scene, mujoco, site_pose
 from ibvs_gym.envs.plant import actuate
 from ibvs_gym.envs.task import REASONS
 from ibvs_gym.geometry import relative_poses, se3
@@ -98,6 +98,41 @@ def solve_ik(
     return q
 
 
+class MinkIK:
+    """Differential inverse kinematics with mink (Zakka, github.com/kevinzakka/mink): the joint velocities
+    v that move the control site by its twist over one substep h, as the QP
+
+        min_v ||J_log v h - log(T^-1 T exp(xi h))||^2 + mu^2 ||v h||^2
+        s.t.  the joint ranges (kept ``margin`` away) and |v_i| <= the joint speed,
+
+    solved by DAQP through qpsolvers. Unconstrained it is the damped least squares of ``ArmPlant`` (to
+    first order in h); at a constraint it gives the best twist the arm can make instead of a rescaled
+    one, and the arm stops short of its joint ranges instead of ending the episode there.
+    """
+
+    def __init__(self, scene: Scene, h: float, damping: float, margin: float) -> None:
+        try:
+            import mink
+        except ImportError as exc:  # pragma: no cover - the arm extra installs it
+            raise ImportError("ik: 'mink' needs the mink package (pip install 'ibvs-gym[arm]')") from exc
+        m = scene.model
+        self._mink, self.h, self.damping = mink, float(h), float(damping)
+        self.site = scene.control_site
+        self.configuration = mink.Configuration(m)
+        name = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_SITE, self.site)
+        self.task = mink.FrameTask(name, "site", position_cost=1.0, orientation_cost=1.0)
+        self.limits = [mink.ConfigurationLimit(m, min_distance_from_limits=margin),
+                       mink.VelocityLimit(m, dict.fromkeys(JOINTS, JOINT_SPEED))]  # fmt: skip
+
+    def solve(self, d: mujoco.MjData, twist: np.ndarray) -> np.ndarray:
+        """v (nv,) for the site's twist (6,) in its own frame at d's configuration."""
+        self.configuration.update(d.qpos)
+        target = site_pose(d, self.site) @ se3.exp(np.asarray(twist, dtype=np.float64) * self.h)
+        self.task.set_target(self._mink.SE3.from_matrix(target))
+        return self._mink.solve_ik(self.configuration, [self.task], self.h, solver="daqp",
+                                   damping=self.damping**2, limits=self.limits)  # fmt: skip
+
+
 class ArmPlant:
     """B arms (one ``MjData`` each, one model) carrying the camera (see the module docstring).
 
@@ -115,6 +150,8 @@ class ArmPlant:
         features: "projected" (the marker sites through the pinhole model: the sensor projects the
             points) or "rendered" (``measure``: the markers detected in the eye camera's image,
             ``ibvs_gym.arm.detect``).
+        ik: "dls" (the damped least squares above) or "mink" (``MinkIK``: differential IK as a QP
+            with the joint ranges and speeds as constraints; needs the ``mink`` package).
     """
 
     def __init__(
@@ -132,7 +169,10 @@ class ArmPlant:
         damping: float = 0.02,
         singular_sv: float = 0.01,
         features: str = "projected",
+        ik: str = "dls",
     ) -> None:
+        if ik not in ("dls", "mink"):
+            raise ValueError(f"ik must be 'dls' or 'mink', got {ik!r}")
         if mode not in ("physics", "kinematic"):
             raise ValueError(f"mode must be 'physics' or 'kinematic', got {mode!r}")
         if features not in ("projected", "rendered"):
@@ -176,6 +216,8 @@ class ArmPlant:
         self.failure = np.zeros(b, dtype=np.int64)
         self._J = np.empty((6, m.nv))
         self._qdot = np.empty(m.nv)
+        self.ik = ik
+        self._mink = MinkIK(scene, self.dt / self.substeps, self.damping, 2 * _LIMIT_MARGIN) if ik == "mink" else None
         self._lo = m.jnt_range[:, 0] + _LIMIT_MARGIN
         self._hi = m.jnt_range[:, 1] - _LIMIT_MARGIN
         self.eye_in_hand = scene.configuration == "eye_in_hand"
@@ -264,6 +306,9 @@ class ArmPlant:
         """qdot (nv,) for the twist (6,) of the control site in its own frame (the camera's, or the flange's
         eye-to-hand), at d's current configuration (``kernels.dls_joint_velocities``; the result is a
         buffer of the plant, overwritten by the next call)."""
+        if self._mink is not None:
+            self._qdot[:] = self._mink.solve(d, twist_c)
+            return self._qdot
         J, site = self._J, self.scene.control_site
         camera_jacobian(self.model, d, site, J)
         dls_joint_velocities(J, d.site_xmat[site].reshape(3, 3), twist_c, self.damping, JOINT_SPEED, self._qdot)

@@ -16,10 +16,10 @@ from ibvs_gym.envs.vector import PointServoVectorEnv
 from ibvs_gym.geometry import se3
 
 
-def check_arm_options(mode: str, substeps: int, damping: float, features: str) -> dict[str, Any]:
-    """The arm envs' own arguments as ArmPlant's keyword arguments (it checks ``mode`` and ``features``)."""
+def check_arm_options(mode: str, substeps: int, damping: float, features: str, ik: str = "dls") -> dict[str, Any]:
+    """The arm envs' own arguments as ArmPlant's keyword arguments (it checks ``mode``, ``features``, ``ik``)."""
     return {"mode": mode, "substeps": as_int(substeps, "substeps", low=1, high=100),
-            "damping": as_float(damping, "damping", low=0.0, high=1.0), "features": features}  # fmt: skip
+            "damping": as_float(damping, "damping", low=0.0, high=1.0), "features": features, "ik": ik}  # fmt: skip
 
 
 def arm_core(
@@ -69,9 +69,15 @@ class ArmServoEnv(PointServoEnv):
     | `mode`     | str   | `"physics"` | `"physics"` (MuJoCo dynamics) or `"kinematic"` (joint velocities integrated) |
     | `substeps` | int   | `4`         | Jacobian evaluations per control period |
     | `damping`  | float | `0.02`      | damping mu of the least-squares joint velocities |
+    | `ik`       | str   | `"dls"`     | `"dls"` or `"mink"`: below |
     | `features` | str   | `"projected"` | `"projected"`: the marker sites, pinhole-projected; `"rendered"`: below |
     | `render_mode` | str \| None | `None` | `"rgb_array"`: an external view of the arm |
     | `render_width`, `render_height` | int | `480`, `360` | the external view's size, px |
+
+    `ik="dls"` solves damped least squares and scales the joint speeds by a common factor; `ik="mink"`
+    solves a QP with the joint ranges and speeds as constraints (``ibvs_gym.arm.plant.MinkIK``, the mink
+    package): the arm stops short of a joint range instead of ending the episode there (about 0.3 ms a
+    solve, four a step).
 
     With `features="rendered"` the pixels are the markers detected in the camera's rendered image
     (``ibvs_gym.arm.detect``, at most 12 markers); one not found (hidden by the arm, out of the image)
@@ -93,11 +99,12 @@ class ArmServoEnv(PointServoEnv):
         substeps: int = 4,
         damping: float = 0.02,
         features: str = "projected",
+        ik: str = "dls",
         render_width: int = 480,
         render_height: int = 360,
         **kwargs: Any,
     ) -> None:
-        self._arm = check_arm_options(mode, substeps, damping, features)
+        self._arm = check_arm_options(mode, substeps, damping, features, ik)
         self._render_size = (as_int(render_width, "render_width", low=16, high=4096),
                              as_int(render_height, "render_height", low=16, high=4096))  # fmt: skip
         self._renderer: Any = None
@@ -229,16 +236,17 @@ class ArmServoVectorEnv(PointServoVectorEnv):
 
     Args:
         num_envs, max_episode_steps, autoreset_mode, **kwargs: as PointServoVectorEnv's;
-        mode, substeps, damping, features: as ArmServoEnv's.
+        mode, substeps, damping, features, ik: as ArmServoEnv's.
     """
 
     _configuration = "eye_in_hand"
 
     def __init__(
         self, num_envs: int = 1, max_episode_steps: int | None = 250, autoreset_mode: Any = AutoresetMode.NEXT_STEP, *,
-        mode: str = "physics", substeps: int = 4, damping: float = 0.02, features: str = "projected", **kwargs: Any,
+        mode: str = "physics", substeps: int = 4, damping: float = 0.02, features: str = "projected", ik: str = "dls",
+        **kwargs: Any,
     ) -> None:  # fmt: skip
-        self._arm = check_arm_options(mode, substeps, damping, features)
+        self._arm = check_arm_options(mode, substeps, damping, features, ik)
         super().__init__(num_envs, max_episode_steps, autoreset_mode, **kwargs)
 
     def _make_core(self) -> ServoCore:
