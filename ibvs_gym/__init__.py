@@ -52,3 +52,10 @@ for _id, (_single, _vector) in _ENTRY_POINTS.items():
             vector_entry_point=None if _vector is None else f"ibvs_gym.envs.vector:{_vector}",
             max_episode_steps=MAX_EPISODE_STEPS,
         )
+
+#: The envs of the other visual features (issue 13): the same task observed through other features.
+FEATURE_ENV_IDS = ("ibvs_gym/LineServo-v0",)
+if "ibvs_gym/LineServo-v0" not in registry:
+    register(id="ibvs_gym/LineServo-v0", entry_point="ibvs_gym.envs.line_servo:LineServoEnv",
+             vector_entry_point="ibvs_gym.envs.line_servo:LineServoVectorEnv",
+             max_episode_steps=MAX_EPISODE_STEPS)  # fmt: skip

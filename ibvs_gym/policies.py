@@ -38,6 +38,7 @@ __all__ = [
     "DEPTH_FLOOR",
     "ConstrainedIBVSPolicy",
     "IBVSPolicy",
+    "LineIBVSPolicy",
     "ObservationLayout",
     "ObservedDepthIBVSPolicy",
     "PBVSPolicy",
@@ -577,3 +578,92 @@ class SecondOrderIBVSPolicy(_StatefulPolicy):
 
     def __repr__(self) -> str:
         return f"SecondOrderIBVSPolicy({self.controller!r})"
+
+
+class LineIBVSPolicy:
+    """IBVS on line features, a baseline policy of LineServo-v0 (``ibvs_gym.envs.line_servo``).
+
+    e = (rho - rho*, wrap(theta - theta*)) per edge (``features.lines.line_error``: the current lines
+    aligned to the desired representation), L of the lines at the observed (fitted) target plane and L*
+    at the desired one (``features.lines.line_interaction_matrix``), the twist of the feature-agnostic
+    law (``controllers.law.servo_law``: interaction "current", "desired", "mean" or "mpj", gain, the
+    env's twist limits by one common factor), the action twist / limits. A fitted plane nearer the
+    optical centre than ``PLANE_FLOOR`` (the target seen edge-on) is held at that distance.
+    """
+
+    stateless = True
+    #: the smallest distance of the target plane to the optical centre the law uses, m
+    PLANE_FLOOR = 1e-3
+
+    def __init__(
+        self,
+        observation_space: Any,
+        action_space: Any,
+        lines: Any,
+        interaction: str = "mean",
+        gain: Gain = 1.0,
+        max_linear: float = 1.0,
+        max_angular: float = np.pi / 2,
+    ) -> None:
+        from ibvs_gym.controllers.gains import check_gain
+        from ibvs_gym.controllers.kernels import INTERACTIONS
+
+        if getattr(action_space, "shape", None) != (6,):
+            raise ValueError(f"action_space must have shape (6,), got {getattr(action_space, 'shape', None)}")
+        if getattr(observation_space, "shape", None) != (lines.dim,):
+            raise ValueError(f"observation_space must have shape ({lines.dim},), got {observation_space.shape}")
+        if not isinstance(interaction, str) or interaction not in INTERACTIONS:
+            raise ValueError(f"interaction must be one of {sorted(INTERACTIONS)}, got {interaction!r}")
+        self.observation_space, self.action_space, self.lines = observation_space, action_space, lines
+        self.interaction, self.gain = interaction, check_gain(gain)
+        max_linear = as_float(max_linear, "max_linear", low=0.0, high=1e3, low_open=True, unit="m/s")
+        max_angular = as_float(max_angular, "max_angular", low=0.0, high=1e3, low_open=True, unit="rad/s")
+        self.limits = np.r_[np.full(3, max_linear), np.full(3, max_angular)]
+
+    @classmethod
+    def from_env(cls, env: Any, interaction: str = "mean", gain: Gain = 1.0) -> LineIBVSPolicy:
+        """Build from a LineServo env (single or native vector): its spaces, line layout and twist limits."""
+        lines = getattr(getattr(env, "unwrapped", env), "lines", None)
+        if lines is None:
+            raise TypeError(f"env must be a LineServo env, got {type(getattr(env, 'unwrapped', env)).__name__}")
+        cfg = env_config(env)
+        return cls(*env_spaces(env), lines, interaction, gain, cfg.max_linear, cfg.max_angular)
+
+    def __repr__(self) -> str:
+        return f"LineIBVSPolicy(interaction={self.interaction!r}, gain={self.gain!r})"
+
+    def _planes(self, plane: np.ndarray) -> np.ndarray:
+        """(B, n, 4) each edge's plane: the target's, its D held at least PLANE_FLOOR from 0 (D < 0)."""
+        p = np.array(plane, dtype=np.float64)
+        p[:, 3] = np.minimum(p[:, 3], -self.PLANE_FLOOR)
+        return np.repeat(p[:, None, :], self.lines.n, axis=1)
+
+    def predict(
+        self,
+        observation: np.ndarray,
+        state: tuple[np.ndarray, ...] | None = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = True,
+    ) -> tuple[np.ndarray, tuple[np.ndarray, ...] | None]:
+        """Actions (B, 6) (or (6,) for one observation) for line observations (B, 5n + 14) or (5n + 14,)."""
+        from ibvs_gym.controllers.law import servo_law
+        from ibvs_gym.features.lines import align_lines, line_error, line_interaction_matrix
+
+        obs = as_array(observation, "observation")
+        single = obs.ndim == 1
+        batch = np.asarray(obs[None] if single else obs, dtype=np.float64)
+        if batch.ndim != 2 or batch.shape[1] != self.lines.dim:
+            raise ValueError(
+                f"observation must have shape ({self.lines.dim},) or (B, {self.lines.dim}), got {obs.shape}"
+            )
+        if not np.isfinite(batch).all():
+            raise ValueError("observation must be finite")
+        b = self.lines.split(batch)
+        s = align_lines(b["lines"], b["lines_star"])
+        e = line_error(s, b["lines_star"])
+        L = line_interaction_matrix(s, self._planes(b["plane"]))
+        L_star = line_interaction_matrix(b["lines_star"], self._planes(b["plane_star"]))
+        twist = servo_law(e, L, L_star, interaction=self.interaction, gain=self.gain,
+                          max_linear=self.limits[0], max_angular=self.limits[3])  # fmt: skip
+        action = np.clip(twist / self.limits, -1.0, 1.0).astype(np.float32)
+        return (action[0] if single else action), state
