@@ -1,6 +1,6 @@
 """The ibvs-gym benchmark (``make benchmark``).
 
-Four parts, each printed and all written (atomically) under ``--out`` (default ``results/``):
+Five parts, each printed and all written (atomically) under ``--out`` (default ``results/``):
 
 1. ``analytic``: every IBVS variant and PBVS servo the published cases (ViSP's tutorial-ibvs-4pts
    starts, Chaumette's pure rotations about the optical axis) and a seeded sample of random start
@@ -17,8 +17,12 @@ Four parts, each printed and all written (atomically) under ``--out`` (default `
 4. ``arm``: the MuJoCo envs (ArmServo-v0, EyeToHand-v0): the baselines tuned on the arm, the shipped
    PointServo PPO zero-shot, the PPO trained on the arm, IBVS from rendered features; success, steps,
    final error and the failures by reason (``arm/report.md``, ``arm/episodes.csv``).
+5. ``features``: the envs of the other visual features (LineServo-v0: the target's edges as image lines)
+   with their analytic baselines, tuned on the tuning seeds first (``features/report.md``,
+   ``features/episodes.csv``).
 
-Usage: ``.venv/bin/python agents/benchmark.py [--parts analytic,env,robustness,arm] [--episodes 200] [--seed 0]``
+Usage: ``.venv/bin/python agents/benchmark.py [--parts analytic,env,robustness,arm,features] [--episodes 200]
+[--seed 0]``
 """
 
 from __future__ import annotations
@@ -661,6 +665,63 @@ def goal_check(
     return "\n".join(lines)
 
 
+#: The envs of the other visual features: each with its tiers and analytic baselines (row name -> the
+#: interaction matrix of ``LineIBVSPolicy``), tuned here over the gain grid on the tuning seeds.
+FEATURE_ENVS = {
+    "ibvs_gym/LineServo-v0": (("nominal", "large_rotation", "fov_critical", "noisy"),
+                              {"line IBVS current": "current", "line IBVS mean": "mean"}),
+}  # fmt: skip
+FEATURE_TUNING_EPISODES = 100
+
+
+def features_part(episodes: int, seed: int, out: Path, tuning_episodes: int = FEATURE_TUNING_EPISODES) -> str:
+    """The other visual features' envs: each baseline tuned over the gain grid (``tuning_episodes``,
+    seeds TUNING_SEED + i: max success, then min mean steps, then the smaller gain), then evaluated on
+    the evaluation seeds; returns the markdown report."""
+    from ibvs_gym.evaluation import evaluate, vector_env
+    from ibvs_gym.policies import LineIBVSPolicy
+    from ibvs_gym.tuning import GRIDS, TUNING_SEED, score
+
+    rows, records = [], []
+    for env_id, (tiers, names) in FEATURE_ENVS.items():
+        for tier in tiers:
+            template = vector_env(1, tier, 250, None, env_id=env_id)
+            for name, interaction in names.items():
+                tried = []
+                for gain in GRIDS["gain"]:
+                    policy = LineIBVSPolicy.from_env(template, interaction, gain)
+                    success, steps = score(evaluate(policy, name, tier, tuning_episodes, TUNING_SEED, env_id=env_id),
+                                           250)  # fmt: skip
+                    tried.append((success, -steps, -gain))
+                success, _, gain = max(tried)
+                label = f"{name} (gain {-gain:g}, tuned: {100 * success:.0f} %)"
+                policy = LineIBVSPolicy.from_env(template, interaction, -gain)
+                recs = evaluate_batch(policy, label, [(tier, None)], episodes, EVAL_SEED_BASE + seed, env_id=env_id)[0]
+                records += [replace(r, tier=f"{env_id[9:]}:{tier}") for r in recs]
+                m = summarize(recs)
+                failures = ", ".join(f"{k} {v}" for k, v in sorted(m["failures"].items(), key=lambda kv: -kv[1]))
+                interval = f"{100 * m['success']:.1f} [{100 * m['wilson_low']:.1f}, {100 * m['wilson_high']:.1f}]"
+                rows.append([env_id[9:], tier, label, interval, fmt(m["steps_median"], ".0f"),
+                             fmt(m["error_p50"], ".2f"), failures or "-"])  # fmt: skip
+    (out / "features").mkdir(parents=True, exist_ok=True)
+    write_text(out / "features" / "episodes.csv", episodes_csv(records))
+    table = markdown(["env", "tier", "policy", "success % [95 % Wilson]", "steps p50", "final error p50 (px)",
+                      "failures"], rows)  # fmt: skip
+    report = "\n".join(
+        [
+            "# The other visual features",
+            "",
+            f"{episodes} episodes per row, seeds {EVAL_SEED_BASE + seed} + i (the env part's starts); each baseline "
+            f"tuned over the gain grid {GRIDS['gain']} on {tuning_episodes} tuning episodes (seeds "
+            f"{TUNING_SEED} + i) of its tier. Success is the corners' pixel error within tolerance, as PointServo's.",
+            "",
+            table,
+        ]
+    )
+    write_text(out / "features" / "report.md", report + "\n")
+    return report
+
+
 def update_readme(path: Path, reports: dict[str, str]) -> None:
     """Replace the text between ``<!-- benchmark:NAME -->`` and ``<!-- /benchmark:NAME -->`` with the
     report NAME, its top-level heading dropped (the README has its own)."""
@@ -704,8 +765,8 @@ QUICK = ("--episodes", "30", "--goal-episodes", "30", "--tiers", "nominal,large_
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description="The ibvs-gym benchmark")
-    parser.add_argument("--parts", default="analytic,env,robustness,arm",
-                        help="comma-separated: analytic, env, robustness, arm (default all four)")  # fmt: skip
+    parser.add_argument("--parts", default="analytic,env,robustness,arm,features",
+                        help="comma-separated: analytic, env, robustness, arm, features (default all)")  # fmt: skip
     parser.add_argument("--episodes", type=int, default=200, help="episodes per tier / random starts (200)")
     parser.add_argument("--seed", type=int, default=0, help="seed offset of the episodes (default 0)")
     parser.add_argument("--out", type=Path, default=Path("results"), help="output folder (default results/)")
@@ -726,9 +787,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.quick:
         args = parser.parse_args([*(argv if argv is not None else sys.argv[1:]), *QUICK])
     parts = [p.strip() for p in args.parts.split(",") if p.strip()]
-    unknown = set(parts) - {"analytic", "env", "robustness", "arm"}
+    unknown = set(parts) - {"analytic", "env", "robustness", "arm", "features"}
     if unknown:
-        parser.error(f"--parts: unknown {sorted(unknown)}; choose from analytic, env, robustness, arm")
+        parser.error(f"--parts: unknown {sorted(unknown)}; choose from analytic, env, robustness, arm, features")
     if args.episodes < 1:
         parser.error("--episodes must be >= 1")
     if args.goal_episodes < 1:
@@ -781,6 +842,9 @@ def main(argv: list[str] | None = None) -> int:
             arm_ckpt = None if args.no_learned else ARM_CHECKPOINTS
             reports["arm"] = arm_part(args.arm_episodes, args.seed, stage, learned, arm_ckpt)
             lap("arm")
+        if "features" in parts:
+            reports["features"] = features_part(args.episodes, args.seed, stage)
+            lap("features")
         os.chmod(stage, default_mode(directory=True))  # mkdtemp makes it 0700
         replace_folder(stage, out)
     except BaseException:

@@ -1,5 +1,6 @@
 """The benchmark's output folder is replaced as a whole: never mixed, never half-written."""
 
+import re
 import stat
 
 import pytest
@@ -66,3 +67,19 @@ def test_the_arm_part_reports_every_env_tier_and_baseline(tmp_path, benchmark_cl
     assert {c.strip() for r in rows for c in r[:1]} == {"ArmServo-v0", "EyeToHand-v0"}
     lines = (tmp_path / "arm" / "episodes.csv").read_text().strip().splitlines()
     assert len(lines) == 1 + 2 * expected
+
+
+def test_the_features_part_tunes_then_reports_every_env_tier_and_baseline(tmp_path, benchmark_cli):
+    """Three episodes a row after a 10-episode tuning: one row per (env, tier, baseline), the gain it
+    names one of the grid's, its episodes in features/episodes.csv."""
+    from ibvs_gym.tuning import GRIDS
+
+    report = benchmark_cli.features_part(3, 0, tmp_path, tuning_episodes=10)
+    rows = [line.split("|")[1:-1] for line in report.splitlines() if line.startswith("| ") and "---" not in line][1:]
+    expected = sum(len(tiers) * len(names) for tiers, names in benchmark_cli.FEATURE_ENVS.values())
+    assert len(rows) == expected
+    for row in rows:
+        gain = float(re.search(r"\(gain (\S+), tuned", row[2]).group(1))
+        assert gain in GRIDS["gain"], row
+    lines = (tmp_path / "features" / "episodes.csv").read_text().strip().splitlines()
+    assert len(lines) == 1 + 3 * expected
