@@ -1,6 +1,22 @@
 """Visual features and their interaction matrices."""
 
 from ibvs_gym.features.lines import line_error, line_features, line_interaction_matrix
+from ibvs_gym.features.moments import (
+    feature_interaction_matrix,
+    moment_interaction_matrix,
+    normalized_features,
+    polygon_moments,
+)
 from ibvs_gym.features.points import point_interaction_matrix, stack_features
 
-__all__ = ["line_error", "line_features", "line_interaction_matrix", "point_interaction_matrix", "stack_features"]
+__all__ = [
+    "feature_interaction_matrix",
+    "line_error",
+    "line_features",
+    "line_interaction_matrix",
+    "moment_interaction_matrix",
+    "normalized_features",
+    "point_interaction_matrix",
+    "polygon_moments",
+    "stack_features",
+]

@@ -1,0 +1,164 @@
+"""Image moments of a planar region: raw moments of a polygon, their interaction matrix, and the
+normalized features of Tahri & Chaumette (x_n, y_n, a_n, alpha) with theirs.
+
+Raw moments m_pq = integral over the region of x^p y^q dx dy (normalized image coordinates). For a
+polygon with vertices (x_i, y_i) they are exact by Green's theorem (Steger 1996):
+
+    m_pq = 1 / ((p+q+2)(p+q+1) C(p+q, p)) sum_i (x_{i-1} y_i - x_i y_{i-1})
+           sum_{k<=p, l<=q} C(k+l, l) C(p+q-k-l, q-l) x_i^k x_{i-1}^(p-k) y_i^l y_{i-1}^(q-l),
+
+signed by the vertex order; ``polygon_moments`` returns those of the region (the sign of m00 taken out).
+
+For a planar object whose points satisfy 1/Z = A x + B y + C, the moments move under the camera twist
+(v, w) as m_pq_dot = L_pq (v, w) with (Chaumette, IEEE T-RO 20(4), 2004, eq. 14)
+
+    L_vx = -p (A m_pq + B m_{p-1,q+1} + C m_{p-1,q}) - A m_pq
+    L_vy = -q (A m_{p+1,q-1} + B m_pq + C m_{p,q-1}) - B m_pq
+    L_vz = (p+q+3)(A m_{p+1,q} + B m_{p,q+1} + C m_pq) - C m_pq
+    L_wx = (p+q+3) m_{p,q+1} + q m_{p,q-1}
+    L_wy = -(p+q+3) m_{p+1,q} - p m_{p-1,q}
+    L_wz = p m_{p-1,q+1} - q m_{p+1,q-1}
+
+(a moment with a negative index is zero), so ``moment_interaction_matrix`` needs the moments up to one
+order more than the ones it differentiates. The normalized features (Tahri & Chaumette, IEEE T-RO 21(6),
+2005) are a_n = Z* sqrt(a* / a), x_n = a_n x_g, y_n = a_n y_g (a = m00, x_g = m10 / m00, y_g = m01 /
+m00, a* and Z* the area and depth at the desired pose) and alpha = atan2(2 mu11, mu20 - mu02) / 2 (the
+orientation of the region's principal axis, from its centred moments); their interaction matrices
+follow by the chain rule from the moments' (``feature_interaction_matrix``). At a desired pose parallel
+to the target, the translational block of (x_n, y_n, a_n) is -I: translation and rotation decouple.
+``tests/test_moments.py`` checks the moments against quadrature and every matrix against finite
+differences of the projection.
+
+Degenerate cases raise: a region of zero area (the target seen edge-on); alpha is undefined for a
+region whose second-order centred moments are isotropic (mu11 = 0, mu20 = mu02: a square or a disc) and
+``feature_interaction_matrix`` refuses it.
+"""
+
+from __future__ import annotations
+
+from math import comb
+
+import numpy as np
+
+from ibvs_gym._checks import as_array
+
+#: Regions of smaller area (normalized units) are refused.
+MIN_AREA = 1e-12
+#: alpha's denominator (2 mu11)^2 + (mu20 - mu02)^2 below this, relative to mu20^2 + mu02^2, is isotropic.
+ISOTROPIC = 1e-10
+
+
+def polygon_moments(xy: np.ndarray, order: int) -> np.ndarray:
+    """Raw moments M (..., order + 1, order + 1) of polygons xy (..., N, 2), M[..., p, q] = m_pq for
+    p + q <= order (0 above), of the region (either vertex order).
+
+    Raises:
+        ValueError: on a bad shape, non-finite vertices or a region of zero area.
+    """
+    v = as_array(xy, "xy")
+    if v.ndim < 2 or v.shape[-1] != 2 or v.shape[-2] < 3:
+        raise ValueError(f"xy must have shape (..., N, 2) with N >= 3, got {v.shape}")
+    if not np.isfinite(v).all():
+        raise ValueError("xy must be finite")
+    if not isinstance(order, int) or not 0 <= order <= 10:
+        raise ValueError(f"order must be an integer in [0, 10], got {order!r}")
+    x, y = v[..., 0], v[..., 1]
+    xp, yp = np.roll(x, 1, axis=-1), np.roll(y, 1, axis=-1)  # vertex i - 1
+    cross = xp * y - x * yp
+    M = np.zeros((*v.shape[:-2], order + 1, order + 1))
+    for p in range(order + 1):
+        for q in range(order + 1 - p):
+            inner = np.zeros_like(x)
+            for k in range(p + 1):
+                for ll in range(q + 1):
+                    c = comb(k + ll, ll) * comb(p + q - k - ll, q - ll)
+                    inner += c * x**k * xp ** (p - k) * y**ll * yp ** (q - ll)
+            M[..., p, q] = (cross * inner).sum(axis=-1) / ((p + q + 2) * (p + q + 1) * comb(p + q, p))
+    sign = np.sign(M[..., 0, 0])
+    if (np.abs(M[..., 0, 0]) < MIN_AREA).any():
+        raise ValueError("xy: the region has zero area (the target seen edge-on)")
+    return M * sign[..., None, None]
+
+
+def inverse_depth_plane(plane: np.ndarray) -> np.ndarray:
+    """(A, B, C) (..., 3) with 1/Z = A x + B y + C on the plane n . X + D = 0 (..., 4): -(n) / D."""
+    p = as_array(plane, "plane")
+    if p.shape[-1] != 4:
+        raise ValueError(f"plane must have shape (..., 4), got {p.shape}")
+    if (np.abs(p[..., 3]) < 1e-9).any():
+        raise ValueError("plane: the plane passes through the optical centre (the target seen edge-on)")
+    return -p[..., :3] / p[..., 3:]
+
+
+def moment_interaction_matrix(M: np.ndarray, abc: np.ndarray) -> np.ndarray:
+    """L (..., K, K, 6): L[..., p, q] is the interaction row of m_pq for p + q < K = M.shape[-1] - 1 (zero
+    elsewhere), from the moments M (..., K + 1, K + 1) (``polygon_moments``, one order more) and the
+    plane's (A, B, C) (..., 3) (``inverse_depth_plane``)."""
+    m = as_array(M, "M")
+    n = m.shape[-1] - 1
+    A, B, C = (as_array(abc, "abc")[..., k] for k in range(3))
+
+    def g(p: int, q: int) -> np.ndarray:
+        return m[..., p, q] if p >= 0 and q >= 0 else np.zeros(m.shape[:-2])
+
+    L = np.zeros((*m.shape[:-2], n, n, 6))
+    for p in range(n):
+        for q in range(n - p):
+            s = p + q + 3
+            L[..., p, q, 0] = -p * (A * g(p, q) + B * g(p - 1, q + 1) + C * g(p - 1, q)) - A * g(p, q)
+            L[..., p, q, 1] = -q * (A * g(p + 1, q - 1) + B * g(p, q) + C * g(p, q - 1)) - B * g(p, q)
+            L[..., p, q, 2] = s * (A * g(p + 1, q) + B * g(p, q + 1) + C * g(p, q)) - C * g(p, q)
+            L[..., p, q, 3] = s * g(p, q + 1) + q * g(p, q - 1)
+            L[..., p, q, 4] = -s * g(p + 1, q) - p * g(p - 1, q)
+            L[..., p, q, 5] = p * g(p - 1, q + 1) - q * g(p + 1, q - 1)
+    return L
+
+
+def _central(M: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """mu20, mu11, mu02 of raw moments M."""
+    m00, m10, m01 = M[..., 0, 0], M[..., 1, 0], M[..., 0, 1]
+    return M[..., 2, 0] - m10 * m10 / m00, M[..., 1, 1] - m10 * m01 / m00, M[..., 0, 2] - m01 * m01 / m00
+
+
+def normalized_features(M: np.ndarray, area_star: float, depth_star: float) -> np.ndarray:
+    """(x_n, y_n, a_n, alpha) (..., 4) of raw moments M (..., >= 3, >= 3); area_star a* and depth_star
+    Z* the area and depth of the desired view (a_n = Z* there)."""
+    m = as_array(M, "M")
+    m00 = m[..., 0, 0]
+    an = depth_star * np.sqrt(area_star / m00)
+    mu20, mu11, mu02 = _central(m)
+    alpha = 0.5 * np.arctan2(2 * mu11, mu20 - mu02)
+    return np.stack([an * m[..., 1, 0] / m00, an * m[..., 0, 1] / m00, an, alpha], axis=-1)
+
+
+def feature_interaction_matrix(M: np.ndarray, abc: np.ndarray, area_star: float, depth_star: float) -> np.ndarray:
+    """L (..., 4, 6) of (x_n, y_n, a_n, alpha) by the chain rule on the moments' interaction matrices
+    (M up to order 3 at least, abc the plane's (A, B, C)).
+
+    Raises:
+        ValueError: if alpha is undefined (isotropic second-order moments, ``ISOTROPIC``).
+    """
+    m = as_array(M, "M")
+    if m.shape[-1] < 4:
+        raise ValueError(f"M must hold the moments up to order 3 (shape (..., 4, 4) or more), got {m.shape}")
+    Lm = moment_interaction_matrix(m[..., :4, :4], abc)
+    m00, m10, m01 = m[..., 0, 0], m[..., 1, 0], m[..., 0, 1]
+    L00, L10, L01, L20, L11, L02 = (Lm[..., p, q, :] for p, q in ((0, 0), (1, 0), (0, 1), (2, 0), (1, 1), (0, 2)))
+    an = depth_star * np.sqrt(area_star / m00)
+    d_an = (-0.5 * an / m00)[..., None] * L00
+    xg, yg = m10 / m00, m01 / m00
+    d_xg = (L10 - xg[..., None] * L00) / m00[..., None]
+    d_yg = (L01 - yg[..., None] * L00) / m00[..., None]
+    d_xn = an[..., None] * d_xg + xg[..., None] * d_an
+    d_yn = an[..., None] * d_yg + yg[..., None] * d_an
+    mu20, mu11, mu02 = _central(m)
+    # mu20 = m20 - m10^2 / m00, mu11 = m11 - m10 m01 / m00, mu02 = m02 - m01^2 / m00
+    d_mu20 = L20 - (2 * xg)[..., None] * L10 + (xg * xg)[..., None] * L00
+    d_mu11 = L11 - yg[..., None] * L10 - xg[..., None] * L01 + (xg * yg)[..., None] * L00
+    d_mu02 = L02 - (2 * yg)[..., None] * L01 + (yg * yg)[..., None] * L00
+    u, w = 2 * mu11, mu20 - mu02
+    den = u * u + w * w
+    if (den <= ISOTROPIC * (mu20 * mu20 + mu02 * mu02)).any():
+        raise ValueError("M: alpha is undefined for isotropic second-order moments (mu11 = 0, mu20 = mu02)")
+    d_alpha = (0.5 / den)[..., None] * (w[..., None] * 2 * d_mu11 - u[..., None] * (d_mu20 - d_mu02))
+    return np.stack([d_xn, d_yn, d_an, d_alpha], axis=-2)

@@ -1,0 +1,124 @@
+"""Image moments against independent facts: scipy quadrature of x^p y^q over the polygon, and finite
+differences of the projected polygon's moments after a camera motion integrated by scipy's expm."""
+
+import numpy as np
+import pytest
+from scipy.integrate import dblquad
+from scipy.linalg import expm
+
+from ibvs_gym.features.moments import (
+    feature_interaction_matrix,
+    inverse_depth_plane,
+    moment_interaction_matrix,
+    normalized_features,
+    polygon_moments,
+)
+
+#: ViSP's moment-polygon example's target: a 0.4 x 0.2 m rectangle
+RECTANGLE = np.array([[-0.2, -0.1, 0.0], [0.2, -0.1, 0.0], [0.2, 0.1, 0.0], [-0.2, 0.1, 0.0]])
+
+
+def hat(xi):
+    v, w = xi[:3], xi[3:]
+    out = np.zeros((4, 4))
+    out[:3, :3] = [[0, -w[2], w[1]], [w[2], 0, -w[0]], [-w[1], w[0], 0]]
+    out[:3, 3] = v
+    return out
+
+
+def pose(rng):
+    axis = rng.normal(size=3)
+    T = expm(hat(np.r_[0, 0, 0, np.radians(rng.uniform(0, 35)) * axis / np.linalg.norm(axis)]))
+    T[:3, :3] = T[:3, :3] @ expm(hat(np.r_[0, 0, 0, 0, 0, rng.uniform(-np.pi, np.pi)]))[:3, :3]
+    T[:3, 3] = [rng.uniform(-0.2, 0.2), rng.uniform(-0.2, 0.2), rng.uniform(0.6, 1.5)]
+    return T
+
+
+def projected(T_c_o):
+    P = RECTANGLE @ T_c_o[:3, :3].T + T_c_o[:3, 3]
+    return P[:, :2] / P[:, 2:]
+
+
+def plane(T_c_o):
+    n = T_c_o[:3, 2]
+    return np.r_[n, -n @ T_c_o[:3, 3]]
+
+
+def moved(T_c_o, xi):
+    """The target's pose after the camera moves by the twist xi (its own frame) for unit time."""
+    return np.linalg.inv(expm(hat(xi))) @ T_c_o
+
+
+def test_polygon_moments_are_the_integrals_over_the_region(rng):
+    """Each m_pq (p + q <= 3) against scipy's dblquad over the convex quadrilateral (split along a
+    diagonal into two triangles), for either vertex order."""
+    for _ in range(3):
+        xy = projected(pose(rng))
+        M = polygon_moments(xy, 3)
+        np.testing.assert_allclose(polygon_moments(xy[::-1], 3), M, rtol=1e-12, atol=1e-15)
+        for p in range(4):
+            for q in range(4 - p):
+                total = 0.0
+                for a, b, c in ((xy[0], xy[1], xy[2]), (xy[0], xy[2], xy[3])):
+                    # x = a + s (b - a) + t (c - a), 0 <= t <= 1 - s; |det| the area element
+                    det = abs((b[0] - a[0]) * (c[1] - a[1]) - (c[0] - a[0]) * (b[1] - a[1]))
+
+                    def f(t, s, a=a, b=b, c=c, p=p, q=q):
+                        x, y = a + s * (b - a) + t * (c - a)
+                        return x**p * y**q
+
+                    total += det * dblquad(f, 0, 1, 0, lambda s: 1 - s, epsabs=1e-14, epsrel=1e-12)[0]
+                assert M[p, q] == pytest.approx(total, rel=1e-9, abs=1e-14), (p, q)
+
+
+def test_moment_interaction_matrix_is_the_finite_difference_of_the_moments(rng):
+    h, worst = 1e-6, 0.0
+    for _ in range(30):
+        T = pose(rng)
+        M = polygon_moments(projected(T), 4)
+        L = moment_interaction_matrix(M, inverse_depth_plane(plane(T)))
+        for k in range(6):
+            xi = np.zeros(6)
+            xi[k] = h
+            fd = (polygon_moments(projected(moved(T, xi)), 3) - polygon_moments(projected(moved(T, -xi)), 3)) / (2 * h)
+            for p in range(4):
+                for q in range(4 - p):
+                    worst = max(worst, abs(L[p, q, k] - fd[p, q]) / np.abs(L[p, q]).max())
+    assert worst < 1e-5, worst
+
+
+def test_normalized_features_matrix_is_the_finite_difference_and_decouples_at_the_parallel_pose(rng):
+    """(x_n, y_n, a_n, alpha)'s matrix against finite differences (relative 1e-5); at the desired pose
+    parallel to the target (Z* = 1 m, ViSP's example) the translational block of (x_n, y_n, a_n) is -I."""
+    T_star = np.eye(4)
+    T_star[2, 3] = 1.0
+    M_star = polygon_moments(projected(T_star), 4)
+    a_star = M_star[0, 0]
+    L_star = feature_interaction_matrix(M_star, inverse_depth_plane(plane(T_star)), a_star, 1.0)
+    np.testing.assert_allclose(L_star[:3, :3], -np.eye(3), atol=1e-12)
+    np.testing.assert_allclose(normalized_features(M_star, a_star, 1.0), [0.0, 0.0, 1.0, 0.0], atol=1e-12)
+    h, worst = 1e-6, 0.0
+    for _ in range(30):
+        T = pose(rng)
+        M = polygon_moments(projected(T), 4)
+        L = feature_interaction_matrix(M, inverse_depth_plane(plane(T)), a_star, 1.0)
+        for k in range(6):
+            xi = np.zeros(6)
+            xi[k] = h
+            plus = normalized_features(polygon_moments(projected(moved(T, xi)), 3), a_star, 1.0)
+            minus = normalized_features(polygon_moments(projected(moved(T, -xi)), 3), a_star, 1.0)
+            worst = max(worst, np.abs(L[:, k] - (plus - minus) / (2 * h)).max() / np.abs(L).max())
+    assert worst < 1e-5, worst
+
+
+def test_degenerate_regions_raise_clearly():
+    edge_on = np.array([[0.0, 0.0], [0.1, 0.1], [0.2, 0.2], [0.3, 0.3]])
+    with pytest.raises(ValueError, match="zero area"):
+        polygon_moments(edge_on, 2)
+    square = np.array([[-0.1, -0.1], [0.1, -0.1], [0.1, 0.1], [-0.1, 0.1]])
+    with pytest.raises(ValueError, match="alpha is undefined"):
+        feature_interaction_matrix(polygon_moments(square, 4), np.array([0.0, 0.0, 1.0]), 0.04, 1.0)
+    with pytest.raises(ValueError, match="passes through the optical centre"):
+        inverse_depth_plane(np.array([0.0, 1.0, 0.0, 0.0]))
+    with pytest.raises(ValueError, match="order must be"):
+        polygon_moments(square, 11)
