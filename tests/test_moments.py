@@ -122,3 +122,48 @@ def test_degenerate_regions_raise_clearly():
         inverse_depth_plane(np.array([0.0, 1.0, 0.0, 0.0]))
     with pytest.raises(ValueError, match="order must be"):
         polygon_moments(square, 11)
+
+
+def test_six_features_matrix_is_the_finite_difference_and_their_servo_converges():
+    """(x_n, y_n, a_n, s_x, s_y, alpha)'s matrix against finite differences (1e-5 relative) over 30
+    poses; and ViSP's moment-polygon case (start (-0.1, -0.1, 1.5 m, theta u (-20, -20, -30) deg), goal
+    Z = 1 m parallel, lambda = 0.4, L current, dt = 0.04 s) converges to the desired pose."""
+    from ibvs_gym.controllers.law import servo_law
+    from ibvs_gym.features.moments import moment_features, moment_features_interaction_matrix
+
+    rng = np.random.default_rng(8)
+    T_star = np.eye(4)
+    T_star[2, 3] = 1.0
+    M_star = polygon_moments(projected(T_star), 5)
+    a_star = M_star[0, 0]
+    s_star = moment_features(M_star, a_star, 1.0)
+    np.testing.assert_allclose(s_star, [0, 0, 1, 0, 0, 0], atol=1e-12)
+    h, worst = 1e-6, 0.0
+    for _ in range(30):
+        T = pose(rng)
+        M = polygon_moments(projected(T), 5)
+        L = moment_features_interaction_matrix(M, inverse_depth_plane(plane(T)), a_star, 1.0)
+        for k in range(6):
+            xi = np.zeros(6)
+            xi[k] = h
+            plus = moment_features(polygon_moments(projected(moved(T, xi)), 3), a_star, 1.0)
+            minus = moment_features(polygon_moments(projected(moved(T, -xi)), 3), a_star, 1.0)
+            fd = (plus - minus) / (2 * h)
+            worst = max(worst, (np.abs(L[:, k] - fd) / np.abs(L).max(axis=1)).max())
+    assert worst < 1e-5, worst
+    T = visp_pose([-0.1, -0.1, 1.5], np.radians([-20, -20, -30]))
+    for _ in range(1500):
+        M = polygon_moments(projected(T), 5)
+        e = moment_features(M, a_star, 1.0) - s_star
+        if e @ e < 1e-12:
+            break
+        L = moment_features_interaction_matrix(M, inverse_depth_plane(plane(T)), a_star, 1.0)
+        T = moved(T, servo_law(e, L, interaction="current", gain=0.4) * 0.04)
+    assert np.abs(T - T_star).max() < 1e-4, T
+
+
+def visp_pose(t, thetau):
+    """vpHomogeneousMatrix(tx, ty, tz, tux, tuy, tuz): the translation and the theta-u rotation."""
+    T = expm(hat(np.r_[0, 0, 0, thetau]))
+    T[:3, 3] = t
+    return T

@@ -3,6 +3,8 @@
 from ibvs_gym.features.lines import line_error, line_features, line_interaction_matrix
 from ibvs_gym.features.moments import (
     feature_interaction_matrix,
+    moment_features,
+    moment_features_interaction_matrix,
     moment_interaction_matrix,
     normalized_features,
     polygon_moments,
@@ -14,6 +16,8 @@ __all__ = [
     "line_error",
     "line_features",
     "line_interaction_matrix",
+    "moment_features",
+    "moment_features_interaction_matrix",
     "moment_interaction_matrix",
     "normalized_features",
     "point_interaction_matrix",
