@@ -440,12 +440,13 @@ def robustness_part(episodes: int, seed: int, out: Path, learned: dict[str, list
     return report
 
 
-#: The arm part: each MuJoCo env, its tiers, and the baselines tuned on it (tuned_baselines_<env>.json).
+#: The arm part: each MuJoCo env, its tiers, and the baselines tuned on it (tuned_baselines_<env>.json):
+#: every env baseline eye-in-hand; eye-to-hand the IBVS laws (the others refuse that configuration).
 ARM_ENVS = {
     "ibvs_gym/ArmServo-v0": (("nominal", "large_rotation", "fov_critical", "noisy"),
-                             ("IBVS current", "IBVS mean", "IBVS mpj", "IBVS partitioned", "2.5D hybrid",
-                              "PBVS camera")),
-    "ibvs_gym/EyeToHand-v0": (("nominal", "large_rotation"), ("IBVS current", "IBVS mean", "IBVS mpj")),
+                             tuple(n for n, b in BASELINES.items() if b.in_env)),
+    "ibvs_gym/EyeToHand-v0": (("nominal", "large_rotation"),
+                              ("IBVS current", "IBVS desired", "IBVS mean", "IBVS mpj", "IBVS current adaptive")),
 }  # fmt: skip
 ARM_CHECKPOINTS = shipped_path("checkpoints", "ArmServo-v0")
 ARM_REASONS = ("joint_limit", "singular", "collision", "out_of_view")
@@ -475,6 +476,11 @@ def arm_part(episodes: int, seed: int, out: Path, learned: dict[str, list[tuple[
                         jobs += [(env_id, tier, f"PPO seed {s} (PointServo, zero-shot)", p, None) for s, p in seeds]
                 for algo, seeds in arm_learned.items():
                     jobs += [(env_id, tier, f"{algo} seed {s} (trained on ArmServo)", p, None) for s, p in seeds]
+    # IBVS current with the QP inverse kinematics (ik="mink": the joint ranges as constraints)
+    for tier in ("nominal", "large_rotation"):
+        template = vector_env(1, tier, 250, {"ik": "mink"}, env_id="ibvs_gym/ArmServo-v0")
+        jobs.append(("ibvs_gym/ArmServo-v0", tier, "IBVS current, mink IK (tuned on the arm)",
+                     tuned_policy("IBVS current", template, tier, "ibvs_gym/ArmServo-v0"), {"ik": "mink"}))  # fmt: skip
     # IBVS from the markers detected in the rendered images, on nominal (a 640x480 render a step)
     template = vector_env(1, "nominal", 250, {"features": "rendered"}, env_id="ibvs_gym/ArmServo-v0")
     jobs.append(

@@ -53,11 +53,11 @@ def test_the_output_folder_is_created_before_any_computation(tmp_path, monkeypat
 
 
 def test_the_arm_part_reports_every_env_tier_and_baseline(tmp_path, benchmark_cli):
-    """Two episodes a row: one row per (env, tier, tuned baseline) and the rendered-features row, each row's
+    """Two episodes a row: one row per (env, tier, tuned baseline), the mink and rendered-features rows, each row's
     successes and failures by reason adding up to its episodes, the episodes in arm/episodes.csv."""
     report = benchmark_cli.arm_part(2, 0, tmp_path, {}, None)
     rows = [line.split("|")[1:-1] for line in report.splitlines() if line.startswith("| ") and "---" not in line][1:]
-    expected = sum(len(tiers) * len(names) for tiers, names in benchmark_cli.ARM_ENVS.values()) + 1
+    expected = sum(len(tiers) * len(names) for tiers, names in benchmark_cli.ARM_ENVS.values()) + 3  # rendered, mink x2
     assert len(rows) == expected
     for row in rows:
         cells = [c.strip() for c in row]
