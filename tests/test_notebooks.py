@@ -34,7 +34,7 @@ def executed():
 
 
 def test_there_are_notebooks():
-    assert len(NOTEBOOKS) == 3
+    assert len(NOTEBOOKS) == 4
 
 
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.name for p in NOTEBOOKS])
@@ -73,3 +73,10 @@ def test_ppo_notebook_loads_the_shipped_policy_and_compares(executed):
     for name in ("IBVS current", "PPO seed 0"):
         success = float(re.search(rf"^{name}\s+success\s+([\d.]+) %", out, flags=re.M).group(1))
         assert success >= 99.0, name
+
+
+def test_arm_notebook_servos_from_rendered_features_that_match_the_projection(executed):
+    out = _stdout(executed, "04_arm_rendered_episode.ipynb")
+    assert re.search(r"^IBVS mean at the gain tuned on the arm \(\S+\): success after \d+ steps$", out, flags=re.M)
+    assert "markers found: at least 4 of 4 at every step" in out
+    assert float(re.search(r"largest \|detected - projected\| over the episode: (\S+) px", out).group(1)) < 0.5
