@@ -66,8 +66,11 @@ ARM_CASES = [
 
 
 def arm_speeds(repeats: int, n: int = 16) -> list[tuple[str, float]]:
-    """Env-steps/s of the MuJoCo envs (ARM_CASES): native vector envs of n arms, single envs."""
-    vacts = np.random.default_rng(0).uniform(-0.05, 0.05, (20, n, 6)).astype(np.float32)
+    """Env-steps/s of the MuJoCo envs (ARM_CASES): native vector envs of n arms (20 steps a repeat),
+    single envs (200 steps a repeat), each after one untimed step (the renderer and the kernels warm)."""
+    rng = np.random.default_rng(0)
+    vacts = rng.uniform(-0.05, 0.05, (20, n, 6)).astype(np.float32)
+    sacts = rng.uniform(-0.05, 0.05, (200, 6)).astype(np.float32)
     out = []
     for label, env_id, kwargs, vector in ARM_CASES:
         if vector:
@@ -75,8 +78,9 @@ def arm_speeds(repeats: int, n: int = 16) -> list[tuple[str, float]]:
             steps, acts = len(vacts) * n, vacts
         else:
             env = gym.make(env_id, **kwargs)
-            steps, acts = len(vacts), vacts[:, 0]
+            steps, acts = len(sacts), sacts
         env.reset(seed=0)
+        env.step(acts[0])
         out.append((label, steps / best(lambda e=env, a=acts: [e.step(x) for x in a], repeats)))
         env.close()
     return out
