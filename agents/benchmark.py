@@ -17,9 +17,9 @@ Five parts, each printed and all written (atomically) under ``--out`` (default `
 4. ``arm``: the MuJoCo envs (ArmServo-v0, EyeToHand-v0): the baselines tuned on the arm, the shipped
    PointServo PPO zero-shot, the PPO trained on the arm, IBVS from rendered features; success, steps,
    final error and the failures by reason (``arm/report.md``, ``arm/episodes.csv``).
-5. ``features``: the envs of the other visual features (LineServo-v0: the target's edges as image lines)
-   with their analytic baselines, tuned on the tuning seeds first (``features/report.md``,
-   ``features/episodes.csv``).
+5. ``features``: the envs of the other visual features (LineServo-v0: the target's edges as image lines;
+   MomentServo-v0: the image moments of its region) with their analytic baselines, tuned on the
+   tuning seeds first (``features/report.md``, ``features/episodes.csv``).
 
 Usage: ``.venv/bin/python agents/benchmark.py [--parts analytic,env,robustness,arm,features] [--episodes 200]
 [--seed 0]``
@@ -671,11 +671,13 @@ def goal_check(
     return "\n".join(lines)
 
 
-#: The envs of the other visual features: each with its tiers and analytic baselines (row name -> the
-#: interaction matrix of ``LineIBVSPolicy``), tuned here over the gain grid on the tuning seeds.
+#: The envs of the other visual features: each with its tiers, its baseline policy class (in
+#: ``ibvs_gym.policies``) and rows (name -> interaction matrix), tuned here over the gain grid.
 FEATURE_ENVS = {
-    "ibvs_gym/LineServo-v0": (("nominal", "large_rotation", "fov_critical", "noisy"),
+    "ibvs_gym/LineServo-v0": (("nominal", "large_rotation", "fov_critical", "noisy"), "LineIBVSPolicy",
                               {"line IBVS current": "current", "line IBVS mean": "mean"}),
+    "ibvs_gym/MomentServo-v0": (("nominal", "large_rotation", "fov_critical", "noisy"), "MomentIBVSPolicy",
+                                {"moment IBVS current": "current", "moment IBVS mean": "mean"}),
 }  # fmt: skip
 FEATURE_TUNING_EPISODES = 100
 
@@ -684,24 +686,25 @@ def features_part(episodes: int, seed: int, out: Path, tuning_episodes: int = FE
     """The other visual features' envs: each baseline tuned over the gain grid (``tuning_episodes``,
     seeds TUNING_SEED + i: max success, then min mean steps, then the smaller gain), then evaluated on
     the evaluation seeds; returns the markdown report."""
+    from ibvs_gym import policies
     from ibvs_gym.evaluation import evaluate, vector_env
-    from ibvs_gym.policies import LineIBVSPolicy
     from ibvs_gym.tuning import GRIDS, TUNING_SEED, score
 
     rows, records = [], []
-    for env_id, (tiers, names) in FEATURE_ENVS.items():
+    for env_id, (tiers, cls_name, names) in FEATURE_ENVS.items():
+        cls = getattr(policies, cls_name)
         for tier in tiers:
             template = vector_env(1, tier, 250, None, env_id=env_id)
             for name, interaction in names.items():
                 tried = []
                 for gain in GRIDS["gain"]:
-                    policy = LineIBVSPolicy.from_env(template, interaction, gain)
+                    policy = cls.from_env(template, interaction, gain)
                     success, steps = score(evaluate(policy, name, tier, tuning_episodes, TUNING_SEED, env_id=env_id),
                                            250)  # fmt: skip
                     tried.append((success, -steps, -gain))
                 success, _, gain = max(tried)
                 label = f"{name} (gain {-gain:g}, tuned: {100 * success:.0f} %)"
-                policy = LineIBVSPolicy.from_env(template, interaction, -gain)
+                policy = cls.from_env(template, interaction, -gain)
                 recs = evaluate_batch(policy, label, [(tier, None)], episodes, EVAL_SEED_BASE + seed, env_id=env_id)[0]
                 records += [replace(r, tier=f"{env_id[9:]}:{tier}") for r in recs]
                 m = summarize(recs)

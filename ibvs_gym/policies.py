@@ -39,6 +39,7 @@ __all__ = [
     "ConstrainedIBVSPolicy",
     "IBVSPolicy",
     "LineIBVSPolicy",
+    "MomentIBVSPolicy",
     "ObservationLayout",
     "ObservedDepthIBVSPolicy",
     "PBVSPolicy",
@@ -580,26 +581,23 @@ class SecondOrderIBVSPolicy(_StatefulPolicy):
         return f"SecondOrderIBVSPolicy({self.controller!r})"
 
 
-class LineIBVSPolicy:
-    """IBVS on line features, a baseline policy of LineServo-v0 (``ibvs_gym.envs.line_servo``).
-
-    e = (rho - rho*, wrap(theta - theta*)) per edge (``features.lines.line_error``: the current lines
-    aligned to the desired representation), L of the lines at the observed (fitted) target plane and L*
-    at the desired one (``features.lines.line_interaction_matrix``), the twist of the feature-agnostic
-    law (``controllers.law.servo_law``: interaction "current", "desired", "mean" or "mpj", gain, the
-    env's twist limits by one common factor), the action twist / limits. A fitted plane nearer the
-    optical centre than ``PLANE_FLOOR`` (the target seen edge-on) is held at that distance.
-    """
+class _FeatureEnvPolicy:
+    """Shared body of the baseline policies of the feature envs (LineServo, MomentServo): the env's
+    observation object (``features``: its ``dim`` and ``split``), the interaction choice, the gain and
+    the twist limits; predict() checks the observation, asks ``_error_and_matrices`` for (e, L, L*), runs
+    the feature-agnostic law (``controllers.law.servo_law``) and returns twist / limits."""
 
     stateless = True
     #: the smallest distance of the target plane to the optical centre the law uses, m
     PLANE_FLOOR = 1e-3
+    #: the env attribute that holds the observation object, and the env's name in errors
+    _features_attr, _env_name = "", ""
 
     def __init__(
         self,
         observation_space: Any,
         action_space: Any,
-        lines: Any,
+        features: Any,
         interaction: str = "mean",
         gain: Gain = 1.0,
         max_linear: float = 1.0,
@@ -610,33 +608,36 @@ class LineIBVSPolicy:
 
         if getattr(action_space, "shape", None) != (6,):
             raise ValueError(f"action_space must have shape (6,), got {getattr(action_space, 'shape', None)}")
-        if getattr(observation_space, "shape", None) != (lines.dim,):
-            raise ValueError(f"observation_space must have shape ({lines.dim},), got {observation_space.shape}")
+        if getattr(observation_space, "shape", None) != (features.dim,):
+            raise ValueError(f"observation_space must have shape ({features.dim},), got {observation_space.shape}")
         if not isinstance(interaction, str) or interaction not in INTERACTIONS:
             raise ValueError(f"interaction must be one of {sorted(INTERACTIONS)}, got {interaction!r}")
-        self.observation_space, self.action_space, self.lines = observation_space, action_space, lines
+        self.observation_space, self.action_space, self.features = observation_space, action_space, features
         self.interaction, self.gain = interaction, check_gain(gain)
         max_linear = as_float(max_linear, "max_linear", low=0.0, high=1e3, low_open=True, unit="m/s")
         max_angular = as_float(max_angular, "max_angular", low=0.0, high=1e3, low_open=True, unit="rad/s")
         self.limits = np.r_[np.full(3, max_linear), np.full(3, max_angular)]
 
     @classmethod
-    def from_env(cls, env: Any, interaction: str = "mean", gain: Gain = 1.0) -> LineIBVSPolicy:
-        """Build from a LineServo env (single or native vector): its spaces, line layout and twist limits."""
-        lines = getattr(getattr(env, "unwrapped", env), "lines", None)
-        if lines is None:
-            raise TypeError(f"env must be a LineServo env, got {type(getattr(env, 'unwrapped', env)).__name__}")
+    def from_env(cls, env: Any, interaction: str = "mean", gain: Gain = 1.0) -> Any:
+        """Build from the env (single or native vector): its spaces, observation layout and twist limits."""
+        features = getattr(getattr(env, "unwrapped", env), cls._features_attr, None)
+        if features is None:
+            raise TypeError(f"env must be a {cls._env_name} env, got {type(getattr(env, 'unwrapped', env)).__name__}")
         cfg = env_config(env)
-        return cls(*env_spaces(env), lines, interaction, gain, cfg.max_linear, cfg.max_angular)
+        return cls(*env_spaces(env), features, interaction, gain, cfg.max_linear, cfg.max_angular)
 
     def __repr__(self) -> str:
-        return f"LineIBVSPolicy(interaction={self.interaction!r}, gain={self.gain!r})"
+        return f"{type(self).__name__}(interaction={self.interaction!r}, gain={self.gain!r})"
 
-    def _planes(self, plane: np.ndarray) -> np.ndarray:
-        """(B, n, 4) each edge's plane: the target's, its D held at least PLANE_FLOOR from 0 (D < 0)."""
+    def _plane(self, plane: np.ndarray) -> np.ndarray:
+        """(B, 4) planes with D held at least PLANE_FLOOR from 0 (D < 0: the target ahead)."""
         p = np.array(plane, dtype=np.float64)
         p[:, 3] = np.minimum(p[:, 3], -self.PLANE_FLOOR)
-        return np.repeat(p[:, None, :], self.lines.n, axis=1)
+        return p
+
+    def _error_and_matrices(self, blocks: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        raise NotImplementedError
 
     def predict(
         self,
@@ -645,25 +646,75 @@ class LineIBVSPolicy:
         episode_start: np.ndarray | None = None,
         deterministic: bool = True,
     ) -> tuple[np.ndarray, tuple[np.ndarray, ...] | None]:
-        """Actions (B, 6) (or (6,) for one observation) for line observations (B, 5n + 14) or (5n + 14,)."""
+        """Actions (B, 6) (or (6,) for one observation) for observations (B, dim) or (dim,)."""
         from ibvs_gym.controllers.law import servo_law
-        from ibvs_gym.features.lines import align_lines, line_error, line_interaction_matrix
 
         obs = as_array(observation, "observation")
         single = obs.ndim == 1
         batch = np.asarray(obs[None] if single else obs, dtype=np.float64)
-        if batch.ndim != 2 or batch.shape[1] != self.lines.dim:
-            raise ValueError(
-                f"observation must have shape ({self.lines.dim},) or (B, {self.lines.dim}), got {obs.shape}"
-            )
+        dim = self.features.dim
+        if batch.ndim != 2 or batch.shape[1] != dim:
+            raise ValueError(f"observation must have shape ({dim},) or (B, {dim}), got {obs.shape}")
         if not np.isfinite(batch).all():
             raise ValueError("observation must be finite")
-        b = self.lines.split(batch)
-        s = align_lines(b["lines"], b["lines_star"])
-        e = line_error(s, b["lines_star"])
-        L = line_interaction_matrix(s, self._planes(b["plane"]))
-        L_star = line_interaction_matrix(b["lines_star"], self._planes(b["plane_star"]))
+        e, L, L_star = self._error_and_matrices(self.features.split(batch))
         twist = servo_law(e, L, L_star, interaction=self.interaction, gain=self.gain,
                           max_linear=self.limits[0], max_angular=self.limits[3])  # fmt: skip
         action = np.clip(twist / self.limits, -1.0, 1.0).astype(np.float32)
         return (action[0] if single else action), state
+
+
+class LineIBVSPolicy(_FeatureEnvPolicy):
+    """IBVS on line features, a baseline policy of LineServo-v0 (``ibvs_gym.envs.line_servo``).
+
+    e = (rho - rho*, wrap(theta - theta*)) per edge (``features.lines.line_error``: the current lines
+    aligned to the desired representation), L of the lines at the observed (fitted) target plane and L*
+    at the desired one (``features.lines.line_interaction_matrix``), the twist of the feature-agnostic
+    law (``controllers.law.servo_law``: interaction "current", "desired", "mean" or "mpj", gain, the
+    env's twist limits by one common factor), the action twist / limits. A fitted plane nearer the
+    optical centre than ``PLANE_FLOOR`` (the target seen edge-on) is held at that distance.
+    """
+
+    _features_attr, _env_name = "lines", "LineServo"
+
+    @property
+    def lines(self) -> Any:
+        return self.features
+
+    def _error_and_matrices(self, b: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        from ibvs_gym.features.lines import align_lines, line_error, line_interaction_matrix
+
+        n = self.features.n
+        s = align_lines(b["lines"], b["lines_star"])
+        planes = np.repeat(self._plane(b["plane"])[:, None, :], n, axis=1)
+        planes_star = np.repeat(self._plane(b["plane_star"])[:, None, :], n, axis=1)
+        return (
+            line_error(s, b["lines_star"]),
+            line_interaction_matrix(s, planes),
+            line_interaction_matrix(b["lines_star"], planes_star),
+        )
+
+
+class MomentIBVSPolicy(_FeatureEnvPolicy):
+    """IBVS on image moments, a baseline policy of MomentServo-v0 (``ibvs_gym.envs.moment_servo``).
+
+    e = s - s* of Tahri & Chaumette's six features (x_n, y_n, a_n, s_x, s_y, alpha; alpha's difference
+    wrapped into (-pi/2, pi/2], as alpha is an axis's angle), L from the observed moments at the
+    fitted plane and L* from the desired ones (``features.moments.moment_features_interaction_matrix``,
+    a* and Z* from the desired moments and plane), the feature-agnostic law, the action twist / limits.
+    """
+
+    _features_attr, _env_name = "moments", "MomentServo"
+
+    def _error_and_matrices(self, b: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        from ibvs_gym.features.moments import inverse_depth_plane, moment_features_interaction_matrix
+
+        e = b["features"] - b["features_star"]
+        e[:, 5] = (e[:, 5] + np.pi / 2) % np.pi - np.pi / 2
+        plane, plane_star = self._plane(b["plane"]), self._plane(b["plane_star"])
+        M, M_star = self.features.moment_table(b["moments"]), self.features.moment_table(b["moments_star"])
+        a_star = M_star[:, 0, 0]
+        z_star = -plane_star[:, 3] / plane_star[:, 2]
+        L = moment_features_interaction_matrix(M, inverse_depth_plane(plane), a_star, z_star)
+        L_star = moment_features_interaction_matrix(M_star, inverse_depth_plane(plane_star), a_star, z_star)
+        return e, L, L_star

@@ -76,7 +76,7 @@ def test_the_features_part_tunes_then_reports_every_env_tier_and_baseline(tmp_pa
 
     report = benchmark_cli.features_part(3, 0, tmp_path, tuning_episodes=10)
     rows = [line.split("|")[1:-1] for line in report.splitlines() if line.startswith("| ") and "---" not in line][1:]
-    expected = sum(len(tiers) * len(names) for tiers, names in benchmark_cli.FEATURE_ENVS.values())
+    expected = sum(len(tiers) * len(names) for tiers, _, names in benchmark_cli.FEATURE_ENVS.values())
     assert len(rows) == expected
     for row in rows:
         gain = float(re.search(r"\(gain (\S+), tuned", row[2]).group(1))

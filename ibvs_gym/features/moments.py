@@ -130,7 +130,7 @@ def _central(M: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return M[..., 2, 0] - m10 * m10 / m00, M[..., 1, 1] - m10 * m01 / m00, M[..., 0, 2] - m01 * m01 / m00
 
 
-def normalized_features(M: np.ndarray, area_star: float, depth_star: float) -> np.ndarray:
+def normalized_features(M: np.ndarray, area_star: float | np.ndarray, depth_star: float | np.ndarray) -> np.ndarray:
     """(x_n, y_n, a_n, alpha) (..., 4) of raw moments M (..., >= 3, >= 3); area_star a* and depth_star
     Z* the area and depth of the desired view (a_n = Z* there)."""
     m = as_array(M, "M")
@@ -141,7 +141,9 @@ def normalized_features(M: np.ndarray, area_star: float, depth_star: float) -> n
     return np.stack([an * m[..., 1, 0] / m00, an * m[..., 0, 1] / m00, an, alpha], axis=-1)
 
 
-def feature_interaction_matrix(M: np.ndarray, abc: np.ndarray, area_star: float, depth_star: float) -> np.ndarray:
+def feature_interaction_matrix(
+    M: np.ndarray, abc: np.ndarray, area_star: float | np.ndarray, depth_star: float | np.ndarray
+) -> np.ndarray:
     """L (..., 4, 6) of (x_n, y_n, a_n, alpha) by the chain rule on the moments' interaction matrices
     (M up to order 3 at least, abc the plane's (A, B, C)).
 
@@ -230,7 +232,7 @@ def symmetric_interaction_matrix(M: np.ndarray, abc: np.ndarray) -> np.ndarray:
     return np.einsum("...fpq,...pqk->...fk", d, Lm)
 
 
-def moment_features(M: np.ndarray, area_star: float, depth_star: float) -> np.ndarray:
+def moment_features(M: np.ndarray, area_star: float | np.ndarray, depth_star: float | np.ndarray) -> np.ndarray:
     """(x_n, y_n, a_n, s_x, s_y, alpha) (..., 6): Tahri & Chaumette's six features of a centrally
     symmetric planar target (those of ViSP's moment-polygon example), from raw moments up to order 3."""
     f4 = normalized_features(M, area_star, depth_star)
@@ -238,7 +240,7 @@ def moment_features(M: np.ndarray, area_star: float, depth_star: float) -> np.nd
 
 
 def moment_features_interaction_matrix(
-    M: np.ndarray, abc: np.ndarray, area_star: float, depth_star: float
+    M: np.ndarray, abc: np.ndarray, area_star: float | np.ndarray, depth_star: float | np.ndarray
 ) -> np.ndarray:
     """L (..., 6, 6) of ``moment_features`` (M up to order 4)."""
     L4 = feature_interaction_matrix(M, abc, area_star, depth_star)

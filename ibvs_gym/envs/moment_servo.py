@@ -1,0 +1,170 @@
+"""MomentServo-v0: PointServo's task observed through the image moments of the target's region.
+
+The target is a planar polygon (by default ViSP's moment-polygon target, a 0.4 x 0.2 m rectangle;
+any polygon whose second-order moments are not isotropic: not a square); the region its observed
+corners enclose in the image gives the raw moments m_pq (``features.moments.polygon_moments``, exact
+by Green's theorem) and Tahri & Chaumette's six features (x_n, y_n, a_n, s_x, s_y, alpha). The plant,
+the task (success is still the corners' pixel error), the tiers, the noise and the action are
+PointServo-v0's. The corners are the sensor's noisy, held ones, so pixel noise, dropout and intrinsics
+error reach the moments; the target plane is fitted to the corners' depth estimates.
+
+| block          | entries     | content                                                              |
+|----------------|-------------|----------------------------------------------------------------------|
+| `features`     | 0 .. 5      | x_n, y_n, a_n, s_x, s_y, alpha (``features.moments.moment_features``) |
+| `features_star`| 6 .. 11     | the same at the desired pose                                         |
+| `moments`      | 12 .. 26    | raw moments m_pq, p + q <= 4 (``MOMENT_ORDER``), in ``PQ`` order       |
+| `moments_star` | 27 .. 41    | the desired ones                                                     |
+| `plane`        | 42 .. 45    | the fitted target plane (A, B, C, D), unit normal away from the camera |
+| `plane_star`   | 46 .. 49    | the desired plane                                                    |
+| `visible`      | 50 .. 49+n  | the corners' visibility flags                                        |
+| `prev_action`  | 50+n .. 55+n| the previous action, clipped                                         |
+
+A region of (near) zero area, or with isotropic second-order moments, has no features: its blocks are
+0 (an observation is always finite).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+from gymnasium.vector.utils import batch_space
+
+from ibvs_gym.envs.core import TaskConfig
+from ibvs_gym.envs.line_servo import fit_plane
+from ibvs_gym.envs.point_servo import PointServoEnv
+from ibvs_gym.envs.vector import PointServoVectorEnv
+from ibvs_gym.features.moments import MIN_AREA, moment_features, polygon_moments
+
+MOMENT_BLOCKS = ("features", "features_star", "moments", "moments_star", "plane", "plane_star", "visible",
+                 "prev_action")  # fmt: skip
+#: the raw moments observed: every m_pq with p + q <= MOMENT_ORDER (what the features' matrix needs)
+MOMENT_ORDER = 4
+PQ = tuple((p, q) for p in range(MOMENT_ORDER + 1) for q in range(MOMENT_ORDER + 1 - p))
+#: ViSP's moment-polygon target (servoMomentPolygon.cpp): a 0.4 x 0.2 m rectangle
+RECTANGLE = np.array([[-0.2, -0.1, 0.0], [0.2, -0.1, 0.0], [0.2, 0.1, 0.0], [-0.2, 0.1, 0.0]])
+
+
+class MomentObservation:
+    """PointServo's flat observations (B, 7n + 6) -> MomentServo's (the module's table)."""
+
+    def __init__(self, config: TaskConfig) -> None:
+        self.layout = config.layout
+        self.n = n = self.layout.n
+        self.sizes = (6, 6, len(PQ), len(PQ), 4, 4, n, 6)
+        starts = np.cumsum((0, *self.sizes[:-1]))
+        self.slices = {k: slice(int(a), int(a) + s) for k, a, s in zip(MOMENT_BLOCKS, starts, self.sizes, strict=True)}
+        self.dim = int(sum(self.sizes))
+        b, z_max = config.xy_bound, config.z_max
+        big = np.float32(1e6)  # the features and moments are finite but have no tight bound
+        d = 2.0 * z_max * np.sqrt(1.0 + 2.0 * b * b)
+        self.low = np.concatenate([np.full(2 * 6 + 2 * len(PQ), -big), [-1, -1, -1, -d] * 2, np.zeros(n),
+                                   -np.ones(6)]).astype(np.float32)  # fmt: skip
+        self.high = np.concatenate([np.full(2 * 6 + 2 * len(PQ), big), [1, 1, 1, 0] * 2, np.ones(n),
+                                    np.ones(6)]).astype(np.float32)  # fmt: skip
+
+    def space(self) -> spaces.Box:
+        return spaces.Box(self.low, self.high, dtype=np.float32)
+
+    def split(self, obs: np.ndarray) -> dict[str, np.ndarray]:
+        """The blocks of observations (..., dim)."""
+        return {k: obs[..., s] for k, s in self.slices.items()}
+
+    @staticmethod
+    def moment_table(flat: np.ndarray) -> np.ndarray:
+        """(..., MOMENT_ORDER + 1, MOMENT_ORDER + 1) raw moments from the flat block (..., len(PQ))."""
+        M = np.zeros((*flat.shape[:-1], MOMENT_ORDER + 1, MOMENT_ORDER + 1))
+        for k, (p, q) in enumerate(PQ):
+            M[..., p, q] = flat[..., k]
+        return M
+
+    @staticmethod
+    def _region(
+        xy: np.ndarray, a_star: np.ndarray | float, z_star: np.ndarray | float
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(features (B, 6), flat moments (B, len(PQ))) of polygons xy (B, n, 2), zeros where undefined."""
+        B = xy.shape[0]
+        feats, flat = np.zeros((B, 6)), np.zeros((B, len(PQ)))
+        v = xy - np.roll(xy, 1, axis=-2)
+        area = 0.5 * np.abs(
+            (np.roll(xy, 1, axis=-2)[..., 0] * xy[..., 1] - xy[..., 0] * np.roll(xy, 1, axis=-2)[..., 1]).sum(-1)
+        )
+        ok = (area > MIN_AREA) & np.isfinite(v).all(axis=(-1, -2))
+        if ok.any():
+            M = polygon_moments(xy[ok], MOMENT_ORDER)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                f = moment_features(M, np.broadcast_to(a_star, B)[ok], np.broadcast_to(z_star, B)[ok])
+            good = np.isfinite(f).all(axis=-1)
+            rows = np.flatnonzero(ok)[good]
+            feats[rows] = f[good]
+            flat[rows] = np.stack([M[good][:, p, q] for p, q in PQ], axis=-1)
+        return feats, flat
+
+    def __call__(self, point_obs: np.ndarray) -> np.ndarray:
+        """float32 (B, dim) of point observations (B, 7n + 6)."""
+        p = self.layout.split(np.asarray(point_obs, dtype=np.float64))
+        plane_star = fit_plane(p["xy_star"], p["z_star"])
+        z_star = -plane_star[:, 3] / plane_star[:, 2]
+        a_star = polygon_moments(p["xy_star"], 0)[:, 0, 0]
+        f_star, m_star = self._region(p["xy_star"], a_star, z_star)
+        f, m = self._region(p["xy"], a_star, z_star)
+        out = np.concatenate([f, f_star, m, m_star, fit_plane(p["xy"], p["z"]), plane_star, p["visible"],
+                              p["prev_action"]], axis=-1)  # fmt: skip
+        return np.clip(out, self.low, self.high).astype(np.float32)
+
+
+class MomentServoEnv(PointServoEnv):
+    r"""Servo a camera so that the image moments of the target's region reach their desired values.
+
+    PointServo-v0's task, plant, tiers, noise, rewards and action (see its documentation); the target
+    defaults to ViSP's 0.4 x 0.2 m rectangle (``object_points``: any planar polygon that is not
+    isotropic, a square is not), and the observation is its region's moment features, raw moments and
+    plane (the module's table, ``ibvs_gym.envs.moment_servo``). Success is the corners' pixel error
+    within tolerance, as PointServo's: a rectangle turned by 180 deg has the same moments but not the
+    same corners, so that start fails by design (the moments cannot see it).
+
+    ## Observation Space
+    `Box(float32)` of size 56 + n (see the module's table).
+
+    ## Arguments
+    PointServoEnv's; `object_points` defaults to the rectangle.
+
+    ## Version History
+    - v0: initial release.
+    """
+
+    def __init__(self, *args: Any, object_points: np.ndarray | None = None, **kwargs: Any) -> None:
+        super().__init__(*args, object_points=RECTANGLE if object_points is None else object_points, **kwargs)
+
+    def _make_observation_space(self, low: np.ndarray, high: np.ndarray) -> spaces.Space:
+        self.moments = MomentObservation(self._config)
+        return self.moments.space()
+
+    def _obs(self) -> Any:
+        return self.moments(self._core.obs[:1])[0]
+
+
+class MomentServoVectorEnv(PointServoVectorEnv):
+    """MomentServo-v0 natively vectorized (PointServoVectorEnv with the moment observation of every row)."""
+
+    def __init__(self, num_envs: int = 1, *args: Any, object_points: np.ndarray | None = None, **kwargs: Any) -> None:
+        super().__init__(num_envs, *args, object_points=RECTANGLE if object_points is None else object_points, **kwargs)
+        self.moments = MomentObservation(self.config)
+        self.single_observation_space = self.moments.space()
+        self.observation_space = batch_space(self.single_observation_space, self.num_envs)
+
+    def reset(self, *, seed: Any = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
+        obs, infos = super().reset(seed=seed, options=options)
+        return self.moments(obs), infos
+
+    def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+        obs, rewards, terminated, truncated, infos = super().step(actions)
+        if "final_obs" in infos:
+            final = infos["final_obs"]
+            for i in np.flatnonzero(infos["_final_obs"]):
+                final[i] = self.moments(final[i][None])[0]
+        return self.moments(obs), rewards, terminated, truncated, infos
+
+
+__all__ = ["RECTANGLE", "MomentObservation", "MomentServoEnv", "MomentServoVectorEnv"]
