@@ -18,8 +18,8 @@ Five parts, each printed and all written (atomically) under ``--out`` (default `
    PointServo PPO zero-shot, the PPO trained on the arm, IBVS from rendered features; success, steps,
    final error and the failures by reason (``arm/report.md``, ``arm/episodes.csv``).
 5. ``features``: the envs of the other visual features (LineServo-v0: the target's edges as image lines;
-   MomentServo-v0: the image moments of its region) with their analytic baselines, tuned on the
-   tuning seeds first (``features/report.md``, ``features/episodes.csv``).
+   MomentServo-v0: the image moments of its region; homography-based servoing on PointServo-v0) with their
+   analytic baselines, tuned on the tuning seeds first (``features/report.md``, ``features/episodes.csv``).
 
 Usage: ``.venv/bin/python agents/benchmark.py [--parts analytic,env,robustness,arm,features] [--episodes 200]
 [--seed 0]``
@@ -672,12 +672,17 @@ def goal_check(
 
 
 #: The envs of the other visual features: each with its tiers, its baseline policy class (in
-#: ``ibvs_gym.policies``) and rows (name -> interaction matrix), tuned here over the gain grid.
+#: ``ibvs_gym.policies``) and rows (name -> the class's from_env options besides the gain), tuned here
+#: over the gain grid. The homography-based law works on PointServo-v0's own points.
+_FEATURE_TIERS = ("nominal", "large_rotation", "fov_critical", "noisy")
 FEATURE_ENVS = {
-    "ibvs_gym/LineServo-v0": (("nominal", "large_rotation", "fov_critical", "noisy"), "LineIBVSPolicy",
-                              {"line IBVS current": "current", "line IBVS mean": "mean"}),
-    "ibvs_gym/MomentServo-v0": (("nominal", "large_rotation", "fov_critical", "noisy"), "MomentIBVSPolicy",
-                                {"moment IBVS current": "current", "moment IBVS mean": "mean"}),
+    "ibvs_gym/LineServo-v0": (_FEATURE_TIERS, "LineIBVSPolicy",
+                              {"line IBVS current": {"interaction": "current"},
+                               "line IBVS mean": {"interaction": "mean"}}),
+    "ibvs_gym/MomentServo-v0": (_FEATURE_TIERS, "MomentIBVSPolicy",
+                                {"moment IBVS current": {"interaction": "current"},
+                                 "moment IBVS mean": {"interaction": "mean"}}),
+    "ibvs_gym/PointServo-v0": (_FEATURE_TIERS, "HomographyVSPolicy", {"homography VS (no depth)": {}}),
 }  # fmt: skip
 FEATURE_TUNING_EPISODES = 100
 
@@ -695,16 +700,16 @@ def features_part(episodes: int, seed: int, out: Path, tuning_episodes: int = FE
         cls = getattr(policies, cls_name)
         for tier in tiers:
             template = vector_env(1, tier, 250, None, env_id=env_id)
-            for name, interaction in names.items():
+            for name, options in names.items():
                 tried = []
                 for gain in GRIDS["gain"]:
-                    policy = cls.from_env(template, interaction, gain)
+                    policy = cls.from_env(template, gain=gain, **options)
                     success, steps = score(evaluate(policy, name, tier, tuning_episodes, TUNING_SEED, env_id=env_id),
                                            250)  # fmt: skip
                     tried.append((success, -steps, -gain))
                 success, _, gain = max(tried)
                 label = f"{name} (gain {-gain:g}, tuned: {100 * success:.0f} %)"
-                policy = cls.from_env(template, interaction, -gain)
+                policy = cls.from_env(template, gain=-gain, **options)
                 recs = evaluate_batch(policy, label, [(tier, None)], episodes, EVAL_SEED_BASE + seed, env_id=env_id)[0]
                 records += [replace(r, tier=f"{env_id[9:]}:{tier}") for r in recs]
                 m = summarize(recs)

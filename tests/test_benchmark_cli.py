@@ -69,11 +69,14 @@ def test_the_arm_part_reports_every_env_tier_and_baseline(tmp_path, benchmark_cl
     assert len(lines) == 1 + 2 * expected
 
 
-def test_the_features_part_tunes_then_reports_every_env_tier_and_baseline(tmp_path, benchmark_cli):
-    """Three episodes a row after a 10-episode tuning: one row per (env, tier, baseline), the gain it
-    names one of the grid's, its episodes in features/episodes.csv."""
+def test_the_features_part_tunes_then_reports_every_env_tier_and_baseline(tmp_path, benchmark_cli, monkeypatch):
+    """Three episodes a row after a 10-episode tuning over two gains, on two tiers of every env: one row
+    per (env, tier, baseline), the gain it names one of the grid's, its episodes in features/episodes.csv."""
     from ibvs_gym.tuning import GRIDS
 
+    monkeypatch.setitem(GRIDS, "gain", [1.0, 4.0])
+    small = {k: (("nominal", "noisy"), cls, rows) for k, (_, cls, rows) in benchmark_cli.FEATURE_ENVS.items()}
+    monkeypatch.setattr(benchmark_cli, "FEATURE_ENVS", small)
     report = benchmark_cli.features_part(3, 0, tmp_path, tuning_episodes=10)
     rows = [line.split("|")[1:-1] for line in report.splitlines() if line.startswith("| ") and "---" not in line][1:]
     expected = sum(len(tiers) * len(names) for tiers, _, names in benchmark_cli.FEATURE_ENVS.values())
