@@ -5,7 +5,9 @@
 - ``IBVSPolicy.predict`` on a batch of 1024 observations, decisions/s;
 - the MuJoCo arm envs (native vector ArmServo in physics and kinematic mode, EyeToHand, rendered
   features at 64x64 to 640x480, pixel observations), env-steps/s, and MuJoCo's raw ``mj_step`` rate on
-  the arm's model as the ceiling of the physics mode.
+  the arm's model as the ceiling of the physics mode;
+- the feature envs (lines, image moments, the homography-based law): env-steps/s of the native vector
+  env and decisions/s of the baseline policy (features, interaction matrix, law), batches of 1024.
 
 Actions are drawn once beforehand (small, so episodes last); each figure is the best of several
 repeats, and the ratios use numbers from this run only.
@@ -86,6 +88,33 @@ def arm_speeds(repeats: int, n: int = 16) -> list[tuple[str, float]]:
     return out
 
 
+#: The feature envs measured: (label, env id, the baseline policy's class name in ibvs_gym.policies).
+FEATURE_CASES = [
+    ("LineServo-v0 (lines)", "ibvs_gym/LineServo-v0", "LineIBVSPolicy"),
+    ("MomentServo-v0 (image moments)", "ibvs_gym/MomentServo-v0", "MomentIBVSPolicy"),
+    ("PointServo-v0, homography-based law", "ibvs_gym/PointServo-v0", "HomographyVSPolicy"),
+]
+
+
+def feature_speeds(repeats: int, n: int = 1024) -> list[tuple[str, float, float]]:
+    """Per feature type: the native vector env's env-steps/s (observation included) and its baseline
+    policy's decisions/s (the features' error, interaction matrix and law), batches of n."""
+    from ibvs_gym import policies
+
+    acts = np.random.default_rng(0).uniform(-0.05, 0.05, (10, n, 6)).astype(np.float32)
+    out = []
+    for label, env_id, cls in FEATURE_CASES:
+        env = gym.make_vec(env_id, num_envs=n, vectorization_mode="vector_entry_point")
+        obs, _ = env.reset(seed=0)
+        env_rate = len(acts) * n / best(lambda e=env: [e.step(a) for a in acts], repeats)
+        policy = getattr(policies, cls).from_env(env)
+        policy.predict(obs)
+        policy_rate = 5 * n / best(lambda p=policy, o=obs: [p.predict(o) for _ in range(5)], repeats)
+        out.append((label, env_rate, policy_rate))
+        env.close()
+    return out
+
+
 def mj_step_ceiling(repeats: int) -> tuple[float, float]:
     """MuJoCo's raw rate on the arm's model: mj_step calls/s (one MjData, nstep=1000 in one call), and the
     env-steps/s they allow (the physics mode runs dt / timestep mj_steps per env step)."""
@@ -158,6 +187,12 @@ def main() -> None:
     mj_per_s, ceiling = mj_step_ceiling(r)
     print(f"| {'raw mj_step of the arm model (one MjData): calls':60} | {mj_per_s:14,.0f} |")
     print(f"| {'  the env-steps/s it allows (dt / timestep steps each)':60} | {ceiling:14,.0f} |")
+    print()
+    print(f"Feature envs, best of {r} repeats, {n} envs (observation and interaction matrix per step)\n")
+    print(f"| {'feature type':40} | {'env-steps/s':>14} | {'policy decisions/s':>18} |")
+    print(f"|{'-' * 42}|{'-' * 16}|{'-' * 20}|")
+    for label, env_rate, policy_rate in feature_speeds(r, n):
+        print(f"| {label:40} | {env_rate:14,.0f} | {policy_rate:18,.0f} |")
     print()
     physics, kinematic = (speeds[f"ArmServo-v0 {m}, native vector: env-steps"] for m in ("physics", "kinematic"))
     for label, rate in (("physics", physics), ("kinematic", kinematic)):
