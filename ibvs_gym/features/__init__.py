@@ -1,5 +1,6 @@
 """Visual features and their interaction matrices."""
 
+from ibvs_gym.features.ellipses import circle_ellipse, ellipse_interaction_matrix, ellipse_moments
 from ibvs_gym.features.lines import line_error, line_features, line_interaction_matrix
 from ibvs_gym.features.moments import (
     feature_interaction_matrix,
@@ -12,6 +13,9 @@ from ibvs_gym.features.moments import (
 from ibvs_gym.features.points import point_interaction_matrix, stack_features
 
 __all__ = [
+    "circle_ellipse",
+    "ellipse_interaction_matrix",
+    "ellipse_moments",
     "feature_interaction_matrix",
     "line_error",
     "line_features",
