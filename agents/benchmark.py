@@ -18,7 +18,8 @@ Five parts, each printed and all written (atomically) under ``--out`` (default `
    PointServo PPO zero-shot, the PPO trained on the arm, IBVS from rendered features; success, steps,
    final error and the failures by reason (``arm/report.md``, ``arm/episodes.csv``).
 5. ``features``: the envs of the other visual features (LineServo-v0: the target's edges as image lines;
-   MomentServo-v0: the image moments of its region; homography-based servoing on PointServo-v0) with their
+   MomentServo-v0: the image moments of its region; homography-based servoing on PointServo-v0;
+   StereoServo-v0: a stereo pair, the depths from the disparity) with their
    analytic baselines, tuned on the tuning seeds first (``features/report.md``, ``features/episodes.csv``).
 
 Usage: ``.venv/bin/python agents/benchmark.py [--parts analytic,env,robustness,arm,features] [--episodes 200]
@@ -683,6 +684,9 @@ FEATURE_ENVS = {
                                 {"moment IBVS current": {"interaction": "current"},
                                  "moment IBVS mean": {"interaction": "mean"}}),
     "ibvs_gym/PointServo-v0": (_FEATURE_TIERS, "HomographyVSPolicy", {"homography VS (no depth)": {}}),
+    "ibvs_gym/StereoServo-v0": (_FEATURE_TIERS, "StereoIBVSPolicy",
+                                {"stereo IBVS current (disparity depth)": {"interaction": "current"},
+                                 "stereo IBVS mean (disparity depth)": {"interaction": "mean"}}),
 }  # fmt: skip
 FEATURE_TUNING_EPISODES = 100
 

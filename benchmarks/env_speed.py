@@ -93,6 +93,7 @@ FEATURE_CASES = [
     ("LineServo-v0 (lines)", "ibvs_gym/LineServo-v0", "LineIBVSPolicy"),
     ("MomentServo-v0 (image moments)", "ibvs_gym/MomentServo-v0", "MomentIBVSPolicy"),
     ("PointServo-v0, homography-based law", "ibvs_gym/PointServo-v0", "HomographyVSPolicy"),
+    ("StereoServo-v0 (two cameras, disparity depth)", "ibvs_gym/StereoServo-v0", "StereoIBVSPolicy"),
 ]
 
 

@@ -11,6 +11,7 @@ from ibvs_gym.features.moments import (
     polygon_moments,
 )
 from ibvs_gym.features.points import point_interaction_matrix, stack_features
+from ibvs_gym.features.stereo import stacked_interaction_matrix, stereo_depth
 
 __all__ = [
     "circle_ellipse",
@@ -27,4 +28,6 @@ __all__ = [
     "point_interaction_matrix",
     "polygon_moments",
     "stack_features",
+    "stacked_interaction_matrix",
+    "stereo_depth",
 ]
