@@ -17,10 +17,11 @@ Five parts, each printed and all written (atomically) under ``--out`` (default `
 4. ``arm``: the MuJoCo envs (ArmServo-v0, EyeToHand-v0): the baselines tuned on the arm, the shipped
    PointServo PPO zero-shot, the PPO trained on the arm, IBVS from rendered features; success, steps,
    final error and the failures by reason (``arm/report.md``, ``arm/episodes.csv``).
-5. ``features``: the envs of the other visual features (LineServo-v0: the target's edges as image lines;
-   MomentServo-v0: the image moments of its region; homography-based servoing on PointServo-v0;
-   StereoServo-v0: a stereo pair, the depths from the disparity) with their
-   analytic baselines, tuned on the tuning seeds first (``features/report.md``, ``features/episodes.csv``).
+5. ``features``: the envs of the other visual features (LineServo-v0: the target's edges as image
+   lines; EllipseServo-v0: circles seen as ellipses; MomentServo-v0: the image moments of its region;
+   homography-based servoing on PointServo-v0; StereoServo-v0: a stereo pair, the depths from the
+   disparity) with their analytic baselines, tuned on the tuning seeds first (``features/report.md``,
+   ``features/episodes.csv``).
 
 Usage: ``.venv/bin/python agents/benchmark.py [--parts analytic,env,robustness,arm,features] [--episodes 200]
 [--seed 0]``
@@ -680,6 +681,9 @@ FEATURE_ENVS = {
     "ibvs_gym/LineServo-v0": (_FEATURE_TIERS, "LineIBVSPolicy",
                               {"line IBVS current": {"interaction": "current"},
                                "line IBVS mean": {"interaction": "mean"}}),
+    "ibvs_gym/EllipseServo-v0": (_FEATURE_TIERS, "EllipseIBVSPolicy",
+                                 {"ellipse IBVS current": {"interaction": "current"},
+                                  "ellipse IBVS mean": {"interaction": "mean"}}),
     "ibvs_gym/MomentServo-v0": (_FEATURE_TIERS, "MomentIBVSPolicy",
                                 {"moment IBVS current": {"interaction": "current"},
                                  "moment IBVS mean": {"interaction": "mean"}}),

@@ -6,7 +6,7 @@
 - the MuJoCo arm envs (native vector ArmServo in physics and kinematic mode, EyeToHand, rendered
   features at 64x64 to 640x480, pixel observations), env-steps/s, and MuJoCo's raw ``mj_step`` rate on
   the arm's model as the ceiling of the physics mode;
-- the feature envs (lines, image moments, the homography-based law): env-steps/s of the native vector
+- the feature envs (lines, ellipses, image moments, the homography-based law, stereo): env-steps/s of the native vector
   env and decisions/s of the baseline policy (features, interaction matrix, law), batches of 1024.
 
 Actions are drawn once beforehand (small, so episodes last); each figure is the best of several
@@ -91,6 +91,7 @@ def arm_speeds(repeats: int, n: int = 16) -> list[tuple[str, float]]:
 #: The feature envs measured: (label, env id, the baseline policy's class name in ibvs_gym.policies).
 FEATURE_CASES = [
     ("LineServo-v0 (lines)", "ibvs_gym/LineServo-v0", "LineIBVSPolicy"),
+    ("EllipseServo-v0 (ellipses of circles)", "ibvs_gym/EllipseServo-v0", "EllipseIBVSPolicy"),
     ("MomentServo-v0 (image moments)", "ibvs_gym/MomentServo-v0", "MomentIBVSPolicy"),
     ("PointServo-v0, homography-based law", "ibvs_gym/PointServo-v0", "HomographyVSPolicy"),
     ("StereoServo-v0 (two cameras, disparity depth)", "ibvs_gym/StereoServo-v0", "StereoIBVSPolicy"),

@@ -54,7 +54,12 @@ for _id, (_single, _vector) in _ENTRY_POINTS.items():
         )
 
 #: The envs of the other visual features (issue 13): the same task observed through other features.
-FEATURE_ENV_IDS = ("ibvs_gym/LineServo-v0", "ibvs_gym/MomentServo-v0", "ibvs_gym/StereoServo-v0")
+FEATURE_ENV_IDS = (
+    "ibvs_gym/LineServo-v0",
+    "ibvs_gym/EllipseServo-v0",
+    "ibvs_gym/MomentServo-v0",
+    "ibvs_gym/StereoServo-v0",
+)
 if "ibvs_gym/LineServo-v0" not in registry:
     register(id="ibvs_gym/LineServo-v0", entry_point="ibvs_gym.envs.line_servo:LineServoEnv",
              vector_entry_point="ibvs_gym.envs.line_servo:LineServoVectorEnv",
@@ -66,4 +71,8 @@ if "ibvs_gym/MomentServo-v0" not in registry:
 if "ibvs_gym/StereoServo-v0" not in registry:
     register(id="ibvs_gym/StereoServo-v0", entry_point="ibvs_gym.envs.stereo_servo:StereoServoEnv",
              vector_entry_point="ibvs_gym.envs.stereo_servo:StereoServoVectorEnv",
+             max_episode_steps=MAX_EPISODE_STEPS)  # fmt: skip
+if "ibvs_gym/EllipseServo-v0" not in registry:
+    register(id="ibvs_gym/EllipseServo-v0", entry_point="ibvs_gym.envs.ellipse_servo:EllipseServoEnv",
+             vector_entry_point="ibvs_gym.envs.ellipse_servo:EllipseServoVectorEnv",
              max_episode_steps=MAX_EPISODE_STEPS)  # fmt: skip

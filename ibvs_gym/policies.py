@@ -37,6 +37,7 @@ from ibvs_gym.geometry import se3
 __all__ = [
     "DEPTH_FLOOR",
     "ConstrainedIBVSPolicy",
+    "EllipseIBVSPolicy",
     "HomographyVSPolicy",
     "IBVSPolicy",
     "LineIBVSPolicy",
@@ -731,6 +732,30 @@ class LineIBVSPolicy(_FeatureEnvPolicy):
             line_interaction_matrix(s, planes),
             line_interaction_matrix(b["lines_star"], planes_star),
         )
+
+
+class EllipseIBVSPolicy(_FeatureEnvPolicy):
+    """IBVS on ellipse features, a baseline policy of EllipseServo-v0 (``ibvs_gym.envs.ellipse_servo``):
+    e = s - s* of the k ellipses (x_g, y_g, n20, n11, n02), L of each at the fitted plane and L* at the
+    desired one (``features.ellipses.ellipse_interaction_matrix``), stacked (5 k, 6), and the
+    feature-agnostic law.
+    """
+
+    _features_attr, _env_name = "ellipses", "EllipseServo"
+
+    def _error_and_matrices(self, b: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        from ibvs_gym.features.ellipses import ellipse_interaction_matrix
+        from ibvs_gym.features.moments import inverse_depth_plane
+
+        k = self.features.k
+        B = len(b["plane"])
+
+        def stacked(s: np.ndarray, plane: np.ndarray) -> np.ndarray:
+            abc = np.repeat(inverse_depth_plane(self._plane(plane))[:, None, :], k, axis=1)
+            return ellipse_interaction_matrix(s, abc).reshape(B, 5 * k, 6)
+
+        e = (b["ellipses"] - b["ellipses_star"]).reshape(B, -1)
+        return e, stacked(b["ellipses"], b["plane"]), stacked(b["ellipses_star"], b["plane_star"])
 
 
 class MomentIBVSPolicy(_FeatureEnvPolicy):

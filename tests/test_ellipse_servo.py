@@ -1,0 +1,72 @@
+"""EllipseServo-v0: the target points carry circles, observed as image ellipses."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import ibvs_gym  # noqa: F401  (registers the envs)
+from ibvs_gym.features.ellipses import circle_ellipse
+from ibvs_gym.policies import EllipseIBVSPolicy
+
+ENV = "ibvs_gym/EllipseServo-v0"
+
+
+def test_checkers_determinism_and_vector_equals_single():
+    from gymnasium.utils.env_checker import check_env
+    from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+    check_env(gym.make(ENV).unwrapped, skip_render_check=True)
+    sb3_check_env(gym.make(ENV).unwrapped)
+    n = 3
+    venv = gym.make_vec(ENV, num_envs=n, vectorization_mode="vector_entry_point", max_episode_steps=20, tier="noisy")
+    singles = [gym.make(ENV, max_episode_steps=20, tier="noisy") for _ in range(n)]
+    vobs, _ = venv.reset(seed=13)
+    np.testing.assert_array_equal(vobs, [e.reset(seed=13 + i)[0] for i, e in enumerate(singles)])
+    rng, pending, ends = np.random.default_rng(6), np.zeros(n, dtype=bool), 0
+    for _ in range(45):
+        actions = rng.uniform(-0.5, 0.5, (n, 6)).astype(np.float32)
+        vobs, vr, vte, vtr, _ = venv.step(actions)
+        for i, env in enumerate(singles):
+            if pending[i]:
+                o, r, te, tr, pending[i] = env.reset()[0], 0.0, False, False, False
+            else:
+                o, r, te, tr, _ = env.step(actions[i])
+                pending[i] = te or tr
+                ends += pending[i]
+            np.testing.assert_array_equal(vobs[i], o)
+            assert (vr[i], vte[i], vtr[i]) == (r, te, tr)
+    assert ends >= n
+    with pytest.raises(ValueError, match=r"^radius"):
+        gym.make(ENV, radius=0.0)
+
+
+def test_observation_is_the_image_of_each_circle():
+    env = gym.make(ENV)
+    u = env.unwrapped
+    obs, _ = env.reset(seed=17)
+    for _ in range(4):
+        b = u.ellipses.split(obs.astype(np.float64))
+        T = u.core.T_c_o()[0]
+        for i, p in enumerate(u.config.object_points):
+            Ti = T.copy()
+            Ti[:3, 3] += T[:3, :3] @ p
+            np.testing.assert_allclose(b["ellipses"][i], circle_ellipse(Ti, 0.02), rtol=1e-5, atol=1e-7)
+            Ts = u.config.T_cd_o.copy()
+            Ts[:3, 3] += Ts[:3, :3] @ p
+            np.testing.assert_allclose(b["ellipses_star"][i], circle_ellipse(Ts, 0.02), rtol=1e-5, atol=1e-7)
+        obs = env.step(np.full(6, 0.1, dtype=np.float32))[0]
+
+
+def test_ellipse_ibvs_converges_on_nominal():
+    """50 nominal episodes at gain 4 (measured 100 %, 29 steps)."""
+    env = gym.make_vec(ENV, num_envs=50, vectorization_mode="vector_entry_point")
+    policy = EllipseIBVSPolicy.from_env(env, "current", 4.0)
+    obs, _ = env.reset(seed=1000)
+    done, success = np.zeros(50, dtype=bool), np.zeros(50, dtype=bool)
+    for _ in range(250):
+        obs, _, term, trunc, info = env.step(policy.predict(obs)[0])
+        new = (term | trunc) & ~done
+        success[new], done = info["is_success"][new], done | term | trunc
+    assert done.all() and success.mean() >= 0.98, success.mean()
+    with pytest.raises(TypeError, match=r"^env must be a EllipseServo env"):
+        EllipseIBVSPolicy.from_env(gym.make("ibvs_gym/PointServo-v0"))
