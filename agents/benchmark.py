@@ -727,6 +727,8 @@ def features_part(episodes: int, seed: int, out: Path, tuning_episodes: int = FE
                              fmt(m["error_p50"], ".2f"), failures or "-"])  # fmt: skip
     (out / "features").mkdir(parents=True, exist_ok=True)
     write_text(out / "features" / "episodes.csv", episodes_csv(records))
+    cases = reference_cases()
+    write_text(out / "features" / "reference_cases.json", json.dumps(cases, indent=1) + "\n")
     table = markdown(["env", "tier", "policy", "success % [95 % Wilson]", "steps p50", "final error p50 (px)",
                       "failures"], rows)  # fmt: skip
     report = "\n".join(
@@ -738,10 +740,104 @@ def features_part(episodes: int, seed: int, out: Path, tuning_episodes: int = FE
             f"{TUNING_SEED} + i) of its tier. Success is the corners' pixel error within tolerance, as PointServo's.",
             "",
             table,
+            "",
+            "## Reference cases",
+            "",
+            markdown(
+                ["case", "setting", "control updates", "result"],
+                [[str(c["case"]), str(c["setting"]), str(c["iterations"]), str(c["result"])] for c in cases],
+            ),
         ]
     )
     write_text(out / "features" / "report.md", report + "\n")
     return report
+
+
+def reference_cases() -> list[dict[str, object]]:
+    """ViSP's moment-polygon and photometric examples, run here (the kinematic camera, dt = 0.04 s)."""
+    from scipy.spatial.transform import Rotation
+
+    from ibvs_gym.controllers.law import servo_law
+    from ibvs_gym.features.moments import (
+        inverse_depth_plane,
+        moment_features,
+        moment_features_interaction_matrix,
+        polygon_moments,
+    )
+    from ibvs_gym.features.photometric import (
+        PlaneRenderer,
+        image_gradients,
+        luminance,
+        luminance_interaction_matrix,
+        photometric_twist,
+    )
+
+    def visp_pose(t: list[float], thetau_deg: list[float]) -> np.ndarray:
+        T = np.eye(4)
+        T[:3, :3] = Rotation.from_rotvec(np.radians(thetau_deg)).as_matrix()
+        T[:3, 3] = t
+        return T
+
+    def moved(T: np.ndarray, twist: np.ndarray) -> np.ndarray:
+        return se3.inverse(se3.exp(twist * 0.04)) @ T
+
+    def angle_deg(T: np.ndarray) -> float:
+        return float(np.degrees(np.arccos(np.clip((np.trace(T[:3, :3]) - 1) / 2, -1, 1))))
+
+    rect = np.array([[-0.2, -0.1, 0.0], [0.2, -0.1, 0.0], [0.2, 0.1, 0.0], [-0.2, 0.1, 0.0]])
+
+    def view(T: np.ndarray) -> np.ndarray:
+        P = rect @ T[:3, :3].T + T[:3, 3]
+        return P[:, :2] / P[:, 2:]
+
+    def plane(T: np.ndarray) -> np.ndarray:
+        return np.r_[T[:3, 2], -T[:3, 2] @ T[:3, 3]]
+
+    T_star = visp_pose([0, 0, 1.0], [0, 0, 0])
+    a_star = polygon_moments(view(T_star), 0)[0, 0]
+    s_star = moment_features(polygon_moments(view(T_star), 3), a_star, 1.0)
+    T = visp_pose([-0.1, -0.1, 1.5], [-20, -20, -30])
+    path, updates = 0.0, 0
+    while updates < 1500:
+        M = polygon_moments(view(T), 4)
+        e = moment_features(M, a_star, 1.0) - s_star
+        if e @ e < 1e-8:
+            break
+        L = moment_features_interaction_matrix(M, inverse_depth_plane(plane(T)), a_star, 1.0)
+        T_next = moved(T, servo_law(e, L, interaction="current", gain=0.4))
+        path += float(np.linalg.norm(se3.inverse(T_next)[:3, 3] - se3.inverse(T)[:3, 3]))
+        T, updates = T_next, updates + 1
+    start = se3.inverse(visp_pose([-0.1, -0.1, 1.5], [-20, -20, -30]))[:3, 3]
+    straight = float(np.linalg.norm(start - se3.inverse(T_star)[:3, 3]))
+    cases: list[dict[str, object]] = [{
+        "case": "ViSP servoMomentPolygon (0.4 x 0.2 m rectangle)",
+        "setting": "start (-0.1, -0.1, 1.5 m, theta u (-20, -20, -30) deg), goal 1 m parallel; x_n, y_n, a_n, "
+                   "s_x, s_y, alpha; L current, lambda 0.4; stop at ||e||^2 < 1e-8",
+        "iterations": updates,
+        "result": f"camera path {path:.3f} m (straight line {straight:.3f} m); final error "
+                  f"{1000 * float(np.abs(T[:3, 3] - T_star[:3, 3]).max()):.3f} mm, {angle_deg(T):.4f} deg",
+    }]  # fmt: skip
+    K = np.array([[870.0, 0, 160.0], [0, 870.0, 120.0], [0, 0, 1]])
+    renderer = PlaneRenderer(K, 320, 240)
+    I_star = renderer.render(T_star)
+    L_star = luminance_interaction_matrix(*image_gradients(I_star), K, 1.0)
+    T = visp_pose([0, 0, 1.2], [15, -5, 20])
+    ssd, updates = math.inf, 0
+    for updates in range(400):  # ViSP counts its iterations from 1: update k is its iteration k + 1
+        e = luminance(renderer.render(T)) - luminance(I_star)
+        ssd = float(e @ e)
+        if ssd < 1e4:
+            break
+        T = moved(T, photometric_twist(e, L_star, 30.0, 0.01 if updates + 1 <= 90 else 1e-4))
+    cases.append({
+        "case": "ViSP photometricVisualServoing (scikit-image's camera texture, 320 x 240)",
+        "setting": "K (870, 870, 160, 120), plane at 1 m, start (0, 0, 1.2 m, theta u (15, -5, 20) deg); "
+                   "lambda 30, Levenberg-Marquardt mu 0.01 then 1e-4 after 90 iterations; stop at SSD < 1e4",
+        "iterations": updates,
+        "result": f"SSD {ssd:.0f}; final error {1000 * float(np.abs(T[:3, 3] - T_star[:3, 3]).max()):.3f} mm, "
+                  f"{angle_deg(T):.3f} deg",
+    })  # fmt: skip
+    return cases
 
 
 def update_readme(path: Path, reports: dict[str, str]) -> None:

@@ -78,7 +78,10 @@ def test_the_features_part_tunes_then_reports_every_env_tier_and_baseline(tmp_pa
     small = {k: (("nominal", "noisy"), cls, rows) for k, (_, cls, rows) in benchmark_cli.FEATURE_ENVS.items()}
     monkeypatch.setattr(benchmark_cli, "FEATURE_ENVS", small)
     report = benchmark_cli.features_part(3, 0, tmp_path, tuning_episodes=10)
-    rows = [line.split("|")[1:-1] for line in report.splitlines() if line.startswith("| ") and "---" not in line][1:]
+    table, cases = report.split("## Reference cases")
+    rows = [line.split("|")[1:-1] for line in table.splitlines() if line.startswith("| ") and "---" not in line][1:]
+    case_rows = [line for line in cases.splitlines() if line.startswith("| ") and "---" not in line][1:]
+    assert len(case_rows) == 2 and "| 553 " in case_rows[0], case_rows  # the moment-polygon case's updates
     expected = sum(len(tiers) * len(names) for tiers, _, names in benchmark_cli.FEATURE_ENVS.values())
     assert len(rows) == expected
     for row in rows:
