@@ -12,7 +12,6 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch
-from rl_zoo3.exp_manager import ExperimentManager
 from stable_baselines3 import PPO
 from stable_baselines3.common.vec_env import VecNormalize
 
@@ -24,8 +23,30 @@ ROOT = Path(__file__).parent.parent
 ENV = "ibvs_gym/PointServo-v0"
 
 
+@pytest.fixture(scope="module", autouse=True)
+def _gymnasium_time_limit_restored():
+    """rl_zoo3 replaces gymnasium's TimeLimit when imported (rl_zoo3.gym_patches: no truncation on a
+    terminal step at the horizon). Imported at collection it changed every other test's envs (a vector
+    env against gym.make singles disagreed on such a step); so it is imported here, for this module's
+    tests only, and gymnasium's own TimeLimit is put back after them."""
+    import gymnasium.envs.registration as registration
+    import gymnasium.wrappers as wrappers
+    import gymnasium.wrappers.common as common
+
+    saved = (wrappers.TimeLimit, common.TimeLimit)
+    had = hasattr(registration, "TimeLimit")  # the patch adds it there
+    import rl_zoo3.exp_manager  # noqa: F401  (applies the patch)
+
+    yield
+    wrappers.TimeLimit, common.TimeLimit = saved
+    if not had:
+        del registration.TimeLimit
+
+
 def zoo_model(tmp_path, env_id=ENV):
     """The model rl-zoo3's train.py builds from the module config (its own preprocessing)."""
+    from rl_zoo3.exp_manager import ExperimentManager
+
     manager = ExperimentManager(argparse.Namespace(), "ppo", env_id, str(tmp_path), config="ibvs_gym.rl.zoo",
                                 seed=0, eval_freq=-1, device="cpu", verbose=0)  # fmt: skip
     model, _ = manager.setup_experiment()
