@@ -695,18 +695,19 @@ FEATURE_ENVS = {
 FEATURE_TUNING_EPISODES = 100
 
 
-def features_part(episodes: int, seed: int, out: Path, tuning_episodes: int = FEATURE_TUNING_EPISODES) -> str:
+def features_part(episodes: int, seed: int, out: Path, tuning_episodes: int = FEATURE_TUNING_EPISODES,
+                  tiers: list[str] | None = None) -> str:  # fmt: skip
     """The other visual features' envs: each baseline tuned over the gain grid (``tuning_episodes``,
     seeds TUNING_SEED + i: max success, then min mean steps, then the smaller gain), then evaluated on
-    the evaluation seeds; returns the markdown report."""
+    the evaluation seeds, on each env's tiers (or ``tiers``); returns the markdown report."""
     from ibvs_gym import policies
     from ibvs_gym.evaluation import evaluate, vector_env
     from ibvs_gym.tuning import GRIDS, TUNING_SEED, score
 
     rows, records = [], []
-    for env_id, (tiers, cls_name, names) in FEATURE_ENVS.items():
+    for env_id, (env_tiers, cls_name, names) in FEATURE_ENVS.items():
         cls = getattr(policies, cls_name)
-        for tier in tiers:
+        for tier in env_tiers if tiers is None else tiers:
             template = vector_env(1, tier, 250, None, env_id=env_id)
             for name, options in names.items():
                 tried = []
@@ -878,7 +879,8 @@ def replace_folder(new: Path, dest: Path) -> None:
 
 #: What --quick sets (later arguments win, so these override the command line's).
 QUICK = ("--episodes", "30", "--goal-episodes", "30", "--tiers", "nominal,large_rotation_noisy,flip_noisy",
-         "--robust-episodes", "10", "--arm-episodes", "5")  # fmt: skip
+         "--robust-episodes", "10", "--arm-episodes", "5", "--feature-tuning-episodes", "10",
+         "--feature-tiers", "nominal")  # fmt: skip
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -895,6 +897,10 @@ def main(argv: list[str] | None = None) -> int:
                         help="episodes on the goal check's tiers, at least --episodes (500)")  # fmt: skip
     parser.add_argument("--robust-episodes", type=int, default=100, help="episodes per robustness level (100)")
     parser.add_argument("--arm-episodes", type=int, default=100, help="episodes per row of the arm part (100)")
+    parser.add_argument("--feature-tiers", default=None, help="comma-separated tiers of the features part (default: "
+                        f"{','.join(_FEATURE_TIERS)})")  # fmt: skip
+    parser.add_argument("--feature-tuning-episodes", type=int, default=FEATURE_TUNING_EPISODES,
+                        help=f"tuning episodes per gain of the features part ({FEATURE_TUNING_EPISODES})")  # fmt: skip
     parser.add_argument("--tiers", default=None, help="comma-separated tiers of the env part (default all)")
     parser.add_argument(
         "--readme", type=Path, default=None, help="also replace the generated tables between the markers in this README"
@@ -916,6 +922,8 @@ def main(argv: list[str] | None = None) -> int:
         parser.error("--robust-episodes must be >= 1")
     if args.arm_episodes < 1:
         parser.error("--arm-episodes must be >= 1")
+    if args.feature_tuning_episodes < 1:
+        parser.error("--feature-tuning-episodes must be >= 1")
     tiers = None if args.tiers is None else [t for t in args.tiers.split(",") if t]
     if tiers is not None and (not tiers or set(tiers) - set(TIERS)):
         parser.error(f"--tiers: choose from {', '.join(TIERS)}")
@@ -961,7 +969,9 @@ def main(argv: list[str] | None = None) -> int:
             reports["arm"] = arm_part(args.arm_episodes, args.seed, stage, learned, arm_ckpt)
             lap("arm")
         if "features" in parts:
-            reports["features"] = features_part(args.episodes, args.seed, stage)
+            feature_tiers = None if args.feature_tiers is None else [t for t in args.feature_tiers.split(",") if t]
+            reports["features"] = features_part(args.episodes, args.seed, stage, args.feature_tuning_episodes,
+                                                feature_tiers)  # fmt: skip
             lap("features")
         os.chmod(stage, default_mode(directory=True))  # mkdtemp makes it 0700
         replace_folder(stage, out)
