@@ -94,7 +94,7 @@ FEATURE_CASES = [
     ("EllipseServo-v0 (ellipses of circles)", "ibvs_gym/EllipseServo-v0", "EllipseIBVSPolicy"),
     ("MomentServo-v0 (image moments)", "ibvs_gym/MomentServo-v0", "MomentIBVSPolicy"),
     ("PointServo-v0, homography-based law", "ibvs_gym/PointServo-v0", "HomographyVSPolicy"),
-    ("StereoServo-v0 (two cameras, disparity depth)", "ibvs_gym/StereoServo-v0", "StereoIBVSPolicy"),
+    ("StereoServo-v0 (stereo, disparity depth)", "ibvs_gym/StereoServo-v0", "StereoIBVSPolicy"),
 ]
 
 
@@ -114,6 +114,39 @@ def feature_speeds(repeats: int, n: int = 1024) -> list[tuple[str, float, float]
         policy_rate = 5 * n / best(lambda p=policy, o=obs: [p.predict(o) for _ in range(5)], repeats)
         out.append((label, env_rate, policy_rate))
         env.close()
+    return out
+
+
+def photometric_speeds(repeats: int) -> list[tuple[str, float]]:
+    """Photometric servo iterations/s of one camera (render by warping, luminance, the LM law with L*
+    fixed), at 320x240 (ViSP's example) and 84x84 (the same field of view)."""
+    from ibvs_gym.features.photometric import (
+        PlaneRenderer,
+        image_gradients,
+        luminance,
+        luminance_interaction_matrix,
+        photometric_twist,
+    )
+
+    out = []
+    for w, h in ((320, 240), (84, 84)):
+        f = 870.0 * w / 320.0
+        K = np.array([[f, 0, w / 2], [0, f, h / 2], [0, 0, 1.0]])
+        renderer = PlaneRenderer(K, w, h)
+        T = np.eye(4)
+        T[2, 3] = 1.0
+        border = max(2, w // 32)
+        I_star = renderer.render(T)
+        L_star = luminance_interaction_matrix(*image_gradients(I_star), K, 1.0, border)
+        s_star = luminance(I_star, border)
+        T[0, 3] = 0.01
+
+        def step(T: np.ndarray = T, r: PlaneRenderer = renderer, b: int = border, s: np.ndarray = s_star,
+                 L: np.ndarray = L_star) -> None:  # fmt: skip
+            for _ in range(20):
+                photometric_twist(luminance(r.render(T), b) - s, L, 30.0, 0.01)
+
+        out.append((f"photometric servo iteration, {w}x{h}", 20 / best(step, repeats)))
     return out
 
 
@@ -195,6 +228,9 @@ def main() -> None:
     print(f"|{'-' * 42}|{'-' * 16}|{'-' * 20}|")
     for label, env_rate, policy_rate in feature_speeds(r, n):
         print(f"| {label:40} | {env_rate:14,.0f} | {policy_rate:18,.0f} |")
+    print()
+    for label, rate in photometric_speeds(r):
+        print(f"{label}: {rate:,.0f} /s (one camera: render, luminance, Levenberg-Marquardt law)")
     print()
     physics, kinematic = (speeds[f"ArmServo-v0 {m}, native vector: env-steps"] for m in ("physics", "kinematic"))
     for label, rate in (("physics", physics), ("kinematic", kinematic)):
