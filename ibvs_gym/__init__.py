@@ -59,6 +59,7 @@ FEATURE_ENV_IDS = (
     "ibvs_gym/EllipseServo-v0",
     "ibvs_gym/MomentServo-v0",
     "ibvs_gym/StereoServo-v0",
+    "ibvs_gym/PhotometricServo-v0",
 )
 if "ibvs_gym/LineServo-v0" not in registry:
     register(id="ibvs_gym/LineServo-v0", entry_point="ibvs_gym.envs.line_servo:LineServoEnv",
@@ -75,4 +76,7 @@ if "ibvs_gym/StereoServo-v0" not in registry:
 if "ibvs_gym/EllipseServo-v0" not in registry:
     register(id="ibvs_gym/EllipseServo-v0", entry_point="ibvs_gym.envs.ellipse_servo:EllipseServoEnv",
              vector_entry_point="ibvs_gym.envs.ellipse_servo:EllipseServoVectorEnv",
+             max_episode_steps=MAX_EPISODE_STEPS)  # fmt: skip
+if "ibvs_gym/PhotometricServo-v0" not in registry:  # single: each step renders; DummyVecEnv batches it
+    register(id="ibvs_gym/PhotometricServo-v0", entry_point="ibvs_gym.envs.photometric_servo:PhotometricServoEnv",
              max_episode_steps=MAX_EPISODE_STEPS)  # fmt: skip

@@ -46,6 +46,7 @@ __all__ = [
     "ObservedDepthIBVSPolicy",
     "PBVSPolicy",
     "PartitionedIBVSPolicy",
+    "PhotometricVSPolicy",
     "StereoIBVSPolicy",
     "TrackingIBVSPolicy",
     "env_spaces",
@@ -858,4 +859,62 @@ class StereoIBVSPolicy:
         twist = servo_law(e, L, L_star, interaction=self.interaction, gain=self.gain,
                           max_linear=self.limits[0], max_angular=self.limits[3])  # fmt: skip
         action = np.clip(twist / self.limits, -1.0, 1.0).astype(np.float32)
+        return (action[0] if single else action), state
+
+
+class PhotometricVSPolicy:
+    """Photometric servoing (Collewet & Marchand 2011, ViSP's photometric example's law) as a policy of
+    PhotometricServo-v0: e = I - I* over the pixels ``border`` px inside, L* from the desired image's
+    gradients at the desired plane's depth (the env's desired pose), and the Levenberg-Marquardt twist
+    -gain (H* + mu diag(H*))^-1 L*^T e, saturated by one common factor to the env's limits."""
+
+    stateless = True
+
+    def __init__(self, env: Any, gain: float = 1.0, mu: float = 0.01, border: int | None = None) -> None:
+        from ibvs_gym.features.photometric import image_gradients, luminance_interaction_matrix
+
+        u = getattr(env, "unwrapped", env)
+        if not hasattr(u, "renderer"):
+            raise TypeError(f"env must be a PhotometricServo env, got {type(u).__name__}")
+        cfg = env_config(env)
+        self.gain = as_float(gain, "gain", low=0.0, high=1e4, low_open=True)
+        self.mu = as_float(mu, "mu", low=0.0, high=1e3)
+        w, h = u.image_size
+        self.border = max(2, w // 32) if border is None else int(border)
+        self.limits = np.r_[np.full(3, cfg.max_linear), np.full(3, cfg.max_angular)]
+        self.observation_space, self.action_space = u.observation_space, u.action_space
+        T = cfg.T_cd_o
+        z_star = float((T[:3, 2] @ T[:3, 3]) / T[2, 2])  # the plane's depth on the optical axis
+        desired = u.desired_image.astype(np.float64)
+        self.L_star = luminance_interaction_matrix(*image_gradients(desired), u.K, abs(z_star), self.border)
+        H = self.L_star.T @ self.L_star
+        self._solve = np.linalg.inv(H + self.mu * np.diag(np.diag(H))) @ self.L_star.T
+        self._inner = (slice(self.border, h - self.border), slice(self.border, w - self.border))
+
+    @classmethod
+    def from_env(cls, env: Any, gain: float = 1.0, mu: float = 0.01) -> PhotometricVSPolicy:
+        return cls(env, gain, mu)
+
+    def __repr__(self) -> str:
+        return f"PhotometricVSPolicy(gain={self.gain!r}, mu={self.mu!r})"
+
+    def predict(
+        self,
+        observation: np.ndarray,
+        state: tuple[np.ndarray, ...] | None = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = True,
+    ) -> tuple[np.ndarray, tuple[np.ndarray, ...] | None]:
+        """Actions (B, 6) (or (6,)) for image observations (B, H, W, 2) or (H, W, 2)."""
+        obs = np.asarray(observation)
+        shape = self.observation_space.shape
+        single = obs.shape == shape
+        batch = obs[None] if single else obs
+        if batch.shape[1:] != shape:
+            raise ValueError(f"observation must have shape {shape} or (B, *{shape}), got {obs.shape}")
+        I = batch[(slice(None), *self._inner, 0)].astype(np.float64).reshape(len(batch), -1)
+        I_star = batch[(slice(None), *self._inner, 1)].astype(np.float64).reshape(len(batch), -1)
+        twist = -self.gain * (I - I_star) @ self._solve.T
+        scale = np.maximum(np.abs(twist / self.limits).max(axis=1), 1.0)
+        action = np.clip(twist / self.limits / scale[:, None], -1.0, 1.0).astype(np.float32)
         return (action[0] if single else action), state
