@@ -3,20 +3,13 @@ the projected circle, and finite differences of the circle's image after a camer
 
 import numpy as np
 import pytest
+from expm_reference import hat
 from scipy.linalg import expm
 
 from ibvs_gym.features.ellipses import circle_ellipse, ellipse_interaction_matrix, ellipse_moments
 from ibvs_gym.features.moments import inverse_depth_plane, polygon_moments
 
 R = 0.05  # the circle's radius, m
-
-
-def hat(xi):
-    out = np.zeros((4, 4))
-    w = xi[3:]
-    out[:3, :3] = [[0, -w[2], w[1]], [w[2], 0, -w[0]], [-w[1], w[0], 0]]
-    out[:3, 3] = xi[:3]
-    return out
 
 
 def pose(rng):

@@ -3,6 +3,7 @@ numpy after a camera motion integrated by scipy's matrix exponential, differenti
 
 import numpy as np
 import pytest
+from expm_reference import hat
 from scipy.linalg import expm
 
 from ibvs_gym.features.lines import (
@@ -15,15 +16,6 @@ from ibvs_gym.features.lines import (
 )
 
 SQUARE = np.array([[-0.1, -0.1, 0.0], [0.1, -0.1, 0.0], [0.1, 0.1, 0.0], [-0.1, 0.1, 0.0]])
-
-
-def hat(xi):
-    """The 4x4 se(3) matrix of a twist (v, w)."""
-    v, w = xi[:3], xi[3:]
-    W = np.array([[0, -w[2], w[1]], [w[2], 0, -w[0]], [-w[1], w[0], 0]])
-    out = np.zeros((4, 4))
-    out[:3, :3], out[:3, 3] = W, v
-    return out
 
 
 def random_pose(rng):

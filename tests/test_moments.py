@@ -3,6 +3,7 @@ differences of the projected polygon's moments after a camera motion integrated 
 
 import numpy as np
 import pytest
+from expm_reference import hat
 from scipy.integrate import dblquad
 from scipy.linalg import expm
 
@@ -16,14 +17,6 @@ from ibvs_gym.features.moments import (
 
 #: ViSP's moment-polygon example's target: a 0.4 x 0.2 m rectangle
 RECTANGLE = np.array([[-0.2, -0.1, 0.0], [0.2, -0.1, 0.0], [0.2, 0.1, 0.0], [-0.2, 0.1, 0.0]])
-
-
-def hat(xi):
-    v, w = xi[:3], xi[3:]
-    out = np.zeros((4, 4))
-    out[:3, :3] = [[0, -w[2], w[1]], [w[2], 0, -w[0]], [-w[1], w[0], 0]]
-    out[:3, 3] = v
-    return out
 
 
 def pose(rng):

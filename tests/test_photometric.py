@@ -3,6 +3,7 @@ rendering (a smooth texture evaluated where each pixel's ray meets the plane; nu
 from the OpenCV warping), and ViSP's photometric reference case run to convergence."""
 
 import numpy as np
+from expm_reference import hat
 from scipy.linalg import expm
 
 from ibvs_gym.features.photometric import (
@@ -15,14 +16,6 @@ from ibvs_gym.features.photometric import (
 
 K = np.array([[870.0, 0, 160.0], [0, 870.0, 120.0], [0, 0, 1]])
 W, H = 320, 240
-
-
-def hat(xi):
-    out = np.zeros((4, 4))
-    w = xi[3:]
-    out[:3, :3] = [[0, -w[2], w[1]], [w[2], 0, -w[0]], [-w[1], w[0], 0]]
-    out[:3, 3] = xi[:3]
-    return out
 
 
 def visp_pose(t, thetau_deg):

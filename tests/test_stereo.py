@@ -5,6 +5,7 @@ oracle of the issue: on `noisy` (20 % depth bias) stereo IBVS beats monocular IB
 import gymnasium as gym
 import numpy as np
 import pytest
+from expm_reference import hat
 from scipy.linalg import expm
 
 import ibvs_gym  # noqa: F401  (registers the envs)
@@ -13,14 +14,6 @@ from ibvs_gym.policies import IBVSPolicy, StereoIBVSPolicy
 
 SQUARE = np.array([[-0.1, -0.1, 0.0], [0.1, -0.1, 0.0], [0.1, 0.1, 0.0], [-0.1, 0.1, 0.0]])
 ENV = "ibvs_gym/StereoServo-v0"
-
-
-def hat(xi):
-    out = np.zeros((4, 4))
-    w = xi[3:]
-    out[:3, :3] = [[0, -w[2], w[1]], [w[2], 0, -w[0]], [-w[1], w[0], 0]]
-    out[:3, 3] = xi[:3]
-    return out
 
 
 def views(T_b_o, T_b_c):
