@@ -7,6 +7,7 @@ import math
 import gymnasium as gym
 import numpy as np
 import pytest
+from vector_check import assert_vector_equals_singles
 
 import ibvs_gym  # noqa: F401  (registers the envs)
 from ibvs_gym.arm.detect import detect
@@ -396,25 +397,7 @@ def test_vector_arm_env_equals_single_envs(env_id):
     n = 3
     venv = gym.make_vec(env_id, num_envs=n, vectorization_mode="vector_entry_point", max_episode_steps=25)
     singles = [gym.make(env_id, max_episode_steps=25) for _ in range(n)]
-    rng = np.random.default_rng(4)
-    vobs, _ = venv.reset(seed=50)
-    np.testing.assert_array_equal(vobs, np.array([e.reset(seed=50 + i)[0] for i, e in enumerate(singles)]))
-    pending = np.zeros(n, dtype=bool)
-    episodes = 0
-    for _ in range(60):
-        actions = rng.uniform(-0.3, 0.3, (n, 6)).astype(np.float32)
-        vobs, vr, vte, vtr, _ = venv.step(actions)
-        for i, env in enumerate(singles):
-            if pending[i]:
-                o, _ = env.reset()
-                r, te, tr, pending[i] = 0.0, False, False, False
-            else:
-                o, r, te, tr, _ = env.step(actions[i])
-                pending[i] = te or tr
-                episodes += pending[i]
-            np.testing.assert_array_equal(vobs[i], o)
-            assert (vr[i], vte[i], vtr[i]) == (r, te, tr)
-    assert episodes >= n
+    assert_vector_equals_singles(venv, singles, 50, 60, np.random.default_rng(4), 0.3)
 
 
 def test_evaluate_and_tuned_gains_reach_the_arm_envs():

@@ -3,6 +3,7 @@
 import gymnasium as gym
 import numpy as np
 import pytest
+from vector_check import assert_vector_equals_singles, finish_episodes
 
 import ibvs_gym  # noqa: F401  (registers the envs)
 from ibvs_gym.features.ellipses import circle_ellipse
@@ -20,22 +21,7 @@ def test_checkers_determinism_and_vector_equals_single():
     n = 3
     venv = gym.make_vec(ENV, num_envs=n, vectorization_mode="vector_entry_point", max_episode_steps=20, tier="noisy")
     singles = [gym.make(ENV, max_episode_steps=20, tier="noisy") for _ in range(n)]
-    vobs, _ = venv.reset(seed=13)
-    np.testing.assert_array_equal(vobs, [e.reset(seed=13 + i)[0] for i, e in enumerate(singles)])
-    rng, pending, ends = np.random.default_rng(6), np.zeros(n, dtype=bool), 0
-    for _ in range(45):
-        actions = rng.uniform(-0.5, 0.5, (n, 6)).astype(np.float32)
-        vobs, vr, vte, vtr, _ = venv.step(actions)
-        for i, env in enumerate(singles):
-            if pending[i]:
-                o, r, te, tr, pending[i] = env.reset()[0], 0.0, False, False, False
-            else:
-                o, r, te, tr, _ = env.step(actions[i])
-                pending[i] = te or tr
-                ends += pending[i]
-            np.testing.assert_array_equal(vobs[i], o)
-            assert (vr[i], vte[i], vtr[i]) == (r, te, tr)
-    assert ends >= n
+    assert_vector_equals_singles(venv, singles, 13, 45, np.random.default_rng(6), 0.5)
     with pytest.raises(ValueError, match=r"^radius"):
         gym.make(ENV, radius=0.0)
 
@@ -62,11 +48,7 @@ def test_ellipse_ibvs_converges_on_nominal():
     env = gym.make_vec(ENV, num_envs=50, vectorization_mode="vector_entry_point")
     policy = EllipseIBVSPolicy.from_env(env, "current", 4.0)
     obs, _ = env.reset(seed=1000)
-    done, success = np.zeros(50, dtype=bool), np.zeros(50, dtype=bool)
-    for _ in range(250):
-        obs, _, term, trunc, info = env.step(policy.predict(obs)[0])
-        new = (term | trunc) & ~done
-        success[new], done = info["is_success"][new], done | term | trunc
+    done, success = finish_episodes(env, policy, obs)
     assert done.all() and success.mean() >= 0.98, success.mean()
     with pytest.raises(TypeError, match=r"^env must be a EllipseServo env"):
         EllipseIBVSPolicy.from_env(gym.make("ibvs_gym/PointServo-v0"))

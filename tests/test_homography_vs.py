@@ -7,6 +7,7 @@ import pytest
 from expm_reference import hat
 from scipy.linalg import expm
 from scipy.spatial.transform import Rotation
+from vector_check import finish_episodes
 
 from ibvs_gym.camera import PinholeCamera
 from ibvs_gym.controllers.homography import HomographyVS, euclidean_homography
@@ -94,9 +95,5 @@ def test_the_policy_ignores_every_depth_and_solves_large_rotations_in_the_env():
     n = policy.layout.n
     other[:, 4 * n : 6 * n] = np.random.default_rng(0).uniform(0.1, 9.0, (50, 2 * n))  # z and z_star
     np.testing.assert_array_equal(policy.predict(obs)[0], policy.predict(other)[0])
-    done, success = np.zeros(50, dtype=bool), np.zeros(50, dtype=bool)
-    for _ in range(250):
-        obs, _, term, trunc, info = env.step(policy.predict(obs)[0])
-        new = (term | trunc) & ~done
-        success[new], done = info["is_success"][new], done | term | trunc
+    done, success = finish_episodes(env, policy, obs)
     assert done.all() and success.mean() == 1.0, success.mean()

@@ -3,6 +3,7 @@
 import gymnasium as gym
 import numpy as np
 import pytest
+from vector_check import assert_vector_equals_singles, finish_episodes
 
 import ibvs_gym  # noqa: F401  (registers the envs)
 from ibvs_gym.features.lines import line_features, plane_in_camera
@@ -48,22 +49,7 @@ def test_vector_env_equals_single_envs():
     n = 3
     venv = gym.make_vec(ENV, num_envs=n, vectorization_mode="vector_entry_point", max_episode_steps=20)
     singles = [gym.make(ENV, max_episode_steps=20) for _ in range(n)]
-    vobs, _ = venv.reset(seed=7)
-    np.testing.assert_array_equal(vobs, [e.reset(seed=7 + i)[0] for i, e in enumerate(singles)])
-    rng, pending, ends = np.random.default_rng(1), np.zeros(n, dtype=bool), 0
-    for _ in range(50):
-        actions = rng.uniform(-0.5, 0.5, (n, 6)).astype(np.float32)
-        vobs, vr, vte, vtr, _ = venv.step(actions)
-        for i, env in enumerate(singles):
-            if pending[i]:
-                o, r, te, tr, pending[i] = env.reset()[0], 0.0, False, False, False
-            else:
-                o, r, te, tr, _ = env.step(actions[i])
-                pending[i] = te or tr
-                ends += pending[i]
-            np.testing.assert_array_equal(vobs[i], o)
-            assert (vr[i], vte[i], vtr[i]) == (r, te, tr)
-    assert ends >= n
+    assert_vector_equals_singles(venv, singles, 7, 50, np.random.default_rng(1), 0.5)
 
 
 def test_line_ibvs_is_the_least_squares_law_and_converges_on_nominal():
@@ -93,11 +79,7 @@ def test_line_ibvs_is_the_least_squares_law_and_converges_on_nominal():
     twist /= max(np.abs(twist[:3]).max() / 1.0, np.abs(twist[3:]).max() / (np.pi / 2), 1.0)
     np.testing.assert_allclose(policy.predict(obs[0])[0], np.clip(twist / policy.limits, -1, 1), atol=1e-6)
     policy = LineIBVSPolicy.from_env(env, "mean", 1.0)
-    done, success = np.zeros(50, dtype=bool), np.zeros(50, dtype=bool)
-    for _ in range(250):
-        obs, _, term, trunc, info = env.step(policy.predict(obs)[0])
-        new = (term | trunc) & ~done
-        success[new], done = info["is_success"][new], done | term | trunc
+    done, success = finish_episodes(env, policy, obs)
     assert done.all() and success.mean() >= 0.98, success.mean()
 
 

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 from expm_reference import hat
 from scipy.linalg import expm
+from vector_check import assert_vector_equals_singles, finish_episodes
 
 import ibvs_gym  # noqa: F401  (registers the envs)
 from ibvs_gym.features.stereo import stacked_interaction_matrix, stereo_depth
@@ -69,22 +70,7 @@ def test_checkers_determinism_vector_equals_single_and_bad_input():
     n = 3
     venv = gym.make_vec(ENV, num_envs=n, vectorization_mode="vector_entry_point", max_episode_steps=20, tier="noisy")
     singles = [gym.make(ENV, max_episode_steps=20, tier="noisy") for _ in range(n)]
-    vobs, _ = venv.reset(seed=11)
-    np.testing.assert_array_equal(vobs, [e.reset(seed=11 + i)[0] for i, e in enumerate(singles)])
-    rng, pending, ends = np.random.default_rng(5), np.zeros(n, dtype=bool), 0
-    for _ in range(45):
-        actions = rng.uniform(-0.5, 0.5, (n, 6)).astype(np.float32)
-        vobs, vr, vte, vtr, _ = venv.step(actions)
-        for i, env in enumerate(singles):
-            if pending[i]:
-                o, r, te, tr, pending[i] = env.reset()[0], 0.0, False, False, False
-            else:
-                o, r, te, tr, _ = env.step(actions[i])
-                pending[i] = te or tr
-                ends += pending[i]
-            np.testing.assert_array_equal(vobs[i], o)
-            assert (vr[i], vte[i], vtr[i]) == (r, te, tr)
-    assert ends >= n
+    assert_vector_equals_singles(venv, singles, 11, 45, np.random.default_rng(5), 0.5)
     with pytest.raises(ValueError, match=r"^baseline"):
         gym.make(ENV, baseline=0.0)
     with pytest.raises(ValueError, match=r"^autoreset_mode"):
@@ -92,13 +78,7 @@ def test_checkers_determinism_vector_equals_single_and_bad_input():
 
 
 def run(env, policy, n):
-    obs, _ = env.reset(seed=4_000_000)
-    done, success = np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
-    for _ in range(250):
-        obs, _, term, trunc, info = env.step(policy.predict(obs)[0])
-        new = (term | trunc) & ~done
-        success[new], done = info["is_success"][new], done | term | trunc
-    return success.mean()
+    return finish_episodes(env, policy, env.reset(seed=4_000_000)[0])[1].mean()
 
 
 def test_stereo_ibvs_ignores_the_depth_estimates_and_beats_monocular_ibvs_on_noisy():

@@ -1,0 +1,38 @@
+"""Shared checks of the natively vectorized envs (imported by their tests, as expm_reference is)."""
+
+import numpy as np
+
+
+def assert_vector_equals_singles(venv, singles, seed, steps, rng, scale):
+    """A native vector env (NEXT_STEP autoreset) against single envs with the same seeds (seed + i) and
+    the same random actions in [-scale, scale]: bitwise the same observations, rewards, terminations
+    and truncations through autoresets, and at least one ended episode per row on average."""
+    n = len(singles)
+    vobs, _ = venv.reset(seed=seed)
+    np.testing.assert_array_equal(vobs, np.array([e.reset(seed=seed + i)[0] for i, e in enumerate(singles)]))
+    pending, ends = np.zeros(n, dtype=bool), 0  # a single env resets on the step after its episode ends
+    for _ in range(steps):
+        actions = rng.uniform(-scale, scale, (n, 6)).astype(np.float32)
+        vobs, vr, vte, vtr, _ = venv.step(actions)
+        for i, env in enumerate(singles):
+            if pending[i]:
+                o, r, te, tr, pending[i] = env.reset()[0], 0.0, False, False, False
+            else:
+                o, r, te, tr, _ = env.step(actions[i])
+                pending[i] = te or tr
+                ends += pending[i]
+            np.testing.assert_array_equal(vobs[i], o)
+            assert (vr[i], vte[i], vtr[i]) == (r, te, tr)
+    assert ends >= n
+
+
+def finish_episodes(env, policy, obs, steps=250):
+    """Run a vector env's rows from obs for ``steps`` steps with a policy; (done, success) (B,) of each
+    row's first episode."""
+    n = len(obs)
+    done, success = np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
+    for _ in range(steps):
+        obs, _, term, trunc, info = env.step(policy.predict(obs)[0])
+        new = (term | trunc) & ~done
+        success[new], done = info["is_success"][new], done | term | trunc
+    return done, success
