@@ -12,7 +12,7 @@ PPO alike.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Self
 
 import numpy as np
 
@@ -503,16 +503,20 @@ class HybridVSPolicy(_AnalyticPolicy):
         super().__init__(observation_space, action_space, max_linear, max_angular)
         if self.layout.n < 4:
             raise ValueError(f"observation_space: the homography needs >= 4 points, the env has {self.layout.n}")
-        self.controller = HybridVS(gain, on_failure="zero")
+        self.controller = self._make_controller(gain)
+
+    @staticmethod
+    def _make_controller(gain: float) -> Any:
+        return HybridVS(gain, on_failure="zero")
 
     @classmethod
-    def from_env(cls, env: Any, gain: float = 1.0) -> HybridVSPolicy:
+    def from_env(cls, env: Any, gain: float = 1.0) -> Self:
         """Build from an env (its spaces and twist limits)."""
         lin, ang, _ = cls._limits_of(env)
         return cls(*env_spaces(env), gain, max_linear=lin, max_angular=ang)
 
     def __repr__(self) -> str:
-        return f"HybridVSPolicy({self.controller!r})"
+        return f"{type(self).__name__}({self.controller!r})"
 
     def _twist(
         self, xy: np.ndarray, z: np.ndarray, xy_star: np.ndarray, z_star: np.ndarray, t: np.ndarray
@@ -520,10 +524,11 @@ class HybridVSPolicy(_AnalyticPolicy):
         return self.controller.control(xy, None, xy_star, z_star)
 
 
-class HomographyVSPolicy(_AnalyticPolicy):
+class HomographyVSPolicy(HybridVSPolicy):
     """Homography-based servoing (``ibvs_gym.controllers.homography.HomographyVS``, Benhimane & Malis
-    2007) as a policy of PointServo-v0: the homography between the observed and desired features, no
-    depth at all (neither observed nor desired). A view with no usable homography gets a zero action.
+    2007) as a policy of PointServo-v0: HybridVSPolicy's body with the homography law, which uses no
+    depth at all (neither observed nor desired: the law ignores the desired depths it is passed). A view
+    with no usable homography gets a zero action.
 
     Args:
         observation_space, action_space: the env's spaces.
@@ -531,29 +536,11 @@ class HomographyVSPolicy(_AnalyticPolicy):
         max_linear, max_angular: the env's twist per unit action (m/s, rad/s), required.
     """
 
-    def __init__(
-        self, observation_space: Any, action_space: Any, gain: float = 1.0, *, max_linear: float, max_angular: float
-    ) -> None:
+    @staticmethod
+    def _make_controller(gain: float) -> Any:
         from ibvs_gym.controllers.homography import HomographyVS
 
-        super().__init__(observation_space, action_space, max_linear, max_angular)
-        if self.layout.n < 4:
-            raise ValueError(f"observation_space: the homography needs >= 4 points, the env has {self.layout.n}")
-        self.controller = HomographyVS(gain, on_failure="zero")
-
-    @classmethod
-    def from_env(cls, env: Any, gain: float = 1.0) -> HomographyVSPolicy:
-        """Build from an env (its spaces and twist limits)."""
-        lin, ang, _ = cls._limits_of(env)
-        return cls(*env_spaces(env), gain, max_linear=lin, max_angular=ang)
-
-    def __repr__(self) -> str:
-        return f"HomographyVSPolicy({self.controller!r})"
-
-    def _twist(
-        self, xy: np.ndarray, z: np.ndarray, xy_star: np.ndarray, z_star: np.ndarray, t: np.ndarray
-    ) -> np.ndarray:
-        return self.controller.control(xy, None, xy_star)
+        return HomographyVS(gain, on_failure="zero")
 
 
 class BoundaryIBVSPolicy(_AnalyticPolicy):
