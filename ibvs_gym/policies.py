@@ -646,13 +646,18 @@ class _FeatureEnvPolicy:
         self.limits = np.r_[np.full(3, max_linear), np.full(3, max_angular)]
 
     @classmethod
-    def from_env(cls, env: Any, interaction: str = "mean", gain: Gain = 1.0) -> Any:
-        """Build from the env (single or native vector): its spaces, observation layout and twist limits."""
+    def _features_of(cls, env: Any) -> Any:
+        """The env's observation object (its ``_features_attr``); TypeError for another env."""
         features = getattr(getattr(env, "unwrapped", env), cls._features_attr, None)
         if features is None:
             raise TypeError(f"env must be a {cls._env_name} env, got {type(getattr(env, 'unwrapped', env)).__name__}")
+        return features
+
+    @classmethod
+    def from_env(cls, env: Any, interaction: str = "mean", gain: Gain = 1.0) -> Any:
+        """Build from the env (single or native vector): its spaces, observation layout and twist limits."""
         cfg = env_config(env)
-        return cls(*env_spaces(env), features, interaction, gain, cfg.max_linear, cfg.max_angular)
+        return cls(*env_spaces(env), cls._features_of(env), interaction, gain, cfg.max_linear, cfg.max_angular)
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}(interaction={self.interaction!r}, gain={self.gain!r})"
@@ -771,7 +776,7 @@ class MomentIBVSPolicy(_FeatureEnvPolicy):
         return e, L, L_star
 
 
-class StereoIBVSPolicy:
+class StereoIBVSPolicy(_FeatureEnvPolicy):
     """Multi-camera IBVS on a rectified stereo pair, a baseline policy of StereoServo-v0
     (``ibvs_gym.envs.stereo_servo``): the depths from the disparity, Z = b / (x_l - x_r) (no depth
     estimate used), the two cameras' point matrices stacked through the twist transform of the rig,
@@ -780,73 +785,44 @@ class StereoIBVSPolicy:
     disparity below b / (2 z_max) (a point too far, or noise) is held there.
     """
 
-    stateless = True
+    _features_attr, _env_name = "stereo", "StereoServo"
 
     def __init__(
         self, observation_space: Any, action_space: Any, stereo: Any, interaction: str = "current", gain: Gain = 1.0,
         max_linear: float = 1.0, max_angular: float = np.pi / 2, z_max: float = 5.0,
     ) -> None:  # fmt: skip
-        from ibvs_gym.controllers.gains import check_gain
-        from ibvs_gym.controllers.kernels import INTERACTIONS
         from ibvs_gym.envs.stereo_servo import right_camera
 
-        if getattr(observation_space, "shape", None) != (stereo.dim,):
-            raise ValueError(f"observation_space must have shape ({stereo.dim},), got {observation_space.shape}")
-        if getattr(action_space, "shape", None) != (6,):
-            raise ValueError(f"action_space must have shape (6,), got {getattr(action_space, 'shape', None)}")
-        if not isinstance(interaction, str) or interaction not in INTERACTIONS:
-            raise ValueError(f"interaction must be one of {sorted(INTERACTIONS)}, got {interaction!r}")
-        self.observation_space, self.action_space, self.stereo = observation_space, action_space, stereo
-        self.interaction, self.gain = interaction, check_gain(gain)
-        self.limits = np.r_[np.full(3, float(max_linear)), np.full(3, float(max_angular))]
+        super().__init__(observation_space, action_space, stereo, interaction, gain, max_linear, max_angular)
         self.T_r_l = se3.inverse(right_camera(stereo.baseline))
         self.min_disparity = stereo.baseline / (2.0 * float(z_max))
 
+    @property
+    def stereo(self) -> Any:
+        return self.features
+
     @classmethod
     def from_env(cls, env: Any, interaction: str = "current", gain: Gain = 1.0) -> StereoIBVSPolicy:
-        stereo = getattr(getattr(env, "unwrapped", env), "stereo", None)
-        if stereo is None:
-            raise TypeError(f"env must be a StereoServo env, got {type(getattr(env, 'unwrapped', env)).__name__}")
+        """Build from a StereoServo env: its spaces, rig, twist limits and z_max (the disparity floor)."""
         cfg = env_config(env)
-        return cls(*env_spaces(env), stereo, interaction, gain, cfg.max_linear, cfg.max_angular, cfg.z_max)
-
-    def __repr__(self) -> str:
-        return f"StereoIBVSPolicy(interaction={self.interaction!r}, gain={self.gain!r})"
+        return cls(*env_spaces(env), cls._features_of(env), interaction, gain, cfg.max_linear, cfg.max_angular,
+                   cfg.z_max)  # fmt: skip
 
     def depths(self, xy_l: np.ndarray, xy_r: np.ndarray) -> np.ndarray:
         """Z (..., n) = b / (x_l - x_r), the disparity held at least ``min_disparity``."""
         return self.stereo.baseline / np.maximum(xy_l[..., 0] - xy_r[..., 0], self.min_disparity)
 
-    def predict(
-        self,
-        observation: np.ndarray,
-        state: tuple[np.ndarray, ...] | None = None,
-        episode_start: np.ndarray | None = None,
-        deterministic: bool = True,
-    ) -> tuple[np.ndarray, tuple[np.ndarray, ...] | None]:
-        """Actions (B, 6) (or (6,)) for stereo observations (B, 12 n + 6) or (12 n + 6,)."""
-        from ibvs_gym.controllers.law import servo_law
+    def _error_and_matrices(self, b: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         from ibvs_gym.features.stereo import stacked_interaction_matrix
 
-        obs = as_array(observation, "observation")
-        single = obs.ndim == 1
-        batch = np.asarray(obs[None] if single else obs, dtype=np.float64)
-        dim = self.stereo.dim
-        if batch.ndim != 2 or batch.shape[1] != dim:
-            raise ValueError(f"observation must have shape ({dim},) or (B, {dim}), got {obs.shape}")
-        if not np.isfinite(batch).all():
-            raise ValueError("observation must be finite")
-        b = self.stereo.split(batch)
         poses = [np.eye(4), self.T_r_l]
         z, z_star = self.depths(b["xy"], b["xy_r"]), self.depths(b["xy_star"], b["xy_r_star"])
         L = stacked_interaction_matrix([b["xy"], b["xy_r"]], [z, z], poses)
         L_star = stacked_interaction_matrix([b["xy_star"], b["xy_r_star"]], [z_star, z_star], poses)
-        e = np.concatenate([(b["xy"] - b["xy_star"]).reshape(len(batch), -1),
-                            (b["xy_r"] - b["xy_r_star"]).reshape(len(batch), -1)], axis=-1)  # fmt: skip
-        twist = servo_law(e, L, L_star, interaction=self.interaction, gain=self.gain,
-                          max_linear=self.limits[0], max_angular=self.limits[3])  # fmt: skip
-        action = np.clip(twist / self.limits, -1.0, 1.0).astype(np.float32)
-        return (action[0] if single else action), state
+        B = len(z)
+        e = np.concatenate([(b["xy"] - b["xy_star"]).reshape(B, -1), (b["xy_r"] - b["xy_r_star"]).reshape(B, -1)],
+                           axis=-1)  # fmt: skip
+        return e, L, L_star
 
 
 class PhotometricVSPolicy:
