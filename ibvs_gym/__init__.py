@@ -53,30 +53,21 @@ for _id, (_single, _vector) in _ENTRY_POINTS.items():
             max_episode_steps=MAX_EPISODE_STEPS,
         )
 
-#: The envs of the other visual features (issue 13): the same task observed through other features.
-FEATURE_ENV_IDS = (
-    "ibvs_gym/LineServo-v0",
-    "ibvs_gym/EllipseServo-v0",
-    "ibvs_gym/MomentServo-v0",
-    "ibvs_gym/StereoServo-v0",
-    "ibvs_gym/PhotometricServo-v0",
-)
-if "ibvs_gym/LineServo-v0" not in registry:
-    register(id="ibvs_gym/LineServo-v0", entry_point="ibvs_gym.envs.line_servo:LineServoEnv",
-             vector_entry_point="ibvs_gym.envs.line_servo:LineServoVectorEnv",
-             max_episode_steps=MAX_EPISODE_STEPS)  # fmt: skip
-if "ibvs_gym/MomentServo-v0" not in registry:
-    register(id="ibvs_gym/MomentServo-v0", entry_point="ibvs_gym.envs.moment_servo:MomentServoEnv",
-             vector_entry_point="ibvs_gym.envs.moment_servo:MomentServoVectorEnv",
-             max_episode_steps=MAX_EPISODE_STEPS)  # fmt: skip
-if "ibvs_gym/StereoServo-v0" not in registry:
-    register(id="ibvs_gym/StereoServo-v0", entry_point="ibvs_gym.envs.stereo_servo:StereoServoEnv",
-             vector_entry_point="ibvs_gym.envs.stereo_servo:StereoServoVectorEnv",
-             max_episode_steps=MAX_EPISODE_STEPS)  # fmt: skip
-if "ibvs_gym/EllipseServo-v0" not in registry:
-    register(id="ibvs_gym/EllipseServo-v0", entry_point="ibvs_gym.envs.ellipse_servo:EllipseServoEnv",
-             vector_entry_point="ibvs_gym.envs.ellipse_servo:EllipseServoVectorEnv",
-             max_episode_steps=MAX_EPISODE_STEPS)  # fmt: skip
-if "ibvs_gym/PhotometricServo-v0" not in registry:  # single: each step renders; DummyVecEnv batches it
-    register(id="ibvs_gym/PhotometricServo-v0", entry_point="ibvs_gym.envs.photometric_servo:PhotometricServoEnv",
-             max_episode_steps=MAX_EPISODE_STEPS)  # fmt: skip
+#: The envs of the other visual features (issue 13): the same task observed through other features;
+#: id -> (module of ibvs_gym.envs, class prefix, whether it has a native vector form).
+_FEATURE_ENTRY_POINTS = {
+    "ibvs_gym/LineServo-v0": ("line_servo", "LineServo", True),
+    "ibvs_gym/EllipseServo-v0": ("ellipse_servo", "EllipseServo", True),
+    "ibvs_gym/MomentServo-v0": ("moment_servo", "MomentServo", True),
+    "ibvs_gym/StereoServo-v0": ("stereo_servo", "StereoServo", True),
+    "ibvs_gym/PhotometricServo-v0": ("photometric_servo", "PhotometricServo", False),  # each step renders
+}
+FEATURE_ENV_IDS = tuple(_FEATURE_ENTRY_POINTS)
+for _id, (_module, _prefix, _vector) in _FEATURE_ENTRY_POINTS.items():
+    if _id not in registry:
+        register(
+            id=_id,
+            entry_point=f"ibvs_gym.envs.{_module}:{_prefix}Env",
+            vector_entry_point=f"ibvs_gym.envs.{_module}:{_prefix}VectorEnv" if _vector else None,
+            max_episode_steps=MAX_EPISODE_STEPS,
+        )
