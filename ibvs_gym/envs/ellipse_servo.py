@@ -24,7 +24,7 @@ from gymnasium.vector.utils import batch_space
 
 from ibvs_gym._checks import as_float
 from ibvs_gym.envs.core import ServoCore, TaskConfig
-from ibvs_gym.envs.line_servo import fit_plane
+from ibvs_gym.envs.line_servo import block_slices, fit_plane
 from ibvs_gym.envs.point_servo import PointServoEnv
 from ibvs_gym.envs.vector import PointServoVectorEnv
 from ibvs_gym.features.ellipses import circle_ellipse
@@ -60,10 +60,7 @@ class EllipseObservation:
         self.k = k = self.layout.n
         self.radius = float(radius)
         self.points = np.asarray(config.object_points, dtype=np.float64)
-        self.sizes = (5 * k, 5 * k, 4, 4, k, 6)
-        starts = np.cumsum((0, *self.sizes[:-1]))
-        self.slices = {n: slice(int(a), int(a) + s) for n, a, s in zip(ELLIPSE_BLOCKS, starts, self.sizes, strict=True)}
-        self.dim = int(sum(self.sizes))
+        self.slices, self.dim = block_slices(ELLIPSE_BLOCKS, (5 * k, 5 * k, 4, 4, k, 6))
         b, z_max = config.xy_bound, config.z_max
         d = 2.0 * z_max * np.sqrt(1.0 + 2.0 * b * b)
         e_lo, e_hi = np.tile([-b, -b, 0.0, -b * b, 0.0], k), np.tile([b, b, b * b, b * b, b * b], k)

@@ -37,6 +37,13 @@ from ibvs_gym.envs.vector import PointServoVectorEnv
 LINE_BLOCKS = ("lines", "lines_star", "plane", "plane_star", "visible", "prev_action")
 
 
+def block_slices(names: tuple[str, ...], sizes: tuple[int, ...]) -> tuple[dict[str, slice], int]:
+    """The slices of consecutive blocks of the given sizes in a flat observation, and its size (the
+    feature envs' observation layouts)."""
+    starts = np.cumsum((0, *sizes[:-1]))
+    return {k: slice(int(a), int(a) + s) for k, a, s in zip(names, starts, sizes, strict=True)}, int(sum(sizes))
+
+
 def edge_lines(xy: np.ndarray) -> np.ndarray:
     """(rho, theta) (B, n, 2) of the edges of polygons xy (B, n, 2): corner i to corner i + 1 (cyclic).
 
@@ -71,10 +78,7 @@ class LineObservation:
         self.layout = config.layout
         self.n = n = self.layout.n
         b, z_max = config.xy_bound, config.z_max
-        self.sizes = (2 * n, 2 * n, 4, 4, n, 6)
-        starts = np.cumsum((0, *self.sizes[:-1]))
-        self.slices = {k: slice(int(a), int(a) + s) for k, a, s in zip(LINE_BLOCKS, starts, self.sizes, strict=True)}
-        self.dim = int(sum(self.sizes))
+        self.slices, self.dim = block_slices(LINE_BLOCKS, (2 * n, 2 * n, 4, 4, n, 6))
         r, d = np.sqrt(2.0) * b, 2.0 * z_max * np.sqrt(1.0 + 2.0 * b * b)
         line_lo, line_hi = np.tile([-r, -np.pi], n), np.tile([r, np.pi], n)
         plane_lo, plane_hi = np.array([-1.0, -1.0, -1.0, -d]), np.array([1.0, 1.0, 1.0, 0.0])
@@ -137,27 +141,51 @@ class LineServoEnv(PointServoEnv):
         return self.lines(self._core.obs[:1])[0]
 
 
-class LineServoVectorEnv(PointServoVectorEnv):
-    """LineServo-v0 natively vectorized: PointServoVectorEnv (one ServoCore of B cameras, autoreset and
-    seeds as its own) with the line observation (``LineObservation``) of every row."""
+class MappedVectorEnv(PointServoVectorEnv):
+    """PointServoVectorEnv whose observations (and SAME_STEP's final observations) are PointServo's
+    mapped by an observation object (``_make_observation(config)``: ``space()`` and a call on (B, 7n + 6)
+    observations), kept in the attribute ``_observation_attr`` (what the baseline policies read)."""
+
+    _observation_attr = ""
 
     def __init__(self, num_envs: int = 1, *args: Any, **kwargs: Any) -> None:
         super().__init__(num_envs, *args, **kwargs)
-        self.lines = LineObservation(self.config)
-        self.single_observation_space = self.lines.space()
+        self._map = self._make_observation(self.config)
+        setattr(self, self._observation_attr, self._map)
+        self.single_observation_space = self._map.space()
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
+
+    @staticmethod
+    def _make_observation(config: TaskConfig) -> Any:
+        raise NotImplementedError
 
     def reset(self, *, seed: Any = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
         obs, infos = super().reset(seed=seed, options=options)
-        return self.lines(obs), infos
+        return self._map(obs), infos
 
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
         obs, rewards, terminated, truncated, infos = super().step(actions)
         if "final_obs" in infos:
             final = infos["final_obs"]
             for i in np.flatnonzero(infos["_final_obs"]):
-                final[i] = self.lines(final[i][None])[0]
-        return self.lines(obs), rewards, terminated, truncated, infos
+                final[i] = self._map(final[i][None])[0]
+        return self._map(obs), rewards, terminated, truncated, infos
 
 
-__all__ = ["LineObservation", "LineServoEnv", "LineServoVectorEnv", "edge_lines", "fit_plane"]
+class LineServoVectorEnv(MappedVectorEnv):
+    """LineServo-v0 natively vectorized: PointServoVectorEnv (one ServoCore of B cameras, autoreset and
+    seeds as its own) with the line observation (``LineObservation``) of every row."""
+
+    _observation_attr = "lines"
+    _make_observation = staticmethod(LineObservation)
+
+
+__all__ = [
+    "LineObservation",
+    "LineServoEnv",
+    "LineServoVectorEnv",
+    "MappedVectorEnv",
+    "block_slices",
+    "edge_lines",
+    "fit_plane",
+]

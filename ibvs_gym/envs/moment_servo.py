@@ -29,12 +29,10 @@ from typing import Any
 
 import numpy as np
 from gymnasium import spaces
-from gymnasium.vector.utils import batch_space
 
 from ibvs_gym.envs.core import TaskConfig
-from ibvs_gym.envs.line_servo import fit_plane
+from ibvs_gym.envs.line_servo import MappedVectorEnv, block_slices, fit_plane
 from ibvs_gym.envs.point_servo import PointServoEnv
-from ibvs_gym.envs.vector import PointServoVectorEnv
 from ibvs_gym.features.moments import MIN_AREA, moment_features, polygon_moments
 
 MOMENT_BLOCKS = ("features", "features_star", "moments", "moments_star", "plane", "plane_star", "visible",
@@ -52,10 +50,7 @@ class MomentObservation:
     def __init__(self, config: TaskConfig) -> None:
         self.layout = config.layout
         self.n = n = self.layout.n
-        self.sizes = (6, 6, len(PQ), len(PQ), 4, 4, n, 6)
-        starts = np.cumsum((0, *self.sizes[:-1]))
-        self.slices = {k: slice(int(a), int(a) + s) for k, a, s in zip(MOMENT_BLOCKS, starts, self.sizes, strict=True)}
-        self.dim = int(sum(self.sizes))
+        self.slices, self.dim = block_slices(MOMENT_BLOCKS, (6, 6, len(PQ), len(PQ), 4, 4, n, 6))
         b, z_max = config.xy_bound, config.z_max
         big = np.float32(1e6)  # the features and moments are finite but have no tight bound
         d = 2.0 * z_max * np.sqrt(1.0 + 2.0 * b * b)
@@ -145,26 +140,14 @@ class MomentServoEnv(PointServoEnv):
         return self.moments(self._core.obs[:1])[0]
 
 
-class MomentServoVectorEnv(PointServoVectorEnv):
+class MomentServoVectorEnv(MappedVectorEnv):
     """MomentServo-v0 natively vectorized (PointServoVectorEnv with the moment observation of every row)."""
+
+    _observation_attr = "moments"
+    _make_observation = staticmethod(MomentObservation)
 
     def __init__(self, num_envs: int = 1, *args: Any, object_points: np.ndarray | None = None, **kwargs: Any) -> None:
         super().__init__(num_envs, *args, object_points=RECTANGLE if object_points is None else object_points, **kwargs)
-        self.moments = MomentObservation(self.config)
-        self.single_observation_space = self.moments.space()
-        self.observation_space = batch_space(self.single_observation_space, self.num_envs)
-
-    def reset(self, *, seed: Any = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
-        obs, infos = super().reset(seed=seed, options=options)
-        return self.moments(obs), infos
-
-    def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
-        obs, rewards, terminated, truncated, infos = super().step(actions)
-        if "final_obs" in infos:
-            final = infos["final_obs"]
-            for i in np.flatnonzero(infos["_final_obs"]):
-                final[i] = self.moments(final[i][None])[0]
-        return self.moments(obs), rewards, terminated, truncated, infos
 
 
 __all__ = ["RECTANGLE", "MomentObservation", "MomentServoEnv", "MomentServoVectorEnv"]
