@@ -846,10 +846,8 @@ class PhotometricVSPolicy:
         self.border = max(2, w // 32) if border is None else int(border)
         self.limits = np.r_[np.full(3, cfg.max_linear), np.full(3, cfg.max_angular)]
         self.observation_space, self.action_space = u.observation_space, u.action_space
-        T = cfg.T_cd_o
-        z_star = float((T[:3, 2] @ T[:3, 3]) / T[2, 2])  # the plane's depth on the optical axis
         desired = u.desired_image.astype(np.float64)
-        self.L_star = luminance_interaction_matrix(*image_gradients(desired), u.K, abs(z_star), self.border)
+        self.L_star = luminance_interaction_matrix(*image_gradients(desired), u.K, abs(u.plane_depth), self.border)
         H = self.L_star.T @ self.L_star
         self._solve = np.linalg.inv(H + self.mu * np.diag(np.diag(H))) @ self.L_star.T
         self._inner = (slice(self.border, h - self.border), slice(self.border, w - self.border))

@@ -132,8 +132,6 @@ class EllipseServoEnv(PointServoEnv):
         return self._obs(), reward, terminated, truncated, info
 
     def _obs(self) -> Any:
-        if not hasattr(self, "ellipses"):
-            return super()._obs()
         return self.ellipses(self._core, slice(0, 1))[0]
 
 
@@ -153,9 +151,8 @@ class EllipseServoVectorEnv(PointServoVectorEnv):
 
     def _reset_rows(self, rows: np.ndarray, options: dict[str, Any] | None = None) -> None:
         super()._reset_rows(rows, options)
-        if hasattr(self, "ellipses"):
-            self.ellipses.held[rows] = self.ellipses.star
-            self.ellipses.update(self.core, rows)
+        self.ellipses.held[rows] = self.ellipses.star
+        self.ellipses.update(self.core, rows)
 
     def reset(self, *, seed: Any = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
         _, infos = super().reset(seed=seed, options=options)

@@ -81,11 +81,9 @@ class MomentObservation:
         """(features (B, 6), flat moments (B, len(PQ))) of polygons xy (B, n, 2), zeros where undefined."""
         B = xy.shape[0]
         feats, flat = np.zeros((B, 6)), np.zeros((B, len(PQ)))
-        v = xy - np.roll(xy, 1, axis=-2)
-        area = 0.5 * np.abs(
-            (np.roll(xy, 1, axis=-2)[..., 0] * xy[..., 1] - xy[..., 0] * np.roll(xy, 1, axis=-2)[..., 1]).sum(-1)
-        )
-        ok = (area > MIN_AREA) & np.isfinite(v).all(axis=(-1, -2))
+        prev = np.roll(xy, 1, axis=-2)
+        area = 0.5 * np.abs((prev[..., 0] * xy[..., 1] - xy[..., 0] * prev[..., 1]).sum(-1))  # the shoelace (m00)
+        ok = area > MIN_AREA  # False for a non-finite polygon too
         if ok.any():
             M = polygon_moments(xy[ok], MOMENT_ORDER)
             with np.errstate(divide="ignore", invalid="ignore"):

@@ -50,7 +50,9 @@ class PhotometricServoEnv(PointServoEnv):
         # the texture averaged down to about a pixel's footprint at the desired depth (a mipmap level:
         # warping a finer texture into a small image aliases, and the photometric cost loses its basin)
         T = self._config.T_cd_o
-        footprint = float((T[:3, 2] @ T[:3, 3]) / T[2, 2]) / f  # m per pixel on the plane
+        #: the target plane's depth on the desired camera's optical axis, m (the photometric law's Z*)
+        self.plane_depth = float((T[:3, 2] @ T[:3, 3]) / T[2, 2])
+        footprint = self.plane_depth / f  # m per pixel on the plane
         tex = camera_texture()
         cols = int(np.clip(round(VISP_PLANE_SIZE[0] / footprint), 16, tex.shape[1]))
         rows = int(np.clip(round(VISP_PLANE_SIZE[1] / footprint), 16, tex.shape[0]))
