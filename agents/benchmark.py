@@ -756,9 +756,8 @@ def features_part(episodes: int, seed: int, out: Path, tuning_episodes: int = FE
 
 def reference_cases() -> list[dict[str, object]]:
     """ViSP's moment-polygon and photometric examples, run here (the kinematic camera, dt = 0.04 s)."""
-    from scipy.spatial.transform import Rotation
-
     from ibvs_gym.controllers.law import servo_law
+    from ibvs_gym.features.lines import plane_in_camera
     from ibvs_gym.features.moments import (
         inverse_depth_plane,
         moment_features,
@@ -774,10 +773,7 @@ def reference_cases() -> list[dict[str, object]]:
     )
 
     def visp_pose(t: list[float], thetau_deg: list[float]) -> np.ndarray:
-        T = np.eye(4)
-        T[:3, :3] = Rotation.from_rotvec(np.radians(thetau_deg)).as_matrix()
-        T[:3, 3] = t
-        return T
+        return se3.from_translation_thetau(np.array(t), np.radians(thetau_deg))
 
     def moved(T: np.ndarray, twist: np.ndarray) -> np.ndarray:
         return se3.inverse(se3.exp(twist * 0.04)) @ T
@@ -788,11 +784,7 @@ def reference_cases() -> list[dict[str, object]]:
     rect = np.array([[-0.2, -0.1, 0.0], [0.2, -0.1, 0.0], [0.2, 0.1, 0.0], [-0.2, 0.1, 0.0]])
 
     def view(T: np.ndarray) -> np.ndarray:
-        P = rect @ T[:3, :3].T + T[:3, 3]
-        return P[:, :2] / P[:, 2:]
-
-    def plane(T: np.ndarray) -> np.ndarray:
-        return np.r_[T[:3, 2], -T[:3, 2] @ T[:3, 3]]
+        return desired_features(rect, T)[0]
 
     T_star = visp_pose([0, 0, 1.0], [0, 0, 0])
     a_star = polygon_moments(view(T_star), 0)[0, 0]
@@ -804,7 +796,7 @@ def reference_cases() -> list[dict[str, object]]:
         e = moment_features(M, a_star, 1.0) - s_star
         if e @ e < 1e-8:
             break
-        L = moment_features_interaction_matrix(M, inverse_depth_plane(plane(T)), a_star, 1.0)
+        L = moment_features_interaction_matrix(M, inverse_depth_plane(plane_in_camera(T)), a_star, 1.0)
         T_next = moved(T, servo_law(e, L, interaction="current", gain=0.4))
         path += float(np.linalg.norm(se3.inverse(T_next)[:3, 3] - se3.inverse(T)[:3, 3]))
         T, updates = T_next, updates + 1
