@@ -701,8 +701,8 @@ def features_part(episodes: int, seed: int, out: Path, tuning_episodes: int = FE
     seeds TUNING_SEED + i: max success, then min mean steps, then the smaller gain), then evaluated on
     the evaluation seeds, on each env's tiers (or ``tiers``); returns the markdown report."""
     from ibvs_gym import policies
-    from ibvs_gym.evaluation import evaluate, vector_env
-    from ibvs_gym.tuning import GRIDS, TUNING_SEED, score
+    from ibvs_gym.evaluation import vector_env
+    from ibvs_gym.tuning import GRIDS, TUNING_SEED, tune_gain
 
     rows, records = [], []
     for env_id, (env_tiers, cls_name, names) in FEATURE_ENVS.items():
@@ -710,15 +710,11 @@ def features_part(episodes: int, seed: int, out: Path, tuning_episodes: int = FE
         for tier in env_tiers if tiers is None else tiers:
             template = vector_env(1, tier, 250, None, env_id=env_id)
             for name, options in names.items():
-                tried = []
-                for gain in GRIDS["gain"]:
-                    policy = cls.from_env(template, gain=gain, **options)
-                    success, steps = score(evaluate(policy, name, tier, tuning_episodes, TUNING_SEED, env_id=env_id),
-                                           250)  # fmt: skip
-                    tried.append((success, -steps, -gain))
-                success, _, gain = max(tried)
-                label = f"{name} (gain {-gain:g}, tuned: {100 * success:.0f} %)"
-                policy = cls.from_env(template, gain=-gain, **options)
+                make = lambda g, c=cls, t=template, o=options: c.from_env(t, gain=g, **o)  # noqa: E731
+                tuned = tune_gain(make, GRIDS["gain"], name, tier, tuning_episodes, env_id=env_id)
+                gain = tuned["gain"]
+                label = f"{name} (gain {gain:g}, tuned: {100 * tuned['success']:.0f} %)"
+                policy = cls.from_env(template, gain=gain, **options)
                 recs = evaluate_batch(policy, label, [(tier, None)], episodes, EVAL_SEED_BASE + seed, env_id=env_id)[0]
                 records += [replace(r, tier=f"{env_id[9:]}:{tier}") for r in recs]
                 m = summarize(recs)

@@ -13,7 +13,7 @@ provenance; ``ibvs_gym.baselines.tuned(name, tier)`` reads it.
 from __future__ import annotations
 
 import itertools
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from typing import Any
 
 import numpy as np
@@ -90,17 +90,34 @@ def tune(
     out: dict[str, dict[str, Any]] = {}
     for name in names or [n for n, b in BASELINES.items() if b.in_env]:
         b = BASELINES[name]
-        rows = []
-        for gain in grid(b):
-            recs = evaluate(b.policy(template, gain), name, tier, episodes, TUNING_SEED,
-                            max_episode_steps=max_episode_steps, env_id=env_id)  # fmt: skip
-            success, steps = score(recs, max_episode_steps)
-            rows.append({"gain": gain_to_json(gain), "success": success, "steps_mean": steps})
-            if progress is not None:
-                progress(f"{tier} {name} gain {gain_to_json(gain)}: success {100 * success:.1f} %, steps {steps:.1f}")
-        best = max(rows, key=lambda r: (r["success"], -r["steps_mean"], -_size(r["gain"])))
-        out[name] = {**best, "grid": rows}
+        out[name] = tune_gain(lambda g, b=b: b.policy(template, g), grid(b), name, tier, episodes, max_episode_steps,
+                              progress, env_id)  # fmt: skip
     return out
+
+
+def tune_gain(
+    make_policy: Callable[[Gain], Any],
+    gains: Iterable[Gain],
+    name: str,
+    tier: str,
+    episodes: int = 200,
+    max_episode_steps: int = 250,
+    progress: Callable[[str], None] | None = None,
+    env_id: str | None = None,
+) -> dict[str, Any]:
+    """One policy's gain from ``gains`` on ``episodes`` tuning episodes of a tier (seeds TUNING_SEED + i):
+    max success, then min mean steps (failures count ``max_episode_steps``), then the smaller gain;
+    {"gain", "success", "steps_mean", "grid": [...]}."""
+    rows = []
+    for gain in gains:
+        recs = evaluate(make_policy(gain), name, tier, episodes, TUNING_SEED, max_episode_steps=max_episode_steps,
+                        env_id=env_id)  # fmt: skip
+        success, steps = score(recs, max_episode_steps)
+        rows.append({"gain": gain_to_json(gain), "success": success, "steps_mean": steps})
+        if progress is not None:
+            progress(f"{tier} {name} gain {gain_to_json(gain)}: success {100 * success:.1f} %, steps {steps:.1f}")
+    best = max(rows, key=lambda r: (r["success"], -r["steps_mean"], -_size(r["gain"])))
+    return {**best, "grid": rows}
 
 
 def _size(gain: float | dict[str, float]) -> float:
