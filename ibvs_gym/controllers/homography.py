@@ -29,6 +29,7 @@ import numpy as np
 from ibvs_gym._checks import as_point_pair, check_limit
 from ibvs_gym.controllers import kernels
 from ibvs_gym.controllers.gains import check_constant_gain
+from ibvs_gym.controllers.hybrid import check_on_failure, per_camera
 
 
 def euclidean_homography(xy: np.ndarray, xy_star: np.ndarray) -> np.ndarray:
@@ -63,13 +64,11 @@ class HomographyVS:
         self, gain: float = 1.0, gain_rotation: float | None = None, *, max_linear: float | None = None,
         max_angular: float | None = None, on_failure: str = "raise",
     ) -> None:  # fmt: skip
-        if on_failure not in ("raise", "zero"):
-            raise ValueError(f"on_failure must be 'raise' or 'zero', got {on_failure!r}")
+        self.on_failure = check_on_failure(on_failure)
         self.gain = check_constant_gain(gain)
         self.gain_rotation = self.gain if gain_rotation is None else check_constant_gain(gain_rotation)
         self.max_linear = check_limit(max_linear, "max_linear")
         self.max_angular = check_limit(max_angular, "max_angular")
-        self.on_failure = on_failure
         self.failed: np.ndarray | None = None
         #: The last call's error (e_v, e_w), (6,) or (B, 6).
         self.error: np.ndarray | None = None
@@ -101,21 +100,15 @@ class HomographyVS:
         b, n = pts.shape[:2]
         if n < 4:
             raise ValueError(f"xy: the homography needs at least 4 points, got {n}")
-        errors = np.zeros((b, 6))
-        failed = np.zeros(b, dtype=bool)
-        for i in range(b):
-            try:
-                H = euclidean_homography(pts[i], star[i])
-            except ValueError:
-                if self.on_failure == "raise":
-                    raise
-                failed[i] = True
-                continue
-            m_star = np.r_[star[i].mean(axis=0), 1.0]
-            A = H - H.T
-            errors[i] = np.r_[(H - np.eye(3)) @ m_star, A[2, 1], A[0, 2], A[1, 0]]
-        self.failed, self.error = failed, (errors[0] if single else errors)
-        twist = np.c_[self.gain * errors[:, :3], self.gain_rotation * errors[:, 3:]]
-        twist[failed] = 0.0
+        twist, errors, self.failed = per_camera(lambda i: self._one(pts[i], star[i]), b, self.on_failure)
+        self.error = errors[0] if single else errors
         twist = kernels.saturate(twist, self.max_linear, self.max_angular)
         return twist[0] if single else twist
+
+    def _one(self, xy: np.ndarray, xy_star: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(twist, error (e_v, e_w)) of one camera."""
+        H = euclidean_homography(xy, xy_star)
+        m_star = np.r_[xy_star.mean(axis=0), 1.0]
+        A = H - H.T
+        e = np.r_[(H - np.eye(3)) @ m_star, A[2, 1], A[0, 2], A[1, 0]]
+        return np.r_[self.gain * e[:3], self.gain_rotation * e[3:]], e

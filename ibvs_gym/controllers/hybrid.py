@@ -32,6 +32,8 @@ References:
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import cv2
 import numpy as np
 
@@ -93,6 +95,30 @@ def homography_motion(xy: np.ndarray, xy_star: np.ndarray) -> tuple[np.ndarray, 
     return R.T, R + np.outer(t, n)
 
 
+def check_on_failure(on_failure: str) -> str:
+    """The homography laws' ``on_failure`` ("raise" or "zero")."""
+    if on_failure not in ("raise", "zero"):
+        raise ValueError(f"on_failure must be 'raise' or 'zero', got {on_failure!r}")
+    return on_failure
+
+
+def per_camera(
+    one: Callable[[int], tuple[np.ndarray, np.ndarray]], b: int, on_failure: str
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(twists (b, 6), errors (b, 6), failed (b,)) of ``one(i)`` for each camera i: a view with no usable
+    homography (a ValueError) raises, or with on_failure="zero" leaves that camera a zero twist, marked."""
+    twist, errors = np.zeros((b, 6)), np.zeros((b, 6))
+    failed = np.zeros(b, dtype=bool)
+    for i in range(b):
+        try:
+            twist[i], errors[i] = one(i)
+        except ValueError:
+            if on_failure == "raise":
+                raise
+            failed[i] = True
+    return twist, errors, failed
+
+
 class HybridVS:
     """2 1/2 D visual servoing from point correspondences of a planar target (see the module docstring).
 
@@ -108,9 +134,7 @@ class HybridVS:
         self, gain: float = 1.0, *, max_linear: float | None = None, max_angular: float | None = None,
         on_failure: str = "raise",
     ) -> None:  # fmt: skip
-        if on_failure not in ("raise", "zero"):
-            raise ValueError(f"on_failure must be 'raise' or 'zero', got {on_failure!r}")
-        self.on_failure = on_failure
+        self.on_failure = check_on_failure(on_failure)
         #: (B,) which cameras got the zero twist of on_failure="zero" in the last call.
         self.failed: np.ndarray | None = None
         self.gain = check_constant_gain(gain)
@@ -152,16 +176,7 @@ class HybridVS:
         if n < 4:
             raise ValueError(f"xy: the homography needs at least 4 points, got {n}")
         zs = as_checked_depths(Z_star, b, n, "Z_star")
-        twist, errors = np.zeros((b, 6)), np.zeros((b, 6))
-        failed = np.zeros(b, dtype=bool)
-        for i in range(b):
-            try:
-                twist[i], errors[i] = self._one(pts[i], star[i], zs[i])
-            except ValueError:
-                if self.on_failure == "raise":
-                    raise
-                failed[i] = True
-        self.failed = failed
+        twist, errors, self.failed = per_camera(lambda i: self._one(pts[i], star[i], zs[i]), b, self.on_failure)
         twist = kernels.saturate(twist, self.max_linear, self.max_angular)
         self.error = errors[0] if single else errors
         return twist[0] if single else twist
