@@ -247,3 +247,6 @@ def test_success_bonus_and_failure_penalty_are_arguments():
     for name in ("success_bonus", "failure_penalty", "action_cost"):
         with pytest.raises(ValueError, match=rf"^{name} "):
             PointServoEnv(**{name: -1.0})
+    env = PointServoEnv(success_bonus=2**64)  # an int beyond int64 is a float weight, not an object array
+    env.reset(seed=0)
+    assert np.isfinite(env.step(np.zeros(6, dtype=np.float32))[1])

@@ -54,6 +54,9 @@ class RewardWeights:
                 or not (math.isfinite(value) and value >= 0)
             ):
                 raise ValueError(f"{name} must be finite and >= 0, got {value!r}")
+            # a float, as declared: an int beyond int64 (2**64) would make the compiled kernel's weights
+            # an object array (found by the random-values test)
+            object.__setattr__(self, name, float(value))
 
 
 @njit
