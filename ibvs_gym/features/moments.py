@@ -90,6 +90,33 @@ def polygon_moments(xy: np.ndarray, order: int) -> np.ndarray:
     return M * sign[..., None, None]
 
 
+def image_moments(mask: np.ndarray, K: np.ndarray, order: int) -> np.ndarray:
+    """Raw moments M (order + 1, order + 1) of the region of a binary image ``mask`` (H, W), as
+    ``polygon_moments``'s: each pixel of the region (pixel (i, j) at u = j, v = i) counts as its
+    footprint 1 / (fx fy) at its centre's normalized coordinates ((u - cx) / fx, (v - cy) / fy).
+
+    The discrete sums approximate the region's integrals to within its boundary's pixels: for a
+    rectangle 240 x 120 px, m00 to about 0.3 % (tests/test_photometric_mujoco.py).
+
+    Raises:
+        ValueError: on a bad shape or order, or an empty region.
+    """
+    m = np.asarray(mask)
+    if m.ndim != 2:
+        raise ValueError(f"mask must be a binary image (H, W), got shape {m.shape}")
+    if not isinstance(order, int) or not 0 <= order <= 10:
+        raise ValueError(f"order must be an integer in [0, 10], got {order!r}")
+    Kf = as_array(K, "K")
+    v, u = np.nonzero(m)
+    if v.size == 0:
+        raise ValueError("mask: the region is empty (the target is not in the image)")
+    fx, fy, cx, cy = Kf[0, 0], Kf[1, 1], Kf[0, 2], Kf[1, 2]
+    x, y = (u - cx) / fx, (v - cy) / fy
+    xp, yp = np.vander(x, order + 1, increasing=True), np.vander(y, order + 1, increasing=True)
+    M = (xp.T @ yp) / (fx * fy)
+    return np.where(np.add.outer(np.arange(order + 1), np.arange(order + 1)) <= order, M, 0.0)
+
+
 def inverse_depth_plane(plane: np.ndarray) -> np.ndarray:
     """(A, B, C) (..., 3) with 1/Z = A x + B y + C on the plane n . X + D = 0 (..., 4): -(n) / D."""
     p = as_array(plane, "plane")
