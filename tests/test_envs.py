@@ -323,3 +323,10 @@ def test_disabled_autoreset_leaves_finished_rows_to_the_caller():
     for i in range(3):
         np.testing.assert_array_equal(obs[i], singles[i].reset()[0])
     np.testing.assert_array_equal(obs[3:], vobs[3:])
+
+
+def test_autoreset_mode_by_enum_value_or_name_and_a_bad_one_named():
+    for mode in (AutoresetMode.SAME_STEP, "SameStep", "SAME_STEP", "same_step"):
+        assert PointServoVectorEnv(1, autoreset_mode=mode).autoreset_mode is AutoresetMode.SAME_STEP
+    with pytest.raises(ValueError, match=r"^autoreset_mode must be NEXT_STEP, SAME_STEP or DISABLED, got 'later'"):
+        PointServoVectorEnv(1, autoreset_mode="later")

@@ -85,8 +85,10 @@ class PointServoVectorEnv(VectorEnv):
         num_envs = as_int(num_envs, "num_envs", low=1, high=100_000)  # ~2 kB of state a sub-env
         if max_episode_steps is not None:
             max_episode_steps = as_int(max_episode_steps, "max_episode_steps", low=1)
-        try:
-            self.autoreset_mode = AutoresetMode(autoreset_mode)
+        try:  # the enum, its value ("NextStep") or its name ("NEXT_STEP", as the error below names them)
+            name = autoreset_mode.upper() if isinstance(autoreset_mode, str) else None
+            members = AutoresetMode.__members__
+            self.autoreset_mode = members[name] if name in members else AutoresetMode(autoreset_mode)
         except ValueError:
             modes = "NEXT_STEP, SAME_STEP or DISABLED"
             raise ValueError(f"autoreset_mode must be {modes}, got {autoreset_mode!r}") from None
