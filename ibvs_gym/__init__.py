@@ -60,7 +60,7 @@ _FEATURE_ENTRY_POINTS = {
     "ibvs_gym/EllipseServo-v0": ("ellipse_servo", "EllipseServo", True),
     "ibvs_gym/MomentServo-v0": ("moment_servo", "MomentServo", True),
     "ibvs_gym/StereoServo-v0": ("stereo_servo", "StereoServo", True),
-    "ibvs_gym/PhotometricServo-v0": ("photometric_servo", "PhotometricServo", False),  # each step renders
+    "ibvs_gym/PhotometricServo-v0": ("photometric_servo", "PhotometricServo", True),
 }
 FEATURE_ENV_IDS = tuple(_FEATURE_ENTRY_POINTS)
 for _id, (_module, _prefix, _vector) in _FEATURE_ENTRY_POINTS.items():

@@ -827,9 +827,10 @@ class StereoIBVSPolicy(_FeatureEnvPolicy):
 
 class PhotometricVSPolicy:
     """Photometric servoing (Collewet & Marchand 2011, ViSP's photometric example's law) as a policy of
-    PhotometricServo-v0: e = I - I* over the pixels ``border`` px inside, L* from the desired image's
-    gradients at the desired plane's depth (the env's desired pose), and the Levenberg-Marquardt twist
-    -gain (H* + mu diag(H*))^-1 L*^T e, saturated by one common factor to the env's limits."""
+    PhotometricServo-v0 (single or its native vector form): e = I - I* over the pixels ``border`` px inside,
+    L* from the desired image's gradients at the desired plane's depth (the env's desired pose), and the
+    Levenberg-Marquardt twist -gain (H* + mu diag(H*))^-1 L*^T e, saturated by one common factor to the
+    env's limits."""
 
     stateless = True
 
@@ -845,7 +846,7 @@ class PhotometricVSPolicy:
         w, h = u.image_size
         self.border = max(2, w // 32) if border is None else int(border)
         self.limits = np.r_[np.full(3, cfg.max_linear), np.full(3, cfg.max_angular)]
-        self.observation_space, self.action_space = u.observation_space, u.action_space
+        self.observation_space, self.action_space = env_spaces(u)
         desired = u.desired_image.astype(np.float64)
         self.L_star = luminance_interaction_matrix(*image_gradients(desired), u.K, abs(u.plane_depth), self.border)
         H = self.L_star.T @ self.L_star

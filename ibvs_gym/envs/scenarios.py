@@ -16,14 +16,16 @@ frame is T_c_o = exp(delta) @ T_cd_o with delta drawn as below (translation in m
 | `flip_noisy`     | +-0.03       | -0.1 .. +0.2 | +-(175 .. 180)         | +-5  | NOISY | static  |
 | `border_roll_noisy` | +-0.35    | -0.1 .. +0.5 | +-(60 .. 150)          | +-10 | NOISY | static  |
 | `noisy_correlated` | as nominal |              |                        |      | NOISY_CORRELATED | static |
+| `near` (LOCAL_TIERS) | +-0.05   | -0.1 .. +0.2 | +-20                   | +-5  | none  | static  |
 
 `fov_critical` and `border_roll_noisy` keep only starts whose closest point is 5-40 px from the image
-border. NOISY_CORRELATED: NOISY with the per-point depth bias replaced by one depth scale per episode,
-+-20 %. The last four were built to separate the methods; with the IBVS laws tuned, two did
+border. `near` is the direct (photometric) methods' tier, outside the point benchmark's (TIERS).
+NOISY_CORRELATED: NOISY with the per-point depth bias replaced by one depth scale per episode, +-20 %.
+The four after `tracking` were built to separate the methods; with the IBVS laws tuned, two did
 (large_rotation_noisy: the best tuned IBVS law, mpj, 88 %; flip_noisy: partitioned IBVS 82.5 %) and are
 the goal check's tiers (``SEPARATING_TIERS``); border_roll_noisy (mpj 97.5 %) and noisy_correlated
-(100 %) did not and stay as robustness tiers. The tuned 2 1/2 D law (``controllers.HybridVS``) solves
-100 % of every static tier, so with it none separates (see the README).
+(100 %) did not and stay as robustness tiers. The tuned 2 1/2 D law (``controllers.HybridVS``) solves 100 %
+of every static tier, so with it none separates (see the README).
 
 NOISY: pixel noise sigma 1 px, depth bias +-20 % per point and episode, depth noise 2 %, intrinsics
 error +-5 % (fx, fy, cx, cy each, per episode), one step of action latency, 2 % feature dropout.
@@ -201,9 +203,15 @@ TIERS: dict[str, Tier] = {
 #: once tuned; they stay as robustness tiers.
 SEPARATING_TIERS = ("large_rotation_noisy", "flip_noisy")
 
+#: Tiers of the direct (photometric) methods, whose basin is local: starts whose image mostly overlaps the
+#: desired one. Not among TIERS (the point benchmark's tiers, which its tables and tuned baselines
+#: cover); ``get_tier`` and the envs' ``tier`` argument know them.
+LOCAL_TIERS: dict[str, Tier] = {"near": Tier("near", 0.05, (-0.1, 0.2), (0.0, 20.0), 5.0)}
+
 
 def get_tier(name: str) -> Tier:
-    """The tier called ``name`` (a key of TIERS)."""
-    if not isinstance(name, str) or name not in TIERS:
-        raise ValueError(f"tier must be one of {sorted(TIERS)}, got {name!r}")
-    return TIERS[name]
+    """The tier called ``name`` (a key of TIERS or LOCAL_TIERS)."""
+    known = {**TIERS, **LOCAL_TIERS}
+    if not isinstance(name, str) or name not in known:
+        raise ValueError(f"tier must be one of {sorted(known)}, got {name!r}")
+    return known[name]
