@@ -150,6 +150,26 @@ def photometric_speeds(repeats: int) -> list[tuple[str, float]]:
     return out
 
 
+def photometric_env_speeds(repeats: int, n: int = 64) -> list[tuple[str, float, float]]:
+    """PhotometricServo-v0's native vector env (n rows): env-steps/s (each row's image rendered) and the
+    photometric policy's decisions/s, per renderer, at 320x240 and 84x84."""
+    from ibvs_gym.policies import PhotometricVSPolicy
+
+    acts = np.random.default_rng(0).uniform(-0.05, 0.05, (5, n, 6)).astype(np.float32)
+    out = []
+    for renderer in ("opencv", "mujoco"):
+        for w, h in ((320, 240), (84, 84)):
+            env = gym.make_vec("ibvs_gym/PhotometricServo-v0", num_envs=n, vectorization_mode="vector_entry_point",
+                               image_width=w, image_height=h, renderer=renderer)  # fmt: skip
+            obs, _ = env.reset(seed=0)
+            env_rate = len(acts) * n / best(lambda e=env: [e.step(a) for a in acts], repeats)
+            policy = PhotometricVSPolicy.from_env(env, 40.0)
+            policy_rate = 5 * n / best(lambda p=policy, o=obs: [p.predict(o) for _ in range(5)], repeats)
+            out.append((f"PhotometricServo-v0, {renderer}, {w}x{h}", env_rate, policy_rate))
+            env.close()
+    return out
+
+
 def mj_step_ceiling(repeats: int) -> tuple[float, float]:
     """MuJoCo's raw rate on the arm's model: mj_step calls/s (one MjData, nstep=1000 in one call), and the
     env-steps/s they allow (the physics mode runs dt / timestep mj_steps per env step)."""
@@ -227,6 +247,9 @@ def main() -> None:
     print(f"| {'feature type':40} | {'env-steps/s':>14} | {'policy decisions/s':>18} |")
     print(f"|{'-' * 42}|{'-' * 16}|{'-' * 20}|")
     for label, env_rate, policy_rate in feature_speeds(r, n):
+        print(f"| {label:40} | {env_rate:14,.0f} | {policy_rate:18,.0f} |")
+    print()
+    for label, env_rate, policy_rate in photometric_env_speeds(r):
         print(f"| {label:40} | {env_rate:14,.0f} | {policy_rate:18,.0f} |")
     print()
     for label, rate in photometric_speeds(r):

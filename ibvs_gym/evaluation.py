@@ -198,7 +198,10 @@ def evaluate_batch(
             a_k = action[bounds[k] : bounds[k + 1]]
             obs[k], _, te, tr, info = venv.step(a_k)
             rec.step(a_k, te, tr, info)
-    return [rec.episodes(name, tier, seed) for (tier, _), rec in zip(runs, recorders, strict=True)]
+    out = [rec.episodes(name, tier, seed) for (tier, _), rec in zip(runs, recorders, strict=True)]
+    for venv in venvs:  # a renderer's context (a MuJoCo env's) is freed now, not at garbage collection
+        venv.close()
+    return out
 
 
 class _Recorder:

@@ -37,6 +37,9 @@ GRIDS: dict[str, Any] = {
     "gain": [0.5, 1.0, 2.0, 4.0, 8.0, 12.0, 16.0, 20.0, 25.0, 32.0, 40.0],
     "pbvs_gain": [0.5, 1.0, 2.0, 4.0, 8.0, 16.0, 25.0, 40.0],
     "kp": KP_GRID,
+    # the photometric law's Levenberg-Marquardt damping (mu diag(H*)) shortens its steps: its optimum
+    # lies near 40-50 (tried up to 128 on the `near` and nominal tiers' tuning episodes; 64 and above fail)
+    "photometric_gain": [8.0, 16.0, 25.0, 32.0, 40.0, 50.0, 64.0, 80.0],
     "adaptive": {"gain_at_zero": [4.0, 8.0, 16.0, 25.0, 40.0], "gain_at_inf": [0.5, 1.0, 2.0, 4.0],
                  "slope_at_zero": [10.0, 30.0, 100.0]},
 }  # fmt: skip
@@ -104,14 +107,15 @@ def tune_gain(
     max_episode_steps: int = 250,
     progress: Callable[[str], None] | None = None,
     env_id: str | None = None,
+    env_kwargs: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """One policy's gain from ``gains`` on ``episodes`` tuning episodes of a tier (seeds TUNING_SEED + i):
-    max success, then min mean steps (failures count ``max_episode_steps``), then the smaller gain;
-    {"gain", "success", "steps_mean", "grid": [...]}."""
+    """One policy's gain from ``gains`` on ``episodes`` tuning episodes of a tier (seeds TUNING_SEED + i;
+    the env ``env_id`` made with ``env_kwargs``): max success, then min mean steps (failures count
+    ``max_episode_steps``), then the smaller gain; {"gain", "success", "steps_mean", "grid": [...]}."""
     rows = []
     for gain in gains:
         recs = evaluate(make_policy(gain), name, tier, episodes, TUNING_SEED, max_episode_steps=max_episode_steps,
-                        env_id=env_id)  # fmt: skip
+                        env_id=env_id, env_kwargs=env_kwargs)  # fmt: skip
         success, steps = score(recs, max_episode_steps)
         rows.append({"gain": gain_to_json(gain), "success": success, "steps_mean": steps})
         if progress is not None:

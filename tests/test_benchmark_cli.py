@@ -70,22 +70,30 @@ def test_the_arm_part_reports_every_env_tier_and_baseline(tmp_path, benchmark_cl
 
 
 def test_the_features_part_tunes_then_reports_every_env_tier_and_baseline(tmp_path, benchmark_cli, monkeypatch):
-    """Three episodes a row after a 10-episode tuning over two gains, on two tiers of every env: one row
-    per (env, tier, baseline), the gain it names one of the grid's, its episodes in features/episodes.csv."""
+    """Three episodes a row after a 10-episode tuning over two gains, on two tiers of every env (the
+    photometric env's second with env kwargs): one row per (env, tier, baseline), the gain it names one of
+    its grid's, its episodes in features/episodes.csv; the four reference cases (the moments exact and
+    from MuJoCo's binary image, the photometric images warped and from MuJoCo)."""
     from ibvs_gym.tuning import GRIDS
 
     monkeypatch.setitem(GRIDS, "gain", [1.0, 4.0])
-    small = {k: (("nominal", "noisy"), cls, rows) for k, (_, cls, rows) in benchmark_cli.FEATURE_ENVS.items()}
+    monkeypatch.setitem(GRIDS, "photometric_gain", [16.0, 40.0])
+    small = {
+        k: (("nominal", ("near", {"image_noise": 2.0}) if "Photometric" in k else "noisy"), cls, rows, *grid)
+        for k, (_, cls, rows, *grid) in benchmark_cli.FEATURE_ENVS.items()
+    }
     monkeypatch.setattr(benchmark_cli, "FEATURE_ENVS", small)
     report = benchmark_cli.features_part(3, 0, tmp_path, tuning_episodes=10)
     table, cases = report.split("## Reference cases")
     rows = [line.split("|")[1:-1] for line in table.splitlines() if line.startswith("| ") and "---" not in line][1:]
     case_rows = [line for line in cases.splitlines() if line.startswith("| ") and "---" not in line][1:]
-    assert len(case_rows) == 2 and "| 553 " in case_rows[0], case_rows  # the moment-polygon case's updates
-    expected = sum(len(tiers) * len(names) for tiers, _, names in benchmark_cli.FEATURE_ENVS.values())
+    assert len(case_rows) == 4 and "| 553 " in case_rows[0], case_rows  # the moment-polygon case's updates
+    assert "binary image" in case_rows[1] and "MuJoCo's textured plane" in case_rows[3]
+    expected = sum(len(tiers) * len(names) for tiers, _, names, *_ in small.values())
     assert len(rows) == expected
     for row in rows:
         gain = float(re.search(r"\(gain (\S+), tuned", row[2]).group(1))
-        assert gain in GRIDS["gain"], row
+        assert gain in GRIDS["photometric_gain" if "Photometric" in row[0] else "gain"], row
+    assert any(r[1].strip() == "near, image noise 2.0" for r in rows)
     lines = (tmp_path / "features" / "episodes.csv").read_text().strip().splitlines()
     assert len(lines) == 1 + 3 * expected
