@@ -55,10 +55,29 @@ def test_observation_is_the_moments_of_the_projected_rectangle():
         obs = env.step(np.full(6, 0.1, dtype=np.float32))[0]
 
 
-def test_vector_env_equals_single_envs():
+def test_the_kept_desired_values_are_those_computed_afresh():
+    """On noisy (the desired blocks change at each reset, with the believed intrinsics), every step's
+    observation equals a new MomentObservation's (no kept values) of the same point observations."""
+    from ibvs_gym.envs.moment_servo import MomentObservation
+
+    venv = gym.make_vec(ENV, num_envs=4, vectorization_mode="vector_entry_point", max_episode_steps=5, tier="noisy")
+    obs, _ = venv.reset(seed=2)
+    rng, changed = np.random.default_rng(0), 0
+    for _ in range(30):
+        before = obs[:, venv.moments.slices["features_star"]]
+        obs, *_ = venv.step(rng.uniform(-0.3, 0.3, (4, 6)).astype(np.float32))
+        np.testing.assert_array_equal(obs, MomentObservation(venv.config)(venv.core.obs))
+        changed += int((obs[:, venv.moments.slices["features_star"]] != before).any(axis=1).sum())
+    assert changed >= 8  # rows did reset with new desired values
+
+
+@pytest.mark.parametrize("tier", ["nominal", "noisy"])
+def test_vector_env_equals_single_envs(tier):
+    """Also on noisy, whose believed intrinsics change the desired blocks at each row's reset (the
+    observation keeps the desired region's values per row and recomputes a row's when they change)."""
     n = 3
-    venv = gym.make_vec(ENV, num_envs=n, vectorization_mode="vector_entry_point", max_episode_steps=20)
-    singles = [gym.make(ENV, max_episode_steps=20) for _ in range(n)]
+    venv = gym.make_vec(ENV, num_envs=n, vectorization_mode="vector_entry_point", max_episode_steps=20, tier=tier)
+    singles = [gym.make(ENV, max_episode_steps=20, tier=tier) for _ in range(n)]
     assert_vector_equals_singles(venv, singles, 9, 50, np.random.default_rng(3), 0.5)
 
 

@@ -58,6 +58,7 @@ class MomentObservation:
                                    -np.ones(6)]).astype(np.float32)  # fmt: skip
         self.high = np.concatenate([np.full(2 * 6 + 2 * len(PQ), big), [1, 1, 1, 0] * 2, np.ones(n),
                                     np.ones(6)]).astype(np.float32)  # fmt: skip
+        self._cache: tuple[np.ndarray, ...] | None = None  # the desired blocks' values (``_desired``)
 
     def space(self) -> spaces.Box:
         return spaces.Box(self.low, self.high, dtype=np.float32)
@@ -94,13 +95,29 @@ class MomentObservation:
             flat[rows] = np.stack([M[good][:, p, q] for p, q in PQ], axis=-1)
         return feats, flat
 
+    def _desired(self, xy_star: np.ndarray, z_star: np.ndarray) -> tuple[np.ndarray, ...]:
+        """(plane*, a*, Z*, features*, moments*) of the desired blocks (B, n, 2), (B, n): the rows whose
+        desired blocks differ from the last call's are computed, the others kept (they change only at a
+        reset, with the believed intrinsics; each row's values are those of computing it alone)."""
+        key = np.concatenate([xy_star.reshape(len(xy_star), -1), z_star], axis=-1)
+        cached = self._cache is not None and self._cache[0].shape == key.shape
+        rows = np.flatnonzero((key != self._cache[0]).any(axis=-1)) if cached else np.arange(len(key))
+        if not cached:
+            self._cache = (key.copy(), np.zeros((len(key), 4)), np.zeros(len(key)), np.zeros(len(key)),
+                           np.zeros((len(key), 6)), np.zeros((len(key), len(PQ))))  # fmt: skip
+        c = self._cache
+        if rows.size:
+            plane_star = fit_plane(xy_star[rows], z_star[rows])
+            z = -plane_star[:, 3] / plane_star[:, 2]
+            a = polygon_moments(xy_star[rows], 0)[:, 0, 0]
+            f, m = self._region(xy_star[rows], a, z)
+            c[0][rows], c[1][rows], c[2][rows], c[3][rows], c[4][rows], c[5][rows] = key[rows], plane_star, a, z, f, m
+        return c[1], c[2], c[3], c[4], c[5]
+
     def __call__(self, point_obs: np.ndarray) -> np.ndarray:
         """float32 (B, dim) of point observations (B, 7n + 6)."""
         p = self.layout.split(np.asarray(point_obs, dtype=np.float64))
-        plane_star = fit_plane(p["xy_star"], p["z_star"])
-        z_star = -plane_star[:, 3] / plane_star[:, 2]
-        a_star = polygon_moments(p["xy_star"], 0)[:, 0, 0]
-        f_star, m_star = self._region(p["xy_star"], a_star, z_star)
+        plane_star, a_star, z_star, f_star, m_star = self._desired(p["xy_star"], p["z_star"])
         f, m = self._region(p["xy"], a_star, z_star)
         out = np.concatenate([f, f_star, m, m_star, fit_plane(p["xy"], p["z"]), plane_star, p["visible"],
                               p["prev_action"]], axis=-1)  # fmt: skip

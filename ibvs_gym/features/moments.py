@@ -76,13 +76,15 @@ def polygon_moments(xy: np.ndarray, order: int) -> np.ndarray:
     xp, yp = np.roll(x, 1, axis=-1), np.roll(y, 1, axis=-1)  # vertex i - 1
     cross = xp * y - x * yp
     M = np.zeros((*v.shape[:-2], order + 1, order + 1))
+    # the powers once (the same values as x**k in the sum: the moments are unchanged, bitwise)
+    px, pxp, py, pyp = ([a**k for k in range(order + 1)] for a in (x, xp, y, yp))
     for p in range(order + 1):
         for q in range(order + 1 - p):
             inner = np.zeros_like(x)
             for k in range(p + 1):
                 for ll in range(q + 1):
                     c = comb(k + ll, ll) * comb(p + q - k - ll, q - ll)
-                    inner += c * x**k * xp ** (p - k) * y**ll * yp ** (q - ll)
+                    inner += c * px[k] * pxp[p - k] * py[ll] * pyp[q - ll]
             M[..., p, q] = (cross * inner).sum(axis=-1) / ((p + q + 2) * (p + q + 1) * comb(p + q, p))
     sign = np.sign(M[..., 0, 0])
     if (np.abs(M[..., 0, 0]) < MIN_AREA).any():
@@ -210,11 +212,12 @@ def central_moments(M: np.ndarray, order: int) -> np.ndarray:
     m = np.asarray(M)
     xg, yg = m[..., 1, 0] / m[..., 0, 0], m[..., 0, 1] / m[..., 0, 0]
     mu = np.zeros((*m.shape[:-2], order + 1, order + 1), dtype=m.dtype)
+    px, py = [(-xg) ** j for j in range(order + 1)], [(-yg) ** j for j in range(order + 1)]  # the same values
     for p in range(order + 1):
         for q in range(order + 1 - p):
             for k in range(p + 1):
                 for ll in range(q + 1):
-                    mu[..., p, q] += comb(p, k) * comb(q, ll) * (-xg) ** (p - k) * (-yg) ** (q - ll) * m[..., k, ll]
+                    mu[..., p, q] += comb(p, k) * comb(q, ll) * px[p - k] * py[q - ll] * m[..., k, ll]
     return mu
 
 
@@ -239,12 +242,15 @@ def _complex_step(f: Any, M: np.ndarray, order: int) -> np.ndarray:
     """d f / d m_pq (..., F, order + 1, order + 1) of f(M) (..., F) at real M by the complex step
     (f(M + i h e_pq).imag / h: exact to rounding, no cancellation; Squire & Trapp, SIAM Review 1998)."""
     h = 1e-30
-    out = np.zeros((*M.shape[:-2], 2, order + 1, order + 1))
-    for p in range(order + 1):
-        for q in range(order + 1 - p):
-            step = M[..., : order + 1, : order + 1].astype(np.complex128)
-            step[..., p, q] += 1j * h
-            out[..., p, q] = f(step).imag / h
+    pq = [(p, q) for p in range(order + 1) for q in range(order + 1 - p)]
+    # every step in one call of f: a new axis of len(pq) perturbed copies (one call instead of len(pq))
+    step = np.repeat(M[..., None, : order + 1, : order + 1].astype(np.complex128), len(pq), axis=-3)
+    for k, (p, q) in enumerate(pq):
+        step[..., k, p, q] += 1j * h
+    d = f(step).imag / h  # (..., len(pq), F)
+    out = np.zeros((*M.shape[:-2], d.shape[-1], order + 1, order + 1))
+    for k, (p, q) in enumerate(pq):
+        out[..., p, q] = d[..., k, :]
     return out
 
 
