@@ -54,20 +54,21 @@ for _id, (_single, _vector) in _ENTRY_POINTS.items():
         )
 
 #: The envs of the other visual features (issue 13): the same task observed through other features;
-#: id -> (module of ibvs_gym.envs, class prefix, whether it has a native vector form).
+#: id -> (module of ibvs_gym.envs, class prefix): each has the single `{prefix}Env` and the native
+#: vector `{prefix}VectorEnv`.
 _FEATURE_ENTRY_POINTS = {
-    "ibvs_gym/LineServo-v0": ("line_servo", "LineServo", True),
-    "ibvs_gym/EllipseServo-v0": ("ellipse_servo", "EllipseServo", True),
-    "ibvs_gym/MomentServo-v0": ("moment_servo", "MomentServo", True),
-    "ibvs_gym/StereoServo-v0": ("stereo_servo", "StereoServo", True),
-    "ibvs_gym/PhotometricServo-v0": ("photometric_servo", "PhotometricServo", True),
+    "ibvs_gym/LineServo-v0": ("line_servo", "LineServo"),
+    "ibvs_gym/EllipseServo-v0": ("ellipse_servo", "EllipseServo"),
+    "ibvs_gym/MomentServo-v0": ("moment_servo", "MomentServo"),
+    "ibvs_gym/StereoServo-v0": ("stereo_servo", "StereoServo"),
+    "ibvs_gym/PhotometricServo-v0": ("photometric_servo", "PhotometricServo"),
 }
 FEATURE_ENV_IDS = tuple(_FEATURE_ENTRY_POINTS)
-for _id, (_module, _prefix, _vector) in _FEATURE_ENTRY_POINTS.items():
+for _id, (_module, _prefix) in _FEATURE_ENTRY_POINTS.items():
     if _id not in registry:
         register(
             id=_id,
             entry_point=f"ibvs_gym.envs.{_module}:{_prefix}Env",
-            vector_entry_point=f"ibvs_gym.envs.{_module}:{_prefix}VectorEnv" if _vector else None,
+            vector_entry_point=f"ibvs_gym.envs.{_module}:{_prefix}VectorEnv",
             max_episode_steps=MAX_EPISODE_STEPS,
         )
