@@ -32,6 +32,7 @@ from __future__ import annotations
 import argparse
 import csv
 import io
+import itertools
 import json
 import math
 import os
@@ -41,6 +42,7 @@ import tempfile
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -696,8 +698,14 @@ FEATURE_ENVS = {
     # without image noise, in the OpenCV (warping) and MuJoCo renderings
     "ibvs_gym/PhotometricServo-v0": (("nominal", "near", ("near", {"image_noise": 5.0}),
                                       ("near", {"renderer": "mujoco"})), "PhotometricVSPolicy",
-                                     {"photometric VS (Levenberg-Marquardt, mu 0.01)": {}}, "photometric_gain"),
+                                     {"photometric VS (Levenberg-Marquardt)": {}}, "photometric_gain"),
 }  # fmt: skip
+#: Options of a baseline tuned with its gain (each value's gain tuned over the grid, the best pair kept by
+#: the same rule): the Levenberg-Marquardt damping mu of the photometric law (ViSP's example: 0.01;
+#: measured on the tuning episodes: 1.0 is best on near, 0.001 on nominal).
+FEATURE_OPTION_GRIDS: dict[str, dict[str, list[float]]] = {
+    "ibvs_gym/PhotometricServo-v0": {"mu": [0.001, 0.01, 0.1, 1.0]},
+}
 FEATURE_TUNING_EPISODES = 100
 
 
@@ -717,13 +725,24 @@ def features_part(episodes: int, seed: int, out: Path, tuning_episodes: int = FE
             tier, env_kwargs = (entry, None) if isinstance(entry, str) else entry
             shown = ", ".join([tier, *(f"{k.replace('_', ' ')} {v}" for k, v in (env_kwargs or {}).items())])
             template = vector_env(1, tier, 250, env_kwargs, env_id=env_id)
+            option_grid = FEATURE_OPTION_GRIDS.get(env_id, {})
+            extras = [dict(zip(option_grid, v, strict=True)) for v in itertools.product(*option_grid.values())]
             for name, options in names.items():
-                make = lambda g, c=cls, t=template, o=options: c.from_env(t, gain=g, **o)  # noqa: E731
-                tuned = tune_gain(make, gains, name, tier, tuning_episodes, env_id=env_id,
-                                  env_kwargs=env_kwargs)  # fmt: skip
+                best: tuple[tuple[float, float, float], dict[str, Any], dict[str, float]] | None = None
+                for extra in extras:
+                    o = {**options, **extra}
+                    make = lambda g, c=cls, t=template, o=o: c.from_env(t, gain=g, **o)  # noqa: E731
+                    tuned = tune_gain(make, gains, name, tier, tuning_episodes, env_id=env_id,
+                                      env_kwargs=env_kwargs)  # fmt: skip
+                    key = (tuned["success"], -tuned["steps_mean"], -tuned["gain"])
+                    if best is None or key > best[0]:  # ties: the first, the smaller option
+                        best = (key, tuned, extra)
+                assert best is not None
+                _, tuned, extra = best
                 gain = tuned["gain"]
-                label = f"{name} (gain {gain:g}, tuned: {100 * tuned['success']:.0f} %)"
-                policy = cls.from_env(template, gain=gain, **options)
+                shown_extra = "".join(f", {k} {v:g}" for k, v in extra.items())
+                label = f"{name} (gain {gain:g}{shown_extra}, tuned: {100 * tuned['success']:.0f} %)"
+                policy = cls.from_env(template, gain=gain, **options, **extra)
                 recs = evaluate_batch(policy, label, [(tier, env_kwargs)], episodes, EVAL_SEED_BASE + seed,
                                       env_id=env_id)[0]  # fmt: skip
                 records += [replace(r, tier=f"{env_id[9:]}:{shown}") for r in recs]
@@ -744,7 +763,8 @@ def features_part(episodes: int, seed: int, out: Path, tuning_episodes: int = FE
             "# The other visual features",
             "",
             f"{episodes} episodes per row, seeds {EVAL_SEED_BASE + seed} + i (the env part's starts); each baseline "
-            f"tuned over the gain grid {GRIDS['gain']} (the photometric law over {GRIDS['photometric_gain']}) on "
+            f"tuned over the gain grid {GRIDS['gain']} (the photometric law over {GRIDS['photometric_gain']} and its "
+            f"damping mu over {FEATURE_OPTION_GRIDS['ibvs_gym/PhotometricServo-v0']['mu']}) on "
             f"{tuning_episodes} tuning episodes (seeds {TUNING_SEED} + i) of its tier. Success is the corners' pixel "
             "error within tolerance, as PointServo's. The photometric rows' `near` tier (LOCAL_TIERS: +-5 cm, "
             "+-20 deg about the optical axis, +-5 deg tilt) is a direct method's basin; the nominal tier's starts "

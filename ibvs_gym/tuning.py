@@ -37,9 +37,10 @@ GRIDS: dict[str, Any] = {
     "gain": [0.5, 1.0, 2.0, 4.0, 8.0, 12.0, 16.0, 20.0, 25.0, 32.0, 40.0],
     "pbvs_gain": [0.5, 1.0, 2.0, 4.0, 8.0, 16.0, 25.0, 40.0],
     "kp": KP_GRID,
-    # the photometric law's Levenberg-Marquardt damping (mu diag(H*)) shortens its steps: its optimum
-    # lies near 40-50 (tried up to 128 on the `near` and nominal tiers' tuning episodes; 64 and above fail)
-    "photometric_gain": [8.0, 16.0, 25.0, 32.0, 40.0, 50.0, 64.0, 80.0],
+    # the photometric law, tuned with its Levenberg-Marquardt damping mu (which shortens its steps): at
+    # mu 0.01 its optimum lies near 40-50 and 64 fails, at mu 1 64 is best (tried up to 128 on the `near`
+    # and nominal tiers' tuning episodes)
+    "photometric_gain": [16.0, 25.0, 40.0, 64.0, 100.0],
     "adaptive": {"gain_at_zero": [4.0, 8.0, 16.0, 25.0, 40.0], "gain_at_inf": [0.5, 1.0, 2.0, 4.0],
                  "slope_at_zero": [10.0, 30.0, 100.0]},
 }  # fmt: skip

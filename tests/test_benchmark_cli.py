@@ -70,14 +70,15 @@ def test_the_arm_part_reports_every_env_tier_and_baseline(tmp_path, benchmark_cl
 
 
 def test_the_features_part_tunes_then_reports_every_env_tier_and_baseline(tmp_path, benchmark_cli, monkeypatch):
-    """Three episodes a row after a 10-episode tuning over two gains, on two tiers of every env (the
-    photometric env's second with env kwargs): one row per (env, tier, baseline), the gain it names one of
-    its grid's, its episodes in features/episodes.csv; the four reference cases (the moments exact and
-    from MuJoCo's binary image, the photometric images warped and from MuJoCo)."""
+    """Three episodes a row after a 10-episode tuning over two gains, on two tiers of every env (the photometric
+    env's second with env kwargs): one row per (env, tier, baseline), the gain it names one of its grid's (the
+    photometric law's mu one of its grid's), its episodes in features/episodes.csv; the four reference cases
+    (the moments exact and from MuJoCo's binary image, the photometric images warped and from MuJoCo)."""
     from ibvs_gym.tuning import GRIDS
 
     monkeypatch.setitem(GRIDS, "gain", [1.0, 4.0])
     monkeypatch.setitem(GRIDS, "photometric_gain", [16.0, 40.0])
+    monkeypatch.setitem(benchmark_cli.FEATURE_OPTION_GRIDS, "ibvs_gym/PhotometricServo-v0", {"mu": [0.01, 1.0]})
     small = {
         k: (("nominal", ("near", {"image_noise": 2.0}) if "Photometric" in k else "noisy"), cls, rows, *grid)
         for k, (_, cls, rows, *grid) in benchmark_cli.FEATURE_ENVS.items()
@@ -92,8 +93,10 @@ def test_the_features_part_tunes_then_reports_every_env_tier_and_baseline(tmp_pa
     expected = sum(len(tiers) * len(names) for tiers, _, names, *_ in small.values())
     assert len(rows) == expected
     for row in rows:
-        gain = float(re.search(r"\(gain (\S+), tuned", row[2]).group(1))
+        gain = float(re.search(r"\(gain ([^,]+), ", row[2]).group(1))
         assert gain in GRIDS["photometric_gain" if "Photometric" in row[0] else "gain"], row
+        if "Photometric" in row[0]:  # tuned with its damping
+            assert float(re.search(r", mu ([^,]+), tuned", row[2]).group(1)) in (0.01, 1.0), row
     assert any(r[1].strip() == "near, image noise 2.0" for r in rows)
     lines = (tmp_path / "features" / "episodes.csv").read_text().strip().splitlines()
     assert len(lines) == 1 + 3 * expected
