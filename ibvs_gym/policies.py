@@ -28,6 +28,7 @@ from ibvs_gym.controllers import (
     PartitionedIBVS,
     SecondOrderIBVS,
     TrackingIBVS,
+    saturate_twist,
 )
 from ibvs_gym.controllers.gains import Gain
 from ibvs_gym.controllers.pbvs import check_pnp_points, estimate_poses
@@ -876,7 +877,6 @@ class PhotometricVSPolicy:
             raise ValueError(f"observation must have shape {shape} or (B, *{shape}), got {obs.shape}")
         I = batch[(slice(None), *self._inner, 0)].astype(np.float64).reshape(len(batch), -1)
         I_star = batch[(slice(None), *self._inner, 1)].astype(np.float64).reshape(len(batch), -1)
-        twist = -self.gain * (I - I_star) @ self._solve.T
-        scale = np.maximum(np.abs(twist / self.limits).max(axis=1), 1.0)
-        action = np.clip(twist / self.limits / scale[:, None], -1.0, 1.0).astype(np.float32)
+        twist = saturate_twist(-self.gain * (I - I_star) @ self._solve.T, self.limits[0], self.limits[3])
+        action = np.clip(twist / self.limits, -1.0, 1.0).astype(np.float32)
         return (action[0] if single else action), state
