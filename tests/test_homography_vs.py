@@ -4,9 +4,8 @@ converges with no depth at all, from the nominal tier and from 170 deg about the
 
 import numpy as np
 import pytest
-from expm_reference import hat
+from expm_reference import hat, pose
 from scipy.linalg import expm
-from scipy.spatial.transform import Rotation
 from vector_check import finish_episodes
 
 from ibvs_gym.camera import PinholeCamera
@@ -16,13 +15,6 @@ from ibvs_gym.envs.scenarios import get_tier
 
 SQUARE = np.array([[-0.1, -0.1, 0.0], [0.1, -0.1, 0.0], [0.1, 0.1, 0.0], [-0.1, 0.1, 0.0]])
 Z_STAR, DT = 0.75, 0.04
-
-
-def pose(rotvec_deg=(0, 0, 0), t=(0, 0, 0)):
-    T = np.eye(4)
-    T[:3, :3] = Rotation.from_rotvec(np.radians(rotvec_deg)).as_matrix()
-    T[:3, 3] = t
-    return T
 
 
 T_W_O = pose(t=(0, 0, Z_STAR))  # the desired camera is the world frame

@@ -5,22 +5,14 @@ import math
 
 import numpy as np
 import pytest
-from expm_reference import hat
+from expm_reference import hat, pose
 from scipy.linalg import expm
-from scipy.spatial.transform import Rotation
 
 from ibvs_gym.controllers import HybridVS
 from ibvs_gym.controllers.hybrid import homography_motion
 
 SQUARE = np.array([[-0.1, -0.1, 0.0], [0.1, -0.1, 0.0], [0.1, 0.1, 0.0], [-0.1, 0.1, 0.0]])
 Z_STAR, DT = 0.75, 0.04
-
-
-def pose(rotvec_deg=(0, 0, 0), t=(0, 0, 0)):
-    T = np.eye(4)
-    T[:3, :3] = Rotation.from_rotvec(np.radians(rotvec_deg)).as_matrix()
-    T[:3, 3] = t
-    return T
 
 
 T_W_O = pose(t=(0, 0, Z_STAR))  # the desired camera is the world frame

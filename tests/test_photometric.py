@@ -3,7 +3,7 @@ rendering (a smooth texture evaluated where each pixel's ray meets the plane; nu
 from the OpenCV warping), and ViSP's photometric reference case run to convergence."""
 
 import numpy as np
-from expm_reference import hat
+from expm_reference import hat, pose
 from scipy.linalg import expm
 
 from ibvs_gym.features.photometric import (
@@ -16,12 +16,6 @@ from ibvs_gym.features.photometric import (
 
 K = np.array([[870.0, 0, 160.0], [0, 870.0, 120.0], [0, 0, 1]])
 W, H = 320, 240
-
-
-def visp_pose(t, thetau_deg):
-    T = expm(hat(np.r_[0, 0, 0, np.radians(thetau_deg)]))
-    T[:3, 3] = t
-    return T
 
 
 def analytic_image(T_c_o, du=0.0, dv=0.0):
@@ -40,8 +34,9 @@ def analytic_image(T_c_o, du=0.0, dv=0.0):
 def test_luminance_interaction_matrix_is_the_finite_difference_of_the_rendering():
     rng = np.random.default_rng(3)
     for _ in range(3):
-        T = visp_pose([rng.uniform(-0.05, 0.05), rng.uniform(-0.05, 0.05), rng.uniform(0.9, 1.3)],
-                      rng.uniform(-15, 15, 3))  # fmt: skip
+        # t drawn before the rotation (keyword arguments are evaluated in order)
+        T = pose(t=[rng.uniform(-0.05, 0.05), rng.uniform(-0.05, 0.05), rng.uniform(0.9, 1.3)],
+                 rotvec_deg=rng.uniform(-15, 15, 3))  # fmt: skip
         _, Z = analytic_image(T)
         g = 1e-4  # px: the image gradient of the analytic image
         Iu = (analytic_image(T, du=g)[0] - analytic_image(T, du=-g)[0]) / (2 * g)
@@ -60,10 +55,10 @@ def test_luminance_interaction_matrix_is_the_finite_difference_of_the_rendering(
 def run_visp_case(renderer, iterations=400):
     """ViSP's photometricVisualServoing: L* at the desired image with Z = 1 m, lambda 30, mu 0.01 then
     1e-4 after 90 iterations, dt 0.04 s; stop at SSD < 1e4. Returns (iterations, final pose, SSDs)."""
-    T_star = visp_pose([0, 0, 1.0], [0, 0, 0])
+    T_star = pose(t=[0, 0, 1.0])
     I_star = renderer.render(T_star)
     L_star = luminance_interaction_matrix(*image_gradients(I_star), K, 1.0)
-    T = visp_pose([0, 0, 1.2], [15, -5, 20])
+    T = pose([15, -5, 20], [0, 0, 1.2])
     ssd = []
     for it in range(1, iterations + 1):
         e = luminance(renderer.render(T)) - luminance(I_star)

@@ -4,31 +4,20 @@ moments of the polygon, and ViSP's photometric and moment-polygon cases servoed 
 
 import numpy as np
 import pytest
-from expm_reference import hat
-from scipy.linalg import expm
+from expm_reference import pose
 from scipy.ndimage import binary_erosion
-from test_photometric import analytic_image
+from test_photometric import analytic_image, run_visp_case
 
 from ibvs_gym.arm.textured_plane import MujocoPlaneRenderer, region_renderer
 from ibvs_gym.features.moments import image_moments, moment_features, polygon_moments
 from ibvs_gym.features.photometric import (
     VISP_PLANE_SIZE,
     PlaneRenderer,
-    image_gradients,
-    luminance,
-    luminance_interaction_matrix,
-    photometric_twist,
 )
 
 K = np.array([[870.0, 0, 160.0], [0, 870.0, 120.0], [0, 0, 1]])
 W, H = 320, 240
 POSES = (((0.0, 0.0, 1.0), (0, 0, 0)), ((0.02, -0.01, 1.2), (15, -5, 20)), ((0.03, 0.02, 0.9), (-10, 8, -40)))
-
-
-def pose(t, thetau_deg):
-    T = expm(hat(np.r_[0, 0, 0, np.radians(thetau_deg)]))
-    T[:3, 3] = t
-    return T
 
 
 def smooth_texture(shape=(344, 480)):
@@ -54,7 +43,7 @@ def test_mujoco_images_equal_the_analytic_rendering(smooth_renderer, t, thetau):
     ray meets the plane: 0.33 gray levels off on average, at most 1.5 (the texels are rounded to
     integers); the analytic image moved by half a pixel (the index/continuous convention confused) is
     0.9-1.5 off, so the check sees it."""
-    T = pose(t, thetau)
+    T = pose(thetau, t)
     inside = binary_erosion(PlaneRenderer(K, W, H, np.ones((8, 8)), VISP_PLANE_SIZE).render(T) > 0.999, iterations=10)
     assert inside.sum() > 0.3 * W * H
     got = smooth_renderer.render(T)
@@ -70,7 +59,7 @@ def test_mujoco_and_opencv_renderings_of_the_camera_texture_agree():
     mj, cv = MujocoPlaneRenderer(K, W, H), PlaneRenderer(K, W, H)
     try:
         for t, thetau in POSES:
-            a, b = mj.render(pose(t, thetau)), cv.render(pose(t, thetau))
+            a, b = mj.render(pose(thetau, t)), cv.render(pose(thetau, t))
             assert np.abs(a - b).mean() < 3.0
             assert np.corrcoef(a.ravel(), b.ravel())[0, 1] > 0.99
     finally:
@@ -80,22 +69,15 @@ def test_mujoco_and_opencv_renderings_of_the_camera_texture_agree():
 
 
 def test_the_visp_photometric_case_converges_on_mujoco_images():
-    """ViSP's photometric example (see test_photometric) with MuJoCo's images: SSD < 1e4 within 400
-    iterations, the pose within 0.5 mm and 0.5 deg (112 updates, 0.06 mm, 0.18 deg measured)."""
+    """ViSP's photometric example (test_photometric's run_visp_case) with MuJoCo's images: SSD < 1e4 within 400
+    iterations, the pose within 0.5 mm and 0.5 deg (measured: 113 iterations, ViSP's count, i.e. 112
+    updates; 0.06 mm, 0.18 deg)."""
     r = MujocoPlaneRenderer(K, W, H)
     try:
-        T_star = pose([0, 0, 1.0], [0, 0, 0])
-        I_star = r.render(T_star)
-        L_star = luminance_interaction_matrix(*image_gradients(I_star), K, 1.0)
-        T = pose([0, 0, 1.2], [15, -5, 20])
-        for k in range(400):
-            e = luminance(r.render(T)) - luminance(I_star)
-            if e @ e < 1e4:
-                break
-            T = np.linalg.inv(expm(hat(photometric_twist(e, L_star, 30.0, 0.01 if k < 90 else 1e-4) * 0.04))) @ T
-        assert e @ e < 1e4, k
+        it, T, ssd = run_visp_case(r)
+        assert ssd[-1] < 1e4 and it < 400, (it, ssd[-1])
         angle = np.degrees(np.arccos(np.clip((np.trace(T[:3, :3]) - 1) / 2, -1, 1)))
-        assert np.abs(T[:3, 3] - T_star[:3, 3]).max() < 5e-4 and angle < 0.5
+        assert np.abs(T[:3, 3] - [0, 0, 1.0]).max() < 5e-4 and angle < 0.5
     finally:
         r.close()
 
@@ -135,9 +117,9 @@ def test_moments_of_mujocos_binary_image_approach_the_polygons():
     Km = np.array([[600.0, 0, 320.0], [0, 600.0, 240.0], [0, 0, 1]])
     r = region_renderer(Km, 640, 480, (0.4, 0.2))
     try:
-        goal = pose([0, 0, 1.0], [0, 0, 0])
+        goal = pose(t=[0, 0, 1.0])
         a_star = polygon_moments(rectangle_view(goal), 0)[0, 0]
-        for T in (goal, pose([-0.1, -0.1, 1.5], [-20, -20, -30])):
+        for T in (goal, pose([-20, -20, -30], [-0.1, -0.1, 1.5])):
             img = r.render(T)
             assert set(np.unique(img)) <= {0.0, 255.0}
             Mi, Mp = image_moments(img > 127, Km, 3), polygon_moments(rectangle_view(T), 3)

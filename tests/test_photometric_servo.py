@@ -3,8 +3,8 @@
 import gymnasium as gym
 import numpy as np
 import pytest
+from expm_reference import pose
 from gymnasium.vector import AutoresetMode
-from scipy.spatial.transform import Rotation
 from vector_check import assert_vector_equals_singles, finish_episodes
 
 import ibvs_gym  # noqa: F401  (registers the envs)
@@ -13,13 +13,6 @@ from ibvs_gym.evaluation import vector_env
 from ibvs_gym.policies import PhotometricVSPolicy
 
 ENV = "ibvs_gym/PhotometricServo-v0"
-
-
-def start(t, thetau_deg):
-    T = np.eye(4)
-    T[:3, :3] = Rotation.from_rotvec(np.radians(thetau_deg)).as_matrix()
-    T[:3, 3] = t
-    return T
 
 
 @pytest.mark.parametrize("kwargs", [{}, {"renderer": "mujoco", "image_noise": 3.0}])
@@ -102,7 +95,7 @@ def test_photometric_servo_converges_from_small_offsets_and_visp_like_starts():
     ViSP's start scaled to this env's 0.75 m goal (0.9 m, theta u (15, -5, 20) deg) within 250."""
     env = gym.make(ENV)
     policy = PhotometricVSPolicy.from_env(env, 30.0)
-    for T0, limit in ((start([0.02, 0.0, 0.8], [0, 0, 0]), 20), (start([0.0, 0.0, 0.9], [15, -5, 20]), 250)):
+    for T0, limit in ((pose(t=[0.02, 0.0, 0.8]), 20), (pose([15, -5, 20], [0.0, 0.0, 0.9]), 250)):
         obs, _ = env.reset(seed=0, options={"T_c_o": T0})
         steps, term, trunc = 0, False, False
         while not (term or trunc) and steps < limit:
