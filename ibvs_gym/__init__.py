@@ -32,14 +32,6 @@ _ENTRY_POINTS = {
 
 #: The MuJoCo envs (``ibvs_gym.envs.arm_servo``; mujoco is imported when one is made).
 ARM_ENV_IDS = ("ibvs_gym/ArmServo-v0", "ibvs_gym/EyeToHand-v0", "ibvs_gym/ArmServoPixels-v0")
-for _id, _cls in zip(ARM_ENV_IDS[:2], ("ArmServo", "EyeToHand"), strict=True):
-    if _id not in registry:
-        register(
-            id=_id,
-            entry_point=f"ibvs_gym.envs.arm_servo:{_cls}Env",
-            vector_entry_point=f"ibvs_gym.envs.arm_servo:{_cls}VectorEnv",
-            max_episode_steps=MAX_EPISODE_STEPS,
-        )
 if "ibvs_gym/ArmServoPixels-v0" not in registry:  # single: SB3's DummyVecEnv batches it
     register(id="ibvs_gym/ArmServoPixels-v0", entry_point="ibvs_gym.envs.arm_servo:ArmServoPixelsEnv",
              max_episode_steps=MAX_EPISODE_STEPS)  # fmt: skip
@@ -53,18 +45,20 @@ for _id, (_single, _vector) in _ENTRY_POINTS.items():
             max_episode_steps=MAX_EPISODE_STEPS,
         )
 
-#: The envs of the other visual features (issue 13): the same task observed through other features;
-#: id -> (module of ibvs_gym.envs, class prefix): each has the single `{prefix}Env` and the native
-#: vector `{prefix}VectorEnv`.
-_FEATURE_ENTRY_POINTS = {
+#: The arm's and the features' envs with a native vector form: id -> (module of ibvs_gym.envs, class
+#: prefix): the single `{prefix}Env` and the native vector `{prefix}VectorEnv`.
+_PAIRED_ENTRY_POINTS = {
+    "ibvs_gym/ArmServo-v0": ("arm_servo", "ArmServo"),
+    "ibvs_gym/EyeToHand-v0": ("arm_servo", "EyeToHand"),
     "ibvs_gym/LineServo-v0": ("line_servo", "LineServo"),
     "ibvs_gym/EllipseServo-v0": ("ellipse_servo", "EllipseServo"),
     "ibvs_gym/MomentServo-v0": ("moment_servo", "MomentServo"),
     "ibvs_gym/StereoServo-v0": ("stereo_servo", "StereoServo"),
     "ibvs_gym/PhotometricServo-v0": ("photometric_servo", "PhotometricServo"),
 }
-FEATURE_ENV_IDS = tuple(_FEATURE_ENTRY_POINTS)
-for _id, (_module, _prefix) in _FEATURE_ENTRY_POINTS.items():
+#: The envs of the other visual features (issue 13): the same task observed through other features.
+FEATURE_ENV_IDS = tuple(k for k in _PAIRED_ENTRY_POINTS if k not in ARM_ENV_IDS)
+for _id, (_module, _prefix) in _PAIRED_ENTRY_POINTS.items():
     if _id not in registry:
         register(
             id=_id,
