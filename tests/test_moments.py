@@ -42,6 +42,16 @@ def moved(T_c_o, xi):
     return np.linalg.inv(expm(hat(xi))) @ T_c_o
 
 
+def fd_column(features, T_c_o, k, h=1e-6):
+    """Central difference of features(moments up to order 3 of the projected rectangle) in the camera
+    twist's component k."""
+    xi = np.zeros(6)
+    xi[k] = h
+    plus = features(polygon_moments(projected(moved(T_c_o, xi)), 3))
+    minus = features(polygon_moments(projected(moved(T_c_o, -xi)), 3))
+    return (plus - minus) / (2 * h)
+
+
 def test_polygon_moments_are_the_integrals_over_the_region(rng):
     """Each m_pq (p + q <= 3) against scipy's dblquad over the convex quadrilateral (split along a
     diagonal into two triangles), for either vertex order."""
@@ -65,15 +75,13 @@ def test_polygon_moments_are_the_integrals_over_the_region(rng):
 
 
 def test_moment_interaction_matrix_is_the_finite_difference_of_the_moments(rng):
-    h, worst = 1e-6, 0.0
+    worst = 0.0
     for _ in range(30):
         T = pose(rng)
         M = polygon_moments(projected(T), 4)
         L = moment_interaction_matrix(M, inverse_depth_plane(plane(T)))
         for k in range(6):
-            xi = np.zeros(6)
-            xi[k] = h
-            fd = (polygon_moments(projected(moved(T, xi)), 3) - polygon_moments(projected(moved(T, -xi)), 3)) / (2 * h)
+            fd = fd_column(lambda m: m, T, k)
             for p in range(4):
                 for q in range(4 - p):
                     worst = max(worst, abs(L[p, q, k] - fd[p, q]) / np.abs(L[p, q]).max())
@@ -90,17 +98,14 @@ def test_normalized_features_matrix_is_the_finite_difference_and_decouples_at_th
     L_star = feature_interaction_matrix(M_star, inverse_depth_plane(plane(T_star)), a_star, 1.0)
     np.testing.assert_allclose(L_star[:3, :3], -np.eye(3), atol=1e-12)
     np.testing.assert_allclose(normalized_features(M_star, a_star, 1.0), [0.0, 0.0, 1.0, 0.0], atol=1e-12)
-    h, worst = 1e-6, 0.0
+    worst = 0.0
     for _ in range(30):
         T = pose(rng)
         M = polygon_moments(projected(T), 4)
         L = feature_interaction_matrix(M, inverse_depth_plane(plane(T)), a_star, 1.0)
         for k in range(6):
-            xi = np.zeros(6)
-            xi[k] = h
-            plus = normalized_features(polygon_moments(projected(moved(T, xi)), 3), a_star, 1.0)
-            minus = normalized_features(polygon_moments(projected(moved(T, -xi)), 3), a_star, 1.0)
-            worst = max(worst, np.abs(L[:, k] - (plus - minus) / (2 * h)).max() / np.abs(L).max())
+            fd = fd_column(lambda m: normalized_features(m, a_star, 1.0), T, k)
+            worst = max(worst, np.abs(L[:, k] - fd).max() / np.abs(L).max())
     assert worst < 1e-5, worst
 
 
@@ -131,17 +136,13 @@ def test_six_features_matrix_is_the_finite_difference_and_their_servo_converges(
     a_star = M_star[0, 0]
     s_star = moment_features(M_star, a_star, 1.0)
     np.testing.assert_allclose(s_star, [0, 0, 1, 0, 0, 0], atol=1e-12)
-    h, worst = 1e-6, 0.0
+    worst = 0.0
     for _ in range(30):
         T = pose(rng)
         M = polygon_moments(projected(T), 5)
         L = moment_features_interaction_matrix(M, inverse_depth_plane(plane(T)), a_star, 1.0)
         for k in range(6):
-            xi = np.zeros(6)
-            xi[k] = h
-            plus = moment_features(polygon_moments(projected(moved(T, xi)), 3), a_star, 1.0)
-            minus = moment_features(polygon_moments(projected(moved(T, -xi)), 3), a_star, 1.0)
-            fd = (plus - minus) / (2 * h)
+            fd = fd_column(lambda m: moment_features(m, a_star, 1.0), T, k)
             worst = max(worst, (np.abs(L[:, k] - fd) / np.abs(L).max(axis=1)).max())
     assert worst < 1e-5, worst
     T = visp_pose([-0.1, -0.1, 1.5], np.radians([-20, -20, -30]))
