@@ -7,7 +7,7 @@ import math
 import gymnasium as gym
 import numpy as np
 import pytest
-from vector_check import assert_vector_equals_singles
+from vector_check import assert_registered_vector_equals_singles, check_env_both
 
 import ibvs_gym  # noqa: F401  (registers the envs)
 from ibvs_gym.arm.detect import detect
@@ -379,13 +379,9 @@ def test_eye_to_hand_ibvs_is_the_visp_law_and_converges():
 
 
 def test_eye_to_hand_env_checkers_and_other_baselines():
-    from gymnasium.utils.env_checker import check_env
-    from stable_baselines3.common.env_checker import check_env as sb3_check_env
-
     from ibvs_gym import baselines
 
-    check_env(gym.make("ibvs_gym/EyeToHand-v0").unwrapped, skip_render_check=True)
-    sb3_check_env(gym.make("ibvs_gym/EyeToHand-v0").unwrapped)
+    check_env_both("ibvs_gym/EyeToHand-v0")
     with pytest.raises(ValueError, match=r"^env: eye-to-hand .* IBVS baselines only"):
         baselines.policy("PBVS camera", gym.make("ibvs_gym/EyeToHand-v0"))
 
@@ -394,10 +390,7 @@ def test_eye_to_hand_env_checkers_and_other_baselines():
 def test_vector_arm_env_equals_single_envs(env_id):
     """gym.make_vec's native vector env (one ServoCore of B arms) against B single envs with the same
     seeds and actions, through autoresets (NEXT_STEP): bitwise the same observations and rewards."""
-    n = 3
-    venv = gym.make_vec(env_id, num_envs=n, vectorization_mode="vector_entry_point", max_episode_steps=25)
-    singles = [gym.make(env_id, max_episode_steps=25) for _ in range(n)]
-    assert_vector_equals_singles(venv, singles, 50, 60, np.random.default_rng(4), 0.3)
+    assert_registered_vector_equals_singles(env_id, 3, 50, 60, np.random.default_rng(4), 0.3, max_episode_steps=25)
 
 
 def test_evaluate_and_tuned_gains_reach_the_arm_envs():

@@ -3,7 +3,7 @@
 import gymnasium as gym
 import numpy as np
 import pytest
-from vector_check import assert_vector_equals_singles, finish_episodes
+from vector_check import assert_registered_vector_equals_singles, check_env_both, finish_episodes
 
 import ibvs_gym  # noqa: F401  (registers the envs)
 from ibvs_gym.features.ellipses import circle_ellipse
@@ -13,15 +13,9 @@ ENV = "ibvs_gym/EllipseServo-v0"
 
 
 def test_checkers_determinism_and_vector_equals_single():
-    from gymnasium.utils.env_checker import check_env
-    from stable_baselines3.common.env_checker import check_env as sb3_check_env
-
-    check_env(gym.make(ENV).unwrapped, skip_render_check=True)
-    sb3_check_env(gym.make(ENV).unwrapped)
-    n = 3
-    venv = gym.make_vec(ENV, num_envs=n, vectorization_mode="vector_entry_point", max_episode_steps=20, tier="noisy")
-    singles = [gym.make(ENV, max_episode_steps=20, tier="noisy") for _ in range(n)]
-    assert_vector_equals_singles(venv, singles, 13, 45, np.random.default_rng(6), 0.5)
+    check_env_both(ENV)
+    assert_registered_vector_equals_singles(ENV, 3, 13, 45, np.random.default_rng(6), 0.5, max_episode_steps=20,
+                                            tier="noisy")  # fmt: skip
     with pytest.raises(ValueError, match=r"^radius"):
         gym.make(ENV, radius=0.0)
 

@@ -3,7 +3,7 @@
 import gymnasium as gym
 import numpy as np
 import pytest
-from vector_check import assert_vector_equals_singles, finish_episodes
+from vector_check import assert_registered_vector_equals_singles, check_env_both, finish_episodes
 
 import ibvs_gym  # noqa: F401  (registers the envs)
 from ibvs_gym.features.lines import line_features, plane_in_camera
@@ -13,11 +13,7 @@ ENV = "ibvs_gym/LineServo-v0"
 
 
 def test_checkers_and_determinism():
-    from gymnasium.utils.env_checker import check_env
-    from stable_baselines3.common.env_checker import check_env as sb3_check_env
-
-    check_env(gym.make(ENV).unwrapped, skip_render_check=True)
-    sb3_check_env(gym.make(ENV).unwrapped)
+    check_env_both(ENV)
     runs = []
     for _ in range(2):
         env = gym.make(ENV, tier="noisy")
@@ -46,10 +42,7 @@ def test_observation_is_the_edges_of_the_projected_target_and_its_plane():
 
 
 def test_vector_env_equals_single_envs():
-    n = 3
-    venv = gym.make_vec(ENV, num_envs=n, vectorization_mode="vector_entry_point", max_episode_steps=20)
-    singles = [gym.make(ENV, max_episode_steps=20) for _ in range(n)]
-    assert_vector_equals_singles(venv, singles, 7, 50, np.random.default_rng(1), 0.5)
+    assert_registered_vector_equals_singles(ENV, 3, 7, 50, np.random.default_rng(1), 0.5, max_episode_steps=20)
 
 
 def test_line_ibvs_is_the_least_squares_law_and_converges_on_nominal():

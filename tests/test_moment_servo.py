@@ -3,7 +3,7 @@
 import gymnasium as gym
 import numpy as np
 import pytest
-from vector_check import assert_vector_equals_singles, finish_episodes
+from vector_check import assert_registered_vector_equals_singles, check_env_both, finish_episodes
 
 import ibvs_gym  # noqa: F401  (registers the envs)
 from ibvs_gym.envs.moment_servo import PQ
@@ -20,11 +20,7 @@ ENV = "ibvs_gym/MomentServo-v0"
 
 
 def test_checkers_and_determinism():
-    from gymnasium.utils.env_checker import check_env
-    from stable_baselines3.common.env_checker import check_env as sb3_check_env
-
-    check_env(gym.make(ENV).unwrapped, skip_render_check=True)
-    sb3_check_env(gym.make(ENV).unwrapped)
+    check_env_both(ENV)
     runs = []
     for _ in range(2):
         env = gym.make(ENV, tier="noisy")
@@ -75,10 +71,8 @@ def test_the_kept_desired_values_are_those_computed_afresh():
 def test_vector_env_equals_single_envs(tier):
     """Also on noisy, whose believed intrinsics change the desired blocks at each row's reset (the
     observation keeps the desired region's values per row and recomputes a row's when they change)."""
-    n = 3
-    venv = gym.make_vec(ENV, num_envs=n, vectorization_mode="vector_entry_point", max_episode_steps=20, tier=tier)
-    singles = [gym.make(ENV, max_episode_steps=20, tier=tier) for _ in range(n)]
-    assert_vector_equals_singles(venv, singles, 9, 50, np.random.default_rng(3), 0.5)
+    assert_registered_vector_equals_singles(ENV, 3, 9, 50, np.random.default_rng(3), 0.5, max_episode_steps=20,
+                                            tier=tier)  # fmt: skip
 
 
 def test_moment_ibvs_is_the_least_squares_law_and_converges_on_nominal():

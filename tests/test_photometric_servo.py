@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from expm_reference import pose
 from gymnasium.vector import AutoresetMode
-from vector_check import assert_vector_equals_singles, finish_episodes
+from vector_check import assert_registered_vector_equals_singles, check_env_both, finish_episodes
 
 import ibvs_gym  # noqa: F401  (registers the envs)
 from ibvs_gym.envs import LOCAL_TIERS, TIERS
@@ -17,11 +17,7 @@ ENV = "ibvs_gym/PhotometricServo-v0"
 
 @pytest.mark.parametrize("kwargs", [{}, {"renderer": "mujoco", "image_noise": 3.0}])
 def test_checkers_determinism_and_the_rendered_observation(kwargs):
-    from gymnasium.utils.env_checker import check_env
-    from stable_baselines3.common.env_checker import check_env as sb3_check_env
-
-    check_env(gym.make(ENV, **kwargs).unwrapped, skip_render_check=True)
-    sb3_check_env(gym.make(ENV, **kwargs).unwrapped)
+    check_env_both(ENV, **kwargs)
     runs = []
     for _ in range(2):
         env = gym.make(ENV, **kwargs)
@@ -48,12 +44,7 @@ def test_checkers_determinism_and_the_rendered_observation(kwargs):
 def test_the_vector_form_equals_single_envs(kwargs):
     """Bitwise, through autoresets, the image noise included (its generator is drawn from each episode's)."""
     kw = {"image_width": 32, "image_height": 24, "max_episode_steps": 15, **kwargs}
-    venv = gym.make_vec(ENV, num_envs=3, vectorization_mode="vector_entry_point", **kw)
-    singles = [gym.make(ENV, **kw) for _ in range(3)]
-    assert_vector_equals_singles(venv, singles, 5, 50, np.random.default_rng(0), 0.5)
-    venv.close()
-    for env in singles:
-        env.close()
+    assert_registered_vector_equals_singles(ENV, 3, 5, 50, np.random.default_rng(0), 0.5, **kw)
 
 
 def test_same_step_autoreset_puts_the_last_image_in_final_obs_and_partial_resets_keep_the_others():

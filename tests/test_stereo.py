@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from expm_reference import hat
 from scipy.linalg import expm
-from vector_check import assert_vector_equals_singles, finish_episodes
+from vector_check import assert_registered_vector_equals_singles, check_env_both, finish_episodes
 
 import ibvs_gym  # noqa: F401  (registers the envs)
 from ibvs_gym.features.stereo import stacked_interaction_matrix, stereo_depth
@@ -62,15 +62,9 @@ def test_disparity_gives_the_depth_and_the_env_the_right_camera():
 
 
 def test_checkers_determinism_vector_equals_single_and_bad_input():
-    from gymnasium.utils.env_checker import check_env
-    from stable_baselines3.common.env_checker import check_env as sb3_check_env
-
-    check_env(gym.make(ENV).unwrapped, skip_render_check=True)
-    sb3_check_env(gym.make(ENV).unwrapped)
-    n = 3
-    venv = gym.make_vec(ENV, num_envs=n, vectorization_mode="vector_entry_point", max_episode_steps=20, tier="noisy")
-    singles = [gym.make(ENV, max_episode_steps=20, tier="noisy") for _ in range(n)]
-    assert_vector_equals_singles(venv, singles, 11, 45, np.random.default_rng(5), 0.5)
+    check_env_both(ENV)
+    assert_registered_vector_equals_singles(ENV, 3, 11, 45, np.random.default_rng(5), 0.5, max_episode_steps=20,
+                                            tier="noisy")  # fmt: skip
     with pytest.raises(ValueError, match=r"^baseline"):
         gym.make(ENV, baseline=0.0)
     with pytest.raises(ValueError, match=r"^autoreset_mode"):

@@ -36,3 +36,29 @@ def finish_episodes(env, policy, obs, steps=250):
         new = (term | trunc) & ~done
         success[new], done = info["is_success"][new], done | term | trunc
     return done, success
+
+
+def check_env_both(env_id, **kwargs):
+    """gymnasium's and stable-baselines3's env checkers on the unwrapped env (SB3's needs
+    compute_reward reachable, which gym.make's wrappers do not forward)."""
+    import gymnasium as gym
+    from gymnasium.utils.env_checker import check_env
+    from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+    check_env(gym.make(env_id, **kwargs).unwrapped, skip_render_check=True)
+    sb3_check_env(gym.make(env_id, **kwargs).unwrapped)
+
+
+def assert_registered_vector_equals_singles(env_id, n, seed, steps, rng, scale, **kwargs):
+    """``assert_vector_equals_singles`` for a registered env: its native vector form (``gym.make_vec``)
+    against n ``gym.make`` envs, both made with kwargs; closes them."""
+    import gymnasium as gym
+
+    venv = gym.make_vec(env_id, num_envs=n, vectorization_mode="vector_entry_point", **kwargs)
+    singles = [gym.make(env_id, **kwargs) for _ in range(n)]
+    try:
+        assert_vector_equals_singles(venv, singles, seed, steps, rng, scale)
+    finally:
+        venv.close()
+        for env in singles:
+            env.close()
