@@ -180,6 +180,7 @@ class PhotometricServoVectorEnv(_PlaneImagesAttributes, PointServoVectorEnv):
         self._noise: list[np.random.Generator | None] = [None] * self.num_envs
         self._final_noise: list[np.random.Generator | None] = [None] * self.num_envs
         self._final_T = np.zeros((self.num_envs, 4, 4))
+        self._last_reset = np.zeros(0, dtype=np.int64)
         self.single_observation_space = self.images.space
         self._frames = np.zeros((self.num_envs, *self.single_observation_space.shape), dtype=np.uint8)
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
@@ -191,6 +192,7 @@ class PhotometricServoVectorEnv(_PlaneImagesAttributes, PointServoVectorEnv):
         assert self._rngs is not None
         for i in rows:
             self._final_noise[i], self._noise[i] = self._noise[i], self.images.noise_rng(self._rngs[i])
+        self._last_reset = rows  # the rows reset() renders
 
     def _images(self, rows: np.ndarray) -> np.ndarray:
         """The observations, the given rows' rendered anew (a partial reset keeps the others': their
@@ -201,9 +203,8 @@ class PhotometricServoVectorEnv(_PlaneImagesAttributes, PointServoVectorEnv):
         return self._frames.copy()
 
     def reset(self, *, seed: Any = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
-        mask = (options or {}).get("reset_mask") if isinstance(options, dict) else None
         _, infos = super().reset(seed=seed, options=options)
-        return self._images(self._all if mask is None else np.flatnonzero(np.asarray(mask, dtype=bool))), infos
+        return self._images(self._last_reset), infos
 
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
         _, rewards, terminated, truncated, infos = super().step(actions)
