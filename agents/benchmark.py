@@ -42,7 +42,6 @@ import tempfile
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
@@ -716,7 +715,7 @@ def features_part(episodes: int, seed: int, out: Path, tuning_episodes: int = FE
     the evaluation seeds, on each env's tiers (or ``tiers``); returns the markdown report."""
     from ibvs_gym import policies
     from ibvs_gym.evaluation import vector_env
-    from ibvs_gym.tuning import GRIDS, TUNING_SEED, tune_gain
+    from ibvs_gym.tuning import GRIDS, TUNING_SEED, preference, tune_gain
 
     rows, records = [], []
     for env_id, (env_tiers, cls_name, names, *grid_key) in FEATURE_ENVS.items():
@@ -728,17 +727,15 @@ def features_part(episodes: int, seed: int, out: Path, tuning_episodes: int = FE
             option_grid = FEATURE_OPTION_GRIDS.get(env_id, {})
             extras = [dict(zip(option_grid, v, strict=True)) for v in itertools.product(*option_grid.values())]
             for name, options in names.items():
-                best: tuple[tuple[float, float, float], dict[str, Any], dict[str, float]] | None = None
+                candidates = []
                 for extra in extras:
                     o = {**options, **extra}
                     make = lambda g, c=cls, t=template, o=o: c.from_env(t, gain=g, **o)  # noqa: E731
                     tuned = tune_gain(make, gains, name, tier, tuning_episodes, env_id=env_id,
                                       env_kwargs=env_kwargs)  # fmt: skip
-                    key = (tuned["success"], -tuned["steps_mean"], -tuned["gain"])
-                    if best is None or key > best[0]:  # ties: the first, the smaller option
-                        best = (key, tuned, extra)
-                assert best is not None
-                _, tuned, extra = best
+                    candidates.append((tuned, extra))
+                # the same rule across the options (ties: the first, the smaller option)
+                tuned, extra = max(candidates, key=lambda c: preference(c[0]))
                 gain = tuned["gain"]
                 shown_extra = "".join(f", {k} {v:g}" for k, v in extra.items())
                 label = f"{name} (gain {gain:g}{shown_extra}, tuned: {100 * tuned['success']:.0f} %)"

@@ -121,9 +121,12 @@ def tune_gain(
         rows.append({"gain": gain_to_json(gain), "success": success, "steps_mean": steps})
         if progress is not None:
             progress(f"{tier} {name} gain {gain_to_json(gain)}: success {100 * success:.1f} %, steps {steps:.1f}")
-    best = max(rows, key=lambda r: (r["success"], -r["steps_mean"], -_size(r["gain"])))
+    best = max(rows, key=preference)
     return {**best, "grid": rows}
 
 
-def _size(gain: float | dict[str, float]) -> float:
-    return gain["gain_at_zero"] if isinstance(gain, dict) else gain
+def preference(row: dict[str, Any]) -> tuple[float, float, float]:
+    """The tuning rule as a key (larger is better) of a tuned row {"gain", "success", "steps_mean"}: max
+    success, then min mean steps, then the smaller gain (an adaptive gain's gain_at_zero)."""
+    gain = row["gain"]
+    return row["success"], -row["steps_mean"], -(gain["gain_at_zero"] if isinstance(gain, dict) else gain)
