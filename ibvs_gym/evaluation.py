@@ -175,33 +175,34 @@ def evaluate_batch(
         vector_env(n, tier, max_episode_steps, kwargs, autoreset=False, env_id=env_id)
         for n, (tier, kwargs) in zip(counts, runs, strict=True)
     ]
-    recorders, obs = [], []
-    for venv in venvs:
-        o, info = venv.reset(seed=seed)
-        recorders.append(_Recorder(venv, info))
-        obs.append(o)
-    bounds = np.cumsum([0, *counts])
-    episode_start = np.ones(bounds[-1], dtype=bool)
-    while not all(r.done.all() for r in recorders):
-        if live_only:
-            live = ~np.concatenate([r.done for r in recorders])
-            action = np.zeros((len(live), 6))
-            a, _ = policy.predict(np.concatenate(obs)[live], episode_start=episode_start[live], deterministic=True)
-            action[live] = np.asarray(a, dtype=np.float64).reshape(-1, 6)
-        else:
-            action, _ = policy.predict(np.concatenate(obs), episode_start=episode_start, deterministic=True)
-        episode_start[:] = False
-        action = np.asarray(action, dtype=np.float64).reshape(bounds[-1], 6)
-        for k, (venv, rec) in enumerate(zip(venvs, recorders, strict=True)):
-            # a run whose episodes have all ended steps on (in its ended episodes, not recorded), so
-            # that every row keeps its place in the batch
-            a_k = action[bounds[k] : bounds[k + 1]]
-            obs[k], _, te, tr, info = venv.step(a_k)
-            rec.step(a_k, te, tr, info)
-    out = [rec.episodes(name, tier, seed) for (tier, _), rec in zip(runs, recorders, strict=True)]
-    for venv in venvs:  # a renderer's context (a MuJoCo env's) is freed now, not at garbage collection
-        venv.close()
-    return out
+    try:
+        recorders, obs = [], []
+        for venv in venvs:
+            o, info = venv.reset(seed=seed)
+            recorders.append(_Recorder(venv, info))
+            obs.append(o)
+        bounds = np.cumsum([0, *counts])
+        episode_start = np.ones(bounds[-1], dtype=bool)
+        while not all(r.done.all() for r in recorders):
+            if live_only:
+                live = ~np.concatenate([r.done for r in recorders])
+                action = np.zeros((len(live), 6))
+                a, _ = policy.predict(np.concatenate(obs)[live], episode_start=episode_start[live], deterministic=True)
+                action[live] = np.asarray(a, dtype=np.float64).reshape(-1, 6)
+            else:
+                action, _ = policy.predict(np.concatenate(obs), episode_start=episode_start, deterministic=True)
+            episode_start[:] = False
+            action = np.asarray(action, dtype=np.float64).reshape(bounds[-1], 6)
+            for k, (venv, rec) in enumerate(zip(venvs, recorders, strict=True)):
+                # a run whose episodes have all ended steps on (in its ended episodes, not recorded), so
+                # that every row keeps its place in the batch
+                a_k = action[bounds[k] : bounds[k + 1]]
+                obs[k], _, te, tr, info = venv.step(a_k)
+                rec.step(a_k, te, tr, info)
+        return [rec.episodes(name, tier, seed) for (tier, _), rec in zip(runs, recorders, strict=True)]
+    finally:  # a renderer's context (a MuJoCo env's) is freed now, not at garbage collection
+        for venv in venvs:
+            venv.close()
 
 
 class _Recorder:
