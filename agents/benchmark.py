@@ -30,22 +30,20 @@ Usage: ``.venv/bin/python agents/benchmark.py [--parts analytic,env,robustness,a
 from __future__ import annotations
 
 import argparse
+import contextlib
 import csv
 import io
 import itertools
 import json
 import math
-import os
-import shutil
 import sys
-import tempfile
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 
-from ibvs_gym._io import default_mode, git_commit, shipped_path, write_text
+from ibvs_gym._io import ResultsFolderError, git_commit, results_folder, shipped_path, write_text
 from ibvs_gym.baselines import BASELINES, VISP_TUTORIAL_GAIN, tuned_policy
 from ibvs_gym.camera import PinholeCamera
 from ibvs_gym.envs import TIERS, PointServoVectorEnv
@@ -53,7 +51,7 @@ from ibvs_gym.envs.scenarios import SEPARATING_TIERS
 from ibvs_gym.evaluation import Episode, evaluate_batch, rollout, summarize, wilson
 from ibvs_gym.geometry import se3
 from ibvs_gym.sim import ServoResult, desired_features, run_servo_batch, square_target
-from ibvs_gym.stats import hierarchical_interval, iqm_interval, mcnemar, time_to_success, wilcoxon_error
+from ibvs_gym.stats import hierarchical_interval, iqm_interval, per_seed_mcnemar, per_seed_wilcoxon, time_to_success
 
 TARGET = square_target(0.2)
 Z_STAR = 0.75
@@ -238,8 +236,9 @@ def load_learned(checkpoints: Path | None, max_seeds: int | None = None) -> dict
 
 
 def env_part(episodes: int, seed: int, out: Path, learned: dict[str, list[tuple[int, object]]],
-             tiers: list[str] | None = None, goal_episodes: int = 500) -> str:  # fmt: skip
-    """The baseline and learned policies through the env on every tier; returns the markdown report."""
+             tiers: list[str] | None = None, goal_episodes: int = 500) -> tuple[str, list[GoalResult]]:  # fmt: skip
+    """The baseline and learned policies through the env on every tier; returns the markdown report and
+    the goal check's results."""
     from tqdm import tqdm  # the progress bar, on stderr
 
     from ibvs_gym.report import (
@@ -312,9 +311,7 @@ def env_part(episodes: int, seed: int, out: Path, learned: dict[str, list[tuple[
             E = np.array([[r.final_pixel_error for r in p] for p in per])
             s_ = summarize(recs)
             if seeds:
-                mean, lo, hi = hierarchical_interval(S)
-                iqm, _, _ = iqm_interval(S.mean(axis=1))
-                success = f"{100 * mean:.1f} [{100 * lo:.1f}, {100 * hi:.1f}], IQM {100 * iqm:.1f}"
+                mean, success = learned_success(S)
             else:
                 mean = s_["success"]
                 success = f"{100 * mean:.1f} [{100 * s_['wilson_low']:.1f}, {100 * s_['wilson_high']:.1f}]"
@@ -354,7 +351,7 @@ def env_part(episodes: int, seed: int, out: Path, learned: dict[str, list[tuple[
         servo,
     )  # fmt: skip
     tuned_names = [n for n in next(iter(analytic.values())) if n.endswith("(tuned)")]
-    goal = goal_check(best, outcomes, tuned_names, list(learned), tiers)
+    goal, goal_results = goal_check(best, outcomes, tuned_names, list(learned), tiers)
     report = (
         f"# Policies in PointServo-v0\n\ncommit {git_commit()}, `agents/benchmark.py --episodes {episodes} "
         f"--seed {seed}`; {episodes} paired episodes per tier and policy ({max(episodes, goal_episodes)} on the goal "
@@ -365,7 +362,11 @@ def env_part(episodes: int, seed: int, out: Path, learned: dict[str, list[tuple[
         f"`agents/tune_baselines.py`). "
         f"Success: 95 % Wilson interval for the analytic policies; for the learned ones the mean over training "
         f"seeds and episodes with a 95 % hierarchical-bootstrap interval (seeds, then episodes within seeds; "
-        f"`ibvs_gym.stats`) and the interquartile mean over seeds (rliable's IQM, `ibvs_gym.stats.iqm_interval`); "
+        f"`ibvs_gym.stats`), marked degenerate where it has no spread (every seed solved all or none of its "
+        f"episodes: the bootstrap then says nothing about what the episodes can support), beside it the 95 % "
+        f"Wilson interval of all seeds' episodes pooled (which counts the episodes as independent draws, so it "
+        f"ignores the spread between seeds), and the interquartile mean over seeds (rliable's IQM, "
+        f"`ibvs_gym.stats.iqm_interval`); "
         f"their other columns pooled over seeds. Solved by step "
         f"t: the fraction of all episodes that reached success by then (time-to-success curve; a failure never "
         f"counts); time to success p50: the step by which half of all episodes were solved. Final pixel "
@@ -399,10 +400,11 @@ def env_part(episodes: int, seed: int, out: Path, learned: dict[str, list[tuple[
         error_curves(curves, out_plots / "error_curves_nominal.png")
     tuned = tuned_names
     for tier in [t for t in ("nominal", "noisy", *SEPARATING_TIERS) if t in tiers]:
-        top = max(tuned, key=lambda n: best[(tier, n)][0])
+        top = pick_baseline(tier, tuned, tuning_scores(tuned, [tier]))  # chosen on the tuning episodes
         shown_curves = {n: outcomes[(tier, n)][2] for n in [top, "IBVS current (tuned)", *learned]}
         time_to_success_curves(shown_curves, tier, out_plots / f"time_to_success_{tier}.png")
-    return report
+    write_text(out / "env" / "goal.json", json.dumps([vars(r) for r in goal_results], indent=1, allow_nan=True) + "\n")
+    return report, goal_results
 
 
 #: The analytic policies of the robustness curves, at their gains tuned on the ``noisy`` tier (whose
@@ -412,7 +414,7 @@ ROBUST_ANALYTIC = ("IBVS current", "IBVS mean", "IBVS mpj", "PBVS camera")
 
 def robustness_part(episodes: int, seed: int, out: Path, learned: dict[str, list[tuple[int, object]]]) -> str:
     """Success and final error against one noise level at a time (``ibvs_gym.robustness``), on the
-    nominal tier's start poses; returns the markdown report, plots in env/plots/robustness_*.png."""
+    nominal tier's start poses; returns the markdown report, plots in robustness/plots/*.png."""
     from ibvs_gym.report import robustness_curves
     from ibvs_gym.robustness import AXES, curve, sweep
 
@@ -430,16 +432,16 @@ def robustness_part(episodes: int, seed: int, out: Path, learned: dict[str, list
         ]
         table = markdown(["policy", *(f"{axis.kwarg} = {lv:g}" for lv in axis.levels)], rows)
         sections.append(f"## {axis.label}\n\nsuccess % / median final px error per level:\n\n{table}\n")
-        robustness_curves(curves, axis.levels, axis.label, out / "env" / "plots" / f"robustness_{name}.png")
+        robustness_curves(curves, axis.levels, axis.label, out / "robustness" / "plots" / f"{name}.png")
     report = (
         f"# Robustness curves\n\ncommit {git_commit()}: {episodes} episodes per level and policy on the nominal "
         f"tier's start poses (seeds {EVAL_SEED_BASE + seed} + i, the same at every level), one noise varied at a "
         f"time with every other at zero (`ibvs_gym.robustness`); the analytic policies at their gains tuned on the "
-        f"noisy tier, the learned ones at their first training seed. Plots: `env/plots/robustness_*.png`; the "
+        f"noisy tier, the learned ones at their first training seed. Plots: `robustness/plots/*.png`; the "
         f"rotation axis is `env/plots/success_vs_rotation.png`.\n\n" + "\n".join(sections)
     )
     print(report, flush=True)
-    write_text(out / "env" / "robustness.md", report)
+    write_text(out / "robustness" / "report.md", report)
     return report
 
 
@@ -625,53 +627,147 @@ def learning_part(checkpoints: Path, out: Path) -> str:
     return report
 
 
+def learned_success(S: np.ndarray) -> tuple[float, str]:
+    """The mean success of a learned algorithm's (seeds, episodes) 0/1 matrix and its table cell: the
+    hierarchical-bootstrap interval (marked degenerate when it has no spread: every seed solved all or
+    none of its episodes), the Wilson interval of the pooled episodes, and the IQM over seeds."""
+    mean, lo, hi = hierarchical_interval(S)
+    iqm, _, _ = iqm_interval(S.mean(axis=1))
+    w_lo, w_hi = wilson(int(S.sum()), S.size)
+    degenerate = " (degenerate)" if lo == hi else ""
+    return mean, (f"{100 * mean:.1f} [{100 * lo:.1f}, {100 * hi:.1f}]{degenerate}, pooled Wilson "
+                  f"[{100 * w_lo:.1f}, {100 * w_hi:.1f}], IQM {100 * iqm:.1f}")  # fmt: skip
+
+
+#: The goal check's rule, in words (the report and the README print it with the verdicts).
+GOAL_RULE = (
+    "per learned algorithm and goal tier, against the best tuned analytic baseline of the tier, chosen by "
+    "the tuning's own rule on the tuning episodes (max success, then min mean steps; never on the test "
+    "episodes it is then compared on) and evaluated on the same test episodes as the learned policy. On each "
+    "separating tier: at least 10 points more success (mean over training seeds), and for every training "
+    "seed on its own an exact one-sided McNemar test that the learned policy solves more episodes than the "
+    "baseline, p < 0.01 (each seed paired with the baseline's episodes; pooling the seeds would count each "
+    "baseline episode once per seed), on at least 500 episodes. On nominal: success within 1 point and the "
+    "time to success p50 within 20 % of the baseline's. Everywhere: a median final pixel error at most twice "
+    "the baseline's. The error rule applies on nominal too, where deadbeat-tuned laws stop at about 0 px: a "
+    "policy that stops as soon as every point is within the 2 px tolerance cannot meet it there (the rule "
+    "is kept as it was stated before the results, not relaxed after them)"
+)
+
+
+@dataclass
+class GoalResult:
+    """One learned algorithm against the best tuned baseline of one goal tier (``goal_check``)."""
+
+    algo: str
+    tier: str
+    baseline: str  # the row name of the baseline, chosen on the tuning episodes
+    met: bool
+    success: float  # learned, mean over seeds and episodes (test)
+    baseline_success: float
+    t50: float  # time to success p50 (steps), learned and baseline
+    baseline_t50: float
+    error: float  # median final pixel error, learned and baseline
+    baseline_error: float
+    line: str  # the report's bullet
+
+
+def pick_baseline(tier: str, tuned: list[str], tuning: dict[tuple[str, str], tuple[float, float]]) -> str:
+    """The best of the tuned rows on a tier by the tuning's rule on the tuning episodes (max success, then
+    min mean steps; ties: the first row)."""
+    return max(tuned, key=lambda n: (tuning[(tier, n)][0], -tuning[(tier, n)][1]))
+
+
+def tuning_scores(tuned: list[str], tiers: list[str]) -> dict[tuple[str, str], tuple[float, float]]:
+    """{(tier, row name): (success, mean steps)} on the tuning episodes (``baselines.tuned_score``)."""
+    from ibvs_gym.baselines import tuned_score
+
+    out = {}
+    for tier in tiers:
+        for label in tuned:
+            r = tuned_score(label.rsplit(" (", 1)[0], tier)
+            out[(tier, label)] = (r["success"], r["steps_mean"])
+    return out
+
+
 def goal_check(
     best: dict[tuple[str, str], tuple[float, float, float]],
     outcomes: dict[tuple[str, str], tuple[np.ndarray, np.ndarray, np.ndarray]],
     tuned: list[str],
     learned: list[str],
     tiers: list[str],
-) -> str:
-    """The project's goal, from paired tests against the best tuned analytic baseline of each tier:
-    on nominal, success within 1 point and the time to success p50 within 20 % of the baseline's; on
-    each separating tier (SEPARATING_TIERS), >= 10 points more success (mean over training seeds) and
-    an exact McNemar p < 0.01 for every training seed on its own (each seed's episodes are distinct and
-    paired with the baseline's; pooling the seeds would count each baseline episode once per seed);
-    everywhere, a median final error at most 2x the baseline's."""
-    if not learned:
-        return "Goal check: no learned policies evaluated."
-    lines = ["**Goal check** (learned vs the best tuned analytic baseline per tier, on the same episodes):", ""]
+    tuning: dict[tuple[str, str], tuple[float, float]] | None = None,
+) -> tuple[str, list[GoalResult]]:
+    """The project's goal (``GOAL_RULE``) from paired tests: the markdown and one ``GoalResult`` per
+    (learned algorithm, goal tier). ``best`` maps (tier, row) to (mean success, median final error, time
+    to success p50), ``outcomes`` to the (seeds, episodes) success and error matrices (and the
+    time-to-success curve); ``tuning`` to the (success, mean steps) of the tuned rows on the tuning
+    episodes (default: the tuned table's)."""
+    goal_tiers = [t for t in GOAL_TIERS if t in tiers]
+    if not learned or not goal_tiers:
+        return "Goal check: no learned policies evaluated.", []
+    tuning = tuning_scores(tuned, goal_tiers) if tuning is None else tuning
+    lines = [f"**Goal check**: {GOAL_RULE}.", ""]
+    results = []
     for algo in learned:
-        for tier, need in (("nominal", -1.0), *((t, 10.0) for t in SEPARATING_TIERS)):
-            if tier not in tiers:
-                continue
-            top = max(tuned, key=lambda n: best[(tier, n)][0])
+        for tier in goal_tiers:
+            need = -1.0 if tier == "nominal" else 10.0
+            top = pick_baseline(tier, tuned, tuning)
             (s_l, e_l, t_l), (s_i, e_i, t_i) = best[(tier, algo)], best[(tier, top)]
             S_l, E_l, _ = outcomes[(tier, algo)]
             S_i, E_i, _ = outcomes[(tier, top)]
-            n_li, n_il, _ = mcnemar(S_l, S_i[0])  # counts pooled over seeds, for the report
-            p = max(mcnemar(row, S_i[0])[2] for row in S_l)  # the weakest seed's test
-            if need > 0 and S_l.shape[1] < 500:
-                want_n = f"; {S_l.shape[1]} episodes, fewer than the 500 the goal asks"
-            else:
-                want_n = ""
-            d_err, p_err = wilcoxon_error(E_l, E_i[0])
+            tests = per_seed_mcnemar(S_l, S_i[0], alternative="greater")
+            n_li, n_il = sum(t[0] for t in tests), sum(t[1] for t in tests)
+            p = max(t[2] for t in tests)  # the weakest seed's one-sided test
+            behind = sum(t[0] < t[1] for t in tests)
+            errors = per_seed_wilcoxon(E_l, E_i[0])
+            p_err = max(w[1] for w in errors)
+            d_lo, d_hi = min(w[0] for w in errors), max(w[0] for w in errors)
+            few = need > 0 and S_l.shape[1] < 500
             gap = 100 * (s_l - s_i)
             err_ok = not math.isfinite(e_i) or e_l <= 2 * e_i
             if need < 0:
                 ok = gap >= need and err_ok and math.isfinite(t_l) and t_l <= 1.2 * t_i
-                want = "within 1 point, time to success within 20 %"
+                want = "within 1 point, time to success within 20 %, final error at most 2x"
             else:
-                ok = gap >= need and p < 0.01 and err_ok and not want_n
-                want = f">= {need:.0f} points above with McNemar p < 0.01 for every seed{want_n}"
-            lines.append(
-                f"- {algo}, {tier}: {100 * s_l:.1f} % vs {top} {100 * s_i:.1f} % ({gap:+.1f} points; solved by "
-                f"one only: {n_li} vs {n_il} over {S_l.shape[0]} seeds x {S_l.shape[1]} episodes, McNemar p of the "
-                f"weakest seed = {p:.2g}); time to success p50 {fmt(t_l, '.0f')} vs "
-                f"{fmt(t_i, '.0f')} steps; final error {e_l:.2f} vs {e_i:.2f} px (paired median difference "
-                f"{d_err:+.2f}, Wilcoxon p = {p_err:.2g}); goal {want}: **{'met' if ok else 'not met'}**"
+                ok = gap >= need and p < 0.01 and err_ok and not few
+                short = f"; only {S_l.shape[1]} episodes, fewer than the 500 the goal asks" if few else ""
+                want = f">= {need:.0f} points above, one-sided McNemar p < 0.01 each seed, final error <= 2x{short}"
+            r_i = tuning[(tier, top)]
+            line = (
+                f"- {algo}, {tier}: {100 * s_l:.1f} % vs {top} {100 * s_i:.1f} % ({gap:+.1f} points; the baseline "
+                f"chosen on the tuning episodes, where it solved {100 * r_i[0]:.1f} % in {r_i[1]:.1f} mean steps); "
+                f"solved by one only: {n_li} vs {n_il} over {S_l.shape[0]} seeds x {S_l.shape[1]} episodes, "
+                f"{behind} seed(s) behind the baseline, one-sided McNemar p of the weakest seed = {p:.2g}; time to "
+                f"success p50 {fmt(t_l, '.0f')} vs {fmt(t_i, '.0f')} steps; final error {e_l:.2f} vs {e_i:.2f} px "
+                f"(paired median difference per seed {d_lo:+.2f} .. {d_hi:+.2f}, Wilcoxon p of the weakest seed = "
+                f"{p_err:.2g}); goal {want}: **{'met' if ok else 'not met'}**"
             )
-    return "\n".join(lines)
+            lines.append(line)
+            results.append(GoalResult(algo, tier, top, bool(ok), s_l, s_i, t_l, t_i, e_l, e_i, line))
+    return "\n".join(lines), results
+
+
+def summary_report(results: list[GoalResult], commit: str) -> str:
+    """The result in brief, per goal tier: which learned algorithms meet the goal and the best tuned
+    baseline's and the best learned algorithm's numbers (all from ``goal_check``'s results)."""
+    if not results:
+        return "# The result in brief\n\nNo learned policies were evaluated on the goal tiers.\n"
+    lines = ["# The result in brief", "",
+             f"Generated by `make benchmark` at commit {commit} from the goal check (rule and tests: Benchmark "
+             "below); test episodes, the baselines tuned on tuning episodes of their own.", ""]  # fmt: skip
+    for tier in dict.fromkeys(r.tier for r in results):
+        rows = [r for r in results if r.tier == tier]
+        met = [r.algo for r in rows if r.met]
+        top = max(rows, key=lambda r: (r.success, -r.t50 if math.isfinite(r.t50) else -math.inf))
+        base = rows[0]
+        verdict = f"met by {', '.join(met)}" if met else "met by no learned algorithm"
+        lines.append(
+            f"- **{tier}**: goal {verdict}. Best tuned baseline {base.baseline}: {100 * base.baseline_success:.1f} %, "
+            f"time to success p50 {fmt(base.baseline_t50, '.0f')} steps, final error {base.baseline_error:.2f} px; "
+            f"best learned {top.algo}: {100 * top.success:.1f} %, {fmt(top.t50, '.0f')} steps, {top.error:.2f} px."
+        )
+    return "\n".join(lines) + "\n"
 
 
 #: The envs of the other visual features: each with its tiers (a tier, or (tier, env kwargs)), its
@@ -900,19 +996,6 @@ def median(xs: list[float]) -> float:
     return float(np.median(xs)) if xs else math.nan
 
 
-def replace_folder(new: Path, dest: Path) -> None:
-    """Put the folder ``new`` at ``dest`` by renames: the old ``dest`` (if any) is moved aside first and
-    removed after, so ``dest`` is at every moment either the old folder, absent, or the new one."""
-    old = None
-    if dest.exists():
-        old = Path(tempfile.mkdtemp(dir=dest.parent, prefix=f".{dest.name}.old-"))
-        os.rmdir(old)
-        os.replace(dest, old)
-    os.replace(new, dest)
-    if old is not None:
-        shutil.rmtree(old, ignore_errors=True)
-
-
 #: What --quick sets (later arguments win, so these override the command line's).
 QUICK = ("--episodes", "30", "--goal-episodes", "30", "--tiers", "nominal,large_rotation_noisy,flip_noisy",
          "--robust-episodes", "10", "--arm-episodes", "5", "--feature-tuning-episodes", "10",
@@ -979,12 +1062,15 @@ def main(argv: list[str] | None = None) -> int:
         laps.append(f"{part} {now - last[0]:.1f} s")
         last[0] = now
 
-    # Every file goes into a fresh folder beside --out, renamed into place as a whole at the end: a
-    # kill or a failed write never leaves --out with files of two runs (it holds this run's parts only).
-    out = Path(args.out).absolute()
-    out.parent.mkdir(parents=True, exist_ok=True)
-    stage = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}.partial-"))
-    try:
+    # Every part writes into a staging folder beside --out, which replaces the parts that ran when all of
+    # them are done (the other parts of an earlier run are kept); a kill or a failed write leaves --out
+    # as it was. --out is refused before any computation if it holds a file the benchmark did not write.
+    meta = {"commit": git_commit(), "argv": sys.argv if argv is None else ["agents/benchmark.py", *argv]}
+    with contextlib.ExitStack() as stack:
+        try:
+            stage = stack.enter_context(results_folder(args.out, parts, meta))
+        except ResultsFolderError as exc:
+            parser.error(str(exc))
         if "analytic" in parts:
             reports["analytic"] = analytic_part(args.episodes, args.seed, stage)
             lap("analytic")
@@ -993,7 +1079,9 @@ def main(argv: list[str] | None = None) -> int:
         if "env" in parts:
             reports["tuning"] = tuning_report()
             write_text(stage / "env" / "tuning.md", reports["tuning"])
-            reports["env"] = env_part(args.episodes, args.seed, stage, learned, tiers, args.goal_episodes)
+            reports["env"], goal_results = env_part(args.episodes, args.seed, stage, learned, tiers, args.goal_episodes)
+            reports["summary"] = summary_report(goal_results, git_commit())
+            write_text(stage / "env" / "summary.md", reports["summary"])
             if ckpt is not None:
                 reports["learning"] = learning_part(ckpt, stage)
             lap("env")
@@ -1009,11 +1097,6 @@ def main(argv: list[str] | None = None) -> int:
             reports["features"] = features_part(args.episodes, args.seed, stage, args.feature_tuning_episodes,
                                                 feature_tiers)  # fmt: skip
             lap("features")
-        os.chmod(stage, default_mode(directory=True))  # mkdtemp makes it 0700
-        replace_folder(stage, out)
-    except BaseException:
-        shutil.rmtree(stage, ignore_errors=True)
-        raise
     if args.readme is not None:
         update_readme(args.readme, reports)
     print(f"wrote {args.out}/ in {time.perf_counter() - t0:.1f} s ({', '.join(laps)})", file=sys.stderr)

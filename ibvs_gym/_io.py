@@ -1,12 +1,18 @@
 """Atomic file writes (a temporary file beside the target, renamed into place, so that an interrupt
-never leaves half a results file or checkpoint behind) and the code's git commit for provenance."""
+never leaves half a results file or checkpoint behind), the benchmark's results folder (staged, locked,
+replaced part by part, never touching a file it did not write), paths kept inside their folder, and
+the code's git commit for provenance."""
 
 from __future__ import annotations
 
+import fcntl
+import json
 import os
+import shutil
 import subprocess
 import tempfile
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 
@@ -73,3 +79,162 @@ def shipped_path(*parts: str) -> Path:
     ``configs/...``)."""
     packaged = Path(__file__).resolve().parent / "data" / Path(*parts)
     return packaged if packaged.exists() else Path(__file__).resolve().parents[1] / Path(*parts)
+
+
+#: The record a results folder keeps of what wrote it: which part wrote which files, at which commit.
+RESULTS_MANIFEST = ".ibvs-gym-results.json"
+RESULTS_FORMAT = "ibvs-gym-results/1"
+
+
+class ResultsFolderError(ValueError):
+    """An output folder the benchmark refuses to write (it would lose or mix somebody's files)."""
+
+
+def _refuse_dangerous(out: Path) -> None:
+    real = out.resolve()
+    cwd, home = Path.cwd().resolve(), Path.home().resolve()
+    if real == Path(real.anchor):
+        raise ResultsFolderError(f"--out {out}: is the file system's root; choose a folder of its own")
+    if real == home:
+        raise ResultsFolderError(f"--out {out}: is the home folder; choose a folder of its own, e.g. results/")
+    if cwd == real or cwd.is_relative_to(real):
+        raise ResultsFolderError(
+            f"--out {out}: holds the working directory {cwd}, which a new run would replace; choose a folder "
+            "of its own, e.g. results/"
+        )
+    if real.exists() and not real.is_dir():
+        raise ResultsFolderError(f"--out {out}: is a file, not a folder")
+
+
+def read_results_manifest(out: Path) -> dict[str, dict[str, object]]:
+    """{part: {"files": [...], ...}} of a results folder the benchmark wrote; {} for a missing or empty
+    folder.
+
+    Raises:
+        ResultsFolderError: the folder holds a file (or folder) that no recorded part wrote, naming it,
+            or its manifest is not one.
+    """
+    out = Path(out)
+    if not out.exists():
+        return {}
+    path = out / RESULTS_MANIFEST
+    parts: dict[str, dict[str, object]] = {}
+    if path.exists():
+        try:
+            data = json.loads(path.read_text())
+            if data.get("format") != RESULTS_FORMAT or not isinstance(data.get("parts"), dict):
+                raise ValueError("not a results manifest")
+            for part, entry in data["parts"].items():
+                files = entry.get("files") if isinstance(entry, dict) else None
+                if not isinstance(files, list) or not all(isinstance(f, str) for f in files):
+                    raise ValueError(f"part {part!r} has no list of files")
+                parts[part] = entry
+        except (ValueError, AttributeError) as exc:
+            raise ResultsFolderError(f"--out {out}: {path.name} is damaged ({exc}); move the folder away") from None
+    known = {f for e in parts.values() for f in e["files"]}  # type: ignore[union-attr]
+    known_dirs = {str(p) for f in known for p in Path(f).parents if str(p) != "."}
+    for root, dirs, files in os.walk(out):
+        rel_root = Path(root).relative_to(out)
+        for name in sorted(dirs):
+            rel = str(rel_root / name)
+            if rel not in known_dirs or (Path(root) / name).is_symlink():
+                raise ResultsFolderError(_foreign(out, rel, bool(parts)))
+        for name in sorted(files):
+            rel = str(rel_root / name)
+            if rel != RESULTS_MANIFEST and rel not in known:
+                raise ResultsFolderError(_foreign(out, rel, bool(parts)))
+    return parts
+
+
+def _foreign(out: Path, rel: str, has_manifest: bool) -> str:
+    why = "which no benchmark run recorded" if has_manifest else f"and no {RESULTS_MANIFEST} of a benchmark run"
+    return (
+        f"--out {out}: holds {rel!r}, {why}; a new run replaces the folder's parts, so it refuses to touch it. "
+        "Move the file away, or choose another --out"
+    )
+
+
+@contextmanager
+def results_folder(out: Path, parts: list[str], meta: dict[str, object]) -> Iterator[Path]:
+    """Stage a benchmark run's parts and put them into ``out`` at the end, keeping the other parts.
+
+    Yields a fresh staging folder beside ``out``; each part writes its files under ``stage/<part>/``.
+    When the block ends without an exception, the parts of the previous run that did not run now are
+    carried over (hard links), the manifest records which part wrote which files (with ``meta``: the
+    commit and the command line), and the staging folder replaces ``out`` by renames, so ``out`` is at
+    every moment the old results, or the new ones whole. On an exception the stage is removed and
+    ``out`` is left as it was.
+
+    Safety: ``out`` may not be the root, the home folder, the working directory or one of its parents,
+    nor hold a file that the benchmark did not write (``read_results_manifest``). A lock file beside
+    it (``.<name>.lock``) admits one run at a time; a second one is refused with the holder's pid.
+    Staging folders a killed run left (``.<name>.partial-*``, ``.<name>.old-*``) are removed.
+
+    Raises:
+        ResultsFolderError: one of the refusals above, before anything is computed or written.
+    """
+    out = Path(out).absolute()
+    _refuse_dangerous(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    lock_path = out.parent / f".{out.name}.lock"
+    fd = os.open(lock_path, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.pread(fd, 64, 0).decode(errors="replace").strip() or "unknown"
+            raise ResultsFolderError(
+                f"--out {out}: another benchmark run (pid {holder}) is writing it (lock {lock_path}); wait for it "
+                "to end or choose another --out"
+            ) from None
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        for stale in [*out.parent.glob(f".{out.name}.partial-*"), *out.parent.glob(f".{out.name}.old-*")]:
+            shutil.rmtree(stale, ignore_errors=True)  # we hold the lock: no run owns them
+        previous = read_results_manifest(out)
+        stage = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}.partial-"))
+        try:
+            yield stage
+            for d in sorted((d for d in stage.rglob("*") if d.is_dir()), reverse=True):
+                if not any(d.iterdir()):
+                    d.rmdir()  # an empty folder would be a stranger to the next run's check
+            record: dict[str, dict[str, object]] = {}
+            for part in parts:
+                folder = stage / part
+                files = sorted(str(p.relative_to(stage)) for p in folder.rglob("*") if p.is_file())
+                if files:
+                    record[part] = {**meta, "files": files}
+            for part, entry in previous.items():
+                if part in parts or (stage / part).exists():
+                    continue
+                kept = [f for f in entry["files"] if (out / f).is_file()]  # type: ignore[union-attr]
+                for f in kept:
+                    (stage / f).parent.mkdir(parents=True, exist_ok=True)
+                    try:
+                        os.link(out / f, stage / f)
+                    except OSError:
+                        shutil.copy2(out / f, stage / f)
+                record[part] = {**entry, "files": kept}
+            manifest = {"format": RESULTS_FORMAT, "parts": dict(sorted(record.items()))}
+            write_text(stage / RESULTS_MANIFEST, json.dumps(manifest, indent=1) + "\n")
+            for p in [stage, *(d for d in stage.rglob("*") if d.is_dir())]:
+                os.chmod(p, default_mode(directory=True))  # mkdtemp makes the stage 0700
+            replace_folder(stage, out)
+        except BaseException:
+            shutil.rmtree(stage, ignore_errors=True)
+            raise
+    finally:
+        os.close(fd)  # releases the lock
+
+
+def replace_folder(new: Path, dest: Path) -> None:
+    """Put the folder ``new`` at ``dest`` by renames: the old ``dest`` (if any) is moved aside first and
+    removed after, so ``dest`` is at every moment either the old folder, absent, or the new one."""
+    old = None
+    if dest.exists():
+        old = Path(tempfile.mkdtemp(dir=dest.parent, prefix=f".{dest.name}.old-"))
+        os.rmdir(old)
+        os.replace(dest, old)
+    os.replace(new, dest)
+    if old is not None:
+        shutil.rmtree(old, ignore_errors=True)

@@ -262,6 +262,19 @@ def tuned_gain(name: str, tier: str, env_id: str | None = None) -> Gain:
     return gain_from_json(tiers[tier][name]["gain"])
 
 
+def tuned_score(name: str, tier: str, env_id: str | None = None) -> dict[str, Any]:
+    """What the tuning measured for baseline ``name`` at its chosen gain on ``tier``'s tuning episodes:
+    {"gain", "success", "steps_mean"}. A comparison picks its best baseline by this, on episodes of its
+    own, never by the test episodes it then reports (a maximum over many laws on the test episodes is
+    biased upwards)."""
+    get(name)
+    tiers = _tuned_table(tuned_path(env_id))["tiers"]
+    if not isinstance(tier, str) or tier not in tiers or name not in tiers[tier]:
+        raise ValueError(f"tier: no tuned gain of {name!r} for tier {tier!r} (tuned tiers: {sorted(tiers)})")
+    row = tiers[tier][name]
+    return {"gain": row["gain"], "success": float(row["success"]), "steps_mean": float(row["steps_mean"])}
+
+
 def tuned_policy(name: str, env: Any, tier: str, env_id: str | None = None) -> Policy:
     """``policy(name, env)`` at the gain tuned for ``tier`` of ``env_id`` (default PointServo)."""
     return policy(name, env, tuned_gain(name, tier, env_id))

@@ -8,10 +8,11 @@ Every policy of the benchmark is evaluated on the same episodes (episode i of a 
   within each resampled seed); with one seed it is the episode bootstrap.
 - ``iqm_interval``: rliable's interquartile mean across seeds with its percentile-bootstrap interval.
 - ``mcnemar``: the exact McNemar test of two success vectors on the same episodes (a binomial test on
-  the discordant pairs); a learned algorithm's seeds are stacked, each (seed, episode) paired with
-  the analytic policy's result on that episode.
+  the discordant pairs), two-sided or one-sided; ``per_seed_mcnemar`` tests each training seed of a
+  learned algorithm on its own against the analytic policy's results on the same episodes (the seeds
+  share the baseline's episodes, so pooling them would be pseudo-replication).
 - ``wilcoxon_error``: the Wilcoxon signed-rank test of paired final errors (scipy), for the claim
-  that one policy ends closer to the goal than another.
+  that one policy ends closer to the goal than another; ``per_seed_wilcoxon`` per training seed.
 - ``time_to_success``: the fraction of episodes solved by step t, for every t (not survivor-biased:
   a failure never counts as solved).
 
@@ -83,9 +84,17 @@ def iqm_interval(
     return float(stats.trim_mean(x, 0.25)), float(lo), float(hi)
 
 
-def mcnemar(a: object, b: object) -> tuple[int, int, float]:
-    """(n_ab, n_ba, p): episodes a solved and b did not, the reverse, and the exact two-sided McNemar
-    p-value. ``a`` may be (seeds, episodes), each row paired with ``b`` (episodes,)."""
+def mcnemar(a: object, b: object, alternative: str = "two-sided") -> tuple[int, int, float]:
+    """(n_ab, n_ba, p): episodes a solved and b did not, the reverse, and the exact McNemar p-value
+    (the binomial test of n_ab among the n_ab + n_ba discordant pairs). ``a`` may be (seeds, episodes),
+    each row paired with ``b`` (episodes,); the counts are then pooled over the rows.
+
+    Args:
+        alternative: ``"two-sided"`` (a and b differ), ``"greater"`` (a solves more than b: the one-sided
+            test of a claim that a is ahead, whose p is large when a is behind) or ``"less"``.
+    """
+    if alternative not in ("two-sided", "greater", "less"):
+        raise ValueError(f"alternative must be 'two-sided', 'greater' or 'less', got {alternative!r}")
     sa = _matrix(a, "a")
     sb = _matrix(b, "b")
     if sb.shape[0] != 1 or sb.shape[1] != sa.shape[1]:
@@ -95,7 +104,20 @@ def mcnemar(a: object, b: object) -> tuple[int, int, float]:
     n_ba = int(((sa == 0) & (sb == 1)).sum())
     if n_ab + n_ba == 0:
         return 0, 0, 1.0
-    return n_ab, n_ba, float(stats.binomtest(n_ab, n_ab + n_ba, 0.5).pvalue)
+    return n_ab, n_ba, float(stats.binomtest(n_ab, n_ab + n_ba, 0.5, alternative=alternative).pvalue)
+
+
+def per_seed_mcnemar(a: object, b: object, alternative: str = "greater") -> list[tuple[int, int, float]]:
+    """``mcnemar`` of each row (training seed) of ``a`` (seeds, episodes) against ``b`` (episodes,) on its
+    own. Each seed's episodes are paired with the baseline's; pooling the seeds would count each baseline
+    episode once per seed (pseudo-replication), so a claim about an algorithm needs every seed's test."""
+    return [mcnemar(row, b, alternative) for row in _matrix(a, "a")]
+
+
+def per_seed_wilcoxon(a: object, b: object) -> list[tuple[float, float]]:
+    """``wilcoxon_error`` of each row (training seed) of ``a`` (seeds, episodes) against ``b`` (episodes,),
+    for the reason ``per_seed_mcnemar`` gives."""
+    return [wilcoxon_error(row, b) for row in np.atleast_2d(as_array(a, "a"))]
 
 
 def wilcoxon_error(a: object, b: object) -> tuple[float, float]:

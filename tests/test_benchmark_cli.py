@@ -1,13 +1,27 @@
-"""The benchmark's output folder is replaced as a whole: never mixed, never half-written."""
+"""The benchmark's output folder: never mixed, never half-written, never a stranger's file lost."""
 
+import json
+import os
 import re
+import signal
 import stat
+import subprocess
+import sys
+import time
+from pathlib import Path
 
 import pytest
 
+ROOT = Path(__file__).resolve().parent.parent
 
-def _run(cli, out, seed):
-    return cli.main(["--parts", "analytic", "--episodes", "2", "--seed", str(seed), "--out", str(out)])
+
+def _run(cli, out, seed, parts="analytic"):
+    return cli.main(["--parts", parts, "--episodes", "2", "--seed", str(seed), "--out", str(out)])
+
+
+def _beside(tmp_path):
+    """What lies beside --out other than the lock file."""
+    return sorted(p.name for p in tmp_path.iterdir() if p.name != ".results.lock")
 
 
 def test_a_failed_run_leaves_the_previous_results_untouched(tmp_path, monkeypatch, benchmark_cli, capsys):
@@ -24,17 +38,127 @@ def test_a_failed_run_leaves_the_previous_results_untouched(tmp_path, monkeypatc
         benchmark_cli.main(["--parts", "analytic,env", "--episodes", "2", "--seed", "1", "--out", str(out)])
     assert "--seed 1" in capsys.readouterr().out  # the computed report was printed before anything failed
     assert (out / "analytic" / "report.md").read_text() == first  # the old run, whole
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["results"]  # no partial folder left behind
+    assert _beside(tmp_path) == ["results"]  # no partial folder left behind
 
 
-def test_a_new_run_replaces_the_whole_folder(tmp_path, benchmark_cli):
+def _fake_part(name):
+    def part(episodes, seed, out, *args, **kwargs):
+        (out / name).mkdir(parents=True, exist_ok=True)
+        (out / name / "report.md").write_text(f"{name} seed {seed}\n")
+        return f"# {name}\n\nseed {seed}"
+
+    return part
+
+
+def test_a_run_replaces_only_the_parts_it_ran(tmp_path, monkeypatch, benchmark_cli):
+    """--parts features after a run of analytic and features keeps the analytic part and replaces the
+    features part; the manifest says which run wrote which part."""
+    out = tmp_path / "results"
+    monkeypatch.setattr(benchmark_cli, "features_part", _fake_part("features"))
+    assert _run(benchmark_cli, out, 0, "analytic,features") == 0
+    analytic = (out / "analytic" / "report.md").read_text()
+    assert (out / "features" / "report.md").read_text() == "features seed 0\n"
+    assert _run(benchmark_cli, out, 7, "features") == 0
+    assert (out / "analytic" / "report.md").read_text() == analytic and "--seed 0" in analytic
+    assert (out / "features" / "report.md").read_text() == "features seed 7\n"
+    manifest = json.loads((out / ".ibvs-gym-results.json").read_text())
+    assert set(manifest["parts"]) == {"analytic", "features"}
+    assert "7" in manifest["parts"]["features"]["argv"] and "7" not in manifest["parts"]["analytic"]["argv"]
+    assert manifest["parts"]["features"]["files"] == ["features/report.md"]
+    assert _beside(tmp_path) == ["results"]
+
+
+@pytest.mark.parametrize("where", ["inside", "nested", "folder"])
+def test_a_file_the_benchmark_did_not_write_is_refused_and_kept(tmp_path, monkeypatch, benchmark_cli, capsys, where):
+    """A user's notes.txt (at the top, beside a part's files, or a folder of theirs) makes the run refuse
+    before it computes anything, naming the file; the file is still there."""
+    out = tmp_path / "results"
+    assert _run(benchmark_cli, out, 0) == 0
+    stranger = {"inside": out / "notes.txt", "nested": out / "analytic" / "notes.txt",
+                "folder": out / "mine" / "notes.txt"}[where]  # fmt: skip
+    stranger.parent.mkdir(exist_ok=True)
+    stranger.write_text("mine")
+    called = []
+    monkeypatch.setattr(benchmark_cli, "analytic_part", lambda *a: called.append(1) or "report")
+    with pytest.raises(SystemExit) as exc:
+        _run(benchmark_cli, out, 1)
+    assert exc.value.code == 2 and not called
+    named = str(stranger.relative_to(out)) if where != "folder" else "mine"
+    assert f"holds {named!r}" in capsys.readouterr().err
+    assert stranger.read_text() == "mine" and "--seed 0" in (out / "analytic" / "report.md").read_text()
+
+
+def test_a_folder_without_a_manifest_is_refused_unless_empty(tmp_path, benchmark_cli, capsys):
     out = tmp_path / "results"
     out.mkdir()
-    (out / "stale.txt").write_text("from another run")
-    assert _run(benchmark_cli, out, 1) == 0
-    assert not (out / "stale.txt").exists()
-    assert "--seed 1" in (out / "analytic" / "report.md").read_text()
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["results"]
+    assert _run(benchmark_cli, out, 0) == 0  # an empty folder is fine
+    (out / ".ibvs-gym-results.json").unlink()
+    with pytest.raises(SystemExit):
+        _run(benchmark_cli, out, 1)
+    assert "no .ibvs-gym-results.json" in capsys.readouterr().err
+    assert (out / "analytic" / "report.md").exists()
+
+
+@pytest.mark.parametrize("target", ["cwd", "parent", "home", "root", "file"])
+def test_dangerous_outputs_are_refused(tmp_path, monkeypatch, benchmark_cli, capsys, target):
+    """--out . would move the working directory aside and delete it: refused, as home, / and a file."""
+    work = tmp_path / "work" / "sub"
+    work.mkdir(parents=True)
+    monkeypatch.chdir(work)
+    (tmp_path / "home").mkdir()
+    monkeypatch.setenv("HOME", str(tmp_path / "home"))
+    (work / "data.txt").write_text("keep")
+    out = {"cwd": ".", "parent": "..", "home": str(tmp_path / "home"), "root": "/", "file": "data.txt"}[target]
+    with pytest.raises(SystemExit):
+        _run(benchmark_cli, out, 0)
+    err = capsys.readouterr().err
+    assert f"--out {Path(out).absolute()}" in err, err
+    assert {"cwd": "working directory", "parent": "working directory", "home": "home folder", "root": "root",
+            "file": "is a file"}[target] in err  # fmt: skip
+    assert (work / "data.txt").read_text() == "keep" and sorted(p.name for p in work.iterdir()) == ["data.txt"]
+
+
+def test_a_second_run_on_the_same_output_is_refused_while_the_first_holds_the_lock(tmp_path, benchmark_cli, capsys):
+    out = tmp_path / "results"
+    holder = subprocess.Popen(
+        [sys.executable, "-c", "import fcntl, os, sys, time\n"
+         f"fd = os.open({str(tmp_path / '.results.lock')!r}, os.O_RDWR | os.O_CREAT)\n"
+         "fcntl.flock(fd, fcntl.LOCK_EX); os.write(fd, str(os.getpid()).encode())\n"
+         "print('locked', flush=True); time.sleep(60)"],
+        stdout=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        assert holder.stdout.readline().strip() == "locked"
+        with pytest.raises(SystemExit):
+            _run(benchmark_cli, out, 0)
+        assert f"another benchmark run (pid {holder.pid})" in capsys.readouterr().err
+        assert not out.exists()
+    finally:
+        holder.kill()
+        holder.communicate()
+    assert _run(benchmark_cli, out, 0) == 0  # the lock died with its holder
+
+
+def test_a_killed_run_strands_nothing(tmp_path):
+    """SIGKILL a real run while it computes: --out keeps the previous results whole, and the next run
+    removes the staging folder the killed one left."""
+    out = tmp_path / "results"
+    cmd = [sys.executable, str(ROOT / "agents" / "benchmark.py"), "--parts", "analytic", "--out", str(out)]
+    subprocess.run([*cmd, "--episodes", "2", "--seed", "0"], check=True, capture_output=True)
+    first = (out / "analytic" / "report.md").read_text()
+    run = subprocess.Popen([*cmd, "--episodes", "100000"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 120
+    while not list(tmp_path.glob(".results.partial-*")) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    os.kill(run.pid, signal.SIGKILL)
+    run.wait()
+    assert list(tmp_path.glob(".results.partial-*")), "the run was killed before it staged anything"
+    assert (out / "analytic" / "report.md").read_text() == first
+    for name in (".results.old-1234", ".results.partial-5678"):  # and what an older killed run left
+        (tmp_path / name / "analytic").mkdir(parents=True)
+    subprocess.run([*cmd, "--episodes", "2", "--seed", "3"], check=True, capture_output=True)
+    assert _beside(tmp_path) == ["results"]
+    assert "--seed 3" in (out / "analytic" / "report.md").read_text()
 
 
 def test_the_output_folder_is_created_before_any_computation(tmp_path, monkeypatch, benchmark_cli):

@@ -3,6 +3,7 @@
 import json
 import os
 import pickle
+import re
 import shutil
 import zipfile
 from pathlib import Path
@@ -10,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from safetensors.torch import load_file, save_file
 from stable_baselines3.common.policies import ActorCriticPolicy
 
 from ibvs_gym.envs import PointServoVectorEnv
@@ -120,8 +122,98 @@ def test_a_crafted_description_is_refused(tmp_path, change):
 def test_weights_that_do_not_match_the_description_are_refused(tmp_path):
     save_policy(_policy(net_arch=[32, 16]), tmp_path / "a.safetensors", tmp_path / "a.json")
     save_policy(_policy(net_arch=[32, 32]), tmp_path / "b.safetensors", tmp_path / "b.json")
-    with pytest.raises(ValueError, match="shape"):
+    with pytest.raises(ValueError, match="parameters where the network"):
         load_policy_files(tmp_path / "b.safetensors", tmp_path / "a.json")
+    # the same count, another dtype: named as such (it was "has shape (16, 50), expected (16, 50)")
+    save_policy(_policy(net_arch=[16, 16]), tmp_path / "c.safetensors", tmp_path / "c.json")
+    desc = json.loads((tmp_path / "c.json").read_text())
+    state = load_file(tmp_path / "c.safetensors")
+    key = "mlp_extractor.policy_net.0.weight"
+    state[key] = state[key].to(torch.float64)
+    save_file(state, tmp_path / "d.safetensors")
+    (tmp_path / "d.json").write_text(json.dumps(desc))
+    with pytest.raises(
+        ValueError, match=r"is torch\.float64 of shape \(16, \d+\), expected torch\.float32 of shape \(16, \d+\)"
+    ):
+        load_policy_files(tmp_path / "d.safetensors", tmp_path / "d.json")
+
+
+def _built_count(policy):
+    from ibvs_gym.rl.policy_io import aliases
+
+    full = policy.state_dict()
+    return sum(v.numel() for k, v in full.items() if k not in aliases(full))
+
+
+@pytest.mark.parametrize(
+    ("cls", "extractor", "net_arch"),
+    [(ErrorGainPolicy, True, [32, 16]), (ErrorGainPolicy, True, []),
+     (ActorCriticPolicy, True, {"pi": [8], "vf": [4, 4]}), (ActorCriticPolicy, False, [64]),
+     (ActorCriticPolicy, False, {"pi": [], "vf": [3]})],
+)  # fmt: skip
+def test_the_parameter_count_of_a_description_is_the_built_networks(cls, extractor, net_arch):
+    """parameter_count, from the sizes alone, against the network SB3 builds (the loader relies on it to
+    compare a description with a weights file before building anything)."""
+    from ibvs_gym.rl.policy_io import parameter_count
+
+    venv = PointServoVectorEnv(1)
+    kwargs = {"features_extractor_class": FeatureErrorExtractor} if extractor else {}
+    policy = cls(venv.single_observation_space, venv.single_action_space, lambda _: 3e-4, net_arch=net_arch, **kwargs)
+    assert parameter_count(describe(policy)) == _built_count(policy)
+
+
+@pytest.mark.parametrize(("shape", "share", "features_dim"), [((3, 84, 112), True, 512), ((1, 40, 36), False, 64)])
+def test_the_parameter_count_of_a_cnn_description_is_the_built_networks(shape, share, features_dim):
+    from gymnasium import spaces
+    from stable_baselines3.common.policies import ActorCriticCnnPolicy
+
+    from ibvs_gym.rl.policy_io import parameter_count
+
+    policy = ActorCriticCnnPolicy(spaces.Box(0, 255, shape, np.uint8), spaces.Box(-1, 1, (6,), np.float32),
+                                  lambda _: 3e-4, net_arch=[16], share_features_extractor=share,
+                                  features_extractor_kwargs={"features_dim": features_dim})  # fmt: skip
+    assert parameter_count(describe(policy)) == _built_count(policy)
+
+
+@pytest.mark.parametrize(
+    ("change", "field"),
+    [({"net_arch": [4096] * 400}, "net_arch"), ({"net_arch": [4096] * 16}, "parameters, more than"),
+     ({"net_arch": {"pi": [8], "qf": [8]}}, "net_arch"), ({"net_arch": [True]}, "net_arch"),
+     ({"observation_space": {"shape": [4096, 4096, 4096], "dtype": "uint8"}}, "observation_space"),
+     ({"observation_space": {"shape": [10**9], "low": [0.0], "high": [1.0]}}, "observation_space"),
+     ({"log_std_init": float("nan")}, "log_std_init"), ({"log_std_init": True}, "log_std_init"),
+     ({"ortho_init": "yes"}, "ortho_init"),
+     ({"features_extractor_kwargs": {"error_scale": float("nan")}}, "error_scale"),
+     ({"features_extractor_kwargs": {"error_scale": 0}}, "error_scale"),
+     ({"features_extractor_kwargs": {"error_scale": True}}, "error_scale"),
+     ({"features_extractor_kwargs": {"error_scale": "800"}}, "error_scale"),
+     ({"features_extractor_kwargs": {"features_dim": 5}}, "features_extractor_kwargs")],
+)  # fmt: skip
+def test_a_description_out_of_bounds_is_refused_before_anything_is_built(tmp_path, monkeypatch, change, field):
+    """A 200-byte edit of the JSON (400 layers of 4096: 27 GB of parameters; a 4096^3 image space) is refused
+    from the description and the file's header, naming the field, before any network or space exists."""
+    from ibvs_gym.rl import policy_io
+
+    save_policy(_policy(), tmp_path / "p.safetensors", tmp_path / "p.json")
+    desc = json.loads((tmp_path / "p.json").read_text())
+    desc.update(change)
+    (tmp_path / "p.json").write_text(json.dumps(desc))
+    built = []
+    monkeypatch.setattr(policy_io, "build", lambda d: built.append(d))
+    monkeypatch.setattr(policy_io.spaces, "Box", lambda *a, **k: built.append(a))
+    with pytest.raises(ValueError, match=field):
+        load_policy_files(tmp_path / "p.safetensors", tmp_path / "p.json")
+    assert not built
+
+
+@pytest.mark.parametrize("bad", [float("nan"), float("inf"), -float("inf"), 1e38])
+def test_non_finite_or_absurd_weights_are_refused_at_load_time(tmp_path, bad):
+    save_policy(_policy(), tmp_path / "p.safetensors", tmp_path / "p.json")
+    state = load_file(tmp_path / "p.safetensors")
+    state["action_net.weight"][0, 0] = bad
+    save_file(state, tmp_path / "p.safetensors")
+    with pytest.raises(ValueError, match=r"'action_net\.weight' holds"):
+        load_policy_files(tmp_path / "p.safetensors", tmp_path / "p.json")
 
 
 @pytest.mark.parametrize("commit", ["0123456789ab-dirty", "unknown", "", None])
@@ -199,3 +291,40 @@ def test_load_policy_refuses_what_the_manifest_does_not_describe(tmp_path):
         PPO.load(SHIPPED / "ppo_seed0.safetensors")
     with pytest.raises(KeyError):
         ActorCriticPolicy.load(SHIPPED / "ppo_seed0.safetensors")
+
+
+def _manifest(tmp_path, **change):
+    save_policy(_policy(), tmp_path / "p.safetensors", tmp_path / "p.json")
+    entry = {"weights": "p.safetensors", "description": "p.json", "algo": "ppo", "seed": 0, "commit": "0123456789ab",
+             "residual": False}  # fmt: skip
+    entry.update(change)
+    for k in [k for k, v in change.items() if v is KeyError]:
+        del entry[k]
+    (tmp_path / "manifest.json").write_text(json.dumps({"checkpoints": [entry]}))
+
+
+@pytest.mark.parametrize(
+    ("change", "field"),
+    [({"seed": "abc"}, "'seed'"), ({"seed": KeyError}, "'seed'"), ({"seed": -1}, "'seed'"),
+     ({"seed": True}, "'seed'"), ({"seed": 10**7}, "'seed'"),
+     ({"commit": "anything goes"}, "not a git commit"), ({"commit": "rm -rf /"}, "not a git commit"),
+     ({"residual": "yes"}, "'residual'"), ({"residual": True, "residual_scale": "0.3"}, "'residual_scale'"),
+     ({"residual": True, "residual_scale": 0.3, "residual_base": "PBVS camera"}, "residual_base"),
+     ({"residual": True, "residual_scale": 0.3, "residual_gain": float("nan")}, "'residual_gain'"),
+     ({"wall_s": float("inf")}, "'wall_s'"), ({"validation_tier": 3}, "'validation_tier'"),
+     ({"env_kwargs": [1]}, "'env_kwargs'")],
+)  # fmt: skip
+def test_a_manifest_entry_is_checked_field_by_field(tmp_path, change, field):
+    """A manifest's fields are checked where they are read, each error naming its field (a seed "abc"
+    was a bare int() error, a missing one a KeyError, and any string passed as a commit)."""
+    _manifest(tmp_path, **change)
+    with pytest.raises(ValueError, match=re.escape(field)):
+        read_manifest(tmp_path)
+    with pytest.raises(ValueError, match=re.escape(field)):
+        load_policies(tmp_path)
+
+
+def test_a_manifest_commit_may_be_a_hash_or_git_describe(tmp_path):
+    for commit in ("0123456", "0123456789abcdef0123456789abcdef01234567", "v0.1.0-12-g0123456789ab"):
+        _manifest(tmp_path, commit=commit)
+        assert read_manifest(tmp_path)[0]["commit"] == commit

@@ -493,3 +493,96 @@ def test_an_interrupt_before_training_counts_as_not_started(monkeypatch):
     job = sweep_mod.Job("configs/ppo.yaml", "ibvs_gym/PointServo-v0", 0, "runs")
     assert sweep_mod.run_job(job) == {"config": "configs/ppo.yaml", "seed": 0, "not_started": True}
     assert sweep_mod._busy is False
+
+
+def test_restart_points_keep_every_training_reset_inside_the_training_band(tmp_path, monkeypatch):
+    """After a checkpoint at step N the run reseeds its sub-envs; at N = 1, 2 and 30 million steps every
+    sub-env's reset seed stays below the test band (10**6), where ``seed + N`` entered the test and
+    validation bands. The seed depends on (seed, N) only, so a resumed run draws the same episodes."""
+    from ibvs_gym.rl.checkpoint import TRAIN_SEED_BAND, restart_point, restart_seed
+    from ibvs_gym.rl.train import VALIDATION_SEED, build_model, make_training_env
+
+    assert TRAIN_SEED_BAND == 10**6 and VALIDATION_SEED == 2 * 10**6
+    seen = []
+    original = PointServoVectorEnv.reset
+
+    def reset(self, *, seed=None, options=None):
+        seen.append(seed)
+        return original(self, seed=seed, options=options)
+
+    monkeypatch.setattr(PointServoVectorEnv, "reset", reset)
+    cfg = small_config(tmp_path)
+    model = build_model(cfg, 899_999, make_training_env(cfg), None)
+    for step in (10**6, 2 * 10**6, 3 * 10**7):
+        seen.clear()
+        model.num_timesteps = step
+        restart_point(model, 899_999)
+        (seeds,) = seen
+        seeds = np.atleast_1d(seeds)
+        assert len(seeds) == cfg.ppo.n_envs and 0 <= seeds.min() and seeds.max() < TRAIN_SEED_BAND, (step, seeds)
+        assert seeds[0] == restart_seed(899_999, step, cfg.ppo.n_envs)
+    draws = {restart_seed(0, step, 512) for step in range(0, 10**8, 10**5)}
+    assert len(draws) == 1000 and max(draws) + 511 < TRAIN_SEED_BAND
+    with pytest.raises(ValueError, match="step"):
+        restart_seed(0, -1, 8)
+
+
+@pytest.mark.parametrize(
+    ("path", "value", "field"),
+    [(("ret_rms", "var"), [-1.0], "ret_rms['var']"), (("ret_rms", "count"), 0.0, "ret_rms['count']"),
+     (("step",), 10**30, "step"), (("step",), "10", "step"), (("n_updates",), -1, "n_updates"),
+     (("curve",), ["x"], "curve[0]"), (("curve",), [{"timesteps": 1}], "curve[0]"),
+     (("wall_s",), float("nan"), "wall_s"), (("adam_state_keys",), {"0": ["exp_avg", "nope"]}, "'nope'"),
+     (("policy", "net_arch"), [4096] * 400, "net_arch")],
+)  # fmt: skip
+def test_a_crafted_checkpoint_state_is_refused_naming_the_field(tmp_path, path, value, field):
+    """read_checkpoint checks what restore and a resumed run use: a reward-normalisation variance of -1
+    made the resumed run NaN later, a step of 10**30 failed inside seeding, a curve row "x" with
+    "dictionary update sequence"."""
+    import re
+
+    from ibvs_gym.rl.checkpoint import latest, read_checkpoint, save_checkpoint
+    from ibvs_gym.rl.train import build_model, make_training_env
+
+    cfg = small_config(tmp_path)
+    model = build_model(cfg, 0, make_training_env(cfg), None)
+    model.learn(256)  # Adam has state now
+    curve = [{"timesteps": 256, "wall_s": 1.0, "success": 0.5, "median_pixel_error": 3.0, "ibvs_success": 1.0}]
+    save_checkpoint(tmp_path / "ck", model, curve, 1.0)
+    weights, state_path = latest(tmp_path / "ck")
+    _, state = read_checkpoint(weights, state_path)  # the good one reads
+    assert state["step"] == model.num_timesteps
+    target = state
+    for key in path[:-1]:
+        target = target[key]
+    target[path[-1]] = value
+    state_path.write_text(json.dumps(state))
+    with pytest.raises(ValueError, match=re.escape(field)):
+        read_checkpoint(weights, state_path)
+
+
+def test_a_policy_tensor_with_nan_in_a_checkpoint_is_refused(tmp_path):
+    from safetensors.torch import load_file, save_file
+
+    from ibvs_gym.rl.checkpoint import latest, read_checkpoint, save_checkpoint
+    from ibvs_gym.rl.train import build_model, make_training_env
+
+    cfg = small_config(tmp_path)
+    model = build_model(cfg, 0, make_training_env(cfg), None)
+    save_checkpoint(tmp_path / "ck", model, [], 0.0)
+    weights, state_path = latest(tmp_path / "ck")
+    tensors = load_file(weights)
+    tensors["policy.log_std"][0] = float("nan")
+    save_file(tensors, weights)
+    with pytest.raises(ValueError, match=r"'policy\.log_std' holds NaN"):
+        read_checkpoint(weights, state_path)
+
+
+@pytest.mark.parametrize("text", ["abc", "-1", "", "1e3", "99999999"])
+def test_a_run_folder_with_a_bad_seed_file_is_refused_naming_it(tmp_path, text):
+    from ibvs_gym.rl.train import train
+
+    (tmp_path / "config.yaml").write_text(dump_config(small_config(tmp_path)))
+    (tmp_path / "seed.txt").write_text(text)
+    with pytest.raises(ValueError, match=r"seed\.txt: the seed must be an integer"):
+        train(small_config(tmp_path), 0, tmp_path, resume=tmp_path)

@@ -129,3 +129,32 @@ def test_rl_zoo3_trains_from_the_module_config_and_its_zip_reads_back(tmp_path):
     env = gym.make(ENV)
     obs = np.stack([env.reset(seed=s)[0] for s in range(16)])
     assert np.array_equal(policy.predict(obs, deterministic=True)[0], trusted.predict(obs, deterministic=True)[0])
+
+
+def test_load_zoo_policy_checks_the_declared_size_before_inflating(tmp_path, monkeypatch):
+    """A 300 KB zip whose policy.pth inflates to 300 MB is refused from its declared size: nothing is
+    inflated (ZipFile.read is never called); a weights file with NaN is refused at load time."""
+    import zipfile
+
+    cfg = load_config(CONFIG, ENV)
+    bomb = tmp_path / "bomb.zip"
+    with zipfile.ZipFile(bomb, "w", compression=zipfile.ZIP_DEFLATED) as z:
+        with z.open("policy.pth", "w", force_zip64=True) as f:
+            chunk = bytes(1 << 20)
+            for _ in range(300):
+                f.write(chunk)
+    assert bomb.stat().st_size < 400_000
+    read = []
+    original = zipfile.ZipFile.read
+    monkeypatch.setattr(zipfile.ZipFile, "read", lambda self, name, pwd=None: read.append(name) or original(self, name))
+    with pytest.raises(ValueError, match=r"declares 314,572,800 bytes"):
+        load_zoo_policy(bomb, cfg)
+    assert not read
+    monkeypatch.undo()
+    small = replace(cfg, ppo=replace(cfg.ppo, n_envs=8, batch_size=256))  # the same network, fewer envs
+    model = build_model(small, 0, make_training_env(small), None)
+    with torch.no_grad():
+        model.policy.action_net.weight[0, 0] = float("nan")
+    model.save(tmp_path / "nan.zip")
+    with pytest.raises(ValueError, match=r"'action_net\.weight' holds NaN"):
+        load_zoo_policy(tmp_path / "nan.zip", cfg)

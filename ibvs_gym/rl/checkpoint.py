@@ -8,7 +8,8 @@ leaves the previous complete checkpoint named. Nothing here unpickles: the tenso
 rest JSON, and every name ``last.json`` gives is resolved inside the checkpoints folder.
 
 Restart points make resumed runs equal uninterrupted ones: a checkpoint is taken between two PPO
-rollouts, after which the run reseeds every generator with ``seed + N`` and resets its envs, exactly
+rollouts, after which the run reseeds every generator with ``restart_seed(seed, N)`` (a seed inside the
+training band) and resets its envs, exactly
 what a resumed run does before its first rollout. An interrupted run resumed from step N therefore
 computes bitwise what the uninterrupted run computes after step N (``tests/test_rl.py`` kills runs
 with SIGKILL to check it).
@@ -17,6 +18,7 @@ with SIGKILL to check it).
 from __future__ import annotations
 
 import json
+import math
 import os
 import time
 from pathlib import Path
@@ -29,7 +31,7 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.vec_env import VecNormalize
 
 from ibvs_gym._io import resolve_inside, write_atomic, write_text
-from ibvs_gym.rl.policy_io import describe
+from ibvs_gym.rl.policy_io import check_description, check_finite, describe
 
 FORMAT = "ibvs-gym-checkpoint/1"
 #: a test hook: seconds to sleep between the tensors and last.json of a checkpoint (kill tests)
@@ -99,8 +101,79 @@ def latest(folder: Path) -> tuple[Path, Path] | None:
     )
 
 
+#: The most steps a checkpoint may claim (a run of 10**12 steps would take this machine 1000 years).
+MAX_STEP = 10**12
+#: The learning curve's columns (``train.EvalAgainstIBVS.HEADER``).
+CURVE_KEYS = ("timesteps", "wall_s", "success", "median_pixel_error", "ibvs_success")
+
+
+def _count(value: Any, where: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= MAX_STEP:
+        raise ValueError(f"{where} must be an integer in [0, {MAX_STEP}], got {value!r:.80}")
+    return value
+
+
+def _numbers(value: Any, where: str, low: float = -math.inf, low_open: bool = False) -> np.ndarray:
+    ok = isinstance(value, list) and all(isinstance(v, int | float) and not isinstance(v, bool) for v in value)
+    a = np.asarray(value if ok else [], dtype=np.float64)
+    below = (a <= low) if low_open else (a < low)
+    if not ok or not np.isfinite(a).all() or below.any():
+        bound = f" and {'>' if low_open else '>='} {low:g}" if math.isfinite(low) else ""
+        raise ValueError(f"{where} must be a list of finite numbers{bound}, got {value!r:.80}")
+    return a
+
+
+def _check_rms(d: Any, where: str) -> None:
+    if not isinstance(d, dict) or set(d) != {"mean", "var", "count"}:
+        raise ValueError(f"{where} must be {{mean, var, count}}, got {d!r:.80}")
+    mean = _numbers(d["mean"] if isinstance(d["mean"], list) else [d["mean"]], f"{where}['mean']")
+    var = _numbers(d["var"] if isinstance(d["var"], list) else [d["var"]], f"{where}['var']", 0.0)
+    if mean.shape != var.shape:
+        raise ValueError(f"{where}: mean and var have different sizes")
+    _numbers([d["count"]], f"{where}['count']", 0.0, low_open=True)
+
+
+def check_state(state: Any, tensors: dict[str, torch.Tensor], where: object) -> dict[str, Any]:
+    """A checkpoint's JSON state checked field by field against what ``restore`` and a resumed run use
+    (counts, the reward-normalisation statistics, the curve rows, Adam's groups and the tensors they name,
+    finite policy tensors), so a crafted or damaged state fails here with the field's name instead of deep
+    inside a resumed run (a variance of -1 made it NaN; a step of 10**30 failed in seeding).
+
+    Raises:
+        ValueError: naming the field.
+    """
+    if not isinstance(state, dict) or state.get("format") != FORMAT:
+        raise ValueError(f"{where}: not an {FORMAT} checkpoint")
+    for key in ("step", "n_updates"):
+        _count(state.get(key), f"{where}: {key}")
+    _numbers([state.get("wall_s")], f"{where}: wall_s", 0.0)
+    _check_rms(state.get("ret_rms"), f"{where}: ret_rms")
+    if state.get("obs_rms") is not None:
+        _check_rms(state["obs_rms"], f"{where}: obs_rms")
+    curve = state.get("curve")
+    if not isinstance(curve, list):
+        raise ValueError(f"{where}: curve must be a list of rows, got {curve!r:.80}")
+    for i, row in enumerate(curve):
+        if not isinstance(row, dict) or set(row) != set(CURVE_KEYS):
+            raise ValueError(f"{where}: curve[{i}] must be an object with {list(CURVE_KEYS)}, got {row!r:.80}")
+        _count(row["timesteps"], f"{where}: curve[{i}]['timesteps']")
+        _numbers([row[k] for k in CURVE_KEYS[1:]], f"{where}: curve[{i}]")
+    groups, keys = state.get("adam_param_groups"), state.get("adam_state_keys")
+    if not isinstance(groups, list) or not all(isinstance(g, dict) for g in groups):
+        raise ValueError(f"{where}: adam_param_groups must be a list of objects")
+    if not isinstance(keys, dict) or not all(isinstance(v, list) for v in keys.values()):
+        raise ValueError(f"{where}: adam_state_keys must map parameter indices to lists of names")
+    for idx, names in keys.items():
+        for name in names:
+            if f"adam.{idx}.{name}" not in tensors:
+                raise ValueError(f"{where}: adam_state_keys[{idx!r}] names {name!r}, which the tensors lack")
+    check_description(state.get("policy"))
+    check_finite({k: v for k, v in tensors.items() if k.startswith("policy.")}, where)
+    return state
+
+
 def read_checkpoint(weights: Path, state_path: Path) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
-    """The tensors and the JSON state of a checkpoint (no unpickling)."""
+    """The tensors and the JSON state of a checkpoint (no unpickling), checked (``check_state``)."""
     try:
         state = json.loads(state_path.read_text())
     except json.JSONDecodeError as exc:
@@ -111,7 +184,7 @@ def read_checkpoint(weights: Path, state_path: Path) -> tuple[dict[str, torch.Te
         tensors = load_file(str(weights), device="cpu")
     except Exception as exc:  # safetensors' own error types for a malformed file
         raise ValueError(f"{weights}: not a safetensors file ({exc})") from None
-    return tensors, state
+    return tensors, check_state(state, tensors, state_path)
 
 
 def restore(model: PPO, tensors: dict[str, torch.Tensor], state: dict[str, Any]) -> None:
@@ -135,8 +208,29 @@ def restore(model: PPO, tensors: dict[str, torch.Tensor], state: dict[str, Any])
         _set_rms(env.obs_rms, state["obs_rms"])
 
 
+#: Training draws its episodes from reset seeds below this (the benchmark's test episodes start there,
+#: validation at 2 * 10**6, tuning at 4 * 10**6): restart seeds stay in [0, TRAIN_SEED_BAND - n_envs).
+TRAIN_SEED_BAND = 10**6
+
+
+def restart_seed(seed: int, step: int, n_envs: int) -> int:
+    """The seed of a run's restart point at ``step``: drawn from ``SeedSequence((seed, step))`` into the
+    training band, so that sub-env i's reset seed (the result + i) stays below TRAIN_SEED_BAND at any
+    step (``seed + step`` reached the test band after 10**6 steps, the validation band after 2 * 10**6).
+    The same for an uninterrupted and a resumed run, which is all a restart point needs."""
+    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
+        raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
+    if isinstance(step, bool) or not isinstance(step, int | np.integer) or step < 0:
+        raise ValueError(f"step must be a non-negative integer, got {step!r}")
+    if not 0 < n_envs < TRAIN_SEED_BAND // 2:
+        raise ValueError(f"n_envs must be in [1, {TRAIN_SEED_BAND // 2}), got {n_envs!r}")
+    state = np.random.SeedSequence([int(seed), int(step)]).generate_state(1, np.uint64)[0]
+    return int(state % np.uint64(TRAIN_SEED_BAND - n_envs))
+
+
 def restart_point(model: PPO, seed: int) -> None:
-    """Reseed every generator with ``seed + step`` and reset the envs, as a resumed run starts."""
-    model.set_random_seed(seed + int(model.num_timesteps))
+    """Reseed every generator with ``restart_seed(seed, step)`` and reset the envs, as a resumed run
+    starts."""
+    model.set_random_seed(restart_seed(seed, int(model.num_timesteps), model.env.num_envs))  # type: ignore[union-attr]
     model._last_obs = model.env.reset()  # type: ignore[union-attr, assignment]
     model._last_episode_starts = np.ones((model.env.num_envs,), dtype=bool)  # type: ignore[union-attr]

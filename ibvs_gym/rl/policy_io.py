@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 import torch
 from gymnasium import spaces
+from safetensors import safe_open
 from safetensors.torch import load_file, save_file
 from stable_baselines3.common.policies import ActorCriticCnnPolicy, ActorCriticPolicy
 from stable_baselines3.common.torch_layers import FlattenExtractor, NatureCNN
@@ -39,6 +40,23 @@ EXTRACTORS: dict[str, type] = {"FeatureErrorExtractor": FeatureErrorExtractor, "
 ACTIVATIONS: dict[str, type[nn.Module]] = {
     "Tanh": nn.Tanh, "ReLU": nn.ReLU, "ELU": nn.ELU, "LeakyReLU": nn.LeakyReLU, "GELU": nn.GELU, "SiLU": nn.SiLU,
 }  # fmt: skip
+#: Bounds of a description, checked before anything is built: a 200-byte edit of the JSON must not
+#: make the loader allocate gigabytes (400 layers of 4096 units are 27 GB of parameters; an image space
+#: of 4096^3 is 69 GB of bounds). The shipped networks: 2 layers of 256, 34 to 90 inputs, 84 x 112 images.
+MAX_LAYERS = 16
+MAX_WIDTH = 4096
+MAX_VECTOR_DIM = 65_536
+MAX_IMAGE_SIDE = 1024
+MAX_IMAGE_CHANNELS = 4
+MAX_PARAMETERS = 50_000_000  # 200 MB of float32
+#: Larger weights than any trained policy's: a forward pass through a few of them overflows float32.
+MAX_ABS_WEIGHT = 1e6
+#: The keyword arguments each feature extractor takes from a description, with their checks.
+EXTRACTOR_KWARGS: dict[str, dict[str, str]] = {
+    "FeatureErrorExtractor": {"error_scale": "positive"},
+    "FlattenExtractor": {},
+    "NatureCNN": {"features_dim": "width"},
+}
 _KEYS = {
     "format", "class", "observation_space", "action_space", "net_arch", "activation_fn", "log_std_init",
     "ortho_init", "normalize_images", "share_features_extractor", "features_extractor",
@@ -66,20 +84,51 @@ def _box(space: Any, what: str) -> dict[str, Any]:
     return {"shape": list(space.shape), "low": low.reshape(-1).tolist(), "high": high.reshape(-1).tolist()}
 
 
-def _unbox(d: Any, what: str) -> spaces.Box:
-    if isinstance(d, dict) and set(d) == {"shape", "dtype"} and d["dtype"] == "uint8":
-        shape = tuple(int(k) for k in d["shape"])
-        if len(shape) != 3 or not all(0 < k <= 4096 for k in shape):
-            raise ValueError(f"{what}: an image space has 3 dimensions, got {shape}")
-        return spaces.Box(0, 255, shape, np.uint8)
+def _shape(d: dict[str, Any], what: str) -> tuple[int, ...]:
+    shape = d["shape"]
+    if not isinstance(shape, list) or not all(isinstance(k, int) and not isinstance(k, bool) for k in shape):
+        raise ValueError(f"description[{what!r}]['shape'] must be a list of integers, got {shape!r:.80}")
+    return tuple(shape)
+
+
+def _image_shape(d: Any, what: str) -> tuple[int, ...] | None:
+    """The shape of an image space description (bounded), or None for a vector space."""
+    if not (isinstance(d, dict) and set(d) == {"shape", "dtype"} and d["dtype"] == "uint8"):
+        return None
+    shape = _shape(d, what)
+    sides = sorted(shape)
+    if len(shape) != 3 or sides[0] < 1 or sides[0] > MAX_IMAGE_CHANNELS or sides[2] > MAX_IMAGE_SIDE:
+        raise ValueError(
+            f"description[{what!r}]['shape']: an image space has 3 dimensions, 1 to {MAX_IMAGE_CHANNELS} channels "
+            f"and sides up to {MAX_IMAGE_SIDE}, got {shape}"
+        )
+    return shape
+
+
+def _vector_bounds(d: Any, what: str) -> tuple[np.ndarray, np.ndarray]:
+    """The (low, high) of a checked vector space description (at most MAX_VECTOR_DIM numbers each)."""
     if not isinstance(d, dict) or set(d) != {"shape", "low", "high"}:
         raise ValueError(f"{what}: expected {{shape, low, high}} or {{shape, dtype: uint8}}, got {d!r:.80}")
-    shape = tuple(int(k) for k in d["shape"])
-    low = np.asarray(d["low"], dtype=np.float64)
-    high = np.asarray(d["high"], dtype=np.float64)
-    if low.size != math.prod(shape) or high.size != low.size or not (np.isfinite(low).all() and (low <= high).all()):
-        raise ValueError(f"{what}: bounds do not match the shape {shape} or are not ordered")
-    return spaces.Box(low.reshape(shape).astype(np.float32), high.reshape(shape).astype(np.float32), dtype=np.float32)
+    shape = _shape(d, what)
+    if len(shape) != 1 or not 0 < shape[0] <= MAX_VECTOR_DIM:
+        raise ValueError(f"description[{what!r}]['shape'] must be (n,) with 0 < n <= {MAX_VECTOR_DIM}, got {shape}")
+    bounds = [d["low"], d["high"]]
+    if not all(isinstance(b, list) and len(b) == shape[0] for b in bounds) or not all(
+        isinstance(v, int | float) and not isinstance(v, bool) for b in bounds for v in b
+    ):
+        raise ValueError(f"description[{what!r}]: low and high must be {shape[0]} numbers each")
+    low, high = np.asarray(d["low"], dtype=np.float64), np.asarray(d["high"], dtype=np.float64)
+    if not (np.isfinite(low).all() and np.isfinite(high).all() and (low <= high).all()):
+        raise ValueError(f"description[{what!r}]: the bounds must be finite and ordered")
+    return low, high
+
+
+def _unbox(d: Any, what: str) -> spaces.Box:
+    shape = _image_shape(d, what)
+    if shape is not None:
+        return spaces.Box(0, 255, shape, np.uint8)
+    low, high = _vector_bounds(d, what)
+    return spaces.Box(low.astype(np.float32), high.astype(np.float32), dtype=np.float32)
 
 
 def describe(policy: ActorCriticPolicy) -> dict[str, Any]:
@@ -124,8 +173,12 @@ class InferenceOnly:
         return self.step()  # type: ignore[func-returns-value]
 
 
-def build(description: dict[str, Any]) -> ActorCriticPolicy:
-    """A policy with fresh weights from a description (every key checked; classes from the tables)."""
+def check_description(description: Any) -> dict[str, Any]:
+    """The description, every key and value checked against the tables and bounds (nothing built).
+
+    Raises:
+        ValueError: naming the field that is unknown, missing, of the wrong type or out of bounds.
+    """
     d = description
     if not isinstance(d, dict) or d.get("format") != FORMAT:
         raise ValueError(f"description: not an {FORMAT} description")
@@ -133,21 +186,96 @@ def build(description: dict[str, Any]) -> ActorCriticPolicy:
     if unknown or missing:
         raise ValueError(f"description: unknown keys {sorted(unknown)}, missing keys {sorted(missing)}")
     for key, table in (("class", POLICY_CLASSES), ("activation_fn", ACTIVATIONS), ("features_extractor", EXTRACTORS)):
-        if d[key] not in table:
+        if not isinstance(d[key], str) or d[key] not in table:
             raise ValueError(f"description[{key!r}] must be one of {sorted(table)}, got {d[key]!r:.80}")
     arch = d["net_arch"]
-    layers = (
-        arch
-        if isinstance(arch, list)
-        else [*arch.get("pi", []), *arch.get("vf", [])]
-        if isinstance(arch, dict)
-        else None
-    )
-    if layers is None or not all(isinstance(k, int) and not isinstance(k, bool) and 0 < k <= 4096 for k in layers):
-        raise ValueError(f"description['net_arch'] must be a list (or pi/vf dict) of layer sizes, got {arch!r:.80}")
+    sides = [arch] if isinstance(arch, list) else list(arch.values()) if isinstance(arch, dict) else []
+    sizes = [k for side in sides if isinstance(side, list) for k in side]
+    if (
+        not sides
+        or (isinstance(arch, dict) and not set(arch) <= {"pi", "vf"})
+        or not all(isinstance(side, list) and len(side) <= MAX_LAYERS for side in sides)
+        or not all(isinstance(k, int) and not isinstance(k, bool) and 0 < k <= MAX_WIDTH for k in sizes)
+    ):
+        raise ValueError(
+            f"description['net_arch'] must be a list (or a pi/vf dict of lists) of at most {MAX_LAYERS} layer sizes "
+            f"in [1, {MAX_WIDTH}], got {arch!r:.80}"
+        )
+    for key in ("ortho_init", "normalize_images", "share_features_extractor"):
+        if not isinstance(d[key], bool):
+            raise ValueError(f"description[{key!r}] must be true or false, got {d[key]!r:.80}")
+    log_std = d["log_std_init"]
+    if isinstance(log_std, bool) or not isinstance(log_std, int | float) or not -20.0 <= log_std <= 5.0:
+        raise ValueError(f"description['log_std_init'] must be a number in [-20, 5], got {log_std!r:.80}")
     kwargs = d["features_extractor_kwargs"]
-    if not isinstance(kwargs, dict) or not all(isinstance(v, int | float) for v in kwargs.values()):
-        raise ValueError("description['features_extractor_kwargs'] must map names to numbers")
+    allowed = EXTRACTOR_KWARGS[d["features_extractor"]]
+    if not isinstance(kwargs, dict) or not set(kwargs) <= set(allowed):
+        raise ValueError(
+            f"description['features_extractor_kwargs'] of {d['features_extractor']} may hold {sorted(allowed)}, "
+            f"got {kwargs!r:.80}"
+        )
+    for k, v in kwargs.items():
+        number = isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+        if allowed[k] == "positive" and not (number and v > 0):
+            raise ValueError(f"description['features_extractor_kwargs'][{k!r}] must be a finite number > 0, got {v!r}")
+        if allowed[k] == "width" and not (isinstance(v, int) and not isinstance(v, bool) and 0 < v <= MAX_WIDTH):
+            raise ValueError(
+                f"description['features_extractor_kwargs'][{k!r}] must be an integer in [1, {MAX_WIDTH}], got {v!r}"
+            )
+    image = _image_shape(d["observation_space"], "observation_space")
+    if (image is not None) != (d["features_extractor"] == "NatureCNN"):
+        raise ValueError("description['features_extractor']: NatureCNN takes an image space, the others a vector")
+    _vector_bounds(d["action_space"], "action_space")
+    if image is None:
+        _vector_bounds(d["observation_space"], "observation_space")
+    count = parameter_count(d)
+    if count > MAX_PARAMETERS:
+        raise ValueError(f"description: the network has {count:,} parameters, more than {MAX_PARAMETERS:,}")
+    return d
+
+
+def parameter_count(d: dict[str, Any]) -> int:
+    """The number of parameters (state-dict entries, a shared tensor counted once) of the network a checked
+    description builds, from its sizes alone: SB3's MlpExtractor (a policy and a value MLP), the action
+    and value heads, log_std, and the feature extractor (NatureCNN's three convolutions and linear layer).
+    Computed, not built, so that the weights file can be checked against it before anything is allocated;
+    ``tests/test_policy_io.py`` checks it equals the built network's count."""
+    arch = d["net_arch"]
+    pi, vf = (arch, arch) if isinstance(arch, list) else (arch.get("pi", []), arch.get("vf", []))
+    obs = d["observation_space"]["shape"]
+    act = math.prod(d["action_space"]["shape"])
+    kwargs = d["features_extractor_kwargs"]
+    extractor = 0
+    if d["features_extractor"] == "NatureCNN":
+        c, h, w = obs  # channel-first, as SB3's CNN policies see images
+        for k, stride in ((8, 4), (4, 2), (3, 1)):
+            h, w = (h - k) // stride + 1, (w - k) // stride + 1
+        if h < 1 or w < 1:
+            raise ValueError(f"description['observation_space']: {obs} is too small for NatureCNN's convolutions")
+        features = int(kwargs.get("features_dim", 512))
+        extractor = (c * 64 + 1) * 32 + (32 * 16 + 1) * 64 + (64 * 9 + 1) * 64 + (64 * h * w + 1) * features
+        extractor *= 1 if d["share_features_extractor"] else 2
+    elif d["features_extractor"] == "FeatureErrorExtractor":
+        features = 11 * ((obs[0] - 6) // 7) + 6
+    else:
+        features = math.prod(obs)
+
+    def mlp(sizes: list[int]) -> tuple[int, int]:
+        total, last = 0, features
+        for k in sizes:
+            total, last = total + (last + 1) * k, k
+        return total, last
+
+    n_pi, last_pi = mlp(pi)
+    n_vf, last_vf = mlp(vf)
+    heads = (last_pi + 1) * act + act + (last_vf + 1)  # action_net, log_std, value_net
+    return extractor + n_pi + n_vf + heads
+
+
+def build(description: dict[str, Any]) -> ActorCriticPolicy:
+    """A policy with fresh weights from a description (every key checked first; classes from the tables)."""
+    d = check_description(description)
+    arch, kwargs = d["net_arch"], d["features_extractor_kwargs"]
     cls = POLICY_CLASSES[d["class"]]
     with torch.device("cpu"):
         policy = cls(
@@ -186,17 +314,52 @@ def save_policy(policy: ActorCriticPolicy, weights: Path, description: Path) -> 
     write_text(Path(description), json.dumps(desc, indent=1, allow_nan=False) + "\n")
 
 
+def safetensors_header(path: Path) -> dict[str, tuple[str, tuple[int, ...]]]:
+    """{name: (dtype, shape)} of a safetensors file, read from its header alone (no tensor is loaded).
+
+    Raises:
+        ValueError: the file is not a safetensors file.
+    """
+    try:
+        with safe_open(str(path), framework="pt", device="cpu") as f:
+            return {k: (str(f.get_slice(k).get_dtype()), tuple(f.get_slice(k).get_shape())) for k in f.keys()}
+    except Exception as exc:  # safetensors raises its own error types for a malformed file
+        raise ValueError(f"{path}: not a safetensors file ({exc})") from None
+
+
+def check_finite(tensors: dict[str, torch.Tensor], where: object) -> None:
+    """Refuse a non-finite or absurdly large (> MAX_ABS_WEIGHT) floating-point tensor, naming it."""
+    for k, v in tensors.items():
+        if v.is_floating_point() and v.numel():
+            if not torch.isfinite(v).all():
+                raise ValueError(f"{where}: tensor {k!r} holds NaN or infinite values")
+            if float(v.abs().max()) > MAX_ABS_WEIGHT:
+                raise ValueError(f"{where}: tensor {k!r} holds values beyond +-{MAX_ABS_WEIGHT:g}")
+
+
 def load_policy_files(weights: Path, description: Path) -> ActorCriticPolicy:
-    """The policy saved by ``save_policy``: rebuilt from the description, weights loaded strictly."""
+    """The policy saved by ``save_policy``: the description checked, then its parameter count against the
+    weights file's header (before anything is allocated: the file must hold every parameter), then the
+    network built and the weights loaded strictly (names, shapes, dtypes, finite values).
+
+    Raises:
+        ValueError: naming the field or the tensor that does not fit.
+    """
     try:
         desc = json.loads(Path(description).read_text())
     except json.JSONDecodeError as exc:
         raise ValueError(f"{description}: not JSON ({exc})") from None
+    check_description(desc)
+    header = safetensors_header(Path(weights))
+    stored = sum(math.prod(shape) for _, shape in header.values())
+    wanted = parameter_count(desc)
+    if stored != wanted:
+        raise ValueError(
+            f"{weights}: holds {stored:,} parameters where the network of {description} (its net_arch, "
+            f"observation_space, action_space and features_extractor) has {wanted:,}"
+        )
     policy = build(desc)
-    try:
-        state = load_file(str(weights), device="cpu")
-    except Exception as exc:  # safetensors raises its own error types for a malformed file
-        raise ValueError(f"{weights}: not a safetensors file ({exc})") from None
+    state = load_file(str(weights), device="cpu")
     full = policy.state_dict()
     shared = aliases(full)  # loaded through the key they alias
     expected = {k: v for k, v in full.items() if k not in shared}
@@ -204,7 +367,11 @@ def load_policy_files(weights: Path, description: Path) -> ActorCriticPolicy:
         raise ValueError(f"{weights}: tensors {sorted(set(state) ^ set(expected))} do not match the description")
     for k, v in state.items():
         if v.shape != expected[k].shape or v.dtype != expected[k].dtype:
-            raise ValueError(f"{weights}: tensor {k!r} has shape {tuple(v.shape)}, expected {tuple(expected[k].shape)}")
+            raise ValueError(
+                f"{weights}: tensor {k!r} is {v.dtype} of shape {tuple(v.shape)}, expected {expected[k].dtype} of "
+                f"shape {tuple(expected[k].shape)}"
+            )
+    check_finite(state, weights)
     missing, unexpected = policy.load_state_dict(state, strict=False)
     assert set(missing) == shared and not unexpected  # the checks above leave nothing else
     policy.set_training_mode(False)

@@ -11,10 +11,14 @@ is unpickled, and every file the manifest names must lie inside its folder.
 from __future__ import annotations
 
 import json
+import math
+import re
 from pathlib import Path
 from typing import Any
 
 from ibvs_gym._io import resolve_inside, shipped_path
+from ibvs_gym.baselines import get_ibvs
+from ibvs_gym.rl.checkpoint import TRAIN_SEED_BAND
 from ibvs_gym.rl.policy_io import load_policy_files
 from ibvs_gym.rl.residual import BASE, ResidualPolicy
 
@@ -30,10 +34,39 @@ ALGOS = {
 
 def check_clean_commit(commit: object, where: str) -> str:
     """The commit a shipped policy was trained at; a ``-dirty`` (or missing) one is refused: its
-    training code is not in the history."""
+    training code is not in the history. Anything else than a commit (a hash, or git describe's
+    ``tag-n-ghash``) is refused too."""
     if not isinstance(commit, str) or not commit or commit == "unknown" or commit.endswith("-dirty"):
         raise ValueError(f"{where}: commit {commit!r} is not a clean commit; retrain from a clean checkout")
+    if not re.fullmatch(r"[0-9a-f]{7,40}|[\w.+/-]+-\d+-g[0-9a-f]{7,40}", commit):
+        raise ValueError(f"{where}: {commit!r:.60} is not a git commit (a hash, or git describe's tag-n-ghash)")
     return commit
+
+
+def _check_entry(e: dict[str, Any], where: str) -> None:
+    """The fields of a manifest entry that the loaders and the benchmark read, each checked by name."""
+    seed = e.get("seed")
+    if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < TRAIN_SEED_BAND:
+        raise ValueError(f"{where}['seed'] must be an integer in [0, {TRAIN_SEED_BAND}), got {seed!r:.40}")
+    if not isinstance(e.get("residual", False), bool):
+        raise ValueError(f"{where}['residual'] must be true or false, got {e.get('residual')!r:.40}")
+    if e.get("residual"):
+        scale = e.get("residual_scale")
+        if isinstance(scale, bool) or not isinstance(scale, int | float) or not 0 < scale <= 10:
+            raise ValueError(f"{where}['residual_scale'] must be a number in (0, 10], got {scale!r:.40}")
+        get_ibvs(e.get("residual_base", BASE), f"{where}['residual_base']")
+        gain = e.get("residual_gain")
+        if gain is not None and (isinstance(gain, bool) or not isinstance(gain, int | float) or not 0 < gain <= 1e3):
+            raise ValueError(f"{where}['residual_gain'] must be null or a number in (0, 1000], got {gain!r:.40}")
+    if not isinstance(e.get("env_kwargs") or {}, dict):
+        raise ValueError(f"{where}['env_kwargs'] must be an object")
+    for key in ("wall_s", "validation_success"):
+        v = e.get(key, 0.0)
+        if isinstance(v, bool) or not isinstance(v, int | float) or not 0 <= v < math.inf:
+            raise ValueError(f"{where}[{key!r}] must be a finite number >= 0, got {v!r:.40}")
+    for key in ("validation_tier", "policy_class", "env_id", "command", "config"):
+        if key in e and not isinstance(e[key], str):
+            raise ValueError(f"{where}[{key!r}] must be a string, got {e[key]!r:.40}")
 
 
 def read_manifest(folder: Path) -> list[dict[str, Any]]:
@@ -59,6 +92,7 @@ def read_manifest(folder: Path) -> list[dict[str, Any]]:
             if key in e:
                 resolve_inside(Path(folder), e[key], f"{where}[{key!r}]")
         check_clean_commit(e.get("commit"), f"{where}['commit']")
+        _check_entry(e, where)
     return entries
 
 

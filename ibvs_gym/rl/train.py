@@ -312,7 +312,7 @@ def train(
         for name in ("config.yaml", "seed.txt"):
             if not (run / name).is_file():
                 raise ValueError(f"resume: {run} is not a run folder (no {name})")
-        recorded = int((run / "seed.txt").read_text())
+        recorded = read_seed(run)
         if recorded != seed:
             raise ValueError(f"resume: the run {run} was trained with seed {recorded}, not {seed}")
     # everything is built, so every argument is checked, before anything is written
@@ -377,7 +377,19 @@ def load_run_config(run: Path) -> tuple[TrainConfig, int]:
     if not (run / "config.yaml").is_file():
         raise ValueError(f"{run} is not a run folder (no config.yaml)")
     env_id = next(iter(yaml.safe_load((run / "config.yaml").read_text())))
-    return load_config(run / "config.yaml", env_id), int((run / "seed.txt").read_text())
+    return load_config(run / "config.yaml", env_id), read_seed(run)
+
+
+def read_seed(run: Path) -> int:
+    """The training seed a run folder records in ``seed.txt``.
+
+    Raises:
+        ValueError: naming the file when it holds anything but an integer in [0, MAX_TRAIN_SEED).
+    """
+    text = (run / "seed.txt").read_text().strip()
+    if not text.isdigit() or not 0 <= int(text) < MAX_TRAIN_SEED:
+        raise ValueError(f"{run / 'seed.txt'}: the seed must be an integer in [0, {MAX_TRAIN_SEED}), got {text!r:.40}")
+    return int(text)
 
 
 def load_run(run: Path, step: int | None = None) -> tuple[PPO, TrainConfig]:

@@ -32,7 +32,7 @@ from stable_baselines3.common.policies import ActorCriticPolicy
 
 from ibvs_gym._io import shipped_path
 from ibvs_gym.rl.config import TrainConfig, load_config
-from ibvs_gym.rl.policy_io import InferenceOnly
+from ibvs_gym.rl.policy_io import InferenceOnly, check_finite
 from ibvs_gym.rl.train import policy_class, policy_kwargs
 
 #: The config the zoo module serves (the wheel's copy, or the checkout's configs/ppo.yaml).
@@ -98,15 +98,13 @@ def load_zoo_policy(path: str | Path, cfg: TrainConfig) -> ActorCriticPolicy:
     """The policy of an rl-zoo3 (SB3 ``model.save``) zip trained with ``zoo_hyperparams(cfg)``: the network
     built from ``cfg``, the weights read from ``policy.pth`` as tensors only and loaded strictly.
 
+    ``policy.pth``'s declared size is checked against the network's tensors before it is inflated: a
+    small zip can declare gigabytes (a 306 KB one inflated to 299 MiB before ``weights_only`` refused it).
+
     Raises:
-        ValueError: if the file is not an SB3 zip or its tensors do not match the config's network.
+        ValueError: if the file is not an SB3 zip, its policy.pth is larger than the config's network
+            can account for, or its tensors do not match the network (names, shapes, finite values).
     """
-    try:
-        with zipfile.ZipFile(path) as z:
-            raw = z.read("policy.pth")
-    except (zipfile.BadZipFile, KeyError) as exc:
-        raise ValueError(f"path: {path} is not an SB3 model zip with a policy.pth ({exc})") from None
-    state = torch.load(io.BytesIO(raw), map_location="cpu", weights_only=True)
     env = gym.make(cfg.env_id, **cfg.env_kwargs)
     cls = policy_class(cfg)
     if isinstance(cls, str):
@@ -116,8 +114,27 @@ def load_zoo_policy(path: str | Path, cfg: TrainConfig) -> ActorCriticPolicy:
                      optimizer_class=InferenceOnly)  # fmt: skip
     env.close()
     expected = policy.state_dict()
-    if set(state) != set(expected) or any(state[k].shape != expected[k].shape for k in state):
+    # torch.save's zip: the tensors' bytes plus a pickle of their names and a few records per tensor
+    budget = 2 * sum(v.numel() * v.element_size() for v in expected.values()) + (1 << 20)
+    try:
+        with zipfile.ZipFile(path) as z:
+            size = z.getinfo("policy.pth").file_size
+            if size > budget:
+                raise ValueError(
+                    f"path: {path}'s policy.pth declares {size:,} bytes, more than the {budget:,} the config's "
+                    "network can account for; not read"
+                )
+            raw = z.read("policy.pth")
+    except (zipfile.BadZipFile, KeyError) as exc:
+        raise ValueError(f"path: {path} is not an SB3 model zip with a policy.pth ({exc})") from None
+    state = torch.load(io.BytesIO(raw), map_location="cpu", weights_only=True)
+    if (
+        not isinstance(state, dict)
+        or set(state) != set(expected)
+        or any(not isinstance(state[k], torch.Tensor) or state[k].shape != expected[k].shape for k in state)
+    ):
         raise ValueError(f"path: the tensors of {path} do not match the network of the config")
+    check_finite(state, path)
     policy.load_state_dict(state, strict=True)
     policy.set_training_mode(False)
     return policy
