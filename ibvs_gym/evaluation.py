@@ -183,26 +183,65 @@ def evaluate_batch(
             obs.append(o)
         bounds = np.cumsum([0, *counts])
         episode_start = np.ones(bounds[-1], dtype=bool)
+        step = 0
         while not all(r.done.all() for r in recorders):
-            if live_only:
-                live = ~np.concatenate([r.done for r in recorders])
-                action = np.zeros((len(live), 6))
-                a, _ = policy.predict(np.concatenate(obs)[live], episode_start=episode_start[live], deterministic=True)
-                action[live] = np.asarray(a, dtype=np.float64).reshape(-1, 6)
-            else:
-                action, _ = policy.predict(np.concatenate(obs), episode_start=episode_start, deterministic=True)
+            live = ~np.concatenate([r.done for r in recorders]) if live_only else np.ones(bounds[-1], dtype=bool)
+            batch = np.concatenate(obs)
+            try:
+                if live_only:
+                    action = np.zeros((len(live), 6))
+                    a, _ = policy.predict(batch[live], episode_start=episode_start[live], deterministic=True)
+                    action[live] = np.asarray(a, dtype=np.float64).reshape(-1, 6)
+                else:
+                    action, _ = policy.predict(batch, episode_start=episode_start, deterministic=True)
+            except Exception as exc:
+                where = _culprit(policy, batch, live, episode_start, bounds, runs, seed) if live_only else None
+                rows = where or ", ".join(
+                    f"{tier!r} episodes 0-{n - 1} (seeds {seed}-{seed + n - 1})"
+                    for (tier, _), n in zip(runs, counts, strict=True)
+                )
+                raise PolicyError(f"policy {name!r} raised at step {step} on {rows}: {exc!r}") from exc
             episode_start[:] = False
             action = np.asarray(action, dtype=np.float64).reshape(bounds[-1], 6)
             for k, (venv, rec) in enumerate(zip(venvs, recorders, strict=True)):
                 # a run whose episodes have all ended steps on (in its ended episodes, not recorded), so
                 # that every row keeps its place in the batch
                 a_k = action[bounds[k] : bounds[k + 1]]
-                obs[k], _, te, tr, info = venv.step(a_k)
+                try:
+                    obs[k], _, te, tr, info = venv.step(a_k)
+                except Exception as exc:
+                    tier, kwargs = runs[k]
+                    raise PolicyError(
+                        f"the env of tier {tier!r} (env_kwargs {kwargs}) raised at step {step} on policy {name!r}'s "
+                        f"actions, episodes 0-{counts[k] - 1} (seeds {seed}-{seed + counts[k] - 1}): {exc!r}"
+                    ) from exc
                 rec.step(a_k, te, tr, info)
+            step += 1
         return [rec.episodes(name, tier, seed) for (tier, _), rec in zip(runs, recorders, strict=True)]
     finally:  # a renderer's context (a MuJoCo env's) is freed now, not at garbage collection
         for venv in venvs:
             venv.close()
+
+
+class PolicyError(RuntimeError):
+    """A policy (or its env) raised during an evaluation; the message names the policy, the tier and, where
+    it can be found, the episode and its seed."""
+
+
+def _culprit(
+    policy: Predictor, batch: np.ndarray, live: np.ndarray, episode_start: np.ndarray, bounds: np.ndarray,
+    runs: list[tuple[str, dict[str, Any] | None]], seed: int,
+) -> str | None:  # fmt: skip
+    """The first running row on which a stateless ``policy.predict`` raises alone, as "tier T, episode i
+    (seed s)"; None if none does (the batch as a whole failed)."""
+    for row in np.flatnonzero(live):
+        try:
+            policy.predict(batch[row : row + 1], episode_start=episode_start[row : row + 1], deterministic=True)
+        except Exception:
+            k = int(np.searchsorted(bounds, row, side="right")) - 1
+            i = int(row - bounds[k])
+            return f"tier {runs[k][0]!r}, episode {i} (seed {seed + i})"
+    return None
 
 
 class _Recorder:

@@ -265,7 +265,10 @@ class IBVSPolicy(_AnalyticPolicy):
 
 
 class PBVSPolicy(_AnalyticPolicy):
-    """PBVS as a policy: the pose estimated by PnP from the observed features.
+    """PBVS as a policy: the pose estimated by PnP from the observed features. A view that gives no pose
+    (its points coincident or collinear, as non-coplanar targets under intrinsics error can give, or no
+    PnP solution) gets a zero action for that step and the episode goes on, as the 2 1/2 D law does
+    (``controller.failed`` marks those rows).
 
     Args:
         observation_space, action_space: the env's spaces.
@@ -288,7 +291,7 @@ class PBVSPolicy(_AnalyticPolicy):
         max_angular: float,
     ) -> None:
         super().__init__(observation_space, action_space, max_linear, max_angular)
-        self.controller = PBVS(object_points, gain, translation=translation)
+        self.controller = PBVS(object_points, gain, translation=translation, on_failure="zero")
         if self.controller.object_points.shape[0] != self.layout.n:
             raise ValueError(f"object_points must have {self.layout.n} points to match the observation")
 

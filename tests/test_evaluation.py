@@ -154,3 +154,25 @@ def test_record_video(tmp_path):
     env.close()
     videos = list((tmp_path / "videos").glob("*.mp4"))
     assert len(videos) == 1 and videos[0].stat().st_size > 1000
+
+
+def test_a_policy_that_raises_is_named_with_its_tier_and_episode():
+    """One policy's exception in a batch of tiers names the policy, the tier, the episode and its seed."""
+    from ibvs_gym.evaluation import PolicyError, evaluate_batch, vector_env
+
+    seed = 10**6 + 7
+    venv = vector_env(5, "large_rotation", 250, None, autoreset=False)
+    trap = venv.reset(seed=seed)[0][3]  # episode 3's first observation of the second run
+
+    class Picky:
+        def predict(self, observation, state=None, episode_start=None, deterministic=True):
+            obs = np.asarray(observation)
+            if (obs == trap).all(axis=1).any():
+                raise ValueError("cannot act here")
+            return np.zeros((obs.shape[0], 6), np.float32), state
+
+    with pytest.raises(PolicyError, match=r"policy 'picky' raised at step 0 on tier 'large_rotation', "
+                                          r"episode 3 \(seed 1000010\): ValueError\('cannot act here'\)"):  # fmt: skip
+        evaluate_batch(Picky(), "picky", [("nominal", None), ("large_rotation", None)], 5, seed, live_only=True)
+    with pytest.raises(PolicyError, match=r"policy 'picky' raised at step 0 on 'nominal' episodes 0-4"):
+        evaluate_batch(Picky(), "picky", [("nominal", None), ("large_rotation", None)], 5, seed)

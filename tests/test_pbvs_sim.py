@@ -190,3 +190,50 @@ def test_run_servo_batch_equals_separate_runs(name):
             np.testing.assert_array_equal(getattr(got, field), getattr(want, field), err_msg=field)
         assert (got.min_depth, got.max_depth, got.path_length) == (want.min_depth, want.max_depth, want.path_length)
     assert len(reasons) >= 3, reasons  # the runs really end differently
+
+
+def test_pbvs_gives_a_zero_twist_for_a_view_without_a_pose_when_asked(rng):
+    """on_failure="zero": a degenerate view (collinear points) in a batch gets a zero twist, marked in
+    ``failed``; the other rows are exactly those of the default law; on_failure="raise" still raises."""
+    from ibvs_gym.controllers import PBVS
+    from ibvs_gym.geometry import se3
+    from ibvs_gym.sim import desired_features, square_target
+
+    target = square_target(0.2)
+    xy_star, _ = desired_features(target, se3.from_translation_thetau([0, 0, 0.75], [0, 0, 0]))
+    views = np.stack([desired_features(target, se3.from_translation_thetau(
+        [rng.uniform(-0.1, 0.1), rng.uniform(-0.1, 0.1), rng.uniform(0.6, 1.2)], rng.uniform(-0.3, 0.3, 3)))[0]
+        for _ in range(4)])  # fmt: skip
+    bad = views.copy()
+    bad[2] = np.linspace([-0.1, -0.05], [0.1, 0.05], 4)  # four points on one line
+    law = PBVS(target, 1.0, on_failure="zero")
+    twist = law.control(bad, None, xy_star)
+    assert law.failed.tolist() == [False, False, True, False]
+    np.testing.assert_array_equal(twist[2], np.zeros(6))
+    good = PBVS(target, 1.0).control(views[[0, 1, 3]], None, xy_star)
+    np.testing.assert_array_equal(twist[[0, 1, 3]], good)
+    with pytest.raises(ValueError, match="collinear"):
+        PBVS(target, 1.0).control(bad, None, xy_star)
+    with pytest.raises(ValueError, match="on_failure"):
+        PBVS(target, 1.0, on_failure="ignore")
+
+
+def test_pbvs_policy_acts_on_a_degenerate_view_instead_of_aborting_the_batch():
+    """Non-coplanar points with 25 % intrinsics error (where PnP met coincident or collinear views and
+    PBVSPolicy aborted the whole evaluation): the episodes now run to their ends."""
+    from ibvs_gym.envs import PointServoVectorEnv
+    from ibvs_gym.evaluation import PolicyError, evaluate_batch
+    from ibvs_gym.policies import PBVSPolicy
+
+    relief = np.array([[-0.1, -0.1, 0.08], [0.1, -0.1, -0.08], [0.1, 0.1, 0.08], [-0.1, 0.1, -0.08]])
+    kwargs = {"object_points": relief, "intrinsics_error": 0.25}
+    policy = PBVSPolicy.from_env(PointServoVectorEnv(1, tier="large_rotation_noisy", **kwargs), gain=4.0)
+    flat = policy.predict(np.zeros((1, policy.layout.dim), np.float32))[0]  # every point at the centre
+    np.testing.assert_array_equal(flat, np.zeros((1, 6)))
+    # these 130 episodes meet a collinear view at step 21 (a row whose episode has ended, still stepped
+    # in the batch); with on_failure="raise" the batch aborted there
+    (recs,) = evaluate_batch(policy, "PBVS", [("large_rotation_noisy", kwargs)], 130, 4 * 10**6)
+    assert len(recs) == 130 and all(r.steps >= 1 for r in recs)
+    policy.controller.on_failure = "raise"
+    with pytest.raises(PolicyError, match="collinear"):
+        evaluate_batch(policy, "PBVS", [("large_rotation_noisy", kwargs)], 130, 4 * 10**6)

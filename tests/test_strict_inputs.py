@@ -208,3 +208,31 @@ def test_a_subnormal_dt_is_refused_by_name():
     for make in (PointServoEnv, PointServoVectorEnv):
         with pytest.raises(ValueError, match=r"^dt must be finite and in \[1e-06, 10\] s"):
             make(dt=2.2e-309)
+
+
+def _vector_ids():
+    import gymnasium as gym
+
+    import ibvs_gym  # noqa: F401
+
+    return sorted(k for k, spec in gym.registry.items() if k.startswith("ibvs_gym/") and spec.vector_entry_point)
+
+
+@pytest.mark.parametrize("env_id", _vector_ids())
+def test_a_partial_reset_before_every_row_has_a_state_is_refused(env_id):
+    """reset(options={"reset_mask": m}) as the first reset left the masked-out rows all zeros: stepped,
+    they ended at once with an infinite pixel error, reward -10 and a spurious behind_camera. Refused,
+    naming the rows; after a full reset the same mask works and leaves the other rows as they were."""
+    import gymnasium as gym
+
+    venv = gym.make_vec(env_id, num_envs=3, vectorization_mode="vector_entry_point")
+    try:
+        with pytest.raises(ValueError, match=r"reset_mask.*sub-envs \[0, 2\] have never been reset"):
+            venv.reset(seed=0, options={"reset_mask": np.array([False, True, False])})
+        obs, _ = venv.reset(seed=0)
+        again, _ = venv.reset(seed=5, options={"reset_mask": np.array([False, True, False])})
+        np.testing.assert_array_equal(again[[0, 2]], obs[[0, 2]])
+        _, rewards, terminated, _, info = venv.step(np.zeros(venv.action_space.shape, np.float32))
+        assert np.isfinite(info["pixel_error"]).all() and not terminated.any()
+    finally:
+        venv.close()

@@ -96,7 +96,7 @@ def homography_motion(xy: np.ndarray, xy_star: np.ndarray) -> tuple[np.ndarray, 
 
 
 def check_on_failure(on_failure: str) -> str:
-    """The homography laws' ``on_failure`` ("raise" or "zero")."""
+    """The ``on_failure`` of the homography laws and PBVS ("raise" or "zero")."""
     if on_failure not in ("raise", "zero"):
         raise ValueError(f"on_failure must be 'raise' or 'zero', got {on_failure!r}")
     return on_failure

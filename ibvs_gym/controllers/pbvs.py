@@ -27,6 +27,7 @@ import numpy as np
 from ibvs_gym._checks import check_limit, check_object_points, check_points
 from ibvs_gym.controllers import kernels
 from ibvs_gym.controllers.gains import Gain, check_gain, evaluate_gain
+from ibvs_gym.controllers.hybrid import check_on_failure
 from ibvs_gym.geometry import se3, so3
 
 TRANSLATIONS = ("camera", "object")
@@ -62,20 +63,25 @@ def estimate_poses(object_points: np.ndarray, xy: np.ndarray, name: str = "xy") 
     return _estimate_poses(p, pts, name)
 
 
-def _estimate_poses(p: np.ndarray, pts: np.ndarray, name: str) -> np.ndarray:
-    """The PnP of checked inputs: object points p (N, 3), views pts (B, N, 2)."""
+def _estimate_poses(p: np.ndarray, pts: np.ndarray, name: str, failed: np.ndarray | None = None) -> np.ndarray:
+    """The PnP of checked inputs: object points p (N, 3), views pts (B, N, 2). A degenerate view (its
+    points coincident or collinear) or one no solver finds a pose for raises, or, given ``failed`` (a
+    (B,) bool array), is marked there and gets the identity."""
     centred = pts - pts.mean(axis=1, keepdims=True)
     sv = np.linalg.svd(centred, compute_uv=False)  # (B, 2), all views at once
     bad = (sv[:, -1] <= 1e-9 * np.maximum(sv[:, 0], 1e-300)) | (sv[:, 0] < 1e-12)
-    if bad.any():
+    if bad.any() and failed is None:
         raise ValueError(f"{name}: the image points are coincident or collinear; PnP needs a non-degenerate view")
     # OpenCV 5.1's IPPE returns NaN for some exactly fronto-parallel views of a square (a rotation
     # of 45 or 170 deg about the optical axis): SQPnP, which also handles planar targets, steps in.
     flags = (cv2.SOLVEPNP_IPPE, cv2.SOLVEPNP_SQPNP) if _coplanar(p) else (cv2.SOLVEPNP_SQPNP, cv2.SOLVEPNP_ITERATIVE)
     K = np.eye(3)  # normalized coordinates
-    rvecs = np.empty((pts.shape[0], 3))
-    tvecs = np.empty((pts.shape[0], 3))
+    rvecs = np.zeros((pts.shape[0], 3))
+    tvecs = np.zeros((pts.shape[0], 3))
     for b in range(pts.shape[0]):  # OpenCV has no batched PnP
+        if bad[b]:
+            failed[b] = True  # type: ignore[index]
+            continue
         image = np.ascontiguousarray(pts[b]).reshape(-1, 1, 2)
         for flag in flags:
             try:
@@ -86,7 +92,9 @@ def _estimate_poses(p: np.ndarray, pts: np.ndarray, name: str) -> np.ndarray:
                 rvecs[b], tvecs[b] = rvec.reshape(3), tvec.reshape(3)
                 break
         else:
-            raise ValueError(f"{name}: PnP found no pose for these points")
+            if failed is None:
+                raise ValueError(f"{name}: PnP found no pose for these points")
+            failed[b] = True
     T = np.zeros((pts.shape[0], 4, 4))
     T[:, :3, :3] = so3.exp(rvecs)
     T[:, :3, 3] = tvecs
@@ -120,6 +128,9 @@ class PBVS:
             the image); see the module docstring.
         max_linear: optional limit on |vx|, |vy|, |vz| (m/s), applied by one common factor.
         max_angular: optional limit on |wx|, |wy|, |wz| (rad/s).
+        on_failure: what a camera whose view gives no pose gets (its points coincident or collinear, seen
+            with non-coplanar targets under intrinsics error, or no PnP solution): "raise" (a ValueError)
+            or "zero" (a zero twist for that step, marked in ``failed``), as the homography laws do.
     """
 
     def __init__(
@@ -130,6 +141,7 @@ class PBVS:
         translation: str = "camera",
         max_linear: float | None = None,
         max_angular: float | None = None,
+        on_failure: str = "raise",
     ) -> None:
         if not isinstance(translation, str) or translation not in TRANSLATIONS:
             raise ValueError(f"translation must be one of {TRANSLATIONS}, got {translation!r}")
@@ -138,6 +150,9 @@ class PBVS:
         self.translation = translation
         self.max_linear = check_limit(max_linear, "max_linear")
         self.max_angular = check_limit(max_angular, "max_angular")
+        self.on_failure = check_on_failure(on_failure)
+        #: (B,) which cameras got the zero twist of on_failure="zero" in the last call.
+        self.failed = np.zeros(0, dtype=bool)
         # the desired pose of each distinct xy_star seen (one per episode when the believed intrinsics
         # differ per episode), so that it is estimated once and not at every step
         self._desired: dict[bytes, np.ndarray] = {}
@@ -177,7 +192,11 @@ class PBVS:
             raise ValueError(f"xy must have {self.object_points.shape[0]} points, got {pts.shape[1]}")
         if star.shape[1:] != pts.shape[1:] or star.shape[0] not in (1, pts.shape[0]):
             raise ValueError(f"xy_star must match xy's shape {pts.shape[1:]}, got {np.shape(xy_star)}")
-        err, e_out = self._error(pts, np.broadcast_to(star, pts.shape))
+        failed = None if self.on_failure == "raise" else np.zeros(pts.shape[0], dtype=bool)
+        err, e_out = self._error(pts, np.broadcast_to(star, pts.shape), failed)
+        if failed is not None:
+            err[failed], e_out[failed] = 0.0, 0.0
+        self.failed = np.zeros(pts.shape[0], dtype=bool) if failed is None else failed
         lam = evaluate_gain(self.gain, np.abs(err).max(axis=1))
         twist = -lam[:, None] * e_out
         if self.max_linear < math.inf or self.max_angular < math.inf:
@@ -188,23 +207,34 @@ class PBVS:
     #: At most this many desired poses are kept (the cache starts over when full).
     DESIRED_CACHE = 4096
 
-    def _desired_poses(self, xy_star: np.ndarray) -> np.ndarray:
-        """T_cd_o (B, 4, 4) of the desired views (B, N, 2), each estimated once."""
+    def _desired_poses(self, xy_star: np.ndarray, failed: np.ndarray | None = None) -> np.ndarray:
+        """T_cd_o (B, 4, 4) of the desired views (B, N, 2), each estimated once (a failed one is marked in
+        ``failed`` and not cached)."""
         keys = [row.tobytes() for row in xy_star]
         new = {k: b for b, k in enumerate(keys) if k not in self._desired}
         if new:
             if len(self._desired) + len(new) > self.DESIRED_CACHE:
                 self._desired.clear()
                 new = {k: b for b, k in enumerate(keys)}
-            poses = _estimate_poses(self.object_points, xy_star[list(new.values())], "xy_star")
-            self._desired.update(zip(new, poses, strict=True))
-        return np.stack([self._desired[k] for k in keys])
+            bad = None if failed is None else np.zeros(len(new), dtype=bool)
+            poses = _estimate_poses(self.object_points, xy_star[list(new.values())], "xy_star", bad)
+            self._desired.update(
+                (k, T) for j, (k, T) in enumerate(zip(new, poses, strict=True)) if bad is None or not bad[j]
+            )
+            if bad is not None and bad.any():
+                lost = {k for j, k in enumerate(new) if bad[j]}
+                for b, k in enumerate(keys):
+                    if k in lost:
+                        failed[b] = True  # type: ignore[index]
+        return np.stack([self._desired.get(k, np.eye(4)) for k in keys])
 
-    def _error(self, xy: np.ndarray, xy_star: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _error(
+        self, xy: np.ndarray, xy_star: np.ndarray, failed: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
         """(the task error s - s*, the direction e such that twist = -lambda e), (B, 6) each, for views
-        xy and desired views xy_star (B, N, 2)."""
-        T_c_o = _estimate_poses(self.object_points, xy, "xy")
-        T_cd_o = self._desired_poses(xy_star)
+        xy and desired views xy_star (B, N, 2); views with no pose marked in ``failed`` if given."""
+        T_c_o = _estimate_poses(self.object_points, xy, "xy", failed)
+        T_cd_o = self._desired_poses(xy_star, failed)
         T_cd_c = T_cd_o @ se3.inverse(T_c_o)
         tu = so3.log(T_cd_c[:, :3, :3])
         if self.translation == "camera":

@@ -122,6 +122,7 @@ class PointServoVectorEnv(VectorEnv):
         self._rngs: list[np.random.Generator] | None = None
         self._elapsed = np.zeros(self.num_envs, dtype=np.int64)
         self._autoreset = np.zeros(self.num_envs, dtype=bool)
+        self._started = np.zeros(self.num_envs, dtype=bool)  # which sub-envs have a state (reset once)
         self._truncated = np.zeros(self.num_envs, dtype=bool)
         self._all = np.arange(self.num_envs, dtype=np.int64)
 
@@ -151,6 +152,12 @@ class PointServoVectorEnv(VectorEnv):
         rows = self._all if mask is None else np.flatnonzero(np.asarray(mask, dtype=bool))
         if mask is not None and np.shape(mask) != (self.num_envs,):
             raise ValueError(f"options['reset_mask'] must have shape ({self.num_envs},), got {np.shape(mask)}")
+        if mask is not None and not self._started[np.flatnonzero(~np.asarray(mask, dtype=bool))].all():
+            never = np.flatnonzero(~self._started & ~np.asarray(mask, dtype=bool))
+            raise ValueError(
+                f"options['reset_mask']: sub-envs {never[:8].tolist()}{' ...' if never.size > 8 else ''} have never "
+                "been reset and would be left without a state; reset every sub-env first (reset() without a mask)"
+            )
         if seed is None:
             seeds: list[int | None] = [None] * self.num_envs
         elif isinstance(seed, int | np.integer) and not isinstance(seed, bool):
@@ -172,6 +179,7 @@ class PointServoVectorEnv(VectorEnv):
                 if s is not None:
                     self._rngs[i] = seeding.np_random(s)[0]
         self._reset_rows(rows, options)
+        self._started[rows] = True
         self._autoreset[rows] = False
         return self.core.obs.copy(), self._infos(np.ones(self.num_envs, dtype=bool))
 
