@@ -4,7 +4,16 @@ Importing the package registers the environments (namespace ``ibvs_gym``, versio
 math layers (geometry, camera, features, controllers, sim) never import gymnasium themselves.
 """
 
+import os
+
 from gymnasium.envs.registration import register, registry
+
+# render_mode="human" shows frames through gymnasium's HumanRendering, a pygame window. SDL's default
+# window surface is an OpenGL texture, whose context clashes with MuJoCo's offscreen EGL context in the
+# same process (measured: EGL_BAD_DISPLAY at the first step without a display, BadAccess (GLX) under
+# Xvfb, and every later MuJoCo render failing once such a window had been closed). A software window
+# surface (SDL's framebuffer acceleration off) keeps the two apart; set the variable to override.
+os.environ.setdefault("SDL_FRAMEBUFFER_ACCELERATION", "0")
 
 __version__ = "0.1.0"
 

@@ -14,6 +14,15 @@ from numpy.typing import ArrayLike
 
 #: Points closer than this along the optical axis are rejected (m).
 MIN_DEPTH = 1e-6
+#: The largest normalized image coordinate accepted: |x|, |y| <= 1e12, a ray 1e-12 rad from the image
+#: plane (every env's observation bound is below 2e5). The interaction matrix holds x^2 and x y / Z, its
+#: pseudo-inverse squares them again: at the bound, with Z down to MIN_DEPTH, that is 1e48, far inside
+#: float64; a finite |x| near 1e77 overflowed on the way (at 1e155 L itself was inf). The compiled kernels
+#: take it as an argument, so that numba's cache follows a change of it.
+MAX_XY = 1e12
+#: The largest metric magnitude accepted: positions and translations (m), twists (m/s, rad/s). 1e12 m is
+#: seven times the Earth-Sun distance; sums, products and squares of such values stay finite.
+MAX_METRIC = 1e12
 
 # Status codes of the compiled kernels (0 = ok). numba reads these module globals as constants.
 OK, BAD_XY, BAD_XY_STAR, BAD_Z, BAD_Z_STAR, Z_BEHIND, Z_STAR_BEHIND, Z_CLOSE, Z_STAR_CLOSE, BAD_TWIST = range(10)
@@ -29,15 +38,15 @@ def depth_message(name: str, problem: str) -> str:
 
 
 STATUS_MESSAGES = {
-    BAD_XY: "xy must be finite",
-    BAD_XY_STAR: "xy_star must be finite",
+    BAD_XY: f"xy must be finite and within +-{MAX_XY:g} (normalized coordinates)",
+    BAD_XY_STAR: f"xy_star must be finite and within +-{MAX_XY:g} (normalized coordinates)",
     BAD_Z: depth_message("Z", "finite"),
     BAD_Z_STAR: depth_message("Z_star", "finite"),
     Z_BEHIND: depth_message("Z", "behind"),
     Z_STAR_BEHIND: depth_message("Z_star", "behind"),
     Z_CLOSE: depth_message("Z", "close"),
     Z_STAR_CLOSE: depth_message("Z_star", "close"),
-    BAD_TWIST: "twist must be finite",
+    BAD_TWIST: f"twist must be finite and within +-{MAX_METRIC:g} (m/s, rad/s)",
 }
 
 
@@ -75,23 +84,29 @@ def as_batch(x: object, trailing: tuple[int, ...], name: str) -> tuple[np.ndarra
     return np.ascontiguousarray(a.reshape((-1, *trailing))), lead
 
 
-def check_last(a: ArrayLike, k: int, name: str) -> np.ndarray:
-    """A finite float64 array of shape (..., k)."""
+def check_bounded(a: np.ndarray, name: str, bound: float, unit: str = "") -> None:
+    """Raise a ValueError naming ``name`` unless every value of ``a`` is finite with |value| <= bound."""
+    if not np.isfinite(a).all():
+        raise ValueError(f"{name} must be finite")
+    if a.size and bound < math.inf and float(np.abs(a).max()) > bound:
+        raise ValueError(f"{name} must be within +-{bound:g}{unit and ' ' + unit}, got {float(np.abs(a).max()):.3g}")
+
+
+def check_last(a: ArrayLike, k: int, name: str, bound: float = math.inf, unit: str = "") -> np.ndarray:
+    """A finite float64 array of shape (..., k), every |value| <= bound."""
     arr = as_array(a, name)
     if arr.shape[-1:] != (k,):
         raise ValueError(f"{name} must have shape (..., {k}), got {arr.shape}")
-    if not np.isfinite(arr).all():
-        raise ValueError(f"{name} must be finite")
+    check_bounded(arr, name, bound, unit)
     return arr
 
 
 def check_points(xy: ArrayLike, name: str) -> tuple[np.ndarray, bool]:
-    """(N, 2) or (B, N, 2) finite normalized points -> ((B, N, 2) float64, was_single)."""
+    """(N, 2) or (B, N, 2) finite normalized points within +-MAX_XY -> ((B, N, 2) float64, was_single)."""
     a = as_array(xy, name)
     if a.ndim not in (2, 3) or a.shape[-1] != 2:
         raise ValueError(f"{name} must have shape (N, 2) or (B, N, 2), got {a.shape}")
-    if not np.isfinite(a).all():
-        raise ValueError(f"{name} must be finite")
+    check_bounded(a, name, MAX_XY, "(normalized coordinates)")
     single = a.ndim == 2
     return np.ascontiguousarray(a[None] if single else a), single
 
@@ -206,10 +221,13 @@ def check_rotations(R: np.ndarray, name: str) -> None:
 
 
 def check_poses(T: np.ndarray, name: str) -> None:
-    """Every (..., 4, 4) matrix is a rigid transform: a rotation block and the bottom row [0, 0, 0, 1]."""
+    """Every (..., 4, 4) matrix is a rigid transform: a rotation block, the bottom row [0, 0, 0, 1], and a
+    translation within +-MAX_METRIC m."""
     if (np.abs(T[..., 3, :] - (0.0, 0.0, 0.0, 1.0)) > SO3_TOL).any():
         raise ValueError(f"{name} must be a homogeneous transform (bottom row [0, 0, 0, 1])")
     check_rotations(T[..., :3, :3], name)
+    if T.size and float(np.abs(T[..., :3, 3]).max()) > MAX_METRIC:
+        raise ValueError(f"{name}: translations must be within +-{MAX_METRIC:g} m")
 
 
 def as_pose(value: object, name: str) -> np.ndarray:
@@ -232,8 +250,7 @@ def as_point_pair(xy: ArrayLike, xy_star: ArrayLike) -> tuple[np.ndarray, np.nda
     if star.shape[1] != n or star.shape[0] not in (1, b):
         raise ValueError(f"xy_star must have shape ({n}, 2) or ({b}, {n}, 2), got {np.shape(xy_star)}")
     for name, a in (("xy", pts), ("xy_star", star)):
-        if not np.isfinite(a).all():
-            raise ValueError(f"{name} must be finite")
+        check_bounded(a, name, MAX_XY, "(normalized coordinates)")
     return pts, np.broadcast_to(star, (b, n, 2)), single
 
 

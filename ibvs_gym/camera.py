@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ibvs_gym._checks import MIN_DEPTH, as_float, as_int, check_depth, check_last
+from ibvs_gym._checks import MAX_METRIC, MAX_XY, MIN_DEPTH, as_float, as_int, check_depth, check_last
 
 __all__ = ["MIN_DEPTH", "PinholeCamera", "check_depth"]
 
@@ -56,23 +56,24 @@ class PinholeCamera:
         return (uv - (self.cx, self.cy)) / (self.fx, self.fy)
 
     def to_pixels(self, xy: np.ndarray) -> np.ndarray:
-        """Normalized coordinates (..., 2) -> pixels (..., 2)."""
-        xy = check_last(xy, 2, "xy")
+        """Normalized coordinates (..., 2), within +-MAX_XY, -> pixels (..., 2)."""
+        xy = check_last(xy, 2, "xy", MAX_XY, "(normalized coordinates)")
         return xy * (self.fx, self.fy) + (self.cx, self.cy)
 
     def project(self, P_c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Project points given in the camera frame.
 
         Args:
-            P_c: (..., N, 3) points in the camera frame, m.
+            P_c: (..., N, 3) points in the camera frame, m, within +-MAX_METRIC.
 
         Returns:
             xy (..., N, 2) normalized coordinates and Z (..., N) depths, m.
 
         Raises:
-            ValueError: if a point is behind the camera (Z <= 0) or closer than MIN_DEPTH.
+            ValueError: if a point is behind the camera (Z <= 0), closer than MIN_DEPTH, or farther than
+                MAX_METRIC along an axis.
         """
-        p = check_last(P_c, 3, "P_c")
+        p = check_last(P_c, 3, "P_c", MAX_METRIC, "m")
         z = p[..., 2]
         check_depth(z, "P_c")
         return p[..., :2] / z[..., None], z.copy()

@@ -575,3 +575,107 @@ def test_the_pixel_policy_result_is_recorded():
     result = json.loads((folder / "ppo_pixels_seed0_result.json").read_text())
     assert result["timesteps"] >= 100_000 and result["episodes"] == 100 and not result["commit"].endswith("dirty")
     assert set(result["cnn_ppo"]) == set(result["ibvs_current_rendered_tuned"])
+
+
+_HUMAN_SCRIPT = """
+import warnings
+warnings.simplefilter("ignore")
+import gymnasium as gym
+import numpy as np
+import ibvs_gym
+for env_id in ("ibvs_gym/ArmServo-v0", "ibvs_gym/EyeToHand-v0", "ibvs_gym/ArmServoPixels-v0", "ibvs_gym/PointServo-v0"):
+    env = gym.make(env_id, render_mode="human")  # gymnasium's HumanRendering: a pygame window
+    env.reset(seed=0)
+    for _ in range(3):
+        env.step(np.zeros(env.action_space.shape, np.float32))
+    env.close()
+    print("human", env_id, flush=True)
+env = gym.make("ibvs_gym/ArmServo-v0", render_mode="rgb_array")  # offscreen after the windows closed
+env.reset(seed=0)
+print("offscreen", env.render().shape, flush=True)
+env.close()
+"""
+
+
+@pytest.mark.parametrize("display", ["none", "xvfb"])
+def test_human_mode_of_the_arm_envs_shows_frames_and_offscreen_rendering_survives_it(display, tmp_path):
+    """render_mode="human" on the MuJoCo envs, in a fresh process: without a display (pygame's offscreen
+    driver) and on a real X server (Xvfb, from .ci/run's packages). SDL's accelerated window surface
+    clashed with MuJoCo's EGL context: EGL_BAD_DISPLAY at the first step, BadAccess (GLX) under Xvfb, and
+    every MuJoCo render failing after a pygame window had been closed."""
+    import os
+    import shutil
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "SDL_VIDEODRIVER", "MUJOCO_GL")}
+    cmd = [sys.executable, "-c", _HUMAN_SCRIPT]
+    if display == "xvfb":
+        assert shutil.which("xvfb-run"), "xvfb-run is missing: .ci/run installs Debian's xvfb"
+        cmd = ["xvfb-run", "-a", *cmd]
+    out = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=tmp_path, timeout=300)
+    assert out.returncode == 0, out.stderr[-3000:]
+    lines = out.stdout.splitlines()
+    assert [ln.split()[1] for ln in lines if ln.startswith("human")] == [
+        "ibvs_gym/ArmServo-v0", "ibvs_gym/EyeToHand-v0", "ibvs_gym/ArmServoPixels-v0", "ibvs_gym/PointServo-v0"
+    ]  # fmt: skip
+    assert lines[-1].startswith("offscreen (")
+
+
+def test_mujoco_imported_first_without_mujoco_gl_is_reported_clearly(tmp_path):
+    """import mujoco before ibvs_gym with MUJOCO_GL unset makes MuJoCo pick GLFW, which needs a display:
+    the first render says so and what to do, instead of MuJoCo's "an OpenGL platform library has not been
+    loaded" FatalError; with MUJOCO_GL=egl set first the same script renders."""
+    import os
+    import subprocess
+    import sys
+
+    script = ("import mujoco\nimport gymnasium as gym\nimport ibvs_gym\n"
+              "env = gym.make('ibvs_gym/ArmServo-v0', render_mode='rgb_array')\nenv.reset(seed=0)\n"
+              "print(env.render().shape)\n")  # fmt: skip
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "MUJOCO_GL")}
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, env=env, cwd=tmp_path,
+                         timeout=300)  # fmt: skip
+    assert out.returncode != 0
+    assert "RuntimeError: MuJoCo renders through GLFW, which needs a display: mujoco was imported before " \
+           "ibvs_gym with MUJOCO_GL unset. Set MUJOCO_GL=egl" in out.stderr, out.stderr[-2000:]  # fmt: skip
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                         env={**env, "MUJOCO_GL": "egl"}, cwd=tmp_path, timeout=300)  # fmt: skip
+    assert out.returncode == 0 and out.stdout.strip() == "(360, 480, 3)", out.stderr[-2000:]
+
+
+@pytest.mark.parametrize("bound", ["set_point", "joint_angle"])
+def test_mink_ik_keeps_the_servos_inside_the_joint_ranges_in_physics_mode(bound, monkeypatch):
+    """In physics mode the servos lag their set points; mink's range limit bounds the set points, so a
+    constant roll at the angular limit ends no episode on joint_limit (the docstring's promise). Bounding
+    the measured joint angles instead (the old behaviour, the second case) lets the set point run past
+    the range and ends episodes there."""
+    from ibvs_gym.arm.plant import MinkIK
+
+    if bound == "joint_angle":
+        solve = MinkIK.solve
+        monkeypatch.setattr(MinkIK, "solve", lambda self, d, twist, set_point=None: solve(self, d, twist))
+    n = 8
+    venv = gym.make_vec("ibvs_gym/ArmServo-v0", num_envs=n, vectorization_mode="vector_entry_point", ik="mink",
+                        tier="large_rotation", autoreset_mode="Disabled")  # fmt: skip
+    venv.reset(seed=0)
+    plant = venv.unwrapped.core.plant
+    hi = plant.model.jnt_range[:, 1]
+    action = np.zeros((n, 6), np.float32)
+    action[:, 5] = 1.0
+    reasons, done, peak = [], np.zeros(n, dtype=bool), -np.inf
+    for _ in range(250):
+        _, _, term, trunc, info = venv.step(action)
+        live = ~done
+        peak = max(peak, max(d.act[5] - hi[5] for d, ok in zip(plant.datas, live, strict=True) if ok))
+        new = (term | trunc) & live
+        reasons += list(info["failure_reason"][new])
+        done |= term | trunc
+        if done.all():
+            break
+    venv.close()
+    if bound == "set_point":
+        assert "joint_limit" not in reasons, reasons
+        assert peak <= -0.02 + 1e-9, peak  # mink's margin: 2 x the episode's 0.01 rad
+    else:
+        assert "joint_limit" in reasons, reasons

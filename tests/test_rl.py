@@ -586,3 +586,117 @@ def test_a_run_folder_with_a_bad_seed_file_is_refused_naming_it(tmp_path, text):
     (tmp_path / "seed.txt").write_text(text)
     with pytest.raises(ValueError, match=r"seed\.txt: the seed must be an integer"):
         train(small_config(tmp_path), 0, tmp_path, resume=tmp_path)
+
+
+def _sweep_process(args, log):
+    """agents/sweep.py in a process of its own, its output in the file ``log`` (not a pipe: an orphaned
+    worker would hold a pipe open, and reading it would wait for that worker)."""
+    cmd = [sys.executable, str(ROOT / "agents" / "sweep.py"), "--progress-every", "1000", *args]
+    with open(log, "w") as f:
+        return subprocess.Popen(cmd, stdout=f, stderr=subprocess.STDOUT, start_new_session=True)
+
+
+def _children(pid):
+    """The pids of a process's children (Linux /proc)."""
+    out = []
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        out += [int(c) for c in (task / "children").read_text().split()]
+    return out
+
+
+def _runs_of(folder):
+    return sorted(p for p in folder.iterdir() if not p.name.startswith(".")) if folder.exists() else []
+
+
+def _last_step(run):
+    last = run / "checkpoints" / "last.json"
+    return json.loads(last.read_text())["step"] if last.exists() else 0
+
+
+@pytest.mark.slow
+def test_a_sweep_killed_or_losing_a_worker_resumes_without_losing_or_duplicating_a_run(tmp_path):
+    """SIGKILL the sweep (its workers die with it), and in a second sweep one worker: each time the same
+    sweep run again with --resume finishes every job, reuses the finished ones, keeps one run folder per
+    job, and ends with the weights and results of an uninterrupted sweep."""
+    import signal
+    import time
+
+    import torch
+
+    cfg_path = tmp_path / "tiny.yaml"
+    cfg_path.write_text(dump_config(small_config(tmp_path, total=1536)))
+    common = ["--configs", str(cfg_path), "--seeds", "3", "4", "--workers", "2", "--eval-episodes", "8"]
+
+    def run_sweep(name, *extra):
+        log = tmp_path / f"{name}-{len(extra)}.log"
+        proc = _sweep_process([*common, "--runs-dir", str(tmp_path / name), "--out", str(tmp_path / f"{name}.json"),
+                               *extra], log)  # fmt: skip
+        proc.wait(timeout=600)
+        return proc.returncode, log.read_text(), log.read_text()
+
+    code, _, err = run_sweep("ref")
+    assert code == 0, err[-2000:]
+    reference = {r["seed"]: r for r in json.loads((tmp_path / "ref.json").read_text())}
+
+    def wait(condition, proc, what):
+        t0 = time.monotonic()
+        while not condition():
+            assert proc.poll() is None, f"the sweep ended before {what}"
+            assert time.monotonic() - t0 < 300, f"never reached: {what}"
+            time.sleep(0.05)
+
+    def check(name):
+        runs = _runs_of(tmp_path / name)
+        assert len(runs) == 2, runs  # one folder per job: nothing duplicated
+        results = {r["seed"]: r for r in json.loads((tmp_path / f"{name}.json").read_text())}
+        assert sorted(results) == [3, 4]  # nothing lost
+        for seed, r in results.items():
+            ref = reference[seed]
+            assert (r["success"], r["timesteps"]) == (ref["success"], ref["timesteps"])
+            mine, theirs = _final_state(Path(r["run"])), _final_state(Path(ref["run"]))
+            assert mine[0] == theirs[0] and set(mine[1]) == set(theirs[1])
+            for k in mine[1]:
+                assert torch.equal(mine[1][k], theirs[1][k]), (seed, k)
+        return results
+
+    # 1. the sweep itself, once both runs hold a checkpoint
+    proc = _sweep_process([*common, "--runs-dir", str(tmp_path / "killed"), "--out", str(tmp_path / "killed.json")],
+                          tmp_path / "killed.log")  # fmt: skip
+    wait(lambda: len(runs := _runs_of(tmp_path / "killed")) == 2 and all(_last_step(r) >= 512 for r in runs), proc,
+         "a checkpoint in both runs")  # fmt: skip
+    workers = _children(proc.pid)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    time.sleep(1.0)
+    alive = [
+        w for w in workers if Path(f"/proc/{w}").exists() and "zombie" not in Path(f"/proc/{w}/status").read_text()
+    ]
+    for w in alive:  # kill them anyway, so that a failure here leaves no orphan behind
+        os.kill(w, signal.SIGKILL)
+    assert not alive, f"workers {alive} outlived the killed sweep"
+    steps = [_last_step(r) for r in _runs_of(tmp_path / "killed")]
+    time.sleep(2.0)
+    assert [_last_step(r) for r in _runs_of(tmp_path / "killed")] == steps  # no orphan trains on
+    assert all(s < 1536 for s in steps) and not (tmp_path / "killed.json").exists()
+    code, out, err = run_sweep("killed", "--resume")
+    assert code == 0, err[-2000:]
+    check("killed")
+
+    # 2. one worker, after the other job has finished: the sweep says so and keeps the finished result
+    proc = _sweep_process([*common, "--runs-dir", str(tmp_path / "broken"), "--out", str(tmp_path / "broken.json"),
+                           "--workers", "1"], tmp_path / "broken.log")  # fmt: skip
+    wait(lambda: len(runs := _runs_of(tmp_path / "broken")) == 2 and _last_step(runs[-1]) >= 512, proc,
+         "the second job's first checkpoint")  # fmt: skip
+    (worker,) = [w for w in _children(proc.pid) if "spawn_main" in Path(f"/proc/{w}/cmdline").read_text()]
+
+    os.kill(worker, signal.SIGKILL)
+    proc.wait(timeout=120)
+    err = (tmp_path / "broken.log").read_text()
+    assert proc.returncode == 1 and "run the same sweep again with --resume" in err, err[-2000:]
+    partial = json.loads((tmp_path / "broken.json").read_text())
+    assert [r["seed"] for r in partial] == [3]  # the finished job, kept
+    finished = Path(partial[0]["run"])
+    code, out, err = run_sweep("broken", "--resume")
+    assert code == 0, err[-2000:]
+    results = check("broken")
+    assert results[3].get("reused") and Path(results[3]["run"]) == finished and "finished before, reused" in out

@@ -2,6 +2,7 @@
 clear TypeError/ValueError that names the argument, or returns a finite result (hypothesis)."""
 
 import math
+import re
 
 import numpy as np
 import pytest
@@ -233,6 +234,65 @@ def test_a_partial_reset_before_every_row_has_a_state_is_refused(env_id):
         again, _ = venv.reset(seed=5, options={"reset_mask": np.array([False, True, False])})
         np.testing.assert_array_equal(again[[0, 2]], obs[[0, 2]])
         _, rewards, terminated, _, info = venv.step(np.zeros(venv.action_space.shape, np.float32))
-        assert np.isfinite(info["pixel_error"]).all() and not terminated.any()
+        assert np.isfinite(info["pixel_error"]).all() and (rewards > -10).all() and not terminated.any()
     finally:
         venv.close()
+
+
+def _finite_or_clear(call, match):
+    """The call returns only finite numbers, or raises a ValueError matching ``match`` (names the input)."""
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # an overflow warning on the way counts as a failure too
+        try:
+            out = call()
+        except ValueError as exc:
+            assert re.search(match, str(exc)), str(exc)
+            return "refused"
+    for a in out if isinstance(out, tuple) else (out,):
+        assert np.isfinite(np.asarray(a, dtype=float)).all(), a
+    return "finite"
+
+
+@pytest.mark.parametrize("big", [None, 1e13, 1e77, 1e155, 1e200, 1e307])
+def test_finite_inputs_give_finite_results_or_an_error_naming_them(big):
+    """At every magnitude a finite input gives a finite result or a ValueError naming it: the bounds
+    (``_checks.MAX_XY`` for normalized coordinates, ``MAX_METRIC`` for metres and twists) refuse what would
+    overflow on the way (to_pixels at 1e307, project at 1e308 / 1e-5, L at 1e155, IBVS's pseudo-inverse at
+    1e200 raised numba's LinAlgError, se3.log of a 1e308 translation gave NaN, an unbounded sim stepped
+    with 1e308 gave inf), and what lies within them comes out finite (at the bounds themselves too)."""
+    from ibvs_gym._checks import MAX_METRIC, MAX_XY
+    from ibvs_gym.camera import PinholeCamera
+    from ibvs_gym.controllers import IBVS
+    from ibvs_gym.features.points import point_interaction_matrix
+    from ibvs_gym.geometry import se3
+    from ibvs_gym.sim import KinematicSim, square_target
+
+    xy = MAX_XY if big is None else big  # at the bound, or beyond it
+    pts = np.array([[xy, 0.0], [0.0, xy], [-xy, 0.0], [0.0, -xy]])
+    star = np.array([[0.1, 0.1], [-0.1, 0.1], [-0.1, -0.1], [0.1, -0.1]])
+    expect = "finite" if xy <= MAX_XY else "refused"
+    cam = PinholeCamera(fx=1.0, fy=1.0, cx=1e7, cy=-1e7)
+    assert _finite_or_clear(lambda: cam.to_pixels(pts), r"^xy must be within") == expect
+    assert _finite_or_clear(lambda: point_interaction_matrix(pts, np.full(4, 1e-6)), r"^xy must be") == expect
+    for interaction in ("current", "desired", "mean", "mpj"):
+        law = IBVS(interaction=interaction, gain=1.0)
+        assert _finite_or_clear(lambda law=law: law.control(pts, 1e-6, star, 1.0), r"^xy must be") == expect
+        assert _finite_or_clear(lambda law=law: law.control(star, 1.0, pts, 1e12), r"^xy_star must be") == expect
+    metric = MAX_METRIC if big is None else big
+    expect_m = "finite" if metric <= MAX_METRIC else "refused"
+    assert _finite_or_clear(lambda: cam.project(np.array([[metric, -metric, 1e-5]])), r"^P_c must be") == expect_m
+    T = se3.from_translation_thetau([0.0, 0.0, 0.0], [0.0, 0.0, 3.1])
+    T[:3, 3] = metric
+    assert _finite_or_clear(lambda: se3.log(T), r"^T: translations must be within") == expect_m
+    assert _finite_or_clear(lambda: se3.inverse(T), r"^T: translations must be within") == expect_m
+    sim = KinematicSim(square_target(0.2), dt=10.0, max_linear=None, max_angular=None)
+    twist = np.full((1, 6), metric)
+
+    def steps():
+        for _ in range(3):
+            sim.step(twist)
+        return sim.T_w_c
+
+    assert _finite_or_clear(steps, r"^twist must be finite and within") == expect_m

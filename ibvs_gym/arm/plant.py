@@ -26,11 +26,13 @@ its range), ``singular`` (the smallest singular value of the camera Jacobian bel
 from __future__ import annotations
 
 from collections.abc import Callable
+from types import SimpleNamespace
+from typing import Any
 
 import numpy as np
 
 from ibvs_gym.arm.kernels import dls_joint_velocities, singular_below, site_pose_in
-from ibvs_gym.arm.scene import JOINT_SPEED, JOINTS, T_W_FIXED_CAMERA, T_W_O, Scene, mujoco, site_pose
+from ibvs_gym.arm.scene import JOINT_SPEED, JOINTS, T_W_FIXED_CAMERA, T_W_O, Scene, make_renderer, mujoco, site_pose
 from ibvs_gym.envs.plant import actuate
 from ibvs_gym.envs.task import REASONS
 from ibvs_gym.geometry import relative_poses, se3
@@ -108,6 +110,12 @@ class MinkIK:
     solved by DAQP through qpsolvers. Unconstrained it is the damped least squares of ``ArmPlant`` (to
     first order in h); at a constraint it gives the best twist the arm can make instead of a rescaled
     one, and the arm stops short of its joint ranges instead of ending the episode there.
+
+    In physics mode the joint ranges bound the servos' set points (their activations), not the measured
+    joint angles: a servo lags its set point (measured: 0.04-0.07 rad behind at 90 deg/s), so bounding the
+    measured angle let the set point run past the range, the joint follow it, and a constant spin end
+    10 of 16 large_rotation episodes on joint_limit; a critically damped servo does not overshoot its set
+    point, so bounding the set point keeps the joint inside.
     """
 
     def __init__(self, scene: Scene, h: float, damping: float, margin: float) -> None:
@@ -121,16 +129,36 @@ class MinkIK:
         self.configuration = mink.Configuration(m)
         name = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_SITE, self.site)
         self.task = mink.FrameTask(name, "site", position_cost=1.0, orientation_cost=1.0)
-        self.limits = [mink.ConfigurationLimit(m, min_distance_from_limits=margin),
-                       mink.VelocityLimit(m, dict.fromkeys(JOINTS, JOINT_SPEED))]  # fmt: skip
+        self.range_limit = set_point_limit(m, margin)
+        self.limits = [self.range_limit, mink.VelocityLimit(m, dict.fromkeys(JOINTS, JOINT_SPEED))]
 
-    def solve(self, d: mujoco.MjData, twist: np.ndarray) -> np.ndarray:
-        """v (nv,) for the site's twist (6,) in its own frame at d's configuration."""
+    def solve(self, d: mujoco.MjData, twist: np.ndarray, set_point: np.ndarray | None = None) -> np.ndarray:
+        """v (nv,) for the site's twist (6,) in its own frame at d's configuration; the joint ranges bound
+        ``set_point`` (the servos' set points, physics mode) instead of d's joint angles if given."""
         self.configuration.update(d.qpos)
+        self.range_limit.set_point = set_point
         target = site_pose(d, self.site) @ se3.exp(np.asarray(twist, dtype=np.float64) * self.h)
         self.task.set_target(self._mink.SE3.from_matrix(target))
         return self._mink.solve_ik(self.configuration, [self.task], self.h, solver="daqp",
                                    damping=self.damping**2, limits=self.limits)  # fmt: skip
+
+
+def set_point_limit(model: mujoco.MjModel, margin: float) -> Any:
+    """mink's ConfigurationLimit (the joint ranges, ``margin`` away) that bounds its ``set_point`` attribute,
+    when one is given, instead of the configuration's joint angles (the class is made here: mink is an
+    optional dependency)."""
+    import mink
+
+    class SetPointLimit(mink.ConfigurationLimit):  # type: ignore[misc]
+        set_point: np.ndarray | None = None
+
+        def compute_qp_inequalities(self, configuration: Any, dt: float) -> Any:
+            if self.set_point is None:
+                return super().compute_qp_inequalities(configuration, dt)
+            # mink's limit reads only the configuration's q
+            return super().compute_qp_inequalities(SimpleNamespace(q=self.set_point), dt)
+
+    return SetPointLimit(model, min_distance_from_limits=margin)
 
 
 class ArmPlant:
@@ -307,7 +335,7 @@ class ArmPlant:
         eye-to-hand), at d's current configuration (``kernels.dls_joint_velocities``; the result is a
         buffer of the plant, overwritten by the next call)."""
         if self._mink is not None:
-            self._qdot[:] = self._mink.solve(d, twist_c)
+            self._qdot[:] = self._mink.solve(d, twist_c, d.act if self.mode == "physics" else None)
             return self._qdot
         J, site = self._J, self.scene.control_site
         camera_jacobian(self.model, d, site, J)
@@ -366,7 +394,7 @@ class ArmPlant:
         h = int(m.cam_resolution[cam][1]) if height is None else int(height)
         renderer = self._renderers.get((w, h))
         if renderer is None:
-            renderer = self._renderers[(w, h)] = mujoco.Renderer(m, h, w)
+            renderer = self._renderers[(w, h)] = make_renderer(m, h, w)
         d = self.datas[row]
         mujoco.mj_camlight(m, d)  # the cameras' poses (mj_kinematics leaves them)
         renderer.update_scene(d, camera=cam)

@@ -63,6 +63,40 @@ T_F_C = np.array([[1.0, 0, 0, 0], [0, 1.0, 0, 0], [0, 0, 1.0, 0.05], [0, 0, 0, 1
 _PIXEL_PITCH = 1e-5  # m, the sensor size per pixel (any value: MuJoCo uses it with focal_pixel together)
 
 
+def gl_backend() -> str:
+    """The OpenGL backend MuJoCo's renderers use in this process ("egl", "osmesa", "glfw", ...): the one
+    ``MUJOCO_GL`` named when mujoco was first imported."""
+    return str(getattr(mujoco, "GLContext", object).__module__).rsplit(".", 1)[-1]
+
+
+def make_renderer(model: mujoco.MjModel, height: int, width: int) -> mujoco.Renderer:
+    """``mujoco.Renderer(model, height, width)``, or a RuntimeError that says why there is no offscreen GL
+    context and what to do (MuJoCo's own FatalError says "an OpenGL platform library has not been loaded").
+
+    The likely cause is the import order: mujoco imported before ibvs_gym with MUJOCO_GL unset picks GLFW,
+    which needs a display; this package sets MUJOCO_GL=egl only if it is imported first.
+    """
+    try:
+        return mujoco.Renderer(model, height, width)
+    except Exception as exc:  # mujoco.FatalError, or the GL backend's own error types
+        backend = gl_backend()
+        if backend == "glfw":
+            # MUJOCO_GL says egl (set here, or by the user) but mujoco chose GLFW: it read the variable before
+            first = os.environ.get("MUJOCO_GL") != "glfw"
+            why = (
+                "MuJoCo renders through GLFW, which needs a display: "
+                + ("mujoco was imported before ibvs_gym with MUJOCO_GL unset. " if first else "")
+                + "Set MUJOCO_GL=egl (or osmesa) in the environment before anything imports mujoco, or import "
+                "ibvs_gym first"
+            )
+        else:
+            why = (
+                f"MuJoCo could not create its {backend} offscreen context: install libegl1 and libgl1-mesa-dri "
+                "(MUJOCO_GL=egl) or libosmesa6 (MUJOCO_GL=osmesa)"
+            )
+        raise RuntimeError(f"{why} ({type(exc).__name__}: {exc})") from exc
+
+
 @dataclass(frozen=True)
 class Scene:
     """The compiled scene and the ids the plant reads.

@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ibvs_gym.arm.scene import _PIXEL_PITCH, _quat, mujoco
+from ibvs_gym.arm.scene import _PIXEL_PITCH, _quat, make_renderer, mujoco
 from ibvs_gym.features.photometric import VISP_PLANE_SIZE, camera_texture
 
 
@@ -80,7 +80,7 @@ class MujocoPlaneRenderer:
         self.model.vis.map.znear = 0.001  # m, relative to the extent: a plane a few cm away stays drawn
         self.data = mujoco.MjData(self.model)
         mujoco.mj_forward(self.model, self.data)  # the camera's pose (mj_camlight), fixed from now on
-        self._renderer: mujoco.Renderer | None = mujoco.Renderer(self.model, self.height, self.width)
+        self._renderer: mujoco.Renderer | None = make_renderer(self.model, self.height, self.width)
 
     def render(self, T_c_o: np.ndarray) -> np.ndarray:
         """The image (height, width) float64 of the plane seen from T_c_o (4, 4)."""

@@ -25,6 +25,7 @@ import math
 import numpy as np
 
 from ibvs_gym._checks import (
+    MAX_XY,
     MIN_DEPTH,
     OK,
     as_array,
@@ -147,7 +148,7 @@ class IBVS:
         smooth = self.continuous_start is not None
         twist, e1, lam, err, status, row = kernels.ibvs_law(
             pts, z, star, zs, self._mode, self.damping, self.rcond, *self._gain_params,
-            math.inf if smooth else self.max_linear, math.inf if smooth else self.max_angular, MIN_DEPTH,
+            math.inf if smooth else self.max_linear, math.inf if smooth else self.max_angular, MIN_DEPTH, MAX_XY,
         )  # fmt: skip
         if status != OK:
             raise_status(status, row, single)

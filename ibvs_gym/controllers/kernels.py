@@ -172,9 +172,10 @@ def gain_values(a: float, gain_inf: float, slope0: float, x: np.ndarray) -> np.n
 
 
 @njit
-def check_row(xy: np.ndarray, z: np.ndarray, use_z: bool, min_depth: float, star: bool) -> int:
+def check_row(xy: np.ndarray, z: np.ndarray, use_z: bool, min_depth: float, max_xy: float, star: bool) -> int:
     for k in range(xy.shape[0]):
-        if not (math.isfinite(xy[k, 0]) and math.isfinite(xy[k, 1])):
+        # abs() <= max_xy is false for NaN too: one comparison checks both
+        if not (abs(xy[k, 0]) <= max_xy and abs(xy[k, 1]) <= max_xy):
             return BAD_XY_STAR if star else BAD_XY
         if use_z:
             zk = z[k]
@@ -215,6 +216,7 @@ def ibvs_law(
     max_linear: float,
     max_angular: float,
     min_depth: float,
+    max_xy: float,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int, int]:
     """The IBVS twist -lambda(||e1||_inf) e1, e1 = L^+ (s - s*), saturated, for each batch row.
 
@@ -241,9 +243,9 @@ def ibvs_law(
         bs = b if xy_star.shape[0] > 1 else 0
         bz = b if z.shape[0] > 1 else 0
         bzs = b if z_star.shape[0] > 1 else 0
-        status = check_row(xy[b], z[bz], use_z, min_depth, False)
+        status = check_row(xy[b], z[bz], use_z, min_depth, max_xy, False)
         if status == OK:
-            status = check_row(xy_star[bs], z_star[bzs], use_zs, min_depth, True)
+            status = check_row(xy_star[bs], z_star[bzs], use_zs, min_depth, max_xy, True)
         if status != OK:
             return twist, e1, lam, err, status, b
         for k in range(n):

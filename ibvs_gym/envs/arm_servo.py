@@ -136,10 +136,12 @@ class ArmServoEnv(PointServoEnv):
             return super().render()
         import mujoco
 
+        from ibvs_gym.arm.scene import make_renderer
+
         plant = self._core.plant
         if self._renderer is None:  # created in the process that renders, on first use
             w, h = self._render_size
-            self._renderer = mujoco.Renderer(plant.model, h, w)
+            self._renderer = make_renderer(plant.model, h, w)
         mujoco.mj_camlight(plant.model, plant.datas[0])  # the cameras' poses (mj_kinematics leaves them)
         self._renderer.update_scene(plant.datas[0], plant.scene.external_camera)
         return self._renderer.render().copy()

@@ -111,7 +111,12 @@ class TaskConfig:
         cam = PinholeCamera() if camera is None else camera
         if not isinstance(cam, PinholeCamera):
             raise ValueError(f"camera must be a PinholeCamera, got {type(cam).__name__}")
+        n_points = as_int(n_points, "n_points", low=4, high=1000)  # checked also when object_points decide
         pts = polygon_target(n_points) if object_points is None else check_target_points(object_points)
+        if object_points is not None and n_points not in (4, len(pts)):  # 4: the default, left as it is
+            raise ValueError(
+                f"n_points: {n_points} conflicts with the {len(pts)} object_points given; give one or the other"
+            )
         T_cd_o = DEFAULT_T_CD_O.copy() if desired_pose is None else as_pose(desired_pose, "desired_pose")
         P = transform_points(T_cd_o[None], pts)[0]
         if (P[:, 2] <= 0.05).any():
@@ -356,7 +361,9 @@ class ServoCore:
     def _pixels(self, P: np.ndarray) -> np.ndarray:
         """True pixels of camera-frame points (..., N, 3); Z <= 1e-9 goes to (-1e9, -1e9)."""
         z = np.where(P[..., 2] > 1e-9, P[..., 2], np.nan)
-        return self.cfg.camera.to_pixels(np.nan_to_num(P[..., :2] / z[..., None], nan=-1e9))
+        cam = self.cfg.camera
+        # by hand, not cam.to_pixels: a point near the camera plane lies beyond its +-MAX_XY on purpose
+        return np.nan_to_num(P[..., :2] / z[..., None], nan=-1e9) * (cam.fx, cam.fy) + (cam.cx, cam.cy)
 
     def true_state(self) -> TrueState:
         """A copy of the true state of every row (see TrueState)."""

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ibvs_gym._checks import as_array, check_depth, check_last
+from ibvs_gym._checks import MAX_XY, as_array, check_bounded, check_depth, check_last
 from ibvs_gym.features import kernels
 
 
@@ -40,8 +40,7 @@ def point_interaction_matrix(xy: np.ndarray, Z: np.ndarray) -> np.ndarray:
         raise ValueError(f"xy must have shape (..., N, 2), got {xy_a.shape}")
     if z_a.shape != xy_a.shape[:-1]:
         raise ValueError(f"Z must have shape {xy_a.shape[:-1]} to match xy, got {z_a.shape}")
-    if not np.isfinite(xy_a).all():
-        raise ValueError("xy must be finite")
+    check_bounded(xy_a, "xy", MAX_XY, "(normalized coordinates)")
     check_depth(z_a, "Z")
     lead, n = xy_a.shape[:-2], xy_a.shape[-2]
     out = kernels.interaction_matrix(

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ibvs_gym._checks import as_batch, check_poses, check_rotations
+from ibvs_gym._checks import MAX_METRIC, as_batch, check_poses, check_rotations
 from ibvs_gym.geometry import kernels, so3
 
 
@@ -29,8 +29,8 @@ def exp(xi: np.ndarray) -> np.ndarray:
     """
     flat, lead = as_batch(xi, (6,), "xi")
     so3.check_angle(flat[:, 3:], "xi")
-    if (np.abs(flat[:, :3]) > 1e150).any():
-        raise ValueError("xi: translations must be at most 1e150")
+    if (np.abs(flat[:, :3]) > MAX_METRIC).any():
+        raise ValueError(f"xi: translations must be within +-{MAX_METRIC:g} m")
     out = kernels.se3_exp(flat)
     return out.reshape(lead + out.shape[1:])
 

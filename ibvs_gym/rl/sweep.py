@@ -3,6 +3,14 @@
 Local processes use ``concurrent.futures.ProcessPoolExecutor`` (spawned, one torch thread each);
 with an address, each job is a Ray task (``ray.init(address=...)``; ``"local"`` starts a local Ray
 instance). No scheduler of our own: both do the queueing.
+
+A finished job leaves ``result.json`` in its run folder. With ``resume=True`` a job first looks in its
+runs folder for a run of the same resolved config and seed: a finished one gives its result again (not
+retrained), an unfinished one (the sweep or its worker killed, Ctrl-C) resumes from its last complete
+checkpoint, so a sweep killed at any moment and run again with ``--resume`` loses and duplicates nothing
+(one run folder per job, the weights of an uninterrupted sweep). Local workers die with the sweep (Linux:
+``PR_SET_PDEATHSIG``), so a killed sweep leaves no orphan training into its folders; a worker that dies
+(SIGKILL, out of memory) ends the sweep with ``SweepBroken``, its finished results kept.
 """
 
 from __future__ import annotations
@@ -31,6 +39,20 @@ class Job:
     #: seconds between a running job's progress lines (on the worker's stderr, which the terminal or
     #: Ray's log forwarding shows)
     progress_every: float = 5.0
+    #: reuse the runs folder's run of this config and seed: its result if finished, else resume it
+    resume: bool = False
+
+
+class SweepBroken(RuntimeError):
+    """A local worker died (killed, out of memory): ``results`` are the jobs that finished; the others
+    resume from their checkpoints when the same sweep runs again with ``resume``."""
+
+    def __init__(self, results: list[dict[str, Any]], lost: int) -> None:
+        super().__init__(
+            f"a sweep worker died (killed or out of memory): {len(results)} jobs finished, {lost} lost; run the same "
+            "sweep again with --resume to finish them from their last checkpoints"
+        )
+        self.results = results
 
 
 class SweepInterrupted(KeyboardInterrupt):
@@ -61,6 +83,22 @@ def _init_worker(stop: Any) -> None:
     global _stop
     _stop = stop
     signal.signal(signal.SIGINT, _on_sigint)
+    _die_with_parent()
+
+
+def _die_with_parent() -> None:
+    """Ask the kernel to SIGKILL this process when its parent (the sweep) dies (Linux' PR_SET_PDEATHSIG;
+    elsewhere nothing): a sweep killed with SIGKILL would otherwise leave its workers training into the
+    run folders that a resumed sweep then opens too."""
+    import ctypes
+    import sys
+
+    if sys.platform.startswith("linux"):
+        libc = ctypes.CDLL(None, use_errno=True)
+        pr_set_pdeathsig = 1
+        libc.prctl(pr_set_pdeathsig, signal.SIGKILL, 0, 0, 0)
+        if os.getppid() == 1:  # the parent died before the call: do as it would have asked
+            os.kill(os.getpid(), signal.SIGKILL)
 
 
 def run_job(job: Job) -> dict[str, Any]:
@@ -81,9 +119,37 @@ def run_job(job: Job) -> dict[str, Any]:
         _busy = False
 
 
+RESULT = "result.json"
+
+
+def find_run(runs_dir: Path, cfg: Any, seed: int) -> Path | None:
+    """The run folder in ``runs_dir`` of this resolved config and seed: a finished one (with RESULT) if
+    there is one, else the one with the latest complete checkpoint (or any, if none has one); None if
+    there is none."""
+    import json
+
+    from ibvs_gym.rl.checkpoint import latest
+    from ibvs_gym.rl.config import dump_config
+
+    text = dump_config(cfg)
+    found = []
+    for run in sorted(Path(runs_dir).glob("*__*__*")) if Path(runs_dir).is_dir() else []:
+        try:
+            same = (run / "config.yaml").read_text() == text and (run / "seed.txt").read_text().strip() == str(seed)
+        except OSError:
+            continue
+        if same:
+            last = latest(run / "checkpoints") if (run / "checkpoints").is_dir() else None
+            step = json.loads((run / "checkpoints" / "last.json").read_text())["step"] if last else -1
+            found.append(((run / RESULT).is_file(), step, run))
+    return max(found)[2] if found else None
+
+
 def _train_and_evaluate(job: Job) -> dict[str, Any]:
+    import json
     from dataclasses import replace
 
+    from ibvs_gym._io import write_text
     from ibvs_gym.evaluation import evaluate
     from ibvs_gym.rl.config import load_config
     from ibvs_gym.rl.train import VALIDATION_SEED, Interrupted, evaluation_env_id, load_run, predictor, train
@@ -91,6 +157,9 @@ def _train_and_evaluate(job: Job) -> dict[str, Any]:
     cfg = load_config(job.config, job.env_id)
     if job.total_timesteps is not None:
         cfg = replace(cfg, total_timesteps=job.total_timesteps)
+    previous = find_run(Path(job.runs_dir), cfg, job.seed) if job.resume else None
+    if previous is not None and (previous / RESULT).is_file():
+        return {**json.loads((previous / RESULT).read_text()), "reused": True}
     # the run's own command (what reproduces it alone), not the sweep's or a Ray worker's argv
     command = [".venv/bin/python", "agents/train_ppo.py", "--env", job.env_id, "--config", job.config,
                "--seed", str(job.seed), "--runs-dir", job.runs_dir]  # fmt: skip
@@ -99,8 +168,8 @@ def _train_and_evaluate(job: Job) -> dict[str, Any]:
     t0 = time.perf_counter()
     stopped = {"config": job.config, "seed": job.seed, "interrupted": True}
     try:
-        run = train(cfg, job.seed, Path(job.runs_dir), progress_bar=False, progress_every=job.progress_every,
-                    tensorboard=True, argv=command)  # fmt: skip
+        run = train(cfg, job.seed, Path(job.runs_dir), resume=previous, progress_bar=False,
+                    progress_every=job.progress_every, tensorboard=True, argv=command)  # fmt: skip
     except Interrupted as stop:
         return {**stopped, "run": str(stop.run)}
     try:
@@ -109,7 +178,7 @@ def _train_and_evaluate(job: Job) -> dict[str, Any]:
                         env_kwargs=cfg.env_kwargs, env_id=evaluation_env_id(cfg.env_id))  # fmt: skip
     except KeyboardInterrupt:  # trained to the end: resuming only re-evaluates
         return {**stopped, "run": str(run)}
-    return {
+    result = {
         "config": job.config,
         "seed": job.seed,
         "run": str(run),
@@ -117,6 +186,8 @@ def _train_and_evaluate(job: Job) -> dict[str, Any]:
         "timesteps": int(model.num_timesteps),
         "wall_s": round(time.perf_counter() - t0, 1),
     }
+    write_text(run / RESULT, json.dumps(result, indent=1) + "\n")  # the run is finished: a resume reuses it
+    return result
 
 
 def summary(result: dict[str, Any]) -> str:
@@ -124,6 +195,8 @@ def summary(result: dict[str, Any]) -> str:
     if result.get("interrupted"):
         return (f"{result['config']} seed {result['seed']}: interrupted, resume with "
                 f".venv/bin/python agents/train_ppo.py --resume {result['run']}")  # fmt: skip
+    if result.get("reused"):
+        return f"{result['config']} seed {result['seed']}: finished before, reused ({result['run']})"
     return (f"{result['config']} seed {result['seed']}: validation success {100 * result['success']:.1f} % after "
             f"{result['timesteps']:,} steps, {result['wall_s']:.0f} s ({result['run']})")  # fmt: skip
 
@@ -160,7 +233,16 @@ def _local(jobs: list[Job], workers: int, results: list[dict[str, Any] | None], 
     futures = {pool.submit(run_job, j): i for i, j in enumerate(jobs)}
     try:
         for done, future in enumerate(cf.as_completed(futures), 1):
-            results[futures[future]] = r = future.result()
+            try:
+                results[futures[future]] = r = future.result()
+            except cf.process.BrokenProcessPool:
+                for f, i in futures.items():  # what finished before the worker died
+                    if results[i] is None and f.done() and f.exception() is None:
+                        results[i] = f.result()
+                finished = [r for r in results if r is not None]
+                report(f"a worker died: {len(finished)} jobs finished, {len(jobs) - len(finished)} lost; resume "
+                       "with the same command and --resume")  # fmt: skip
+                raise SweepBroken(finished, len(jobs) - len(finished)) from None
             report(f"[{done}/{len(jobs)}] {summary(r)}")
     except KeyboardInterrupt:
         report("interrupt: the running jobs are writing a checkpoint")

@@ -23,6 +23,7 @@ import numpy as np
 
 from ibvs_gym._checks import (
     BAD_TWIST,
+    MAX_METRIC,
     MIN_DEPTH,
     OK,
     as_array,
@@ -79,15 +80,16 @@ def square_target(side: float = 0.2) -> np.ndarray:
 
 @njit
 def step_cameras(
-    t_w_c: np.ndarray, twist: np.ndarray, dt: float, max_linear: float, max_angular: float
+    t_w_c: np.ndarray, twist: np.ndarray, dt: float, max_linear: float, max_angular: float, max_twist: float
 ) -> tuple[np.ndarray, np.ndarray, int]:
     """Saturate the (B, 6) twists and integrate them in the body frame; (new poses, applied, status).
 
-    status is OK, or BAD_TWIST (poses unchanged) when a twist is not finite.
+    status is OK, or BAD_TWIST (poses unchanged) when a twist is not finite or beyond +-max_twist (the
+    caller passes MAX_METRIC: an argument, not a global, so that numba's cache follows a change of it).
     """
     for b in range(twist.shape[0]):
         for j in range(6):
-            if not math.isfinite(twist[b, j]):
+            if not abs(twist[b, j]) <= max_twist:  # false for NaN too
                 return t_w_c, twist, BAD_TWIST
     applied = saturate(twist, max_linear, max_angular)
     return integrate_body(t_w_c, applied, dt), applied, OK
@@ -169,7 +171,9 @@ class KinematicSim:
             raise ValueError(f"twist must have shape ({self.batch_size}, 6), got {np.shape(twist)}")
         if not tw.flags.c_contiguous:
             tw = np.ascontiguousarray(tw)
-        self.T_w_c, applied, status = step_cameras(self.T_w_c, tw, self.dt, self.max_linear, self.max_angular)
+        self.T_w_c, applied, status = step_cameras(
+            self.T_w_c, tw, self.dt, self.max_linear, self.max_angular, MAX_METRIC
+        )
         if status != OK:
             raise_status(status, -1, True)
         if self._moving:
