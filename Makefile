@@ -6,7 +6,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 MVTB := machinevision-toolbox-python==2.4.1
 
-.PHONY: test test-slow test-all benchmark readme-tables speed lint venv clean
+.PHONY: test test-slow test-all benchmark readme-tables speed readme-speed lint venv clean
 
 venv: $(STAMP)
 
@@ -47,6 +47,10 @@ readme-tables: $(STAMP)
 speed: $(STAMP)
 	$(PY) benchmarks/speed.py
 	$(PY) benchmarks/env_speed.py
+
+readme-speed: $(STAMP)
+	$(PY) benchmarks/speed.py --readme README.md
+	$(PY) benchmarks/env_speed.py --readme README.md
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache .mypy_cache

@@ -43,7 +43,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ibvs_gym._io import ResultsFolderError, git_commit, results_folder, shipped_path, write_text
+from ibvs_gym._io import ResultsFolderError, git_commit, replace_block, results_folder, shipped_path, write_text
 from ibvs_gym.baselines import BASELINES, VISP_TUTORIAL_GAIN, tuned_policy
 from ibvs_gym.camera import PinholeCamera
 from ibvs_gym.envs import TIERS, PointServoVectorEnv
@@ -454,6 +454,9 @@ ARM_ENVS = {
                               ("IBVS current", "IBVS desired", "IBVS mean", "IBVS mpj", "IBVS current adaptive")),
 }  # fmt: skip
 ARM_CHECKPOINTS = shipped_path("checkpoints", "ArmServo-v0")
+#: The PointServo policies the arm part runs zero-shot (the residual ones carry their IBVS base, which the arm
+#: rows already cover tuned).
+ZERO_SHOT = ("PPO", "PPO separating tiers")
 ARM_REASONS = ("joint_limit", "singular", "collision", "out_of_view")
 
 
@@ -477,8 +480,8 @@ def arm_part(episodes: int, seed: int, out: Path, learned: dict[str, list[tuple[
                              tuned_policy(name, template, tier, env_id), None))  # fmt: skip
             if env_id == "ibvs_gym/ArmServo-v0":
                 for algo, seeds in learned.items():
-                    if algo == "PPO":
-                        jobs += [(env_id, tier, f"PPO seed {s} (PointServo, zero-shot)", p, None) for s, p in seeds]
+                    if algo in ZERO_SHOT:
+                        jobs += [(env_id, tier, f"{algo} seed {s} (PointServo, zero-shot)", p, None) for s, p in seeds]
                 for algo, seeds in arm_learned.items():
                     jobs += [(env_id, tier, f"{algo} seed {s} (trained on ArmServo)", p, None) for s, p in seeds]
     # IBVS current with the QP inverse kinematics (ik="mink": the joint ranges as constraints)
@@ -497,13 +500,14 @@ def arm_part(episodes: int, seed: int, out: Path, learned: dict[str, list[tuple[
             {"features": "rendered"},
         )
     )
-    rows, records = [], []
+    rows, records, by_row = [], [], {}
     for env_id, tier, label, policy, kwargs in (bar := tqdm(jobs, desc="arm part", file=sys.stderr)):
         bar.set_postfix_str(f"{env_id[9:]} {tier} {label}")
         recs = evaluate_batch(policy, label, [(tier, kwargs)], episodes, EVAL_SEED_BASE + seed, env_id=env_id,
                               live_only=getattr(policy, "stateless", True))[0]  # fmt: skip
         records += [replace(r, tier=f"{env_id[9:]}:{tier}") for r in recs]
         m = summarize(recs)
+        by_row[(env_id, tier, label)] = m
         f = m["failures"]
         other = sum(v for k, v in f.items() if k not in ARM_REASONS)
         rows.append([env_id[9:], tier, label, f"{100 * m['success']:.1f} [{100 * m['wilson_low']:.1f}, "
@@ -513,6 +517,7 @@ def arm_part(episodes: int, seed: int, out: Path, learned: dict[str, list[tuple[
     write_text(out / "arm" / "episodes.csv", episodes_csv(records))
     table = markdown(["env", "tier", "policy", "success % [95 % Wilson]", "steps p50", "final error p50 (px)",
                       *ARM_REASONS, "other (timeout, depth)"], rows)  # fmt: skip
+    brief = arm_brief(by_row, learned)
     report = "\n".join(
         [
             "# The MuJoCo arm envs",
@@ -524,11 +529,40 @@ def arm_part(episodes: int, seed: int, out: Path, learned: dict[str, list[tuple[
             "same redraws for every policy). Failures by reason: the arm's (joint limit, singularity, contact) "
             "and the image's.",
             "",
+            brief,
+            "",
             table,
         ]
     )
     write_text(out / "arm" / "report.md", report + "\n")
     return report
+
+
+def arm_brief(by_row: dict[tuple[str, str, str], dict], learned: dict[str, list[tuple[int, object]]]) -> str:
+    """The arm table in brief, per (env, tier): the tuned baseline the tuning ranks first on the arm (its
+    own tuning episodes; reported on these), and each zero-shot PointServo algorithm's mean success over
+    its seeds and median steps (pooled), next to the PPO trained on the arm."""
+    from ibvs_gym.baselines import tuned_score
+
+    def said(m: dict) -> str:
+        return f"{100 * m['success']:.1f} % in {fmt(m['steps_median'], '.0f')} steps"
+
+    lines = ["In brief (generated from the table below):", ""]
+    for env_id, tier in dict.fromkeys((e, t) for e, t, _ in by_row):
+        here = {lab: m for (e, t, lab), m in by_row.items() if (e, t) == (env_id, tier)}
+        tuned = {lab.split(" (tuned on the arm, ")[0]: m for lab, m in here.items() if "(tuned on the arm, " in lab}
+        scores = {n: tuned_score(n, tier, env_id) for n in tuned}
+        top = max(tuned, key=lambda n: (scores[n]["success"], -scores[n]["steps_mean"]))
+        parts = [f"the tuning's first, {top}: {said(tuned[top])}"]
+        for algo in [*ZERO_SHOT, *(a for a in learned if a not in ZERO_SHOT)]:
+            rows = [m for lab, m in here.items() if lab.startswith(f"{algo} seed ") and lab.endswith("zero-shot)")]
+            if rows:
+                mean = 100 * float(np.mean([r["success"] for r in rows]))
+                steps = median([r["steps_median"] for r in rows if math.isfinite(r["steps_median"])])
+                parts.append(f"{algo} zero-shot (mean of {len(rows)} seeds): {mean:.1f} % in {fmt(steps, '.0f')} steps")
+        parts += [f"{lab}: {said(m)}" for lab, m in here.items() if "(trained on ArmServo)" in lab]
+        lines.append(f"- {env_id[9:]}, {tier}: " + "; ".join(parts) + ".")
+    return "\n".join(lines)
 
 
 def episodes_csv(records: list[Episode]) -> str:
@@ -571,7 +605,8 @@ def tuning_report() -> str:
         f"# Tuned baselines\n\n`{table['command'].strip()}` at commit {table['commit']}: every env baseline on "
         f"{table['episodes']} tuning episodes per tier and grid point (seeds {table['seed']} + i, disjoint from "
         f"training, validation and test), under the env's twist limits. Grids: IBVS gain {g['gain']}; PBVS "
-        f"gain {g['pbvs_gain']}; adaptive gain (l0, l_inf, slope0) over l0 {adaptive['gain_at_zero']}, l_inf "
+        f"gain {g['pbvs_gain']}; the second-order law's Kp (1/s^2, critically damped) {g['kp']}; adaptive gain "
+        f"(l0, l_inf, slope0) over l0 {adaptive['gain_at_zero']}, l_inf "
         f"{adaptive['gain_at_inf']}, slope0 {adaptive['slope_at_zero']} with l_inf <= l0. Selection: "
         f"{table['selection']}. Steps: mean steps to success over all tuning episodes, a failure counting as "
         f"the 250-step limit (tracking never ends early).\n\n"
@@ -579,6 +614,33 @@ def tuning_report() -> str:
             ["tier", "baseline", "tuned gain", "success %", "mean steps", "next best (gain: success, steps)"], rows
         )
         + "\n"
+    )
+
+
+def shipped_elsewhere() -> str:
+    """The policies trained on the arm's envs, from what their training recorded: the ArmServo-v0 runs'
+    manifest (validation success on the config's validation episodes) and the pixel PPO's result file."""
+    from ibvs_gym.rl.shipped import read_manifest
+
+    rows = []
+    for e in read_manifest(ARM_CHECKPOINTS) if (ARM_CHECKPOINTS / "manifest.json").exists() else []:
+        rows.append([f"`{ARM_CHECKPOINTS.name}/{Path(e['weights']).stem}`", e["env_id"][9:], f"{e['timesteps']:,}",
+                     f"{e.get('wall_s', math.nan):.0f}", e.get("validation_tier", "nominal"),
+                     f"{100 * e['validation_success']:.1f} (the config's validation episodes)"])  # fmt: skip
+    pixels = shipped_path("checkpoints", "ArmServoPixels-v0", "ppo_pixels_seed0_result.json")
+    if pixels.exists():
+        r = json.loads(pixels.read_text())
+        cnn, ibvs = r["cnn_ppo"], r["ibvs_current_rendered_tuned"]
+        rows.append([f"`{r['policy']}` (CnnPolicy, weights not shipped)", "ArmServoPixels-v0", f"{r['timesteps']:,}",
+                     f"{r['wall_s']:.0f}", r["validation_tier"],
+                     f"{100 * cnn['success']:.1f} [{100 * cnn['wilson_low']:.1f}, {100 * cnn['wilson_high']:.1f}] of "
+                     f"{r['episodes']}, median final error {cnn['median_final_error_px']:.1f} px; tuned IBVS current "
+                     f"from the rendered features on the same episodes {100 * ibvs['success']:.1f} in "
+                     f"{ibvs['median_steps_success']:.0f} steps"])  # fmt: skip
+    if not rows:
+        return ""
+    return "The policies trained on the arm (from their manifest and result file):\n\n" + markdown(
+        ["policy", "env", "steps", "training wall s", "validation tier", "validation success %"], rows
     )
 
 
@@ -613,13 +675,14 @@ def learning_part(checkpoints: Path, out: Path) -> str:
         [algo, f"{len(w)}", f"{min(w):.0f}", f"{np.median(w):.0f}", f"{max(w):.0f}"] for algo, w in trained_s.items()
     ]
     wall_table = markdown(["algorithm", "runs", "training wall s, min", "median", "max"], wall_rows)
+    others = shipped_elsewhere()
     report = (
         f"# Learning curves of the shipped runs\n\n{sum(len(r) for r in curves.values())} runs from "
         f"`agents/sweep.py` (2 jobs at a time on the 2 cores, so the wall times are those of a shared "
         f"machine); success on the 500 validation episodes of each config's validation tier (seeds "
         f"2 000 000 + i), next to IBVS current at its registry gain 1 on the same episodes.\n\n{table}\n\n"
         f"Training wall time per config (the manifest's `wall_s`: the run's time at its last evaluation, "
-        f"evaluations included):\n\n{wall_table}\n"
+        f"evaluations included):\n\n{wall_table}\n\n{others}\n"
     )
     print(report, flush=True)
     write_text(out / "env" / "learning_curve.md", report)
@@ -976,16 +1039,12 @@ def reference_cases() -> list[dict[str, object]]:
 def update_readme(path: Path, reports: dict[str, str]) -> None:
     """Replace the text between ``<!-- benchmark:NAME -->`` and ``<!-- /benchmark:NAME -->`` with the
     report NAME, its top-level heading dropped (the README has its own)."""
-    text = path.read_text()
     for name, report in reports.items():
-        begin, end = f"<!-- benchmark:{name} -->", f"<!-- /benchmark:{name} -->"
-        if begin not in text or end not in text:
-            raise SystemExit(f"--readme: {path} has no {begin} ... {end} markers")
         body = "\n".join(line for line in report.splitlines() if not line.startswith("# ")).strip()
-        body = body.replace("\n## ", "\n### ")
-        head, rest = text.split(begin, 1)
-        text = f"{head}{begin}\n{body}\n{end}{rest.split(end, 1)[1]}"
-    write_text(path, text)
+        try:
+            replace_block(path, f"benchmark:{name}", body.replace("\n## ", "\n### "))
+        except ValueError as exc:
+            raise SystemExit(f"--readme: {exc}") from None
 
 
 def fmt(x: float, spec: str = ".3g") -> str:

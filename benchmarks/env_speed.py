@@ -22,12 +22,16 @@ Usage: ``.venv/bin/python benchmarks/env_speed.py [--repeats 5] [--envs 1024]``
 from __future__ import annotations
 
 import argparse
+import contextlib
+import sys
 import time
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
 
 import ibvs_gym  # noqa: F401 - registers the envs
+from ibvs_gym._io import Tee, write_measured
 from ibvs_gym.arm.scene import mujoco
 from ibvs_gym.camera import PinholeCamera
 from ibvs_gym.policies import IBVSPolicy
@@ -185,8 +189,23 @@ def mj_step_ceiling(repeats: int) -> tuple[float, float]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument(
+        "--readme",
+        type=Path,
+        default=None,
+        help="also write what is printed between the README's speed:env markers, with the commit",
+    )
     parser.add_argument("--envs", type=int, default=1024)
     args = parser.parse_args()
+    tee = Tee(sys.stdout)
+    with contextlib.redirect_stdout(tee):
+        run(args)
+    if args.readme is not None:
+        write_measured(args.readme, "speed:env", tee.getvalue())
+
+
+def run(args: argparse.Namespace) -> None:
+    """Measure and print (see the module docstring)."""
     n, r = args.envs, args.repeats
     rng = np.random.default_rng(0)
 

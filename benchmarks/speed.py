@@ -23,15 +23,19 @@ Usage: ``.venv/bin/python benchmarks/speed.py [--repeats 5]`` (also ``make speed
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
+import sys
 import time
 from collections.abc import Callable
+from pathlib import Path
 
 os.environ.setdefault("MPLBACKEND", "Agg")
 
 import numpy as np
 
 from ibvs_gym import baselines
+from ibvs_gym._io import Tee, write_measured
 from ibvs_gym.controllers import IBVS
 from ibvs_gym.geometry import se3
 from ibvs_gym.sim import KinematicSim, desired_features, square_target
@@ -176,7 +180,22 @@ def controller_steps(repeats: int, batch: int = 1024) -> list[tuple[str, float]]
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument(
+        "--readme",
+        type=Path,
+        default=None,
+        help="also write what is printed between the README's speed:core markers, with the commit",
+    )
     args = parser.parse_args()
+    tee = Tee(sys.stdout)
+    with contextlib.redirect_stdout(tee):
+        run(args)
+    if args.readme is not None:
+        write_measured(args.readme, "speed:core", tee.getvalue())
+
+
+def run(args: argparse.Namespace) -> None:
+    """Measure and print (see the module docstring)."""
     r = args.repeats
     rows = []
     single = best_time(lambda: ibvs_gym_loop(1), 3000, r)

@@ -238,3 +238,49 @@ def replace_folder(new: Path, dest: Path) -> None:
     os.replace(new, dest)
     if old is not None:
         shutil.rmtree(old, ignore_errors=True)
+
+
+def replace_block(path: Path, name: str, body: str) -> None:
+    """Replace the text between ``<!-- NAME -->`` and ``<!-- /NAME -->`` in the file ``path`` with ``body``
+    (atomically). The README's generated blocks: ``benchmark:env``, ``speed:core``, ...
+
+    Raises:
+        ValueError: naming the file when it has no such markers.
+    """
+    text = Path(path).read_text()
+    begin, end = f"<!-- {name} -->", f"<!-- /{name} -->"
+    if begin not in text or end not in text:
+        raise ValueError(f"{path} has no {begin} ... {end} markers")
+    head, rest = text.split(begin, 1)
+    write_text(Path(path), f"{head}{begin}\n{body.strip()}\n{end}{rest.split(end, 1)[1]}")
+
+
+class Tee:
+    """A text stream that writes to ``stream`` and keeps a copy (``getvalue``): what a script prints is
+    also what it can write into a file."""
+
+    def __init__(self, stream: object) -> None:
+        import io
+
+        self._stream, self._copy = stream, io.StringIO()
+
+    def write(self, text: str) -> int:
+        self._copy.write(text)
+        return self._stream.write(text)  # type: ignore[attr-defined, no-any-return]
+
+    def flush(self) -> None:
+        self._stream.flush()  # type: ignore[attr-defined]
+
+    def getvalue(self) -> str:
+        return self._copy.getvalue()
+
+
+def write_measured(path: Path, name: str, printed: str) -> None:
+    """Put what a measuring script printed between the ``<!-- NAME -->`` markers of ``path``, headed by
+    the script, the commit, the date and the machine's core count (``replace_block``)."""
+    import sys
+    import time
+
+    script = Path(sys.argv[0]).as_posix()
+    head = f"`{script}` at commit {git_commit()}, {time.strftime('%Y-%m-%d')}, on {os.cpu_count()} cores:"
+    replace_block(path, name, f"{head}\n\n```\n{printed.strip()}\n```")

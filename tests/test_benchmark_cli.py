@@ -224,3 +224,23 @@ def test_the_features_part_tunes_then_reports_every_env_tier_and_baseline(tmp_pa
     assert any(r[1].strip() == "near, image noise 2.0" for r in rows)
     lines = (tmp_path / "features" / "episodes.csv").read_text().strip().splitlines()
     assert len(lines) == 1 + 3 * expected
+
+
+def test_the_tuning_report_lists_every_grid_a_tuned_gain_comes_from(benchmark_cli):
+    """Each tuned gain of the table lies in a grid the report names (the second-order law's Kp 225 once lay
+    outside every grid the report listed: its Kp grid was not printed)."""
+    import json
+
+    from ibvs_gym import baselines
+    from ibvs_gym.tuning import gain_to_json, grid
+
+    report = benchmark_cli.tuning_report()
+    head = report.split("| tier", 1)[0]
+    table = json.loads(baselines.TUNED_PATH.read_text())
+    for tier, rows in table["tiers"].items():
+        for name, row in rows.items():
+            choices = [gain_to_json(g) for g in grid(baselines.BASELINES[name])]
+            assert row["gain"] in choices, (tier, name, row["gain"])
+            if not isinstance(row["gain"], dict):
+                listed = [str(g) for g in choices]
+                assert f"[{', '.join(listed)}]" in head, (name, listed)

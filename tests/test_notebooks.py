@@ -67,12 +67,24 @@ def test_variants_notebook_shows_the_retreat_and_the_180_degree_behaviour(execut
     assert re.search(r"^mean\s+converged\s+min depth\s+0\.750 m\s+max depth\s+0\.750 m", out, flags=re.M)
 
 
-def test_ppo_notebook_loads_the_shipped_policy_and_compares(executed):
+def test_ppo_notebook_compares_the_shipped_policies_with_the_tuned_baselines(executed):
+    """Both shipped PPOs against IBVS current and the tuning's first baseline, each at the gain tuned for the
+    tier (it once compared PPO with IBVS at gain 1, untuned, and called it 5x slower), on the notebooks'
+    own seed band."""
+    from ibvs_gym import baselines
+
     out = _stdout(executed, "03_ppo_vs_ibvs.ipynb")
+    source = "".join(c.source for c in executed["03_ppo_vs_ibvs.ipynb"].cells)
+    assert "SEED = 3 * 10**6" in source and "3 000 000 + i" in source
     assert '"commit": "' in out and "-dirty" not in out
-    for name in ("IBVS current", "PPO seed 0"):
-        success = float(re.search(rf"^{name}\s+success\s+([\d.]+) %", out, flags=re.M).group(1))
-        assert success >= 99.0, name
+    for tier in ("nominal", "flip_noisy"):
+        section = out.split(f"{tier}:\n", 1)[1]
+        rows = dict(re.findall(r"^  (\S.*?\S)\s+success\s+([\d.]+) %", section, flags=re.M)[:4])
+        gain = baselines.tuned_gain("IBVS current", tier)
+        assert f"IBVS current (tuned, {gain!r})" in rows and {"ppo_seed0", "ppo_separating_seed0"} <= set(rows)
+        assert all("(tuned, " in name for name in rows if not name.startswith("ppo"))
+    assert float(re.search(r"^  ppo_separating_seed0\s+success\s+([\d.]+) %", out.split("flip_noisy:")[1],
+                           flags=re.M).group(1)) >= 99.0  # fmt: skip
 
 
 def test_arm_notebook_servos_from_rendered_features_that_match_the_projection(executed):
