@@ -22,8 +22,6 @@ Usage: ``.venv/bin/python benchmarks/env_speed.py [--repeats 5] [--envs 1024]``
 from __future__ import annotations
 
 import argparse
-import contextlib
-import sys
 import time
 from pathlib import Path
 
@@ -31,7 +29,7 @@ import gymnasium as gym
 import numpy as np
 
 import ibvs_gym  # noqa: F401 - registers the envs
-from ibvs_gym._io import Tee, write_measured
+from ibvs_gym._io import print_and_record
 from ibvs_gym.arm.scene import mujoco
 from ibvs_gym.camera import PinholeCamera
 from ibvs_gym.policies import IBVSPolicy
@@ -197,11 +195,7 @@ def main() -> None:
     )
     parser.add_argument("--envs", type=int, default=1024)
     args = parser.parse_args()
-    tee = Tee(sys.stdout)
-    with contextlib.redirect_stdout(tee):
-        run(args)
-    if args.readme is not None:
-        write_measured(args.readme, "speed:env", tee.getvalue())
+    print_and_record(lambda: run(args), args.readme, "speed:env")
 
 
 def run(args: argparse.Namespace) -> None:

@@ -23,9 +23,7 @@ Usage: ``.venv/bin/python benchmarks/speed.py [--repeats 5]`` (also ``make speed
 from __future__ import annotations
 
 import argparse
-import contextlib
 import os
-import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -35,7 +33,7 @@ os.environ.setdefault("MPLBACKEND", "Agg")
 import numpy as np
 
 from ibvs_gym import baselines
-from ibvs_gym._io import Tee, write_measured
+from ibvs_gym._io import print_and_record
 from ibvs_gym.controllers import IBVS
 from ibvs_gym.geometry import se3
 from ibvs_gym.sim import KinematicSim, desired_features, square_target
@@ -187,11 +185,7 @@ def main() -> None:
         help="also write what is printed between the README's speed:core markers, with the commit",
     )
     args = parser.parse_args()
-    tee = Tee(sys.stdout)
-    with contextlib.redirect_stdout(tee):
-        run(args)
-    if args.readme is not None:
-        write_measured(args.readme, "speed:core", tee.getvalue())
+    print_and_record(lambda: run(args), args.readme, "speed:core")
 
 
 def run(args: argparse.Namespace) -> None:

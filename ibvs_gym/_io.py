@@ -255,26 +255,6 @@ def replace_block(path: Path, name: str, body: str) -> None:
     write_text(Path(path), f"{head}{begin}\n{body.strip()}\n{end}{rest.split(end, 1)[1]}")
 
 
-class Tee:
-    """A text stream that writes to ``stream`` and keeps a copy (``getvalue``): what a script prints is
-    also what it can write into a file."""
-
-    def __init__(self, stream: object) -> None:
-        import io
-
-        self._stream, self._copy = stream, io.StringIO()
-
-    def write(self, text: str) -> int:
-        self._copy.write(text)
-        return self._stream.write(text)  # type: ignore[attr-defined, no-any-return]
-
-    def flush(self) -> None:
-        self._stream.flush()  # type: ignore[attr-defined]
-
-    def getvalue(self) -> str:
-        return self._copy.getvalue()
-
-
 def write_measured(path: Path, name: str, printed: str) -> None:
     """Put what a measuring script printed between the ``<!-- NAME -->`` markers of ``path``, headed by
     the script, the commit, the date and the machine's core count (``replace_block``)."""
@@ -284,3 +264,26 @@ def write_measured(path: Path, name: str, printed: str) -> None:
     script = Path(sys.argv[0]).as_posix()
     head = f"`{script}` at commit {git_commit()}, {time.strftime('%Y-%m-%d')}, on {os.cpu_count()} cores:"
     replace_block(path, name, f"{head}\n\n```\n{printed.strip()}\n```")
+
+
+def print_and_record(run: Callable[[], None], readme: Path | None, name: str) -> None:
+    """Call ``run`` (a measuring script's body, which prints its tables) and, given ``readme``, put what it
+    printed between that file's ``<!-- NAME -->`` markers with the commit (``write_measured``)."""
+    import contextlib
+    import io
+    import sys
+
+    copy, target = io.StringIO(), sys.stdout
+
+    class Tee(io.TextIOBase):
+        def write(self, text: str) -> int:
+            copy.write(text)
+            return target.write(text)
+
+        def flush(self) -> None:
+            target.flush()
+
+    with contextlib.redirect_stdout(Tee()):
+        run()
+    if readme is not None:
+        write_measured(readme, name, copy.getvalue())

@@ -35,3 +35,21 @@ def test_resolve_inside(tmp_path):
     for bad in ("../x", "/x", "a/../../x", "", None, 5):
         with pytest.raises(ValueError, match=r"^file"):
             resolve_inside(tmp_path, bad, "file")
+
+
+def test_a_measuring_script_prints_and_writes_its_block_with_the_commit(tmp_path, capsys):
+    """print_and_record: what the body prints reaches stdout and, given a file, replaces its markers' text
+    (the README's speed tables), headed by the commit; a file without the markers is refused by name."""
+    import pytest
+
+    from ibvs_gym._io import git_commit, print_and_record
+
+    readme = tmp_path / "README.md"
+    readme.write_text("before\n<!-- speed:core -->\nold\n<!-- /speed:core -->\nafter\n")
+    print_and_record(lambda: print("| a | 1 |"), readme, "speed:core")
+    assert capsys.readouterr().out == "| a | 1 |\n"
+    text = readme.read_text()
+    assert text.startswith("before\n<!-- speed:core -->\n`") and text.endswith("<!-- /speed:core -->\nafter\n")
+    assert f"at commit {git_commit()}" in text and "```\n| a | 1 |\n```" in text and "old" not in text
+    with pytest.raises(ValueError, match=r"has no <!-- speed:env --> \.\.\. <!-- /speed:env --> markers"):
+        print_and_record(lambda: None, readme, "speed:env")

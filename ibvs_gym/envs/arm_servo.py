@@ -76,8 +76,9 @@ class ArmServoEnv(PointServoEnv):
 
     `ik="dls"` solves damped least squares and scales the joint speeds by a common factor; `ik="mink"`
     solves a QP with the joint ranges and speeds as constraints (``ibvs_gym.arm.plant.MinkIK``, the mink
-    package): the arm stops short of a joint range instead of ending the episode there (about 0.3 ms a
-    solve, four a step).
+    package): the arm stops short of a joint range instead of ending the episode there (in physics mode
+    the ranges bound the servos' set points, which the lagging joints follow without overshoot; four
+    solves a step).
 
     With `features="rendered"` the pixels are the markers detected in the camera's rendered image
     (``ibvs_gym.arm.detect``, at most 12 markers); one not found (hidden by the arm, out of the image)
