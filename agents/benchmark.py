@@ -524,7 +524,8 @@ def arm_part(episodes: int, seed: int, out: Path, learned: dict[str, list[tuple[
             "",
             f"{episodes} episodes per row, seeds {EVAL_SEED_BASE + seed} + i (the same starts for every policy of a "
             "tier); the baselines at the gains tuned on the arm itself (`agents/tune_baselines.py --env`, 100 "
-            "tuning episodes, other seeds), the PointServo PPO as shipped (never trained on the arm), the PPO "
+            "tuning episodes, other seeds), both PointServo PPOs as shipped (trained on nominal, and on the separating "
+            "tiers; never on the arm), the PPO "
             "trained on ArmServo-v0 (`checkpoints/ArmServo-v0`). Starts the arm cannot take are redrawn (the "
             "same redraws for every policy). Failures by reason: the arm's (joint limit, singularity, contact) "
             "and the image's.",

@@ -6,6 +6,7 @@ the code's git commit for provenance."""
 from __future__ import annotations
 
 import fcntl
+import functools
 import json
 import os
 import shutil
@@ -45,8 +46,11 @@ def write_text(path: Path, text: str) -> None:
     write_atomic(path, lambda tmp: Path(tmp).write_text(text))
 
 
+@functools.lru_cache(maxsize=1)
 def git_commit() -> str:
-    """``git describe --always --dirty`` of the checkout this package runs from, or "unknown"."""
+    """``git describe --always --dirty`` of the checkout this package runs from, or "unknown"; read once
+    per process, so that every file a run writes names the commit it started at (an edit or a commit made
+    while a long run goes on must not relabel its later reports)."""
     try:
         out = subprocess.run(["git", "describe", "--always", "--dirty", "--abbrev=12"], capture_output=True, text=True,
                              check=True, cwd=Path(__file__).resolve().parent)  # fmt: skip
