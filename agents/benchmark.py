@@ -1,6 +1,9 @@
 """The ibvs-gym benchmark (``make benchmark``).
 
-Five parts, each printed and all written (atomically) under ``--out`` (default ``results/``):
+Five parts, each printed and written into its own folder under ``--out`` (default ``results/``). A run
+stages its parts beside ``--out`` and replaces only the parts it ran at the end; it refuses an ``--out``
+that holds a file no benchmark run wrote, and a second run on the same ``--out`` while the first holds
+its lock (``ibvs_gym._io.results_folder``):
 
 1. ``analytic``: every IBVS variant and PBVS servo the published cases (ViSP's tutorial-ibvs-4pts
    starts, Chaumette's pure rotations about the optical axis) and a seeded sample of random start
