@@ -679,3 +679,50 @@ def test_mink_ik_keeps_the_servos_inside_the_joint_ranges_in_physics_mode(bound,
         assert peak <= -0.02 + 1e-9, peak  # mink's margin: 2 x the episode's 0.01 rad
     else:
         assert "joint_limit" in reasons, reasons
+
+
+def test_eye_to_hand_with_a_plate_transform_that_is_not_its_own_inverse(monkeypatch):
+    """The shipped T_F_O (pi about x, 0.2 m along z) is its own inverse, so using it where its inverse belongs
+    cannot show; with a plate also turned 35 deg about z and offset sideways: the target sits at the DH
+    model's flange times T_F_O (seen from the fixed camera), the features move as -L cVe v_e with T_c_e
+    from the DH flange and the fixed camera (not from the env's config), the env's T_o_e is T_F_O's
+    inverse, and eye-to-hand IBVS converges."""
+    from scipy.spatial.transform import Rotation
+
+    from ibvs_gym.arm import scene as arm_scene
+    from ibvs_gym.policies import IBVSPolicy
+
+    turn = np.eye(4)
+    turn[:3, :3] = Rotation.from_euler("z", 35, degrees=True).as_matrix()
+    turn[:3, 3] = [0.03, -0.02, 0.0]
+    T_F_O = arm_scene.T_F_O @ turn
+    assert not np.allclose(T_F_O, np.linalg.inv(T_F_O), atol=1e-3)
+    monkeypatch.setattr(arm_scene, "T_F_O", T_F_O)
+    env = gym.make("ibvs_gym/EyeToHand-v0", mode="kinematic", substeps=16, damping=0.0).unwrapped
+    np.testing.assert_allclose(env.config.T_o_e, np.linalg.inv(T_F_O), atol=1e-12)
+    env.reset(seed=2)
+    d = env.core.plant.datas[0]
+    s0 = env.true_state()
+    flange = dh_flange(d.qpos[:6].copy())  # in MuJoCo's world
+    T_c_w = np.linalg.inv(site_pose(d, env.core.plant.scene.camera_site))  # the fixed camera
+    np.testing.assert_allclose(s0.T_c_o[0], T_c_w @ flange @ T_F_O, atol=1e-9)
+    T_c_e = T_c_w @ flange
+    P = s0.points_c[0]
+    xy0, Z = P[:, :2] / P[:, 2:], P[:, 2]
+    a = np.array([0.02, -0.01, 0.015, 0.01, 0.02, -0.015], np.float32)
+    env.step(a)
+    P1 = env.true_state().points_c[0]
+    measured = ((P1[:, :2] / P1[:, 2:]) - xy0).reshape(-1) / 0.04
+    predicted = -_point_interaction(xy0, Z) @ _twist_transform(T_c_e) @ (a.astype(np.float64) * env.config.limits)
+    np.testing.assert_allclose(measured, predicted, atol=2e-3 * np.abs(predicted).max())
+    env = gym.make("ibvs_gym/EyeToHand-v0")
+    policy = IBVSPolicy.from_env(env, "current", 4.0)
+    ok = []
+    for seed in range(12):
+        obs, info = env.reset(seed=seed)
+        for _ in range(250):
+            obs, _, term, trunc, info = env.step(policy.predict(obs, deterministic=True)[0])
+            if term or trunc:
+                break
+        ok.append(info["is_success"])
+    assert np.mean(ok) >= 0.9, ok

@@ -119,3 +119,24 @@ def test_bad_input_names_the_parameter():
         BoundaryIBVS(CAM, potential_gain=-1.0)
     with pytest.raises(ValueError, match=r"^Z is required"):
         BoundaryIBVS(CAM, interaction="desired").control(XY_STAR, None, XY_STAR, Z_STAR)
+
+
+def test_the_margin_is_in_pixels_on_each_axis_for_fx_unlike_fy():
+    """fx != fy and an off-centre principal point: the potential acts on a coordinate exactly when its point is
+    closer than margin_px pixels to that border, on each axis, and in closed form, dV/ds = -sign (d0 - d) /
+    d0^2 with d0 = margin_px / f of that axis (f = fx for x, fy for y), d the distance in normalized units;
+    computed here from pixels."""
+    cam = PinholeCamera(fx=900.0, fy=560.0, cx=300.0, cy=260.0, width=640, height=480)
+    margin = 40.0
+    law = BoundaryIBVS(cam, 1.0, margin_px=margin)
+    # pixel distances to the left, right, top and bottom borders: the law's image spans [0, W] x [0, H] (one
+    # pixel past the last pixel centre, W - 1, of ViSP's in-view convention)
+    for dist in (5.0, 25.0, 39.0, 41.0, 70.0):
+        uv = np.array([[dist, 200.0], [cam.width - dist, 200.0], [320.0, dist], [320.0, cam.height - dist]])
+        xy = ((uv - (cam.cx, cam.cy)) / (cam.fx, cam.fy))[None]
+        grad = law.potential_gradient(xy).reshape(4, 2)
+        for k, (axis, f, sign) in enumerate(((0, cam.fx, 1.0), (0, cam.fx, -1.0), (1, cam.fy, 1.0), (1, cam.fy, -1.0))):
+            d0, d = margin / f, dist / f
+            expected = -sign * (d0 - d) / d0**2 if dist < margin else 0.0
+            assert grad[k, axis] == pytest.approx(expected, rel=1e-9, abs=1e-12), (dist, k)
+            assert grad[k, 1 - axis] == 0.0

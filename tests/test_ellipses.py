@@ -61,6 +61,9 @@ def test_degenerate_circles_and_bad_features_raise():
     with pytest.raises(ValueError, match="edge-on"):
         circle_ellipse(edge_on, R)
     with pytest.raises(ValueError, match="positive definite"):
-        ellipse_moments(np.array([0.0, 0.0, 0.01, 0.02, 0.01]))
+        ellipse_moments(np.array([0.0, 0.0, 0.01, 0.02, 0.01]))  # indefinite: det < 0
+    for negative in ([0.0, 0.0, -0.01, 0.0, -0.01], [0.0, 0.0, -0.01, 0.002, -0.02]):  # det > 0, n20 < 0
+        with pytest.raises(ValueError, match="positive definite"):
+            ellipse_moments(np.array(negative))
     with pytest.raises(ValueError, match=r"shape \(\.\.\., 5\)"):
         ellipse_moments(np.zeros(4))

@@ -130,3 +130,33 @@ def test_bad_input_names_the_parameter():
         line = np.c_[np.linspace(-0.1, 0.1, 4), np.zeros(4)]
         HybridVS().control(line, None, line, z_star)
     assert math.isfinite(HybridVS().control(xy_star, None, xy_star, z_star).sum())
+
+
+def test_the_error_decays_at_the_gain_for_a_tilted_target_too():
+    """The law makes de/dt = -lambda e (Malis et al. 1999): checked by a small expm step of the true camera,
+    with the target plane tilted 10 deg in the desired view (the reference point's depth then differs from
+    the desired points' mean depth; every other test's desired view is fronto-parallel, where the two agree;
+    much more tilt leaves the homography decomposition's choice of solution, which assumes a plane facing
+    the desired camera),
+    and the rotation part L_w(theta u) theta u = theta u that makes w = -lambda theta u."""
+    from ibvs_gym.controllers.hybrid import l_thetau
+
+    T_w_o = pose((10, -6, 10), (0.02, -0.03, Z_STAR))  # the desired camera is the world frame
+    P_star = (T_w_o @ np.c_[SQUARE, np.ones(4)].T).T[:, :3]
+    z_star = P_star[:, 2]
+    assert np.ptp(z_star) > 0.03  # tilted: the depths differ by more than 3 cm
+
+    def see(T_w_c):
+        P = (np.linalg.inv(T_w_c) @ T_w_o @ np.c_[SQUARE, np.ones(4)].T).T[:, :3]
+        return P[:, :2] / P[:, 2:]
+
+    xy_star, gain, h = see(np.eye(4)), 0.7, 1e-3
+    for start in (pose((8, -5, 30), (0.05, -0.04, -0.2)), pose((-12, 6, -70), (-0.08, 0.05, 0.15))):
+        ctrl = HybridVS(gain)
+        twist = ctrl.control(see(start), None, xy_star, z_star)
+        e0 = ctrl.error.copy()
+        ctrl.control(see(start @ expm(hat(twist) * h)), None, xy_star, z_star)
+        np.testing.assert_allclose((ctrl.error - e0) / h, -gain * e0, rtol=2e-3, atol=1e-6)
+    rng = np.random.default_rng(4)
+    for tu in rng.uniform(-1.5, 1.5, (20, 3)):
+        np.testing.assert_allclose(l_thetau(tu) @ tu, tu, atol=1e-12)

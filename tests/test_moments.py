@@ -161,3 +161,20 @@ def visp_pose(t, thetau):
     T = expm(hat(np.r_[0, 0, 0, thetau]))
     T[:3, 3] = t
     return T
+
+
+def test_sx_sy_are_invariant_to_image_translation_and_scale_and_turn_against_its_rotation(rng):
+    """(s_x, s_y) of an asymmetric polygon: unchanged by a translation and a scaling of the image, and turned
+    by -theta by a rotation of it by theta (the norm kept). A normalisation by the area instead of its square
+    root, or a wrong power of mu20 + mu02, breaks the scale invariance."""
+    from ibvs_gym.features.moments import symmetric_invariants
+
+    P = np.array([[0.0, 0.0], [0.3, 0.05], [0.35, 0.2], [0.1, 0.32], [-0.05, 0.15]])
+    ref = symmetric_invariants(polygon_moments(P, 3))
+    assert np.linalg.norm(ref) > 0.1  # asymmetric: far from vanishing
+    for _ in range(10):
+        theta, scale, shift = rng.uniform(-np.pi, np.pi), rng.uniform(0.2, 5.0), rng.uniform(-0.5, 0.5, 2)
+        R = np.array([[np.cos(theta), -np.sin(theta)], [np.sin(theta), np.cos(theta)]])
+        np.testing.assert_allclose(symmetric_invariants(polygon_moments(P * scale + shift, 3)), ref, atol=1e-10)
+        turned = symmetric_invariants(polygon_moments(P @ R.T * scale + shift, 3))
+        np.testing.assert_allclose(turned, R.T @ ref, atol=1e-10)

@@ -205,3 +205,27 @@ def test_policy_from_env_servoes_the_nominal_tier():
             done = term or trunc
         successes += info["is_success"]
     assert successes == 10
+
+
+@pytest.mark.parametrize("interaction", ["current", "desired", "mean"])
+def test_the_four_axis_part_is_the_pseudo_inverse_of_the_chosen_matrix_in_closed_form(interaction):
+    """A camera offset parallel to the target keeps area and angle (v_z = w_z = 0), so the four-axis part is
+    -lambda L_xy^+ (s - s*) of the chosen matrix: L(s, Z), L(s*, Z*) or their mean, (L + L*) / 2, each built
+    here from the point matrix's rows by numpy alone. A mean without its 1/2 doubles the matrix and halves
+    the twist; a gain != 1 and unequal current and desired views tell every choice apart."""
+
+    def rows(xy, Z):
+        return np.concatenate([[[-1 / z, 0, x / z, x * y, -(1 + x * x), y], [0, -1 / z, y / z, 1 + y * y, -x * y, -x]]
+                               for (x, y), z in zip(xy, Z, strict=True)])  # fmt: skip
+
+    xy_star, z_star = observe(np.eye(4))
+    xy, z = observe(pose(t=(0.07, -0.04, 0.0)))
+    np.testing.assert_allclose(z, z_star)  # parallel to the plane: the same depths, area and angle
+    L = {"current": rows(xy, z), "desired": rows(xy_star, z_star)}
+    L["mean"] = 0.5 * (L["current"] + L["desired"])
+    gain = 0.6
+    expected = -np.linalg.pinv(L[interaction][:, [0, 1, 3, 4]]) @ (gain * (xy - xy_star).reshape(-1))
+    twist = PartitionedIBVS(gain=gain, interaction=interaction).control(xy, z, xy_star, z_star)
+    np.testing.assert_allclose(twist[[2, 5]], 0.0, atol=1e-12)
+    np.testing.assert_allclose(twist[[0, 1, 3, 4]], expected, rtol=1e-9, atol=1e-12)
+    assert np.abs(expected[:2]).min() > 1e-3  # a real translation to get right

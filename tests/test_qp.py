@@ -134,3 +134,56 @@ def test_bad_input_names_the_parameter():
         ConstrainedIBVS(CAM, **LIMITS).control(XY_STAR, None, XY_STAR, Z_STAR)
     with pytest.raises(ValueError, match=r"^xy must be finite"):
         ConstrainedIBVS(CAM, **LIMITS).control(np.full((4, 2), np.inf), Z_STAR, XY_STAR, Z_STAR)
+
+
+def test_the_visibility_margin_is_in_pixels_for_a_camera_with_fx_unlike_fy():
+    """fx != fy and an off-centre principal point (every other test's camera has fx = fy): the linearized next
+    pixel position of every point, u = fx x + cx and v = fy y + cy computed here, stays within the margin
+    [m, W - m] x [m, H - m] (or not farther out than it was), and no episode ends out_of_view; bounds built
+    with fy for x (or fx for y) let points cross the narrow side."""
+    cam = PinholeCamera(fx=900.0, fy=560.0, cx=300.0, cy=260.0, width=640, height=480)
+    n, margin = 48, 5.0
+    env = PointServoVectorEnv(n, tier="fov_critical", camera=cam, autoreset_mode="Disabled")
+    obs, _ = env.reset(seed=11)
+    policy = ConstrainedIBVSPolicy.from_env(env, gain=20.0, margin_px=margin)
+    alive, reasons, tol = np.ones(n, dtype=bool), [], 1e-3  # px; float32 actions
+    for _ in range(250):
+        action, _ = policy.predict(obs)
+        blocks = policy.layout.split(obs.astype(np.float64))
+        xy = blocks["xy"]
+        L = point_interaction_matrix(xy, np.maximum(blocks["z"], 1e-3))
+        d = 0.04 * np.einsum("bij,bj->bi", L, action.astype(np.float64) * policy.limits).reshape(xy.shape)
+        for k, (f, c, size) in enumerate(((cam.fx, cam.cx, cam.width), (cam.fy, cam.cy, cam.height))):
+            now, nxt = f * xy[..., k] + c, f * (xy[..., k] + d[..., k]) + c
+            low_ok = nxt >= np.minimum(margin, now) - tol
+            high_ok = nxt <= np.maximum(size - margin, now) + tol
+            assert (low_ok & high_ok)[alive].all(), ("uv"[k], np.argwhere(~(low_ok & high_ok) & alive[:, None]))
+        obs, _, term, trunc, info = env.step(action)
+        done = (term | trunc) & alive
+        reasons += list(info["failure_reason"][done])
+        alive &= ~done
+        if not alive.any():
+            break
+    assert "out_of_view" not in reasons
+
+
+def test_the_visibility_margin_is_in_pixels_on_both_axes_for_fx_unlike_fy(rng):
+    """One QP step towards a goal whose right-hand (then lower) points lie past the margin, from views with
+    every point inside it, for a camera with fx > fy: the linearized next pixel positions, computed here
+    from the camera, stop at the margin [m, W - m] x [m, H - m] on both axes (x bounds built with fy instead
+    of fx would let u run past the border)."""
+    cam = PinholeCamera(fx=900.0, fy=560.0, cx=300.0, cy=260.0, width=640, height=480)
+    margin = 10.0
+    qp = ConstrainedIBVS(cam, 25.0, margin_px=margin, max_linear=5.0, max_angular=5.0)
+    for k, (f, c, size) in enumerate(((cam.fx, cam.cx, cam.width), (cam.fy, cam.cy, cam.height))):
+        goal = XY_STAR.copy()
+        goal[:, k] += (size - 2.0 - c) / f - XY_STAR[:, k].max()  # the far points 2 px inside the border
+        xy = goal + rng.normal(0, 2e-4, (30, 4, 2))
+        xy[..., k] -= 14.0 / f  # every point 14 px back: inside the margin
+        assert ((xy[..., k] * f + c) < size - margin).all()
+        twist = qp.control(xy, Z_STAR, goal, Z_STAR)
+        d = 0.04 * np.einsum("bij,bj->bi", point_interaction_matrix(xy, np.broadcast_to(Z_STAR, (30, 4))),
+                             twist).reshape(xy.shape)  # fmt: skip
+        nxt = f * (xy[..., k] + d[..., k]) + c
+        assert (nxt <= size - margin + 1e-6).all(), nxt.max()
+        assert (nxt >= size - margin - 1e-3).any()  # pressed against the margin

@@ -134,3 +134,44 @@ def test_bad_input_names_the_parameter():
         TrackingIBVS(measure_var=0.0)
     with pytest.raises(ValueError, match=r"^applied "):
         TrackingIBVS().control(np.zeros((4, 2)) + 0.1, 1.0, np.zeros((4, 2)), applied=np.zeros(5))
+
+
+@pytest.mark.parametrize("estimator", ["kalman", "integral"])
+def test_a_partial_reset_restarts_its_rows_and_leaves_the_others_running(estimator):
+    """After reset(mask) the masked row computes, call after call, what a fresh controller computes on the
+    same inputs (its filter's covariance P and state restarted, not only the first call's), and the other
+    rows what a controller never reset computes."""
+    rng = np.random.default_rng(6)
+    xy_star = np.array([[-0.13, -0.13], [0.13, -0.13], [0.13, 0.13], [-0.13, 0.13]])
+    z = np.full((3, 4), 0.8)
+    before = [xy_star + rng.normal(0, 0.004, (3, 4, 2)) for _ in range(8)]
+    after = [xy_star + rng.normal(0, 0.004, (3, 4, 2)) for _ in range(8)]
+    kwargs = {"estimator": estimator, "switch": 1.0}  # the integrator on from the first steps
+    reset, kept, fresh = TrackingIBVS(1.5, **kwargs), TrackingIBVS(1.5, **kwargs), TrackingIBVS(1.5, **kwargs)
+    for xy in before:
+        reset.control(xy, z, xy_star)
+        kept.control(xy, z, xy_star)
+    reset.reset(np.array([False, True, False]))
+    for xy in after:
+        out, ref = reset.control(xy, z, xy_star), kept.control(xy, z, xy_star)
+        np.testing.assert_array_equal(out[[0, 2]], ref[[0, 2]])
+        np.testing.assert_allclose(out[1], fresh.control(xy[1], z[1], xy_star), rtol=1e-12, atol=1e-15)
+
+
+def test_the_integrator_accumulates_mu_lambda_e_per_step():
+    """d^ <- d^ + mu lambda e once ||e||_inf < switch, from the second call of an episode (the first has no
+    previous error): for a constant error, d^ after k calls is (k - 1) mu lambda e, at lambda = 2.5 (a
+    lambda of 1 would hide a missing gain)."""
+    xy_star = np.array([[-0.13, -0.13], [0.13, -0.13], [0.13, 0.13], [-0.13, 0.13]])
+    xy = xy_star + np.array([[0.01, -0.004], [0.003, 0.0], [-0.006, 0.002], [0.0, 0.008]])
+    ctrl = TrackingIBVS(2.5, estimator="integral", integral_gain=0.03, switch=0.05)
+    e = (xy - xy_star).reshape(-1)
+    for k in range(1, 6):
+        twist = ctrl.control(xy, 0.8, xy_star)
+        np.testing.assert_allclose(ctrl.estimate, (k - 1) * 0.03 * 2.5 * e, rtol=1e-12, atol=1e-16)
+    L = point_interaction_matrix(xy, np.full(4, 0.8))
+    np.testing.assert_allclose(twist, -np.linalg.pinv(L) @ (2.5 * e + ctrl.estimate), rtol=1e-9, atol=1e-12)
+    far = TrackingIBVS(2.5, estimator="integral", integral_gain=0.03, switch=0.005)  # ||e||_inf = 0.01
+    for _ in range(3):
+        far.control(xy, 0.8, xy_star)
+    np.testing.assert_array_equal(far.estimate, 0.0)

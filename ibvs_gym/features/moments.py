@@ -232,7 +232,9 @@ def symmetric_invariants(M: np.ndarray) -> np.ndarray:
     ``vpMomentCInvariant`` Sx, Sy): with c1 = mu20 - mu02, s1 = 2 mu11, c2 = mu03 - 3 mu21, s2 = mu30 -
     3 mu12, c3 = c1^2 - s1^2, s3 = 2 s1 c1 and K = (c1^2 + s1^2) (mu20 + mu02)^(3/2) / sqrt(a),
     s_x = (c2 c3 + s2 s3) / K and s_y = (s2 c3 - c2 s3) / K. They vanish where the third-order centred
-    moments do (the symmetric target seen parallel); rotation and scale leave them unchanged."""
+    moments do (the symmetric target seen parallel); a translation and a scaling of the image leave them
+    unchanged, and a rotation of the image by theta turns the vector (s_x, s_y) by -theta (its norm is
+    invariant; alpha carries the rotation)."""
     m = np.asarray(M)
     mu = central_moments(m, 3)
     c1, s1 = mu[..., 2, 0] - mu[..., 0, 2], 2 * mu[..., 1, 1]
