@@ -259,7 +259,7 @@ def env_part(episodes: int, seed: int, out: Path, learned: dict[str, list[tuple[
     # one policy per (row name, gain) with the tiers it serves, so that each is evaluated on all of
     # them in one batch (evaluate_batch); the untuned rows only where the earlier tables had them
     from ibvs_gym.baselines import tuned_gain
-    from ibvs_gym.tuning import gain_to_json
+    from ibvs_gym.controllers.gains import gain_to_json
 
     groups: dict[tuple[str, str], tuple[object, list[str]]] = {}
     analytic: dict[str, list[str]] = {tier: [] for tier in tiers}  # the row names of each tier, in order

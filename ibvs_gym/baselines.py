@@ -36,7 +36,7 @@ from ibvs_gym.controllers import (
     SecondOrderIBVS,
     TrackingIBVS,
 )
-from ibvs_gym.controllers.gains import Gain
+from ibvs_gym.controllers.gains import Gain, gain_from_json
 from ibvs_gym.policies import (
     BoundaryIBVSPolicy,
     ConstrainedIBVSPolicy,
@@ -253,8 +253,6 @@ def _tuned_table(path: Path = TUNED_PATH) -> dict[str, Any]:
 def tuned_gain(name: str, tier: str, env_id: str | None = None) -> Gain:
     """The gain chosen for baseline ``name`` on ``tier`` of ``env_id`` (default PointServo) by the tuning
     (``ibvs_gym.tuning``)."""
-    from ibvs_gym.tuning import gain_from_json
-
     get(name)
     tiers = _tuned_table(tuned_path(env_id))["tiers"]
     if not isinstance(tier, str) or tier not in tiers or name not in tiers[tier]:

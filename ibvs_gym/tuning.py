@@ -20,7 +20,7 @@ import numpy as np
 
 from ibvs_gym.baselines import BASELINES, Baseline
 from ibvs_gym.controllers import AdaptiveGain
-from ibvs_gym.controllers.gains import Gain
+from ibvs_gym.controllers.gains import Gain, gain_to_json
 from ibvs_gym.envs.scenarios import get_tier
 from ibvs_gym.evaluation import evaluate, vector_env
 
@@ -55,21 +55,6 @@ def grid(baseline: Baseline) -> Iterator[Gain]:
                 yield AdaptiveGain(l0, linf, slope)
     else:
         yield from GRIDS[{"pbvs": "pbvs_gain", "second_order": "kp"}.get(baseline.kind, "gain")]
-
-
-def gain_to_json(gain: Gain) -> float | dict[str, float]:
-    if isinstance(gain, AdaptiveGain):
-        return {"gain_at_zero": gain.gain_at_zero, "gain_at_inf": gain.gain_at_inf, "slope_at_zero": gain.slope_at_zero}
-    return float(gain)
-
-
-def gain_from_json(value: Any) -> Gain:
-    """The inverse of gain_to_json (checked by the gain's own constructor)."""
-    if isinstance(value, dict):
-        if set(value) != {"gain_at_zero", "gain_at_inf", "slope_at_zero"}:
-            raise ValueError(f"gain: an adaptive gain needs gain_at_zero, gain_at_inf, slope_at_zero, got {value!r}")
-        return AdaptiveGain(**value)
-    return float(value)
 
 
 def score(records: list[Any], limit: int) -> tuple[float, float]:

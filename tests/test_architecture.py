@@ -81,3 +81,71 @@ def test_the_rule_itself_sees_the_old_violations():
     assert not _violations("ibvs_gym.controllers", "ibvs_gym.controllers.law", "_check")
     assert not _violations("ibvs_gym.envs", "ibvs_gym._checks", "as_batch")
     assert not _violations("ibvs_gym.envs", "ibvs_gym.controllers", "IBVS")
+
+
+def _import_graph(package_dir=PACKAGE):
+    """{module: the package's modules it imports}, at any depth of the file (function-level imports too):
+    ``from a.b import c`` counts as an import of ``a.b.c`` when that is a module, else of ``a.b``."""
+    mods = {}
+    for path in sorted(package_dir.rglob("*.py")):
+        parts = list(path.relative_to(package_dir.parent).with_suffix("").parts)
+        mods[".".join(parts[:-1] if parts[-1] == "__init__" else parts)] = path
+    graph = {m: set() for m in mods}
+    for m, path in mods.items():
+        for module, name in _imports(path):
+            if not module.startswith("ibvs_gym"):
+                continue
+            target = f"{module}.{name}" if name and f"{module}.{name}" in mods else module
+            if target in mods and target != m:
+                graph[m].add(target)
+    return graph
+
+
+def _cycles(graph):
+    """The strongly connected components of more than one module (Tarjan's algorithm, iteratively)."""
+    index, low, on, stack, out, counter = {}, {}, set(), [], [], [0]
+    for root in graph:
+        if root in index:
+            continue
+        work = [(root, iter(sorted(graph[root])))]
+        index[root] = low[root] = counter[0]
+        counter[0] += 1
+        stack.append(root)
+        on.add(root)
+        while work:
+            v, children = work[-1]
+            child = next(children, None)
+            if child is None:
+                work.pop()
+                if work:
+                    low[work[-1][0]] = min(low[work[-1][0]], low[v])
+                if low[v] == index[v]:
+                    comp = []
+                    while True:
+                        w = stack.pop()
+                        on.discard(w)
+                        comp.append(w)
+                        if w == v:
+                            break
+                    if len(comp) > 1:
+                        out.append(sorted(comp))
+            elif child not in index:
+                index[child] = low[child] = counter[0]
+                counter[0] += 1
+                stack.append(child)
+                on.add(child)
+                work.append((child, iter(sorted(graph[child]))))
+            elif child in on:
+                low[v] = min(low[v], index[child])
+    return out
+
+
+def test_no_import_cycle_between_the_packages_modules():
+    """No module imports, directly or through others, one that imports it back, function-level imports
+    included (baselines <-> tuning was such a circle: the gains' JSON form now lives beside the gains)."""
+    assert not _cycles(_import_graph())
+
+
+def test_the_cycle_check_sees_a_cycle():
+    assert _cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
+    assert _cycles({"a": {"b"}, "b": set()}) == []

@@ -232,7 +232,8 @@ def test_the_tuning_report_lists_every_grid_a_tuned_gain_comes_from(benchmark_cl
     import json
 
     from ibvs_gym import baselines
-    from ibvs_gym.tuning import gain_to_json, grid
+    from ibvs_gym.controllers.gains import gain_to_json
+    from ibvs_gym.tuning import grid
 
     report = benchmark_cli.tuning_report()
     head = report.split("| tier", 1)[0]

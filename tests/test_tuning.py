@@ -7,8 +7,9 @@ import pytest
 
 from ibvs_gym import baselines
 from ibvs_gym.controllers import AdaptiveGain
+from ibvs_gym.controllers.gains import gain_from_json, gain_to_json
 from ibvs_gym.envs import TIERS, PointServoVectorEnv
-from ibvs_gym.tuning import GRIDS, TUNING_SEED, gain_from_json, gain_to_json, grid, score, tune
+from ibvs_gym.tuning import GRIDS, TUNING_SEED, grid, score, tune
 
 
 def test_score_counts_failures_at_the_limit():

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -82,3 +83,19 @@ def check_constant_gain(gain: object, name: str = "gain") -> float:
     if isinstance(gain, bool) or not isinstance(gain, int | float | np.floating | np.integer):
         raise ValueError(f"{name} must be a positive float (1/s), got {gain!r:.60}")
     return as_float(gain, name, low=0.0, high=1e6, low_open=True, unit="1/s")
+
+
+def gain_to_json(gain: Gain) -> float | dict[str, float]:
+    """A gain as JSON: a number, or an AdaptiveGain's three parameters by name (the tuned tables' form)."""
+    if isinstance(gain, AdaptiveGain):
+        return {"gain_at_zero": gain.gain_at_zero, "gain_at_inf": gain.gain_at_inf, "slope_at_zero": gain.slope_at_zero}
+    return float(gain)
+
+
+def gain_from_json(value: Any) -> Gain:
+    """The inverse of gain_to_json (checked by the gain's own constructor)."""
+    if isinstance(value, dict):
+        if set(value) != {"gain_at_zero", "gain_at_inf", "slope_at_zero"}:
+            raise ValueError(f"gain: an adaptive gain needs gain_at_zero, gain_at_inf, slope_at_zero, got {value!r}")
+        return AdaptiveGain(**value)
+    return float(value)
