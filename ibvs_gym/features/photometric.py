@@ -38,7 +38,7 @@ def camera_texture() -> np.ndarray:
         from skimage import data
     except ImportError as exc:  # pragma: no cover - the photometric extra installs it
         raise ImportError("the photometric features need scikit-image (pip install 'ibvs-gym[photometric]')") from exc
-    return data.camera().astype(np.float64)
+    return data.camera().astype(np.float64)  # type: ignore[no-untyped-call]  # scikit-image has no stubs
 
 
 class PlaneRenderer:
