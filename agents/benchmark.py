@@ -47,7 +47,7 @@ from pathlib import Path
 import numpy as np
 
 from ibvs_gym._io import ResultsFolderError, git_commit, replace_block, results_folder, shipped_path, write_text
-from ibvs_gym.baselines import BASELINES, VISP_TUTORIAL_GAIN, tuned_policy
+from ibvs_gym.baselines import BASELINES, VISP_TUTORIAL_GAIN, benchmarked, has_tuned, tuned_policy
 from ibvs_gym.camera import PinholeCamera
 from ibvs_gym.envs import TIERS, PointServoVectorEnv
 from ibvs_gym.envs.scenarios import SEPARATING_TIERS
@@ -63,11 +63,12 @@ CAMERA = PinholeCamera(fx=800, fy=800, cx=320, cy=240, width=640, height=480)
 
 
 def controllers() -> dict[str, object]:
-    """Every registered baseline as a controller, by the name the tables use; the constant gains at
-    ViSP's tutorial lambda (see ``ibvs_gym.baselines``)."""
+    """Every registered baseline whose law has an analytic-part controller, by the name the tables use;
+    the constant gains at ViSP's tutorial lambda (see ``ibvs_gym.baselines``)."""
     return {
         name: b.controller(TARGET, gain=VISP_TUTORIAL_GAIN if isinstance(b.gain, float) else None)
         for name, b in BASELINES.items()
+        if b.law.controller is not None
     }
 
 
@@ -210,8 +211,8 @@ EVAL_SEED_BASE = 10**6
 
 
 def env_policies(venv: PointServoVectorEnv) -> dict[str, object]:
-    """The registered baselines that the env benchmark evaluates, built from the env."""
-    return {name: b.policy(venv) for name, b in BASELINES.items() if b.in_env}
+    """The registered baselines that the env benchmark evaluates (``baselines.benchmarked()``), built from the env."""
+    return {name: BASELINES[name].policy(venv) for name in benchmarked()}
 
 
 def zero_policy(venv: PointServoVectorEnv) -> object:
@@ -265,11 +266,18 @@ def env_part(episodes: int, seed: int, out: Path, learned: dict[str, list[tuple[
     analytic: dict[str, list[str]] = {tier: [] for tier in tiers}  # the row names of each tier, in order
     policy_of: dict[tuple[str, str], object] = {}  # (tier, row name) -> policy
     defaults = env_policies(template)  # the registry's env baselines at their default gains
+    untuned: dict[str, list[str]] = {}  # baselines with no tuned gain for a tier: name -> tiers
     for tier in tiers:
         entries: list[tuple[str, str, object]] = []
         if tier not in SEPARATING_TIERS:
             entries += [(f"{n} (untuned)", "default", None) for n in defaults]
-        entries += [(f"{n} (tuned)", json.dumps(gain_to_json(tuned_gain(n, tier))), tier) for n in defaults]
+        for n in defaults:
+            if has_tuned(n, tier):
+                entries.append((f"{n} (tuned)", json.dumps(gain_to_json(tuned_gain(n, tier))), tier))
+            else:  # a law registered since the table was tuned: shown at its registry gain, said so
+                untuned.setdefault(n, []).append(tier)
+                if tier in SEPARATING_TIERS:
+                    entries.append((f"{n} (untuned)", "default", None))
         entries.append(("zero action", "", None))
         for label, key, tuned_tier in entries:
             analytic[tier].append(label)
@@ -353,8 +361,12 @@ def env_part(episodes: int, seed: int, out: Path, learned: dict[str, list[tuple[
          "max cond(L)", "final camera error mm / deg"],
         servo,
     )  # fmt: skip
-    tuned_names = [n for n in next(iter(analytic.values())) if n.endswith("(tuned)")]
+    tuned_names = [n for n in analytic[tiers[0]] if n.endswith("(tuned)") and all(n in analytic[t] for t in tiers)]
     goal, goal_results = goal_check(best, outcomes, tuned_names, list(learned), tiers)
+    not_tuned = "".join(
+        f" Not tuned yet (`agents/tune_baselines.py`), so shown at its registry gain only: {n} on {', '.join(t)}."
+        for n, t in untuned.items()
+    )
     report = (
         f"# Policies in PointServo-v0\n\ncommit {git_commit()}, `agents/benchmark.py --episodes {episodes} "
         f"--seed {seed}`; {episodes} paired episodes per tier and policy ({max(episodes, goal_episodes)} on the goal "
@@ -373,7 +385,9 @@ def env_part(episodes: int, seed: int, out: Path, learned: dict[str, list[tuple[
         f"their other columns pooled over seeds. Solved by step "
         f"t: the fraction of all episodes that reached success by then (time-to-success curve; a failure never "
         f"counts); time to success p50: the step by which half of all episodes were solved. Final pixel "
-        f"error over all episodes (behind-camera failures excluded); effort = sum of ||a||^2 dt.\n\n{table}\n\n"
+        f"error over all episodes (behind-camera failures excluded); effort = sum of ||a||^2 dt."
+        + not_tuned
+        + f"\n\n{table}\n\n"
         f"Servoing metrics (medians over episodes; cond(L) of the true point interaction matrix along the "
         f"path; the final camera pose error against the desired pose):\n\n{servo_table}\n\n"
         f"Tracking (the target moves; episodes never end on success):\n\n{track_table}\n\n{goal}\n\n"
@@ -448,14 +462,13 @@ def robustness_part(episodes: int, seed: int, out: Path, learned: dict[str, list
     return report
 
 
-#: The arm part: each MuJoCo env, its tiers, and the baselines tuned on it (tuned_baselines_<env>.json):
-#: every env baseline eye-in-hand; eye-to-hand the IBVS laws (the others refuse that configuration).
+#: The arm part: each MuJoCo env and its tiers; its rows are the registry's env baselines whose law runs on
+#: it (``baselines.benchmarked(env)``: every one eye-in-hand, the IBVS laws eye-to-hand), at the gains tuned
+#: on it (tuned_baselines_<env>.json).
 ARM_ENVS = {
-    "ibvs_gym/ArmServo-v0": (("nominal", "large_rotation", "fov_critical", "noisy"),
-                             tuple(n for n, b in BASELINES.items() if b.in_env)),
-    "ibvs_gym/EyeToHand-v0": (("nominal", "large_rotation"),
-                              ("IBVS current", "IBVS desired", "IBVS mean", "IBVS mpj", "IBVS current adaptive")),
-}  # fmt: skip
+    "ibvs_gym/ArmServo-v0": ("nominal", "large_rotation", "fov_critical", "noisy"),
+    "ibvs_gym/EyeToHand-v0": ("nominal", "large_rotation"),
+}
 ARM_CHECKPOINTS = shipped_path("checkpoints", "ArmServo-v0")
 #: The PointServo policies the arm part runs zero-shot (the residual ones carry their IBVS base, which the arm
 #: rows already cover tuned).
@@ -475,12 +488,16 @@ def arm_part(episodes: int, seed: int, out: Path, learned: dict[str, list[tuple[
 
     arm_learned = {} if arm_checkpoints is None or not arm_checkpoints.exists() else load_policies(arm_checkpoints)
     jobs: list[tuple[str, str, str, object, dict | None]] = []  # (env, tier, row, policy, env_kwargs)
-    for env_id, (tiers, names) in ARM_ENVS.items():
+    for env_id, tiers in ARM_ENVS.items():
         for tier in tiers:
             template = vector_env(1, tier, 250, None, env_id=env_id)
-            for name in names:
-                jobs.append((env_id, tier, f"{name} (tuned on the arm, {tuned_gain(name, tier, env_id)!r})",
-                             tuned_policy(name, template, tier, env_id), None))  # fmt: skip
+            for name in benchmarked(env_id):
+                if has_tuned(name, tier, env_id):
+                    jobs.append((env_id, tier, f"{name} (tuned on the arm, {tuned_gain(name, tier, env_id)!r})",
+                                 tuned_policy(name, template, tier, env_id), None))  # fmt: skip
+                else:  # a law registered since the arm's table was tuned
+                    jobs.append((env_id, tier, f"{name} (untuned, {BASELINES[name].gain!r})",
+                                 BASELINES[name].policy(template), None))  # fmt: skip
             if env_id == "ibvs_gym/ArmServo-v0":
                 for algo, seeds in learned.items():
                     if algo in ZERO_SHOT:
@@ -556,8 +573,10 @@ def arm_brief(by_row: dict[tuple[str, str, str], dict], learned: dict[str, list[
         here = {lab: m for (e, t, lab), m in by_row.items() if (e, t) == (env_id, tier)}
         tuned = {lab.split(" (tuned on the arm, ")[0]: m for lab, m in here.items() if "(tuned on the arm, " in lab}
         scores = {n: tuned_score(n, tier, env_id) for n in tuned}
-        top = max(tuned, key=lambda n: (scores[n]["success"], -scores[n]["steps_mean"]))
-        parts = [f"the tuning's first, {top}: {said(tuned[top])}"]
+        parts = []
+        if tuned:  # (a tier of the mink rows only has none)
+            top = max(tuned, key=lambda n: (scores[n]["success"], -scores[n]["steps_mean"]))
+            parts.append(f"the tuning's first, {top}: {said(tuned[top])}")
         for algo in [*ZERO_SHOT, *(a for a in learned if a not in ZERO_SHOT)]:
             rows = [m for lab, m in here.items() if lab.startswith(f"{algo} seed ") and lab.endswith("zero-shot)")]
             if rows:
@@ -837,36 +856,25 @@ def summary_report(results: list[GoalResult], commit: str) -> str:
     return "\n".join(lines) + "\n"
 
 
-#: The envs of the other visual features: each with its tiers (a tier, or (tier, env kwargs)), its
-#: baseline policy class (in ``ibvs_gym.policies``), rows (name -> the class's from_env options besides
-#: the gain), tuned here over the gain grid (``tuning.GRIDS["gain"]``, or the grid a fourth entry names).
-#: The homography-based law works on PointServo-v0's own points.
+#: The features part's suite: each env of the other visual features with its tiers (a tier, or (tier, env
+#: kwargs)). Its rows are the registry's features-part baselines whose law runs on the env
+#: (``baselines.benchmarked(env, "features")``), each tuned here over its law's grid (``Law.grid``, with the
+#: options of ``Law.option_grids``). The homography-based law works on PointServo-v0's own points.
 _FEATURE_TIERS = ("nominal", "large_rotation", "fov_critical", "noisy")
-FEATURE_ENVS = {
-    "ibvs_gym/LineServo-v0": (_FEATURE_TIERS, "LineIBVSPolicy",
-                              {"line IBVS current": {"interaction": "current"},
-                               "line IBVS mean": {"interaction": "mean"}}),
-    "ibvs_gym/EllipseServo-v0": (_FEATURE_TIERS, "EllipseIBVSPolicy",
-                                 {"ellipse IBVS current": {"interaction": "current"},
-                                  "ellipse IBVS mean": {"interaction": "mean"}}),
-    "ibvs_gym/MomentServo-v0": (_FEATURE_TIERS, "MomentIBVSPolicy",
-                                {"moment IBVS current": {"interaction": "current"},
-                                 "moment IBVS mean": {"interaction": "mean"}}),
-    "ibvs_gym/PointServo-v0": (_FEATURE_TIERS, "HomographyVSPolicy", {"homography VS (no depth)": {}}),
-    "ibvs_gym/StereoServo-v0": (_FEATURE_TIERS, "StereoIBVSPolicy",
-                                {"stereo IBVS current (disparity depth)": {"interaction": "current"},
-                                 "stereo IBVS mean (disparity depth)": {"interaction": "mean"}}),
+FEATURE_ENVS: dict[str, tuple[str | tuple[str, dict], ...]] = {
+    "ibvs_gym/LineServo-v0": _FEATURE_TIERS,
+    "ibvs_gym/EllipseServo-v0": _FEATURE_TIERS,
+    "ibvs_gym/MomentServo-v0": _FEATURE_TIERS,
+    "ibvs_gym/PointServo-v0": _FEATURE_TIERS,
+    "ibvs_gym/StereoServo-v0": _FEATURE_TIERS,
     # a direct method's basin is local: the nominal tier, and the `near` tier (LOCAL_TIERS) with and
     # without image noise, in the OpenCV (warping) and MuJoCo renderings
-    "ibvs_gym/PhotometricServo-v0": (("nominal", "near", ("near", {"image_noise": 5.0}),
-                                      ("near", {"renderer": "mujoco"})), "PhotometricVSPolicy",
-                                     {"photometric VS (Levenberg-Marquardt)": {}}, "photometric_gain"),
-}  # fmt: skip
-#: Options of a baseline tuned with its gain (each value's gain tuned over the grid, the best pair kept by
-#: the same rule): the Levenberg-Marquardt damping mu of the photometric law (ViSP's example: 0.01;
-#: measured on the tuning episodes: 1.0 is best on near, 0.001 on nominal).
-FEATURE_OPTION_GRIDS: dict[str, dict[str, list[float]]] = {
-    "ibvs_gym/PhotometricServo-v0": {"mu": [0.001, 0.01, 0.1, 1.0]},
+    "ibvs_gym/PhotometricServo-v0": (
+        "nominal",
+        "near",
+        ("near", {"image_noise": 5.0}),
+        ("near", {"renderer": "mujoco"}),
+    ),
 }
 FEATURE_TUNING_EPISODES = 100
 
@@ -876,25 +884,24 @@ def features_part(episodes: int, seed: int, out: Path, tuning_episodes: int = FE
     """The other visual features' envs: each baseline tuned over the gain grid (``tuning_episodes``,
     seeds TUNING_SEED + i: max success, then min mean steps, then the smaller gain), then evaluated on
     the evaluation seeds, on each env's tiers (or ``tiers``); returns the markdown report."""
-    from ibvs_gym import policies
+    from ibvs_gym.baselines import LAWS
     from ibvs_gym.evaluation import vector_env
     from ibvs_gym.tuning import GRIDS, TUNING_SEED, preference, tune_gain
 
     rows, records = [], []
-    for env_id, (env_tiers, cls_name, names, *grid_key) in FEATURE_ENVS.items():
-        cls, gains = getattr(policies, cls_name), GRIDS[grid_key[0] if grid_key else "gain"]
+    for env_id, env_tiers in FEATURE_ENVS.items():
         for entry in env_tiers if tiers is None else tiers:
             tier, env_kwargs = (entry, None) if isinstance(entry, str) else entry
             shown = ", ".join([tier, *(f"{k.replace('_', ' ')} {v}" for k, v in (env_kwargs or {}).items())])
             template = vector_env(1, tier, 250, env_kwargs, env_id=env_id)
-            option_grid = FEATURE_OPTION_GRIDS.get(env_id, {})
-            extras = [dict(zip(option_grid, v, strict=True)) for v in itertools.product(*option_grid.values())]
-            for name, options in names.items():
+            for name in benchmarked(env_id, "features"):
+                b = BASELINES[name]
+                option_grid = b.law.option_grids
+                extras = [dict(zip(option_grid, v, strict=True)) for v in itertools.product(*option_grid.values())]
                 candidates = []
                 for extra in extras:
-                    o = {**options, **extra}
-                    make = lambda g, c=cls, t=template, o=o: c.from_env(t, gain=g, **o)  # noqa: E731
-                    tuned = tune_gain(make, gains, name, tier, tuning_episodes, env_id=env_id,
+                    make = lambda g, b=b, t=template, e=extra: b.policy(t, g, **e)  # noqa: E731
+                    tuned = tune_gain(make, GRIDS[b.law.grid], name, tier, tuning_episodes, env_id=env_id,
                                       env_kwargs=env_kwargs)  # fmt: skip
                     candidates.append((tuned, extra))
                 # the same rule across the options (ties: the first, the smaller option)
@@ -902,7 +909,7 @@ def features_part(episodes: int, seed: int, out: Path, tuning_episodes: int = FE
                 gain = tuned["gain"]
                 shown_extra = "".join(f", {k} {v:g}" for k, v in extra.items())
                 label = f"{name} (gain {gain:g}{shown_extra}, tuned: {100 * tuned['success']:.0f} %)"
-                policy = cls.from_env(template, gain=gain, **options, **extra)
+                policy = b.policy(template, gain, **extra)
                 recs = evaluate_batch(policy, label, [(tier, env_kwargs)], episodes, EVAL_SEED_BASE + seed,
                                       env_id=env_id)[0]  # fmt: skip
                 records += [replace(r, tier=f"{env_id[9:]}:{shown}") for r in recs]
@@ -924,7 +931,7 @@ def features_part(episodes: int, seed: int, out: Path, tuning_episodes: int = FE
             "",
             f"{episodes} episodes per row, seeds {EVAL_SEED_BASE + seed} + i (the env part's starts); each baseline "
             f"tuned over the gain grid {GRIDS['gain']} (the photometric law over {GRIDS['photometric_gain']} and its "
-            f"damping mu over {FEATURE_OPTION_GRIDS['ibvs_gym/PhotometricServo-v0']['mu']}) on "
+            f"damping mu over {list(LAWS['photometric'].option_grids['mu'])}) on "
             f"{tuning_episodes} tuning episodes (seeds {TUNING_SEED} + i) of its tier. Success is the corners' pixel "
             "error within tolerance, as PointServo's. The photometric rows' `near` tier (LOCAL_TIERS: +-5 cm, "
             "+-20 deg about the optical axis, +-5 deg tilt) is a direct method's basin; the nominal tier's starts "

@@ -13,10 +13,11 @@ import json
 import sys
 import time
 
+from ibvs_gym import tuning
 from ibvs_gym._io import git_commit, write_text
-from ibvs_gym.baselines import BASELINES, tuned_path
+from ibvs_gym.baselines import benchmarked, tuned_path
 from ibvs_gym.envs import TIERS
-from ibvs_gym.tuning import GRIDS, TUNING_SEED, tune
+from ibvs_gym.tuning import tune
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -31,12 +32,13 @@ def main(argv: list[str] | None = None) -> int:
     if unknown:
         parser.error(f"--tiers: unknown {sorted(unknown)}")
     names = None if args.baselines is None else [n for n in args.baselines.split(",") if n]
-    if names is not None and (not names or set(names) - {n for n, b in BASELINES.items() if b.in_env}):
-        parser.error(f"--baselines: not env baselines: {sorted(set(names) - set(BASELINES))}")
     try:
         path = tuned_path(args.env)
     except ValueError as exc:
         parser.error(f"--env: {exc}")
+    allowed = benchmarked(args.env or "ibvs_gym/PointServo-v0")
+    if names is not None and (not names or set(names) - set(allowed)):
+        parser.error(f"--baselines: not env baselines of this env: {sorted(set(names or ['']) - set(allowed))}")
     if args.episodes < 10:
         parser.error("--episodes must be >= 10")
     t0 = time.perf_counter()
@@ -47,16 +49,8 @@ def main(argv: list[str] | None = None) -> int:
     for tier in tiers:
         results[tier] = tune(tier, names, episodes=args.episodes, env_id=args.env,
                              progress=lambda m: print(m, file=sys.stderr, flush=True))  # fmt: skip
-    table = {
-        "commit": commit,
-        "command": "agents/tune_baselines.py " + " ".join(argv if argv is not None else sys.argv[1:]),
-        "env": args.env or "ibvs_gym/PointServo-v0",
-        "episodes": args.episodes,
-        "seed": TUNING_SEED,
-        "selection": "max success, then min mean steps (failures count 250), then the smaller gain",
-        "grids": GRIDS,
-        "tiers": results,
-    }
+    command = "agents/tune_baselines.py " + " ".join(argv if argv is not None else sys.argv[1:])
+    table = tuning.table(results, args.episodes, args.env, command, commit)
     lines = [
         "| tier | baseline | tuned gain | success % | mean steps | grid (gain: success %) |",
         "|---|---|---|---|---|---|",

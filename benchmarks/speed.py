@@ -165,7 +165,7 @@ def controller_steps(repeats: int, batch: int = 1024) -> list[tuple[str, float]]
     xy, z = np.stack([v[0] for v in views]), np.stack([v[1] for v in views])
     xys, zs = desired_features(TARGET, T_CD_O)
     out = []
-    for name in baselines.BASELINES:
+    for name in [n for n, b in baselines.BASELINES.items() if b.law.controller is not None]:
         ctrl = baselines.controller(name, TARGET)
 
         def make(ctrl=ctrl) -> Callable[[], None]:

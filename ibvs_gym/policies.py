@@ -114,7 +114,9 @@ class _AnalyticPolicy:
         self.action_space = action_space
         self.layout = ObservationLayout.from_space(observation_space)
         self.limits = np.r_[np.full(3, max_linear), np.full(3, max_angular)]
-        self.dt = 0.04
+        #: the env's control period, s, for the laws that keep time (IBVS's continuous start, the stateful
+        #: laws); None for a law that does not (its clock is not advanced)
+        self.dt: float | None = None
         self._t: np.ndarray | None = None
         self._starts: np.ndarray | None = None  # predict()'s episode_start and observations, for _twist
         self._batch = np.zeros((0, self.layout.dim))
@@ -176,7 +178,8 @@ class _AnalyticPolicy:
         self._starts = None if episode_start is None else np.asarray(episode_start).reshape(b) != 0
         self._batch = batch
         twist = self._twist(*self.inputs(batch), self._t)
-        self._t += self.dt
+        if self.dt is not None:
+            self._t += self.dt
         action = twist / self.limits
         peak = np.abs(action).max(axis=1, keepdims=True)
         action = action / np.maximum(peak, 1.0)

@@ -7,7 +7,8 @@ TUNING_SEED), under the env's own twist limits and action scaling. The chosen se
 success rate, then minimises the mean time to success counting a failure as the episode limit (not
 survivor-biased), then prefers the smaller gain. ``tune`` returns every grid point's score, so the
 report can show the whole grid, and ``ibvs_gym/data/tuned_baselines.json`` keeps the choice with its
-provenance; ``ibvs_gym.baselines.tuned(name, tier)`` reads it.
+provenance; ``ibvs_gym.baselines.tuned_gain(name, tier)`` reads it. What is tuned, over which grid, comes
+from the registry (``ibvs_gym.baselines``: each law's ``grid`` and ``option_grids``).
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from ibvs_gym.baselines import BASELINES, Baseline
+from ibvs_gym.baselines import BASELINES, Baseline, benchmarked
 from ibvs_gym.controllers import AdaptiveGain
 from ibvs_gym.controllers.gains import Gain, gain_to_json
 from ibvs_gym.envs.scenarios import get_tier
@@ -47,14 +48,14 @@ GRIDS: dict[str, Any] = {
 
 
 def grid(baseline: Baseline) -> Iterator[Gain]:
-    """The gains tried for a baseline (constant, or AdaptiveGain for an adaptive entry)."""
+    """The gains tried for a baseline: its law's grid (``Law.grid``), or AdaptiveGain's for an adaptive entry."""
     if isinstance(baseline.gain, AdaptiveGain):
         g = GRIDS["adaptive"]
         for l0, linf, slope in itertools.product(g["gain_at_zero"], g["gain_at_inf"], g["slope_at_zero"]):
             if linf <= l0:
                 yield AdaptiveGain(l0, linf, slope)
     else:
-        yield from GRIDS[{"pbvs": "pbvs_gain", "second_order": "kp"}.get(baseline.kind, "gain")]
+        yield from GRIDS[baseline.law.grid]
 
 
 def score(records: list[Any], limit: int) -> tuple[float, float]:
@@ -72,12 +73,12 @@ def tune(
     progress: Callable[[str], None] | None = None,
     env_id: str | None = None,
 ) -> dict[str, dict[str, Any]]:
-    """Tune the env baselines on one tier of ``env_id`` (default PointServo);
-    {name: {"gain", "success", "steps_mean", "grid": [...]}}."""
+    """Tune the env baselines on one tier of ``env_id`` (default PointServo; ``names``: default every env-part
+    baseline whose law runs on it); {name: {"gain", "success", "steps_mean", "grid": [...]}}."""
     get_tier(tier)
     template = vector_env(1, tier, max_episode_steps, None, env_id=env_id)
     out: dict[str, dict[str, Any]] = {}
-    for name in names or [n for n, b in BASELINES.items() if b.in_env]:
+    for name in names or benchmarked(env_id or "ibvs_gym/PointServo-v0"):
         b = BASELINES[name]
         out[name] = tune_gain(lambda g, b=b: b.policy(template, g), grid(b), name, tier, episodes, max_episode_steps,
                               progress, env_id)  # fmt: skip
@@ -115,3 +116,18 @@ def preference(row: dict[str, Any]) -> tuple[float, float, float]:
     success, then min mean steps, then the smaller gain (an adaptive gain's gain_at_zero)."""
     gain = row["gain"]
     return row["success"], -row["steps_mean"], -(gain["gain_at_zero"] if isinstance(gain, dict) else gain)
+
+
+def table(results: dict[str, dict[str, Any]], episodes: int, env_id: str | None, command: str, commit: str) -> dict:
+    """The tuned-baselines table (``ibvs_gym/data/tuned_baselines*.json``) of ``tune``'s results per tier,
+    with its provenance: what ``baselines.tuned_gain`` reads."""
+    return {
+        "commit": commit,
+        "command": command,
+        "env": env_id or "ibvs_gym/PointServo-v0",
+        "episodes": episodes,
+        "seed": TUNING_SEED,
+        "selection": "max success, then min mean steps (failures count 250), then the smaller gain",
+        "grids": GRIDS,
+        "tiers": results,
+    }

@@ -8,57 +8,64 @@ import numpy as np
 import pytest
 
 from ibvs_gym import baselines
-from ibvs_gym.controllers import (
-    IBVS,
-    PBVS,
-    BoundaryIBVS,
-    ConstrainedIBVS,
-    HybridVS,
-    ObservedDepthIBVS,
-    PartitionedIBVS,
-    SecondOrderIBVS,
-    TrackingIBVS,
-)
 from ibvs_gym.envs import PointServoEnv, PointServoVectorEnv
-from ibvs_gym.policies import (
-    BoundaryIBVSPolicy,
-    ConstrainedIBVSPolicy,
-    HybridVSPolicy,
-    IBVSPolicy,
-    ObservedDepthIBVSPolicy,
-    PartitionedIBVSPolicy,
-    PBVSPolicy,
-    SecondOrderIBVSPolicy,
-    TrackingIBVSPolicy,
-)
 from ibvs_gym.rl.residual import base_policy
 
 ROOT = Path(__file__).resolve().parent.parent
 
 
-@pytest.mark.parametrize("name", list(baselines.BASELINES))
-def test_every_baseline_builds_a_controller_and_a_policy_from_the_env(name):
+POINT_NAMES = [n for n, b in baselines.BASELINES.items() if "ibvs_gym/PointServo-v0" in b.law.envs]
+
+
+@pytest.mark.parametrize("name", [n for n in POINT_NAMES if baselines.BASELINES[n].law.controller is not None])
+def test_every_point_baseline_builds_a_controller_and_a_policy_from_the_env(name):
+    """The controller's gain and the policy's limits, dt and interaction come from the entry and the env
+    (one not at its defaults), and the policy acts on its observation."""
     env = PointServoEnv(max_linear=0.5, max_angular=1.0, dt=0.02)
     b = baselines.get(name)
     ctrl = b.controller(env.config.object_points)
-    classes = {"ibvs": (IBVS, IBVSPolicy), "pbvs": (PBVS, PBVSPolicy),
-               "partitioned": (PartitionedIBVS, PartitionedIBVSPolicy),
-               "qp": (ConstrainedIBVS, ConstrainedIBVSPolicy),
-               "tracking": (TrackingIBVS, TrackingIBVSPolicy),
-               "observed": (ObservedDepthIBVS, ObservedDepthIBVSPolicy),
-               "hybrid": (HybridVS, HybridVSPolicy), "boundary": (BoundaryIBVS, BoundaryIBVSPolicy),
-               "second_order": (SecondOrderIBVS, SecondOrderIBVSPolicy)}  # fmt: skip
-    assert isinstance(ctrl, classes[b.kind][0])
+    assert ctrl.gain == b.gain
     policy = baselines.policy(name, env)
-    assert isinstance(policy, classes[b.kind][1])
     np.testing.assert_array_equal(policy.limits, [0.5, 0.5, 0.5, 1.0, 1.0, 1.0])  # read from the env
-    if b.kind == "ibvs":
+    assert type(policy.controller) is type(ctrl)  # the policy runs the analytic part's law
+    if policy.dt is not None:  # a law that keeps time keeps the env's
         assert policy.dt == 0.02
-        assert policy.controller.interaction == b.options["interaction"]
+    for key, value in b.options.items():  # the entry's options reach the law
+        assert getattr(policy.controller, key, value) == value, key
     assert policy.controller.gain == b.gain
     obs, _ = env.reset(seed=0)
     action, _ = policy.predict(obs)
     assert action.shape == (6,) and np.isfinite(action).all()
+
+
+def test_the_registry_names_every_law_and_each_law_its_envs():
+    """Every benchmarked baseline builds a policy on the first env its law names, and refuses an env it
+    does not run on when that env's observation differs; the laws without an analytic-part controller say so."""
+    import gymnasium as gym
+
+    for name in [n for n, b in baselines.BASELINES.items() if b.in_env]:
+        b = baselines.get(name)
+        env = gym.make(b.law.envs[0])
+        try:
+            policy = b.policy(env)
+            obs, _ = env.reset(seed=0)
+            action, _ = policy.predict(obs)
+            assert action.shape == (6,) and np.isfinite(action).all(), name
+        finally:
+            env.close()
+        if b.law.controller is None:
+            with pytest.raises(ValueError, match=r"^kind: the .* law has no analytic-part controller"):
+                b.controller()
+    eye_to_hand = baselines.benchmarked("ibvs_gym/EyeToHand-v0")
+    assert eye_to_hand and all(baselines.get(n).law.eye_to_hand for n in eye_to_hand)
+    with pytest.raises(ValueError, match=r"^kind must be one of"):
+        baselines.Baseline("ibvs_median", 1.0)
+    with pytest.raises(ValueError, match=r"^name: a baseline 'IBVS current' is already registered"):
+        baselines.register("IBVS current", "ibvs")
+    with pytest.raises(ValueError, match=r"^kind: a law 'ibvs' is already registered"):
+        baselines.register_law(baselines.LAWS["ibvs"])
+    with pytest.raises(ValueError, match=r"^part must be one of"):
+        baselines.Law("toy", lambda env, g, o: None, part="robustness")
 
 
 def test_vector_env_policy_uses_the_single_spaces():
@@ -84,7 +91,8 @@ def test_residual_base_policy_reads_limits_and_dt_from_the_env():
 
 def test_analytic_part_uses_the_registry_at_the_visp_gain(benchmark_cli):
     ctrls = benchmark_cli.controllers()
-    assert list(ctrls) == list(baselines.BASELINES)
+    assert list(ctrls) == [n for n, b in baselines.BASELINES.items() if b.law.controller is not None]
+    assert len(ctrls) == 17  # the point laws' baselines, the ones not in the env part too
     assert ctrls["IBVS current"].gain == baselines.VISP_TUTORIAL_GAIN
     assert ctrls["IBVS current adaptive"].gain == baselines.get("IBVS current adaptive").gain
 

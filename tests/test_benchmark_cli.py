@@ -181,7 +181,10 @@ def test_the_arm_part_reports_every_env_tier_and_baseline(tmp_path, benchmark_cl
     successes and failures by reason adding up to its episodes, the episodes in arm/episodes.csv."""
     report = benchmark_cli.arm_part(2, 0, tmp_path, {}, None)
     rows = [line.split("|")[1:-1] for line in report.splitlines() if line.startswith("| ") and "---" not in line][1:]
-    expected = sum(len(tiers) * len(names) for tiers, names in benchmark_cli.ARM_ENVS.values()) + 3  # rendered, mink x2
+    from ibvs_gym.baselines import benchmarked
+
+    # one row per (env, tier, baseline of the registry on that env), and the two mink rows and the rendered one
+    expected = sum(len(tiers) * len(benchmarked(env)) for env, tiers in benchmark_cli.ARM_ENVS.items()) + 3
     assert len(rows) == expected
     for row in rows:
         cells = [c.strip() for c in row]
@@ -198,15 +201,17 @@ def test_the_features_part_tunes_then_reports_every_env_tier_and_baseline(tmp_pa
     env's second with env kwargs): one row per (env, tier, baseline), the gain it names one of its grid's (the
     photometric law's mu one of its grid's), its episodes in features/episodes.csv; the four reference cases
     (the moments exact and from MuJoCo's binary image, the photometric images warped and from MuJoCo)."""
+    import dataclasses
+
+    from ibvs_gym import baselines
     from ibvs_gym.tuning import GRIDS
 
     monkeypatch.setitem(GRIDS, "gain", [1.0, 4.0])
     monkeypatch.setitem(GRIDS, "photometric_gain", [16.0, 40.0])
-    monkeypatch.setitem(benchmark_cli.FEATURE_OPTION_GRIDS, "ibvs_gym/PhotometricServo-v0", {"mu": [0.01, 1.0]})
-    small = {
-        k: (("nominal", ("near", {"image_noise": 2.0}) if "Photometric" in k else "noisy"), cls, rows, *grid)
-        for k, (_, cls, rows, *grid) in benchmark_cli.FEATURE_ENVS.items()
-    }
+    law = dataclasses.replace(baselines.LAWS["photometric"], option_grids={"mu": [0.01, 1.0]})
+    monkeypatch.setitem(baselines._LAWS, "photometric", law)
+    small = {k: ("nominal", ("near", {"image_noise": 2.0}) if "Photometric" in k else "noisy")
+             for k in benchmark_cli.FEATURE_ENVS}  # fmt: skip
     monkeypatch.setattr(benchmark_cli, "FEATURE_ENVS", small)
     report = benchmark_cli.features_part(3, 0, tmp_path, tuning_episodes=10)
     table, cases = report.split("## Reference cases")
@@ -214,7 +219,8 @@ def test_the_features_part_tunes_then_reports_every_env_tier_and_baseline(tmp_pa
     case_rows = [line for line in cases.splitlines() if line.startswith("| ") and "---" not in line][1:]
     assert len(case_rows) == 4 and "| 553 " in case_rows[0], case_rows  # the moment-polygon case's updates
     assert "binary image" in case_rows[1] and "MuJoCo's textured plane" in case_rows[3]
-    expected = sum(len(tiers) * len(names) for tiers, _, names, *_ in small.values())
+    expected = sum(len(tiers) * len(baselines.benchmarked(k, "features")) for k, tiers in small.items())
+    assert expected == 2 * 10  # every feature env's baselines: 2 lines, 2 ellipses, 2 moments, 1, 2 stereo, 1
     assert len(rows) == expected
     for row in rows:
         gain = float(re.search(r"\(gain ([^,]+), ", row[2]).group(1))

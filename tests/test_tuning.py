@@ -31,7 +31,7 @@ def test_grids():
 def test_the_shipped_table_covers_every_tier_and_follows_its_rule():
     table = json.loads(baselines.TUNED_PATH.read_text())
     assert table["seed"] == TUNING_SEED and table["episodes"] >= 200
-    env_names = [n for n, b in baselines.BASELINES.items() if b.in_env]
+    env_names = baselines.benchmarked()
     assert set(table["tiers"]) == set(TIERS)
     for tier, res in table["tiers"].items():
         assert set(res) == set(env_names), tier
