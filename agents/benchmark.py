@@ -957,6 +957,7 @@ def reference_cases() -> list[dict[str, object]]:
     OpenCV's warping and by MuJoCo's textured plane."""
     from ibvs_gym.arm.textured_plane import MujocoPlaneRenderer, region_renderer
     from ibvs_gym.controllers.law import servo_law
+    from ibvs_gym.controllers.photometric import photometric_twist
     from ibvs_gym.features.lines import plane_in_camera
     from ibvs_gym.features.moments import (
         image_moments,
@@ -970,7 +971,6 @@ def reference_cases() -> list[dict[str, object]]:
         image_gradients,
         luminance,
         luminance_interaction_matrix,
-        photometric_twist,
     )
 
     def visp_pose(t: list[float], thetau_deg: list[float]) -> np.ndarray:

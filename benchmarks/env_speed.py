@@ -122,12 +122,12 @@ def feature_speeds(repeats: int, n: int = 1024) -> list[tuple[str, float, float]
 def photometric_speeds(repeats: int) -> list[tuple[str, float]]:
     """Photometric servo iterations/s of one camera (render by warping, luminance, the LM law with L*
     fixed), at 320x240 (ViSP's example) and 84x84 (the same field of view)."""
+    from ibvs_gym.controllers.photometric import photometric_twist
     from ibvs_gym.features.photometric import (
         PlaneRenderer,
         image_gradients,
         luminance,
         luminance_interaction_matrix,
-        photometric_twist,
     )
 
     out = []

@@ -178,3 +178,16 @@ def test_sx_sy_are_invariant_to_image_translation_and_scale_and_turn_against_its
         np.testing.assert_allclose(symmetric_invariants(polygon_moments(P * scale + shift, 3)), ref, atol=1e-10)
         turned = symmetric_invariants(polygon_moments(P @ R.T * scale + shift, 3))
         np.testing.assert_allclose(turned, R.T @ ref, atol=1e-10)
+
+
+def test_moment_error_wraps_alpha_as_an_axis_angle_and_leaves_the_rest():
+    """alpha is defined modulo pi: s and s* a half turn apart have no alpha error, pi - 0.1 apart an error of
+    -0.1 (the short way), and the other five features' errors are plain differences."""
+    from ibvs_gym.features.moments import moment_error
+
+    s_star = np.array([[0.1, -0.2, 1.0, 0.3, 0.4, 1.4]] * 3)
+    s = s_star + np.array([[0.01, 0.02, -0.03, 0.04, 0.05, np.pi], [0, 0, 0, 0, 0, np.pi - 0.1], [0, 0, 0, 0, 0, 0.2]])
+    e = moment_error(s, s_star)
+    np.testing.assert_allclose(e[:, 5], [0.0, -0.1, 0.2], atol=1e-12)
+    np.testing.assert_allclose(e[0, :5], [0.01, 0.02, -0.03, 0.04, 0.05], atol=1e-12)
+    assert (np.abs(moment_error(s_star + np.linspace(-7, 7, 3)[:, None], s_star)[:, 5]) <= np.pi / 2).all()

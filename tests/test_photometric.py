@@ -6,12 +6,12 @@ import numpy as np
 from expm_reference import hat, pose
 from scipy.linalg import expm
 
+from ibvs_gym.controllers.photometric import photometric_twist
 from ibvs_gym.features.photometric import (
     PlaneRenderer,
     image_gradients,
     luminance,
     luminance_interaction_matrix,
-    photometric_twist,
 )
 
 K = np.array([[870.0, 0, 160.0], [0, 870.0, 120.0], [0, 0, 1]])

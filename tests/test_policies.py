@@ -114,6 +114,11 @@ def test_policy_rejects_bad_input():
         IBVSPolicy(*spaces_)
     with pytest.raises(TypeError, match="max_linear"):
         PBVSPolicy(*spaces_, venv.config.object_points)
+    # the continuous start keeps time: built from spaces it must be told the env's period (no 0.04 assumed)
+    with pytest.raises(ValueError, match=r"^dt: the continuous start keeps time"):
+        IBVSPolicy(*spaces_, continuous_start=4.0, **lim)
+    assert IBVSPolicy(*spaces_, **lim).dt is None
+    assert IBVSPolicy.from_env(PointServoVectorEnv(1, dt=0.02), continuous_start=4.0).dt == 0.02
 
 
 @pytest.mark.parametrize("mode", ["sync", "vector_entry_point"])

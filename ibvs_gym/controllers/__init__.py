@@ -8,6 +8,7 @@ from ibvs_gym.controllers.ibvs import IBVS
 from ibvs_gym.controllers.law import lstsq, saturate_twist, servo_law
 from ibvs_gym.controllers.partitioned import PartitionedIBVS
 from ibvs_gym.controllers.pbvs import PBVS, estimate_pose, estimate_poses
+from ibvs_gym.controllers.photometric import PhotometricVS, photometric_twist
 from ibvs_gym.controllers.qp import ConstrainedIBVS
 from ibvs_gym.controllers.second_order import SecondOrderIBVS
 from ibvs_gym.controllers.tracking import TrackingIBVS
@@ -22,11 +23,13 @@ __all__ = [
     "HybridVS",
     "ObservedDepthIBVS",
     "PartitionedIBVS",
+    "PhotometricVS",
     "SecondOrderIBVS",
     "TrackingIBVS",
     "estimate_pose",
     "estimate_poses",
     "lstsq",
+    "photometric_twist",
     "saturate_twist",
     "servo_law",
 ]  # fmt: skip

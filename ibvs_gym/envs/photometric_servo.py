@@ -102,28 +102,33 @@ class PlaneImages:
 
 
 class _PlaneImagesAttributes:
-    """The attributes the photometric policy reads (``PhotometricVSPolicy``), from ``self.images``."""
+    """The photometric envs' accessors (what ``PhotometricVSPolicy`` reads), from ``self.images``."""
 
     images: PlaneImages
 
     @property
     def K(self) -> np.ndarray:
+        """The camera matrix (3, 3), pixels."""
         return self.images.K
 
     @property
     def image_size(self) -> tuple[int, int]:
+        """(width, height) of the images, pixels."""
         return self.images.image_size
 
     @property
     def plane_depth(self) -> float:
+        """The textured plane's depth in the desired camera frame, m (0.75 by default)."""
         return self.images.plane_depth
 
     @property
     def desired_image(self) -> np.ndarray:
+        """The desired view's image (H, W), uint8 gray levels, with no noise."""
         return self.images.desired_image
 
     @property
     def renderer(self) -> Any:
+        """The renderer (``features.photometric.PlaneRenderer`` or ``arm.textured_plane.MujocoPlaneRenderer``)."""
         return self.images.renderer
 
 

@@ -279,6 +279,14 @@ def moment_features(M: np.ndarray, area_star: float | np.ndarray, depth_star: fl
     return np.concatenate([f4[..., :3], symmetric_invariants(np.asarray(M)[..., :4, :4]), f4[..., 3:]], axis=-1)
 
 
+def moment_error(s: np.ndarray, s_star: np.ndarray) -> np.ndarray:
+    """e = s - s* (..., 6) of ``moment_features``, alpha's difference wrapped into [-pi/2, pi/2): alpha is
+    an axis's angle, defined modulo pi, so s and s* a half turn apart are the same view."""
+    e = np.asarray(s, dtype=np.float64) - np.asarray(s_star, dtype=np.float64)
+    e[..., 5] = (e[..., 5] + np.pi / 2) % np.pi - np.pi / 2
+    return e
+
+
 def moment_features_interaction_matrix(
     M: np.ndarray, abc: np.ndarray, area_star: float | np.ndarray, depth_star: float | np.ndarray
 ) -> np.ndarray:

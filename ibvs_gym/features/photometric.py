@@ -11,8 +11,8 @@ I(x(t), t) = I* gives its interaction row
 
 L_x, L_y the point rows of ``features.points``; ``luminance_interaction_matrix`` takes the image
 gradients (``image_gradients``: central differences) and per-pixel depths. The law of ViSP's
-photometric example (``photometric_twist``) uses L* at the desired image with the scene depth,
-H* = L*^T L*, and Levenberg-Marquardt: v = -lambda (H* + mu diag(H*))^-1 L*^T (I - I*).
+photometric example uses L* at the desired image with the scene depth and Levenberg-Marquardt steps
+(``controllers.photometric``).
 
 The texture is scikit-image's ``camera`` image (512 x 512, shipped inside the package: nothing is
 downloaded). ``tests/test_photometric.py`` checks L_I against finite differences of an analytically
@@ -111,9 +111,3 @@ def luminance(I: np.ndarray, border: int = 10) -> np.ndarray:
     a = as_array(I, "I")
     h, w = a.shape
     return a[border : h - border, border : w - border].ravel()
-
-
-def photometric_twist(e: np.ndarray, L_star: np.ndarray, gain: float, mu: float) -> np.ndarray:
-    """v (6,) = -gain (H* + mu diag(H*))^-1 L*^T e, H* = L*^T L* (ViSP's photometric example's law)."""
-    H = L_star.T @ L_star
-    return -float(gain) * np.linalg.solve(H + float(mu) * np.diag(np.diag(H)), L_star.T @ e)
