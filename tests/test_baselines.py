@@ -89,19 +89,22 @@ def test_residual_base_policy_reads_limits_and_dt_from_the_env():
     np.testing.assert_array_equal(default.limits, [1.0, 1.0, 1.0, math.pi / 2, math.pi / 2, math.pi / 2])
 
 
-def test_analytic_part_uses_the_registry_at_the_visp_gain(benchmark_cli):
-    ctrls = benchmark_cli.controllers()
+def test_analytic_part_uses_the_registry_at_the_visp_gain():
+    from ibvs_gym.benchmark.analytic import controllers
+
+    ctrls = controllers()
     assert list(ctrls) == [n for n, b in baselines.BASELINES.items() if b.law.controller is not None]
     assert len(ctrls) == 17  # the point laws' baselines, the ones not in the env part too
     assert ctrls["IBVS current"].gain == baselines.VISP_TUTORIAL_GAIN
     assert ctrls["IBVS current adaptive"].gain == baselines.get("IBVS current adaptive").gain
 
 
-def test_episodes_csv_keeps_the_seed_of_every_learned_row(tmp_path, monkeypatch, benchmark_cli):
+def test_episodes_csv_keeps_the_seed_of_every_learned_row(tmp_path, monkeypatch):
     """The plots pool the seeds; the CSV must still say which seed each learned episode came from."""
     import ibvs_gym.rl.shipped as shipped
+    from ibvs_gym.benchmark import common
+    from ibvs_gym.benchmark import point_env as bench
 
-    bench = benchmark_cli
     venv = PointServoVectorEnv(1)
     fake = {"PPO": [(0, baselines.policy("IBVS current", venv)), (3, baselines.policy("IBVS mean", venv))]}
     monkeypatch.setattr(shipped, "load_policies", lambda folder: fake)
@@ -109,7 +112,7 @@ def test_episodes_csv_keeps_the_seed_of_every_learned_row(tmp_path, monkeypatch,
         bench, "TIERS", {k: v for k, v in bench.TIERS.items() if k in ("nominal", "large_rotation", "noisy")}
     )
     monkeypatch.setattr(bench, "SEPARATING_TIERS", ("noisy",))  # the goal check's tiers must be evaluated
-    bench.env_part(2, 0, tmp_path, bench.load_learned(tmp_path), goal_episodes=2)
+    bench.env_part(2, 0, tmp_path, common.load_learned(tmp_path), goal_episodes=2)
     with open(tmp_path / "env" / "episodes.csv") as f:
         rows = list(csv.DictReader(f))
     learned = [r for r in rows if r["policy"].startswith("PPO")]

@@ -12,6 +12,8 @@ from pathlib import Path
 
 import pytest
 
+from ibvs_gym.benchmark import arm, cli, features, point_env
+
 ROOT = Path(__file__).resolve().parent.parent
 
 
@@ -24,18 +26,18 @@ def _beside(tmp_path):
     return sorted(p.name for p in tmp_path.iterdir() if p.name != ".results.lock")
 
 
-def test_a_failed_run_leaves_the_previous_results_untouched(tmp_path, monkeypatch, benchmark_cli, capsys):
+def test_a_failed_run_leaves_the_previous_results_untouched(tmp_path, monkeypatch, capsys):
     out = tmp_path / "results"
-    assert _run(benchmark_cli, out, 0) == 0
+    assert _run(cli, out, 0) == 0
     first = (out / "analytic" / "report.md").read_text()
     assert "--seed 0" in first and stat.S_IMODE(out.stat().st_mode) & 0o055  # not left at mkdtemp's 0700
 
     def fail(*args, **kwargs):
         raise OSError("disk full")
 
-    monkeypatch.setattr(benchmark_cli, "env_part", fail)
+    monkeypatch.setattr(cli, "env_part", fail)
     with pytest.raises(OSError, match="disk full"):
-        benchmark_cli.main(["--parts", "analytic,env", "--episodes", "2", "--seed", "1", "--out", str(out)])
+        cli.main(["--parts", "analytic,env", "--episodes", "2", "--seed", "1", "--out", str(out)])
     assert "--seed 1" in capsys.readouterr().out  # the computed report was printed before anything failed
     assert (out / "analytic" / "report.md").read_text() == first  # the old run, whole
     assert _beside(tmp_path) == ["results"]  # no partial folder left behind
@@ -50,15 +52,15 @@ def _fake_part(name):
     return part
 
 
-def test_a_run_replaces_only_the_parts_it_ran(tmp_path, monkeypatch, benchmark_cli):
+def test_a_run_replaces_only_the_parts_it_ran(tmp_path, monkeypatch):
     """--parts features after a run of analytic and features keeps the analytic part and replaces the
     features part; the manifest says which run wrote which part."""
     out = tmp_path / "results"
-    monkeypatch.setattr(benchmark_cli, "features_part", _fake_part("features"))
-    assert _run(benchmark_cli, out, 0, "analytic,features") == 0
+    monkeypatch.setattr(cli, "features_part", _fake_part("features"))
+    assert _run(cli, out, 0, "analytic,features") == 0
     analytic = (out / "analytic" / "report.md").read_text()
     assert (out / "features" / "report.md").read_text() == "features seed 0\n"
-    assert _run(benchmark_cli, out, 7, "features") == 0
+    assert _run(cli, out, 7, "features") == 0
     assert (out / "analytic" / "report.md").read_text() == analytic and "--seed 0" in analytic
     assert (out / "features" / "report.md").read_text() == "features seed 7\n"
     manifest = json.loads((out / ".ibvs-gym-results.json").read_text())
@@ -69,38 +71,41 @@ def test_a_run_replaces_only_the_parts_it_ran(tmp_path, monkeypatch, benchmark_c
 
 
 @pytest.mark.parametrize("where", ["inside", "nested", "folder"])
-def test_a_file_the_benchmark_did_not_write_is_refused_and_kept(tmp_path, monkeypatch, benchmark_cli, capsys, where):
+def test_a_file_the_benchmark_did_not_write_is_refused_and_kept(tmp_path, monkeypatch, capsys, where):
     """A user's notes.txt (at the top, beside a part's files, or a folder of theirs) makes the run refuse
     before it computes anything, naming the file; the file is still there."""
     out = tmp_path / "results"
-    assert _run(benchmark_cli, out, 0) == 0
-    stranger = {"inside": out / "notes.txt", "nested": out / "analytic" / "notes.txt",
-                "folder": out / "mine" / "notes.txt"}[where]  # fmt: skip
+    assert _run(cli, out, 0) == 0
+    stranger = {
+        "inside": out / "notes.txt",
+        "nested": out / "analytic" / "notes.txt",
+        "folder": out / "mine" / "notes.txt",
+    }[where]
     stranger.parent.mkdir(exist_ok=True)
     stranger.write_text("mine")
     called = []
-    monkeypatch.setattr(benchmark_cli, "analytic_part", lambda *a: called.append(1) or "report")
+    monkeypatch.setattr(cli, "analytic_part", lambda *a: called.append(1) or "report")
     with pytest.raises(SystemExit) as exc:
-        _run(benchmark_cli, out, 1)
+        _run(cli, out, 1)
     assert exc.value.code == 2 and not called
     named = str(stranger.relative_to(out)) if where != "folder" else "mine"
     assert f"holds {named!r}" in capsys.readouterr().err
     assert stranger.read_text() == "mine" and "--seed 0" in (out / "analytic" / "report.md").read_text()
 
 
-def test_a_folder_without_a_manifest_is_refused_unless_empty(tmp_path, benchmark_cli, capsys):
+def test_a_folder_without_a_manifest_is_refused_unless_empty(tmp_path, capsys):
     out = tmp_path / "results"
     out.mkdir()
-    assert _run(benchmark_cli, out, 0) == 0  # an empty folder is fine
+    assert _run(cli, out, 0) == 0  # an empty folder is fine
     (out / ".ibvs-gym-results.json").unlink()
     with pytest.raises(SystemExit):
-        _run(benchmark_cli, out, 1)
+        _run(cli, out, 1)
     assert "no .ibvs-gym-results.json" in capsys.readouterr().err
     assert (out / "analytic" / "report.md").exists()
 
 
 @pytest.mark.parametrize("target", ["cwd", "parent", "home", "root", "file"])
-def test_dangerous_outputs_are_refused(tmp_path, monkeypatch, benchmark_cli, capsys, target):
+def test_dangerous_outputs_are_refused(tmp_path, monkeypatch, capsys, target):
     """--out . would move the working directory aside and delete it: refused, as home, / and a file."""
     work = tmp_path / "work" / "sub"
     work.mkdir(parents=True)
@@ -110,33 +115,43 @@ def test_dangerous_outputs_are_refused(tmp_path, monkeypatch, benchmark_cli, cap
     (work / "data.txt").write_text("keep")
     out = {"cwd": ".", "parent": "..", "home": str(tmp_path / "home"), "root": "/", "file": "data.txt"}[target]
     with pytest.raises(SystemExit):
-        _run(benchmark_cli, out, 0)
+        _run(cli, out, 0)
     err = capsys.readouterr().err
     assert f"--out {Path(out).absolute()}" in err, err
-    assert {"cwd": "working directory", "parent": "working directory", "home": "home folder", "root": "root",
-            "file": "is a file"}[target] in err  # fmt: skip
+    assert {
+        "cwd": "working directory",
+        "parent": "working directory",
+        "home": "home folder",
+        "root": "root",
+        "file": "is a file",
+    }[target] in err
     assert (work / "data.txt").read_text() == "keep" and sorted(p.name for p in work.iterdir()) == ["data.txt"]
 
 
-def test_a_second_run_on_the_same_output_is_refused_while_the_first_holds_the_lock(tmp_path, benchmark_cli, capsys):
+def test_a_second_run_on_the_same_output_is_refused_while_the_first_holds_the_lock(tmp_path, capsys):
     out = tmp_path / "results"
     holder = subprocess.Popen(
-        [sys.executable, "-c", "import fcntl, os, sys, time\n"
-         f"fd = os.open({str(tmp_path / '.results.lock')!r}, os.O_RDWR | os.O_CREAT)\n"
-         "fcntl.flock(fd, fcntl.LOCK_EX); os.write(fd, str(os.getpid()).encode())\n"
-         "print('locked', flush=True); time.sleep(60)"],
-        stdout=subprocess.PIPE, text=True,
-    )  # fmt: skip
+        [
+            sys.executable,
+            "-c",
+            "import fcntl, os, sys, time\n"
+            f"fd = os.open({str(tmp_path / '.results.lock')!r}, os.O_RDWR | os.O_CREAT)\n"
+            "fcntl.flock(fd, fcntl.LOCK_EX); os.write(fd, str(os.getpid()).encode())\n"
+            "print('locked', flush=True); time.sleep(60)",
+        ],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
     try:
         assert holder.stdout.readline().strip() == "locked"
         with pytest.raises(SystemExit):
-            _run(benchmark_cli, out, 0)
+            _run(cli, out, 0)
         assert f"another benchmark run (pid {holder.pid})" in capsys.readouterr().err
         assert not out.exists()
     finally:
         holder.kill()
         holder.communicate()
-    assert _run(benchmark_cli, out, 0) == 0  # the lock died with its holder
+    assert _run(cli, out, 0) == 0  # the lock died with its holder
 
 
 def test_a_killed_run_strands_nothing(tmp_path):
@@ -161,7 +176,7 @@ def test_a_killed_run_strands_nothing(tmp_path):
     assert "--seed 3" in (out / "analytic" / "report.md").read_text()
 
 
-def test_the_output_folder_is_created_before_any_computation(tmp_path, monkeypatch, benchmark_cli):
+def test_the_output_folder_is_created_before_any_computation(tmp_path, monkeypatch):
     """So an unwritable --out fails at once instead of after the computation (root cannot test the
     read-only folder itself: it writes anywhere)."""
     out = tmp_path / "results"
@@ -171,20 +186,20 @@ def test_the_output_folder_is_created_before_any_computation(tmp_path, monkeypat
         seen.append(stage.exists() and stage.parent == tmp_path and stage.name.startswith(".results.partial-"))
         return "report"
 
-    monkeypatch.setattr(benchmark_cli, "analytic_part", analytic_part)
-    assert _run(benchmark_cli, out, 0) == 0
+    monkeypatch.setattr(cli, "analytic_part", analytic_part)
+    assert _run(cli, out, 0) == 0
     assert seen == [True]
 
 
-def test_the_arm_part_reports_every_env_tier_and_baseline(tmp_path, benchmark_cli):
+def test_the_arm_part_reports_every_env_tier_and_baseline(tmp_path):
     """Two episodes a row: one row per (env, tier, tuned baseline), the mink and rendered-features rows, each row's
     successes and failures by reason adding up to its episodes, the episodes in arm/episodes.csv."""
-    report = benchmark_cli.arm_part(2, 0, tmp_path, {}, None)
+    report = arm.arm_part(2, 0, tmp_path, {}, None)
     rows = [line.split("|")[1:-1] for line in report.splitlines() if line.startswith("| ") and "---" not in line][1:]
     from ibvs_gym.baselines import benchmarked
 
     # one row per (env, tier, baseline of the registry on that env), and the two mink rows and the rendered one
-    expected = sum(len(tiers) * len(benchmarked(env)) for env, tiers in benchmark_cli.ARM_ENVS.items()) + 3
+    expected = sum(len(tiers) * len(benchmarked(env)) for env, tiers in arm.ARM_ENVS.items()) + 3
     assert len(rows) == expected
     for row in rows:
         cells = [c.strip() for c in row]
@@ -196,7 +211,7 @@ def test_the_arm_part_reports_every_env_tier_and_baseline(tmp_path, benchmark_cl
     assert len(lines) == 1 + 2 * expected
 
 
-def test_the_features_part_tunes_then_reports_every_env_tier_and_baseline(tmp_path, benchmark_cli, monkeypatch):
+def test_the_features_part_tunes_then_reports_every_env_tier_and_baseline(tmp_path, monkeypatch):
     """Three episodes a row after a 10-episode tuning over two gains, on two tiers of every env (the photometric
     env's second with env kwargs): one row per (env, tier, baseline), the gain it names one of its grid's (the
     photometric law's mu one of its grid's), its episodes in features/episodes.csv; the four reference cases
@@ -210,10 +225,11 @@ def test_the_features_part_tunes_then_reports_every_env_tier_and_baseline(tmp_pa
     monkeypatch.setitem(GRIDS, "photometric_gain", [16.0, 40.0])
     law = dataclasses.replace(baselines.LAWS["photometric"], option_grids={"mu": [0.01, 1.0]})
     monkeypatch.setitem(baselines._LAWS, "photometric", law)
-    small = {k: ("nominal", ("near", {"image_noise": 2.0}) if "Photometric" in k else "noisy")
-             for k in benchmark_cli.FEATURE_ENVS}  # fmt: skip
-    monkeypatch.setattr(benchmark_cli, "FEATURE_ENVS", small)
-    report = benchmark_cli.features_part(3, 0, tmp_path, tuning_episodes=10)
+    small = {
+        k: ("nominal", ("near", {"image_noise": 2.0}) if "Photometric" in k else "noisy") for k in features.FEATURE_ENVS
+    }
+    monkeypatch.setattr(features, "FEATURE_ENVS", small)
+    report = features.features_part(3, 0, tmp_path, tuning_episodes=10)
     table, cases = report.split("## Reference cases")
     rows = [line.split("|")[1:-1] for line in table.splitlines() if line.startswith("| ") and "---" not in line][1:]
     case_rows = [line for line in cases.splitlines() if line.startswith("| ") and "---" not in line][1:]
@@ -232,7 +248,7 @@ def test_the_features_part_tunes_then_reports_every_env_tier_and_baseline(tmp_pa
     assert len(lines) == 1 + 3 * expected
 
 
-def test_the_tuning_report_lists_every_grid_a_tuned_gain_comes_from(benchmark_cli):
+def test_the_tuning_report_lists_every_grid_a_tuned_gain_comes_from():
     """Each tuned gain of the table lies in a grid the report names (the second-order law's Kp 225 once lay
     outside every grid the report listed: its Kp grid was not printed)."""
     import json
@@ -241,7 +257,7 @@ def test_the_tuning_report_lists_every_grid_a_tuned_gain_comes_from(benchmark_cl
     from ibvs_gym.controllers.gains import gain_to_json
     from ibvs_gym.tuning import grid
 
-    report = benchmark_cli.tuning_report()
+    report = point_env.tuning_report()
     head = report.split("| tier", 1)[0]
     table = json.loads(baselines.TUNED_PATH.read_text())
     for tier, rows in table["tiers"].items():

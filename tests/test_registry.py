@@ -12,6 +12,8 @@ import numpy as np
 import pytest
 
 from ibvs_gym import baselines, tuning
+from ibvs_gym.benchmark import arm, point_env
+from ibvs_gym.benchmark.common import EVAL_SEED_BASE
 from ibvs_gym.envs import PointServoVectorEnv
 
 
@@ -50,7 +52,7 @@ def toy_law(monkeypatch):
     assert "toy IBVS" not in baselines.BASELINES and "toy" not in baselines.LAWS  # unregistered at the end
 
 
-def test_a_law_registered_in_a_test_is_tuned_and_benchmarked(toy_law, tmp_path, monkeypatch, benchmark_cli):
+def test_a_law_registered_in_a_test_is_tuned_and_benchmarked(toy_law, tmp_path, monkeypatch):
     """Tuned on nominal only, over its own grid; the env part shows it tuned on nominal and untuned, at its
     registry gain, on noisy (said in the report), its episodes in env/episodes.csv, and its tuned row the
     same episodes as the policy rolled out by hand at the tuned gain."""
@@ -65,12 +67,14 @@ def test_a_law_registered_in_a_test_is_tuned_and_benchmarked(toy_law, tmp_path, 
     assert baselines.has_tuned("toy IBVS", "nominal") and not baselines.has_tuned("toy IBVS", "noisy")
     assert baselines.tuned_gain("toy IBVS", "nominal") == tuned["toy IBVS"]["gain"]
 
-    monkeypatch.setattr(benchmark_cli, "SEPARATING_TIERS", ())
-    report, _ = benchmark_cli.env_part(3, 0, tmp_path, {}, tiers=["nominal", "noisy"], goal_episodes=3)
+    report, _ = point_env.env_part(3, 0, tmp_path, {}, tiers=["nominal", "noisy"], goal_episodes=3)
     lines = [line for line in report.splitlines() if line.startswith("| ") and "toy IBVS" in line]
     cells = {tuple(c.strip() for c in line.split("|")[1:3]) for line in lines}
-    assert cells == {("nominal", "toy IBVS (untuned)"), ("nominal", "toy IBVS (tuned)"),
-                     ("noisy", "toy IBVS (untuned)")}  # fmt: skip
+    assert cells == {
+        ("nominal", "toy IBVS (untuned)"),
+        ("nominal", "toy IBVS (tuned)"),
+        ("noisy", "toy IBVS (untuned)"),
+    }
     assert (
         "Not tuned yet (`agents/tune_baselines.py`), so shown at its registry gain only: toy IBVS on noisy." in report
     )
@@ -80,22 +84,23 @@ def test_a_law_registered_in_a_test_is_tuned_and_benchmarked(toy_law, tmp_path, 
     # the tuned row against the same policy rolled out here on the same seeds (the benchmark's records)
     from ibvs_gym.evaluation import evaluate
 
-    mine = evaluate(ToyPolicy(PointServoVectorEnv(1), tuned["toy IBVS"]["gain"], {}), "toy", "nominal", 3,
-                    benchmark_cli.EVAL_SEED_BASE)  # fmt: skip
+    mine = evaluate(
+        ToyPolicy(PointServoVectorEnv(1), tuned["toy IBVS"]["gain"], {}), "toy", "nominal", 3, EVAL_SEED_BASE
+    )
     theirs = sorted((r for r in rows if r["policy"] == "toy IBVS (tuned)"), key=lambda r: int(r["episode"]))
     assert [int(r["steps"]) for r in theirs] == [r.steps for r in mine]
     assert [r["success"] == "True" for r in theirs] == [r.success for r in mine]
 
 
-def test_a_law_with_no_tuned_entry_is_benchmarked_untuned_on_the_arm(toy_law, tmp_path, benchmark_cli, monkeypatch):
+def test_a_law_with_no_tuned_entry_is_benchmarked_untuned_on_the_arm(toy_law, tmp_path, monkeypatch):
     """The arm part takes the registry's baselines of ArmServo-v0: the toy law, tuned on no table, runs at its
     registry gain, labelled untuned, and the part does not crash."""
-    monkeypatch.setattr(benchmark_cli, "ARM_ENVS", {"ibvs_gym/ArmServo-v0": ("nominal",)})
+    monkeypatch.setattr(arm, "ARM_ENVS", {"ibvs_gym/ArmServo-v0": ("nominal",)})
     real = baselines.benchmarked
     assert "toy IBVS" in real("ibvs_gym/ArmServo-v0")
     keep = ("toy IBVS", "IBVS current")  # two rows are enough
-    monkeypatch.setattr(benchmark_cli, "benchmarked", lambda env, part="env": [n for n in real(env, part) if n in keep])
-    report = benchmark_cli.arm_part(2, 0, tmp_path, {}, None)
+    monkeypatch.setattr(arm, "benchmarked", lambda env, part="env": [n for n in real(env, part) if n in keep])
+    report = arm.arm_part(2, 0, tmp_path, {}, None)
     rows = [[c.strip() for c in line.split("|")[1:4]] for line in report.splitlines() if line.startswith("| Arm")]
     assert ["ArmServo-v0", "nominal", "toy IBVS (untuned, 1.0)"] in rows
     assert any(r[2].startswith("IBVS current (tuned on the arm, ") for r in rows)

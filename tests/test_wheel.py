@@ -20,15 +20,21 @@ actions = {n: ibvs_gym.load_policy(n).predict(obs, deterministic=True)[0].tolist
            for n in ("ppo_seed0", "residual_ppo_separating_seed1")}
 arm = gym.make("ibvs_gym/ArmServo-v0")  # its MJCF is package data too
 arm_obs = arm.reset(seed=0)[0].tolist()
-print(json.dumps({"package": ibvs_gym.__file__, "shipped": str(shipped.SHIPPED), "zoo": sorted(zoo.hyperparams),
-                  "names": len(shipped.shipped_names()), "actions": actions, "arm": arm_obs,
+from ibvs_gym.benchmark import analytic, cli  # the benchmark's library and command line travel in the wheel
+bench = {"cli": cli.__file__, "controllers": len(analytic.controllers())}
+print(json.dumps({"bench": bench, "package": ibvs_gym.__file__, "shipped": str(shipped.SHIPPED),
+                  "zoo": sorted(zoo.hyperparams), "names": len(shipped.shipped_names()), "actions": actions,
+                  "arm": arm_obs,
                   "mjcf": str(__import__("ibvs_gym.arm.scene").arm.scene.MJCF_PATH)}))
 """
 
 
 def test_the_wheel_carries_the_shipped_policies_and_the_zoo_config(tmp_path):
-    subprocess.run([sys.executable, "-m", "pip", "wheel", str(ROOT), "--no-deps", "-q", "-w", str(tmp_path / "w")],
-                   check=True, capture_output=True)  # fmt: skip
+    subprocess.run(
+        [sys.executable, "-m", "pip", "wheel", str(ROOT), "--no-deps", "-q", "-w", str(tmp_path / "w")],
+        check=True,
+        capture_output=True,
+    )
     (wheel,) = (tmp_path / "w").glob("ibvs_gym-*.whl")
     site = tmp_path / "site"
     with zipfile.ZipFile(wheel) as z:
@@ -40,6 +46,7 @@ def test_the_wheel_carries_the_shipped_policies_and_the_zoo_config(tmp_path):
     assert got["package"].startswith(str(site)) and got["shipped"].startswith(str(site))
     assert got["zoo"] == ["ibvs_gym/ArmServo-v0", "ibvs_gym/PointServo-v0", "ibvs_gym/PointTracking-v0"]
     assert got["names"] == 20 and got["mjcf"].startswith(str(site))
+    assert got["bench"]["cli"].startswith(str(site)) and got["bench"]["controllers"] == 17
 
     import gymnasium as gym
 

@@ -1,0 +1,167 @@
+"""The benchmark's command line (``agents/benchmark.py``, ``make benchmark``)."""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import sys
+import time
+from pathlib import Path
+
+from ibvs_gym._io import ResultsFolderError, git_commit, replace_block, results_folder, write_text
+from ibvs_gym.benchmark.analytic import analytic_part
+from ibvs_gym.benchmark.arm import ARM_CHECKPOINTS, arm_part
+from ibvs_gym.benchmark.common import load_learned
+from ibvs_gym.benchmark.features import FEATURE_TIERS, FEATURE_TUNING_EPISODES, features_part
+from ibvs_gym.benchmark.goal import summary_report
+from ibvs_gym.benchmark.learning import learning_part
+from ibvs_gym.benchmark.point_env import env_part, tuning_report
+from ibvs_gym.benchmark.robust import robustness_part
+from ibvs_gym.envs import TIERS
+
+
+def update_readme(path: Path, reports: dict[str, str]) -> None:
+    """Replace the text between ``<!-- benchmark:NAME -->`` and ``<!-- /benchmark:NAME -->`` with the
+    report NAME, its top-level heading dropped (the README has its own)."""
+    for name, report in reports.items():
+        body = "\n".join(line for line in report.splitlines() if not line.startswith("# ")).strip()
+        try:
+            replace_block(path, f"benchmark:{name}", body.replace("\n## ", "\n### "))
+        except ValueError as exc:
+            raise SystemExit(f"--readme: {exc}") from None
+
+
+#: What --quick sets (later arguments win, so these override the command line's).
+QUICK = (
+    "--episodes",
+    "30",
+    "--goal-episodes",
+    "30",
+    "--tiers",
+    "nominal,large_rotation_noisy,flip_noisy",
+    "--robust-episodes",
+    "10",
+    "--arm-episodes",
+    "5",
+    "--feature-tuning-episodes",
+    "10",
+    "--feature-tiers",
+    "nominal",
+)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description="The ibvs-gym benchmark")
+    parser.add_argument(
+        "--parts",
+        default="analytic,env,robustness,arm,features",
+        help="comma-separated: analytic, env, robustness, arm, features (default all)",
+    )
+    parser.add_argument("--episodes", type=int, default=200, help="episodes per tier / random starts (200)")
+    parser.add_argument("--seed", type=int, default=0, help="seed offset of the episodes (default 0)")
+    parser.add_argument("--out", type=Path, default=Path("results"), help="output folder (default results/)")
+    parser.add_argument(
+        "--checkpoints",
+        type=Path,
+        default=Path("checkpoints/PointServo-v0"),
+        help="the shipped learned policies (default checkpoints/PointServo-v0)",
+    )
+    parser.add_argument("--no-learned", action="store_true", help="evaluate the analytic policies only")
+    parser.add_argument(
+        "--goal-episodes", type=int, default=500, help="episodes on the goal check's tiers, at least --episodes (500)"
+    )
+    parser.add_argument("--robust-episodes", type=int, default=100, help="episodes per robustness level (100)")
+    parser.add_argument("--arm-episodes", type=int, default=100, help="episodes per row of the arm part (100)")
+    parser.add_argument(
+        "--feature-tiers",
+        default=None,
+        help=f"comma-separated tiers of the features part (default: {','.join(FEATURE_TIERS)})",
+    )
+    parser.add_argument(
+        "--feature-tuning-episodes",
+        type=int,
+        default=FEATURE_TUNING_EPISODES,
+        help=f"tuning episodes per gain of the features part ({FEATURE_TUNING_EPISODES})",
+    )
+    parser.add_argument("--tiers", default=None, help="comma-separated tiers of the env part (default all)")
+    parser.add_argument(
+        "--readme", type=Path, default=None, help="also replace the generated tables between the markers in this README"
+    )
+    quick = f"a smoke run in under a minute: {' '.join(QUICK)}, and each learned policy's first seed"
+    parser.add_argument("--quick", action="store_true", help=quick)
+    args = parser.parse_args(argv)
+    if args.quick:
+        args = parser.parse_args([*(argv if argv is not None else sys.argv[1:]), *QUICK])
+    parts = [p.strip() for p in args.parts.split(",") if p.strip()]
+    unknown = set(parts) - {"analytic", "env", "robustness", "arm", "features"}
+    if unknown:
+        parser.error(f"--parts: unknown {sorted(unknown)}; choose from analytic, env, robustness, arm, features")
+    if args.episodes < 1:
+        parser.error("--episodes must be >= 1")
+    if args.goal_episodes < 1:
+        parser.error("--goal-episodes must be >= 1")
+    if args.robust_episodes < 1:
+        parser.error("--robust-episodes must be >= 1")
+    if args.arm_episodes < 1:
+        parser.error("--arm-episodes must be >= 1")
+    if args.feature_tuning_episodes < 1:
+        parser.error("--feature-tuning-episodes must be >= 1")
+    tiers = None if args.tiers is None else [t for t in args.tiers.split(",") if t]
+    if tiers is not None and (not tiers or set(tiers) - set(TIERS)):
+        parser.error(f"--tiers: choose from {', '.join(TIERS)}")
+    t0 = time.perf_counter()
+    if not args.no_learned:
+        import torch
+
+        # one thread: the learned policies' batches are small and this machine has 2 cores (torch's
+        # default of one thread per core loses to the other work on them)
+        torch.set_num_threads(1)
+    reports = {}
+    laps: list[str] = []
+    last = [t0]
+
+    def lap(part: str) -> None:
+        now = time.perf_counter()
+        laps.append(f"{part} {now - last[0]:.1f} s")
+        last[0] = now
+
+    # Every part writes into a staging folder beside --out, which replaces the parts that ran when all of
+    # them are done (the other parts of an earlier run are kept); a kill or a failed write leaves --out
+    # as it was. --out is refused before any computation if it holds a file the benchmark did not write.
+    meta = {"commit": git_commit(), "argv": sys.argv if argv is None else ["agents/benchmark.py", *argv]}
+    with contextlib.ExitStack() as stack:
+        try:
+            stage = stack.enter_context(results_folder(args.out, parts, meta))
+        except ResultsFolderError as exc:
+            parser.error(str(exc))
+        if "analytic" in parts:
+            reports["analytic"] = analytic_part(args.episodes, args.seed, stage)
+            lap("analytic")
+        ckpt = None if args.no_learned else args.checkpoints
+        learned = load_learned(ckpt, 1 if args.quick else None) if {"env", "robustness", "arm"} & set(parts) else {}
+        if "env" in parts:
+            reports["tuning"] = tuning_report()
+            write_text(stage / "env" / "tuning.md", reports["tuning"])
+            reports["env"], goal_results = env_part(args.episodes, args.seed, stage, learned, tiers, args.goal_episodes)
+            reports["summary"] = summary_report(goal_results, git_commit())
+            write_text(stage / "env" / "summary.md", reports["summary"])
+            if ckpt is not None:
+                reports["learning"] = learning_part(ckpt, stage)
+            lap("env")
+        if "robustness" in parts:
+            reports["robustness"] = robustness_part(args.robust_episodes, args.seed, stage, learned)
+            lap("robustness")
+        if "arm" in parts:
+            arm_ckpt = None if args.no_learned else ARM_CHECKPOINTS
+            reports["arm"] = arm_part(args.arm_episodes, args.seed, stage, learned, arm_ckpt)
+            lap("arm")
+        if "features" in parts:
+            feature_tiers = None if args.feature_tiers is None else [t for t in args.feature_tiers.split(",") if t]
+            reports["features"] = features_part(
+                args.episodes, args.seed, stage, args.feature_tuning_episodes, feature_tiers
+            )
+            lap("features")
+    if args.readme is not None:
+        update_readme(args.readme, reports)
+    print(f"wrote {args.out}/ in {time.perf_counter() - t0:.1f} s ({', '.join(laps)})", file=sys.stderr)
+    return 0

@@ -1,0 +1,121 @@
+"""The learning part: what the shipped runs' training recorded."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from ibvs_gym._io import shipped_path, write_text
+from ibvs_gym.benchmark.arm import ARM_CHECKPOINTS
+from ibvs_gym.benchmark.common import markdown
+
+
+def shipped_elsewhere() -> str:
+    """The policies trained on the arm's envs, from what their training recorded: the ArmServo-v0 runs'
+    manifest (validation success on the config's validation episodes) and the pixel PPO's result file."""
+    from ibvs_gym.rl.shipped import read_manifest
+
+    rows = []
+    for e in read_manifest(ARM_CHECKPOINTS) if (ARM_CHECKPOINTS / "manifest.json").exists() else []:
+        rows.append(
+            [
+                f"`{ARM_CHECKPOINTS.name}/{Path(e['weights']).stem}`",
+                e["env_id"][9:],
+                f"{e['timesteps']:,}",
+                f"{e.get('wall_s', math.nan):.0f}",
+                e.get("validation_tier", "nominal"),
+                f"{100 * e['validation_success']:.1f} (the config's validation episodes)",
+            ]
+        )
+    pixels = shipped_path("checkpoints", "ArmServoPixels-v0", "ppo_pixels_seed0_result.json")
+    if pixels.exists():
+        r = json.loads(pixels.read_text())
+        cnn, ibvs = r["cnn_ppo"], r["ibvs_current_rendered_tuned"]
+        rows.append(
+            [
+                f"`{r['policy']}` (CnnPolicy, weights not shipped)",
+                "ArmServoPixels-v0",
+                f"{r['timesteps']:,}",
+                f"{r['wall_s']:.0f}",
+                r["validation_tier"],
+                f"{100 * cnn['success']:.1f} [{100 * cnn['wilson_low']:.1f}, {100 * cnn['wilson_high']:.1f}] of "
+                f"{r['episodes']}, median final error {cnn['median_final_error_px']:.1f} px; tuned IBVS current "
+                f"from the rendered features on the same episodes {100 * ibvs['success']:.1f} in "
+                f"{ibvs['median_steps_success']:.0f} steps",
+            ]
+        )
+    if not rows:
+        return ""
+    return "The policies trained on the arm (from their manifest and result file):\n\n" + markdown(
+        ["policy", "env", "steps", "training wall s", "validation tier", "validation success %"], rows
+    )
+
+
+def learning_part(checkpoints: Path, out: Path) -> str:
+    """The shipped runs' learning curves: validation success against steps, per seed and on average."""
+    import csv as csv_
+
+    from ibvs_gym.report import learning_curves
+    from ibvs_gym.rl.shipped import ALGOS, read_manifest
+
+    curves: dict[str, list[list[dict[str, str]]]] = {}
+    validation: dict[str, str] = {}
+    trained_s: dict[str, list[float]] = {}
+    for entry in read_manifest(checkpoints):
+        algo = ALGOS[entry["algo"]]
+        with open(checkpoints / entry["learning_curve"]) as f:
+            curves.setdefault(algo, []).append(list(csv_.DictReader(f)))
+        validation[algo] = entry.get("validation_tier", "nominal")
+        trained_s.setdefault(algo, []).append(float(entry.get("wall_s", math.nan)))
+    rows = []
+    for algo, runs in curves.items():
+        steps = [int(r["timesteps"]) for r in runs[0]]
+        for k, step in enumerate(steps):
+            vals = [float(run[k]["success"]) for run in runs if len(run) > k]
+            walls = [float(run[k]["wall_s"]) for run in runs if len(run) > k]
+            ibvs = 100 * float(runs[0][k]["ibvs_success"])
+            rows.append(
+                [
+                    algo,
+                    validation[algo],
+                    f"{step:,}",
+                    f"{100 * np.mean(vals):.1f}",
+                    f"{100 * min(vals):.1f}",
+                    f"{100 * max(vals):.1f}",
+                    f"{max(walls):.0f}",
+                    f"{ibvs:.1f}",
+                ]
+            )
+    table = markdown(
+        [
+            "algorithm",
+            "validation tier",
+            "steps",
+            "validation success % (mean of seeds)",
+            "worst seed",
+            "best seed",
+            "wall s (slowest seed)",
+            "IBVS current, gain 1",
+        ],
+        rows,
+    )
+    wall_rows = [
+        [algo, f"{len(w)}", f"{min(w):.0f}", f"{np.median(w):.0f}", f"{max(w):.0f}"] for algo, w in trained_s.items()
+    ]
+    wall_table = markdown(["algorithm", "runs", "training wall s, min", "median", "max"], wall_rows)
+    others = shipped_elsewhere()
+    report = (
+        f"# Learning curves of the shipped runs\n\n{sum(len(r) for r in curves.values())} runs from "
+        f"`agents/sweep.py` (2 jobs at a time on the 2 cores, so the wall times are those of a shared "
+        f"machine); success on the 500 validation episodes of each config's validation tier (seeds "
+        f"2 000 000 + i), next to IBVS current at its registry gain 1 on the same episodes.\n\n{table}\n\n"
+        f"Training wall time per config (the manifest's `wall_s`: the run's time at its last evaluation, "
+        f"evaluations included):\n\n{wall_table}\n\n{others}\n"
+    )
+    print(report, flush=True)
+    write_text(out / "env" / "learning_curve.md", report)
+    learning_curves(curves, out / "env" / "plots" / "learning_curve.png")
+    return report

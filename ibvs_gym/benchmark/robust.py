@@ -1,0 +1,47 @@
+"""Part 3, ``robustness``: success against one noise source's level at a time."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from ibvs_gym._io import git_commit, write_text
+from ibvs_gym.baselines import tuned_policy
+from ibvs_gym.benchmark.common import EVAL_SEED_BASE, fmt, markdown
+from ibvs_gym.envs import PointServoVectorEnv
+
+#: The analytic policies of the robustness curves, at their gains tuned on the ``noisy`` tier (whose
+#: noise the axes span); the learned ones enter with their first training seed.
+ROBUST_ANALYTIC = ("IBVS current", "IBVS mean", "IBVS mpj", "PBVS camera")
+
+
+def robustness_part(episodes: int, seed: int, out: Path, learned: dict[str, list[tuple[int, object]]]) -> str:
+    """Success and final error against one noise level at a time (``ibvs_gym.robustness``), on the
+    nominal tier's start poses; returns the markdown report, plots in robustness/plots/*.png."""
+    from ibvs_gym.report import robustness_curves
+    from ibvs_gym.robustness import AXES, curve, sweep
+
+    template = PointServoVectorEnv(1)
+    policies: dict[str, object] = {f"{n} (tuned on noisy)": tuned_policy(n, template, "noisy") for n in ROBUST_ANALYTIC}
+    policies.update({f"{algo} seed {seeds[0][0]}": seeds[0][1] for algo, seeds in learned.items()})
+    # all of them stateless (no continuous start among the analytic ones): act on running rows only
+    results = sweep(policies, episodes, EVAL_SEED_BASE + seed, live_only=True)
+    sections = []
+    for name, per_policy in results.items():
+        axis = AXES[name]
+        curves = {p: curve(levels) for p, levels in per_policy.items()}
+        rows = [
+            [p, *(f"{100 * s_:.0f} / {fmt(e_, '.2f')}" for s_, e_ in zip(*c, strict=True))] for p, c in curves.items()
+        ]
+        table = markdown(["policy", *(f"{axis.kwarg} = {lv:g}" for lv in axis.levels)], rows)
+        sections.append(f"## {axis.label}\n\nsuccess % / median final px error per level:\n\n{table}\n")
+        robustness_curves(curves, axis.levels, axis.label, out / "robustness" / "plots" / f"{name}.png")
+    report = (
+        f"# Robustness curves\n\ncommit {git_commit()}: {episodes} episodes per level and policy on the nominal "
+        f"tier's start poses (seeds {EVAL_SEED_BASE + seed} + i, the same at every level), one noise varied at a "
+        f"time with every other at zero (`ibvs_gym.robustness`); the analytic policies at their gains tuned on the "
+        f"noisy tier, the learned ones at their first training seed. Plots: `robustness/plots/*.png`; the "
+        f"rotation axis is `env/plots/success_vs_rotation.png`.\n\n" + "\n".join(sections)
+    )
+    print(report, flush=True)
+    write_text(out / "robustness" / "report.md", report)
+    return report
