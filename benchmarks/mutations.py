@@ -28,13 +28,13 @@ ENV_TESTS = ("tests/test_sensor_task.py", "tests/test_plant.py")
 #: exactly once) and is caught when the tests fail.
 MUTATIONS = [
     # the env's sensor, plant and task
-    ("latency ignored", "ibvs_gym/envs/plant.py", "        if lat > 0:\n", "        if False:\n", ENV_TESTS, ""),
+    ("latency ignored", "ibvs_gym/plants/actuator.py", "        if lat > 0:\n", "        if False:\n", ENV_TESTS, ""),
     ("pixel noise x10", "ibvs_gym/envs/sensor.py", "u += pixel_noise * normal(s, idx)", "u += 10.0 * pixel_noise * normal(s, idx)", ENV_TESTS, ""),
     ("intrinsics error dropped", "ibvs_gym/envs/sensor.py", "self.k_true * (1.0 + e * (2 * u[:, :4] - 1))", "self.k_true * (1.0 + 0.0 * e * (2 * u[:, :4] - 1))", ENV_TESTS, ""),
     ("dropout writes zeros instead of holding", "ibvs_gym/envs/sensor.py", "                visible[b, k] = 0.0\n                continue\n",
      "                visible[b, k] = 0.0\n                held_xy[b, k, 0] = 0.0\n                held_xy[b, k, 1] = 0.0\n                continue\n", ENV_TESTS, ""),
     ("depth bias x2", "ibvs_gym/envs/sensor.py", "z_est = Z * (1.0 + depth_bias[b, k])", "z_est = Z * (1.0 + 2.0 * depth_bias[b, k])", ENV_TESTS, ""),
-    ("sin -> cos in the target motion", "ibvs_gym/envs/plant.py", "twist_amp[b, j] * math.sin(phase)", "twist_amp[b, j] * math.cos(phase)", ENV_TESTS, ""),
+    ("sin -> cos in the target motion", "ibvs_gym/plants/camera.py", "twist_amp[b, j] * math.sin(phase)", "twist_amp[b, j] * math.cos(phase)", ENV_TESTS, ""),
     ("action-cost sign flipped", "ibvs_gym/envs/task.py", "terms[b, 3] = -action_cost * a2", "terms[b, 3] = action_cost * a2", ENV_TESTS, ""),
     ("fov_critical upper border removed", "ibvs_gym/envs/scenarios.py",
      "ok &= (border >= self.border_px[0]) & (border <= self.border_px[1])", "ok &= border >= self.border_px[0]", ENV_TESTS, ""),
@@ -123,8 +123,11 @@ def run(mutation: tuple[str, str, str, str, tuple[str, ...], str] | None, base: 
     env = {**os.environ, "PYTHONPATH": str(dest), "NUMBA_CACHE_DIR": str(dest / ".numba")}
     proc = subprocess.run(
         [sys.executable, "-m", "pytest", "-q", "-x", "-p", "no:cacheprovider", "-m", "not slow", *select, *tests],
-        cwd=dest, env=env, capture_output=True, text=True,
-    )  # fmt: skip
+        cwd=dest,
+        env=env,
+        capture_output=True,
+        text=True,
+    )
     lines = [line for line in proc.stdout.splitlines() if line.strip()]
     return name, proc.returncode == 0, lines[-1] if lines else proc.stderr[-200:]
 

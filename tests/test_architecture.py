@@ -149,3 +149,78 @@ def test_no_import_cycle_between_the_packages_modules():
 def test_the_cycle_check_sees_a_cycle():
     assert _cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
     assert _cycles({"a": {"b"}, "b": set()}) == []
+
+
+#: The floors, from the bottom: a module may import its own floor's and the floors below, never above.
+#: (The package's ``__init__`` is the entry, above them all: its ``load_policy`` reaches ``rl``.)
+FLOORS = (
+    ("_checks", "_numba", "_io"),
+    ("geometry",),
+    ("camera",),
+    ("features",),
+    ("controllers",),
+    ("sim",),
+    ("plants",),
+    ("arm",),
+    ("envs",),
+    ("policies",),
+    ("baselines", "evaluation", "stats", "report"),
+    ("tuning", "robustness"),
+    ("rl",),
+    ("benchmark",),
+)
+
+
+def _floor_violations(graph):
+    floor = {name: i for i, names in enumerate(FLOORS) for name in names}
+    out = []
+    for a, targets in graph.items():
+        pa = a.split(".")
+        if len(pa) < 2:
+            continue  # the package's entry
+        for b in targets:
+            pb = b.split(".")[1]
+            if pb != pa[1] and floor[pb] > floor[pa[1]]:
+                out.append(f"{a} -> {b}")
+    return out
+
+
+def test_every_package_stands_on_the_floors_below_it():
+    """No import runs back up (function-level imports included): the arm's plant once imported the envs'
+    actuator and ending reasons, a floor above it; both now live in ``plants``, below the arm and the envs."""
+    graph = _import_graph()
+    tops = {m.split(".")[1] for m in graph if m.count(".")}
+    assert tops == {name for names in FLOORS for name in names}, "a package without a floor"
+    assert not _floor_violations(graph)
+
+
+def test_the_floor_check_sees_an_upward_import():
+    assert _floor_violations({"ibvs_gym.arm.plant": {"ibvs_gym.envs.task"}}) == [
+        "ibvs_gym.arm.plant -> ibvs_gym.envs.task"
+    ]
+    assert not _floor_violations({"ibvs_gym.envs.core": {"ibvs_gym.plants.camera", "ibvs_gym.envs.task"}})
+
+
+def test_the_pre_commit_hooks_run_what_make_lint_runs():
+    """Each hook's command is one of ``make lint``'s, and every one of those has a hook."""
+    import re
+
+    import yaml
+
+    root = PACKAGE.parent
+    hooks = yaml.safe_load((root / ".pre-commit-config.yaml").read_text())["repos"][0]["hooks"]
+    make = (root / "Makefile").read_text()
+    lint = re.search(r"^lint:.*\n((?:\t.*\n)+)", make, re.M).group(1)
+    # the Makefile's "." is the whole tree; a hook is given the files to commit instead
+    commands = [re.sub(r" \.$", "", line.strip().replace("$(VENV)", ".venv")) for line in lint.splitlines()]
+    assert sorted(h["entry"] for h in hooks) == sorted(commands)
+    assert all(h["language"] == "system" for h in hooks)  # the lock file's tools, nothing downloaded
+
+
+def test_no_package_module_is_over_500_lines():
+    """A module that grows past this is a package waiting to happen (policies.py was 885 lines, the
+    benchmark's library 1,170 in a script)."""
+    long = {
+        str(p.relative_to(PACKAGE)): n for p in PACKAGE.rglob("*.py") if (n := len(p.read_text().splitlines())) > 500
+    }
+    assert not long, long

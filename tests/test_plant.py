@@ -63,3 +63,19 @@ def test_acceleration_limits_are_checked():
         for bad in (0.0, -1.0, float("nan"), "fast"):
             with pytest.raises((ValueError, TypeError), match=rf"^{name} "):
                 PointServoVectorEnv(1, **{name: bad})
+
+
+def test_both_plants_are_plants():
+    """The free-flying camera and the MuJoCo arm satisfy the one ``Plant`` protocol the env composes."""
+    import gymnasium as gym
+
+    from ibvs_gym.plants import Plant
+    from ibvs_gym.plants.camera import KinematicPlant
+
+    assert isinstance(KinematicPlant(2, np.zeros((4, 3)), np.ones(6), 0.04, 0), Plant)
+    arm = gym.make("ibvs_gym/ArmServo-v0")
+    try:
+        assert isinstance(arm.unwrapped.core.plant, Plant)
+    finally:
+        arm.close()
+    assert not isinstance(object(), Plant)

@@ -1,5 +1,5 @@
 """The eye-in-hand arm as a plant of the servo envs: the same three methods and state as
-``ibvs_gym.envs.plant.KinematicPlant`` (``reset_rows``, ``advance``, ``camera_points``, ``T_c_o``), so the
+``ibvs_gym.plants.camera.KinematicPlant`` (``reset_rows``, ``advance``, ``camera_points``, ``T_c_o``), so the
 sensor, the task, the observation and the action carry over unchanged.
 
 An action becomes a joint motion in four steps, per row:
@@ -33,9 +33,9 @@ import numpy as np
 
 from ibvs_gym.arm.kernels import dls_joint_velocities, singular_below, site_pose_in
 from ibvs_gym.arm.scene import JOINT_SPEED, JOINTS, T_W_FIXED_CAMERA, T_W_O, Scene, make_renderer, mujoco, site_pose
-from ibvs_gym.envs.plant import actuate
-from ibvs_gym.envs.task import REASONS
 from ibvs_gym.geometry import relative_poses, se3
+from ibvs_gym.plants import REASONS
+from ibvs_gym.plants.actuator import actuate
 
 JOINT_LIMIT, SINGULAR, COLLISION = (REASONS.index(r) for r in ("joint_limit", "singular", "collision"))
 #: About the joint configuration of the default desired pose, per configuration (elbow up; eye-in-hand
@@ -139,8 +139,9 @@ class MinkIK:
         self.range_limit.set_point = set_point
         target = site_pose(d, self.site) @ se3.exp(np.asarray(twist, dtype=np.float64) * self.h)
         self.task.set_target(self._mink.SE3.from_matrix(target))
-        return self._mink.solve_ik(self.configuration, [self.task], self.h, solver="daqp",
-                                   damping=self.damping**2, limits=self.limits)  # fmt: skip
+        return self._mink.solve_ik(
+            self.configuration, [self.task], self.h, solver="daqp", damping=self.damping**2, limits=self.limits
+        )
 
 
 def set_point_limit(model: mujoco.MjModel, margin: float) -> Any:
@@ -249,8 +250,9 @@ class ArmPlant:
         self._lo = m.jnt_range[:, 0] + _LIMIT_MARGIN
         self._hi = m.jnt_range[:, 1] - _LIMIT_MARGIN
         self.eye_in_hand = scene.configuration == "eye_in_hand"
-        self.q_home = self._ik(self._scratch, np.asarray(T_cd_o, dtype=np.float64),
-                               HOME if self.eye_in_hand else HOME_EYE_TO_HAND)  # fmt: skip
+        self.q_home = self._ik(
+            self._scratch, np.asarray(T_cd_o, dtype=np.float64), HOME if self.eye_in_hand else HOME_EYE_TO_HAND
+        )
 
     def _ik(self, d: mujoco.MjData, T_c_o: np.ndarray, q0: np.ndarray) -> np.ndarray:
         """The joint angles that put the target at T_c_o in the camera frame: the camera site at
@@ -326,8 +328,9 @@ class ArmPlant:
 
     def _actuate(self, action: np.ndarray) -> np.ndarray:
         """The kinematic plant's actuator (clip, latency, acceleration limits): the twist (B, 6)."""
-        actuate(np.ascontiguousarray(action, dtype=np.float64), self.queue, self.accel_step, self.prev_action,
-                self.applied)  # fmt: skip
+        actuate(
+            np.ascontiguousarray(action, dtype=np.float64), self.queue, self.accel_step, self.prev_action, self.applied
+        )
         return self.applied * self.limits
 
     def joint_velocities(self, d: mujoco.MjData, twist_c: np.ndarray) -> np.ndarray:

@@ -18,8 +18,13 @@ from ibvs_gym.geometry import se3
 
 def check_arm_options(mode: str, substeps: int, damping: float, features: str, ik: str = "dls") -> dict[str, Any]:
     """The arm envs' own arguments as ArmPlant's keyword arguments (it checks ``mode``, ``features``, ``ik``)."""
-    return {"mode": mode, "substeps": as_int(substeps, "substeps", low=1, high=100),
-            "damping": as_float(damping, "damping", low=0.0, high=1.0), "features": features, "ik": ik}  # fmt: skip
+    return {
+        "mode": mode,
+        "substeps": as_int(substeps, "substeps", low=1, high=100),
+        "damping": as_float(damping, "damping", low=0.0, high=1.0),
+        "features": features,
+        "ik": ik,
+    }
 
 
 def arm_core(
@@ -33,8 +38,9 @@ def arm_core(
         config = dataclasses.replace(config, T_o_e=se3.inverse(T_F_O))
     c = config
     scene = build_scene(c.camera, c.object_points, configuration=configuration)
-    plant = ArmPlant(batch, scene, c.object_points, c.limits, c.dt, c.noise.action_latency, c.accel_limits, c.T_cd_o,
-                     **options)  # fmt: skip
+    plant = ArmPlant(
+        batch, scene, c.object_points, c.limits, c.dt, c.noise.action_latency, c.accel_limits, c.T_cd_o, **options
+    )
     return config, ServoCore(c, batch, plant=plant)
 
 
@@ -106,8 +112,10 @@ class ArmServoEnv(PointServoEnv):
         **kwargs: Any,
     ) -> None:
         self._arm = check_arm_options(mode, substeps, damping, features, ik)
-        self._render_size = (as_int(render_width, "render_width", low=16, high=4096),
-                             as_int(render_height, "render_height", low=16, high=4096))  # fmt: skip
+        self._render_size = (
+            as_int(render_width, "render_width", low=16, high=4096),
+            as_int(render_height, "render_height", low=16, high=4096),
+        )
         self._renderer: Any = None
         super().__init__(render_mode=render_mode, **kwargs)
 
@@ -186,8 +194,10 @@ class ArmServoPixelsEnv(ArmServoEnv):
             raise ValueError(f"observation must be 'image' or 'dict', got {observation!r}")
         if not (isinstance(image_size, tuple | list) and len(image_size) == 2):
             raise ValueError(f"image_size must be (width, height), got {image_size!r}")
-        self._image = (as_int(image_size[0], "image_size", low=36, high=1024),
-                       as_int(image_size[1], "image_size", low=36, high=1024))  # fmt: skip
+        self._image = (
+            as_int(image_size[0], "image_size", low=36, high=1024),
+            as_int(image_size[1], "image_size", low=36, high=1024),
+        )
         self._observation = observation
         super().__init__(render_mode, **kwargs)
 
@@ -245,10 +255,18 @@ class ArmServoVectorEnv(PointServoVectorEnv):
     _configuration = "eye_in_hand"
 
     def __init__(
-        self, num_envs: int = 1, max_episode_steps: int | None = 250, autoreset_mode: Any = AutoresetMode.NEXT_STEP, *,
-        mode: str = "physics", substeps: int = 4, damping: float = 0.02, features: str = "projected", ik: str = "dls",
+        self,
+        num_envs: int = 1,
+        max_episode_steps: int | None = 250,
+        autoreset_mode: Any = AutoresetMode.NEXT_STEP,
+        *,
+        mode: str = "physics",
+        substeps: int = 4,
+        damping: float = 0.02,
+        features: str = "projected",
+        ik: str = "dls",
         **kwargs: Any,
-    ) -> None:  # fmt: skip
+    ) -> None:
         self._arm = check_arm_options(mode, substeps, damping, features, ik)
         super().__init__(num_envs, max_episode_steps, autoreset_mode, **kwargs)
 

@@ -2,8 +2,8 @@
 
 ``ServoCore`` holds B independent episodes and is composed of three parts, each in its own module:
 
-- a plant (``plant.KinematicPlant``): the camera and target poses, the actuator (clip, latency,
-  scaling) and the integration;
+- a plant (``ibvs_gym.plants.Plant``: ``plants.camera.KinematicPlant``, or the arm's): the camera and
+  target poses, the actuator (clip, latency, scaling) and the integration;
 - a sensor (``sensor.PointSensor``): projection, pixel and depth noise, dropout, believed intrinsics,
   and the observation it writes through the ``layout.ObservationLayout``;
 - a task (``task.ServoTask``): errors, success, failure and the reward with its weights.
@@ -18,18 +18,18 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 
 from ibvs_gym._checks import as_array, as_batch, as_float, as_int, as_pose, check_object_points, check_poses
 from ibvs_gym.camera import PinholeCamera
 from ibvs_gym.envs.layout import ObservationLayout
-from ibvs_gym.envs.plant import KinematicPlant
 from ibvs_gym.envs.scenarios import MOTION_DRAWS, Noise, Tier, get_tier
 from ibvs_gym.envs.sensor import PointSensor
-from ibvs_gym.envs.task import REASONS, RewardWeights, ServoTask
+from ibvs_gym.envs.task import RewardWeights, ServoTask
 from ibvs_gym.geometry import transform_points
+from ibvs_gym.plants import REASONS, Plant
+from ibvs_gym.plants.camera import KinematicPlant
 from ibvs_gym.sim.kinematic import desired_features, square_target
 
 DEFAULT_T_CD_O = np.array([[1.0, 0, 0, 0], [0, 1.0, 0, 0], [0, 0, 1.0, 0.75], [0, 0, 0, 1.0]])
@@ -125,13 +125,16 @@ class TaskConfig:
         if not cam.in_view(cam.to_pixels(xy_star)).all():
             raise ValueError("desired_pose: the target is not entirely in the image at the desired pose")
         dt = as_float(dt, "dt", low=1e-6, high=10.0, unit="s")  # from 1 us: 1/dt (the render fps) stays finite
-        success_tolerance_px = as_float(success_tolerance_px, "success_tolerance_px", low=0.0, high=1e4,
-                                        low_open=True, unit="px")  # fmt: skip
+        success_tolerance_px = as_float(
+            success_tolerance_px, "success_tolerance_px", low=0.0, high=1e4, low_open=True, unit="px"
+        )
         max_linear = as_float(max_linear, "max_linear", low=0.0, high=1e3, low_open=True, unit="m/s")
         max_angular = as_float(max_angular, "max_angular", low=0.0, high=1e3, low_open=True, unit="rad/s")
         accel = {}
-        for name, value, unit in (("max_linear_accel", max_linear_accel, "m/s^2"),
-                                  ("max_angular_accel", max_angular_accel, "rad/s^2")):  # fmt: skip
+        for name, value, unit in (
+            ("max_linear_accel", max_linear_accel, "m/s^2"),
+            ("max_angular_accel", max_angular_accel, "rad/s^2"),
+        ):
             accel[name] = None if value is None else as_float(value, name, low=0.0, high=1e6, low_open=True, unit=unit)
         t = get_tier(tier)
         overrides = {
@@ -230,7 +233,7 @@ class TrueState:
 class ServoCore:
     """B episodes of the servo task (see the module docstring)."""
 
-    def __init__(self, config: TaskConfig, batch: int, plant: Any = None) -> None:
+    def __init__(self, config: TaskConfig, batch: int, plant: Plant | None = None) -> None:
         self.cfg = c = config
         self.B = b = int(batch)
         cam = c.camera
@@ -240,11 +243,11 @@ class ServoCore:
         self.limits = c.limits
         self.layout = c.layout
         # another plant (the MuJoCo arm) has the same methods, and a ``failure`` (B,) of its own reasons
-        self.plant = plant or KinematicPlant(b, c.object_points, c.limits, c.dt, c.noise.action_latency,
-                                             c.accel_limits)  # fmt: skip
+        self.plant = plant or KinematicPlant(b, c.object_points, c.limits, c.dt, c.noise.action_latency, c.accel_limits)
         self.sensor = PointSensor(b, cam, c.noise, self.layout, c.xy_bound, c.z_max, self.uv_star, z_star)
-        self.task = ServoTask(b, cam, self.uv_star, c.success_tolerance_px, c.z_min, c.z_max, c.reward_weights,
-                              c.terminate_on_success)  # fmt: skip
+        self.task = ServoTask(
+            b, cam, self.uv_star, c.success_tolerance_px, c.z_min, c.z_max, c.reward_weights, c.terminate_on_success
+        )
         self.obs = np.zeros((b, self.layout.dim), dtype=np.float32)
         self.initial_T_c_o = np.tile(np.eye(4), (b, 1, 1))
         self._all_rows = np.arange(b, dtype=np.int64)
@@ -313,8 +316,10 @@ class ServoCore:
         self.task.failure_reasons(P, reason)
         if reason.any():
             why = REASONS[int(reason[np.flatnonzero(reason)[0]])].replace("_", " ")
-            raise ValueError(f"options['T_c_o']: the start fails at once ({why}); choose a pose with the "
-                             f"target in view, {self.cfg.z_min} to {self.cfg.z_max} m away")  # fmt: skip
+            raise ValueError(
+                f"options['T_c_o']: the start fails at once ({why}); choose a pose with the "
+                f"target in view, {self.cfg.z_min} to {self.cfg.z_max} m away"
+            )
 
     def _observe(self, rows: np.ndarray) -> None:
         p = self.plant

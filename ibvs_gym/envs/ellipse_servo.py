@@ -24,7 +24,7 @@ from gymnasium.vector.utils import batch_space
 
 from ibvs_gym._checks import as_float
 from ibvs_gym.envs.core import ServoCore, TaskConfig
-from ibvs_gym.envs.line_servo import block_slices, fit_plane
+from ibvs_gym.envs.mapped import block_slices, fit_plane
 from ibvs_gym.envs.point_servo import PointServoEnv
 from ibvs_gym.envs.vector import PointServoVectorEnv
 from ibvs_gym.features.ellipses import circle_ellipse

@@ -31,12 +31,20 @@ import numpy as np
 from gymnasium import spaces
 
 from ibvs_gym.envs.core import TaskConfig
-from ibvs_gym.envs.line_servo import MappedVectorEnv, block_slices, fit_plane
+from ibvs_gym.envs.mapped import MappedVectorEnv, block_slices, fit_plane
 from ibvs_gym.envs.point_servo import PointServoEnv
 from ibvs_gym.features.moments import MIN_AREA, moment_features, polygon_moments
 
-MOMENT_BLOCKS = ("features", "features_star", "moments", "moments_star", "plane", "plane_star", "visible",
-                 "prev_action")  # fmt: skip
+MOMENT_BLOCKS = (
+    "features",
+    "features_star",
+    "moments",
+    "moments_star",
+    "plane",
+    "plane_star",
+    "visible",
+    "prev_action",
+)
 #: the raw moments observed: every m_pq with p + q <= MOMENT_ORDER (what the features' matrix needs)
 MOMENT_ORDER = 4
 PQ = tuple((p, q) for p in range(MOMENT_ORDER + 1) for q in range(MOMENT_ORDER + 1 - p))
@@ -54,10 +62,12 @@ class MomentObservation:
         b, z_max = config.xy_bound, config.z_max
         big = np.float32(1e6)  # the features and moments are finite but have no tight bound
         d = 2.0 * z_max * np.sqrt(1.0 + 2.0 * b * b)
-        self.low = np.concatenate([np.full(2 * 6 + 2 * len(PQ), -big), [-1, -1, -1, -d] * 2, np.zeros(n),
-                                   -np.ones(6)]).astype(np.float32)  # fmt: skip
-        self.high = np.concatenate([np.full(2 * 6 + 2 * len(PQ), big), [1, 1, 1, 0] * 2, np.ones(n),
-                                    np.ones(6)]).astype(np.float32)  # fmt: skip
+        self.low = np.concatenate(
+            [np.full(2 * 6 + 2 * len(PQ), -big), [-1, -1, -1, -d] * 2, np.zeros(n), -np.ones(6)]
+        ).astype(np.float32)
+        self.high = np.concatenate(
+            [np.full(2 * 6 + 2 * len(PQ), big), [1, 1, 1, 0] * 2, np.ones(n), np.ones(6)]
+        ).astype(np.float32)
         self._cache: tuple[np.ndarray, ...] | None = None  # the desired blocks' values (``_desired``)
 
     def space(self) -> spaces.Box:
@@ -103,8 +113,14 @@ class MomentObservation:
         cached = self._cache is not None and self._cache[0].shape == key.shape
         rows = np.flatnonzero((key != self._cache[0]).any(axis=-1)) if cached else np.arange(len(key))
         if not cached:
-            self._cache = (key.copy(), np.zeros((len(key), 4)), np.zeros(len(key)), np.zeros(len(key)),
-                           np.zeros((len(key), 6)), np.zeros((len(key), len(PQ))))  # fmt: skip
+            self._cache = (
+                key.copy(),
+                np.zeros((len(key), 4)),
+                np.zeros(len(key)),
+                np.zeros(len(key)),
+                np.zeros((len(key), 6)),
+                np.zeros((len(key), len(PQ))),
+            )
         c = self._cache
         if rows.size:
             plane_star = fit_plane(xy_star[rows], z_star[rows])
@@ -119,8 +135,9 @@ class MomentObservation:
         p = self.layout.split(np.asarray(point_obs, dtype=np.float64))
         plane_star, a_star, z_star, f_star, m_star = self._desired(p["xy_star"], p["z_star"])
         f, m = self._region(p["xy"], a_star, z_star)
-        out = np.concatenate([f, f_star, m, m_star, fit_plane(p["xy"], p["z"]), plane_star, p["visible"],
-                              p["prev_action"]], axis=-1)  # fmt: skip
+        out = np.concatenate(
+            [f, f_star, m, m_star, fit_plane(p["xy"], p["z"]), plane_star, p["visible"], p["prev_action"]], axis=-1
+        )
         return np.clip(out, self.low, self.high).astype(np.float32)
 
 

@@ -145,9 +145,14 @@ class PhotometricServoEnv(_PlaneImagesAttributes, PointServoEnv):
     """
 
     def __init__(
-        self, *args: Any, image_width: int = 84, image_height: int = 84, renderer: str = "opencv",
-        image_noise: float = 0.0, **kwargs: Any,
-    ) -> None:  # fmt: skip
+        self,
+        *args: Any,
+        image_width: int = 84,
+        image_height: int = 84,
+        renderer: str = "opencv",
+        image_noise: float = 0.0,
+        **kwargs: Any,
+    ) -> None:
         self._image_args = (image_width, image_height, renderer, image_noise)
         self._noise: np.random.Generator | None = None
         self._new_episode = False  # the next observation is an episode's first: draw its noise generator
@@ -177,9 +182,15 @@ class PhotometricServoVectorEnv(_PlaneImagesAttributes, PointServoVectorEnv):
     and PhotometricServoEnv's image arguments."""
 
     def __init__(
-        self, num_envs: int = 1, *args: Any, image_width: int = 84, image_height: int = 84,
-        renderer: str = "opencv", image_noise: float = 0.0, **kwargs: Any,
-    ) -> None:  # fmt: skip
+        self,
+        num_envs: int = 1,
+        *args: Any,
+        image_width: int = 84,
+        image_height: int = 84,
+        renderer: str = "opencv",
+        image_noise: float = 0.0,
+        **kwargs: Any,
+    ) -> None:
         super().__init__(num_envs, *args, **kwargs)
         self.images = PlaneImages(self.config, image_width, image_height, renderer, image_noise)
         self._noise: list[np.random.Generator | None] = [None] * self.num_envs

@@ -13,7 +13,8 @@ from ibvs_gym._checks import as_array, as_float, as_int
 from ibvs_gym.camera import PinholeCamera
 from ibvs_gym.envs import render
 from ibvs_gym.envs.core import ServoCore, TaskConfig, TrueState
-from ibvs_gym.envs.task import REASONS, TERMS
+from ibvs_gym.envs.task import TERMS
+from ibvs_gym.plants import REASONS
 
 
 def _info(core: ServoCore, i: int) -> dict[str, Any]:
@@ -157,14 +158,29 @@ class PointServoEnv(gym.Env):
         render_scale: float = 0.5,
     ) -> None:
         self._config = TaskConfig.build(
-            camera=camera, object_points=object_points, n_points=n_points, desired_pose=desired_pose, dt=dt,
-            max_linear=max_linear, max_angular=max_angular, success_tolerance_px=success_tolerance_px, tier=tier,
-            pixel_noise=pixel_noise, depth_bias=depth_bias, depth_scale=depth_scale, depth_noise=depth_noise,
-            intrinsics_error=intrinsics_error, action_latency=action_latency, feature_dropout=feature_dropout,
-            terminate_on_success=self._terminate_on_success, success_bonus=success_bonus,
-            failure_penalty=failure_penalty, action_cost=action_cost,
-            max_linear_accel=max_linear_accel, max_angular_accel=max_angular_accel,
-        )  # fmt: skip
+            camera=camera,
+            object_points=object_points,
+            n_points=n_points,
+            desired_pose=desired_pose,
+            dt=dt,
+            max_linear=max_linear,
+            max_angular=max_angular,
+            success_tolerance_px=success_tolerance_px,
+            tier=tier,
+            pixel_noise=pixel_noise,
+            depth_bias=depth_bias,
+            depth_scale=depth_scale,
+            depth_noise=depth_noise,
+            intrinsics_error=intrinsics_error,
+            action_latency=action_latency,
+            feature_dropout=feature_dropout,
+            terminate_on_success=self._terminate_on_success,
+            success_bonus=success_bonus,
+            failure_penalty=failure_penalty,
+            action_cost=action_cost,
+            max_linear_accel=max_linear_accel,
+            max_angular_accel=max_angular_accel,
+        )
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             human = " ('human': gym.make(..., render_mode='human') adds gymnasium's HumanRendering; needs pygame)"
             raise ValueError(

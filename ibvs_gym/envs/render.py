@@ -77,8 +77,11 @@ def _polylines(path: np.ndarray) -> list[np.ndarray]:
     """The runs of drawable positions of one point's (k, 2) path, in cv2's fixed point."""
     ok = _valid(path)
     breaks = np.flatnonzero(np.diff(ok.astype(np.int8)) != 0) + 1
-    return [_fixed(run) for run, good in zip(np.split(path, breaks), np.split(ok, breaks), strict=True)
-            if good[0] and len(run) > 1]  # fmt: skip
+    return [
+        _fixed(run)
+        for run, good in zip(np.split(path, breaks), np.split(ok, breaks), strict=True)
+        if good[0] and len(run) > 1
+    ]
 
 
 def frame(
@@ -131,13 +134,22 @@ def frame(
 
 def episode_frame(core: ServoCore, row: int, trails: Trails, scale: float) -> np.ndarray:
     """The frame of episode ``row`` of an env's core: true pixels, its trail and its overlay."""
-    from ibvs_gym.envs.task import REASONS
+    from ibvs_gym.plants import REASONS
 
     task, cam = core.task, core.cfg.camera
     status = "converged" if task.success[row] else REASONS[task.reason[row]].replace("_", " ")
     step, error = int(core.plant.step_count[row]), float(task.pixel_error[row])
-    return frame(cam.width, cam.height, scale, core.uv_star, core.true_pixels(row), trails.of(row),
-                 step=step, pixel_error=error, status=status)  # fmt: skip
+    return frame(
+        cam.width,
+        cam.height,
+        scale,
+        core.uv_star,
+        core.true_pixels(row),
+        trails.of(row),
+        step=step,
+        pixel_error=error,
+        status=status,
+    )
 
 
 def _overlay(canvas: np.ndarray, step: int | None, pixel_error: float | None, status: str) -> None:
@@ -151,8 +163,16 @@ def _overlay(canvas: np.ndarray, step: int | None, pixel_error: float | None, st
     if status:
         rows.append((status, DESIRED if status == "converged" else CURRENT))
     for k, (text, color) in enumerate(rows):
-        cv2.putText(canvas, text, (6, 4 + line_h * (k + 1) - line_h // 4), cv2.FONT_HERSHEY_SIMPLEX, font_scale,
-                    color, 1, cv2.LINE_AA)  # fmt: skip
+        cv2.putText(
+            canvas,
+            text,
+            (6, 4 + line_h * (k + 1) - line_h // 4),
+            cv2.FONT_HERSHEY_SIMPLEX,
+            font_scale,
+            color,
+            1,
+            cv2.LINE_AA,
+        )
 
 
 def grid(frames: Sequence[np.ndarray], columns: int | None = None, gap: int = 2) -> np.ndarray:

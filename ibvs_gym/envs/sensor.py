@@ -209,7 +209,31 @@ class PointSensor:
         """Sense the rows' points (B, N, 3) at their step counts and write their observations (B, dim);
         ``measured``: detected pixels (B, N, 2) and found flags (B, N) replacing the projection."""
         uv, found = (self._no_uv, self._no_found) if measured is None else measured
-        sense(rows, points_c, self.k_true, self.k_believed, self.seed, step, self.depth_bias, self._noise,
-              self._bounds, self.held_xy, self.held_z, self.visible, uv, found, measured is not None)  # fmt: skip
-        write_observation(rows, self._offsets, self.held_xy, self.xy_star_obs, self.held_z, self.z_star,
-                          self.visible, prev_action, obs)  # fmt: skip
+        sense(
+            rows,
+            points_c,
+            self.k_true,
+            self.k_believed,
+            self.seed,
+            step,
+            self.depth_bias,
+            self._noise,
+            self._bounds,
+            self.held_xy,
+            self.held_z,
+            self.visible,
+            uv,
+            found,
+            measured is not None,
+        )
+        write_observation(
+            rows,
+            self._offsets,
+            self.held_xy,
+            self.xy_star_obs,
+            self.held_z,
+            self.z_star,
+            self.visible,
+            prev_action,
+            obs,
+        )

@@ -110,8 +110,9 @@ class StereoObservation:
     def __call__(self, core: ServoCore, rows: slice | np.ndarray = slice(None)) -> np.ndarray:
         r = core.sensor.right_obs[rows]
         lay = self.layout
-        return np.concatenate([core.obs[rows], r[:, lay.slice("xy")], r[:, lay.slice("xy_star")],
-                               r[:, lay.slice("visible")]], axis=-1)  # fmt: skip
+        return np.concatenate(
+            [core.obs[rows], r[:, lay.slice("xy")], r[:, lay.slice("xy_star")], r[:, lay.slice("visible")]], axis=-1
+        )
 
     def split(self, obs: np.ndarray) -> dict[str, np.ndarray]:
         """The left camera's blocks (PointServo's names, xy as (..., n, 2)) and the right's (xy_r, xy_r_star

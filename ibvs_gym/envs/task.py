@@ -25,8 +25,6 @@ from ibvs_gym.camera import PinholeCamera
 
 # Failure reasons (0 = none), in order of precedence.
 NONE, BEHIND_CAMERA, TOO_CLOSE, TOO_FAR, OUT_OF_VIEW = 0, 1, 2, 3, 4
-#: The failure reasons (index 0: none); the last three are the arm plant's (``ibvs_gym.arm.plant``).
-REASONS = ("", "behind_camera", "too_close", "too_far", "out_of_view", "joint_limit", "singular", "collision")
 #: The reward terms, in the order of ``ServoTask.terms``'s columns (``info["reward_<term>"]``).
 TERMS = ("progress", "success", "failure", "action")
 
@@ -194,15 +192,33 @@ class ServoTask:
 
     def assess(self, rows: np.ndarray, points_c: np.ndarray) -> None:
         """Errors, depth and failure reason of ``rows`` from their points in the camera frames (B, N, 3)."""
-        assess(rows, points_c, self.k_true, self.uv_star, self._limits, self.pixel_error, self.pixel_error_max,
-               self.depth, self.reason)  # fmt: skip
+        assess(
+            rows,
+            points_c,
+            self.k_true,
+            self.uv_star,
+            self._limits,
+            self.pixel_error,
+            self.pixel_error_max,
+            self.depth,
+            self.reason,
+        )
 
     def failure_reasons(self, points_c: np.ndarray, reason: np.ndarray) -> None:
         """The failure reason (k,) of k camera-frame point sets (k, N, 3), without touching the rows."""
         k = points_c.shape[0]
         scratch = np.zeros(k)
-        assess(np.arange(k, dtype=np.int64), points_c, self.k_true, self.uv_star, self._limits, scratch.copy(),
-               scratch.copy(), scratch.copy(), reason)  # fmt: skip
+        assess(
+            np.arange(k, dtype=np.int64),
+            points_c,
+            self.k_true,
+            self.uv_star,
+            self._limits,
+            scratch.copy(),
+            scratch.copy(),
+            scratch.copy(),
+            reason,
+        )
 
     def start_rows(self, rows: np.ndarray) -> None:
         """After ``assess`` at a reset: no reward yet, the error is the progress reference."""
@@ -214,6 +230,17 @@ class ServoTask:
 
     def score(self, prev_action: np.ndarray) -> None:
         """After ``assess`` of every row at a step: reward terms, reward, success and termination."""
-        rewards(self.pixel_error, self.pixel_error_max, self.prev_error, self.reason, prev_action, self.tolerance,
-                self._weights, self.terminate_on_success, self.terms, self.reward, self.success,
-                self.terminated)  # fmt: skip
+        rewards(
+            self.pixel_error,
+            self.pixel_error_max,
+            self.prev_error,
+            self.reason,
+            prev_action,
+            self.tolerance,
+            self._weights,
+            self.terminate_on_success,
+            self.terms,
+            self.reward,
+            self.success,
+            self.terminated,
+        )

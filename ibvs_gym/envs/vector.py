@@ -22,7 +22,8 @@ from ibvs_gym._checks import as_array, as_float, as_int
 from ibvs_gym.camera import PinholeCamera
 from ibvs_gym.envs.core import ServoCore, TaskConfig, TrueState
 from ibvs_gym.envs.render import Trails, episode_frame
-from ibvs_gym.envs.task import REASONS, TERMS
+from ibvs_gym.envs.task import TERMS
+from ibvs_gym.plants import REASONS
 
 _REASONS = np.array(REASONS, dtype=object)
 
@@ -95,20 +96,37 @@ class PointServoVectorEnv(VectorEnv):
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         self.config = TaskConfig.build(
-            camera=camera, object_points=object_points, n_points=n_points, desired_pose=desired_pose, dt=dt,
-            max_linear=max_linear, max_angular=max_angular, success_tolerance_px=success_tolerance_px,
-            tier=self._default_tier if tier is None else tier, pixel_noise=pixel_noise, depth_bias=depth_bias,
+            camera=camera,
+            object_points=object_points,
+            n_points=n_points,
+            desired_pose=desired_pose,
+            dt=dt,
+            max_linear=max_linear,
+            max_angular=max_angular,
+            success_tolerance_px=success_tolerance_px,
+            tier=self._default_tier if tier is None else tier,
+            pixel_noise=pixel_noise,
+            depth_bias=depth_bias,
             depth_scale=depth_scale,
-            depth_noise=depth_noise, intrinsics_error=intrinsics_error, action_latency=action_latency,
-            feature_dropout=feature_dropout, terminate_on_success=self._terminate_on_success,
-            success_bonus=success_bonus, failure_penalty=failure_penalty, action_cost=action_cost,
-            max_linear_accel=max_linear_accel, max_angular_accel=max_angular_accel,
-        )  # fmt: skip
+            depth_noise=depth_noise,
+            intrinsics_error=intrinsics_error,
+            action_latency=action_latency,
+            feature_dropout=feature_dropout,
+            terminate_on_success=self._terminate_on_success,
+            success_bonus=success_bonus,
+            failure_penalty=failure_penalty,
+            action_cost=action_cost,
+            max_linear_accel=max_linear_accel,
+            max_angular_accel=max_angular_accel,
+        )
         render_scale = as_float(render_scale, "render_scale", low=0.0, high=4.0, low_open=True)
         if round(min(self.config.camera.width, self.config.camera.height) * render_scale) < 16:
             raise ValueError(f"render_scale: {render_scale!r} makes frames smaller than 16 px")
-        self.metadata = {**self.metadata, "autoreset_mode": self.autoreset_mode,
-                         "render_fps": round(1.0 / self.config.dt)}  # fmt: skip
+        self.metadata = {
+            **self.metadata,
+            "autoreset_mode": self.autoreset_mode,
+            "render_fps": round(1.0 / self.config.dt),
+        }
         self.num_envs = int(num_envs)
         self.max_episode_steps = None if max_episode_steps is None else int(max_episode_steps)
         self.render_mode, self.render_scale = render_mode, float(render_scale)

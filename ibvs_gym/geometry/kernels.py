@@ -193,21 +193,22 @@ def right_multiply(a: np.ndarray, b: np.ndarray, tmp: np.ndarray) -> None:
 
 
 @njit
+def move_in_body_frame(t: np.ndarray, xi: np.ndarray, step: np.ndarray, tmp: np.ndarray) -> None:
+    """t <- t @ exp(xi) for a 4x4 pose and a twist times dt xi (6,) (``step``, ``tmp``: 4x4 scratch): the
+    one integration step of every camera and target (the simulator's and the envs' plants)."""
+    se3_exp_into(xi, step)
+    right_multiply(t, step, tmp)
+
+
+@njit
 def integrate_body(t_w_c: np.ndarray, twist: np.ndarray, dt: float) -> np.ndarray:
     """(B, 4, 4) poses moved in their own frame: T_w_c @ exp(twist * dt)."""
-    out = np.empty_like(t_w_c)
+    out = t_w_c.copy()
     step = np.empty((4, 4))
+    tmp = np.empty((4, 4))
     xi = np.empty(6)
     for b in range(t_w_c.shape[0]):
         for j in range(6):
             xi[j] = twist[b, j] * dt
-        se3_exp_into(xi, step)
-        for i in range(4):
-            for j in range(4):
-                out[b, i, j] = (
-                    t_w_c[b, i, 0] * step[0, j]
-                    + t_w_c[b, i, 1] * step[1, j]
-                    + t_w_c[b, i, 2] * step[2, j]
-                    + t_w_c[b, i, 3] * step[3, j]
-                )
+        move_in_body_frame(out[b], xi, step, tmp)
     return out

@@ -6,7 +6,7 @@ camera frame, ``T_w_c <- T_w_c @ se3.exp(twist * dt)``; the target pose ``T_w_o`
 target twist is given. Everything is batched over B independent cameras, and the same code serves a
 single camera (B = 1).
 
-The environments do not step this class: their plant (``ibvs_gym.envs.plant``) clips and scales a
+The environments do not step this class: their plant (``ibvs_gym.plants.camera``) clips and scales a
 normalized action instead of saturating a twist, delays it by the action latency and moves the target
 along a sinusoidal twist, but it integrates with the same compiled kernel
 (``ibvs_gym.geometry.kernels.se3_exp_into``), and ``tests/test_plant.py`` shows that the two give the
@@ -255,8 +255,18 @@ def run_servo(
     if lead != ():
         raise ValueError(f"T_c_o must be one (4, 4) transform (run_servo_batch takes several), got {np.shape(T_c_o)}")
     limits = {"max_linear": max_linear, "max_angular": max_angular}
-    return run_servo_batch(controller, object_points, t_c_o, T_cd_o, dt=dt, tol=tol, max_iterations=max_iterations,
-                           max_depth=max_depth, camera=camera, **limits)[0]  # fmt: skip
+    return run_servo_batch(
+        controller,
+        object_points,
+        t_c_o,
+        T_cd_o,
+        dt=dt,
+        tol=tol,
+        max_iterations=max_iterations,
+        max_depth=max_depth,
+        camera=camera,
+        **limits,
+    )[0]
 
 
 def run_servo_batch(
@@ -331,18 +341,20 @@ def run_servo_batch(
     results = []
     for b in range(B):
         centres = np.array([p[:3, 3] for p in poses[b]])
-        results.append(ServoResult(
-            converged=reason[b] == "converged",
-            reason=str(reason[b]),
-            iterations=len(twists[b]),
-            final_error=errors[b][-1] if errors[b] else math.nan,
-            errors=np.array(errors[b]),
-            poses=np.array(poses[b]),
-            twists=np.array(twists[b]).reshape(-1, 6),
-            min_depth=float(zmin[b]),
-            max_depth=float(zmax[b]),
-            path_length=float(np.linalg.norm(np.diff(centres, axis=0), axis=1).sum()),
-            straight_line=float(np.linalg.norm(centres[-1] - centres[0])),
-            xy=np.array(xys[b]).reshape(-1, sim.object_points.shape[0], 2),
-        ))  # fmt: skip
+        results.append(
+            ServoResult(
+                converged=reason[b] == "converged",
+                reason=str(reason[b]),
+                iterations=len(twists[b]),
+                final_error=errors[b][-1] if errors[b] else math.nan,
+                errors=np.array(errors[b]),
+                poses=np.array(poses[b]),
+                twists=np.array(twists[b]).reshape(-1, 6),
+                min_depth=float(zmin[b]),
+                max_depth=float(zmax[b]),
+                path_length=float(np.linalg.norm(np.diff(centres, axis=0), axis=1).sum()),
+                straight_line=float(np.linalg.norm(centres[-1] - centres[0])),
+                xy=np.array(xys[b]).reshape(-1, sim.object_points.shape[0], 2),
+            )
+        )
     return results
