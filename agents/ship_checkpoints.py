@@ -31,15 +31,18 @@ def _wall_s(run: Path) -> float:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--results", type=Path, nargs="+", required=True,
-                        help="the JSON files written by agents/sweep.py --out")  # fmt: skip
+    parser.add_argument(
+        "--results", type=Path, nargs="+", required=True, help="the JSON files written by agents/sweep.py --out"
+    )
     parser.add_argument("--dest", type=Path, default=Path("checkpoints/PointServo-v0"))
     args = parser.parse_args(argv)
     entries = []
     results = [r for path in args.results for r in json.loads(path.read_text())]
     # every run from a clean commit before anything is written
-    commits = [check_clean_commit((Path(r["run"]) / "git_commit.txt").read_text().strip(), f"{r['run']}/git_commit.txt")
-               for r in results]  # fmt: skip
+    commits = [
+        check_clean_commit((Path(r["run"]) / "git_commit.txt").read_text().strip(), f"{r['run']}/git_commit.txt")
+        for r in results
+    ]
     for r, commit in zip(results, commits, strict=True):
         run = Path(r["run"])
         model, cfg = load_run(run)
@@ -52,29 +55,31 @@ def main(argv: list[str] | None = None) -> int:
         name = f"{algo}_seed{r['seed']}"
         save_policy(model.policy, args.dest / f"{name}.safetensors", args.dest / f"{name}.json")
         shutil.copyfile(run / "learning_curve.csv", args.dest / f"{name}_learning_curve.csv")
-        entries.append({
-            "weights": f"{name}.safetensors",
-            "description": f"{name}.json",
-            "algo": algo,
-            "seed": int(r["seed"]),
-            "config": r["config"],
-            "env_id": cfg.env_id,
-            "env_kwargs": cfg.env_kwargs,
-            "tiers": cfg.tiers,
-            "policy": cfg.ppo.policy,
-            "policy_class": type(model.policy).__name__,
-            "residual": cfg.residual,
-            "residual_scale": cfg.residual_scale,
-            "residual_base": cfg.residual_base,
-            "residual_gain": cfg.residual_gain,
-            "validation_tier": cfg.validation_tier,
-            "timesteps": int(model.num_timesteps),
-            "validation_success": r["success"],
-            "command": f"{TRAIN} --env {cfg.env_id} --config {r['config']} --seed {r['seed']}",
-            "commit": commit,
-            "wall_s": _wall_s(run),
-            "learning_curve": f"{name}_learning_curve.csv",
-        })  # fmt: skip
+        entries.append(
+            {
+                "weights": f"{name}.safetensors",
+                "description": f"{name}.json",
+                "algo": algo,
+                "seed": int(r["seed"]),
+                "config": r["config"],
+                "env_id": cfg.env_id,
+                "env_kwargs": cfg.env_kwargs,
+                "tiers": cfg.tiers,
+                "policy": cfg.ppo.policy,
+                "policy_class": type(model.policy).__name__,
+                "residual": cfg.residual,
+                "residual_scale": cfg.residual_scale,
+                "residual_base": cfg.residual_base,
+                "residual_gain": cfg.residual_gain,
+                "validation_tier": cfg.validation_tier,
+                "timesteps": int(model.num_timesteps),
+                "validation_success": r["success"],
+                "command": f"{TRAIN} --env {cfg.env_id} --config {r['config']} --seed {r['seed']}",
+                "commit": commit,
+                "wall_s": _wall_s(run),
+                "learning_curve": f"{name}_learning_curve.csv",
+            }
+        )
     write_text(args.dest / "manifest.json", json.dumps({"checkpoints": entries}, indent=1) + "\n")
     print(f"shipped {len(entries)} policies to {args.dest}")
     return 0

@@ -29,16 +29,35 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--workers", type=int, default=2, help="parallel jobs (local processes or local Ray)")
     parser.add_argument("--address", default=None, help="Ray address, or 'local' for a local Ray instance")
     parser.add_argument("--out", type=Path, default=None, help="write the results as JSON here")
-    parser.add_argument("--progress-every", type=float, default=5.0,
-                        help="seconds between each running job's progress lines (default 5)")  # fmt: skip
-    parser.add_argument("--resume", action="store_true",
-                        help="reuse the runs folder's runs of these configs and seeds: finished ones give their "
-                             "result, unfinished ones resume from their last checkpoint (after a kill)")  # fmt: skip
+    parser.add_argument(
+        "--progress-every",
+        type=float,
+        default=5.0,
+        help="seconds between each running job's progress lines (default 5)",
+    )
+    parser.add_argument(
+        "--resume",
+        action="store_true",
+        help="reuse the runs folder's runs of these configs and seeds: finished ones give their "
+        "result, unfinished ones resume from their last checkpoint (after a kill)",
+    )
     args = parser.parse_args(argv)
     if not args.progress_every > 0:
         parser.error(f"--progress-every must be > 0 seconds, got {args.progress_every}")
-    jobs = [Job(str(c), args.env, s, str(args.runs_dir), args.total_timesteps, args.eval_episodes, args.progress_every,
-                args.resume) for c in args.configs for s in args.seeds]  # fmt: skip
+    jobs = [
+        Job(
+            str(c),
+            args.env,
+            s,
+            str(args.runs_dir),
+            args.total_timesteps,
+            args.eval_episodes,
+            args.progress_every,
+            args.resume,
+        )
+        for c in args.configs
+        for s in args.seeds
+    ]
     try:
         results = sweep(jobs, args.address, args.workers, report=lambda line: print(line, flush=True))
     except SweepInterrupted as stop:

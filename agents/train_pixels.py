@@ -23,9 +23,22 @@ from typing import Any
 
 import numpy as np
 
-KEYS = {"env_id": str, "env_kwargs": dict, "total_timesteps": int, "n_envs": int, "n_steps": int, "batch_size": int,
-        "n_epochs": int, "learning_rate": float, "gamma": float, "gae_lambda": float, "clip_range": float,
-        "ent_coef": float, "log_std_init": float, "eval_episodes": int}  # fmt: skip
+KEYS = {
+    "env_id": str,
+    "env_kwargs": dict,
+    "total_timesteps": int,
+    "n_envs": int,
+    "n_steps": int,
+    "batch_size": int,
+    "n_epochs": int,
+    "learning_rate": float,
+    "gamma": float,
+    "gae_lambda": float,
+    "clip_range": float,
+    "ent_coef": float,
+    "log_std_init": float,
+    "eval_episodes": int,
+}
 #: Validation seeds (as ibvs_gym.rl.train's): apart from training (< 10**6) and the benchmark (10**6 + i).
 VALIDATION_SEED = 2 * 10**6
 
@@ -63,9 +76,13 @@ def summary(rows: list[tuple[bool, int, float]]) -> dict[str, float | None]:
 
     ok = [r for r in rows if r[0]]
     lo, hi = wilson(len(ok), len(rows))
-    return {"success": len(ok) / len(rows), "wilson_low": lo, "wilson_high": hi,
-            "median_steps_success": float(np.median([r[1] for r in ok])) if ok else None,
-            "median_final_error_px": float(np.median([r[2] for r in rows]))}  # fmt: skip
+    return {
+        "success": len(ok) / len(rows),
+        "wilson_low": lo,
+        "wilson_high": hi,
+        "median_steps_success": float(np.median([r[1] for r in ok])) if ok else None,
+        "median_final_error_px": float(np.median([r[2] for r in rows])),
+    }
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -89,12 +106,25 @@ def main(argv: list[str] | None = None) -> int:
 
     torch.set_num_threads(1)
     total = cfg["total_timesteps"] if args.total_timesteps is None else args.total_timesteps
-    venv = make_vec_env(cfg["env_id"], n_envs=cfg["n_envs"], seed=args.seed, vec_env_cls=DummyVecEnv,
-                        env_kwargs=cfg["env_kwargs"])  # fmt: skip
-    model = PPO("CnnPolicy", venv, n_steps=cfg["n_steps"], batch_size=cfg["batch_size"], n_epochs=cfg["n_epochs"],
-                learning_rate=cfg["learning_rate"], gamma=cfg["gamma"], gae_lambda=cfg["gae_lambda"],
-                clip_range=cfg["clip_range"], ent_coef=cfg["ent_coef"], seed=args.seed, device="cpu", verbose=0,
-                policy_kwargs={"log_std_init": cfg["log_std_init"]})  # fmt: skip
+    venv = make_vec_env(
+        cfg["env_id"], n_envs=cfg["n_envs"], seed=args.seed, vec_env_cls=DummyVecEnv, env_kwargs=cfg["env_kwargs"]
+    )
+    model = PPO(
+        "CnnPolicy",
+        venv,
+        n_steps=cfg["n_steps"],
+        batch_size=cfg["batch_size"],
+        n_epochs=cfg["n_epochs"],
+        learning_rate=cfg["learning_rate"],
+        gamma=cfg["gamma"],
+        gae_lambda=cfg["gae_lambda"],
+        clip_range=cfg["clip_range"],
+        ent_coef=cfg["ent_coef"],
+        seed=args.seed,
+        device="cpu",
+        verbose=0,
+        policy_kwargs={"log_std_init": cfg["log_std_init"]},
+    )
     t0 = time.perf_counter()
     model.learn(total_timesteps=total, progress_bar=False)
     wall = time.perf_counter() - t0
@@ -106,11 +136,20 @@ def main(argv: list[str] | None = None) -> int:
     rendered = gym.make("ibvs_gym/ArmServo-v0", features="rendered")
     ibvs = baselines.tuned_policy("IBVS current", rendered, "nominal", "ibvs_gym/ArmServo-v0")
     ref = summary(episodes(rendered, lambda o: ibvs.predict(o, deterministic=True)[0], cfg["eval_episodes"]))
-    result = {"policy": name, "config": str(args.config), "seed": args.seed, "timesteps": int(model.num_timesteps),
-              "wall_s": round(wall, 1), "commit": git_commit(), "package": ibvs_gym.__version__,
-              "command": "agents/train_pixels.py " + " ".join(argv if argv is not None else sys.argv[1:]),
-              "validation_tier": "nominal", "episodes": cfg["eval_episodes"], "cnn_ppo": cnn,
-              "ibvs_current_rendered_tuned": ref}  # fmt: skip
+    result = {
+        "policy": name,
+        "config": str(args.config),
+        "seed": args.seed,
+        "timesteps": int(model.num_timesteps),
+        "wall_s": round(wall, 1),
+        "commit": git_commit(),
+        "package": ibvs_gym.__version__,
+        "command": "agents/train_pixels.py " + " ".join(argv if argv is not None else sys.argv[1:]),
+        "validation_tier": "nominal",
+        "episodes": cfg["eval_episodes"],
+        "cnn_ppo": cnn,
+        "ibvs_current_rendered_tuned": ref,
+    }
     write_text(args.out / f"{name}_result.json", json.dumps(result, indent=1) + "\n")
     print(json.dumps(result, indent=1))
     return 0

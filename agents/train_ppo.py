@@ -34,8 +34,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--runs-dir", type=Path, default=Path("runs"), help="where run folders go (default runs/)")
     parser.add_argument("--resume", type=Path, default=None, help="continue this run folder from its last checkpoint")
     parser.add_argument("--total-timesteps", type=int, default=None, help="override the config's budget")
-    parser.add_argument("--ship", type=Path, default=None,
-                        help="also write the final policy as PATH.safetensors and PATH.json")  # fmt: skip
+    parser.add_argument(
+        "--ship", type=Path, default=None, help="also write the final policy as PATH.safetensors and PATH.json"
+    )
     parser.add_argument("--eval-every", type=int, default=None, help="override the config's eval_every (steps)")
     parser.add_argument("--eval-episodes", type=int, default=None, help="override the config's eval_episodes")
     parser.add_argument("--checkpoint-every", type=int, default=None, help="override the config's checkpoint_every")
@@ -55,11 +56,21 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(str(exc))
     command = sys.argv if argv is None else ["agents/train_ppo.py", *argv]
     try:
-        run = train(cfg, seed, args.runs_dir, resume=args.resume, progress_bar=not args.no_progress,
-                    tensorboard=not args.no_tensorboard, argv=command)  # fmt: skip
+        run = train(
+            cfg,
+            seed,
+            args.runs_dir,
+            resume=args.resume,
+            progress_bar=not args.no_progress,
+            tensorboard=not args.no_tensorboard,
+            argv=command,
+        )
     except Interrupted as stop:
-        print(f"\ninterrupted; a checkpoint is in {stop.run}\nresume with: {sys.executable} agents/train_ppo.py "
-              f"--resume {stop.run}", file=sys.stderr)  # fmt: skip
+        print(
+            f"\ninterrupted; a checkpoint is in {stop.run}\nresume with: {sys.executable} agents/train_ppo.py "
+            f"--resume {stop.run}",
+            file=sys.stderr,
+        )
         return 130
     except KeyboardInterrupt:  # before training began: nothing to resume from
         print("\ninterrupted before training started; no checkpoint was written", file=sys.stderr)

@@ -47,8 +47,13 @@ def main(argv: list[str] | None = None) -> int:
         print(f"warning: uncommitted changes ({commit}); the table's provenance will say so", file=sys.stderr)
     results = {}
     for tier in tiers:
-        results[tier] = tune(tier, names, episodes=args.episodes, env_id=args.env,
-                             progress=lambda m: print(m, file=sys.stderr, flush=True))  # fmt: skip
+        results[tier] = tune(
+            tier,
+            names,
+            episodes=args.episodes,
+            env_id=args.env,
+            progress=lambda m: print(m, file=sys.stderr, flush=True),
+        )
     command = "agents/tune_baselines.py " + " ".join(argv if argv is not None else sys.argv[1:])
     table = tuning.table(results, args.episodes, args.env, command, commit)
     lines = [
@@ -58,8 +63,10 @@ def main(argv: list[str] | None = None) -> int:
     for tier, res in results.items():
         for name, r in res.items():
             cells = ", ".join(f"{json.dumps(g['gain'])}: {100 * g['success']:.0f}" for g in r["grid"])
-            lines.append(f"| {tier} | {name} | {json.dumps(r['gain'])} | {100 * r['success']:.1f} | "
-                         f"{r['steps_mean']:.1f} | {cells} |")  # fmt: skip
+            lines.append(
+                f"| {tier} | {name} | {json.dumps(r['gain'])} | {100 * r['success']:.1f} | "
+                f"{r['steps_mean']:.1f} | {cells} |"
+            )
     print("\n".join(lines))
     write_text(path, json.dumps(table, indent=1) + "\n")
     print(f"wrote {path} in {time.perf_counter() - t0:.0f} s", file=sys.stderr)

@@ -27,9 +27,27 @@ from ibvs_gym.rl.zoo import CONFIG, load_zoo_policy
 
 
 def zoo_command(env_id: str, seed: int, log_folder: Path, timesteps: int | None) -> list[str]:
-    cmd = [sys.executable, "-m", "rl_zoo3.train", "--algo", "ppo", "--env", env_id, "--gym-packages", "ibvs_gym",
-           "-conf", "ibvs_gym.rl.zoo", "--seed", str(seed), "--num-threads", "1", "--device", "cpu",
-           "-f", str(log_folder)]  # fmt: skip
+    cmd = [
+        sys.executable,
+        "-m",
+        "rl_zoo3.train",
+        "--algo",
+        "ppo",
+        "--env",
+        env_id,
+        "--gym-packages",
+        "ibvs_gym",
+        "-conf",
+        "ibvs_gym.rl.zoo",
+        "--seed",
+        str(seed),
+        "--num-threads",
+        "1",
+        "--device",
+        "cpu",
+        "-f",
+        str(log_folder),
+    ]
     return cmd + (["-n", str(timesteps)] if timesteps is not None else [])
 
 
@@ -49,20 +67,30 @@ def main(argv: list[str] | None = None) -> int:
     new = sorted(set(args.log_folder.glob(final)) - before)
     if len(new) != 1:
         raise SystemExit(f"expected one new model zip under {args.log_folder}/ppo, found {new}")
-    recs = evaluate(load_zoo_policy(new[0], cfg), "zoo", cfg.validation_tier, cfg.eval_episodes, VALIDATION_SEED,
-                    env_kwargs=cfg.env_kwargs)  # fmt: skip
+    recs = evaluate(
+        load_zoo_policy(new[0], cfg),
+        "zoo",
+        cfg.validation_tier,
+        cfg.eval_episodes,
+        VALIDATION_SEED,
+        env_kwargs=cfg.env_kwargs,
+    )
     with zipfile.ZipFile(new[0]) as z:  # SB3's "data" is JSON (its pickled entries are left as text)
         steps = json.loads(z.read("data"))["num_timesteps"]
     k = sum(r.success for r in recs)
     lo, hi = wilson(k, len(recs))
     err = float(np.median([r.final_pixel_error for r in recs]))
-    print(f"rl-zoo3 PPO seed {args.seed}: {steps} steps in {wall:.0f} s; "
-          f"validation success {k}/{len(recs)} = {k / len(recs):.1%} (Wilson 95 % {lo:.1%}-{hi:.1%}), "
-          f"median final error {err:.2f} px; model {new[0]}")  # fmt: skip
+    print(
+        f"rl-zoo3 PPO seed {args.seed}: {steps} steps in {wall:.0f} s; "
+        f"validation success {k}/{len(recs)} = {k / len(recs):.1%} (Wilson 95 % {lo:.1%}-{hi:.1%}), "
+        f"median final error {err:.2f} px; model {new[0]}"
+    )
     shipped = [e for e in read_manifest(SHIPPED) if e["algo"] == "ppo" and e["seed"] == args.seed]
     for e in shipped:
-        print(f"agents/train_ppo.py PPO seed {args.seed} (shipped): validation success {e['validation_success']:.1%}, "
-              f"{e['timesteps']} steps in {e['wall_s']:.0f} s")  # fmt: skip
+        print(
+            f"agents/train_ppo.py PPO seed {args.seed} (shipped): validation success {e['validation_success']:.1%}, "
+            f"{e['timesteps']} steps in {e['wall_s']:.0f} s"
+        )
     return 0
 
 

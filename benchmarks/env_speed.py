@@ -143,8 +143,13 @@ def photometric_speeds(repeats: int) -> list[tuple[str, float]]:
         s_star = luminance(I_star, border)
         T[0, 3] = 0.01
 
-        def step(T: np.ndarray = T, r: PlaneRenderer = renderer, b: int = border, s: np.ndarray = s_star,
-                 L: np.ndarray = L_star) -> None:  # fmt: skip
+        def step(
+            T: np.ndarray = T,
+            r: PlaneRenderer = renderer,
+            b: int = border,
+            s: np.ndarray = s_star,
+            L: np.ndarray = L_star,
+        ) -> None:
             for _ in range(20):
                 photometric_twist(luminance(r.render(T), b) - s, L, 30.0, 0.01)
 
@@ -161,8 +166,14 @@ def photometric_env_speeds(repeats: int, n: int = 64) -> list[tuple[str, float, 
     out = []
     for renderer in ("opencv", "mujoco"):
         for w, h in ((320, 240), (84, 84)):
-            env = gym.make_vec("ibvs_gym/PhotometricServo-v0", num_envs=n, vectorization_mode="vector_entry_point",
-                               image_width=w, image_height=h, renderer=renderer)  # fmt: skip
+            env = gym.make_vec(
+                "ibvs_gym/PhotometricServo-v0",
+                num_envs=n,
+                vectorization_mode="vector_entry_point",
+                image_width=w,
+                image_height=h,
+                renderer=renderer,
+            )
             obs, _ = env.reset(seed=0)
             env_rate = len(acts) * n / best(lambda e=env: [e.step(a) for a in acts], repeats)
             policy = PhotometricVSPolicy.from_env(env, 40.0)

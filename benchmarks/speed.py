@@ -80,9 +80,13 @@ def ibvs_gym_loop(batch: int) -> Callable[[], None]:
 def _np_skew(w: np.ndarray) -> np.ndarray:
     z = np.zeros(w.shape[:-1])
     return np.stack(
-        [np.stack([z, -w[..., 2], w[..., 1]], -1), np.stack([w[..., 2], z, -w[..., 0]], -1),
-         np.stack([-w[..., 1], w[..., 0], z], -1)], -2,
-    )  # fmt: skip
+        [
+            np.stack([z, -w[..., 2], w[..., 1]], -1),
+            np.stack([w[..., 2], z, -w[..., 0]], -1),
+            np.stack([-w[..., 1], w[..., 0], z], -1),
+        ],
+        -2,
+    )
 
 
 def _np_se3_exp(xi: np.ndarray) -> np.ndarray:
@@ -158,9 +162,12 @@ SLOW_REASONS = {
 def controller_steps(repeats: int, batch: int = 1024) -> list[tuple[str, float]]:
     """(baseline name, seconds per camera) of ``control`` alone on ``batch`` cameras around the goal."""
     rng = np.random.default_rng(0)
-    starts = [se3.from_translation_thetau([*rng.uniform(-0.1, 0.1, 2), rng.uniform(0.6, 1.2)],
-                                          [*rng.uniform(-0.2, 0.2, 2), rng.uniform(-2, 2)])
-              for _ in range(batch)]  # fmt: skip
+    starts = [
+        se3.from_translation_thetau(
+            [*rng.uniform(-0.1, 0.1, 2), rng.uniform(0.6, 1.2)], [*rng.uniform(-0.2, 0.2, 2), rng.uniform(-2, 2)]
+        )
+        for _ in range(batch)
+    ]
     views = [desired_features(TARGET, T) for T in starts]
     xy, z = np.stack([v[0] for v in views]), np.stack([v[1] for v in views])
     xys, zs = desired_features(TARGET, T_CD_O)

@@ -42,8 +42,11 @@ _ENTRY_POINTS = {
 #: The MuJoCo envs (``ibvs_gym.envs.arm_servo``; mujoco is imported when one is made).
 ARM_ENV_IDS = ("ibvs_gym/ArmServo-v0", "ibvs_gym/EyeToHand-v0", "ibvs_gym/ArmServoPixels-v0")
 if "ibvs_gym/ArmServoPixels-v0" not in registry:  # single: SB3's DummyVecEnv batches it
-    register(id="ibvs_gym/ArmServoPixels-v0", entry_point="ibvs_gym.envs.arm_servo:ArmServoPixelsEnv",
-             max_episode_steps=MAX_EPISODE_STEPS)  # fmt: skip
+    register(
+        id="ibvs_gym/ArmServoPixels-v0",
+        entry_point="ibvs_gym.envs.arm_servo:ArmServoPixelsEnv",
+        max_episode_steps=MAX_EPISODE_STEPS,
+    )
 
 for _id, (_single, _vector) in _ENTRY_POINTS.items():
     if _id not in registry:

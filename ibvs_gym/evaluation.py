@@ -124,8 +124,9 @@ def evaluate(
     Returns:
         The episodes in order.
     """
-    return evaluate_batch(policy, name, [(tier, env_kwargs)], episodes, seed, max_episode_steps=max_episode_steps,
-                          env_id=env_id)[0]  # fmt: skip
+    return evaluate_batch(
+        policy, name, [(tier, env_kwargs)], episodes, seed, max_episode_steps=max_episode_steps, env_id=env_id
+    )[0]
 
 
 def evaluate_batch(
@@ -229,9 +230,14 @@ class PolicyError(RuntimeError):
 
 
 def _culprit(
-    policy: Predictor, batch: np.ndarray, live: np.ndarray, episode_start: np.ndarray, bounds: np.ndarray,
-    runs: list[tuple[str, dict[str, Any] | None]], seed: int,
-) -> str | None:  # fmt: skip
+    policy: Predictor,
+    batch: np.ndarray,
+    live: np.ndarray,
+    episode_start: np.ndarray,
+    bounds: np.ndarray,
+    runs: list[tuple[str, dict[str, Any] | None]],
+    seed: int,
+) -> str | None:
     """The first running row on which a stateless ``policy.predict`` raises alone, as "tier T, episode i
     (seed s)"; None if none does (the batch as a whole failed)."""
     for row in np.flatnonzero(live):
@@ -436,8 +442,9 @@ class Trajectory:
     outcome: str
 
 
-def rollout(policy: Predictor, tier: str, seed: int, *, env_kwargs: dict[str, Any] | None = None,
-            max_episode_steps: int = 250) -> Trajectory:  # fmt: skip
+def rollout(
+    policy: Predictor, tier: str, seed: int, *, env_kwargs: dict[str, Any] | None = None, max_episode_steps: int = 250
+) -> Trajectory:
     """Run one episode (the episode ``evaluate(..., seed=seed)`` calls episode 0) and record it."""
     get_tier(tier)
     seed = as_int(seed, "seed", low=0, high=2**62)

@@ -153,8 +153,9 @@ def learning_curves(curves: dict[str, list[list[dict[str, str]]]], path: Path) -
     _save(fig, path)
 
 
-def robustness_curves(curves: dict[str, tuple[np.ndarray, np.ndarray]], levels: Sequence[float], label: str,
-                      path: Path) -> None:  # fmt: skip
+def robustness_curves(
+    curves: dict[str, tuple[np.ndarray, np.ndarray]], levels: Sequence[float], label: str, path: Path
+) -> None:
     """Success and median final pixel error against one noise level, one line per policy
     (``curves[name] = (success per level, error per level)``, from ``ibvs_gym.robustness.curve``)."""
     plt = _plt()

@@ -69,8 +69,15 @@ def sweep(
     env_runs: list[tuple[str, dict[str, Any] | None]] = [(tier, {AXES[n].kwarg: lv}) for n, lv in runs]
     out: dict[str, dict[str, list[list[Episode]]]] = {name: {p: [] for p in policies} for name in axes}
     for label, policy in policies.items():  # every level of every axis in one batch (evaluate_batch)
-        batch = evaluate_batch(policy, label, env_runs, episodes, seed, max_episode_steps=max_episode_steps,
-                               live_only=live_only and getattr(policy, "stateless", True))  # fmt: skip
+        batch = evaluate_batch(
+            policy,
+            label,
+            env_runs,
+            episodes,
+            seed,
+            max_episode_steps=max_episode_steps,
+            live_only=live_only and getattr(policy, "stateless", True),
+        )
         for (name, level), recs in zip(runs, batch, strict=True):
             for r in recs:
                 r.tier = f"{tier} {AXES[name].kwarg}={level:g}"

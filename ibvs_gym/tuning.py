@@ -42,9 +42,12 @@ GRIDS: dict[str, Any] = {
     # mu 0.01 its optimum lies near 40-50 and 64 fails, at mu 1 64 is best (tried up to 128 on the `near`
     # and nominal tiers' tuning episodes)
     "photometric_gain": [16.0, 25.0, 40.0, 64.0, 100.0],
-    "adaptive": {"gain_at_zero": [4.0, 8.0, 16.0, 25.0, 40.0], "gain_at_inf": [0.5, 1.0, 2.0, 4.0],
-                 "slope_at_zero": [10.0, 30.0, 100.0]},
-}  # fmt: skip
+    "adaptive": {
+        "gain_at_zero": [4.0, 8.0, 16.0, 25.0, 40.0],
+        "gain_at_inf": [0.5, 1.0, 2.0, 4.0],
+        "slope_at_zero": [10.0, 30.0, 100.0],
+    },
+}
 
 
 def grid(baseline: Baseline) -> Iterator[Gain]:
@@ -80,8 +83,9 @@ def tune(
     out: dict[str, dict[str, Any]] = {}
     for name in names or benchmarked(env_id or "ibvs_gym/PointServo-v0"):
         b = BASELINES[name]
-        out[name] = tune_gain(lambda g, b=b: b.policy(template, g), grid(b), name, tier, episodes, max_episode_steps,
-                              progress, env_id)  # fmt: skip
+        out[name] = tune_gain(
+            lambda g, b=b: b.policy(template, g), grid(b), name, tier, episodes, max_episode_steps, progress, env_id
+        )
     return out
 
 
@@ -101,8 +105,16 @@ def tune_gain(
     ``max_episode_steps``), then the smaller gain; {"gain", "success", "steps_mean", "grid": [...]}."""
     rows = []
     for gain in gains:
-        recs = evaluate(make_policy(gain), name, tier, episodes, TUNING_SEED, max_episode_steps=max_episode_steps,
-                        env_id=env_id, env_kwargs=env_kwargs)  # fmt: skip
+        recs = evaluate(
+            make_policy(gain),
+            name,
+            tier,
+            episodes,
+            TUNING_SEED,
+            max_episode_steps=max_episode_steps,
+            env_id=env_id,
+            env_kwargs=env_kwargs,
+        )
         success, steps = score(recs, max_episode_steps)
         rows.append({"gain": gain_to_json(gain), "success": success, "steps_mean": steps})
         if progress is not None:

@@ -373,8 +373,9 @@ def test_eye_to_hand_ibvs_is_the_visp_law_and_converges():
         return np.mean(ok)
 
     assert success(policy) >= 0.95
-    in_hand = IBVSPolicy(env.observation_space, env.action_space, "current", 4.0, max_linear=1.0,
-                         max_angular=math.pi / 2)  # fmt: skip
+    in_hand = IBVSPolicy(
+        env.observation_space, env.action_space, "current", 4.0, max_linear=1.0, max_angular=math.pi / 2
+    )
     assert success(in_hand, 10) == 0.0
 
 
@@ -529,8 +530,9 @@ def test_render_gives_the_external_view_and_records_video(tmp_path):
         env.step(np.array([0.5, 0, 0, 0, 0, 0], dtype=np.float32))
     assert np.abs(env.render().astype(int) - first).sum() > 0
     env.close()
-    env = gym.make("ibvs_gym/ArmServo-v0", render_mode="rgb_array", render_width=160, render_height=120,
-                   max_episode_steps=8)  # fmt: skip
+    env = gym.make(
+        "ibvs_gym/ArmServo-v0", render_mode="rgb_array", render_width=160, render_height=120, max_episode_steps=8
+    )
     env = gym.wrappers.RecordVideo(env, str(tmp_path / "video"), episode_trigger=lambda _: True, disable_logger=True)
     env.reset(seed=0)
     done = False
@@ -617,8 +619,11 @@ def test_human_mode_of_the_arm_envs_shows_frames_and_offscreen_rendering_survive
     assert out.returncode == 0, out.stderr[-3000:]
     lines = out.stdout.splitlines()
     assert [ln.split()[1] for ln in lines if ln.startswith("human")] == [
-        "ibvs_gym/ArmServo-v0", "ibvs_gym/EyeToHand-v0", "ibvs_gym/ArmServoPixels-v0", "ibvs_gym/PointServo-v0"
-    ]  # fmt: skip
+        "ibvs_gym/ArmServo-v0",
+        "ibvs_gym/EyeToHand-v0",
+        "ibvs_gym/ArmServoPixels-v0",
+        "ibvs_gym/PointServo-v0",
+    ]
     assert lines[-1].startswith("offscreen (")
 
 
@@ -630,17 +635,28 @@ def test_mujoco_imported_first_without_mujoco_gl_is_reported_clearly(tmp_path):
     import subprocess
     import sys
 
-    script = ("import mujoco\nimport gymnasium as gym\nimport ibvs_gym\n"
-              "env = gym.make('ibvs_gym/ArmServo-v0', render_mode='rgb_array')\nenv.reset(seed=0)\n"
-              "print(env.render().shape)\n")  # fmt: skip
+    script = (
+        "import mujoco\nimport gymnasium as gym\nimport ibvs_gym\n"
+        "env = gym.make('ibvs_gym/ArmServo-v0', render_mode='rgb_array')\nenv.reset(seed=0)\n"
+        "print(env.render().shape)\n"
+    )
     env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "MUJOCO_GL")}
-    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, env=env, cwd=tmp_path,
-                         timeout=300)  # fmt: skip
+    out = subprocess.run(
+        [sys.executable, "-c", script], capture_output=True, text=True, env=env, cwd=tmp_path, timeout=300
+    )
     assert out.returncode != 0
-    assert "RuntimeError: MuJoCo renders through GLFW, which needs a display: mujoco was imported before " \
-           "ibvs_gym with MUJOCO_GL unset. Set MUJOCO_GL=egl" in out.stderr, out.stderr[-2000:]  # fmt: skip
-    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
-                         env={**env, "MUJOCO_GL": "egl"}, cwd=tmp_path, timeout=300)  # fmt: skip
+    assert (
+        "RuntimeError: MuJoCo renders through GLFW, which needs a display: mujoco was imported before "
+        "ibvs_gym with MUJOCO_GL unset. Set MUJOCO_GL=egl" in out.stderr
+    ), out.stderr[-2000:]
+    out = subprocess.run(
+        [sys.executable, "-c", script],
+        capture_output=True,
+        text=True,
+        env={**env, "MUJOCO_GL": "egl"},
+        cwd=tmp_path,
+        timeout=300,
+    )
     assert out.returncode == 0 and out.stdout.strip() == "(360, 480, 3)", out.stderr[-2000:]
 
 
@@ -656,8 +672,14 @@ def test_mink_ik_keeps_the_servos_inside_the_joint_ranges_in_physics_mode(bound,
         solve = MinkIK.solve
         monkeypatch.setattr(MinkIK, "solve", lambda self, d, twist, set_point=None: solve(self, d, twist))
     n = 8
-    venv = gym.make_vec("ibvs_gym/ArmServo-v0", num_envs=n, vectorization_mode="vector_entry_point", ik="mink",
-                        tier="large_rotation", autoreset_mode="Disabled")  # fmt: skip
+    venv = gym.make_vec(
+        "ibvs_gym/ArmServo-v0",
+        num_envs=n,
+        vectorization_mode="vector_entry_point",
+        ik="mink",
+        tier="large_rotation",
+        autoreset_mode="Disabled",
+    )
     venv.reset(seed=0)
     plant = venv.unwrapped.core.plant
     hi = plant.model.jnt_range[:, 1]

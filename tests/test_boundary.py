@@ -77,8 +77,9 @@ def test_far_from_the_border_it_is_plain_ibvs():
 
     xy = XY_STAR + 0.01
     ctrl = BoundaryIBVS(CAM, 3.0, interaction="mean")
-    np.testing.assert_array_equal(ctrl.control(xy, Z_STAR, XY_STAR, Z_STAR),
-                                  IBVS("mean", 3.0).control(xy, Z_STAR, XY_STAR, Z_STAR))  # fmt: skip
+    np.testing.assert_array_equal(
+        ctrl.control(xy, Z_STAR, XY_STAR, Z_STAR), IBVS("mean", 3.0).control(xy, Z_STAR, XY_STAR, Z_STAR)
+    )
 
 
 def _lost_and_solved(tier, make, n=200, seed=7):
@@ -96,8 +97,9 @@ def _lost_and_solved(tier, make, n=200, seed=7):
     return lost, solved
 
 
-@pytest.mark.parametrize(("tier", "interaction", "gain"), [("fov_critical", "current", 25.0),
-                                                            ("border_roll_noisy", "mean", 12.0)])  # fmt: skip
+@pytest.mark.parametrize(
+    ("tier", "interaction", "gain"), [("fov_critical", "current", 25.0), ("border_roll_noisy", "mean", 12.0)]
+)
 def test_fewer_points_lost_and_no_less_success_than_plain_ibvs(tier, interaction, gain):
     """fov_critical (starts 5-40 px from the border): no point lost, as plain IBVS; border_roll_noisy
     with IBVS mean at its tuned gain, where plain IBVS loses points (measured 28 of 200, seed 7): the

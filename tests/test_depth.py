@@ -32,8 +32,16 @@ def trajectory(twist_of, steps, noise_px=0.0, seed=0):
 
 
 def exciting(t):
-    return np.array([0.1 * math.sin(2 * t), 0.1 * math.cos(1.3 * t), 0.05 * math.sin(0.7 * t),
-                     0.1 * math.sin(t), 0.1 * math.cos(0.9 * t), 0.2 * math.sin(0.5 * t)])  # fmt: skip
+    return np.array(
+        [
+            0.1 * math.sin(2 * t),
+            0.1 * math.cos(1.3 * t),
+            0.05 * math.sin(0.7 * t),
+            0.1 * math.sin(t),
+            0.1 * math.cos(0.9 * t),
+            0.2 * math.sin(0.5 * t),
+        ]
+    )
 
 
 @pytest.mark.parametrize("noise_px", [0.0, 0.5])

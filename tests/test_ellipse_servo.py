@@ -14,8 +14,9 @@ ENV = "ibvs_gym/EllipseServo-v0"
 
 def test_checkers_determinism_and_vector_equals_single():
     check_env_both(ENV)
-    assert_registered_vector_equals_singles(ENV, 3, 13, 45, np.random.default_rng(6), 0.5, max_episode_steps=20,
-                                            tier="noisy")  # fmt: skip
+    assert_registered_vector_equals_singles(
+        ENV, 3, 13, 45, np.random.default_rng(6), 0.5, max_episode_steps=20, tier="noisy"
+    )
     with pytest.raises(ValueError, match=r"^radius"):
         gym.make(ENV, radius=0.0)
 

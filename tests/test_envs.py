@@ -92,8 +92,9 @@ def test_pickling(env_id):
     a = np.full(6, 0.1, np.float32)
     o1, r1, *_ = env.step(a)
     o2, r2, *_ = clone.step(a)
-    np.testing.assert_array_equal(o1["observation"] if isinstance(o1, dict) else o1,
-                                  o2["observation"] if isinstance(o2, dict) else o2)  # fmt: skip
+    np.testing.assert_array_equal(
+        o1["observation"] if isinstance(o1, dict) else o1, o2["observation"] if isinstance(o2, dict) else o2
+    )
     assert r1 == r2
 
 

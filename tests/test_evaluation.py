@@ -24,8 +24,10 @@ def test_policies_see_the_same_episodes():
     c = evaluate(ibvs, "ibvs", "nominal", 20, seed=124)
     for x, y in zip(a, b, strict=True):
         assert (x.initial_pixel_error, x.initial_depth, x.initial_rotation_deg) == (
-            y.initial_pixel_error, y.initial_depth, y.initial_rotation_deg
-        )  # fmt: skip
+            y.initial_pixel_error,
+            y.initial_depth,
+            y.initial_rotation_deg,
+        )
     assert a[0].initial_pixel_error != c[0].initial_pixel_error
     assert a[1].initial_pixel_error == c[0].initial_pixel_error  # seed + i: shifted by one
 
@@ -131,8 +133,12 @@ def test_summarize():
     def ep(success, steps, err, outcome):
         return Episode("p", "t", 0, 0, success, outcome, steps, err, 10.0, 0.0, 1.0, 1.2, 0.9, 1.0, 0.5, 0.1)
 
-    records = [ep(True, 100, 1.0, "success"), ep(True, 120, 1.5, "success"), ep(False, 250, 9.0, "truncated"),
-               ep(False, 30, math.inf, "behind_camera")]  # fmt: skip
+    records = [
+        ep(True, 100, 1.0, "success"),
+        ep(True, 120, 1.5, "success"),
+        ep(False, 250, 9.0, "truncated"),
+        ep(False, 30, math.inf, "behind_camera"),
+    ]
     s = summarize(records)
     assert s["success"] == 0.5 and s["steps_median"] == 110
     assert s["error_p50"] == 1.5  # the behind-camera episode has no finite error
@@ -171,8 +177,11 @@ def test_a_policy_that_raises_is_named_with_its_tier_and_episode():
                 raise ValueError("cannot act here")
             return np.zeros((obs.shape[0], 6), np.float32), state
 
-    with pytest.raises(PolicyError, match=r"policy 'picky' raised at step 0 on tier 'large_rotation', "
-                                          r"episode 3 \(seed 1000010\): ValueError\('cannot act here'\)"):  # fmt: skip
+    with pytest.raises(
+        PolicyError,
+        match=r"policy 'picky' raised at step 0 on tier 'large_rotation', "
+        r"episode 3 \(seed 1000010\): ValueError\('cannot act here'\)",
+    ):
         evaluate_batch(Picky(), "picky", [("nominal", None), ("large_rotation", None)], 5, seed, live_only=True)
     with pytest.raises(PolicyError, match=r"policy 'picky' raised at step 0 on 'nominal' episodes 0-4"):
         evaluate_batch(Picky(), "picky", [("nominal", None), ("large_rotation", None)], 5, seed)

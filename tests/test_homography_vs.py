@@ -39,8 +39,9 @@ def test_the_homography_is_r_plus_t_n_over_d():
     T_w_c = pose((10, -15, 25), (0.05, -0.03, 0.1))
     T_c_w = np.linalg.inv(T_w_c)
     R, t = T_c_w[:3, :3], T_c_w[:3, 3]
-    np.testing.assert_allclose(euclidean_homography(observe(T_w_c), observe(np.eye(4))),
-                               R + np.outer(t, [0, 0, 1]) / Z_STAR, atol=1e-6)  # fmt: skip
+    np.testing.assert_allclose(
+        euclidean_homography(observe(T_w_c), observe(np.eye(4))), R + np.outer(t, [0, 0, 1]) / Z_STAR, atol=1e-6
+    )
 
 
 @pytest.mark.parametrize("deg", [30, 90, 170])
@@ -79,8 +80,9 @@ def test_the_policy_ignores_every_depth_and_solves_large_rotations_in_the_env():
     import ibvs_gym  # noqa: F401
     from ibvs_gym.policies import HomographyVSPolicy
 
-    env = gym.make_vec("ibvs_gym/PointServo-v0", num_envs=50, vectorization_mode="vector_entry_point",
-                       tier="large_rotation")  # fmt: skip
+    env = gym.make_vec(
+        "ibvs_gym/PointServo-v0", num_envs=50, vectorization_mode="vector_entry_point", tier="large_rotation"
+    )
     policy = HomographyVSPolicy.from_env(env, 4.0)
     obs, _ = env.reset(seed=1000)
     other = obs.copy()

@@ -38,9 +38,15 @@ def _rotation_case(theta_deg, interaction, Z_star=0.75):
     T_c_o = se3.from_translation_thetau([0, 0, Z_star], [0, 0, np.radians(theta_deg)])
     T_cd_o = se3.from_translation_thetau([0, 0, Z_star], [0, 0, 0])
     return run_servo(
-        IBVS(interaction, 1.0), TARGET, T_c_o, T_cd_o,
-        dt=1e-3, max_linear=None, max_angular=None, max_iterations=20000,
-    )  # fmt: skip
+        IBVS(interaction, 1.0),
+        TARGET,
+        T_c_o,
+        T_cd_o,
+        dt=1e-3,
+        max_linear=None,
+        max_angular=None,
+        max_iterations=20000,
+    )
 
 
 @pytest.mark.parametrize("theta", [30.0, 90.0, 150.0])

@@ -10,8 +10,12 @@ INTERACTIONS = ["current", "desired", "mean", "mpj"]
 
 
 def _views(rng, b, n=4):
-    return rng.uniform(-0.4, 0.4, (b, n, 2)), rng.uniform(0.4, 2.0, (b, n)), rng.uniform(-0.3, 0.3, (b, n, 2)), \
-        rng.uniform(0.5, 1.0, (b, n))  # fmt: skip
+    return (
+        rng.uniform(-0.4, 0.4, (b, n, 2)),
+        rng.uniform(0.4, 2.0, (b, n)),
+        rng.uniform(-0.3, 0.3, (b, n, 2)),
+        rng.uniform(0.5, 1.0, (b, n)),
+    )
 
 
 def test_lstsq_equals_numpy_on_full_rank_and_rank_deficient_matrices(rng):
@@ -39,9 +43,13 @@ def test_lstsq_works_for_any_number_of_columns(rng):
 @pytest.mark.parametrize("interaction", INTERACTIONS)
 @pytest.mark.parametrize(
     "options",
-    [{"gain": 0.5}, {"gain": AdaptiveGain(4, 0.4, 30)}, {"gain": 1.0, "damping": 0.05},
-     {"gain": 2.0, "max_linear": 0.1, "max_angular": 0.2}],
-)  # fmt: skip
+    [
+        {"gain": 0.5},
+        {"gain": AdaptiveGain(4, 0.4, 30)},
+        {"gain": 1.0, "damping": 0.05},
+        {"gain": 2.0, "max_linear": 0.1, "max_angular": 0.2},
+    ],
+)
 def test_generic_law_equals_the_fused_point_kernel(rng, interaction, options):
     xy, Z, xys, Zs = _views(rng, 128)
     e = stack_features(xy) - stack_features(xys)
@@ -57,8 +65,9 @@ def test_generic_law_matches_numpy(rng, interaction):
     e = stack_features(xy[0]) - stack_features(xys[0])
     L, Ls = point_interaction_matrix(xy[0], Z[0]), point_interaction_matrix(xys[0], Zs[0])
     p = lambda m: np.linalg.pinv(m, rcond=1e-6)  # noqa: E731
-    e1 = {"current": p(L) @ e, "desired": p(Ls) @ e, "mean": p(0.5 * (L + Ls)) @ e,
-          "mpj": 0.5 * (p(L) + p(Ls)) @ e}[interaction]  # fmt: skip
+    e1 = {"current": p(L) @ e, "desired": p(Ls) @ e, "mean": p(0.5 * (L + Ls)) @ e, "mpj": 0.5 * (p(L) + p(Ls)) @ e}[
+        interaction
+    ]
     np.testing.assert_allclose(servo_law(e, L, Ls, interaction=interaction, gain=0.7), -0.7 * e1, rtol=1e-9)
 
 

@@ -71,8 +71,9 @@ def test_the_kept_desired_values_are_those_computed_afresh():
 def test_vector_env_equals_single_envs(tier):
     """Also on noisy, whose believed intrinsics change the desired blocks at each row's reset (the
     observation keeps the desired region's values per row and recomputes a row's when they change)."""
-    assert_registered_vector_equals_singles(ENV, 3, 9, 50, np.random.default_rng(3), 0.5, max_episode_steps=20,
-                                            tier=tier)  # fmt: skip
+    assert_registered_vector_equals_singles(
+        ENV, 3, 9, 50, np.random.default_rng(3), 0.5, max_episode_steps=20, tier=tier
+    )
 
 
 def test_moment_ibvs_is_the_least_squares_law_and_converges_on_nominal():

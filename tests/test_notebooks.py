@@ -83,8 +83,14 @@ def test_ppo_notebook_compares_the_shipped_policies_with_the_tuned_baselines(exe
         gain = baselines.tuned_gain("IBVS current", tier)
         assert f"IBVS current (tuned, {gain!r})" in rows and {"ppo_seed0", "ppo_separating_seed0"} <= set(rows)
         assert all("(tuned, " in name for name in rows if not name.startswith("ppo"))
-    assert float(re.search(r"^  ppo_separating_seed0\s+success\s+([\d.]+) %", out.split("flip_noisy:")[1],
-                           flags=re.M).group(1)) >= 99.0  # fmt: skip
+    assert (
+        float(
+            re.search(r"^  ppo_separating_seed0\s+success\s+([\d.]+) %", out.split("flip_noisy:")[1], flags=re.M).group(
+                1
+            )
+        )
+        >= 99.0
+    )
 
 
 def test_arm_notebook_servos_from_rendered_features_that_match_the_projection(executed):

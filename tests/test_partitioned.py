@@ -160,8 +160,15 @@ def test_feature_jacobians_by_finite_differences():
 def test_batched_rows_equal_single_calls():
     rng = np.random.default_rng(1)
     xy_star, z_star = observe(np.eye(4))
-    views = [observe(pose(rot(2, rng.uniform(-180, 180)) @ rot(0, rng.uniform(-15, 15)),
-                          (*rng.uniform(-0.1, 0.1, 2), rng.uniform(-0.5, 0.2)))) for _ in range(6)]  # fmt: skip
+    views = [
+        observe(
+            pose(
+                rot(2, rng.uniform(-180, 180)) @ rot(0, rng.uniform(-15, 15)),
+                (*rng.uniform(-0.1, 0.1, 2), rng.uniform(-0.5, 0.2)),
+            )
+        )
+        for _ in range(6)
+    ]
     xy, z = np.stack([v[0] for v in views]), np.stack([v[1] for v in views])
     for interaction in ("current", "desired", "mean"):
         ctrl = PartitionedIBVS(0.7, interaction=interaction, max_linear=0.3, max_angular=0.5)

@@ -161,8 +161,17 @@ def test_pose_estimate_of_fronto_parallel_rotations(deg):
     np.testing.assert_allclose(estimate_pose(TARGET, xy), T, atol=1e-7)
 
 
-@pytest.mark.parametrize("name", ["IBVS current", "IBVS mean", "IBVS current continuous", "IBVS current DLS",
-                                  "IBVS current adaptive", "PBVS camera"])  # fmt: skip
+@pytest.mark.parametrize(
+    "name",
+    [
+        "IBVS current",
+        "IBVS mean",
+        "IBVS current continuous",
+        "IBVS current DLS",
+        "IBVS current adaptive",
+        "PBVS camera",
+    ],
+)
 def test_run_servo_batch_equals_separate_runs(name):
     """One batched loop over starts that end differently (converged early, out of view, max
     iterations, behind the camera at the start) gives each run's record of run_servo, bit for bit."""

@@ -35,8 +35,10 @@ def test_luminance_interaction_matrix_is_the_finite_difference_of_the_rendering(
     rng = np.random.default_rng(3)
     for _ in range(3):
         # t drawn before the rotation (keyword arguments are evaluated in order)
-        T = pose(t=[rng.uniform(-0.05, 0.05), rng.uniform(-0.05, 0.05), rng.uniform(0.9, 1.3)],
-                 rotvec_deg=rng.uniform(-15, 15, 3))  # fmt: skip
+        T = pose(
+            t=[rng.uniform(-0.05, 0.05), rng.uniform(-0.05, 0.05), rng.uniform(0.9, 1.3)],
+            rotvec_deg=rng.uniform(-15, 15, 3),
+        )
         _, Z = analytic_image(T)
         g = 1e-4  # px: the image gradient of the analytic image
         Iu = (analytic_image(T, du=g)[0] - analytic_image(T, du=-g)[0]) / (2 * g)

@@ -49,8 +49,14 @@ def test_the_vector_form_equals_single_envs(kwargs):
 
 def test_same_step_autoreset_puts_the_last_image_in_final_obs_and_partial_resets_keep_the_others():
     kw = {"image_width": 32, "image_height": 24, "image_noise": 2.0}
-    venv = gym.make_vec(ENV, num_envs=2, vectorization_mode="vector_entry_point", max_episode_steps=3,
-                        autoreset_mode=AutoresetMode.SAME_STEP, **kw)  # fmt: skip
+    venv = gym.make_vec(
+        ENV,
+        num_envs=2,
+        vectorization_mode="vector_entry_point",
+        max_episode_steps=3,
+        autoreset_mode=AutoresetMode.SAME_STEP,
+        **kw,
+    )
     single = gym.make(ENV, max_episode_steps=3, **kw)
     venv.reset(seed=7)
     single.reset(seed=7)

@@ -107,9 +107,15 @@ def test_a_pickle_disguised_as_weights_is_not_unpickled(tmp_path):
 
 @pytest.mark.parametrize(
     "change",
-    [{"class": "os.system"}, {"activation_fn": "builtins.eval"}, {"features_extractor": "subprocess.Popen"},
-     {"extra": 1}, {"net_arch": ["__import__('os')"]}, {"format": "pickle"}],
-)  # fmt: skip
+    [
+        {"class": "os.system"},
+        {"activation_fn": "builtins.eval"},
+        {"features_extractor": "subprocess.Popen"},
+        {"extra": 1},
+        {"net_arch": ["__import__('os')"]},
+        {"format": "pickle"},
+    ],
+)
 def test_a_crafted_description_is_refused(tmp_path, change):
     save_policy(_policy(), tmp_path / "p.safetensors", tmp_path / "p.json")
     desc = json.loads((tmp_path / "p.json").read_text())
@@ -147,10 +153,14 @@ def _built_count(policy):
 
 @pytest.mark.parametrize(
     ("cls", "extractor", "net_arch"),
-    [(ErrorGainPolicy, True, [32, 16]), (ErrorGainPolicy, True, []),
-     (ActorCriticPolicy, True, {"pi": [8], "vf": [4, 4]}), (ActorCriticPolicy, False, [64]),
-     (ActorCriticPolicy, False, {"pi": [], "vf": [3]})],
-)  # fmt: skip
+    [
+        (ErrorGainPolicy, True, [32, 16]),
+        (ErrorGainPolicy, True, []),
+        (ActorCriticPolicy, True, {"pi": [8], "vf": [4, 4]}),
+        (ActorCriticPolicy, False, [64]),
+        (ActorCriticPolicy, False, {"pi": [], "vf": [3]}),
+    ],
+)
 def test_the_parameter_count_of_a_description_is_the_built_networks(cls, extractor, net_arch):
     """parameter_count, from the sizes alone, against the network SB3 builds (the loader relies on it to
     compare a description with a weights file before building anything)."""
@@ -169,26 +179,36 @@ def test_the_parameter_count_of_a_cnn_description_is_the_built_networks(shape, s
 
     from ibvs_gym.rl.policy_io import parameter_count
 
-    policy = ActorCriticCnnPolicy(spaces.Box(0, 255, shape, np.uint8), spaces.Box(-1, 1, (6,), np.float32),
-                                  lambda _: 3e-4, net_arch=[16], share_features_extractor=share,
-                                  features_extractor_kwargs={"features_dim": features_dim})  # fmt: skip
+    policy = ActorCriticCnnPolicy(
+        spaces.Box(0, 255, shape, np.uint8),
+        spaces.Box(-1, 1, (6,), np.float32),
+        lambda _: 3e-4,
+        net_arch=[16],
+        share_features_extractor=share,
+        features_extractor_kwargs={"features_dim": features_dim},
+    )
     assert parameter_count(describe(policy)) == _built_count(policy)
 
 
 @pytest.mark.parametrize(
     ("change", "field"),
-    [({"net_arch": [4096] * 400}, "net_arch"), ({"net_arch": [4096] * 16}, "parameters, more than"),
-     ({"net_arch": {"pi": [8], "qf": [8]}}, "net_arch"), ({"net_arch": [True]}, "net_arch"),
-     ({"observation_space": {"shape": [4096, 4096, 4096], "dtype": "uint8"}}, "observation_space"),
-     ({"observation_space": {"shape": [10**9], "low": [0.0], "high": [1.0]}}, "observation_space"),
-     ({"log_std_init": float("nan")}, "log_std_init"), ({"log_std_init": True}, "log_std_init"),
-     ({"ortho_init": "yes"}, "ortho_init"),
-     ({"features_extractor_kwargs": {"error_scale": float("nan")}}, "error_scale"),
-     ({"features_extractor_kwargs": {"error_scale": 0}}, "error_scale"),
-     ({"features_extractor_kwargs": {"error_scale": True}}, "error_scale"),
-     ({"features_extractor_kwargs": {"error_scale": "800"}}, "error_scale"),
-     ({"features_extractor_kwargs": {"features_dim": 5}}, "features_extractor_kwargs")],
-)  # fmt: skip
+    [
+        ({"net_arch": [4096] * 400}, "net_arch"),
+        ({"net_arch": [4096] * 16}, "parameters, more than"),
+        ({"net_arch": {"pi": [8], "qf": [8]}}, "net_arch"),
+        ({"net_arch": [True]}, "net_arch"),
+        ({"observation_space": {"shape": [4096, 4096, 4096], "dtype": "uint8"}}, "observation_space"),
+        ({"observation_space": {"shape": [10**9], "low": [0.0], "high": [1.0]}}, "observation_space"),
+        ({"log_std_init": float("nan")}, "log_std_init"),
+        ({"log_std_init": True}, "log_std_init"),
+        ({"ortho_init": "yes"}, "ortho_init"),
+        ({"features_extractor_kwargs": {"error_scale": float("nan")}}, "error_scale"),
+        ({"features_extractor_kwargs": {"error_scale": 0}}, "error_scale"),
+        ({"features_extractor_kwargs": {"error_scale": True}}, "error_scale"),
+        ({"features_extractor_kwargs": {"error_scale": "800"}}, "error_scale"),
+        ({"features_extractor_kwargs": {"features_dim": 5}}, "features_extractor_kwargs"),
+    ],
+)
 def test_a_description_out_of_bounds_is_refused_before_anything_is_built(tmp_path, monkeypatch, change, field):
     """A 200-byte edit of the JSON (400 layers of 4096: 27 GB of parameters; a 4096^3 image space) is refused
     from the description and the file's header, naming the field, before any network or space exists."""
@@ -295,8 +315,14 @@ def test_load_policy_refuses_what_the_manifest_does_not_describe(tmp_path):
 
 def _manifest(tmp_path, **change):
     save_policy(_policy(), tmp_path / "p.safetensors", tmp_path / "p.json")
-    entry = {"weights": "p.safetensors", "description": "p.json", "algo": "ppo", "seed": 0, "commit": "0123456789ab",
-             "residual": False}  # fmt: skip
+    entry = {
+        "weights": "p.safetensors",
+        "description": "p.json",
+        "algo": "ppo",
+        "seed": 0,
+        "commit": "0123456789ab",
+        "residual": False,
+    }
     entry.update(change)
     for k in [k for k, v in change.items() if v is KeyError]:
         del entry[k]
@@ -305,15 +331,23 @@ def _manifest(tmp_path, **change):
 
 @pytest.mark.parametrize(
     ("change", "field"),
-    [({"seed": "abc"}, "'seed'"), ({"seed": KeyError}, "'seed'"), ({"seed": -1}, "'seed'"),
-     ({"seed": True}, "'seed'"), ({"seed": 10**7}, "'seed'"),
-     ({"commit": "anything goes"}, "not a git commit"), ({"commit": "rm -rf /"}, "not a git commit"),
-     ({"residual": "yes"}, "'residual'"), ({"residual": True, "residual_scale": "0.3"}, "'residual_scale'"),
-     ({"residual": True, "residual_scale": 0.3, "residual_base": "PBVS camera"}, "residual_base"),
-     ({"residual": True, "residual_scale": 0.3, "residual_gain": float("nan")}, "'residual_gain'"),
-     ({"wall_s": float("inf")}, "'wall_s'"), ({"validation_tier": 3}, "'validation_tier'"),
-     ({"env_kwargs": [1]}, "'env_kwargs'")],
-)  # fmt: skip
+    [
+        ({"seed": "abc"}, "'seed'"),
+        ({"seed": KeyError}, "'seed'"),
+        ({"seed": -1}, "'seed'"),
+        ({"seed": True}, "'seed'"),
+        ({"seed": 10**7}, "'seed'"),
+        ({"commit": "anything goes"}, "not a git commit"),
+        ({"commit": "rm -rf /"}, "not a git commit"),
+        ({"residual": "yes"}, "'residual'"),
+        ({"residual": True, "residual_scale": "0.3"}, "'residual_scale'"),
+        ({"residual": True, "residual_scale": 0.3, "residual_base": "PBVS camera"}, "residual_base"),
+        ({"residual": True, "residual_scale": 0.3, "residual_gain": float("nan")}, "'residual_gain'"),
+        ({"wall_s": float("inf")}, "'wall_s'"),
+        ({"validation_tier": 3}, "'validation_tier'"),
+        ({"env_kwargs": [1]}, "'env_kwargs'"),
+    ],
+)
 def test_a_manifest_entry_is_checked_field_by_field(tmp_path, change, field):
     """A manifest's fields are checked where they are read, each error naming its field (a seed "abc"
     was a bare int() error, a missing one a KeyError, and any string passed as a commit)."""

@@ -35,8 +35,9 @@ def test_without_active_constraints_it_is_plain_ibvs():
     xy, z = views(np.random.default_rng(0), 20, spread=0.1)
     xy = XY_STAR + 0.02 * (xy - XY_STAR)  # near the goal: no limit or margin is reached
     qp = ConstrainedIBVS(CAM, 2.0, **LIMITS)
-    np.testing.assert_allclose(qp.control(xy, z, XY_STAR, Z_STAR), IBVS("current", 2.0).control(xy, z, XY_STAR, Z_STAR),
-                               atol=1e-10)  # fmt: skip
+    np.testing.assert_allclose(
+        qp.control(xy, z, XY_STAR, Z_STAR), IBVS("current", 2.0).control(xy, z, XY_STAR, Z_STAR), atol=1e-10
+    )
     assert (qp.active == 0).all()
 
 
@@ -61,10 +62,18 @@ def test_solution_is_optimal_and_feasible_against_scipy():
         ds = 0.04 * L @ v
         assert (ds >= lo - 1e-9).all() and (ds <= hi + 1e-9).all()
         cost = lambda x, L=L, e=e: float(np.sum((L @ x + 8.0 * e) ** 2))  # noqa: E731
-        cons = [{"type": "ineq", "fun": lambda x, L=L, hi=hi: hi - 0.04 * L @ x},
-                {"type": "ineq", "fun": lambda x, L=L, lo=lo: 0.04 * L @ x - lo}]  # fmt: skip
-        ref = minimize(cost, np.zeros(6), method="SLSQP", bounds=list(zip(-box, box, strict=True)), constraints=cons,
-                       options={"ftol": 1e-14, "maxiter": 500})  # fmt: skip
+        cons = [
+            {"type": "ineq", "fun": lambda x, L=L, hi=hi: hi - 0.04 * L @ x},
+            {"type": "ineq", "fun": lambda x, L=L, lo=lo: 0.04 * L @ x - lo},
+        ]
+        ref = minimize(
+            cost,
+            np.zeros(6),
+            method="SLSQP",
+            bounds=list(zip(-box, box, strict=True)),
+            constraints=cons,
+            options={"ftol": 1e-14, "maxiter": 500},
+        )
         assert cost(v) <= ref.fun * (1 + 1e-6) + 1e-12
         active += int(np.any(np.abs(v) >= box - 1e-9) or np.any((ds <= lo + 1e-9) | (ds >= hi - 1e-9)))
     assert active >= 10  # the test exercises the constraints
@@ -104,9 +113,10 @@ def test_fewer_points_lost_than_common_factor_scaling(tier, interaction):
     28, IBVS desired on large_rotation 195), the QP with the same cost loses fewer (0 and 32). On
     fov_critical neither loses any (its starts near the border are reached by straight image paths)."""
     counts = {}
-    for name, make in (("scaled", lambda e: IBVSPolicy.from_env(e, interaction, 4.0)),
-                       ("qp", lambda e: ConstrainedIBVSPolicy.from_env(e, 4.0, margin_px=5.0,
-                                                                       interaction=interaction))):  # fmt: skip
+    for name, make in (
+        ("scaled", lambda e: IBVSPolicy.from_env(e, interaction, 4.0)),
+        ("qp", lambda e: ConstrainedIBVSPolicy.from_env(e, 4.0, margin_px=5.0, interaction=interaction)),
+    ):
         env = PointServoVectorEnv(200, tier=tier, autoreset_mode="Disabled")
         obs, _ = env.reset(seed=7)
         policy, alive, lost = make(env), np.ones(200, dtype=bool), 0
@@ -182,8 +192,9 @@ def test_the_visibility_margin_is_in_pixels_on_both_axes_for_fx_unlike_fy(rng):
         xy[..., k] -= 14.0 / f  # every point 14 px back: inside the margin
         assert ((xy[..., k] * f + c) < size - margin).all()
         twist = qp.control(xy, Z_STAR, goal, Z_STAR)
-        d = 0.04 * np.einsum("bij,bj->bi", point_interaction_matrix(xy, np.broadcast_to(Z_STAR, (30, 4))),
-                             twist).reshape(xy.shape)  # fmt: skip
+        d = 0.04 * np.einsum(
+            "bij,bj->bi", point_interaction_matrix(xy, np.broadcast_to(Z_STAR, (30, 4))), twist
+        ).reshape(xy.shape)
         nxt = f * (xy[..., k] + d[..., k]) + c
         assert (nxt <= size - margin + 1e-6).all(), nxt.max()
         assert (nxt >= size - margin - 1e-3).any()  # pressed against the margin

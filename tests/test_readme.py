@@ -73,8 +73,9 @@ def test_the_result_in_brief_says_what_the_goal_check_decided():
         met.setdefault(tier, set())
         if verdict == "met":
             met[tier].add(algo)
-    brief = re.findall(r"^- \*\*(\w+)\*\*: goal met by (.+?)\. Best tuned baseline", blocks["benchmark:summary"],
-                       flags=re.M)  # fmt: skip
+    brief = re.findall(
+        r"^- \*\*(\w+)\*\*: goal met by (.+?)\. Best tuned baseline", blocks["benchmark:summary"], flags=re.M
+    )
     said = {tier: set() if who == "no learned algorithm" else set(who.split(", ")) for tier, who in brief}
     assert said == met
 
@@ -90,11 +91,19 @@ def _prose():
 
 #: Numbers in prose that are parameters or rules, not results: the NOISY tier's definition, the goal
 #: check's rule, ViSP's case settings, MuJoCo's timestep.
-PARAMETERS = (r"\+-\d+ %", r"depth noise 2 %", r"2 % feature dropout", r"within 20 % of the baseline",
-              r"MuJoCo's 2 ms step", r"dt = 0\.04 s")  # fmt: skip
-RESULT = re.compile(r"\d+(\.\d+)?\s?%|\d[\d,.]*\s?[kM]?\s?(env-steps|steps|iterations|decisions|frames|updates)?"
-                    r"(/s\b| a second| per second)|\b\d+(\.\d+)?x(?!\d)|\d+(\.\d+)?\s?(ms|us)\b|\d+(\.\d+)? s\b|"
-                    r"\b[Mm]easured\b")  # fmt: skip
+PARAMETERS = (
+    r"\+-\d+ %",
+    r"depth noise 2 %",
+    r"2 % feature dropout",
+    r"within 20 % of the baseline",
+    r"MuJoCo's 2 ms step",
+    r"dt = 0\.04 s",
+)
+RESULT = re.compile(
+    r"\d+(\.\d+)?\s?%|\d[\d,.]*\s?[kM]?\s?(env-steps|steps|iterations|decisions|frames|updates)?"
+    r"(/s\b| a second| per second)|\b\d+(\.\d+)?x(?!\d)|\d+(\.\d+)?\s?(ms|us)\b|\d+(\.\d+)? s\b|"
+    r"\b[Mm]easured\b"
+)
 
 
 def test_the_prose_holds_no_hand_written_result():

@@ -45,8 +45,12 @@ def test_frame_marks_desired_current_links_and_trails_where_the_projection_puts_
         if np.linalg.norm(p - q) > 20:
             assert mid.max() - mid.min() < 40 and mid.max() < 220, mid
     # each past position lies on its point's trail (but those the current disc covers)
-    hits = [near(img, pj * SCALE, TRAIL, tol=110) for pos in past for j, pj in enumerate(pos)
-            if np.linalg.norm(pj * SCALE - uv[j]) > 5]  # fmt: skip
+    hits = [
+        near(img, pj * SCALE, TRAIL, tol=110)
+        for pos in past
+        for j, pj in enumerate(pos)
+        if np.linalg.norm(pj * SCALE - uv[j]) > 5
+    ]
     assert len(hits) > 20 and np.mean(hits) > 0.9, hits
     # far from every mark the frame is background
     assert tuple(img[120, 5]) == BACKGROUND or tuple(img[235, 160]) == BACKGROUND
@@ -177,8 +181,9 @@ def test_human_mode_through_gymnasium(dummy_display):
     env.step(np.zeros(6, np.float32))
     assert dummy_display.display.get_surface().get_size() == (320, 240)
     env.close()
-    venv = gym.make_vec("ibvs_gym/PointServo-v0", num_envs=4, vectorization_mode="vector_entry_point",
-                        render_mode="rgb_array")  # fmt: skip
+    venv = gym.make_vec(
+        "ibvs_gym/PointServo-v0", num_envs=4, vectorization_mode="vector_entry_point", render_mode="rgb_array"
+    )
     vec = VectorHumanRendering(venv)
     vec.reset(seed=0)
     vec.step(np.zeros((4, 6), np.float32))

@@ -23,9 +23,15 @@ SMALL = {"n_envs": 8, "n_steps": 32, "batch_size": 64, "n_epochs": 1, "net_arch"
 def small_config(tmp_path, total=512, residual=False):
     cfg = config_from_dict(
         "ibvs_gym/PointServo-v0",
-        {"total_timesteps": total, "eval_every": 256, "eval_episodes": 8, "checkpoint_every": 256,
-         "residual": residual, "ppo": SMALL},
-    )  # fmt: skip
+        {
+            "total_timesteps": total,
+            "eval_every": 256,
+            "eval_episodes": 8,
+            "checkpoint_every": 256,
+            "residual": residual,
+            "ppo": SMALL,
+        },
+    )
     return cfg
 
 
@@ -95,8 +101,15 @@ def test_error_gain_policy_is_still_at_the_goal():
     from ibvs_gym.rl.features import ErrorGainPolicy
 
     venv = VecMonitor(SB3VecEnvAdapter(PointServoVectorEnv(4)))
-    model = PPO(ErrorGainPolicy, venv, n_steps=16, batch_size=64, seed=0, device="cpu",
-                policy_kwargs={"features_extractor_class": FeatureErrorExtractor, "net_arch": [16, 16]})  # fmt: skip
+    model = PPO(
+        ErrorGainPolicy,
+        venv,
+        n_steps=16,
+        batch_size=64,
+        seed=0,
+        device="cpu",
+        policy_kwargs={"features_extractor_class": FeatureErrorExtractor, "net_arch": [16, 16]},
+    )
     obs = venv.reset()
     with torch.no_grad():  # make the gain large so that a non-zero error gives a clear action
         model.policy.action_net.weight.mul_(100.0)
@@ -203,8 +216,12 @@ def test_sweep_reports_each_job_and_records_its_own_command(tmp_path, capfd):
         run = Path(r["run"])
         assert any((run / "tb").rglob("events.out.tfevents.*"))
         command = shlex.split((run / "command.txt").read_text())
-        assert command[1:2] == ["agents/train_ppo.py"] and command[-4:] == ["--runs-dir", str(tmp_path / "runs"),
-                                                                            "--total-timesteps", "300"]  # fmt: skip
+        assert command[1:2] == ["agents/train_ppo.py"] and command[-4:] == [
+            "--runs-dir",
+            str(tmp_path / "runs"),
+            "--total-timesteps",
+            "300",
+        ]
         assert command[command.index("--seed") + 1] == str(r["seed"])
         rows = (run / "learning_curve.csv").read_text().strip().splitlines()[1:]
         assert len(rows) == 1 and int(rows[0].split(",")[0]) == r["timesteps"]
@@ -285,8 +302,9 @@ def test_shipped_policy_acts_as_the_trained_model(tmp_path, residual):
     assert seed == 5 and algo == ("Residual PPO" if residual else "PPO")
     model, cfg = load_run(run)
     obs, _ = PointServoVectorEnv(16).reset(seed=9)
-    np.testing.assert_array_equal(shipped.predict(obs, deterministic=True)[0],
-                                  predictor(model, cfg).predict(obs, deterministic=True)[0])  # fmt: skip
+    np.testing.assert_array_equal(
+        shipped.predict(obs, deterministic=True)[0], predictor(model, cfg).predict(obs, deterministic=True)[0]
+    )
     assert (tmp_path / "ck" / entry["weights"]).stat().st_size < (
         run / "checkpoints" / f"step_{model.num_timesteps}.safetensors"
     ).stat().st_size  # weights only, no optimizer state
@@ -372,8 +390,14 @@ def test_runs_killed_at_any_point_resume_to_the_uninterrupted_result(tmp_path):
 
     runs = tmp_path / "killed"
     run = lambda: next((p for p in runs.iterdir() if not p.name.startswith(".")), None) if runs.exists() else None  # noqa: E731
-    last_step = lambda: json.loads((run() / "checkpoints" / "last.json").read_text())["step"] \
-        if run() and (run() / "checkpoints" / "last.json").exists() else 0  # noqa: E731  # fmt: skip
+
+    def last_step():
+        return (
+            json.loads((run() / "checkpoints" / "last.json").read_text())["step"]
+            if run() and (run() / "checkpoints" / "last.json").exists()
+            else 0
+        )
+
     # 1. right after the run folder appears, before any checkpoint
     _kill_when(_train_process([*base, "--runs-dir", str(runs)]), lambda: run() is not None)
     assert (run() / "config.yaml").exists() and last_step() == 0  # the folder appears whole
@@ -424,9 +448,16 @@ def _interruptible(cmd, cwd):
     """A child that takes SIGINT as a terminal's Ctrl-C would (even if this process ignores it)."""
     import signal
 
-    return subprocess.Popen(cmd, cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            env={**os.environ, "PYTHONPATH": str(ROOT)}, start_new_session=True,
-                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))  # fmt: skip
+    return subprocess.Popen(
+        cmd,
+        cwd=cwd,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env={**os.environ, "PYTHONPATH": str(ROOT)},
+        start_new_session=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )
 
 
 def _wait_for(proc, condition, timeout=120.0):
@@ -449,11 +480,22 @@ def test_ctrl_c_stops_training_and_sweeps_at_a_checkpoint_with_the_resume_comman
     from ibvs_gym.rl.checkpoint import latest
 
     cfg_path = tmp_path / "long.yaml"
-    cfg_path.write_text(dump_config(replace(small_config(tmp_path), total_timesteps=10**7, eval_every=10**7,
-                                            checkpoint_every=10**7)))  # fmt: skip
+    cfg_path.write_text(
+        dump_config(replace(small_config(tmp_path), total_timesteps=10**7, eval_every=10**7, checkpoint_every=10**7))
+    )
     runs = tmp_path / "runs"
-    train = _interruptible([sys.executable, str(ROOT / "agents" / "train_ppo.py"), "--config", str(cfg_path),
-                            "--runs-dir", str(runs), "--no-tensorboard"], tmp_path)  # fmt: skip
+    train = _interruptible(
+        [
+            sys.executable,
+            str(ROOT / "agents" / "train_ppo.py"),
+            "--config",
+            str(cfg_path),
+            "--runs-dir",
+            str(runs),
+            "--no-tensorboard",
+        ],
+        tmp_path,
+    )
     _wait_for(train, lambda: any(runs.glob("PointServo*/learning_curve.csv")))  # written as learn starts
     time.sleep(2.0)
     train.send_signal(signal.SIGINT)
@@ -464,9 +506,26 @@ def test_ctrl_c_stops_training_and_sweeps_at_a_checkpoint_with_the_resume_comman
     assert latest(run / "checkpoints") is not None
 
     sweep_runs = tmp_path / "sweep"
-    sweep = _interruptible([sys.executable, str(ROOT / "agents" / "sweep.py"), "--configs", str(cfg_path),
-                            "--seeds", "0", "1", "2", "3", "--workers", "2", "--runs-dir", str(sweep_runs),
-                            "--out", str(tmp_path / "res.json")], tmp_path)  # fmt: skip
+    sweep = _interruptible(
+        [
+            sys.executable,
+            str(ROOT / "agents" / "sweep.py"),
+            "--configs",
+            str(cfg_path),
+            "--seeds",
+            "0",
+            "1",
+            "2",
+            "3",
+            "--workers",
+            "2",
+            "--runs-dir",
+            str(sweep_runs),
+            "--out",
+            str(tmp_path / "res.json"),
+        ],
+        tmp_path,
+    )
     _wait_for(sweep, lambda: len(list(sweep_runs.glob("PointServo*/tb"))) == 2)  # made as learn starts
     time.sleep(2.0)
     sweep.send_signal(signal.SIGINT)
@@ -529,12 +588,19 @@ def test_restart_points_keep_every_training_reset_inside_the_training_band(tmp_p
 
 @pytest.mark.parametrize(
     ("path", "value", "field"),
-    [(("ret_rms", "var"), [-1.0], "ret_rms['var']"), (("ret_rms", "count"), 0.0, "ret_rms['count']"),
-     (("step",), 10**30, "step"), (("step",), "10", "step"), (("n_updates",), -1, "n_updates"),
-     (("curve",), ["x"], "curve[0]"), (("curve",), [{"timesteps": 1}], "curve[0]"),
-     (("wall_s",), float("nan"), "wall_s"), (("adam_state_keys",), {"0": ["exp_avg", "nope"]}, "'nope'"),
-     (("policy", "net_arch"), [4096] * 400, "net_arch")],
-)  # fmt: skip
+    [
+        (("ret_rms", "var"), [-1.0], "ret_rms['var']"),
+        (("ret_rms", "count"), 0.0, "ret_rms['count']"),
+        (("step",), 10**30, "step"),
+        (("step",), "10", "step"),
+        (("n_updates",), -1, "n_updates"),
+        (("curve",), ["x"], "curve[0]"),
+        (("curve",), [{"timesteps": 1}], "curve[0]"),
+        (("wall_s",), float("nan"), "wall_s"),
+        (("adam_state_keys",), {"0": ["exp_avg", "nope"]}, "'nope'"),
+        (("policy", "net_arch"), [4096] * 400, "net_arch"),
+    ],
+)
 def test_a_crafted_checkpoint_state_is_refused_naming_the_field(tmp_path, path, value, field):
     """read_checkpoint checks what restore and a resumed run use: a reward-normalisation variance of -1
     made the resumed run NaN later, a step of 10**30 failed inside seeding, a curve row "x" with
@@ -629,8 +695,9 @@ def test_a_sweep_killed_or_losing_a_worker_resumes_without_losing_or_duplicating
 
     def run_sweep(name, *extra):
         log = tmp_path / f"{name}-{len(extra)}.log"
-        proc = _sweep_process([*common, "--runs-dir", str(tmp_path / name), "--out", str(tmp_path / f"{name}.json"),
-                               *extra], log)  # fmt: skip
+        proc = _sweep_process(
+            [*common, "--runs-dir", str(tmp_path / name), "--out", str(tmp_path / f"{name}.json"), *extra], log
+        )
         proc.wait(timeout=600)
         return proc.returncode, log.read_text(), log.read_text()
 
@@ -660,10 +727,15 @@ def test_a_sweep_killed_or_losing_a_worker_resumes_without_losing_or_duplicating
         return results
 
     # 1. the sweep itself, once both runs hold a checkpoint
-    proc = _sweep_process([*common, "--runs-dir", str(tmp_path / "killed"), "--out", str(tmp_path / "killed.json")],
-                          tmp_path / "killed.log")  # fmt: skip
-    wait(lambda: len(runs := _runs_of(tmp_path / "killed")) == 2 and all(_last_step(r) >= 512 for r in runs), proc,
-         "a checkpoint in both runs")  # fmt: skip
+    proc = _sweep_process(
+        [*common, "--runs-dir", str(tmp_path / "killed"), "--out", str(tmp_path / "killed.json")],
+        tmp_path / "killed.log",
+    )
+    wait(
+        lambda: len(runs := _runs_of(tmp_path / "killed")) == 2 and all(_last_step(r) >= 512 for r in runs),
+        proc,
+        "a checkpoint in both runs",
+    )
     workers = _children(proc.pid)
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
@@ -683,10 +755,15 @@ def test_a_sweep_killed_or_losing_a_worker_resumes_without_losing_or_duplicating
     check("killed")
 
     # 2. one worker, after the other job has finished: the sweep says so and keeps the finished result
-    proc = _sweep_process([*common, "--runs-dir", str(tmp_path / "broken"), "--out", str(tmp_path / "broken.json"),
-                           "--workers", "1"], tmp_path / "broken.log")  # fmt: skip
-    wait(lambda: len(runs := _runs_of(tmp_path / "broken")) == 2 and _last_step(runs[-1]) >= 512, proc,
-         "the second job's first checkpoint")  # fmt: skip
+    proc = _sweep_process(
+        [*common, "--runs-dir", str(tmp_path / "broken"), "--out", str(tmp_path / "broken.json"), "--workers", "1"],
+        tmp_path / "broken.log",
+    )
+    wait(
+        lambda: len(runs := _runs_of(tmp_path / "broken")) == 2 and _last_step(runs[-1]) >= 512,
+        proc,
+        "the second job's first checkpoint",
+    )
     (worker,) = [w for w in _children(proc.pid) if "spawn_main" in Path(f"/proc/{w}/cmdline").read_text()]
 
     os.kill(worker, signal.SIGKILL)

@@ -40,8 +40,13 @@ def _true_pixels(truth):
 
 def _blocks(obs, n=4):
     o = obs.astype(np.float64)
-    return {"xy": o[:, : 2 * n].reshape(-1, n, 2), "xy_star": o[:, 2 * n : 4 * n].reshape(-1, n, 2),
-            "z": o[:, 4 * n : 5 * n], "visible": o[:, 6 * n : 7 * n], "action": o[:, 7 * n :]}  # fmt: skip
+    return {
+        "xy": o[:, : 2 * n].reshape(-1, n, 2),
+        "xy_star": o[:, 2 * n : 4 * n].reshape(-1, n, 2),
+        "z": o[:, 4 * n : 5 * n],
+        "visible": o[:, 6 * n : 7 * n],
+        "action": o[:, 7 * n :],
+    }
 
 
 def test_true_state_is_consistent_with_numpy_projection():
@@ -187,8 +192,12 @@ def test_tracking_target_follows_its_twist():
     venv = PointTrackingVectorEnv(16)
     venv.reset(seed=21)
     plant = venv.core.plant  # the drawn motion of each row (the oracle integrates it independently)
-    const, amp, omega, phase = (plant.twist_const.copy(), plant.twist_amp.copy(), plant.twist_omega.copy(),
-                                plant.twist_phase.copy())  # fmt: skip
+    const, amp, omega, phase = (
+        plant.twist_const.copy(),
+        plant.twist_amp.copy(),
+        plant.twist_omega.copy(),
+        plant.twist_phase.copy(),
+    )
     assert (np.abs(const[:, :3]) <= 0.03).all() and (np.abs(const[:, 3:]) <= 0.05).all()
     assert (np.abs(amp[:, :3]) <= 0.06).all() and (np.abs(amp[:, 3:]) <= 0.1).all()
     sinusoidal = omega != 0

@@ -69,9 +69,11 @@ def test_iqm_interval_agrees_with_rliable():
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", FutureWarning)  # rliable's legacy RandomState, passed on to arch
         point, ci = rly.get_interval_estimates(
-            {"x": scores.reshape(-1, 1)}, lambda x: np.array([metrics.aggregate_iqm(x)]), reps=20_000,
+            {"x": scores.reshape(-1, 1)},
+            lambda x: np.array([metrics.aggregate_iqm(x)]),
+            reps=20_000,
             random_state=np.random.RandomState(0),
-        )  # fmt: skip
+        )
     iqm, lo, hi = iqm_interval(scores, reps=20_000)
     assert iqm == pytest.approx(point["x"][0], abs=1e-12)
     assert lo == pytest.approx(ci["x"][0, 0], abs=0.02) and hi == pytest.approx(ci["x"][1, 0], abs=0.02)

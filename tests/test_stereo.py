@@ -63,8 +63,9 @@ def test_disparity_gives_the_depth_and_the_env_the_right_camera():
 
 def test_checkers_determinism_vector_equals_single_and_bad_input():
     check_env_both(ENV)
-    assert_registered_vector_equals_singles(ENV, 3, 11, 45, np.random.default_rng(5), 0.5, max_episode_steps=20,
-                                            tier="noisy")  # fmt: skip
+    assert_registered_vector_equals_singles(
+        ENV, 3, 11, 45, np.random.default_rng(5), 0.5, max_episode_steps=20, tier="noisy"
+    )
     with pytest.raises(ValueError, match=r"^baseline"):
         gym.make(ENV, baseline=0.0)
     with pytest.raises(ValueError, match=r"^autoreset_mode"):

@@ -29,12 +29,40 @@ VENV = PointServoVectorEnv(1)
 OBS, _ = VENV.reset(seed=0)
 
 BAD = [
-    None, "x", "1.0", True, math.nan, math.inf, -math.inf, -1.0, 0.0, 1e300, -1e300, 3, 1 + 2j,
-    [1.0, [2.0, 3.0]], {"a": 1}, [], np.zeros(0), np.zeros((2, 2, 2)), np.full((4, 4), np.nan),
-    np.eye(4) * 2, np.diag([1.0, 1.0, -1.0, 1.0]), np.zeros((4, 4)), np.zeros((3, 3)), -np.eye(3),
-    np.array([1e200, 0.0, 0.0]), np.zeros((4, 3)), np.ones((4, 3)), np.zeros(35), np.zeros((2, 34)),
-    np.array([1 + 1j] * 6), ["nominal"], np.zeros((4, 2)), np.ones(6) * 1e308,
-]  # fmt: skip
+    None,
+    "x",
+    "1.0",
+    True,
+    math.nan,
+    math.inf,
+    -math.inf,
+    -1.0,
+    0.0,
+    1e300,
+    -1e300,
+    3,
+    1 + 2j,
+    [1.0, [2.0, 3.0]],
+    {"a": 1},
+    [],
+    np.zeros(0),
+    np.zeros((2, 2, 2)),
+    np.full((4, 4), np.nan),
+    np.eye(4) * 2,
+    np.diag([1.0, 1.0, -1.0, 1.0]),
+    np.zeros((4, 4)),
+    np.zeros((3, 3)),
+    -np.eye(3),
+    np.array([1e200, 0.0, 0.0]),
+    np.zeros((4, 3)),
+    np.ones((4, 3)),
+    np.zeros(35),
+    np.zeros((2, 34)),
+    np.array([1 + 1j] * 6),
+    ["nominal"],
+    np.zeros((4, 2)),
+    np.ones(6) * 1e308,
+]
 
 
 def _finite(value):

@@ -87,8 +87,7 @@ def test_kalman_filter_equals_the_textbook_matrices():
     """The vectorized filter against one signal's filter written with full matrices and an inverse."""
     rng = np.random.default_rng(0)
     ctrl = TrackingIBVS(1.0, process_var=0.3, measure_var=0.01)
-    st = {"x": np.zeros((1, 1, 2)), "P": np.tile(np.eye(2), (1, 1, 1, 1)), "d": np.zeros((1, 1)),
-          "e": np.zeros((1, 1))}  # fmt: skip
+    st = {"x": np.zeros((1, 1, 2)), "P": np.tile(np.eye(2), (1, 1, 1, 1)), "d": np.zeros((1, 1)), "e": np.zeros((1, 1))}
     F, Q, H, R = ctrl._F, ctrl._Q, np.array([[1.0, 0.0]]), np.array([[0.01]])
     x, P = np.zeros(2), np.eye(2)
     e_prev = 0.0

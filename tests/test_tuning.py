@@ -22,8 +22,9 @@ def test_grids():
     assert list(grid(baselines.get("PBVS camera"))) == GRIDS["pbvs_gain"]
     adaptive = list(grid(baselines.get("IBVS current adaptive")))
     assert all(isinstance(g, AdaptiveGain) and g.gain_at_inf <= g.gain_at_zero for g in adaptive)
-    assert len(adaptive) == sum(1 for a in GRIDS["adaptive"]["gain_at_zero"] for b in GRIDS["adaptive"]["gain_at_inf"]
-                                if b <= a) * len(GRIDS["adaptive"]["slope_at_zero"])  # fmt: skip
+    assert len(adaptive) == sum(
+        1 for a in GRIDS["adaptive"]["gain_at_zero"] for b in GRIDS["adaptive"]["gain_at_inf"] if b <= a
+    ) * len(GRIDS["adaptive"]["slope_at_zero"])
     for g in [2.0, AdaptiveGain(8.0, 1.0, 30.0)]:
         assert gain_from_json(json.loads(json.dumps(gain_to_json(g)))) == g
 

@@ -47,8 +47,17 @@ def zoo_model(tmp_path, env_id=ENV):
     """The model rl-zoo3's train.py builds from the module config (its own preprocessing)."""
     from rl_zoo3.exp_manager import ExperimentManager
 
-    manager = ExperimentManager(argparse.Namespace(), "ppo", env_id, str(tmp_path), config="ibvs_gym.rl.zoo",
-                                seed=0, eval_freq=-1, device="cpu", verbose=0)  # fmt: skip
+    manager = ExperimentManager(
+        argparse.Namespace(),
+        "ppo",
+        env_id,
+        str(tmp_path),
+        config="ibvs_gym.rl.zoo",
+        seed=0,
+        eval_freq=-1,
+        device="cpu",
+        verbose=0,
+    )
     model, _ = manager.setup_experiment()
     return model
 
@@ -67,8 +76,18 @@ def test_the_zoo_builds_the_project_model(tmp_path):
 
 
 def compare(zoo, ours):
-    for name in ("n_steps", "batch_size", "n_epochs", "gamma", "gae_lambda", "ent_coef", "vf_coef",
-                 "max_grad_norm", "n_envs", "seed"):  # fmt: skip
+    for name in (
+        "n_steps",
+        "batch_size",
+        "n_epochs",
+        "gamma",
+        "gae_lambda",
+        "ent_coef",
+        "vf_coef",
+        "max_grad_norm",
+        "n_envs",
+        "seed",
+    ):
         assert getattr(zoo, name) == getattr(ours, name), name
     for progress in (1.0, 0.37, 0.0):
         assert zoo.lr_schedule(progress) == pytest.approx(ours.lr_schedule(progress), rel=1e-12)
@@ -116,9 +135,34 @@ def test_load_zoo_policy_refuses_other_files(tmp_path):
 @pytest.mark.slow
 def test_rl_zoo3_trains_from_the_module_config_and_its_zip_reads_back(tmp_path):
     """The README's command (shortened, fewer envs) trains; the weights-only reader acts as SB3's own load."""
-    cmd = [sys.executable, "-m", "rl_zoo3.train", "--algo", "ppo", "--env", ENV, "--gym-packages", "ibvs_gym",
-           "-conf", "ibvs_gym.rl.zoo", "--seed", "0", "--num-threads", "1", "--device", "cpu", "-f", str(tmp_path),
-           "-n", "4096", "-params", "n_envs:8", "batch_size:256", "--eval-freq", "-1"]  # fmt: skip
+    cmd = [
+        sys.executable,
+        "-m",
+        "rl_zoo3.train",
+        "--algo",
+        "ppo",
+        "--env",
+        ENV,
+        "--gym-packages",
+        "ibvs_gym",
+        "-conf",
+        "ibvs_gym.rl.zoo",
+        "--seed",
+        "0",
+        "--num-threads",
+        "1",
+        "--device",
+        "cpu",
+        "-f",
+        str(tmp_path),
+        "-n",
+        "4096",
+        "-params",
+        "n_envs:8",
+        "batch_size:256",
+        "--eval-freq",
+        "-1",
+    ]
     out = subprocess.run(cmd, capture_output=True, text=True, timeout=600, cwd=tmp_path, env={**os.environ})
     assert out.returncode == 0, out.stderr[-2000:]
     (path,) = tmp_path.rglob("ibvs_gym-PointServo-v0.zip")

@@ -190,17 +190,30 @@ def build_scene(
         world.add_camera(name="eye", pos=fixed[:3, 3], quat=_quat(fixed[:3, :3] @ np.diag([1.0, -1.0, -1.0])))
         world.add_site(name="camera", pos=fixed[:3, 3], quat=_quat(fixed[:3, :3]), group=4)
         # the camera's housing, behind its optical centre (visual only)
-        world.add_geom(name="camera_housing", type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.03, 0.03, 0.03],
-                       pos=fixed[:3, 3] - 0.035 * fixed[:3, 2], rgba=[0.1, 0.1, 0.1, 1], contype=0,
-                       conaffinity=0)  # fmt: skip
+        world.add_geom(
+            name="camera_housing",
+            type=mujoco.mjtGeom.mjGEOM_BOX,
+            size=[0.03, 0.03, 0.03],
+            pos=fixed[:3, 3] - 0.035 * fixed[:3, 2],
+            rgba=[0.1, 0.1, 0.1, 1],
+            contype=0,
+            conaffinity=0,
+        )
     target.add_site(name="target", pos=[0.0, 0.0, 0.0], group=4)
     plate.size = [half, half, 0.002]
     plate.pos = [0.0, 0.0, 0.002]  # behind the marked face (the target frame's z points into the plate)
     # each marker its own hue (the rendered features' detector tells them apart by it), red beyond 12
     colors = marker_rgb(len(pts)) if len(pts) <= MAX_MARKERS else np.tile([1.0, 0.0, 0.0], (len(pts), 1))
     for i, p in enumerate(pts):
-        target.add_geom(name=f"marker{i}", type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=[marker_radius, 0.0001, 0],
-                        pos=[p[0], p[1], -0.0001], rgba=[*colors[i], 1], contype=0, conaffinity=0)  # fmt: skip
+        target.add_geom(
+            name=f"marker{i}",
+            type=mujoco.mjtGeom.mjGEOM_CYLINDER,
+            size=[marker_radius, 0.0001, 0],
+            pos=[p[0], p[1], -0.0001],
+            rgba=[*colors[i], 1],
+            contype=0,
+            conaffinity=0,
+        )
         target.add_site(name=f"marker{i}", pos=[p[0], p[1], 0.0], size=[0.002, 0, 0], group=4)  # not drawn
     eye = spec.camera("eye")
     w, h = camera.width, camera.height

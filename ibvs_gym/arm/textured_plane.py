@@ -40,9 +40,13 @@ class MujocoPlaneRenderer:
     """
 
     def __init__(
-        self, K: np.ndarray, width: int, height: int, texture: np.ndarray | None = None,
+        self,
+        K: np.ndarray,
+        width: int,
+        height: int,
+        texture: np.ndarray | None = None,
         size: tuple[float, float] = VISP_PLANE_SIZE,
-    ) -> None:  # fmt: skip
+    ) -> None:
         self.K = np.asarray(K, dtype=np.float64)
         self.width, self.height = int(width), int(height)
         if not (1 <= self.width <= 4096 and 1 <= self.height <= 4096):
@@ -58,8 +62,9 @@ class MujocoPlaneRenderer:
         for name in ("ambient", "diffuse", "specular"):
             setattr(spec.visual.headlight, name, [0.0, 0.0, 0.0])
         spec.visual.global_.offwidth, spec.visual.global_.offheight = self.width, self.height
-        texture_spec = spec.add_texture(name="texture", type=mujoco.mjtTexture.mjTEXTURE_2D, width=tex.shape[1],
-                                        height=tex.shape[0], nchannel=3)  # fmt: skip
+        texture_spec = spec.add_texture(
+            name="texture", type=mujoco.mjtTexture.mjTEXTURE_2D, width=tex.shape[1], height=tex.shape[0], nchannel=3
+        )
         gray = np.clip(np.rint(tex), 0, 255).astype(np.uint8)
         texture_spec.data = np.repeat(gray[..., None], 3, axis=-1).tobytes()  # row 0 first, as the texture
         material = spec.add_material(name="plane", emission=1.0, specular=0.0, shininess=0.0, rgba=[1, 1, 1, 1])
@@ -67,8 +72,15 @@ class MujocoPlaneRenderer:
         material.texrepeat, material.texuniform = [1.0, 1.0], False  # the texture once over the rectangle
         body = spec.worldbody.add_body(name="target", mocap=True)
         # the plane geom faces its +z: turned by pi about x, it faces the target frame's -z (the camera)
-        body.add_geom(name="plane", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[sx / 2, sy / 2, 0.01],
-                      material="plane", quat=[0.0, 1.0, 0.0, 0.0], contype=0, conaffinity=0)  # fmt: skip
+        body.add_geom(
+            name="plane",
+            type=mujoco.mjtGeom.mjGEOM_PLANE,
+            size=[sx / 2, sy / 2, 0.01],
+            material="plane",
+            quat=[0.0, 1.0, 0.0, 0.0],
+            contype=0,
+            conaffinity=0,
+        )
         # MuJoCo's camera looks along its -z with y up: the OpenCV frame turned by pi about x
         camera = spec.worldbody.add_camera(name="eye", quat=[0.0, 1.0, 0.0, 0.0])
         fx, fy, cx, cy = self.K[0, 0], self.K[1, 1], self.K[0, 2], self.K[1, 2]

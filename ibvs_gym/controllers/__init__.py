@@ -32,4 +32,4 @@ __all__ = [
     "photometric_twist",
     "saturate_twist",
     "servo_law",
-]  # fmt: skip
+]

@@ -65,8 +65,9 @@ class BoundaryIBVS:
             raise TypeError(f"camera must be a PinholeCamera, got {type(camera).__name__}")
         self.main = IBVS(interaction, gain)
         self.gain, self.interaction, self.camera = self.main.gain, interaction, camera
-        self.margin_px = as_float(margin_px, "margin_px", low=0.0, high=0.5 * min(camera.width, camera.height),
-                                  low_open=True)  # fmt: skip
+        self.margin_px = as_float(
+            margin_px, "margin_px", low=0.0, high=0.5 * min(camera.width, camera.height), low_open=True
+        )
         self.potential_gain = as_float(potential_gain, "potential_gain", low=0.0, high=1e6)
         self.max_linear = check_limit(max_linear, "max_linear")
         self.max_angular = check_limit(max_angular, "max_angular")
@@ -79,8 +80,10 @@ class BoundaryIBVS:
         self.secondary: np.ndarray | None = None
 
     def __repr__(self) -> str:
-        return (f"BoundaryIBVS(gain={self.gain!r}, interaction={self.interaction!r}, margin_px={self.margin_px!r}, "
-                f"potential_gain={self.potential_gain!r})")  # fmt: skip
+        return (
+            f"BoundaryIBVS(gain={self.gain!r}, interaction={self.interaction!r}, margin_px={self.margin_px!r}, "
+            f"potential_gain={self.potential_gain!r})"
+        )
 
     def reset(self, mask: np.ndarray | None = None) -> None:
         """Nothing to forget: the law is memoryless (the protocol's ``reset``)."""

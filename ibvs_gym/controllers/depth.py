@@ -152,9 +152,17 @@ class ObservedDepthIBVS:
         **observer_options: prior_std, process_std, measure_std of DepthObserver.
     """
 
-    def __init__(self, gain: float = 1.0, *, interaction: str = "current", dt: float = 0.04, window: int = 6,
-                 max_linear: float | None = None, max_angular: float | None = None,
-                 **observer_options: float) -> None:  # fmt: skip
+    def __init__(
+        self,
+        gain: float = 1.0,
+        *,
+        interaction: str = "current",
+        dt: float = 0.04,
+        window: int = 6,
+        max_linear: float | None = None,
+        max_angular: float | None = None,
+        **observer_options: float,
+    ) -> None:
         if interaction not in ("current", "mean"):
             raise ValueError(f"interaction must be 'current' or 'mean' (the laws that use depths), got {interaction!r}")
         self.ibvs = IBVS(interaction, gain, max_linear=max_linear, max_angular=max_angular)
@@ -208,8 +216,13 @@ class ObservedDepthIBVS:
             if twist is not None:
                 self._sum += twist
                 # between measurements the depths move with the camera (the observer's own prediction)
-                self._theta, _ = predict(self._theta, 0.5 * (self._prev + pts), twist[:, None, 2], twist[:, None, 3:],
-                                         self.observer.dt / self.window)  # fmt: skip
+                self._theta, _ = predict(
+                    self._theta,
+                    0.5 * (self._prev + pts),
+                    twist[:, None, 2],
+                    twist[:, None, 3:],
+                    self.observer.dt / self.window,
+                )
             self._count += 1
             if self._count == self.window:
                 est = self.observer.update(pts, z, self._sum / self.window, valid)

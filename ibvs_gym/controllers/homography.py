@@ -61,9 +61,14 @@ class HomographyVS:
     """
 
     def __init__(
-        self, gain: float = 1.0, gain_rotation: float | None = None, *, max_linear: float | None = None,
-        max_angular: float | None = None, on_failure: str = "raise",
-    ) -> None:  # fmt: skip
+        self,
+        gain: float = 1.0,
+        gain_rotation: float | None = None,
+        *,
+        max_linear: float | None = None,
+        max_angular: float | None = None,
+        on_failure: str = "raise",
+    ) -> None:
         self.on_failure = check_on_failure(on_failure)
         self.gain = check_constant_gain(gain)
         self.gain_rotation = self.gain if gain_rotation is None else check_constant_gain(gain_rotation)

@@ -131,9 +131,13 @@ class HybridVS:
     """
 
     def __init__(
-        self, gain: float = 1.0, *, max_linear: float | None = None, max_angular: float | None = None,
+        self,
+        gain: float = 1.0,
+        *,
+        max_linear: float | None = None,
+        max_angular: float | None = None,
         on_failure: str = "raise",
-    ) -> None:  # fmt: skip
+    ) -> None:
         self.on_failure = check_on_failure(on_failure)
         #: (B,) which cameras got the zero twist of on_failure="zero" in the last call.
         self.failed: np.ndarray | None = None

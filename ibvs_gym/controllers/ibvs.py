@@ -147,9 +147,19 @@ class IBVS:
             zs = as_depths(Z_star, b, n, "Z_star")
         smooth = self.continuous_start is not None
         twist, e1, lam, err, status, row = kernels.ibvs_law(
-            pts, z, star, zs, self._mode, self.damping, self.rcond, *self._gain_params,
-            math.inf if smooth else self.max_linear, math.inf if smooth else self.max_angular, MIN_DEPTH, MAX_XY,
-        )  # fmt: skip
+            pts,
+            z,
+            star,
+            zs,
+            self._mode,
+            self.damping,
+            self.rcond,
+            *self._gain_params,
+            math.inf if smooth else self.max_linear,
+            math.inf if smooth else self.max_angular,
+            MIN_DEPTH,
+            MAX_XY,
+        )
         if status != OK:
             raise_status(status, row, single)
         if smooth:

@@ -125,8 +125,10 @@ class PartitionedIBVS:
         self.error: np.ndarray | None = None
 
     def __repr__(self) -> str:
-        return (f"PartitionedIBVS(gain={self.gain!r}, gain_z={self.gain_z!r}, gain_rz={self.gain_rz!r}, "
-                f"residual={self.residual!r})")  # fmt: skip
+        return (
+            f"PartitionedIBVS(gain={self.gain!r}, gain_z={self.gain_z!r}, gain_rz={self.gain_rz!r}, "
+            f"residual={self.residual!r})"
+        )
 
     def reset(self, mask: np.ndarray | None = None) -> None:
         """Nothing to forget: the law is memoryless (the protocol's ``reset``)."""

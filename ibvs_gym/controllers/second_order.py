@@ -63,10 +63,13 @@ class SecondOrderIBVS:
         self.kd = 2.0 * math.sqrt(self.kp) if kd is None else as_float(kd, "kd", low=0.0, high=1e6, unit="1/s")
         self.gain = self.kp
         self.dt = as_float(dt, "dt", low=0.0, high=10.0, low_open=True, unit="s")
-        self.accel_limits = np.r_[np.full(3, check_limit(max_linear_accel, "max_linear_accel")),
-                                  np.full(3, check_limit(max_angular_accel, "max_angular_accel"))]  # fmt: skip
-        self.twist_limits = np.r_[np.full(3, check_limit(max_linear, "max_linear")),
-                                  np.full(3, check_limit(max_angular, "max_angular"))]  # fmt: skip
+        self.accel_limits = np.r_[
+            np.full(3, check_limit(max_linear_accel, "max_linear_accel")),
+            np.full(3, check_limit(max_angular_accel, "max_angular_accel")),
+        ]
+        self.twist_limits = np.r_[
+            np.full(3, check_limit(max_linear, "max_linear")), np.full(3, check_limit(max_angular, "max_angular"))
+        ]
         self._v: np.ndarray | None = None
         self.error: np.ndarray | None = None
         #: The acceleration of the last call, (6,) or (B, 6).
@@ -111,8 +114,10 @@ class SecondOrderIBVS:
         e = (pts - star).reshape(b, 2 * n)
         s_dot = np.einsum("bij,bj->bi", L, v).reshape(b, n, 2)
         z_dot = depth_rate(pts, z, v)
-        L_dot = (point_interaction_matrix(pts + _H * s_dot, z + _H * z_dot)
-                 - point_interaction_matrix(pts - _H * s_dot, z - _H * z_dot)) / (2 * _H)  # fmt: skip
+        L_dot = (
+            point_interaction_matrix(pts + _H * s_dot, z + _H * z_dot)
+            - point_interaction_matrix(pts - _H * s_dot, z - _H * z_dot)
+        ) / (2 * _H)
         rhs = -self.kd * np.einsum("bij,bj->bi", L, v) - self.kp * e - np.einsum("bij,bj->bi", L_dot, v)
         acc = np.clip(lstsq(L, rhs), -self.accel_limits, self.accel_limits)
         twist = np.clip(v + self.dt * acc, -self.twist_limits, self.twist_limits)

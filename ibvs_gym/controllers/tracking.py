@@ -147,16 +147,23 @@ class TrackingIBVS:
         st = self._state
         if st is None:
             st = self._state = {
-                "fresh": np.ones(b, dtype=bool), "e": np.zeros((b, 2 * n)), "v": np.zeros((b, 6)),
-                "x": np.zeros((b, 2 * n, 2)), "P": np.tile(np.eye(2), (b, 2 * n, 1, 1)), "d": np.zeros((b, 2 * n)),
-            }  # fmt: skip
+                "fresh": np.ones(b, dtype=bool),
+                "e": np.zeros((b, 2 * n)),
+                "v": np.zeros((b, 6)),
+                "x": np.zeros((b, 2 * n, 2)),
+                "P": np.tile(np.eye(2), (b, 2 * n, 1, 1)),
+                "d": np.zeros((b, 2 * n)),
+            }
         elif st["e"].shape != (b, 2 * n):
-            raise ValueError(f"xy: {b} cameras of {n} points, the controller was running {st['e'].shape[0]} of "
-                             f"{st['e'].shape[1] // 2}; call reset() between batches")  # fmt: skip
+            raise ValueError(
+                f"xy: {b} cameras of {n} points, the controller was running {st['e'].shape[0]} of "
+                f"{st['e'].shape[1] // 2}; call reset() between batches"
+            )
         return st
 
-    def _kalman(self, st: dict[str, np.ndarray], seen: np.ndarray, e: np.ndarray, L: np.ndarray,
-                v_prev: np.ndarray) -> None:  # fmt: skip
+    def _kalman(
+        self, st: dict[str, np.ndarray], seen: np.ndarray, e: np.ndarray, L: np.ndarray, v_prev: np.ndarray
+    ) -> None:
         """One predict + update of every signal's 2-state filter, on the rows with a previous error."""
         if not seen.any():
             return

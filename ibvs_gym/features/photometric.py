@@ -53,9 +53,13 @@ class PlaneRenderer:
     """
 
     def __init__(
-        self, K: np.ndarray, width: int, height: int, texture: np.ndarray | None = None,
+        self,
+        K: np.ndarray,
+        width: int,
+        height: int,
+        texture: np.ndarray | None = None,
         size: tuple[float, float] = VISP_PLANE_SIZE,
-    ) -> None:  # fmt: skip
+    ) -> None:
         self.K = np.asarray(K, dtype=np.float64)
         self.width, self.height = int(width), int(height)
         self.texture = np.ascontiguousarray(camera_texture() if texture is None else texture, dtype=np.float32)
@@ -72,8 +76,14 @@ class PlaneRenderer:
     def render(self, T_c_o: np.ndarray) -> np.ndarray:
         """The image (height, width) float64 of the plane seen from T_c_o (bilinear warping)."""
         H = self.homography(T_c_o)
-        img = cv2.warpPerspective(self.texture, H, (self.width, self.height), flags=cv2.INTER_LINEAR,
-                                  borderMode=cv2.BORDER_CONSTANT, borderValue=0.0)  # fmt: skip
+        img = cv2.warpPerspective(
+            self.texture,
+            H,
+            (self.width, self.height),
+            flags=cv2.INTER_LINEAR,
+            borderMode=cv2.BORDER_CONSTANT,
+            borderValue=0.0,
+        )
         return img.astype(np.float64)
 
 

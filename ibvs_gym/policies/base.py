@@ -43,8 +43,9 @@ def env_config(env: Any) -> Any:
             raise ValueError(f"env: the sub-envs differ in (max_linear, max_angular, dt): {sorted(keys)}")
         cfg = cfgs[0]
     if cfg is None or not hasattr(cfg, "max_linear"):
-        raise TypeError(f"env must be an ibvs_gym env (single, vector or a gymnasium vector env of them), got "
-                        f"{type(env).__name__}")  # fmt: skip
+        raise TypeError(
+            f"env must be an ibvs_gym env (single, vector or a gymnasium vector env of them), got {type(env).__name__}"
+        )
     return cfg
 
 
@@ -157,8 +158,9 @@ class _StatefulPolicy(_AnalyticPolicy):
 
     stateless = False
 
-    def __init__(self, observation_space: Any, action_space: Any, max_linear: float, max_angular: float,
-                 dt: float) -> None:  # fmt: skip
+    def __init__(
+        self, observation_space: Any, action_space: Any, max_linear: float, max_angular: float, dt: float
+    ) -> None:
         super().__init__(observation_space, action_space, max_linear, max_angular)
         self.dt = as_float(dt, "dt", low=0.0, high=10.0, low_open=True, unit="s")
         self._rows = -1  # the batch size the controller's memory is for

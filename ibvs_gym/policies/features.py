@@ -94,8 +94,15 @@ class _FeatureEnvPolicy:
         if not np.isfinite(batch).all():
             raise ValueError("observation must be finite")
         e, L, L_star = self._error_and_matrices(self.features.split(batch))
-        twist = servo_law(e, L, L_star, interaction=self.interaction, gain=self.gain,
-                          max_linear=self.limits[0], max_angular=self.limits[3])  # fmt: skip
+        twist = servo_law(
+            e,
+            L,
+            L_star,
+            interaction=self.interaction,
+            gain=self.gain,
+            max_linear=self.limits[0],
+            max_angular=self.limits[3],
+        )
         action = np.clip(twist / self.limits, -1.0, 1.0).astype(np.float32)
         return (action[0] if single else action), state
 
@@ -191,9 +198,16 @@ class StereoIBVSPolicy(_FeatureEnvPolicy):
     _features_attr, _env_name = "stereo", "StereoServo"
 
     def __init__(
-        self, observation_space: Any, action_space: Any, stereo: Any, interaction: str = "current", gain: Gain = 1.0,
-        max_linear: float = 1.0, max_angular: float = np.pi / 2, z_max: float = 5.0,
-    ) -> None:  # fmt: skip
+        self,
+        observation_space: Any,
+        action_space: Any,
+        stereo: Any,
+        interaction: str = "current",
+        gain: Gain = 1.0,
+        max_linear: float = 1.0,
+        max_angular: float = np.pi / 2,
+        z_max: float = 5.0,
+    ) -> None:
         from ibvs_gym.envs.stereo_servo import right_camera
 
         super().__init__(observation_space, action_space, stereo, interaction, gain, max_linear, max_angular)
@@ -208,8 +222,9 @@ class StereoIBVSPolicy(_FeatureEnvPolicy):
     def from_env(cls, env: Any, interaction: str = "current", gain: Gain = 1.0) -> StereoIBVSPolicy:
         """Build from a StereoServo env: its spaces, rig, twist limits and z_max (the disparity floor)."""
         cfg = env_config(env)
-        return cls(*env_spaces(env), cls._features_of(env), interaction, gain, cfg.max_linear, cfg.max_angular,
-                   cfg.z_max)  # fmt: skip
+        return cls(
+            *env_spaces(env), cls._features_of(env), interaction, gain, cfg.max_linear, cfg.max_angular, cfg.z_max
+        )
 
     def depths(self, xy_l: np.ndarray, xy_r: np.ndarray) -> np.ndarray:
         """Z (..., n) = b / (x_l - x_r), the disparity held at least ``min_disparity``."""
@@ -223,6 +238,7 @@ class StereoIBVSPolicy(_FeatureEnvPolicy):
         L = stacked_interaction_matrix([b["xy"], b["xy_r"]], [z, z], poses)
         L_star = stacked_interaction_matrix([b["xy_star"], b["xy_r_star"]], [z_star, z_star], poses)
         B = len(z)
-        e = np.concatenate([(b["xy"] - b["xy_star"]).reshape(B, -1), (b["xy_r"] - b["xy_r_star"]).reshape(B, -1)],
-                           axis=-1)  # fmt: skip
+        e = np.concatenate(
+            [(b["xy"] - b["xy_star"]).reshape(B, -1), (b["xy_r"] - b["xy_r_star"]).reshape(B, -1)], axis=-1
+        )
         return e, L, L_star

@@ -83,8 +83,16 @@ class IBVSPolicy(_AnalyticPolicy):
     def from_env(cls, env: Any, interaction: str = "current", gain: Gain = 1.0, **ibvs_options: Any) -> IBVSPolicy:
         """Build from an env (its spaces, twist limits, dt and, eye-to-hand, the effector's frame)."""
         lin, ang, dt = cls._limits_of(env)
-        return cls(*env_spaces(env), interaction, gain, max_linear=lin, max_angular=ang, dt=dt,
-                   eye_to_hand=eye_to_hand_of(env_config(env)), **ibvs_options)  # fmt: skip
+        return cls(
+            *env_spaces(env),
+            interaction,
+            gain,
+            max_linear=lin,
+            max_angular=ang,
+            dt=dt,
+            eye_to_hand=eye_to_hand_of(env_config(env)),
+            **ibvs_options,
+        )
 
     def __repr__(self) -> str:
         c = self.controller
@@ -145,8 +153,14 @@ class PBVSPolicy(_AnalyticPolicy):
     @classmethod
     def from_env(cls, env: Any, gain: Gain = 1.0, translation: str = "camera") -> PBVSPolicy:
         lin, ang, _ = cls._limits_of(env)
-        return cls(*env_spaces(env), env_config(env).object_points, gain, translation=translation,
-                   max_linear=lin, max_angular=ang)  # fmt: skip
+        return cls(
+            *env_spaces(env),
+            env_config(env).object_points,
+            gain,
+            translation=translation,
+            max_linear=lin,
+            max_angular=ang,
+        )
 
     def __repr__(self) -> str:
         return f"PBVSPolicy(translation={self.controller.translation!r}, gain={self.controller.gain!r})"
@@ -170,9 +184,15 @@ class PartitionedIBVSPolicy(_AnalyticPolicy):
     """
 
     def __init__(
-        self, observation_space: Any, action_space: Any, gain: float = 1.0, *, max_linear: float,
-        max_angular: float, **options: Any,
-    ) -> None:  # fmt: skip
+        self,
+        observation_space: Any,
+        action_space: Any,
+        gain: float = 1.0,
+        *,
+        max_linear: float,
+        max_angular: float,
+        **options: Any,
+    ) -> None:
         super().__init__(observation_space, action_space, max_linear, max_angular)
         self.controller = PartitionedIBVS(gain, **options)
         if self.layout.n < 3:
@@ -203,13 +223,22 @@ class ConstrainedIBVSPolicy(_AnalyticPolicy):
     """
 
     def __init__(
-        self, observation_space: Any, action_space: Any, camera: Any, gain: float = 1.0, *, max_linear: float,
-        max_angular: float, dt: float, **options: Any,
-    ) -> None:  # fmt: skip
+        self,
+        observation_space: Any,
+        action_space: Any,
+        camera: Any,
+        gain: float = 1.0,
+        *,
+        max_linear: float,
+        max_angular: float,
+        dt: float,
+        **options: Any,
+    ) -> None:
         super().__init__(observation_space, action_space, max_linear, max_angular)
         self.dt = as_float(dt, "dt", low=0.0, high=10.0, low_open=True, unit="s")
-        self.controller = ConstrainedIBVS(camera, gain, dt=self.dt, max_linear=max_linear, max_angular=max_angular,
-                                          **options)  # fmt: skip
+        self.controller = ConstrainedIBVS(
+            camera, gain, dt=self.dt, max_linear=max_linear, max_angular=max_angular, **options
+        )
 
     @classmethod
     def from_env(cls, env: Any, gain: float = 1.0, **options: Any) -> ConstrainedIBVSPolicy:
@@ -236,9 +265,17 @@ class TrackingIBVSPolicy(_StatefulPolicy):
     """
 
     def __init__(
-        self, observation_space: Any, action_space: Any, gain: float = 1.0, estimator: str = "kalman", *,
-        max_linear: float, max_angular: float, dt: float, **options: Any,
-    ) -> None:  # fmt: skip
+        self,
+        observation_space: Any,
+        action_space: Any,
+        gain: float = 1.0,
+        estimator: str = "kalman",
+        *,
+        max_linear: float,
+        max_angular: float,
+        dt: float,
+        **options: Any,
+    ) -> None:
         super().__init__(observation_space, action_space, max_linear, max_angular, dt)
         self.controller = TrackingIBVS(gain, estimator=estimator, dt=self.dt, **options)
 
@@ -268,9 +305,17 @@ class ObservedDepthIBVSPolicy(_StatefulPolicy):
     """
 
     def __init__(
-        self, observation_space: Any, action_space: Any, gain: float = 1.0, interaction: str = "current", *,
-        max_linear: float, max_angular: float, dt: float, **options: Any,
-    ) -> None:  # fmt: skip
+        self,
+        observation_space: Any,
+        action_space: Any,
+        gain: float = 1.0,
+        interaction: str = "current",
+        *,
+        max_linear: float,
+        max_angular: float,
+        dt: float,
+        **options: Any,
+    ) -> None:
         super().__init__(observation_space, action_space, max_linear, max_angular, dt)
         self.controller = ObservedDepthIBVS(gain, interaction=interaction, dt=self.dt, **options)
 
@@ -289,8 +334,9 @@ class ObservedDepthIBVSPolicy(_StatefulPolicy):
         self, xy: np.ndarray, z: np.ndarray, xy_star: np.ndarray, z_star: np.ndarray, t: np.ndarray
     ) -> np.ndarray:
         applied, blocks = self._begin()
-        return self.controller.control(xy, np.maximum(z, MIN_DEPTH), xy_star, z_star, applied=applied,
-                                       valid=blocks["visible"] > 0.5)  # fmt: skip
+        return self.controller.control(
+            xy, np.maximum(z, MIN_DEPTH), xy_star, z_star, applied=applied, valid=blocks["visible"] > 0.5
+        )
 
 
 class HybridVSPolicy(_AnalyticPolicy):
@@ -363,9 +409,17 @@ class BoundaryIBVSPolicy(_AnalyticPolicy):
     """
 
     def __init__(
-        self, observation_space: Any, action_space: Any, camera: Any, gain: float = 1.0, interaction: str = "current",
-        *, max_linear: float, max_angular: float, **options: Any,
-    ) -> None:  # fmt: skip
+        self,
+        observation_space: Any,
+        action_space: Any,
+        camera: Any,
+        gain: float = 1.0,
+        interaction: str = "current",
+        *,
+        max_linear: float,
+        max_angular: float,
+        **options: Any,
+    ) -> None:
         super().__init__(observation_space, action_space, max_linear, max_angular)
         self.controller = BoundaryIBVS(camera, gain, interaction=interaction, **options)
 
@@ -373,8 +427,9 @@ class BoundaryIBVSPolicy(_AnalyticPolicy):
     def from_env(cls, env: Any, gain: float = 1.0, interaction: str = "current", **options: Any) -> BoundaryIBVSPolicy:
         """Build from an env (its spaces, camera and twist limits)."""
         lin, ang, _ = cls._limits_of(env)
-        return cls(*env_spaces(env), env_config(env).camera, gain, interaction, max_linear=lin, max_angular=ang,
-                   **options)  # fmt: skip
+        return cls(
+            *env_spaces(env), env_config(env).camera, gain, interaction, max_linear=lin, max_angular=ang, **options
+        )
 
     def __repr__(self) -> str:
         return f"BoundaryIBVSPolicy({self.controller!r})"
@@ -396,9 +451,16 @@ class SecondOrderIBVSPolicy(_StatefulPolicy):
     """
 
     def __init__(
-        self, observation_space: Any, action_space: Any, kp: float = 4.0, *, max_linear: float, max_angular: float,
-        dt: float, **options: Any,
-    ) -> None:  # fmt: skip
+        self,
+        observation_space: Any,
+        action_space: Any,
+        kp: float = 4.0,
+        *,
+        max_linear: float,
+        max_angular: float,
+        dt: float,
+        **options: Any,
+    ) -> None:
         super().__init__(observation_space, action_space, max_linear, max_angular, dt)
         # the twist limits per axis inside the law: the integrated twist saturates as an actuator's does,
         # and predict()'s common-factor saturation never rescales it (which would break the acceleration limits)
@@ -408,8 +470,14 @@ class SecondOrderIBVSPolicy(_StatefulPolicy):
     def from_env(cls, env: Any, kp: float = 4.0, **options: Any) -> SecondOrderIBVSPolicy:
         """Build from an env (its spaces, twist and acceleration limits, dt)."""
         lin, ang, dt = cls._limits_of(env)
-        return cls(*env_spaces(env), kp, max_linear=lin, max_angular=ang, dt=dt,
-                   **{**accel_limits_of(env_config(env)), **options})  # fmt: skip
+        return cls(
+            *env_spaces(env),
+            kp,
+            max_linear=lin,
+            max_angular=ang,
+            dt=dt,
+            **{**accel_limits_of(env_config(env)), **options},
+        )
 
     def __repr__(self) -> str:
         return f"SecondOrderIBVSPolicy({self.controller!r})"

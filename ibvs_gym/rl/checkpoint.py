@@ -39,8 +39,11 @@ DELAY_ENV = "IBVS_GYM_CHECKPOINT_DELAY"
 
 
 def _rms(rms: Any) -> dict[str, Any]:
-    return {"mean": np.asarray(rms.mean, np.float64).tolist(), "var": np.asarray(rms.var, np.float64).tolist(),
-            "count": float(rms.count)}  # fmt: skip
+    return {
+        "mean": np.asarray(rms.mean, np.float64).tolist(),
+        "var": np.asarray(rms.var, np.float64).tolist(),
+        "count": float(rms.count),
+    }
 
 
 def _set_rms(rms: Any, d: dict[str, Any]) -> None:

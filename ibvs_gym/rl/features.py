@@ -97,9 +97,12 @@ class ErrorGainPolicy(ActorCriticPolicy):
         if not isinstance(extractor, FeatureErrorExtractor):
             raise ValueError("ErrorGainPolicy needs features_extractor_class=FeatureErrorExtractor")
         self.mlp_extractor = _PairedExtractor(
-            2 * extractor.n, self.features_dim, net_arch=self.net_arch, activation_fn=self.activation_fn,
+            2 * extractor.n,
+            self.features_dim,
+            net_arch=self.net_arch,
+            activation_fn=self.activation_fn,
             device=self.device,
-        )  # fmt: skip
+        )
 
     def _build(self, lr_schedule: Schedule) -> None:
         super()._build(lr_schedule)

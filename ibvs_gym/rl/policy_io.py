@@ -35,11 +35,19 @@ POLICY_CLASSES: dict[str, type[ActorCriticPolicy]] = {
     "ActorCriticPolicy": ActorCriticPolicy,
     "ActorCriticCnnPolicy": ActorCriticCnnPolicy,  # SB3's CnnPolicy, for ArmServoPixels-v0
 }
-EXTRACTORS: dict[str, type] = {"FeatureErrorExtractor": FeatureErrorExtractor, "FlattenExtractor": FlattenExtractor,
-                               "NatureCNN": NatureCNN}  # fmt: skip
+EXTRACTORS: dict[str, type] = {
+    "FeatureErrorExtractor": FeatureErrorExtractor,
+    "FlattenExtractor": FlattenExtractor,
+    "NatureCNN": NatureCNN,
+}
 ACTIVATIONS: dict[str, type[nn.Module]] = {
-    "Tanh": nn.Tanh, "ReLU": nn.ReLU, "ELU": nn.ELU, "LeakyReLU": nn.LeakyReLU, "GELU": nn.GELU, "SiLU": nn.SiLU,
-}  # fmt: skip
+    "Tanh": nn.Tanh,
+    "ReLU": nn.ReLU,
+    "ELU": nn.ELU,
+    "LeakyReLU": nn.LeakyReLU,
+    "GELU": nn.GELU,
+    "SiLU": nn.SiLU,
+}
 #: Bounds of a description, checked before anything is built: a 200-byte edit of the JSON must not
 #: make the loader allocate gigabytes (400 layers of 4096 units are 27 GB of parameters; an image space
 #: of 4096^3 is 69 GB of bounds). The shipped networks: 2 layers of 256, 34 to 90 inputs, 84 x 112 images.
@@ -58,10 +66,19 @@ EXTRACTOR_KWARGS: dict[str, dict[str, str]] = {
     "NatureCNN": {"features_dim": "width"},
 }
 _KEYS = {
-    "format", "class", "observation_space", "action_space", "net_arch", "activation_fn", "log_std_init",
-    "ortho_init", "normalize_images", "share_features_extractor", "features_extractor",
+    "format",
+    "class",
+    "observation_space",
+    "action_space",
+    "net_arch",
+    "activation_fn",
+    "log_std_init",
+    "ortho_init",
+    "normalize_images",
+    "share_features_extractor",
+    "features_extractor",
     "features_extractor_kwargs",
-}  # fmt: skip
+}
 
 
 def _name_of(table: dict[str, Any], cls: type, what: str) -> str:
@@ -279,13 +296,19 @@ def build(description: dict[str, Any]) -> ActorCriticPolicy:
     cls = POLICY_CLASSES[d["class"]]
     with torch.device("cpu"):
         policy = cls(
-            _unbox(d["observation_space"], "observation_space"), _unbox(d["action_space"], "action_space"),
-            lambda _: 0.0, net_arch=arch, activation_fn=ACTIVATIONS[d["activation_fn"]],
-            log_std_init=float(d["log_std_init"]), ortho_init=bool(d["ortho_init"]),
-            normalize_images=bool(d["normalize_images"]), share_features_extractor=bool(d["share_features_extractor"]),
-            features_extractor_class=EXTRACTORS[d["features_extractor"]], features_extractor_kwargs=dict(kwargs),
+            _unbox(d["observation_space"], "observation_space"),
+            _unbox(d["action_space"], "action_space"),
+            lambda _: 0.0,
+            net_arch=arch,
+            activation_fn=ACTIVATIONS[d["activation_fn"]],
+            log_std_init=float(d["log_std_init"]),
+            ortho_init=bool(d["ortho_init"]),
+            normalize_images=bool(d["normalize_images"]),
+            share_features_extractor=bool(d["share_features_extractor"]),
+            features_extractor_class=EXTRACTORS[d["features_extractor"]],
+            features_extractor_kwargs=dict(kwargs),
             optimizer_class=InferenceOnly,
-        )  # fmt: skip
+        )
     return policy
 
 

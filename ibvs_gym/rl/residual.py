@@ -58,8 +58,14 @@ def base_policy(env_kwargs: dict[str, Any] | None = None, base: str = BASE, gain
 class ResidualVecEnv(VecEnvWrapper):
     """A VecEnv whose actions are residuals on top of IBVS (see the module docstring)."""
 
-    def __init__(self, venv: VecEnv, scale: float, env_kwargs: dict[str, Any] | None = None,
-                 base: str = BASE, gain: float | None = None) -> None:  # fmt: skip
+    def __init__(
+        self,
+        venv: VecEnv,
+        scale: float,
+        env_kwargs: dict[str, Any] | None = None,
+        base: str = BASE,
+        gain: float | None = None,
+    ) -> None:
         super().__init__(venv)
         self.scale = float(scale)
         self.base = base_policy(env_kwargs, base, gain)
@@ -83,8 +89,14 @@ class ResidualVecEnv(VecEnvWrapper):
 class ResidualPolicy:
     """An SB3 predictor for a trained residual model: IBVS plus the scaled residual."""
 
-    def __init__(self, model: Any, scale: float, env_kwargs: dict[str, Any] | None = None,
-                 base: str = BASE, gain: float | None = None) -> None:  # fmt: skip
+    def __init__(
+        self,
+        model: Any,
+        scale: float,
+        env_kwargs: dict[str, Any] | None = None,
+        base: str = BASE,
+        gain: float | None = None,
+    ) -> None:
         self.model = model
         self.scale = float(scale)
         self.base = base_policy(env_kwargs, base, gain)

@@ -106,8 +106,9 @@ def load_policy(folder: Path, entry: dict[str, Any]) -> Any:
         raise ValueError(f"{entry['weights']}: expected a {expected}, got {type(policy).__name__}")
     if entry.get("residual"):
         base = entry.get("residual_base", BASE)  # manifests before residual_base had IBVS current
-        return ResidualPolicy(policy, entry["residual_scale"], entry.get("env_kwargs") or {}, base,
-                              entry.get("residual_gain"))  # fmt: skip
+        return ResidualPolicy(
+            policy, entry["residual_scale"], entry.get("env_kwargs") or {}, base, entry.get("residual_gain")
+        )
     return policy
 
 

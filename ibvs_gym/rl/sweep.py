@@ -161,21 +161,46 @@ def _train_and_evaluate(job: Job) -> dict[str, Any]:
     if previous is not None and (previous / RESULT).is_file():
         return {**json.loads((previous / RESULT).read_text()), "reused": True}
     # the run's own command (what reproduces it alone), not the sweep's or a Ray worker's argv
-    command = [".venv/bin/python", "agents/train_ppo.py", "--env", job.env_id, "--config", job.config,
-               "--seed", str(job.seed), "--runs-dir", job.runs_dir]  # fmt: skip
+    command = [
+        ".venv/bin/python",
+        "agents/train_ppo.py",
+        "--env",
+        job.env_id,
+        "--config",
+        job.config,
+        "--seed",
+        str(job.seed),
+        "--runs-dir",
+        job.runs_dir,
+    ]
     if job.total_timesteps is not None:
         command += ["--total-timesteps", str(job.total_timesteps)]
     t0 = time.perf_counter()
     stopped = {"config": job.config, "seed": job.seed, "interrupted": True}
     try:
-        run = train(cfg, job.seed, Path(job.runs_dir), resume=previous, progress_bar=False,
-                    progress_every=job.progress_every, tensorboard=True, argv=command)  # fmt: skip
+        run = train(
+            cfg,
+            job.seed,
+            Path(job.runs_dir),
+            resume=previous,
+            progress_bar=False,
+            progress_every=job.progress_every,
+            tensorboard=True,
+            argv=command,
+        )
     except Interrupted as stop:
         return {**stopped, "run": str(stop.run)}
     try:
         model, cfg = load_run(run)
-        recs = evaluate(predictor(model, cfg), "final", cfg.validation_tier, job.eval_episodes, VALIDATION_SEED,
-                        env_kwargs=cfg.env_kwargs, env_id=evaluation_env_id(cfg.env_id))  # fmt: skip
+        recs = evaluate(
+            predictor(model, cfg),
+            "final",
+            cfg.validation_tier,
+            job.eval_episodes,
+            VALIDATION_SEED,
+            env_kwargs=cfg.env_kwargs,
+            env_id=evaluation_env_id(cfg.env_id),
+        )
     except KeyboardInterrupt:  # trained to the end: resuming only re-evaluates
         return {**stopped, "run": str(run)}
     result = {
@@ -193,12 +218,16 @@ def _train_and_evaluate(job: Job) -> dict[str, Any]:
 def summary(result: dict[str, Any]) -> str:
     """One line about a finished (or interrupted) job."""
     if result.get("interrupted"):
-        return (f"{result['config']} seed {result['seed']}: interrupted, resume with "
-                f".venv/bin/python agents/train_ppo.py --resume {result['run']}")  # fmt: skip
+        return (
+            f"{result['config']} seed {result['seed']}: interrupted, resume with "
+            f".venv/bin/python agents/train_ppo.py --resume {result['run']}"
+        )
     if result.get("reused"):
         return f"{result['config']} seed {result['seed']}: finished before, reused ({result['run']})"
-    return (f"{result['config']} seed {result['seed']}: validation success {100 * result['success']:.1f} % after "
-            f"{result['timesteps']:,} steps, {result['wall_s']:.0f} s ({result['run']})")  # fmt: skip
+    return (
+        f"{result['config']} seed {result['seed']}: validation success {100 * result['success']:.1f} % after "
+        f"{result['timesteps']:,} steps, {result['wall_s']:.0f} s ({result['run']})"
+    )
 
 
 def sweep(
@@ -220,9 +249,11 @@ def _interrupted(results: list[dict[str, Any] | None], report: Callable[[str], N
     for r in done:
         if r.get("interrupted"):
             report(summary(r))
-    report(f"sweep interrupted: {sum(not r.get('interrupted') for r in done)} jobs finished, "
-           f"{sum(bool(r.get('interrupted')) for r in done)} stopped at a checkpoint, "
-           f"{len(results) - len(done)} not started")  # fmt: skip
+    report(
+        f"sweep interrupted: {sum(not r.get('interrupted') for r in done)} jobs finished, "
+        f"{sum(bool(r.get('interrupted')) for r in done)} stopped at a checkpoint, "
+        f"{len(results) - len(done)} not started"
+    )
     return SweepInterrupted(done)
 
 
@@ -240,8 +271,10 @@ def _local(jobs: list[Job], workers: int, results: list[dict[str, Any] | None], 
                     if results[i] is None and f.done() and f.exception() is None:
                         results[i] = f.result()
                 finished = [r for r in results if r is not None]
-                report(f"a worker died: {len(finished)} jobs finished, {len(jobs) - len(finished)} lost; resume "
-                       "with the same command and --resume")  # fmt: skip
+                report(
+                    f"a worker died: {len(finished)} jobs finished, {len(jobs) - len(finished)} lost; resume "
+                    "with the same command and --resume"
+                )
                 raise SweepBroken(finished, len(jobs) - len(finished)) from None
             report(f"[{done}/{len(jobs)}] {summary(r)}")
     except KeyboardInterrupt:
@@ -261,12 +294,17 @@ def _local(jobs: list[Job], workers: int, results: list[dict[str, Any] | None], 
         pool.shutdown(wait=True, cancel_futures=True)
 
 
-def _ray(jobs: list[Job], address: str, workers: int, results: list[dict[str, Any] | None],
-         report: Callable[[str], None]) -> None:  # fmt: skip
+def _ray(
+    jobs: list[Job], address: str, workers: int, results: list[dict[str, Any] | None], report: Callable[[str], None]
+) -> None:
     import ray
 
-    ray.init(address=None if address == "local" else address, num_cpus=workers if address == "local" else None,
-             include_dashboard=False, ignore_reinit_error=True)  # fmt: skip
+    ray.init(
+        address=None if address == "local" else address,
+        num_cpus=workers if address == "local" else None,
+        include_dashboard=False,
+        ignore_reinit_error=True,
+    )
     task = ray.remote(num_cpus=1)(run_job)
     pending: dict[Any, int] = {}
     try:

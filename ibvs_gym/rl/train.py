@@ -182,8 +182,15 @@ class EvalAgainstIBVS(BaseCallback):
         self._write()
 
     def _success(self, policy: Any) -> float:
-        recs = evaluate(policy, "eval", self.cfg.validation_tier, self.episodes, VALIDATION_SEED,
-                        env_kwargs=self.cfg.env_kwargs, env_id=evaluation_env_id(self.cfg.env_id))  # fmt: skip
+        recs = evaluate(
+            policy,
+            "eval",
+            self.cfg.validation_tier,
+            self.episodes,
+            VALIDATION_SEED,
+            env_kwargs=self.cfg.env_kwargs,
+            env_id=evaluation_env_id(self.cfg.env_id),
+        )
         self._last_error = float(np.median([r.final_pixel_error for r in recs]))
         return float(np.mean([r.success for r in recs]))
 
@@ -198,15 +205,26 @@ class EvalAgainstIBVS(BaseCallback):
         self.logger.record("eval/success_rate", success)
         self.logger.record("eval/median_pixel_error", self._last_error)
         self.logger.record("eval/ibvs_success_rate", self.ibvs_success)
-        self.rows.append({"timesteps": int(self.num_timesteps), "wall_s": round(self.wall_s(), 1),
-                          "success": round(success, 4), "median_pixel_error": round(self._last_error, 4),
-                          "ibvs_success": round(self.ibvs_success, 4)})  # fmt: skip
+        self.rows.append(
+            {
+                "timesteps": int(self.num_timesteps),
+                "wall_s": round(self.wall_s(), 1),
+                "success": round(success, 4),
+                "median_pixel_error": round(self._last_error, 4),
+                "ibvs_success": round(self.ibvs_success, 4),
+            }
+        )
         self._write()
         return success
 
     def _write(self) -> None:
-        lines = [",".join(f"{r[k]}" if k == "timesteps" else f"{r[k]:.{1 if k == 'wall_s' else 4}f}"
-                          for k in self.HEADER.strip().split(",")) for r in self.rows]  # fmt: skip
+        lines = [
+            ",".join(
+                f"{r[k]}" if k == "timesteps" else f"{r[k]:.{1 if k == 'wall_s' else 4}f}"
+                for k in self.HEADER.strip().split(",")
+            )
+            for r in self.rows
+        ]
         write_text(self.curve, self.HEADER + "".join(line + "\n" for line in lines))
 
 
@@ -237,9 +255,11 @@ class ProgressLines(BaseCallback):
             done, elapsed = self.num_timesteps - self._start, now - self._t0
             eta = elapsed * max(self.total - self.num_timesteps, 0) / max(done, 1)
             last = self.curve.rows[-1]["success"] if self.curve.rows else None
-            self._write(f"{self.num_timesteps:,}/{self.total:,} steps ({100 * self.num_timesteps / self.total:.0f} %), "
-                        f"{elapsed:.0f} s, about {eta:.0f} s left"
-                        + ("" if last is None else f", last validation success {100 * last:.1f} %"))  # fmt: skip
+            self._write(
+                f"{self.num_timesteps:,}/{self.total:,} steps ({100 * self.num_timesteps / self.total:.0f} %), "
+                f"{elapsed:.0f} s, about {eta:.0f} s left"
+                + ("" if last is None else f", last validation success {100 * last:.1f} %")
+            )
         return True
 
 
@@ -252,20 +272,34 @@ def policy_kwargs(cfg: TrainConfig) -> dict[str, Any]:
     """The policy's constructor arguments (also rl-zoo3's ``policy_kwargs``, ``ibvs_gym.rl.zoo``)."""
     p = cfg.ppo
     return {
-        "net_arch": list(p.net_arch), "log_std_init": p.log_std_init,
-        "features_extractor_class": FeatureErrorExtractor, "features_extractor_kwargs": {"error_scale": p.error_scale},
-    }  # fmt: skip
+        "net_arch": list(p.net_arch),
+        "log_std_init": p.log_std_init,
+        "features_extractor_class": FeatureErrorExtractor,
+        "features_extractor_kwargs": {"error_scale": p.error_scale},
+    }
 
 
 def build_model(cfg: TrainConfig, seed: int, venv: VecNormalize, tb: str | None) -> PPO:
     """A new PPO of the configuration on ``venv`` (seeded with ``seed``)."""
     p = cfg.ppo
     return PPO(
-        policy_class(cfg), venv, n_steps=p.n_steps, batch_size=p.batch_size, n_epochs=p.n_epochs,
-        learning_rate=learning_rate(p), gamma=p.gamma, gae_lambda=p.gae_lambda, clip_range=p.clip_range,
-        ent_coef=p.ent_coef, vf_coef=p.vf_coef, max_grad_norm=p.max_grad_norm, seed=seed, device="cpu",
-        tensorboard_log=tb, policy_kwargs=policy_kwargs(cfg),
-    )  # fmt: skip
+        policy_class(cfg),
+        venv,
+        n_steps=p.n_steps,
+        batch_size=p.batch_size,
+        n_epochs=p.n_epochs,
+        learning_rate=learning_rate(p),
+        gamma=p.gamma,
+        gae_lambda=p.gae_lambda,
+        clip_range=p.clip_range,
+        ent_coef=p.ent_coef,
+        vf_coef=p.vf_coef,
+        max_grad_norm=p.max_grad_norm,
+        seed=seed,
+        device="cpu",
+        tensorboard_log=tb,
+        policy_kwargs=policy_kwargs(cfg),
+    )
 
 
 def _remove_stale_temporaries(run: Path) -> None:
@@ -346,8 +380,9 @@ def train(
         callbacks.append(ProgressLines(run, cfg.total_timesteps, progress_every, evaluation))
     if remaining > 0:
         try:
-            model.learn(remaining, callback=callbacks, reset_num_timesteps=False,
-                        progress_bar=progress_bar, tb_log_name="ppo")  # fmt: skip
+            model.learn(
+                remaining, callback=callbacks, reset_num_timesteps=False, progress_bar=progress_bar, tb_log_name="ppo"
+            )
         except KeyboardInterrupt:
             # a complete checkpoint at the step reached (mid-rollout: a resume from it is valid but
             # not bitwise the uninterrupted run, whose next restart point comes later)

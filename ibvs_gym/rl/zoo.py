@@ -110,8 +110,9 @@ def load_zoo_policy(path: str | Path, cfg: TrainConfig) -> ActorCriticPolicy:
     if isinstance(cls, str):
         cls = ActorCriticPolicy  # SB3's "MlpPolicy" alias
     with torch.device("cpu"):
-        policy = cls(env.observation_space, env.action_space, lambda _: 0.0, **policy_kwargs(cfg),
-                     optimizer_class=InferenceOnly)  # fmt: skip
+        policy = cls(
+            env.observation_space, env.action_space, lambda _: 0.0, **policy_kwargs(cfg), optimizer_class=InferenceOnly
+        )
     env.close()
     expected = policy.state_dict()
     # torch.save's zip: the tensors' bytes plus a pickle of their names and a few records per tensor
