@@ -241,6 +241,92 @@ def test_arguments_table_equals_the_signature():
         assert eval(default, {"math": math}) == expected, name  # a literal from our own table
 
 
+def _registered_env_classes():
+    import importlib
+
+    from gymnasium.envs.registration import registry
+
+    out = {}
+    for env_id, spec in registry.items():
+        if env_id.startswith("ibvs_gym/"):
+            for ep in (spec.entry_point, getattr(spec, "vector_entry_point", None)):
+                if ep:
+                    module, name = ep.split(":")
+                    out[name] = getattr(importlib.import_module(module), name)
+    return out
+
+
+ENV_CLASSES = _registered_env_classes()
+
+
+def _documented(cls):
+    """The arguments the class's docstring documents: its own table's rows, and those of the class whose
+    arguments it says it takes ("<Base>'s (its table)"), recursively; (rows, base class or None, exceptions)."""
+    section = cls.__doc__.split("## Arguments\n", 1)[1].lstrip()
+    m = re.match(r"(\w+)'s \(its table\)(?: except ((?:`\w+`(?:, | and )?)+))?", section)
+    # the base: a class it inherits from, or (a native vector env) the single env whose arguments it takes
+    base = None if m is None else next((k for k in cls.__mro__ if k.__name__ == m.group(1)), ENV_CLASSES[m.group(1)])
+    except_ = set() if m is None or m.group(2) is None else set(re.findall(r"`(\w+)`", m.group(2)))
+    return _table_names(cls.__doc__), base, except_
+
+
+@pytest.mark.parametrize("name", sorted(ENV_CLASSES))
+def test_every_env_documents_its_arguments_in_gymnasiums_form(name):
+    """Every registered env class (single and native vector) has an Arguments section: a table of the
+    arguments it adds or whose default it changes (type and default equal the signature's), and the class
+    whose table holds the rest (a class it inherits from, or the single env a native vector env takes the
+    arguments of); every argument it accepts is documented."""
+    cls = ENV_CLASSES[name]
+    assert "## Arguments\n" in (cls.__doc__ or ""), name
+    params = {k: p for k, p in inspect.signature(cls.__init__).parameters.items() if k != "self"}
+    rows, base, except_ = _documented(cls)
+    forwards = any(p.kind in (p.VAR_POSITIONAL, p.VAR_KEYWORD) for p in params.values())
+    explicit = {k for k, p in params.items() if p.kind not in (p.VAR_POSITIONAL, p.VAR_KEYWORD)}
+    documented = {r[0] for r in rows}
+    if base is not None:
+        base_params = inspect.signature(base.__init__).parameters
+        inherited = {k for k in base_params if k != "self"} - except_
+        documented_base = set()
+        k = base
+        while k is not None:  # the base's own table and the tables it points to
+            k_rows, k_base, _ = _documented(k)
+            documented_base |= {r[0] for r in k_rows} - except_
+            k = k_base
+        assert inherited - {"args", "kwargs"} <= documented_base, (name, inherited - documented_base)
+        if forwards:  # what it passes on (to the class it inherits from) is what that class accepts
+            assert base in cls.__mro__, f"{name} forwards its arguments to {base.__name__}, not a base class"
+            documented |= inherited
+        documented |= documented_base & explicit
+    else:
+        assert not forwards, f"{name} forwards arguments but names no class whose table documents them"
+    assert explicit <= documented, (name, explicit - documented)
+    for arg, typ, default in rows:
+        assert arg in params, (name, arg)
+        assert typ.replace("\\|", "|") == params[arg].annotation, (name, arg)
+        expected = params[arg].default
+        value = eval(default, {"math": math, "AutoresetMode": gym.vector.AutoresetMode})
+        assert value == expected, (name, arg)
+
+
+def test_the_arguments_check_sees_an_undocumented_argument():
+    class Quiet(PointServoEnv):
+        """A subclass that adds an argument its table does not list.
+
+        ## Arguments
+        PointServoEnv's (its table).
+        """
+
+        def __init__(self, *args, loud: bool = False, **kwargs):
+            super().__init__(*args, **kwargs)
+
+    ENV_CLASSES["Quiet"] = Quiet
+    try:
+        with pytest.raises(AssertionError, match="loud"):
+            test_every_env_documents_its_arguments_in_gymnasiums_form("Quiet")
+    finally:
+        del ENV_CLASSES["Quiet"]
+
+
 def test_goal_env_compute_reward_on_batches():
     env = PointServoGoalEnv()
     obs, _ = env.reset(seed=0)

@@ -68,17 +68,18 @@ class ArmServoEnv(PointServoEnv):
     0.01) and `collision` (a contact between the arm, the pedestal, the table and the plate).
 
     ## Arguments
-    PointServoEnv's (except `render_scale`), and:
+    PointServoEnv's (its table) except `render_scale`, and:
 
-    | Parameter  | Type  | Default     | Description |
-    |------------|-------|-------------|-------------|
-    | `mode`     | str   | `"physics"` | `"physics"` (MuJoCo dynamics) or `"kinematic"` (joint velocities integrated) |
-    | `substeps` | int   | `4`         | Jacobian evaluations per control period |
-    | `damping`  | float | `0.02`      | damping mu of the least-squares joint velocities |
-    | `ik`       | str   | `"dls"`     | `"dls"` or `"mink"`: below |
-    | `features` | str   | `"projected"` | `"projected"`: the marker sites, pinhole-projected; `"rendered"`: below |
-    | `render_mode` | str \| None | `None` | `"rgb_array"`: an external view of the arm |
-    | `render_width`, `render_height` | int | `480`, `360` | the external view's size, px |
+    | Parameter       | Type        | Default       | Description |
+    |-----------------|-------------|---------------|-------------|
+    | `render_mode`   | str \| None | `None`        | `"rgb_array"`: an external view of the arm |
+    | `mode`          | str         | `"physics"`   | `"physics"` (MuJoCo dynamics) or `"kinematic"` (joint velocities integrated) |
+    | `substeps`      | int         | `4`           | Jacobian evaluations per control period |
+    | `damping`       | float       | `0.02`        | damping mu of the least-squares joint velocities |
+    | `features`      | str         | `"projected"` | `"projected"`: the marker sites, pinhole-projected; `"rendered"`: detected in the rendered image |
+    | `ik`            | str         | `"dls"`       | `"dls"` (damped least squares) or `"mink"` (a QP with the joint ranges and speeds as constraints) |
+    | `render_width`  | int         | `480`         | the external view's width, px |
+    | `render_height` | int         | `360`         | the external view's height, px |
 
     `ik="dls"` solves damped least squares and scales the joint speeds by a common factor; `ik="mink"`
     solves a QP with the joint ranges and speeds as constraints (``ibvs_gym.arm.plant.MinkIK``, the mink
@@ -178,6 +179,14 @@ class ArmServoPixelsEnv(ArmServoEnv):
     Everything else (action, rewards, tiers, episode end, arguments) is ArmServo-v0's; `features`
     chooses how the `features` part of the Dict variant and the analytic baselines see the markers.
 
+    ## Arguments
+    ArmServoEnv's (its table), and:
+
+    | Parameter     | Type            | Default     | Description |
+    |---------------|-----------------|-------------|-------------|
+    | `image_size`  | tuple[int, int] | `(112, 84)` | (W, H) of the rendered camera image, px, each in [36, 1024] |
+    | `observation` | str             | `"image"`   | `"image"` (the camera's pixels) or `"dict"` (the pixels and the previous action) |
+
     ## Version History
     - v0: initial release.
     """
@@ -233,6 +242,9 @@ class EyeToHandEnv(ArmServoEnv):
 
     About 6 % of the nominal tier's draws are out of reach and are redrawn (``core.plant.redraws``).
 
+    ## Arguments
+    ArmServoEnv's (its table).
+
     ## Version History
     - v0: initial release.
     """
@@ -250,6 +262,17 @@ class ArmServoVectorEnv(PointServoVectorEnv):
     Args:
         num_envs, max_episode_steps, autoreset_mode, **kwargs: as PointServoVectorEnv's;
         mode, substeps, damping, features, ik: as ArmServoEnv's.
+
+    ## Arguments
+    PointServoVectorEnv's (its table), and:
+
+    | Parameter  | Type  | Default       | Description |
+    |------------|-------|---------------|-------------|
+    | `mode`     | str   | `"physics"`   | `"physics"` (MuJoCo dynamics) or `"kinematic"` (joint velocities integrated) |
+    | `substeps` | int   | `4`           | Jacobian evaluations per control period |
+    | `damping`  | float | `0.02`        | damping mu of the least-squares joint velocities |
+    | `features` | str   | `"projected"` | `"projected"`: the marker sites, pinhole-projected; `"rendered"`: detected in the rendered image |
+    | `ik`       | str   | `"dls"`       | `"dls"` (damped least squares) or `"mink"` (a QP with the joint ranges and speeds as constraints) |
     """
 
     _configuration = "eye_in_hand"
@@ -258,7 +281,7 @@ class ArmServoVectorEnv(PointServoVectorEnv):
         self,
         num_envs: int = 1,
         max_episode_steps: int | None = 250,
-        autoreset_mode: Any = AutoresetMode.NEXT_STEP,
+        autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
         *,
         mode: str = "physics",
         substeps: int = 4,
@@ -280,7 +303,11 @@ class ArmServoVectorEnv(PointServoVectorEnv):
 
 
 class EyeToHandVectorEnv(ArmServoVectorEnv):
-    """EyeToHand-v0 natively vectorized (see ArmServoVectorEnv)."""
+    """EyeToHand-v0 natively vectorized (see ArmServoVectorEnv).
+
+    ## Arguments
+    ArmServoVectorEnv's (its table).
+    """
 
     _configuration = "eye_to_hand"
 

@@ -106,7 +106,11 @@ class EllipseServoEnv(PointServoEnv):
     desired ellipses (see the module docstring, ``ibvs_gym.envs.ellipse_servo``).
 
     ## Arguments
-    PointServoEnv's, and `radius` (float, the circles' radius, default 0.02 m, in (0, 1]).
+    PointServoEnv's (its table), and:
+
+    | Parameter | Type  | Default | Description |
+    |-----------|-------|---------|-------------|
+    | `radius`  | float | `0.02`  | the circles' radius, m, in (0, 1] |
 
     ## Version History
     - v0: initial release.
@@ -136,7 +140,15 @@ class EllipseServoEnv(PointServoEnv):
 
 
 class EllipseServoVectorEnv(PointServoVectorEnv):
-    """EllipseServo-v0 natively vectorized (NEXT_STEP or DISABLED autoreset)."""
+    """EllipseServo-v0 natively vectorized (NEXT_STEP or DISABLED autoreset).
+
+    ## Arguments
+    PointServoVectorEnv's (its table), and:
+
+    | Parameter | Type  | Default | Description |
+    |-----------|-------|---------|-------------|
+    | `radius`  | float | `0.02`  | the circles' radius, m, in (0, 1] |
+    """
 
     def __init__(self, num_envs: int = 1, *args: Any, radius: float = 0.02, **kwargs: Any) -> None:
         from gymnasium.vector import AutoresetMode

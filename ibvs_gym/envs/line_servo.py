@@ -108,7 +108,7 @@ class LineServoEnv(PointServoEnv):
     previous action.
 
     ## Arguments
-    PointServoEnv's.
+    PointServoEnv's (its table).
 
     ## Version History
     - v0: initial release.
@@ -124,7 +124,11 @@ class LineServoEnv(PointServoEnv):
 
 class LineServoVectorEnv(MappedVectorEnv):
     """LineServo-v0 natively vectorized: PointServoVectorEnv (one ServoCore of B cameras, autoreset and
-    seeds as its own) with the line observation (``LineObservation``) of every row."""
+    seeds as its own) with the line observation (``LineObservation``) of every row.
+
+    ## Arguments
+    PointServoVectorEnv's (its table).
+    """
 
     _observation_attr = "lines"
     _make_observation = staticmethod(LineObservation)

@@ -155,7 +155,7 @@ class MomentServoEnv(PointServoEnv):
     `Box(float32)` of size 56 + n (see the module's table).
 
     ## Arguments
-    PointServoEnv's; `object_points` defaults to the rectangle.
+    PointServoEnv's (its table).
 
     ## Version History
     - v0: initial release.
@@ -173,7 +173,11 @@ class MomentServoEnv(PointServoEnv):
 
 
 class MomentServoVectorEnv(MappedVectorEnv):
-    """MomentServo-v0 natively vectorized (PointServoVectorEnv with the moment observation of every row)."""
+    """MomentServo-v0 natively vectorized (PointServoVectorEnv with the moment observation of every row).
+
+    ## Arguments
+    PointServoVectorEnv's (its table).
+    """
 
     _observation_attr = "moments"
     _make_observation = staticmethod(MomentObservation)

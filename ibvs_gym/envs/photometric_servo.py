@@ -137,8 +137,14 @@ class PhotometricServoEnv(_PlaneImagesAttributes, PointServoEnv):
     docstring, ``ibvs_gym.envs.photometric_servo``).
 
     ## Arguments
-    PointServoEnv's, and `image_width`, `image_height` (int, default 84 x 84, in [16, 640]),
-    `renderer` ("opencv" or "mujoco"), `image_noise` (gray levels, default 0).
+    PointServoEnv's (its table), and:
+
+    | Parameter      | Type  | Default    | Description |
+    |----------------|-------|------------|-------------|
+    | `image_width`  | int   | `84`       | image width, px, in [16, 640] |
+    | `image_height` | int   | `84`       | image height, px, in [16, 640] |
+    | `renderer`     | str   | `"opencv"` | `"opencv"` (homography warping) or `"mujoco"` (MuJoCo's textured plane) |
+    | `image_noise`  | float | `0.0`      | Gaussian image noise sigma, gray levels (>= 0) |
 
     ## Version History
     - v0: initial release.
@@ -179,7 +185,18 @@ class PhotometricServoEnv(_PlaneImagesAttributes, PointServoEnv):
 
 class PhotometricServoVectorEnv(_PlaneImagesAttributes, PointServoVectorEnv):
     """PhotometricServo-v0 natively vectorized (see the module docstring). Arguments: PointServoVectorEnv's
-    and PhotometricServoEnv's image arguments."""
+    and PhotometricServoEnv's image arguments.
+
+    ## Arguments
+    PointServoVectorEnv's (its table), and:
+
+    | Parameter      | Type  | Default    | Description |
+    |----------------|-------|------------|-------------|
+    | `image_width`  | int   | `84`       | image width, px, in [16, 640] |
+    | `image_height` | int   | `84`       | image height, px, in [16, 640] |
+    | `renderer`     | str   | `"opencv"` | `"opencv"` (homography warping) or `"mujoco"` (MuJoCo's textured plane) |
+    | `image_noise`  | float | `0.0`      | Gaussian image noise sigma, gray levels (>= 0) |
+    """
 
     def __init__(
         self,

@@ -267,7 +267,11 @@ class PointTrackingEnv(PointServoEnv):
     Everything else, arguments included, is PointServoEnv's (see its documentation).
 
     ## Arguments
-    The same as PointServoEnv's, except the default `tier="tracking"`.
+    PointServoEnv's (its table), and:
+
+    | Parameter | Type | Default      | Description |
+    |-----------|------|--------------|-------------|
+    | `tier`    | str  | `"tracking"` | scenario tier (`"tracking"`: the target moves; episodes never end on success) |
 
     ## Version History
     - v0: initial release.
@@ -301,7 +305,7 @@ class PointServoGoalEnv(PointServoEnv):
     reaches it through its VecEnv's `env_method`, which works on the wrapped env.
 
     ## Arguments
-    The same as PointServoEnv's (see its documentation).
+    PointServoEnv's (its table).
 
     ## Version History
     - v0: initial release.

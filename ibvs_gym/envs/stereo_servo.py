@@ -136,7 +136,11 @@ class StereoServoEnv(PointServoEnv):
     desired features and visibility (12 n + 6 entries), each camera with its own noise.
 
     ## Arguments
-    PointServoEnv's, and `baseline` (float, default 0.1 m, in (0.001, 2]).
+    PointServoEnv's (its table), and:
+
+    | Parameter  | Type  | Default | Description |
+    |------------|-------|---------|-------------|
+    | `baseline` | float | `0.1`   | the stereo pair's baseline, m, in [0.001, 2] |
 
     ## Version History
     - v0: initial release.
@@ -159,7 +163,15 @@ class StereoServoEnv(PointServoEnv):
 
 class StereoServoVectorEnv(PointServoVectorEnv):
     """StereoServo-v0 natively vectorized (PointServoVectorEnv with a StereoSensor and the stereo
-    observation of every row)."""
+    observation of every row).
+
+    ## Arguments
+    PointServoVectorEnv's (its table), and:
+
+    | Parameter  | Type  | Default | Description |
+    |------------|-------|---------|-------------|
+    | `baseline` | float | `0.1`   | the stereo pair's baseline, m, in [0.001, 2] |
+    """
 
     def __init__(self, num_envs: int = 1, *args: Any, baseline: float = 0.1, **kwargs: Any) -> None:
         self.baseline = as_float(baseline, "baseline", low=1e-3, high=2.0, unit="m")

@@ -29,7 +29,7 @@ _REASONS = np.array(REASONS, dtype=object)
 
 
 class PointServoVectorEnv(VectorEnv):
-    """``num_envs`` PointServo episodes stepped together (see PointServoEnv for the task).
+    r"""``num_envs`` PointServo episodes stepped together (see PointServoEnv for the task).
 
     Args:
         num_envs: number of sub-environments (>= 1).
@@ -47,6 +47,16 @@ class PointServoVectorEnv(VectorEnv):
             ``ibvs_gym.envs.render.grid(frames)`` tiles them into one image.
         render_scale: size of a frame relative to the camera image.
         **kwargs: every other argument of PointServoEnv.
+
+    ## Arguments
+    PointServoEnv's (its table), and:
+
+    | Parameter           | Type                 | Default                   | Description |
+    |---------------------|----------------------|---------------------------|-------------|
+    | `num_envs`          | int                  | `1`                       | number of sub-environments (>= 1) |
+    | `max_episode_steps` | int \| None          | `250`                     | truncation horizon per episode (the registration's); None: never |
+    | `autoreset_mode`    | AutoresetMode \| str | `AutoresetMode.NEXT_STEP` | `NEXT_STEP` (gymnasium's default), `SAME_STEP` (the last observation in `info["final_obs"]`) or `DISABLED` (the caller resets with `options={"reset_mask": ...}`) |
+    | `tier`              | str \| None          | `None`                    | scenario tier; None: the env's own (`"nominal"`, PointTracking's `"tracking"`) |
     """
 
     metadata: ClassVar[dict[str, Any]] = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": ["rgb_array"]}
@@ -279,7 +289,11 @@ class PointServoVectorEnv(VectorEnv):
 
 
 class PointTrackingVectorEnv(PointServoVectorEnv):
-    """The batched PointTracking (tier ``tracking`` by default; no termination on success)."""
+    """The batched PointTracking (tier ``tracking`` by default; no termination on success).
+
+    ## Arguments
+    PointServoVectorEnv's (its table); `tier=None` is `"tracking"` here.
+    """
 
     _terminate_on_success = False
     _default_tier = "tracking"
