@@ -11,7 +11,8 @@ from vector_check import assert_registered_vector_equals_singles, check_env_both
 
 import ibvs_gym  # noqa: F401  (registers the envs)
 from ibvs_gym.arm.detect import detect
-from ibvs_gym.arm.plant import HOME, IKFailed, solve_ik
+from ibvs_gym.arm.ik import IKFailed, solve_ik
+from ibvs_gym.arm.plant import HOME
 from ibvs_gym.arm.scene import T_F_C, T_W_O, build_scene, mujoco, site_pose
 from ibvs_gym.camera import PinholeCamera
 from ibvs_gym.envs import PointServoVectorEnv
@@ -52,7 +53,7 @@ def test_flange_and_camera_follow_the_ur5e_dh_model(scene, rng):
 def test_camera_jacobian_is_the_finite_difference_of_the_dh_model(scene, rng):
     """MuJoCo's site Jacobian (world frame, as the plant uses it) against central differences of the
     numpy DH model: the linear rows differentiate the position, the angular rows log(R(q+h) R(q-h)^T)."""
-    from ibvs_gym.arm.plant import camera_jacobian
+    from ibvs_gym.arm.ik import camera_jacobian
 
     d = mujoco.MjData(scene.model)
     J = np.empty((6, 6))
@@ -230,7 +231,7 @@ def test_mink_ik_is_the_least_squares_inside_the_limits_and_stops_the_arm_at_the
     rolled about the optical axis, the last joint stops short of its 2 pi range instead of ending the
     episode there (with ik="dls" it ends with joint_limit, the test above), and servoing converges."""
     from ibvs_gym import baselines
-    from ibvs_gym.arm.plant import MinkIK
+    from ibvs_gym.arm.ik import MinkIK
 
     env = gym.make("ibvs_gym/ArmServo-v0", mode="kinematic", ik="mink", max_episode_steps=None)
     T_cd_o = np.eye(4)
@@ -666,7 +667,7 @@ def test_mink_ik_keeps_the_servos_inside_the_joint_ranges_in_physics_mode(bound,
     constant roll at the angular limit ends no episode on joint_limit (the docstring's promise). Bounding
     the measured joint angles instead (the old behaviour, the second case) lets the set point run past
     the range and ends episodes there."""
-    from ibvs_gym.arm.plant import MinkIK
+    from ibvs_gym.arm.ik import MinkIK
 
     if bound == "joint_angle":
         solve = MinkIK.solve

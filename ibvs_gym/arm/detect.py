@@ -12,6 +12,7 @@ marker's, and returns the centroid of the largest 8-connected component
 from __future__ import annotations
 
 import functools
+from collections.abc import Callable
 
 import cv2
 import numpy as np
@@ -71,3 +72,26 @@ def detect(image: np.ndarray, n: int, min_area: int = 3) -> tuple[np.ndarray, np
                 uv[i] = centroids[k] + 0.5
                 found[i] = True
     return uv, found
+
+
+class RenderedMarkers:
+    """The arm's rendered-feature sensor: each asked row's camera image rendered (``render(row)``, the
+    plant's ``render_eye``) and its markers detected (``detect``); ``ServoCore`` calls it in place of the
+    pinhole projection of the marker sites.
+
+    Args:
+        render: row -> (H, W, 3) uint8 image of that row's servo camera.
+        batch: rows B.
+        n: markers on the target.
+    """
+
+    def __init__(self, render: Callable[[int], np.ndarray], batch: int, n: int) -> None:
+        self.render, self.n = render, int(n)
+        #: the last detection of every row: pixels (B, N, 2) and found flags (B, N)
+        self.uv, self.found = np.zeros((int(batch), self.n, 2)), np.zeros((int(batch), self.n), dtype=np.bool_)
+
+    def __call__(self, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Detect the markers of ``rows``; (pixels (B, N, 2), found (B, N)), the other rows as last seen."""
+        for r in np.asarray(rows):
+            self.uv[r], self.found[r] = detect(self.render(int(r)), self.n)
+        return self.uv, self.found

@@ -26,13 +26,13 @@ its range), ``singular`` (the smallest singular value of the camera Jacobian bel
 from __future__ import annotations
 
 from collections.abc import Callable
-from types import SimpleNamespace
-from typing import Any
 
 import numpy as np
 
+from ibvs_gym.arm.detect import RenderedMarkers
+from ibvs_gym.arm.ik import LIMIT_MARGIN, IKFailed, MinkIK, camera_jacobian, refresh_kinematics, solve_ik
 from ibvs_gym.arm.kernels import dls_joint_velocities, singular_below, site_pose_in
-from ibvs_gym.arm.scene import JOINT_SPEED, JOINTS, T_W_FIXED_CAMERA, T_W_O, Scene, make_renderer, mujoco, site_pose
+from ibvs_gym.arm.scene import JOINT_SPEED, T_W_FIXED_CAMERA, T_W_O, Scene, make_renderer, mujoco, site_pose
 from ibvs_gym.geometry import relative_poses, se3
 from ibvs_gym.plants import REASONS
 from ibvs_gym.plants.actuator import actuate
@@ -43,123 +43,6 @@ JOINT_LIMIT, SINGULAR, COLLISION = (REASONS.index(r) for r in ("joint_limit", "s
 #: ``solve_ik`` refines it for the env's desired pose.
 HOME = np.array([2.897, -0.808, 2.013, -2.776, -1.571, -0.245])
 HOME_EYE_TO_HAND = np.array([2.897, -1.032, 2.02, -2.558, 1.571, -2.897])
-_LIMIT_MARGIN = 0.01  # rad
-
-
-class IKFailed(ValueError):
-    """The camera pose asked for cannot be reached (within the joint limits, without contact)."""
-
-
-def camera_jacobian(model: mujoco.MjModel, data: mujoco.MjData, site: int, out: np.ndarray) -> None:
-    """out (6, nv) = [jacp; jacr] of the site, world frame (positions must be current)."""
-    mujoco.mj_jacSite(model, data, out[:3], out[3:], site)
-
-
-def _refresh(model: mujoco.MjModel, data: mujoco.MjData) -> None:
-    mujoco.mj_kinematics(model, data)
-    mujoco.mj_comPos(model, data)
-
-
-def solve_ik(
-    scene: Scene,
-    data: mujoco.MjData,
-    T_w_c: np.ndarray,
-    q0: np.ndarray,
-    iterations: int = 50,
-    tol: float = 1e-10,
-    site: int | None = None,
-) -> np.ndarray:
-    """Joint angles that put ``site`` (default: the camera's) at ``T_w_c``, by Gauss-Newton with damping
-    from ``q0`` (the branch of q0 is kept: start from the desired configuration).
-
-    Raises:
-        IKFailed: if the pose is not reached within ``tol`` (squared twist norm), or the solution is
-            out of the joint ranges (with a 0.01 rad margin).
-    """
-    m = scene.model
-    site = scene.camera_site if site is None else site
-    J = np.empty((6, m.nv))
-    q = np.array(q0, dtype=np.float64)
-    for _ in range(iterations):
-        data.qpos[:] = q
-        _refresh(m, data)
-        T = site_pose(data, site)
-        err_body = se3.log(se3.inverse(T) @ T_w_c)  # the body twist from the current to the goal pose
-        R = T[:3, :3]
-        err = np.r_[R @ err_body[:3], R @ err_body[3:]]
-        if err_body @ err_body < tol:
-            break
-        camera_jacobian(m, data, site, J)
-        q = q + J.T @ np.linalg.solve(J @ J.T + 1e-6 * np.eye(6), err)
-    else:
-        raise IKFailed("the camera pose is out of the arm's reach")
-    q = q0 + (q - q0 + np.pi) % (2 * np.pi) - np.pi  # the same pose, each joint within pi of its start
-    lo, hi = m.jnt_range[:, 0] + _LIMIT_MARGIN, m.jnt_range[:, 1] - _LIMIT_MARGIN
-    if (q < lo).any() or (q > hi).any():
-        raise IKFailed("the camera pose needs a joint beyond its range")
-    return q
-
-
-class MinkIK:
-    """Differential inverse kinematics with mink (Zakka, github.com/kevinzakka/mink): the joint velocities
-    v that move the control site by its twist over one substep h, as the QP
-
-        min_v ||J_log v h - log(T^-1 T exp(xi h))||^2 + mu^2 ||v h||^2
-        s.t.  the joint ranges (kept ``margin`` away) and |v_i| <= the joint speed,
-
-    solved by DAQP through qpsolvers. Unconstrained it is the damped least squares of ``ArmPlant`` (to
-    first order in h); at a constraint it gives the best twist the arm can make instead of a rescaled
-    one, and the arm stops short of its joint ranges instead of ending the episode there.
-
-    In physics mode the joint ranges bound the servos' set points (their activations), not the measured
-    joint angles: a servo lags its set point (measured: 0.04-0.07 rad behind at 90 deg/s), so bounding the
-    measured angle let the set point run past the range, the joint follow it, and a constant spin end
-    10 of 16 large_rotation episodes on joint_limit; a critically damped servo does not overshoot its set
-    point, so bounding the set point keeps the joint inside.
-    """
-
-    def __init__(self, scene: Scene, h: float, damping: float, margin: float) -> None:
-        try:
-            import mink
-        except ImportError as exc:  # pragma: no cover - the arm extra installs it
-            raise ImportError("ik: 'mink' needs the mink package (pip install 'ibvs-gym[arm]')") from exc
-        m = scene.model
-        self._mink, self.h, self.damping = mink, float(h), float(damping)
-        self.site = scene.control_site
-        self.configuration = mink.Configuration(m)
-        name = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_SITE, self.site)
-        self.task = mink.FrameTask(name, "site", position_cost=1.0, orientation_cost=1.0)
-        self.range_limit = set_point_limit(m, margin)
-        self.limits = [self.range_limit, mink.VelocityLimit(m, dict.fromkeys(JOINTS, JOINT_SPEED))]
-
-    def solve(self, d: mujoco.MjData, twist: np.ndarray, set_point: np.ndarray | None = None) -> np.ndarray:
-        """v (nv,) for the site's twist (6,) in its own frame at d's configuration; the joint ranges bound
-        ``set_point`` (the servos' set points, physics mode) instead of d's joint angles if given."""
-        self.configuration.update(d.qpos)
-        self.range_limit.set_point = set_point
-        target = site_pose(d, self.site) @ se3.exp(np.asarray(twist, dtype=np.float64) * self.h)
-        self.task.set_target(self._mink.SE3.from_matrix(target))
-        return self._mink.solve_ik(
-            self.configuration, [self.task], self.h, solver="daqp", damping=self.damping**2, limits=self.limits
-        )
-
-
-def set_point_limit(model: mujoco.MjModel, margin: float) -> Any:
-    """mink's ConfigurationLimit (the joint ranges, ``margin`` away) that bounds its ``set_point`` attribute,
-    when one is given, instead of the configuration's joint angles (the class is made here: mink is an
-    optional dependency)."""
-    import mink
-
-    class SetPointLimit(mink.ConfigurationLimit):  # type: ignore[misc]
-        set_point: np.ndarray | None = None
-
-        def compute_qp_inequalities(self, configuration: Any, dt: float) -> Any:
-            if self.set_point is None:
-                return super().compute_qp_inequalities(configuration, dt)
-            # mink's limit reads only the configuration's q
-            return super().compute_qp_inequalities(SimpleNamespace(q=self.set_point), dt)
-
-    return SetPointLimit(model, min_distance_from_limits=margin)
 
 
 class ArmPlant:
@@ -224,9 +107,8 @@ class ArmPlant:
         self.datas = [mujoco.MjData(m) for _ in range(b)]
         self._scratch = mujoco.MjData(m)  # for inverse kinematics, never a row's
         n = self.object_points.shape[0]
-        #: the sensor's measurement (ServoCore calls it when set): the detected pixels and found flags
-        self.measure = self._measure if features == "rendered" else None
-        self._uv, self._found = np.zeros((b, n, 2)), np.zeros((b, n), dtype=np.bool_)
+        #: the sensor's measurement (ServoCore calls it when set): the markers detected in the rendered images
+        self.measure = RenderedMarkers(self.render_eye, b, n) if features == "rendered" else None
         self._renderers: dict[tuple[int, int], mujoco.Renderer] = {}
         # As the kinematic plant's, the poses are in each episode's world: the camera's frame at its start.
         # T_start is that frame in MuJoCo's world.
@@ -246,9 +128,9 @@ class ArmPlant:
         self._J = np.empty((6, m.nv))
         self._qdot = np.empty(m.nv)
         self.ik = ik
-        self._mink = MinkIK(scene, self.dt / self.substeps, self.damping, 2 * _LIMIT_MARGIN) if ik == "mink" else None
-        self._lo = m.jnt_range[:, 0] + _LIMIT_MARGIN
-        self._hi = m.jnt_range[:, 1] - _LIMIT_MARGIN
+        self._mink = MinkIK(scene, self.dt / self.substeps, self.damping, 2 * LIMIT_MARGIN) if ik == "mink" else None
+        self._lo = m.jnt_range[:, 0] + LIMIT_MARGIN
+        self._hi = m.jnt_range[:, 1] - LIMIT_MARGIN
         self.eye_in_hand = scene.configuration == "eye_in_hand"
         self.q_home = self._ik(
             self._scratch, np.asarray(T_cd_o, dtype=np.float64), HOME if self.eye_in_hand else HOME_EYE_TO_HAND
@@ -268,7 +150,7 @@ class ArmPlant:
         d = self._scratch
         q = self._ik(d, T_c_o, self.q_home)
         d.qpos[:] = q
-        _refresh(self.model, d)
+        refresh_kinematics(self.model, d)
         mujoco.mj_collision(self.model, d)
         if d.ncon:
             raise IKFailed("the arm would be in contact at that start")
@@ -316,7 +198,7 @@ class ArmPlant:
             mujoco.mj_resetData(self.model, d)
             d.qpos[:] = q
             d.act[:] = q  # the servos' set points
-            _refresh(self.model, d)
+            refresh_kinematics(self.model, d)
             self.T_start[r] = site_pose(d, self.scene.camera_site)
             self._T_start_inv[r] = se3.inverse(self.T_start[r])
             self._poses(r, d)
@@ -358,13 +240,13 @@ class ArmPlant:
             if self.mode == "kinematic":
                 for _ in range(self.substeps):
                     d.qpos[:] += self.joint_velocities(d, twist[r]) * (self.dt / self.substeps)
-                    _refresh(m, d)
+                    refresh_kinematics(m, d)
             else:
                 per = self._mj_steps // self.substeps
                 for _ in range(self.substeps):  # positions are current here (reset and each substep refresh them)
                     d.ctrl[:] = self.joint_velocities(d, twist[r])
                     mujoco.mj_step(m, d, per)
-                    _refresh(m, d)  # mj_step leaves them one step old
+                    refresh_kinematics(m, d)  # mj_step leaves them one step old
             self._poses(r, d)
             self.failure[r] = self._event(d)
         self.step_count += 1
@@ -403,19 +285,10 @@ class ArmPlant:
         renderer.update_scene(d, camera=cam)
         return renderer.render()
 
-    def _measure(self, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The markers detected in the rows' rendered images: pixels (B, N, 2) and found flags (B, N)."""
-        from ibvs_gym.arm.detect import detect
-
-        n = self.object_points.shape[0]
-        for r in np.asarray(rows):
-            self._uv[r], self._found[r] = detect(self.render_eye(int(r)), n)
-        return self._uv, self._found
-
     @property
     def features_found(self) -> np.ndarray:
-        """(B,) markers the detector found at the last observation (rendered features)."""
-        return self._found.sum(axis=1)
+        """(B,) markers the detector found at the last observation (rendered features; ``arm.detect``)."""
+        return self.measure.found.sum(axis=1) if self.measure is not None else np.zeros(len(self.datas), np.int64)
 
     def close(self) -> None:
         """Release the renderers (their GL contexts)."""
@@ -439,4 +312,4 @@ class ArmPlant:
         return relative_poses(self.T_w_c, self.T_w_o)
 
 
-__all__ = ["COLLISION", "HOME", "JOINT_LIMIT", "SINGULAR", "ArmPlant", "IKFailed", "solve_ik"]
+__all__ = ["COLLISION", "HOME", "JOINT_LIMIT", "SINGULAR", "ArmPlant", "IKFailed", "solve_ik"]  # IK: arm.ik

@@ -82,7 +82,7 @@ class ArmServoEnv(PointServoEnv):
     | `render_height` | int         | `360`         | the external view's height, px |
 
     `ik="dls"` solves damped least squares and scales the joint speeds by a common factor; `ik="mink"`
-    solves a QP with the joint ranges and speeds as constraints (``ibvs_gym.arm.plant.MinkIK``, the mink
+    solves a QP with the joint ranges and speeds as constraints (``ibvs_gym.arm.ik.MinkIK``, the mink
     package): the arm stops short of a joint range instead of ending the episode there (in physics mode
     the ranges bound the servos' set points, which the lagging joints follow without overshoot; four
     solves a step).
