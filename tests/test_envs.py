@@ -417,3 +417,31 @@ def test_autoreset_mode_by_enum_value_or_name_and_a_bad_one_named():
         assert PointServoVectorEnv(1, autoreset_mode=mode).autoreset_mode is AutoresetMode.SAME_STEP
     with pytest.raises(ValueError, match=r"^autoreset_mode must be NEXT_STEP, SAME_STEP or DISABLED, got 'later'"):
         PointServoVectorEnv(1, autoreset_mode="later")
+
+
+@pytest.mark.parametrize(
+    ("env_id", "attr"),
+    [("LineServo-v0", "lines"), ("EllipseServo-v0", "ellipses"), ("MomentServo-v0", "moments"),
+     ("StereoServo-v0", "stereo")],
+)  # fmt: skip
+def test_every_feature_env_observes_through_one_protocol(env_id, attr):
+    """The feature envs' observation objects are ``FeatureObservation``s, and ``observe(core, rows)`` is the
+    observation the env returns (single and native vector, after steps), split back into its blocks."""
+    from ibvs_gym.envs.mapped import FeatureObservation
+
+    env = gym.make(f"ibvs_gym/{env_id}").unwrapped
+    venv = gym.make_vec(f"ibvs_gym/{env_id}", num_envs=3, vectorization_mode="vector_entry_point")
+    obs, _ = env.reset(seed=3)
+    vobs, _ = venv.reset(seed=3)
+    for _ in range(3):
+        obs, *_ = env.step(np.full(6, 0.1, np.float32))
+        vobs, *_ = venv.step(np.full((3, 6), 0.1, np.float32))
+    features, vfeatures = getattr(env, attr), getattr(venv.unwrapped, attr)
+    assert isinstance(features, FeatureObservation) and isinstance(vfeatures, FeatureObservation)
+    np.testing.assert_array_equal(features.observe(env._core, slice(0, 1))[0], obs)
+    np.testing.assert_array_equal(vfeatures.observe(venv.unwrapped.core), vobs)
+    np.testing.assert_array_equal(vfeatures.observe(venv.unwrapped.core, np.array([2])), vobs[2:])
+    blocks = features.split(obs)
+    assert sum(np.asarray(v).size for v in blocks.values()) == features.dim == obs.size
+    env.close()
+    venv.close()

@@ -62,7 +62,7 @@ def test_the_kept_desired_values_are_those_computed_afresh():
     for _ in range(30):
         before = obs[:, venv.moments.slices["features_star"]]
         obs, *_ = venv.step(rng.uniform(-0.3, 0.3, (4, 6)).astype(np.float32))
-        np.testing.assert_array_equal(obs, MomentObservation(venv.config)(venv.core.obs))
+        np.testing.assert_array_equal(obs, MomentObservation(venv.config).observe(venv.core))
         changed += int((obs[:, venv.moments.slices["features_star"]] != before).any(axis=1).sum())
     assert changed >= 8  # rows did reset with new desired values
 

@@ -86,7 +86,8 @@ class EllipseObservation:
         held[ok] = e[ok]
         self.held[rows] = held
 
-    def __call__(self, core: ServoCore, rows: slice | np.ndarray = slice(None)) -> np.ndarray:
+    def observe(self, core: ServoCore, rows: slice | np.ndarray = slice(None)) -> np.ndarray:
+        """The observations (len(rows), dim) of ``core``'s rows (``mapped.FeatureObservation``)."""
         p = self.layout.split(np.asarray(core.obs[rows], dtype=np.float64))
         e = self.held[rows].copy()
         # the sensor's error on the circle's centre point (noise, intrinsics error, a held value) moved
@@ -136,7 +137,7 @@ class EllipseServoEnv(PointServoEnv):
         return self._obs(), reward, terminated, truncated, info
 
     def _obs(self) -> Any:
-        return self.ellipses(self._core, slice(0, 1))[0]
+        return self.ellipses.observe(self._core, slice(0, 1))[0]
 
 
 class EllipseServoVectorEnv(PointServoVectorEnv):
@@ -168,12 +169,12 @@ class EllipseServoVectorEnv(PointServoVectorEnv):
 
     def reset(self, *, seed: Any = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
         _, infos = super().reset(seed=seed, options=options)
-        return self.ellipses(self.core), infos
+        return self.ellipses.observe(self.core), infos
 
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
         _, rewards, terminated, truncated, infos = super().step(actions)
         self.ellipses.update(self.core, self._all)  # a row reset inside is at its start pose: the same
-        return self.ellipses(self.core), rewards, terminated, truncated, infos
+        return self.ellipses.observe(self.core), rewards, terminated, truncated, infos
 
 
 __all__ = ["EllipseObservation", "EllipseServoEnv", "EllipseServoVectorEnv"]

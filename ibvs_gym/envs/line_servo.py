@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 
-from ibvs_gym.envs.core import TaskConfig
+from ibvs_gym.envs.core import ServoCore, TaskConfig
 from ibvs_gym.envs.mapped import MappedVectorEnv, block_slices, fit_plane
 from ibvs_gym.envs.point_servo import PointServoEnv
 
@@ -76,7 +76,11 @@ class LineObservation:
             out[k] = out[k].reshape((*obs.shape[:-1], self.n, 2))
         return out
 
-    def __call__(self, point_obs: np.ndarray) -> np.ndarray:
+    def observe(self, core: ServoCore, rows: slice | np.ndarray = slice(None)) -> np.ndarray:
+        """The observations (len(rows), dim) of ``core``'s rows (``mapped.FeatureObservation``)."""
+        return self.from_point_obs(core.obs[rows])
+
+    def from_point_obs(self, point_obs: np.ndarray) -> np.ndarray:
         """float32 (B, 5n + 14) of point observations (B, 7n + 6)."""
         p = self.layout.split(np.asarray(point_obs, dtype=np.float64))
         vis = p["visible"]
@@ -119,7 +123,7 @@ class LineServoEnv(PointServoEnv):
         return self.lines.space()
 
     def _obs(self) -> Any:
-        return self.lines(self._core.obs[:1])[0]
+        return self.lines.observe(self._core, slice(0, 1))[0]
 
 
 class LineServoVectorEnv(MappedVectorEnv):

@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 
-from ibvs_gym.envs.core import TaskConfig
+from ibvs_gym.envs.core import ServoCore, TaskConfig
 from ibvs_gym.envs.mapped import MappedVectorEnv, block_slices, fit_plane
 from ibvs_gym.envs.point_servo import PointServoEnv
 from ibvs_gym.features.moments import MIN_AREA, moment_features, polygon_moments
@@ -130,7 +130,11 @@ class MomentObservation:
             c[0][rows], c[1][rows], c[2][rows], c[3][rows], c[4][rows], c[5][rows] = key[rows], plane_star, a, z, f, m
         return c[1], c[2], c[3], c[4], c[5]
 
-    def __call__(self, point_obs: np.ndarray) -> np.ndarray:
+    def observe(self, core: ServoCore, rows: slice | np.ndarray = slice(None)) -> np.ndarray:
+        """The observations (len(rows), dim) of ``core``'s rows (``mapped.FeatureObservation``)."""
+        return self.from_point_obs(core.obs[rows])
+
+    def from_point_obs(self, point_obs: np.ndarray) -> np.ndarray:
         """float32 (B, dim) of point observations (B, 7n + 6)."""
         p = self.layout.split(np.asarray(point_obs, dtype=np.float64))
         plane_star, a_star, z_star, f_star, m_star = self._desired(p["xy_star"], p["z_star"])
@@ -169,7 +173,7 @@ class MomentServoEnv(PointServoEnv):
         return self.moments.space()
 
     def _obs(self) -> Any:
-        return self.moments(self._core.obs[:1])[0]
+        return self.moments.observe(self._core, slice(0, 1))[0]
 
 
 class MomentServoVectorEnv(MappedVectorEnv):

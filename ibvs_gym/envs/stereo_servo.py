@@ -107,7 +107,8 @@ class StereoObservation:
     def space(self) -> spaces.Box:
         return spaces.Box(self.low, self.high, dtype=np.float32)
 
-    def __call__(self, core: ServoCore, rows: slice | np.ndarray = slice(None)) -> np.ndarray:
+    def observe(self, core: ServoCore, rows: slice | np.ndarray = slice(None)) -> np.ndarray:
+        """The observations (len(rows), dim) of ``core``'s rows (``mapped.FeatureObservation``)."""
         r = core.sensor.right_obs[rows]
         lay = self.layout
         return np.concatenate(
@@ -158,7 +159,7 @@ class StereoServoEnv(PointServoEnv):
         return self.stereo.space()
 
     def _obs(self) -> Any:
-        return self.stereo(self._core, slice(0, 1))[0].copy()
+        return self.stereo.observe(self._core, slice(0, 1))[0].copy()
 
 
 class StereoServoVectorEnv(PointServoVectorEnv):
@@ -187,11 +188,11 @@ class StereoServoVectorEnv(PointServoVectorEnv):
 
     def reset(self, *, seed: Any = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
         _, infos = super().reset(seed=seed, options=options)
-        return self.stereo(self.core), infos
+        return self.stereo.observe(self.core), infos
 
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
         _, rewards, terminated, truncated, infos = super().step(actions)
-        return self.stereo(self.core), rewards, terminated, truncated, infos
+        return self.stereo.observe(self.core), rewards, terminated, truncated, infos
 
 
 __all__ = ["StereoObservation", "StereoSensor", "StereoServoEnv", "StereoServoVectorEnv", "right_camera"]
