@@ -241,6 +241,22 @@ def test_arguments_table_equals_the_signature():
         assert eval(default, {"math": math}) == expected, name  # a literal from our own table
 
 
+def test_the_single_and_vector_envs_take_the_same_task_arguments():
+    """PointServoEnv and PointServoVectorEnv spell the task's keywords out (explicit signatures, for help()
+    and type checkers), each passed to ``TaskConfig.build``: the same names, types and defaults in both
+    (the vector env's tier None: its own default), every one of build's but the env's terminate_on_success."""
+    from ibvs_gym.envs.core import TaskConfig
+
+    build = {k for k in inspect.signature(TaskConfig.build).parameters} - {"terminate_on_success"}
+    single = inspect.signature(PointServoEnv.__init__).parameters
+    vector = inspect.signature(PointServoVectorEnv.__init__).parameters
+    assert build <= set(single) and build <= set(vector)
+    for k in build - {"tier"}:
+        assert (single[k].annotation, single[k].default) == (vector[k].annotation, vector[k].default), k
+    assert vector["tier"].default is None and single["tier"].default == PointServoVectorEnv._default_tier
+    assert set(single) - build == {"self", "render_mode", "render_scale"}
+
+
 def _registered_env_classes():
     import importlib
 
