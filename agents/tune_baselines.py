@@ -1,9 +1,13 @@
-"""Tune every env baseline per tier (``ibvs_gym.tuning``) and write the table the benchmark reads.
+"""Tune the baselines of a benchmark part per tier (``ibvs_gym.tuning``) and write the table the benchmark reads.
 
-Writes ``ibvs_gym/data/tuned_baselines.json`` (the chosen gain per tier and baseline, with the
-whole grid's scores, the seeds and the commit) and prints the grid as markdown.
+Writes ``ibvs_gym/data/tuned_baselines.json`` (the env part on PointServo-v0), or
+``tuned_baselines_<env>.json`` (``--env``: the arm's, or a feature env's with ``--part features``): the
+chosen gain (and options) per tier and baseline, with the whole grid's scores, the seeds and the
+commit; prints the grid as markdown. The features part's tiers are its suite's entries
+(``ibvs_gym.benchmark.features.FEATURE_ENVS``, e.g. "near, image noise 5.0").
 
 Usage: .venv/bin/python agents/tune_baselines.py [--episodes 200] [--tiers nominal,noisy]
+       .venv/bin/python agents/tune_baselines.py --part features --env ibvs_gym/LineServo-v0
 """
 
 from __future__ import annotations
@@ -15,47 +19,61 @@ import time
 
 from ibvs_gym import tuning
 from ibvs_gym._io import git_commit, write_text
-from ibvs_gym.baselines import benchmarked, tuned_path
+from ibvs_gym.baselines import PARTS, benchmarked, tuned_path
 from ibvs_gym.envs import TIERS
 from ibvs_gym.tuning import tune
 
 
 def main(argv: list[str] | None = None) -> int:
+    from ibvs_gym.benchmark.features import FEATURE_ENVS, FEATURE_TUNING_EPISODES, suite_entries, tier_label
+
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--episodes", type=int, default=200, help="tuning episodes per tier and grid point")
-    parser.add_argument("--tiers", default=",".join(TIERS), help="comma-separated tiers (default all)")
+    parser.add_argument("--episodes", type=int, default=None,
+                        help=f"episodes per tier and grid point (200; features {FEATURE_TUNING_EPISODES})")  # fmt: skip
+    parser.add_argument("--tiers", default=None, help="comma-separated tiers (default all of the part's)")
     parser.add_argument("--env", default=None, help="another env id (e.g. ibvs_gym/ArmServo-v0): its own table")
-    parser.add_argument("--baselines", default=None, help="comma-separated baselines (default every env one)")
+    parser.add_argument("--part", default="env", choices=PARTS, help="the benchmark part whose baselines to tune")
+    parser.add_argument("--baselines", default=None, help="comma-separated baselines (default every one of the part)")
     args = parser.parse_args(argv)
-    tiers = [t for t in args.tiers.split(",") if t]
-    unknown = set(tiers) - set(TIERS)
-    if unknown:
-        parser.error(f"--tiers: unknown {sorted(unknown)}")
+    env_id = args.env or "ibvs_gym/PointServo-v0"
+    if args.part == "features":
+        if env_id not in FEATURE_ENVS:
+            parser.error(f"--env: the features part runs on {sorted(FEATURE_ENVS)}, got {env_id!r}")
+        entries = {tier_label(t, kw): (t, kw) for t, kw in suite_entries(env_id)}
+    else:
+        entries = {t: (t, None) for t in TIERS}
+    tiers = list(entries) if args.tiers is None else [t for t in args.tiers.split(",") if t]
+    unknown = set(tiers) - set(entries)
+    if unknown or not tiers:
+        parser.error(f"--tiers: unknown {sorted(unknown)}; choose from {list(entries)}")
     names = None if args.baselines is None else [n for n in args.baselines.split(",") if n]
     try:
-        path = tuned_path(args.env)
+        path = tuned_path(args.env, args.part)
     except ValueError as exc:
         parser.error(f"--env: {exc}")
-    allowed = benchmarked(args.env or "ibvs_gym/PointServo-v0")
+    allowed = benchmarked(env_id, args.part)
+    if not allowed:
+        parser.error(f"--env: no baseline of the {args.part} part runs on {env_id}")
     if names is not None and (not names or set(names) - set(allowed)):
-        parser.error(f"--baselines: not env baselines of this env: {sorted(set(names or ['']) - set(allowed))}")
-    if args.episodes < 10:
+        parser.error(
+            f"--baselines: not {args.part}-part baselines of {env_id}: {sorted(set(names or ['']) - set(allowed))}"
+        )
+    episodes = (
+        args.episodes if args.episodes is not None else (FEATURE_TUNING_EPISODES if args.part == "features" else 200)
+    )
+    if episodes < 10:
         parser.error("--episodes must be >= 10")
     t0 = time.perf_counter()
     commit = git_commit()  # of the code that runs, taken before it runs
     if commit.endswith("-dirty"):
         print(f"warning: uncommitted changes ({commit}); the table's provenance will say so", file=sys.stderr)
     results = {}
-    for tier in tiers:
-        results[tier] = tune(
-            tier,
-            names,
-            episodes=args.episodes,
-            env_id=args.env,
-            progress=lambda m: print(m, file=sys.stderr, flush=True),
-        )
+    for label in tiers:
+        tier, env_kwargs = entries[label]
+        results[label] = tune(tier, names, episodes=episodes, env_id=args.env, env_kwargs=env_kwargs,
+                              part=args.part, progress=lambda m: print(m, file=sys.stderr, flush=True))  # fmt: skip
     command = "agents/tune_baselines.py " + " ".join(argv if argv is not None else sys.argv[1:])
-    table = tuning.table(results, args.episodes, args.env, command, commit)
+    table = tuning.table(results, episodes, args.env, command, commit)
     lines = [
         "| tier | baseline | tuned gain | success % | mean steps | grid (gain: success %) |",
         "|---|---|---|---|---|---|",
@@ -63,6 +81,8 @@ def main(argv: list[str] | None = None) -> int:
     for tier, res in results.items():
         for name, r in res.items():
             cells = ", ".join(f"{json.dumps(g['gain'])}: {100 * g['success']:.0f}" for g in r["grid"])
+            if "options" in r:
+                cells = f"options {json.dumps(r['options'])}; " + cells
             lines.append(
                 f"| {tier} | {name} | {json.dumps(r['gain'])} | {100 * r['success']:.1f} | "
                 f"{r['steps_mean']:.1f} | {cells} |"

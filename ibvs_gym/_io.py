@@ -9,6 +9,7 @@ import fcntl
 import functools
 import json
 import os
+import re
 import shutil
 import subprocess
 import tempfile
@@ -62,6 +63,23 @@ def git_commit() -> str:
         return out.stdout.strip()
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
+
+
+def changed_since(commit: object, paths: tuple[str, ...]) -> list[str] | None:
+    """The files under ``paths`` (relative to the checkout) that differ between ``commit`` and the working
+    tree (git diff --name-only), or None when that cannot be told (no checkout, no git, an unknown
+    commit): what tells a tuned table that the code it was tuned with has changed."""
+    if not isinstance(commit, str) or not re.fullmatch(r"[0-9a-f]{7,40}(-dirty)?", commit):
+        return None
+    root = Path(__file__).resolve().parent.parent
+    if not (root / ".git").exists():
+        return None
+    try:
+        out = subprocess.run(["git", "diff", "--name-only", commit.removesuffix("-dirty"), "--", *paths],
+                             capture_output=True, text=True, check=True, cwd=root)  # fmt: skip
+    except (OSError, subprocess.CalledProcessError):
+        return None
+    return out.stdout.split()
 
 
 def resolve_inside(folder: Path, name: object, what: str) -> Path:

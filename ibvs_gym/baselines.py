@@ -396,11 +396,15 @@ def policy(name: str, env: Any, gain: Gain | None = None) -> Any:
 TUNED_PATH = Path(__file__).resolve().parent / "data" / "tuned_baselines.json"
 
 
-def tuned_path(env_id: str | None = None) -> Path:
-    """The tuned-gains table of an env: PointServo's ``TUNED_PATH`` (None), or ``tuned_baselines_<name>.json``
-    for another registered env (``agents/tune_baselines.py --env``), e.g. the arm's."""
-    if env_id is None or env_id == "ibvs_gym/PointServo-v0":
+def tuned_path(env_id: str | None = None, part: str = "env") -> Path:
+    """The tuned-gains table of an env's ``part`` baselines: PointServo's env part's ``TUNED_PATH`` (None), or
+    ``tuned_baselines_<name>.json`` for another registered env or the features part
+    (``agents/tune_baselines.py --env``), e.g. the arm's."""
+    if part not in PARTS:
+        raise ValueError(f"part must be one of {PARTS}, got {part!r}")
+    if (env_id is None or env_id == "ibvs_gym/PointServo-v0") and part == "env":
         return TUNED_PATH
+    env_id = "ibvs_gym/PointServo-v0" if env_id is None else env_id
     if not isinstance(env_id, str) or not env_id.startswith("ibvs_gym/") or "/" in env_id[len("ibvs_gym/") :]:
         raise ValueError(f"env_id must be a registered ibvs_gym env id, got {env_id!r}")
     return TUNED_PATH.with_name(f"tuned_baselines_{env_id[len('ibvs_gym/') :]}.json")
@@ -420,7 +424,7 @@ def has_tuned(name: str, tier: str, env_id: str | None = None) -> bool:
     """Whether the tuned table of ``env_id`` (default PointServo) has a gain of baseline ``name`` for ``tier``
     (a newly registered law has none until ``agents/tune_baselines.py`` runs; the benchmark shows it untuned)."""
     get(name)
-    path = tuned_path(env_id)
+    path = tuned_path(env_id, get(name).law.part)
     if not path.exists():
         return False
     return name in _tuned_table(path)["tiers"].get(tier, {})
@@ -429,11 +433,22 @@ def has_tuned(name: str, tier: str, env_id: str | None = None) -> bool:
 def tuned_gain(name: str, tier: str, env_id: str | None = None) -> Gain:
     """The gain chosen for baseline ``name`` on ``tier`` of ``env_id`` (default PointServo) by the tuning
     (``ibvs_gym.tuning``)."""
-    get(name)
-    tiers = _tuned_table(tuned_path(env_id))["tiers"]
+    tiers = _tuned_table(tuned_path(env_id, get(name).law.part))["tiers"]
     if not isinstance(tier, str) or tier not in tiers or name not in tiers[tier]:
         raise ValueError(f"tier: no tuned gain of {name!r} for tier {tier!r} (tuned tiers: {sorted(tiers)})")
     return gain_from_json(tiers[tier][name]["gain"])
+
+
+def tuned_row(name: str, tier: str, env_id: str | None = None) -> dict[str, Any]:
+    """What the tuning chose and measured for baseline ``name`` on ``tier`` (a tier name, or a features-part
+    tier label such as "near, image noise 5.0") of ``env_id``: {"gain" (JSON form), "options" (tuned with
+    the gain; {} if none), "success", "steps_mean"} on its tuning episodes."""
+    tiers = _tuned_table(tuned_path(env_id, get(name).law.part))["tiers"]
+    if not isinstance(tier, str) or tier not in tiers or name not in tiers[tier]:
+        raise ValueError(f"tier: no tuned gain of {name!r} for tier {tier!r} (tuned tiers: {sorted(tiers)})")
+    row = tiers[tier][name]
+    return {"gain": row["gain"], "options": dict(row.get("options", {})), "success": float(row["success"]),
+            "steps_mean": float(row["steps_mean"])}  # fmt: skip
 
 
 def tuned_score(name: str, tier: str, env_id: str | None = None) -> dict[str, Any]:
@@ -441,12 +456,14 @@ def tuned_score(name: str, tier: str, env_id: str | None = None) -> dict[str, An
     {"gain", "success", "steps_mean"}. A comparison picks its best baseline by this, on episodes of its
     own, never by the test episodes it then reports (a maximum over many laws on the test episodes is
     biased upwards)."""
-    get(name)
-    tiers = _tuned_table(tuned_path(env_id))["tiers"]
-    if not isinstance(tier, str) or tier not in tiers or name not in tiers[tier]:
-        raise ValueError(f"tier: no tuned gain of {name!r} for tier {tier!r} (tuned tiers: {sorted(tiers)})")
-    row = tiers[tier][name]
-    return {"gain": row["gain"], "success": float(row["success"]), "steps_mean": float(row["steps_mean"])}
+    row = tuned_row(name, tier, env_id)
+    return {k: row[k] for k in ("gain", "success", "steps_mean")}
+
+
+def table_provenance(env_id: str | None = None, part: str = "env") -> dict[str, Any]:
+    """The tuned table's provenance: {"commit", "command", "episodes", "seed"}."""
+    table = _tuned_table(tuned_path(env_id, part))
+    return {k: table.get(k) for k in ("commit", "command", "episodes", "seed")}
 
 
 def tuned_policy(name: str, env: Any, tier: str, env_id: str | None = None) -> Any:

@@ -75,18 +75,52 @@ def tune(
     max_episode_steps: int = 250,
     progress: Callable[[str], None] | None = None,
     env_id: str | None = None,
+    env_kwargs: dict[str, Any] | None = None,
+    part: str = "env",
 ) -> dict[str, dict[str, Any]]:
-    """Tune the env baselines on one tier of ``env_id`` (default PointServo; ``names``: default every env-part
-    baseline whose law runs on it); {name: {"gain", "success", "steps_mean", "grid": [...]}}."""
+    """Tune the baselines on one tier of ``env_id`` (default PointServo; made with ``env_kwargs``;
+    ``names``: default every baseline of benchmark ``part`` whose law runs on it); {name: {"gain",
+    "success", "steps_mean", "grid": [...]}}, and for a law with ``option_grids`` the chosen "options"
+    and every option's tuned row ("option_rows"; ``tune_options``)."""
     get_tier(tier)
-    template = vector_env(1, tier, max_episode_steps, None, env_id=env_id)
+    template = vector_env(1, tier, max_episode_steps, env_kwargs, env_id=env_id)
     out: dict[str, dict[str, Any]] = {}
-    for name in names or benchmarked(env_id or "ibvs_gym/PointServo-v0"):
+    for name in names or benchmarked(env_id or "ibvs_gym/PointServo-v0", part):
         b = BASELINES[name]
-        out[name] = tune_gain(
-            lambda g, b=b: b.policy(template, g), grid(b), name, tier, episodes, max_episode_steps, progress, env_id
-        )
+        if b.law.option_grids:
+            out[name] = tune_options(lambda g, o, b=b: b.policy(template, g, **o), grid(b), b.law.option_grids, name,
+                                     tier, episodes, max_episode_steps, progress, env_id, env_kwargs)  # fmt: skip
+        else:
+            out[name] = tune_gain(lambda g, b=b: b.policy(template, g), grid(b), name, tier, episodes,
+                                  max_episode_steps, progress, env_id, env_kwargs)  # fmt: skip
+    template.close()
     return out
+
+
+def tune_options(
+    make_policy: Callable[[Gain, dict[str, Any]], Any],
+    gains: Iterable[Gain],
+    option_grids: Any,
+    name: str,
+    tier: str,
+    episodes: int = 200,
+    max_episode_steps: int = 250,
+    progress: Callable[[str], None] | None = None,
+    env_id: str | None = None,
+    env_kwargs: dict[str, Any] | None = None,
+) -> dict[str, Any]:
+    """A gain and options tuned together: for each point of the options' grid ({option: values}), the gain
+    tuned (``tune_gain``); then the best pair by the same rule (``preference``; ties: the first option
+    point). The chosen row with its "options", and every option point's tuned row ("option_rows")."""
+    gains = list(gains)
+    rows = []
+    for values in itertools.product(*option_grids.values()):
+        options = dict(zip(option_grids, values, strict=True))
+        tuned = tune_gain(lambda g, o=options: make_policy(g, o), gains, name, tier, episodes, max_episode_steps,
+                          progress, env_id, env_kwargs)  # fmt: skip
+        rows.append({**tuned, "options": options})
+    best = max(rows, key=preference)
+    return {**best, "option_rows": [{k: r[k] for k in ("options", "gain", "success", "steps_mean")} for r in rows]}
 
 
 def tune_gain(

@@ -211,25 +211,39 @@ def test_the_arm_part_reports_every_env_tier_and_baseline(tmp_path):
     assert len(lines) == 1 + 2 * expected
 
 
-def test_the_features_part_tunes_then_reports_every_env_tier_and_baseline(tmp_path, monkeypatch):
-    """Three episodes a row after a 10-episode tuning over two gains, on two tiers of every env (the photometric
-    env's second with env kwargs): one row per (env, tier, baseline), the gain it names one of its grid's (the
-    photometric law's mu one of its grid's), its episodes in features/episodes.csv; the four reference cases
-    (the moments exact and from MuJoCo's binary image, the photometric images warped and from MuJoCo)."""
+def test_the_features_part_reads_the_tuned_tables_and_reports_every_env_tier_and_baseline(tmp_path, monkeypatch):
+    """Tables tuned here (10 episodes over two gains, the photometric law with two mu) on two tiers of every
+    env (the photometric env's second with env kwargs), then three episodes a row: one row per (env, tier,
+    baseline) at the table's gain (and mu), its episodes in features/episodes.csv, no tuning inside the
+    part; a tier missing from a table runs untuned; the four reference cases (the moments exact and from
+    MuJoCo's binary image, the photometric images warped and from MuJoCo)."""
     import dataclasses
 
-    from ibvs_gym import baselines
-    from ibvs_gym.tuning import GRIDS
+    from ibvs_gym import baselines, tuning
+    from ibvs_gym._io import changed_since, git_commit
 
-    monkeypatch.setitem(GRIDS, "gain", [1.0, 4.0])
-    monkeypatch.setitem(GRIDS, "photometric_gain", [16.0, 40.0])
+    monkeypatch.setitem(tuning.GRIDS, "gain", [1.0, 4.0])
+    monkeypatch.setitem(tuning.GRIDS, "photometric_gain", [16.0, 40.0])
     law = dataclasses.replace(baselines.LAWS["photometric"], option_grids={"mu": [0.01, 1.0]})
     monkeypatch.setitem(baselines._LAWS, "photometric", law)
-    small = {
-        k: ("nominal", ("near", {"image_noise": 2.0}) if "Photometric" in k else "noisy") for k in features.FEATURE_ENVS
-    }
+    monkeypatch.setattr(baselines, "TUNED_PATH", tmp_path / "data" / "tuned_baselines.json")
+    (tmp_path / "data").mkdir()
+    small = {k: ("nominal", ("near", {"image_noise": 2.0}) if "Photometric" in k else "noisy")
+             for k in features.FEATURE_ENVS}  # fmt: skip
     monkeypatch.setattr(features, "FEATURE_ENVS", small)
-    report = features.features_part(3, 0, tmp_path, tuning_episodes=10)
+    chosen = {}
+    for env_id in small:
+        results = {}
+        for tier, kw in features.suite_entries(env_id)[:1]:  # the first tier tuned, the second left untuned
+            results[features.tier_label(tier, kw)] = tuning.tune(tier, None, 10, env_id=env_id, env_kwargs=kw,
+                                                                 part="features")  # fmt: skip
+        path = baselines.tuned_path(env_id, "features")
+        path.write_text(json.dumps(tuning.table(results, 10, env_id, "test", git_commit())))
+        chosen[env_id] = results
+    calls = []
+    monkeypatch.setattr(tuning, "tune_gain", lambda *a, **k: calls.append(1))  # nothing is tuned inside the part
+    report = features.features_part(3, 0, tmp_path)
+    assert not calls
     table, cases = report.split("## Reference cases")
     rows = [line.split("|")[1:-1] for line in table.splitlines() if line.startswith("| ") and "---" not in line][1:]
     case_rows = [line for line in cases.splitlines() if line.startswith("| ") and "---" not in line][1:]
@@ -239,13 +253,40 @@ def test_the_features_part_tunes_then_reports_every_env_tier_and_baseline(tmp_pa
     assert expected == 2 * 10  # every feature env's baselines: 2 lines, 2 ellipses, 2 moments, 1, 2 stereo, 1
     assert len(rows) == expected
     for row in rows:
-        gain = float(re.search(r"\(gain ([^,]+), ", row[2]).group(1))
-        assert gain in GRIDS["photometric_gain" if "Photometric" in row[0] else "gain"], row
-        if "Photometric" in row[0]:  # tuned with its damping
-            assert float(re.search(r", mu ([^,]+), tuned", row[2]).group(1)) in (0.01, 1.0), row
+        env, tier, label = (c.strip() for c in row[:3])
+        name = label.rsplit(" (", 1)[0]
+        tuned = chosen[f"ibvs_gym/{env}"].get(tier, {}).get(name)
+        if tuned is None:  # the second tier: not in the table
+            assert label.endswith("(untuned, gain 1)"), row
+            continue
+        assert float(re.search(r"\(gain ([^,]+), ", label).group(1)) == tuned["gain"], row
+        if "Photometric" in env:  # tuned with its damping
+            assert float(re.search(r", mu ([^,]+), tuned", label).group(1)) == tuned["options"]["mu"], row
     assert any(r[1].strip() == "near, image noise 2.0" for r in rows)
+    assert "LineServo-v0: `test` at commit" in report
+    dirty = bool(changed_since(git_commit(), features.TUNING_INPUTS))  # uncommitted edits of the code tuned
+    assert ("**stale**" in report) == dirty
     lines = (tmp_path / "features" / "episodes.csv").read_text().strip().splitlines()
     assert len(lines) == 1 + 3 * expected
+
+
+def test_a_tuned_table_is_marked_stale_when_the_code_it_was_tuned_with_changed(tmp_path, monkeypatch):
+    """The note names the files changed since the table's commit (here: the first commit of the project)."""
+    from ibvs_gym import baselines
+    from ibvs_gym._io import changed_since
+
+    first = subprocess.run(["git", "rev-list", "--max-parents=0", "HEAD"], cwd=ROOT, capture_output=True,
+                           text=True, check=True).stdout.split()[0][:12]  # fmt: skip
+    assert changed_since(first, features.TUNING_INPUTS)  # the code has changed since the first commit
+    assert changed_since("not a commit", features.TUNING_INPUTS) is None
+    monkeypatch.setattr(baselines, "TUNED_PATH", tmp_path / "tuned_baselines.json")
+    env_id = "ibvs_gym/LineServo-v0"
+    table = {"commit": first, "command": "old", "episodes": 10, "seed": 0, "tiers": {}}
+    baselines.tuned_path(env_id, "features").write_text(json.dumps(table))
+    assert "**stale**" in features.table_note(env_id)
+    baselines.tuned_path(env_id, "features").unlink()
+    baselines._tuned_table.cache_clear()
+    assert "no tuned table" in features.table_note(env_id)
 
 
 def test_the_tuning_report_lists_every_grid_a_tuned_gain_comes_from():

@@ -12,7 +12,7 @@ from ibvs_gym._io import ResultsFolderError, git_commit, replace_block, results_
 from ibvs_gym.benchmark.analytic import analytic_part
 from ibvs_gym.benchmark.arm import ARM_CHECKPOINTS, arm_part
 from ibvs_gym.benchmark.common import load_learned
-from ibvs_gym.benchmark.features import FEATURE_TIERS, FEATURE_TUNING_EPISODES, features_part
+from ibvs_gym.benchmark.features import FEATURE_TIERS, features_part
 from ibvs_gym.benchmark.goal import summary_report
 from ibvs_gym.benchmark.learning import learning_part
 from ibvs_gym.benchmark.point_env import env_part, tuning_report
@@ -43,8 +43,6 @@ QUICK = (
     "10",
     "--arm-episodes",
     "5",
-    "--feature-tuning-episodes",
-    "10",
     "--feature-tiers",
     "nominal",
 )
@@ -77,12 +75,6 @@ def main(argv: list[str] | None = None) -> int:
         default=None,
         help=f"comma-separated tiers of the features part (default: {','.join(FEATURE_TIERS)})",
     )
-    parser.add_argument(
-        "--feature-tuning-episodes",
-        type=int,
-        default=FEATURE_TUNING_EPISODES,
-        help=f"tuning episodes per gain of the features part ({FEATURE_TUNING_EPISODES})",
-    )
     parser.add_argument("--tiers", default=None, help="comma-separated tiers of the env part (default all)")
     parser.add_argument(
         "--readme", type=Path, default=None, help="also replace the generated tables between the markers in this README"
@@ -104,8 +96,6 @@ def main(argv: list[str] | None = None) -> int:
         parser.error("--robust-episodes must be >= 1")
     if args.arm_episodes < 1:
         parser.error("--arm-episodes must be >= 1")
-    if args.feature_tuning_episodes < 1:
-        parser.error("--feature-tuning-episodes must be >= 1")
     tiers = None if args.tiers is None else [t for t in args.tiers.split(",") if t]
     if tiers is not None and (not tiers or set(tiers) - set(TIERS)):
         parser.error(f"--tiers: choose from {', '.join(TIERS)}")
@@ -157,9 +147,7 @@ def main(argv: list[str] | None = None) -> int:
             lap("arm")
         if "features" in parts:
             feature_tiers = None if args.feature_tiers is None else [t for t in args.feature_tiers.split(",") if t]
-            reports["features"] = features_part(
-                args.episodes, args.seed, stage, args.feature_tuning_episodes, feature_tiers
-            )
+            reports["features"] = features_part(args.episodes, args.seed, stage, feature_tiers)
             lap("features")
     if args.readme is not None:
         update_readme(args.readme, reports)

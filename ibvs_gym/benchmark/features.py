@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import itertools
 import json
 import math
 from dataclasses import replace
@@ -41,41 +40,69 @@ FEATURE_ENVS: dict[str, tuple[str | tuple[str, dict], ...]] = {
 }
 
 
+#: The tuning episodes of the features part's tables (``agents/tune_baselines.py --env``'s default there).
 FEATURE_TUNING_EPISODES = 100
 
 
-def features_part(
-    episodes: int, seed: int, out: Path, tuning_episodes: int = FEATURE_TUNING_EPISODES, tiers: list[str] | None = None
-) -> str:
-    """The other visual features' envs: each baseline tuned over the gain grid (``tuning_episodes``,
-    seeds TUNING_SEED + i: max success, then min mean steps, then the smaller gain), then evaluated on
-    the evaluation seeds, on each env's tiers (or ``tiers``); returns the markdown report."""
-    from ibvs_gym.baselines import LAWS
-    from ibvs_gym.evaluation import vector_env
-    from ibvs_gym.tuning import GRIDS, TUNING_SEED, preference, tune_gain
+#: What a tuned table's choice depends on: where a change makes the table stale (``_io.changed_since``).
+TUNING_INPUTS = ("ibvs_gym/controllers", "ibvs_gym/features", "ibvs_gym/envs", "ibvs_gym/policies",
+                 "ibvs_gym/plants", "ibvs_gym/sim", "ibvs_gym/geometry", "ibvs_gym/camera.py", "ibvs_gym/arm",
+                 "ibvs_gym/baselines.py", "ibvs_gym/tuning.py", "ibvs_gym/evaluation.py")  # fmt: skip
 
-    rows, records = [], []
-    for env_id, env_tiers in FEATURE_ENVS.items():
-        for entry in env_tiers if tiers is None else tiers:
-            tier, env_kwargs = (entry, None) if isinstance(entry, str) else entry
-            shown = ", ".join([tier, *(f"{k.replace('_', ' ')} {v}" for k, v in (env_kwargs or {}).items())])
+
+def tier_label(tier: str, env_kwargs: dict | None) -> str:
+    """The name of a features-part tier entry in the tables: the tier, then its env kwargs ("near, image
+    noise 5.0")."""
+    return ", ".join([tier, *(f"{k.replace('_', ' ')} {v}" for k, v in (env_kwargs or {}).items())])
+
+
+def suite_entries(env_id: str) -> list[tuple[str, dict | None]]:
+    """The features part's (tier, env kwargs) entries of ``env_id`` (``FEATURE_ENVS``)."""
+    return [(e, None) if isinstance(e, str) else e for e in FEATURE_ENVS[env_id]]
+
+
+def table_note(env_id: str) -> str:
+    """Where ``env_id``'s tuned gains come from, and whether the code has changed since they were tuned."""
+    from ibvs_gym._io import changed_since
+    from ibvs_gym.baselines import table_provenance, tuned_path
+
+    if not tuned_path(env_id, "features").exists():
+        return f"- {env_id[9:]}: no tuned table (`agents/tune_baselines.py --part features --env {env_id}`): untuned."
+    p = table_provenance(env_id, "features")
+    note = f"- {env_id[9:]}: `{p['command']}` at commit {p['commit']}, {p['episodes']} episodes (seeds {p['seed']} + i)"
+    changed = changed_since(p["commit"], TUNING_INPUTS)
+    if changed:
+        note += (f"; **stale**: {len(changed)} files it depends on changed since ({', '.join(changed[:3])}"
+                 f"{', ...' if len(changed) > 3 else ''}): re-run it")  # fmt: skip
+    return note + "."
+
+
+def features_part(episodes: int, seed: int, out: Path, tiers: list[str] | None = None) -> str:
+    """The other visual features' envs: each baseline at the gain (and options) tuned for its env and tier
+    entry by ``agents/tune_baselines.py --env <env>`` (``ibvs_gym/data/tuned_baselines_<env>.json``; an entry
+    with none runs untuned, at the registry's gain), evaluated on the evaluation seeds, on each env's tiers
+    (or ``tiers``); returns the markdown report. No tuning runs here."""
+    from ibvs_gym.baselines import has_tuned, tuned_row
+    from ibvs_gym.controllers.gains import gain_from_json
+    from ibvs_gym.evaluation import vector_env
+
+    rows, records, notes = [], [], []
+    for env_id in FEATURE_ENVS:
+        notes.append(table_note(env_id))
+        entries = suite_entries(env_id) if tiers is None else [(t, None) for t in tiers]
+        for tier, env_kwargs in entries:
+            shown = tier_label(tier, env_kwargs)
             template = vector_env(1, tier, 250, env_kwargs, env_id=env_id)
             for name in benchmarked(env_id, "features"):
                 b = BASELINES[name]
-                option_grid = b.law.option_grids
-                extras = [dict(zip(option_grid, v, strict=True)) for v in itertools.product(*option_grid.values())]
-                candidates = []
-                for extra in extras:
-                    make = lambda g, b=b, t=template, e=extra: b.policy(t, g, **e)  # noqa: E731
-                    tuned = tune_gain(
-                        make, GRIDS[b.law.grid], name, tier, tuning_episodes, env_id=env_id, env_kwargs=env_kwargs
-                    )
-                    candidates.append((tuned, extra))
-                # the same rule across the options (ties: the first, the smaller option)
-                tuned, extra = max(candidates, key=lambda c: preference(c[0]))
-                gain = tuned["gain"]
-                shown_extra = "".join(f", {k} {v:g}" for k, v in extra.items())
-                label = f"{name} (gain {gain:g}{shown_extra}, tuned: {100 * tuned['success']:.0f} %)"
+                if has_tuned(name, shown, env_id):
+                    tuned = tuned_row(name, shown, env_id)
+                    gain, extra = gain_from_json(tuned["gain"]), tuned["options"]
+                    shown_extra = "".join(f", {k} {v:g}" for k, v in extra.items())
+                    label = f"{name} (gain {gain:g}{shown_extra}, tuned: {100 * tuned['success']:.0f} %)"
+                else:
+                    gain, extra = b.gain, {}
+                    label = f"{name} (untuned, gain {gain:g})"
                 policy = b.policy(template, gain, **extra)
                 recs = evaluate_batch(
                     policy, label, [(tier, env_kwargs)], episodes, EVAL_SEED_BASE + seed, env_id=env_id
@@ -108,12 +135,14 @@ def features_part(
             "# The other visual features",
             "",
             f"{episodes} episodes per row, seeds {EVAL_SEED_BASE + seed} + i (the env part's starts); each baseline "
-            f"tuned over the gain grid {GRIDS['gain']} (the photometric law over {GRIDS['photometric_gain']} and its "
-            f"damping mu over {list(LAWS['photometric'].option_grids['mu'])}) on "
-            f"{tuning_episodes} tuning episodes (seeds {TUNING_SEED} + i) of its tier. Success is the corners' pixel "
+            "at the gain tuned for its env and tier by `agents/tune_baselines.py --env <env>` (the tables "
+            "`ibvs_gym/data/tuned_baselines_<env>.json`: each law's grid, with its options, on tuning episodes of "
+            "their own; the photometric law's gain is tuned with its damping mu). Success is the corners' pixel "
             "error within tolerance, as PointServo's. The photometric rows' `near` tier (LOCAL_TIERS: +-5 cm, "
             "+-20 deg about the optical axis, +-5 deg tilt) is a direct method's basin; the nominal tier's starts "
-            "mostly lie outside it.",
+            "mostly lie outside it. The tables:",
+            "",
+            *notes,
             "",
             table,
             "",
