@@ -69,14 +69,21 @@ def changed_since(commit: object, paths: tuple[str, ...]) -> list[str] | None:
     """The files under ``paths`` (relative to the checkout) that differ between ``commit`` and the working
     tree (git diff --name-only), or None when that cannot be told (no checkout, no git, an unknown
     commit): what tells a tuned table that the code it was tuned with has changed."""
-    if not isinstance(commit, str) or not re.fullmatch(r"[0-9a-f]{7,40}(-dirty)?", commit):
+    # git_commit's forms: a hash, or describe's tag-n-g<hash>, either maybe -dirty
+    m = re.fullmatch(r"(?:[\w.+/-]+-\d+-g)?([0-9a-f]{7,40})(?:-dirty)?", commit) if isinstance(commit, str) else None
+    if m is None:
         return None
     root = Path(__file__).resolve().parent.parent
     if not (root / ".git").exists():
         return None
     try:
-        out = subprocess.run(["git", "diff", "--name-only", commit.removesuffix("-dirty"), "--", *paths],
-                             capture_output=True, text=True, check=True, cwd=root)  # fmt: skip
+        out = subprocess.run(
+            ["git", "diff", "--name-only", m.group(1), "--", *paths],
+            capture_output=True,
+            text=True,
+            check=True,
+            cwd=root,
+        )
     except (OSError, subprocess.CalledProcessError):
         return None
     return out.stdout.split()

@@ -423,7 +423,6 @@ def _tuned_table(path: Path = TUNED_PATH) -> dict[str, Any]:
 def has_tuned(name: str, tier: str, env_id: str | None = None) -> bool:
     """Whether the tuned table of ``env_id`` (default PointServo) has a gain of baseline ``name`` for ``tier``
     (a newly registered law has none until ``agents/tune_baselines.py`` runs; the benchmark shows it untuned)."""
-    get(name)
     path = tuned_path(env_id, get(name).law.part)
     if not path.exists():
         return False
@@ -433,10 +432,7 @@ def has_tuned(name: str, tier: str, env_id: str | None = None) -> bool:
 def tuned_gain(name: str, tier: str, env_id: str | None = None) -> Gain:
     """The gain chosen for baseline ``name`` on ``tier`` of ``env_id`` (default PointServo) by the tuning
     (``ibvs_gym.tuning``)."""
-    tiers = _tuned_table(tuned_path(env_id, get(name).law.part))["tiers"]
-    if not isinstance(tier, str) or tier not in tiers or name not in tiers[tier]:
-        raise ValueError(f"tier: no tuned gain of {name!r} for tier {tier!r} (tuned tiers: {sorted(tiers)})")
-    return gain_from_json(tiers[tier][name]["gain"])
+    return gain_from_json(tuned_row(name, tier, env_id)["gain"])
 
 
 def tuned_row(name: str, tier: str, env_id: str | None = None) -> dict[str, Any]:
@@ -447,8 +443,13 @@ def tuned_row(name: str, tier: str, env_id: str | None = None) -> dict[str, Any]
     if not isinstance(tier, str) or tier not in tiers or name not in tiers[tier]:
         raise ValueError(f"tier: no tuned gain of {name!r} for tier {tier!r} (tuned tiers: {sorted(tiers)})")
     row = tiers[tier][name]
-    return {"gain": row["gain"], "options": dict(row.get("options", {})), "success": float(row["success"]),
-            "steps_mean": float(row["steps_mean"])}  # fmt: skip
+    options = dict(row.get("options", {}))
+    return {
+        "gain": row["gain"],
+        "options": options,
+        "success": float(row["success"]),
+        "steps_mean": float(row["steps_mean"]),
+    }
 
 
 def tuned_score(name: str, tier: str, env_id: str | None = None) -> dict[str, Any]:

@@ -279,6 +279,10 @@ def test_a_tuned_table_is_marked_stale_when_the_code_it_was_tuned_with_changed(t
                            text=True, check=True).stdout.split()[0][:12]  # fmt: skip
     assert changed_since(first, features.TUNING_INPUTS)  # the code has changed since the first commit
     assert changed_since("not a commit", features.TUNING_INPUTS) is None
+    # git describe's form (a tag, commits since it, g<hash>), as git_commit gives on a tagged checkout
+    assert changed_since(f"v0.1-3-g{first}-dirty", features.TUNING_INPUTS) == changed_since(
+        first, features.TUNING_INPUTS
+    )
     monkeypatch.setattr(baselines, "TUNED_PATH", tmp_path / "tuned_baselines.json")
     env_id = "ibvs_gym/LineServo-v0"
     table = {"commit": first, "command": "old", "episodes": 10, "seed": 0, "tiers": {}}

@@ -34,8 +34,17 @@ class PhotometricVSPolicy:
         desired = u.desired_image.astype(np.float64)
         self.L_star = luminance_interaction_matrix(*image_gradients(desired), u.K, abs(u.plane_depth), self.border)
         self.controller = PhotometricVS(self.L_star, gain, mu)
-        self.gain, self.mu = self.controller.gain, self.controller.mu
         self._inner = (slice(self.border, h - self.border), slice(self.border, w - self.border))
+
+    @property
+    def gain(self) -> float:
+        """lambda (1/s), the law's."""
+        return self.controller.gain
+
+    @property
+    def mu(self) -> float:
+        """The Levenberg-Marquardt damping, the law's."""
+        return self.controller.mu
 
     @classmethod
     def from_env(cls, env: Any, gain: float = 1.0, mu: float = 0.01) -> PhotometricVSPolicy:
