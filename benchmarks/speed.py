@@ -7,12 +7,16 @@ integrate the camera pose (ViSP's tutorial-ibvs-4pts case). Timed:
 - ibvs-gym batched: the same calls on B = 1024 cameras at once (iterations/s counts camera-steps);
 - a plain numpy reference loop (what one writes first: ``np.linalg.pinv``, a numpy exponential),
   single and batched;
-- machinevision-toolbox-python's ``IBVS.step()`` on the same case (the RVC3 book's code).
+- machinevision-toolbox-python's ``IBVS.step()`` on the same case (the RVC3 book's code);
+- ViSP 3.5.0's own loop in C++ (``benchmarks/visp/ibvs_loop.cpp``: ``vpPoint::track``, ``vpFeatureBuilder``,
+  ``vpServo::computeControlLaw``, ``vpSimulatorCamera::setVelocity``), built against libvisp-dev when it
+  is installed (``benchmarks/visp_cpp.py``), else the table says why it is missing.
 
 Each figure is the best of several repeats (the machine is shared: the minimum is the least noisy
 estimate of the cost). Ratios are computed from numbers measured in this run only.
 
-Targets (issue 2): >= 10x faster than machinevision-toolbox's step, and >= 300 k iterations/s batched.
+Targets: >= 10x faster than machinevision-toolbox's step, >= 300 k iterations/s batched (issue 2), and
+the single loop at most ViSP's C++ time per iteration (issue 23).
 
 A second table times the control step alone of every registered baseline controller on B = 1024
 cameras, per camera, next to plain IBVS's (issue 11: none more than 10x slower without a stated reason).
@@ -31,6 +35,7 @@ from pathlib import Path
 os.environ.setdefault("MPLBACKEND", "Agg")
 
 import numpy as np
+import visp_cpp
 
 from ibvs_gym import baselines
 from ibvs_gym._io import print_and_record
@@ -203,6 +208,8 @@ def run(args: argparse.Namespace) -> None:
     batched = best_time(lambda: ibvs_gym_loop(1024), 30, r) / 1024
     ref_single = best_time(lambda: numpy_reference_loop(1), 1000, r)
     ref_batched = best_time(lambda: numpy_reference_loop(1024), 10, r) / 1024
+    visp_missing = visp_cpp.available()
+    visp = None if visp_missing else visp_cpp.seconds_per_iteration(3000, r)
     try:
         mvtb = best_time(mvtb_loop, 300, r)
     except ImportError as exc:  # the bench extra is installed by `make`; say so rather than guess
@@ -214,12 +221,18 @@ def run(args: argparse.Namespace) -> None:
         ("numpy reference batched (B=1024), per camera", ref_batched),
         ("machinevision-toolbox IBVS.step()", mvtb),
     ]
+    if visp is not None:
+        rows.append(("ViSP 3.5.0 C++ (benchmarks/visp/ibvs_loop.cpp)", visp))
     print(f"one closed-loop IBVS iteration, 4 points, best of {r} repeats\n")
     print(f"| {'loop':46} | {'us/iteration':>12} | {'iterations/s':>13} |")
     print(f"|{'-' * 48}|{'-' * 14}|{'-' * 15}|")
     for name, sec in rows:
         print(f"| {name:46} | {sec * 1e6:12.2f} | {1 / sec:13,.0f} |")
     print()
+    if visp is None:
+        print(f"single vs ViSP 3.5.0 C++:         not measured ({visp_missing})")
+    else:
+        print(f"single vs ViSP 3.5.0 C++:         {single / visp:6.2f}x ViSP's time   (target <= 1.00)")
     print(f"single vs machinevision-toolbox:  {mvtb / single:6.1f}x faster   (target >= 10x)")
     print(f"single vs numpy reference:        {ref_single / single:6.1f}x faster")
     print(f"batched vs numpy reference:       {ref_batched / batched:6.1f}x faster")

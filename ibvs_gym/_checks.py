@@ -114,9 +114,10 @@ def check_points(xy: ArrayLike, name: str) -> tuple[np.ndarray, bool]:
 def as_points(xy: ArrayLike, name: str) -> tuple[np.ndarray, bool]:
     """(N, 2) or (B, N, 2) points -> ((B, N, 2) C-contiguous float64, was_single), shape-checked only.
 
-    The values are checked by the compiled kernel that consumes them (see raise_status).
+    The values are checked by the compiled kernel that consumes them (see raise_status). The result
+    may be the caller's array (``as_read_only``): read it, never write to it.
     """
-    a = as_array(xy, name)
+    a = as_read_only(xy, name)
     single = a.ndim == 2
     if single:
         a = a[None]
@@ -126,8 +127,9 @@ def as_points(xy: ArrayLike, name: str) -> tuple[np.ndarray, bool]:
 
 
 def as_depths(Z: ArrayLike, b: int, n: int, name: str) -> np.ndarray:
-    """A scalar, (N,), (1, N) or (B, N) depths -> (1, N) or (B, N) C-contiguous float64, shape-checked."""
-    a = as_array(Z, name)
+    """A scalar, (N,), (1, N) or (B, N) depths -> (1, N) or (B, N) C-contiguous float64, shape-checked
+    (possibly the caller's array, ``as_read_only``: read it, never write to it)."""
+    a = as_read_only(Z, name)
     if a.ndim == 0:
         a = np.full((1, n), float(a))
     elif a.ndim == 1:
@@ -191,6 +193,17 @@ def as_int(value: object, name: str, *, low: int = 0, high: int | None = None) -
     if v < low or (high is not None and v > high):
         raise ValueError(f"{name} must be an integer in [{low}, {'inf' if high is None else high}], got {v}")
     return v
+
+
+_FLOAT64 = np.dtype(np.float64)
+
+
+def as_read_only(value: object, name: str) -> np.ndarray:
+    """``as_array`` without its copy when ``value`` already is a float64 ndarray: the caller's own array,
+    to read and never to write (the hot paths' inputs: a copy costs more than the kernel that reads it)."""
+    if type(value) is np.ndarray and value.dtype == _FLOAT64:
+        return value
+    return as_array(value, name)
 
 
 def as_array(value: object, name: str) -> np.ndarray:

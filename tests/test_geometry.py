@@ -135,3 +135,30 @@ def test_batched_equals_single(rng, lead):
 def test_bad_input_names_the_parameter(fn, arg, name):
     with pytest.raises(ValueError, match=rf"^{name} "):
         fn(arg)
+
+
+@pytest.mark.parametrize(
+    ("xi", "match"),
+    [
+        ([0, np.nan, 0, 0, 0, 0], r"^xi must be finite$"),
+        ([0, 0, 0, 0, np.inf, 0], r"^xi must be finite$"),
+        ([0, 0, -2e12, 0, 0, 0], r"^xi: translations must be within"),
+        ([0, 0, 0, 0, 0, 2e8], r"^xi: rotation angles must be at most"),
+        (np.zeros((3, 5)), r"^xi must have shape \(\.\.\., 6\)"),
+        (np.float64(1.0), r"^xi must have shape \(\.\.\., 6\)"),
+    ],
+)
+def test_exp_refuses_bad_twists_by_name(xi, match):
+    """The checks fused into exp's kernel: the first bad value of any row is named (the last row here)."""
+    xi = np.asarray(xi, dtype=float)
+    batch = np.concatenate([np.zeros((2, xi.shape[-1])), xi.reshape(-1, xi.shape[-1])]) if xi.ndim else xi
+    with pytest.raises(ValueError, match=match):
+        se3.exp(batch)
+
+
+def test_exp_takes_any_leading_shape_and_non_contiguous_twists(rng):
+    xi = rng.normal(size=(3, 2, 12))[..., ::2]  # (3, 2, 6), not contiguous
+    out = se3.exp(xi)
+    assert out.shape == (3, 2, 4, 4)
+    np.testing.assert_allclose(out[2, 1], expm(hat6(xi[2, 1])), atol=1e-12)
+    assert se3.exp(xi[0, 0].tolist()).shape == (4, 4)

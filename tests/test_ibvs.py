@@ -277,3 +277,48 @@ def test_control_rejects_bad_input():
         IBVS("mean").control(xy, Zs, xys, None)
     with pytest.raises(ValueError, match=r"^xy_star "):
         ctrl.control(xy, Zs, xys[:3], Zs)
+
+
+@pytest.mark.parametrize("interaction", ["current", "desired", "mean", "mpj"])
+def test_desired_arrays_passed_again_are_read_afresh(rng, interaction):
+    """The checked desired arrays are reused when the same arrays come again (speed): a change made in
+    place, a new array, a list or a new batch size each give the twist of a fresh controller."""
+    xys, zs = desired_features(TARGET, T_CD_O)
+    xys, zs = xys.copy(), zs.copy()
+    xy = xys + rng.normal(0, 0.02, xys.shape)
+    z = zs + 0.1
+    ctrl = IBVS(interaction, 0.5)
+
+    def fresh(star, zstar):
+        return IBVS(interaction, 0.5).control(xy, z, np.array(star, dtype=float), np.array(zstar, dtype=float))
+
+    np.testing.assert_array_equal(ctrl.control(xy, z, xys, zs), fresh(xys, zs))
+    xys[0, 0] += 0.05  # in place: the reused view sees it
+    zs[1] = 0.9
+    np.testing.assert_array_equal(ctrl.control(xy, z, xys, zs), fresh(xys, zs))
+    as_list = (xys + 0.01).tolist()  # a list is copied, so it is never reused
+    np.testing.assert_array_equal(ctrl.control(xy, z, as_list, zs), fresh(as_list, zs))
+    as_list[2][1] -= 0.03
+    np.testing.assert_array_equal(ctrl.control(xy, z, as_list, zs), fresh(as_list, zs))
+    batch = ctrl.control(np.stack([xy, xy]), np.stack([z, z]), xys, zs)  # a new batch size
+    np.testing.assert_array_equal(batch, np.stack([fresh(xys, zs)] * 2))
+    xys[3, 1] = np.nan  # a bad value put in place is still caught: the kernel checks the values
+    with pytest.raises(ValueError, match=r"^xy_star must be finite"):
+        ctrl.control(xy, z, xys, zs)
+
+
+def test_control_does_not_write_to_its_inputs_or_hand_out_its_scratch(rng):
+    """The inputs are read where they lie (no copy): they stay as they were; the twist and the error
+    returned are fresh arrays, not views of buffers that the next call overwrites."""
+    xys, zs = desired_features(TARGET, T_CD_O)
+    xy, z = xys + 0.03, zs + 0.2
+    saved = [a.copy() for a in (xy, z, xys, zs)]
+    ctrl = IBVS("current", AdaptiveGain(4.0, 0.4, 30.0))
+    first = ctrl.control(xy, z, xys, zs)
+    first_error = ctrl.error
+    kept, kept_error = first.copy(), first_error.copy()
+    ctrl.control(xy + 0.05, z, xys, zs)
+    for a, b in zip((xy, z, xys, zs), saved, strict=True):
+        np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(first, kept)
+    np.testing.assert_array_equal(first_error, kept_error)

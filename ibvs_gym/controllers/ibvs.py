@@ -21,6 +21,7 @@ References:
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 
@@ -41,6 +42,11 @@ from ibvs_gym.controllers.gains import Gain, check_gain, gain_parameters
 
 #: The interaction choices by name, with their kernel mode numbers (defined once, in the kernels).
 INTERACTIONS = {name: mode for mode, name in enumerate(kernels.INTERACTIONS)}
+
+
+def _uncopied(a: object) -> bool:
+    """Whether the checks take ``a`` as it is, without a copy (``_checks.as_read_only``)."""
+    return type(a) is np.ndarray and a.dtype == np.float64
 
 
 class IBVS:
@@ -90,6 +96,9 @@ class IBVS:
         self._mode = INTERACTIONS[interaction]
         self._gain_params = gain_parameters(self.gain)
         self._e1_initial: np.ndarray | None = None
+        # e1 and the gain of the last call (scratch, reused from call to call)
+        self._e1, self._lam = np.empty((0, 6)), np.empty(0)
+        self._desired_seen: tuple[Any, ...] = ()  # (xy_star, Z_star, b, n, checked star, checked zs) of the last call
         #: The feature error s - s* of the last call, (2N,) or (B, 2N).
         self.error: np.ndarray | None = None
 
@@ -130,23 +139,19 @@ class IBVS:
         """
         pts, single = as_points(xy, "xy")
         b, n = pts.shape[0], pts.shape[1]
-        star, _ = as_points(xy_star, "xy_star")
-        if star.shape[1] != n or star.shape[0] not in (1, b):
-            raise ValueError(f"xy_star must have shape ({n}, 2) or ({b}, {n}, 2), got {np.shape(xy_star)}")
+        star, zs = self._desired(xy_star, Z_star, b, n)
         if Z is None:
             if self._mode != kernels.MODE_DESIRED:
                 raise ValueError(f"Z (current depths) is required for interaction={self.interaction!r}")
             z = np.ones((1, n))
         else:
             z = as_depths(Z, b, n, "Z")
-        if Z_star is None:
-            if self._mode != kernels.MODE_CURRENT:
-                raise ValueError(f"Z_star (desired depths) is required for interaction={self.interaction!r}")
-            zs = np.ones((1, n))
-        else:
-            zs = as_depths(Z_star, b, n, "Z_star")
         smooth = self.continuous_start is not None
-        twist, e1, lam, err, status, row = kernels.ibvs_law(
+        twist, err = np.empty((b, 6)), np.empty((b, 2 * n))
+        if self._lam.shape[0] != b:
+            self._e1, self._lam = np.empty((b, 6)), np.empty(b)
+        e1, lam = self._e1, self._lam
+        status, row = kernels.ibvs_law(
             pts,
             z,
             star,
@@ -159,6 +164,10 @@ class IBVS:
             math.inf if smooth else self.max_angular,
             MIN_DEPTH,
             MAX_XY,
+            twist,
+            e1,
+            lam,
+            err,
         )
         if status != OK:
             raise_status(status, row, single)
@@ -167,6 +176,35 @@ class IBVS:
             twist = kernels.saturate(twist, self.max_linear, self.max_angular)
         self.error = err[0] if single else err
         return twist[0] if single else twist
+
+    def _desired(
+        self, xy_star: np.ndarray, Z_star: np.ndarray | float | None, b: int, n: int
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The desired features and depths as the kernel takes them, shape-checked (values: by the kernel).
+
+        A servo passes the same desired arrays at every call: when they are the arrays of the last call
+        and were taken without a copy (float64 ndarrays: the kernel reads the caller's memory, so a change
+        in place is still seen), their checked views are reused instead of being checked again.
+        """
+        seen = self._desired_seen
+        if seen and seen[0] is xy_star and seen[1] is Z_star and seen[2] == b and seen[3] == n:
+            star_seen: np.ndarray = seen[4]
+            zs_seen: np.ndarray = seen[5]
+            return star_seen, zs_seen
+        star, _ = as_points(xy_star, "xy_star")
+        if star.shape[1] != n or star.shape[0] not in (1, b):
+            raise ValueError(f"xy_star must have shape ({n}, 2) or ({b}, {n}, 2), got {np.shape(xy_star)}")
+        if Z_star is None:
+            if self._mode != kernels.MODE_CURRENT:
+                raise ValueError(f"Z_star (desired depths) is required for interaction={self.interaction!r}")
+            zs = np.ones((1, n))
+        else:
+            zs = as_depths(Z_star, b, n, "Z_star")
+        if _uncopied(xy_star) and (Z_star is None or type(Z_star) in (float, int) or _uncopied(Z_star)):
+            self._desired_seen = (xy_star, Z_star, b, n, star, zs)
+        else:
+            self._desired_seen = ()
+        return star, zs
 
     def _continuous_start_term(self, e1: np.ndarray, lam: np.ndarray, b: int, t: object) -> np.ndarray:
         if t is None:

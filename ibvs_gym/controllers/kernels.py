@@ -217,7 +217,11 @@ def ibvs_law(
     max_angular: float,
     min_depth: float,
     max_xy: float,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int, int]:
+    twist: np.ndarray,
+    e1: np.ndarray,
+    lam: np.ndarray,
+    err: np.ndarray,
+) -> tuple[int, int]:
     """The IBVS twist -lambda(||e1||_inf) e1, e1 = L^+ (s - s*), saturated, for each batch row.
 
     xy: (B, N, 2); z: (B, N) or (1, N); xy_star: (B, N, 2) or (1, N, 2); z_star like z. mode:
@@ -226,14 +230,10 @@ def ibvs_law(
     (gain0 - gain_inf)) + gain_inf, a constant when gain0 == gain_inf. Inputs are checked here, in the
     same pass: the returned (status, row) is (OK, -1) or the first failing check.
 
-    Returns:
-        twist (B, 6), e1 (B, 6), gain (B,), feature error e (B, 2N), status, row.
+    Writes twist (B, 6), e1 (B, 6), the gain lam (B,) and the feature error err (B, 2N), arrays the
+    caller made (measured: boxing four arrays made here cost more than a third of a B = 1 call).
     """
     nb_, n = xy.shape[0], xy.shape[1]
-    twist = np.empty((nb_, 6))
-    e1 = np.empty((nb_, 6))
-    lam = np.empty(nb_)
-    err = np.empty((nb_, 2 * n))
     l = np.empty((2 * n, 6))
     tmp = np.empty(6)
     use_z = mode != MODE_DESIRED
@@ -247,7 +247,7 @@ def ibvs_law(
         if status == OK:
             status = check_row(xy_star[bs], z_star[bzs], use_zs, min_depth, max_xy, True)
         if status != OK:
-            return twist, e1, lam, err, status, b
+            return status, b
         for k in range(n):
             err[b, 2 * k] = xy[b, k, 0] - xy_star[bs, k, 0]
             err[b, 2 * k + 1] = xy[b, k, 1] - xy_star[bs, k, 1]
@@ -265,7 +265,7 @@ def ibvs_law(
             for j in range(6):
                 e1[b, j] = 0.5 * (e1[b, j] + tmp[j])
         _finish_row(e1, b, a, gain_inf, slope0, max_linear, max_angular, lam, twist)
-    return twist, e1, lam, err, OK, -1
+    return OK, -1
 
 
 @njit

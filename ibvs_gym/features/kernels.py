@@ -26,6 +26,15 @@ def project_points(t_w_c: np.ndarray, t_w_o: np.ndarray, p_o: np.ndarray) -> tup
     nb_, n = p_o.shape[0], p_o.shape[1]
     xy = np.empty((nb_, n, 2))
     z = np.empty((nb_, n))
+    project_points_into(t_w_c, t_w_o, p_o, xy, z)
+    return xy, z
+
+
+@njit
+def project_points_into(t_w_c: np.ndarray, t_w_o: np.ndarray, p_o: np.ndarray, xy: np.ndarray, z: np.ndarray) -> None:
+    """``project_points`` into the caller's xy (B, N, 2) and z (B, N) (the B = 1 loop: an array handed out by
+    a kernel costs more to box than to make beforehand)."""
+    nb_, n = p_o.shape[0], p_o.shape[1]
     rco = np.empty((3, 3))
     tco = np.empty(3)
     for b in range(nb_):
@@ -38,7 +47,6 @@ def project_points(t_w_c: np.ndarray, t_w_o: np.ndarray, p_o: np.ndarray) -> tup
             z[b, k] = cz
             xy[b, k, 0] = cx / cz
             xy[b, k, 1] = cy / cz
-    return xy, z
 
 
 @njit

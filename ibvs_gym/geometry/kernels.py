@@ -136,12 +136,21 @@ def se3_exp_into(xi: np.ndarray, out: np.ndarray) -> None:
 
 
 @njit
-def se3_exp(xi: np.ndarray) -> np.ndarray:
-    """(B, 6) twists (v, w) -> (B, 4, 4) homogeneous transforms."""
+def se3_exp_checked(xi: np.ndarray, max_metric: float, max_angle: float) -> tuple[np.ndarray, int]:
+    """(B, 6) twists (v, w) -> (B, 4, 4) homogeneous transforms, with the input checks in the same pass:
+    (transforms, 0), or (unfinished, status) with status 1 for a value that is not finite, 2 for a
+    translation beyond +-max_metric, 3 for a rotation component beyond +-max_angle (``se3.exp`` words the
+    errors)."""
     out = np.empty((xi.shape[0], 4, 4))
     for i in range(xi.shape[0]):
+        for j in range(6):
+            v = xi[i, j]
+            if not math.isfinite(v):
+                return out, 1
+            if abs(v) > (max_metric if j < 3 else max_angle):
+                return out, 2 if j < 3 else 3
         se3_exp_into(xi[i], out[i])
-    return out
+    return out, 0
 
 
 @njit

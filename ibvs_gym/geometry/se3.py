@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ibvs_gym._checks import MAX_METRIC, as_batch, check_poses, check_rotations
+from ibvs_gym._checks import MAX_METRIC, as_batch, as_read_only, check_poses, check_rotations
 from ibvs_gym.geometry import kernels, so3
 
 
@@ -27,12 +27,21 @@ def exp(xi: np.ndarray) -> np.ndarray:
     Returns:
         (..., 4, 4) homogeneous transforms.
     """
-    flat, lead = as_batch(xi, (6,), "xi")
-    so3.check_angle(flat[:, 3:], "xi")
-    if (np.abs(flat[:, :3]) > MAX_METRIC).any():
-        raise ValueError(f"xi: translations must be within +-{MAX_METRIC:g} m")
-    out = kernels.se3_exp(flat)
-    return out.reshape(lead + out.shape[1:])
+    a = as_read_only(xi, "xi")  # the kernel reads it and checks its values in the same pass
+    if a.ndim < 1 or a.shape[-1] != 6:
+        raise ValueError(f"xi must have shape (..., 6), got {a.shape}")
+    out, status = kernels.se3_exp_checked(np.ascontiguousarray(a).reshape(-1, 6), MAX_METRIC, so3.MAX_ANGLE)
+    if status:
+        raise ValueError(_EXP_ERRORS[status])
+    return out.reshape((*a.shape[:-1], 4, 4))
+
+
+#: The errors of ``exp``, by the status of ``kernels.se3_exp_checked``.
+_EXP_ERRORS = {
+    1: "xi must be finite",
+    2: f"xi: translations must be within +-{MAX_METRIC:g} m",
+    3: f"xi: rotation angles must be at most {so3.MAX_ANGLE:g} rad",
+}
 
 
 def log(T: np.ndarray) -> np.ndarray:

@@ -26,10 +26,10 @@ from ibvs_gym._checks import (
     MAX_METRIC,
     MIN_DEPTH,
     OK,
-    as_array,
     as_batch,
     as_float,
     as_int,
+    as_read_only,
     check_limit,
     check_object_points,
     check_poses,
@@ -37,10 +37,10 @@ from ibvs_gym._checks import (
 )
 from ibvs_gym._numba import njit
 from ibvs_gym.camera import PinholeCamera
-from ibvs_gym.controllers.kernels import saturate
-from ibvs_gym.features.kernels import project_points
+from ibvs_gym.controllers.kernels import saturate_row
+from ibvs_gym.features.kernels import project_points, project_points_into
 from ibvs_gym.geometry.frames import relative_poses, transform_points
-from ibvs_gym.geometry.kernels import integrate_body
+from ibvs_gym.geometry.kernels import integrate_body, move_in_body_frame
 
 __all__ = [
     "VISP_MAX_ANGULAR",
@@ -80,19 +80,37 @@ def square_target(side: float = 0.2) -> np.ndarray:
 
 @njit
 def step_cameras(
-    t_w_c: np.ndarray, twist: np.ndarray, dt: float, max_linear: float, max_angular: float, max_twist: float
-) -> tuple[np.ndarray, np.ndarray, int]:
-    """Saturate the (B, 6) twists and integrate them in the body frame; (new poses, applied, status).
+    t_w_c: np.ndarray,
+    twist: np.ndarray,
+    dt: float,
+    max_linear: float,
+    max_angular: float,
+    max_twist: float,
+    moved: np.ndarray,
+    applied: np.ndarray,
+) -> int:
+    """Saturate the (B, 6) twists into ``applied`` and write the poses moved by them in the body frame into
+    ``moved`` (B, 4, 4), arrays the caller made; returns the status.
 
-    status is OK, or BAD_TWIST (poses unchanged) when a twist is not finite or beyond +-max_twist (the
+    status is OK, or BAD_TWIST (nothing written) when a twist is not finite or beyond +-max_twist (the
     caller passes MAX_METRIC: an argument, not a global, so that numba's cache follows a change of it).
     """
     for b in range(twist.shape[0]):
         for j in range(6):
             if not abs(twist[b, j]) <= max_twist:  # false for NaN too
-                return t_w_c, twist, BAD_TWIST
-    applied = saturate(twist, max_linear, max_angular)
-    return integrate_body(t_w_c, applied, dt), applied, OK
+                return BAD_TWIST
+    step = np.empty((4, 4))
+    tmp = np.empty((4, 4))
+    xi = np.empty(6)
+    for b in range(twist.shape[0]):
+        for j in range(6):
+            applied[b, j] = twist[b, j]
+        saturate_row(applied[b], max_linear, max_angular)
+        for j in range(6):
+            xi[j] = applied[b, j] * dt
+        moved[b] = t_w_c[b]
+        move_in_body_frame(moved[b], xi, step, tmp)
+    return OK
 
 
 class KinematicSim:
@@ -156,7 +174,10 @@ class KinematicSim:
 
     def observe(self) -> tuple[np.ndarray, np.ndarray]:
         """True normalized features (B, N, 2) and depths (B, N); xy is non-finite where Z = 0."""
-        return project_points(self.T_w_c, self.T_w_o, self._points)
+        b, n = self._points.shape[0], self._points.shape[1]
+        xy, z = np.empty((b, n, 2)), np.empty((b, n))
+        project_points_into(self.T_w_c, self.T_w_o, self._points, xy, z)
+        return xy, z
 
     def step(self, twist: np.ndarray) -> np.ndarray:
         """Apply camera twists (B, 6) for one dt after saturation; return the twists applied.
@@ -166,16 +187,16 @@ class KinematicSim:
         Raises:
             ValueError: if a twist is not finite or has the wrong shape.
         """
-        tw = as_array(twist, "twist")
-        if tw.shape != (self.batch_size, 6):
+        tw = as_read_only(twist, "twist")  # step_cameras reads it and returns its own copy
+        if tw.shape != (self.T_w_c.shape[0], 6):
             raise ValueError(f"twist must have shape ({self.batch_size}, 6), got {np.shape(twist)}")
         if not tw.flags.c_contiguous:
             tw = np.ascontiguousarray(tw)
-        self.T_w_c, applied, status = step_cameras(
-            self.T_w_c, tw, self.dt, self.max_linear, self.max_angular, MAX_METRIC
-        )
+        moved, applied = np.empty_like(self.T_w_c), np.empty_like(tw)
+        status = step_cameras(self.T_w_c, tw, self.dt, self.max_linear, self.max_angular, MAX_METRIC, moved, applied)
         if status != OK:
             raise_status(status, -1, True)
+        self.T_w_c = moved
         if self._moving:
             self.T_w_o = integrate_body(self.T_w_o, self.target_twist, self.dt)
         return applied
