@@ -23,6 +23,12 @@ degrees). The reference point is the plane's point seen at the centroid of the d
 into the current image by the homography (no feature needs to lie there): centred, so a rotation about
 the optical axis asks for no translation.
 
+With four points (every env's target) the batch runs in one compiled pass that computes the same steps
+(``ibvs_gym.controllers.homography_kernels``: the exact four-point homography, OpenCV's decomposition
+and choice, ``cv2.Rodrigues``), equal to the OpenCV calls within their float32 precision; with more
+points, OpenCV's calls run camera by camera (their least squares refines the homography, which four
+points fix exactly).
+
 References:
     Malis, Chaumette & Boudet, "2 1/2 D visual servoing", IEEE T-RA 15(2), 1999, sec. III-IV;
     Chaumette & Hutchinson, "Visual servo control, Part II", IEEE RAM 2007, sec. "Hybrid VS" (the
@@ -38,7 +44,7 @@ import cv2
 import numpy as np
 
 from ibvs_gym._checks import as_checked_depths, as_point_pair, check_limit
-from ibvs_gym.controllers import kernels
+from ibvs_gym.controllers import homography_kernels, kernels
 from ibvs_gym.controllers.gains import check_constant_gain
 
 
@@ -180,7 +186,19 @@ class HybridVS:
         if n < 4:
             raise ValueError(f"xy: the homography needs at least 4 points, got {n}")
         zs = as_checked_depths(Z_star, b, n, "Z_star")
-        twist, errors, self.failed = per_camera(lambda i: self._one(pts[i], star[i], zs[i]), b, self.on_failure)
+        if n == 4:  # the whole batch in one compiled pass (homography_kernels; OpenCV's calls are its oracle)
+            twist, errors = np.empty((b, 6)), np.empty((b, 6))
+            self.failed = homography_kernels.hybrid_law(
+                pts, np.ascontiguousarray(star), np.ascontiguousarray(zs), self.gain, twist, errors
+            )
+            if self.on_failure == "raise" and self.failed.any():
+                where = "" if single else f" (batch row {int(np.argmax(self.failed))})"
+                raise ValueError(
+                    "xy: no homography between the current and desired points (collinear), or one that puts "
+                    f"the reference point behind the camera{where}"
+                )
+        else:  # more points: OpenCV's least squares and its refinement, camera by camera
+            twist, errors, self.failed = per_camera(lambda i: self._one(pts[i], star[i], zs[i]), b, self.on_failure)
         twist = kernels.saturate(twist, self.max_linear, self.max_angular)
         self.error = errors[0] if single else errors
         return twist[0] if single else twist
