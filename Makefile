@@ -6,7 +6,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 MVTB := machinevision-toolbox-python==2.4.1
 
-.PHONY: test test-slow test-all benchmark readme-tables speed readme-speed lint venv clean
+.PHONY: test test-slow test-all benchmark benchmark-full benchmark-quick readme-tables speed readme-speed lint venv clean
 
 venv: $(STAMP)
 
@@ -38,11 +38,19 @@ lint: $(STAMP)
 	$(VENV)/bin/ruff format --check .
 	$(VENV)/bin/mypy
 
+# the default suite (analytic, env, robustness: PointServo-v0's learned-vs-analytic question)
 benchmark: $(STAMP)
 	$(PY) agents/benchmark.py
 
+# every part: the default suite, the MuJoCo arm envs and the other features' envs
+benchmark-full: $(STAMP)
+	$(PY) agents/benchmark.py --parts all
+
+benchmark-quick: $(STAMP)
+	$(PY) agents/benchmark.py --quick --out results-quick
+
 readme-tables: $(STAMP)
-	$(PY) agents/benchmark.py --readme README.md
+	$(PY) agents/benchmark.py --parts all --readme README.md
 
 speed: $(STAMP)
 	$(PY) benchmarks/speed.py

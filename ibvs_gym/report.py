@@ -2,15 +2,32 @@
 
 from __future__ import annotations
 
+import functools
 import math
-from collections.abc import Sequence
+import threading
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 
 from ibvs_gym._io import write_atomic
 from ibvs_gym.evaluation import Episode, Trajectory
+
+#: pyplot is one state per process: the benchmark's parts, which may run side by side in threads
+#: (``benchmark.cli``), draw one figure at a time.
+PLOT_LOCK = threading.RLock()
+
+F = TypeVar("F", bound=Callable[..., Any])
+
+
+def _one_at_a_time(fn: F) -> F:
+    @functools.wraps(fn)
+    def locked(*args: Any, **kwargs: Any) -> Any:
+        with PLOT_LOCK:
+            return fn(*args, **kwargs)
+
+    return locked  # type: ignore[return-value]
 
 
 def _plt() -> Any:
@@ -31,6 +48,7 @@ def _save(fig: Any, path: Path) -> None:
         _plt().close(fig)
 
 
+@_one_at_a_time
 def success_vs_rotation(records: list[Episode], policies: list[str], path: Path, bin_deg: float = 15.0) -> None:
     """Success rate and median final pixel error against the initial rotation about the optical axis
     (bins of ``bin_deg``), one line per policy: the rotation axis of the robustness curves."""
@@ -61,6 +79,7 @@ def success_vs_rotation(records: list[Episode], policies: list[str], path: Path,
     _save(fig, path)
 
 
+@_one_at_a_time
 def image_trajectories(trajs: dict[str, Trajectory], width: int, height: int, path: Path) -> None:
     """The image-plane paths of the points under each policy on the same episode."""
     plt = _plt()
@@ -77,6 +96,7 @@ def image_trajectories(trajs: dict[str, Trajectory], width: int, height: int, pa
     _save(fig, path)
 
 
+@_one_at_a_time
 def error_curves(curves: dict[str, list[np.ndarray]], path: Path) -> None:
     """Median (and interquartile band) of the mean pixel error against the step, per policy."""
     plt = _plt()
@@ -99,6 +119,7 @@ def error_curves(curves: dict[str, list[np.ndarray]], path: Path) -> None:
     _save(fig, path)
 
 
+@_one_at_a_time
 def time_to_success_curves(curves: dict[str, np.ndarray], tier: str, path: Path) -> None:
     """The fraction of episodes solved by step t, one line per policy (failures never count)."""
     plt = _plt()
@@ -114,6 +135,7 @@ def time_to_success_curves(curves: dict[str, np.ndarray], tier: str, path: Path)
     _save(fig, path)
 
 
+@_one_at_a_time
 def camera_paths(trajs: dict[str, Trajectory], path: Path) -> None:
     """3-D camera-centre paths of each policy on the same episode (world = initial camera frame)."""
     plt = _plt()
@@ -129,6 +151,7 @@ def camera_paths(trajs: dict[str, Trajectory], path: Path) -> None:
     _save(fig, path)
 
 
+@_one_at_a_time
 def learning_curves(curves: dict[str, list[list[dict[str, str]]]], path: Path) -> None:
     """Validation success against training steps, one thin line per seed and the mean per algorithm."""
     plt = _plt()
@@ -153,6 +176,7 @@ def learning_curves(curves: dict[str, list[list[dict[str, str]]]], path: Path) -
     _save(fig, path)
 
 
+@_one_at_a_time
 def robustness_curves(
     curves: dict[str, tuple[np.ndarray, np.ndarray]], levels: Sequence[float], label: str, path: Path
 ) -> None:

@@ -10,6 +10,7 @@ the tiers' own episodes, binned (``ibvs_gym.report.success_vs_rotation``).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -46,8 +47,12 @@ def sweep(
     tier: str = "nominal",
     max_episode_steps: int = 250,
     live_only: bool = False,
+    run: Callable[..., list[Any]] | None = None,
 ) -> dict[str, dict[str, list[list[Episode]]]]:
     """Evaluate every policy at every level of every axis.
+
+    ``run``: how the per-policy batches are run, with the signature of the benchmark Runner's
+    ``map(fn, jobs, desc, labels)`` (which runs them side by side); default: here, one after the other.
 
     Returns:
         {axis: {policy: [records of level 0, records of level 1, ...]}}, the records tagged with the
@@ -68,21 +73,35 @@ def sweep(
     runs = [(name, level) for name in axes for level in AXES[name].levels]
     env_runs: list[tuple[str, dict[str, Any] | None]] = [(tier, {AXES[n].kwarg: lv}) for n, lv in runs]
     out: dict[str, dict[str, list[list[Episode]]]] = {name: {p: [] for p in policies} for name in axes}
-    for label, policy in policies.items():  # every level of every axis in one batch (evaluate_batch)
-        batch = evaluate_batch(
-            policy,
-            label,
-            env_runs,
-            episodes,
-            seed,
-            max_episode_steps=max_episode_steps,
-            live_only=live_only and getattr(policy, "stateless", True),
-        )
+    jobs = [
+        (policy, label, env_runs, episodes, seed, max_episode_steps, live_only and getattr(policy, "stateless", True))
+        for label, policy in policies.items()
+    ]  # every level of every axis in one batch (evaluate_batch) per policy
+    if run is None:
+        batches = [_evaluate(*job) for job in jobs]
+    else:
+        batches = run(_evaluate, jobs, "robustness part", list(policies))
+    for label, batch in zip(policies, batches, strict=True):
         for (name, level), recs in zip(runs, batch, strict=True):
             for r in recs:
                 r.tier = f"{tier} {AXES[name].kwarg}={level:g}"
             out[name][label].append(recs)
     return out
+
+
+def _evaluate(
+    policy: Predictor,
+    label: str,
+    env_runs: list[tuple[str, dict[str, Any] | None]],
+    episodes: int,
+    seed: int,
+    max_episode_steps: int,
+    live_only: bool,
+) -> list[list[Episode]]:
+    """One policy's batch of every level (a module-level function: a job for a process pool)."""
+    return evaluate_batch(
+        policy, label, env_runs, episodes, seed, max_episode_steps=max_episode_steps, live_only=live_only
+    )
 
 
 def curve(levels: list[list[Episode]]) -> tuple[np.ndarray, np.ndarray]:

@@ -182,7 +182,7 @@ def test_the_output_folder_is_created_before_any_computation(tmp_path, monkeypat
     out = tmp_path / "results"
     seen = []
 
-    def analytic_part(episodes, seed, stage):
+    def analytic_part(episodes, seed, stage, runner):
         seen.append(stage.exists() and stage.parent == tmp_path and stage.name.startswith(".results.partial-"))
         return "report"
 

@@ -14,6 +14,7 @@ import numpy as np
 from ibvs_gym._io import git_commit, write_text
 from ibvs_gym.baselines import BASELINES, VISP_TUTORIAL_GAIN
 from ibvs_gym.benchmark.common import fmt, markdown, median
+from ibvs_gym.benchmark.runner import Runner
 from ibvs_gym.camera import PinholeCamera
 from ibvs_gym.evaluation import wilson
 from ibvs_gym.geometry import se3
@@ -110,21 +111,29 @@ class Row:
         return cls(case, name, r.reason, r.iterations, r.final_error, r.max_depth, r.path_length, ratio)
 
 
-def analytic_part(episodes: int, seed: int, out: Path) -> str:
-    """The kinematic comparison of the analytic controllers; returns the markdown report."""
-    ctrls = controllers()
-    cases = published_cases()
-    by_controller = {
-        name: run_servo_batch(ctrl, TARGET, np.stack(list(cases.values())), T_CD_O, max_iterations=3000)
-        for name, ctrl in ctrls.items()
-    }
-    case_rows = [Row.of(case, name, by_controller[name][i]) for i, case in enumerate(cases) for name in ctrls]
+def servo_rows(name: str, case_names: list[str], starts: np.ndarray, max_iterations: int, in_image: bool) -> list[Row]:
+    """One controller's rows: all ``starts`` in one batched loop (equal to one run_servo each), with the
+    image's bounds (``in_image``) or without them (a job of the benchmark's Runner)."""
+    ctrl = controllers()[name]
+    camera = CAMERA if in_image else None
+    results = run_servo_batch(ctrl, TARGET, starts, T_CD_O, max_iterations=max_iterations, camera=camera)
+    return [Row.of(case, name, r) for case, r in zip(case_names, results, strict=True)]
 
+
+def analytic_part(episodes: int, seed: int, out: Path, runner: Runner | None = None) -> str:
+    """The kinematic comparison of the analytic controllers; returns the markdown report. ``runner``: where
+    each controller's runs go (default: here, one after the other)."""
+    names = list(controllers())
+    cases = published_cases()
     starts = random_starts(episodes, np.random.default_rng(seed))
-    random_rows: dict[str, list[Row]] = {}
-    for name, ctrl in ctrls.items():  # all starts in one batched loop (equal to one run_servo each)
-        results = run_servo_batch(ctrl, TARGET, starts, T_CD_O, max_iterations=1500, camera=CAMERA)
-        random_rows[name] = [Row.of(f"random {i}", name, r) for i, r in enumerate(results)]
+    randoms = [f"random {i}" for i in range(len(starts))]
+    jobs = [(n, list(cases), np.stack(list(cases.values())), 3000, False) for n in names]
+    jobs += [(n, randoms, starts, 1500, True) for n in names]
+    labels = [f"{n} on the published cases" for n in names] + [f"{n} on the random starts" for n in names]
+    rows = (runner or Runner()).map(servo_rows, jobs, "analytic part", labels)
+    by_controller = dict(zip(names, rows[: len(names)], strict=True))
+    case_rows = [by_controller[name][i] for i in range(len(cases)) for name in names]
+    random_rows: dict[str, list[Row]] = dict(zip(names, rows[len(names) :], strict=True))
 
     table1 = markdown(
         ["case", "controller", "result", "iterations", "final ||e||^2", "max depth (m)", "path (m)"],

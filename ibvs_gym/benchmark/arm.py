@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import sys
 from dataclasses import replace
 from pathlib import Path
 
@@ -11,8 +10,9 @@ import numpy as np
 
 from ibvs_gym._io import shipped_path, write_text
 from ibvs_gym.baselines import BASELINES, benchmarked, has_tuned, tuned_policy
-from ibvs_gym.benchmark.common import EVAL_SEED_BASE, episodes_csv, fmt, markdown, median
-from ibvs_gym.evaluation import evaluate_batch, summarize
+from ibvs_gym.benchmark.common import EVAL_SEED_BASE, episodes_csv, evaluate_job, fmt, markdown, median, stateless
+from ibvs_gym.benchmark.runner import Runner
+from ibvs_gym.evaluation import summarize
 
 #: The arm part: each MuJoCo env and its tiers; its rows are the registry's env baselines whose law runs on
 #: it (``baselines.benchmarked(env)``: every one eye-in-hand, the IBVS laws eye-to-hand), at the gains tuned
@@ -35,12 +35,15 @@ ARM_REASONS = ("joint_limit", "singular", "collision", "out_of_view")
 
 
 def arm_part(
-    episodes: int, seed: int, out: Path, learned: dict[str, list[tuple[int, object]]], arm_checkpoints: Path | None
+    episodes: int,
+    seed: int,
+    out: Path,
+    learned: dict[str, list[tuple[int, object]]],
+    arm_checkpoints: Path | None,
+    runner: Runner | None = None,
 ) -> str:
     """The MuJoCo arm envs: the baselines tuned on each, the shipped PointServo PPO zero-shot, the PPO
     trained on ArmServo-v0, and IBVS from rendered features; returns the markdown report."""
-    from tqdm import tqdm
-
     from ibvs_gym.baselines import tuned_gain
     from ibvs_gym.evaluation import vector_env
     from ibvs_gym.rl.shipped import load_policies
@@ -101,17 +104,25 @@ def arm_part(
         )
     )
     rows, records, by_row = [], [], {}
-    for env_id, tier, label, policy, kwargs in (bar := tqdm(jobs, desc="arm part", file=sys.stderr)):
-        bar.set_postfix_str(f"{env_id[9:]} {tier} {label}")
-        recs = evaluate_batch(
-            policy,
-            label,
-            [(tier, kwargs)],
-            episodes,
-            EVAL_SEED_BASE + seed,
-            env_id=env_id,
-            live_only=getattr(policy, "stateless", True),
-        )[0]
+    batches = (runner or Runner()).map(
+        evaluate_job,
+        [
+            (
+                policy,
+                label,
+                [(tier, kwargs)],
+                episodes,
+                EVAL_SEED_BASE + seed,
+                stateless(policy),
+                env_id,
+            )
+            for env_id, tier, label, policy, kwargs in jobs
+        ],
+        "arm part",
+        [f"{env_id[9:]} {tier} {label}" for env_id, tier, label, _, _ in jobs],
+    )
+    for (env_id, tier, label, _, _), batch in zip(jobs, batches, strict=True):
+        recs = batch[0]
         records += [replace(r, tier=f"{env_id[9:]}:{tier}") for r in recs]
         m = summarize(recs)
         by_row[(env_id, tier, label)] = m

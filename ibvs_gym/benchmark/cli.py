@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import os
 import sys
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 from ibvs_gym._io import ResultsFolderError, git_commit, replace_block, results_folder, write_text
@@ -17,6 +19,7 @@ from ibvs_gym.benchmark.goal import summary_report
 from ibvs_gym.benchmark.learning import learning_part
 from ibvs_gym.benchmark.point_env import env_part, tuning_report
 from ibvs_gym.benchmark.robust import robustness_part
+from ibvs_gym.benchmark.runner import Runner
 from ibvs_gym.envs import TIERS
 
 
@@ -29,6 +32,14 @@ def update_readme(path: Path, reports: dict[str, str]) -> None:
             replace_block(path, f"benchmark:{name}", body.replace("\n## ", "\n### "))
         except ValueError as exc:
             raise SystemExit(f"--readme: {exc}") from None
+
+
+#: Every part, in the order they run.
+ALL_PARTS = ("analytic", "env", "robustness", "arm", "features")
+#: The default suite (``make benchmark``): the learned-vs-analytic question on PointServo-v0, with the
+#: analytic laws' reference runs and the robustness curves. The MuJoCo arm and the other features' envs
+#: are in the full suite (``make benchmark-full``, ``--parts all``).
+DEFAULT_PARTS = ("analytic", "env", "robustness")
 
 
 #: What --quick sets (later arguments win, so these override the command line's).
@@ -52,8 +63,21 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description="The ibvs-gym benchmark")
     parser.add_argument(
         "--parts",
-        default="analytic,env,robustness,arm,features",
-        help="comma-separated: analytic, env, robustness, arm, features (default all)",
+        default=",".join(DEFAULT_PARTS),
+        help=f"comma-separated, of {', '.join(ALL_PARTS)}, or 'all' (default, the default suite: "
+        f"{','.join(DEFAULT_PARTS)})",
+    )
+    parser.add_argument(
+        "--address",
+        default=None,
+        help="run the jobs as Ray tasks on this cluster (HOST:PORT of a `ray start --head`, or auto; local: a Ray "
+        "instance started here with --workers CPUs); the tables are those of a local run",
+    )
+    parser.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        help="processes that run the jobs side by side (default: one per usable core; 1: in this process)",
     )
     parser.add_argument("--episodes", type=int, default=200, help="episodes per tier / random starts (200)")
     parser.add_argument("--seed", type=int, default=0, help="seed offset of the episodes (default 0)")
@@ -79,15 +103,18 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--readme", type=Path, default=None, help="also replace the generated tables between the markers in this README"
     )
-    quick = f"a smoke run in under a minute: {' '.join(QUICK)}, and each learned policy's first seed"
+    quick = f"a smoke run: {' '.join(QUICK)}, and each learned policy's first seed"
     parser.add_argument("--quick", action="store_true", help=quick)
     args = parser.parse_args(argv)
     if args.quick:
         args = parser.parse_args([*(argv if argv is not None else sys.argv[1:]), *QUICK])
-    parts = [p.strip() for p in args.parts.split(",") if p.strip()]
-    unknown = set(parts) - {"analytic", "env", "robustness", "arm", "features"}
-    if unknown:
-        parser.error(f"--parts: unknown {sorted(unknown)}; choose from analytic, env, robustness, arm, features")
+    parts = list(ALL_PARTS) if args.parts.strip() == "all" else [p.strip() for p in args.parts.split(",") if p.strip()]
+    unknown = set(parts) - set(ALL_PARTS)
+    if unknown or not parts:
+        parser.error(f"--parts: unknown {sorted(unknown)}; choose from {', '.join(ALL_PARTS)}, or all")
+    workers = len(os.sched_getaffinity(0)) if args.workers is None else args.workers
+    if workers < 1:
+        parser.error("--workers must be >= 1")
     if args.episodes < 1:
         parser.error("--episodes must be >= 1")
     if args.goal_episodes < 1:
@@ -106,14 +133,9 @@ def main(argv: list[str] | None = None) -> int:
         # one thread: the learned policies' batches are small and this machine has 2 cores (torch's
         # default of one thread per core loses to the other work on them)
         torch.set_num_threads(1)
-    reports = {}
-    laps: list[str] = []
-    last = [t0]
-
-    def lap(part: str) -> None:
-        now = time.perf_counter()
-        laps.append(f"{part} {now - last[0]:.1f} s")
-        last[0] = now
+    reports: dict[str, str] = {}
+    laps: dict[str, float] = {}
+    parallel = workers > 1 or args.address is not None
 
     # Every part writes into a staging folder beside --out, which replaces the parts that ran when all of
     # them are done (the other parts of an earlier run are kept); a kill or a failed write leaves --out
@@ -124,32 +146,57 @@ def main(argv: list[str] | None = None) -> int:
             stage = stack.enter_context(results_folder(args.out, parts, meta))
         except ResultsFolderError as exc:
             parser.error(str(exc))
-        if "analytic" in parts:
-            reports["analytic"] = analytic_part(args.episodes, args.seed, stage)
-            lap("analytic")
+        runner = stack.enter_context(Runner(workers, args.address))
         ckpt = None if args.no_learned else args.checkpoints
         learned = load_learned(ckpt, 1 if args.quick else None) if {"env", "robustness", "arm"} & set(parts) else {}
-        if "env" in parts:
+
+        def env() -> None:
             reports["tuning"] = tuning_report()
             write_text(stage / "env" / "tuning.md", reports["tuning"])
-            reports["env"], goal_results = env_part(args.episodes, args.seed, stage, learned, tiers, args.goal_episodes)
+            reports["env"], goal_results = env_part(
+                args.episodes, args.seed, stage, learned, tiers, args.goal_episodes, runner
+            )
             reports["summary"] = summary_report(goal_results, git_commit())
             write_text(stage / "env" / "summary.md", reports["summary"])
             if ckpt is not None:
                 reports["learning"] = learning_part(ckpt, stage)
-            lap("env")
-        if "robustness" in parts:
-            reports["robustness"] = robustness_part(args.robust_episodes, args.seed, stage, learned)
-            lap("robustness")
-        if "arm" in parts:
+
+        def arm() -> None:
             arm_ckpt = None if args.no_learned else ARM_CHECKPOINTS
-            reports["arm"] = arm_part(args.arm_episodes, args.seed, stage, learned, arm_ckpt)
-            lap("arm")
-        if "features" in parts:
+            reports["arm"] = arm_part(args.arm_episodes, args.seed, stage, learned, arm_ckpt, runner)
+
+        def features() -> None:
             feature_tiers = None if args.feature_tiers is None else [t for t in args.feature_tiers.split(",") if t]
-            reports["features"] = features_part(args.episodes, args.seed, stage, feature_tiers)
-            lap("features")
+            reports["features"] = features_part(args.episodes, args.seed, stage, feature_tiers, runner)
+
+        def analytic() -> None:
+            reports["analytic"] = analytic_part(args.episodes, args.seed, stage, runner)
+
+        def robustness() -> None:
+            reports["robustness"] = robustness_part(args.robust_episodes, args.seed, stage, learned, runner)
+
+        # the biggest parts first: their jobs go to the workers first
+        bodies = {"arm": arm, "features": features, "env": env, "analytic": analytic, "robustness": robustness}
+
+        def timed(part: str) -> None:
+            began = time.perf_counter()
+            bodies[part]()
+            laps[part] = time.perf_counter() - began
+
+        chosen = [p for p in bodies if p in parts]
+        if not parallel:
+            for part in sorted(chosen, key=ALL_PARTS.index):
+                timed(part)
+        else:
+            # the parts side by side too, one thread each: while one aggregates, plots and writes in this
+            # process, the workers run the others' jobs (the plots take report.PLOT_LOCK: pyplot is one state)
+            with ThreadPoolExecutor(len(chosen)) as threads:
+                for future in [threads.submit(timed, part) for part in chosen]:
+                    future.result()
     if args.readme is not None:
         update_readme(args.readme, reports)
-    print(f"wrote {args.out}/ in {time.perf_counter() - t0:.1f} s ({', '.join(laps)})", file=sys.stderr)
+    times = ", ".join(f"{p} {laps[p]:.1f} s" for p in ALL_PARTS if p in laps)
+    where = f"Ray at {args.address}" if args.address else f"{workers} worker{'s' * (workers > 1)}"
+    side = "; the parts side by side, each timed from its start to its end" if parallel and len(laps) > 1 else ""
+    print(f"wrote {args.out}/ in {time.perf_counter() - t0:.1f} s on {where} ({times}{side})", file=sys.stderr)
     return 0

@@ -7,11 +7,12 @@ import io
 import math
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from ibvs_gym.envs import PointServoVectorEnv
-from ibvs_gym.evaluation import Episode
+from ibvs_gym.evaluation import Episode, evaluate_batch
 
 
 def markdown(headers: list[str], rows: list[list[str]]) -> str:
@@ -24,15 +25,39 @@ def markdown(headers: list[str], rows: list[list[str]]) -> str:
 EVAL_SEED_BASE = 10**6
 
 
-def zero_policy(venv: PointServoVectorEnv) -> object:
+class ZeroPolicy:
     """The do-nothing reference: action 0 (the camera holds still)."""
 
-    class Zero:
-        def predict(self, observation, state=None, episode_start=None, deterministic=True):
-            obs = np.asarray(observation)
-            return np.zeros((*obs.shape[:-1], 6), np.float32), state
+    stateless = True
 
-    return Zero()
+    def predict(self, observation, state=None, episode_start=None, deterministic=True):
+        obs = np.asarray(observation)
+        return np.zeros((*obs.shape[:-1], 6), np.float32), state
+
+
+def zero_policy(venv: PointServoVectorEnv) -> object:
+    """The do-nothing reference of ``venv`` (its action has 6 entries)."""
+    del venv
+    return ZeroPolicy()
+
+
+def stateless(policy: object) -> bool:
+    """Whether a policy may act on the running rows only (``evaluate_batch``'s live_only): its own say, True
+    by default (the learned networks and the memoryless laws)."""
+    return bool(getattr(policy, "stateless", True))
+
+
+def evaluate_job(
+    policy: object,
+    label: str,
+    runs: list[tuple[str, dict[str, Any] | None]],
+    counts: list[int] | int,
+    seed: int,
+    live_only: bool,
+    env_id: str | None = None,
+) -> list[list[Episode]]:
+    """One ``evaluate_batch`` call, as a job of the benchmark's Runner (a module-level function)."""
+    return evaluate_batch(policy, label, runs, counts, seed, live_only=live_only, env_id=env_id)  # type: ignore[arg-type]
 
 
 def load_learned(checkpoints: Path | None, max_seeds: int | None = None) -> dict[str, list[tuple[int, object]]]:

@@ -11,8 +11,9 @@ import numpy as np
 
 from ibvs_gym._io import write_text
 from ibvs_gym.baselines import BASELINES, benchmarked
-from ibvs_gym.benchmark.common import EVAL_SEED_BASE, episodes_csv, fmt, markdown
-from ibvs_gym.evaluation import evaluate_batch, summarize
+from ibvs_gym.benchmark.common import EVAL_SEED_BASE, episodes_csv, evaluate_job, fmt, markdown
+from ibvs_gym.benchmark.runner import Runner
+from ibvs_gym.evaluation import summarize
 from ibvs_gym.geometry import se3
 from ibvs_gym.sim import desired_features
 
@@ -77,7 +78,9 @@ def table_note(env_id: str) -> str:
     return note + "."
 
 
-def features_part(episodes: int, seed: int, out: Path, tiers: list[str] | None = None) -> str:
+def features_part(
+    episodes: int, seed: int, out: Path, tiers: list[str] | None = None, runner: Runner | None = None
+) -> str:
     """The other visual features' envs: each baseline at the gain (and options) tuned for its env and tier
     entry by ``agents/tune_baselines.py --env <env>`` (``ibvs_gym/data/tuned_baselines_<env>.json``; an entry
     with none runs untuned, at the registry's gain), evaluated on the evaluation seeds, on each env's tiers
@@ -87,6 +90,9 @@ def features_part(episodes: int, seed: int, out: Path, tiers: list[str] | None =
     from ibvs_gym.evaluation import vector_env
 
     rows, records, notes = [], [], []
+    jobs: list[tuple] = []  # evaluate_job's arguments
+    templates = []
+    shown_of: list[tuple[str, str, str]] = []  # (env, tier as shown, label) of each job
     for env_id in FEATURE_ENVS:
         notes.append(table_note(env_id))
         entries = suite_entries(env_id) if tiers is None else [(t, None) for t in tiers]
@@ -104,25 +110,24 @@ def features_part(episodes: int, seed: int, out: Path, tiers: list[str] | None =
                     gain, extra = b.gain, {}
                     label = f"{name} (untuned, gain {gain:g})"
                 policy = b.policy(template, gain, **extra)
-                recs = evaluate_batch(
-                    policy, label, [(tier, env_kwargs)], episodes, EVAL_SEED_BASE + seed, env_id=env_id
-                )[0]
-                records += [replace(r, tier=f"{env_id[9:]}:{shown}") for r in recs]
-                m = summarize(recs)
-                failures = ", ".join(f"{k} {v}" for k, v in sorted(m["failures"].items(), key=lambda kv: -kv[1]))
-                interval = f"{100 * m['success']:.1f} [{100 * m['wilson_low']:.1f}, {100 * m['wilson_high']:.1f}]"
-                rows.append(
-                    [
-                        env_id[9:],
-                        shown,
-                        label,
-                        interval,
-                        fmt(m["steps_median"], ".0f"),
-                        fmt(m["error_p50"], ".2f"),
-                        failures or "-",
-                    ]
-                )
+                jobs.append((policy, label, [(tier, env_kwargs)], episodes, EVAL_SEED_BASE + seed, False, env_id))
+                shown_of.append((env_id, shown, label))
+            templates.append(template)
+    try:  # the templates stay open until their policies have run
+        batches = (runner or Runner()).map(
+            evaluate_job, jobs, "features part", [f"{e[9:]} {shown} {label}" for e, shown, label in shown_of]
+        )
+    finally:
+        for template in templates:
             template.close()
+    for (env_id, shown, label), batch in zip(shown_of, batches, strict=True):
+        recs = batch[0]
+        records += [replace(r, tier=f"{env_id[9:]}:{shown}") for r in recs]
+        m = summarize(recs)
+        failures = ", ".join(f"{k} {v}" for k, v in sorted(m["failures"].items(), key=lambda kv: -kv[1]))
+        interval = f"{100 * m['success']:.1f} [{100 * m['wilson_low']:.1f}, {100 * m['wilson_high']:.1f}]"
+        steps, error = fmt(m["steps_median"], ".0f"), fmt(m["error_p50"], ".2f")
+        rows.append([env_id[9:], shown, label, interval, steps, error, failures or "-"])
     (out / "features").mkdir(parents=True, exist_ok=True)
     write_text(out / "features" / "episodes.csv", episodes_csv(records))
     cases = reference_cases()

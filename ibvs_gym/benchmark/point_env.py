@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import json
 import math
-import sys
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -13,11 +12,22 @@ import numpy as np
 
 from ibvs_gym._io import git_commit, write_text
 from ibvs_gym.baselines import BASELINES, benchmarked, has_tuned, tuned_policy
-from ibvs_gym.benchmark.common import EVAL_SEED_BASE, episodes_csv, fmt, markdown, median, pool_seeds, zero_policy
+from ibvs_gym.benchmark.common import (
+    EVAL_SEED_BASE,
+    episodes_csv,
+    evaluate_job,
+    fmt,
+    markdown,
+    median,
+    pool_seeds,
+    stateless,
+    zero_policy,
+)
 from ibvs_gym.benchmark.goal import GOAL_TIERS, GoalResult, goal_check, learned_success, pick_baseline, tuning_scores
+from ibvs_gym.benchmark.runner import Runner
 from ibvs_gym.envs import TIERS, PointServoVectorEnv
 from ibvs_gym.envs.scenarios import SEPARATING_TIERS
-from ibvs_gym.evaluation import Episode, evaluate_batch, rollout, summarize
+from ibvs_gym.evaluation import Episode, rollout, summarize
 from ibvs_gym.stats import time_to_success
 
 
@@ -84,35 +94,24 @@ def analytic_rows(tiers: list[str], template: PointServoVectorEnv) -> AnalyticRo
 
 
 def evaluate_rows(
-    rows: AnalyticRows, learned: Learned, tiers: list[str], count: dict[str, int], seed: int
+    rows: AnalyticRows, learned: Learned, tiers: list[str], count: dict[str, int], seed: int, runner: Runner
 ) -> list[Episode]:
     """Every analytic row's and every learned seed's episodes (``count[tier]`` each, seeds
-    ``EVAL_SEED_BASE + seed + i``: paired across policies). A stateless policy (``policy.stateless``, the
-    learned networks too) acts on the running rows only, with the same actions; a stateful one (the
-    tracking laws) keeps every row in its place."""
-    from tqdm import tqdm  # the progress bar, on stderr
-
-    records: list[Episode] = []
-    for (label, _), (policy, on) in (bar := tqdm(rows.groups.items(), desc="env part, analytic", file=sys.stderr)):
-        bar.set_postfix_str(f"{label} on {', '.join(on)}")
-        batch = evaluate_batch(
-            policy,
-            label,
-            [(t, None) for t in on],
-            [count[t] for t in on],
-            EVAL_SEED_BASE + seed,
-            live_only=getattr(policy, "stateless", True),
-        )
-        for recs in batch:
-            records += recs
+    ``EVAL_SEED_BASE + seed + i``: paired across policies), each row one job of ``runner``. A stateless
+    policy (``policy.stateless``, the learned networks too) acts on the running rows only, with the same
+    actions; a stateful one (the tracking laws) keeps every row in its place."""
+    jobs: list[tuple] = []
+    labels: list[str] = []
+    for (label, _), (policy, on) in rows.groups.items():
+        live = stateless(policy)
+        jobs.append((policy, label, [(t, None) for t in on], [count[t] for t in on], EVAL_SEED_BASE + seed, live))
+        labels.append(f"{label} on {', '.join(on)}")
     runs = [(tier, None) for tier in tiers]
-    jobs_l = [(algo, s, p) for algo, seeds in learned.items() for s, p in seeds]
-    for algo, s, policy in (bar := tqdm(jobs_l, desc="env part, learned", file=sys.stderr)):
-        bar.set_postfix_str(f"{algo} seed {s}")
-        counts = [count[tier] for tier in tiers]
-        for recs in evaluate_batch(policy, f"{algo} seed {s}", runs, counts, EVAL_SEED_BASE + seed, live_only=True):
-            records += recs
-    return records
+    for algo, seeds in learned.items():
+        for s, policy in seeds:
+            jobs.append((policy, f"{algo} seed {s}", runs, [count[t] for t in tiers], EVAL_SEED_BASE + seed, True))
+            labels.append(f"{algo} seed {s}")
+    return [r for batch in runner.map(evaluate_job, jobs, "env part", labels) for recs in batch for r in recs]
 
 
 @dataclass
@@ -314,18 +313,25 @@ def plots(
 
 
 def env_part(
-    episodes: int, seed: int, out: Path, learned: Learned, tiers: list[str] | None = None, goal_episodes: int = 500
+    episodes: int,
+    seed: int,
+    out: Path,
+    learned: Learned,
+    tiers: list[str] | None = None,
+    goal_episodes: int = 500,
+    runner: Runner | None = None,
 ) -> tuple[str, list[GoalResult]]:
     """The baseline and learned policies through the env on every tier (or ``tiers``): built
     (``analytic_rows``), evaluated (``evaluate_rows``), aggregated (``aggregate``), checked against the goal
     (``goal.goal_check``), written (``report_text``, env/episodes.csv and .json, env/goal.json) and drawn
-    (``plots``); returns the markdown report and the goal check's results."""
+    (``plots``); returns the markdown report and the goal check's results. ``runner``: where the rows'
+    jobs run (default: here, one after the other)."""
     tiers = list(TIERS) if tiers is None else tiers
     template = PointServoVectorEnv(1)
     rows = analytic_rows(tiers, template)
     # the goal tiers with at least goal_episodes, so that each seed's paired test has as many
     count = {tier: max(episodes, goal_episodes) if tier in GOAL_TIERS else episodes for tier in tiers}
-    records = evaluate_rows(rows, learned, tiers, count, seed)
+    records = evaluate_rows(rows, learned, tiers, count, seed, runner or Runner())
     tables = aggregate(records, rows.labels, learned, tiers)
     labels = rows.labels
     tuned = [n for n in labels[tiers[0]] if n.endswith("(tuned)") and all(n in labels[t] for t in tiers)]

@@ -7,6 +7,7 @@ from pathlib import Path
 from ibvs_gym._io import git_commit, write_text
 from ibvs_gym.baselines import tuned_policy
 from ibvs_gym.benchmark.common import EVAL_SEED_BASE, fmt, markdown
+from ibvs_gym.benchmark.runner import Runner
 from ibvs_gym.envs import PointServoVectorEnv
 
 #: The analytic policies of the robustness curves, at their gains tuned on the ``noisy`` tier (whose
@@ -14,7 +15,9 @@ from ibvs_gym.envs import PointServoVectorEnv
 ROBUST_ANALYTIC = ("IBVS current", "IBVS mean", "IBVS mpj", "PBVS camera")
 
 
-def robustness_part(episodes: int, seed: int, out: Path, learned: dict[str, list[tuple[int, object]]]) -> str:
+def robustness_part(
+    episodes: int, seed: int, out: Path, learned: dict[str, list[tuple[int, object]]], runner: Runner | None = None
+) -> str:
     """Success and final error against one noise level at a time (``ibvs_gym.robustness``), on the
     nominal tier's start poses; returns the markdown report, plots in robustness/plots/*.png."""
     from ibvs_gym.report import robustness_curves
@@ -24,7 +27,7 @@ def robustness_part(episodes: int, seed: int, out: Path, learned: dict[str, list
     policies: dict[str, object] = {f"{n} (tuned on noisy)": tuned_policy(n, template, "noisy") for n in ROBUST_ANALYTIC}
     policies.update({f"{algo} seed {seeds[0][0]}": seeds[0][1] for algo, seeds in learned.items()})
     # all of them stateless (no continuous start among the analytic ones): act on running rows only
-    results = sweep(policies, episodes, EVAL_SEED_BASE + seed, live_only=True)
+    results = sweep(policies, episodes, EVAL_SEED_BASE + seed, live_only=True, run=(runner or Runner()).map)
     sections = []
     for name, per_policy in results.items():
         axis = AXES[name]
