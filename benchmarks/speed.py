@@ -160,7 +160,6 @@ def mvtb_loop() -> Callable[[], None]:
 SLOW_REASONS = {
     "PBVS": "one OpenCV solvePnP per camera (a Python loop over the batch)",
     "IBVS QP": "one DAQP quadratic program per camera (a Python loop over the batch)",
-    "2.5D hybrid": "one OpenCV homography and its decomposition per camera (a Python loop over the batch)",
 }
 
 
@@ -204,12 +203,18 @@ def run(args: argparse.Namespace) -> None:
     """Measure and print (see the module docstring)."""
     r = args.repeats
     rows = []
-    single = best_time(lambda: ibvs_gym_loop(1), 3000, r)
+    # the single loop and ViSP's take turns, five rounds: the machine's slow spells (seconds long, on a
+    # shared VM) fall on both, and each side's best over all rounds is kept
+    visp_missing = visp_cpp.available()
+    singles, visps = [], []
+    for _ in range(5):
+        singles.append(best_time(lambda: ibvs_gym_loop(1), 3000, r))
+        if not visp_missing:
+            visps.append(visp_cpp.seconds_per_iteration(3000, r))
+    single, visp = min(singles), (min(visps) if visps else None)
     batched = best_time(lambda: ibvs_gym_loop(1024), 30, r) / 1024
     ref_single = best_time(lambda: numpy_reference_loop(1), 1000, r)
     ref_batched = best_time(lambda: numpy_reference_loop(1024), 10, r) / 1024
-    visp_missing = visp_cpp.available()
-    visp = None if visp_missing else visp_cpp.seconds_per_iteration(3000, r)
     try:
         mvtb = best_time(mvtb_loop, 300, r)
     except ImportError as exc:  # the bench extra is installed by `make`; say so rather than guess
