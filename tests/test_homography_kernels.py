@@ -177,3 +177,56 @@ def test_more_points_take_the_opencv_path(rng, n_points):
     assert batch.shape == (2, 6) and np.isfinite(batch).all() and np.abs(batch).max() > 0.01
     for i in range(2):
         np.testing.assert_array_equal(batch[i], ctrl._one(noisy[i], xy_star, z_star)[0])
+
+
+def test_where_two_singular_values_meet_the_motion_is_the_true_one(rng):
+    """A translation along the optical axis (Gans et al.'s second task) and a camera turned about its centre
+    with a small translation (the third task's first steps): there two singular values of H meet, the
+    decomposition's minors round to either side of zero and OpenCV's square roots of them give NaN (its
+    path then falls back to H's nearest rotation, 2e-3 off on the third task). The kernel clamps them at
+    zero and finds the true c*Rc, to 1e-7 (but where OpenCV's rotation branch takes H itself for it)."""
+    T_cd_o = se3.from_translation_thetau([0, 0, 0.75], [0, 0, 0])
+    r, h = np.empty((3, 3)), np.empty((3, 3))
+    rs, ts, ns = np.empty((4, 3, 3)), np.empty((4, 3)), np.empty((4, 3))
+    worst = {1: 0.0, 4: 0.0}  # by the decomposition's branch: OpenCV's rotation branch (R = H) or the full one
+    for k in range(2000):
+        if k % 2 == 0:
+            T_cd_c = se3.from_translation_thetau([0, 0, rng.uniform(-0.6, 0.5)], [0, 0, 0])
+        else:
+            move = rng.normal(size=3) * 10.0 ** rng.uniform(-5, -2)
+            T_cd_c = se3.from_translation_thetau(move, rng.normal(size=3) * rng.uniform(0, 0.4))
+        xy, _ = desired_features(TARGET, se3.inverse(T_cd_c) @ T_cd_o)
+        assert hk.homography_motion_into(np.ascontiguousarray(xy), XY_STAR, r, h), f"view {k}"
+        H, _ = cv2.findHomography(XY_STAR, xy, 0)
+        branch = hk.decompose(H / np.linalg.svd(H, compute_uv=False)[1], rs, ts, ns)
+        worst[branch] = max(worst[branch], float(np.abs(r - T_cd_c[:3, :3]).max()))
+    # OpenCV's rotation branch takes H for the rotation when H^T H - I is within 1e-3: so far from the truth
+    assert 0 < worst[1] < 2e-3 and worst[4] < 1e-7, worst
+
+
+class _OpenCVPath(HybridVS):
+    """HybridVS camera by camera through OpenCV's calls (the path it takes for more than four points)."""
+
+    def control(self, xy, Z, xy_star, Z_star, t=None):
+        from ibvs_gym.controllers import kernels
+
+        single = np.ndim(xy) == 2
+        pts = np.atleast_3d(xy).reshape(-1, *np.shape(xy)[-2:])
+        zs = np.broadcast_to(Z_star, pts.shape[:2])
+        twist = np.array([self._one(p, np.asarray(xy_star), z)[0] for p, z in zip(pts, zs, strict=True)])
+        twist = kernels.saturate(twist, self.max_linear, self.max_angular)
+        return twist[0] if single else twist
+
+
+def test_the_published_cases_servo_as_the_opencv_path():
+    """ViSP's and Gans et al.'s cases (the analytic part's): the batched law ends each as OpenCV's calls do,
+    in the same number of iterations (Gans 2 and 3 are the cases where two singular values meet)."""
+    from ibvs_gym.benchmark.analytic import T_CD_O, published_cases
+    from ibvs_gym.sim import run_servo_batch
+
+    cases = published_cases()
+    starts = np.stack(list(cases.values()))
+    ours = run_servo_batch(HybridVS(0.5), TARGET, starts, T_CD_O, max_iterations=1000)
+    theirs = run_servo_batch(_OpenCVPath(0.5), TARGET, starts, T_CD_O, max_iterations=1000)
+    for name, a, b in zip(cases, ours, theirs, strict=True):
+        assert (a.reason, a.iterations) == (b.reason, b.iterations) == ("converged", a.iterations), name

@@ -27,7 +27,7 @@ import numpy as np
 
 from ibvs_gym._numba import njit
 
-#: OpenCV's ``HomographyDecompInria``: H is taken for a rotation when ||H^T H - I||_inf is below this.
+#: OpenCV's ``HomographyDecompInria``: H is taken for a rotation when every entry of H^T H - I is below this.
 ROTATION_EPSILON = 0.001
 
 
@@ -133,20 +133,26 @@ def four_point_homography(xy_star: np.ndarray, xy: np.ndarray, out: np.ndarray) 
 @njit
 def middle_singular_value(h: np.ndarray) -> float:
     """The middle singular value of a 3x3 matrix: the square root of the middle eigenvalue of H^T H, by
-    the closed form for symmetric 3x3 matrices (Smith 1961)."""
-    m = _mul3(h.T, h)
-    q = (m[0, 0] + m[1, 1] + m[2, 2]) / 3.0
-    p1 = m[0, 1] * m[0, 1] + m[0, 2] * m[0, 2] + m[1, 2] * m[1, 2]
-    p2 = (m[0, 0] - q) ** 2 + (m[1, 1] - q) ** 2 + (m[2, 2] - q) ** 2 + 2.0 * p1
-    if p2 <= 1e-30 * q * q:
-        return math.sqrt(max(q, 0.0))
-    p = math.sqrt(p2 / 6.0)
-    bm = (m - q * np.eye(3)) / p
-    r = 0.5 * _det3(bm)
-    phi = math.acos(min(1.0, max(-1.0, r))) / 3.0
-    big = q + 2.0 * p * math.cos(phi)
-    small = q + 2.0 * p * math.cos(phi + 2.0 * math.pi / 3.0)
-    return math.sqrt(max(3.0 * q - big - small, 0.0))
+    cyclic Jacobi rotations. Accurate where two singular values meet (a translation along the optical
+    axis, a pure rotation), where the closed form of a cubic's roots loses half the digits and the
+    decomposition's branches then follow the rounding (it failed Gans et al.'s second task)."""
+    a = _mul3(h.T, h)
+    for _ in range(16):
+        off = a[0, 1] * a[0, 1] + a[0, 2] * a[0, 2] + a[1, 2] * a[1, 2]
+        if off <= 1e-40 * (a[0, 0] * a[0, 0] + a[1, 1] * a[1, 1] + a[2, 2] * a[2, 2]):
+            break
+        for p, q in ((0, 1), (0, 2), (1, 2)):
+            if a[p, q] == 0.0:
+                continue
+            theta = (a[q, q] - a[p, p]) / (2.0 * a[p, q])
+            t = (1.0 if theta >= 0 else -1.0) / (abs(theta) + math.sqrt(theta * theta + 1.0))
+            c = 1.0 / math.sqrt(t * t + 1.0)
+            j = np.eye(3)
+            j[p, p], j[q, q], j[p, q], j[q, p] = c, c, t * c, -t * c
+            a = _mul3(_mul3(j.T, a), j)
+    e0, e1, e2 = a[0, 0], a[1, 1], a[2, 2]
+    middle = max(min(e0, e1), min(max(e0, e1), e2))
+    return math.sqrt(max(middle, 0.0))
 
 
 @njit
@@ -182,21 +188,25 @@ def _rotation_of(hn: np.ndarray, ts: np.ndarray, n: np.ndarray, v: float, out: n
 def decompose(hn: np.ndarray, rs: np.ndarray, ts: np.ndarray, ns: np.ndarray) -> int:
     """The solutions (R, t, n) of a Euclidean homography Hn (3, 3), scaled to a middle singular value of
     1, into rs (4, 3, 3), ts (4, 3), ns (4, 3); returns how many (4, or 1 when Hn is a rotation within
-    ROTATION_EPSILON: R = Hn, t = n = 0). OpenCV's ``HomographyDecompInria::decompose``, step by step
-    (its NaNs included: a negative minor from rounding gives a solution that is not finite)."""
+    ROTATION_EPSILON: R = Hn, t = n = 0). OpenCV's ``HomographyDecompInria::decompose``, step by step,
+    but for the clamps below (where OpenCV's result is not finite)."""
     s = _mul3(hn.T, hn)
     for i in range(3):
         s[i, i] -= 1.0
-    big = 0.0
+    big = 0.0  # OpenCV's norm(S, NORM_INF): the largest entry (its norms of a Mat are entrywise)
     for i in range(3):
-        row = abs(s[i, 0]) + abs(s[i, 1]) + abs(s[i, 2])
-        big = max(big, row)
+        for j in range(3):
+            big = max(big, abs(s[i, j]))
     if big < ROTATION_EPSILON:
         rs[0] = hn
         ts[0] = 0.0
         ns[0] = 0.0
         return 1
-    m00, m11, m22 = _minor(s, 0, 0), _minor(s, 1, 1), _minor(s, 2, 2)
+    # The minors, v^2 / 4 and n_t^2 are never negative in exact arithmetic (Malis & Vargas 2007, sec. 3.1);
+    # OpenCV takes their square roots as they come, so a rounding below zero there gives NaN (where two
+    # singular values of H meet: a small translation, seen from a camera turned about its centre). Here
+    # they are clamped at zero, which keeps the solution instead.
+    m00, m11, m22 = max(_minor(s, 0, 0), 0.0), max(_minor(s, 1, 1), 0.0), max(_minor(s, 2, 2), 0.0)
     rt00, rt11, rt22 = math.sqrt(m00), math.sqrt(m11), math.sqrt(m22)
     e12, e02, e01 = _sign(_minor(s, 1, 2)), _sign(_minor(s, 0, 2)), _sign(_minor(s, 0, 1))
     n00, n11, n22 = abs(s[0, 0]), abs(s[1, 1]), abs(s[2, 2])
@@ -222,10 +232,10 @@ def decompose(hn: np.ndarray, rs: np.ndarray, ts: np.ndarray, ns: np.ndarray) ->
         npa[1], npb[1] = s[1, 2] + rt00, s[1, 2] - rt00
         npa[2], npb[2] = s[2, 2], s[2, 2]
     trace = s[0, 0] + s[1, 1] + s[2, 2]
-    v = 2.0 * math.sqrt(1.0 + trace - m00 - m11 - m22)
+    v = 2.0 * math.sqrt(max(1.0 + trace - m00 - m11 - m22, 0.0))
     esii = _sign(s[indx, indx])
-    r = math.sqrt(2.0 + trace + v)
-    n_t = math.sqrt(2.0 + trace - v)
+    r = math.sqrt(max(2.0 + trace + v, 0.0))
+    n_t = math.sqrt(max(2.0 + trace - v, 0.0))
     na = npa / math.sqrt(npa[0] ** 2 + npa[1] ** 2 + npa[2] ** 2)
     nb = npb / math.sqrt(npb[0] ** 2 + npb[1] ** 2 + npb[2] ** 2)
     half = 0.5 * n_t
