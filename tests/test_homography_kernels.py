@@ -230,3 +230,17 @@ def test_the_published_cases_servo_as_the_opencv_path():
     theirs = run_servo_batch(_OpenCVPath(0.5), TARGET, starts, T_CD_O, max_iterations=1000)
     for name, a, b in zip(cases, ours, theirs, strict=True):
         assert (a.reason, a.iterations) == (b.reason, b.iterations) == ("converged", a.iterations), name
+
+
+def test_the_scale_is_the_middle_singular_value_where_values_meet_too(rng):
+    """Jacobi's middle eigenvalue of H^T H against LAPACK's SVD: random matrices, and rotations of diag(1, 1, d)
+    (two singular values equal, where a cubic's closed form lost half the digits)."""
+    for k in range(CASES):
+        if k % 2:
+            turn = [se3.exp(np.r_[0.0, 0.0, 0.0, rng.normal(size=3)])[:3, :3] for _ in range(2)]
+            d = rng.permutation([1.0, 1.0, rng.uniform(0.2, 3.0)])
+            H = turn[0] @ np.diag(d) @ turn[1] * rng.uniform(0.1, 10.0)
+        else:
+            H = rng.normal(size=(3, 3))
+        s = np.linalg.svd(H, compute_uv=False)[1]
+        assert abs(hk.middle_singular_value(H) - s) <= 1e-13 * s, k

@@ -142,14 +142,21 @@ def middle_singular_value(h: np.ndarray) -> float:
         if off <= 1e-40 * (a[0, 0] * a[0, 0] + a[1, 1] * a[1, 1] + a[2, 2] * a[2, 2]):
             break
         for p, q in ((0, 1), (0, 2), (1, 2)):
-            if a[p, q] == 0.0:
+            apq = a[p, q]
+            if apq == 0.0:
                 continue
-            theta = (a[q, q] - a[p, p]) / (2.0 * a[p, q])
+            # the rotation that zeroes a[p, q], applied in place (Golub & Van Loan, alg. 8.4.1)
+            theta = (a[q, q] - a[p, p]) / (2.0 * apq)
             t = (1.0 if theta >= 0 else -1.0) / (abs(theta) + math.sqrt(theta * theta + 1.0))
             c = 1.0 / math.sqrt(t * t + 1.0)
-            j = np.eye(3)
-            j[p, p], j[q, q], j[p, q], j[q, p] = c, c, t * c, -t * c
-            a = _mul3(_mul3(j.T, a), j)
+            sn = t * c
+            a[p, p] -= t * apq
+            a[q, q] += t * apq
+            a[p, q] = a[q, p] = 0.0
+            r = 3 - p - q  # the third index
+            arp, arq = a[r, p], a[r, q]
+            a[r, p] = a[p, r] = c * arp - sn * arq
+            a[r, q] = a[q, r] = sn * arp + c * arq
     e0, e1, e2 = a[0, 0], a[1, 1], a[2, 2]
     middle = max(min(e0, e1), min(max(e0, e1), e2))
     return math.sqrt(max(middle, 0.0))
