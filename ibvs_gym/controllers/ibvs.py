@@ -140,12 +140,7 @@ class IBVS:
         pts, single = as_points(xy, "xy")
         b, n = pts.shape[0], pts.shape[1]
         star, zs = self._desired(xy_star, Z_star, b, n)
-        if Z is None:
-            if self._mode != kernels.MODE_DESIRED:
-                raise ValueError(f"Z (current depths) is required for interaction={self.interaction!r}")
-            z = np.ones((1, n))
-        else:
-            z = as_depths(Z, b, n, "Z")
+        z = self._depths(Z, "Z", "current depths", kernels.MODE_DESIRED, b, n)
         smooth = self.continuous_start is not None
         twist, err = np.empty((b, 6)), np.empty((b, 2 * n))
         if self._lam.shape[0] != b:
@@ -194,17 +189,20 @@ class IBVS:
         star, _ = as_points(xy_star, "xy_star")
         if star.shape[1] != n or star.shape[0] not in (1, b):
             raise ValueError(f"xy_star must have shape ({n}, 2) or ({b}, {n}, 2), got {np.shape(xy_star)}")
-        if Z_star is None:
-            if self._mode != kernels.MODE_CURRENT:
-                raise ValueError(f"Z_star (desired depths) is required for interaction={self.interaction!r}")
-            zs = np.ones((1, n))
-        else:
-            zs = as_depths(Z_star, b, n, "Z_star")
+        zs = self._depths(Z_star, "Z_star", "desired depths", kernels.MODE_CURRENT, b, n)
         if _uncopied(xy_star) and (Z_star is None or type(Z_star) in (float, int) or _uncopied(Z_star)):
             self._desired_seen = (xy_star, Z_star, b, n, star, zs)
         else:
             self._desired_seen = ()
         return star, zs
+
+    def _depths(self, Z: object, name: str, what: str, needless_in: int, b: int, n: int) -> np.ndarray:
+        """Depths as the kernel takes them; None only where the mode ``needless_in`` does not read them."""
+        if Z is None:
+            if self._mode != needless_in:
+                raise ValueError(f"{name} ({what}) is required for interaction={self.interaction!r}")
+            return np.ones((1, n))
+        return as_depths(Z, b, n, name)  # type: ignore[arg-type]
 
     def _continuous_start_term(self, e1: np.ndarray, lam: np.ndarray, b: int, t: object) -> np.ndarray:
         if t is None:
