@@ -11,11 +11,16 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 
-import speed
-import visp_cpp
+import visp_cpp  # not speed.py: it sets MPLBACKEND=Agg at import, which the notebook tests' kernels inherit
 
 from ibvs_gym.controllers import IBVS
-from ibvs_gym.sim import KinematicSim, desired_features
+from ibvs_gym.geometry import se3
+from ibvs_gym.sim import KinematicSim, desired_features, square_target
+
+# ViSP's tutorial-ibvs-4pts, as benchmarks/visp/ibvs_loop.cpp has it
+TARGET = square_target(0.2)
+T_CD_O = se3.from_translation_thetau([0, 0, 0.75], [0, 0, 0])
+T_C_O = se3.from_translation_thetau([0.15, -0.1, 1.0], np.radians([10.0, -10.0, 50.0]))
 
 
 def test_the_loop_commands_visps_twists_iteration_by_iteration():
@@ -23,9 +28,9 @@ def test_the_loop_commands_visps_twists_iteration_by_iteration():
     why = visp_cpp.available()
     assert why is None, f"the side-by-side with ViSP needs libvisp-dev (.ci/run installs it): {why}"
     theirs = visp_cpp.trace(300)
-    sim = KinematicSim(speed.TARGET, dt=speed.DT)
-    sim.reset(speed.T_C_O)
-    xys, zs = desired_features(speed.TARGET, speed.T_CD_O)
+    sim = KinematicSim(TARGET, dt=0.04)
+    sim.reset(T_C_O)
+    xys, zs = desired_features(TARGET, T_CD_O)
     ctrl = IBVS("current", 0.5)
     ours = []
     for _ in range(300):
