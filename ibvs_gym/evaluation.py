@@ -224,6 +224,29 @@ def evaluate_batch(
             venv.close()
 
 
+def stateless(policy: object) -> bool:
+    """Whether a policy may act on the running rows only (``evaluate_batch``'s live_only): its own say, True
+    by default (the learned networks and the memoryless laws)."""
+    return bool(getattr(policy, "stateless", True))
+
+
+def evaluate_job(
+    policy: Predictor,
+    label: str,
+    runs: list[tuple[str, dict[str, Any] | None]],
+    episodes: int | list[int],
+    seed: int,
+    live_only: bool,
+    env_id: str | None = None,
+    max_episode_steps: int = 250,
+) -> list[list[Episode]]:
+    """``evaluate_batch`` with its arguments in order: a module-level function that a process pool or Ray
+    can run as a job (the benchmark's Runner, the robustness sweep)."""
+    return evaluate_batch(
+        policy, label, runs, episodes, seed, max_episode_steps=max_episode_steps, live_only=live_only, env_id=env_id
+    )
+
+
 class PolicyError(RuntimeError):
     """A policy (or its env) raised during an evaluation; the message names the policy, the tier and, where
     it can be found, the episode and its seed."""

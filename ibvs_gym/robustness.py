@@ -18,7 +18,7 @@ import numpy as np
 
 from ibvs_gym._checks import as_int
 from ibvs_gym.envs.scenarios import Noise, get_tier
-from ibvs_gym.evaluation import Episode, Predictor, evaluate_batch
+from ibvs_gym.evaluation import Episode, Predictor, evaluate_job, stateless
 
 
 @dataclass(frozen=True)
@@ -74,34 +74,19 @@ def sweep(
     env_runs: list[tuple[str, dict[str, Any] | None]] = [(tier, {AXES[n].kwarg: lv}) for n, lv in runs]
     out: dict[str, dict[str, list[list[Episode]]]] = {name: {p: [] for p in policies} for name in axes}
     jobs = [
-        (policy, label, env_runs, episodes, seed, max_episode_steps, live_only and getattr(policy, "stateless", True))
+        (policy, label, env_runs, episodes, seed, live_only and stateless(policy), None, max_episode_steps)
         for label, policy in policies.items()
     ]  # every level of every axis in one batch (evaluate_batch) per policy
     if run is None:
-        batches = [_evaluate(*job) for job in jobs]
+        batches = [evaluate_job(*job) for job in jobs]
     else:
-        batches = run(_evaluate, jobs, "robustness part", list(policies))
+        batches = run(evaluate_job, jobs, "robustness part", list(policies))
     for label, batch in zip(policies, batches, strict=True):
         for (name, level), recs in zip(runs, batch, strict=True):
             for r in recs:
                 r.tier = f"{tier} {AXES[name].kwarg}={level:g}"
             out[name][label].append(recs)
     return out
-
-
-def _evaluate(
-    policy: Predictor,
-    label: str,
-    env_runs: list[tuple[str, dict[str, Any] | None]],
-    episodes: int,
-    seed: int,
-    max_episode_steps: int,
-    live_only: bool,
-) -> list[list[Episode]]:
-    """One policy's batch of every level (a module-level function: a job for a process pool)."""
-    return evaluate_batch(
-        policy, label, env_runs, episodes, seed, max_episode_steps=max_episode_steps, live_only=live_only
-    )
 
 
 def curve(levels: list[list[Episode]]) -> tuple[np.ndarray, np.ndarray]:

@@ -16,9 +16,10 @@ from pathlib import Path
 import pytest
 
 from ibvs_gym.baselines import tuned_policy
-from ibvs_gym.benchmark.common import EVAL_SEED_BASE, evaluate_job, load_learned, zero_policy
+from ibvs_gym.benchmark.common import EVAL_SEED_BASE, load_learned, zero_policy
 from ibvs_gym.benchmark.runner import Runner
 from ibvs_gym.envs import PointServoVectorEnv
+from ibvs_gym.evaluation import evaluate_job
 
 ROOT = Path(__file__).resolve().parents[1]
 RAY = str(Path(sys.executable).with_name("ray"))

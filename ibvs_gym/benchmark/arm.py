@@ -10,9 +10,9 @@ import numpy as np
 
 from ibvs_gym._io import shipped_path, write_text
 from ibvs_gym.baselines import BASELINES, benchmarked, has_tuned, tuned_policy
-from ibvs_gym.benchmark.common import EVAL_SEED_BASE, episodes_csv, evaluate_job, fmt, markdown, median, stateless
+from ibvs_gym.benchmark.common import EVAL_SEED_BASE, episodes_csv, fmt, markdown, median
 from ibvs_gym.benchmark.runner import Runner
-from ibvs_gym.evaluation import summarize
+from ibvs_gym.evaluation import evaluate_job, stateless, summarize
 
 #: The arm part: each MuJoCo env and its tiers; its rows are the registry's env baselines whose law runs on
 #: it (``baselines.benchmarked(env)``: every one eye-in-hand, the IBVS laws eye-to-hand), at the gains tuned

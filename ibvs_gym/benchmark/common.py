@@ -7,12 +7,11 @@ import io
 import math
 from dataclasses import replace
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
 from ibvs_gym.envs import PointServoVectorEnv
-from ibvs_gym.evaluation import Episode, evaluate_batch
+from ibvs_gym.evaluation import Episode
 
 
 def markdown(headers: list[str], rows: list[list[str]]) -> str:
@@ -39,25 +38,6 @@ def zero_policy(venv: PointServoVectorEnv) -> object:
     """The do-nothing reference of ``venv`` (its action has 6 entries)."""
     del venv
     return ZeroPolicy()
-
-
-def stateless(policy: object) -> bool:
-    """Whether a policy may act on the running rows only (``evaluate_batch``'s live_only): its own say, True
-    by default (the learned networks and the memoryless laws)."""
-    return bool(getattr(policy, "stateless", True))
-
-
-def evaluate_job(
-    policy: object,
-    label: str,
-    runs: list[tuple[str, dict[str, Any] | None]],
-    counts: list[int] | int,
-    seed: int,
-    live_only: bool,
-    env_id: str | None = None,
-) -> list[list[Episode]]:
-    """One ``evaluate_batch`` call, as a job of the benchmark's Runner (a module-level function)."""
-    return evaluate_batch(policy, label, runs, counts, seed, live_only=live_only, env_id=env_id)  # type: ignore[arg-type]
 
 
 def load_learned(checkpoints: Path | None, max_seeds: int | None = None) -> dict[str, list[tuple[int, object]]]:

@@ -11,9 +11,9 @@ import numpy as np
 
 from ibvs_gym._io import write_text
 from ibvs_gym.baselines import BASELINES, benchmarked
-from ibvs_gym.benchmark.common import EVAL_SEED_BASE, episodes_csv, evaluate_job, fmt, markdown
+from ibvs_gym.benchmark.common import EVAL_SEED_BASE, episodes_csv, fmt, markdown
 from ibvs_gym.benchmark.runner import Runner
-from ibvs_gym.evaluation import summarize
+from ibvs_gym.evaluation import evaluate_job, summarize
 from ibvs_gym.geometry import se3
 from ibvs_gym.sim import desired_features
 

@@ -15,19 +15,17 @@ from ibvs_gym.baselines import BASELINES, benchmarked, has_tuned, tuned_policy
 from ibvs_gym.benchmark.common import (
     EVAL_SEED_BASE,
     episodes_csv,
-    evaluate_job,
     fmt,
     markdown,
     median,
     pool_seeds,
-    stateless,
     zero_policy,
 )
 from ibvs_gym.benchmark.goal import GOAL_TIERS, GoalResult, goal_check, learned_success, pick_baseline, tuning_scores
 from ibvs_gym.benchmark.runner import Runner
 from ibvs_gym.envs import TIERS, PointServoVectorEnv
 from ibvs_gym.envs.scenarios import SEPARATING_TIERS
-from ibvs_gym.evaluation import Episode, rollout, summarize
+from ibvs_gym.evaluation import Episode, evaluate_job, rollout, stateless, summarize
 from ibvs_gym.stats import time_to_success
 
 
