@@ -8,6 +8,7 @@ codes and their messages live here, once, and ``raise_status`` turns a code into
 from __future__ import annotations
 
 import math
+from typing import TypeGuard
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -198,10 +199,15 @@ def as_int(value: object, name: str, *, low: int = 0, high: int | None = None) -
 _FLOAT64 = np.dtype(np.float64)
 
 
+def taken_as_is(value: object) -> TypeGuard[np.ndarray]:
+    """Whether ``as_read_only`` hands ``value`` back itself (a float64 ndarray), not a copy of it."""
+    return type(value) is np.ndarray and value.dtype == _FLOAT64
+
+
 def as_read_only(value: object, name: str) -> np.ndarray:
     """``as_array`` without its copy when ``value`` already is a float64 ndarray: the caller's own array,
     to read and never to write (the hot paths' inputs: a copy costs more than the kernel that reads it)."""
-    if type(value) is np.ndarray and value.dtype == _FLOAT64:
+    if taken_as_is(value):
         return value
     return as_array(value, name)
 

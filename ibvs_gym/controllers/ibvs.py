@@ -36,17 +36,13 @@ from ibvs_gym._checks import (
     check_limit,
     check_rcond_damping,
     raise_status,
+    taken_as_is,
 )
 from ibvs_gym.controllers import kernels
 from ibvs_gym.controllers.gains import Gain, check_gain, gain_parameters
 
 #: The interaction choices by name, with their kernel mode numbers (defined once, in the kernels).
 INTERACTIONS = {name: mode for mode, name in enumerate(kernels.INTERACTIONS)}
-
-
-def _uncopied(a: object) -> bool:
-    """Whether the checks take ``a`` as it is, without a copy (``_checks.as_read_only``)."""
-    return type(a) is np.ndarray and a.dtype == np.float64
 
 
 class IBVS:
@@ -190,7 +186,7 @@ class IBVS:
         if star.shape[1] != n or star.shape[0] not in (1, b):
             raise ValueError(f"xy_star must have shape ({n}, 2) or ({b}, {n}, 2), got {np.shape(xy_star)}")
         zs = self._depths(Z_star, "Z_star", "desired depths", kernels.MODE_CURRENT, b, n)
-        if _uncopied(xy_star) and (Z_star is None or type(Z_star) in (float, int) or _uncopied(Z_star)):
+        if taken_as_is(xy_star) and (Z_star is None or type(Z_star) in (float, int) or taken_as_is(Z_star)):
             self._desired_seen = (xy_star, Z_star, b, n, star, zs)
         else:
             self._desired_seen = ()
