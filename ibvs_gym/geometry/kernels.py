@@ -212,12 +212,19 @@ def move_in_body_frame(t: np.ndarray, xi: np.ndarray, step: np.ndarray, tmp: np.
 @njit
 def integrate_body(t_w_c: np.ndarray, twist: np.ndarray, dt: float) -> np.ndarray:
     """(B, 4, 4) poses moved in their own frame: T_w_c @ exp(twist * dt)."""
-    out = t_w_c.copy()
+    out = np.empty_like(t_w_c)
+    integrate_body_into(t_w_c, twist, dt, out)
+    return out
+
+
+@njit
+def integrate_body_into(t_w_c: np.ndarray, twist: np.ndarray, dt: float, out: np.ndarray) -> None:
+    """``integrate_body`` into the caller's out (B, 4, 4) (which may be t_w_c itself)."""
     step = np.empty((4, 4))
     tmp = np.empty((4, 4))
     xi = np.empty(6)
     for b in range(t_w_c.shape[0]):
         for j in range(6):
             xi[j] = twist[b, j] * dt
+        out[b] = t_w_c[b]
         move_in_body_frame(out[b], xi, step, tmp)
-    return out

@@ -37,10 +37,10 @@ from ibvs_gym._checks import (
 )
 from ibvs_gym._numba import njit
 from ibvs_gym.camera import PinholeCamera
-from ibvs_gym.controllers.kernels import saturate_row
+from ibvs_gym.controllers.kernels import saturate
 from ibvs_gym.features.kernels import project_points, project_points_into
 from ibvs_gym.geometry.frames import relative_poses, transform_points
-from ibvs_gym.geometry.kernels import integrate_body, move_in_body_frame
+from ibvs_gym.geometry.kernels import integrate_body, integrate_body_into
 
 __all__ = [
     "VISP_MAX_ANGULAR",
@@ -99,17 +99,8 @@ def step_cameras(
         for j in range(6):
             if not abs(twist[b, j]) <= max_twist:  # false for NaN too
                 return BAD_TWIST
-    step = np.empty((4, 4))
-    tmp = np.empty((4, 4))
-    xi = np.empty(6)
-    for b in range(twist.shape[0]):
-        for j in range(6):
-            applied[b, j] = twist[b, j]
-        saturate_row(applied[b], max_linear, max_angular)
-        for j in range(6):
-            xi[j] = applied[b, j] * dt
-        moved[b] = t_w_c[b]
-        move_in_body_frame(moved[b], xi, step, tmp)
+    applied[:] = saturate(twist, max_linear, max_angular)
+    integrate_body_into(t_w_c, applied, dt, moved)
     return OK
 
 
