@@ -51,7 +51,7 @@ def views() -> np.ndarray:
     return random_views(np.random.default_rng(20261217), CASES)
 
 
-def test_rodrigues_is_opencvs_on_random_and_half_turn_rotations(rng):
+def test_thetau_is_cv2_rodrigues_on_random_and_half_turn_rotations(rng):
     """theta u of rotations, of near-rotations (OpenCV orthonormalizes them) and of half-turns (where
     OpenCV's sign convention decides the axis): equal to cv2.Rodrigues."""
     for k in range(CASES):
@@ -62,7 +62,7 @@ def test_rodrigues_is_opencvs_on_random_and_half_turn_rotations(rng):
             R = R + rng.normal(0, 1e-4, (3, 3))
         # within 1e-3 of pi, theta = acos(c) turns a rounding of c into up to 1e-16 / sin(theta): looser there
         tol = 1e-6 if k % 3 == 0 else 1e-10
-        np.testing.assert_allclose(hk.rodrigues(R), cv2.Rodrigues(R)[0].ravel(), rtol=0, atol=tol, err_msg=f"{k}")
+        np.testing.assert_allclose(hk.opencv_thetau(R), cv2.Rodrigues(R)[0].ravel(), rtol=0, atol=tol, err_msg=f"{k}")
 
 
 def test_decompose_is_opencvs_step_by_step(views):

@@ -337,7 +337,7 @@ def homography_motion_into(xy: np.ndarray, xy_star: np.ndarray, r_cd_c: np.ndarr
 
 
 @njit
-def rodrigues(rot: np.ndarray) -> tuple[float, float, float]:
+def opencv_thetau(rot: np.ndarray) -> tuple[float, float, float]:
     """theta u of a 3x3 matrix as OpenCV's ``cv2.Rodrigues`` computes it, step by step: the matrix made
     orthonormal (U V^T of its SVD), theta = acos of the trace's cosine, and within sin(theta) < 1e-5 of pi
     OpenCV's choice of the axis's signs (which decides the direction of a half-turn's rotation)."""
@@ -409,10 +409,7 @@ def hybrid_law(
             plane[j, 0], plane[j, 1], plane[j, 2] = xy_star[b, j, 0], xy_star[b, j, 1], 1.0
         coef = _solve3(plane.T @ plane, plane.T @ (1.0 / z_star[b]))
         z_ref = 1.0 / (coef[0] * mx + coef[1] * my + coef[2])
-        if not np.isfinite(r_cd_c).all():
-            failed[b] = True
-            continue
-        wx, wy, wz = rodrigues(r_cd_c)
+        wx, wy, wz = opencv_thetau(r_cd_c)  # r_cd_c is finite: homography_motion_into chose a finite solution
         e = np.array([x - mx, y - my, math.log(rho), wx, wy, wz])
         lw = _l_thetau(wx, wy, wz)
         w = -gain * _solve3(lw, e[3:])
