@@ -19,7 +19,6 @@ file that way.
 from __future__ import annotations
 
 import multiprocessing
-import os
 import sys
 import threading
 from collections.abc import Callable, Sequence
@@ -29,8 +28,7 @@ from typing import Any
 
 def _init_worker() -> None:
     """Each worker as the main process is set up: one torch thread (the batches are small, and the cores
-    are the workers'), headless MuJoCo."""
-    os.environ.setdefault("MUJOCO_GL", "egl")
+    are the workers'). Headless MuJoCo needs nothing here: ``ibvs_gym.arm.scene`` sets it at import."""
     try:
         import torch
     except ImportError:  # pragma: no cover - torch is a dependency; a worker without it runs analytic jobs
