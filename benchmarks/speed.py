@@ -158,7 +158,6 @@ def mvtb_loop() -> Callable[[], None]:
 
 #: Why a controller may cost more than 10x plain IBVS's step (issue 11 asks for the reason).
 SLOW_REASONS = {
-    "PBVS": "one OpenCV solvePnP per camera (a Python loop over the batch)",
     "IBVS QP": "one DAQP quadratic program per camera (a Python loop over the batch)",
 }
 

@@ -1,8 +1,10 @@
 """Position-based visual servoing from the pose estimated on the observed points.
 
 PBVS sees what IBVS sees: the normalized features of the known target. The pose of the target in the
-current camera frame, and in the desired one, is estimated from them with OpenCV's ``solvePnP``
-(IPPE for coplanar targets, SQPnP otherwise), so pixel noise reaches the pose as it would on a robot.
+current camera frame, and in the desired one, is estimated from them, so pixel noise reaches the pose as
+it would on a robot: by IPPE for coplanar targets (``pnp_kernels``, compiled and batched over cameras; it
+computes what OpenCV's ``solvePnP`` with ``SOLVEPNP_IPPE`` does, and OpenCV's solvers take the views it
+finds no pose for), by OpenCV's SQPnP otherwise.
 With R = R_cd_c and theta u its rotation vector, the laws are (camera frame, order v then w):
 
 - ``translation="camera"``: s = (t_cd_c, theta u), v = -lambda R^T t_cd_c, w = -lambda theta u; the
@@ -25,20 +27,24 @@ import cv2
 import numpy as np
 
 from ibvs_gym._checks import check_limit, check_object_points, check_points
-from ibvs_gym.controllers import kernels
+from ibvs_gym.controllers import kernels, pnp_kernels
 from ibvs_gym.controllers.gains import Gain, check_gain, evaluate_gain
 from ibvs_gym.controllers.hybrid import check_on_failure
-from ibvs_gym.geometry import se3, so3
+from ibvs_gym.geometry import kernels as geometry_kernels
+from ibvs_gym.geometry import so3
 
 TRANSLATIONS = ("camera", "object")
 
 
-def estimate_pose(object_points: np.ndarray, xy: np.ndarray, name: str = "xy") -> np.ndarray:
+def estimate_pose(object_points: np.ndarray, xy: np.ndarray, name: str = "xy", *, refine: bool = False) -> np.ndarray:
     """T_c_o (4, 4) of a known target from its normalized image points, by PnP.
 
     Args:
         object_points: (N, 3) target points in its frame, m (N >= 4; coplanar uses IPPE).
         xy: (N, 2) normalized image coordinates of the same points.
+        name: the name of ``xy`` in error messages.
+        refine: refine the pose by Gauss-Newton on the reprojection error (the least-squares pose
+            of the solver's basin; OpenCV's ``solvePnPRefineLM`` for the views OpenCV solves).
 
     Returns:
         (4, 4) estimated object pose in the camera frame.
@@ -50,55 +56,76 @@ def estimate_pose(object_points: np.ndarray, xy: np.ndarray, name: str = "xy") -
     pts, single = check_points(xy, name)
     if not single or pts.shape[1] != p.shape[0]:
         raise ValueError(f"{name} must have shape ({p.shape[0]}, 2) to match object_points, got {np.shape(xy)}")
-    return _estimate_poses(p, pts, name)[0]
+    return _estimate_poses(p, pts, name, refine=refine)[0]
 
 
-def estimate_poses(object_points: np.ndarray, xy: np.ndarray, name: str = "xy") -> np.ndarray:
+def estimate_poses(object_points: np.ndarray, xy: np.ndarray, name: str = "xy", *, refine: bool = False) -> np.ndarray:
     """T_c_o (B, 4, 4) of a known target from B views of its normalized image points (B, N, 2), by
     PnP; ``estimate_pose`` of each view, with the inputs checked once for the batch."""
     p = check_pnp_points(object_points)
     pts, _ = check_points(xy, name)
     if pts.shape[1] != p.shape[0]:
         raise ValueError(f"{name} must have {p.shape[0]} points to match object_points, got shape {np.shape(xy)}")
-    return _estimate_poses(p, pts, name)
+    return _estimate_poses(p, pts, name, refine=refine)
 
 
-def _estimate_poses(p: np.ndarray, pts: np.ndarray, name: str, failed: np.ndarray | None = None) -> np.ndarray:
+def _estimate_poses(
+    p: np.ndarray,
+    pts: np.ndarray,
+    name: str,
+    failed: np.ndarray | None = None,
+    *,
+    plane: tuple[np.ndarray, np.ndarray] | None = None,
+    refine: bool = False,
+) -> np.ndarray:
     """The PnP of checked inputs: object points p (N, 3), views pts (B, N, 2). A degenerate view (its
     points coincident or collinear) or one no solver finds a pose for raises, or, given ``failed`` (a
-    (B,) bool array), is marked there and gets the identity."""
-    centred = pts - pts.mean(axis=1, keepdims=True)
-    sv = np.linalg.svd(centred, compute_uv=False)  # (B, 2), all views at once
-    bad = (sv[:, -1] <= 1e-9 * np.maximum(sv[:, 0], 1e-300)) | (sv[:, 0] < 1e-12)
-    if bad.any() and failed is None:
-        raise ValueError(f"{name}: the image points are coincident or collinear; PnP needs a non-degenerate view")
-    # OpenCV 5.1's IPPE returns NaN for some exactly fronto-parallel views of a square (a rotation
-    # of 45 or 170 deg about the optical axis): SQPnP, which also handles planar targets, steps in.
-    flags = (cv2.SOLVEPNP_IPPE, cv2.SOLVEPNP_SQPNP) if _coplanar(p) else (cv2.SOLVEPNP_SQPNP, cv2.SOLVEPNP_ITERATIVE)
+    (B,) bool array), is marked there and gets the identity. ``plane``: p's ``planar_frame`` when p is
+    coplanar (computed here when not given); ``refine``: see ``estimate_pose``."""
+    T = np.zeros((pts.shape[0], 4, 4))
+    T[:, [0, 1, 2, 3], [0, 1, 2, 3]] = 1.0
+    coplanar = plane is not None or _coplanar(p)
+    todo = np.ones(pts.shape[0], dtype=bool)
+    if coplanar:
+        uv, T_k_o = plane if plane is not None else pnp_kernels.planar_frame(p)
+        T_c_k = np.empty_like(T)
+        status = np.empty(pts.shape[0], dtype=np.int8)
+        pnp_kernels.planar_pnp_into(uv, np.ascontiguousarray(pts, dtype=float), T_c_k, status, refine)
+        solved = status == pnp_kernels.OK  # the kernel refuses views with three points on a line
+        T[solved] = T_c_k[solved] @ T_k_o
+        todo &= ~solved
+    if todo.any():  # which of the rest are degenerate, by their singular values
+        centred = pts[todo] - pts[todo].mean(axis=1, keepdims=True)
+        sv = np.linalg.svd(centred, compute_uv=False)  # (B, 2), all views at once
+        bad = np.zeros_like(todo)
+        bad[todo] = (sv[:, -1] <= 1e-9 * np.maximum(sv[:, 0], 1e-300)) | (sv[:, 0] < 1e-12)
+        if bad.any() and failed is None:
+            raise ValueError(f"{name}: the image points are coincident or collinear; PnP needs a non-degenerate view")
+        if failed is not None:
+            failed |= bad
+        todo &= ~bad
+    # OpenCV's solvers take the rest. OpenCV 5.1's IPPE returns NaN for some exactly fronto-parallel
+    # views of a square (a rotation of 45 or 170 deg about the optical axis): SQPnP, which also handles
+    # planar targets, steps in.
+    flags = (cv2.SOLVEPNP_IPPE, cv2.SOLVEPNP_SQPNP) if coplanar else (cv2.SOLVEPNP_SQPNP, cv2.SOLVEPNP_ITERATIVE)
     K = np.eye(3)  # normalized coordinates
-    rvecs = np.zeros((pts.shape[0], 3))
-    tvecs = np.zeros((pts.shape[0], 3))
-    for b in range(pts.shape[0]):  # OpenCV has no batched PnP
-        if bad[b]:
-            failed[b] = True  # type: ignore[index]
-            continue
+    for b in np.flatnonzero(todo):  # OpenCV has no batched PnP
         image = np.ascontiguousarray(pts[b]).reshape(-1, 1, 2)
         for flag in flags:
             try:
                 ok, rvec, tvec = cv2.solvePnP(p, image, K, None, flags=flag)
+                if ok and refine:
+                    rvec, tvec = cv2.solvePnPRefineLM(p, image, K, None, rvec, tvec)
             except cv2.error:
                 continue  # the next solver, or the ValueError below
             if ok and np.isfinite(rvec).all() and np.isfinite(tvec).all():
-                rvecs[b], tvecs[b] = rvec.reshape(3), tvec.reshape(3)
+                T[b, :3, :3] = so3.exp(rvec.reshape(1, 3))[0]
+                T[b, :3, 3] = tvec.reshape(3)
                 break
         else:
             if failed is None:
                 raise ValueError(f"{name}: PnP found no pose for these points")
             failed[b] = True
-    T = np.zeros((pts.shape[0], 4, 4))
-    T[:, :3, :3] = so3.exp(rvecs)
-    T[:, :3, 3] = tvecs
-    T[:, 3, 3] = 1.0
     return T
 
 
@@ -131,6 +158,9 @@ class PBVS:
         on_failure: what a camera whose view gives no pose gets (its points coincident or collinear, seen
             with non-coplanar targets under intrinsics error, or no PnP solution): "raise" (a ValueError)
             or "zero" (a zero twist for that step, marked in ``failed``), as the homography laws do.
+        refine_pose: refine each estimated pose by Gauss-Newton on the reprojection error (the
+            least-squares pose; ``estimate_pose``). Off by default: IPPE's closed form, as OpenCV's
+            ``solvePnP`` gives it.
     """
 
     def __init__(
@@ -142,10 +172,15 @@ class PBVS:
         max_linear: float | None = None,
         max_angular: float | None = None,
         on_failure: str = "raise",
+        refine_pose: bool = False,
     ) -> None:
+        if not isinstance(refine_pose, bool):
+            raise ValueError(f"refine_pose must be a bool, got {refine_pose!r}")
         if not isinstance(translation, str) or translation not in TRANSLATIONS:
             raise ValueError(f"translation must be one of {TRANSLATIONS}, got {translation!r}")
         self.object_points = check_pnp_points(object_points)
+        self.refine_pose = refine_pose
+        self._plane = pnp_kernels.planar_frame(self.object_points) if _coplanar(self.object_points) else None
         self.gain = check_gain(gain)
         self.translation = translation
         self.max_linear = check_limit(max_linear, "max_linear")
@@ -208,35 +243,55 @@ class PBVS:
     DESIRED_CACHE = 4096
 
     def _desired_poses(self, xy_star: np.ndarray, failed: np.ndarray | None = None) -> np.ndarray:
-        """T_cd_o (B, 4, 4) of the desired views (B, N, 2), each estimated once (a failed one is marked in
-        ``failed`` and not cached)."""
-        keys = [row.tobytes() for row in xy_star]
-        new = {k: b for b, k in enumerate(keys) if k not in self._desired}
+        """T_cd_o (B, 4, 4) of the desired views (B, N, 2), each distinct one estimated once (a failed one
+        is marked in ``failed`` and not cached)."""
+        flat = xy_star.reshape(xy_star.shape[0], -1)
+        if (flat == flat[0]).all():  # one desired view for all (np.unique's sort of rows costs ~2 us a row)
+            rows, which = flat[:1], np.zeros(flat.shape[0], dtype=np.intp)
+        else:
+            rows, which = np.unique(flat, axis=0, return_inverse=True)
+            which = which.reshape(-1)
+        keys = [row.tobytes() for row in rows]
+        new = [j for j, k in enumerate(keys) if k not in self._desired]
+        lost = np.zeros(len(keys), dtype=bool)
         if new:
             if len(self._desired) + len(new) > self.DESIRED_CACHE:
                 self._desired.clear()
-                new = {k: b for b, k in enumerate(keys)}
+                new = list(range(len(keys)))
             bad = None if failed is None else np.zeros(len(new), dtype=bool)
-            poses = _estimate_poses(self.object_points, xy_star[list(new.values())], "xy_star", bad)
-            self._desired.update(
-                (k, T) for j, (k, T) in enumerate(zip(new, poses, strict=True)) if bad is None or not bad[j]
+            poses = _estimate_poses(
+                self.object_points,
+                rows[new].reshape(len(new), *xy_star.shape[1:]),
+                "xy_star",
+                bad,
+                plane=self._plane,
+                refine=self.refine_pose,
             )
-            if bad is not None and bad.any():
-                lost = {k for j, k in enumerate(new) if bad[j]}
-                for b, k in enumerate(keys):
-                    if k in lost:
-                        failed[b] = True  # type: ignore[index]
-        return np.stack([self._desired.get(k, np.eye(4)) for k in keys])
+            for i, j in enumerate(new):
+                if bad is None or not bad[i]:
+                    self._desired[keys[j]] = poses[i]
+            if bad is not None:
+                lost[new] = bad
+        if failed is not None:
+            failed |= lost[which]
+        identity = np.eye(4)  # a failed view's
+        return np.stack([self._desired.get(k, identity) for k in keys])[which]
 
     def _error(
         self, xy: np.ndarray, xy_star: np.ndarray, failed: np.ndarray | None = None
     ) -> tuple[np.ndarray, np.ndarray]:
         """(the task error s - s*, the direction e such that twist = -lambda e), (B, 6) each, for views
         xy and desired views xy_star (B, N, 2); views with no pose marked in ``failed`` if given."""
-        T_c_o = _estimate_poses(self.object_points, xy, "xy", failed)
+        T_c_o = _estimate_poses(self.object_points, xy, "xy", failed, plane=self._plane, refine=self.refine_pose)
         T_cd_o = self._desired_poses(xy_star, failed)
-        T_cd_c = T_cd_o @ se3.inverse(T_c_o)
-        tu = so3.log(T_cd_c[:, :3, :3])
+        # both poses come from the estimator, rotations by construction: se3.inverse's and so3.log's
+        # checks of user input would cost more than the rest of the step (``make speed``)
+        T_o_c = np.zeros_like(T_c_o)
+        T_o_c[:, :3, :3] = np.swapaxes(T_c_o[:, :3, :3], -1, -2)
+        T_o_c[:, :3, 3] = -np.einsum("bij,bj->bi", T_o_c[:, :3, :3], T_c_o[:, :3, 3])
+        T_o_c[:, 3, 3] = 1.0
+        T_cd_c = T_cd_o @ T_o_c
+        tu = geometry_kernels.so3_log(np.ascontiguousarray(T_cd_c[:, :3, :3]))
         if self.translation == "camera":
             t = T_cd_c[:, :3, 3]
             v = np.einsum("bji,bj->bi", T_cd_c[:, :3, :3], t)  # R^T t
