@@ -29,6 +29,7 @@ ALGOS = {
     "residual_ppo_mixed": "Residual PPO mixed tiers",
     "ppo_separating": "PPO separating tiers",
     "residual_ppo_separating": "Residual PPO separating tiers",
+    "ppo_fast": "PPO fast config",
 }
 
 
