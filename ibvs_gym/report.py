@@ -152,24 +152,27 @@ def camera_paths(trajs: dict[str, Trajectory], path: Path) -> None:
 
 
 @_one_at_a_time
-def learning_curves(curves: dict[str, list[list[dict[str, str]]]], path: Path) -> None:
-    """Validation success against training steps, one thin line per seed and the mean per algorithm."""
+def learning_curves(curves: dict[str, list[list[dict[str, str]]]], path: Path, against: str = "timesteps") -> None:
+    """Validation success against training steps (``against="timesteps"``) or training wall time
+    (``"wall_s"``), one thin line per seed and the mean per algorithm (at the slowest seed's time)."""
+    if against not in ("timesteps", "wall_s"):
+        raise ValueError(f"against must be 'timesteps' or 'wall_s', got {against!r}")
     plt = _plt()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig, ax = plt.subplots(figsize=(7, 4))
     for i, (algo, runs) in enumerate(curves.items()):
         color = f"C{i}"
         for run in runs:
-            ax.plot(
-                [int(r["timesteps"]) for r in run], [100 * float(r["success"]) for r in run], color=color, alpha=0.3
-            )
+            ax.plot([float(r[against]) for r in run], [100 * float(r["success"]) for r in run], color=color, alpha=0.3)
         n = min(len(r) for r in runs)
-        steps = [int(runs[0][k]["timesteps"]) for k in range(n)]
+        steps = [max(float(run[k][against]) for run in runs) for k in range(n)]
         mean = [100 * np.mean([float(run[k]["success"]) for run in runs]) for k in range(n)]
         ax.plot(steps, mean, color=color, lw=2, marker="o", label=f"{algo} (mean of {len(runs)} seeds)")
     ax.axhline(95, color="k", ls=":", lw=1, label="95 % target")
-    ax.set_xlabel("environment steps")
-    ax.set_ylabel("validation success, nominal (%)")
+    ax.set_xlabel("environment steps" if against == "timesteps" else "training wall time, s (evaluations included)")
+    if against == "wall_s":
+        ax.set_xscale("log")
+    ax.set_ylabel("validation success on the validation tier (%)")
     ax.set_ylim(-2, 102)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)

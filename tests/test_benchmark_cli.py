@@ -312,3 +312,35 @@ def test_the_tuning_report_lists_every_grid_a_tuned_gain_comes_from():
             if not isinstance(row["gain"], dict):
                 listed = [str(g) for g in choices]
                 assert f"[{', '.join(listed)}]" in head, (name, listed)
+
+
+def _curve(points: list[tuple[int, float, float]]) -> list[dict[str, str]]:
+    return [{"timesteps": str(s), "wall_s": str(w), "success": str(p)} for s, w, p in points]
+
+
+def test_the_fast_config_verdict_rests_on_each_seeds_first_row_at_the_target():
+    from ibvs_gym.benchmark.learning import fast_verdict
+
+    quick = _curve([(100, 10.0, 0.2), (200, 20.0, 0.96), (300, 30.0, 1.0)])
+    slow = _curve([(100, 30.0, 0.5), (200, 61.0, 0.95)])
+    never = _curve([(100, 10.0, 0.5), (200, 20.0, 0.94)])
+    met = fast_verdict([(1, quick), (0, quick)])
+    assert "**met** (slowest 20 s)" in met
+    assert met.index("| 0 ") < met.index("| 1 ")  # rows by seed
+    assert "| 200 " in met and "| 96.0 " in met  # the first row at >= 95 %, not the best one
+    assert "**not met** (slowest 61 s)" in fast_verdict([(0, quick), (1, slow)])
+    lost = fast_verdict([(0, quick), (1, never)])
+    assert "**not met**" in lost and "not reached" in lost and "| 94.0 " in lost
+
+
+def test_the_learning_part_reports_the_shipped_fast_runs_against_wall_time(tmp_path):
+    from ibvs_gym.benchmark.learning import FAST_FOLDER, learning_part
+    from ibvs_gym.rl.shipped import read_manifest
+
+    report = learning_part(ROOT / "checkpoints" / "PointServo-v0", tmp_path)
+    fast = read_manifest(ROOT / "checkpoints" / "PointServo-v0" / FAST_FOLDER)
+    assert sorted(e["seed"] for e in fast) == [0, 1, 2, 3, 4]
+    assert all(e["config"] == "configs/ppo_fast.yaml" for e in fast)
+    assert "| PPO fast config " in report and "Target: every run at >= 95 %" in report
+    for name in ("learning_curve.png", "learning_curve_wall.png"):
+        assert (tmp_path / "env" / "plots" / name).stat().st_size > 10_000

@@ -54,6 +54,46 @@ def shipped_elsewhere() -> str:
     )
 
 
+#: The runs of configs/ppo_fast.yaml (``agents/ship_checkpoints.py --dest`` this folder): their curves
+#: and wall times are reported here; the benchmark's tiers evaluate the shipped policies of the main folder.
+FAST_FOLDER = "fast"
+#: issue 23's target for the fast config: this validation success within FAST_TARGET_S of wall time
+FAST_TARGET_SUCCESS = 0.95
+FAST_TARGET_S = 60.0
+
+
+def fast_verdict(runs: list[tuple[int, list[dict[str, str]]]]) -> str:
+    """Per seed (``runs``: (seed, learning curve rows)), the first validation row at FAST_TARGET_SUCCESS or
+    more (steps, wall s), and whether every seed got there within FAST_TARGET_S: the verdict with the rows
+    it rests on."""
+    rows, met = [], True
+    for k, run in sorted(runs):
+        first = next((r for r in run if float(r["success"]) >= FAST_TARGET_SUCCESS), None)
+        if first is None:
+            met = False
+            rows.append([f"{k}", "not reached", "-", f"{100 * max(float(r['success']) for r in run):.1f}"])
+            continue
+        met &= float(first["wall_s"]) <= FAST_TARGET_S
+        rows.append(
+            [
+                f"{k}",
+                f"{int(first['timesteps']):,}",
+                f"{float(first['wall_s']):.0f}",
+                f"{100 * float(first['success']):.1f}",
+            ]
+        )
+    table = markdown(
+        ["seed", f"steps to >= {100 * FAST_TARGET_SUCCESS:.0f} %", "wall s then", "validation success % then"], rows
+    )
+    walls = [float(r[2]) for r in rows if r[2] != "-"]
+    return (
+        f"PPO fast config (`configs/ppo_fast.yaml`, {len(runs)} runs one at a time, evaluations included in the "
+        f"wall time): the first validation row at >= {100 * FAST_TARGET_SUCCESS:.0f} % on nominal.\n\n{table}\n\n"
+        f"Target: every run at >= {100 * FAST_TARGET_SUCCESS:.0f} % within {FAST_TARGET_S:.0f} s of wall time: "
+        f"**{'met' if met else 'not met'}**" + (f" (slowest {max(walls):.0f} s)." if walls else ".")
+    )
+
+
 def learning_part(checkpoints: Path, out: Path) -> str:
     """The shipped runs' learning curves: validation success against steps, per seed and on average."""
     import csv as csv_
@@ -64,10 +104,16 @@ def learning_part(checkpoints: Path, out: Path) -> str:
     curves: dict[str, list[list[dict[str, str]]]] = {}
     validation: dict[str, str] = {}
     trained_s: dict[str, list[float]] = {}
-    for entry in read_manifest(checkpoints):
+    seeds: dict[str, list[int]] = {}
+    fast = checkpoints / FAST_FOLDER
+    entries = [(checkpoints, e) for e in read_manifest(checkpoints)]
+    if (fast / "manifest.json").exists():
+        entries += [(fast, e) for e in read_manifest(fast)]
+    for folder, entry in entries:
         algo = ALGOS[entry["algo"]]
-        with open(checkpoints / entry["learning_curve"]) as f:
+        with open(folder / entry["learning_curve"]) as f:
             curves.setdefault(algo, []).append(list(csv_.DictReader(f)))
+        seeds.setdefault(algo, []).append(int(entry["seed"]))
         validation[algo] = entry.get("validation_tier", "nominal")
         trained_s.setdefault(algo, []).append(float(entry.get("wall_s", math.nan)))
     rows = []
@@ -107,15 +153,21 @@ def learning_part(checkpoints: Path, out: Path) -> str:
     ]
     wall_table = markdown(["algorithm", "runs", "training wall s, min", "median", "max"], wall_rows)
     others = shipped_elsewhere()
+    fast = ALGOS["ppo_fast"]
+    fast_runs = list(zip(seeds[fast], curves[fast], strict=True)) if fast in curves else []
     report = (
         f"# Learning curves of the shipped runs\n\n{sum(len(r) for r in curves.values())} runs from "
         f"`agents/sweep.py` (2 jobs at a time on the 2 cores, so the wall times are those of a shared "
-        f"machine); success on the 500 validation episodes of each config's validation tier (seeds "
-        f"2 000 000 + i), next to IBVS current at its registry gain 1 on the same episodes.\n\n{table}\n\n"
+        f"machine, but for the fast config's, one at a time); success on the 500 validation episodes of "
+        f"each config's validation tier (seeds 2 000 000 + i), next to IBVS current at its registry gain 1 on "
+        f"the same episodes.\n\n{table}\n\n"
         f"Training wall time per config (the manifest's `wall_s`: the run's time at its last evaluation, "
-        f"evaluations included):\n\n{wall_table}\n\n{others}\n"
+        f"evaluations included):\n\n{wall_table}\n\n"
+        + (f"{fast_verdict(fast_runs)}\n\n" if fast_runs else "")
+        + f"{others}\n"
     )
     print(report, flush=True)
     write_text(out / "env" / "learning_curve.md", report)
     learning_curves(curves, out / "env" / "plots" / "learning_curve.png")
+    learning_curves(curves, out / "env" / "plots" / "learning_curve_wall.png", against="wall_s")
     return report
