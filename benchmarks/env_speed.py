@@ -22,6 +22,7 @@ Usage: ``.venv/bin/python benchmarks/env_speed.py [--repeats 5] [--envs 1024]``
 from __future__ import annotations
 
 import argparse
+import math
 import time
 from pathlib import Path
 
@@ -195,6 +196,30 @@ def mj_step_ceiling(repeats: int) -> tuple[float, float]:
     return per_s, per_s / round(plant.dt / m.opt.timestep)
 
 
+def physics_ratio(repeats: int, n: int) -> tuple[float, float]:
+    """(env-steps/s of ArmServo-v0's physics mode, n arms, its ratio to the mj_step ceiling), the two
+    measured in turn, one repeat each, ``repeats`` times, the best of each kept: on this shared VM the
+    speed of both drifts by up to 2x within a minute, and measuring them apart let the drift into the
+    ratio."""
+    acts = np.random.default_rng(0).uniform(-0.05, 0.05, (20, n, 6)).astype(np.float32)
+    env = gym.make_vec("ibvs_gym/ArmServo-v0", num_envs=n, vectorization_mode="vector_entry_point")
+    single = gym.make("ibvs_gym/ArmServo-v0")
+    env.reset(seed=0)
+    single.reset(seed=0)
+    env.step(acts[0])
+    plant = single.unwrapped.core.plant
+    m, d = plant.model, plant.datas[0]
+    t_env = t_mj = math.inf
+    for _ in range(repeats):
+        t_env = min(t_env, best(lambda: [env.step(a) for a in acts], 1))
+        t_mj = min(t_mj, best(lambda: mujoco.mj_step(m, d, 1000), 1))
+    env.close()
+    single.close()
+    rate = len(acts) * n / t_env
+    ceiling = 1000 / t_mj / round(plant.dt / m.opt.timestep)
+    return rate, rate / ceiling
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--repeats", type=int, default=5)
@@ -283,6 +308,10 @@ def run(args: argparse.Namespace) -> None:
     for label, rate in (("physics", physics), ("kinematic", kinematic)):
         what = f"ArmServo {label} / mj_step ceiling:"
         print(f"{what:37} {rate / ceiling:6.2f}   ({rate:,.0f} env-steps/s, target >= 3,000)")
+    for arms in (16, 128):
+        rate, ratio = physics_ratio(3 * r, arms)
+        what = f"  measured in turn, {arms} arms:"
+        print(f"{what:37} {ratio:6.2f}   ({rate:,.0f} env-steps/s; target ratio >= 0.8)")
     rendered = speeds["ArmServo-v0, rendered features 64x64: env.step"]
     print(f"rendered features 64x64:              {rendered:,.0f} env-steps/s (target >= 500)")
     print()

@@ -66,6 +66,8 @@ MUTATIONS = [
      "    if -c00 * c01 - c10 * c11 > 0.0:\n", ("tests/test_pnp_kernels.py",), ""),
     ("PnP: Gauss-Newton's rotation Jacobian sign", "ibvs_gym/controllers/pnp_kernels.py", "jac[k, 3] = qy * a2 - qz * a1",
      "jac[k, 3] = qz * a1 - qy * a2", ("tests/test_pnp_kernels.py",), ""),
+    ("arm: a collision reported as a singularity", "ibvs_gym/arm/kernels.py", "    if contacts > 0:\n        return reasons[1]\n",
+     "    if contacts > 0:\n        return reasons[2]\n", ("tests/test_arm.py",), "bit_for_bit"),
     ("2 1/2 D: reference depth from the mean desired depth", "ibvs_gym/controllers/homography_kernels.py",
      "        z_ref = 1.0 / (coef[0] * mx + coef[1] * my + coef[2])\n", "        z_ref = z_star[b].mean()\n",
      ("tests/test_hybrid.py",), ""),

@@ -749,3 +749,54 @@ def test_eye_to_hand_with_a_plate_transform_that_is_not_its_own_inverse(monkeypa
                 break
         ok.append(info["is_success"])
     assert np.mean(ok) >= 0.9, ok
+
+
+def _reference_advance(plant, action):
+    """The physics step written plainly (an independent model of ``ArmPlant._advance_physics``): per row
+    and substep, the positions refreshed, the Jacobian, the damped least squares into the servos' set
+    points, mj_step; then the poses and the events through the plant's own general methods."""
+    from ibvs_gym.arm.ik import refresh_kinematics
+
+    twist = plant._actuate(action)
+    m, per = plant.model, plant._mj_steps // plant.substeps
+    for r, d in enumerate(plant.datas):
+        for _ in range(plant.substeps):
+            refresh_kinematics(m, d)
+            d.ctrl[:] = plant.joint_velocities(d, twist[r])
+            mujoco.mj_step(m, d, per)
+        refresh_kinematics(m, d)
+        plant._poses(r, d)
+        plant.failure[r] = plant._event(d)
+    plant.step_count += 1
+    return True
+
+
+@pytest.mark.parametrize("env_id", ["ibvs_gym/ArmServo-v0", "ibvs_gym/EyeToHand-v0"])
+def test_the_fast_physics_step_gives_the_plain_steps_states_bit_for_bit(env_id):
+    envs = [gym.make_vec(env_id, num_envs=6, vectorization_mode="vector_entry_point") for _ in range(2)]
+    plain = envs[1].unwrapped.core.plant
+    plain.advance = lambda action: _reference_advance(plain, action)
+    rng = np.random.default_rng(5)
+    seen_failure = set()
+    for env in envs:
+        env.reset(seed=11)
+    for _ in range(200):  # the envs reset the rows whose episodes end
+        action = rng.uniform(-1, 1, (6, 6)).astype(np.float32)
+        action[:2] = [0, 0, 0, 0, 0, 1]  # a roll about the optical axis: the wrist's joint limit
+        action[2:4, :3] = [0, 0.3, 1]  # towards the plate
+        action[4:, :] = [0, 1, 0, 0, 0, 0]  # sideways until the arm meets the scene (a collision)
+        out = [env.step(action) for env in envs]
+        (o0, r0, t0, u0, _), (o1, r1, t1, u1, _) = out
+        assert np.array_equal(o0, o1) and np.array_equal(r0, r1)
+        assert np.array_equal(t0, t1) and np.array_equal(u0, u1)
+        p0, p1 = (env.unwrapped.core.plant for env in envs)
+        assert np.array_equal(p0.joint_positions(), p1.joint_positions())
+        assert np.array_equal(p0.failure, p1.failure)
+        seen_failure |= set(p0.failure.tolist())
+    # the event kernel's reasons were exercised: joint limit, singular and (eye in hand) collision
+    from ibvs_gym.arm.plant import COLLISION, JOINT_LIMIT, SINGULAR
+
+    assert {JOINT_LIMIT, SINGULAR} <= seen_failure
+    assert COLLISION in seen_failure or env_id.endswith("EyeToHand-v0")
+    for env in envs:
+        env.close()

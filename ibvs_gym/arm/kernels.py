@@ -96,6 +96,15 @@ def dls_joint_velocities(
 
 
 @njit
+def outside(q: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> bool:
+    """Whether any q[i] (n,) lies below lo[i] or above hi[i] (NaN counts as inside, as numpy's q < lo)."""
+    for i in range(q.shape[0]):
+        if q[i] < lo[i] or q[i] > hi[i]:
+            return True
+    return False
+
+
+@njit
 def site_pose_in(T_inv: np.ndarray, xmat: np.ndarray, xpos: np.ndarray, out: np.ndarray) -> None:
     """out (4, 4) = T_inv [[xmat, xpos], [0, 1]]: a site's world pose (MuJoCo's row-major ``site_xmat``
     (9,) and ``site_xpos`` (3,)) in the frame whose inverse pose is T_inv (4, 4)."""
@@ -105,3 +114,34 @@ def site_pose_in(T_inv: np.ndarray, xmat: np.ndarray, xpos: np.ndarray, out: np.
         out[i, 3] = T_inv[i, 0] * xpos[0] + T_inv[i, 1] * xpos[1] + T_inv[i, 2] * xpos[2] + T_inv[i, 3]
         out[3, i] = 0.0
     out[3, 3] = 1.0
+
+
+@njit
+def end_of_step(
+    T_inv: np.ndarray,
+    cam_xmat: np.ndarray,
+    cam_xpos: np.ndarray,
+    target_xmat: np.ndarray,
+    target_xpos: np.ndarray,
+    T_w_c: np.ndarray,
+    T_w_o: np.ndarray,
+    q: np.ndarray,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    contacts: int,
+    J: np.ndarray,
+    sv: float,
+    reasons: np.ndarray,
+) -> int:
+    """A row's work after its step, in one call: the camera's and target's poses (``site_pose_in`` into
+    T_w_c and T_w_o), then its failure reason, the first that holds of reasons (3,) = (joint limit: q
+    outside [lo, hi]; collision: contacts > 0; singular: ``singular_below(J, sv)``), 0 if none."""
+    site_pose_in(T_inv, cam_xmat, cam_xpos, T_w_c)
+    site_pose_in(T_inv, target_xmat, target_xpos, T_w_o)
+    if outside(q, lo, hi):
+        return reasons[0]
+    if contacts > 0:
+        return reasons[1]
+    if singular_below(J, sv):
+        return reasons[2]
+    return 0

@@ -31,7 +31,7 @@ import numpy as np
 
 from ibvs_gym.arm.detect import RenderedMarkers
 from ibvs_gym.arm.ik import LIMIT_MARGIN, IKFailed, MinkIK, camera_jacobian, refresh_kinematics, solve_ik
-from ibvs_gym.arm.kernels import dls_joint_velocities, singular_below, site_pose_in
+from ibvs_gym.arm.kernels import dls_joint_velocities, end_of_step, outside, singular_below, site_pose_in
 from ibvs_gym.arm.scene import JOINT_SPEED, T_W_FIXED_CAMERA, T_W_O, Scene, make_renderer, mujoco, site_pose
 from ibvs_gym.geometry import relative_poses, se3
 from ibvs_gym.plants import REASONS
@@ -105,6 +105,23 @@ class ArmPlant:
         self.damping = float(damping)
         self.singular_sv = float(singular_sv)
         self.datas = [mujoco.MjData(m) for _ in range(b)]
+        # Each row's arrays that the step reads and writes, as views kept from the start: MjData's arrays
+        # never move, and each attribute access (d.ctrl, d.site_xmat[site]) builds a new view, which
+        # cost more than the numba kernels they feed (``advance``).
+        s_ = scene
+        self._views = [
+            (
+                d,
+                d.ctrl,
+                d.qpos,
+                d.site_xmat[s_.control_site].reshape(3, 3),
+                d.site_xmat[s_.camera_site],
+                d.site_xpos[s_.camera_site],
+                d.site_xmat[s_.target_site],
+                d.site_xpos[s_.target_site],
+            )
+            for d in self.datas
+        ]
         self._scratch = mujoco.MjData(m)  # for inverse kinematics, never a row's
         n = self.object_points.shape[0]
         #: the sensor's measurement (ServoCore calls it when set): the markers detected in the rendered images
@@ -126,6 +143,7 @@ class ArmPlant:
         #: per row, a failure reason of the arm (index in REASONS; 0: none) at the last step
         self.failure = np.zeros(b, dtype=np.int64)
         self._J = np.empty((6, m.nv))
+        self._reasons = np.array([JOINT_LIMIT, COLLISION, SINGULAR], dtype=np.int64)
         self._qdot = np.empty(m.nv)
         self.ik = ik
         self._mink = MinkIK(scene, self.dt / self.substeps, self.damping, 2 * LIMIT_MARGIN) if ik == "mink" else None
@@ -232,6 +250,10 @@ class ArmPlant:
         if not np.isfinite(action).all():
             return False
         twist = self._actuate(action)
+        if self.mode == "physics" and self._mink is None:
+            self._advance_physics(twist)
+            self.step_count += 1
+            return True
         m = self.model
         # The rows step one after the other. Threads over them (MuJoCo releases the GIL in mj_step) were
         # measured slower: 7.8 k -> 6.1 k env-steps/s in physics mode with 2 threads on 64 arms, the
@@ -252,16 +274,64 @@ class ArmPlant:
         self.step_count += 1
         return True
 
+    def _advance_physics(self, twist: np.ndarray) -> None:
+        """``advance``'s physics mode with the damped least squares: the same states as the general loop,
+        bit for bit, with less Python between MuJoCo's calls (which was a third of the step:
+        ``benchmarks/env_speed.py``'s ratio to the mj_step ceiling): the rows' kept views, MuJoCo's
+        functions bound to locals, and the end of a row's step (``_poses`` and ``_event``) in one kernel.
+        The positions are current when a step starts (reset and the end of each step refresh them), so
+        the first substep runs mj_step; the later ones run mj_step1, the part of mj_step before the
+        controls with the positions among it, so that the Jacobian reads them fresh, then mj_step2 with
+        the new controls: the positions are computed once a substep, not twice."""
+        m, J, jac_p, jac_r = self.model, self._J, self._J[:3], self._J[3:]
+        site, damping, per = self.scene.control_site, self.damping, self._mj_steps // self.substeps
+        step, step1, step2, jac_site = mujoco.mj_step, mujoco.mj_step1, mujoco.mj_step2, mujoco.mj_jacSite
+        kinematics, com_pos, collision = mujoco.mj_kinematics, mujoco.mj_comPos, mujoco.mj_collision
+        lo, hi, sv, reasons, later = self._lo, self._hi, self.singular_sv, self._reasons, range(1, self.substeps)
+        for r, (d, ctrl, q, R_site, cam_xmat, cam_xpos, target_xmat, target_xpos) in enumerate(self._views):
+            tw = twist[r]
+            jac_site(m, d, jac_p, jac_r, site)
+            dls_joint_velocities(J, R_site, tw, damping, JOINT_SPEED, ctrl)
+            step(m, d, per)
+            for _ in later:
+                step1(m, d)
+                jac_site(m, d, jac_p, jac_r, site)
+                dls_joint_velocities(J, R_site, tw, damping, JOINT_SPEED, ctrl)
+                step2(m, d)
+                if per > 1:
+                    step(m, d, per - 1)
+            kinematics(m, d)  # mj_step leaves the positions one step old (refresh_kinematics)
+            com_pos(m, d)
+            collision(m, d)
+            jac_site(m, d, jac_p, jac_r, site)
+            self.failure[r] = end_of_step(
+                self._T_start_inv[r],
+                cam_xmat,
+                cam_xpos,
+                target_xmat,
+                target_xpos,
+                self.T_w_c[r],
+                self.T_w_o[r],
+                q,
+                lo,
+                hi,
+                d.ncon,
+                J,
+                sv,
+                reasons,
+            )
+
     def _poses(self, r: int, d: mujoco.MjData) -> None:
         """Row r's camera and target poses in its episode's world (the camera's frame at the start)."""
-        T_inv, s = self._T_start_inv[r], self.scene
-        site_pose_in(T_inv, d.site_xmat[s.camera_site], d.site_xpos[s.camera_site], self.T_w_c[r])
-        site_pose_in(T_inv, d.site_xmat[s.target_site], d.site_xpos[s.target_site], self.T_w_o[r])
+        T_inv = self._T_start_inv[r]
+        _, _, _, _, cam_xmat, cam_xpos, target_xmat, target_xpos = self._views[r]
+        site_pose_in(T_inv, cam_xmat, cam_xpos, self.T_w_c[r])
+        site_pose_in(T_inv, target_xmat, target_xpos, self.T_w_o[r])
 
-    def _event(self, d: mujoco.MjData) -> int:
-        """The arm's failure reason at d's (current) configuration, 0 if none."""
-        q = d.qpos
-        if (q < self._lo).any() or (q > self._hi).any():
+    def _event(self, d: mujoco.MjData, r: int | None = None) -> int:
+        """The arm's failure reason at d's (current) configuration (row r's, when given), 0 if none."""
+        q = d.qpos if r is None else self._views[r][2]
+        if outside(q, self._lo, self._hi):
             return JOINT_LIMIT
         mujoco.mj_collision(self.model, d)
         if d.ncon:
