@@ -156,10 +156,8 @@ def mvtb_loop() -> Callable[[], None]:
     return step
 
 
-#: Why a controller may cost more than 10x plain IBVS's step (issue 11 asks for the reason).
-SLOW_REASONS = {
-    "IBVS QP": "one DAQP quadratic program per camera (a Python loop over the batch)",
-}
+#: Why a controller may cost more than 10x plain IBVS's step (issue 11 asks for the reason); none does today.
+SLOW_REASONS: dict[str, str] = {}
 
 
 def controller_steps(repeats: int, batch: int = 1024) -> list[tuple[str, float]]:

@@ -13,9 +13,10 @@ is plain IBVS's -lambda L^+ e exactly (the unconstrained least squares). A point
 the border than the margin has its bound widened to where it is now (it may not move further out), so
 v = 0 is always feasible and the program always has a solution.
 
-The QP is solved by DAQP (a dual active-set solver in C, Arnström, Bemporad & Axehill, IEEE TAC 2022)
-per camera, with H = L^T L and f = lambda L^T e; the batch is a loop over cameras (the stated reason
-for the cost next to plain IBVS in ``make speed``).
+With H = L^T L and f = lambda L^T e, the programs of a batch are solved in one compiled pass
+(``qp_kernels``: a primal active-set method, equal to DAQP's solutions to 1e-9 in
+``tests/test_qp_kernels.py``); a program it does not finish (H singular, a degenerate working set) goes to
+DAQP (a dual active-set solver in C, Arnström, Bemporad & Axehill, IEEE TAC 2022), one call per camera.
 
 References:
     Chaumette & Hutchinson, "Visual servo control, Part II", IEEE RAM 2007, sec. on optimization-based
@@ -30,6 +31,7 @@ import numpy as np
 
 from ibvs_gym._checks import as_checked_depths, as_float, as_point_pair, check_limit
 from ibvs_gym.camera import PinholeCamera
+from ibvs_gym.controllers import qp_kernels
 from ibvs_gym.controllers.gains import check_constant_gain
 from ibvs_gym.features.points import point_interaction_matrix
 
@@ -106,7 +108,7 @@ class ConstrainedIBVS:
 
         Raises:
             ValueError: on bad shapes, non-finite input, a missing depth, or a point behind the camera.
-            RuntimeError: if DAQP fails on a program (it always has the feasible point v = 0).
+            RuntimeError: if DAQP fails on a program the kernel left to it (each has the feasible point v = 0).
         """
         del t
         pts, star, single = as_point_pair(xy, xy_star)
@@ -118,18 +120,19 @@ class ConstrainedIBVS:
         hi = np.tile(self.bounds[:, 1], n)[None] - s
         lo, hi = np.minimum(lo, 0.0), np.maximum(hi, 0.0)  # a point beyond the margin may not move further out
         box = np.r_[np.full(3, self.max_linear), np.full(3, self.max_angular)]
+        H = np.einsum("bki,bkj->bij", L, L)
+        f = self.gain * np.einsum("bki,bk->bi", L, e)
+        A = self.dt * L_now
         twist = np.empty((b, 6))
-        active = np.zeros(b, dtype=np.int64)
-        for i in range(b):
-            H = L[i].T @ L[i]
-            f = self.gain * (L[i].T @ e[i])
-            A = self.dt * L_now[i]
-            x, _, flag, _ = daqp.solve(H, f, A, np.r_[box, hi[i]], np.r_[-box, lo[i]])
+        status = np.empty(b, dtype=np.int8)
+        qp_kernels.box_qp_into(H, f, A, lo, hi, box, twist, status)
+        for i in np.flatnonzero(status != qp_kernels.OK):  # what the active-set kernel did not finish
+            x, _, flag, _ = daqp.solve(H[i], f[i], A[i], np.r_[box, hi[i]], np.r_[-box, lo[i]])
             if flag not in _SOLVED:
                 raise RuntimeError(f"ConstrainedIBVS: DAQP exit flag {flag} on camera {i}")
             twist[i] = x
-            ds = A @ x
-            active[i] = int(np.sum((ds >= hi[i] - 1e-12) | (ds <= lo[i] + 1e-12)))
+        ds = np.einsum("bkj,bj->bk", A, twist)
+        active = np.sum((ds >= hi - 1e-12) | (ds <= lo + 1e-12), axis=1).astype(np.int64)
         self.error = e[0] if single else e
         self.active = active
         return twist[0] if single else twist
