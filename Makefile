@@ -56,9 +56,11 @@ speed: $(STAMP)
 	$(PY) benchmarks/speed.py
 	$(PY) benchmarks/env_speed.py
 
+# both writers record the commit as it was before the first one edited README.md
 readme-speed: $(STAMP)
-	$(PY) benchmarks/speed.py --readme README.md
-	$(PY) benchmarks/env_speed.py --readme README.md
+	c=$$(git describe --always --dirty --abbrev=12); \
+	IBVS_GYM_COMMIT=$$c $(PY) benchmarks/speed.py --readme README.md && \
+	IBVS_GYM_COMMIT=$$c $(PY) benchmarks/env_speed.py --readme README.md
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache .mypy_cache

@@ -51,7 +51,12 @@ def write_text(path: Path, text: str) -> None:
 def git_commit() -> str:
     """``git describe --always --dirty`` of the checkout this package runs from, or "unknown"; read once
     per process, so that every file a run writes names the commit it started at (an edit or a commit made
-    while a long run goes on must not relabel its later reports)."""
+    while a long run goes on must not relabel its later reports). ``IBVS_GYM_COMMIT``, when set, is that
+    value as a Make recipe read it before its first writer ran (``make readme-speed`` runs two, and the
+    second would otherwise see the first's README edit as a dirty tree)."""
+    pinned = os.environ.get("IBVS_GYM_COMMIT", "").strip()
+    if pinned:
+        return pinned
     try:
         out = subprocess.run(
             ["git", "describe", "--always", "--dirty", "--abbrev=12"],

@@ -53,3 +53,18 @@ def test_a_measuring_script_prints_and_writes_its_block_with_the_commit(tmp_path
     assert f"at commit {git_commit()}" in text and "```\n| a | 1 |\n```" in text and "old" not in text
     with pytest.raises(ValueError, match=r"has no <!-- speed:env --> \.\.\. <!-- /speed:env --> markers"):
         print_and_record(lambda: None, readme, "speed:env")
+
+
+def test_git_commit_takes_the_value_a_make_recipe_pinned(monkeypatch):
+    from ibvs_gym import _io
+
+    _io.git_commit.cache_clear()
+    try:
+        monkeypatch.setenv("IBVS_GYM_COMMIT", "0123456789ab")
+        assert _io.git_commit() == "0123456789ab"
+        _io.git_commit.cache_clear()
+        monkeypatch.delenv("IBVS_GYM_COMMIT")
+        described = _io.git_commit()
+        assert described and described != "0123456789ab"  # git describe again
+    finally:
+        _io.git_commit.cache_clear()
