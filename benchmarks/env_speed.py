@@ -304,14 +304,15 @@ def run(args: argparse.Namespace) -> None:
     for label, rate in photometric_speeds(r):
         print(f"{label}: {rate:,.0f} /s (one camera: render, luminance, Levenberg-Marquardt law)")
     print()
-    physics, kinematic = (speeds[f"ArmServo-v0 {m}, native vector: env-steps"] for m in ("physics", "kinematic"))
-    for label, rate in (("physics", physics), ("kinematic", kinematic)):
-        what = f"ArmServo {label} / mj_step ceiling:"
-        print(f"{what:37} {rate / ceiling:6.2f}   ({rate:,.0f} env-steps/s, target >= 3,000)")
+    kinematic = speeds["ArmServo-v0 kinematic, native vector: env-steps"]
+    # the physics ratio from the two measured in turn (physics_ratio): apart, the VM's slow spells land in
+    # one of them and the ratio has read anywhere from 0.46 to 1.12 for the same code
     for arms in (16, 128):
         rate, ratio = physics_ratio(3 * r, arms)
-        what = f"  measured in turn, {arms} arms:"
-        print(f"{what:37} {ratio:6.2f}   ({rate:,.0f} env-steps/s; target ratio >= 0.8)")
+        what = f"ArmServo physics / mj_step, {arms} arms:"
+        print(f"{what:37} {ratio:6.2f}   ({rate:,.0f} env-steps/s in turn with the ceiling; target ratio >= 0.8)")
+    what = "ArmServo kinematic / mj_step ceiling:"
+    print(f"{what:37} {kinematic / ceiling:6.2f}   ({kinematic:,.0f} env-steps/s, target >= 3,000)")
     rendered = speeds["ArmServo-v0, rendered features 64x64: env.step"]
     print(f"rendered features 64x64:              {rendered:,.0f} env-steps/s (target >= 500)")
     print()
