@@ -61,6 +61,47 @@ def cholesky6(a: np.ndarray, c: np.ndarray) -> bool:
 
 
 @njit
+def cholesky_factor(a: np.ndarray, c: np.ndarray, rel_tol: float) -> bool:
+    """Lower Cholesky factor c of the symmetric a (n, n) (c's upper triangle is not written); False when a
+    pivot is not above rel_tol times a's largest diagonal entry: a is not positive definite to that
+    precision. The small solvers of the batched laws (``pnp_kernels``, ``qp_kernels``) use it."""
+    n = a.shape[0]
+    scale = 0.0
+    for i in range(n):
+        scale = max(scale, abs(a[i, i]))
+    for j in range(n):
+        s = a[j, j]
+        for k in range(j):
+            s -= c[j, k] * c[j, k]
+        if not (s > rel_tol * scale):
+            return False
+        c[j, j] = math.sqrt(s)
+        for i in range(j + 1, n):
+            s = a[i, j]
+            for k in range(j):
+                s -= c[i, k] * c[j, k]
+            c[i, j] = s / c[j, j]
+    return True
+
+
+@njit
+def cholesky_solve(c: np.ndarray, b: np.ndarray, out: np.ndarray) -> None:
+    """out (n,) = (c c^T)^-1 b for the lower Cholesky factor c (n, n): forward, then backward substitution
+    (out may be b itself)."""
+    n = c.shape[0]
+    for i in range(n):
+        s = b[i]
+        for k in range(i):
+            s -= c[i, k] * out[k]
+        out[i] = s / c[i, i]
+    for i in range(n - 1, -1, -1):
+        s = out[i]
+        for k in range(i + 1, n):
+            s -= c[k, i] * out[k]
+        out[i] = s / c[i, i]
+
+
+@njit
 def lstsq_one(l: np.ndarray, e: np.ndarray, damping: float, rcond: float, out: np.ndarray) -> bool:
     """out = L^+ e (damping == 0, singular values below rcond * s_max dropped) or the damped solution.
 
@@ -102,18 +143,7 @@ def lstsq_one(l: np.ndarray, e: np.ndarray, damping: float, rcond: float, out: n
                 inv_trace += col[i] * col[i]
         ok = trace * inv_trace * rcond * rcond < 1.0
     if ok:
-        # forward then backward substitution: C C^T x = rhs
-        y = np.empty(n)
-        for i in range(n):
-            s = rhs[i]
-            for k in range(i):
-                s -= c[i, k] * y[k]
-            y[i] = s / c[i, i]
-        for i in range(n - 1, -1, -1):
-            s = y[i]
-            for k in range(i + 1, n):
-                s -= c[k, i] * out[k]
-            out[i] = s / c[i, i]
+        cholesky_solve(c, rhs, out)  # C C^T x = rhs
         return False
     # Rank-deficient or ill-conditioned: the SVD, as ViSP's vpMatrix::pseudoInverse does.
     if damping > 0.0:

@@ -29,6 +29,7 @@ import numpy as np
 
 from ibvs_gym._numba import njit
 from ibvs_gym.controllers.homography_kernels import four_point_homography
+from ibvs_gym.controllers.kernels import cholesky_factor, cholesky_solve
 from ibvs_gym.geometry.kernels import exp_coefficients, rodrigues
 
 #: Gauss-Newton stops after this many iterations, or once a step's predicted decrease of the error is
@@ -207,35 +208,12 @@ def _translation(uv: np.ndarray, xy: np.ndarray, r: np.ndarray, t: np.ndarray) -
 
 @njit
 def _solve_spd(a: np.ndarray, b: np.ndarray, out: np.ndarray) -> bool:
-    """out = a^-1 b for a symmetric positive definite a (n, n), by Cholesky in place of a copy; False when
-    a is not positive definite to working precision."""
-    n = a.shape[0]
-    c = a.copy()
-    scale = 0.0
-    for i in range(n):
-        scale = max(scale, abs(c[i, i]))
-    for j in range(n):
-        s = c[j, j]
-        for k in range(j):
-            s -= c[j, k] * c[j, k]
-        if not (s > 1e-14 * scale):
-            return False
-        c[j, j] = math.sqrt(s)
-        for i in range(j + 1, n):
-            s = c[i, j]
-            for k in range(j):
-                s -= c[i, k] * c[j, k]
-            c[i, j] = s / c[j, j]
-    for i in range(n):  # L y = b
-        s = b[i]
-        for k in range(i):
-            s -= c[i, k] * out[k]
-        out[i] = s / c[i, i]
-    for i in range(n - 1, -1, -1):  # L^T x = y
-        s = out[i]
-        for k in range(i + 1, n):
-            s -= c[k, i] * out[k]
-        out[i] = s / c[i, i]
+    """out = a^-1 b for a symmetric positive definite a (n, n), by Cholesky; False when a is not positive
+    definite to working precision."""
+    c = np.empty_like(a)
+    if not cholesky_factor(a, c, 1e-14):
+        return False
+    cholesky_solve(c, b, out)
     return True
 
 

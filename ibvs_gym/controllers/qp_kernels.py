@@ -22,6 +22,7 @@ import math
 import numpy as np
 
 from ibvs_gym._numba import njit
+from ibvs_gym.controllers.kernels import cholesky_factor, cholesky_solve
 
 #: status codes of ``box_qp_into`` per program
 OK = 0
@@ -38,39 +39,20 @@ TOL = 1e-12
 
 @njit
 def _cholesky_inverse(h: np.ndarray, out: np.ndarray) -> bool:
-    """out (6, 6) = h^-1 of a symmetric positive definite h, by Cholesky; False when h is not positive
-    definite to working precision."""
+    """out (n, n) = h^-1 of a symmetric positive definite h, by Cholesky, column by column; False when h is
+    not positive definite to working precision."""
     n = h.shape[0]
-    c = np.zeros((n, n))
-    scale = 0.0
-    for i in range(n):
-        scale = max(scale, abs(h[i, i]))
+    c = np.empty((n, n))
+    if not cholesky_factor(h, c, 1e-13):
+        return False
+    unit = np.empty(n)
+    col = np.empty(n)
     for j in range(n):
-        s = h[j, j]
-        for k in range(j):
-            s -= c[j, k] * c[j, k]
-        if not (s > 1e-13 * scale):
-            return False
-        c[j, j] = math.sqrt(s)
-        for i in range(j + 1, n):
-            s = h[i, j]
-            for k in range(j):
-                s -= c[i, k] * c[j, k]
-            c[i, j] = s / c[j, j]
-    for col in range(n):  # solve L L^T out[:, col] = e_col
-        y = np.zeros(n)
+        unit[:] = 0.0
+        unit[j] = 1.0
+        cholesky_solve(c, unit, col)
         for i in range(n):
-            s = 1.0 if i == col else 0.0
-            for k in range(i):
-                s -= c[i, k] * y[k]
-            y[i] = s / c[i, i]
-        for i in range(n - 1, -1, -1):
-            s = y[i]
-            for k in range(i + 1, n):
-                s -= c[k, i] * y[k]
-            y[i] = s / c[i, i]
-        for i in range(n):
-            out[i, col] = y[i]
+            out[i, j] = col[i]
     return True
 
 
