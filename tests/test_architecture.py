@@ -7,7 +7,7 @@ import pytest
 
 PACKAGE = Path(__file__).resolve().parent.parent / "ibvs_gym"
 #: the top-level private modules that every layer may import (shared internals)
-SHARED = {"ibvs_gym._checks", "ibvs_gym._numba", "ibvs_gym._io"}
+SHARED = {"ibvs_gym._checks", "ibvs_gym._numba", "ibvs_gym._io", "ibvs_gym._ray"}
 MATH_LAYERS = ("geometry", "features", "controllers", "camera.py", "_checks.py", "_numba.py")
 
 
@@ -154,7 +154,7 @@ def test_the_cycle_check_sees_a_cycle():
 #: The floors, from the bottom: a module may import its own floor's and the floors below, never above.
 #: (The package's ``__init__`` is the entry, above them all: its ``load_policy`` reaches ``rl``.)
 FLOORS = (
-    ("_checks", "_numba", "_io"),
+    ("_checks", "_numba", "_io", "_ray"),
     ("geometry",),
     ("camera",),
     ("features",),

@@ -25,6 +25,8 @@ from collections.abc import Callable, Sequence
 from concurrent.futures import Future, ProcessPoolExecutor, as_completed
 from typing import Any
 
+from ibvs_gym._ray import connect
+
 
 def _init_worker() -> None:
     """Each worker as the main process is set up: one torch thread (the batches are small, and the cores
@@ -126,16 +128,8 @@ class Runner:
             bar.close()
 
     def _connect_ray(self) -> None:
-        import ray
-
         if not self._ray:
-            local = self.address == "local"
-            ray.init(
-                address=None if local else self.address,
-                num_cpus=self.workers if local else None,
-                include_dashboard=False,
-                log_to_driver=False,
-            )
+            connect(self.address, self.workers, log_to_driver=False)
             self._ray = True
 
     def _ray_map(

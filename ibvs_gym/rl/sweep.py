@@ -299,12 +299,9 @@ def _ray(
 ) -> None:
     import ray
 
-    ray.init(
-        address=None if address == "local" else address,
-        num_cpus=workers if address == "local" else None,
-        include_dashboard=False,
-        ignore_reinit_error=True,
-    )
+    from ibvs_gym._ray import connect
+
+    connect(address, workers)
     task = ray.remote(num_cpus=1)(run_job)
     pending: dict[Any, int] = {}
     try:
