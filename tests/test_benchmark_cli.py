@@ -344,3 +344,10 @@ def test_the_learning_part_reports_the_shipped_fast_runs_against_wall_time(tmp_p
     assert "| PPO fast config " in report and "Target: every run at >= 95 %" in report
     for name in ("learning_curve.png", "learning_curve_wall.png"):
         assert (tmp_path / "env" / "plots" / name).stat().st_size > 10_000
+
+
+def test_make_tune_features_tunes_every_env_of_the_features_part():
+    from ibvs_gym.benchmark.features import FEATURE_ENVS
+
+    line = next(x for x in (ROOT / "Makefile").read_text().splitlines() if x.startswith("FEATURE_ENVS ="))
+    assert sorted(f"ibvs_gym/{e}" for e in line.split("=", 1)[1].split()) == sorted(FEATURE_ENVS)
