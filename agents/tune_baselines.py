@@ -18,7 +18,7 @@ import sys
 import time
 
 from ibvs_gym import tuning
-from ibvs_gym._io import git_commit, write_text
+from ibvs_gym._io import git_commit, loaded_sources, write_text
 from ibvs_gym.baselines import PARTS, benchmarked, tuned_path
 from ibvs_gym.envs import TIERS
 from ibvs_gym.tuning import tune
@@ -73,7 +73,7 @@ def main(argv: list[str] | None = None) -> int:
         results[label] = tune(tier, names, episodes=episodes, env_id=args.env, env_kwargs=env_kwargs,
                               part=args.part, progress=lambda m: print(m, file=sys.stderr, flush=True))  # fmt: skip
     command = "agents/tune_baselines.py " + " ".join(argv if argv is not None else sys.argv[1:])
-    table = tuning.table(results, episodes, args.env, command, commit)
+    table = tuning.table(results, episodes, args.env, command, commit, depends_on=loaded_sources())
     lines = [
         "| tier | baseline | tuned gain | success % | mean steps | grid (gain: success %) |",
         "|---|---|---|---|---|---|",

@@ -12,6 +12,7 @@ import os
 import re
 import shutil
 import subprocess
+import sys
 import tempfile
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -92,6 +93,19 @@ def changed_since(commit: object, paths: tuple[str, ...]) -> list[str] | None:
     except (OSError, subprocess.CalledProcessError):
         return None
     return out.stdout.split()
+
+
+def loaded_sources() -> list[str]:
+    """The package's source files loaded in this process so far, relative to the checkout
+    (``ibvs_gym/controllers/ibvs.py`` ...): after a tuning run, what its results can depend on (a tuned
+    table records them, and ``changed_since`` on them tells when it is stale)."""
+    package = Path(__file__).resolve().parent
+    out = set()
+    for name, module in list(sys.modules.items()):
+        path = getattr(module, "__file__", None) if name.split(".")[0] == "ibvs_gym" else None
+        if path and Path(path).resolve().is_relative_to(package):
+            out.add(Path(path).resolve().relative_to(package.parent).as_posix())
+    return sorted(out)
 
 
 def resolve_inside(folder: Path, name: object, what: str) -> Path:

@@ -462,9 +462,10 @@ def tuned_score(name: str, tier: str, env_id: str | None = None) -> dict[str, An
 
 
 def table_provenance(env_id: str | None = None, part: str = "env") -> dict[str, Any]:
-    """The tuned table's provenance: {"commit", "command", "episodes", "seed"}."""
+    """The tuned table's provenance: {"commit", "command", "episodes", "seed", "depends_on"} (the last
+    None for a table written before tables recorded the sources they depend on)."""
     table = _tuned_table(tuned_path(env_id, part))
-    return {k: table.get(k) for k in ("commit", "command", "episodes", "seed")}
+    return {k: table.get(k) for k in ("commit", "command", "episodes", "seed", "depends_on")}
 
 
 def tuned_policy(name: str, env: Any, tier: str, env_id: str | None = None) -> Any:

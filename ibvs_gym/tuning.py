@@ -164,10 +164,18 @@ def preference(row: dict[str, Any]) -> tuple[float, float, float]:
     return row["success"], -row["steps_mean"], -(gain["gain_at_zero"] if isinstance(gain, dict) else gain)
 
 
-def table(results: dict[str, dict[str, Any]], episodes: int, env_id: str | None, command: str, commit: str) -> dict:
+def table(
+    results: dict[str, dict[str, Any]],
+    episodes: int,
+    env_id: str | None,
+    command: str,
+    commit: str,
+    depends_on: list[str] | None = None,
+) -> dict:
     """The tuned-baselines table (``ibvs_gym/data/tuned_baselines*.json``) of ``tune``'s results per tier,
-    with its provenance: what ``baselines.tuned_gain`` reads."""
-    return {
+    with its provenance: what ``baselines.tuned_gain`` reads. ``depends_on``: the package's source files
+    the tuning loaded (``_io.loaded_sources``), whose changes since ``commit`` make the table stale."""
+    out = {
         "commit": commit,
         "command": command,
         "env": env_id or "ibvs_gym/PointServo-v0",
@@ -177,3 +185,6 @@ def table(results: dict[str, dict[str, Any]], episodes: int, env_id: str | None,
         "grids": GRIDS,
         "tiers": results,
     }
+    if depends_on is not None:
+        out["depends_on"] = list(depends_on)
+    return out

@@ -351,3 +351,52 @@ def test_make_tune_features_tunes_every_env_of_the_features_part():
 
     line = next(x for x in (ROOT / "Makefile").read_text().splitlines() if x.startswith("FEATURE_ENVS ="))
     assert sorted(f"ibvs_gym/{e}" for e in line.split("=", 1)[1].split()) == sorted(FEATURE_ENVS)
+
+
+def test_a_tuned_table_is_stale_only_when_a_source_it_loaded_changed(tmp_path, monkeypatch):
+    """A table that lists its sources (``depends_on``) is judged on them alone. At the parent P of the last
+    commit that changed ibvs_gym/tuning.py, TUNING_INPUTS has changed since (stale without the list) while
+    a source untouched since P leaves a table that lists only it fresh; at the first commit it is stale."""
+    from ibvs_gym import baselines
+    from ibvs_gym._io import changed_since
+
+    def git(*args):
+        return subprocess.run(["git", *args], cwd=ROOT, capture_output=True, text=True, check=True).stdout
+
+    last = git("log", "-1", "--format=%H", "--", "ibvs_gym/tuning.py").strip()
+    parent = git("rev-parse", "--short=12", f"{last}^").strip()
+    first = git("rev-list", "--max-parents=0", "HEAD").split()[0][:12]
+    untouched = next(
+        f"ibvs_gym/features/{p.name}"
+        for p in sorted((ROOT / "ibvs_gym" / "features").glob("*.py"))
+        if changed_since(parent, (f"ibvs_gym/features/{p.name}",)) == []
+        and changed_since(first, (f"ibvs_gym/features/{p.name}",))
+    )
+    monkeypatch.setattr(baselines, "TUNED_PATH", tmp_path / "tuned_baselines.json")
+    env_id = "ibvs_gym/LineServo-v0"
+    path = baselines.tuned_path(env_id, "features")
+    for commit, deps, stale in ((parent, [untouched], False), (parent, None, True), (first, [untouched], True)):
+        table = {"commit": commit, "command": "c", "episodes": 10, "seed": 0, "tiers": {}}
+        path.write_text(json.dumps(table if deps is None else {**table, "depends_on": deps}))
+        baselines._tuned_table.cache_clear()
+        assert ("**stale**" in features.table_note(env_id)) is stale, (commit, deps)
+    baselines._tuned_table.cache_clear()
+
+
+def test_tune_baselines_records_the_sources_its_run_loaded(tmp_path):
+    """In a fresh process: the line env's and the tuning's own sources are listed, the arm's plant (which no
+    feature env loads) is not; every listed file exists."""
+    script = (
+        "import sys, runpy; from pathlib import Path; import ibvs_gym.baselines as b; "
+        f"b.TUNED_PATH = Path({str(tmp_path / 'tuned_baselines.json')!r}); "
+        "sys.argv = ['tune_baselines.py', '--part', 'features', '--env', 'ibvs_gym/LineServo-v0', "
+        "'--tiers', 'nominal', '--baselines', 'line IBVS current', '--episodes', '10']; "
+        "runpy.run_path('agents/tune_baselines.py', run_name='__main__')"
+    )
+    proc = subprocess.run([sys.executable, "-c", script], cwd=ROOT, capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    table = json.loads((tmp_path / "tuned_baselines_LineServo-v0.json").read_text())
+    deps = table["depends_on"]
+    assert deps == sorted(deps) and all((ROOT / d).is_file() for d in deps)
+    assert {"ibvs_gym/envs/line_servo.py", "ibvs_gym/tuning.py", "ibvs_gym/features/lines.py"} <= set(deps)
+    assert "ibvs_gym/arm/plant.py" not in deps

@@ -45,7 +45,8 @@ FEATURE_ENVS: dict[str, tuple[str | tuple[str, dict], ...]] = {
 FEATURE_TUNING_EPISODES = 100
 
 
-#: What a tuned table's choice depends on: where a change makes the table stale (``_io.changed_since``).
+#: What a tuned table's choice depends on when the table does not list its sources (``depends_on``, written by
+#: ``agents/tune_baselines.py``): where a change makes the table stale (``_io.changed_since``).
 TUNING_INPUTS = ("ibvs_gym/controllers", "ibvs_gym/features", "ibvs_gym/envs", "ibvs_gym/policies",
                  "ibvs_gym/plants", "ibvs_gym/sim", "ibvs_gym/geometry", "ibvs_gym/camera.py", "ibvs_gym/arm",
                  "ibvs_gym/baselines.py", "ibvs_gym/tuning.py", "ibvs_gym/evaluation.py")  # fmt: skip
@@ -71,7 +72,9 @@ def table_note(env_id: str) -> str:
         return f"- {env_id[9:]}: no tuned table (`agents/tune_baselines.py --part features --env {env_id}`): untuned."
     p = table_provenance(env_id, "features")
     note = f"- {env_id[9:]}: `{p['command']}` at commit {p['commit']}, {p['episodes']} episodes (seeds {p['seed']} + i)"
-    changed = changed_since(p["commit"], TUNING_INPUTS)
+    # the sources the tuning run loaded, as its table recorded them; an older table: the whole of TUNING_INPUTS
+    deps = p.get("depends_on")
+    changed = changed_since(p["commit"], tuple(deps) if isinstance(deps, list) and deps else TUNING_INPUTS)
     if changed:
         note += (f"; **stale**: {len(changed)} files it depends on changed since ({', '.join(changed[:3])}"
                  f"{', ...' if len(changed) > 3 else ''}): re-run it")  # fmt: skip
