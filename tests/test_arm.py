@@ -771,9 +771,17 @@ def _reference_advance(plant, action):
     return True
 
 
+@pytest.mark.parametrize("direct", [True, False], ids=["mujoco_direct", "bindings"])
 @pytest.mark.parametrize("env_id", ["ibvs_gym/ArmServo-v0", "ibvs_gym/EyeToHand-v0"])
-def test_the_fast_physics_step_gives_the_plain_steps_states_bit_for_bit(env_id):
+def test_the_fast_physics_step_gives_the_plain_steps_states_bit_for_bit(env_id, direct):
+    """Both paths of ``ArmPlant._advance_physics``: MuJoCo's C library called from one compiled loop
+    (``arm.mujoco_direct``, which must be available here: the mujoco wheel ships the library), and the
+    bindings."""
+    from ibvs_gym.arm import mujoco_direct
+
+    assert mujoco_direct.available()
     envs = [gym.make_vec(env_id, num_envs=6, vectorization_mode="vector_entry_point") for _ in range(2)]
+    envs[0].unwrapped.core.plant.direct = direct
     plain = envs[1].unwrapped.core.plant
     plain.advance = lambda action: _reference_advance(plain, action)
     rng = np.random.default_rng(5)
@@ -800,3 +808,26 @@ def test_the_fast_physics_step_gives_the_plain_steps_states_bit_for_bit(env_id):
     assert COLLISION in seen_failure or env_id.endswith("EyeToHand-v0")
     for env in envs:
         env.close()
+
+
+def test_the_arm_steps_use_a_sliver_of_mujocos_arena():
+    """The margin ``arm.mujoco_direct`` relies on (an arena overflow is a MuJoCo error, which a direct call
+    cannot turn into an exception): under joint limits, singular poses and collisions, the most any step
+    used stays under 1 % of the arena."""
+    env = gym.make_vec("ibvs_gym/ArmServo-v0", num_envs=12, vectorization_mode="vector_entry_point")
+    env.reset(seed=11)
+    plant = env.unwrapped.core.plant
+    pushes = np.repeat(np.eye(6, dtype=np.float32), 2, axis=0) * np.tile([1, -1], 6)[:, None]
+    from ibvs_gym.arm.plant import COLLISION, JOINT_LIMIT
+
+    rng = np.random.default_rng(0)
+    seen = set()
+    for t in range(300):
+        action = pushes.copy() if t % 2 else rng.uniform(-1, 1, (12, 6)).astype(np.float32)
+        action[:2] = [0, 0, 0, 0, 0, 1]  # a roll about the optical axis: the wrist's joint limit
+        env.step(action)
+        seen |= set(plant.failure.tolist())
+    assert {JOINT_LIMIT, COLLISION} <= seen
+    used = max(max(d.maxuse_arena, d.maxuse_stack) for d in plant.datas)
+    assert 0 < used < 0.01 * plant.datas[0].narena
+    env.close()

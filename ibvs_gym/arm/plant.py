@@ -29,6 +29,7 @@ from collections.abc import Callable
 
 import numpy as np
 
+from ibvs_gym.arm import mujoco_direct
 from ibvs_gym.arm.detect import RenderedMarkers
 from ibvs_gym.arm.ik import LIMIT_MARGIN, IKFailed, MinkIK, camera_jacobian, refresh_kinematics, solve_ik
 from ibvs_gym.arm.kernels import dls_joint_velocities, end_of_step, outside, singular_below, site_pose_in
@@ -122,6 +123,17 @@ class ArmPlant:
             )
             for d in self.datas
         ]
+        #: physics mode: the substeps through mujoco_direct (one compiled call) when it is available;
+        #: False: through the bindings (the same states)
+        self.direct = True
+        self._addresses = tuple(
+            np.array(a, dtype=np.uint64)
+            for a in (
+                [d._address for d in self.datas],
+                [v[1].ctypes.data for v in self._views],
+                [v[3].ctypes.data for v in self._views],
+            )
+        )
         self._scratch = mujoco.MjData(m)  # for inverse kinematics, never a row's
         n = self.object_points.shape[0]
         #: the sensor's measurement (ServoCore calls it when set): the markers detected in the rendered images
@@ -288,18 +300,25 @@ class ArmPlant:
         step, step1, step2, jac_site = mujoco.mj_step, mujoco.mj_step1, mujoco.mj_step2, mujoco.mj_jacSite
         kinematics, com_pos, collision = mujoco.mj_kinematics, mujoco.mj_comPos, mujoco.mj_collision
         lo, hi, sv, reasons, later = self._lo, self._hi, self.singular_sv, self._reasons, range(1, self.substeps)
+        direct = self.direct and mujoco_direct.available()
+        if direct:  # every row's substeps in one compiled call (mujoco_direct), the same operations
+            mujoco_direct.physics_substeps(
+                m._address, *self._addresses, np.ascontiguousarray(twist), damping, JOINT_SPEED, per, self.substeps,
+                site, J,
+            )  # fmt: skip
         for r, (d, ctrl, q, R_site, cam_xmat, cam_xpos, target_xmat, target_xpos) in enumerate(self._views):
-            tw = twist[r]
-            jac_site(m, d, jac_p, jac_r, site)
-            dls_joint_velocities(J, R_site, tw, damping, JOINT_SPEED, ctrl)
-            step(m, d, per)
-            for _ in later:
-                step1(m, d)
+            if not direct:
+                tw = twist[r]
                 jac_site(m, d, jac_p, jac_r, site)
                 dls_joint_velocities(J, R_site, tw, damping, JOINT_SPEED, ctrl)
-                step2(m, d)
-                if per > 1:
-                    step(m, d, per - 1)
+                step(m, d, per)
+                for _ in later:
+                    step1(m, d)
+                    jac_site(m, d, jac_p, jac_r, site)
+                    dls_joint_velocities(J, R_site, tw, damping, JOINT_SPEED, ctrl)
+                    step2(m, d)
+                    if per > 1:
+                        step(m, d, per - 1)
             kinematics(m, d)  # mj_step leaves the positions one step old (refresh_kinematics)
             com_pos(m, d)
             collision(m, d)

@@ -1,0 +1,107 @@
+"""The physics substeps of every arm in one compiled call to MuJoCo's C library, without the Python
+bindings between the calls (``ArmPlant._advance_physics``).
+
+Why by hand: a physics step of one arm is about 18 calls through the bindings (mj_step1, mj_jacSite, the
+damped least squares, mj_step2, mj_step per substep), and each costs about a microsecond of Python around
+MuJoCo's work; ``benchmarks/env_speed.py`` measured the step at 0.76-0.79 of the raw mj_step ceiling with
+them, 0.85 without (the same states, bit for bit: ``tests/test_arm.py``). The functions come from the
+``libmujoco`` the bindings load (the same library, so the same error and warning handlers), called with
+the addresses of the bindings' ``MjModel`` and ``MjData`` (their ``_address``) and of their arrays.
+
+What it gives up: the bindings turn a MuJoCo error into a Python exception by a jump set around each call
+they make, which a call from here does not have, so an error inside would end the process. MuJoCo raises
+errors on bad models and on arena overflow, not on a step of a valid one: the arm's model is checked when
+it loads, and its steps use about 1 kB of its 13 MB arena (``tests/test_arm.py`` holds the margin under
+collisions and joint limits). ``available()`` is False, and the plant takes the bindings' path, when the
+library cannot be found.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import glob
+import os
+
+import numba as nb
+import numpy as np
+
+from ibvs_gym.arm.kernels import dls_joint_velocities
+from ibvs_gym.arm.scene import mujoco
+
+_U = ctypes.c_size_t
+
+
+def _library() -> tuple[ctypes.CDLL, ctypes.CDLL] | None:
+    """(libmujoco as the bindings load it, the C library for memcpy), or None."""
+    found = sorted(glob.glob(os.path.join(os.path.dirname(mujoco.__file__), "libmujoco.so*")))
+    if not found:
+        return None
+    try:
+        return ctypes.CDLL(found[0]), ctypes.CDLL(None)
+    except OSError:
+        return None
+
+
+def _bind(lib: ctypes.CDLL, name: str, args: list, restype: object = None) -> ctypes._CFuncPtr:  # type: ignore[name-defined]
+    f = getattr(lib, name)
+    f.argtypes, f.restype = args, restype
+    return f
+
+
+_LIBS = _library()
+if _LIBS is not None:
+    _mj, _c = _LIBS
+    mj_step = _bind(_mj, "mj_step", [_U, _U])
+    mj_step1 = _bind(_mj, "mj_step1", [_U, _U])
+    mj_step2 = _bind(_mj, "mj_step2", [_U, _U])
+    mj_jac_site = _bind(_mj, "mj_jacSite", [_U, _U, _U, _U, ctypes.c_int])
+    memcpy = _bind(_c, "memcpy", [_U, _U, _U], _U)
+
+
+def available() -> bool:
+    """Whether the direct calls can be made (libmujoco found next to the bindings)."""
+    return _LIBS is not None
+
+
+if _LIBS is not None:
+    # not the package's njit: ctypes functions are globals the cache cannot key on, and the GIL is kept
+    # (a MuJoCo warning handler may call into Python)
+    @nb.njit(cache=False, nogil=False, error_model="numpy")
+    def physics_substeps(
+        model: int,
+        datas: np.ndarray,
+        ctrls: np.ndarray,
+        site_xmats: np.ndarray,
+        twist: np.ndarray,
+        damping: float,
+        speed: float,
+        per: int,
+        substeps: int,
+        site: int,
+        J: np.ndarray,
+    ) -> None:
+        """Each row's substeps (``ArmPlant._advance_physics``): the first at the positions the last step
+        left (mj_step), the later ones mj_step1, the Jacobian and the controls, then mj_step2 and the
+        rest of the substep's steps. datas, ctrls, site_xmats: (B,) addresses of each row's MjData, its
+        ``ctrl`` (nv,) and its control site's ``site_xmat`` (9,); twist (B, 6); J (6, nv) a buffer."""
+        nv = J.shape[1]
+        R = np.empty((3, 3))
+        qdot = np.empty(nv)
+        jac_p = J.ctypes.data
+        jac_r = jac_p + 3 * nv * 8
+        for r in range(datas.shape[0]):
+            d = datas[r]
+            for k in range(substeps):
+                if k:
+                    mj_step1(model, d)
+                mj_jac_site(model, d, jac_p, jac_r, site)
+                memcpy(R.ctypes.data, site_xmats[r], 72)
+                dls_joint_velocities(J, R, twist[r], damping, speed, qdot)
+                memcpy(ctrls[r], qdot.ctypes.data, nv * 8)
+                if k:
+                    mj_step2(model, d)
+                    for _ in range(per - 1):
+                        mj_step(model, d)
+                else:
+                    for _ in range(per):
+                        mj_step(model, d)
