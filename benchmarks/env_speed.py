@@ -237,6 +237,9 @@ def main() -> None:
 def run(args: argparse.Namespace) -> None:
     """Measure and print (see the module docstring)."""
     n, r = args.envs, args.repeats
+    # first, in a process that holds nothing else yet: measured after the other cases (their thousands of
+    # envs alive), the same code read 0.72-0.78 where it reads 0.82-0.83 alone
+    physics = {arms: physics_ratio(3 * r, arms) for arms in (16, 128)}
     rng = np.random.default_rng(0)
 
     env = gym.make("ibvs_gym/PointServo-v0")
@@ -307,8 +310,7 @@ def run(args: argparse.Namespace) -> None:
     kinematic = speeds["ArmServo-v0 kinematic, native vector: env-steps"]
     # the physics ratio from the two measured in turn (physics_ratio): apart, the VM's slow spells land in
     # one of them and the ratio has read anywhere from 0.46 to 1.12 for the same code
-    for arms in (16, 128):
-        rate, ratio = physics_ratio(3 * r, arms)
+    for arms, (rate, ratio) in physics.items():
         what = f"ArmServo physics / mj_step, {arms} arms:"
         print(f"{what:37} {ratio:6.2f}   ({rate:,.0f} env-steps/s in turn with the ceiling; target ratio >= 0.8)")
     what = "ArmServo kinematic / mj_step ceiling:"
