@@ -3,8 +3,8 @@ bindings between the calls (``ArmPlant._advance_physics``).
 
 Why by hand: a physics step of one arm is about 18 calls through the bindings (mj_step1, mj_jacSite, the
 damped least squares, mj_step2, mj_step per substep), and each costs about a microsecond of Python around
-MuJoCo's work; ``benchmarks/env_speed.py`` measured the step at 0.76-0.79 of the raw mj_step ceiling with
-them, 0.85 without (the same states, bit for bit: ``tests/test_arm.py``). The functions come from the
+MuJoCo's work; ``benchmarks/env_speed.py`` measured the step at 0.77 of the raw mj_step ceiling through
+them, 0.81-0.84 from here (the same states, bit for bit: ``tests/test_arm.py``). The functions come from the
 ``libmujoco`` the bindings load (the same library, so the same error and warning handlers), called with
 the addresses of the bindings' ``MjModel`` and ``MjData`` (their ``_address``) and of their arrays.
 
