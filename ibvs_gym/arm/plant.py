@@ -109,17 +109,16 @@ class ArmPlant:
         # Each row's arrays that the step reads and writes, as views kept from the start: MjData's arrays
         # never move, and each attribute access (d.ctrl, d.site_xmat[site]) builds a new view, which
         # cost more than the numba kernels they feed (``advance``).
-        s_ = scene
         self._views = [
             (
                 d,
                 d.ctrl,
                 d.qpos,
-                d.site_xmat[s_.control_site].reshape(3, 3),
-                d.site_xmat[s_.camera_site],
-                d.site_xpos[s_.camera_site],
-                d.site_xmat[s_.target_site],
-                d.site_xpos[s_.target_site],
+                d.site_xmat[scene.control_site].reshape(3, 3),
+                d.site_xmat[scene.camera_site],
+                d.site_xpos[scene.camera_site],
+                d.site_xmat[scene.target_site],
+                d.site_xpos[scene.target_site],
             )
             for d in self.datas
         ]
@@ -294,11 +293,13 @@ class ArmPlant:
         The positions are current when a step starts (reset and the end of each step refresh them), so
         the first substep runs mj_step; the later ones run mj_step1, the part of mj_step before the
         controls with the positions among it, so that the Jacobian reads them fresh, then mj_step2 with
-        the new controls: the positions are computed once a substep, not twice."""
+        the new controls: the positions are computed once a substep, not twice. With ``direct`` (and
+        ``mujoco_direct`` available) those substeps run for every row in one compiled call; the bindings'
+        loop below is the same operations."""
         m, J, jac_p, jac_r = self.model, self._J, self._J[:3], self._J[3:]
         site, damping, per = self.scene.control_site, self.damping, self._mj_steps // self.substeps
         step, step1, step2, jac_site = mujoco.mj_step, mujoco.mj_step1, mujoco.mj_step2, mujoco.mj_jacSite
-        kinematics, com_pos, collision = mujoco.mj_kinematics, mujoco.mj_comPos, mujoco.mj_collision
+        collision = mujoco.mj_collision
         lo, hi, sv, reasons, later = self._lo, self._hi, self.singular_sv, self._reasons, range(1, self.substeps)
         direct = self.direct and mujoco_direct.available()
         if direct:  # every row's substeps in one compiled call (mujoco_direct), the same operations
@@ -319,8 +320,7 @@ class ArmPlant:
                     step2(m, d)
                     if per > 1:
                         step(m, d, per - 1)
-            kinematics(m, d)  # mj_step leaves the positions one step old (refresh_kinematics)
-            com_pos(m, d)
+            refresh_kinematics(m, d)  # mj_step leaves the positions one step old
             collision(m, d)
             jac_site(m, d, jac_p, jac_r, site)
             self.failure[r] = end_of_step(
@@ -347,10 +347,9 @@ class ArmPlant:
         site_pose_in(T_inv, cam_xmat, cam_xpos, self.T_w_c[r])
         site_pose_in(T_inv, target_xmat, target_xpos, self.T_w_o[r])
 
-    def _event(self, d: mujoco.MjData, r: int | None = None) -> int:
-        """The arm's failure reason at d's (current) configuration (row r's, when given), 0 if none."""
-        q = d.qpos if r is None else self._views[r][2]
-        if outside(q, self._lo, self._hi):
+    def _event(self, d: mujoco.MjData) -> int:
+        """The arm's failure reason at d's (current) configuration, 0 if none."""
+        if outside(d.qpos, self._lo, self._hi):
             return JOINT_LIMIT
         mujoco.mj_collision(self.model, d)
         if d.ncon:

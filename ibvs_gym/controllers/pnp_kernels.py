@@ -201,9 +201,7 @@ def _translation(uv: np.ndarray, xy: np.ndarray, r: np.ndarray, t: np.ndarray) -
         rhs[1] += by
         rhs[2] -= x * bx + y * by
     m[2, 0], m[2, 1] = m[0, 2], m[1, 2]
-    if not _solve_spd(m, rhs, t):
-        return False
-    return True
+    return _solve_spd(m, rhs, t)
 
 
 @njit
