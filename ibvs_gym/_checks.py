@@ -212,6 +212,15 @@ def as_read_only(value: object, name: str) -> np.ndarray:
     return as_array(value, name)
 
 
+def as_kernel_input(a: np.ndarray) -> np.ndarray:
+    """``a`` as a compiled kernel best takes it: C-contiguous and writable (a copy only when it is neither).
+    numba compiles one specialization per layout and per read-only flag, and a broadcast view is read-only:
+    without this, the same kernel compiles twice (a whole 2 1/2 D law's worth of seconds on a fresh clone)."""
+    if a.flags.c_contiguous and a.flags.writeable and a.dtype == _FLOAT64:
+        return a
+    return np.array(a, dtype=np.float64, order="C")
+
+
 def as_array(value: object, name: str) -> np.ndarray:
     """A real float64 array from numbers, lists or arrays; ragged, dict, string, object or complex input
     raises an error that names the parameter."""

@@ -84,6 +84,32 @@ def _mul3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 @njit
+def _gram3(a: np.ndarray) -> np.ndarray:
+    """a^T a of a 3x3 matrix (not ``_mul3(a.T, a)``: a transposed view compiles one more specialization)."""
+    out = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            out[i, j] = a[0, i] * a[0, j] + a[1, i] * a[1, j] + a[2, i] * a[2, j]
+    return out
+
+
+@njit
+def _matvec3(a: np.ndarray, x: np.ndarray, out: np.ndarray) -> None:
+    """out = a @ x of a 3x3 matrix and a 3-vector (a loop, as ``_mul3``)."""
+    for i in range(3):
+        out[i] = a[i, 0] * x[0] + a[i, 1] * x[1] + a[i, 2] * x[2]
+
+
+@njit
+def _finite(a: np.ndarray) -> bool:
+    """Every entry of a (any shape) finite: one loop (np.isfinite(a).all() compiles a ufunc and a reduction)."""
+    for v in a.flat:
+        if not math.isfinite(v):
+            return False
+    return True
+
+
+@njit
 def _inverse3(a: np.ndarray, out: np.ndarray) -> bool:
     """out = a^-1 (3, 3) by the adjugate; False when a is singular."""
     c00 = a[1, 1] * a[2, 2] - a[1, 2] * a[2, 1]
@@ -136,7 +162,7 @@ def middle_singular_value(h: np.ndarray) -> float:
     cyclic Jacobi rotations. Accurate where two singular values meet (a translation along the optical
     axis, a pure rotation), where the closed form of a cubic's roots loses half the digits and the
     decomposition's branches then follow the rounding (it failed Gans et al.'s second task)."""
-    a = _mul3(h.T, h)
+    a = _gram3(h)
     for _ in range(16):
         off = a[0, 1] * a[0, 1] + a[0, 2] * a[0, 2] + a[1, 2] * a[1, 2]
         if off <= 1e-40 * (a[0, 0] * a[0, 0] + a[1, 1] * a[1, 1] + a[2, 2] * a[2, 2]):
@@ -181,14 +207,15 @@ def _sign(x: float) -> float:
 def _rotation_of(hn: np.ndarray, ts: np.ndarray, n: np.ndarray, v: float, out: np.ndarray) -> None:
     """out = Hn (I - (2 / v) t* n^T), its sign flipped if its determinant is negative (OpenCV's
     ``findRmatFrom_tstar_n``)."""
-    m = np.eye(3)
+    m = np.empty((3, 3))
     for i in range(3):
         for j in range(3):
-            m[i, j] -= 2.0 / v * ts[i] * n[j]
+            m[i, j] = (1.0 if i == j else 0.0) - 2.0 / v * ts[i] * n[j]
     r = _mul3(hn, m)
-    if _det3(r) < 0:
-        r = -r
-    out[:, :] = r
+    sign = -1.0 if _det3(r) < 0 else 1.0
+    for i in range(3):
+        for j in range(3):
+            out[i, j] = sign * r[i, j]
 
 
 @njit
@@ -197,7 +224,7 @@ def decompose(hn: np.ndarray, rs: np.ndarray, ts: np.ndarray, ns: np.ndarray) ->
     1, into rs (4, 3, 3), ts (4, 3), ns (4, 3); returns how many (4, or 1 when Hn is a rotation within
     ROTATION_EPSILON: R = Hn, t = n = 0). OpenCV's ``HomographyDecompInria::decompose``, step by step,
     but for the clamps below (where OpenCV's result is not finite)."""
-    s = _mul3(hn.T, hn)
+    s = _gram3(hn)
     for i in range(3):
         s[i, i] -= 1.0
     big = 0.0  # OpenCV's norm(S, NORM_INF): the largest entry (its norms of a Mat are entrywise)
@@ -205,17 +232,22 @@ def decompose(hn: np.ndarray, rs: np.ndarray, ts: np.ndarray, ns: np.ndarray) ->
         for j in range(3):
             big = max(big, abs(s[i, j]))
     if big < ROTATION_EPSILON:
-        rs[0] = hn
-        ts[0] = 0.0
-        ns[0] = 0.0
+        for i in range(3):
+            for j in range(3):
+                rs[0, i, j] = hn[i, j]
+            ts[0, i] = ns[0, i] = 0.0
         return 1
     # The minors, v^2 / 4 and n_t^2 are never negative in exact arithmetic (Malis & Vargas 2007, sec. 3.1);
     # OpenCV takes their square roots as they come, so a rounding below zero there gives NaN (where two
     # singular values of H meet: a small translation, seen from a camera turned about its centre). Here
     # they are clamped at zero, which keeps the solution instead.
-    m00, m11, m22 = max(_minor(s, 0, 0), 0.0), max(_minor(s, 1, 1), 0.0), max(_minor(s, 2, 2), 0.0)
+    minors = np.empty(6)
+    where = ((0, 0), (1, 1), (2, 2), (1, 2), (0, 2), (0, 1))
+    for k in range(6):  # runtime indices: constant ones compile _minor once per (row, col) literal
+        minors[k] = _minor(s, where[k][0], where[k][1])
+    m00, m11, m22 = max(minors[0], 0.0), max(minors[1], 0.0), max(minors[2], 0.0)
     rt00, rt11, rt22 = math.sqrt(m00), math.sqrt(m11), math.sqrt(m22)
-    e12, e02, e01 = _sign(_minor(s, 1, 2)), _sign(_minor(s, 0, 2)), _sign(_minor(s, 0, 1))
+    e12, e02, e01 = _sign(minors[3]), _sign(minors[4]), _sign(minors[5])
     n00, n11, n22 = abs(s[0, 0]), abs(s[1, 1]), abs(s[2, 2])
     indx = 0
     if n00 < n11:
@@ -243,21 +275,26 @@ def decompose(hn: np.ndarray, rs: np.ndarray, ts: np.ndarray, ns: np.ndarray) ->
     esii = _sign(s[indx, indx])
     r = math.sqrt(max(2.0 + trace + v, 0.0))
     n_t = math.sqrt(max(2.0 + trace - v, 0.0))
-    na = npa / math.sqrt(npa[0] ** 2 + npa[1] ** 2 + npa[2] ** 2)
-    nb = npb / math.sqrt(npb[0] ** 2 + npb[1] ** 2 + npb[2] ** 2)
+    norm_a = math.sqrt(npa[0] ** 2 + npa[1] ** 2 + npa[2] ** 2)
+    norm_b = math.sqrt(npb[0] ** 2 + npb[1] ** 2 + npb[2] ** 2)
+    na, nb = np.empty(3), np.empty(3)
+    ta_star, tb_star = np.empty(3), np.empty(3)
     half = 0.5 * n_t
-    ta_star = half * (esii * r * nb - n_t * na)
-    tb_star = half * (esii * r * na - n_t * nb)
-    _rotation_of(hn, ta_star, na, v, rs[0])
-    ta = rs[0] @ ta_star
-    rs[1] = rs[0]
-    ts[0], ts[1] = ta, -ta
-    ns[0], ns[1] = na, -na
-    _rotation_of(hn, tb_star, nb, v, rs[2])
-    tb = rs[2] @ tb_star
-    rs[3] = rs[2]
-    ts[2], ts[3] = tb, -tb
-    ns[2], ns[3] = nb, -nb
+    for i in range(3):  # scalar loops: an array expression compiles a ufunc each (``make speed``'s compile line)
+        na[i] = npa[i] / norm_a
+        nb[i] = npb[i] / norm_b
+    for i in range(3):
+        ta_star[i] = half * (esii * r * nb[i] - n_t * na[i])
+        tb_star[i] = half * (esii * r * na[i] - n_t * nb[i])
+    t = np.empty(3)
+    for k, t_star, nk in ((0, ta_star, na), (2, tb_star, nb)):
+        _rotation_of(hn, t_star, nk, v, rs[k])
+        _matvec3(rs[k], t_star, t)
+        for i in range(3):
+            for j in range(3):
+                rs[k + 1, i, j] = rs[k, i, j]
+            ts[k, i], ts[k + 1, i] = t[i], -t[i]
+            ns[k, i], ns[k + 1, i] = nk[i], -nk[i]
     return 4
 
 
@@ -265,9 +302,12 @@ def decompose(hn: np.ndarray, rs: np.ndarray, ts: np.ndarray, ns: np.ndarray) ->
 def _nearest_rotation(h: np.ndarray) -> np.ndarray:
     """U diag(1, 1, det(U V^T)) V^T of H = U S V^T."""
     u, _, vt = np.linalg.svd(h)
-    d = np.eye(3)
-    d[2, 2] = np.linalg.det(u @ vt)
-    return u @ d @ vt
+    uvt = _mul3(u, vt)
+    if _det3(uvt) >= 0:
+        return uvt
+    for i in range(3):
+        u[i, 2] = -u[i, 2]
+    return _mul3(u, vt)
 
 
 @njit
@@ -281,7 +321,11 @@ def homography_motion_into(xy: np.ndarray, xy_star: np.ndarray, r_cd_c: np.ndarr
     h = np.empty((3, 3))
     if not four_point_homography(xy_star, xy, h):
         return False
-    hn = h / middle_singular_value(h)
+    sigma = middle_singular_value(h)
+    hn = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            hn[i, j] = h[i, j] / sigma
     rs = np.empty((4, 3, 3))
     ts = np.empty((4, 3))
     ns = np.empty((4, 3))
@@ -289,20 +333,23 @@ def homography_motion_into(xy: np.ndarray, xy_star: np.ndarray, r_cd_c: np.ndarr
     finite = np.zeros(4, dtype=np.bool_)
     any_finite = False
     for k in range(count):
-        finite[k] = np.isfinite(rs[k]).all() and np.isfinite(ts[k]).all() and np.isfinite(ns[k]).all()
+        finite[k] = _finite(rs[k]) and _finite(ts[k]) and _finite(ns[k])
         any_finite = any_finite or finite[k]
     if not any_finite:
         # as hybrid.homography_motion: a pure rotation, R the nearest rotation to H, t = 0
         rot = _nearest_rotation(h)
-        r_cd_c[:, :] = rot.T
-        h_e[:, :] = rot
+        for i in range(3):
+            for j in range(3):
+                r_cd_c[i, j] = rot[j, i]
+                h_e[i, j] = rot[i, j]
         return True
     keep = np.zeros(4, dtype=np.bool_)
     any_keep = False
+    rn = np.empty(3)
     for k in range(count):
         if not finite[k]:
             continue
-        rn = rs[k] @ ns[k]
+        _matvec3(rs[k], ns[k], rn)
         ok = True
         for j in range(xy.shape[0]):
             px, py = np.float32(xy_star[j, 0]), np.float32(xy_star[j, 1])
@@ -314,25 +361,31 @@ def homography_motion_into(xy: np.ndarray, xy_star: np.ndarray, r_cd_c: np.ndarr
         keep[k] = ok
         any_keep = any_keep or ok
     if not any_keep:
-        keep[:] = finite
+        for k in range(4):
+            keep[k] = finite[k]
     front = np.zeros(4, dtype=np.bool_)
     any_front = False
     for k in range(count):
-        if keep[k]:
-            hk = rs[k] + np.outer(ts[k], ns[k])
+        if keep[k]:  # the third row of H_k = R_k + t_k n_k^T
+            h20 = rs[k, 2, 0] + ts[k, 2] * ns[k, 0]
+            h21 = rs[k, 2, 1] + ts[k, 2] * ns[k, 1]
+            h22 = rs[k, 2, 2] + ts[k, 2] * ns[k, 2]
             low = math.inf
             for j in range(xy_star.shape[0]):
-                low = min(low, hk[2, 0] * xy_star[j, 0] + hk[2, 1] * xy_star[j, 1] + hk[2, 2])
+                low = min(low, h20 * xy_star[j, 0] + h21 * xy_star[j, 1] + h22)
             front[k] = low > 0
             any_front = any_front or front[k]
     if not any_front:
-        front[:] = keep
+        for k in range(4):
+            front[k] = keep[k]
     best = -1
     for k in range(count):
         if front[k] and (best < 0 or ns[k, 2] > ns[best, 2]):
             best = k
-    r_cd_c[:, :] = rs[best].T
-    h_e[:, :] = rs[best] + np.outer(ts[best], ns[best])
+    for i in range(3):
+        for j in range(3):
+            r_cd_c[i, j] = rs[best, j, i]
+            h_e[i, j] = rs[best, i, j] + ts[best, i] * ns[best, j]
     return True
 
 
@@ -342,14 +395,14 @@ def opencv_thetau(rot: np.ndarray) -> tuple[float, float, float]:
     orthonormal (U V^T of its SVD), theta = acos of the trace's cosine, and within sin(theta) < 1e-5 of pi
     OpenCV's choice of the axis's signs (which decides the direction of a half-turn's rotation)."""
     r = rot
-    gram = _mul3(rot.T, rot)
+    gram = _gram3(rot)
     off = 0.0
     for i in range(3):
         for j in range(3):
             off = max(off, abs(gram[i, j] - (1.0 if i == j else 0.0)))
     if off > 1e-12:  # orthonormal already (every decomposed solution, to rounding): OpenCV's SVD changes nothing
         u, _, vt = np.linalg.svd(rot)
-        r = u @ vt
+        r = _mul3(u, vt)
     rx, ry, rz = r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]
     s = math.sqrt((rx * rx + ry * ry + rz * rz) * 0.25)
     c = min(1.0, max(-1.0, (r[0, 0] + r[1, 1] + r[2, 2] - 1.0) * 0.5))
@@ -369,11 +422,13 @@ def opencv_thetau(rot: np.ndarray) -> tuple[float, float, float]:
 
 
 @njit
-def _solve3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+def _solve3(a: np.ndarray, b: np.ndarray, out: np.ndarray) -> bool:
+    """out = a^-1 b of a 3x3 system; False (out untouched) when a is singular."""
     inv = np.empty((3, 3))
     if not _inverse3(a, inv):
-        return np.full(3, np.nan)
-    return inv @ b
+        return False
+    _matvec3(inv, b, out)
+    return True
 
 
 @njit
@@ -387,10 +442,12 @@ def hybrid_law(
     failed = np.zeros(nb_, dtype=np.bool_)
     r_cd_c = np.empty((3, 3))
     h = np.empty((3, 3))
-    plane = np.empty((n, 3))
+    normal, rhs, coef = np.empty((3, 3)), np.empty(3), np.empty(3)
+    lw, lv, lvw = np.empty((3, 3)), np.empty((3, 3)), np.empty((3, 3))
+    e, v, w = np.empty(6), np.empty(3), np.empty(3)
     for b in range(nb_):
-        twist[b] = 0.0
-        err[b] = 0.0
+        for i in range(6):
+            twist[b, i] = err[b, i] = 0.0
         if not homography_motion_into(xy[b], xy_star[b], r_cd_c, h):
             failed[b] = True
             continue
@@ -404,37 +461,69 @@ def hybrid_law(
             continue
         x = (h[0, 0] * mx + h[0, 1] * my + h[0, 2]) / rho
         y = (h[1, 0] * mx + h[1, 1] * my + h[1, 2]) / rho
-        # the desired depth at the reference point, on the plane through the desired points (least squares)
+        # the desired depth at the reference point, on the plane 1/Z = a x + b y + c through the desired
+        # points (least squares, by its normal equations: rows (x_j, y_j, 1))
+        normal.fill(0.0)
+        rhs.fill(0.0)
         for j in range(n):
-            plane[j, 0], plane[j, 1], plane[j, 2] = xy_star[b, j, 0], xy_star[b, j, 1], 1.0
-        coef = _solve3(plane.T @ plane, plane.T @ (1.0 / z_star[b]))
-        z_ref = 1.0 / (coef[0] * mx + coef[1] * my + coef[2])
-        wx, wy, wz = opencv_thetau(r_cd_c)  # r_cd_c is finite: homography_motion_into chose a finite solution
-        e = np.array([x - mx, y - my, math.log(rho), wx, wy, wz])
-        lw = _l_thetau(wx, wy, wz)
-        w = -gain * _solve3(lw, e[3:])
-        lvw = np.array([[x * y, -(1 + x * x), y], [1 + y * y, -x * y, -x], [-y, x, 0.0]])
-        lv = np.array([[-1.0, 0.0, x], [0.0, -1.0, y], [0.0, 0.0, -1.0]]) / (rho * z_ref)
-        v = _solve3(lv, -gain * e[:3] - lvw @ w)
-        if not (np.isfinite(v).all() and np.isfinite(w).all()):
+            row = (xy_star[b, j, 0], xy_star[b, j, 1], 1.0)
+            for i in range(3):
+                rhs[i] += row[i] * (1.0 / z_star[b, j])
+                for k in range(3):
+                    normal[i, k] += row[i] * row[k]
+        if not _solve3(normal, rhs, coef):
             failed[b] = True
             continue
-        twist[b, :3] = v
-        twist[b, 3:] = w
-        err[b] = e
+        z_ref = 1.0 / (coef[0] * mx + coef[1] * my + coef[2])
+        wx, wy, wz = opencv_thetau(r_cd_c)  # r_cd_c is finite: homography_motion_into chose a finite solution
+        e[0], e[1], e[2], e[3], e[4], e[5] = x - mx, y - my, math.log(rho), wx, wy, wz
+        _l_thetau(wx, wy, wz, lw)
+        if not _solve3(lw, e[3:], w):
+            failed[b] = True
+            continue
+        for i in range(3):
+            w[i] *= -gain
+        lvw[0, 0], lvw[0, 1], lvw[0, 2] = x * y, -(1 + x * x), y
+        lvw[1, 0], lvw[1, 1], lvw[1, 2] = 1 + y * y, -x * y, -x
+        lvw[2, 0], lvw[2, 1], lvw[2, 2] = -y, x, 0.0
+        scale = rho * z_ref
+        lv[0, 0], lv[0, 1], lv[0, 2] = -1.0 / scale, 0.0, x / scale
+        lv[1, 0], lv[1, 1], lv[1, 2] = 0.0, -1.0 / scale, y / scale
+        lv[2, 0], lv[2, 1], lv[2, 2] = 0.0, 0.0, -1.0 / scale
+        _matvec3(lvw, w, rhs)
+        for i in range(3):
+            rhs[i] = -gain * e[i] - rhs[i]
+        if not (_solve3(lv, rhs, v) and _finite(v) and _finite(w)):
+            failed[b] = True
+            continue
+        # element by element: a slice assignment compiles numpy's shape-mismatch message (``make speed``)
+        for i in range(3):
+            twist[b, i], twist[b, 3 + i] = v[i], w[i]
+        for i in range(6):
+            err[b, i] = e[i]
     return failed
 
 
 @njit
-def _l_thetau(wx: float, wy: float, wz: float) -> np.ndarray:
-    """The interaction matrix of theta u (``hybrid.l_thetau``)."""
+def _l_thetau(wx: float, wy: float, wz: float, out: np.ndarray) -> None:
+    """out (3, 3): the interaction matrix of theta u (``hybrid.l_thetau``), I - theta/2 [u]x + (1 - sinc
+    theta / sinc^2 (theta/2)) [u]x^2."""
     theta = math.sqrt(wx * wx + wy * wy + wz * wz)
-    out = np.eye(3)
+    for i in range(3):
+        for j in range(3):
+            out[i, j] = 1.0 if i == j else 0.0
     if theta < 1e-12:
-        return out
+        return
     ux, uy, uz = wx / theta, wy / theta, wz / theta
-    u = np.array([[0.0, -uz, uy], [uz, 0.0, -ux], [-uy, ux, 0.0]])
+    u = np.empty((3, 3))
+    u[0, 0], u[0, 1], u[0, 2] = 0.0, -uz, uy
+    u[1, 0], u[1, 1], u[1, 2] = uz, 0.0, -ux
+    u[2, 0], u[2, 1], u[2, 2] = -uy, ux, 0.0
+    uu = _mul3(u, u)
     sinc = math.sin(theta) / theta
     half = 0.5 * theta
     sinc_half = math.sin(half) / half
-    return out - half * u + (1.0 - sinc / sinc_half**2) * (u @ u)
+    c = 1.0 - sinc / sinc_half**2
+    for i in range(3):
+        for j in range(3):
+            out[i, j] += -half * u[i, j] + c * uu[i, j]

@@ -43,7 +43,7 @@ from collections.abc import Callable
 import cv2
 import numpy as np
 
-from ibvs_gym._checks import as_checked_depths, as_point_pair, check_limit
+from ibvs_gym._checks import as_checked_depths, as_kernel_input, as_point_pair, check_limit
 from ibvs_gym.controllers import homography_kernels, kernels
 from ibvs_gym.controllers.gains import check_constant_gain
 
@@ -189,7 +189,7 @@ class HybridVS:
         if n == 4:  # the whole batch in one compiled pass (homography_kernels; OpenCV's calls are its oracle)
             twist, errors = np.empty((b, 6)), np.empty((b, 6))
             self.failed = homography_kernels.hybrid_law(
-                pts, np.ascontiguousarray(star), np.ascontiguousarray(zs), self.gain, twist, errors
+                as_kernel_input(pts), as_kernel_input(star), as_kernel_input(zs), self.gain, twist, errors
             )
             if self.on_failure == "raise" and self.failed.any():
                 where = "" if single else f" (batch row {int(np.argmax(self.failed))})"

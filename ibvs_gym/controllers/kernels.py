@@ -148,24 +148,26 @@ def lstsq_one(l: np.ndarray, e: np.ndarray, damping: float, rcond: float, out: n
     # Rank-deficient or ill-conditioned: the SVD, as ViSP's vpMatrix::pseudoInverse does.
     if damping > 0.0:
         # damped least squares on the augmented system [L; mu I] x = [e; 0]
+        # (element by element, as below: slices and @ compile numpy's shape checks and their messages)
         aug = np.zeros((m + n, n))
-        aug[:m] = l
+        for k in range(m):
+            for i in range(n):
+                aug[k, i] = l[k, i]
         for i in range(n):
             aug[m + i, i] = damping
-        rhs_aug = np.zeros(m + n)
-        rhs_aug[:m] = e
         u, sv, vt = np.linalg.svd(aug, full_matrices=False)
-        coef = u.T @ rhs_aug
         tol = 0.0
     else:
         u, sv, vt = np.linalg.svd(l, full_matrices=False)
-        coef = u.T @ e
         tol = rcond * sv[0]
     for i in range(n):
         out[i] = 0.0
     for k in range(sv.shape[0]):
         if sv[k] > tol:
-            f = coef[k] / sv[k]
+            coef = 0.0  # U^T e, whose rows past m (the augmented system's zeros) add nothing
+            for r in range(m):
+                coef += u[r, k] * e[r]
+            f = coef / sv[k]
             for i in range(n):
                 out[i] += f * vt[k, i]
     return True

@@ -111,9 +111,19 @@ def _dlt_homography(uv: np.ndarray, xy: np.ndarray, out: np.ndarray) -> bool:
         for j in range(3):
             hn[i, j] = v[3 * i + j, 0]
     # undo the normalizations: H = Tx^-1 Hn Tu
-    tu_m = np.array([[su, 0.0, -su * tu[0]], [0.0, su, -su * tu[1]], [0.0, 0.0, 1.0]])
-    tx_inv = np.array([[1.0 / sx, 0.0, tx[0]], [0.0, 1.0 / sx, tx[1]], [0.0, 0.0, 1.0]])
-    h = tx_inv @ (hn @ tu_m)
+    # (element by element: numba's @ and nested-list arrays compile far more than these nine sums)
+    tu_m = np.zeros((3, 3))
+    tu_m[0, 0], tu_m[0, 2], tu_m[1, 1], tu_m[1, 2], tu_m[2, 2] = su, -su * tu[0], su, -su * tu[1], 1.0
+    tx_inv = np.zeros((3, 3))
+    tx_inv[0, 0], tx_inv[0, 2], tx_inv[1, 1], tx_inv[1, 2], tx_inv[2, 2] = 1.0 / sx, tx[0], 1.0 / sx, tx[1], 1.0
+    m = np.empty((3, 3))
+    h = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            m[i, j] = hn[i, 0] * tu_m[0, j] + hn[i, 1] * tu_m[1, j] + hn[i, 2] * tu_m[2, j]
+    for i in range(3):
+        for j in range(3):
+            h[i, j] = tx_inv[i, 0] * m[0, j] + tx_inv[i, 1] * m[1, j] + tx_inv[i, 2] * m[2, j]
     h22 = h[2, 2]
     if h22 == 0.0 or not math.isfinite(h22):
         return False
@@ -290,8 +300,10 @@ def refine(uv: np.ndarray, xy: np.ndarray, r: np.ndarray, t: np.ndarray) -> floa
         if not (new <= err):
             break
         err = new
-        r[:, :] = r_new
-        t[:] = t_new
+        for i in range(3):  # element by element: a slice copy compiles numpy's shape-mismatch message
+            t[i] = t_new[i]
+            for j in range(3):
+                r[i, j] = r_new[i, j]
         if predicted <= DECREASE_TOL * err:
             break
     return err

@@ -226,5 +226,7 @@ def integrate_body_into(t_w_c: np.ndarray, twist: np.ndarray, dt: float, out: np
     for b in range(t_w_c.shape[0]):
         for j in range(6):
             xi[j] = twist[b, j] * dt
-        out[b] = t_w_c[b]
+        for i in range(4):  # element by element: a row copy compiles numpy's shape-mismatch message
+            for j in range(4):
+                out[b, i, j] = t_w_c[b, i, j]
         move_in_body_frame(out[b], xi, step, tmp)

@@ -37,7 +37,7 @@ from ibvs_gym._checks import (
 )
 from ibvs_gym._numba import njit
 from ibvs_gym.camera import PinholeCamera
-from ibvs_gym.controllers.kernels import saturate
+from ibvs_gym.controllers.kernels import saturate_row
 from ibvs_gym.features.kernels import project_points, project_points_into
 from ibvs_gym.geometry.frames import relative_poses, transform_points
 from ibvs_gym.geometry.kernels import integrate_body, integrate_body_into
@@ -99,7 +99,10 @@ def step_cameras(
         for j in range(6):
             if not abs(twist[b, j]) <= max_twist:  # false for NaN too
                 return BAD_TWIST
-    applied[:] = saturate(twist, max_linear, max_angular)
+    for b in range(twist.shape[0]):  # element by element: a slice copy compiles numpy's shape check
+        for j in range(6):
+            applied[b, j] = twist[b, j]
+        saturate_row(applied[b], max_linear, max_angular)
     integrate_body_into(t_w_c, applied, dt, moved)
     return OK
 
