@@ -102,6 +102,10 @@ class TaskConfig:
         action_latency: int | None,
         feature_dropout: float | None,
         terminate_on_success: bool,
+        distortion: float | None = None,
+        occluder: float | None = None,
+        outliers: float | None = None,
+        measured_z_star: bool | None = None,
         success_bonus: float = 10.0,
         failure_penalty: float = 10.0,
         action_cost: float = 0.01,
@@ -112,11 +116,12 @@ class TaskConfig:
         if not isinstance(cam, PinholeCamera):
             raise ValueError(f"camera must be a PinholeCamera, got {type(cam).__name__}")
         n_points = as_int(n_points, "n_points", low=4, high=1000)  # checked also when object_points decide
-        pts = polygon_target(n_points) if object_points is None else check_target_points(object_points)
-        if object_points is not None and n_points not in (4, len(pts)):  # 4: the default, left as it is
-            raise ValueError(
-                f"n_points: {n_points} conflicts with the {len(pts)} object_points given; give one or the other"
-            )
+        t = get_tier(tier)
+        given = object_points if object_points is not None else t.object_points  # the env's, else the tier's
+        pts = polygon_target(n_points) if given is None else check_target_points(given)
+        if given is not None and n_points not in (4, len(pts)):  # 4: the default, left as it is
+            whose = "object_points given" if object_points is not None else f"points of tier {t.name!r}'s target"
+            raise ValueError(f"n_points: {n_points} conflicts with the {len(pts)} {whose}; give one or the other")
         T_cd_o = DEFAULT_T_CD_O.copy() if desired_pose is None else as_pose(desired_pose, "desired_pose")
         P = transform_points(T_cd_o[None], pts)[0]
         if (P[:, 2] <= 0.05).any():
@@ -131,12 +136,11 @@ class TaskConfig:
         max_linear = as_float(max_linear, "max_linear", low=0.0, high=1e3, low_open=True, unit="m/s")
         max_angular = as_float(max_angular, "max_angular", low=0.0, high=1e3, low_open=True, unit="rad/s")
         accel = {}
-        for name, value, unit in (
-            ("max_linear_accel", max_linear_accel, "m/s^2"),
-            ("max_angular_accel", max_angular_accel, "rad/s^2"),
+        for name, value, unit in (  # None: the tier's (itself None but on the tiers of a sluggish plant)
+            ("max_linear_accel", t.max_linear_accel if max_linear_accel is None else max_linear_accel, "m/s^2"),
+            ("max_angular_accel", t.max_angular_accel if max_angular_accel is None else max_angular_accel, "rad/s^2"),
         ):
             accel[name] = None if value is None else as_float(value, name, low=0.0, high=1e6, low_open=True, unit=unit)
-        t = get_tier(tier)
         overrides = {
             "pixel_noise": pixel_noise,
             "depth_bias": depth_bias,
@@ -145,6 +149,10 @@ class TaskConfig:
             "intrinsics_error": intrinsics_error,
             "action_latency": action_latency,
             "feature_dropout": feature_dropout,
+            "distortion": distortion,
+            "occluder": occluder,
+            "outliers": outliers,
+            "measured_z_star": measured_z_star,
         }
         noise = Noise(**{k: (getattr(t.noise, k) if v is None else v) for k, v in overrides.items()})
         return cls(

@@ -121,7 +121,7 @@ def write_observation(
 ) -> None:
     """obs[b] (float32) of the rows listed in ``rows``, each block at its offset (ObservationLayout.offsets).
 
-    xy, xy_star: (B, n, 2); z, visible: (B, n); z_star: (n,) for every row; prev_action: (B, 6).
+    xy, xy_star: (B, n, 2); z, z_star, visible: (B, n); prev_action: (B, 6).
     """
     n = xy.shape[1]
     for r in range(rows.shape[0]):
@@ -133,7 +133,7 @@ def write_observation(
             o[offsets[1] + 2 * k] = xy_star[b, k, 0]
             o[offsets[1] + 2 * k + 1] = xy_star[b, k, 1]
             o[offsets[2] + k] = z[b, k]
-            o[offsets[3] + k] = z_star[k]
+            o[offsets[3] + k] = z_star[b, k]
             o[offsets[4] + k] = visible[b, k]
         for j in range(6):
             o[offsets[5] + j] = prev_action[b, j]

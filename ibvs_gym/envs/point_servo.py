@@ -118,6 +118,10 @@ class PointServoEnv(gym.Env):
     | `intrinsics_error`     | float \| None          | `None`         | relative error bound of the believed fx, fy, cx, cy; None: the tier's |
     | `action_latency`       | int \| None            | `None`         | steps between an action and its effect; None: the tier's |
     | `feature_dropout`      | float \| None          | `None`         | probability that a point is unobserved at a step; None: the tier's |
+    | `distortion`           | float \| None          | `None`         | bound of the true lens's radial distortion k1 (drawn per episode; the observation does not undo it); None: the tier's |
+    | `occluder`             | float \| None          | `None`         | radius of a disc crossing the image (a fraction of its width), hiding the points under it in bursts; None: the tier's |
+    | `outliers`             | float \| None          | `None`         | probability that a point's pixel at a step is a wrong correspondence (another point's, or clutter); None: the tier's |
+    | `measured_z_star`      | bool \| None           | `None`         | the desired depths measured by the biased depth sensor instead of exact; None: the tier's |
     | `success_bonus`        | float                  | `10.0`         | reward on the step that reaches success (>= 0) |
     | `failure_penalty`      | float                  | `10.0`         | penalty on the step that fails (>= 0) |
     | `action_cost`          | float                  | `0.01`         | weight c of the action cost -c \|\|a\|\|^2 (>= 0) |
@@ -150,6 +154,10 @@ class PointServoEnv(gym.Env):
         intrinsics_error: float | None = None,
         action_latency: int | None = None,
         feature_dropout: float | None = None,
+        distortion: float | None = None,
+        occluder: float | None = None,
+        outliers: float | None = None,
+        measured_z_star: bool | None = None,
         success_bonus: float = 10.0,
         failure_penalty: float = 10.0,
         action_cost: float = 0.01,
@@ -174,6 +182,10 @@ class PointServoEnv(gym.Env):
             intrinsics_error=intrinsics_error,
             action_latency=action_latency,
             feature_dropout=feature_dropout,
+            distortion=distortion,
+            occluder=occluder,
+            outliers=outliers,
+            measured_z_star=measured_z_star,
             terminate_on_success=self._terminate_on_success,
             success_bonus=success_bonus,
             failure_penalty=failure_penalty,

@@ -61,6 +61,19 @@ class Noise:
         action_latency: actions take effect this many steps late (int >= 0).
         feature_dropout: probability that a point is not observed at a step (0 <= p < 1); its last
             observed value is held, with visibility flag 0.
+        distortion: the true lens has radial distortion x_d = x (1 + k1 r^2), k1 ~ U(-distortion,
+            distortion) drawn per episode, which the observation does not undo (no law models it; the
+            desired features are seen through it too; 0 <= distortion < 0.5; with the default camera,
+            r^2 = 0.25 at the image's corners, where |k1| = 0.25 moves a point by 1/16 of its radius).
+        occluder: a disc of this radius (a fraction of the image width) crosses the image in a straight
+            line at ``OCCLUDER_SPEED`` of the image width per step, entering at a drawn step; the points
+            under it are not observed for the steps it covers them, in bursts (0 <= occluder < 0.5).
+        outliers: probability that a point's observed pixel, at a step, is a wrong correspondence: another
+            point's pixel or clutter anywhere in the image, half each, with the visibility flag 1 (what a
+            front end's mismatch looks like; 0 <= outliers < 1).
+        measured_z_star: the desired depths in the observation come from the same sensor as the current
+            ones (times the point's depth bias and one depth-noise draw, measured once per episode at the
+            desired pose), not the exact ones.
     """
 
     pixel_noise: float = 0.0
@@ -70,6 +83,10 @@ class Noise:
     intrinsics_error: float = 0.0
     action_latency: int = 0
     feature_dropout: float = 0.0
+    distortion: float = 0.0
+    occluder: float = 0.0
+    outliers: float = 0.0
+    measured_z_star: bool = False
 
     def __post_init__(self) -> None:
         checks = {
@@ -79,6 +96,9 @@ class Noise:
             "depth_noise": (0.0, 1.0),
             "intrinsics_error": (0.0, 0.5),
             "feature_dropout": (0.0, 1.0),
+            "distortion": (0.0, 0.5),
+            "occluder": (0.0, 0.5),
+            "outliers": (0.0, 1.0),
         }
         for name, (lo, hi) in checks.items():
             value = getattr(self, name)
@@ -91,6 +111,17 @@ class Noise:
         if isinstance(lat, bool) or not isinstance(lat, int | np.integer) or not 0 <= lat <= 1000:
             raise ValueError(f"action_latency must be an integer in [0, 1000] steps, got {lat!r}")
         object.__setattr__(self, "action_latency", int(lat))
+        if not isinstance(self.measured_z_star, bool | np.bool_):
+            raise TypeError(f"measured_z_star must be a bool, got {type(self.measured_z_star).__name__}")
+        object.__setattr__(self, "measured_z_star", bool(self.measured_z_star))
+
+
+#: How fast the occluder (``Noise.occluder``) crosses the image: this fraction of the image width per step
+#: (at dt = 0.04 s, the width in 2 s).
+OCCLUDER_SPEED = 0.02
+
+#: The most steps the occluder waits, outside the image, before it starts to cross (drawn per episode).
+OCCLUDER_WAIT = 100
 
 
 NOISY = Noise(
@@ -110,6 +141,11 @@ class Tier:
     noise: Noise = field(default_factory=Noise)
     tracking: bool = False
     border_px: tuple[float, float] | None = None  # fov_critical: the closest point's distance to the border
+    #: the tier's own target (n, 3) in its frame, m (None: the env's, by default ViSP's square)
+    object_points: np.ndarray | None = field(default=None, compare=False, repr=False)
+    #: the plant's acceleration limits per axis (m/s^2, rad/s^2) when the env's arguments leave them None
+    max_linear_accel: float | None = None
+    max_angular_accel: float | None = None
 
     def sample_poses(
         self,
@@ -209,9 +245,62 @@ SEPARATING_TIERS = ("large_rotation_noisy", "flip_noisy")
 LOCAL_TIERS: dict[str, Tier] = {"near": Tier("near", 0.05, (-0.1, 0.2), (0.0, 20.0), 5.0)}
 
 
+def relief_target(relief: float, half: float = 0.1) -> np.ndarray:
+    """ViSP's square (corners at +-half, m) with its corners moved out of the plane, alternately by +relief
+    and -relief along z: four points that no plane holds (a target with depth relief)."""
+    return np.array([[-half, -half, relief], [half, -half, -relief], [half, half, relief], [-half, half, -relief]])
+
+
+def cube_target(half: float = 0.1) -> np.ndarray:
+    """The eight corners (8, 3) of a cube of half-size ``half`` centred on the target's origin, m."""
+    return np.array([[x, y, z] for z in (-half, half) for y in (-half, half) for x in (-half, half)], dtype=float)
+
+
+#: The tiers that each break one assumption the analytic laws are built on (or the combination that breaks
+#: the best of them), at one severity each; the desired depths in their observation come from the same
+#: biased sensor as the current ones (``Noise.measured_z_star``), as a real system measures them. Their
+#: severity curves are the robustness part's.
+_MEASURED = {**NOISY.__dict__, "measured_z_star": True}
+NOISY_MEASURED = Noise(**_MEASURED)
+ASSUMPTION_TIERS: dict[str, Tier] = {
+    # a target no plane holds: the homography laws' model fails
+    "relief_noisy": Tier(
+        "relief_noisy", 0.03, (-0.1, 0.2), (90.0, 179.0), 5.0, noise=NOISY_MEASURED, object_points=relief_target(0.08)
+    ),
+    "cube_noisy": Tier(
+        "cube_noisy", 0.03, (-0.1, 0.2), (90.0, 179.0), 5.0, noise=NOISY_MEASURED, object_points=cube_target(0.1)
+    ),
+    # intrinsics 25 % off and a lens distortion no law models
+    "miscalibrated_noisy": Tier(
+        "miscalibrated_noisy", 0.03, (-0.1, 0.2), (90.0, 179.0), 5.0,
+        noise=Noise(**{**_MEASURED, "intrinsics_error": 0.25, "distortion": 0.25}),
+    ),
+    # points hidden in bursts by a disc crossing the image
+    "occluded_noisy": Tier(
+        "occluded_noisy", 0.15, (-0.2, 0.6), (0.0, 60.0), 15.0, noise=Noise(**{**_MEASURED, "occluder": 0.15})
+    ),
+    # wrong correspondences, as a front end's mismatches
+    "mismatched_noisy": Tier(
+        "mismatched_noisy", 0.15, (-0.2, 0.6), (0.0, 60.0), 15.0, noise=Noise(**{**_MEASURED, "outliers": 0.05})
+    ),
+    # a moving target seen through the noisy sensor
+    "tracking_noisy": Tier("tracking_noisy", 0.15, (-0.2, 0.6), (0.0, 60.0), 15.0, noise=NOISY_MEASURED, tracking=True),
+    # three steps of latency and acceleration limits: a plant that is not first-order
+    "sluggish_noisy": Tier(
+        "sluggish_noisy", 0.03, (-0.1, 0.2), (90.0, 179.0), 5.0, noise=Noise(**{**_MEASURED, "action_latency": 3}),
+        max_linear_accel=2.0, max_angular_accel=4.0,
+    ),
+    # the combination that breaks the best laws: relief and miscalibration
+    "relief_miscalibrated_noisy": Tier(
+        "relief_miscalibrated_noisy", 0.03, (-0.1, 0.2), (90.0, 179.0), 5.0,
+        noise=Noise(**{**_MEASURED, "intrinsics_error": 0.25}), object_points=relief_target(0.08),
+    ),
+}  # fmt: skip
+
+
 def get_tier(name: str) -> Tier:
-    """The tier called ``name`` (a key of TIERS or LOCAL_TIERS)."""
-    known = {**TIERS, **LOCAL_TIERS}
+    """The tier called ``name`` (a key of TIERS, ASSUMPTION_TIERS or LOCAL_TIERS)."""
+    known = {**TIERS, **ASSUMPTION_TIERS, **LOCAL_TIERS}
     if not isinstance(name, str) or name not in known:
         raise ValueError(f"tier must be one of {sorted(known)}, got {name!r}")
     return known[name]

@@ -2,16 +2,24 @@
 
 ``PointSensor`` turns the target points in the camera frame (from the plant) into the observation:
 
-1. projection with the *true* intrinsics to pixels (u, v) (or, for the arm envs' rendered features,
+1. projection with the *true* intrinsics to pixels (u, v), through the true lens's radial distortion
+   (``distortion``: x (1 + k1 r^2), k1 drawn per episode) (or, for the arm envs' rendered features,
    the pixels a detector found in the rendered image; a point it did not find is not observed);
-2. dropout: with probability ``feature_dropout`` a point is not observed at a step (never at step 0);
-   its last observed value is held and its visibility flag is 0;
-3. pixel noise: u, v += sigma N(0, 1) each;
+2. occlusion: a point under the occluder's disc (``occluder``, on a straight path across the image, out
+   of it at step 0) is not observed; dropout: with probability ``feature_dropout`` a point is not
+   observed at a step (never at step 0); either way its last observed value is held and its visibility
+   flag is 0;
+3. wrong correspondences: with probability ``outliers`` a point's pixel at a step is replaced by another
+   point's (its projection, as in 1) or by clutter drawn uniformly in the image, half each, the
+   visibility flag left at 1; then pixel noise: u, v += sigma N(0, 1) each;
 4. depth: Z (1 + b_k) (1 + sigma_z N(0, 1)), with b_k ~ U(-depth_bias, depth_bias) drawn per point and
    episode; with a correlated depth scale, (1 + b_k) becomes (1 + b_k)(1 + c), c ~ U(-depth_scale,
    depth_scale) drawn once per episode;
 5. normalization with the *believed* intrinsics fx, fy, cx, cy, each the true one times 1 + d,
-   d ~ U(-intrinsics_error, intrinsics_error) per parameter and episode (the desired features too);
+   d ~ U(-intrinsics_error, intrinsics_error) per parameter and episode. The desired features are taught by
+   showing: the desired pixels as the same lens sees them (distorted by the episode's k1), normalized with
+   the same believed intrinsics. The desired depths are exact, or with ``measured_z_star`` measured by the
+   same depth sensor, Z* (1 + b_k) (1 + sigma_z N(0, 1)), one draw per point and episode;
 6. the values are clipped into the observation space and written through the ``ObservationLayout``.
 
 A point behind the camera (Z <= 0) is not observed (it holds its last value). The action latency is
@@ -35,9 +43,14 @@ import numpy as np
 from ibvs_gym._numba import njit
 from ibvs_gym.camera import PinholeCamera
 from ibvs_gym.envs.layout import ObservationLayout, write_observation
-from ibvs_gym.envs.scenarios import Noise
+from ibvs_gym.envs.scenarios import OCCLUDER_SPEED, OCCLUDER_WAIT, Noise
 
 DRAWS_PER_POINT = 4  # pixel noise u, v; depth noise; dropout
+
+#: The streams of the later noise sources are the episode's seed xor these keys, so that adding them left
+#: the earlier sources' draws (and every episode of the tiers without them) as they were.
+OUTLIER_KEY = np.uint64(0xD1B54A32D192ED03)  # 4 uniforms per point and step: is one, kind, position
+Z_STAR_KEY = np.uint64(0x8CB92BA72F3D8DD7)  # one normal per point and episode
 
 
 @njit
@@ -81,6 +94,8 @@ def sense(
     seed: np.ndarray,
     step: np.ndarray,
     depth_bias: np.ndarray,
+    lens: np.ndarray,
+    occluder: np.ndarray,
     noise: np.ndarray,
     bounds: np.ndarray,
     held_xy: np.ndarray,
@@ -95,35 +110,67 @@ def sense(
     detector's output: the rendered features of the arm envs).
 
     p_c: (B, N, 3) points in the camera frames; k_true (4,) and k_believed (B, 4): fx, fy, cx, cy;
-    seed, step: (B,) noise stream seeds and step counts; depth_bias (B, N); noise: (pixel sigma px,
-    relative depth sigma, dropout probability); bounds: (|x|, |y| bound, depth bound). Writes the held
-    features (B, N, 2), depths (B, N) and visibility flags (B, N).
+    seed, step: (B,) noise stream seeds and step counts; depth_bias (B, N); lens (B,): k1; occluder
+    (B, 4): the disc's centre at step 0 and its motion per step, px; noise: (pixel sigma px, relative
+    depth sigma, dropout probability, outlier probability, occluder radius px, image width, height px);
+    bounds: (|x|, |y| bound, depth bound). Writes the held features (B, N, 2), depths (B, N) and
+    visibility flags (B, N).
     """
     n = p_c.shape[1]
     fx, fy, cx, cy = k_true[0], k_true[1], k_true[2], k_true[3]
-    pixel_noise, depth_noise, dropout = noise[0], noise[1], noise[2]
+    pixel_noise, depth_noise, dropout, outliers = noise[0], noise[1], noise[2], noise[3]
+    radius, width, height = noise[4], noise[5], noise[6]
     xy_bound, z_bound = bounds[0], bounds[1]
+    uv = np.empty((n, 2))  # step 1's pixels of a row, so that a wrong correspondence can take another's
+    seen = np.empty(n, dtype=np.bool_)
     for r in range(rows.shape[0]):
         b = rows[r]
         fxb, fyb, cxb, cyb = k_believed[b, 0], k_believed[b, 1], k_believed[b, 2], k_believed[b, 3]
         s = seed[b]
         base = np.uint64(step[b]) * np.uint64(n * DRAWS_PER_POINT)
+        k1 = lens[b]
         for k in range(n):
             X, Y, Z = p_c[b, k, 0], p_c[b, k, 1], p_c[b, k, 2]
-            if Z <= 0.0:
+            seen[k] = Z > 0.0 and (not use_measured or found[b, k])
+            if not seen[k]:
                 continue
             if use_measured:
-                if not found[b, k]:
-                    visible[b, k] = 0.0
-                    continue
-                u, v = measured[b, k, 0], measured[b, k, 1]
+                uv[k, 0], uv[k, 1] = measured[b, k, 0], measured[b, k, 1]
+            elif k1 == 0.0:  # written apart so that the tiers without distortion round as they always did
+                uv[k, 0] = fx * X / Z + cx
+                uv[k, 1] = fy * Y / Z + cy
             else:
-                u = fx * X / Z + cx
-                v = fy * Y / Z + cy
+                x, y = X / Z, Y / Z
+                f = 1.0 + k1 * (x * x + y * y)
+                uv[k, 0] = fx * (x * f) + cx
+                uv[k, 1] = fy * (y * f) + cy
+        # the occluder's centre at this step
+        ox = occluder[b, 0] + step[b] * occluder[b, 2]
+        oy = occluder[b, 1] + step[b] * occluder[b, 3]
+        for k in range(n):
+            Z = p_c[b, k, 2]
+            if Z <= 0.0:
+                continue
+            if not seen[k]:  # not found by the detector
+                visible[b, k] = 0.0
+                continue
+            u, v = uv[k, 0], uv[k, 1]
+            if radius > 0.0 and (u - ox) ** 2 + (v - oy) ** 2 < radius * radius:
+                visible[b, k] = 0.0
+                continue
             idx = base + np.uint64(k * DRAWS_PER_POINT)
             if dropout > 0.0 and step[b] > 0 and uniform(s, np.uint64(2) * idx + np.uint64(7)) < dropout:
                 visible[b, k] = 0.0
                 continue
+            if outliers > 0.0 and uniform(s ^ OUTLIER_KEY, idx) < outliers:
+                a = uniform(s ^ OUTLIER_KEY, idx + np.uint64(2))
+                other = min(int(a * (n - 1)), n - 2)
+                other += other >= k  # one of the other points, uniformly
+                if uniform(s ^ OUTLIER_KEY, idx + np.uint64(1)) < 0.5 and seen[other]:
+                    u, v = uv[other, 0], uv[other, 1]
+                else:  # clutter
+                    u = a * width
+                    v = uniform(s ^ OUTLIER_KEY, idx + np.uint64(3)) * height
             if pixel_noise > 0.0:
                 u += pixel_noise * normal(s, idx)
                 v += pixel_noise * normal(s, idx + np.uint64(1))
@@ -134,6 +181,19 @@ def sense(
             held_xy[b, k, 1] = min(xy_bound, max(-xy_bound, (v - cyb) / fyb))
             held_z[b, k] = min(z_bound, max(0.0, z_est))
             visible[b, k] = 1.0
+
+
+@njit
+def measured_depths(
+    rows: np.ndarray, seed: np.ndarray, z_star: np.ndarray, depth_bias: np.ndarray, sigma: float, out: np.ndarray
+) -> None:
+    """out[b] (N,) = Z* (1 + b_k) (1 + sigma N(0, 1)) of the rows listed: the desired depths measured by
+    the episode's depth sensor (``Noise.measured_z_star``), from the stream keyed Z_STAR_KEY."""
+    for r in range(rows.shape[0]):
+        b = rows[r]
+        for k in range(z_star.shape[0]):
+            noise = sigma * normal(seed[b] ^ Z_STAR_KEY, np.uint64(k)) if sigma > 0.0 else 0.0
+            out[b, k] = z_star[k] * (1.0 + depth_bias[b, k]) * (1.0 + noise)
 
 
 class PointSensor:
@@ -165,13 +225,28 @@ class PointSensor:
         self.k_true = np.array([camera.fx, camera.fy, camera.cx, camera.cy])
         self.uv_star = np.ascontiguousarray(uv_star, dtype=np.float64)
         self.z_star = np.ascontiguousarray(z_star, dtype=np.float64)
-        self._noise = np.array([noise.pixel_noise, noise.depth_noise, noise.feature_dropout])
+        self._noise = np.array(
+            [
+                noise.pixel_noise,
+                noise.depth_noise,
+                noise.feature_dropout,
+                noise.outliers,
+                noise.occluder * camera.width,
+                camera.width,
+                camera.height,
+            ]
+        )
+        self._image = (float(camera.width), float(camera.height))
         self._bounds = np.array([xy_bound, 2.0 * z_max])
         self._offsets = layout.offsets
         self.k_believed = np.tile(self.k_true, (b, 1))
         self.depth_bias = np.zeros((b, n))
         self.seed = np.zeros(b, dtype=np.uint64)
         self.xy_star_obs = np.tile((self.uv_star - self.k_true[2:]) / self.k_true[:2], (b, 1, 1))
+        self.z_star_obs = np.tile(self.z_star, (b, 1))
+        self.lens = np.zeros(b)
+        # the occluder's centre at step 0 and its motion per step, px (far outside the image: none)
+        self.occluder = np.zeros((b, 4))
         self.held_xy = np.zeros((b, n, 2))
         self.held_z = np.zeros((b, n))
         self.visible = np.ones((b, n))
@@ -180,8 +255,10 @@ class PointSensor:
     @property
     def draws(self) -> int:
         """Uniforms a reset takes per row: 4 intrinsics factors, one depth bias per point, then the
-        correlated depth scale only when it is used (so the other tiers' episodes are unchanged)."""
-        return 4 + self.layout.n + (1 if self.noise.depth_scale > 0 else 0)
+        correlated depth scale, the lens's k1 and the occluder's path (3) each only when it is used (so the
+        other tiers' episodes are unchanged)."""
+        z = self.noise
+        return 4 + self.layout.n + (z.depth_scale > 0) + (z.distortion > 0) + 3 * (z.occluder > 0)
 
     def reset_rows(self, rows: np.ndarray, u: np.ndarray, seeds: np.ndarray) -> None:
         """Draw the rows' episode constants from uniforms u (k, draws) and their noise-stream seeds."""
@@ -192,10 +269,37 @@ class PointSensor:
         if self.noise.depth_scale > 0:
             common = self.noise.depth_scale * (2 * u[:, 4 + n] - 1)
             self.depth_bias[rows] = (1.0 + self.depth_bias[rows]) * (1.0 + common[:, None]) - 1.0
+        at = 4 + n + (self.noise.depth_scale > 0)
+        if self.noise.distortion > 0:
+            self.lens[rows] = self.noise.distortion * (2 * u[:, at] - 1)
+            at += 1
+        if self.noise.occluder > 0:
+            self.occluder[rows] = self._occluder_paths(u[:, at : at + 3])
         self.seed[rows] = seeds
         kb = self.k_believed[rows]
-        self.xy_star_obs[rows] = (self.uv_star[None] - kb[:, None, 2:]) / kb[:, None, :2]
+        uv_star = self.uv_star[None]
+        if self.noise.distortion > 0:  # taught through the same lens
+            x = (uv_star - self.k_true[2:]) / self.k_true[:2]
+            f = 1.0 + self.lens[rows, None, None] * (x**2).sum(axis=-1, keepdims=True)
+            uv_star = self.k_true[:2] * (x * f) + self.k_true[2:]
+        self.xy_star_obs[rows] = (uv_star - kb[:, None, 2:]) / kb[:, None, :2]
+        if self.noise.measured_z_star:
+            measured_depths(rows, self.seed, self.z_star, self.depth_bias, self.noise.depth_noise, self.z_star_obs)
         self.visible[rows] = 1.0
+
+    def _occluder_paths(self, u: np.ndarray) -> np.ndarray:
+        """(k, 4) occluder paths from uniforms (k, 3): a direction theta ~ U(0, 2 pi), an offset of the line
+        from the image's centre ~ U(-1/4, 1/4) of its height, and a wait ~ U(0, OCCLUDER_WAIT) steps before
+        the disc's edge reaches the circle around the image (at step 0 it covers no pixel of it)."""
+        w, h = self._image
+        radius, speed = self.noise.occluder * w, OCCLUDER_SPEED * w
+        theta = 2 * np.pi * u[:, 0]
+        d = np.c_[np.cos(theta), np.sin(theta)]
+        normal_ = np.c_[-d[:, 1], d[:, 0]]
+        offset = (u[:, 1] - 0.5) * 0.5 * h
+        lead = 0.5 * math.hypot(w, h) + radius + u[:, 2] * OCCLUDER_WAIT * speed
+        start = np.array([0.5 * w, 0.5 * h]) + offset[:, None] * normal_ - lead[:, None] * d
+        return np.c_[start, speed * d]
 
     def observe(
         self,
@@ -217,6 +321,8 @@ class PointSensor:
             self.seed,
             step,
             self.depth_bias,
+            self.lens,
+            self.occluder,
             self._noise,
             self._bounds,
             self.held_xy,
@@ -232,7 +338,7 @@ class PointSensor:
             self.held_xy,
             self.xy_star_obs,
             self.held_z,
-            self.z_star,
+            self.z_star_obs,
             self.visible,
             prev_action,
             obs,
