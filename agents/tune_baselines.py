@@ -6,7 +6,10 @@ chosen gain (and options) per tier and baseline, with the whole grid's scores, t
 commit; prints the grid as markdown. The features part's tiers are its suite's entries
 (``ibvs_gym.benchmark.features.FEATURE_ENVS``, e.g. "near, image noise 5.0").
 
-Usage: .venv/bin/python agents/tune_baselines.py [--episodes 200] [--tiers nominal,noisy]
+The tiers are tuned side by side, one per worker process (``--workers``, default one per usable core):
+each tier's result is that of a serial run (its episodes are seeded), so the table does not depend on it.
+
+Usage: .venv/bin/python agents/tune_baselines.py [--episodes 200] [--tiers nominal,noisy] [--workers 2]
        .venv/bin/python agents/tune_baselines.py --part features --env ibvs_gym/LineServo-v0
 """
 
@@ -14,14 +17,30 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
+from typing import Any
 
 from ibvs_gym import tuning
 from ibvs_gym._io import git_commit, loaded_sources, write_text
 from ibvs_gym.baselines import PARTS, benchmarked, tuned_path
+from ibvs_gym.benchmark.runner import Runner
 from ibvs_gym.envs import TIERS
+from ibvs_gym.envs.scenarios import ASSUMPTION_TIERS
 from ibvs_gym.tuning import tune
+
+
+def _progress(message: str) -> None:
+    print(message, file=sys.stderr, flush=True)
+
+
+def _tune_tier(tier: str, names: list[str] | None, episodes: int, env_id: str | None,
+               env_kwargs: dict[str, Any] | None, part: str) -> tuple[dict[str, Any], list[str]]:  # fmt: skip
+    """One tier's tuning, as a worker's job (module-level: the pool pickles it), and the package's sources
+    its process has loaded (the table's ``depends_on`` is their union over the workers)."""
+    out = tune(tier, names, episodes=episodes, env_id=env_id, env_kwargs=env_kwargs, part=part, progress=_progress)
+    return out, loaded_sources()
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -34,6 +53,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--env", default=None, help="another env id (e.g. ibvs_gym/ArmServo-v0): its own table")
     parser.add_argument("--part", default="env", choices=PARTS, help="the benchmark part whose baselines to tune")
     parser.add_argument("--baselines", default=None, help="comma-separated baselines (default every one of the part)")
+    parser.add_argument("--workers", type=int, default=None,
+                        help="processes tuning tiers side by side (default: one per usable core; 1: here)")  # fmt: skip
     args = parser.parse_args(argv)
     env_id = args.env or "ibvs_gym/PointServo-v0"
     if args.part == "features":
@@ -41,7 +62,7 @@ def main(argv: list[str] | None = None) -> int:
             parser.error(f"--env: the features part runs on {sorted(FEATURE_ENVS)}, got {env_id!r}")
         entries = {tier_label(t, kw): (t, kw) for t, kw in suite_entries(env_id)}
     else:
-        entries = {t: (t, None) for t in TIERS}
+        entries = {t: (t, None) for t in (*TIERS, *ASSUMPTION_TIERS)}
     tiers = list(entries) if args.tiers is None else [t for t in args.tiers.split(",") if t]
     unknown = set(tiers) - set(entries)
     if unknown or not tiers:
@@ -67,13 +88,16 @@ def main(argv: list[str] | None = None) -> int:
     commit = git_commit()  # of the code that runs, taken before it runs
     if commit.endswith("-dirty"):
         print(f"warning: uncommitted changes ({commit}); the table's provenance will say so", file=sys.stderr)
-    results = {}
-    for label in tiers:
-        tier, env_kwargs = entries[label]
-        results[label] = tune(tier, names, episodes=episodes, env_id=args.env, env_kwargs=env_kwargs,
-                              part=args.part, progress=lambda m: print(m, file=sys.stderr, flush=True))  # fmt: skip
+    workers = len(os.sched_getaffinity(0)) if args.workers is None else args.workers
+    if workers < 1:
+        parser.error("--workers must be >= 1")
+    jobs = [(entries[label][0], names, episodes, args.env, entries[label][1], args.part) for label in tiers]
+    with Runner(min(workers, len(jobs))) as runner:
+        done = runner.map(_tune_tier, jobs, "tuning", tiers)
+    results = {label: result for label, (result, _) in zip(tiers, done, strict=True)}
+    sources = sorted(set(loaded_sources()).union(*(loaded for _, loaded in done)))
     command = "agents/tune_baselines.py " + " ".join(argv if argv is not None else sys.argv[1:])
-    table = tuning.table(results, episodes, args.env, command, commit, depends_on=loaded_sources())
+    table = tuning.table(results, episodes, args.env, command, commit, depends_on=sources)
     lines = [
         "| tier | baseline | tuned gain | success % | mean steps | grid (gain: success %) |",
         "|---|---|---|---|---|---|",

@@ -21,13 +21,21 @@ the single loop at most ViSP's C++ time per iteration (issue 23).
 A second table times the control step alone of every registered baseline controller on B = 1024
 cameras, per camera, next to plain IBVS's (issue 11: none more than 10x slower without a stated reason).
 
+A third times what a fresh clone pays once: each controller's first call (and the env's first reset and
+step) in a new process whose numba cache is empty, so that it compiles its kernels; a law's figure also
+holds the kernels it is first to need (the earlier laws' shared ones are compiled by then).
+
 Usage: ``.venv/bin/python benchmarks/speed.py [--repeats 5]`` (also ``make speed``).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
+import subprocess
+import sys
+import tempfile
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -183,7 +191,50 @@ def controller_steps(repeats: int, batch: int = 1024) -> list[tuple[str, float]]
     return out
 
 
+def first_calls() -> dict[str, float]:
+    """Seconds of each controller's first ``control`` call (B = 64), then of PointServo's first vector reset
+    and step: in a process with an empty numba cache, its compile time (``compile_times``)."""
+    import ibvs_gym.envs as envs
+
+    rng = np.random.default_rng(0)
+    starts = [se3.from_translation_thetau([*rng.uniform(-0.1, 0.1, 2), 0.9], [0.1, -0.1, 1.0]) for _ in range(64)]
+    views = [desired_features(TARGET, T) for T in starts]
+    xy, z = np.stack([v[0] for v in views]), np.stack([v[1] for v in views])
+    xys, zs = desired_features(TARGET, T_CD_O)
+    out = {}
+    for name in [n for n, b in baselines.BASELINES.items() if b.law.controller is not None]:
+        ctrl = baselines.controller(name, TARGET)
+        t0 = time.perf_counter()
+        ctrl.control(xy, z, np.broadcast_to(xys, xy.shape), zs, t=0.0)
+        out[name] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    venv = envs.PointServoVectorEnv(64, tier="noisy")
+    venv.reset(seed=0)
+    venv.step(np.zeros((64, 6)))
+    out["PointServo-v0 vector env: reset + step"] = time.perf_counter() - t0
+    return out
+
+
+def compile_times() -> dict[str, float]:
+    """``first_calls`` in a new process with an empty numba cache (NUMBA_CACHE_DIR a new folder)."""
+    with tempfile.TemporaryDirectory() as cache:
+        proc = subprocess.run(
+            [sys.executable, __file__, "--first-calls"],
+            env={**os.environ, "NUMBA_CACHE_DIR": cache},
+            capture_output=True,
+            text=True,
+            check=False,
+        )
+    if proc.returncode != 0:
+        raise SystemExit(f"the first-call run failed:\n{proc.stderr}")
+    times: dict[str, float] = json.loads(proc.stdout.strip().splitlines()[-1])
+    return times
+
+
 def main() -> None:
+    if sys.argv[1:] == ["--first-calls"]:  # the child of compile_times
+        print(json.dumps(first_calls()))
+        return
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument(
@@ -248,6 +299,13 @@ def run(args: argparse.Namespace) -> None:
         ratio = sec / ibvs
         reason = next((why for key, why in SLOW_REASONS.items() if name.startswith(key)), "") if ratio > 10 else ""
         print(f"| {name:26} | {sec * 1e6:9.2f} | {ratio:14.1f} | {reason or '-'} |")
+    first = compile_times()
+    print("\nfirst call in a new process with an empty numba cache (a fresh clone's one-time compile), B = 64\n")
+    print(f"| {'call':40} | {'s':>6} |")
+    print(f"|{'-' * 42}|{'-' * 8}|")
+    for name, sec in first.items():
+        print(f"| {name:40} | {sec:6.2f} |")
+    print(f"| {'total':40} | {sum(first.values()):6.2f} |")
 
 
 if __name__ == "__main__":

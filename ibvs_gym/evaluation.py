@@ -83,9 +83,9 @@ def vector_env(
     sub-envs are never reset by ``step`` (AutoresetMode.DISABLED), for a caller that records only
     each sub-env's first episode. ``env_id``: another registered ibvs_gym env with a native vector form
     (its ``vector_entry_point``, e.g. "ibvs_gym/ArmServo-v0"); default PointServo (PointTracking for
-    the tracking tier)."""
+    a tracking tier)."""
     if env_id is None:
-        cls: Any = PointTrackingVectorEnv if tier == "tracking" else PointServoVectorEnv
+        cls: Any = PointTrackingVectorEnv if get_tier(tier).tracking else PointServoVectorEnv
     else:
         try:
             spec = gym.spec(env_id) if isinstance(env_id, str) else None

@@ -26,6 +26,7 @@ import math
 import numpy as np
 
 from ibvs_gym._numba import njit
+from ibvs_gym.controllers.mat3 import all_finite, det3, gram3, inverse3, matvec3, mul3, solve3
 
 #: OpenCV's ``HomographyDecompInria``: H is taken for a rotation when every entry of H^T H - I is below this.
 ROTATION_EPSILON = 0.001
@@ -65,80 +66,13 @@ def _basis_map(p: np.ndarray, out: np.ndarray) -> bool:
 
 
 @njit
-def _det3(a: np.ndarray) -> float:
-    return (
-        a[0, 0] * (a[1, 1] * a[2, 2] - a[1, 2] * a[2, 1])
-        - a[0, 1] * (a[1, 0] * a[2, 2] - a[1, 2] * a[2, 0])
-        + a[0, 2] * (a[1, 0] * a[2, 1] - a[1, 1] * a[2, 0])
-    )
-
-
-@njit
-def _mul3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """a @ b of 3x3 matrices (a loop: numba's BLAS call costs more than the product at this size)."""
-    out = np.empty((3, 3))
-    for i in range(3):
-        for j in range(3):
-            out[i, j] = a[i, 0] * b[0, j] + a[i, 1] * b[1, j] + a[i, 2] * b[2, j]
-    return out
-
-
-@njit
-def _gram3(a: np.ndarray) -> np.ndarray:
-    """a^T a of a 3x3 matrix (not ``_mul3(a.T, a)``: a transposed view compiles one more specialization)."""
-    out = np.empty((3, 3))
-    for i in range(3):
-        for j in range(3):
-            out[i, j] = a[0, i] * a[0, j] + a[1, i] * a[1, j] + a[2, i] * a[2, j]
-    return out
-
-
-@njit
-def _matvec3(a: np.ndarray, x: np.ndarray, out: np.ndarray) -> None:
-    """out = a @ x of a 3x3 matrix and a 3-vector (a loop, as ``_mul3``)."""
-    for i in range(3):
-        out[i] = a[i, 0] * x[0] + a[i, 1] * x[1] + a[i, 2] * x[2]
-
-
-@njit
-def _finite(a: np.ndarray) -> bool:
-    """Every entry of a (any shape) finite: one loop (np.isfinite(a).all() compiles a ufunc and a reduction)."""
-    for v in a.flat:
-        if not math.isfinite(v):
-            return False
-    return True
-
-
-@njit
-def _inverse3(a: np.ndarray, out: np.ndarray) -> bool:
-    """out = a^-1 (3, 3) by the adjugate; False when a is singular."""
-    c00 = a[1, 1] * a[2, 2] - a[1, 2] * a[2, 1]
-    c01 = a[1, 2] * a[2, 0] - a[1, 0] * a[2, 2]
-    c02 = a[1, 0] * a[2, 1] - a[1, 1] * a[2, 0]
-    det = a[0, 0] * c00 + a[0, 1] * c01 + a[0, 2] * c02
-    if det == 0.0 or not math.isfinite(det):
-        return False
-    inv = 1.0 / det
-    out[0, 0] = c00 * inv
-    out[1, 0] = c01 * inv
-    out[2, 0] = c02 * inv
-    out[0, 1] = (a[0, 2] * a[2, 1] - a[0, 1] * a[2, 2]) * inv
-    out[1, 1] = (a[0, 0] * a[2, 2] - a[0, 2] * a[2, 0]) * inv
-    out[2, 1] = (a[0, 1] * a[2, 0] - a[0, 0] * a[2, 1]) * inv
-    out[0, 2] = (a[0, 1] * a[1, 2] - a[0, 2] * a[1, 1]) * inv
-    out[1, 2] = (a[0, 2] * a[1, 0] - a[0, 0] * a[1, 2]) * inv
-    out[2, 2] = (a[0, 0] * a[1, 1] - a[0, 1] * a[1, 0]) * inv
-    return True
-
-
-@njit
 def four_point_homography(xy_star: np.ndarray, xy: np.ndarray, out: np.ndarray) -> bool:
     """out (3, 3), xy ~ out xy*, of four point pairs (4, 2), scaled so that out[2, 2] = 1 (OpenCV's
     ``findHomography``); False when there is none (three points collinear in either view)."""
     a = np.empty((3, 3))
     b = np.empty((3, 3))
     a_inv = np.empty((3, 3))
-    if not (_basis_map(xy_star, a) and _basis_map(xy, b) and _inverse3(a, a_inv)):
+    if not (_basis_map(xy_star, a) and _basis_map(xy, b) and inverse3(a, a_inv)):
         return False
     for i in range(3):
         for j in range(3):
@@ -162,7 +96,7 @@ def middle_singular_value(h: np.ndarray) -> float:
     cyclic Jacobi rotations. Accurate where two singular values meet (a translation along the optical
     axis, a pure rotation), where the closed form of a cubic's roots loses half the digits and the
     decomposition's branches then follow the rounding (it failed Gans et al.'s second task)."""
-    a = _gram3(h)
+    a = gram3(h)
     for _ in range(16):
         off = a[0, 1] * a[0, 1] + a[0, 2] * a[0, 2] + a[1, 2] * a[1, 2]
         if off <= 1e-40 * (a[0, 0] * a[0, 0] + a[1, 1] * a[1, 1] + a[2, 2] * a[2, 2]):
@@ -211,8 +145,8 @@ def _rotation_of(hn: np.ndarray, ts: np.ndarray, n: np.ndarray, v: float, out: n
     for i in range(3):
         for j in range(3):
             m[i, j] = (1.0 if i == j else 0.0) - 2.0 / v * ts[i] * n[j]
-    r = _mul3(hn, m)
-    sign = -1.0 if _det3(r) < 0 else 1.0
+    r = mul3(hn, m)
+    sign = -1.0 if det3(r) < 0 else 1.0
     for i in range(3):
         for j in range(3):
             out[i, j] = sign * r[i, j]
@@ -224,7 +158,7 @@ def decompose(hn: np.ndarray, rs: np.ndarray, ts: np.ndarray, ns: np.ndarray) ->
     1, into rs (4, 3, 3), ts (4, 3), ns (4, 3); returns how many (4, or 1 when Hn is a rotation within
     ROTATION_EPSILON: R = Hn, t = n = 0). OpenCV's ``HomographyDecompInria::decompose``, step by step,
     but for the clamps below (where OpenCV's result is not finite)."""
-    s = _gram3(hn)
+    s = gram3(hn)
     for i in range(3):
         s[i, i] -= 1.0
     big = 0.0  # OpenCV's norm(S, NORM_INF): the largest entry (its norms of a Mat are entrywise)
@@ -280,7 +214,7 @@ def decompose(hn: np.ndarray, rs: np.ndarray, ts: np.ndarray, ns: np.ndarray) ->
     na, nb = np.empty(3), np.empty(3)
     ta_star, tb_star = np.empty(3), np.empty(3)
     half = 0.5 * n_t
-    for i in range(3):  # scalar loops: an array expression compiles a ufunc each (``make speed``'s compile line)
+    for i in range(3):  # scalar loops: an array expression compiles a ufunc each (``make speed``'s first-call table)
         na[i] = npa[i] / norm_a
         nb[i] = npb[i] / norm_b
     for i in range(3):
@@ -289,7 +223,7 @@ def decompose(hn: np.ndarray, rs: np.ndarray, ts: np.ndarray, ns: np.ndarray) ->
     t = np.empty(3)
     for k, t_star, nk in ((0, ta_star, na), (2, tb_star, nb)):
         _rotation_of(hn, t_star, nk, v, rs[k])
-        _matvec3(rs[k], t_star, t)
+        matvec3(rs[k], t_star, t)
         for i in range(3):
             for j in range(3):
                 rs[k + 1, i, j] = rs[k, i, j]
@@ -302,12 +236,12 @@ def decompose(hn: np.ndarray, rs: np.ndarray, ts: np.ndarray, ns: np.ndarray) ->
 def _nearest_rotation(h: np.ndarray) -> np.ndarray:
     """U diag(1, 1, det(U V^T)) V^T of H = U S V^T."""
     u, _, vt = np.linalg.svd(h)
-    uvt = _mul3(u, vt)
-    if _det3(uvt) >= 0:
+    uvt = mul3(u, vt)
+    if det3(uvt) >= 0:
         return uvt
     for i in range(3):
         u[i, 2] = -u[i, 2]
-    return _mul3(u, vt)
+    return mul3(u, vt)
 
 
 @njit
@@ -333,7 +267,7 @@ def homography_motion_into(xy: np.ndarray, xy_star: np.ndarray, r_cd_c: np.ndarr
     finite = np.zeros(4, dtype=np.bool_)
     any_finite = False
     for k in range(count):
-        finite[k] = _finite(rs[k]) and _finite(ts[k]) and _finite(ns[k])
+        finite[k] = all_finite(rs[k]) and all_finite(ts[k]) and all_finite(ns[k])
         any_finite = any_finite or finite[k]
     if not any_finite:
         # as hybrid.homography_motion: a pure rotation, R the nearest rotation to H, t = 0
@@ -349,7 +283,7 @@ def homography_motion_into(xy: np.ndarray, xy_star: np.ndarray, r_cd_c: np.ndarr
     for k in range(count):
         if not finite[k]:
             continue
-        _matvec3(rs[k], ns[k], rn)
+        matvec3(rs[k], ns[k], rn)
         ok = True
         for j in range(xy.shape[0]):
             px, py = np.float32(xy_star[j, 0]), np.float32(xy_star[j, 1])
@@ -395,14 +329,14 @@ def opencv_thetau(rot: np.ndarray) -> tuple[float, float, float]:
     orthonormal (U V^T of its SVD), theta = acos of the trace's cosine, and within sin(theta) < 1e-5 of pi
     OpenCV's choice of the axis's signs (which decides the direction of a half-turn's rotation)."""
     r = rot
-    gram = _gram3(rot)
+    gram = gram3(rot)
     off = 0.0
     for i in range(3):
         for j in range(3):
             off = max(off, abs(gram[i, j] - (1.0 if i == j else 0.0)))
     if off > 1e-12:  # orthonormal already (every decomposed solution, to rounding): OpenCV's SVD changes nothing
         u, _, vt = np.linalg.svd(rot)
-        r = _mul3(u, vt)
+        r = mul3(u, vt)
     rx, ry, rz = r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]
     s = math.sqrt((rx * rx + ry * ry + rz * rz) * 0.25)
     c = min(1.0, max(-1.0, (r[0, 0] + r[1, 1] + r[2, 2] - 1.0) * 0.5))
@@ -419,16 +353,6 @@ def opencv_thetau(rot: np.ndarray) -> tuple[float, float, float]:
         rz = -rz
     k = theta / math.sqrt(rx * rx + ry * ry + rz * rz)
     return rx * k, ry * k, rz * k
-
-
-@njit
-def _solve3(a: np.ndarray, b: np.ndarray, out: np.ndarray) -> bool:
-    """out = a^-1 b of a 3x3 system; False (out untouched) when a is singular."""
-    inv = np.empty((3, 3))
-    if not _inverse3(a, inv):
-        return False
-    _matvec3(inv, b, out)
-    return True
 
 
 @njit
@@ -471,14 +395,14 @@ def hybrid_law(
                 rhs[i] += row[i] * (1.0 / z_star[b, j])
                 for k in range(3):
                     normal[i, k] += row[i] * row[k]
-        if not _solve3(normal, rhs, coef):
+        if not solve3(normal, rhs, coef):
             failed[b] = True
             continue
         z_ref = 1.0 / (coef[0] * mx + coef[1] * my + coef[2])
         wx, wy, wz = opencv_thetau(r_cd_c)  # r_cd_c is finite: homography_motion_into chose a finite solution
         e[0], e[1], e[2], e[3], e[4], e[5] = x - mx, y - my, math.log(rho), wx, wy, wz
         _l_thetau(wx, wy, wz, lw)
-        if not _solve3(lw, e[3:], w):
+        if not solve3(lw, e[3:], w):
             failed[b] = True
             continue
         for i in range(3):
@@ -490,10 +414,10 @@ def hybrid_law(
         lv[0, 0], lv[0, 1], lv[0, 2] = -1.0 / scale, 0.0, x / scale
         lv[1, 0], lv[1, 1], lv[1, 2] = 0.0, -1.0 / scale, y / scale
         lv[2, 0], lv[2, 1], lv[2, 2] = 0.0, 0.0, -1.0 / scale
-        _matvec3(lvw, w, rhs)
+        matvec3(lvw, w, rhs)
         for i in range(3):
             rhs[i] = -gain * e[i] - rhs[i]
-        if not (_solve3(lv, rhs, v) and _finite(v) and _finite(w)):
+        if not (solve3(lv, rhs, v) and all_finite(v) and all_finite(w)):
             failed[b] = True
             continue
         # element by element: a slice assignment compiles numpy's shape-mismatch message (``make speed``)
@@ -519,7 +443,7 @@ def _l_thetau(wx: float, wy: float, wz: float, out: np.ndarray) -> None:
     u[0, 0], u[0, 1], u[0, 2] = 0.0, -uz, uy
     u[1, 0], u[1, 1], u[1, 2] = uz, 0.0, -ux
     u[2, 0], u[2, 1], u[2, 2] = -uy, ux, 0.0
-    uu = _mul3(u, u)
+    uu = mul3(u, u)
     sinc = math.sin(theta) / theta
     half = 0.5 * theta
     sinc_half = math.sin(half) / half

@@ -30,6 +30,7 @@ import numpy as np
 from ibvs_gym._numba import njit
 from ibvs_gym.controllers.homography_kernels import four_point_homography
 from ibvs_gym.controllers.kernels import cholesky_factor, cholesky_solve
+from ibvs_gym.controllers.mat3 import mul3
 from ibvs_gym.geometry.kernels import exp_coefficients, rodrigues
 
 #: Gauss-Newton stops after this many iterations, or once a step's predicted decrease of the error is
@@ -111,19 +112,12 @@ def _dlt_homography(uv: np.ndarray, xy: np.ndarray, out: np.ndarray) -> bool:
         for j in range(3):
             hn[i, j] = v[3 * i + j, 0]
     # undo the normalizations: H = Tx^-1 Hn Tu
-    # (element by element: numba's @ and nested-list arrays compile far more than these nine sums)
+    # (filled entry by entry: nested-list arrays compile far more than these nine entries; see mat3)
     tu_m = np.zeros((3, 3))
     tu_m[0, 0], tu_m[0, 2], tu_m[1, 1], tu_m[1, 2], tu_m[2, 2] = su, -su * tu[0], su, -su * tu[1], 1.0
     tx_inv = np.zeros((3, 3))
     tx_inv[0, 0], tx_inv[0, 2], tx_inv[1, 1], tx_inv[1, 2], tx_inv[2, 2] = 1.0 / sx, tx[0], 1.0 / sx, tx[1], 1.0
-    m = np.empty((3, 3))
-    h = np.empty((3, 3))
-    for i in range(3):
-        for j in range(3):
-            m[i, j] = hn[i, 0] * tu_m[0, j] + hn[i, 1] * tu_m[1, j] + hn[i, 2] * tu_m[2, j]
-    for i in range(3):
-        for j in range(3):
-            h[i, j] = tx_inv[i, 0] * m[0, j] + tx_inv[i, 1] * m[1, j] + tx_inv[i, 2] * m[2, j]
+    h = mul3(tx_inv, mul3(hn, tu_m))
     h22 = h[2, 2]
     if h22 == 0.0 or not math.isfinite(h22):
         return False
