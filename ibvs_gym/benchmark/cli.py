@@ -13,6 +13,7 @@ from pathlib import Path
 from ibvs_gym._io import ResultsFolderError, git_commit, replace_block, results_folder, write_text
 from ibvs_gym.benchmark.analytic import analytic_part
 from ibvs_gym.benchmark.arm import ARM_CHECKPOINTS, arm_part
+from ibvs_gym.benchmark.assumptions import assumptions_part
 from ibvs_gym.benchmark.common import load_learned
 from ibvs_gym.benchmark.features import FEATURE_TIERS, features_part
 from ibvs_gym.benchmark.goal import summary_report
@@ -21,6 +22,7 @@ from ibvs_gym.benchmark.point_env import env_part, tuning_report
 from ibvs_gym.benchmark.robust import robustness_part
 from ibvs_gym.benchmark.runner import Runner
 from ibvs_gym.envs import TIERS
+from ibvs_gym.envs.scenarios import ASSUMPTION_TIERS
 
 
 def update_readme(path: Path, reports: dict[str, str]) -> None:
@@ -35,7 +37,7 @@ def update_readme(path: Path, reports: dict[str, str]) -> None:
 
 
 #: Every part, in the order they run.
-ALL_PARTS = ("analytic", "env", "robustness", "arm", "features")
+ALL_PARTS = ("analytic", "env", "robustness", "assumptions", "arm", "features")
 #: The default suite (``make benchmark``): the learned-vs-analytic question on PointServo-v0, with the
 #: analytic laws' reference runs and the robustness curves. The MuJoCo arm and the other features' envs
 #: are in the full suite (``make benchmark-full``, ``--parts all``).
@@ -56,6 +58,8 @@ QUICK = (
     "5",
     "--feature-tiers",
     "nominal",
+    "--assumption-tiers",
+    "relief_noisy,tracking_noisy",
 )
 
 
@@ -101,6 +105,11 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--tiers", default=None, help="comma-separated tiers of the env part (default all)")
     parser.add_argument(
+        "--assumption-tiers",
+        default=None,
+        help=f"comma-separated tiers of the assumptions part (default: {','.join(ASSUMPTION_TIERS)})",
+    )
+    parser.add_argument(
         "--readme", type=Path, default=None, help="also replace the generated tables between the markers in this README"
     )
     quick = f"a smoke run: {' '.join(QUICK)}, and each learned policy's first seed"
@@ -124,6 +133,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.arm_episodes < 1:
         parser.error("--arm-episodes must be >= 1")
     tiers = None if args.tiers is None else [t for t in args.tiers.split(",") if t]
+    broken = None if args.assumption_tiers is None else [t for t in args.assumption_tiers.split(",") if t]
+    if broken is not None and (not broken or set(broken) - set(ASSUMPTION_TIERS)):
+        parser.error(f"--assumption-tiers: choose from {', '.join(ASSUMPTION_TIERS)}")
     if tiers is not None and (not tiers or set(tiers) - set(TIERS)):
         parser.error(f"--tiers: choose from {', '.join(TIERS)}")
     t0 = time.perf_counter()
@@ -148,7 +160,8 @@ def main(argv: list[str] | None = None) -> int:
             parser.error(str(exc))
         runner = stack.enter_context(Runner(workers, args.address))
         ckpt = None if args.no_learned else args.checkpoints
-        learned = load_learned(ckpt, 1 if args.quick else None) if {"env", "robustness", "arm"} & set(parts) else {}
+        uses = {"env", "robustness", "arm", "assumptions"}
+        learned = load_learned(ckpt, 1 if args.quick else None) if uses & set(parts) else {}
 
         def env() -> None:
             reports["tuning"] = tuning_report()
@@ -172,11 +185,15 @@ def main(argv: list[str] | None = None) -> int:
         def analytic() -> None:
             reports["analytic"] = analytic_part(args.episodes, args.seed, stage, runner)
 
+        def assumptions() -> None:
+            reports["assumptions"] = assumptions_part(args.episodes, args.seed, stage, learned, broken, runner)
+
         def robustness() -> None:
             reports["robustness"] = robustness_part(args.robust_episodes, args.seed, stage, learned, runner)
 
         # the biggest parts first: their jobs go to the workers first
-        bodies = {"arm": arm, "features": features, "env": env, "analytic": analytic, "robustness": robustness}
+        bodies = {"arm": arm, "features": features, "env": env, "assumptions": assumptions, "analytic": analytic,
+                  "robustness": robustness}  # fmt: skip
 
         def timed(part: str) -> None:
             began = time.perf_counter()

@@ -88,13 +88,15 @@ def goal_check(
     learned: list[str],
     tiers: list[str],
     tuning: dict[tuple[str, str], tuple[float, float]] | None = None,
+    goal_tiers: tuple[str, ...] = GOAL_TIERS,
 ) -> tuple[str, list[GoalResult]]:
     """The project's goal (``GOAL_RULE``) from paired tests: the markdown and one ``GoalResult`` per
     (learned algorithm, goal tier). ``best`` maps (tier, row) to (mean success, median final error, time
     to success p50), ``outcomes`` to the (seeds, episodes) success and error matrices (and the
     time-to-success curve); ``tuning`` to the (success, mean steps) of the tuned rows on the tuning
-    episodes (default: the tuned table's)."""
-    goal_tiers = [t for t in GOAL_TIERS if t in tiers]
+    episodes (default: the tuned table's). ``goal_tiers``: where to check (nominal's rule on nominal, the
+    separating tiers' everywhere else); a learned algorithm absent from a tier is skipped there."""
+    goal_tiers = [t for t in goal_tiers if t in tiers]
     if not learned or not goal_tiers:
         return "Goal check: no learned policies evaluated.", []
     tuning = tuning_scores(tuned, goal_tiers) if tuning is None else tuning
@@ -102,6 +104,8 @@ def goal_check(
     results = []
     for algo in learned:
         for tier in goal_tiers:
+            if (tier, algo) not in best:
+                continue
             need = -1.0 if tier == "nominal" else 10.0
             top = pick_baseline(tier, tuned, tuning)
             (s_l, e_l, t_l), (s_i, e_i, t_i) = best[(tier, algo)], best[(tier, top)]

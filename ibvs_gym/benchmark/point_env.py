@@ -24,7 +24,7 @@ from ibvs_gym.benchmark.common import (
 from ibvs_gym.benchmark.goal import GOAL_TIERS, GoalResult, goal_check, learned_success, pick_baseline, tuning_scores
 from ibvs_gym.benchmark.runner import Runner
 from ibvs_gym.envs import TIERS, PointServoVectorEnv
-from ibvs_gym.envs.scenarios import SEPARATING_TIERS
+from ibvs_gym.envs.scenarios import SEPARATING_TIERS, get_tier
 from ibvs_gym.evaluation import Episode, evaluate_job, rollout, stateless, summarize
 from ibvs_gym.stats import time_to_success
 
@@ -50,41 +50,47 @@ class AnalyticRows:
     untuned: dict[str, list[str]]
 
 
-def analytic_rows(tiers: list[str], template: PointServoVectorEnv) -> AnalyticRows:
+def analytic_rows(tiers: list[str], template: PointServoVectorEnv, untuned: bool = True) -> AnalyticRows:
     """Per tier: the registry's env baselines at their default gains (labelled "untuned"; not on the
-    separating tiers, where the earlier tables had none), at the gains tuned for the tier on tuning seeds of
-    their own (``ibvs_gym.tuning``; a baseline with no tuned entry shown untuned instead), and the do-nothing
-    reference."""
+    separating tiers, where the earlier tables had none, nor anywhere with ``untuned=False``), at the gains
+    tuned for the tier on tuning seeds of their own (``ibvs_gym.tuning``; a baseline with no tuned entry
+    shown untuned instead), and the do-nothing reference. A tier with a target of its own
+    (``Tier.object_points``) gets policies built from an env of that tier (PBVS needs the target's model)."""
     from ibvs_gym.baselines import tuned_gain
     from ibvs_gym.controllers.gains import gain_to_json
 
     rows = AnalyticRows({}, {tier: [] for tier in tiers}, {}, {})
-    defaults = env_policies(template)  # the registry's env baselines at their default gains
     # a stateless policy acts on the running rows only (evaluate_batch's live_only); the continuous start
     # keeps a clock per row, which that would break
-    assert not any(BASELINES[n].options.get("continuous_start") for n in defaults)
+    assert not any(BASELINES[n].options.get("continuous_start") for n in benchmarked())
+    own: dict[str, PointServoVectorEnv] = {}  # the templates of the tiers with targets of their own
     for tier in tiers:
+        t_env = template
+        if get_tier(tier).object_points is not None:
+            t_env = own[tier] = PointServoVectorEnv(1, tier=tier)
+        target = tier if tier in own else ""  # a policy is shared between tiers of the same target only
+        defaults = env_policies(t_env)  # the registry's env baselines at their default gains
         entries: list[tuple[str, str, str | None]] = []
-        if tier not in SEPARATING_TIERS:
-            entries += [(f"{n} (untuned)", "default", None) for n in defaults]
+        if untuned and tier not in SEPARATING_TIERS:
+            entries += [(f"{n} (untuned)", f"default{target}", None) for n in defaults]
         for n in defaults:
             if has_tuned(n, tier):
-                entries.append((f"{n} (tuned)", json.dumps(gain_to_json(tuned_gain(n, tier))), tier))
+                entries.append((f"{n} (tuned)", json.dumps(gain_to_json(tuned_gain(n, tier))) + target, tier))
             else:  # a law registered since the table was tuned: shown at its registry gain, said so
                 rows.untuned.setdefault(n, []).append(tier)
-                if tier in SEPARATING_TIERS:
-                    entries.append((f"{n} (untuned)", "default", None))
-        entries.append(("zero action", "", None))
+                if tier in SEPARATING_TIERS or not untuned:
+                    entries.append((f"{n} (untuned)", f"default{target}", None))
+        entries.append(("zero action", target, None))
         for label, key, tuned_tier in entries:
             rows.labels[tier].append(label)
             if (label, key) not in rows.groups:
                 name = label.rsplit(" (", 1)[0]
                 if label == "zero action":
-                    policy: object = zero_policy(template)
+                    policy: object = zero_policy(t_env)
                 elif tuned_tier is None:
                     policy = defaults[name]
                 else:
-                    policy = tuned_policy(name, template, tuned_tier)
+                    policy = tuned_policy(name, t_env, tuned_tier)
                 rows.groups[(label, key)] = (policy, [])
             rows.groups[(label, key)][1].append(tier)
             rows.policy_of[(tier, label)] = rows.groups[(label, key)][0]
@@ -97,19 +103,28 @@ def evaluate_rows(
     """Every analytic row's and every learned seed's episodes (``count[tier]`` each, seeds
     ``EVAL_SEED_BASE + seed + i``: paired across policies), each row one job of ``runner``. A stateless
     policy (``policy.stateless``, the learned networks too) acts on the running rows only, with the same
-    actions; a stateful one (the tracking laws) keeps every row in its place."""
+    actions; a stateful one (the tracking laws) keeps every row in its place. The learned policies (trained
+    on ViSP's square) run on the tiers whose observation has that target's size only."""
     jobs: list[tuple] = []
     labels: list[str] = []
     for (label, _), (policy, on) in rows.groups.items():
         live = stateless(policy)
         jobs.append((policy, label, [(t, None) for t in on], [count[t] for t in on], EVAL_SEED_BASE + seed, live))
         labels.append(f"{label} on {', '.join(on)}")
-    runs = [(tier, None) for tier in tiers]
+    square = PointServoVectorEnv(1).single_observation_space.shape
+    runs = [(tier, None) for tier in tiers if learned_fits(tier, square)]
     for algo, seeds in learned.items():
         for s, policy in seeds:
-            jobs.append((policy, f"{algo} seed {s}", runs, [count[t] for t in tiers], EVAL_SEED_BASE + seed, True))
+            jobs.append((policy, f"{algo} seed {s}", runs, [count[t] for t, _ in runs], EVAL_SEED_BASE + seed, True))
             labels.append(f"{algo} seed {s}")
     return [r for batch in runner.map(evaluate_job, jobs, "env part", labels) for recs in batch for r in recs]
+
+
+def learned_fits(tier: str, shape: tuple[int, ...] | None) -> bool:
+    """Whether a policy for observations of ``shape`` (the square target's) can act on ``tier``: a tier with a
+    target of another size has another observation."""
+    pts = get_tier(tier).object_points
+    return pts is None or PointServoVectorEnv(1, tier=tier).single_observation_space.shape == shape
 
 
 @dataclass
@@ -135,6 +150,8 @@ def aggregate(records: list[Episode], labels: dict[str, list[str]], learned: Lea
             seeds = [s for s, _ in learned.get(name, [])]
             names = [name] if not seeds else [f"{name} seed {s}" for s in seeds]
             recs = [r for r in records if r.tier == tier and r.policy in names]
+            if not recs:  # a learned algorithm that cannot act on this tier's observation
+                continue
             per = [sorted((r for r in recs if r.policy == lab), key=lambda r: r.episode) for lab in names]
             S = np.array([[float(r.success) for r in p] for p in per])  # (seeds, episodes), paired by episode
             E = np.array([[r.final_pixel_error for r in p] for p in per])
@@ -176,7 +193,7 @@ def aggregate(records: list[Episode], labels: dict[str, list[str]], learned: Lea
                         f"{fmt(med('final_position_error_mm'), '.1f')} / {fmt(med('final_rotation_error_deg'), '.2f')}",
                     ]
                 )
-            if TIERS[tier].tracking:
+            if get_tier(tier).tracking:
                 rms = [r.rms_pixel_error for r in recs if math.isfinite(r.rms_pixel_error)]
                 within = 100 * np.mean([r.time_in_tolerance for r in recs])
                 t.track.append([name, fmt(median(rms), ".2f"), f"{within:.1f}", f"{100 * mean:.1f}"])

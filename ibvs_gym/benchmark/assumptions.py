@@ -1,0 +1,115 @@
+"""Part ``assumptions``: where the analytic laws' assumptions break (``envs.scenarios.ASSUMPTION_TIERS``).
+
+Each tier breaks one assumption the analytic laws are built on (a planar target, known intrinsics and lens,
+points that stay visible, correct correspondences, a static target, a first-order plant) or the combination
+that breaks the best of them. Every env baseline runs at the gains tuned for the tier
+(``agents/tune_baselines.py``), the do-nothing reference beside them, and the shipped learned policies
+zero-shot (trained on the separating tiers or nominal, never on these; on the cube's eight points they have
+no input and are not run). The goal check is the separating tiers' rule (``goal.GOAL_RULE``) on every tier;
+a verdict per tier comes with the table that supports it.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from ibvs_gym._io import git_commit, write_text
+from ibvs_gym.benchmark.common import EVAL_SEED_BASE, episodes_csv, markdown
+from ibvs_gym.benchmark.goal import goal_check, pick_baseline, tuning_scores
+from ibvs_gym.benchmark.point_env import Learned, aggregate, analytic_rows, evaluate_rows
+from ibvs_gym.benchmark.runner import Runner
+from ibvs_gym.envs import PointServoVectorEnv
+from ibvs_gym.envs.scenarios import ASSUMPTION_TIERS
+
+#: What each tier breaks, as the report's table says it.
+BROKEN = {
+    "relief_noisy": "planar target (4 points off the plane by +-8 cm)",
+    "cube_noisy": "planar target (the 8 corners of a cube)",
+    "miscalibrated_noisy": "known intrinsics and lens (25 % error, radial distortion)",
+    "occluded_noisy": "points stay visible (an occluder, in bursts)",
+    "mismatched_noisy": "correct correspondences (5 % wrong per point and step)",
+    "tracking_noisy": "static target (it moves, seen through the noisy sensor)",
+    "sluggish_noisy": "first-order plant (3 steps of latency, acceleration limits)",
+    "relief_miscalibrated_noisy": "planar target and known intrinsics together",
+}
+
+
+def assumptions_part(
+    episodes: int, seed: int, out: Path, learned: Learned, tiers: list[str] | None = None, runner: Runner | None = None
+) -> str:
+    """The tuned baselines, the zero action and the learned policies on the assumption tiers (or ``tiers``):
+    ``episodes`` paired test episodes each; writes assumptions/report.md, episodes.csv, goal.json and the
+    time-to-success plots, and returns the report."""
+    from ibvs_gym.baselines import TUNED_PATH, benchmarked, has_tuned
+    from ibvs_gym.report import time_to_success_curves
+
+    tiers = list(ASSUMPTION_TIERS) if tiers is None else tiers
+    missing = [t for t in tiers if not any(has_tuned(n, t) for n in benchmarked())]
+    if missing:  # no verdict rests on untuned baselines
+        raise ValueError(
+            f"the assumptions part: no tuned gains for {', '.join(missing)} in {TUNED_PATH.name}; run "
+            f"`agents/tune_baselines.py --tiers {','.join(missing)}` first"
+        )
+    rows = analytic_rows(tiers, PointServoVectorEnv(1), untuned=False)
+    records = evaluate_rows(rows, learned, tiers, dict.fromkeys(tiers, episodes), seed, runner or Runner())
+    tables = aggregate(records, rows.labels, learned, tiers)
+    tuned = [n for n in rows.labels[tiers[0]] if n.endswith("(tuned)") and all(n in rows.labels[t] for t in tiers)]
+    scores = tuning_scores(tuned, tiers)
+    goal, results = goal_check(tables.best, tables.outcomes, tuned, list(learned), tiers, scores, tuple(tiers))
+    answer = []
+    for tier in tiers:
+        top = pick_baseline(tier, tuned, scores)  # chosen on the tuning episodes, as the goal check does
+        best_test = max(tuned, key=lambda n: tables.best[(tier, n)][0])
+        fits = [a for a in learned if (tier, a) in tables.best]
+        best_learned = max(fits, key=lambda a: tables.best[(tier, a)][0]) if fits else None
+        hybrid = tables.best.get((tier, "2.5D hybrid (tuned)"))
+        answer.append(
+            [
+                tier,
+                BROKEN.get(tier, "-"),
+                f"{top} {100 * tables.best[(tier, top)][0]:.1f}",
+                f"{best_test} {100 * tables.best[(tier, best_test)][0]:.1f}",
+                "-" if hybrid is None else f"{100 * hybrid[0]:.1f}",
+                "not run (another target size)"
+                if best_learned is None
+                else f"{best_learned} {100 * tables.best[(tier, best_learned)][0]:.1f}",
+            ]
+        )
+    answer_table = markdown(
+        [
+            "tier",
+            "assumption broken",
+            "best tuned analytic, chosen on tuning episodes: success %",
+            "best tuned analytic on these test episodes: success %",
+            "2.5D hybrid %",
+            "best learned (zero-shot, mean over seeds) %",
+        ],
+        answer,
+    )
+    main_table = markdown(
+        ["tier", "policy", "success % [95% CI]", "solved by step 25 / 50 / 100 (%)", "time to success p50",
+         "final px error p50 / p95", "max depth / start", "path / straight", "effort", "failures"],
+        tables.rows,
+    )  # fmt: skip
+    report = (
+        f"# Where the analytic laws' assumptions break\n\ncommit {git_commit()}, `agents/benchmark.py --parts "
+        f"assumptions --episodes {episodes} --seed {seed}`; {episodes} paired test episodes per tier and policy "
+        f"(seeds {EVAL_SEED_BASE + seed} + i), 250-step limit, success when every point is within 2 px (on the "
+        "tracking tier: at the last step). Every tier adds one broken assumption to the noisy sensor (pixel noise "
+        "1 px, depth bias +-20 %, depth noise 2 %, intrinsics +-5 %, one step of latency, 2 % dropout), whose "
+        "desired depths are measured by the same biased sensor (`envs.scenarios.ASSUMPTION_TIERS`). The analytic "
+        "baselines at the gains tuned for each tier (`agents/tune_baselines.py`); the learned policies are the "
+        "shipped ones, zero-shot: none was trained on these tiers. Statistics as in the env part.\n\n"
+        f"{answer_table}\n\n{main_table}\n\n{goal}\n\nPlots in `assumptions/plots/`: time_to_success_*.png.\n"
+    )
+    print(report, flush=True)  # before anything is written: a failed write loses no result
+    write_text(out / "assumptions" / "report.md", report)
+    write_text(out / "assumptions" / "episodes.csv", episodes_csv(records))
+    write_text(out / "assumptions" / "goal.json", json.dumps([vars(r) for r in results], indent=1) + "\n")
+    (out / "assumptions" / "plots").mkdir(parents=True, exist_ok=True)
+    for tier in tiers:
+        shown = dict.fromkeys([pick_baseline(tier, tuned, scores), "IBVS current (tuned)", *learned])
+        curves = {n: tables.outcomes[(tier, n)][2] for n in shown if (tier, n) in tables.outcomes}
+        time_to_success_curves(curves, tier, out / "assumptions" / "plots" / f"time_to_success_{tier}.png")
+    return report

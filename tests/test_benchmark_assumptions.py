@@ -1,0 +1,81 @@
+"""The benchmark's assumptions part: tuned baselines, the zero action and learned policies on the tiers that
+break the analytic laws' assumptions, a goal verdict per tier, and no run without tuned gains."""
+
+import json
+
+import numpy as np
+import pytest
+
+from ibvs_gym import baselines
+from ibvs_gym.benchmark import assumptions
+from ibvs_gym.benchmark.common import ZeroPolicy
+from ibvs_gym.controllers.gains import gain_to_json
+from ibvs_gym.envs.scenarios import ASSUMPTION_TIERS
+
+TIERS = ["sluggish_noisy", "cube_noisy"]
+
+
+class Forward(ZeroPolicy):
+    """A stand-in learned policy: a constant push forward (it acts, and fails: no model of the task)."""
+
+    def predict(self, observation, state=None, episode_start=None, deterministic=True):
+        obs = np.asarray(observation)
+        assert obs.shape[-1] == 34, obs.shape  # the square target's observation: never run on the cube
+        out = np.zeros((*obs.shape[:-1], 6), np.float32)
+        out[..., 2] = 0.2
+        return out, state
+
+
+def _tuned_table(path, tiers):
+    """A tuned table with every env baseline at its registry gain on ``tiers`` (the tuning scores made up)."""
+    rows = {
+        name: {"gain": gain_to_json(baselines.BASELINES[name].gain), "success": 0.5 + 0.01 * i, "steps_mean": 100.0,
+               "grid": []}
+        for i, name in enumerate(baselines.benchmarked())
+    }  # fmt: skip
+    table = {"commit": "test", "command": "test", "episodes": 10, "seed": 0, "selection": "test", "grids": {},
+             "tiers": {t: rows for t in tiers}}  # fmt: skip
+    path.write_text(json.dumps(table))
+
+
+@pytest.fixture
+def tuned(tmp_path, monkeypatch):
+    monkeypatch.setattr(baselines, "TUNED_PATH", tmp_path / "tuned_baselines.json")
+    _tuned_table(baselines.TUNED_PATH, TIERS)
+    baselines._tuned_table.cache_clear()
+    yield
+    baselines._tuned_table.cache_clear()
+
+
+def test_the_part_reports_each_tier_with_its_verdict_and_skips_learned_policies_of_another_target(tmp_path, tuned):
+    learned = {"Forward": [(0, Forward()), (1, Forward())]}
+    report = assumptions.assumptions_part(6, 0, tmp_path, learned, TIERS)
+    # the answer table: one row per tier, what it breaks, the baselines' and the learned policies' best
+    for tier in TIERS:
+        assert f"| {tier} " in report and assumptions.BROKEN[tier] in report
+    assert "not run (another target size)" in report  # the cube's eight points: no learned row
+    # every tuned baseline and the zero action on each tier, the learned one on the square's tier only
+    rows = [line.split("|")[1:3] for line in report.splitlines() if line.startswith("| ")]
+    shown = {(t.strip(), p.strip()) for t, p in rows}
+    for tier in TIERS:
+        assert (tier, "zero action") in shown
+        assert all((tier, f"{n} (tuned)") in shown for n in baselines.benchmarked())
+    assert ("sluggish_noisy", "Forward") in shown and ("cube_noisy", "Forward") not in shown
+    # the goal verdict, by the separating tiers' rule, where the learned policy ran
+    goal = json.loads((tmp_path / "assumptions" / "goal.json").read_text())
+    assert [(g["algo"], g["tier"], g["met"]) for g in goal] == [("Forward", "sluggish_noisy", False)]
+    assert "fewer than the 500 the goal asks" in report
+    csv = (tmp_path / "assumptions" / "episodes.csv").read_text().splitlines()
+    assert len(csv) == 1 + 6 * (2 * (len(baselines.benchmarked()) + 1) + 2)
+    for tier in TIERS:
+        assert (tmp_path / "assumptions" / "plots" / f"time_to_success_{tier}.png").stat().st_size > 0
+
+
+def test_the_part_refuses_tiers_without_tuned_gains(tmp_path, tuned):
+    with pytest.raises(ValueError, match=r"no tuned gains for relief_noisy.*tune_baselines.py --tiers relief_noisy"):
+        assumptions.assumptions_part(6, 0, tmp_path, {}, ["relief_noisy", "sluggish_noisy"])
+    assert not (tmp_path / "assumptions").exists()  # nothing written
+
+
+def test_every_assumption_tier_says_what_it_breaks():
+    assert set(assumptions.BROKEN) == set(ASSUMPTION_TIERS)
