@@ -777,3 +777,17 @@ def test_a_sweep_killed_or_losing_a_worker_resumes_without_losing_or_duplicating
     assert code == 0, err[-2000:]
     results = check("broken")
     assert results[3].get("reused") and Path(results[3]["run"]) == finished and "finished before, reused" in out
+
+
+def test_a_tracking_tier_of_a_mixture_trains_without_ending_on_success():
+    from ibvs_gym.envs import PointTrackingVectorEnv
+    from ibvs_gym.rl.train import make_training_env
+
+    cfg = config_from_dict(
+        "ibvs_gym/PointServo-v0", {"tiers": {"nominal": 1, "tracking_noisy": 1, "relief_noisy": 1}, "ppo": SMALL}
+    )
+    parts = make_training_env(cfg).venv.venv.parts
+    kinds = [type(p.venv) for p in parts]
+    assert kinds == [PointServoVectorEnv, PointTrackingVectorEnv, PointServoVectorEnv]
+    assert [p.venv.config.tier.name for p in parts] == ["nominal", "tracking_noisy", "relief_noisy"]
+    assert sum(p.num_envs for p in parts) == SMALL["n_envs"]

@@ -30,6 +30,7 @@ ALGOS = {
     "ppo_separating": "PPO separating tiers",
     "residual_ppo_separating": "Residual PPO separating tiers",
     "ppo_fast": "PPO fast config",
+    "ppo_assumptions": "PPO assumption tiers",
 }
 
 

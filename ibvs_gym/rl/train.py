@@ -65,6 +65,13 @@ def evaluation_env_id(env_id: str) -> str | None:
     return None if env_id in ("ibvs_gym/PointServo-v0", "ibvs_gym/PointTracking-v0") else env_id
 
 
+def tracks(env_id: str, tier: str) -> bool:
+    """Whether PointServo's ``tier`` is a tracking one, whose episodes never end on success."""
+    from ibvs_gym.envs.scenarios import get_tier
+
+    return env_id == "ibvs_gym/PointServo-v0" and get_tier(tier).tracking
+
+
 def make_training_env(cfg: TrainConfig) -> VecNormalize:
     """The native vector env (or a mixture of tiers) as an SB3 VecEnv, monitored, residual if asked,
     reward-normalized."""
@@ -73,8 +80,12 @@ def make_training_env(cfg: TrainConfig) -> VecNormalize:
         total = sum(cfg.tiers.values())
         counts = [max(1, round(cfg.ppo.n_envs * share / total)) for share in cfg.tiers.values()]
         counts[0] += cfg.ppo.n_envs - sum(counts)  # the first tier takes the rounding
+        # a tracking tier of PointServo's mixture trains as the benchmark evaluates it: its episodes never end
+        # on success (PointTracking's vector env)
+        of = {t: vector_env_class("ibvs_gym/PointTracking-v0") if tracks(cfg.env_id, t) else cls for t in cfg.tiers}
         parts = [
-            SB3VecEnvAdapter(cls(k, tier=tier, **cfg.env_kwargs)) for tier, k in zip(cfg.tiers, counts, strict=True)
+            SB3VecEnvAdapter(of[tier](k, tier=tier, **cfg.env_kwargs))
+            for tier, k in zip(cfg.tiers, counts, strict=True)
         ]
         base: VecEnv = ConcatVecEnv(parts)
     else:
