@@ -53,6 +53,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--env", default=None, help="another env id (e.g. ibvs_gym/ArmServo-v0): its own table")
     parser.add_argument("--part", default="env", choices=PARTS, help="the benchmark part whose baselines to tune")
     parser.add_argument("--baselines", default=None, help="comma-separated baselines (default every one of the part)")
+    parser.add_argument("--merge", action="store_true",
+                        help="replace only the rows this run tunes in the table (each says which run)")  # fmt: skip
     parser.add_argument("--workers", type=int, default=None,
                         help="processes tuning tiers side by side (default: one per usable core; 1: here)")  # fmt: skip
     args = parser.parse_args(argv)
@@ -112,6 +114,13 @@ def main(argv: list[str] | None = None) -> int:
                 f"{r['steps_mean']:.1f} | {cells} |"
             )
     print("\n".join(lines))
+    if args.merge:
+        if not path.exists():
+            parser.error(f"--merge: no table at {path} to merge into")
+        try:
+            table = tuning.merge(json.loads(path.read_text()), table)
+        except ValueError as exc:
+            parser.error(str(exc))
     write_text(path, json.dumps(table, indent=1) + "\n")
     print(f"wrote {path} in {time.perf_counter() - t0:.0f} s", file=sys.stderr)
     return 0

@@ -350,6 +350,7 @@ register("IBVS mean boundary", "boundary", interaction="mean", margin_px=40.0, p
 register("IBVS second order", "second_order", 4.0)
 register("PBVS camera", "pbvs", translation="camera")
 register("PBVS object", "pbvs", in_env=False, translation="object")
+register("2.5D model", "pbvs", translation="image")  # 2 1/2 D on the target's model: no plane needed
 # the features part's baselines (their gains tuned there, over their law's grid)
 register("line IBVS current", "line", interaction="current")
 register("line IBVS mean", "line", interaction="mean")

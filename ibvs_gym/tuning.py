@@ -188,3 +188,29 @@ def table(
     if depends_on is not None:
         out["depends_on"] = list(depends_on)
     return out
+
+
+def merge(base: dict, new: dict) -> dict:
+    """``base`` with ``new``'s tuned rows in place of (or beside) its own, for a run that tuned some baselines
+    or tiers again (``agents/tune_baselines.py --merge``: a law added or fixed since ``base`` was tuned).
+    Each replaced row records which run tuned it ("run": k, an index into the table's "runs", which keeps
+    that run's commit, command, sources and what it tuned); ``base``'s own provenance stays the table's.
+
+    Raises:
+        ValueError: when the two tables are not comparable (another env, episode count, seed or grids).
+    """
+    for key in ("env", "episodes", "seed", "grids"):
+        if base.get(key) != new.get(key):
+            raise ValueError(f"--merge: the tables differ in {key!r} ({base.get(key)!r} vs {new.get(key)!r})")
+    out = {**base, "tiers": {tier: dict(rows) for tier, rows in base["tiers"].items()}}
+    runs = list(base.get("runs", []))
+    run = {k: new[k] for k in ("commit", "command") if k in new}
+    run["tuned"] = {tier: sorted(rows) for tier, rows in new["tiers"].items()}
+    if "depends_on" in new:
+        run["depends_on"] = new["depends_on"]
+    runs.append(run)
+    for tier, rows in new["tiers"].items():
+        for name, row in rows.items():
+            out["tiers"].setdefault(tier, {})[name] = {**row, "run": len(runs)}
+    out["runs"] = runs
+    return out

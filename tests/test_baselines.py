@@ -94,7 +94,7 @@ def test_analytic_part_uses_the_registry_at_the_visp_gain():
 
     ctrls = controllers()
     assert list(ctrls) == [n for n, b in baselines.BASELINES.items() if b.law.controller is not None]
-    assert len(ctrls) == 17  # the point laws' baselines, the ones not in the env part too
+    assert len(ctrls) == 18  # the point laws' baselines, the ones not in the env part too
     assert ctrls["IBVS current"].gain == baselines.VISP_TUTORIAL_GAIN
     assert ctrls["IBVS current adaptive"].gain == baselines.get("IBVS current adaptive").gain
 

@@ -160,3 +160,48 @@ def test_the_error_decays_at_the_gain_for_a_tilted_target_too():
     rng = np.random.default_rng(4)
     for tu in rng.uniform(-1.5, 1.5, (20, 3)):
         np.testing.assert_allclose(l_thetau(tu) @ tu, tu, atol=1e-12)
+
+
+def _observe_target(points, T_w_c):
+    P = (np.linalg.inv(T_w_c) @ T_W_O @ np.c_[points, np.ones(len(points))].T).T[:, :3]
+    return P[:, :2] / P[:, 2:], P[:, 2]
+
+
+def test_the_model_based_law_equals_the_homography_law_on_the_square():
+    """PBVS(translation="image") takes the rotation and depth ratio from PnP on the model, the homography law
+    from the plane's homography: on exact views of the fronto-parallel square's desired pose (whose centroid
+    projects to the desired image's centroid, the homography law's reference point) the two twists agree."""
+    from ibvs_gym.controllers import PBVS
+
+    rng = np.random.default_rng(3)
+    xy_star, z_star = observe(np.eye(4))
+    homography, model = HybridVS(2.0), PBVS(SQUARE, 2.0, translation="image")
+    for _ in range(40):
+        T = pose(rng.uniform(-30, 30, 3), t=rng.uniform(-0.1, 0.1, 3))
+        xy, _ = observe(T)
+        a = homography.control(xy, None, xy_star, z_star)
+        b = model.control(xy, None, xy_star)
+        np.testing.assert_allclose(b, a, atol=1e-9)
+        np.testing.assert_allclose(model.error, homography.error, atol=1e-9)
+
+
+def test_the_model_based_law_servos_a_target_with_relief_on_straight_lines():
+    """On four points off any plane (where the homography law has no model) the centroid's image error and
+    theta u decay as exp(-lambda t) along fixed directions (expm simulator, dt = 1 ms)."""
+    from ibvs_gym.controllers import PBVS
+
+    relief = SQUARE + np.array([[0, 0, 0.08], [0, 0, -0.08], [0, 0, 0.08], [0, 0, -0.08]])
+    model = PBVS(relief, 1.0, translation="image")
+    xy_star, _ = _observe_target(relief, np.eye(4))
+    T, dt, errors = pose((10, -8, 40), t=(0.05, -0.04, -0.1)), 2e-3, []
+    for _ in range(301):
+        xy, _ = _observe_target(relief, T)
+        twist = model.control(xy, None, xy_star)
+        errors.append(model.error.copy())
+        T = T @ expm(hat(twist) * dt)
+    errors = np.array(errors)
+    # each entry of s - s* decays as exp(-lambda t): to O(dt) over 0.6 s
+    np.testing.assert_allclose(errors[300], errors[0] * math.exp(-300 * dt), rtol=2e-2, atol=1e-6)
+    for block in (slice(0, 2), slice(3, 6)):  # the centroid's image path and the rotation axis stay put
+        first, later = errors[0, block], errors[300, block]
+        assert first @ later / (np.linalg.norm(first) * np.linalg.norm(later)) > 1 - 1e-5

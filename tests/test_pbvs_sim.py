@@ -246,3 +246,20 @@ def test_pbvs_policy_acts_on_a_degenerate_view_instead_of_aborting_the_batch():
     policy.controller.on_failure = "raise"
     with pytest.raises(PolicyError, match="collinear"):
         evaluate_batch(policy, "PBVS", [("large_rotation_noisy", kwargs)], 130, 4 * 10**6)
+
+
+def test_pnp_of_a_target_with_relief_recovers_every_exact_view():
+    """Four points off any plane, 2000 exact views: the pose of least reprojection error among OpenCV's
+    solvers is the true one (SQPnP alone returns, with ok = True, a pose far off on some of them)."""
+    from scipy.spatial.transform import Rotation
+
+    from ibvs_gym.controllers.pbvs import estimate_poses
+
+    relief = np.array([[-0.1, -0.1, 0.08], [0.1, -0.1, -0.08], [0.1, 0.1, 0.08], [-0.1, 0.1, -0.08]])
+    rng = np.random.default_rng(5)
+    R = Rotation.from_rotvec(rng.uniform(-1, 1, (2000, 3)) * [0.4, 0.4, 1.5]).as_matrix()
+    t = np.c_[rng.uniform(-0.15, 0.15, (2000, 2)), rng.uniform(0.5, 1.2, 2000)]
+    P = np.einsum("bij,nj->bni", R, relief) + t[:, None]
+    T = estimate_poses(relief, P[..., :2] / P[..., 2:])
+    np.testing.assert_allclose(T[:, :3, :3], R, atol=1e-6)
+    np.testing.assert_allclose(T[:, :3, 3], t, atol=1e-6)

@@ -55,3 +55,23 @@ def test_tuning_reproduces_a_shipped_choice():
     assert again["grid"] == shipped["grid"]
     policy = baselines.tuned_policy("IBVS mean", PointServoVectorEnv(1), "nominal")
     assert policy.controller.gain == gain_from_json(shipped["gain"])
+
+
+def test_a_merged_run_replaces_only_its_rows_and_says_which_run_tuned_them():
+    from ibvs_gym import tuning
+
+    def row(gain):
+        return {"gain": gain, "success": 1.0, "steps_mean": 10.0, "grid": []}
+
+    base = tuning.table({"nominal": {"A": row(1.0), "B": row(2.0)}, "noisy": {"A": row(3.0)}}, 200, None, "base", "c0")
+    new = tuning.table({"noisy": {"A": row(8.0), "C": row(4.0)}}, 200, None, "again", "c1", depends_on=["x.py"])
+    out = tuning.merge(base, new)
+    assert out["tiers"]["nominal"] == base["tiers"]["nominal"]  # untouched
+    assert out["tiers"]["noisy"]["A"] == {**row(8.0), "run": 1} and out["tiers"]["noisy"]["C"]["run"] == 1
+    assert (out["commit"], out["command"]) == ("c0", "base")  # the table's own provenance is the base run's
+    assert out["runs"] == [{"commit": "c1", "command": "again", "tuned": {"noisy": ["A", "C"]}, "depends_on": ["x.py"]}]
+    assert base["tiers"]["noisy"]["A"]["gain"] == 3.0  # the inputs are not changed
+    again = tuning.merge(out, tuning.table({"nominal": {"B": row(5.0)}}, 200, None, "third", "c2"))
+    assert again["tiers"]["nominal"]["B"]["run"] == 2 and len(again["runs"]) == 2
+    with pytest.raises(ValueError, match="differ in 'episodes'"):
+        tuning.merge(base, tuning.table({"noisy": {"A": row(1.0)}}, 100, None, "few", "c3"))

@@ -381,7 +381,7 @@ def tuning_report() -> str:
             rows.append(
                 [
                     tier,
-                    name,
+                    name + (f" (run {r['run']})" if "run" in r else ""),
                     show(r["gain"]),
                     f"{100 * r['success']:.1f}",
                     f"{r['steps_mean']:.1f}",
@@ -399,6 +399,11 @@ def tuning_report() -> str:
         f"{adaptive['gain_at_inf']}, slope0 {adaptive['slope_at_zero']} with l_inf <= l0. Selection: "
         f"{table['selection']}. Steps: mean steps to success over all tuning episodes, a failure counting as "
         f"the 250-step limit (tracking never ends early).\n\n"
+        + "".join(
+            f"Rows marked (run {k}) were tuned again by `{run['command'].strip()}` at commit {run['commit']} "
+            f"(`--merge`: {sum(len(v) for v in run['tuned'].values())} rows, on the same episodes and grids).\n\n"
+            for k, run in enumerate(table.get("runs", []), start=1)
+        )
         + markdown(
             ["tier", "baseline", "tuned gain", "success %", "mean steps", "next best (gain: success, steps)"], rows
         )

@@ -11,6 +11,12 @@ With R = R_cd_c and theta u its rotation vector, the laws are (camera frame, ord
   camera centre moves on a straight line (Chaumette & Hutchinson 2006, eqs. 24-25).
 - ``translation="object"``: s = (t_c_o, theta u), v = -lambda ((t_cd_o - t_c_o) + [t_c_o]x theta u),
   w = -lambda theta u; the target origin moves on a straight line in the image (eqs. 22-23).
+- ``translation="image"``: 2 1/2 D visual servoing with the target's model (Malis, Chaumette & Boudet
+  1999, sec. 5, where the model gives the rotation and the depth ratio the homography gives a planar
+  target): s = (x_r, y_r, log(Z_r / Z_r*), theta u) of the target's centroid r, w = -lambda theta u and
+  v = -lambda Z_r A^-1 (e_v - L_vw theta u), with A = [[-1, 0, x_r], [0, -1, y_r], [0, 0, -1]] (L_v = A / Z_r)
+  and L_vw the point's rows for (x, y, log Z). The centroid's image moves on a straight line, the camera
+  rotates as PBVS's; unlike the homography's 2 1/2 D law it needs no plane (a target with depth relief).
 
 Both use L_thetau ~ I for the rotation, as ViSP's vpFeatureThetaU-based tutorials do.
 
@@ -33,7 +39,7 @@ from ibvs_gym.controllers.hybrid import check_on_failure
 from ibvs_gym.geometry import kernels as geometry_kernels
 from ibvs_gym.geometry import so3
 
-TRANSLATIONS = ("camera", "object")
+TRANSLATIONS = ("camera", "object", "image")
 
 
 def estimate_pose(object_points: np.ndarray, xy: np.ndarray, name: str = "xy", *, refine: bool = False) -> np.ndarray:
@@ -106,11 +112,19 @@ def _estimate_poses(
         todo &= ~bad
     # OpenCV's solvers take the rest. OpenCV 5.1's IPPE returns NaN for some exactly fronto-parallel
     # views of a square (a rotation of 45 or 170 deg about the optical axis): SQPnP, which also handles
-    # planar targets, steps in.
-    flags = (cv2.SOLVEPNP_IPPE, cv2.SOLVEPNP_SQPNP) if coplanar else (cv2.SOLVEPNP_SQPNP, cv2.SOLVEPNP_ITERATIVE)
+    # planar targets, steps in. A non-planar target goes to several solvers and keeps the pose of least
+    # reprojection error: OpenCV's SQPnP returns, with ok = True, a pose 2 rad off whose reprojection error
+    # is 10 (normalized units) on some exact views of four points with depth relief, which AP3P and EPnP
+    # solve (tests/test_hybrid.py's relief servo met one).
+    if coplanar:
+        flags: tuple[int, ...] = (cv2.SOLVEPNP_IPPE, cv2.SOLVEPNP_SQPNP)
+    else:
+        flags = (cv2.SOLVEPNP_SQPNP, cv2.SOLVEPNP_EPNP, cv2.SOLVEPNP_ITERATIVE)
+        flags += (cv2.SOLVEPNP_AP3P,) if p.shape[0] == 4 else ()
     K = np.eye(3)  # normalized coordinates
     for b in np.flatnonzero(todo):  # OpenCV has no batched PnP
         image = np.ascontiguousarray(pts[b]).reshape(-1, 1, 2)
+        best, best_err = None, math.inf
         for flag in flags:
             try:
                 ok, rvec, tvec = cv2.solvePnP(p, image, K, None, flags=flag)
@@ -118,10 +132,18 @@ def _estimate_poses(
                     rvec, tvec = cv2.solvePnPRefineLM(p, image, K, None, rvec, tvec)
             except cv2.error:
                 continue  # the next solver, or the ValueError below
-            if ok and np.isfinite(rvec).all() and np.isfinite(tvec).all():
-                T[b, :3, :3] = so3.exp(rvec.reshape(1, 3))[0]
-                T[b, :3, 3] = tvec.reshape(3)
+            if not (ok and np.isfinite(rvec).all() and np.isfinite(tvec).all()):
+                continue
+            if coplanar:  # IPPE or SQPnP on a plane: the first pose found, as before
+                best = (rvec, tvec)
                 break
+            proj, _ = cv2.projectPoints(p, rvec, tvec, K, None)
+            err = float(np.abs(proj.reshape(-1, 2) - pts[b]).max())
+            if err < best_err:
+                best, best_err = (rvec, tvec), err
+        if best is not None:
+            T[b, :3, :3] = so3.exp(best[0].reshape(1, 3))[0]
+            T[b, :3, 3] = best[1].reshape(3)
         else:
             if failed is None:
                 raise ValueError(f"{name}: PnP found no pose for these points")
@@ -151,8 +173,9 @@ class PBVS:
     Args:
         object_points: (N, 3) target points in its frame, m (N >= 4).
         gain: lambda, a positive float (1/s) or an ``AdaptiveGain`` evaluated on ||e||_inf.
-        translation: ``"camera"`` (straight camera path) or ``"object"`` (straight target path in
-            the image); see the module docstring.
+        translation: ``"camera"`` (straight camera path), ``"object"`` (straight target path in the
+            image) or ``"image"`` (2 1/2 D on the model: the centroid's image and log depth ratio, then
+            theta u); see the module docstring.
         max_linear: optional limit on |vx|, |vy|, |vz| (m/s), applied by one common factor.
         max_angular: optional limit on |wx|, |wy|, |wz| (rad/s).
         on_failure: what a camera whose view gives no pose gets (its points coincident or collinear, seen
@@ -296,6 +319,33 @@ class PBVS:
             t = T_cd_c[:, :3, 3]
             v = np.einsum("bji,bj->bi", T_cd_c[:, :3, :3], t)  # R^T t
             return np.concatenate([t, tu], axis=1), np.concatenate([v, tu], axis=1)
+        if self.translation == "image":
+            return self._hybrid_error(T_c_o, T_cd_o, tu, failed)
         t_c_o, t_cd_o = T_c_o[:, :3, 3], T_cd_o[:, :3, 3]
         v = (t_cd_o - t_c_o) + np.cross(t_c_o, tu)
         return np.concatenate([t_c_o - t_cd_o, tu], axis=1), np.concatenate([v, tu], axis=1)
+
+    def _hybrid_error(
+        self, T_c_o: np.ndarray, T_cd_o: np.ndarray, tu: np.ndarray, failed: np.ndarray | None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """``translation="image"``'s (s - s*, e) of the target's centroid (see the module docstring); a
+        pose that puts the centroid behind either camera is a failed view (marked, or a ValueError)."""
+        c = self.object_points.mean(axis=0)
+        X = np.einsum("bij,j->bi", T_c_o[:, :3, :3], c) + T_c_o[:, :3, 3]
+        X_d = np.einsum("bij,j->bi", T_cd_o[:, :3, :3], c) + T_cd_o[:, :3, 3]
+        behind = ~((X[:, 2] > 0) & (X_d[:, 2] > 0))
+        if behind.any():
+            if failed is None:
+                raise ValueError("xy: the estimated pose puts the target's centroid behind the camera")
+            failed |= behind
+            X[behind], X_d[behind] = (0.0, 0.0, 1.0), (0.0, 0.0, 1.0)
+        z, z_d = X[:, 2], X_d[:, 2]
+        x, y = X[:, 0] / z, X[:, 1] / z
+        e_v = np.stack([x - X_d[:, 0] / z_d, y - X_d[:, 1] / z_d, np.log(z / z_d)], axis=1)
+        wx, wy, wz = tu[:, 0], tu[:, 1], tu[:, 2]
+        # r = e_v - L_vw theta u, the rows of (x, y, log Z)'s L_vw: (xy, -(1 + x^2), y), (1 + y^2, -xy, -x), (-y, x, 0)
+        r = e_v - np.stack(
+            [x * y * wx - (1 + x * x) * wy + y * wz, (1 + y * y) * wx - x * y * wy - x * wz, -y * wx + x * wy], axis=1
+        )
+        v = z[:, None] * np.stack([-r[:, 0] - x * r[:, 2], -r[:, 1] - y * r[:, 2], -r[:, 2]], axis=1)  # Z A^-1 r
+        return np.concatenate([e_v, tu], axis=1), np.concatenate([v, tu], axis=1)

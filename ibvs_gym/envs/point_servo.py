@@ -121,7 +121,7 @@ class PointServoEnv(gym.Env):
     | `distortion`           | float \| None          | `None`         | bound of the true lens's radial distortion k1 (drawn per episode; the observation does not undo it); None: the tier's |
     | `occluder`             | float \| None          | `None`         | radius of a disc crossing the image (a fraction of its width), hiding the points under it in bursts; None: the tier's |
     | `outliers`             | float \| None          | `None`         | probability that a point's pixel at a step is a wrong correspondence (another point's, or clutter); None: the tier's |
-    | `measured_z_star`      | bool \| None           | `None`         | the desired depths measured by the biased depth sensor instead of exact; None: the tier's |
+    | `measured_z_star`      | bool \| None           | `None`         | the desired depths from the same biased depth sensor instead of exact; None: the tier's |
     | `success_bonus`        | float                  | `10.0`         | reward on the step that reaches success (>= 0) |
     | `failure_penalty`      | float                  | `10.0`         | penalty on the step that fails (>= 0) |
     | `action_cost`          | float                  | `0.01`         | weight c of the action cost -c \|\|a\|\|^2 (>= 0) |
