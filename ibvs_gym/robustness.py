@@ -38,6 +38,18 @@ AXES: dict[str, Axis] = {
     "action_latency": Axis("action_latency", "action latency (steps of 0.04 s)", (0, 1, 2, 3, 4)),
 }
 
+#: The severity axes of the assumptions the analytic laws make (the benchmark's assumptions part; the
+#: levels of ``ASSUMPTION_TIERS`` lie inside each range).
+SEVERITY_AXES: dict[str, Axis] = {
+    "intrinsics_error": Axis("intrinsics_error", "intrinsics error, +- fraction", (0.0, 0.1, 0.2, 0.3, 0.4)),
+    "distortion": Axis("distortion", "lens distortion, k1 within +-", (0.0, 0.1, 0.2, 0.3, 0.4)),
+    "occluder": Axis("occluder", "occluder radius, fraction of the image width", (0.0, 0.05, 0.1, 0.15, 0.25)),
+    "outliers": Axis("outliers", "wrong correspondences, probability per point and step", (0.0, 0.01, 0.02, 0.05, 0.1)),
+}  # fmt: skip
+
+#: Every axis ``sweep`` knows.
+ALL_AXES: dict[str, Axis] = {**AXES, **SEVERITY_AXES}
+
 
 def sweep(
     policies: dict[str, Predictor],
@@ -48,6 +60,7 @@ def sweep(
     max_episode_steps: int = 250,
     live_only: bool = False,
     run: Callable[..., list[Any]] | None = None,
+    desc: str = "robustness part",
 ) -> dict[str, dict[str, list[list[Episode]]]]:
     """Evaluate every policy at every level of every axis.
 
@@ -66,12 +79,12 @@ def sweep(
     base = get_tier(tier)
     axes = list(AXES) if axes is None else axes
     for name in axes:
-        if name not in AXES:
-            raise ValueError(f"axes: unknown axis {name!r}; known: {sorted(AXES)}")
+        if name not in ALL_AXES:
+            raise ValueError(f"axes: unknown axis {name!r}; known: {sorted(ALL_AXES)}")
     if base.noise != Noise():
         raise ValueError(f"tier: {tier!r} has noise of its own; the axes vary one noise from a noise-free tier")
-    runs = [(name, level) for name in axes for level in AXES[name].levels]
-    env_runs: list[tuple[str, dict[str, Any] | None]] = [(tier, {AXES[n].kwarg: lv}) for n, lv in runs]
+    runs = [(name, level) for name in axes for level in ALL_AXES[name].levels]
+    env_runs: list[tuple[str, dict[str, Any] | None]] = [(tier, {ALL_AXES[n].kwarg: lv}) for n, lv in runs]
     out: dict[str, dict[str, list[list[Episode]]]] = {name: {p: [] for p in policies} for name in axes}
     jobs = [
         (policy, label, env_runs, episodes, seed, live_only and stateless(policy), None, max_episode_steps)
@@ -80,11 +93,11 @@ def sweep(
     if run is None:
         batches = [evaluate_job(*job) for job in jobs]
     else:
-        batches = run(evaluate_job, jobs, "robustness part", list(policies))
+        batches = run(evaluate_job, jobs, desc, list(policies))
     for label, batch in zip(policies, batches, strict=True):
         for (name, level), recs in zip(runs, batch, strict=True):
             for r in recs:
-                r.tier = f"{tier} {AXES[name].kwarg}={level:g}"
+                r.tier = f"{tier} {ALL_AXES[name].kwarg}={level:g}"
             out[name][label].append(recs)
     return out
 

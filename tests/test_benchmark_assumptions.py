@@ -41,7 +41,7 @@ def _tuned_table(path, tiers):
 @pytest.fixture
 def tuned(tmp_path, monkeypatch):
     monkeypatch.setattr(baselines, "TUNED_PATH", tmp_path / "tuned_baselines.json")
-    _tuned_table(baselines.TUNED_PATH, TIERS)
+    _tuned_table(baselines.TUNED_PATH, [*TIERS, "noisy"])  # noisy: the severity curves' gains
     baselines._tuned_table.cache_clear()
     yield
     baselines._tuned_table.cache_clear()
@@ -49,7 +49,7 @@ def tuned(tmp_path, monkeypatch):
 
 def test_the_part_reports_each_tier_with_its_verdict_and_skips_learned_policies_of_another_target(tmp_path, tuned):
     learned = {"Forward": [(0, Forward()), (1, Forward())]}
-    report = assumptions.assumptions_part(6, 0, tmp_path, learned, TIERS)
+    report = assumptions.assumptions_part(6, 0, tmp_path, learned, TIERS, severity_episodes=3)
     # the answer table: one row per tier, what it breaks, the baselines' and the learned policies' best
     for tier in TIERS:
         assert f"| {tier} " in report and assumptions.BROKEN[tier] in report
@@ -69,6 +69,13 @@ def test_the_part_reports_each_tier_with_its_verdict_and_skips_learned_policies_
     assert len(csv) == 1 + 6 * (2 * (len(baselines.benchmarked()) + 1) + 2)
     for tier in TIERS:
         assert (tmp_path / "assumptions" / "plots" / f"time_to_success_{tier}.png").stat().st_size > 0
+    # the severity curves: every axis, its levels as columns, the robustness part's policies and the learned one
+    from ibvs_gym.robustness import SEVERITY_AXES
+
+    for name, axis in SEVERITY_AXES.items():
+        assert f"### {axis.label}" in report and (tmp_path / "assumptions" / "plots" / f"{name}.png").exists()
+        assert all(f"{axis.kwarg} = {lv:g}" in report for lv in axis.levels)
+    assert "| Forward seed 0 " in report and "| PBVS camera (tuned on noisy) " in report
 
 
 def test_the_part_refuses_tiers_without_tuned_gains(tmp_path, tuned):

@@ -36,11 +36,19 @@ BROKEN = {
 
 
 def assumptions_part(
-    episodes: int, seed: int, out: Path, learned: Learned, tiers: list[str] | None = None, runner: Runner | None = None
+    episodes: int,
+    seed: int,
+    out: Path,
+    learned: Learned,
+    tiers: list[str] | None = None,
+    runner: Runner | None = None,
+    severity_episodes: int = 0,
 ) -> str:
     """The tuned baselines, the zero action and the learned policies on the assumption tiers (or ``tiers``):
-    ``episodes`` paired test episodes each; writes assumptions/report.md, episodes.csv, goal.json and the
-    time-to-success plots, and returns the report."""
+    ``episodes`` paired test episodes each; with ``severity_episodes``, the severity curves of the
+    assumptions that are noise arguments (``robustness.SEVERITY_AXES``, on nominal's starts, the robustness
+    part's policies); writes assumptions/report.md, episodes.csv, goal.json and the plots, and returns the
+    report."""
     from ibvs_gym.baselines import TUNED_PATH, benchmarked, has_tuned
     from ibvs_gym.report import time_to_success_curves
 
@@ -92,6 +100,22 @@ def assumptions_part(
          "final px error p50 / p95", "max depth / start", "path / straight", "effort", "failures"],
         tables.rows,
     )  # fmt: skip
+    severity = ""
+    if severity_episodes:
+        from ibvs_gym.benchmark.robust import curve_sections, robust_policies
+        from ibvs_gym.robustness import SEVERITY_AXES, sweep
+
+        results_by_axis = sweep(robust_policies(learned), severity_episodes, EVAL_SEED_BASE + seed,
+                                list(SEVERITY_AXES), live_only=True, run=(runner or Runner()).map,
+                                desc="assumptions part, severity")  # fmt: skip
+        sections = curve_sections(results_by_axis, out / "assumptions" / "plots")
+        severity = (
+            f"## Severity curves\n\n{severity_episodes} episodes per level and policy on the nominal tier's starts "
+            "(the same at every level), one assumption broken at a time with every noise at zero; the policies "
+            "of the robustness curves (the analytic ones at their gains tuned on noisy, each learned algorithm's "
+            "first seed). Plots: `assumptions/plots/<axis>.png`.\n\n"
+            + "\n".join(s_.replace("## ", "### ", 1) for s_ in sections)
+        )
     report = (
         f"# Where the analytic laws' assumptions break\n\ncommit {git_commit()}, `agents/benchmark.py --parts "
         f"assumptions --episodes {episodes} --seed {seed}`; {episodes} paired test episodes per tier and policy "
@@ -102,6 +126,7 @@ def assumptions_part(
         "baselines at the gains tuned for each tier (`agents/tune_baselines.py`); the learned policies are the "
         "shipped ones, zero-shot: none was trained on these tiers. Statistics as in the env part.\n\n"
         f"{answer_table}\n\n{main_table}\n\n{goal}\n\nPlots in `assumptions/plots/`: time_to_success_*.png.\n"
+        + (f"\n{severity}" if severity else "")
     )
     print(report, flush=True)  # before anything is written: a failed write loses no result
     write_text(out / "assumptions" / "report.md", report)

@@ -186,7 +186,9 @@ def main(argv: list[str] | None = None) -> int:
             reports["analytic"] = analytic_part(args.episodes, args.seed, stage, runner)
 
         def assumptions() -> None:
-            reports["assumptions"] = assumptions_part(args.episodes, args.seed, stage, learned, broken, runner)
+            reports["assumptions"] = assumptions_part(
+                args.episodes, args.seed, stage, learned, broken, runner, args.robust_episodes
+            )
 
         def robustness() -> None:
             reports["robustness"] = robustness_part(args.robust_episodes, args.seed, stage, learned, runner)

@@ -15,29 +15,44 @@ from ibvs_gym.envs import PointServoVectorEnv
 ROBUST_ANALYTIC = ("IBVS current", "IBVS mean", "IBVS mpj", "PBVS camera")
 
 
-def robustness_part(
-    episodes: int, seed: int, out: Path, learned: dict[str, list[tuple[int, object]]], runner: Runner | None = None
-) -> str:
-    """Success and final error against one noise level at a time (``ibvs_gym.robustness``), on the
-    nominal tier's start poses; returns the markdown report, plots in robustness/plots/*.png."""
-    from ibvs_gym.report import robustness_curves
-    from ibvs_gym.robustness import AXES, curve, sweep
-
+def robust_policies(learned: dict[str, list[tuple[int, object]]]) -> dict[str, object]:
+    """The curves' policies: ROBUST_ANALYTIC at their gains tuned on ``noisy``, each learned algorithm's first seed."""
     template = PointServoVectorEnv(1)
     policies: dict[str, object] = {f"{n} (tuned on noisy)": tuned_policy(n, template, "noisy") for n in ROBUST_ANALYTIC}
     policies.update({f"{algo} seed {seeds[0][0]}": seeds[0][1] for algo, seeds in learned.items()})
-    # all of them stateless (no continuous start among the analytic ones): act on running rows only
-    results = sweep(policies, episodes, EVAL_SEED_BASE + seed, live_only=True, run=(runner or Runner()).map)
+    return policies
+
+
+def curve_sections(results: dict, plots: Path) -> list[str]:
+    """One markdown section (success % / median final error per level) and one plot per axis of ``sweep``'s
+    results."""
+    from ibvs_gym.report import robustness_curves
+    from ibvs_gym.robustness import ALL_AXES, curve
+
     sections = []
     for name, per_policy in results.items():
-        axis = AXES[name]
+        axis = ALL_AXES[name]
         curves = {p: curve(levels) for p, levels in per_policy.items()}
         rows = [
             [p, *(f"{100 * s_:.0f} / {fmt(e_, '.2f')}" for s_, e_ in zip(*c, strict=True))] for p, c in curves.items()
         ]
         table = markdown(["policy", *(f"{axis.kwarg} = {lv:g}" for lv in axis.levels)], rows)
         sections.append(f"## {axis.label}\n\nsuccess % / median final px error per level:\n\n{table}\n")
-        robustness_curves(curves, axis.levels, axis.label, out / "robustness" / "plots" / f"{name}.png")
+        robustness_curves(curves, axis.levels, axis.label, plots / f"{name}.png")
+    return sections
+
+
+def robustness_part(
+    episodes: int, seed: int, out: Path, learned: dict[str, list[tuple[int, object]]], runner: Runner | None = None
+) -> str:
+    """Success and final error against one noise level at a time (``ibvs_gym.robustness``), on the
+    nominal tier's start poses; returns the markdown report, plots in robustness/plots/*.png."""
+    from ibvs_gym.robustness import sweep
+
+    policies = robust_policies(learned)
+    # all of them stateless (no continuous start among the analytic ones): act on running rows only
+    results = sweep(policies, episodes, EVAL_SEED_BASE + seed, live_only=True, run=(runner or Runner()).map)
+    sections = curve_sections(results, out / "robustness" / "plots")
     report = (
         f"# Robustness curves\n\ncommit {git_commit()}: {episodes} episodes per level and policy on the nominal "
         f"tier's start poses (seeds {EVAL_SEED_BASE + seed} + i, the same at every level), one noise varied at a "
