@@ -49,7 +49,10 @@ def tuned(tmp_path, monkeypatch):
 
 def test_the_part_reports_each_tier_with_its_verdict_and_skips_learned_policies_of_another_target(tmp_path, tuned):
     learned = {"Forward": [(0, Forward()), (1, Forward())]}
-    report = assumptions.assumptions_part(6, 0, tmp_path, learned, TIERS, severity_episodes=3)
+    report, summary = assumptions.assumptions_part(6, 0, tmp_path, learned, TIERS, severity_episodes=3)
+    assert "no learned policy meets it on any of these tiers" in summary
+    assert summary == (tmp_path / "assumptions" / "summary.md").read_text()
+    assert all(f"| {tier} " in summary for tier in TIERS)
     # the answer table: one row per tier, what it breaks, the baselines' and the learned policies' best
     for tier in TIERS:
         assert f"| {tier} " in report and assumptions.BROKEN[tier] in report

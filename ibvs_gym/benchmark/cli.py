@@ -186,7 +186,7 @@ def main(argv: list[str] | None = None) -> int:
             reports["analytic"] = analytic_part(args.episodes, args.seed, stage, runner)
 
         def assumptions() -> None:
-            reports["assumptions"] = assumptions_part(
+            reports["assumptions"], reports["assumptions_summary"] = assumptions_part(
                 args.episodes, args.seed, stage, learned, broken, runner, args.robust_episodes
             )
 
