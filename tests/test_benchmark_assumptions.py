@@ -49,7 +49,9 @@ def tuned(tmp_path, monkeypatch):
 
 def test_the_part_reports_each_tier_with_its_verdict_and_skips_learned_policies_of_another_target(tmp_path, tuned):
     learned = {"Forward": [(0, Forward()), (1, Forward())]}
-    report, summary = assumptions.assumptions_part(6, 0, tmp_path, learned, TIERS, severity_episodes=3)
+    trained = {"Forward": {"sluggish_noisy"}}
+    report, summary = assumptions.assumptions_part(6, 0, tmp_path, learned, TIERS, severity_episodes=3, trained=trained)
+    assert "Forward (trained on it)" in summary and "Forward trained on sluggish_noisy (zero-shot elsewhere)" in report
     assert "no learned policy meets it on any of these tiers" in summary
     assert summary == (tmp_path / "assumptions" / "summary.md").read_text()
     assert all(f"| {tier} " in summary for tier in TIERS)
@@ -89,3 +91,14 @@ def test_the_part_refuses_tiers_without_tuned_gains(tmp_path, tuned):
 
 def test_every_assumption_tier_says_what_it_breaks():
     assert set(assumptions.BROKEN) == set(ASSUMPTION_TIERS)
+
+
+def test_trained_tiers_reads_each_algorithms_training_tiers_from_its_manifest():
+    from pathlib import Path
+
+    from ibvs_gym.benchmark.common import trained_tiers
+
+    shipped = trained_tiers(Path(__file__).parent.parent / "checkpoints" / "PointServo-v0")
+    assert shipped["PPO"] == {"nominal"}
+    assert shipped["PPO separating tiers"] == {"nominal", "large_rotation_noisy", "flip_noisy"}
+    assert trained_tiers(None) == {} and trained_tiers(Path("/nonexistent")) == {}

@@ -3,10 +3,11 @@
 Each tier breaks one assumption the analytic laws are built on (a planar target, known intrinsics and lens,
 points that stay visible, correct correspondences, a static target, a first-order plant) or the combination
 that breaks the best of them. Every env baseline runs at the gains tuned for the tier
-(``agents/tune_baselines.py``), the do-nothing reference beside them, and the shipped learned policies
-zero-shot (trained on the separating tiers or nominal, never on these; on the cube's eight points they have
-no input and are not run). The goal check is the separating tiers' rule (``goal.GOAL_RULE``) on every tier;
-a verdict per tier comes with the table that supports it.
+(``agents/tune_baselines.py``), the do-nothing reference beside them, the shipped learned policies zero-shot
+(trained on the separating tiers or nominal), and those trained on these tiers
+(``checkpoints/PointServo-v0/assumptions``, ``configs/ppo_assumptions.yaml``); on the cube's eight points the
+learned policies have no input and are not run. The goal check is the separating tiers' rule
+(``goal.GOAL_RULE``) on every tier; a verdict per tier comes with the table that supports it.
 """
 
 from __future__ import annotations
@@ -43,13 +44,15 @@ def assumptions_part(
     tiers: list[str] | None = None,
     runner: Runner | None = None,
     severity_episodes: int = 0,
+    trained: dict[str, set[str]] | None = None,
 ) -> tuple[str, str]:
     """The tuned baselines, the zero action and the learned policies on the assumption tiers (or ``tiers``):
     ``episodes`` paired test episodes each; with ``severity_episodes``, the severity curves of the
     assumptions that are noise arguments (``robustness.SEVERITY_AXES``, on nominal's starts, the robustness
     part's policies); writes assumptions/report.md, summary.md (the answer per assumption and the goal's
     verdicts, for the README's intro), episodes.csv, goal.json and the plots; returns the report and the
-    summary."""
+    summary. ``trained``: the tiers each learned algorithm trained on (``common.trained_tiers``), to mark its
+    results zero-shot or not."""
     from ibvs_gym.baselines import TUNED_PATH, benchmarked, has_tuned
     from ibvs_gym.report import time_to_success_curves
 
@@ -72,6 +75,11 @@ def assumptions_part(
         best_test = max(tuned, key=lambda n: tables.best[(tier, n)][0])
         fits = [a for a in learned if (tier, a) in tables.best]
         best_learned = max(fits, key=lambda a: tables.best[(tier, a)][0]) if fits else None
+        how = (
+            ""
+            if best_learned is None
+            else (" (trained on it)" if tier in (trained or {}).get(best_learned, ()) else " (zero-shot)")
+        )
         hybrid = tables.best.get((tier, "2.5D hybrid (tuned)"))
         answer.append(
             [
@@ -82,7 +90,7 @@ def assumptions_part(
                 "-" if hybrid is None else f"{100 * hybrid[0]:.1f}",
                 "not run (another target size)"
                 if best_learned is None
-                else f"{best_learned} {100 * tables.best[(tier, best_learned)][0]:.1f}",
+                else f"{best_learned}{how} {100 * tables.best[(tier, best_learned)][0]:.1f}",
             ]
         )
     answer_table = markdown(
@@ -92,7 +100,7 @@ def assumptions_part(
             "best tuned analytic, chosen on tuning episodes: success %",
             "best tuned analytic on these test episodes: success %",
             "2.5D hybrid %",
-            "best learned (zero-shot, mean over seeds) %",
+            "best learned (mean over seeds) %",
         ],
         answer,
     )
@@ -124,8 +132,11 @@ def assumptions_part(
         "tracking tier: at the last step). Every tier adds one broken assumption to the noisy sensor (pixel noise "
         "1 px, depth bias +-20 %, depth noise 2 %, intrinsics +-5 %, one step of latency, 2 % dropout), whose "
         "desired depths are measured by the same biased sensor (`envs.scenarios.ASSUMPTION_TIERS`). The analytic "
-        "baselines at the gains tuned for each tier (`agents/tune_baselines.py`); the learned policies are the "
-        "shipped ones, zero-shot: none was trained on these tiers. Statistics as in the env part.\n\n"
+        "baselines at the gains tuned for each tier (`agents/tune_baselines.py`); the learned policies: "
+        + "; ".join(
+            f"{a} trained on {', '.join(sorted((trained or {}).get(a, ()))) or 'unknown tiers'}" for a in learned
+        )
+        + " (zero-shot elsewhere). Statistics as in the env part.\n\n"
         f"{answer_table}\n\n{main_table}\n\n{goal}\n\nPlots in `assumptions/plots/`: time_to_success_*.png.\n"
         + (f"\n{severity}" if severity else "")
     )

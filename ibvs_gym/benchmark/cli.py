@@ -14,7 +14,7 @@ from ibvs_gym._io import ResultsFolderError, git_commit, replace_block, results_
 from ibvs_gym.benchmark.analytic import analytic_part
 from ibvs_gym.benchmark.arm import ARM_CHECKPOINTS, arm_part
 from ibvs_gym.benchmark.assumptions import assumptions_part
-from ibvs_gym.benchmark.common import load_learned
+from ibvs_gym.benchmark.common import load_learned, trained_tiers
 from ibvs_gym.benchmark.features import FEATURE_TIERS, features_part
 from ibvs_gym.benchmark.goal import summary_report
 from ibvs_gym.benchmark.learning import learning_part
@@ -186,8 +186,12 @@ def main(argv: list[str] | None = None) -> int:
             reports["analytic"] = analytic_part(args.episodes, args.seed, stage, runner)
 
         def assumptions() -> None:
+            # the shipped policies zero-shot and those trained on the assumption tiers (their own folder)
+            own = None if ckpt is None else Path(ckpt) / "assumptions"
+            extra = load_learned(own, 1 if args.quick else None) if own is not None and own.exists() else {}
+            trained = {**trained_tiers(ckpt), **trained_tiers(own)}
             reports["assumptions"], reports["assumptions_summary"] = assumptions_part(
-                args.episodes, args.seed, stage, learned, broken, runner, args.robust_episodes
+                args.episodes, args.seed, stage, {**learned, **extra}, broken, runner, args.robust_episodes, trained
             )
 
         def robustness() -> None:

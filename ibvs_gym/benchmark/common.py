@@ -49,6 +49,20 @@ def load_learned(checkpoints: Path | None, max_seeds: int | None = None) -> dict
     return {algo: seeds[:max_seeds] for algo, seeds in load_policies(checkpoints).items()}
 
 
+def trained_tiers(checkpoints: Path | None) -> dict[str, set[str]]:
+    """{algorithm: the tiers its config trained on} of a checkpoints folder's manifest (nominal's alone for a
+    config without a mixture), so that a report can tell a zero-shot result from a trained one."""
+    if checkpoints is None or not (Path(checkpoints) / "manifest.json").exists():
+        return {}
+    from ibvs_gym.rl.shipped import ALGOS, read_manifest
+
+    out: dict[str, set[str]] = {}
+    for e in read_manifest(checkpoints):
+        tiers = set(e.get("tiers") or {}) or {e.get("env_kwargs", {}).get("tier", "nominal")}
+        out.setdefault(ALGOS[e["algo"]], set()).update(tiers)
+    return out
+
+
 def episodes_csv(records: list[Episode]) -> str:
     """The records as CSV (the Episode fields in order)."""
     buf = io.StringIO()
