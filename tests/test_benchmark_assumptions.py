@@ -50,7 +50,10 @@ def tuned(tmp_path, monkeypatch):
 def test_the_part_reports_each_tier_with_its_verdict_and_skips_learned_policies_of_another_target(tmp_path, tuned):
     learned = {"Forward": [(0, Forward()), (1, Forward())]}
     trained = {"Forward": {"sluggish_noisy"}}
-    report, summary = assumptions.assumptions_part(6, 0, tmp_path, learned, TIERS, severity_episodes=3, trained=trained)
+    report, summary = assumptions.assumptions_part(
+        6, 0, tmp_path, learned, TIERS, severity_episodes=3, trained=trained, goal_episodes=7
+    )
+    assert "7 on sluggish_noisy, cube_noisy" in summary  # the made-up tuning scores leave room on both
     assert "Forward (trained on it)" in summary and "Forward trained on sluggish_noisy (zero-shot elsewhere)" in report
     assert "no learned policy meets it on any of these tiers" in summary
     assert summary == (tmp_path / "assumptions" / "summary.md").read_text()
@@ -71,7 +74,7 @@ def test_the_part_reports_each_tier_with_its_verdict_and_skips_learned_policies_
     assert [(g["algo"], g["tier"], g["met"]) for g in goal] == [("Forward", "sluggish_noisy", False)]
     assert "fewer than the 500 the goal asks" in report
     csv = (tmp_path / "assumptions" / "episodes.csv").read_text().splitlines()
-    assert len(csv) == 1 + 6 * (2 * (len(baselines.benchmarked()) + 1) + 2)
+    assert len(csv) == 1 + 7 * (2 * (len(baselines.benchmarked()) + 1) + 2)
     for tier in TIERS:
         assert (tmp_path / "assumptions" / "plots" / f"time_to_success_{tier}.png").stat().st_size > 0
     # the severity curves: every axis, its levels as columns, the robustness part's policies and the learned one

@@ -191,7 +191,15 @@ def main(argv: list[str] | None = None) -> int:
             extra = load_learned(own, 1 if args.quick else None) if own is not None and own.exists() else {}
             trained = {**trained_tiers(ckpt), **trained_tiers(own)}
             reports["assumptions"], reports["assumptions_summary"] = assumptions_part(
-                args.episodes, args.seed, stage, {**learned, **extra}, broken, runner, args.robust_episodes, trained
+                args.episodes,
+                args.seed,
+                stage,
+                {**learned, **extra},
+                broken,
+                runner,
+                args.robust_episodes,
+                trained,
+                args.goal_episodes,
             )
 
         def robustness() -> None:
