@@ -231,7 +231,7 @@ def test_pbvs_policy_acts_on_a_degenerate_view_instead_of_aborting_the_batch():
     """Non-coplanar points with 25 % intrinsics error (where PnP met coincident or collinear views and
     PBVSPolicy aborted the whole evaluation): the episodes now run to their ends."""
     from ibvs_gym.envs import PointServoVectorEnv
-    from ibvs_gym.evaluation import PolicyError, evaluate_batch
+    from ibvs_gym.evaluation import evaluate_batch
     from ibvs_gym.policies import PBVSPolicy
 
     relief = np.array([[-0.1, -0.1, 0.08], [0.1, -0.1, -0.08], [0.1, 0.1, 0.08], [-0.1, 0.1, -0.08]])
@@ -239,13 +239,18 @@ def test_pbvs_policy_acts_on_a_degenerate_view_instead_of_aborting_the_batch():
     policy = PBVSPolicy.from_env(PointServoVectorEnv(1, tier="large_rotation_noisy", **kwargs), gain=4.0)
     flat = policy.predict(np.zeros((1, policy.layout.dim), np.float32))[0]  # every point at the centre
     np.testing.assert_array_equal(flat, np.zeros((1, 6)))
-    # these 130 episodes meet a collinear view at step 21 (a row whose episode has ended, still stepped
-    # in the batch); with on_failure="raise" the batch aborted there
+    # a view of four points on a line, among ordinary ones: the batch's other rows still get their twists
+    venv = PointServoVectorEnv(3, tier="large_rotation_noisy", **kwargs)
+    obs, _ = venv.reset(seed=0)
+    line = obs.copy()
+    line[1, : 2 * 4] = np.c_[np.linspace(-0.1, 0.1, 4), np.zeros(4)].ravel()
+    acts = policy.predict(line)[0]
+    assert (acts[1] == 0).all() and np.abs(acts[[0, 2]]).max() > 0 and policy.controller.failed.tolist() == [0, 1, 0]
     (recs,) = evaluate_batch(policy, "PBVS", [("large_rotation_noisy", kwargs)], 130, 4 * 10**6)
     assert len(recs) == 130 and all(r.steps >= 1 for r in recs)
-    policy.controller.on_failure = "raise"
-    with pytest.raises(PolicyError, match="collinear"):
-        evaluate_batch(policy, "PBVS", [("large_rotation_noisy", kwargs)], 130, 4 * 10**6)
+    policy.controller.on_failure = "raise"  # what aborted the batch before
+    with pytest.raises(ValueError, match="collinear"):
+        policy.predict(line)
 
 
 def test_pnp_of_a_target_with_relief_recovers_every_exact_view():

@@ -9,6 +9,7 @@ from ibvs_gym import baselines
 from ibvs_gym.controllers import AdaptiveGain
 from ibvs_gym.controllers.gains import gain_from_json, gain_to_json
 from ibvs_gym.envs import TIERS, PointServoVectorEnv
+from ibvs_gym.envs.scenarios import ASSUMPTION_TIERS
 from ibvs_gym.tuning import GRIDS, TUNING_SEED, grid, score, tune
 
 
@@ -33,7 +34,7 @@ def test_the_shipped_table_covers_every_tier_and_follows_its_rule():
     table = json.loads(baselines.TUNED_PATH.read_text())
     assert table["seed"] == TUNING_SEED and table["episodes"] >= 200
     env_names = baselines.benchmarked()
-    assert set(table["tiers"]) == set(TIERS)
+    assert set(table["tiers"]) == {*TIERS, *ASSUMPTION_TIERS}
     for tier, res in table["tiers"].items():
         assert set(res) == set(env_names), tier
         for name, r in res.items():

@@ -9,6 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ibvs_gym.baselines import BASELINES
+
 ROOT = Path(__file__).parent.parent
 
 PROBE = """
@@ -46,7 +48,9 @@ def test_the_wheel_carries_the_shipped_policies_and_the_zoo_config(tmp_path):
     assert got["package"].startswith(str(site)) and got["shipped"].startswith(str(site))
     assert got["zoo"] == ["ibvs_gym/ArmServo-v0", "ibvs_gym/PointServo-v0", "ibvs_gym/PointTracking-v0"]
     assert got["names"] == 20 and got["mjcf"].startswith(str(site))
-    assert got["bench"]["cli"].startswith(str(site)) and got["bench"]["controllers"] == 17
+    assert got["bench"]["cli"].startswith(str(site)) and got["bench"]["controllers"] == len(
+        [n for n, b in BASELINES.items() if b.law.controller is not None]
+    )  # the analytic part's controllers, as the checkout's registry has them
 
     import gymnasium as gym
 
