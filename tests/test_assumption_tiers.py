@@ -9,6 +9,7 @@ import math
 import cv2
 import numpy as np
 import pytest
+from layout_reference import blocks
 from scipy import stats
 
 from ibvs_gym.envs import PointServoEnv, PointServoVectorEnv
@@ -24,17 +25,6 @@ from ibvs_gym.envs.scenarios import (
 )
 
 FX, FY, CX, CY, W, H = 800.0, 800.0, 320.0, 240.0, 640, 480
-
-
-def _blocks(obs, n=4):
-    o = obs.astype(np.float64)
-    return {
-        "xy": o[:, : 2 * n].reshape(-1, n, 2),
-        "xy_star": o[:, 2 * n : 4 * n].reshape(-1, n, 2),
-        "z": o[:, 4 * n : 5 * n],
-        "z_star": o[:, 5 * n : 6 * n],
-        "visible": o[:, 6 * n : 7 * n],
-    }
 
 
 def _run(venv, steps, seed=0, action=None):
@@ -60,14 +50,14 @@ def test_the_lens_distorts_as_opencvs_radial_model():
                 np.array([k1[b], 0.0, 0.0, 0.0]),
             )  # fmt: skip
             expected = (uv.reshape(-1, 2) - (CX, CY)) / (FX, FY)
-            np.testing.assert_allclose(_blocks(obs)["xy"][b], expected, atol=2e-7)  # the float32 observation
+            np.testing.assert_allclose(blocks(obs)["xy"][b], expected, atol=2e-7)  # the float32 observation
     # k1 ~ U(-0.4, 0.4) per episode; the desired features are seen through the same lens
     assert stats.kstest(k1, stats.uniform(-0.4, 0.8).cdf).pvalue > 1e-3
     uv_star = truth.uv_star
     x = (uv_star - (CX, CY)) / (FX, FY)
     for b in range(3):
         expected = x * (1 + k1[b] * (x**2).sum(axis=1, keepdims=True))
-        np.testing.assert_allclose(_blocks(obs)["xy_star"][b], expected, atol=2e-7)
+        np.testing.assert_allclose(blocks(obs)["xy_star"][b], expected, atol=2e-7)
 
 
 def test_without_the_new_sources_the_sensor_draws_as_before():
@@ -110,7 +100,7 @@ def test_the_occluder_hides_the_points_under_its_disc_in_bursts():
             inside = np.linalg.norm(truth.uv[b] - centre, axis=1) < radius  # an independent disc test
             covered.append(inside)
             if step > 0:
-                np.testing.assert_array_equal(_blocks(obs)["visible"][b] == 0, inside)
+                np.testing.assert_array_equal(blocks(obs)["visible"][b] == 0, inside)
         covered = np.array(covered)
         for k in range(4):  # one burst at most per point: a straight pass of a convex disc
             steps = np.flatnonzero(covered[:, k])
@@ -135,13 +125,13 @@ def test_wrong_correspondences_come_at_their_rate_half_swaps_half_clutter():
     venv = PointServoVectorEnv(64, tier="nominal", outliers=rate)
     wrong = swaps = total = 0
     for obs, truth, *_ in _run(venv, 30)[1:]:
-        blocks = _blocks(obs)
-        assert (blocks["visible"] == 1).all()  # a mismatch is not flagged
+        seen = blocks(obs)
+        assert (seen["visible"] == 1).all()  # a mismatch is not flagged
         xy_true = (truth.uv - (CX, CY)) / (FX, FY)
-        off = np.abs(blocks["xy"] - xy_true).max(axis=-1) > 1e-5
+        off = np.abs(seen["xy"] - xy_true).max(axis=-1) > 1e-5
         for b, k in zip(*np.nonzero(off), strict=True):
             others = np.delete(xy_true[b], k, axis=0)
-            swaps += bool((np.abs(others - blocks["xy"][b, k]).max(axis=-1) < 1e-5).any())
+            swaps += bool((np.abs(others - seen["xy"][b, k]).max(axis=-1) < 1e-5).any())
         wrong += int(off.sum())
         total += off.size
     lo, hi = stats.binomtest(wrong, total).proportion_ci(0.999)
@@ -154,15 +144,15 @@ def test_wrong_correspondences_come_at_their_rate_half_swaps_half_clutter():
 def test_measured_desired_depths_carry_the_depth_sensors_bias():
     venv = PointServoVectorEnv(32, tier="nominal", depth_bias=0.2, measured_z_star=True)
     (obs, truth, *_), (obs1, *_) = _run(venv, 1)
-    blocks = _blocks(obs)
+    seen = blocks(obs)
     z_true = truth.points_c[..., 2]
     z_star_true = (truth.T_cd_o[:3, :3] @ truth.object_points.T + truth.T_cd_o[:3, 3:]).T[:, 2]
-    bias_current = blocks["z"] / z_true  # 1 + b_k, the point's own bias (no depth noise here)
-    np.testing.assert_allclose(blocks["z_star"] / z_star_true, bias_current, rtol=1e-6)
+    bias_current = seen["z"] / z_true  # 1 + b_k, the point's own bias (no depth noise here)
+    np.testing.assert_allclose(seen["z_star"] / z_star_true, bias_current, rtol=1e-6)
     assert np.ptp(bias_current) > 0.1  # the biases differ between points and episodes
-    np.testing.assert_array_equal(_blocks(obs1)["z_star"], blocks["z_star"])  # measured once an episode
+    np.testing.assert_array_equal(blocks(obs1)["z_star"], seen["z_star"])  # measured once an episode
     # exact by default
-    plain = _blocks(_run(PointServoVectorEnv(4, tier="nominal", depth_bias=0.2), 0)[0][0])
+    plain = blocks(_run(PointServoVectorEnv(4, tier="nominal", depth_bias=0.2), 0)[0][0])
     np.testing.assert_allclose(plain["z_star"], np.broadcast_to(z_star_true, (4, 4)), rtol=1e-6)
 
 
@@ -170,7 +160,7 @@ def test_measured_desired_depth_noise_is_one_normal_draw_per_point():
     venv = PointServoVectorEnv(512, tier="nominal", depth_noise=0.05, measured_z_star=True)
     obs, truth, *_ = _run(venv, 0)[0]
     z_star_true = (truth.T_cd_o[:3, :3] @ truth.object_points.T + truth.T_cd_o[:3, 3:]).T[:, 2]
-    rel = (_blocks(obs)["z_star"] / z_star_true - 1.0).ravel() / 0.05
+    rel = (blocks(obs)["z_star"] / z_star_true - 1.0).ravel() / 0.05
     assert stats.kstest(rel, "norm").pvalue > 1e-3
 
 

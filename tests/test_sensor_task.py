@@ -10,6 +10,7 @@ import math
 
 import numpy as np
 import pytest
+from layout_reference import blocks
 from scipy import stats
 from scipy.linalg import expm
 
@@ -38,17 +39,6 @@ def _true_pixels(truth):
     return np.stack([FX * P[..., 0] / P[..., 2] + CX, FY * P[..., 1] / P[..., 2] + CY], axis=-1), P[..., 2]
 
 
-def _blocks(obs, n=4):
-    o = obs.astype(np.float64)
-    return {
-        "xy": o[:, : 2 * n].reshape(-1, n, 2),
-        "xy_star": o[:, 2 * n : 4 * n].reshape(-1, n, 2),
-        "z": o[:, 4 * n : 5 * n],
-        "visible": o[:, 6 * n : 7 * n],
-        "action": o[:, 7 * n :],
-    }
-
-
 def test_true_state_is_consistent_with_numpy_projection():
     venv = PointServoVectorEnv(8, tier="nominal")
     venv.reset(seed=4)
@@ -72,7 +62,7 @@ def test_latency_delays_the_first_effect_by_exactly_k_steps(latency):
         obs, *_ = env.step(a0 if k == 0 else np.zeros(6))
         poses.append(env.true_state().T_w_c[0])
         if k == 0:
-            np.testing.assert_allclose(_blocks(obs[None])["action"][0], a0, rtol=1e-6)  # shown at once
+            np.testing.assert_allclose(blocks(obs[None])["action"][0], a0, rtol=1e-6)  # shown at once
     for k in range(latency):
         np.testing.assert_array_equal(poses[k], np.eye(4))  # nothing moved yet
     np.testing.assert_allclose(poses[latency], expm(_hat(a0 * LIMITS * DT)), atol=1e-12)
@@ -118,7 +108,7 @@ def test_pixel_noise_sigma_matches_within_its_confidence_interval():
 def test_without_noise_the_observation_is_the_projection():
     obs, truth = _still_rollout(steps=3, n_envs=8)
     uv, z = _true_pixels(truth)
-    b = _blocks(obs[-1])
+    b = blocks(obs[-1])
     np.testing.assert_allclose(b["xy"] * (FX, FY) + (CX, CY), uv, atol=1e-3)  # float32 of normalized units
     np.testing.assert_allclose(b["z"], z, rtol=1e-6)
 
@@ -172,7 +162,7 @@ def test_believed_intrinsics_are_an_affine_map_of_the_true_features_within_the_b
     obs, truth = _still_rollout(steps=2, n_envs=64, intrinsics_error=eps)
     uv, _ = _true_pixels(truth)
     xy_true = (uv - (CX, CY)) / (FX, FY)
-    b = _blocks(obs[-1])
+    b = blocks(obs[-1])
     slopes = []
     for axis, (f, c) in enumerate(((FX, CX), (FY, CY))):
         for i in range(64):
