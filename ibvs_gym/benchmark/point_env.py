@@ -111,8 +111,7 @@ def evaluate_rows(
         live = stateless(policy)
         jobs.append((policy, label, [(t, None) for t in on], [count[t] for t in on], EVAL_SEED_BASE + seed, live))
         labels.append(f"{label} on {', '.join(on)}")
-    square = PointServoVectorEnv(1).single_observation_space.shape
-    runs = [(tier, None) for tier in tiers if learned_fits(tier, square)]
+    runs = [(tier, None) for tier in tiers if learned_fits(tier, PointServoVectorEnv(1).config.n_points)]
     for algo, seeds in learned.items():
         for s, policy in seeds:
             jobs.append((policy, f"{algo} seed {s}", runs, [count[t] for t, _ in runs], EVAL_SEED_BASE + seed, True))
@@ -120,11 +119,12 @@ def evaluate_rows(
     return [r for batch in runner.map(evaluate_job, jobs, "env part", labels) for recs in batch for r in recs]
 
 
-def learned_fits(tier: str, shape: tuple[int, ...] | None) -> bool:
-    """Whether a policy for observations of ``shape`` (the square target's) can act on ``tier``: a tier with a
-    target of another size has another observation."""
+def learned_fits(tier: str, n_points: int) -> bool:
+    """Whether a policy for the observation of ``n_points`` points (the square target's) can act on ``tier``:
+    the observation's layout is fixed by the number of points (``ObservationLayout``), and a tier with a target
+    of its own may have another."""
     pts = get_tier(tier).object_points
-    return pts is None or PointServoVectorEnv(1, tier=tier).single_observation_space.shape == shape
+    return pts is None or len(pts) == n_points
 
 
 @dataclass
