@@ -321,38 +321,46 @@ def run_servo_batch(
     live = np.ones(B, dtype=bool)
     # what a stopped row's controller is fed: its last valid view (the desired one before the first)
     last_xy, last_z = np.tile(xy_star, (B, 1, 1)), np.tile(z_star, (B, 1))
+    last_err = np.full(B, math.inf)
+    # the bookkeeping in whole-batch numpy calls, not a loop of numpy calls per row (measured: the
+    # benchmark's analytic part 41.9 s -> 10.6 s on one worker, its tables bit for bit)
     for k in range(int(max_iterations) + 1):
         xy, z = sim.observe()
-        stop = np.zeros(B, dtype=bool)  # stops before the controller call
-        for b in np.flatnonzero(live):
-            poses[b].append(sim.T_w_c[b].copy())
-            zmin[b], zmax[b] = min(zmin[b], float(z[b].min())), max(zmax[b], float(z[b].max()))
-            if (z[b] <= 0).any():
-                reason[b], stop[b] = "behind_camera", True
-                continue
-            if (z[b] < MIN_DEPTH).any():
-                reason[b], stop[b] = "too_close", True
-                continue
-            xys[b].append(xy[b])
-            errors[b].append(float(np.sum((xy[b].reshape(-1) - s_star) ** 2)))
-            if (z[b] > max_depth).any():  # after the error: the features are still defined, so it is recorded
-                reason[b], stop[b] = "too_far", True
-            elif camera is not None and not camera.in_view(camera.to_pixels(xy[b])).all():
-                reason[b], stop[b] = "out_of_view", True
-        live &= ~stop
+        rows = np.flatnonzero(live)
+        zr, xr = z[rows], xy[rows]
+        for b, pose in zip(rows, sim.T_w_c[rows], strict=True):
+            poses[b].append(pose)
+        zmin[rows] = np.minimum(zmin[rows], zr.min(axis=1))
+        zmax[rows] = np.maximum(zmax[rows], zr.max(axis=1))
+        behind = (zr <= 0).any(axis=1)
+        close = ~behind & (zr < MIN_DEPTH).any(axis=1)
+        seen = ~(behind | close)  # the rows whose features are recorded
+        err = ((xr[seen].reshape(int(seen.sum()), s_star.size) - s_star) ** 2).sum(axis=1)
+        kept = rows[seen]
+        last_err[kept] = err
+        for b, x, e in zip(kept, xr[seen], err.tolist(), strict=True):
+            xys[b].append(x)
+            errors[b].append(e)
+        far = (zr[seen] > max_depth).any(axis=1)  # after the error: the features are still defined
+        out = np.zeros(len(kept), dtype=bool)
+        if camera is not None and (~far).any():
+            out[~far] = ~camera.in_view(camera.to_pixels(xr[seen][~far])).all(axis=1)
+        reason[rows[behind]], reason[rows[close]] = "behind_camera", "too_close"
+        reason[kept[far]], reason[kept[out]] = "too_far", "out_of_view"
+        live[rows[behind | close]] = False
+        live[kept[far | out]] = False
         if not live.any():
             break
         last_xy[live], last_z[live] = xy[live], z[live]
         twist = controller.control(last_xy, last_z, xy_star, z_star, t=k * sim.dt)
-        for b in np.flatnonzero(live):
-            if errors[b][-1] < tol:
-                reason[b] = "converged"
-                live[b] = False
+        done = live & (last_err < tol)
+        reason[done] = "converged"
+        live &= ~done
         if k == max_iterations or not live.any():
             break
         applied = sim.step(np.where(live[:, None], twist, 0.0))
-        for b in np.flatnonzero(live):
-            twists[b].append(applied[b])
+        for b, tw in zip(np.flatnonzero(live), applied[live], strict=True):
+            twists[b].append(tw)
     results = []
     for b in range(B):
         centres = np.array([p[:3, 3] for p in poses[b]])
