@@ -355,7 +355,8 @@ def env_part(
     print(report, flush=True)  # before anything is written: a failed write loses no result
     write_text(out / "env" / "report.md", report)
     write_text(out / "env" / "episodes.csv", episodes_csv(records))
-    write_text(out / "env" / "episodes.json", json.dumps([r.as_dict() for r in records], indent=0))
+    # one record a line, each by json's C encoder (an indent makes it use its Python one: 4.1 s -> 2.3 s here)
+    write_text(out / "env" / "episodes.json", "[\n" + ",\n".join(json.dumps(r.as_dict()) for r in records) + "\n]\n")
     plots(out / "env" / "plots", records, tables, rows, tuned, learned, tiers, seed, template)
     write_text(out / "env" / "goal.json", json.dumps([vars(r) for r in goal_results], indent=1, allow_nan=True) + "\n")
     return report, goal_results
