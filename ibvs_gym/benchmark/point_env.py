@@ -5,8 +5,10 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -25,7 +27,7 @@ from ibvs_gym.benchmark.goal import GOAL_TIERS, GoalResult, goal_check, learned_
 from ibvs_gym.benchmark.runner import Runner
 from ibvs_gym.envs import TIERS, PointServoVectorEnv
 from ibvs_gym.envs.scenarios import SEPARATING_TIERS, get_tier
-from ibvs_gym.evaluation import Episode, evaluate_job, rollout, stateless, summarize
+from ibvs_gym.evaluation import Episode, Trajectory, evaluate_job, rollout, stateless, summarize
 from ibvs_gym.stats import time_to_success
 
 
@@ -97,26 +99,52 @@ def analytic_rows(tiers: list[str], template: PointServoVectorEnv, untuned: bool
     return rows
 
 
+def call(fn: Callable[..., Any], *args: Any) -> Any:
+    """``fn(*args)``: the one job function of ``evaluate_rows``'s map, whose jobs are of two kinds."""
+    return fn(*args)
+
+
+def rollouts(policy: object, tier: str, seed: int, count: int) -> list[Trajectory]:
+    """``count`` episodes of ``policy`` on ``tier`` recorded step by step, seeds ``seed``, ``seed + 1``, ...
+    (``evaluation.rollout``), for the plots."""
+    return [rollout(policy, tier, seed + i) for i in range(count)]
+
+
 def evaluate_rows(
-    rows: AnalyticRows, learned: Learned, tiers: list[str], count: dict[str, int], seed: int, runner: Runner
-) -> list[Episode]:
+    rows: AnalyticRows,
+    learned: Learned,
+    tiers: list[str],
+    count: dict[str, int],
+    seed: int,
+    runner: Runner,
+    extra: Sequence[tuple[str, Callable[..., Any], tuple[Any, ...]]] = (),
+) -> tuple[list[Episode], list[Any]]:
     """Every analytic row's and every learned seed's episodes (``count[tier]`` each, seeds
     ``EVAL_SEED_BASE + seed + i``: paired across policies), each row one job of ``runner``. A stateless
     policy (``policy.stateless``, the learned networks too) acts on the running rows only, with the same
     actions; a stateful one (the tracking laws) keeps every row in its place. The learned policies (trained
-    on ViSP's square) run on the tiers whose observation has that target's size only."""
+    on ViSP's square) run on the tiers whose observation has that target's size only. ``extra``: more jobs
+    (label, function, arguments) for the same workers, whose results come second, in order (the plots'
+    rollouts: run beside the rows, they are not left to this process after them)."""
     jobs: list[tuple] = []
     labels: list[str] = []
     for (label, _), (policy, on) in rows.groups.items():
         live = stateless(policy)
-        jobs.append((policy, label, [(t, None) for t in on], [count[t] for t in on], EVAL_SEED_BASE + seed, live))
+        args = (policy, label, [(t, None) for t in on], [count[t] for t in on], EVAL_SEED_BASE + seed, live)
+        jobs.append((evaluate_job, *args))
         labels.append(f"{label} on {', '.join(on)}")
     runs = [(tier, None) for tier in tiers if learned_fits(tier, PointServoVectorEnv(1).config.n_points)]
     for algo, seeds in learned.items():
         for s, policy in seeds:
-            jobs.append((policy, f"{algo} seed {s}", runs, [count[t] for t, _ in runs], EVAL_SEED_BASE + seed, True))
+            args = (policy, f"{algo} seed {s}", runs, [count[t] for t, _ in runs], EVAL_SEED_BASE + seed, True)
+            jobs.append((evaluate_job, *args))
             labels.append(f"{algo} seed {s}")
-    return [r for batch in runner.map(evaluate_job, jobs, "env part", labels) for recs in batch for r in recs]
+    n_rows = len(jobs)
+    for label, fn, fn_args in extra:
+        jobs.append((fn, *fn_args))
+        labels.append(label)
+    out = runner.map(call, jobs, "env part", labels)
+    return [r for batch in out[:n_rows] for recs in batch for r in recs], out[n_rows:]
 
 
 def learned_fits(tier: str, n_points: int) -> bool:
@@ -145,11 +173,14 @@ def aggregate(records: list[Episode], labels: dict[str, list[str]], learned: Lea
     """The tables of every tier's rows: the analytic ones (``labels``) and each learned algorithm's, its
     seeds paired by episode."""
     t = Tables([], [], [], {}, {})
+    where: dict[tuple[str, str], list[int]] = {}  # (tier, policy) -> its records' places, grouped once
+    for i, r in enumerate(records):
+        where.setdefault((r.tier, r.policy), []).append(i)
     for tier in tiers:
         for name in list(labels[tier]) + list(learned):
             seeds = [s for s, _ in learned.get(name, [])]
             names = [name] if not seeds else [f"{name} seed {s}" for s in seeds]
-            recs = [r for r in records if r.tier == tier and r.policy in names]
+            recs = [records[i] for i in sorted(i for n in names for i in where.get((tier, n), []))]
             if not recs:  # a learned algorithm that cannot act on this tier's observation
                 continue
             per = [sorted((r for r in recs if r.policy == lab), key=lambda r: r.episode) for lab in names]
@@ -274,6 +305,24 @@ def report_text(
     )
 
 
+def plot_rollouts(
+    rows: AnalyticRows, learned: Learned, tiers: list[str], seed: int
+) -> dict[tuple[str, str], tuple[str, Callable[..., Any], tuple[Any, ...]]]:
+    """The plots' rollout jobs ((tier, policy label) -> ``evaluate_rows`` extra job): IBVS current (tuned) and
+    each learned algorithm's first seed, one episode on large_rotation and 30 on nominal (the error curves),
+    from the rows' first seed on."""
+    first = {f"{algo} seed {seeds[0][0]}": seeds[0][1] for algo, seeds in learned.items()}
+    jobs = {}
+    for tier, n in (("nominal", 30), ("large_rotation", 1)):
+        if tier in tiers:
+            for name, policy in {
+                "IBVS current (tuned)": rows.policy_of[(tier, "IBVS current (tuned)")],
+                **first,
+            }.items():
+                jobs[(tier, name)] = (f"plots: {name} on {tier}", rollouts, (policy, tier, EVAL_SEED_BASE + seed, n))
+    return jobs
+
+
 def plots(
     out_plots: Path,
     records: list[Episode],
@@ -282,12 +331,12 @@ def plots(
     tuned: list[str],
     learned: Learned,
     tiers: list[str],
-    seed: int,
     template: PointServoVectorEnv,
+    rolled: dict[tuple[str, str], list[Trajectory]],
 ) -> None:
     """The env part's figures: success against the rotation, image trajectories and camera paths, error
-    curves on nominal, and the time-to-success curves of the tuning's first baseline, IBVS current and the
-    learned algorithms."""
+    curves on nominal (from ``rolled``: ``plot_rollouts``'s episodes), and the time-to-success curves of the
+    tuning's first baseline, IBVS current and the learned algorithms."""
     from ibvs_gym.report import (
         camera_paths,
         error_curves,
@@ -300,14 +349,8 @@ def plots(
     shown = ["IBVS current (tuned)", "IBVS mean (tuned)", "PBVS camera (tuned)"]
     rot_records = pool_seeds([r for r in records if r.tier in ("nominal", "large_rotation")], list(learned))
     success_vs_rotation(rot_records, shown + list(learned), out_plots / "success_vs_rotation.png")
-    first = {f"{algo} seed {seeds[0][0]}": seeds[0][1] for algo, seeds in learned.items()}
-    compare = {
-        tier: {"IBVS current (tuned)": rows.policy_of[(tier, "IBVS current (tuned)")], **first}
-        for tier in ("nominal", "large_rotation")
-        if tier in tiers
-    }
     for tier in [t for t in ("nominal", "large_rotation") if t in tiers]:
-        trajs = {name: rollout(p, tier, EVAL_SEED_BASE + seed) for name, p in compare[tier].items()}
+        trajs = {name: episodes[0] for (on, name), episodes in rolled.items() if on == tier}
         image_trajectories(
             trajs,
             template.config.camera.width,
@@ -316,10 +359,7 @@ def plots(
         )
         camera_paths(trajs, out_plots / f"camera_paths_{tier}.png")
     if "nominal" in tiers:
-        curves = {
-            name: [rollout(p, "nominal", EVAL_SEED_BASE + seed + i).pixel_error for i in range(30)]
-            for name, p in compare["nominal"].items()
-        }
+        curves = {name: [e.pixel_error for e in episodes] for (on, name), episodes in rolled.items() if on == "nominal"}
         error_curves(curves, out_plots / "error_curves_nominal.png")
     for tier in [t for t in ("nominal", "noisy", *SEPARATING_TIERS) if t in tiers]:
         top = pick_baseline(tier, tuned, tuning_scores(tuned, [tier]))  # chosen on the tuning episodes
@@ -346,7 +386,8 @@ def env_part(
     rows = analytic_rows(tiers, template)
     # the goal tiers with at least goal_episodes, so that each seed's paired test has as many
     count = {tier: max(episodes, goal_episodes) if tier in GOAL_TIERS else episodes for tier in tiers}
-    records = evaluate_rows(rows, learned, tiers, count, seed, runner or Runner())
+    shown = plot_rollouts(rows, learned, tiers, seed)
+    records, rolled = evaluate_rows(rows, learned, tiers, count, seed, runner or Runner(), list(shown.values()))
     tables = aggregate(records, rows.labels, learned, tiers)
     labels = rows.labels
     tuned = [n for n in labels[tiers[0]] if n.endswith("(tuned)") and all(n in labels[t] for t in tiers)]
@@ -357,7 +398,17 @@ def env_part(
     write_text(out / "env" / "episodes.csv", episodes_csv(records))
     # one record a line, each by json's C encoder (an indent makes it use its Python one: 4.1 s -> 2.3 s here)
     write_text(out / "env" / "episodes.json", "[\n" + ",\n".join(json.dumps(r.as_dict()) for r in records) + "\n]\n")
-    plots(out / "env" / "plots", records, tables, rows, tuned, learned, tiers, seed, template)
+    plots(
+        out / "env" / "plots",
+        records,
+        tables,
+        rows,
+        tuned,
+        learned,
+        tiers,
+        template,
+        dict(zip(shown, rolled, strict=True)),
+    )
     write_text(out / "env" / "goal.json", json.dumps([vars(r) for r in goal_results], indent=1, allow_nan=True) + "\n")
     return report, goal_results
 
