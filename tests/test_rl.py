@@ -129,7 +129,7 @@ def test_residual_action_is_ibvs_plus_the_scaled_residual():
         observation_space = PointServoVectorEnv(1).single_observation_space
         action_space = PointServoVectorEnv(1).single_action_space
 
-        def predict(self, obs, deterministic=True):
+        def predict(self, obs, state=None, episode_start=None, deterministic=True):  # SB3's signature
             return np.zeros((len(obs), 6), np.float32), None
 
     from ibvs_gym.policies import IBVSPolicy

@@ -136,7 +136,8 @@ def evaluate_rows(
     runs = [(tier, None) for tier in tiers if learned_fits(tier, PointServoVectorEnv(1).config.n_points)]
     for algo, seeds in learned.items():
         for s, policy in seeds:
-            args = (policy, f"{algo} seed {s}", runs, [count[t] for t, _ in runs], EVAL_SEED_BASE + seed, True)
+            live = stateless(policy)  # a network on stacked frames keeps its rows in place
+            args = (policy, f"{algo} seed {s}", runs, [count[t] for t, _ in runs], EVAL_SEED_BASE + seed, live)
             jobs.append((evaluate_job, *args))
             labels.append(f"{algo} seed {s}")
     n_rows = len(jobs)

@@ -12,6 +12,9 @@ from typing import Any
 
 import yaml
 
+#: The most frames a policy may stack (a description's bound too: ``ibvs_gym.rl.policy_io``).
+MAX_FRAMES = 64
+
 
 @dataclass(frozen=True)
 class PPOHyperparams:
@@ -38,6 +41,9 @@ class PPOHyperparams:
     #: "error_gain": mean action f(obs) - f(obs at e = 0) (ErrorGainPolicy, no steady-state offset);
     #: "mlp": SB3's free mean
     policy: str = "error_gain"
+    #: the policy sees the last ``frames`` observations, oldest first (SB3's VecFrameStack; zeros before
+    #: the episode's first): memory for a moving target, a delayed plant or a hidden point
+    frames: int = 1
 
     def __post_init__(self) -> None:
         positive_ints = ("n_envs", "n_steps", "batch_size", "n_epochs")
@@ -53,6 +59,8 @@ class PPOHyperparams:
             v = getattr(self, name)
             if not (isinstance(v, int | float) and 0 < v <= 1):
                 raise ValueError(f"ppo.{name} must be in (0, 1], got {v!r}")
+        if isinstance(self.frames, bool) or not isinstance(self.frames, int) or not 1 <= self.frames <= MAX_FRAMES:
+            raise ValueError(f"ppo.frames must be an integer in [1, {MAX_FRAMES}], got {self.frames!r}")
         if self.policy not in ("error_gain", "mlp"):
             raise ValueError(f"ppo.policy must be 'error_gain' or 'mlp', got {self.policy!r}")
         if self.learning_rate_schedule not in ("constant", "linear"):

@@ -11,9 +11,11 @@ below 1 % at 1 M steps, median error 2.8 px.
 
 from __future__ import annotations
 
+import functools
 from typing import Any
 
 import gymnasium as gym
+import numpy as np
 import torch
 from stable_baselines3.common.distributions import DiagGaussianDistribution, Distribution
 from stable_baselines3.common.policies import ActorCriticPolicy
@@ -27,16 +29,27 @@ from ibvs_gym.envs.layout import ObservationLayout
 class FeatureErrorExtractor(BaseFeaturesExtractor):
     """[log-scaled e, e / 100 * error_scale, s, s*, depths, desired depths, flags, previous action].
 
+    With ``frames`` > 1 the observation is that many PointServo observations side by side, oldest first
+    (SB3's VecFrameStack): each frame is re-expressed so, and the features are every frame's log-scaled
+    error, then every frame's scaled error, then every frame's rest, so that the error blocks lead (what
+    ErrorGainPolicy zeroes) and the latest frame's scaled error ends them.
+
     Args:
-        observation_space: the PointServo observation space, Box(7n + 6).
+        observation_space: the PointServo observation space, Box(7n + 6), or ``frames`` of them stacked.
         error_scale: normalized-to-pixel factor of the error (about the focal length, px).
+        frames: how many observations the space stacks.
     """
 
-    def __init__(self, observation_space: gym.spaces.Box, error_scale: float = 800.0) -> None:
-        layout = ObservationLayout.from_space(observation_space)
+    def __init__(self, observation_space: gym.spaces.Box, error_scale: float = 800.0, frames: int = 1) -> None:
+        dim = int(np.prod(observation_space.shape))
+        if isinstance(frames, bool) or not isinstance(frames, int) or frames < 1 or dim % frames:
+            raise ValueError(
+                f"frames must be an integer >= 1 that divides the observation's {dim} entries, got {frames!r}"
+            )
+        layout = ObservationLayout.from_dim(dim // frames, "observation_space")
         n = layout.n
-        super().__init__(observation_space, features_dim=11 * n + 6)
-        self.n = n
+        super().__init__(observation_space, features_dim=frames * (11 * n + 6))
+        self.n, self.frames, self.frame_dim = n, frames, layout.dim
         self._s, self._s_star = layout.slice("xy"), layout.slice("xy_star")
         self._rest = slice(layout.slice("z").start, layout.dim)  # depths, desired depths, flags, action
         if self._s_star.start != self._s.stop or self._rest.start != self._s_star.stop:
@@ -44,19 +57,24 @@ class FeatureErrorExtractor(BaseFeaturesExtractor):
         self.error_scale = float(error_scale)
 
     def forward(self, observations: torch.Tensor) -> torch.Tensor:
-        s, s_star = observations[:, self._s], observations[:, self._s_star]
+        obs = observations.reshape(observations.shape[0], self.frames, self.frame_dim)
+        s, s_star = obs[..., self._s], obs[..., self._s_star]
         e = (s - s_star) * self.error_scale
         log_e = torch.sign(e) * torch.log1p(e.abs())
-        return torch.cat([log_e, e / 100.0, s, s_star, observations[:, self._rest]], dim=1)
+        if self.frames == 1:  # the single frame's features, in the order the shipped networks were trained on
+            return torch.cat([log_e[:, 0], e[:, 0] / 100.0, s[:, 0], s_star[:, 0], obs[:, 0, self._rest]], dim=1)
+        flat = functools.partial(torch.flatten, start_dim=1)
+        rest = torch.cat([s, s_star, obs[..., self._rest]], dim=2)
+        return torch.cat([flat(log_e), flat(e / 100.0), flat(rest)], dim=1)
 
 
 class _PairedExtractor(MlpExtractor):
     """SB3's MlpExtractor whose actor also runs on the features with the error zeroed: the actor latent
     is [h(features), h(features at e = 0)], so that the action head can take their difference."""
 
-    def __init__(self, n2: int, *args: Any, **kwargs: Any) -> None:
+    def __init__(self, n2: int, *args: Any, frames: int = 1, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
-        self.n2 = n2
+        self.n2, self.frames = n2, frames
         self.hidden_dim_pi = self.latent_dim_pi
         self.latent_dim_pi = 2 * self.latent_dim_pi + 1
 
@@ -65,9 +83,11 @@ class _PairedExtractor(MlpExtractor):
 
     def forward_actor(self, features: torch.Tensor) -> torch.Tensor:
         at_goal = features.clone()
-        at_goal[:, : 2 * self.n2] = 0.0  # both error blocks of FeatureErrorExtractor
-        # the largest pixel distance of a point to its goal (the second block is e * error_scale / 100)
-        e_px = 100.0 * features[:, self.n2 : 2 * self.n2].reshape(features.shape[0], -1, 2)
+        errors = self.frames * self.n2  # the entries of one error block over every frame
+        at_goal[:, : 2 * errors] = 0.0  # both error blocks of FeatureErrorExtractor, every frame's
+        # the largest pixel distance of a point to its goal in the latest frame (the second block is
+        # e * error_scale / 100, the latest frame last)
+        e_px = 100.0 * features[:, 2 * errors - self.n2 : 2 * errors].reshape(features.shape[0], -1, 2)
         worst = e_px.norm(dim=-1).max(dim=1, keepdim=True).values
         return torch.cat([self.policy_net(features), self.policy_net(at_goal), worst], dim=1)
 
@@ -102,6 +122,7 @@ class ErrorGainPolicy(ActorCriticPolicy):
             net_arch=self.net_arch,
             activation_fn=self.activation_fn,
             device=self.device,
+            frames=extractor.frames,
         )
 
     def _build(self, lr_schedule: Schedule) -> None:

@@ -27,6 +27,7 @@ from stable_baselines3.common.torch_layers import FlattenExtractor, NatureCNN
 from torch import nn
 
 from ibvs_gym._io import write_atomic, write_text
+from ibvs_gym.rl.config import MAX_FRAMES as MAX_CONFIG_FRAMES
 from ibvs_gym.rl.features import ErrorGainPolicy, FeatureErrorExtractor
 
 FORMAT = "ibvs-gym-policy/1"
@@ -57,11 +58,13 @@ MAX_VECTOR_DIM = 65_536
 MAX_IMAGE_SIDE = 1024
 MAX_IMAGE_CHANNELS = 4
 MAX_PARAMETERS = 50_000_000  # 200 MB of float32
+#: The most observations a FeatureErrorExtractor may stack (a config's bound).
+MAX_FRAMES = MAX_CONFIG_FRAMES
 #: Larger weights than any trained policy's: a forward pass through a few of them overflows float32.
 MAX_ABS_WEIGHT = 1e6
 #: The keyword arguments each feature extractor takes from a description, with their checks.
 EXTRACTOR_KWARGS: dict[str, dict[str, str]] = {
-    "FeatureErrorExtractor": {"error_scale": "positive"},
+    "FeatureErrorExtractor": {"error_scale": "positive", "frames": "frames"},
     "FlattenExtractor": {},
     "NatureCNN": {"features_dim": "width"},
 }
@@ -239,6 +242,13 @@ def check_description(description: Any) -> dict[str, Any]:
             raise ValueError(
                 f"description['features_extractor_kwargs'][{k!r}] must be an integer in [1, {MAX_WIDTH}], got {v!r}"
             )
+        if allowed[k] == "frames":
+            dim = d["observation_space"].get("shape", [0])[0] if isinstance(d["observation_space"], dict) else 0
+            if not (isinstance(v, int) and not isinstance(v, bool) and 0 < v <= MAX_FRAMES and dim % v == 0):
+                raise ValueError(
+                    f"description['features_extractor_kwargs'][{k!r}] must be an integer in [1, {MAX_FRAMES}] that "
+                    f"divides the observation's size, got {v!r}"
+                )
     image = _image_shape(d["observation_space"], "observation_space")
     if (image is not None) != (d["features_extractor"] == "NatureCNN"):
         raise ValueError("description['features_extractor']: NatureCNN takes an image space, the others a vector")
@@ -273,7 +283,8 @@ def parameter_count(d: dict[str, Any]) -> int:
         extractor = (c * 64 + 1) * 32 + (32 * 16 + 1) * 64 + (64 * 9 + 1) * 64 + (64 * h * w + 1) * features
         extractor *= 1 if d["share_features_extractor"] else 2
     elif d["features_extractor"] == "FeatureErrorExtractor":
-        features = 11 * ((obs[0] - 6) // 7) + 6
+        frames = int(kwargs.get("frames", 1))
+        features = frames * (11 * ((obs[0] // frames - 6) // 7) + 6)
     else:
         features = math.prod(obs)
 

@@ -105,5 +105,10 @@ class ResidualPolicy:
         self, observation: np.ndarray, state: Any = None, episode_start: Any = None, deterministic: bool = True
     ) -> tuple[np.ndarray, Any]:
         base, _ = self.base.predict(observation, episode_start=episode_start)
-        delta, _ = self.model.predict(observation, deterministic=deterministic)
+        delta, _ = self.model.predict(observation, episode_start=episode_start, deterministic=deterministic)
         return residual_action(base, delta, self.scale), state
+
+    @property
+    def stateless(self) -> bool:
+        """The model's say (a frame-stacking one keeps its rows' frames); the IBVS under it has no state."""
+        return bool(getattr(self.model, "stateless", True))

@@ -19,6 +19,7 @@ from typing import Any
 from ibvs_gym._io import resolve_inside, shipped_path
 from ibvs_gym.baselines import get_ibvs
 from ibvs_gym.rl.checkpoint import TRAIN_SEED_BAND
+from ibvs_gym.rl.frames import FrameStackPolicy
 from ibvs_gym.rl.policy_io import load_policy_files
 from ibvs_gym.rl.residual import BASE, ResidualPolicy
 
@@ -31,6 +32,7 @@ ALGOS = {
     "residual_ppo_separating": "Residual PPO separating tiers",
     "ppo_fast": "PPO fast config",
     "ppo_assumptions": "PPO assumption tiers",
+    "ppo_history": "PPO with history",
 }
 
 
@@ -106,12 +108,14 @@ def load_policy(folder: Path, entry: dict[str, Any]) -> Any:
     expected = entry.get("policy_class")
     if expected is not None and type(policy).__name__ != expected:
         raise ValueError(f"{entry['weights']}: expected a {expected}, got {type(policy).__name__}")
+    frames = int(getattr(policy.features_extractor, "frames", 1))
+    net: Any = policy if frames == 1 else FrameStackPolicy(policy, frames)  # the frames its extractor stacks
     if entry.get("residual"):
         base = entry.get("residual_base", BASE)  # manifests before residual_base had IBVS current
         return ResidualPolicy(
-            policy, entry["residual_scale"], entry.get("env_kwargs") or {}, base, entry.get("residual_gain")
+            net, entry["residual_scale"], entry.get("env_kwargs") or {}, base, entry.get("residual_gain")
         )
-    return policy
+    return net
 
 
 #: Where the shipped policies are: in the wheel (ibvs_gym/data/checkpoints/), or the checkout's checkpoints/.

@@ -29,7 +29,7 @@ from gymnasium.envs.registration import load_env_creator
 from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.policies import ActorCriticPolicy
-from stable_baselines3.common.vec_env import VecEnv, VecMonitor, VecNormalize
+from stable_baselines3.common.vec_env import VecEnv, VecFrameStack, VecMonitor, VecNormalize
 
 from ibvs_gym import baselines
 from ibvs_gym._io import default_mode, git_commit, write_text
@@ -39,6 +39,7 @@ from ibvs_gym.evaluation import evaluate
 from ibvs_gym.rl.checkpoint import latest, read_checkpoint, restart_point, restore, save_checkpoint
 from ibvs_gym.rl.config import TrainConfig, dump_config
 from ibvs_gym.rl.features import ErrorGainPolicy, FeatureErrorExtractor
+from ibvs_gym.rl.frames import FrameStackPolicy
 from ibvs_gym.rl.mixture import ConcatVecEnv
 from ibvs_gym.rl.residual import ResidualPolicy, ResidualVecEnv
 
@@ -93,6 +94,8 @@ def make_training_env(cfg: TrainConfig) -> VecNormalize:
     venv: VecEnv = VecMonitor(base)
     if cfg.residual:
         venv = ResidualVecEnv(venv, cfg.residual_scale, cfg.env_kwargs, cfg.residual_base, cfg.residual_gain)
+    if cfg.ppo.frames > 1:  # after the residual: its IBVS acts on the latest observation, as at evaluation
+        venv = VecFrameStack(venv, cfg.ppo.frames, channels_order="last")
     return VecNormalize(
         venv, norm_obs=False, norm_reward=cfg.ppo.normalize_reward, gamma=cfg.ppo.gamma, clip_reward=10.0
     )
@@ -107,10 +110,12 @@ def learning_rate(p: Any) -> float | Callable[[float], float]:
 
 
 def predictor(model: PPO, cfg: TrainConfig) -> Any:
-    """What the benchmark evaluates: the model itself, or IBVS plus the model's residual."""
+    """What the benchmark evaluates: the model itself, or IBVS plus the model's residual; the model on its
+    stacked frames if it stacks them (``FrameStackPolicy``)."""
+    net: Any = model if cfg.ppo.frames == 1 else FrameStackPolicy(model, cfg.ppo.frames)
     if not cfg.residual:
-        return model
-    return ResidualPolicy(model, cfg.residual_scale, cfg.env_kwargs, cfg.residual_base, cfg.residual_gain)
+        return net
+    return ResidualPolicy(net, cfg.residual_scale, cfg.env_kwargs, cfg.residual_base, cfg.residual_gain)
 
 
 def run_name(cfg: TrainConfig, seed: int) -> str:
@@ -286,7 +291,8 @@ def policy_kwargs(cfg: TrainConfig) -> dict[str, Any]:
         "net_arch": list(p.net_arch),
         "log_std_init": p.log_std_init,
         "features_extractor_class": FeatureErrorExtractor,
-        "features_extractor_kwargs": {"error_scale": p.error_scale},
+        # frames only where stacked: the single-frame networks' descriptions stay as they were
+        "features_extractor_kwargs": {"error_scale": p.error_scale, **({"frames": p.frames} if p.frames > 1 else {})},
     }
 
 

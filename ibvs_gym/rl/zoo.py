@@ -69,6 +69,8 @@ def zoo_hyperparams(cfg: TrainConfig) -> dict[str, Any]:
         # the zoo adds gamma; VecNormalize's clip_reward default is ibvs_gym.rl.train's 10.0
         "normalize": {"norm_obs": False, "norm_reward": True} if p.normalize_reward else False,
     }
+    if p.frames > 1:  # the zoo's VecFrameStack (after its VecNormalize of the reward alone: the same inputs)
+        out["frame_stack"] = p.frames
     if cfg.env_kwargs:
         out["env_kwargs"] = dict(cfg.env_kwargs)
     return out
