@@ -1,5 +1,6 @@
 """Policies with memory: the last observations stacked (``ppo.frames``), in training by SB3's VecFrameStack
-and at evaluation by ``FrameStackPolicy``; the stacked extractor; the ErrorGainPolicy on stacked frames."""
+and at evaluation by ``FrameStackPolicy``; the stacked extractor (ErrorGainPolicy on stacked frames:
+``tests/test_rl.py``'s at-the-goal test)."""
 
 from __future__ import annotations
 
@@ -89,42 +90,6 @@ def test_stacked_extractor_gives_each_frames_features_with_the_error_blocks_firs
     np.testing.assert_array_equal(got, want)
     with pytest.raises(ValueError, match="frames"):
         FeatureErrorExtractor(space, frames=4)  # 3 * 34 entries are not 4 frames
-
-
-def test_error_gain_policy_on_stacked_frames_is_still_at_the_goal_and_trains():
-    """Every frame at its goal gives a zero action exactly; a past error alone may move the camera (memory),
-    the current error certainly does; PPO trains through the same head."""
-    from stable_baselines3 import PPO
-    from stable_baselines3.common.vec_env import VecMonitor
-
-    from ibvs_gym.rl.features import ErrorGainPolicy
-
-    venv = VecFrameStack(VecMonitor(SB3VecEnvAdapter(PointServoVectorEnv(4))), 3, channels_order="last")
-    model = PPO(
-        ErrorGainPolicy,
-        venv,
-        n_steps=16,
-        batch_size=64,
-        seed=0,
-        device="cpu",
-        policy_kwargs={
-            "features_extractor_class": FeatureErrorExtractor,
-            "features_extractor_kwargs": {"frames": 3},
-            "net_arch": [16, 16],
-        },
-    )
-    obs = venv.reset()
-    for k in range(2):  # three moved frames
-        obs = venv.step(np.full((4, 6), 0.2 * (k + 1), dtype=np.float32))[0]
-    with torch.no_grad():
-        model.policy.action_net.weight.mul_(100.0)
-    at_goal = obs.copy()
-    d = obs.shape[1] // 3
-    for f in range(3):
-        at_goal[:, f * d : f * d + 8] = at_goal[:, f * d + 8 : f * d + 16]
-    np.testing.assert_array_equal(model.predict(at_goal, deterministic=True)[0], 0.0)
-    assert np.abs(model.predict(obs, deterministic=True)[0]).max() > 1e-3
-    model.learn(64)
 
 
 def test_config_frames_are_checked_naming_the_key():

@@ -92,15 +92,19 @@ def test_feature_extractor_exposes_the_error():
     np.testing.assert_allclose(out[:, -26:].numpy(), obs[:, 8:], rtol=1e-6)
 
 
-def test_error_gain_policy_is_still_at_the_goal():
-    """The mean action is M(obs) phi(e): zero when the features are at their desired positions."""
+@pytest.mark.parametrize("frames", [1, 3])
+def test_error_gain_policy_is_still_at_the_goal(frames):
+    """The mean action is M(obs) phi(e): zero when the features are at their desired positions (in every
+    stacked frame, with frames > 1: a past error alone may move the camera, that is the memory)."""
     from stable_baselines3 import PPO
-    from stable_baselines3.common.vec_env import VecMonitor
+    from stable_baselines3.common.vec_env import VecFrameStack, VecMonitor
 
     from ibvs_gym.envs.sb3 import SB3VecEnvAdapter
     from ibvs_gym.rl.features import ErrorGainPolicy
 
     venv = VecMonitor(SB3VecEnvAdapter(PointServoVectorEnv(4)))
+    if frames > 1:
+        venv = VecFrameStack(venv, frames, channels_order="last")
     model = PPO(
         ErrorGainPolicy,
         venv,
@@ -108,13 +112,21 @@ def test_error_gain_policy_is_still_at_the_goal():
         batch_size=64,
         seed=0,
         device="cpu",
-        policy_kwargs={"features_extractor_class": FeatureErrorExtractor, "net_arch": [16, 16]},
+        policy_kwargs={
+            "features_extractor_class": FeatureErrorExtractor,
+            "features_extractor_kwargs": {"frames": frames} if frames > 1 else {},
+            "net_arch": [16, 16],
+        },
     )
     obs = venv.reset()
+    for k in range(frames - 1):  # every stacked frame a moved one
+        obs = venv.step(np.full((4, 6), 0.2 * (k + 1), dtype=np.float32))[0]
     with torch.no_grad():  # make the gain large so that a non-zero error gives a clear action
         model.policy.action_net.weight.mul_(100.0)
     at_goal = obs.copy()
-    at_goal[:, :8] = at_goal[:, 8:16]
+    d = obs.shape[1] // frames
+    for f in range(frames):
+        at_goal[:, f * d : f * d + 8] = at_goal[:, f * d + 8 : f * d + 16]
     np.testing.assert_array_equal(model.predict(at_goal, deterministic=True)[0], 0.0)
     assert np.abs(model.predict(obs, deterministic=True)[0]).max() > 1e-3
     model.learn(64)  # trains (evaluate_actions and the rollout go through the same head)

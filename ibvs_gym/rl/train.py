@@ -120,6 +120,7 @@ def predictor(model: PPO, cfg: TrainConfig) -> Any:
 
 def run_name(cfg: TrainConfig, seed: int) -> str:
     algo = ("residual_ppo" if cfg.residual else "ppo") + ("_mixed" if cfg.tiers else "")
+    algo += f"_frames{cfg.ppo.frames}" if cfg.ppo.frames > 1 else ""
     return f"{cfg.env_id.split('/')[-1]}__{algo}__{seed}__{time.strftime('%Y%m%d-%H%M%S')}"
 
 
