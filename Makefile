@@ -6,7 +6,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 MVTB := machinevision-toolbox-python==2.4.1
 
-.PHONY: test test-slow test-all benchmark benchmark-full benchmark-quick readme-tables speed readme-speed tune-features lint venv clean
+.PHONY: test test-slow test-all benchmark benchmark-full benchmark-quick readme-tables speed speed-suite readme-speed tune-features lint venv clean
 
 venv: $(STAMP)
 
@@ -56,6 +56,10 @@ speed: $(STAMP)
 	$(PY) benchmarks/speed.py
 	$(PY) benchmarks/env_speed.py
 
+# the default suite's and --quick's wall times on a fresh clone of this commit (about four minutes)
+speed-suite: $(STAMP)
+	$(PY) benchmarks/suite_time.py
+
 # the feature laws' tuned tables, one env after the other; each records the commit the recipe started
 # at (the tables it has written by then do not make the tree dirty for the next)
 FEATURE_ENVS = LineServo-v0 EllipseServo-v0 MomentServo-v0 PointServo-v0 StereoServo-v0 PhotometricServo-v0
@@ -65,9 +69,10 @@ tune-features: $(STAMP)
 	  IBVS_GYM_COMMIT=$$c $(PY) agents/tune_baselines.py --part features --env ibvs_gym/$$e || exit 1; \
 	done
 
-# both writers record the commit as it was before the first one edited README.md
+# every writer records the commit as it was before the first one edited README.md
 readme-speed: $(STAMP)
 	c=$$(git describe --always --dirty --abbrev=12); \
+	IBVS_GYM_COMMIT=$$c $(PY) benchmarks/suite_time.py --readme README.md && \
 	IBVS_GYM_COMMIT=$$c $(PY) benchmarks/speed.py --readme README.md && \
 	IBVS_GYM_COMMIT=$$c $(PY) benchmarks/env_speed.py --readme README.md
 

@@ -52,6 +52,18 @@ def _fake_part(name):
     return part
 
 
+def test_the_timing_line_is_the_one_the_suite_timer_reads(tmp_path, monkeypatch, capsys):
+    """benchmarks/suite_time.py reads the CLI's last line ("wrote ... in N s on ..."): it must find it, with
+    the run's seconds, in what the CLI prints."""
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    import suite_time
+
+    monkeypatch.setattr(cli, "features_part", _fake_part("features"))
+    assert _run(cli, tmp_path / "results", 0, "features") == 0
+    found = suite_time.LINE.search(capsys.readouterr().err)
+    assert found is not None and 0 < float(found["seconds"]) < 600 and "features" in found[0]
+
+
 def test_a_run_replaces_only_the_parts_it_ran(tmp_path, monkeypatch):
     """--parts features after a run of analytic and features keeps the analytic part and replaces the
     features part; the manifest says which run wrote which part."""
