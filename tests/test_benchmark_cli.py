@@ -58,10 +58,16 @@ def test_the_timing_line_is_the_one_the_suite_timer_reads(tmp_path, monkeypatch,
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
     import suite_time
 
-    monkeypatch.setattr(cli, "features_part", _fake_part("features"))
+    fake = _fake_part("features")
+
+    def slow(*args, **kwargs):  # a part that takes a measurable while
+        time.sleep(0.3)
+        return fake(*args, **kwargs)
+
+    monkeypatch.setattr(cli, "features_part", slow)
     assert _run(cli, tmp_path / "results", 0, "features") == 0
     found = suite_time.LINE.search(capsys.readouterr().err)
-    assert found is not None and 0 < float(found["seconds"]) < 600 and "features" in found[0]
+    assert found is not None and 0.3 <= float(found["seconds"]) < 600 and "features" in found[0]
 
 
 def test_a_run_replaces_only_the_parts_it_ran(tmp_path, monkeypatch):
