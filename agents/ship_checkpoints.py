@@ -4,7 +4,8 @@ Each policy is written as NAME.safetensors (its tensors) and NAME.json (its desc
 ``ibvs_gym.rl.policy_io`` loads without unpickling anything.
 
 Usage: .venv/bin/python agents/ship_checkpoints.py --results runs/sweep/results.json [more.json ...]
-       [--dest checkpoints/PointServo-v0]  (the manifest lists exactly the runs given)
+       [--dest checkpoints/PointServo-v0]  (the manifest lists exactly the runs given; with --append,
+       also the entries it had that these runs do not replace)
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ from pathlib import Path
 
 from ibvs_gym._io import write_text
 from ibvs_gym.rl.policy_io import save_policy
-from ibvs_gym.rl.shipped import ALGOS, check_clean_commit
+from ibvs_gym.rl.shipped import ALGOS, check_clean_commit, read_manifest
 from ibvs_gym.rl.train import load_run
 
 #: The training command, as the README's commands run it (the venv's interpreter).
@@ -35,7 +36,13 @@ def main(argv: list[str] | None = None) -> int:
         "--results", type=Path, nargs="+", required=True, help="the JSON files written by agents/sweep.py --out"
     )
     parser.add_argument("--dest", type=Path, default=Path("checkpoints/PointServo-v0"))
+    parser.add_argument(
+        "--append",
+        action="store_true",
+        help="keep the entries of --dest's manifest that these runs do not replace (same weights name)",
+    )
     args = parser.parse_args(argv)
+    kept = read_manifest(args.dest) if args.append and (args.dest / "manifest.json").exists() else []
     entries = []
     results = [r for path in args.results for r in json.loads(path.read_text())]
     # every run from a clean commit before anything is written
@@ -80,8 +87,10 @@ def main(argv: list[str] | None = None) -> int:
                 "learning_curve": f"{name}_learning_curve.csv",
             }
         )
-    write_text(args.dest / "manifest.json", json.dumps({"checkpoints": entries}, indent=1) + "\n")
-    print(f"shipped {len(entries)} policies to {args.dest}")
+    names = {e["weights"] for e in entries}
+    kept = [e for e in kept if e["weights"] not in names]
+    write_text(args.dest / "manifest.json", json.dumps({"checkpoints": kept + entries}, indent=1) + "\n")
+    print(f"shipped {len(entries)} policies to {args.dest}" + (f" beside {len(kept)} kept" if kept else ""))
     return 0
 
 

@@ -154,3 +154,30 @@ def test_a_frame_stacking_run_ships_and_acts_as_the_trained_model(tmp_path, resi
         start[:] = False
     recs = evaluate(shipped, "x", "nominal", 4, 100)
     assert len(recs) == 4 and all(r.steps >= 1 for r in recs)
+
+
+def test_ship_checkpoints_appends_to_a_manifest_only_when_asked(tmp_path):
+    """--append keeps the folder's other entries (a second algorithm shipped beside the first) and replaces
+    an entry of the same name; without it the manifest lists exactly the runs given."""
+    from ibvs_gym.rl.shipped import read_manifest
+    from ibvs_gym.rl.train import train
+
+    sys.path.insert(0, str(ROOT / "agents"))
+    import ship_checkpoints
+
+    cfg = config_from_dict("ibvs_gym/PointServo-v0", {"total_timesteps": 256, "ppo": {**SMALL, "frames": 2}})
+    run = train(replace(cfg, eval_every=10**6, checkpoint_every=10**6, eval_episodes=8), 5, tmp_path / "runs",
+                progress_bar=False, tensorboard=False)  # fmt: skip
+    (run / "git_commit.txt").write_text("0123456789ab\n")
+
+    def ship(config, *extra):
+        results = tmp_path / f"{config}.json"
+        results.write_text(json.dumps([{"config": config, "seed": 5, "run": str(run), "success": 0.5}]))
+        assert ship_checkpoints.main(["--results", str(results), "--dest", str(tmp_path / "ck"), *extra]) == 0
+        return sorted(e["weights"] for e in read_manifest(tmp_path / "ck"))
+
+    assert ship("ppo_assumptions.yaml") == ["ppo_assumptions_seed5.safetensors"]
+    both = ["ppo_assumptions_seed5.safetensors", "ppo_history_seed5.safetensors"]
+    assert ship("ppo_history.yaml", "--append") == both
+    assert ship("ppo_history.yaml", "--append") == both  # the same name replaced, not listed twice
+    assert ship("ppo_history.yaml") == ["ppo_history_seed5.safetensors"]
