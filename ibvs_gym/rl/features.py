@@ -61,8 +61,7 @@ class FeatureErrorExtractor(BaseFeaturesExtractor):
         s, s_star = obs[..., self._s], obs[..., self._s_star]
         e = (s - s_star) * self.error_scale
         log_e = torch.sign(e) * torch.log1p(e.abs())
-        if self.frames == 1:  # the single frame's features, in the order the shipped networks were trained on
-            return torch.cat([log_e[:, 0], e[:, 0] / 100.0, s[:, 0], s_star[:, 0], obs[:, 0, self._rest]], dim=1)
+        # with one frame: [log e, e / 100, s, s*, rest], the order the shipped networks were trained on
         flat = functools.partial(torch.flatten, start_dim=1)
         rest = torch.cat([s, s_star, obs[..., self._rest]], dim=2)
         return torch.cat([flat(log_e), flat(e / 100.0), flat(rest)], dim=1)

@@ -35,10 +35,6 @@ class FrameStackPolicy:
         self.frames = frames
         self._stack: np.ndarray | None = None  # (B, frames, obs_dim), the latest frame last
 
-    def reset(self) -> None:
-        """Forget every row's frames (the next call starts every row over)."""
-        self._stack = None
-
     def stacked(self, observation: np.ndarray, episode_start: Any = None) -> np.ndarray:
         """The stacked observations (B, frames * obs_dim) after taking in ``observation`` (B, obs_dim): rows
         with ``episode_start`` (or all, on the first call or a change of batch size) start from zeros."""
@@ -61,3 +57,8 @@ class FrameStackPolicy:
     ) -> tuple[np.ndarray, Any]:
         action, _ = self.model.predict(self.stacked(observation, episode_start), deterministic=deterministic)
         return action, state
+
+
+def with_frames(model: Any, frames: int) -> Any:
+    """``model`` itself for one frame, else ``FrameStackPolicy(model, frames)``: what the evaluation calls."""
+    return model if frames == 1 else FrameStackPolicy(model, frames)

@@ -27,7 +27,7 @@ from stable_baselines3.common.torch_layers import FlattenExtractor, NatureCNN
 from torch import nn
 
 from ibvs_gym._io import write_atomic, write_text
-from ibvs_gym.rl.config import MAX_FRAMES as MAX_CONFIG_FRAMES
+from ibvs_gym.rl.config import MAX_FRAMES  # a description stacks at most what a config may
 from ibvs_gym.rl.features import ErrorGainPolicy, FeatureErrorExtractor
 
 FORMAT = "ibvs-gym-policy/1"
@@ -58,8 +58,6 @@ MAX_VECTOR_DIM = 65_536
 MAX_IMAGE_SIDE = 1024
 MAX_IMAGE_CHANNELS = 4
 MAX_PARAMETERS = 50_000_000  # 200 MB of float32
-#: The most observations a FeatureErrorExtractor may stack (a config's bound).
-MAX_FRAMES = MAX_CONFIG_FRAMES
 #: Larger weights than any trained policy's: a forward pass through a few of them overflows float32.
 MAX_ABS_WEIGHT = 1e6
 #: The keyword arguments each feature extractor takes from a description, with their checks.

@@ -19,7 +19,7 @@ from typing import Any
 from ibvs_gym._io import resolve_inside, shipped_path
 from ibvs_gym.baselines import get_ibvs
 from ibvs_gym.rl.checkpoint import TRAIN_SEED_BAND
-from ibvs_gym.rl.frames import FrameStackPolicy
+from ibvs_gym.rl.frames import with_frames
 from ibvs_gym.rl.policy_io import load_policy_files
 from ibvs_gym.rl.residual import BASE, ResidualPolicy
 
@@ -108,8 +108,7 @@ def load_policy(folder: Path, entry: dict[str, Any]) -> Any:
     expected = entry.get("policy_class")
     if expected is not None and type(policy).__name__ != expected:
         raise ValueError(f"{entry['weights']}: expected a {expected}, got {type(policy).__name__}")
-    frames = int(getattr(policy.features_extractor, "frames", 1))
-    net: Any = policy if frames == 1 else FrameStackPolicy(policy, frames)  # the frames its extractor stacks
+    net = with_frames(policy, int(getattr(policy.features_extractor, "frames", 1)))  # the frames it stacks
     if entry.get("residual"):
         base = entry.get("residual_base", BASE)  # manifests before residual_base had IBVS current
         return ResidualPolicy(

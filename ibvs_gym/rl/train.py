@@ -39,7 +39,7 @@ from ibvs_gym.evaluation import evaluate
 from ibvs_gym.rl.checkpoint import latest, read_checkpoint, restart_point, restore, save_checkpoint
 from ibvs_gym.rl.config import TrainConfig, dump_config
 from ibvs_gym.rl.features import ErrorGainPolicy, FeatureErrorExtractor
-from ibvs_gym.rl.frames import FrameStackPolicy
+from ibvs_gym.rl.frames import with_frames
 from ibvs_gym.rl.mixture import ConcatVecEnv
 from ibvs_gym.rl.residual import ResidualPolicy, ResidualVecEnv
 
@@ -112,7 +112,7 @@ def learning_rate(p: Any) -> float | Callable[[float], float]:
 def predictor(model: PPO, cfg: TrainConfig) -> Any:
     """What the benchmark evaluates: the model itself, or IBVS plus the model's residual; the model on its
     stacked frames if it stacks them (``FrameStackPolicy``)."""
-    net: Any = model if cfg.ppo.frames == 1 else FrameStackPolicy(model, cfg.ppo.frames)
+    net = with_frames(model, cfg.ppo.frames)
     if not cfg.residual:
         return net
     return ResidualPolicy(net, cfg.residual_scale, cfg.env_kwargs, cfg.residual_base, cfg.residual_gain)
