@@ -133,7 +133,8 @@ def evaluate_rows(
         args = (policy, label, [(t, None) for t in on], [count[t] for t in on], EVAL_SEED_BASE + seed, live)
         jobs.append((evaluate_job, *args))
         labels.append(f"{label} on {', '.join(on)}")
-    runs = [(tier, None) for tier in tiers if learned_fits(tier, PointServoVectorEnv(1).config.n_points)]
+    square = PointServoVectorEnv(1).config.n_points
+    runs = [(tier, None) for tier in tiers if learned_fits(tier, square)]
     for algo, seeds in learned.items():
         for s, policy in seeds:
             live = stateless(policy)  # a network on stacked frames keeps its rows in place

@@ -335,16 +335,16 @@ def run_servo_batch(
         behind = (zr <= 0).any(axis=1)
         close = ~behind & (zr < MIN_DEPTH).any(axis=1)
         seen = ~(behind | close)  # the rows whose features are recorded
-        err = ((xr[seen].reshape(int(seen.sum()), s_star.size) - s_star) ** 2).sum(axis=1)
-        kept = rows[seen]
+        xs, kept = xr[seen], rows[seen]
+        err = ((xs.reshape(len(kept), s_star.size) - s_star) ** 2).sum(axis=1)
         last_err[kept] = err
-        for b, x, e in zip(kept, xr[seen], err.tolist(), strict=True):
+        for b, x, e in zip(kept, xs, err.tolist(), strict=True):
             xys[b].append(x)
             errors[b].append(e)
         far = (zr[seen] > max_depth).any(axis=1)  # after the error: the features are still defined
         out = np.zeros(len(kept), dtype=bool)
         if camera is not None and (~far).any():
-            out[~far] = ~camera.in_view(camera.to_pixels(xr[seen][~far])).all(axis=1)
+            out[~far] = ~camera.in_view(camera.to_pixels(xs[~far])).all(axis=1)
         reason[rows[behind]], reason[rows[close]] = "behind_camera", "too_close"
         reason[kept[far]], reason[kept[out]] = "too_far", "out_of_view"
         live[rows[behind | close]] = False
