@@ -418,3 +418,39 @@ def test_tune_baselines_records_the_sources_its_run_loaded(tmp_path):
     assert deps == sorted(deps) and all((ROOT / d).is_file() for d in deps)
     assert {"ibvs_gym/envs/line_servo.py", "ibvs_gym/tuning.py", "ibvs_gym/features/lines.py"} <= set(deps)
     assert "ibvs_gym/arm/plant.py" not in deps
+
+
+@pytest.mark.parametrize(
+    ("flags", "expected"), [([], False), (["--untuned"], True), (["--parts", "all"], True)], ids=["default", "flag", "all"]
+)
+def test_the_default_suite_shows_the_tuned_baselines_and_the_full_one_adds_the_registry_gains(
+    tmp_path, monkeypatch, flags, expected
+):
+    """What the CLI asks of the env part: the tuned rows alone by default, the untuned ones too with --untuned
+    or in the full suite (``--parts all``; its other parts are stubbed here)."""
+    asked = []
+
+    def spy(*args, **kwargs):
+        asked.append(args[7])
+        return "# env\n", []
+
+    monkeypatch.setattr(cli, "env_part", spy)
+    for name in ("analytic", "robustness", "arm", "features", "assumptions"):
+        monkeypatch.setattr(cli, f"{name}_part", _fake_part(name))
+    monkeypatch.setattr(cli, "assumptions_part", lambda *a, **k: ("# assumptions\n", "summary"))
+    monkeypatch.setattr(cli, "learning_part", lambda *a, **k: "# learning\n")
+    argv = ["--parts", "env", "--no-learned", *flags, "--episodes", "2", "--out", str(tmp_path / "results")]
+    assert cli.main(argv) == 0
+    assert asked == [expected]
+
+
+def test_the_env_part_without_untuned_rows_has_the_tuned_ones_and_says_so(tmp_path):
+    """``untuned=False``: every analytic row is a tuned one or the zero action, and the report says where the
+    registry gains are; the default (True) has both."""
+    report, _ = point_env.env_part(2, 0, tmp_path, {}, tiers=["nominal"], goal_episodes=2, untuned=False)
+    labels = [line.split("|")[2].strip() for line in report.splitlines() if line.startswith("| nominal ")]
+    assert labels and all(lbl.endswith("(tuned)") or lbl == "zero action" for lbl in labels)
+    assert "IBVS current (tuned)" in labels and "`--untuned` adds them" in report
+    report, _ = point_env.env_part(2, 0, tmp_path / "both", {}, tiers=["nominal"], goal_episodes=2)
+    both = [line.split("|")[2].strip() for line in report.splitlines() if line.startswith("| nominal ")]
+    assert "IBVS current (untuned)" in both and set(labels) < set(both)

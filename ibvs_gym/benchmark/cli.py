@@ -94,6 +94,12 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--no-learned", action="store_true", help="evaluate the analytic policies only")
     parser.add_argument(
+        "--untuned",
+        action="store_true",
+        help="the env part also shows every baseline at its registry gain (on with --parts all; the default suite "
+        "shows the tuned baselines, which the goal check compares with)",
+    )
+    parser.add_argument(
         "--goal-episodes", type=int, default=500, help="episodes on the goal check's tiers, at least --episodes (500)"
     )
     parser.add_argument("--robust-episodes", type=int, default=100, help="episodes per robustness level (100)")
@@ -121,6 +127,7 @@ def main(argv: list[str] | None = None) -> int:
     unknown = set(parts) - set(ALL_PARTS)
     if unknown or not parts:
         parser.error(f"--parts: unknown {sorted(unknown)}; choose from {', '.join(ALL_PARTS)}, or all")
+    untuned = args.untuned or args.parts.strip() == "all"  # the full suite's env table has both rows
     workers = len(os.sched_getaffinity(0)) if args.workers is None else args.workers
     if workers < 1:
         parser.error("--workers must be >= 1")
@@ -167,7 +174,7 @@ def main(argv: list[str] | None = None) -> int:
             reports["tuning"] = tuning_report()
             write_text(stage / "env" / "tuning.md", reports["tuning"])
             reports["env"], goal_results = env_part(
-                args.episodes, args.seed, stage, learned, tiers, args.goal_episodes, runner
+                args.episodes, args.seed, stage, learned, tiers, args.goal_episodes, runner, untuned
             )
             reports["summary"] = summary_report(goal_results, git_commit())
             write_text(stage / "env" / "summary.md", reports["summary"])

@@ -234,9 +234,16 @@ def aggregate(records: list[Episode], labels: dict[str, list[str]], learned: Lea
 
 
 def report_text(
-    tables: Tables, goal: str, untuned: dict[str, list[str]], episodes: int, seed: int, goal_episodes: int
+    tables: Tables,
+    goal: str,
+    untuned: dict[str, list[str]],
+    episodes: int,
+    seed: int,
+    goal_episodes: int,
+    defaults: bool = True,
 ) -> str:
-    """The env part's markdown: what was run and how it is summarised, the tables, the goal check."""
+    """The env part's markdown: what was run and how it is summarised, the tables, the goal check; ``defaults``:
+    whether the rows include the baselines at their registry gains."""
     table = markdown(
         [
             "tier",
@@ -283,9 +290,14 @@ def report_text(
         f"--seed {seed}`; {episodes} paired episodes per tier and policy ({max(episodes, goal_episodes)} on the goal "
         f"check's tiers {', '.join(GOAL_TIERS)}; seeds {EVAL_SEED_BASE + seed} + i, "
         f"disjoint from training and validation), 250-step limit, success when every point is within 2 px. "
-        f"Analytic baselines twice: at the registry's default gains (untuned) and at the gains tuned for the "
-        f"tier on tuning episodes of their own (tuned; grid and choice in `ibvs_gym/data/tuned_baselines.json`, "
-        f"`agents/tune_baselines.py`). "
+        + (
+            "Analytic baselines twice: at the registry's default gains (untuned) and at the gains tuned for the tier "
+            "on tuning episodes of their own"
+            if defaults
+            else "Analytic baselines at the gains tuned for the tier on tuning episodes of their own (`--untuned` adds "
+            "them at the registry's default gains)"
+        )
+        + " (tuned; grid and choice in `ibvs_gym/data/tuned_baselines.json`, `agents/tune_baselines.py`). "
         f"Success: 95 % Wilson interval for the analytic policies; for the learned ones the mean over training "
         f"seeds and episodes with a 95 % hierarchical-bootstrap interval (seeds, then episodes within seeds; "
         f"`ibvs_gym.stats`), marked degenerate where it has no spread (every seed solved all or none of its "
@@ -377,15 +389,17 @@ def env_part(
     tiers: list[str] | None = None,
     goal_episodes: int = 500,
     runner: Runner | None = None,
+    untuned: bool = True,
 ) -> tuple[str, list[GoalResult]]:
     """The baseline and learned policies through the env on every tier (or ``tiers``): built
     (``analytic_rows``), evaluated (``evaluate_rows``), aggregated (``aggregate``), checked against the goal
     (``goal.goal_check``), written (``report_text``, env/episodes.csv and .json, env/goal.json) and drawn
     (``plots``); returns the markdown report and the goal check's results. ``runner``: where the rows'
-    jobs run (default: here, one after the other)."""
+    jobs run (default: here, one after the other). ``untuned``: also every baseline at its registry gain (the
+    full suite's rows; the default suite's tuned rows alone are what the goal check compares with)."""
     tiers = list(TIERS) if tiers is None else tiers
     template = PointServoVectorEnv(1)
-    rows = analytic_rows(tiers, template)
+    rows = analytic_rows(tiers, template, untuned)
     # the goal tiers with at least goal_episodes, so that each seed's paired test has as many
     count = {tier: max(episodes, goal_episodes) if tier in GOAL_TIERS else episodes for tier in tiers}
     shown = plot_rollouts(rows, learned, tiers, seed)
@@ -394,7 +408,7 @@ def env_part(
     labels = rows.labels
     tuned = [n for n in labels[tiers[0]] if n.endswith("(tuned)") and all(n in labels[t] for t in tiers)]
     goal, goal_results = goal_check(tables.best, tables.outcomes, tuned, list(learned), tiers)
-    report = report_text(tables, goal, rows.untuned, episodes, seed, goal_episodes)
+    report = report_text(tables, goal, rows.untuned, episodes, seed, goal_episodes, untuned)
     print(report, flush=True)  # before anything is written: a failed write loses no result
     write_text(out / "env" / "report.md", report)
     write_text(out / "env" / "episodes.csv", episodes_csv(records))
