@@ -421,7 +421,9 @@ def test_tune_baselines_records_the_sources_its_run_loaded(tmp_path):
 
 
 @pytest.mark.parametrize(
-    ("flags", "expected"), [([], False), (["--untuned"], True), (["--parts", "all"], True)], ids=["default", "flag", "all"]
+    ("flags", "expected"),
+    [([], False), (["--untuned"], True), (["--parts", "all"], True)],
+    ids=["default", "flag", "all"],
 )
 def test_the_default_suite_shows_the_tuned_baselines_and_the_full_one_adds_the_registry_gains(
     tmp_path, monkeypatch, flags, expected
