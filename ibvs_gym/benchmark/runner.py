@@ -27,6 +27,19 @@ from typing import Any
 
 from ibvs_gym._ray import connect
 
+#: What the forkserver imports once, before it forks every worker from itself.
+PRELOAD = ["ibvs_gym.benchmark.common", "torch"]
+
+
+def start_forkserver() -> None:
+    """Start the workers' forkserver now, without waiting for it: it imports ``PRELOAD`` (about 5 s) while the
+    caller imports the rest of the benchmark, instead of after it (``agents/benchmark.py`` calls this first;
+    ``Runner`` then finds the server running, or starts it itself)."""
+    from multiprocessing import forkserver
+
+    multiprocessing.get_context("forkserver").set_forkserver_preload(PRELOAD)
+    forkserver.ensure_running()
+
 
 def _init_worker() -> None:
     """Each worker as the main process is set up: one torch thread (the batches are small, and the cores
@@ -75,7 +88,7 @@ class Runner:
         if self._pool is None:
             context = multiprocessing.get_context("forkserver")
             # the server imports these once and forks every worker from itself, ready
-            context.set_forkserver_preload(["ibvs_gym.benchmark.common", "torch"])
+            context.set_forkserver_preload(PRELOAD)
             self._pool = ProcessPoolExecutor(self.workers, mp_context=context, initializer=_init_worker)
             for _ in range(self.workers):  # a process pool starts its workers lazily: start them
                 self._pool.submit(int)
