@@ -371,15 +371,16 @@ def get(name: str) -> Baseline:
     return BASELINES[name]
 
 
-def get_ibvs(name: object, what: str = "baseline") -> Baseline:
-    """The registered IBVS baseline ``name`` (for what needs an IBVS law, e.g. the residual's base).
+def get_point(name: object, what: str = "baseline") -> Baseline:
+    """The registered baseline ``name`` whose law acts on PointServo-v0's observation (what a residual PPO can
+    run on: any point law, stateful ones included).
 
     Raises:
-        ValueError: naming ``what`` if ``name`` is not a registered IBVS baseline.
+        ValueError: naming ``what`` if ``name`` is not such a baseline.
     """
-    if not isinstance(name, str) or name not in BASELINES or BASELINES[name].kind != "ibvs":
-        ibvs = sorted(n for n, b in BASELINES.items() if b.kind == "ibvs")
-        raise ValueError(f"{what} must be a registered IBVS baseline (one of {ibvs}), got {name!r}")
+    point = [n for n, b in BASELINES.items() if "ibvs_gym/PointServo-v0" in b.law.envs and b.law.part == "env"]
+    if not isinstance(name, str) or name not in point:
+        raise ValueError(f"{what} must be a registered baseline of PointServo-v0 (one of {point}), got {name!r}")
     return BASELINES[name]
 
 

@@ -341,7 +341,7 @@ def _manifest(tmp_path, **change):
         ({"commit": "rm -rf /"}, "not a git commit"),
         ({"residual": "yes"}, "'residual'"),
         ({"residual": True, "residual_scale": "0.3"}, "'residual_scale'"),
-        ({"residual": True, "residual_scale": 0.3, "residual_base": "PBVS camera"}, "residual_base"),
+        ({"residual": True, "residual_scale": 0.3, "residual_base": "line IBVS current"}, "residual_base"),
         ({"residual": True, "residual_scale": 0.3, "residual_gain": float("nan")}, "'residual_gain'"),
         ({"wall_s": float("inf")}, "'wall_s'"),
         ({"validation_tier": 3}, "'validation_tier'"),

@@ -48,9 +48,13 @@ def test_shipped_yaml_configs_load():
             (path.parent / ".roundtrip.yaml").unlink()
 
 
-def test_config_rejects_a_residual_base_that_is_no_ibvs_baseline():
+def test_config_rejects_a_residual_base_that_is_no_point_baseline():
     with pytest.raises(ValueError, match="residual_base"):
-        config_from_dict("ibvs_gym/PointServo-v0", {"residual_base": "PBVS camera"})
+        config_from_dict("ibvs_gym/PointServo-v0", {"residual_base": "line IBVS current"})  # LineServo's law
+    with pytest.raises(ValueError, match="residual_base"):
+        config_from_dict("ibvs_gym/PointServo-v0", {"residual_base": "IBVS nonsense"})
+    cfg = config_from_dict("ibvs_gym/PointServo-v0", {"residual_base": "IBVS tracking integral", "residual_gain": 4.0})
+    assert cfg.residual_base == "IBVS tracking integral"  # a stateful point law is a base too
     with pytest.raises(ValueError, match="residual_gain"):
         config_from_dict("ibvs_gym/PointServo-v0", {"residual_gain": -1.0})
     with pytest.raises(ValueError, match="tier"):

@@ -82,8 +82,8 @@ class TrainConfig:
     env_kwargs: dict[str, Any] = field(default_factory=dict)
     #: train on a mixture of tiers: {tier: share of n_envs}; empty: the env_kwargs' tier alone
     tiers: dict[str, float] = field(default_factory=dict)
-    #: residual PPO: the action is IBVS's (``residual_base`` at ``residual_gain``, by default IBVS current
-    #: at its registry gain 1) plus residual_scale * the agent's
+    #: residual PPO: the action is a baseline's (``residual_base``, any registered point law, stateful ones
+    #: too, at ``residual_gain``; by default IBVS current at its registry gain 1) plus residual_scale * the agent's
     residual: bool = False
     residual_scale: float = 0.3
     residual_base: str = "IBVS current"
@@ -105,7 +105,7 @@ class TrainConfig:
         from ibvs_gym import baselines
         from ibvs_gym.envs.scenarios import get_tier
 
-        baselines.get_ibvs(self.residual_base, "residual_base")
+        baselines.get_point(self.residual_base, "residual_base")
         g = self.residual_gain
         if g is not None and not (isinstance(g, int | float) and not isinstance(g, bool) and 0 < g < 1e3):
             raise ValueError(f"residual_gain must be a number in (0, 1000) or null, got {g!r}")

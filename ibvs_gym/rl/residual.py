@@ -1,11 +1,12 @@
-"""Residual PPO: the agent's action is added to the IBVS action.
+"""Residual PPO: the agent's action is added to an analytic law's.
 
-The applied action is clip(a_IBVS + residual_scale * a_agent, -1, 1), where a_IBVS is what a
-registered IBVS baseline (``ibvs_gym.baselines``; by default ``BASE`` = "IBVS current" at its registry
-gain, a config can name another and its gain) outputs for the same observation, with the twist limits
-and dt of the env it acts in: the agent starts from a working controller and learns corrections.
-``ResidualVecEnv`` applies it during training; ``ResidualPolicy`` applies it at evaluation, with the
-same function.
+The applied action is clip(a_base + residual_scale * a_agent, -1, 1), where a_base is what a registered
+point baseline (``ibvs_gym.baselines``; by default ``BASE`` = "IBVS current" at its registry gain, a config
+can name another and its gain, e.g. the best tuned law of the tier it trains on) outputs for the same
+observation, with the twist limits and dt of the env it acts in: the agent starts from a working
+controller and learns corrections. A stateful base (the tracking laws' estimates, the second-order law's
+velocity) restarts its rows where an episode starts, as at evaluation. ``ResidualVecEnv`` applies it during
+training; ``ResidualPolicy`` applies it at evaluation, with the same function.
 
 References:
     Johannink et al., "Residual reinforcement learning for robot control", ICRA 2019;
@@ -22,7 +23,6 @@ from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 from ibvs_gym import baselines
 from ibvs_gym._checks import as_array, as_float
 from ibvs_gym.envs.vector import PointServoVectorEnv
-from ibvs_gym.policies import IBVSPolicy
 
 
 def residual_action(base: np.ndarray, agent: np.ndarray, scale: float) -> np.ndarray:
@@ -39,24 +39,23 @@ def residual_action(base: np.ndarray, agent: np.ndarray, scale: float) -> np.nda
 BASE = "IBVS current"
 
 
-def base_policy(env_kwargs: dict[str, Any] | None = None, base: str = BASE, gain: float | None = None) -> IBVSPolicy:
-    """The IBVS policy ``base`` (at ``gain``, or its registry gain) under the residual, built from the
-    env that ``env_kwargs`` make (its spaces, twist limits and dt, with the env's own defaults for what
+def base_policy(env_kwargs: dict[str, Any] | None = None, base: str = BASE, gain: float | None = None) -> Any:
+    """The point baseline ``base``'s policy (at ``gain``, or its registry gain) under the residual, built from
+    the env that ``env_kwargs`` make (its spaces, twist limits and dt, with the env's own defaults for what
     ``env_kwargs`` leave out).
 
     Raises:
-        ValueError: if ``base`` is not a registered IBVS baseline, or ``gain`` is not finite and > 0.
+        ValueError: if ``base`` is not a registered baseline of PointServo-v0, or ``gain`` is not finite and > 0.
     """
-    entry = baselines.get_ibvs(base, "base")
+    entry = baselines.get_point(base, "base")
     if gain is not None:
         gain = as_float(gain, "gain", low=0.0, high=1e3, low_open=True)
-    policy = entry.policy(PointServoVectorEnv(1, **(env_kwargs or {})), gain)
-    assert isinstance(policy, IBVSPolicy)
-    return policy
+    return entry.policy(PointServoVectorEnv(1, **(env_kwargs or {})), gain)
 
 
 class ResidualVecEnv(VecEnvWrapper):
-    """A VecEnv whose actions are residuals on top of IBVS (see the module docstring)."""
+    """A VecEnv whose actions are residuals on top of a baseline (see the module docstring); the base is told
+    which rows start an episode (SB3's ``episode_start``: every row after ``reset``, then the done ones)."""
 
     def __init__(
         self,
@@ -70,24 +69,26 @@ class ResidualVecEnv(VecEnvWrapper):
         self.scale = float(scale)
         self.base = base_policy(env_kwargs, base, gain)
         self._obs: np.ndarray | None = None
+        self._starts = np.ones(self.num_envs, dtype=bool)
 
     def reset(self) -> np.ndarray:
         self._obs = self.venv.reset()
+        self._starts = np.ones(self.num_envs, dtype=bool)
         return self._obs
 
     def step_async(self, actions: np.ndarray) -> None:
         assert self._obs is not None, "reset() first"
-        base, _ = self.base.predict(self._obs)
+        base, _ = self.base.predict(self._obs, episode_start=self._starts)
         self.venv.step_async(residual_action(base, actions, self.scale))
 
     def step_wait(self) -> Any:
         obs, rewards, dones, infos = self.venv.step_wait()
-        self._obs = obs
+        self._obs, self._starts = obs, np.asarray(dones, dtype=bool).copy()
         return obs, rewards, dones, infos
 
 
 class ResidualPolicy:
-    """An SB3 predictor for a trained residual model: IBVS plus the scaled residual."""
+    """An SB3 predictor for a trained residual model: its base law plus the scaled residual."""
 
     def __init__(
         self,
@@ -110,5 +111,6 @@ class ResidualPolicy:
 
     @property
     def stateless(self) -> bool:
-        """The model's say (a frame-stacking one keeps its rows' frames); the IBVS under it has no state."""
-        return bool(getattr(self.model, "stateless", True))
+        """Whether neither the model (a frame-stacking one keeps its rows' frames) nor the base law (the
+        tracking laws keep estimates) keeps state per row."""
+        return bool(getattr(self.model, "stateless", True)) and bool(getattr(self.base, "stateless", True))

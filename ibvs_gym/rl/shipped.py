@@ -4,7 +4,7 @@
 ``description`` (``.json``, see ``ibvs_gym.rl.policy_io``), the algorithm, the seed, the config, the
 exact training command, the commit it was trained at (a clean one: an entry trained at a modified
 checkout is refused) and its validation success. ``load_policies``
-turns them into SB3 predictors for the benchmark (residual ones wrapped with IBVS underneath). Nothing
+turns them into SB3 predictors for the benchmark (residual ones wrapped with their base law underneath). Nothing
 is unpickled, and every file the manifest names must lie inside its folder.
 """
 
@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from ibvs_gym._io import resolve_inside, shipped_path
-from ibvs_gym.baselines import get_ibvs
+from ibvs_gym.baselines import get_point
 from ibvs_gym.rl.checkpoint import TRAIN_SEED_BAND
 from ibvs_gym.rl.frames import with_frames
 from ibvs_gym.rl.policy_io import load_policy_files
@@ -33,6 +33,7 @@ ALGOS = {
     "ppo_fast": "PPO fast config",
     "ppo_assumptions": "PPO assumption tiers",
     "ppo_history": "PPO with history",
+    "residual_ppo_tracking": "Residual PPO on the tracking law",
 }
 
 
@@ -58,7 +59,7 @@ def _check_entry(e: dict[str, Any], where: str) -> None:
         scale = e.get("residual_scale")
         if isinstance(scale, bool) or not isinstance(scale, int | float) or not 0 < scale <= 10:
             raise ValueError(f"{where}['residual_scale'] must be a number in (0, 10], got {scale!r:.40}")
-        get_ibvs(e.get("residual_base", BASE), f"{where}['residual_base']")
+        get_point(e.get("residual_base", BASE), f"{where}['residual_base']")
         gain = e.get("residual_gain")
         if gain is not None and (isinstance(gain, bool) or not isinstance(gain, int | float) or not 0 < gain <= 1e3):
             raise ValueError(f"{where}['residual_gain'] must be null or a number in (0, 1000], got {gain!r:.40}")
@@ -128,7 +129,7 @@ def shipped_names(folder: Path | None = None) -> list[str]:
 
 
 def load_shipped(name_or_path: str | Path, folder: Path | None = None) -> Any:
-    """A ready predictor (SB3's ``predict``) of a shipped policy, residual ones with their IBVS base.
+    """A ready predictor (SB3's ``predict``) of a shipped policy, residual ones with their base law.
 
     Args:
         name_or_path: a manifest name (``"ppo_seed0"``, ``"residual_ppo_separating_seed3"``; see
