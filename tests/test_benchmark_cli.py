@@ -456,3 +456,19 @@ def test_the_env_part_without_untuned_rows_has_the_tuned_ones_and_says_so(tmp_pa
     report, _ = point_env.env_part(2, 0, tmp_path / "both", {}, tiers=["nominal"], goal_episodes=2)
     both = [line.split("|")[2].strip() for line in report.splitlines() if line.startswith("| nominal ")]
     assert "IBVS current (untuned)" in both and set(labels) < set(both)
+
+
+def test_the_budget_rule_is_checked_on_every_assumption_learner():
+    """The shipped assumption learners keep the rule (5 seeds of 2 M env-steps, at most one rollout more); a
+    learner with a seed short, or one that trained longer, does not, and the verdict says so."""
+    from ibvs_gym.benchmark.learning import ASSUMPTION_FOLDER, budget_check
+    from ibvs_gym.rl.shipped import read_manifest
+
+    entries = read_manifest(ROOT / "checkpoints" / "PointServo-v0" / ASSUMPTION_FOLDER)
+    assert "**met**" in budget_check(entries)
+    algo = entries[0]["algo"]
+    short = [e for e in entries if not (e["algo"] == algo and e["seed"] == entries[0]["seed"])]
+    assert "**not met**" in budget_check(short)
+    longer = [{**e, "timesteps": 2_100_000} if e is entries[0] else e for e in entries]
+    text = budget_check(longer)
+    assert "**not met**" in text and "2,015,232 - 2,100,000" in text

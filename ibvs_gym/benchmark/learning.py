@@ -94,6 +94,51 @@ def fast_verdict(runs: list[tuple[int, list[dict[str, str]]]]) -> str:
     )
 
 
+#: The assumption tiers' learners (``agents/ship_checkpoints.py --dest`` this folder of the main one) and the
+#: budget rule every one of them keeps: BUDGET_SEEDS training seeds of BUDGET_STEPS env-steps each (SB3's PPO
+#: stops at the end of the rollout that passes it: at most BUDGET_SLACK more), the same rule for each learner.
+ASSUMPTION_FOLDER = "assumptions"
+BUDGET_STEPS = 2_000_000
+BUDGET_SEEDS = 5
+BUDGET_SLACK = 0.01
+
+
+def budget_check(entries: list[dict]) -> str:
+    """Per algorithm of the assumption tiers' folder (its manifest ``entries``): the seeds, env-steps a seed and
+    training wall time, and whether every algorithm keeps the budget rule: the verdict with its table."""
+    from ibvs_gym.rl.shipped import ALGOS
+
+    by_algo: dict[str, list[dict]] = {}
+    for e in entries:
+        by_algo.setdefault(e["algo"], []).append(e)
+    rows, met = [], True
+    for algo, es in by_algo.items():
+        steps = [int(e["timesteps"]) for e in es]
+        walls = [float(e.get("wall_s", math.nan)) for e in es]
+        keeps = len(es) == BUDGET_SEEDS and all(BUDGET_STEPS <= n <= BUDGET_STEPS * (1 + BUDGET_SLACK) for n in steps)
+        met &= keeps
+        rows.append(
+            [
+                ALGOS[algo],
+                f"`{es[0].get('config', '?')}`",
+                f"{len(es)}",
+                f"{min(steps):,}" + ("" if min(steps) == max(steps) else f" - {max(steps):,}"),
+                f"{min(walls):.0f} / {np.median(walls):.0f} / {max(walls):.0f}",
+                "yes" if keeps else "no",
+            ]
+        )
+    table = markdown(
+        ["learner", "config", "seeds", "env-steps a seed", "training wall s min / median / max", "keeps the rule"],
+        rows,
+    )
+    return (
+        f"The assumption tiers' learners and their budget (one rule for every learner: {BUDGET_SEEDS} seeds of "
+        f"{BUDGET_STEPS:,} env-steps each, PPO stopping at the end of the rollout that passes it; the wall times "
+        f"are those of 2 runs at a time on the 2 cores):\n\n{table}\n\n"
+        f"Every learner keeps the rule: **{'met' if met else 'not met'}**."
+    )
+
+
 def learning_part(checkpoints: Path, out: Path) -> str:
     """The shipped runs' learning curves: validation success against steps, per seed and on average."""
     import csv as csv_
@@ -109,6 +154,9 @@ def learning_part(checkpoints: Path, out: Path) -> str:
     entries = [(checkpoints, e) for e in read_manifest(checkpoints)]
     if (fast / "manifest.json").exists():
         entries += [(fast, e) for e in read_manifest(fast)]
+    broken = checkpoints / ASSUMPTION_FOLDER
+    broken_entries = read_manifest(broken) if (broken / "manifest.json").exists() else []
+    entries += [(broken, e) for e in broken_entries]
     for folder, entry in entries:
         algo = ALGOS[entry["algo"]]
         with open(folder / entry["learning_curve"]) as f:
@@ -164,6 +212,7 @@ def learning_part(checkpoints: Path, out: Path) -> str:
         f"Training wall time per config (the manifest's `wall_s`: the run's time at its last evaluation, "
         f"evaluations included):\n\n{wall_table}\n\n"
         + (f"{fast_verdict(fast_runs)}\n\n" if fast_runs else "")
+        + (f"{budget_check(broken_entries)}\n\n" if broken_entries else "")
         + f"{others}\n"
     )
     print(report, flush=True)
