@@ -29,8 +29,8 @@ def load_policy(name_or_path: str, folder: str | None = None):  # type: ignore[n
     return load_shipped(name_or_path, None if folder is None else Path(folder))
 
 
-#: The registered environment ids.
-ENV_IDS = ("ibvs_gym/PointServo-v0", "ibvs_gym/PointServoGoal-v0", "ibvs_gym/PointTracking-v0")
+#: The point envs' ids (the kinematic camera observing the target's points).
+POINT_ENV_IDS = ("ibvs_gym/PointServo-v0", "ibvs_gym/PointServoGoal-v0", "ibvs_gym/PointTracking-v0")
 MAX_EPISODE_STEPS = 250
 
 _ENTRY_POINTS = {
@@ -78,3 +78,6 @@ for _id, (_module, _prefix) in _PAIRED_ENTRY_POINTS.items():
             vector_entry_point=f"ibvs_gym.envs.{_module}:{_prefix}VectorEnv",
             max_episode_steps=MAX_EPISODE_STEPS,
         )
+
+#: Every registered environment id: the point envs, the MuJoCo arm's, the other features'.
+ENV_IDS = (*POINT_ENV_IDS, *ARM_ENV_IDS, *FEATURE_ENV_IDS)

@@ -24,7 +24,7 @@ from ibvs_gym.sim import desired_features, square_target
 NOISY_KW = {"tier": "noisy"}
 
 
-@pytest.mark.parametrize("env_id", ibvs_gym.ENV_IDS)
+@pytest.mark.parametrize("env_id", ibvs_gym.POINT_ENV_IDS)
 def test_checkers_pass_without_warnings(env_id):
     with warnings.catch_warnings():
         warnings.simplefilter("error")
@@ -33,7 +33,7 @@ def test_checkers_pass_without_warnings(env_id):
         gym_check_env(gym.make(env_id, tier="noisy").unwrapped)
 
 
-@pytest.mark.parametrize("env_id", ibvs_gym.ENV_IDS)
+@pytest.mark.parametrize("env_id", ibvs_gym.POINT_ENV_IDS)
 def test_registration(env_id):
     spec = gym.spec(env_id)
     assert spec.max_episode_steps == ibvs_gym.MAX_EPISODE_STEPS
@@ -69,7 +69,7 @@ def _rollout(env, seed, steps, action_seed=0):
     return out
 
 
-@pytest.mark.parametrize("env_id", ibvs_gym.ENV_IDS)
+@pytest.mark.parametrize("env_id", ibvs_gym.POINT_ENV_IDS)
 def test_two_rollouts_with_the_same_seed_are_identical(env_id):
     a = _rollout(gym.make(env_id, tier="noisy"), 7, 300)
     b = _rollout(gym.make(env_id, tier="noisy"), 7, 300)
@@ -83,7 +83,7 @@ def test_two_rollouts_with_the_same_seed_are_identical(env_id):
     assert not np.array_equal(first(a), first(c))
 
 
-@pytest.mark.parametrize("env_id", ibvs_gym.ENV_IDS)
+@pytest.mark.parametrize("env_id", ibvs_gym.POINT_ENV_IDS)
 def test_pickling(env_id):
     env = gym.make(env_id, tier="noisy")
     env.reset(seed=3)

@@ -145,6 +145,8 @@ def load_shipped(name_or_path: str | Path, folder: Path | None = None) -> Any:
     """
     path = Path(name_or_path)
     if path.suffix == ".safetensors":
+        if not path.is_file():
+            raise FileNotFoundError(f"name_or_path: {path} is not a file")
         folder, name = path.resolve().parent, path.stem
     else:
         folder = SHIPPED if folder is None else Path(folder)

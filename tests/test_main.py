@@ -1,0 +1,65 @@
+"""``python -m ibvs_gym``: the env list is gymnasium's registry, evaluate runs the benchmark's paired test
+episodes, bad input is refused naming it."""
+
+import re
+import subprocess
+import sys
+
+import gymnasium as gym
+import pytest
+
+import ibvs_gym
+from ibvs_gym.__main__ import main
+from ibvs_gym.baselines import tuned_policy
+from ibvs_gym.envs.vector import PointServoVectorEnv
+from ibvs_gym.evaluation import evaluate, summarize
+
+
+def test_env_ids_are_every_registered_id_of_the_namespace():
+    registered = sorted(k for k in gym.envs.registry if k.startswith("ibvs_gym/"))
+    assert sorted(ibvs_gym.ENV_IDS) == registered and len(set(ibvs_gym.ENV_IDS)) == len(registered)
+
+
+def test_envs_lists_every_id_in_a_fresh_interpreter():
+    out = subprocess.run([sys.executable, "-m", "ibvs_gym", "envs"], capture_output=True, text=True, check=True)
+    assert [line.split()[0] for line in out.stdout.splitlines()] == list(ibvs_gym.ENV_IDS)
+
+
+def _success_and_steps(text, name):
+    row = next(line for line in text.splitlines() if line.startswith(f"| {name} |"))
+    cells = [c.strip() for c in row.split("|")[1:-1]]
+    return float(re.match(r"[0-9.]+", cells[1])[0]), float(cells[2])
+
+
+@pytest.mark.parametrize("seed", [0, 3])
+def test_evaluate_runs_the_benchmarks_paired_test_seeds(capsys, seed):
+    """The policy's and the tuned baseline's success are those of the same episodes run here on the
+    benchmark's seeds (1 000 000 + seed + i), on the noisy tier where they differ from episode to episode."""
+    assert main(["evaluate", "IBVS mean", "--tier", "noisy", "--episodes", "12", "--seed", str(seed),
+                 "--baselines", "IBVS current"]) == 0  # fmt: skip
+    text = capsys.readouterr().out
+    env = PointServoVectorEnv(1, tier="noisy")
+    from ibvs_gym import baselines
+
+    mine = summarize(evaluate(baselines.policy("IBVS mean", env), "m", "noisy", 12, 10**6 + seed))
+    tuned = summarize(evaluate(tuned_policy("IBVS current", env, "noisy"), "c", "noisy", 12, 10**6 + seed))
+    for name, s in (("IBVS mean", mine), ("IBVS current (tuned)", tuned)):
+        success, steps = _success_and_steps(text, name)
+        assert success == pytest.approx(100 * s["success"], abs=0.05) and steps == round(s["steps_median"])
+    assert f"seeds {10**6 + seed} + i" in text
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["evaluate", "IBVS mean", "--tier", "nope"], "tier"),
+        (["evaluate", "IBVS mean", "--baselines", "line IBVS current"], "--baselines"),
+        (["evaluate", "IBVS mean", "--episodes", "0"], "--episodes"),
+        (["evaluate", "no_such_policy_seed0"], "no_such_policy_seed0"),
+        (["evaluate", "missing/policy.safetensors"], "missing/policy.safetensors"),
+    ],
+)
+def test_evaluate_refuses_bad_input_naming_it(capsys, argv, message):
+    with pytest.raises(SystemExit) as exc:
+        main(argv)
+    assert exc.value.code == 2 and message in capsys.readouterr().err
