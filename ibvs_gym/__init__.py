@@ -19,12 +19,17 @@ __version__ = "0.1.0"
 
 
 def load_policy(name_or_path: str, folder: str | None = None):  # type: ignore[no-untyped-def]
-    """A shipped policy, ready to ``predict`` (residual ones with their IBVS base): by manifest name,
+    """A shipped policy, ready to ``predict`` (residual ones with their base law): by manifest name,
     e.g. ``ibvs_gym.load_policy("ppo_separating_seed0")``, or by the path of its ``.safetensors``
     file. Needs the ``rl`` extra (torch, stable-baselines3); see ``ibvs_gym.rl.shipped.load_shipped``."""
     from pathlib import Path
 
-    from ibvs_gym.rl.shipped import load_shipped
+    try:
+        from ibvs_gym.rl.shipped import load_shipped
+    except ModuleNotFoundError as exc:
+        from ibvs_gym._io import missing_extra
+
+        raise missing_extra(exc, "rl", "ibvs_gym.load_policy") from exc
 
     return load_shipped(name_or_path, None if folder is None else Path(folder))
 

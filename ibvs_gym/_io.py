@@ -340,3 +340,23 @@ def print_and_record(run: Callable[[], None], readme: Path | None, name: str) ->
         run()
     if readme is not None:
         write_measured(readme, name, copy.getvalue())
+
+
+#: The modules each optional extra of the package brings (``pyproject.toml``'s ``optional-dependencies``).
+EXTRAS = {
+    "arm": ("mujoco", "mink", "daqp"),
+    "rl": ("torch", "stable_baselines3", "safetensors", "yaml", "matplotlib", "rliable"),
+}
+
+
+def missing_extra(exc: ModuleNotFoundError, extra: str, what: str) -> ModuleNotFoundError:
+    """The error to raise when ``what`` needs ``extra``'s module that ``exc`` found missing: one that says which
+    extra to install; ``exc`` itself when the missing module is not one of that extra's (a real bug)."""
+    top = (exc.name or "").split(".")[0]
+    if top not in EXTRAS[extra]:
+        return exc
+    return ModuleNotFoundError(
+        f"{what} needs {top}, of the {extra!r} extra: pip install 'ibvs-gym[{extra}]'"
+        + (" (torch==2.13.0 first, the CPU build, as the Makefile installs it)" if extra == "rl" else ""),
+        name=exc.name,
+    )

@@ -63,3 +63,38 @@ def test_evaluate_refuses_bad_input_naming_it(capsys, argv, message):
     with pytest.raises(SystemExit) as exc:
         main(argv)
     assert exc.value.code == 2 and message in capsys.readouterr().err
+
+
+_WITHOUT = """
+import sys
+sys.modules[{module!r}] = None  # as if the extra were not installed: importing it raises ModuleNotFoundError
+import gymnasium as gym
+import ibvs_gym
+try:
+    {call}
+except ModuleNotFoundError as exc:
+    print("MISSING", exc)
+"""
+
+
+@pytest.mark.parametrize(
+    ("module", "call", "extra"),
+    [
+        ("mujoco", "gym.make('ibvs_gym/ArmServo-v0')", "arm"),
+        ("mujoco", "gym.make('ibvs_gym/ArmServoPixels-v0')", "arm"),
+        ("torch", "ibvs_gym.load_policy('ppo_seed0')", "rl"),
+        ("stable_baselines3", "ibvs_gym.load_policy('ppo_seed0')", "rl"),
+    ],
+)
+def test_a_missing_extra_says_which_to_install(module, call, extra):
+    code = _WITHOUT.format(module=module, call=call)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.startswith("MISSING") and f"pip install 'ibvs-gym[{extra}]'" in out and module in out, out
+
+
+def test_a_missing_module_of_no_extra_is_raised_as_it_is():
+    """Only the extras' modules are reworded: a missing module of the core (a bug) keeps its own error."""
+    from ibvs_gym._io import missing_extra
+
+    exc = ModuleNotFoundError("No module named 'numpy'", name="numpy")
+    assert missing_extra(exc, "arm", "x") is exc

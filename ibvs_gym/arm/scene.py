@@ -35,7 +35,12 @@ import numpy as np
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("LP_NUM_THREADS", "0")
-import mujoco  # after MUJOCO_GL, which it reads at import
+try:
+    import mujoco  # after MUJOCO_GL, which it reads at import
+except ModuleNotFoundError as _exc:
+    from ibvs_gym._io import missing_extra
+
+    raise missing_extra(_exc, "arm", "The MuJoCo envs (ArmServo-v0, EyeToHand-v0, ArmServoPixels-v0)") from _exc
 
 from ibvs_gym.arm.detect import MAX_MARKERS, marker_rgb
 from ibvs_gym.camera import PinholeCamera
