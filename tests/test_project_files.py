@@ -1,8 +1,8 @@
 """The project's own files agree with each other: licence, citation, version, changelog."""
 
-import tomllib
 from pathlib import Path
 
+import tomllib
 import yaml
 
 import ibvs_gym
