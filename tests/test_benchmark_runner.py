@@ -70,3 +70,38 @@ def test_a_failing_job_raises_here_and_bad_arguments_are_refused():
     for bad in (0, -1, 1.5, True, "2"):
         with pytest.raises(ValueError, match=r"^workers must be an integer >= 1"):
             Runner(bad)  # type: ignore[arg-type]
+
+
+def _started(pause: float) -> float:
+    """When the job started (the clock of this machine), after which it takes ``pause`` s."""
+    import time
+
+    began = time.time()
+    time.sleep(pause)
+    return began
+
+
+def test_a_lower_ranks_jobs_go_to_the_workers_before_a_higher_ranks_waiting_ones():
+    """Two parts side by side, as the CLI runs them: the rank-1 part's 8 jobs are queued first, the rank-0
+    part's 2 jobs a moment later, and still start before the rank-1 jobs that were waiting (at most one per
+    worker and one more were already handed to the pool); in one rank, first come first served."""
+    import threading
+
+    with Runner(2) as runner:
+        runner.map(int, [(0,)] * 2, "warm", ["0"] * 2)  # the workers up
+        late: list[float] = []
+
+        def part():
+            with runner.priority(1):
+                late.extend(runner.map(_started, [(0.3,)] * 8, "late", [str(i) for i in range(8)]))
+
+        thread = threading.Thread(target=part)
+        thread.start()
+        import time
+
+        time.sleep(0.15)
+        with runner.priority(0):
+            first = runner.map(_started, [(0.01,)] * 2, "first", ["a", "b"])
+        thread.join()
+    assert all(late[i] < late[i + 2] for i in range(6))  # one rank: in order (two at a time)
+    assert max(first) < late[4]  # ahead of the rank-1 jobs that were still waiting

@@ -218,7 +218,8 @@ def main(argv: list[str] | None = None) -> int:
 
         def timed(part: str) -> None:
             began = time.perf_counter()
-            bodies[part]()
+            with runner.priority(list(bodies).index(part)):  # the biggest parts' jobs first
+                bodies[part]()
             laps[part] = time.perf_counter() - began
 
         chosen = [p for p in bodies if p in parts]

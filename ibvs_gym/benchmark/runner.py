@@ -18,10 +18,14 @@ file that way.
 
 from __future__ import annotations
 
+import contextlib
+import functools
+import heapq
+import itertools
 import multiprocessing
 import sys
 import threading
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import Future, ProcessPoolExecutor, as_completed
 from typing import Any
 
@@ -77,6 +81,12 @@ class Runner:
         self._pool: ProcessPoolExecutor | None = None
         self._ray = False
         self._lock = threading.Lock()
+        # the jobs waiting for a worker, lowest (rank, order) first, and how many the pool holds
+        self._waiting: list[tuple[int, int, Callable[..., Any], tuple[Any, ...], Future[Any]]] = []
+        self._order = itertools.count()
+        self._held = 0
+        self._dispatch = threading.RLock()  # a done callback may run in the thread that submits
+        self._local = threading.local()
 
     def __enter__(self) -> Runner:
         """Start the workers now, so that they import while this process prepares the first part's jobs."""
@@ -97,9 +107,25 @@ class Runner:
     def __exit__(self, *exc: object) -> None:
         self.close()
 
+    @contextlib.contextmanager
+    def priority(self, rank: int) -> Iterator[None]:
+        """Within it, this thread's ``map`` calls hand their jobs to the workers before those of a higher rank
+        (the parts side by side: the one whose report takes longest to write goes first, so that its writing
+        overlaps the others' jobs); jobs of one rank go in the order they came."""
+        before = getattr(self._local, "rank", 0)
+        self._local.rank = int(rank)
+        try:
+            yield
+        finally:
+            self._local.rank = before
+
     def close(self) -> None:
         """Stop the worker processes, or leave the Ray cluster (a no-op without them)."""
         if self._pool is not None:
+            with self._dispatch:
+                for *_, waiting in self._waiting:
+                    waiting.cancel()
+                self._waiting.clear()
             self._pool.shutdown(wait=True, cancel_futures=True)
             self._pool = None
         if self._ray:
@@ -128,9 +154,8 @@ class Runner:
                     out.append(fn(*args))
                     bar.update()
                 return out
-            pool = self._start_pool()
             futures: dict[Future[Any], str] = {
-                pool.submit(fn, *args): label for args, label in zip(jobs, labels, strict=True)
+                self._queue(fn, args): label for args, label in zip(jobs, labels, strict=True)
             }
             for future in as_completed(futures):
                 future.result()  # a job's error, at once
@@ -139,6 +164,41 @@ class Runner:
             return [f.result() for f in futures]
         finally:
             bar.close()
+
+    def _queue(self, fn: Callable[..., Any], args: tuple[Any, ...]) -> Future[Any]:
+        """A future of ``fn(*args)``, which the pool gets when a worker is about to be free, lowest rank first.
+
+        Why not ``pool.submit`` at once: the pool runs what it holds first come, first served, so the parts'
+        jobs would run in the order their threads happened to call ``map``."""
+        mine: Future[Any] = Future()
+        with self._dispatch:
+            heapq.heappush(self._waiting, (getattr(self._local, "rank", 0), next(self._order), fn, args, mine))
+            self._feed()
+        return mine
+
+    def _feed(self) -> None:
+        """Hand waiting jobs to the pool while it holds fewer than one per worker and one more (the next job's
+        arguments travel while the workers run)."""
+        pool = self._start_pool()
+        with self._dispatch:
+            while self._waiting and self._held < self.workers + 1:
+                _, _, fn, args, mine = heapq.heappop(self._waiting)
+                if not mine.set_running_or_notify_cancel():
+                    continue
+                self._held += 1
+                pool.submit(fn, *args).add_done_callback(functools.partial(self._done, mine))
+
+    def _done(self, mine: Future[Any], real: Future[Any]) -> None:
+        with self._dispatch:
+            self._held -= 1
+            if self._pool is not None:
+                self._feed()
+        if real.cancelled():
+            mine.set_exception(RuntimeError("the job was cancelled: the runner was closed"))
+        elif real.exception() is not None:
+            mine.set_exception(real.exception())  # type: ignore[arg-type]
+        else:
+            mine.set_result(real.result())
 
     def _connect_ray(self) -> None:
         if not self._ray:
