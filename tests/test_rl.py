@@ -807,3 +807,22 @@ def test_a_tracking_tier_of_a_mixture_trains_without_ending_on_success():
     assert kinds == [PointServoVectorEnv, PointTrackingVectorEnv, PointServoVectorEnv]
     assert [p.venv.config.tier.name for p in parts] == ["nominal", "tracking_noisy", "relief_noisy"]
     assert sum(p.num_envs for p in parts) == SMALL["n_envs"]
+
+
+def test_the_progress_bar_stops_at_its_total():
+    """PPO's last rollout passes the budget (512 envs, 1,000 steps: 1,536 collected); the bar ends at 1,000."""
+    import io
+    from types import SimpleNamespace
+
+    from tqdm import tqdm
+
+    from ibvs_gym.rl.train import ProgressBar
+
+    bar = ProgressBar()
+    bar.pbar = tqdm(total=1000, file=io.StringIO())
+    bar.model = SimpleNamespace(get_env=lambda: SimpleNamespace(num_envs=512))
+    counts = []
+    for _ in range(3):
+        assert bar._on_step() is True
+        counts.append(bar.pbar.n)
+    assert counts == [512, 1000, 1000]

@@ -27,7 +27,7 @@ import numpy as np
 import torch
 from gymnasium.envs.registration import load_env_creator
 from stable_baselines3 import PPO
-from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.callbacks import BaseCallback, ProgressBarCallback
 from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.vec_env import VecEnv, VecFrameStack, VecMonitor, VecNormalize
 
@@ -245,6 +245,15 @@ class EvalAgainstIBVS(BaseCallback):
         write_text(self.curve, self.HEADER + "".join(line + "\n" for line in lines))
 
 
+class ProgressBar(ProgressBarCallback):
+    """SB3's progress bar, whose count stops at its total: PPO collects whole rollouts, so its last one passes
+    the budget, and SB3's own bar then ends at, e.g., 311,296 / 300,000."""
+
+    def _on_step(self) -> bool:
+        self.pbar.update(max(0, min(self.training_env.num_envs, self.pbar.total - self.pbar.n)))
+        return True
+
+
 class ProgressLines(BaseCallback):
     """One line on stderr when training starts and then every ``every`` seconds: the run, the steps done
     of the total, the elapsed and the estimated remaining time, the last validation success. For jobs
@@ -396,11 +405,13 @@ def train(
     callbacks: list[BaseCallback] = [evaluation, checkpoints]
     if progress_every is not None:
         callbacks.append(ProgressLines(run, cfg.total_timesteps, progress_every, evaluation))
+    elif progress_bar:  # a terminal: where the run goes, for TensorBoard, before the bar
+        print(f"run folder {run} (tensorboard --logdir {run / 'tb'})", file=sys.stderr, flush=True)
+    if progress_bar:
+        callbacks.append(ProgressBar())
     if remaining > 0:
         try:
-            model.learn(
-                remaining, callback=callbacks, reset_num_timesteps=False, progress_bar=progress_bar, tb_log_name="ppo"
-            )
+            model.learn(remaining, callback=callbacks, reset_num_timesteps=False, tb_log_name="ppo")
         except KeyboardInterrupt:
             # a complete checkpoint at the step reached (mid-rollout: a resume from it is valid but
             # not bitwise the uninterrupted run, whose next restart point comes later)
