@@ -18,20 +18,26 @@ os.environ.setdefault("SDL_FRAMEBUFFER_ACCELERATION", "0")
 __version__ = "0.1.0"
 
 
-def load_policy(name_or_path: str, folder: str | None = None):  # type: ignore[no-untyped-def]
+def load_policy(name_or_path: str, folder: str | None = None, env=None):  # type: ignore[no-untyped-def]
     """A shipped policy, ready to ``predict`` (residual ones with their base law): by manifest name,
-    e.g. ``ibvs_gym.load_policy("ppo_separating_seed0")``, or by the path of its ``.safetensors``
-    file. Needs the ``rl`` extra (torch, stable-baselines3); see ``ibvs_gym.rl.shipped.load_shipped``."""
+    e.g. ``ibvs_gym.load_policy("ppo_separating_seed0", env=env)``, or by the path of its ``.safetensors``
+    file. With ``env``, the env is checked to be one whose observation the policy reads (ValueError
+    otherwise: LineServo-v0's observation has PointServo-v0's size, so nothing else would tell); the
+    policy's ``env_id`` says where it was trained. Needs the ``rl`` extra (torch, stable-baselines3); see
+    ``ibvs_gym.rl.shipped.load_shipped``."""
     from pathlib import Path
 
     try:
-        from ibvs_gym.rl.shipped import load_shipped
+        from ibvs_gym.rl.shipped import check_env, load_shipped
     except ModuleNotFoundError as exc:
         from ibvs_gym._io import missing_extra
 
         raise missing_extra(exc, "rl", "ibvs_gym.load_policy") from exc
 
-    return load_shipped(name_or_path, None if folder is None else Path(folder))
+    policy = load_shipped(name_or_path, None if folder is None else Path(folder))
+    if env is not None:
+        check_env(policy, env)
+    return policy
 
 
 #: The point envs' ids (the kinematic camera observing the target's points).

@@ -98,3 +98,22 @@ def test_a_missing_module_of_no_extra_is_raised_as_it_is():
 
     exc = ModuleNotFoundError("No module named 'numpy'", name="numpy")
     assert missing_extra(exc, "arm", "x") is exc
+
+
+def test_a_loaded_policy_knows_its_env_and_refuses_another_ones_observation():
+    """LineServo-v0's observation has PointServo-v0's 34 entries: only the env id tells them apart. The point
+    envs that share PointServo's layout (PointTracking-v0, ArmServo-v0: the benchmark's zero-shot runs) are
+    accepted, a PointServo with 6 points (48 entries) is refused by shape, and a vector env is checked too."""
+    line = gym.make("ibvs_gym/LineServo-v0")
+    assert line.observation_space.shape == gym.make("ibvs_gym/PointServo-v0").observation_space.shape
+    with pytest.raises(ValueError, match=r"^env: the policy was trained on ibvs_gym/PointServo-v0 .*LineServo-v0"):
+        ibvs_gym.load_policy("ppo_seed0", env=line)
+    with pytest.raises(ValueError, match=r"shape \(34,\), the env's are \(48,\)"):
+        ibvs_gym.load_policy("ppo_seed0", env=gym.make("ibvs_gym/PointServo-v0", n_points=6))
+    for env_id in ("ibvs_gym/PointServo-v0", "ibvs_gym/PointTracking-v0", "ibvs_gym/ArmServo-v0"):
+        env = gym.make(env_id)
+        assert ibvs_gym.load_policy("residual_ppo_seed1", env=env).env_id == "ibvs_gym/PointServo-v0"
+        env.close()
+    vec = gym.make_vec("ibvs_gym/LineServo-v0", num_envs=2, vectorization_mode="vector_entry_point")
+    with pytest.raises(ValueError, match="LineServo-v0"):
+        ibvs_gym.load_policy("ppo_seed0", env=vec)

@@ -16,6 +16,8 @@ import re
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from ibvs_gym._io import resolve_inside, shipped_path
 from ibvs_gym.baselines import get_point
 from ibvs_gym.rl.checkpoint import TRAIN_SEED_BAND
@@ -128,6 +130,35 @@ def shipped_names(folder: Path | None = None) -> list[str]:
     return [Path(e["weights"]).stem for e in read_manifest(folder)]
 
 
+def acts_on(trained_on: str | None) -> tuple[str, ...]:
+    """The env ids whose observation a policy trained on ``trained_on`` reads: PointServo's layout is shared by
+    PointTracking-v0 and ArmServo-v0 (the benchmark runs PointServo's policies there zero-shot); any other env,
+    its own observation only. A manifest without the env id (older ones): PointServo-v0."""
+    from ibvs_gym.baselines import POINT_ENVS
+
+    env_id = trained_on or "ibvs_gym/PointServo-v0"
+    return POINT_ENVS if env_id in POINT_ENVS else (env_id,)
+
+
+def check_env(policy: Any, env: Any) -> None:
+    """Refuse ``env`` unless ``policy`` (from ``load_shipped``) reads its observation: the env id, and the
+    observation's shape (the number of points). Two envs' observations may have the same size (PointServo-v0's
+    and LineServo-v0's are 34 entries each), so the size alone cannot tell.
+
+    Raises:
+        ValueError: naming both envs, or both shapes.
+    """
+    spec = getattr(env, "spec", None) or getattr(getattr(env, "unwrapped", None), "spec", None)
+    env_id = getattr(spec, "id", None)
+    trained_on = getattr(policy, "env_id", None) or "ibvs_gym/PointServo-v0"
+    if env_id not in acts_on(trained_on):
+        raise ValueError(f"env: the policy was trained on {trained_on} and reads its observation, not {env_id}'s")
+    space = getattr(env, "single_observation_space", None) or env.observation_space
+    shape = getattr(policy, "observation_shape", None)
+    if shape is not None and tuple(space.shape) != tuple(shape):
+        raise ValueError(f"env: the policy reads observations of shape {tuple(shape)}, the env's are {space.shape}")
+
+
 def load_shipped(name_or_path: str | Path, folder: Path | None = None) -> Any:
     """A ready predictor (SB3's ``predict``) of a shipped policy, residual ones with their base law.
 
@@ -154,7 +185,15 @@ def load_shipped(name_or_path: str | Path, folder: Path | None = None) -> Any:
     entries = {Path(e["weights"]).stem: e for e in read_manifest(folder)}
     if name not in entries:
         raise ValueError(f"name_or_path: {name!r} is not a shipped policy of {folder}; known: {sorted(entries)}")
-    return load_policy(folder, entries[name])
+    policy = load_policy(folder, entries[name])
+    policy.env_id = entries[name].get("env_id") or "ibvs_gym/PointServo-v0"  # what check_env reads
+    net, frames = policy, 1
+    while not hasattr(net, "observation_space"):  # a residual's model, a frame stack's network
+        frames *= int(getattr(net, "frames", 1))
+        net = net.model
+    dim = int(np.prod(net.observation_space.shape)) // frames
+    policy.observation_shape = (dim,)  # one observation of the env (a frame stack's network sees several)
+    return policy
 
 
 def load_policies(folder: Path) -> dict[str, list[tuple[int, Any]]]:
