@@ -278,7 +278,7 @@ def test_load_policy_by_name_or_path_gives_the_benchmarks_predictor():
     obs = _observations(8)
     by_algo = load_policies(SHIPPED)
     entries = {Path(e["weights"]).stem: e for e in read_manifest(SHIPPED)}
-    assert sorted(shipped_names()) == sorted(entries)
+    assert sorted(shipped_names(SHIPPED)) == sorted(entries) and set(entries) <= set(shipped_names())
     for name, entry in entries.items():
         policy = ibvs_gym.load_policy(name)
         ref = dict(by_algo[ALGOS[entry["algo"]]])[entry["seed"]]
@@ -362,3 +362,26 @@ def test_a_manifest_commit_may_be_a_hash_or_git_describe(tmp_path):
     for commit in ("0123456", "0123456789abcdef0123456789abcdef01234567", "v0.1.0-12-g0123456789ab"):
         _manifest(tmp_path, commit=commit)
         assert read_manifest(tmp_path)[0]["commit"] == commit
+
+
+def test_every_shipped_policy_has_a_unique_name_that_loads_it():
+    """shipped_names() covers every shipped folder (the main one bare, the others prefixed), each name once,
+    each loading the policy of its folder's manifest with that manifest's env id: the arm's ppo_seed0 is not
+    PointServo's."""
+    import ibvs_gym
+    from ibvs_gym.rl.shipped import shipped_folders, shipped_names
+
+    names = shipped_names()
+    assert len(names) == len(set(names))
+    expected = {
+        (f"{prefix}/" if prefix else "") + Path(e["weights"]).stem: e["env_id"]
+        for prefix, folder in shipped_folders().items()
+        for e in read_manifest(folder)
+    }
+    assert sorted(expected) == sorted(names) and {"ArmServo-v0", "assumptions", "fast", ""} <= set(shipped_folders())
+    for name in names:
+        assert ibvs_gym.load_policy(name).env_id == expected[name], name
+    assert ibvs_gym.load_policy("ArmServo-v0/ppo_seed0").env_id == "ibvs_gym/ArmServo-v0"
+    assert ibvs_gym.load_policy("ppo_seed0").env_id == "ibvs_gym/PointServo-v0"
+    with pytest.raises(ValueError, match="no shipped folder 'nowhere'"):
+        ibvs_gym.load_policy("nowhere/ppo_seed0")

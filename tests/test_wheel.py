@@ -47,7 +47,10 @@ def test_the_wheel_carries_the_shipped_policies_and_the_zoo_config(tmp_path):
     got = json.loads(out.stdout.strip().splitlines()[-1])
     assert got["package"].startswith(str(site)) and got["shipped"].startswith(str(site))
     assert got["zoo"] == ["ibvs_gym/ArmServo-v0", "ibvs_gym/PointServo-v0", "ibvs_gym/PointTracking-v0"]
-    assert got["names"] == 20 and got["mjcf"].startswith(str(site))
+    from ibvs_gym.rl.shipped import shipped_names
+
+    # every shipped folder travels in the wheel: the checkout's names, all of them
+    assert got["names"] == len(shipped_names()) and got["mjcf"].startswith(str(site))
     assert got["bench"]["cli"].startswith(str(site)) and got["bench"]["controllers"] == len(
         [n for n, b in BASELINES.items() if b.law.controller is not None]
     )  # the analytic part's controllers, as the checkout's registry has them

@@ -124,10 +124,29 @@ def load_policy(folder: Path, entry: dict[str, Any]) -> Any:
 SHIPPED = shipped_path("checkpoints", "PointServo-v0")
 
 
+def shipped_folders() -> dict[str, Path]:
+    """Every shipped checkpoints folder (one with a manifest) by the prefix of its policies' names: "" for
+    ``SHIPPED`` (PointServo-v0's main folder), its sub-folders by their path inside it ("assumptions",
+    "fast"), the other envs' by theirs inside the checkpoints folder ("ArmServo-v0")."""
+    root = SHIPPED.parent
+    out: dict[str, Path] = {}
+    for manifest in sorted(root.rglob("manifest.json")):
+        folder = manifest.parent
+        prefix = folder.relative_to(SHIPPED if folder.is_relative_to(SHIPPED) else root).as_posix()
+        out["" if prefix == "." else prefix] = folder
+    return out
+
+
 def shipped_names(folder: Path | None = None) -> list[str]:
-    """The names ``load_shipped`` accepts: each manifest entry's weights file without its suffix."""
-    folder = SHIPPED if folder is None else Path(folder)
-    return [Path(e["weights"]).stem for e in read_manifest(folder)]
+    """The names ``load_shipped`` accepts: each manifest entry's weights file without its suffix, in
+    ``folder``; without one, in every shipped folder, each name unique: prefixed with its folder but for
+    PointServo-v0's main one (``"ppo_seed0"``, ``"assumptions/ppo_history_seed0"``, ``"ArmServo-v0/ppo_seed0"``)."""
+    if folder is not None:
+        return [Path(e["weights"]).stem for e in read_manifest(Path(folder))]
+    names = []
+    for prefix, where in shipped_folders().items():
+        names += [f"{prefix}/{n}" if prefix else n for n in shipped_names(where)]
+    return names
 
 
 def acts_on(trained_on: str | None) -> tuple[str, ...]:
@@ -163,8 +182,9 @@ def load_shipped(name_or_path: str | Path, folder: Path | None = None) -> Any:
     """A ready predictor (SB3's ``predict``) of a shipped policy, residual ones with their base law.
 
     Args:
-        name_or_path: a manifest name (``"ppo_seed0"``, ``"residual_ppo_separating_seed3"``; see
-            ``shipped_names()``), or the path of a ``.safetensors`` file that its folder's manifest lists.
+        name_or_path: a manifest name (``"ppo_seed0"``, ``"residual_ppo_separating_seed3"``,
+            ``"assumptions/ppo_history_seed0"``, ``"ArmServo-v0/ppo_seed0"``; see ``shipped_names()``), or the
+            path of a ``.safetensors`` file that its folder's manifest lists.
         folder: the checkpoints folder for a name (default: the repository's
             ``checkpoints/PointServo-v0``).
 
@@ -179,6 +199,12 @@ def load_shipped(name_or_path: str | Path, folder: Path | None = None) -> Any:
         if not path.is_file():
             raise FileNotFoundError(f"name_or_path: {path} is not a file")
         folder, name = path.resolve().parent, path.stem
+    elif folder is None and "/" in str(name_or_path):  # a prefixed name of shipped_names()
+        prefix, name = str(name_or_path).rsplit("/", 1)
+        folders = shipped_folders()
+        if prefix not in folders:
+            raise ValueError(f"name_or_path: no shipped folder {prefix!r}; the names are shipped_names()'s")
+        folder = folders[prefix]
     else:
         folder = SHIPPED if folder is None else Path(folder)
         name = str(name_or_path)
