@@ -169,6 +169,8 @@ FLOORS = (
     ("rl",),
     ("benchmark",),
 )
+#: The package's entries, above every floor: ``__init__`` and the command line (``python -m ibvs_gym``).
+ENTRIES = ("__main__",)
 
 
 def _floor_violations(graph):
@@ -176,8 +178,8 @@ def _floor_violations(graph):
     out = []
     for a, targets in graph.items():
         pa = a.split(".")
-        if len(pa) < 2:
-            continue  # the package's entry
+        if len(pa) < 2 or pa[1] in ENTRIES:
+            continue  # the package's entries
         for b in targets:
             pb = b.split(".")[1]
             if pb != pa[1] and floor[pb] > floor[pa[1]]:
@@ -190,7 +192,7 @@ def test_every_package_stands_on_the_floors_below_it():
     actuator and ending reasons, a floor above it; both now live in ``plants``, below the arm and the envs."""
     graph = _import_graph()
     tops = {m.split(".")[1] for m in graph if m.count(".")}
-    assert tops == {name for names in FLOORS for name in names}, "a package without a floor"
+    assert tops - set(ENTRIES) == {name for names in FLOORS for name in names}, "a package without a floor"
     assert not _floor_violations(graph)
 
 
