@@ -111,12 +111,16 @@ def load_policy(folder: Path, entry: dict[str, Any]) -> Any:
     expected = entry.get("policy_class")
     if expected is not None and type(policy).__name__ != expected:
         raise ValueError(f"{entry['weights']}: expected a {expected}, got {type(policy).__name__}")
-    net = with_frames(policy, int(getattr(policy.features_extractor, "frames", 1)))  # the frames it stacks
+    frames = int(getattr(policy.features_extractor, "frames", 1))  # the observations it stacks
+    net = with_frames(policy, frames)
     if entry.get("residual"):
         base = entry.get("residual_base", BASE)  # manifests before residual_base had IBVS current
-        return ResidualPolicy(
+        net = ResidualPolicy(
             net, entry["residual_scale"], entry.get("env_kwargs") or {}, base, entry.get("residual_gain")
         )
+    # what check_env reads: where it was trained (manifests without it: PointServo-v0), one observation's shape
+    net.env_id = entry.get("env_id") or "ibvs_gym/PointServo-v0"
+    net.observation_shape = (int(np.prod(policy.observation_space.shape)) // frames,)
     return net
 
 
@@ -149,18 +153,18 @@ def shipped_names(folder: Path | None = None) -> list[str]:
     return names
 
 
-def acts_on(trained_on: str | None) -> tuple[str, ...]:
+def acts_on(trained_on: str) -> tuple[str, ...]:
     """The env ids whose observation a policy trained on ``trained_on`` reads: PointServo's layout is shared by
     PointTracking-v0 and ArmServo-v0 (the benchmark runs PointServo's policies there zero-shot); any other env,
-    its own observation only. A manifest without the env id (older ones): PointServo-v0."""
+    its own observation only."""
     from ibvs_gym.baselines import POINT_ENVS
 
-    env_id = trained_on or "ibvs_gym/PointServo-v0"
-    return POINT_ENVS if env_id in POINT_ENVS else (env_id,)
+    return POINT_ENVS if trained_on in POINT_ENVS else (trained_on,)
 
 
 def check_env(policy: Any, env: Any) -> None:
-    """Refuse ``env`` unless ``policy`` (from ``load_shipped``) reads its observation: the env id, and the
+    """Refuse ``env`` unless ``policy`` (from ``load_policy``: its ``env_id`` and ``observation_shape``) reads its
+    observation: the env id, and the
     observation's shape (the number of points). Two envs' observations may have the same size (PointServo-v0's
     and LineServo-v0's are 34 entries each), so the size alone cannot tell.
 
@@ -169,13 +173,14 @@ def check_env(policy: Any, env: Any) -> None:
     """
     spec = getattr(env, "spec", None) or getattr(getattr(env, "unwrapped", None), "spec", None)
     env_id = getattr(spec, "id", None)
-    trained_on = getattr(policy, "env_id", None) or "ibvs_gym/PointServo-v0"
+    trained_on = policy.env_id
     if env_id not in acts_on(trained_on):
         raise ValueError(f"env: the policy was trained on {trained_on} and reads its observation, not {env_id}'s")
     space = getattr(env, "single_observation_space", None) or env.observation_space
-    shape = getattr(policy, "observation_shape", None)
-    if shape is not None and tuple(space.shape) != tuple(shape):
-        raise ValueError(f"env: the policy reads observations of shape {tuple(shape)}, the env's are {space.shape}")
+    if tuple(space.shape) != policy.observation_shape:
+        raise ValueError(
+            f"env: the policy reads observations of shape {policy.observation_shape}, the env's are {space.shape}"
+        )
 
 
 def load_shipped(name_or_path: str | Path, folder: Path | None = None) -> Any:
@@ -211,15 +216,7 @@ def load_shipped(name_or_path: str | Path, folder: Path | None = None) -> Any:
     entries = {Path(e["weights"]).stem: e for e in read_manifest(folder)}
     if name not in entries:
         raise ValueError(f"name_or_path: {name!r} is not a shipped policy of {folder}; known: {sorted(entries)}")
-    policy = load_policy(folder, entries[name])
-    policy.env_id = entries[name].get("env_id") or "ibvs_gym/PointServo-v0"  # what check_env reads
-    net, frames = policy, 1
-    while not hasattr(net, "observation_space"):  # a residual's model, a frame stack's network
-        frames *= int(getattr(net, "frames", 1))
-        net = net.model
-    dim = int(np.prod(net.observation_space.shape)) // frames
-    policy.observation_shape = (dim,)  # one observation of the env (a frame stack's network sees several)
-    return policy
+    return load_policy(folder, entries[name])
 
 
 def load_policies(folder: Path) -> dict[str, list[tuple[int, Any]]]:
