@@ -401,7 +401,7 @@ def test_vector_env_takes_the_single_env_arguments():
 
 def test_disabled_autoreset_leaves_finished_rows_to_the_caller():
     """DISABLED: each row's first episode is the single env's; a finished row stepped on stays finite
-    (random twists for 260 more steps); reset_mask resets only the rows it names, each continuing its
+    (random twists for 260 more steps: it is held); reset_mask resets only the rows it names, each continuing its
     own random stream as a single env's reset() does."""
     n = 6
     venv = PointServoVectorEnv(n, max_episode_steps=40, autoreset_mode=AutoresetMode.DISABLED, tier="noisy")
@@ -426,6 +426,46 @@ def test_disabled_autoreset_leaves_finished_rows_to_the_caller():
     for i in range(3):
         np.testing.assert_array_equal(obs[i], singles[i].reset()[0])
     np.testing.assert_array_equal(obs[3:], vobs[3:])
+
+
+@pytest.mark.parametrize("env_id", ["ibvs_gym/PointServo-v0", "ibvs_gym/ArmServo-v0"])
+def test_disabled_autoreset_holds_a_finished_sub_env_as_it_ended(env_id, monkeypatch):
+    """DISABLED: a finished sub-env stepped on is held (the free camera's plant and the arm's): its
+    observation, info and true pose stay as they ended, its end flags come again with reward 0, and the
+    others' episodes are what they are with the plant's holding switched off, bit for bit."""
+    n, kw = 4, {"tier": "noisy", "max_episode_steps": 30}
+
+    def run(holds):
+        venv = gym.make_vec(env_id, n, vectorization_mode="vector_entry_point", autoreset_mode="DISABLED", **kw)
+        monkeypatch.setattr(venv.unwrapped, "_holds", holds)
+        obs, _ = venv.reset(seed=11)
+        policy = IBVSPolicy.from_env(venv, interaction="mean", gain=2.0)
+        rng = np.random.default_rng(5)
+        ended, trace, last_info = np.zeros(n, dtype=bool), [], {}
+        for _ in range(45):
+            # IBVS on half the rows (they end early, on success) and random twists on the others
+            action = np.where(np.arange(n)[:, None] < 2, policy.predict(obs)[0], rng.uniform(-1, 1, (n, 6)))
+            before = obs.copy(), venv.unwrapped.true_state().T_w_c.copy()
+            obs, reward, te, tr, info = venv.step(action.astype(np.float32))
+            if holds and ended.any():
+                np.testing.assert_array_equal(obs[ended], before[0][ended])
+                np.testing.assert_array_equal(venv.unwrapped.true_state().T_w_c[ended], before[1][ended])
+                assert (reward[ended] == 0).all() and (te | tr)[ended].all()
+                assert (info["step"][ended] == last_info["step"][ended]).all()
+                np.testing.assert_array_equal(info["pixel_error"][ended], last_info["pixel_error"][ended])
+            trace.append([(obs[i].copy(), reward[i], te[i], tr[i]) for i in np.flatnonzero(~ended)])
+            last_info = {k: np.copy(v) for k, v in info.items()}
+            ended |= te | tr
+        venv.close()
+        assert ended[:2].all() and ended.all()
+        return trace
+
+    held, moved = run(True), run(False)
+    for a, b in zip(held, moved, strict=True):
+        assert len(a) == len(b)
+        for (oa, *ra), (ob, *rb) in zip(a, b, strict=True):
+            np.testing.assert_array_equal(oa, ob)
+            assert ra == rb
 
 
 def test_autoreset_mode_by_enum_value_or_name_and_a_bad_one_named():

@@ -91,6 +91,7 @@ class ArmPlant:
         if features not in ("projected", "rendered"):
             raise ValueError(f"features must be 'projected' or 'rendered', got {features!r}")
         b = int(batch)
+        self._all = np.arange(b)
         self.scene = scene
         self.model = m = scene.model
         self.mode = mode
@@ -256,20 +257,29 @@ class ArmPlant:
         dls_joint_velocities(J, d.site_xmat[site].reshape(3, 3), twist_c, self.damping, JOINT_SPEED, self._qdot)
         return self._qdot
 
-    def advance(self, action: np.ndarray) -> bool:
-        """Apply (B, 6) actions for one dt; False (nothing moved) if one is not finite."""
+    #: ``advance`` can leave rows as they are (``hold``): the vector env holds the arms whose episode ended
+    #: under DISABLED autoreset, not simulating them until they are reset (the evaluation's batches run
+    #: until their longest episode ends)
+    holds = True
+
+    def advance(self, action: np.ndarray, hold: np.ndarray | None = None) -> bool:
+        """Apply (B, 6) actions for one dt; False (nothing moved) if one is not finite. ``hold`` (B,) bool:
+        rows left as they are (not simulated, their step count kept); the others as without it, bit for bit
+        (every row has its own MjData)."""
         if not np.isfinite(action).all():
             return False
         twist = self._actuate(action)
+        live = self._all if hold is None else np.flatnonzero(~np.asarray(hold, dtype=bool))
         if self.mode == "physics" and self._mink is None:
-            self._advance_physics(twist)
-            self.step_count += 1
+            self._advance_physics(twist, live)
+            self.step_count[live] += 1
             return True
         m = self.model
         # The rows step one after the other. Threads over them (MuJoCo releases the GIL in mj_step) were
         # measured slower: 7.8 k -> 6.1 k env-steps/s in physics mode with 2 threads on 64 arms, the
         # Python work of each substep contending for the GIL.
-        for r, d in enumerate(self.datas):
+        for r in live.tolist():
+            d = self.datas[r]
             if self.mode == "kinematic":
                 for _ in range(self.substeps):
                     d.qpos[:] += self.joint_velocities(d, twist[r]) * (self.dt / self.substeps)
@@ -282,10 +292,10 @@ class ArmPlant:
                     refresh_kinematics(m, d)  # mj_step leaves them one step old
             self._poses(r, d)
             self.failure[r] = self._event(d)
-        self.step_count += 1
+        self.step_count[live] += 1
         return True
 
-    def _advance_physics(self, twist: np.ndarray) -> None:
+    def _advance_physics(self, twist: np.ndarray, live: np.ndarray) -> None:
         """``advance``'s physics mode with the damped least squares: the same states as the general loop,
         bit for bit, with less Python between MuJoCo's calls (which was a third of the step:
         ``benchmarks/env_speed.py``'s ratio to the mj_step ceiling): the rows' kept views, MuJoCo's
@@ -295,7 +305,7 @@ class ArmPlant:
         controls with the positions among it, so that the Jacobian reads them fresh, then mj_step2 with
         the new controls: the positions are computed once a substep, not twice. With ``direct`` (and
         ``mujoco_direct`` available) those substeps run for every row in one compiled call; the bindings'
-        loop below is the same operations."""
+        loop below is the same operations. ``live``: the rows to step (the others are held)."""
         m, J, jac_p, jac_r = self.model, self._J, self._J[:3], self._J[3:]
         site, damping, per = self.scene.control_site, self.damping, self._mj_steps // self.substeps
         step, step1, step2, jac_site = mujoco.mj_step, mujoco.mj_step1, mujoco.mj_step2, mujoco.mj_jacSite
@@ -303,11 +313,15 @@ class ArmPlant:
         lo, hi, sv, reasons, later = self._lo, self._hi, self.singular_sv, self._reasons, range(1, self.substeps)
         direct = self.direct and mujoco_direct.available()
         if direct:  # every row's substeps in one compiled call (mujoco_direct), the same operations
+            every = live.size == self._all.size
             mujoco_direct.physics_substeps(
-                m._address, *self._addresses, np.ascontiguousarray(twist), damping, JOINT_SPEED, per, self.substeps,
+                m._address, *(a if every else a[live] for a in self._addresses),
+                np.ascontiguousarray(twist if every else twist[live]), damping, JOINT_SPEED, per, self.substeps,
                 site, J,
             )  # fmt: skip
-        for r, (d, ctrl, q, R_site, cam_xmat, cam_xpos, target_xmat, target_xpos) in enumerate(self._views):
+        views = self._views
+        for r in live.tolist():
+            d, ctrl, q, R_site, cam_xmat, cam_xpos, target_xmat, target_xpos = views[r]
             if not direct:
                 tw = twist[r]
                 jac_site(m, d, jac_p, jac_r, site)

@@ -341,9 +341,10 @@ class ServoCore:
         measured = None if measure is None else measure(rows)
         self.sensor.observe(rows, points_c, p.step_count, p.prev_action, self.obs, measured)
 
-    def step(self, action: np.ndarray) -> None:
+    def step(self, action: np.ndarray, hold: np.ndarray | None = None) -> None:
         """Advance every row by one dt with actions (B, 6) in [-1, 1] (clipped); fills obs and the task's
-        reward, terms, success, terminated, reason, pixel_error, depth.
+        reward, terms, success, terminated, reason, pixel_error, depth. ``hold`` (B,) bool, for a plant that
+        ``holds`` rows: those rows are neither advanced nor observed (their observation and task state stay).
 
         Raises:
             ValueError: if the actions have the wrong shape or are not finite.
@@ -355,9 +356,18 @@ class ServoCore:
                 raise ValueError(f"action must have shape ({self.B}, 6) or (6,), got {np.shape(action)}")
         if not a.flags.c_contiguous:
             a = np.ascontiguousarray(a)
-        if not self.plant.advance(a):
-            raise ValueError("action must be finite")
-        self._observe(self._all_rows)
+        if hold is None:
+            if not self.plant.advance(a):
+                raise ValueError("action must be finite")
+            self._observe(self._all_rows)
+        else:
+            if not getattr(self.plant, "holds", False):
+                raise ValueError(f"hold: {type(self.plant).__name__} cannot hold rows")
+            if not self.plant.advance(a, hold):
+                raise ValueError("action must be finite")
+            rows = self._all_rows[~hold]
+            if rows.size:
+                self._observe(rows)
         self.task.score(self.plant.prev_action)
 
     def T_c_o(self) -> np.ndarray:

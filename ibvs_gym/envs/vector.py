@@ -38,9 +38,11 @@ class PointServoVectorEnv(VectorEnv):
             by the next ``step``, whose action for it is ignored) or ``AutoresetMode.SAME_STEP`` (reset
             at once; the last observation and info go to ``info["final_obs"]``, ``info["final_info"]``)
             or ``AutoresetMode.DISABLED`` (never reset by ``step``: the caller resets finished sub-envs
-            with ``reset(options={"reset_mask": ...})``; a finished sub-env stepped on keeps moving in
-            its ended episode, with its step count running on, as the evaluation does to skip resets
-            it would throw away).
+            with ``reset(options={"reset_mask": ...})``; a finished sub-env stepped on is held as it
+            ended until it is reset: not simulated, its observation and info as they were, its end
+            flags again and reward 0, as the evaluation steps its batches on until their longest
+            episode ends; gymnasium's own vector envs refuse to step it. A plant that cannot hold rows
+            (no ``holds`` attribute) keeps moving the finished sub-env in its ended episode instead).
         render_mode: None, or ``"rgb_array"``: ``render()`` returns a tuple of every sub-env's frame
             (PointServoEnv's), as gymnasium's SyncVectorEnv does, so that
             ``gymnasium.wrappers.vector.HumanRendering`` shows them as a grid;
@@ -161,6 +163,11 @@ class PointServoVectorEnv(VectorEnv):
         self._started = np.zeros(self.num_envs, dtype=bool)  # which sub-envs have a state (reset once)
         self._truncated = np.zeros(self.num_envs, dtype=bool)
         self._all = np.arange(self.num_envs, dtype=np.int64)
+        # DISABLED autoreset on a plant that holds rows: the sub-envs that ended (and their end flags),
+        # held until reset
+        self._holds = self.autoreset_mode == AutoresetMode.DISABLED and getattr(self.core.plant, "holds", False)
+        self._ended = np.zeros(self.num_envs, dtype=bool)
+        self._end_flags = np.zeros((2, self.num_envs), dtype=bool)
 
     def _make_core(self) -> ServoCore:
         return ServoCore(self.config, self.num_envs)
@@ -223,6 +230,7 @@ class PointServoVectorEnv(VectorEnv):
         assert self._rngs is not None
         self.core.reset_rows(rows, [self._rngs[i] for i in rows], options)
         self._elapsed[rows] = 0
+        self._ended[rows] = False
         if self._trails is not None:
             self._trails.clear(rows)
 
@@ -235,8 +243,9 @@ class PointServoVectorEnv(VectorEnv):
         core = self.core
         if self._trails is not None:
             self._trails.push(core.true_pixels())
-        core.step(a)
-        self._elapsed += 1
+        held = self._ended.copy() if self._holds and self._ended.any() else None
+        core.step(a, hold=held)
+        self._elapsed += 1 if held is None else ~held
         terminated = core.task.terminated.copy()
         if self.max_episode_steps is None:
             truncated = np.zeros(self.num_envs, dtype=bool)
@@ -244,6 +253,13 @@ class PointServoVectorEnv(VectorEnv):
             # as gymnasium's TimeLimit: truncated at the horizon even on a terminal step
             truncated = self._elapsed >= self.max_episode_steps
         rewards = core.task.reward.copy()
+        if self._holds:
+            if held is not None:
+                terminated[held], truncated[held] = self._end_flags[:, held]
+                rewards[held] = 0.0
+            new = (terminated | truncated) & ~self._ended
+            self._end_flags[:, new] = terminated[new], truncated[new]
+            self._ended |= new
         if self.autoreset_mode == AutoresetMode.NEXT_STEP:
             rows = np.flatnonzero(self._autoreset)
             if rows.size:

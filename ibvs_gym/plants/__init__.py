@@ -39,8 +39,9 @@ class Plant(Protocol):
     def reset_rows(self, rows: np.ndarray, T_c_o: np.ndarray, motion: tuple[np.ndarray, ...]) -> None:
         """Start ``rows`` with the target at ``T_c_o`` (k, 4, 4) in the camera frame and its motion."""
 
-    def advance(self, action: np.ndarray) -> bool:
-        """Apply (B, 6) actions for one control period; False (nothing moved) if one is not finite."""
+    def advance(self, action: np.ndarray, hold: np.ndarray | None = None) -> bool:
+        """Apply (B, 6) actions for one control period; False (nothing moved) if one is not finite. A plant
+        whose ``holds`` attribute is true leaves the rows in ``hold`` (B,) bool as they are."""
 
     def camera_points(self, rows: np.ndarray) -> np.ndarray:
         """The target points in the camera frames, (B, N, 3) (``rows`` brought up to date)."""

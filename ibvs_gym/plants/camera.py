@@ -39,11 +39,12 @@ def advance(
     step: np.ndarray,
     prev_action: np.ndarray,
     applied: np.ndarray,
+    hold: np.ndarray,
 ) -> bool:
-    """Move every row one dt: clip the action to [-1, 1], delay it through the latency queue, move the
-    twist in effect (``applied``) towards it by at most ``accel_step`` (6,) per axis (normalized units per
-    step; inf: no limit), scale it to the twist limits, integrate the camera in its frame and the target
-    along its own twist.
+    """Move every row but those held (``hold`` (B,) bool: left as they are) one dt: clip the action to
+    [-1, 1], delay it through the latency queue, move the twist in effect (``applied``) towards it by at
+    most ``accel_step`` (6,) per axis (normalized units per step; inf: no limit), scale it to the twist
+    limits, integrate the camera in its frame and the target along its own twist.
 
     Returns False (and changes nothing) if an action is not finite.
     """
@@ -56,6 +57,8 @@ def advance(
     step_t = np.empty((4, 4))
     tmp = np.empty((4, 4))
     for b in range(nb_):
+        if hold[b]:
+            continue
         actuate_row(b, action, queue, accel_step, prev_action, applied)
         for j in range(6):
             xi[j] = applied[b, j] * limits[j] * dt
@@ -129,6 +132,11 @@ class KinematicPlant:
         #: the normalized twist in effect over the last step, (B, 6) in [-1, 1]
         self.applied = np.zeros((b, 6))
         self.points_c = np.zeros((b, self.object_points.shape[0], 3))
+        self._no_hold = np.zeros(b, dtype=np.bool_)
+
+    #: ``advance`` can leave rows as they are (``hold``): the vector env holds the sub-envs whose episode
+    #: ended under DISABLED autoreset until they are reset
+    holds = True
 
     def reset_rows(
         self, rows: np.ndarray, T_c_o: np.ndarray, motion: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
@@ -143,8 +151,9 @@ class KinematicPlant:
         self.prev_action[rows] = 0.0
         self.applied[rows] = 0.0
 
-    def advance(self, action: np.ndarray) -> bool:
-        """Apply (B, 6) C-contiguous float64 actions for one dt; False (nothing moved) if one is not finite."""
+    def advance(self, action: np.ndarray, hold: np.ndarray | None = None) -> bool:
+        """Apply (B, 6) C-contiguous float64 actions for one dt; False (nothing moved) if one is not finite.
+        ``hold`` (B,) bool: rows left as they are (their actions ignored, their step count kept)."""
         return bool(
             advance(
                 action,
@@ -161,6 +170,7 @@ class KinematicPlant:
                 self.step_count,
                 self.prev_action,
                 self.applied,
+                self._no_hold if hold is None else np.ascontiguousarray(hold, dtype=np.bool_),
             )
         )
 
