@@ -21,7 +21,8 @@ __version__ = "0.1.0"
 def load_policy(name_or_path: str, folder: str | None = None, env=None):  # type: ignore[no-untyped-def]
     """A shipped policy, ready to ``predict`` (residual ones with their base law): by manifest name,
     e.g. ``ibvs_gym.load_policy("ppo_separating_seed0", env=env)``, or by the path of its ``.safetensors``
-    file. With ``env``, the env is checked to be one whose observation the policy reads (ValueError
+    file; or the policy of your own training run, by its folder (``runs/PointServo-v0__ppo__0__<time>``:
+    its last checkpoint). With ``env``, the env is checked to be one whose observation the policy reads (ValueError
     otherwise: LineServo-v0's observation has PointServo-v0's size, so nothing else would tell); the
     policy's ``env_id`` says where it was trained. Needs the ``rl`` extra (torch, stable-baselines3); see
     ``ibvs_gym.rl.shipped.load_shipped``."""

@@ -3,6 +3,7 @@
     python -m ibvs_gym envs
     python -m ibvs_gym evaluate ppo_seed0 --tier noisy --episodes 200 [--baselines "IBVS current,PBVS camera"]
     python -m ibvs_gym evaluate path/to/policy.safetensors --tier tracking_noisy
+    python -m ibvs_gym evaluate runs/PointServo-v0__ppo__0__<time> --tier noisy --baselines   # your own run
     python -m ibvs_gym benchmark [the options of agents/benchmark.py]
 
 ``evaluate`` runs PointServo-v0's episodes of one tier on the benchmark's test seeds (1 000 000 + seed + i,
@@ -71,8 +72,8 @@ def _evaluate(args: argparse.Namespace) -> str:
 
 
 def _load(name_or_path: str) -> Any:
-    """A shipped policy by name or ``.safetensors`` path (``ibvs_gym.load_policy``), or a registered baseline
-    at its registry gain."""
+    """A shipped policy by name or ``.safetensors`` path, a training run's folder (``ibvs_gym.load_policy``),
+    or a registered baseline at its registry gain."""
     from ibvs_gym.baselines import BASELINES, get_point
     from ibvs_gym.envs.vector import PointServoVectorEnv
 
@@ -93,7 +94,9 @@ def main(argv: list[str] | None = None) -> int:
     sub = parser.add_subparsers(dest="command", required=True)
     sub.add_parser("envs", help="the registered env ids")
     ev = sub.add_parser("evaluate", help="a policy beside tuned baselines on the benchmark's test episodes")
-    ev.add_argument("policy", help="a shipped policy's name, its .safetensors path, or a registered baseline")
+    ev.add_argument(
+        "policy", help="a shipped policy's name, its .safetensors path, a training run's folder, a registered baseline"
+    )
     ev.add_argument("--tier", default="nominal", help="PointServo-v0's tier (default nominal)")
     ev.add_argument("--episodes", type=int, default=200, help="episodes (default 200)")
     ev.add_argument("--seed", type=int, default=0, help="seed offset, as the benchmark's --seed (default 0)")

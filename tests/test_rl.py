@@ -7,10 +7,12 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
+import gymnasium as gym
 import numpy as np
 import pytest
 import torch
 
+import ibvs_gym
 from ibvs_gym.envs import PointServoVectorEnv
 from ibvs_gym.rl.config import PPOHyperparams, config_from_dict, dump_config, load_config
 from ibvs_gym.rl.features import FeatureErrorExtractor
@@ -321,6 +323,12 @@ def test_shipped_policy_acts_as_the_trained_model(tmp_path, residual):
     np.testing.assert_array_equal(
         shipped.predict(obs, deterministic=True)[0], predictor(model, cfg).predict(obs, deterministic=True)[0]
     )
+    # your own run, by its folder: the same actions, its env known, nothing built from a pickle
+    own = ibvs_gym.load_policy(str(run), env=gym.make("ibvs_gym/PointServo-v0"))
+    assert own.env_id == "ibvs_gym/PointServo-v0"
+    np.testing.assert_array_equal(own.predict(obs, deterministic=True)[0], shipped.predict(obs, deterministic=True)[0])
+    with pytest.raises(FileNotFoundError, match=r"is not a run folder \(no config.yaml\)"):
+        ibvs_gym.load_policy(str(tmp_path))
     assert (tmp_path / "ck" / entry["weights"]).stat().st_size < (
         run / "checkpoints" / f"step_{model.num_timesteps}.safetensors"
     ).stat().st_size  # weights only, no optimizer state

@@ -390,8 +390,17 @@ def load_policy_files(weights: Path, description: Path) -> ActorCriticPolicy:
             f"{weights}: holds {stored:,} parameters where the network of {description} (its net_arch, "
             f"observation_space, action_space and features_extractor) has {wanted:,}"
         )
+    return policy_from_tensors(desc, load_file(str(weights), device="cpu"), weights)
+
+
+def policy_from_tensors(desc: dict[str, Any], state: dict[str, torch.Tensor], weights: object) -> ActorCriticPolicy:
+    """The network of a checked description ``desc`` with the tensors ``state`` loaded strictly (names,
+    shapes, dtypes, finite values), in inference mode; ``weights`` names their file in errors.
+
+    Raises:
+        ValueError: naming the tensor that does not fit.
+    """
     policy = build(desc)
-    state = load_file(str(weights), device="cpu")
     full = policy.state_dict()
     shared = aliases(full)  # loaded through the key they alias
     expected = {k: v for k, v in full.items() if k not in shared}

@@ -111,6 +111,47 @@ def load_policy(folder: Path, entry: dict[str, Any]) -> Any:
     expected = entry.get("policy_class")
     if expected is not None and type(policy).__name__ != expected:
         raise ValueError(f"{entry['weights']}: expected a {expected}, got {type(policy).__name__}")
+    return predictor(policy, entry)
+
+
+def load_run_policy(run: Path) -> Any:
+    """The predictor of a training run's last complete checkpoint (``agents/train_ppo.py``'s run folder:
+    its ``config.yaml`` and ``checkpoints/``), as ``load_policy`` builds a shipped one: the network from
+    the checkpoint's description and tensors (nothing unpickled), with its frames and, for a residual
+    config, its base law at the config's gain; its ``env_id`` the config's.
+
+    Raises:
+        FileNotFoundError: the folder has no config.yaml or no complete checkpoint.
+        ValueError: the checkpoint does not fit its description.
+    """
+    from ibvs_gym.rl.checkpoint import latest, read_checkpoint
+    from ibvs_gym.rl.policy_io import check_description, policy_from_tensors
+    from ibvs_gym.rl.train import load_run_config
+
+    run = Path(run)
+    if not (run / "config.yaml").is_file():
+        raise FileNotFoundError(f"name_or_path: {run} is not a run folder (no config.yaml)")
+    cfg, _ = load_run_config(run)
+    found = latest(run / "checkpoints")
+    if found is None:
+        raise FileNotFoundError(f"name_or_path: {run / 'checkpoints'} holds no complete checkpoint")
+    tensors, state = read_checkpoint(*found)
+    net = {k.removeprefix("policy."): v for k, v in tensors.items() if k.startswith("policy.")}
+    policy = policy_from_tensors(check_description(state["policy"]), net, found[0])
+    entry = {
+        "residual": cfg.residual,
+        "residual_scale": cfg.residual_scale,
+        "residual_base": cfg.residual_base,
+        "residual_gain": cfg.residual_gain,
+        "env_kwargs": cfg.env_kwargs,
+        "env_id": cfg.env_id,
+    }
+    return predictor(policy, entry)
+
+
+def predictor(policy: Any, entry: dict[str, Any]) -> Any:
+    """A loaded network made a ready predictor as its manifest ``entry`` (or run config) says: its frames
+    stacked, its residual base law added, its ``env_id`` and one observation's shape set."""
     frames = int(getattr(policy.features_extractor, "frames", 1))  # the observations it stacks
     net = with_frames(policy, frames)
     if entry.get("residual"):
@@ -188,8 +229,9 @@ def load_shipped(name_or_path: str | Path, folder: Path | None = None) -> Any:
 
     Args:
         name_or_path: a manifest name (``"ppo_seed0"``, ``"residual_ppo_separating_seed3"``,
-            ``"assumptions/ppo_history_seed0"``, ``"ArmServo-v0/ppo_seed0"``; see ``shipped_names()``), or the
-            path of a ``.safetensors`` file that its folder's manifest lists.
+            ``"assumptions/ppo_history_seed0"``, ``"ArmServo-v0/ppo_seed0"``; see ``shipped_names()``), the
+            path of a ``.safetensors`` file that its folder's manifest lists, or a training run's folder
+            (``runs/PointServo-v0__ppo__0__<time>``: its last checkpoint, ``load_run_policy``).
         folder: the checkpoints folder for a name (default: the repository's
             ``checkpoints/PointServo-v0``).
 
@@ -200,6 +242,8 @@ def load_shipped(name_or_path: str | Path, folder: Path | None = None) -> Any:
             ``ibvs_gym.rl.policy_io.load_policy_files``).
     """
     path = Path(name_or_path)
+    if folder is None and path.is_dir():
+        return load_run_policy(path)
     if path.suffix == ".safetensors":
         if not path.is_file():
             raise FileNotFoundError(f"name_or_path: {path} is not a file")
