@@ -207,11 +207,16 @@ def _foreign(out: Path, rel: str, has_manifest: bool) -> str:
     )
 
 
+#: The manifest's entry of the files a run writes at the top of its folder (its summary), beside the parts'.
+TOP = "summary"
+
+
 @contextmanager
 def results_folder(out: Path, parts: list[str], meta: dict[str, object]) -> Iterator[Path]:
     """Stage a benchmark run's parts and put them into ``out`` at the end, keeping the other parts.
 
-    Yields a fresh staging folder beside ``out``; each part writes its files under ``stage/<part>/``.
+    Yields a fresh staging folder beside ``out``; each part writes its files under ``stage/<part>/``, and the
+    run its summary at the top (recorded as the entry ``TOP``, replacing an earlier run's).
     When the block ends without an exception, the parts of the previous run that did not run now are
     carried over (hard links), the manifest records which part wrote which files (with ``meta``: the
     commit and the command line), and the staging folder replaces ``out`` by renames, so ``out`` is at
@@ -257,8 +262,11 @@ def results_folder(out: Path, parts: list[str], meta: dict[str, object]) -> Iter
                 files = sorted(str(p.relative_to(stage)) for p in folder.rglob("*") if p.is_file())
                 if files:
                     record[part] = {**meta, "files": files}
+            top = sorted(p.name for p in stage.iterdir() if p.is_file())  # the run's summary, at the top
+            if top:
+                record[TOP] = {**meta, "files": top}
             for part, entry in previous.items():
-                if part in parts or (stage / part).exists():
+                if part in parts or (stage / part).exists() or (part == TOP and top):
                     continue
                 kept = [f for f in entry["files"] if (out / f).is_file()]  # type: ignore[union-attr]
                 for f in kept:
@@ -293,24 +301,38 @@ def replace_folder(new: Path, dest: Path) -> None:
         shutil.rmtree(old, ignore_errors=True)
 
 
+def generated_pages(readme: Path) -> list[Path]:
+    """The files whose generated blocks the writers fill: the README and every markdown page of the docs
+    site beside it (``docs/**/*.md``)."""
+    readme = Path(readme)
+    return [readme, *sorted((readme.parent / "docs").glob("**/*.md"))]
+
+
 def replace_block(path: Path, name: str, body: str) -> None:
-    """Replace the text between ``<!-- NAME -->`` and ``<!-- /NAME -->`` in the file ``path`` with ``body``
-    (atomically). The README's generated blocks: ``benchmark:env``, ``speed:core``, ...
+    """Replace the text between ``<!-- NAME -->`` and ``<!-- /NAME -->`` with ``body`` (atomically) in every
+    file of ``generated_pages(path)`` that holds those markers: the README's and the docs pages' generated
+    blocks (``benchmark:env``, ``speed:core``, ...), one block possibly in several pages.
 
     Raises:
-        ValueError: naming the file when it has no such markers.
+        ValueError: naming the files when none has such markers.
     """
-    text = Path(path).read_text()
     begin, end = f"<!-- {name} -->", f"<!-- /{name} -->"
-    if begin not in text or end not in text:
-        raise ValueError(f"{path} has no {begin} ... {end} markers")
-    head, rest = text.split(begin, 1)
-    write_text(Path(path), f"{head}{begin}\n{body.strip()}\n{end}{rest.split(end, 1)[1]}")
+    found = False
+    for page in generated_pages(path):
+        text = page.read_text()
+        if begin not in text or end not in text:
+            continue
+        head, rest = text.split(begin, 1)
+        write_text(page, f"{head}{begin}\n{body.strip()}\n{end}{rest.split(end, 1)[1]}")
+        found = True
+    if not found:
+        raise ValueError(f"neither {path} nor the docs pages beside it have {begin} ... {end} markers")
 
 
 def write_measured(path: Path, name: str, printed: str) -> None:
-    """Put what a measuring script printed between the ``<!-- NAME -->`` markers of ``path``, headed by
-    the script, the commit, the date and the machine's core count (``replace_block``)."""
+    """Put what a measuring script printed between the ``<!-- NAME -->`` markers of ``path`` or the docs
+    pages beside it, headed by the script, the commit, the date and the machine's core count
+    (``replace_block``)."""
     import sys
     import time
 
@@ -321,7 +343,8 @@ def write_measured(path: Path, name: str, printed: str) -> None:
 
 def print_and_record(run: Callable[[], None], readme: Path | None, name: str) -> None:
     """Call ``run`` (a measuring script's body, which prints its tables) and, given ``readme``, put what it
-    printed between that file's ``<!-- NAME -->`` markers with the commit (``write_measured``)."""
+    printed between the ``<!-- NAME -->`` markers of that file or the docs pages beside it, with the commit
+    (``write_measured``)."""
     import contextlib
     import io
     import sys

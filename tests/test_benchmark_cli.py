@@ -82,10 +82,65 @@ def test_a_run_replaces_only_the_parts_it_ran(tmp_path, monkeypatch):
     assert (out / "analytic" / "report.md").read_text() == analytic and "--seed 0" in analytic
     assert (out / "features" / "report.md").read_text() == "features seed 7\n"
     manifest = json.loads((out / ".ibvs-gym-results.json").read_text())
-    assert set(manifest["parts"]) == {"analytic", "features"}
+    assert set(manifest["parts"]) == {"analytic", "features", "summary"}
     assert "7" in manifest["parts"]["features"]["argv"] and "7" not in manifest["parts"]["analytic"]["argv"]
     assert manifest["parts"]["features"]["files"] == ["features/report.md"]
+    assert (
+        manifest["parts"]["summary"]["files"] == ["summary.json", "summary.md"]
+        and "7" in manifest["parts"]["summary"]["argv"]
+    )  # the last run's summary replaced the first one's
+    summary = (out / "summary.md").read_text()
+    assert "parts features (the folder also keeps analytic from earlier runs" in summary
+    assert json.loads((out / "summary.json").read_text())["kept_from_earlier_runs"] == ["analytic"]
     assert _beside(tmp_path) == ["results"]
+
+
+def test_the_summary_at_the_top_gives_the_verdicts_first(tmp_path, monkeypatch):
+    """summary.md: the result in brief (the env part's goal check) before the parts and their times;
+    summary.json the same run's record with the goal check's results."""
+    out = tmp_path / "results"
+    verdict = "- **nominal**: goal met by no learned algorithm. Best tuned baseline X."
+
+    def env(episodes, seed, stage, *args):
+        (stage / "env").mkdir(parents=True, exist_ok=True)
+        (stage / "env" / "report.md").write_text("# env\n")
+        (stage / "env" / "goal.json").write_text('[{"tier": "nominal", "met": false}]')
+        return "# env\n", []
+
+    monkeypatch.setattr(cli, "env_part", env)
+    monkeypatch.setattr(cli, "summary_report", lambda results, commit: f"# The result in brief\n\n{verdict}\n")
+    assert cli.main(["--parts", "env", "--no-learned", "--out", str(out)]) == 0
+    text = (out / "summary.md").read_text()
+    assert text.startswith("# The benchmark's result\n\ncommit ")
+    assert text.index("## The result in brief") < text.index(verdict) < text.index("## The parts")
+    assert re.search(r"^- `env/report.md`: [0-9.]+ s$", text, flags=re.M)
+    record = json.loads((out / "summary.json").read_text())
+    assert record["goal"] == [{"tier": "nominal", "met": False}] and set(record["parts"]) == {"env"}
+
+
+def test_a_quick_run_says_so_under_every_heading_and_never_writes_the_readme(tmp_path, monkeypatch, capsys):
+    """--quick marks every report it writes as a smoke run (under its heading), and refuses --readme."""
+    out = tmp_path / "results"
+
+    def analytic(episodes, seed, out, *args):
+        (out / "analytic").mkdir(parents=True, exist_ok=True)
+        (out / "analytic" / "report.md").write_text(f"# Analytic\n\n{episodes} episodes\n")
+        return "# Analytic"
+
+    monkeypatch.setattr(cli, "features_part", _fake_part("features"))
+    monkeypatch.setattr(cli, "analytic_part", analytic)
+    assert cli.main(["--quick", "--parts", "analytic,features", "--out", str(out)]) == 0
+    lines = (out / "analytic" / "report.md").read_text().splitlines()
+    assert lines[:3] == ["# Analytic", "", cli.QUICK_NOTE] and lines[-1] == "30 episodes"
+    assert (out / "features" / "report.md").read_text().startswith(cli.QUICK_NOTE)  # a report without heading
+    assert cli.main(["--parts", "analytic", "--episodes", "2", "--out", str(out)]) == 0
+    assert cli.QUICK_NOTE not in (out / "analytic" / "report.md").read_text()
+    readme = tmp_path / "README.md"
+    readme.write_text("x\n")
+    with pytest.raises(SystemExit) as exc:
+        cli.main(["--quick", "--parts", "analytic", "--out", str(out), "--readme", str(readme)])
+    assert exc.value.code == 2 and "never go into the README" in capsys.readouterr().err
+    assert readme.read_text() == "x\n"
 
 
 @pytest.mark.parametrize("where", ["inside", "nested", "folder"])

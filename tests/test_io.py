@@ -51,8 +51,27 @@ def test_a_measuring_script_prints_and_writes_its_block_with_the_commit(tmp_path
     text = readme.read_text()
     assert text.startswith("before\n<!-- speed:core -->\n`") and text.endswith("<!-- /speed:core -->\nafter\n")
     assert f"at commit {git_commit()}" in text and "```\n| a | 1 |\n```" in text and "old" not in text
-    with pytest.raises(ValueError, match=r"has no <!-- speed:env --> \.\.\. <!-- /speed:env --> markers"):
+    with pytest.raises(ValueError, match=r"nor the docs pages beside it have <!-- speed:env --> \.\.\."):
         print_and_record(lambda: None, readme, "speed:env")
+
+
+def test_a_generated_block_is_written_into_every_page_that_holds_it(tmp_path):
+    """replace_block: the README and the docs pages beside it (docs/**/*.md), each one holding the markers
+    gets the block, the others are left as they were."""
+    from ibvs_gym._io import replace_block
+
+    (tmp_path / "docs" / "api").mkdir(parents=True)
+    readme, page, other = tmp_path / "README.md", tmp_path / "docs" / "api" / "a.md", tmp_path / "docs" / "b.md"
+    readme.write_text("R\n<!-- benchmark:x -->\nold\n<!-- /benchmark:x -->\n")
+    page.write_text("P\n<!-- benchmark:x -->\n<!-- /benchmark:x -->\nend\n")
+    other.write_text("no markers\n")
+    replace_block(readme, "benchmark:x", "new")
+    assert readme.read_text() == "R\n<!-- benchmark:x -->\nnew\n<!-- /benchmark:x -->\n"
+    assert page.read_text() == "P\n<!-- benchmark:x -->\nnew\n<!-- /benchmark:x -->\nend\n"
+    assert other.read_text() == "no markers\n"
+    readme.write_text("R\n")
+    replace_block(readme, "benchmark:x", "newer")  # the page alone holds it now
+    assert "newer" in page.read_text() and readme.read_text() == "R\n"
 
 
 def test_git_commit_takes_the_value_a_make_recipe_pinned(monkeypatch):

@@ -4,13 +4,23 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import json
 import os
 import sys
 import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
+from typing import Any
 
-from ibvs_gym._io import ResultsFolderError, git_commit, replace_block, results_folder, write_text
+from ibvs_gym._io import (
+    TOP,
+    ResultsFolderError,
+    git_commit,
+    read_results_manifest,
+    replace_block,
+    results_folder,
+    write_text,
+)
 from ibvs_gym.benchmark.analytic import analytic_part
 from ibvs_gym.benchmark.arm import ARM_CHECKPOINTS, arm_part
 from ibvs_gym.benchmark.assumptions import assumptions_part
@@ -26,14 +36,69 @@ from ibvs_gym.envs.scenarios import ASSUMPTION_TIERS
 
 
 def update_readme(path: Path, reports: dict[str, str]) -> None:
-    """Replace the text between ``<!-- benchmark:NAME -->`` and ``<!-- /benchmark:NAME -->`` with the
-    report NAME, its top-level heading dropped (the README has its own)."""
+    """Replace the text between ``<!-- benchmark:NAME -->`` and ``<!-- /benchmark:NAME -->`` in the README
+    ``path`` and the docs pages beside it with the report NAME, its top-level heading dropped (each page
+    has its own)."""
     for name, report in reports.items():
         body = "\n".join(line for line in report.splitlines() if not line.startswith("# ")).strip()
         try:
-            replace_block(path, f"benchmark:{name}", body.replace("\n## ", "\n### "))
+            replace_block(path, f"benchmark:{name}", body)
         except ValueError as exc:
             raise SystemExit(f"--readme: {exc}") from None
+
+
+#: The line a --quick run puts under the heading of every report and summary it writes.
+QUICK_NOTE = (
+    "> **A `--quick` smoke run** (fewer episodes and tiers, one seed per learned algorithm): it checks that "
+    "the benchmark runs; its numbers are not the benchmark's result (`make benchmark`)."
+)
+
+
+def write_summary(
+    stage: Path, reports: dict[str, str], laps: dict[str, float], meta: dict[str, Any], kept: list[str]
+) -> None:
+    """The run's ``summary.md`` and ``summary.json`` at the top of its folder, the verdicts first: the goal
+    check's result in brief (the env part) and where the assumptions break (the assumptions part), then
+    each part's report and time; ``kept``: the parts of earlier runs the folder keeps (named, not summed)."""
+    ran = [p for p in ALL_PARTS if p in laps]
+    lines = [
+        "# The benchmark's result",
+        "",
+        f"commit {meta['commit']}, `{' '.join(meta['argv'])}`; parts {', '.join(ran)}"
+        + (f" (the folder also keeps {', '.join(kept)} from earlier runs: `.ibvs-gym-results.json`)" if kept else "")
+        + ".",
+        "",
+    ]
+    for name in ("summary", "assumptions_summary"):
+        if name in reports:
+            body = "\n".join(line for line in reports[name].splitlines() if not line.startswith("# ")).strip()
+            title = "The result in brief" if name == "summary" else "Where the assumptions break"
+            lines += [f"## {title}", "", body, ""]
+    lines += ["## The parts", ""]
+    lines += [f"- `{p}/report.md`: {laps[p]:.1f} s" for p in ran if (stage / p / "report.md").exists()]
+    write_text(stage / "summary.md", "\n".join(lines).rstrip() + "\n")
+    goal = stage / "env" / "goal.json"
+    record = {
+        "commit": meta["commit"],
+        "argv": meta["argv"],
+        "parts": {p: round(laps[p], 1) for p in ran},
+        "kept_from_earlier_runs": kept,
+        "goal": json.loads(goal.read_text()) if goal.exists() else None,
+        "assumptions_goal": json.loads((stage / "assumptions" / "goal.json").read_text())
+        if (stage / "assumptions" / "goal.json").exists()
+        else None,
+    }
+    write_text(stage / "summary.json", json.dumps(record, indent=1) + "\n")
+
+
+def mark_quick(stage: Path) -> None:
+    """Put QUICK_NOTE under the first heading of every markdown file a --quick run wrote in ``stage``."""
+    for page in sorted(stage.rglob("*.md")):
+        head, sep, rest = page.read_text().partition("\n")
+        if head.startswith("# "):
+            write_text(page, f"{head}\n\n{QUICK_NOTE}\n{rest}")
+        else:
+            write_text(page, f"{QUICK_NOTE}\n\n{head}{sep}{rest}")
 
 
 #: Every part, in the order they run.
@@ -116,12 +181,17 @@ def main(argv: list[str] | None = None) -> int:
         help=f"comma-separated tiers of the assumptions part (default: {','.join(ASSUMPTION_TIERS)})",
     )
     parser.add_argument(
-        "--readme", type=Path, default=None, help="also replace the generated tables between the markers in this README"
+        "--readme",
+        type=Path,
+        default=None,
+        help="also replace the generated tables between the markers of this README and the docs pages beside it",
     )
     quick = f"a smoke run: {' '.join(QUICK)}, and each learned policy's first seed"
     parser.add_argument("--quick", action="store_true", help=quick)
     args = parser.parse_args(argv)
     if args.quick:
+        if args.readme is not None:
+            parser.error("--quick with --readme: a smoke run's tables never go into the README")
         args = parser.parse_args([*(argv if argv is not None else sys.argv[1:]), *QUICK])
     parts = list(ALL_PARTS) if args.parts.strip() == "all" else [p.strip() for p in args.parts.split(",") if p.strip()]
     unknown = set(parts) - set(ALL_PARTS)
@@ -232,6 +302,10 @@ def main(argv: list[str] | None = None) -> int:
             with ThreadPoolExecutor(len(chosen)) as threads:
                 for future in [threads.submit(timed, part) for part in chosen]:
                     future.result()
+        kept = sorted(read_results_manifest(args.out).keys() - {*parts, TOP})
+        write_summary(stage, reports, laps, meta, kept)
+        if args.quick:
+            mark_quick(stage)
     if args.readme is not None:
         update_readme(args.readme, reports)
     times = ", ".join(f"{p} {laps[p]:.1f} s" for p in ALL_PARTS if p in laps)
