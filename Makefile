@@ -6,7 +6,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 MVTB := machinevision-toolbox-python==2.4.1
 
-.PHONY: test test-slow test-all benchmark benchmark-full benchmark-quick readme-tables speed speed-suite readme-speed tune-features lint venv clean
+.PHONY: test test-slow test-all benchmark benchmark-full benchmark-quick readme-tables speed speed-suite readme-speed tune-features lint docs venv clean
 
 venv: $(STAMP)
 
@@ -38,6 +38,10 @@ lint: $(STAMP)
 	$(VENV)/bin/ruff format --check .
 	$(VENV)/bin/mypy
 
+# the documentation site (mkdocs.yml, docs/) into site/; --strict: a warning fails (tests/test_docs.py builds it too)
+docs: $(STAMP)
+	$(VENV)/bin/mkdocs build --strict
+
 # the default suite (analytic, env, robustness: PointServo-v0's learned-vs-analytic question)
 benchmark: $(STAMP)
 	$(PY) agents/benchmark.py
@@ -49,6 +53,7 @@ benchmark-full: $(STAMP)
 benchmark-quick: $(STAMP)
 	$(PY) agents/benchmark.py --quick --out results-quick
 
+# the full suite, its tables written into the README's and the docs pages' generated blocks
 readme-tables: $(STAMP)
 	$(PY) agents/benchmark.py --parts all --readme README.md
 
@@ -69,12 +74,14 @@ tune-features: $(STAMP)
 	  IBVS_GYM_COMMIT=$$c $(PY) agents/tune_baselines.py --part features --env ibvs_gym/$$e || exit 1; \
 	done
 
-# every writer records the commit as it was before the first one edited README.md
+# every writer records the commit as it was before the first one edited README.md (and the docs pages);
+# about half an hour: the test run, the three suites on a fresh clone, the speed tables
 readme-speed: $(STAMP)
 	c=$$(git describe --always --dirty --abbrev=12); \
-	IBVS_GYM_COMMIT=$$c $(PY) benchmarks/suite_time.py --readme README.md && \
+	IBVS_GYM_COMMIT=$$c $(PY) benchmarks/test_time.py --readme README.md && \
+	IBVS_GYM_COMMIT=$$c $(PY) benchmarks/suite_time.py --full --readme README.md && \
 	IBVS_GYM_COMMIT=$$c $(PY) benchmarks/speed.py --readme README.md && \
 	IBVS_GYM_COMMIT=$$c $(PY) benchmarks/env_speed.py --readme README.md
 
 clean:
-	rm -rf $(VENV) .pytest_cache .ruff_cache .mypy_cache
+	rm -rf $(VENV) .pytest_cache .ruff_cache .mypy_cache site

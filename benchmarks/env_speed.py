@@ -227,7 +227,7 @@ def main() -> None:
         "--readme",
         type=Path,
         default=None,
-        help="also write what is printed between the README's speed:env markers, with the commit",
+        help="also write what is printed between the speed:env markers of this README or the docs pages beside it",
     )
     parser.add_argument("--envs", type=int, default=1024)
     args = parser.parse_args()

@@ -241,7 +241,7 @@ def main() -> None:
         "--readme",
         type=Path,
         default=None,
-        help="also write what is printed between the README's speed:core markers, with the commit",
+        help="also write what is printed between the speed:core markers of this README or the docs pages beside it",
     )
     args = parser.parse_args()
     print_and_record(lambda: run(args), args.readme, "speed:core")
