@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import functools
 import math
+import re
 import threading
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -17,6 +18,37 @@ from ibvs_gym.evaluation import Episode, Trajectory
 #: pyplot is one state per process: the benchmark's parts, which may run side by side in threads
 #: (``benchmark.cli``), draw one figure at a time.
 PLOT_LOCK = threading.RLock()
+
+#: The colour of each policy in every plot of a process: the first plot to draw a policy gives it the next
+#: colour of PALETTE, which it keeps (``colour``); the benchmark names every policy first
+#: (``colour_order``), so that a run's plots agree with each other and with another run's.
+_COLOURS: dict[str, int] = {}
+#: matplotlib's tab20, Dark2, Set1 and Set2: 45 colours, for the registry's laws and the learned algorithms
+PALETTE = ("tab20", "Dark2", "Set1", "Set2")
+_TUNED = re.compile(r" \(tuned( on [^)]*)?\)$")
+
+
+def _colour_key(name: str) -> str:
+    """A policy's name without its tuning note: "IBVS mean (tuned on noisy)" is "IBVS mean" in every plot."""
+    return _TUNED.sub("", name)
+
+
+def colour_order(names: Sequence[str]) -> None:
+    """Give ``names`` their colours now, in this order (those already given keep theirs)."""
+    with PLOT_LOCK:
+        for name in names:
+            _COLOURS.setdefault(_colour_key(name), len(_COLOURS))
+
+
+def colour(name: str) -> Any:
+    """The RGBA colour of policy ``name`` in every plot of this process (see ``_COLOURS``)."""
+    import matplotlib
+
+    with PLOT_LOCK:
+        k = _COLOURS.setdefault(_colour_key(name), len(_COLOURS))
+    colours = [c for cmap in PALETTE for c in matplotlib.colormaps[cmap].colors]
+    return colours[k % len(colours)]
+
 
 F = TypeVar("F", bound=Callable[..., Any])
 
@@ -67,8 +99,8 @@ def success_vs_rotation(records: list[Episode], policies: list[str], path: Path,
         bins = [err[(idx == k) & np.isfinite(err)] for k in range(len(edges) - 1)]
         med = [np.median(e) if e.size else np.nan for e in bins]
         centres = 0.5 * (edges[1:] + edges[:-1])
-        ax.plot(centres, 100 * np.array(rate), marker="o", label=name)
-        ax2.semilogy(centres, med, marker="o", label=name)
+        ax.plot(centres, 100 * np.array(rate), marker="o", label=name, color=colour(name))
+        ax2.semilogy(centres, med, marker="o", label=name, color=colour(name))
     for a in (ax, ax2):
         a.set_xlabel("initial rotation about the optical axis (deg)")
         a.grid(alpha=0.3, which="both")
@@ -110,8 +142,8 @@ def error_curves(curves: dict[str, list[np.ndarray]], path: Path) -> None:
         med = np.nanmedian(padded, axis=0)
         lo, hi = np.nanpercentile(padded, 25, axis=0), np.nanpercentile(padded, 75, axis=0)
         steps = np.arange(n)
-        ax.semilogy(steps, med, label=name)
-        ax.fill_between(steps, lo, hi, alpha=0.2)
+        ax.semilogy(steps, med, label=name, color=colour(name))
+        ax.fill_between(steps, lo, hi, alpha=0.2, color=colour(name))
     ax.set_xlabel("step (dt = 0.04 s)")
     ax.set_ylabel("mean pixel error (px)")
     ax.grid(alpha=0.3, which="both")
@@ -125,7 +157,7 @@ def time_to_success_curves(curves: dict[str, np.ndarray], tier: str, path: Path)
     plt = _plt()
     fig, ax = plt.subplots(figsize=(7, 4))
     for name, curve in curves.items():
-        ax.step(np.arange(len(curve)), 100 * np.asarray(curve), where="post", label=name)
+        ax.step(np.arange(len(curve)), 100 * np.asarray(curve), where="post", label=name, color=colour(name))
     ax.set_xlabel("step (dt = 0.04 s)")
     ax.set_ylabel("episodes solved (%)")
     ax.set_title(f"time to success, {tier}", fontsize=9)
@@ -142,7 +174,7 @@ def camera_paths(trajs: dict[str, Trajectory], path: Path) -> None:
     fig = plt.figure(figsize=(6, 5))
     ax = fig.add_subplot(projection="3d")
     for name, t in trajs.items():
-        ax.plot(t.camera[:, 0], t.camera[:, 1], t.camera[:, 2], label=f"{name} ({t.outcome})")
+        ax.plot(t.camera[:, 0], t.camera[:, 1], t.camera[:, 2], label=f"{name} ({t.outcome})", color=colour(name))
     ax.scatter([0], [0], [0], color="k", s=10)
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
@@ -160,8 +192,8 @@ def learning_curves(curves: dict[str, list[list[dict[str, str]]]], path: Path, a
     plt = _plt()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig, ax = plt.subplots(figsize=(7, 4))
-    for i, (algo, runs) in enumerate(curves.items()):
-        color = f"C{i}"
+    for algo, runs in curves.items():
+        color = colour(algo)
         for run in runs:
             ax.plot([float(r[against]) for r in run], [100 * float(r["success"]) for r in run], color=color, alpha=0.3)
         n = min(len(r) for r in runs)
@@ -189,8 +221,8 @@ def robustness_curves(
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 3.8))
     x = np.asarray(levels, dtype=float)
     for name, (success, error) in curves.items():
-        a1.plot(x, 100 * np.asarray(success), marker="o", label=name)
-        a2.semilogy(x, np.asarray(error), marker="o", label=name)
+        a1.plot(x, 100 * np.asarray(success), marker="o", label=name, color=colour(name))
+        a2.semilogy(x, np.asarray(error), marker="o", label=name, color=colour(name))
     a1.set_ylabel("success (%)")
     a1.set_ylim(-2, 102)
     a2.set_ylabel("final pixel error, median (px)")

@@ -527,3 +527,39 @@ def test_the_budget_rule_is_checked_on_every_assumption_learner():
     longer = [{**e, "timesteps": 2_100_000} if e is entries[0] else e for e in entries]
     text = budget_check(longer)
     assert "**not met**" in text and "2,015,232 - 2,100,000" in text
+
+
+def test_every_policy_keeps_one_colour_in_every_plot(tmp_path):
+    """report.colour: the benchmark's policies get distinct colours, in its fixed order, and a policy keeps
+    its colour from plot to plot (its tuning note aside); the plots draw each policy's line in it."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.axes
+    import numpy as np
+
+    from ibvs_gym import report
+
+    names = cli.policy_names()
+    report.colour_order(names)
+    colours = [report.colour(n) for n in names]
+    assert len(set(colours)) == len(names)  # no two of them alike
+    assert (
+        report.colour("IBVS mean (tuned on noisy)") == report.colour("IBVS mean (tuned)") == report.colour("IBVS mean")
+    )
+    assert report.colour("IBVS mean (untuned)") != report.colour("IBVS mean")
+    drawn = {}
+    original = matplotlib.axes.Axes.step
+
+    def step(self, *args, **kwargs):
+        drawn[kwargs["label"]] = kwargs["color"]
+        return original(self, *args, **kwargs)
+
+    matplotlib.axes.Axes.step = step
+    try:
+        for order in (["PPO", "IBVS mean (tuned)"], ["IBVS mean (tuned on noisy)", "PPO"]):
+            curves = {n: np.linspace(0, 1, 5) for n in order}
+            report.time_to_success_curves(curves, "nominal", tmp_path / f"{order[0]}.png")
+            assert drawn[order[0]] == report.colour(order[0]) and drawn[order[1]] == report.colour(order[1])
+    finally:
+        matplotlib.axes.Axes.step = original

@@ -33,6 +33,7 @@ from ibvs_gym.benchmark.robust import robustness_part
 from ibvs_gym.benchmark.runner import Runner
 from ibvs_gym.envs import TIERS
 from ibvs_gym.envs.scenarios import ASSUMPTION_TIERS
+from ibvs_gym.report import colour_order
 
 
 def update_readme(path: Path, reports: dict[str, str]) -> None:
@@ -52,6 +53,18 @@ QUICK_NOTE = (
     "> **A `--quick` smoke run** (fewer episodes and tiers, one seed per learned algorithm): it checks that "
     "the benchmark runs; its numbers are not the benchmark's result (`make benchmark`)."
 )
+
+
+def policy_names() -> list[str]:
+    """Every policy a benchmark plot may draw, in a fixed order: the registry's baselines, the do-nothing
+    reference, the shipped learned algorithms (their plots' colours, ``report.colour_order``)."""
+    from ibvs_gym.baselines import BASELINES
+
+    try:
+        from ibvs_gym.rl.shipped import ALGOS
+    except ModuleNotFoundError:  # pragma: no cover - the rl extra is needed for the learned parts only
+        ALGOS = {}
+    return [*BASELINES, "zero action", *ALGOS.values()]
 
 
 def write_summary(
@@ -230,6 +243,7 @@ def main(argv: list[str] | None = None) -> int:
     # them are done (the other parts of an earlier run are kept); a kill or a failed write leaves --out
     # as it was. --out is refused before any computation if it holds a file the benchmark did not write.
     meta = {"commit": git_commit(), "argv": sys.argv if argv is None else ["agents/benchmark.py", *argv]}
+    colour_order(policy_names())  # one colour per policy in every plot, the same in every run
     with contextlib.ExitStack() as stack:
         try:
             stage = stack.enter_context(results_folder(args.out, parts, meta))
