@@ -563,3 +563,21 @@ def test_every_policy_keeps_one_colour_in_every_plot(tmp_path):
             assert drawn[order[0]] == report.colour(order[0]) and drawn[order[1]] == report.colour(order[1])
     finally:
         matplotlib.axes.Axes.step = original
+
+
+def test_the_assumptions_part_gets_the_separating_tiers_learners_zero_shot(tmp_path, monkeypatch):
+    """The command line hands the assumptions part the shipped algorithms trained on a separating tier
+    (zero-shot) and those of the assumptions folder, not those trained on nominal alone."""
+    got = {}
+
+    def part(episodes, seed, stage, learned, *args):
+        got.update(learned)
+        return "# assumptions\n", "# summary\n"
+
+    monkeypatch.setattr(cli, "assumptions_part", part)
+    monkeypatch.setattr(cli, "load_learned", lambda folder, n=None: {"A": [], "B": []} if folder.name != "assumptions"
+                        else {"C": []})  # fmt: skip
+    tiers = {"A": {"nominal"}, "B": {"nominal", "flip_noisy"}, "C": {"tracking_noisy"}}
+    monkeypatch.setattr(cli, "trained_tiers", lambda folder: tiers if folder is not None else {})
+    assert cli.main(["--parts", "assumptions", "--out", str(tmp_path / "results")]) == 0
+    assert sorted(got) == ["B", "C"]

@@ -3,8 +3,9 @@
 Each tier breaks one assumption the analytic laws are built on (a planar target, known intrinsics and lens,
 points that stay visible, correct correspondences, a static target, a first-order plant) or the combination
 that breaks the best of them. Every env baseline runs at the gains tuned for the tier
-(``agents/tune_baselines.py``), the do-nothing reference beside them, the shipped learned policies zero-shot
-(trained on the separating tiers or nominal), and those trained on these tiers
+(``agents/tune_baselines.py``), the do-nothing reference beside them, the shipped learned policies trained
+on the separating tiers zero-shot (the strongest shipped ones off nominal: the command line leaves out those
+trained on nominal alone, which the env part evaluates), and those trained on these tiers
 (``checkpoints/PointServo-v0/assumptions``, ``configs/ppo_assumptions.yaml``); on the cube's eight points the
 learned policies have no input and are not run. The goal check is the separating tiers' rule
 (``goal.GOAL_RULE``) on every tier; a verdict per tier comes with the table that supports it.

@@ -26,7 +26,7 @@ from ibvs_gym.benchmark.arm import ARM_CHECKPOINTS, arm_part
 from ibvs_gym.benchmark.assumptions import assumptions_part
 from ibvs_gym.benchmark.common import load_learned, trained_tiers
 from ibvs_gym.benchmark.features import FEATURE_TIERS, features_part
-from ibvs_gym.benchmark.goal import summary_report
+from ibvs_gym.benchmark.goal import SEPARATING_TIERS, summary_report
 from ibvs_gym.benchmark.learning import learning_part
 from ibvs_gym.benchmark.point_env import env_part, tuning_report
 from ibvs_gym.benchmark.robust import robustness_part
@@ -281,11 +281,14 @@ def main(argv: list[str] | None = None) -> int:
             own = None if ckpt is None else Path(ckpt) / "assumptions"
             extra = load_learned(own, 1 if args.quick else None) if own is not None and own.exists() else {}
             trained = {**trained_tiers(ckpt), **trained_tiers(own)}
+            # zero-shot here: the shipped algorithms trained on the separating tiers, the strongest shipped ones
+            # off nominal; those trained on nominal alone stay in the env, robustness and arm parts
+            zero_shot = {a: seeds for a, seeds in learned.items() if trained.get(a, set()) & set(SEPARATING_TIERS)}
             reports["assumptions"], reports["assumptions_summary"] = assumptions_part(
                 args.episodes,
                 args.seed,
                 stage,
-                {**learned, **extra},
+                {**zero_shot, **extra},
                 broken,
                 runner,
                 args.robust_episodes,

@@ -389,9 +389,11 @@ class ServoCore:
         return np.nan_to_num(P[..., :2] / z[..., None], nan=-1e9) * (cam.fx, cam.fy) + (cam.cx, cam.cy)
 
     def true_state(self) -> TrueState:
-        """A copy of the true state of every row (see TrueState)."""
+        """A copy of the true state of every row (see TrueState). Its camera-frame points are those the task
+        and the sensor see (the plant's ``camera_points``: the same numbers, and a third of the time of a
+        numpy transform of T_c_o, which the benchmark's recorder spends at every step)."""
         T_c_o = self.T_c_o()
-        P = transform_points(T_c_o, self.cfg.object_points)
+        P = self.plant.camera_points(self._all_rows).copy()
         return TrueState(
             T_w_c=self.plant.T_w_c.copy(),
             T_w_o=self.plant.T_w_o.copy(),
