@@ -24,13 +24,12 @@ from __future__ import annotations
 import argparse
 import math
 import time
-from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
 
 import ibvs_gym  # noqa: F401 - registers the envs
-from ibvs_gym._io import print_and_record
+from ibvs_gym._io import measuring_parser, print_and_record
 from ibvs_gym.arm.scene import mujoco
 from ibvs_gym.camera import PinholeCamera
 from ibvs_gym.policies import IBVSPolicy
@@ -221,14 +220,8 @@ def physics_ratio(repeats: int, n: int) -> tuple[float, float]:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser = measuring_parser(__doc__, "speed:env")
     parser.add_argument("--repeats", type=int, default=5)
-    parser.add_argument(
-        "--readme",
-        type=Path,
-        default=None,
-        help="also write what is printed between the speed:env markers of this README or the docs pages beside it",
-    )
     parser.add_argument("--envs", type=int, default=1024)
     args = parser.parse_args()
     print_and_record(lambda: run(args), args.readme, "speed:env")

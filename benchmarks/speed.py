@@ -38,7 +38,6 @@ import sys
 import tempfile
 import time
 from collections.abc import Callable
-from pathlib import Path
 
 os.environ.setdefault("MPLBACKEND", "Agg")
 
@@ -46,7 +45,7 @@ import numpy as np
 import visp_cpp
 
 from ibvs_gym import baselines
-from ibvs_gym._io import print_and_record
+from ibvs_gym._io import measuring_parser, print_and_record
 from ibvs_gym.controllers import IBVS
 from ibvs_gym.geometry import se3
 from ibvs_gym.sim import KinematicSim, desired_features, square_target
@@ -235,14 +234,8 @@ def main() -> None:
     if sys.argv[1:] == ["--first-calls"]:  # the child of compile_times
         print(json.dumps(first_calls()))
         return
-    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser = measuring_parser(__doc__, "speed:core")
     parser.add_argument("--repeats", type=int, default=5)
-    parser.add_argument(
-        "--readme",
-        type=Path,
-        default=None,
-        help="also write what is printed between the speed:core markers of this README or the docs pages beside it",
-    )
     args = parser.parse_args()
     print_and_record(lambda: run(args), args.readme, "speed:core")
 

@@ -15,7 +15,6 @@ wall time).
 
 from __future__ import annotations
 
-import argparse
 import os
 import re
 import subprocess
@@ -23,7 +22,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-from ibvs_gym._io import git_commit, print_and_record
+from ibvs_gym._io import git_commit, measuring_parser, print_and_record
 
 ROOT = Path(__file__).resolve().parents[1]
 #: issue 23's targets, seconds
@@ -70,13 +69,7 @@ def run(full: bool = False) -> None:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument(
-        "--readme",
-        type=Path,
-        default=None,
-        help="also write what is printed between the speed:suite markers of this README or the docs pages beside it",
-    )
+    parser = measuring_parser(__doc__, "speed:suite")
     parser.add_argument("--full", action="store_true", help="also time the full suite (--parts all) after --quick")
     args = parser.parse_args()
     print_and_record(lambda: run(args.full), args.readme, "speed:suite")

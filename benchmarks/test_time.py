@@ -10,14 +10,13 @@ about six minutes; nothing else should run on the machine meanwhile, its time is
 
 from __future__ import annotations
 
-import argparse
 import os
 import re
 import subprocess
 import sys
 from pathlib import Path
 
-from ibvs_gym._io import print_and_record
+from ibvs_gym._io import measuring_parser, print_and_record
 
 ROOT = Path(__file__).resolve().parents[1]
 #: pytest's last line: "979 passed, 21 deselected in 366.12s (0:06:06)"
@@ -52,13 +51,7 @@ def run() -> None:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument(
-        "--readme",
-        type=Path,
-        default=None,
-        help="also write what is printed between the speed:tests markers of this README or the docs pages beside it",
-    )
+    parser = measuring_parser(__doc__, "speed:tests")
     args = parser.parse_args()
     print_and_record(run, args.readme, "speed:tests")
 

@@ -5,6 +5,7 @@ the code's git commit for provenance."""
 
 from __future__ import annotations
 
+import argparse
 import fcntl
 import functools
 import json
@@ -339,6 +340,19 @@ def write_measured(path: Path, name: str, printed: str) -> None:
     script = Path(sys.argv[0]).as_posix()
     head = f"`{script}` at commit {git_commit()}, {time.strftime('%Y-%m-%d')}, on {os.cpu_count()} cores:"
     replace_block(path, name, f"{head}\n\n```\n{printed.strip()}\n```")
+
+
+def measuring_parser(doc: str, name: str) -> argparse.ArgumentParser:
+    """A measuring script's argument parser: its docstring's first line, and ``--readme`` (the README whose
+    ``<!-- NAME -->`` block, or the docs page's beside it, gets what the script prints: ``print_and_record``)."""
+    parser = argparse.ArgumentParser(description=doc.split("\n")[0])
+    parser.add_argument(
+        "--readme",
+        type=Path,
+        default=None,
+        help=f"also write what is printed between the {name} markers of this README or the docs pages beside it",
+    )
+    return parser
 
 
 def print_and_record(run: Callable[[], None], readme: Path | None, name: str) -> None:
