@@ -77,7 +77,7 @@ def assumptions_part(
     # those tiers get the goal's episodes (the rule that chose the env part's separating tiers)
     open_tiers = [t for t in tiers if scores[(t, pick_baseline(t, tuned, scores))][0] < SEPARATES]
     count = {t: max(episodes, goal_episodes) if t in open_tiers else episodes for t in tiers}
-    records, _ = evaluate_rows(rows, learned, tiers, count, seed, runner or Runner())
+    records, _ = evaluate_rows(rows, learned, tiers, count, seed, runner or Runner(), desc="assumptions part")
     tables = aggregate(records, rows.labels, learned, tiers)
     goal, results = goal_check(tables.best, tables.outcomes, tuned, list(learned), tiers, scores, tuple(tiers))
     answer = []

@@ -118,6 +118,7 @@ def evaluate_rows(
     seed: int,
     runner: Runner,
     extra: Sequence[tuple[str, Callable[..., Any], tuple[Any, ...]]] = (),
+    desc: str = "env part",
 ) -> tuple[list[Episode], list[Any]]:
     """Every analytic row's and every learned seed's episodes (``count[tier]`` each, seeds
     ``EVAL_SEED_BASE + seed + i``: paired across policies), each row one job of ``runner``. A stateless
@@ -125,7 +126,8 @@ def evaluate_rows(
     actions; a stateful one (the tracking laws) keeps every row in its place. The learned policies (trained
     on ViSP's square) run on the tiers whose observation has that target's size only. ``extra``: more jobs
     (label, function, arguments) for the same workers, whose results come second, in order (the plots'
-    rollouts: run beside the rows, they are not left to this process after them)."""
+    rollouts: run beside the rows, they are not left to this process after them). ``desc``: the progress bar's
+    name."""
     jobs: list[tuple] = []
     labels: list[str] = []
     for (label, _), (policy, on) in rows.groups.items():
@@ -145,7 +147,7 @@ def evaluate_rows(
     for label, fn, fn_args in extra:
         jobs.append((fn, *fn_args))
         labels.append(label)
-    out = runner.map(call, jobs, "env part", labels)
+    out = runner.map(call, jobs, desc, labels)
     return [r for batch in out[:n_rows] for recs in batch for r in recs], out[n_rows:]
 
 
