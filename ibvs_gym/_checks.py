@@ -165,6 +165,11 @@ def check_rcond_damping(rcond: float, damping: float) -> None:
 # --------------------------------------------------------------------------------------------
 # Scalars, arrays and poses from user input: a TypeError or ValueError that names the parameter
 # --------------------------------------------------------------------------------------------
+#: The smallest twist limit an env or a policy accepts (m/s or rad/s): no robot's, and far above what makes
+#: the policies' division of a twist by its limits overflow.
+MIN_TWIST_LIMIT = 1e-6
+
+
 def as_float(
     value: object,
     name: str,

@@ -324,3 +324,25 @@ def test_finite_inputs_give_finite_results_or_an_error_naming_them(big):
         return sim.T_w_c
 
     assert _finite_or_clear(steps, r"^twist must be finite and within") == expect_m
+
+
+def test_a_subnormal_twist_limit_is_refused_by_name():
+    """hypothesis found max_linear=5e-324 accepted by IBVSPolicy, whose twist / limits then overflowed: a twist
+    limit below MIN_TWIST_LIMIT is refused by the policies and the envs, naming it; the bound itself works."""
+    import gymnasium as gym
+
+    from ibvs_gym._checks import MIN_TWIST_LIMIT
+    from ibvs_gym.envs import PointServoEnv
+    from ibvs_gym.policies import IBVSPolicy
+
+    env = PointServoEnv()
+    for name in ("max_linear", "max_angular"):
+        with pytest.raises(ValueError, match=rf"^{name} must be finite and in \[1e-06, 1000\]"):
+            IBVSPolicy(env.observation_space, env.action_space, **{"max_linear": 1.0, "max_angular": 1.0, name: 5e-324})
+        with pytest.raises(ValueError, match=rf"^{name} must be finite and in \[1e-06, 1000\]"):
+            PointServoEnv(**{name: 5e-324})
+    slow = gym.make("ibvs_gym/PointServo-v0", max_linear=MIN_TWIST_LIMIT, max_angular=MIN_TWIST_LIMIT)
+    policy = IBVSPolicy.from_env(slow, interaction="current", gain=1.0)
+    obs, _ = slow.reset(seed=0)
+    action = policy.predict(obs)[0]
+    assert np.isfinite(action).all() and np.abs(action).max() == pytest.approx(1.0)

@@ -21,7 +21,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ibvs_gym._checks import as_array, as_batch, as_float, as_int, as_pose, check_object_points, check_poses
+from ibvs_gym._checks import (
+    MIN_TWIST_LIMIT,
+    as_array,
+    as_batch,
+    as_float,
+    as_int,
+    as_pose,
+    check_object_points,
+    check_poses,
+)
 from ibvs_gym.camera import PinholeCamera
 from ibvs_gym.envs.layout import ObservationLayout
 from ibvs_gym.envs.scenarios import MOTION_DRAWS, Noise, Tier, get_tier
@@ -133,8 +142,9 @@ class TaskConfig:
         success_tolerance_px = as_float(
             success_tolerance_px, "success_tolerance_px", low=0.0, high=1e4, low_open=True, unit="px"
         )
-        max_linear = as_float(max_linear, "max_linear", low=0.0, high=1e3, low_open=True, unit="m/s")
-        max_angular = as_float(max_angular, "max_angular", low=0.0, high=1e3, low_open=True, unit="rad/s")
+        # at least MIN_TWIST_LIMIT: a policy divides its twist by the limits, which a subnormal one overflows
+        max_linear = as_float(max_linear, "max_linear", low=MIN_TWIST_LIMIT, high=1e3, unit="m/s")
+        max_angular = as_float(max_angular, "max_angular", low=MIN_TWIST_LIMIT, high=1e3, unit="rad/s")
         accel = {}
         for name, value, unit in (  # None: the tier's (itself None but on the tiers of a sluggish plant)
             ("max_linear_accel", t.max_linear_accel if max_linear_accel is None else max_linear_accel, "m/s^2"),

@@ -6,7 +6,7 @@ from typing import Any
 
 import numpy as np
 
-from ibvs_gym._checks import as_array, as_float
+from ibvs_gym._checks import MIN_TWIST_LIMIT, as_array, as_float
 from ibvs_gym.camera import MIN_DEPTH
 from ibvs_gym.envs.layout import ObservationLayout
 
@@ -66,8 +66,9 @@ class _AnalyticPolicy:
     def __init__(self, observation_space: Any, action_space: Any, max_linear: float, max_angular: float) -> None:
         if getattr(action_space, "shape", None) != (6,):
             raise ValueError(f"action_space must have shape (6,), got {getattr(action_space, 'shape', None)}")
-        max_linear = as_float(max_linear, "max_linear", low=0.0, high=1e3, low_open=True, unit="m/s")
-        max_angular = as_float(max_angular, "max_angular", low=0.0, high=1e3, low_open=True, unit="rad/s")
+        # at least MIN_TWIST_LIMIT: a policy divides its twist by the limits, which a subnormal one overflows
+        max_linear = as_float(max_linear, "max_linear", low=MIN_TWIST_LIMIT, high=1e3, unit="m/s")
+        max_angular = as_float(max_angular, "max_angular", low=MIN_TWIST_LIMIT, high=1e3, unit="rad/s")
         self.observation_space = observation_space
         self.action_space = action_space
         self.layout = ObservationLayout.from_space(observation_space)

@@ -6,7 +6,7 @@ from typing import Any
 
 import numpy as np
 
-from ibvs_gym._checks import as_array, as_float
+from ibvs_gym._checks import MIN_TWIST_LIMIT, as_array, as_float
 from ibvs_gym.controllers.gains import Gain
 from ibvs_gym.geometry import se3
 from ibvs_gym.policies.base import env_config, env_spaces
@@ -45,8 +45,9 @@ class _FeatureEnvPolicy:
             raise ValueError(f"interaction must be one of {sorted(INTERACTIONS)}, got {interaction!r}")
         self.observation_space, self.action_space, self.features = observation_space, action_space, features
         self.interaction, self.gain = interaction, check_gain(gain)
-        max_linear = as_float(max_linear, "max_linear", low=0.0, high=1e3, low_open=True, unit="m/s")
-        max_angular = as_float(max_angular, "max_angular", low=0.0, high=1e3, low_open=True, unit="rad/s")
+        # at least MIN_TWIST_LIMIT: a policy divides its twist by the limits, which a subnormal one overflows
+        max_linear = as_float(max_linear, "max_linear", low=MIN_TWIST_LIMIT, high=1e3, unit="m/s")
+        max_angular = as_float(max_angular, "max_angular", low=MIN_TWIST_LIMIT, high=1e3, unit="rad/s")
         self.limits = np.r_[np.full(3, max_linear), np.full(3, max_angular)]
 
     @classmethod
