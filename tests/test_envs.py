@@ -431,7 +431,7 @@ def test_disabled_autoreset_leaves_finished_rows_to_the_caller():
 @pytest.mark.parametrize("env_id", ["ibvs_gym/PointServo-v0", "ibvs_gym/ArmServo-v0"])
 def test_disabled_autoreset_holds_a_finished_sub_env_as_it_ended(env_id, monkeypatch):
     """DISABLED: a finished sub-env stepped on is held (the free camera's plant and the arm's): its
-    observation, info and true pose stay as they ended, its end flags come again with reward 0, and the
+    observation, info, true pose and actuator stay as they ended, its end flags come again with reward 0, and the
     others' episodes are what they are with the plant's holding switched off, bit for bit."""
     n, kw = 4, {"tier": "noisy", "max_episode_steps": 30}
 
@@ -445,11 +445,13 @@ def test_disabled_autoreset_holds_a_finished_sub_env_as_it_ended(env_id, monkeyp
         for _ in range(45):
             # IBVS on half the rows (they end early, on success) and random twists on the others
             action = np.where(np.arange(n)[:, None] < 2, policy.predict(obs)[0], rng.uniform(-1, 1, (n, 6)))
-            before = obs.copy(), venv.unwrapped.true_state().T_w_c.copy()
+            plant = venv.unwrapped.core.plant
+            before = obs.copy(), venv.unwrapped.true_state().T_w_c.copy(), plant.applied.copy()
             obs, reward, te, tr, info = venv.step(action.astype(np.float32))
             if holds and ended.any():
                 np.testing.assert_array_equal(obs[ended], before[0][ended])
                 np.testing.assert_array_equal(venv.unwrapped.true_state().T_w_c[ended], before[1][ended])
+                np.testing.assert_array_equal(plant.applied[ended], before[2][ended])  # the actuator held too
                 assert (reward[ended] == 0).all() and (te | tr)[ended].all()
                 assert (info["step"][ended] == last_info["step"][ended]).all()
                 np.testing.assert_array_equal(info["pixel_error"][ended], last_info["pixel_error"][ended])

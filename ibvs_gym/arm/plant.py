@@ -92,6 +92,7 @@ class ArmPlant:
             raise ValueError(f"features must be 'projected' or 'rendered', got {features!r}")
         b = int(batch)
         self._all = np.arange(b)
+        self._no_hold = np.zeros(b, dtype=np.bool_)
         self.scene = scene
         self.model = m = scene.model
         self.mode = mode
@@ -238,10 +239,16 @@ class ArmPlant:
         self.applied[rows] = 0.0
         self.failure[rows] = 0
 
-    def _actuate(self, action: np.ndarray) -> np.ndarray:
-        """The kinematic plant's actuator (clip, latency, acceleration limits): the twist (B, 6)."""
+    def _actuate(self, action: np.ndarray, hold: np.ndarray | None = None) -> np.ndarray:
+        """The kinematic plant's actuator (clip, latency, acceleration limits), the rows in ``hold`` left as
+        they are: the twist (B, 6)."""
         actuate(
-            np.ascontiguousarray(action, dtype=np.float64), self.queue, self.accel_step, self.prev_action, self.applied
+            np.ascontiguousarray(action, dtype=np.float64),
+            self.queue,
+            self.accel_step,
+            self.prev_action,
+            self.applied,
+            self._no_hold if hold is None else np.ascontiguousarray(hold, dtype=np.bool_),
         )
         return self.applied * self.limits
 
@@ -268,8 +275,9 @@ class ArmPlant:
         (every row has its own MjData)."""
         if not np.isfinite(action).all():
             return False
-        twist = self._actuate(action)
-        live = self._all if hold is None else np.flatnonzero(~np.asarray(hold, dtype=bool))
+        hold = self._no_hold if hold is None else np.asarray(hold, dtype=bool)
+        twist = self._actuate(action, hold)
+        live = self._all if hold is self._no_hold else np.flatnonzero(~hold)
         if self.mode == "physics" and self._mink is None:
             self._advance_physics(twist, live)
             self.step_count[live] += 1

@@ -47,8 +47,15 @@ def actuate_row(
 
 @njit
 def actuate(
-    action: np.ndarray, queue: np.ndarray, accel_step: np.ndarray, prev_action: np.ndarray, applied: np.ndarray
+    action: np.ndarray,
+    queue: np.ndarray,
+    accel_step: np.ndarray,
+    prev_action: np.ndarray,
+    applied: np.ndarray,
+    hold: np.ndarray,
 ) -> None:
-    """``actuate_row`` of every row: the actuator alone, for a plant that moves otherwise (the MuJoCo arm)."""
+    """``actuate_row`` of every row but those held (``hold`` (B,) bool: left as they are): the actuator
+    alone, for a plant that moves otherwise (the MuJoCo arm)."""
     for b in range(action.shape[0]):
-        actuate_row(b, action, queue, accel_step, prev_action, applied)
+        if not hold[b]:
+            actuate_row(b, action, queue, accel_step, prev_action, applied)
