@@ -366,18 +366,13 @@ class ServoCore:
                 raise ValueError(f"action must have shape ({self.B}, 6) or (6,), got {np.shape(action)}")
         if not a.flags.c_contiguous:
             a = np.ascontiguousarray(a)
-        if hold is None:
-            if not self.plant.advance(a):
-                raise ValueError("action must be finite")
-            self._observe(self._all_rows)
-        else:
-            if not getattr(self.plant, "holds", False):
-                raise ValueError(f"hold: {type(self.plant).__name__} cannot hold rows")
-            if not self.plant.advance(a, hold):
-                raise ValueError("action must be finite")
-            rows = self._all_rows[~hold]
-            if rows.size:
-                self._observe(rows)
+        if hold is not None and not getattr(self.plant, "holds", False):
+            raise ValueError(f"hold: {type(self.plant).__name__} cannot hold rows")
+        if not (self.plant.advance(a) if hold is None else self.plant.advance(a, hold)):
+            raise ValueError("action must be finite")
+        rows = self._all_rows if hold is None else self._all_rows[~hold]
+        if rows.size:
+            self._observe(rows)
         self.task.score(self.plant.prev_action)
 
     def T_c_o(self) -> np.ndarray:

@@ -125,7 +125,7 @@ def load_run_policy(run: Path) -> Any:
         ValueError: the checkpoint does not fit its description.
     """
     from ibvs_gym.rl.checkpoint import latest, read_checkpoint
-    from ibvs_gym.rl.policy_io import check_description, policy_from_tensors
+    from ibvs_gym.rl.policy_io import policy_from_tensors
     from ibvs_gym.rl.train import load_run_config
 
     run = Path(run)
@@ -135,9 +135,9 @@ def load_run_policy(run: Path) -> Any:
     found = latest(run / "checkpoints")
     if found is None:
         raise FileNotFoundError(f"name_or_path: {run / 'checkpoints'} holds no complete checkpoint")
-    tensors, state = read_checkpoint(*found)
+    tensors, state = read_checkpoint(*found)  # its description checked there
     net = {k.removeprefix("policy."): v for k, v in tensors.items() if k.startswith("policy.")}
-    policy = policy_from_tensors(check_description(state["policy"]), net, found[0])
+    policy = policy_from_tensors(state["policy"], net, found[0])
     entry = {
         "residual": cfg.residual,
         "residual_scale": cfg.residual_scale,
