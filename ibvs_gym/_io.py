@@ -309,10 +309,11 @@ def generated_pages(readme: Path) -> list[Path]:
     return [readme, *sorted((readme.parent / "docs").glob("**/*.md"))]
 
 
-def replace_block(path: Path, name: str, body: str) -> None:
+def replace_block(path: Path, name: str, body: str | Callable[[Path], str]) -> None:
     """Replace the text between ``<!-- NAME -->`` and ``<!-- /NAME -->`` with ``body`` (atomically) in every
     file of ``generated_pages(path)`` that holds those markers: the README's and the docs pages' generated
-    blocks (``benchmark:env``, ``speed:core``, ...), one block possibly in several pages.
+    blocks (``benchmark:env``, ``speed:core``, ...), one block possibly in several pages. ``body`` may be a
+    function of the page (a block whose links are relative to it).
 
     Raises:
         ValueError: naming the files when none has such markers.
@@ -324,7 +325,8 @@ def replace_block(path: Path, name: str, body: str) -> None:
         if begin not in text or end not in text:
             continue
         head, rest = text.split(begin, 1)
-        write_text(page, f"{head}{begin}\n{body.strip()}\n{end}{rest.split(end, 1)[1]}")
+        block = body(page) if callable(body) else body
+        write_text(page, f"{head}{begin}\n{block.strip()}\n{end}{rest.split(end, 1)[1]}")
         found = True
     if not found:
         raise ValueError(f"neither {path} nor the docs pages beside it have {begin} ... {end} markers")

@@ -25,19 +25,52 @@ PLOT_LOCK = threading.RLock()
 _COLOURS: dict[str, int] = {}
 #: matplotlib's tab20, Dark2, Set1 and Set2: 45 colours, for the registry's laws and the learned algorithms
 PALETTE = ("tab20", "Dark2", "Set1", "Set2")
-_TUNED = re.compile(r" \(tuned( on [^)]*)?\)$")
+#: Colours alone do not keep 45 policies apart (tab20's blue and Set1's are alike): each policy also has a
+#: marker (the next of MARKERS, with its colour) and the learned ones a dashed line (``colour_order``'s
+#: ``learned``), so that two policies of like colour still differ in a plot.
+MARKERS = "osD^vPX"
+_DASHED: set[str] = set()
+#: what a policy's label may carry that is not the policy: its tuning note, its training seed
+_NOTES = re.compile(r"( \(tuned( on [^)]*)?\)| seed \d+)$")
 
 
 def _colour_key(name: str) -> str:
-    """A policy's name without its tuning note: "IBVS mean (tuned on noisy)" is "IBVS mean" in every plot."""
-    return _TUNED.sub("", name)
+    """A policy's name without its tuning note or seed: "IBVS mean (tuned on noisy)" is "IBVS mean", "PPO
+    seed 0" is "PPO", in every plot."""
+    while (bare := _NOTES.sub("", name)) != name:
+        name = bare
+    return name
 
 
-def colour_order(names: Sequence[str]) -> None:
-    """Give ``names`` their colours now, in this order (those already given keep theirs)."""
+def colour_order(names: Sequence[str], learned: Sequence[str] = ()) -> None:
+    """Give ``names`` their colours now, in this order (those already given keep theirs); ``learned``: the
+    names among them drawn with dashed lines (the learned policies)."""
     with PLOT_LOCK:
-        for name in names:
+        for name in [*names, *learned]:
             _COLOURS.setdefault(_colour_key(name), len(_COLOURS))
+        _DASHED.update(_colour_key(n) for n in learned)
+
+
+def style(name: str) -> dict[str, Any]:
+    """The line of policy ``name`` in every plot: its ``colour``, its marker and its line style (dashed for
+    a learned policy), as matplotlib's keyword arguments."""
+    with PLOT_LOCK:
+        key = _colour_key(name)
+        k = _COLOURS.setdefault(key, len(_COLOURS))
+        dashed = key in _DASHED
+    return {"color": colour(name), "marker": MARKERS[k % len(MARKERS)], "linestyle": "--" if dashed else "-"}
+
+
+def _dodge(i: int, n: int, spacing: float) -> float:
+    """The sideways shift of the ``i``-th of ``n`` lines on an axis whose points are ``spacing`` apart: the
+    lines spread over a third of it, so that equal values (every policy at 100 %) stay visible one by one."""
+    return 0.0 if n < 2 else (i - (n - 1) / 2) * spacing / (3 * (n - 1))
+
+
+def _solved_until(curves: Sequence[np.ndarray]) -> int:
+    """The last step at which any of the time-to-success ``curves`` still rises (0 when none does)."""
+    last = [int(np.flatnonzero(np.diff(np.asarray(c)) != 0)[-1]) + 1 for c in curves if np.any(np.diff(c) != 0)]
+    return max(last, default=0)
 
 
 def colour(name: str) -> Any:
@@ -81,16 +114,19 @@ def _save(fig: Any, path: Path) -> None:
 
 
 @_one_at_a_time
-def success_vs_rotation(records: list[Episode], policies: list[str], path: Path, bin_deg: float = 15.0) -> None:
+def success_vs_rotation(
+    records: list[Episode], policies: list[str], path: Path, bin_deg: float = 15.0, tiers: str = ""
+) -> None:
     """Success rate and median final pixel error against the initial rotation about the optical axis
-    (bins of ``bin_deg``), one line per policy: the rotation axis of the robustness curves."""
+    (bins of ``bin_deg``), one line per policy: the rotation axis of the robustness curves. ``tiers``: the
+    tiers the records come from, in the title. The success points are shifted sideways a little per policy
+    (``_dodge``): policies at the same success stay visible."""
     plt = _plt()
     edges = np.arange(0.0, 180.0 + bin_deg, bin_deg)
     fig, (ax, ax2) = plt.subplots(1, 2, figsize=(11, 4))
-    for name in policies:
+    drawn = [name for name in policies if any(r.policy == name for r in records)]
+    for i, name in enumerate(drawn):
         rs = [r for r in records if r.policy == name]
-        if not rs:
-            continue
         rot = np.array([r.initial_rotation_deg for r in rs])
         ok = np.array([r.success for r in rs])
         err = np.array([r.final_pixel_error for r in rs])
@@ -99,14 +135,16 @@ def success_vs_rotation(records: list[Episode], policies: list[str], path: Path,
         bins = [err[(idx == k) & np.isfinite(err)] for k in range(len(edges) - 1)]
         med = [np.median(e) if e.size else np.nan for e in bins]
         centres = 0.5 * (edges[1:] + edges[:-1])
-        ax.plot(centres, 100 * np.array(rate), marker="o", label=name, color=colour(name))
-        ax2.semilogy(centres, med, marker="o", label=name, color=colour(name))
+        ax.plot(centres + _dodge(i, len(drawn), bin_deg), 100 * np.array(rate), label=name, **style(name))
+        ax2.semilogy(centres, med, label=name, **style(name))
     for a in (ax, ax2):
         a.set_xlabel("initial rotation about the optical axis (deg)")
         a.grid(alpha=0.3, which="both")
     ax.set_ylabel("success (%)")
     ax.set_ylim(-2, 102)
     ax2.set_ylabel("final pixel error, median (px)")
+    if tiers:
+        fig.suptitle(f"tiers {tiers}", fontsize=9)
     ax.legend(fontsize=8)
     _save(fig, path)
 
@@ -142,7 +180,7 @@ def error_curves(curves: dict[str, list[np.ndarray]], path: Path) -> None:
         med = np.nanmedian(padded, axis=0)
         lo, hi = np.nanpercentile(padded, 25, axis=0), np.nanpercentile(padded, 75, axis=0)
         steps = np.arange(n)
-        ax.semilogy(steps, med, label=name, color=colour(name))
+        ax.semilogy(steps, med, label=name, color=colour(name), linestyle=style(name)["linestyle"])
         ax.fill_between(steps, lo, hi, alpha=0.2, color=colour(name))
     ax.set_xlabel("step (dt = 0.04 s)")
     ax.set_ylabel("mean pixel error (px)")
@@ -153,12 +191,22 @@ def error_curves(curves: dict[str, list[np.ndarray]], path: Path) -> None:
 
 @_one_at_a_time
 def time_to_success_curves(curves: dict[str, np.ndarray], tier: str, path: Path) -> None:
-    """The fraction of episodes solved by step t, one line per policy (failures never count)."""
+    """The fraction of episodes solved by step t, one line per policy (failures never count); the steps
+    shown end a little after the last episode solved (each curve is flat from there to the step limit,
+    which the axis label gives), all of them when none is."""
     plt = _plt()
     fig, ax = plt.subplots(figsize=(7, 4))
-    for name, curve in curves.items():
-        ax.step(np.arange(len(curve)), 100 * np.asarray(curve), where="post", label=name, color=colour(name))
-    ax.set_xlabel("step (dt = 0.04 s)")
+    for i, (name, curve) in enumerate(curves.items()):
+        line = {k: v for k, v in style(name).items() if k != "marker"}
+        # the first lines widest: a curve that coincides with a later one shows around it
+        width = 1.2 + 2.0 * (len(curves) - 1 - i) / max(1, len(curves) - 1)
+        ax.step(np.arange(len(curve)), 100 * np.asarray(curve), where="post", label=name, lw=width, **line)
+    limit = max((len(c) - 1 for c in curves.values()), default=0)
+    end = _solved_until(list(curves.values()))
+    right = limit if end == 0 else min(limit, max(10, int(1.15 * end) + 1))
+    ax.set_xlim(0, right)
+    flat = f"; every curve flat from here to the {limit}-step limit" if right < limit else ""
+    ax.set_xlabel(f"step (dt = 0.04 s{flat})")
     ax.set_ylabel("episodes solved (%)")
     ax.set_title(f"time to success, {tier}", fontsize=9)
     ax.set_ylim(-2, 102)
@@ -174,7 +222,8 @@ def camera_paths(trajs: dict[str, Trajectory], path: Path) -> None:
     fig = plt.figure(figsize=(6, 5))
     ax = fig.add_subplot(projection="3d")
     for name, t in trajs.items():
-        ax.plot(t.camera[:, 0], t.camera[:, 1], t.camera[:, 2], label=f"{name} ({t.outcome})", color=colour(name))
+        line = {k: v for k, v in style(name).items() if k != "marker"}
+        ax.plot(t.camera[:, 0], t.camera[:, 1], t.camera[:, 2], label=f"{name} ({t.outcome})", **line)
     ax.scatter([0], [0], [0], color="k", s=10)
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
@@ -220,9 +269,11 @@ def robustness_curves(
     plt = _plt()
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 3.8))
     x = np.asarray(levels, dtype=float)
-    for name, (success, error) in curves.items():
-        a1.plot(x, 100 * np.asarray(success), marker="o", label=name, color=colour(name))
-        a2.semilogy(x, np.asarray(error), marker="o", label=name, color=colour(name))
+    spacing = float(np.min(np.diff(np.sort(x)))) if x.size > 1 else 1.0
+    for i, (name, (success, error)) in enumerate(curves.items()):
+        # the success points shifted sideways a little per policy: policies at the same success stay visible
+        a1.plot(x + _dodge(i, len(curves), spacing), 100 * np.asarray(success), label=name, **style(name))
+        a2.semilogy(x, np.asarray(error), label=name, **style(name))
     a1.set_ylabel("success (%)")
     a1.set_ylim(-2, 102)
     a2.set_ylabel("final pixel error, median (px)")

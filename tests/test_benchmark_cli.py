@@ -10,6 +10,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from ibvs_gym.benchmark import arm, cli, features, point_env
@@ -581,3 +582,202 @@ def test_the_assumptions_part_gets_the_separating_tiers_learners_zero_shot(tmp_p
     monkeypatch.setattr(cli, "trained_tiers", lambda folder: tiers if folder is not None else {})
     assert cli.main(["--parts", "assumptions", "--out", str(tmp_path / "results")]) == 0
     assert sorted(got) == ["B", "C"]
+
+
+def test_readme_runs_copy_their_plots_into_the_docs_and_list_them_relative_to_each_page(tmp_path):
+    """cli.update_plots: the plots of the parts that ran replace their docs folder whole (a plot the run no
+    longer draws goes), each plot block lists its own files linked from its page (a page in a subfolder
+    too), and a part that did not run keeps its plots and its block."""
+    repo, out = tmp_path / "repo", tmp_path / "results"
+    (repo / "docs" / "sub").mkdir(parents=True)
+    readme = repo / "README.md"
+    readme.write_text("# readme\n")
+    block = "<!-- benchmark:plots:{0} -->\nold\n<!-- /benchmark:plots:{0} -->\n"
+    (repo / "docs" / "a.md").write_text("# a\n\n" + block.format("env") + block.format("robustness"))
+    (repo / "docs" / "sub" / "b.md").write_text("# b\n\n" + block.format("learning"))
+    for part, names in {"env": ["success_vs_rotation", "learning_curve"], "robustness": ["pixel_noise"]}.items():
+        (out / part / "plots").mkdir(parents=True)
+        for n in names:
+            (out / part / "plots" / f"{n}.png").write_bytes(f"png {part} {n}".encode())
+    stale = repo / "docs" / "plots" / "env" / "camera_paths_nominal.png"
+    stale.parent.mkdir(parents=True)
+    stale.write_bytes(b"an earlier run's")
+    kept = repo / "docs" / "plots" / "robustness" / "depth_bias.png"
+    kept.parent.mkdir(parents=True)
+    kept.write_bytes(b"kept")
+
+    cli.update_plots(readme, out, ["env"])
+    docs = repo / "docs" / "plots"
+    assert sorted(p.name for p in (docs / "env").iterdir()) == ["learning_curve.png", "success_vs_rotation.png"]
+    assert (docs / "env" / "learning_curve.png").read_bytes() == b"png env learning_curve"
+    a, b = (repo / "docs" / "a.md").read_text(), (repo / "docs" / "sub" / "b.md").read_text()
+    assert "![success vs rotation](plots/env/success_vs_rotation.png)\n<!-- /benchmark:plots:env -->" in a
+    assert "learning_curve" not in a and "<!-- benchmark:plots:robustness -->\nold\n" in a  # not run: kept
+    assert "<!-- benchmark:plots:learning -->\n![learning curve](../plots/env/learning_curve.png)\n<!--" in b
+    assert kept.read_bytes() == b"kept" and not list(docs.glob(".*"))  # no staging folder left
+    cli.update_plots(readme, out, ["robustness"])
+    assert [p.name for p in (docs / "robustness").iterdir()] == ["pixel_noise.png"]
+    assert "![pixel noise](plots/robustness/pixel_noise.png)" in (repo / "docs" / "a.md").read_text()
+
+
+def _shipped(name):
+    return str(ROOT / "checkpoints" / "PointServo-v0" / f"{name}.safetensors")
+
+
+def test_your_policy_joins_the_learned_ones_of_every_part_that_evaluates_them(tmp_path, monkeypatch):
+    """--policy NAME=PATH: the policy ``ibvs_gym.load_policy`` gives for PATH, as a learned algorithm of one
+    seed beside the shipped ones in the env, robustness and assumptions parts (zero-shot there, whatever
+    it trained on); with --no-learned, beside the analytic policies alone."""
+    import numpy as np
+
+    import ibvs_gym
+
+    got = {}
+
+    def spy(part):
+        def run(*args, **kwargs):
+            got[part] = args[3]
+            return ("# x\n", []) if part == "env" else ("# x\n", "# s\n") if part == "assumptions" else "# x\n"
+
+        return run
+
+    for part in ("env", "robustness", "assumptions"):
+        monkeypatch.setattr(cli, f"{part}_part", spy(part))
+    monkeypatch.setattr(cli, "summary_report", lambda *a: "# brief\n")
+    monkeypatch.setattr(cli, "learning_part", lambda *a, **k: "# learning\n")
+    out = tmp_path / "results"
+    argv = ["--parts", "env,robustness,assumptions", "--workers", "1", "--out", str(out)]
+    assert cli.main([*argv, "--policy", f"mine={_shipped('ppo_seed3')}"]) == 0
+    obs = np.random.default_rng(0).normal(size=(5, 34)).astype(np.float32)
+    expected = ibvs_gym.load_policy(_shipped("ppo_seed3")).predict(obs, deterministic=True)[0]
+    for part in ("env", "robustness", "assumptions"):
+        assert "mine" in got[part] and len(got[part]["mine"]) == 1, part
+        np.testing.assert_array_equal(got[part]["mine"][0][1].predict(obs, deterministic=True)[0], expected)
+    assert "PPO" in got["env"]  # beside the shipped ones
+    got.clear()
+    assert cli.main([*argv, "--no-learned", "--policy", _shipped("ppo_seed3")]) == 0
+    assert list(got["env"]) == ["ppo_seed3"]  # the file's name when no NAME is given
+
+
+@pytest.mark.parametrize(
+    ("spec", "message"),
+    [
+        ("PPO={}", "--policy: the name 'PPO' is taken"),
+        ("IBVS mean={}", "--policy: the name 'IBVS mean' is taken"),
+        ("={}", "is not \\[NAME=\\]PATH"),
+        ("x=nowhere/ppo.safetensors", "nowhere/ppo.safetensors"),
+        (f"arm={ROOT / 'checkpoints' / 'ArmServo-v0' / 'ppo_seed0.safetensors'}", "trained on ibvs_gym/ArmServo-v0"),
+    ],
+)
+def test_a_policy_the_benchmark_cannot_evaluate_is_refused_naming_it(tmp_path, capsys, spec, message):
+    with pytest.raises(SystemExit):
+        cli.main(["--parts", "env", "--out", str(tmp_path / "r"), "--policy", spec.format(_shipped("ppo_seed0"))])
+    assert re.search(message, capsys.readouterr().err)
+    assert not (tmp_path / "r").exists()  # refused before anything ran
+
+
+def test_a_checkpoints_folder_without_a_manifest_is_refused_naming_it(tmp_path, capsys):
+    with pytest.raises(SystemExit):
+        cli.main(["--parts", "env", "--out", str(tmp_path / "r"), "--checkpoints", str(tmp_path)])
+    assert f"--checkpoints: {tmp_path} has no manifest.json" in capsys.readouterr().err
+
+
+def test_your_policy_runs_the_benchmarks_own_episodes(tmp_path):
+    """Its rows of env/episodes.csv are the episodes ``evaluation.evaluate`` runs on the benchmark's test
+    seeds (1 000 000 + i) for the policy loaded from the path: the same starts as every baseline's."""
+    from ibvs_gym import load_policy
+    from ibvs_gym.evaluation import evaluate
+
+    out = tmp_path / "results"
+    argv = ["--parts", "env", "--tiers", "nominal", "--episodes", "4", "--goal-episodes", "4", "--workers", "1"]
+    assert cli.main([*argv, "--no-learned", "--out", str(out), "--policy", f"mine={_shipped('ppo_seed1')}"]) == 0
+    import csv
+
+    records = list(csv.DictReader((out / "env" / "episodes.csv").read_text().splitlines()))
+    rows = [r for r in records if r["policy"] == "mine seed 0"]
+    mine = evaluate(load_policy(_shipped("ppo_seed1")), "x", "nominal", 4, 1_000_000)
+    assert [(int(r["seed"]), int(r["steps"]), r["outcome"]) for r in rows] == [
+        (1_000_000 + i, e.steps, e.outcome) for i, e in enumerate(mine)
+    ]
+    # the network's float32 sums differ in the last bits with the batch's size (the benchmark's batch holds more)
+    assert [float(r["final_pixel_error"]) for r in rows] == pytest.approx([e.final_pixel_error for e in mine], rel=1e-4)
+    baseline = [r for r in records if r["policy"] == "IBVS mean (tuned)"]
+    assert [r["seed"] for r in baseline] == [r["seed"] for r in rows]
+
+
+def test_a_policy_keeps_its_line_whatever_its_label_says_and_learned_lines_are_dashed():
+    """report.style: "PPO seed 0" (the robustness curves) and "PPO" (the env part's pooled seeds) are one
+    line; a learned policy's is dashed, an analytic one's solid; IBVS current and PPO, of like blues
+    (tab20's and Set1's), differ in their markers."""
+    from ibvs_gym import report
+
+    report.colour_order(cli.policy_names(), learned=cli.learned_names())
+    assert report.style("PPO seed 0") == report.style("PPO") and report.style("PPO")["linestyle"] == "--"
+    assert report.style("IBVS current (tuned on noisy)") == report.style("IBVS current")
+    assert report.style("IBVS current")["linestyle"] == "-"
+    assert report.style("IBVS current")["marker"] != report.style("PPO")["marker"]
+    assert report.style("Residual PPO seed 12")["color"] == report.colour("Residual PPO")
+
+
+def _drawn(monkeypatch, method):
+    """Every call of matplotlib's Axes.``method`` while a plot draws: (x, y, kwargs)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.axes
+
+    calls = []
+    original = getattr(matplotlib.axes.Axes, method)
+
+    def spy(self, x, y, *args, **kwargs):
+        calls.append((np.asarray(x, dtype=float), np.asarray(y, dtype=float), kwargs))
+        return original(self, x, y, *args, **kwargs)
+
+    monkeypatch.setattr(matplotlib.axes.Axes, method, spy)
+    return calls
+
+
+def test_policies_at_the_same_success_stay_visible_side_by_side(tmp_path, monkeypatch):
+    """success_vs_rotation: three policies that all solve every episode are drawn shifted sideways from
+    the bin centres, by a third of a bin at most between the outermost, in the order they come."""
+    from ibvs_gym import report
+    from ibvs_gym.evaluation import Episode
+
+    fields = {f: 0.0 for f in Episode.__dataclass_fields__}
+    solved = {"tier": "nominal", "success": True, "final_pixel_error": 1.0, "outcome": "success", "steps": 10}
+    records = [
+        Episode(**{**fields, **solved, "policy": p, "initial_rotation_deg": rot})
+        for p in ("a", "b", "c")
+        for rot in (5.0, 20.0)
+    ]
+    calls = _drawn(monkeypatch, "plot")
+    report.success_vs_rotation(records, ["a", "b", "c"], tmp_path / "r.png", bin_deg=15.0, tiers="nominal")
+    xs = [x for x, y, _ in calls if np.nanmax(y) == 100.0]
+    assert len(xs) == 3
+    centres = np.arange(7.5, 180.0, 15.0)
+    np.testing.assert_allclose(xs[0] - centres, -2.5) and np.testing.assert_allclose(xs[1], centres)
+    np.testing.assert_allclose(xs[2] - centres, 2.5)
+
+
+def test_time_to_success_shows_the_steps_where_episodes_are_solved(tmp_path, monkeypatch):
+    """The axis ends a little after the last episode solved (15 % on, at least 10 steps), and spans the
+    whole episode when none is."""
+    import matplotlib.pyplot as plt
+
+    from ibvs_gym import report
+
+    limits = []
+    monkeypatch.setattr(report, "_save", lambda fig, path: (limits.append(fig.axes[0].get_xlim()), plt.close(fig)))
+    solved = np.r_[np.zeros(20), np.linspace(0.1, 1.0, 21), np.ones(210)]  # the last rise at step 40
+    report.time_to_success_curves({"a": solved, "b": np.zeros(251)}, "nominal", tmp_path / "t.png")
+    report.time_to_success_curves({"a": np.zeros(251)}, "nominal", tmp_path / "u.png")
+    assert limits == [(0.0, 47.0), (0.0, 250.0)]
+
+
+def test_the_rotation_plot_takes_the_noisy_tier_when_its_noise_free_one_did_not_run():
+    assert point_env.rotation_tiers(["nominal", "large_rotation_noisy", "flip_noisy"]) == [
+        "nominal",
+        "large_rotation_noisy",
+    ]
+    assert point_env.rotation_tiers(list(point_env.TIERS)) == ["nominal", "large_rotation"]
+    assert point_env.rotation_tiers(["flip_noisy"]) == []

@@ -117,7 +117,7 @@ def test_the_site_builds_with_warnings_as_errors(tmp_path):
     assert "goal met by" in home  # the README's result in brief, included
 
 
-GENERATED = re.compile(r"<!-- (benchmark|speed):(\w+) -->\n(.*?)<!-- /\1:\2 -->", re.S)
+GENERATED = re.compile(r"<!-- (benchmark|speed):([\w:]+) -->\n(.*?)<!-- /\1:\2 -->", re.S)
 
 
 def _blocks():
@@ -180,6 +180,31 @@ def test_the_prose_holds_no_hand_written_result(name):
     )
     verdicts = re.findall(r"\*\*(?:met|not met)\*\*|meets the goal|\bbeats\b|outperforms", prose)
     assert not verdicts, verdicts
+
+
+def test_every_plot_block_is_on_a_page_and_shows_the_plots_the_docs_keep():
+    """``make readme-tables`` copies the plots into docs/plots/ and lists them in the pages' plot blocks
+    (``cli.update_plots``): each block of ``cli.PLOT_BLOCKS`` is on a page, shows images only, and every
+    image it links is there (the site build fails on a missing one too)."""
+    from ibvs_gym.benchmark.cli import PLOT_BLOCKS
+
+    for name, (part, wanted) in PLOT_BLOCKS.items():
+        pages = [p for p, text in TEXTS.items() if f"<!-- benchmark:plots:{name} -->" in text]
+        assert pages, f"no docs page shows benchmark:plots:{name}"
+        for page in pages:
+            body = _blocks_of(TEXTS[page])[f"benchmark:plots:{name}"]
+            lines = [line for line in body.splitlines() if line.strip()]
+            links = [m[1] for line in lines if (m := re.fullmatch(r"!\[[^]]*\]\(([^)]+)\)", line))]
+            assert links and len(links) == len(lines), body  # images, nothing else
+            for link in links:
+                assert (ROOT / page).parent.joinpath(link).resolve().is_file(), f"{page}: {link}"
+                assert Path(link).parent.name == part and wanted(Path(link).name), link
+            kept = sorted(f.name for f in (ROOT / "docs" / "plots" / part).glob("*.png") if wanted(f.name))
+            assert sorted(Path(x).name for x in links) == kept, page
+
+
+def _blocks_of(text):
+    return {f"{kind}:{name}": body for kind, name, body in GENERATED.findall(text)}
 
 
 def test_every_generated_block_is_filled_and_names_its_commit():

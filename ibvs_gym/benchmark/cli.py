@@ -6,8 +6,11 @@ import argparse
 import contextlib
 import json
 import os
+import shutil
 import sys
+import tempfile
 import time
+from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
@@ -15,9 +18,11 @@ from typing import Any
 from ibvs_gym._io import (
     TOP,
     ResultsFolderError,
+    default_mode,
     git_commit,
     read_results_manifest,
     replace_block,
+    replace_folder,
     results_folder,
     write_text,
 )
@@ -48,6 +53,53 @@ def update_readme(path: Path, reports: dict[str, str]) -> None:
             raise SystemExit(f"--readme: {exc}") from None
 
 
+#: The docs pages' plot blocks (``<!-- benchmark:plots:NAME -->``): NAME -> the part whose ``plots/``
+#: folder they show and which of its files. The learning curves (drawn by the env part) go to the
+#: training page, the env part's other plots to the benchmark page.
+PLOT_BLOCKS: dict[str, tuple[str, Callable[[str], bool]]] = {
+    "env": ("env", lambda f: not f.startswith("learning_curve")),
+    "learning": ("env", lambda f: f.startswith("learning_curve")),
+    "robustness": ("robustness", lambda f: True),
+    "assumptions": ("assumptions", lambda f: True),
+}
+#: Where the docs keep the plots of the last ``--readme`` run, one folder per part (beside the pages).
+DOCS_PLOTS = Path("docs") / "plots"
+
+
+def update_plots(readme: Path, out: Path, parts: list[str]) -> None:
+    """Copy the plots of the ``parts`` that ran from the results folder ``out`` into the docs
+    (``DOCS_PLOTS`` beside ``readme``: each part's folder replaced whole, so that a plot the run no longer
+    draws goes too) and list them in the pages' plot blocks (``PLOT_BLOCKS``), each linked relative to its
+    page. A page without the block is left alone; a block whose part did not run keeps its plots."""
+    docs = Path(readme).parent / DOCS_PLOTS
+    for part in sorted({part for part, _ in PLOT_BLOCKS.values()} & set(parts)):
+        found = sorted((out / part / "plots").glob("*.png"))
+        if not found:
+            continue
+        docs.mkdir(parents=True, exist_ok=True)
+        stage = Path(tempfile.mkdtemp(dir=docs, prefix=f".{part}.partial-"))
+        try:
+            for f in found:
+                shutil.copyfile(f, stage / f.name)
+            os.chmod(stage, default_mode(directory=True))
+            replace_folder(stage, docs / part)
+        except BaseException:
+            shutil.rmtree(stage, ignore_errors=True)
+            raise
+    for name, (part, wanted) in PLOT_BLOCKS.items():
+        if part not in parts:
+            continue
+        files = sorted(f.name for f in (docs / part).glob("*.png") if wanted(f.name)) if (docs / part).is_dir() else []
+
+        def body(page: Path, part: str = part, files: list[str] = files) -> str:
+            where = Path(os.path.relpath(docs / part, page.parent)).as_posix()
+            shown = [f"![{f.removesuffix('.png').replace('_', ' ')}]({where}/{f})" for f in files]
+            return "\n\n".join(shown) or f"(no plots: the {part} part drew none)"
+
+        with contextlib.suppress(ValueError):  # no page shows this block
+            replace_block(readme, f"benchmark:plots:{name}", body)
+
+
 #: The line a --quick run puts under the heading of every report and summary it writes.
 QUICK_NOTE = (
     "> **A `--quick` smoke run** (fewer episodes and tiers, one seed per learned algorithm): it checks that "
@@ -60,11 +112,45 @@ def policy_names() -> list[str]:
     reference, the shipped learned algorithms (their plots' colours, ``report.colour_order``)."""
     from ibvs_gym.baselines import BASELINES
 
+    return [*BASELINES, "zero action", *learned_names()]
+
+
+def learned_names() -> list[str]:
+    """The shipped learned algorithms' names (drawn dashed in the plots), none without the rl extra."""
     try:
         from ibvs_gym.rl.shipped import ALGOS
     except ModuleNotFoundError:  # pragma: no cover - the rl extra is needed for the learned parts only
-        ALGOS = {}
-    return [*BASELINES, "zero action", *ALGOS.values()]
+        return []
+    return list(ALGOS.values())
+
+
+def own_policies(specs: list[str], taken: set[str]) -> dict[str, list[tuple[int, Any]]]:
+    """``--policy [NAME=]PATH`` each: your trained policy (a training run's folder or a ``.safetensors``
+    checkpoint, ``ibvs_gym.load_policy``) as a learned algorithm of one seed, called NAME (default: the
+    folder's or file's name), for the parts that evaluate PointServo-v0's learned policies.
+
+    Raises:
+        ValueError: naming --policy: a name already taken (``taken``: the baselines' and shipped
+            algorithms'), twice given, or a policy trained on another env than PointServo-v0.
+        FileNotFoundError: naming the path.
+    """
+    import ibvs_gym
+
+    out: dict[str, list[tuple[int, Any]]] = {}
+    for spec in specs:
+        name, sep, path = spec.partition("=")
+        if not sep:
+            name, path = Path(spec).name.removesuffix(".safetensors"), spec
+        if not name or not path:
+            raise ValueError(f"--policy: {spec!r} is not [NAME=]PATH")
+        if name in taken or name in out:
+            raise ValueError(f"--policy: the name {name!r} is taken (give another: --policy NAME=PATH)")
+        policy = ibvs_gym.load_policy(path)
+        env_id = getattr(policy, "env_id", None)
+        if env_id != "ibvs_gym/PointServo-v0":
+            raise ValueError(f"--policy: {path} was trained on {env_id}; the benchmark's parts evaluate PointServo-v0")
+        out[name] = [(0, policy)]
+    return out
 
 
 def write_summary(
@@ -170,7 +256,19 @@ def main(argv: list[str] | None = None) -> int:
         default=Path("checkpoints/PointServo-v0"),
         help="the shipped learned policies (default checkpoints/PointServo-v0)",
     )
-    parser.add_argument("--no-learned", action="store_true", help="evaluate the analytic policies only")
+    parser.add_argument(
+        "--no-learned",
+        action="store_true",
+        help="leave out the shipped learned policies (the analytic ones only, and yours of --policy)",
+    )
+    parser.add_argument(
+        "--policy",
+        action="append",
+        default=[],
+        metavar="[NAME=]PATH",
+        help="also your own PointServo-v0 policy (a training run's folder or a .safetensors checkpoint), as a "
+        "learned algorithm of one seed in the env, robustness, assumptions and arm parts (repeatable)",
+    )
     parser.add_argument(
         "--untuned",
         action="store_true",
@@ -228,8 +326,15 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"--assumption-tiers: choose from {', '.join(ASSUMPTION_TIERS)}")
     if tiers is not None and (not tiers or set(tiers) - set(TIERS)):
         parser.error(f"--tiers: choose from {', '.join(TIERS)}")
+    learns = {"env", "robustness", "arm", "assumptions"} & set(parts)
+    if learns and not args.no_learned and not (args.checkpoints / "manifest.json").is_file():
+        parser.error(f"--checkpoints: {args.checkpoints} has no manifest.json (shipped policies); or --no-learned")
+    try:
+        mine = own_policies(args.policy, set(policy_names()))
+    except (ValueError, FileNotFoundError, ModuleNotFoundError) as exc:
+        parser.error(str(exc))
     t0 = time.perf_counter()
-    if not args.no_learned:
+    if not args.no_learned or mine:
         import torch
 
         # one thread: the learned policies' batches are small and this machine has 2 cores (torch's
@@ -243,7 +348,8 @@ def main(argv: list[str] | None = None) -> int:
     # them are done (the other parts of an earlier run are kept); a kill or a failed write leaves --out
     # as it was. --out is refused before any computation if it holds a file the benchmark did not write.
     meta = {"commit": git_commit(), "argv": sys.argv if argv is None else ["agents/benchmark.py", *argv]}
-    colour_order(policy_names())  # one colour per policy in every plot, the same in every run
+    # one colour per policy in every plot, the same in every run; the learned ones dashed
+    colour_order(policy_names(), learned=[*learned_names(), *mine])
     with contextlib.ExitStack() as stack:
         try:
             stage = stack.enter_context(results_folder(args.out, parts, meta))
@@ -251,8 +357,7 @@ def main(argv: list[str] | None = None) -> int:
             parser.error(str(exc))
         runner = stack.enter_context(Runner(workers, args.address))
         ckpt = None if args.no_learned else args.checkpoints
-        uses = {"env", "robustness", "arm", "assumptions"}
-        learned = load_learned(ckpt, 1 if args.quick else None) if uses & set(parts) else {}
+        learned = {**load_learned(ckpt, 1 if args.quick else None), **mine} if learns else {}
 
         def env() -> None:
             reports["tuning"] = tuning_report()
@@ -281,9 +386,11 @@ def main(argv: list[str] | None = None) -> int:
             own = None if ckpt is None else Path(ckpt) / "assumptions"
             extra = load_learned(own, 1 if args.quick else None) if own is not None and own.exists() else {}
             trained = {**trained_tiers(ckpt), **trained_tiers(own)}
+            trained.update({name: set(seeds[0][1].tiers) for name, seeds in mine.items()})
             # zero-shot here: the shipped algorithms trained on the separating tiers, the strongest shipped ones
             # off nominal; those trained on nominal alone stay in the env, robustness and arm parts
             zero_shot = {a: seeds for a, seeds in learned.items() if trained.get(a, set()) & set(SEPARATING_TIERS)}
+            zero_shot.update(mine)  # and yours
             reports["assumptions"], reports["assumptions_summary"] = assumptions_part(
                 args.episodes,
                 args.seed,
@@ -325,6 +432,7 @@ def main(argv: list[str] | None = None) -> int:
             mark_quick(stage)
     if args.readme is not None:
         update_readme(args.readme, reports)
+        update_plots(args.readme, args.out, parts)
     times = ", ".join(f"{p} {laps[p]:.1f} s" for p in ALL_PARTS if p in laps)
     where = f"Ray at {args.address}" if args.address else f"{workers} worker{'s' * (workers > 1)}"
     side = "; the parts side by side, each timed from its start to its end" if parallel and len(laps) > 1 else ""

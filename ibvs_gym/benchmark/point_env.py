@@ -339,6 +339,16 @@ def plot_rollouts(
     return jobs
 
 
+#: The rotation plot's two ranges, each from its noise-free tier or, where that did not run (``--quick``,
+#: ``--tiers``), its noisy one: nominal's rotations (up to 60 deg) and large_rotation's (90 to 180 deg).
+ROTATION_TIERS = (("nominal", "noisy"), ("large_rotation", "large_rotation_noisy"))
+
+
+def rotation_tiers(tiers: list[str]) -> list[str]:
+    """The tiers of ``tiers`` the rotation plot draws (``ROTATION_TIERS``)."""
+    return [next(t for t in pair if t in tiers) for pair in ROTATION_TIERS if set(pair) & set(tiers)]
+
+
 def plots(
     out_plots: Path,
     records: list[Episode],
@@ -363,8 +373,10 @@ def plots(
 
     out_plots.mkdir(parents=True, exist_ok=True)
     shown = ["IBVS current (tuned)", "IBVS mean (tuned)", "PBVS camera (tuned)"]
-    rot_records = pool_seeds([r for r in records if r.tier in ("nominal", "large_rotation")], list(learned))
-    success_vs_rotation(rot_records, shown + list(learned), out_plots / "success_vs_rotation.png")
+    drawn = rotation_tiers(tiers)
+    rot_records = pool_seeds([r for r in records if r.tier in drawn], list(learned))
+    rotation = out_plots / "success_vs_rotation.png"
+    success_vs_rotation(rot_records, shown + list(learned), rotation, tiers=", ".join(drawn))
     for tier in [t for t in ("nominal", "large_rotation") if t in tiers]:
         trajs = {name: episodes[0] for (on, name), episodes in rolled.items() if on == tier}
         image_trajectories(

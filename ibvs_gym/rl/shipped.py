@@ -145,13 +145,15 @@ def load_run_policy(run: Path) -> Any:
         "residual_gain": cfg.residual_gain,
         "env_kwargs": cfg.env_kwargs,
         "env_id": cfg.env_id,
+        "tiers": cfg.tiers,
     }
     return predictor(policy, entry)
 
 
 def predictor(policy: Any, entry: dict[str, Any]) -> Any:
     """A loaded network made a ready predictor as its manifest ``entry`` (or run config) says: its frames
-    stacked, its residual base law added, its ``env_id`` and one observation's shape set."""
+    stacked, its residual base law added, its ``env_id``, the ``tiers`` it trained on and one observation's
+    shape set."""
     frames = int(getattr(policy.features_extractor, "frames", 1))  # the observations it stacks
     net = with_frames(policy, frames)
     if entry.get("residual"):
@@ -162,6 +164,7 @@ def predictor(policy: Any, entry: dict[str, Any]) -> Any:
     # what check_env reads: where it was trained (manifests without it: PointServo-v0), one observation's shape
     net.env_id = entry.get("env_id") or "ibvs_gym/PointServo-v0"
     net.observation_shape = (int(np.prod(policy.observation_space.shape)) // frames,)
+    net.tiers = sorted(entry.get("tiers") or {}) or [(entry.get("env_kwargs") or {}).get("tier", "nominal")]
     return net
 
 
