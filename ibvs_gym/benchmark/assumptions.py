@@ -22,7 +22,7 @@ from ibvs_gym.benchmark.goal import goal_check, pick_baseline, tuning_scores
 from ibvs_gym.benchmark.point_env import Learned, aggregate, analytic_rows, evaluate_rows
 from ibvs_gym.benchmark.runner import Runner
 from ibvs_gym.envs import PointServoVectorEnv
-from ibvs_gym.envs.scenarios import ASSUMPTION_TIERS
+from ibvs_gym.envs.scenarios import ASSUMPTION_TIERS, get_tier
 
 #: A tier leaves room for the goal (+10 points) when its best tuned law solves less than this fraction of its
 #: tuning episodes (the rule that chose the env part's separating tiers).
@@ -151,7 +151,8 @@ def assumptions_part(
             f"{a} trained on {', '.join(sorted((trained or {}).get(a, ()))) or 'unknown tiers'}" for a in learned
         )
         + " (zero-shot elsewhere). Statistics as in the env part.\n\n"
-        f"{answer_table}\n\n{main_table}\n\n{goal}\n\nPlots in `assumptions/plots/`: time_to_success_*.png.\n"
+        f"{answer_table}\n\n{main_table}\n\n{goal}\n\nPlots in `assumptions/plots/`: "
+        "time_to_success_*.png (none for a tracking tier, judged at its last step).\n"
         + (f"\n{severity}" if severity else "")
     )
     verdicts = (
@@ -171,7 +172,8 @@ def assumptions_part(
     write_text(out / "assumptions" / "episodes.csv", episodes_csv(records))
     write_text(out / "assumptions" / "goal.json", json.dumps([vars(r) for r in results], indent=1) + "\n")
     (out / "assumptions" / "plots").mkdir(parents=True, exist_ok=True)
-    for tier in tiers:
+    # a tracking tier's episodes never end on success (it is judged at the last step): no time to success
+    for tier in [t for t in tiers if not get_tier(t).tracking]:
         shown = dict.fromkeys([pick_baseline(tier, tuned, scores), "IBVS current (tuned)", *learned])
         curves = {n: tables.outcomes[(tier, n)][2] for n in shown if (tier, n) in tables.outcomes}
         time_to_success_curves(curves, tier, out / "assumptions" / "plots" / f"time_to_success_{tier}.png")

@@ -74,6 +74,46 @@ class PPOHyperparams:
 
 
 @dataclass(frozen=True)
+class ImitationConfig:
+    """Imitation of an analytic law before (or instead of) PPO: DAgger on the training env
+    (``ibvs_gym.rl.imitation``). Its env-steps count in the run's ``total_timesteps``, as PPO's do."""
+
+    #: the teacher: a registered point baseline (``ibvs_gym.baselines``), at ``teacher_gain`` (the gain tuned
+    #: for the tier it trains on; null: its registry gain)
+    teacher: str = "IBVS current"
+    teacher_gain: float | None = None
+    #: env-steps collected over all rounds (whole vector steps: rounded up to a multiple of n_envs a round)
+    timesteps: int = 500_000
+    #: DAgger's rounds: in round k a sub-env follows the teacher at a step with probability
+    #: beta_decay ** k, the learner otherwise (round 0: behaviour cloning); every visited observation is
+    #: labelled with the teacher's action, and the network is fitted on all of them after each round
+    rounds: int = 4
+    beta_decay: float = 0.5
+    #: passes over the aggregated data after each round, minibatch size and Adam's rate
+    epochs: int = 2
+    batch_size: int = 4096
+    learning_rate: float = 1.0e-3
+
+    def __post_init__(self) -> None:
+        from ibvs_gym import baselines
+
+        baselines.get_point(self.teacher, "imitation.teacher")
+        g = self.teacher_gain
+        if g is not None and not (isinstance(g, int | float) and not isinstance(g, bool) and 0 < g < 1e3):
+            raise ValueError(f"imitation.teacher_gain must be a number in (0, 1000) or null, got {g!r}")
+        for name in ("timesteps", "rounds", "epochs", "batch_size"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ValueError(f"imitation.{name} must be an integer >= 1, got {v!r}")
+        b = self.beta_decay
+        if isinstance(b, bool) or not (isinstance(b, int | float) and 0 <= b <= 1):
+            raise ValueError(f"imitation.beta_decay must be a number in [0, 1], got {b!r}")
+        lr = self.learning_rate
+        if isinstance(lr, bool) or not (isinstance(lr, int | float) and math.isfinite(lr) and lr > 0):
+            raise ValueError(f"imitation.learning_rate must be a finite number > 0, got {lr!r}")
+
+
+@dataclass(frozen=True)
 class TrainConfig:
     """One training job: the env, the budget, evaluation and checkpoints, PPO's hyperparameters."""
 
@@ -94,6 +134,8 @@ class TrainConfig:
     eval_episodes: int = 500
     checkpoint_every: int = 200_000
     ppo: PPOHyperparams = field(default_factory=PPOHyperparams)
+    #: imitation of an analytic law first (its env-steps part of total_timesteps; PPO trains the rest)
+    imitation: ImitationConfig | None = None
 
     def __post_init__(self) -> None:
         for name in ("total_timesteps", "eval_every", "eval_episodes", "checkpoint_every"):
@@ -119,6 +161,14 @@ class TrainConfig:
                 raise ValueError("env_kwargs: give either a 'tier' or a 'tiers' mixture, not both")
         if not isinstance(self.env_kwargs, dict):
             raise ValueError(f"env_kwargs must be a mapping, got {type(self.env_kwargs).__name__}")
+        if self.imitation is not None:
+            if self.imitation.timesteps > self.total_timesteps:
+                raise ValueError(
+                    f"imitation.timesteps ({self.imitation.timesteps}) must be at most total_timesteps "
+                    f"({self.total_timesteps}): the budget counts both"
+                )
+            if self.residual:
+                raise ValueError("imitation with residual: the network imitates a law, it is not a residual on one")
 
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
@@ -150,6 +200,8 @@ def config_from_dict(env_id: str, data: dict[str, Any], where: str = "config") -
     ppo = dict(data.pop("ppo", {}) or {})
     if "net_arch" in ppo:
         ppo["net_arch"] = tuple(ppo["net_arch"])
+    if data.get("imitation") is not None:
+        data["imitation"] = _build(ImitationConfig, data["imitation"], f"{where}: imitation")
     return _build(TrainConfig, {**data, "env_id": env_id, "ppo": _build(PPOHyperparams, ppo, f"{where}: ppo")}, where)
 
 

@@ -36,6 +36,8 @@ ALGOS = {
     "ppo_assumptions": "PPO assumption tiers",
     "ppo_history": "PPO with history",
     "residual_ppo_tracking": "Residual PPO on the tracking law",
+    "dagger_tracking": "DAgger of the tracking law",
+    "dagger_sluggish": "DAgger of 2.5D hybrid",
 }
 
 

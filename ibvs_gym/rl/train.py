@@ -40,6 +40,7 @@ from ibvs_gym.rl.checkpoint import latest, read_checkpoint, restart_point, resto
 from ibvs_gym.rl.config import TrainConfig, dump_config
 from ibvs_gym.rl.features import ErrorGainPolicy, FeatureErrorExtractor
 from ibvs_gym.rl.frames import with_frames
+from ibvs_gym.rl.imitation import Imitation
 from ibvs_gym.rl.mixture import ConcatVecEnv
 from ibvs_gym.rl.residual import ResidualPolicy, ResidualVecEnv
 
@@ -120,6 +121,8 @@ def predictor(model: PPO, cfg: TrainConfig) -> Any:
 
 def run_name(cfg: TrainConfig, seed: int) -> str:
     algo = ("residual_ppo" if cfg.residual else "ppo") + ("_mixed" if cfg.tiers else "")
+    if cfg.imitation is not None:  # DAgger alone, or DAgger then PPO
+        algo = "dagger" + ("" if cfg.imitation.timesteps >= cfg.total_timesteps else "_ppo") + algo.removeprefix("ppo")
     algo += f"_frames{cfg.ppo.frames}" if cfg.ppo.frames > 1 else ""
     return f"{cfg.env_id.split('/')[-1]}__{algo}__{seed}__{time.strftime('%Y%m%d-%H%M%S')}"
 
@@ -329,6 +332,11 @@ def build_model(cfg: TrainConfig, seed: int, venv: VecNormalize, tb: str | None)
     )
 
 
+def _steps_of(found: tuple[Path, Path]) -> int:
+    """The env-steps of a checkpoint (its name, ``step_N``)."""
+    return int(found[1].stem.split("_")[1])
+
+
 def _remove_stale_temporaries(run: Path) -> None:
     """Temporary files of interrupted atomic writes (``.NAME.XXXX``) in the run and its checkpoints."""
     for folder in (run, run / "checkpoints"):
@@ -392,6 +400,10 @@ def train(
     model = build_model(cfg, seed, venv, str(run / "tb") if tensorboard else None)
     evaluation = EvalAgainstIBVS(cfg, run / "learning_curve.csv", cfg.eval_every, cfg.eval_episodes)
     found = latest(ckpt_dir) if resume is not None else None
+    if found is not None and cfg.imitation is not None and _steps_of(found) < cfg.imitation.timesteps:
+        # killed during the imitation (a Ctrl-C checkpoint): it starts again from step 0, which computes what
+        # the uninterrupted run does (the same seeds), since its data are not in a checkpoint
+        found = None
     if found is not None:
         tensors, state = read_checkpoint(*found)
         restore(model, tensors, state)
@@ -409,6 +421,10 @@ def train(
         print(f"run folder {run} (tensorboard --logdir {run / 'tb'})", file=sys.stderr, flush=True)
     if progress_bar:
         callbacks.append(ProgressBar())
+    if cfg.imitation is not None:  # last: the others have started when it steps them
+        frame_dim = int(np.prod(venv.observation_space.shape)) // cfg.ppo.frames
+        during = [c for c in callbacks if not isinstance(c, Checkpoints)]  # PPO's checkpoints at its rollouts
+        callbacks.append(Imitation(cfg.imitation, cfg.env_kwargs, frame_dim, cfg.ppo.gamma, seed, during))
     if remaining > 0:
         try:
             model.learn(remaining, callback=callbacks, reset_num_timesteps=False, tb_log_name="ppo")

@@ -1,0 +1,180 @@
+"""Imitation of an analytic law: DAgger on the native vector env, then (optionally) PPO from the clone.
+
+Round 0 is behaviour cloning: the teacher (a registered point law at the gain tuned for the tier) drives
+every sub-env and each observation is labelled with its action. In round k a sub-env follows the teacher
+at a step with probability ``beta_decay ** k`` and the learner (its deterministic action) otherwise, and
+every observation visited is again labelled with the teacher's action there, so that the learner learns
+what to do in the states its own mistakes lead to (Ross, Gordon & Bagnell, "A reduction of imitation
+learning and structured prediction to no-regret online learning", AISTATS 2011). After each round the
+network is fitted on everything collected so far: the actor's deterministic action to the teacher's (mean
+squared error), the critic to the discounted return the rollouts got (what PPO then starts from, so that
+its first updates do not undo the clone with a random critic's advantages).
+
+A stateful teacher (the tracking laws' estimates) sees every observation of every sub-env, in order, and
+restarts its rows where an episode starts (as the residual's base does), so its label is what the law
+would do having seen that history. With frames stacked, the teacher reads the latest frame, the learner
+all of them. The env-steps count in the run's budget: the callback advances the model's step count, so
+that PPO trains the rest and the evaluation and checkpoints fall on the same step counts.
+
+Written here rather than taken from the ``imitation`` library: that library's DAgger steps one
+gymnasium env per call through its own wrappers and collects trajectories as Python objects (and it
+pins its own stable-baselines3 and gymnasium ranges), where this loop steps the training VecEnv's 512
+rows at a time and keeps the data as two arrays.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch
+from stable_baselines3.common.callbacks import BaseCallback
+
+from ibvs_gym.rl.config import ImitationConfig
+from ibvs_gym.rl.residual import base_policy
+
+
+def mixed_actions(
+    teacher: np.ndarray, learner: np.ndarray, beta: float, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray]:
+    """Each row the teacher's action with probability ``beta``, the learner's otherwise; and which rows
+    took the teacher's."""
+    pick = rng.random(teacher.shape[0]) < beta
+    return np.where(pick[:, None], teacher, learner).astype(np.float32), pick
+
+
+def discounted_returns(rewards: np.ndarray, dones: np.ndarray, gamma: float) -> np.ndarray:
+    """G_t = r_t + gamma (1 - done_t) G_{t+1} along axis 0 (steps) for every row, 0 after the last step
+    (a round's last steps are cut short: their returns are truncated, as a rollout's are without a
+    bootstrap)."""
+    out = np.zeros_like(rewards, dtype=np.float64)
+    g = np.zeros(rewards.shape[1:], dtype=np.float64)
+    for t in range(rewards.shape[0] - 1, -1, -1):
+        g = rewards[t] + gamma * (1.0 - dones[t]) * g
+        out[t] = g
+    return out.astype(np.float32)
+
+
+def _mean_action(policy: Any, obs: torch.Tensor) -> torch.Tensor:
+    """The policy's deterministic (mean) action, before the action space's clipping."""
+    return policy.get_distribution(obs).distribution.mean  # type: ignore[no-any-return]
+
+
+def fit(
+    policy: Any,
+    obs: np.ndarray,
+    actions: np.ndarray,
+    returns: np.ndarray,
+    cfg: ImitationConfig,
+    rng: np.random.Generator,
+) -> tuple[float, float]:
+    """``cfg.epochs`` passes of Adam over (obs, actions, returns) in shuffled minibatches: the actor's mean
+    action to ``actions``, the critic's value to ``returns``; the last pass's mean losses (actor, critic)."""
+    optimizer = torch.optim.Adam(policy.parameters(), lr=cfg.learning_rate)
+    x, y, g = (torch.as_tensor(a) for a in (obs, actions, returns))
+    actor = critic = float("nan")
+    for _ in range(cfg.epochs):
+        order = torch.as_tensor(rng.permutation(len(x)))
+        sums, batches = np.zeros(2), 0
+        for start in range(0, len(x), cfg.batch_size):
+            idx = order[start : start + cfg.batch_size]
+            xb = x[idx]
+            a_loss = torch.mean((_mean_action(policy, xb) - y[idx]) ** 2)
+            v_loss = torch.mean((policy.predict_values(xb).squeeze(-1) - g[idx]) ** 2)
+            optimizer.zero_grad()
+            (a_loss + v_loss).backward()
+            optimizer.step()
+            sums += (a_loss.item(), v_loss.item())
+            batches += 1
+        actor, critic = sums / max(batches, 1)
+    return actor, critic
+
+
+class Imitation(BaseCallback):
+    """DAgger (the module docstring) when PPO's ``learn`` starts from step 0: it steps the training env
+    itself, advances the model's step count by what it collected, and hands PPO the env where it left it.
+    ``during``: the callbacks that see each of its steps as PPO's (the evaluation, the progress report).
+
+    Args:
+        cfg: the imitation's configuration.
+        env_kwargs: the training env's keyword arguments (the teacher's twist limits and dt).
+        frame_dim: one observation's size (the teacher reads the latest frame of a stacked observation).
+        gamma: the critic's discount (PPO's).
+        seed: the rounds' sampling and shuffling seed.
+        during: callbacks stepped with the collection.
+    """
+
+    def __init__(
+        self,
+        cfg: ImitationConfig,
+        env_kwargs: dict[str, Any],
+        frame_dim: int,
+        gamma: float,
+        seed: int,
+        during: list[BaseCallback] | None = None,
+    ) -> None:
+        super().__init__()
+        self.cfg, self.env_kwargs, self.frame_dim, self.gamma = cfg, env_kwargs, frame_dim, gamma
+        self.seed, self.during = seed, list(during or [])
+        #: per round: (env-steps collected so far, the teacher's share of the actions, actor loss, critic loss)
+        self.rounds: list[tuple[int, float, float, float]] = []
+
+    def _on_step(self) -> bool:
+        return True
+
+    def _on_training_start(self) -> None:
+        if self.model.num_timesteps == 0:
+            self.imitate()
+
+    def imitate(self) -> None:
+        model, cfg = self.model, self.cfg
+        env = model.get_env()
+        n = env.num_envs
+        per_round = -(-cfg.timesteps // (cfg.rounds * n))  # vector steps a round, rounded up
+        teacher = base_policy(self.env_kwargs, cfg.teacher, cfg.teacher_gain)
+        rng = np.random.default_rng(self.seed)
+        data_obs: list[np.ndarray] = []
+        data_act: list[np.ndarray] = []
+        data_ret: list[np.ndarray] = []
+        obs = model._last_obs  # learn() has just reset the env
+        starts = np.ones(n, dtype=bool)
+        for k in range(cfg.rounds):
+            beta = cfg.beta_decay**k
+            obs_k = np.empty((per_round, n, obs.shape[1]), dtype=np.float32)
+            act_k = np.empty((per_round, n, 6), dtype=np.float32)
+            rew_k = np.empty((per_round, n), dtype=np.float32)
+            done_k = np.empty((per_round, n), dtype=np.float32)
+            followed = 0.0
+            for t in range(per_round):
+                label, _ = teacher.predict(obs[:, -self.frame_dim :], episode_start=starts)
+                label = np.clip(label, -1.0, 1.0)
+                if beta >= 1.0:  # behaviour cloning: the learner's action is not needed
+                    action = label.astype(np.float32)
+                    followed += 1.0
+                else:
+                    mine, _ = model.predict(obs, deterministic=True)
+                    action, pick = mixed_actions(label, mine, beta, rng)
+                    followed += float(np.mean(pick))
+                obs_k[t], act_k[t] = obs, label
+                obs, rewards, dones, _ = env.step(action)
+                rew_k[t], done_k[t] = rewards, dones
+                starts = np.asarray(dones, dtype=bool)
+                model.num_timesteps += n
+                for callback in self.during:
+                    callback.on_step()
+            returns = discounted_returns(rew_k, done_k, self.gamma)
+            data_obs.append(obs_k.reshape(-1, obs.shape[1]))
+            data_act.append(act_k.reshape(-1, 6))
+            data_ret.append(returns.reshape(-1))
+            losses = fit(
+                model.policy, np.concatenate(data_obs), np.concatenate(data_act), np.concatenate(data_ret), cfg, rng
+            )
+            share = followed / per_round
+            self.rounds.append((int(model.num_timesteps), share, *losses))
+            self.logger.record("imitation/actor_loss", losses[0])
+            self.logger.record("imitation/critic_loss", losses[1])
+            self.logger.record("imitation/teacher_share", share)
+            self.logger.dump(model.num_timesteps)
+        # PPO goes on from here: the env's current observations and which rows have just started
+        model._last_obs = obs
+        model._last_episode_starts = starts
