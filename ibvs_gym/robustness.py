@@ -17,17 +17,29 @@ from typing import Any
 import numpy as np
 
 from ibvs_gym._checks import as_int
-from ibvs_gym.envs.scenarios import Noise, get_tier
+from ibvs_gym.envs.scenarios import Noise, get_tier, relief_target
 from ibvs_gym.evaluation import Episode, Predictor, evaluate_job, stateless
 
 
 @dataclass(frozen=True)
 class Axis:
-    """One noise argument of the env and the levels it takes."""
+    """One argument of the env and the levels it takes: a noise argument (``kwarg`` at each level), or,
+    with ``build``, the env arguments a level stands for (the relief axis: the target's points)."""
 
     kwarg: str
     label: str
     levels: tuple[float, ...]
+    build: Callable[[float], dict[str, Any]] | None = None
+
+    def env_kwargs(self, level: float) -> dict[str, Any]:
+        """The env's keyword arguments at ``level``."""
+        return {self.kwarg: level} if self.build is None else self.build(level)
+
+
+def relief_points(relief: float) -> dict[str, Any]:
+    """The relief axis's env arguments: ViSP's square with its corners alternately ``relief`` m in front
+    of and behind its plane (``scenarios.relief_target``, the relief tiers' target at 0.08 m)."""
+    return {"object_points": relief_target(relief)}
 
 
 #: The noise axes (the levels of the ``noisy`` tier, NOISY, lie inside each range).
@@ -45,7 +57,10 @@ SEVERITY_AXES: dict[str, Axis] = {
     "distortion": Axis("distortion", "lens distortion, k1 within +-", (0.0, 0.1, 0.2, 0.3, 0.4)),
     "occluder": Axis("occluder", "occluder radius, fraction of the image width", (0.0, 0.05, 0.1, 0.15, 0.25)),
     "outliers": Axis("outliers", "wrong correspondences, probability per point and step", (0.0, 0.01, 0.02, 0.05, 0.1)),
-}  # fmt: skip
+    "relief": Axis(
+        "relief", "depth relief of the target, corners +- m off its plane", (0.0, 0.01, 0.02, 0.04, 0.08), relief_points
+    ),
+}
 
 #: Every axis ``sweep`` knows.
 ALL_AXES: dict[str, Axis] = {**AXES, **SEVERITY_AXES}
@@ -84,7 +99,7 @@ def sweep(
     if base.noise != Noise():
         raise ValueError(f"tier: {tier!r} has noise of its own; the axes vary one noise from a noise-free tier")
     runs = [(name, level) for name in axes for level in ALL_AXES[name].levels]
-    env_runs: list[tuple[str, dict[str, Any] | None]] = [(tier, {ALL_AXES[n].kwarg: lv}) for n, lv in runs]
+    env_runs: list[tuple[str, dict[str, Any] | None]] = [(tier, ALL_AXES[n].env_kwargs(lv)) for n, lv in runs]
     out: dict[str, dict[str, list[list[Episode]]]] = {name: {p: [] for p in policies} for name in axes}
     jobs = [
         (policy, label, env_runs, episodes, seed, live_only and stateless(policy), None, max_episode_steps)

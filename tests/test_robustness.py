@@ -37,3 +37,29 @@ def test_unknown_axis_or_a_noisy_base_tier_is_refused():
         sweep({"ibvs": ibvs}, 4, seed=0, tier="noisy")
     with pytest.raises(ValueError, match="episodes"):
         sweep({"ibvs": ibvs}, 0, seed=0)
+
+
+def test_the_relief_axis_moves_the_targets_corners_off_its_plane_and_breaks_the_homography_law():
+    """The relief axis's level is the corners' distance to ViSP's square plane (alternately in front and
+    behind, checked against the square written out here); at level 0 it is nominal's square (IBVS current's
+    episodes step for step), and the 2.5D hybrid law, whose homography assumes a planar target, solves
+    fewer episodes at the largest relief than without (its own tables: 0 % on relief_noisy)."""
+    from ibvs_gym.robustness import SEVERITY_AXES
+
+    axis = SEVERITY_AXES["relief"]
+    square = np.array([[-0.1, -0.1], [0.1, -0.1], [0.1, 0.1], [-0.1, 0.1]])
+    for level in axis.levels:
+        pts = axis.env_kwargs(level)["object_points"]
+        np.testing.assert_allclose(pts[:, :2], square)
+        np.testing.assert_allclose(pts[:, 2], [level, -level, level, -level])
+    ibvs = policy("IBVS current", PointServoVectorEnv(1), 8.0)
+    hybrid = policy("2.5D hybrid", PointServoVectorEnv(1), 2.0)
+    out = sweep({"ibvs": ibvs, "hybrid": hybrid}, 24, seed=700, axes=["relief"])
+    nominal = evaluate(ibvs, "ibvs", "nominal", 24, 700)
+    flat = out["relief"]["ibvs"][0]
+    assert [r.steps for r in flat] == [r.steps for r in nominal]
+    # nominal's square listed in another order: the same episodes up to the sums' rounding
+    assert [r.final_pixel_error for r in flat] == pytest.approx([r.final_pixel_error for r in nominal], rel=1e-6)
+    assert out["relief"]["hybrid"][-1][0].tier == "nominal relief=0.08"
+    success, _ = curve(out["relief"]["hybrid"])
+    assert success[0] >= 0.9 and success[-1] < success[0] - 0.3, success

@@ -54,7 +54,7 @@ def assumptions_part(
 ) -> tuple[str, str]:
     """The tuned baselines, the zero action and the learned policies on the assumption tiers (or ``tiers``):
     ``episodes`` paired test episodes each; with ``severity_episodes``, the severity curves of the
-    assumptions that are noise arguments (``robustness.SEVERITY_AXES``, on nominal's starts, the robustness
+    assumptions that one env argument sets (``robustness.SEVERITY_AXES``, on nominal's starts, the robustness
     part's policies); writes assumptions/report.md, summary.md (the answer per assumption and the goal's
     verdicts, for the README's intro), episodes.csv, goal.json and the plots; returns the report and the
     summary. ``trained``: the tiers each learned algorithm trained on (``common.trained_tiers``), to mark its
@@ -122,18 +122,18 @@ def assumptions_part(
     )  # fmt: skip
     severity = ""
     if severity_episodes:
-        from ibvs_gym.benchmark.robust import curve_sections, robust_policies
+        from ibvs_gym.benchmark.robust import SEVERITY_ANALYTIC, curve_sections, robust_policies
         from ibvs_gym.robustness import SEVERITY_AXES, sweep
 
-        results_by_axis = sweep(robust_policies(learned), severity_episodes, EVAL_SEED_BASE + seed,
+        results_by_axis = sweep(robust_policies(learned, SEVERITY_ANALYTIC), severity_episodes, EVAL_SEED_BASE + seed,
                                 list(SEVERITY_AXES), live_only=True, run=(runner or Runner()).map,
                                 desc="assumptions part, severity")  # fmt: skip
         sections = curve_sections(results_by_axis, out / "assumptions" / "plots")
         severity = (
             f"## Severity curves\n\n{severity_episodes} episodes per level and policy on the nominal tier's starts "
             "(the same at every level), one assumption broken at a time with every noise at zero; the policies "
-            "of the robustness curves (the analytic ones at their gains tuned on noisy, each learned algorithm's "
-            "first seed). Plots: `assumptions/plots/<axis>.png`.\n\n"
+            "of the robustness curves and 2.5D hybrid (the analytic ones at their gains tuned on noisy, each "
+            "learned algorithm's first seed). Plots: `assumptions/plots/<axis>.png`.\n\n"
             + "\n".join(s_.replace("## ", "### ", 1) for s_ in sections)
         )
     report = (

@@ -15,10 +15,18 @@ from ibvs_gym.envs import PointServoVectorEnv
 ROBUST_ANALYTIC = ("IBVS current", "IBVS mean", "IBVS mpj", "PBVS camera")
 
 
-def robust_policies(learned: dict[str, list[tuple[int, object]]]) -> dict[str, object]:
-    """The curves' policies: ROBUST_ANALYTIC at their gains tuned on ``noisy``, each learned algorithm's first seed."""
+#: The severity curves' (the assumptions part's): the robustness curves' laws and 2.5D hybrid, the best tuned
+#: law of most assumption tiers and the one whose homography a target's relief breaks.
+SEVERITY_ANALYTIC = (*ROBUST_ANALYTIC, "2.5D hybrid")
+
+
+def robust_policies(
+    learned: dict[str, list[tuple[int, object]]], analytic: tuple[str, ...] = ROBUST_ANALYTIC
+) -> dict[str, object]:
+    """The curves' policies: the ``analytic`` laws at their gains tuned on ``noisy``, each learned algorithm's
+    first seed."""
     template = PointServoVectorEnv(1)
-    policies: dict[str, object] = {f"{n} (tuned on noisy)": tuned_policy(n, template, "noisy") for n in ROBUST_ANALYTIC}
+    policies: dict[str, object] = {f"{n} (tuned on noisy)": tuned_policy(n, template, "noisy") for n in analytic}
     policies.update({f"{algo} seed {seeds[0][0]}": seeds[0][1] for algo, seeds in learned.items()})
     return policies
 
