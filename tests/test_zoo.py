@@ -118,6 +118,9 @@ def test_zoo_hyperparams_follow_the_config_and_refuse_what_the_zoo_cannot_do():
         zoo_hyperparams(load_config(ROOT / "configs" / "ppo_separating.yaml", ENV))
     with pytest.raises(ValueError, match=r"cfg.residual"):
         zoo_hyperparams(load_config(ROOT / "configs" / "residual_ppo.yaml", ENV))
+    sluggish = load_config(ROOT / "configs" / "dagger_sluggish.yaml", ENV)
+    with pytest.raises(ValueError, match=r"cfg\.imitation"):
+        zoo_hyperparams(replace(sluggish, tiers={}))
 
 
 def test_load_zoo_policy_refuses_other_files(tmp_path):

@@ -43,12 +43,15 @@ def zoo_hyperparams(cfg: TrainConfig) -> dict[str, Any]:
     """One env id's entry of rl-zoo3's hyperparameter dict for PPO, equal to ``cfg``.
 
     Raises:
-        ValueError: for what the zoo's single-env DummyVecEnv cannot express (a tier mixture, residual PPO).
+        ValueError: for what the zoo's single-env DummyVecEnv cannot express (a tier mixture, residual PPO,
+            imitation).
     """
     if cfg.tiers:
         raise ValueError("cfg.tiers: rl-zoo3 builds one env id's envs, not a mixture of tiers")
     if cfg.residual:
         raise ValueError("cfg.residual: residual PPO wraps the vector env (ibvs_gym.rl.train), not in rl-zoo3")
+    if cfg.imitation is not None:
+        raise ValueError("cfg.imitation: DAgger steps the training env itself (ibvs_gym.rl.train), not in rl-zoo3")
     p = cfg.ppo
     out: dict[str, Any] = {
         "n_envs": p.n_envs,
