@@ -181,6 +181,9 @@ def _floor_violations(graph):
         if len(pa) < 2 or pa[1] in ENTRIES:
             continue  # the package's entries
         for b in targets:
+            if "." not in b:  # the package's __init__, above every floor
+                out.append(f"{a} -> {b}")
+                continue
             pb = b.split(".")[1]
             if pb != pa[1] and floor[pb] > floor[pa[1]]:
                 out.append(f"{a} -> {b}")
@@ -201,6 +204,7 @@ def test_the_floor_check_sees_an_upward_import():
         "ibvs_gym.arm.plant -> ibvs_gym.envs.task"
     ]
     assert not _floor_violations({"ibvs_gym.envs.core": {"ibvs_gym.plants.camera", "ibvs_gym.envs.task"}})
+    assert _floor_violations({"ibvs_gym.benchmark.cli": {"ibvs_gym"}}) == ["ibvs_gym.benchmark.cli -> ibvs_gym"]
 
 
 def test_the_pre_commit_hooks_run_what_make_lint_runs():

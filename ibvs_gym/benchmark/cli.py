@@ -126,7 +126,7 @@ def learned_names() -> list[str]:
 
 def own_policies(specs: list[str], taken: set[str]) -> dict[str, list[tuple[int, Any]]]:
     """``--policy [NAME=]PATH`` each: your trained policy (a training run's folder or a ``.safetensors``
-    checkpoint, ``ibvs_gym.load_policy``) as a learned algorithm of one seed, called NAME (default: the
+    checkpoint, as ``ibvs_gym.load_policy`` loads it) as a learned algorithm of one seed, called NAME (default: the
     folder's or file's name), for the parts that evaluate PointServo-v0's learned policies.
 
     Raises:
@@ -134,7 +134,7 @@ def own_policies(specs: list[str], taken: set[str]) -> dict[str, list[tuple[int,
             algorithms'), twice given, or a policy trained on another env than PointServo-v0.
         FileNotFoundError: naming the path.
     """
-    import ibvs_gym
+    from ibvs_gym.rl.shipped import load_shipped  # what ibvs_gym.load_policy calls (the package's top imports this)
 
     out: dict[str, list[tuple[int, Any]]] = {}
     for spec in specs:
@@ -145,7 +145,7 @@ def own_policies(specs: list[str], taken: set[str]) -> dict[str, list[tuple[int,
             raise ValueError(f"--policy: {spec!r} is not [NAME=]PATH")
         if name in taken or name in out:
             raise ValueError(f"--policy: the name {name!r} is taken (give another: --policy NAME=PATH)")
-        policy = ibvs_gym.load_policy(path)
+        policy = load_shipped(path)
         env_id = getattr(policy, "env_id", None)
         if env_id != "ibvs_gym/PointServo-v0":
             raise ValueError(f"--policy: {path} was trained on {env_id}; the benchmark's parts evaluate PointServo-v0")
