@@ -173,3 +173,36 @@ def test_dagger_labels_the_states_the_learner_drives_to_with_the_teachers_action
     for _, action, mine in applied:
         np.testing.assert_array_equal(action, mine)  # the learner drove
         assert not np.allclose(mine, 0.1)
+
+
+def test_a_run_stopped_during_the_imitation_starts_it_again_and_ends_as_the_uninterrupted_run(tmp_path, monkeypatch):
+    """Ctrl-C in the second round's fit leaves no checkpoint (the rounds' data would be in none, and one at the
+    step reached would look finished); the resume imitates from step 0 and ends with the uninterrupted run's
+    weights, bitwise."""
+    import torch
+
+    from ibvs_gym.rl import train as train_mod
+
+    cfg = _config(16 * 16, 16 * 16, rounds=2, epochs=2, batch_size=64)
+    reference, _ = train_mod.load_run(train_mod.train(cfg, 4, tmp_path / "ref", progress_bar=False, tensorboard=False))
+    original, calls = imitation.fit, []
+
+    def stop_in_round_two(*args, **kwargs):
+        calls.append(1)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return original(*args, **kwargs)
+
+    monkeypatch.setattr(imitation, "fit", stop_in_round_two)
+    with pytest.raises(train_mod.Interrupted) as stopped:
+        train_mod.train(cfg, 4, tmp_path / "run", progress_bar=False, tensorboard=False)
+    run = stopped.value.run
+    assert not list((run / "checkpoints").glob("step_*.json"))
+    monkeypatch.setattr(imitation, "fit", original)
+    train_mod.train(cfg, 4, tmp_path / "run", resume=run, progress_bar=False, tensorboard=False)
+    resumed, _ = train_mod.load_run(run)
+    assert resumed.num_timesteps == reference.num_timesteps == 256
+    for (name, a), (_, b) in zip(
+        resumed.policy.state_dict().items(), reference.policy.state_dict().items(), strict=True
+    ):
+        assert torch.equal(a, b), name

@@ -118,6 +118,8 @@ class Imitation(BaseCallback):
         self.seed, self.during = seed, list(during or [])
         #: per round: (env-steps collected so far, the teacher's share of the actions, actor loss, critic loss)
         self.rounds: list[tuple[int, float, float, float]] = []
+        #: whether the imitation is over (or was not needed: a resumed run past it)
+        self.done = False
 
     def _on_step(self) -> bool:
         return True
@@ -125,6 +127,7 @@ class Imitation(BaseCallback):
     def _on_training_start(self) -> None:
         if self.model.num_timesteps == 0:
             self.imitate()
+        self.done = True
 
     def imitate(self) -> None:
         model, cfg = self.model, self.cfg

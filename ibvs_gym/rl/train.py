@@ -332,11 +332,6 @@ def build_model(cfg: TrainConfig, seed: int, venv: VecNormalize, tb: str | None)
     )
 
 
-def _steps_of(found: tuple[Path, Path]) -> int:
-    """The env-steps of a checkpoint (its name, ``step_N``)."""
-    return int(found[1].stem.split("_")[1])
-
-
 def _remove_stale_temporaries(run: Path) -> None:
     """Temporary files of interrupted atomic writes (``.NAME.XXXX``) in the run and its checkpoints."""
     for folder in (run, run / "checkpoints"):
@@ -399,11 +394,9 @@ def train(
     _remove_stale_temporaries(run)
     model = build_model(cfg, seed, venv, str(run / "tb") if tensorboard else None)
     evaluation = EvalAgainstIBVS(cfg, run / "learning_curve.csv", cfg.eval_every, cfg.eval_episodes)
+    # a run stopped during its imitation has no checkpoint (the rounds' data are in none): it starts again
+    # from step 0, which computes what the uninterrupted run does (the same seeds)
     found = latest(ckpt_dir) if resume is not None else None
-    if found is not None and cfg.imitation is not None and _steps_of(found) < cfg.imitation.timesteps:
-        # killed during the imitation (a Ctrl-C checkpoint): it starts again from step 0, which computes what
-        # the uninterrupted run does (the same seeds), since its data are not in a checkpoint
-        found = None
     if found is not None:
         tensors, state = read_checkpoint(*found)
         restore(model, tensors, state)
@@ -421,17 +414,21 @@ def train(
         print(f"run folder {run} (tensorboard --logdir {run / 'tb'})", file=sys.stderr, flush=True)
     if progress_bar:
         callbacks.append(ProgressBar())
+    imitating = None
     if cfg.imitation is not None:  # last: the others have started when it steps them
         frame_dim = int(np.prod(venv.observation_space.shape)) // cfg.ppo.frames
         during = [c for c in callbacks if not isinstance(c, Checkpoints)]  # PPO's checkpoints at its rollouts
-        callbacks.append(Imitation(cfg.imitation, cfg.env_kwargs, frame_dim, cfg.ppo.gamma, seed, during))
+        imitating = Imitation(cfg.imitation, cfg.env_kwargs, frame_dim, cfg.ppo.gamma, seed, during)
+        callbacks.append(imitating)
     if remaining > 0:
         try:
             model.learn(remaining, callback=callbacks, reset_num_timesteps=False, tb_log_name="ppo")
         except KeyboardInterrupt:
             # a complete checkpoint at the step reached (mid-rollout: a resume from it is valid but
-            # not bitwise the uninterrupted run, whose next restart point comes later)
-            checkpoints.save()
+            # not bitwise the uninterrupted run, whose next restart point comes later); none during the
+            # imitation, which a resume starts again
+            if imitating is None or imitating.done:
+                checkpoints.save()
             raise Interrupted(run) from None
     if not evaluation.rows or evaluation.rows[-1]["timesteps"] != model.num_timesteps:
         evaluation.evaluate_now()  # a final row: a run shorter than eval_every still has a curve
