@@ -51,14 +51,15 @@ def colour_order(names: Sequence[str], learned: Sequence[str] = ()) -> None:
         _DASHED.update(_colour_key(n) for n in learned)
 
 
-def style(name: str) -> dict[str, Any]:
-    """The line of policy ``name`` in every plot: its ``colour``, its marker and its line style (dashed for
-    a learned policy), as matplotlib's keyword arguments."""
+def style(name: str, marker: bool = True) -> dict[str, Any]:
+    """The line of policy ``name`` in every plot: its ``colour``, its marker (``marker``: for plots of points)
+    and its line style (dashed for a learned policy), as matplotlib's keyword arguments."""
     with PLOT_LOCK:
         key = _colour_key(name)
         k = _COLOURS.setdefault(key, len(_COLOURS))
         dashed = key in _DASHED
-    return {"color": colour(name), "marker": MARKERS[k % len(MARKERS)], "linestyle": "--" if dashed else "-"}
+    out = {"color": colour(name), "linestyle": "--" if dashed else "-"}
+    return {**out, "marker": MARKERS[k % len(MARKERS)]} if marker else out
 
 
 def _dodge(i: int, n: int, spacing: float) -> float:
@@ -69,8 +70,8 @@ def _dodge(i: int, n: int, spacing: float) -> float:
 
 def _solved_until(curves: Sequence[np.ndarray]) -> int:
     """The last step at which any of the time-to-success ``curves`` still rises (0 when none does)."""
-    last = [int(np.flatnonzero(np.diff(np.asarray(c)) != 0)[-1]) + 1 for c in curves if np.any(np.diff(c) != 0)]
-    return max(last, default=0)
+    rises = [np.flatnonzero(np.diff(np.asarray(c))) for c in curves]
+    return max((int(r[-1]) + 1 for r in rises if r.size), default=0)
 
 
 def colour(name: str) -> Any:
@@ -180,7 +181,7 @@ def error_curves(curves: dict[str, list[np.ndarray]], path: Path) -> None:
         med = np.nanmedian(padded, axis=0)
         lo, hi = np.nanpercentile(padded, 25, axis=0), np.nanpercentile(padded, 75, axis=0)
         steps = np.arange(n)
-        ax.semilogy(steps, med, label=name, color=colour(name), linestyle=style(name)["linestyle"])
+        ax.semilogy(steps, med, label=name, **style(name, marker=False))
         ax.fill_between(steps, lo, hi, alpha=0.2, color=colour(name))
     ax.set_xlabel("step (dt = 0.04 s)")
     ax.set_ylabel("mean pixel error (px)")
@@ -197,10 +198,16 @@ def time_to_success_curves(curves: dict[str, np.ndarray], tier: str, path: Path)
     plt = _plt()
     fig, ax = plt.subplots(figsize=(7, 4))
     for i, (name, curve) in enumerate(curves.items()):
-        line = {k: v for k, v in style(name).items() if k != "marker"}
         # the first lines widest: a curve that coincides with a later one shows around it
         width = 1.2 + 2.0 * (len(curves) - 1 - i) / max(1, len(curves) - 1)
-        ax.step(np.arange(len(curve)), 100 * np.asarray(curve), where="post", label=name, lw=width, **line)
+        ax.step(
+            np.arange(len(curve)),
+            100 * np.asarray(curve),
+            where="post",
+            label=name,
+            lw=width,
+            **style(name, marker=False),
+        )
     limit = max((len(c) - 1 for c in curves.values()), default=0)
     end = _solved_until(list(curves.values()))
     right = limit if end == 0 else min(limit, max(10, int(1.15 * end) + 1))
@@ -222,8 +229,8 @@ def camera_paths(trajs: dict[str, Trajectory], path: Path) -> None:
     fig = plt.figure(figsize=(6, 5))
     ax = fig.add_subplot(projection="3d")
     for name, t in trajs.items():
-        line = {k: v for k, v in style(name).items() if k != "marker"}
-        ax.plot(t.camera[:, 0], t.camera[:, 1], t.camera[:, 2], label=f"{name} ({t.outcome})", **line)
+        label = f"{name} ({t.outcome})"
+        ax.plot(t.camera[:, 0], t.camera[:, 1], t.camera[:, 2], label=label, **style(name, marker=False))
     ax.scatter([0], [0], [0], color="k", s=10)
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")

@@ -16,6 +16,20 @@ import yaml
 MAX_FRAMES = 64
 
 
+def _check_positive_ints(obj: object, names: tuple[str, ...], prefix: str = "") -> None:
+    """Each of ``obj``'s fields ``names`` an integer >= 1 (not a bool), or a ValueError naming it."""
+    for name in names:
+        v = getattr(obj, name)
+        if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+            raise ValueError(f"{prefix}{name} must be an integer >= 1, got {v!r}")
+
+
+def _check_gain(g: object, name: str) -> None:
+    """A law's gain in a config: a number in (0, 1000) or None (the registry's), or a ValueError naming it."""
+    if g is not None and not (isinstance(g, int | float) and not isinstance(g, bool) and 0 < g < 1e3):
+        raise ValueError(f"{name} must be a number in (0, 1000) or null, got {g!r}")
+
+
 @dataclass(frozen=True)
 class PPOHyperparams:
     """stable-baselines3 PPO's hyperparameters, and the policy network's."""
@@ -46,11 +60,7 @@ class PPOHyperparams:
     frames: int = 1
 
     def __post_init__(self) -> None:
-        positive_ints = ("n_envs", "n_steps", "batch_size", "n_epochs")
-        for name in positive_ints:
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-                raise ValueError(f"ppo.{name} must be an integer >= 1, got {v!r}")
+        _check_positive_ints(self, ("n_envs", "n_steps", "batch_size", "n_epochs"), "ppo.")
         for name in ("learning_rate", "clip_range", "vf_coef", "max_grad_norm", "error_scale"):
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
@@ -98,13 +108,8 @@ class ImitationConfig:
         from ibvs_gym import baselines
 
         baselines.get_point(self.teacher, "imitation.teacher")
-        g = self.teacher_gain
-        if g is not None and not (isinstance(g, int | float) and not isinstance(g, bool) and 0 < g < 1e3):
-            raise ValueError(f"imitation.teacher_gain must be a number in (0, 1000) or null, got {g!r}")
-        for name in ("timesteps", "rounds", "epochs", "batch_size"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-                raise ValueError(f"imitation.{name} must be an integer >= 1, got {v!r}")
+        _check_gain(self.teacher_gain, "imitation.teacher_gain")
+        _check_positive_ints(self, ("timesteps", "rounds", "epochs", "batch_size"), "imitation.")
         b = self.beta_decay
         if isinstance(b, bool) or not (isinstance(b, int | float) and 0 <= b <= 1):
             raise ValueError(f"imitation.beta_decay must be a number in [0, 1], got {b!r}")
@@ -138,19 +143,14 @@ class TrainConfig:
     imitation: ImitationConfig | None = None
 
     def __post_init__(self) -> None:
-        for name in ("total_timesteps", "eval_every", "eval_episodes", "checkpoint_every"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-                raise ValueError(f"{name} must be an integer >= 1, got {v!r}")
+        _check_positive_ints(self, ("total_timesteps", "eval_every", "eval_episodes", "checkpoint_every"))
         if not (math.isfinite(self.residual_scale) and self.residual_scale > 0):
             raise ValueError(f"residual_scale must be finite and > 0, got {self.residual_scale!r}")
         from ibvs_gym import baselines
         from ibvs_gym.envs.scenarios import get_tier
 
         baselines.get_point(self.residual_base, "residual_base")
-        g = self.residual_gain
-        if g is not None and not (isinstance(g, int | float) and not isinstance(g, bool) and 0 < g < 1e3):
-            raise ValueError(f"residual_gain must be a number in (0, 1000) or null, got {g!r}")
+        _check_gain(self.residual_gain, "residual_gain")
         get_tier(self.validation_tier)
         if self.tiers:
             for name, share in self.tiers.items():

@@ -116,8 +116,6 @@ class Imitation(BaseCallback):
         super().__init__()
         self.cfg, self.env_kwargs, self.frame_dim, self.gamma = cfg, env_kwargs, frame_dim, gamma
         self.seed, self.during = seed, list(during or [])
-        #: per round: (env-steps collected so far, the teacher's share of the actions, actor loss, critic loss)
-        self.rounds: list[tuple[int, float, float, float]] = []
         #: whether the imitation is over (or was not needed: a resumed run past it)
         self.done = False
 
@@ -173,7 +171,6 @@ class Imitation(BaseCallback):
                 model.policy, np.concatenate(data_obs), np.concatenate(data_act), np.concatenate(data_ret), cfg, rng
             )
             share = followed / per_round
-            self.rounds.append((int(model.num_timesteps), share, *losses))
             self.logger.record("imitation/actor_loss", losses[0])
             self.logger.record("imitation/critic_loss", losses[1])
             self.logger.record("imitation/teacher_share", share)
