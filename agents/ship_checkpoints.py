@@ -53,7 +53,9 @@ def main(argv: list[str] | None = None) -> int:
     for r, commit in zip(results, commits, strict=True):
         run = Path(r["run"])
         model, cfg = load_run(run)
-        expected = "ErrorGainPolicy" if cfg.ppo.policy == "error_gain" else "ActorCriticPolicy"
+        expected = {("ppo", "error_gain"): "ErrorGainPolicy", ("ppo", "mlp"): "ActorCriticPolicy"}.get(
+            (cfg.algo, cfg.hyper.policy), "ErrorGainSACPolicy" if cfg.hyper.policy == "error_gain" else "SACPolicy"
+        )
         if type(model.policy).__name__ != expected:
             raise SystemExit(f"{run}: the policy is a {type(model.policy).__name__}, the config says {expected}")
         algo = Path(r["config"]).stem  # configs/<algo>.yaml
@@ -72,7 +74,7 @@ def main(argv: list[str] | None = None) -> int:
                 "env_id": cfg.env_id,
                 "env_kwargs": cfg.env_kwargs,
                 "tiers": cfg.tiers,
-                "policy": cfg.ppo.policy,
+                "policy": cfg.hyper.policy,
                 "policy_class": type(model.policy).__name__,
                 "residual": cfg.residual,
                 "residual_scale": cfg.residual_scale,

@@ -1,4 +1,5 @@
-"""Train PPO (or residual PPO) on an ibvs-gym env: a thin CLI over ``ibvs_gym.rl.train``.
+"""Train PPO (residual PPO, DAgger, or SAC for a config with a sac section) on an ibvs-gym env: a thin CLI
+over ``ibvs_gym.rl.train``.
 
 Examples:
     .venv/bin/python agents/train_ppo.py --env ibvs_gym/PointServo-v0 --config configs/ppo.yaml --seed 0
@@ -22,8 +23,11 @@ def override(cfg: TrainConfig, args: argparse.Namespace) -> TrainConfig:
     """The config with the command line's overrides, checked as the YAML is (ValueError naming the key)."""
     top = {k: getattr(args, k) for k in ("total_timesteps", "eval_every", "eval_episodes", "checkpoint_every")}
     top = {k: v for k, v in top.items() if v is not None}
-    ppo = cfg.ppo if args.n_envs is None else replace(cfg.ppo, n_envs=args.n_envs)
-    return replace(cfg, **top, ppo=ppo)
+    if args.n_envs is None:
+        return replace(cfg, **top)
+    if cfg.sac is not None:
+        return replace(cfg, **top, sac=replace(cfg.sac, n_envs=args.n_envs))
+    return replace(cfg, **top, ppo=replace(cfg.ppo, n_envs=args.n_envs))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -40,7 +44,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--eval-every", type=int, default=None, help="override the config's eval_every (steps)")
     parser.add_argument("--eval-episodes", type=int, default=None, help="override the config's eval_episodes")
     parser.add_argument("--checkpoint-every", type=int, default=None, help="override the config's checkpoint_every")
-    parser.add_argument("--n-envs", type=int, default=None, help="override the config's ppo.n_envs")
+    parser.add_argument("--n-envs", type=int, default=None, help="override the config's n_envs (ppo's or sac's)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument("--no-tensorboard", action="store_true", help="no TensorBoard logs")
     args = parser.parse_args(argv)

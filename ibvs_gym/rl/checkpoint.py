@@ -3,7 +3,9 @@
 A checkpoint at step N is ``step_N.safetensors`` (the policy's and Adam's tensors) and ``step_N.json``
 (the policy's description, Adam's hyperparameters, the step and update counts, the reward
 normalization statistics and the learning curve up to N with its cumulative wall time); then
-``last.json`` names it. Each file is written atomically and ``last.json`` last, so a kill at any moment
+``last.json`` names it. A SAC model's checkpoint holds its three optimizers (the actor's, the
+critics', the entropy coefficient's), the entropy coefficient and the filled part of its replay buffer
+too (``"algo": "sac"`` in its state). Each file is written atomically and ``last.json`` last, so a kill at any moment
 leaves the previous complete checkpoint named. Nothing here unpickles: the tensors are safetensors, the
 rest JSON, and every name ``last.json`` gives is resolved inside the checkpoints folder.
 
@@ -27,7 +29,7 @@ from typing import Any
 import numpy as np
 import torch
 from safetensors.torch import load_file, save_file
-from stable_baselines3 import PPO
+from stable_baselines3 import PPO, SAC
 from stable_baselines3.common.vec_env import VecNormalize
 
 from ibvs_gym._io import resolve_inside, write_atomic, write_text
@@ -53,31 +55,58 @@ def _set_rms(rms: Any, d: dict[str, Any]) -> None:
     rms.count = float(d["count"])
 
 
-def save_checkpoint(folder: Path, model: PPO, curve: list[dict[str, Any]], wall_s: float) -> Path:
+def _optimizers(model: PPO | SAC) -> dict[str, torch.optim.Optimizer]:
+    """The optimizers a checkpoint holds, by the prefix of their tensors and state keys: PPO's one Adam
+    ("adam"); SAC's actor's ("adam"), its critics' and its entropy coefficient's."""
+    if isinstance(model, SAC):
+        out = {"adam": model.actor.optimizer, "critic_adam": model.critic.optimizer}
+        if model.ent_coef_optimizer is not None:
+            out["ent_adam"] = model.ent_coef_optimizer
+        return out
+    return {"adam": model.policy.optimizer}
+
+
+#: A SAC checkpoint's extra optimizers (``_optimizers``) and the replay buffer's arrays it holds.
+SAC_OPTIMIZERS = ("critic_adam", "ent_adam")
+BUFFER_ARRAYS = ("observations", "next_observations", "actions", "rewards", "dones", "timeouts")
+
+
+def save_checkpoint(folder: Path, model: PPO | SAC, curve: list[dict[str, Any]], wall_s: float) -> Path:
     """Write the checkpoint of ``model`` at its step (see the module docstring); returns its JSON path."""
     folder.mkdir(parents=True, exist_ok=True)
     step = int(model.num_timesteps)
     env = model.get_env()
     if not isinstance(env, VecNormalize):
         raise TypeError("save_checkpoint: the model's env must be a VecNormalize")
-    optim = model.policy.optimizer.state_dict()
     tensors = {f"policy.{k}": v.detach().cpu().contiguous() for k, v in model.policy.state_dict().items()}
-    for idx, st in optim["state"].items():
-        for key, value in st.items():
-            tensors[f"adam.{idx}.{key}"] = value.detach().cpu().contiguous()
-    groups = [{k: (list(v) if isinstance(v, tuple) else v) for k, v in g.items()} for g in optim["param_groups"]]
-    state = {
-        "format": FORMAT,
-        "step": step,
-        "n_updates": int(model._n_updates),
-        "policy": describe(model.policy),
-        "adam_param_groups": groups,
-        "adam_state_keys": {str(i): sorted(st) for i, st in optim["state"].items()},
-        "ret_rms": _rms(env.ret_rms),
-        "obs_rms": None if not env.norm_obs else _rms(env.obs_rms),
-        "curve": curve,
-        "wall_s": float(wall_s),
-    }
+    state: dict[str, Any] = {"format": FORMAT, "step": step, "n_updates": int(model._n_updates)}
+    for prefix, optimizer in _optimizers(model).items():
+        optim = optimizer.state_dict()
+        for idx, st in optim["state"].items():
+            for key, value in st.items():
+                tensors[f"{prefix}.{idx}.{key}"] = value.detach().cpu().contiguous()
+        groups = [{k: (list(v) if isinstance(v, tuple) else v) for k, v in g.items()} for g in optim["param_groups"]]
+        state[f"{prefix}_param_groups"] = groups
+        state[f"{prefix}_state_keys"] = {str(i): sorted(st) for i, st in optim["state"].items()}
+    if isinstance(model, SAC):
+        buffer = model.replay_buffer
+        assert buffer is not None
+        filled = buffer.buffer_size if buffer.full else buffer.pos
+        for name in BUFFER_ARRAYS:
+            tensors[f"buffer.{name}"] = torch.from_numpy(np.ascontiguousarray(getattr(buffer, name)[:filled]))
+        if model.log_ent_coef is not None:
+            tensors["sac.log_ent_coef"] = model.log_ent_coef.detach().cpu().contiguous()
+        state["algo"] = "sac"
+        state["buffer"] = {"pos": int(buffer.pos), "full": bool(buffer.full)}
+    state.update(
+        {
+            "policy": describe(model.policy),
+            "ret_rms": _rms(env.ret_rms),
+            "obs_rms": None if not env.norm_obs else _rms(env.obs_rms),
+            "curve": curve,
+            "wall_s": float(wall_s),
+        }
+    )
     weights, meta = folder / f"step_{step}.safetensors", folder / f"step_{step}.json"
     write_atomic(weights, lambda tmp: save_file(tensors, tmp, metadata={"format": FORMAT}))
     write_text(meta, json.dumps(state, indent=0, allow_nan=False))
@@ -161,15 +190,31 @@ def check_state(state: Any, tensors: dict[str, torch.Tensor], where: object) -> 
             raise ValueError(f"{where}: curve[{i}] must be an object with {list(CURVE_KEYS)}, got {row!r:.80}")
         _count(row["timesteps"], f"{where}: curve[{i}]['timesteps']")
         _numbers([row[k] for k in CURVE_KEYS[1:]], f"{where}: curve[{i}]")
-    groups, keys = state.get("adam_param_groups"), state.get("adam_state_keys")
-    if not isinstance(groups, list) or not all(isinstance(g, dict) for g in groups):
-        raise ValueError(f"{where}: adam_param_groups must be a list of objects")
-    if not isinstance(keys, dict) or not all(isinstance(v, list) for v in keys.values()):
-        raise ValueError(f"{where}: adam_state_keys must map parameter indices to lists of names")
-    for idx, names in keys.items():
-        for name in names:
-            if f"adam.{idx}.{name}" not in tensors:
-                raise ValueError(f"{where}: adam_state_keys[{idx!r}] names {name!r}, which the tensors lack")
+    algo = state.get("algo", "ppo")
+    if algo not in ("ppo", "sac"):
+        raise ValueError(f"{where}: algo must be 'ppo' or 'sac', got {algo!r:.80}")
+    prefixes = ("adam", *(k for k in SAC_OPTIMIZERS if algo == "sac" and f"{k}_state_keys" in state))
+    for prefix in prefixes:
+        groups, keys = state.get(f"{prefix}_param_groups"), state.get(f"{prefix}_state_keys")
+        if not isinstance(groups, list) or not all(isinstance(g, dict) for g in groups):
+            raise ValueError(f"{where}: {prefix}_param_groups must be a list of objects")
+        if not isinstance(keys, dict) or not all(isinstance(v, list) for v in keys.values()):
+            raise ValueError(f"{where}: {prefix}_state_keys must map parameter indices to lists of names")
+        for idx, names in keys.items():
+            for name in names:
+                if f"{prefix}.{idx}.{name}" not in tensors:
+                    raise ValueError(f"{where}: {prefix}_state_keys[{idx!r}] names {name!r}, which the tensors lack")
+    if algo == "sac":
+        buffer = state.get("buffer")
+        if not isinstance(buffer, dict) or set(buffer) != {"pos", "full"} or not isinstance(buffer["full"], bool):
+            raise ValueError(f"{where}: buffer must be {{pos, full}}, got {buffer!r:.80}")
+        _count(buffer["pos"], f"{where}: buffer['pos']")
+        lengths = {len(tensors[f"buffer.{n}"]) if f"buffer.{n}" in tensors else -1 for n in BUFFER_ARRAYS}
+        if len(lengths) != 1 or -1 in lengths:
+            raise ValueError(f"{where}: the replay buffer's tensors {list(BUFFER_ARRAYS)} must all be there, as long")
+        if "critic_adam_state_keys" not in state:
+            raise ValueError(f"{where}: a SAC checkpoint needs critic_adam_param_groups and critic_adam_state_keys")
+        check_finite({k: v for k, v in tensors.items() if k.startswith(("buffer.", "sac."))}, where)
     check_description(state.get("policy"))
     check_finite({k: v for k, v in tensors.items() if k.startswith("policy.")}, where)
     return state
@@ -190,18 +235,43 @@ def read_checkpoint(weights: Path, state_path: Path) -> tuple[dict[str, torch.Te
     return tensors, check_state(state, tensors, state_path)
 
 
-def restore(model: PPO, tensors: dict[str, torch.Tensor], state: dict[str, Any]) -> None:
+def _load_optimizer(
+    optimizer: torch.optim.Optimizer, prefix: str, tensors: dict[str, torch.Tensor], state: dict[str, Any]
+) -> None:
+    optim_state: dict[int, dict[str, torch.Tensor]] = {}
+    for idx, keys in state[f"{prefix}_state_keys"].items():
+        optim_state[int(idx)] = {key: tensors[f"{prefix}.{idx}.{key}"] for key in keys}
+    groups = [dict(g, betas=tuple(g["betas"])) if "betas" in g else dict(g) for g in state[f"{prefix}_param_groups"]]
+    optimizer.load_state_dict({"state": optim_state, "param_groups": groups})
+
+
+def restore(model: PPO | SAC, tensors: dict[str, torch.Tensor], state: dict[str, Any]) -> None:
     """Load a checkpoint into a freshly built ``model`` of the same configuration (strict shapes)."""
+    sac = isinstance(model, SAC)
+    if state.get("algo", "ppo") != ("sac" if sac else "ppo"):
+        wanted = "sac" if sac else "ppo"
+        raise ValueError(f"checkpoint: of a {state.get('algo', 'ppo')} run, the configuration trains {wanted}")
     policy = {k[len("policy.") :]: v for k, v in tensors.items() if k.startswith("policy.")}
     expected = model.policy.state_dict()
     if set(policy) != set(expected) or any(policy[k].shape != expected[k].shape for k in expected):
         raise ValueError("checkpoint: its policy tensors do not match the configuration's network")
     model.policy.load_state_dict(policy, strict=True)
-    optim_state: dict[int, dict[str, torch.Tensor]] = {}
-    for idx, keys in state["adam_state_keys"].items():
-        optim_state[int(idx)] = {key: tensors[f"adam.{idx}.{key}"] for key in keys}
-    groups = [dict(g, betas=tuple(g["betas"])) if "betas" in g else dict(g) for g in state["adam_param_groups"]]
-    model.policy.optimizer.load_state_dict({"state": optim_state, "param_groups": groups})
+    optimizers = _optimizers(model)
+    if set(optimizers) != {"adam", *(k for k in SAC_OPTIMIZERS if f"{k}_state_keys" in state)}:
+        raise ValueError("checkpoint: its optimizers do not match the configuration's (a tuned or a fixed entropy)")
+    for prefix, optimizer in optimizers.items():
+        _load_optimizer(optimizer, prefix, tensors, state)
+    if sac:
+        buffer = model.replay_buffer
+        assert buffer is not None
+        for name in BUFFER_ARRAYS:
+            stored, array = tensors[f"buffer.{name}"].numpy(), getattr(buffer, name)
+            if len(stored) > len(array) or stored.shape[1:] != array.shape[1:] or stored.dtype != array.dtype:
+                raise ValueError(f"checkpoint: the replay buffer's {name} do not fit the configuration's buffer")
+            array[: len(stored)] = stored
+        buffer.pos, buffer.full = int(state["buffer"]["pos"]), bool(state["buffer"]["full"])
+        if model.log_ent_coef is not None:
+            model.log_ent_coef.data.copy_(tensors["sac.log_ent_coef"])
     model.num_timesteps = int(state["step"])
     model._n_updates = int(state["n_updates"])
     env = model.get_env()
@@ -231,9 +301,11 @@ def restart_seed(seed: int, step: int, n_envs: int) -> int:
     return int(state % np.uint64(TRAIN_SEED_BAND - n_envs))
 
 
-def restart_point(model: PPO, seed: int) -> None:
+def restart_point(model: PPO | SAC, seed: int) -> None:
     """Reseed every generator with ``restart_seed(seed, step)`` and reset the envs, as a resumed run
     starts."""
     model.set_random_seed(restart_seed(seed, int(model.num_timesteps), model.env.num_envs))  # type: ignore[union-attr]
     model._last_obs = model.env.reset()  # type: ignore[union-attr, assignment]
     model._last_episode_starts = np.ones((model.env.num_envs,), dtype=bool)  # type: ignore[union-attr]
+    if model._vec_normalize_env is not None:  # what SAC stores in its buffer (SB3's _setup_learn does the same)
+        model._last_original_obs = model._vec_normalize_env.get_original_obs()

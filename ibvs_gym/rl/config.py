@@ -84,6 +84,65 @@ class PPOHyperparams:
 
 
 @dataclass(frozen=True)
+class SACHyperparams:
+    """stable-baselines3 SAC's hyperparameters, and the policy network's (``ibvs_gym.rl.sac``). A config
+    with a ``sac:`` section trains SAC instead of PPO; the fields shared with ``ppo:`` mean the same."""
+
+    n_envs: int = 64
+    #: transitions the replay buffer holds (a multiple of n_envs: SB3 keeps buffer_size // n_envs per row)
+    buffer_size: int = 262_144
+    #: transitions collected with uniform random actions before the first update
+    learning_starts: int = 16_384
+    batch_size: int = 1024
+    learning_rate: float = 3.0e-4
+    learning_rate_schedule: str = "constant"
+    gamma: float = 0.98
+    #: the target critics' Polyak rate
+    tau: float = 0.005
+    #: vector steps (n_envs transitions each) between two trainings, and the gradient steps of one training
+    train_freq: int = 1
+    gradient_steps: int = 8
+    #: the entropy coefficient is tuned (SB3's "auto", to the target entropy -6), starting from this value
+    ent_coef_init: float = 0.1
+    net_arch: tuple[int, ...] = (256, 256)
+    log_std_init: float = -3.0
+    error_scale: float = 800.0
+    normalize_reward: bool = True
+    #: "error_gain": the actor's mean f(obs) - f(obs at e = 0) (ErrorGainSACPolicy); "mlp": SB3's SACPolicy
+    policy: str = "error_gain"
+    frames: int = 1
+
+    def __post_init__(self) -> None:
+        _check_positive_ints(
+            self, ("n_envs", "buffer_size", "learning_starts", "batch_size", "train_freq", "gradient_steps"), "sac."
+        )
+        for name in ("learning_rate", "tau", "ent_coef_init", "error_scale"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
+                raise ValueError(f"sac.{name} must be a finite number > 0, got {v!r}")
+        if not (isinstance(self.gamma, int | float) and 0 < self.gamma <= 1):
+            raise ValueError(f"sac.gamma must be in (0, 1], got {self.gamma!r}")
+        if self.tau > 1:
+            raise ValueError(f"sac.tau must be in (0, 1], got {self.tau!r}")
+        arch = self.net_arch
+        sizes_ok = all(isinstance(k, int) and not isinstance(k, bool) and 0 < k <= 4096 for k in arch)
+        if not (isinstance(arch, tuple) and arch and sizes_ok):
+            raise ValueError(f"sac.net_arch must be a list of layer sizes in [1, 4096], got {arch!r}")
+        if self.buffer_size % self.n_envs:
+            raise ValueError(f"sac.buffer_size ({self.buffer_size}) must be a multiple of sac.n_envs ({self.n_envs})")
+        if isinstance(self.frames, bool) or not isinstance(self.frames, int) or not 1 <= self.frames <= MAX_FRAMES:
+            raise ValueError(f"sac.frames must be an integer in [1, {MAX_FRAMES}], got {self.frames!r}")
+        if self.policy not in ("error_gain", "mlp"):
+            raise ValueError(f"sac.policy must be 'error_gain' or 'mlp', got {self.policy!r}")
+        if self.learning_rate_schedule not in ("constant", "linear"):
+            raise ValueError(
+                f"sac.learning_rate_schedule must be 'constant' or 'linear', got {self.learning_rate_schedule!r}"
+            )
+        if not (isinstance(self.log_std_init, int | float) and -20 <= self.log_std_init <= 2):
+            raise ValueError(f"sac.log_std_init must be a number in [-20, 2], got {self.log_std_init!r}")
+
+
+@dataclass(frozen=True)
 class ImitationConfig:
     """Imitation of an analytic law before (or instead of) PPO: DAgger on the training env
     (``ibvs_gym.rl.imitation``). Its env-steps count in the run's ``total_timesteps``, as PPO's do."""
@@ -141,6 +200,18 @@ class TrainConfig:
     ppo: PPOHyperparams = field(default_factory=PPOHyperparams)
     #: imitation of an analytic law first (its env-steps part of total_timesteps; PPO trains the rest)
     imitation: ImitationConfig | None = None
+    #: SAC's hyperparameters: the run trains SAC instead of PPO (the ppo section is then unused)
+    sac: SACHyperparams | None = None
+
+    @property
+    def algo(self) -> str:
+        """The learning algorithm: "sac" with a sac section, else "ppo"."""
+        return "ppo" if self.sac is None else "sac"
+
+    @property
+    def hyper(self) -> PPOHyperparams | SACHyperparams:
+        """The hyperparameters of the algorithm trained (n_envs, frames, gamma, the network's)."""
+        return self.ppo if self.sac is None else self.sac
 
     def __post_init__(self) -> None:
         _check_positive_ints(self, ("total_timesteps", "eval_every", "eval_episodes", "checkpoint_every"))
@@ -169,10 +240,17 @@ class TrainConfig:
                 )
             if self.residual:
                 raise ValueError("imitation with residual: the network imitates a law, it is not a residual on one")
+            if self.sac is not None:
+                raise ValueError("imitation with sac: the imitation fits PPO's actor-critic; give one or the other")
 
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
-        d["ppo"]["net_arch"] = list(self.ppo.net_arch)
+        if self.sac is None:  # a PPO config as it always was
+            d.pop("sac")
+            d["ppo"]["net_arch"] = list(self.ppo.net_arch)
+        else:  # the ppo section is unused
+            d.pop("ppo")
+            d["sac"]["net_arch"] = list(self.sac.net_arch)
         return d
 
 
@@ -197,11 +275,18 @@ def _build(cls: type, data: dict[str, Any], where: str) -> Any:
 def config_from_dict(env_id: str, data: dict[str, Any], where: str = "config") -> TrainConfig:
     """A TrainConfig from a mapping (one env id's entry of the YAML file)."""
     data = dict(data or {})
+    if data.get("sac") is not None and data.get("ppo") is not None:
+        raise ValueError(f"{where}: give a ppo or a sac section, not both (the section names the algorithm)")
     ppo = dict(data.pop("ppo", {}) or {})
     if "net_arch" in ppo:
         ppo["net_arch"] = tuple(ppo["net_arch"])
     if data.get("imitation") is not None:
         data["imitation"] = _build(ImitationConfig, data["imitation"], f"{where}: imitation")
+    if data.get("sac") is not None:
+        sac = data["sac"]
+        if isinstance(sac, dict) and isinstance(sac.get("net_arch"), list):
+            sac = {**sac, "net_arch": tuple(sac["net_arch"])}
+        data["sac"] = _build(SACHyperparams, sac, f"{where}: sac")
     return _build(TrainConfig, {**data, "env_id": env_id, "ppo": _build(PPOHyperparams, ppo, f"{where}: ppo")}, where)
 
 

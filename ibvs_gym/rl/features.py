@@ -81,14 +81,23 @@ class _PairedExtractor(MlpExtractor):
         return self.forward_actor(features), self.forward_critic(features)
 
     def forward_actor(self, features: torch.Tensor) -> torch.Tensor:
-        at_goal = features.clone()
-        errors = self.frames * self.n2  # the entries of one error block over every frame
-        at_goal[:, : 2 * errors] = 0.0  # both error blocks of FeatureErrorExtractor, every frame's
-        # the largest pixel distance of a point to its goal in the latest frame (the second block is
-        # e * error_scale / 100, the latest frame last)
-        e_px = 100.0 * features[:, 2 * errors - self.n2 : 2 * errors].reshape(features.shape[0], -1, 2)
-        worst = e_px.norm(dim=-1).max(dim=1, keepdim=True).values
-        return torch.cat([self.policy_net(features), self.policy_net(at_goal), worst], dim=1)
+        h0 = self.policy_net(at_goal(features, self.n2, self.frames))
+        return torch.cat([self.policy_net(features), h0, worst_pixel_error(features, self.n2, self.frames)], dim=1)
+
+
+def at_goal(features: torch.Tensor, n2: int, frames: int) -> torch.Tensor:
+    """FeatureErrorExtractor's ``features`` with both error blocks of every frame zeroed (``n2`` = 2n)."""
+    out = features.clone()
+    out[:, : 2 * frames * n2] = 0.0
+    return out
+
+
+def worst_pixel_error(features: torch.Tensor, n2: int, frames: int) -> torch.Tensor:
+    """(B, 1): the largest pixel distance of a point to its goal in the latest frame, from
+    FeatureErrorExtractor's second block (e * error_scale / 100, the latest frame last)."""
+    errors = frames * n2  # the entries of one error block over every frame
+    e_px = 100.0 * features[:, 2 * errors - n2 : 2 * errors].reshape(features.shape[0], -1, 2)
+    return e_px.norm(dim=-1).max(dim=1, keepdim=True).values
 
 
 #: Exploration of ErrorGainPolicy: the std is scaled by w / (w + NOISE_PX) + NOISE_FLOOR, w the largest

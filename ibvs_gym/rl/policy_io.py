@@ -22,20 +22,27 @@ import torch
 from gymnasium import spaces
 from safetensors import safe_open
 from safetensors.torch import load_file, save_file
-from stable_baselines3.common.policies import ActorCriticCnnPolicy, ActorCriticPolicy
+from stable_baselines3.common.policies import ActorCriticCnnPolicy, ActorCriticPolicy, BasePolicy
 from stable_baselines3.common.torch_layers import FlattenExtractor, NatureCNN
+from stable_baselines3.sac.policies import SACPolicy
 from torch import nn
 
 from ibvs_gym._io import write_atomic, write_text
 from ibvs_gym.rl.config import MAX_FRAMES  # a description stacks at most what a config may
 from ibvs_gym.rl.features import ErrorGainPolicy, FeatureErrorExtractor
+from ibvs_gym.rl.sac import ErrorGainSACPolicy
 
 FORMAT = "ibvs-gym-policy/1"
-POLICY_CLASSES: dict[str, type[ActorCriticPolicy]] = {
+POLICY_CLASSES: dict[str, type[BasePolicy]] = {
     "ErrorGainPolicy": ErrorGainPolicy,
     "ActorCriticPolicy": ActorCriticPolicy,
     "ActorCriticCnnPolicy": ActorCriticCnnPolicy,  # SB3's CnnPolicy, for ArmServoPixels-v0
+    # SAC's (actor, twin critics and their targets), on vector observations
+    "ErrorGainSACPolicy": ErrorGainSACPolicy,
+    "SACPolicy": SACPolicy,
 }
+#: The most critics a SAC description may have (SB3's default: 2).
+MAX_CRITICS = 10
 EXTRACTORS: dict[str, type] = {
     "FeatureErrorExtractor": FeatureErrorExtractor,
     "FlattenExtractor": FlattenExtractor,
@@ -80,6 +87,13 @@ _KEYS = {
     "features_extractor",
     "features_extractor_kwargs",
 }
+#: A SAC policy's description: no orthogonal initialisation (SB3's SAC has none), its number of critics.
+_SAC_KEYS = (_KEYS - {"ortho_init"}) | {"n_critics"}
+
+
+def is_sac(cls: type) -> bool:
+    """Whether a policy class is SB3's SAC policy (or ours derived from it)."""
+    return issubclass(cls, SACPolicy)
 
 
 def _name_of(table: dict[str, Any], cls: type, what: str) -> str:
@@ -149,8 +163,8 @@ def _unbox(d: Any, what: str) -> spaces.Box:
     return spaces.Box(low.astype(np.float32), high.astype(np.float32), dtype=np.float32)
 
 
-def describe(policy: ActorCriticPolicy) -> dict[str, Any]:
-    """The JSON description of an SB3 actor-critic policy (see the module docstring)."""
+def describe(policy: BasePolicy) -> dict[str, Any]:
+    """The JSON description of an SB3 actor-critic or SAC policy (see the module docstring)."""
     p = policy._get_constructor_parameters()
     if p.get("use_sde"):
         raise ValueError("policy: gSDE policies are not supported by the tensor format")
@@ -158,7 +172,7 @@ def describe(policy: ActorCriticPolicy) -> dict[str, Any]:
     for k, v in kwargs.items():
         if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
             raise ValueError(f"features_extractor_kwargs[{k!r}]: only finite numbers are saved, got {v!r}")
-    return {
+    d = {
         "format": FORMAT,
         "class": _name_of(POLICY_CLASSES, type(policy), "policy"),
         "observation_space": _box(p["observation_space"], "observation_space"),
@@ -166,12 +180,16 @@ def describe(policy: ActorCriticPolicy) -> dict[str, Any]:
         "net_arch": p["net_arch"],
         "activation_fn": _name_of(ACTIVATIONS, p["activation_fn"], "activation_fn"),
         "log_std_init": float(p["log_std_init"]),
-        "ortho_init": bool(p["ortho_init"]),
         "normalize_images": bool(p["normalize_images"]),
         "share_features_extractor": bool(getattr(policy, "share_features_extractor", True)),
         "features_extractor": _name_of(EXTRACTORS, p["features_extractor_class"], "features_extractor_class"),
         "features_extractor_kwargs": kwargs,
     }
+    if is_sac(type(policy)):
+        d["n_critics"] = int(p["n_critics"])
+    else:
+        d["ortho_init"] = bool(p["ortho_init"])
+    return d
 
 
 class InferenceOnly:
@@ -200,10 +218,15 @@ def check_description(description: Any) -> dict[str, Any]:
     d = description
     if not isinstance(d, dict) or d.get("format") != FORMAT:
         raise ValueError(f"description: not an {FORMAT} description")
-    unknown, missing = set(d) - _KEYS, _KEYS - set(d)
+    cls = d.get("class")
+    if not isinstance(cls, str) or cls not in POLICY_CLASSES:
+        raise ValueError(f"description['class'] must be one of {sorted(POLICY_CLASSES)}, got {cls!r:.80}")
+    sac = is_sac(POLICY_CLASSES[cls])
+    keys = _SAC_KEYS if sac else _KEYS
+    unknown, missing = set(d) - keys, keys - set(d)
     if unknown or missing:
         raise ValueError(f"description: unknown keys {sorted(unknown)}, missing keys {sorted(missing)}")
-    for key, table in (("class", POLICY_CLASSES), ("activation_fn", ACTIVATIONS), ("features_extractor", EXTRACTORS)):
+    for key, table in (("activation_fn", ACTIVATIONS), ("features_extractor", EXTRACTORS)):
         if not isinstance(d[key], str) or d[key] not in table:
             raise ValueError(f"description[{key!r}] must be one of {sorted(table)}, got {d[key]!r:.80}")
     arch = d["net_arch"]
@@ -211,17 +234,23 @@ def check_description(description: Any) -> dict[str, Any]:
     sizes = [k for side in sides if isinstance(side, list) for k in side]
     if (
         not sides
-        or (isinstance(arch, dict) and not set(arch) <= {"pi", "vf"})
+        or (isinstance(arch, dict) and not set(arch) <= ({"pi", "qf"} if sac else {"pi", "vf"}))
         or not all(isinstance(side, list) and len(side) <= MAX_LAYERS for side in sides)
         or not all(isinstance(k, int) and not isinstance(k, bool) and 0 < k <= MAX_WIDTH for k in sizes)
     ):
         raise ValueError(
-            f"description['net_arch'] must be a list (or a pi/vf dict of lists) of at most {MAX_LAYERS} layer sizes "
-            f"in [1, {MAX_WIDTH}], got {arch!r:.80}"
+            f"description['net_arch'] must be a list (or a pi/{'qf' if sac else 'vf'} dict of lists) of at most "
+            f"{MAX_LAYERS} layer sizes in [1, {MAX_WIDTH}], got {arch!r:.80}"
         )
-    for key in ("ortho_init", "normalize_images", "share_features_extractor"):
+    for key in ("normalize_images", "share_features_extractor") + (() if sac else ("ortho_init",)):
         if not isinstance(d[key], bool):
             raise ValueError(f"description[{key!r}] must be true or false, got {d[key]!r:.80}")
+    if sac:
+        k = d["n_critics"]
+        if isinstance(k, bool) or not isinstance(k, int) or not 1 <= k <= MAX_CRITICS:
+            raise ValueError(f"description['n_critics'] must be an integer in [1, {MAX_CRITICS}], got {k!r:.80}")
+        if d["features_extractor"] == "NatureCNN":
+            raise ValueError("description['features_extractor']: a SAC policy is saved on vector observations only")
     log_std = d["log_std_init"]
     if isinstance(log_std, bool) or not isinstance(log_std, int | float) or not -20.0 <= log_std <= 5.0:
         raise ValueError(f"description['log_std_init'] must be a number in [-20, 5], got {log_std!r:.80}")
@@ -292,17 +321,42 @@ def parameter_count(d: dict[str, Any]) -> int:
             total, last = total + (last + 1) * k, k
         return total, last
 
+    if is_sac(POLICY_CLASSES[d["class"]]):
+        # SB3's SAC: the actor (its MLP, mu and the state-dependent log_std), n_critics Q-networks on the
+        # features and the action, and as many target copies (FeatureErrorExtractor and Flatten: no weights)
+        pi, qf = (arch, arch) if isinstance(arch, list) else (arch.get("pi", []), arch.get("qf", []))
+        n_pi, last_pi = mlp(pi)
+        total, last = 0, features + act
+        for k in qf:
+            total, last = total + (last + 1) * k, k
+        return n_pi + 2 * (last_pi + 1) * act + 2 * d["n_critics"] * (total + last + 1)
     n_pi, last_pi = mlp(pi)
     n_vf, last_vf = mlp(vf)
     heads = (last_pi + 1) * act + act + (last_vf + 1)  # action_net, log_std, value_net
     return extractor + n_pi + n_vf + heads
 
 
-def build(description: dict[str, Any]) -> ActorCriticPolicy:
+def build(description: dict[str, Any]) -> BasePolicy:
     """A policy with fresh weights from a description (every key checked first; classes from the tables)."""
     d = check_description(description)
     arch, kwargs = d["net_arch"], d["features_extractor_kwargs"]
     cls = POLICY_CLASSES[d["class"]]
+    if is_sac(cls):
+        with torch.device("cpu"):
+            return cls(
+                _unbox(d["observation_space"], "observation_space"),
+                _unbox(d["action_space"], "action_space"),
+                lambda _: 0.0,
+                net_arch=arch,
+                activation_fn=ACTIVATIONS[d["activation_fn"]],
+                log_std_init=float(d["log_std_init"]),
+                normalize_images=bool(d["normalize_images"]),
+                share_features_extractor=bool(d["share_features_extractor"]),
+                n_critics=int(d["n_critics"]),
+                features_extractor_class=EXTRACTORS[d["features_extractor"]],
+                features_extractor_kwargs=dict(kwargs),
+                optimizer_class=InferenceOnly,
+            )
     with torch.device("cpu"):
         policy = cls(
             _unbox(d["observation_space"], "observation_space"),
@@ -335,7 +389,7 @@ def aliases(state: dict[str, torch.Tensor]) -> set[str]:
     return out
 
 
-def save_policy(policy: ActorCriticPolicy, weights: Path, description: Path) -> None:
+def save_policy(policy: BasePolicy, weights: Path, description: Path) -> None:
     """Write the weights (safetensors) and the description (JSON), each atomically. A tensor named by
     several keys is written once, under its first (the rebuilt policy shares it again)."""
     desc = describe(policy)
@@ -369,7 +423,7 @@ def check_finite(tensors: dict[str, torch.Tensor], where: object) -> None:
                 raise ValueError(f"{where}: tensor {k!r} holds values beyond +-{MAX_ABS_WEIGHT:g}")
 
 
-def load_policy_files(weights: Path, description: Path) -> ActorCriticPolicy:
+def load_policy_files(weights: Path, description: Path) -> BasePolicy:
     """The policy saved by ``save_policy``: the description checked, then its parameter count against the
     weights file's header (before anything is allocated: the file must hold every parameter), then the
     network built and the weights loaded strictly (names, shapes, dtypes, finite values).
@@ -393,7 +447,7 @@ def load_policy_files(weights: Path, description: Path) -> ActorCriticPolicy:
     return policy_from_tensors(desc, load_file(str(weights), device="cpu"), weights)
 
 
-def policy_from_tensors(desc: dict[str, Any], state: dict[str, torch.Tensor], weights: object) -> ActorCriticPolicy:
+def policy_from_tensors(desc: dict[str, Any], state: dict[str, torch.Tensor], weights: object) -> BasePolicy:
     """The network of a checked description ``desc`` with the tensors ``state`` loaded strictly (names,
     shapes, dtypes, finite values), in inference mode; ``weights`` names their file in errors.
 

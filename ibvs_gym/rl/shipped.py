@@ -24,6 +24,7 @@ from ibvs_gym.rl.checkpoint import TRAIN_SEED_BAND
 from ibvs_gym.rl.frames import with_frames
 from ibvs_gym.rl.policy_io import load_policy_files
 from ibvs_gym.rl.residual import BASE, ResidualPolicy
+from ibvs_gym.rl.sac import extractor_of
 
 ALGOS = {
     "ppo": "PPO",
@@ -38,6 +39,7 @@ ALGOS = {
     "residual_ppo_tracking": "Residual PPO on the tracking law",
     "dagger_tracking": "DAgger of the tracking law",
     "dagger_sluggish": "DAgger of 2.5D hybrid",
+    "sac_assumptions": "SAC assumption tiers",
 }
 
 
@@ -156,7 +158,7 @@ def predictor(policy: Any, entry: dict[str, Any]) -> Any:
     """A loaded network made a ready predictor as its manifest ``entry`` (or run config) says: its frames
     stacked, its residual base law added, its ``env_id``, the ``tiers`` it trained on and one observation's
     shape set."""
-    frames = int(getattr(policy.features_extractor, "frames", 1))  # the observations it stacks
+    frames = int(getattr(extractor_of(policy), "frames", 1))  # the observations it stacks
     net = with_frames(policy, frames)
     if entry.get("residual"):
         base = entry.get("residual_base", BASE)  # manifests before residual_base had IBVS current

@@ -1,4 +1,4 @@
-"""PPO training on the native vector env: run folders, checkpoints, resume, evaluation against IBVS.
+"""PPO and SAC training on the native vector env: run folders, checkpoints, resume, evaluation against IBVS.
 
 A run folder ``{env}__{algo}__{seed}__{time}`` holds ``config.yaml`` (the resolved config),
 ``command.txt``, ``git_commit.txt``, ``seed.txt``, ``learning_curve.csv`` (success on the fixed
@@ -26,7 +26,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 from gymnasium.envs.registration import load_env_creator
-from stable_baselines3 import PPO
+from stable_baselines3 import PPO, SAC
 from stable_baselines3.common.callbacks import BaseCallback, ProgressBarCallback
 from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.vec_env import VecEnv, VecFrameStack, VecMonitor, VecNormalize
@@ -43,6 +43,7 @@ from ibvs_gym.rl.frames import with_frames
 from ibvs_gym.rl.imitation import Imitation
 from ibvs_gym.rl.mixture import ConcatVecEnv
 from ibvs_gym.rl.residual import ResidualPolicy, ResidualVecEnv
+from ibvs_gym.rl.sac import ErrorGainSACPolicy
 
 #: The validation episodes of the evaluation callback: seeds VALIDATION_SEED + i. Training seeds stay
 #: below 10**6 and the benchmark's test episodes use 10**6 + i, so the three sets never meet.
@@ -77,11 +78,11 @@ def tracks(env_id: str, tier: str) -> bool:
 def make_training_env(cfg: TrainConfig) -> VecNormalize:
     """The native vector env (or a mixture of tiers) as an SB3 VecEnv, monitored, residual if asked,
     reward-normalized."""
-    cls = vector_env_class(cfg.env_id)
+    cls, h = vector_env_class(cfg.env_id), cfg.hyper
     if cfg.tiers:
         total = sum(cfg.tiers.values())
-        counts = [max(1, round(cfg.ppo.n_envs * share / total)) for share in cfg.tiers.values()]
-        counts[0] += cfg.ppo.n_envs - sum(counts)  # the first tier takes the rounding
+        counts = [max(1, round(h.n_envs * share / total)) for share in cfg.tiers.values()]
+        counts[0] += h.n_envs - sum(counts)  # the first tier takes the rounding
         # a tracking tier of PointServo's mixture trains as the benchmark evaluates it: its episodes never end
         # on success (PointTracking's vector env)
         of = {t: vector_env_class("ibvs_gym/PointTracking-v0") if tracks(cfg.env_id, t) else cls for t in cfg.tiers}
@@ -91,15 +92,13 @@ def make_training_env(cfg: TrainConfig) -> VecNormalize:
         ]
         base: VecEnv = ConcatVecEnv(parts)
     else:
-        base = SB3VecEnvAdapter(cls(cfg.ppo.n_envs, **cfg.env_kwargs))
+        base = SB3VecEnvAdapter(cls(h.n_envs, **cfg.env_kwargs))
     venv: VecEnv = VecMonitor(base)
     if cfg.residual:
         venv = ResidualVecEnv(venv, cfg.residual_scale, cfg.env_kwargs, cfg.residual_base, cfg.residual_gain)
-    if cfg.ppo.frames > 1:  # after the residual: its IBVS acts on the latest observation, as at evaluation
-        venv = VecFrameStack(venv, cfg.ppo.frames, channels_order="last")
-    return VecNormalize(
-        venv, norm_obs=False, norm_reward=cfg.ppo.normalize_reward, gamma=cfg.ppo.gamma, clip_reward=10.0
-    )
+    if h.frames > 1:  # after the residual: its IBVS acts on the latest observation, as at evaluation
+        venv = VecFrameStack(venv, h.frames, channels_order="last")
+    return VecNormalize(venv, norm_obs=False, norm_reward=h.normalize_reward, gamma=h.gamma, clip_reward=10.0)
 
 
 def learning_rate(p: Any) -> float | Callable[[float], float]:
@@ -110,20 +109,20 @@ def learning_rate(p: Any) -> float | Callable[[float], float]:
     return lambda progress_remaining: lr * progress_remaining
 
 
-def predictor(model: PPO, cfg: TrainConfig) -> Any:
+def predictor(model: PPO | SAC, cfg: TrainConfig) -> Any:
     """What the benchmark evaluates: the model itself, or IBVS plus the model's residual; the model on its
     stacked frames if it stacks them (``FrameStackPolicy``)."""
-    net = with_frames(model, cfg.ppo.frames)
+    net = with_frames(model, cfg.hyper.frames)
     if not cfg.residual:
         return net
     return ResidualPolicy(net, cfg.residual_scale, cfg.env_kwargs, cfg.residual_base, cfg.residual_gain)
 
 
 def run_name(cfg: TrainConfig, seed: int) -> str:
-    algo = ("residual_ppo" if cfg.residual else "ppo") + ("_mixed" if cfg.tiers else "")
+    algo = ("residual_" if cfg.residual else "") + cfg.algo + ("_mixed" if cfg.tiers else "")
     if cfg.imitation is not None:  # DAgger alone, or DAgger then PPO
         algo = "dagger" + ("" if cfg.imitation.timesteps >= cfg.total_timesteps else "_ppo") + algo.removeprefix("ppo")
-    algo += f"_frames{cfg.ppo.frames}" if cfg.ppo.frames > 1 else ""
+    algo += f"_frames{cfg.hyper.frames}" if cfg.hyper.frames > 1 else ""
     return f"{cfg.env_id.split('/')[-1]}__{algo}__{seed}__{time.strftime('%Y%m%d-%H%M%S')}"
 
 
@@ -292,14 +291,17 @@ class ProgressLines(BaseCallback):
         return True
 
 
-def policy_class(cfg: TrainConfig) -> type[ActorCriticPolicy] | str:
-    """The policy PPO is built with: ErrorGainPolicy, or SB3's ``"MlpPolicy"``."""
-    return ErrorGainPolicy if cfg.ppo.policy == "error_gain" else "MlpPolicy"
+def policy_class(cfg: TrainConfig) -> type[ActorCriticPolicy] | type[ErrorGainSACPolicy] | str:
+    """The policy the model is built with: ErrorGainPolicy (ErrorGainSACPolicy for SAC), or SB3's
+    ``"MlpPolicy"``."""
+    if cfg.hyper.policy == "mlp":
+        return "MlpPolicy"
+    return ErrorGainPolicy if cfg.sac is None else ErrorGainSACPolicy
 
 
 def policy_kwargs(cfg: TrainConfig) -> dict[str, Any]:
     """The policy's constructor arguments (also rl-zoo3's ``policy_kwargs``, ``ibvs_gym.rl.zoo``)."""
-    p = cfg.ppo
+    p = cfg.hyper
     return {
         "net_arch": list(p.net_arch),
         "log_std_init": p.log_std_init,
@@ -309,8 +311,27 @@ def policy_kwargs(cfg: TrainConfig) -> dict[str, Any]:
     }
 
 
-def build_model(cfg: TrainConfig, seed: int, venv: VecNormalize, tb: str | None) -> PPO:
-    """A new PPO of the configuration on ``venv`` (seeded with ``seed``)."""
+def build_model(cfg: TrainConfig, seed: int, venv: VecNormalize, tb: str | None) -> PPO | SAC:
+    """A new PPO (or SAC, for a config with a sac section) of the configuration on ``venv`` (seeded with ``seed``)."""
+    if cfg.sac is not None:
+        s = cfg.sac
+        return SAC(
+            policy_class(cfg),
+            venv,
+            learning_rate=learning_rate(s),
+            buffer_size=s.buffer_size,
+            learning_starts=s.learning_starts,
+            batch_size=s.batch_size,
+            tau=s.tau,
+            gamma=s.gamma,
+            train_freq=(s.train_freq, "step"),
+            gradient_steps=s.gradient_steps,
+            ent_coef=f"auto_{s.ent_coef_init}",
+            seed=seed,
+            device="cpu",
+            tensorboard_log=tb,
+            policy_kwargs=policy_kwargs(cfg),
+        )
     p = cfg.ppo
     return PPO(
         policy_class(cfg),
@@ -422,7 +443,7 @@ def train(
         callbacks.append(imitating)
     if remaining > 0:
         try:
-            model.learn(remaining, callback=callbacks, reset_num_timesteps=False, tb_log_name="ppo")
+            model.learn(remaining, callback=callbacks, reset_num_timesteps=False, tb_log_name=cfg.algo)
         except KeyboardInterrupt:
             # a complete checkpoint at the step reached (mid-rollout: a resume from it is valid but
             # not bitwise the uninterrupted run, whose next restart point comes later); none during the
@@ -469,7 +490,7 @@ def read_seed(run: Path) -> int:
     return int(text)
 
 
-def load_run(run: Path, step: int | None = None) -> tuple[PPO, TrainConfig]:
+def load_run(run: Path, step: int | None = None) -> tuple[PPO | SAC, TrainConfig]:
     """The model of a run's last (or given) checkpoint, with its config (no unpickling)."""
     cfg, seed = load_run_config(run)
     ckpt = run / "checkpoints"

@@ -44,7 +44,7 @@ def zoo_hyperparams(cfg: TrainConfig) -> dict[str, Any]:
 
     Raises:
         ValueError: for what the zoo's single-env DummyVecEnv cannot express (a tier mixture, residual PPO,
-            imitation).
+            imitation, SAC).
     """
     if cfg.tiers:
         raise ValueError("cfg.tiers: rl-zoo3 builds one env id's envs, not a mixture of tiers")
@@ -52,6 +52,8 @@ def zoo_hyperparams(cfg: TrainConfig) -> dict[str, Any]:
         raise ValueError("cfg.residual: residual PPO wraps the vector env (ibvs_gym.rl.train), not in rl-zoo3")
     if cfg.imitation is not None:
         raise ValueError("cfg.imitation: DAgger steps the training env itself (ibvs_gym.rl.train), not in rl-zoo3")
+    if cfg.sac is not None:
+        raise ValueError("cfg.sac: this converts PPO configs; train SAC with agents/train_ppo.py")
     p = cfg.ppo
     out: dict[str, Any] = {
         "n_envs": p.n_envs,
