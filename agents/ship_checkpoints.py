@@ -53,9 +53,13 @@ def main(argv: list[str] | None = None) -> int:
     for r, commit in zip(results, commits, strict=True):
         run = Path(r["run"])
         model, cfg = load_run(run)
-        expected = {("ppo", "error_gain"): "ErrorGainPolicy", ("ppo", "mlp"): "ActorCriticPolicy"}.get(
-            (cfg.algo, cfg.hyper.policy), "ErrorGainSACPolicy" if cfg.hyper.policy == "error_gain" else "SACPolicy"
-        )
+        expected = {
+            ("ppo", "error_gain"): "ErrorGainPolicy",
+            ("ppo", "mlp"): "ActorCriticPolicy",
+            ("recurrent_ppo", "mlp"): "RecurrentActorCriticPolicy",
+            ("sac", "error_gain"): "ErrorGainSACPolicy",
+            ("sac", "mlp"): "SACPolicy",
+        }[(cfg.algo, cfg.hyper.policy)]
         if type(model.policy).__name__ != expected:
             raise SystemExit(f"{run}: the policy is a {type(model.policy).__name__}, the config says {expected}")
         algo = Path(r["config"]).stem  # configs/<algo>.yaml

@@ -62,7 +62,7 @@ def test_a_sac_section_trains_sac_and_round_trips(tmp_path):
         ({"sac": {**SMALL, "net_arch": []}}, "sac.net_arch"),
         ({"sac": {**SMALL, "policy": "cnn"}}, "sac.policy"),
         ({"sac": {**SMALL, "n_steps": 32}}, r"sac: unknown keys \['n_steps'\]"),
-        ({"sac": SMALL, "imitation": {"timesteps": 100}, "total_timesteps": 1000}, "imitation with sac"),
+        ({"sac": SMALL, "imitation": {"timesteps": 100}, "total_timesteps": 1000}, "imitation with sac: the"),
     ],
 )
 def test_bad_sac_configs_are_refused_naming_the_key(data, match):
@@ -73,7 +73,7 @@ def test_bad_sac_configs_are_refused_naming_the_key(data, match):
 def test_the_zoo_refuses_a_sac_config():
     from ibvs_gym.rl.zoo import zoo_hyperparams
 
-    with pytest.raises(ValueError, match=r"cfg\.sac"):
+    with pytest.raises(ValueError, match="this converts PPO configs, not sac"):
         zoo_hyperparams(small_config())
 
 

@@ -309,3 +309,5 @@ def restart_point(model: PPO | SAC, seed: int) -> None:
     model._last_episode_starts = np.ones((model.env.num_envs,), dtype=bool)  # type: ignore[union-attr]
     if model._vec_normalize_env is not None:  # what SAC stores in its buffer (SB3's _setup_learn does the same)
         model._last_original_obs = model._vec_normalize_env.get_original_obs()
+    # RecurrentPPO's LSTM states need no reset: the episode starts above zero them at the next step, in the
+    # uninterrupted run as in the resumed one (tests/test_recurrent.py compares the two bitwise)

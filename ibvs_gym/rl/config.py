@@ -58,9 +58,22 @@ class PPOHyperparams:
     #: the policy sees the last ``frames`` observations, oldest first (SB3's VecFrameStack; zeros before
     #: the episode's first): memory for a moving target, a delayed plant or a hidden point
     frames: int = 1
+    #: > 0: memory over the whole episode, an LSTM of this many units before the actor's and the critic's
+    #: MLPs (sb3-contrib's RecurrentPPO, ``ibvs_gym.rl.recurrent``); 0: none
+    lstm_hidden_size: int = 0
+    n_lstm_layers: int = 1
 
     def __post_init__(self) -> None:
-        _check_positive_ints(self, ("n_envs", "n_steps", "batch_size", "n_epochs"), "ppo.")
+        _check_positive_ints(self, ("n_envs", "n_steps", "batch_size", "n_epochs", "n_lstm_layers"), "ppo.")
+        h = self.lstm_hidden_size
+        if isinstance(h, bool) or not isinstance(h, int) or not 0 <= h <= 4096:
+            raise ValueError(f"ppo.lstm_hidden_size must be an integer in [0, 4096] (0: no LSTM), got {h!r}")
+        if self.n_lstm_layers > 4:
+            raise ValueError(f"ppo.n_lstm_layers must be at most 4, got {self.n_lstm_layers!r}")
+        if h and self.frames != 1:
+            raise ValueError("ppo.frames must be 1 with an LSTM (ppo.lstm_hidden_size > 0): the LSTM holds the memory")
+        if h and self.policy != "mlp":
+            raise ValueError("ppo.policy must be 'mlp' with an LSTM: the error-gain mean needs the features at e = 0")
         for name in ("learning_rate", "clip_range", "vf_coef", "max_grad_norm", "error_scale"):
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
@@ -205,8 +218,10 @@ class TrainConfig:
 
     @property
     def algo(self) -> str:
-        """The learning algorithm: "sac" with a sac section, else "ppo"."""
-        return "ppo" if self.sac is None else "sac"
+        """The learning algorithm: "sac" with a sac section, "recurrent_ppo" with an LSTM, else "ppo"."""
+        if self.sac is not None:
+            return "sac"
+        return "recurrent_ppo" if self.ppo.lstm_hidden_size else "ppo"
 
     @property
     def hyper(self) -> PPOHyperparams | SACHyperparams:
@@ -240,8 +255,11 @@ class TrainConfig:
                 )
             if self.residual:
                 raise ValueError("imitation with residual: the network imitates a law, it is not a residual on one")
-            if self.sac is not None:
-                raise ValueError("imitation with sac: the imitation fits PPO's actor-critic; give one or the other")
+            if self.sac is not None or self.ppo.lstm_hidden_size:
+                raise ValueError(
+                    f"imitation with {self.algo}: the imitation fits PPO's feed-forward actor-critic; "
+                    "give one or the other"
+                )
 
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)

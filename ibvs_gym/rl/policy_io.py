@@ -22,6 +22,7 @@ import torch
 from gymnasium import spaces
 from safetensors import safe_open
 from safetensors.torch import load_file, save_file
+from sb3_contrib.common.recurrent.policies import RecurrentActorCriticPolicy
 from stable_baselines3.common.policies import ActorCriticCnnPolicy, ActorCriticPolicy, BasePolicy
 from stable_baselines3.common.torch_layers import FlattenExtractor, NatureCNN
 from stable_baselines3.sac.policies import SACPolicy
@@ -37,6 +38,8 @@ POLICY_CLASSES: dict[str, type[BasePolicy]] = {
     "ErrorGainPolicy": ErrorGainPolicy,
     "ActorCriticPolicy": ActorCriticPolicy,
     "ActorCriticCnnPolicy": ActorCriticCnnPolicy,  # SB3's CnnPolicy, for ArmServoPixels-v0
+    # sb3-contrib's RecurrentPPO policy: an LSTM before the actor's and one before the critic's MLP
+    "RecurrentActorCriticPolicy": RecurrentActorCriticPolicy,
     # SAC's (actor, twin critics and their targets), on vector observations
     "ErrorGainSACPolicy": ErrorGainSACPolicy,
     "SACPolicy": SACPolicy,
@@ -89,6 +92,9 @@ _KEYS = {
 }
 #: A SAC policy's description: no orthogonal initialisation (SB3's SAC has none), its number of critics.
 _SAC_KEYS = (_KEYS - {"ortho_init"}) | {"n_critics"}
+#: A recurrent policy's: its LSTMs' size and layers (one LSTM for the actor, one for the critic).
+_RECURRENT_KEYS = _KEYS | {"lstm_hidden_size", "n_lstm_layers"}
+MAX_LSTM_LAYERS = 4
 
 
 def is_sac(cls: type) -> bool:
@@ -189,6 +195,12 @@ def describe(policy: BasePolicy) -> dict[str, Any]:
         d["n_critics"] = int(p["n_critics"])
     else:
         d["ortho_init"] = bool(p["ortho_init"])
+    if isinstance(policy, RecurrentActorCriticPolicy):
+        # sb3-contrib's constructor parameters leave the LSTM out: read from the policy itself
+        if policy.shared_lstm or not policy.enable_critic_lstm or policy.lstm_kwargs:
+            raise ValueError("policy: only separate actor and critic LSTMs without lstm_kwargs are saved")
+        d["lstm_hidden_size"] = int(policy.lstm_actor.hidden_size)
+        d["n_lstm_layers"] = int(policy.lstm_actor.num_layers)
     return d
 
 
@@ -222,7 +234,8 @@ def check_description(description: Any) -> dict[str, Any]:
     if not isinstance(cls, str) or cls not in POLICY_CLASSES:
         raise ValueError(f"description['class'] must be one of {sorted(POLICY_CLASSES)}, got {cls!r:.80}")
     sac = is_sac(POLICY_CLASSES[cls])
-    keys = _SAC_KEYS if sac else _KEYS
+    recurrent = POLICY_CLASSES[cls] is RecurrentActorCriticPolicy
+    keys = _SAC_KEYS if sac else _RECURRENT_KEYS if recurrent else _KEYS
     unknown, missing = set(d) - keys, keys - set(d)
     if unknown or missing:
         raise ValueError(f"description: unknown keys {sorted(unknown)}, missing keys {sorted(missing)}")
@@ -251,6 +264,16 @@ def check_description(description: Any) -> dict[str, Any]:
             raise ValueError(f"description['n_critics'] must be an integer in [1, {MAX_CRITICS}], got {k!r:.80}")
         if d["features_extractor"] == "NatureCNN":
             raise ValueError("description['features_extractor']: a SAC policy is saved on vector observations only")
+    if recurrent:
+        size, layers = d["lstm_hidden_size"], d["n_lstm_layers"]
+        if isinstance(size, bool) or not isinstance(size, int) or not 0 < size <= MAX_WIDTH:
+            raise ValueError(
+                f"description['lstm_hidden_size'] must be an integer in [1, {MAX_WIDTH}], got {size!r:.80}"
+            )
+        if isinstance(layers, bool) or not isinstance(layers, int) or not 0 < layers <= MAX_LSTM_LAYERS:
+            raise ValueError(
+                f"description['n_lstm_layers'] must be an integer in [1, {MAX_LSTM_LAYERS}], got {layers!r:.80}"
+            )
     log_std = d["log_std_init"]
     if isinstance(log_std, bool) or not isinstance(log_std, int | float) or not -20.0 <= log_std <= 5.0:
         raise ValueError(f"description['log_std_init'] must be a number in [-20, 5], got {log_std!r:.80}")
@@ -330,10 +353,16 @@ def parameter_count(d: dict[str, Any]) -> int:
         for k in qf:
             total, last = total + (last + 1) * k, k
         return n_pi + 2 * (last_pi + 1) * act + 2 * d["n_critics"] * (total + last + 1)
+    lstms = 0
+    if "lstm_hidden_size" in d:  # the actor's and the critic's LSTM (torch's: 4 gates, two biases), then the MLPs
+        h = d["lstm_hidden_size"]
+        for layer in range(d["n_lstm_layers"]):
+            lstms += 2 * 4 * h * ((features if layer == 0 else h) + h + 2)
+        features = h
     n_pi, last_pi = mlp(pi)
     n_vf, last_vf = mlp(vf)
     heads = (last_pi + 1) * act + act + (last_vf + 1)  # action_net, log_std, value_net
-    return extractor + n_pi + n_vf + heads
+    return extractor + lstms + n_pi + n_vf + heads
 
 
 def build(description: dict[str, Any]) -> BasePolicy:
@@ -357,11 +386,13 @@ def build(description: dict[str, Any]) -> BasePolicy:
                 features_extractor_kwargs=dict(kwargs),
                 optimizer_class=InferenceOnly,
             )
+    lstm = {k: int(d[k]) for k in ("lstm_hidden_size", "n_lstm_layers") if k in d}
     with torch.device("cpu"):
         policy = cls(
             _unbox(d["observation_space"], "observation_space"),
             _unbox(d["action_space"], "action_space"),
             lambda _: 0.0,
+            **lstm,
             net_arch=arch,
             activation_fn=ACTIVATIONS[d["activation_fn"]],
             log_std_init=float(d["log_std_init"]),

@@ -17,12 +17,14 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from sb3_contrib.common.recurrent.policies import RecurrentActorCriticPolicy
 
 from ibvs_gym._io import resolve_inside, shipped_path
 from ibvs_gym.baselines import get_point
 from ibvs_gym.rl.checkpoint import TRAIN_SEED_BAND
 from ibvs_gym.rl.frames import with_frames
 from ibvs_gym.rl.policy_io import load_policy_files
+from ibvs_gym.rl.recurrent import RecurrentPredictor
 from ibvs_gym.rl.residual import BASE, ResidualPolicy
 from ibvs_gym.rl.sac import extractor_of
 
@@ -40,6 +42,7 @@ ALGOS = {
     "dagger_tracking": "DAgger of the tracking law",
     "dagger_sluggish": "DAgger of 2.5D hybrid",
     "sac_assumptions": "SAC assumption tiers",
+    "recurrent_ppo_tracking": "Recurrent PPO on the moving target",
 }
 
 
@@ -159,7 +162,7 @@ def predictor(policy: Any, entry: dict[str, Any]) -> Any:
     stacked, its residual base law added, its ``env_id``, the ``tiers`` it trained on and one observation's
     shape set."""
     frames = int(getattr(extractor_of(policy), "frames", 1))  # the observations it stacks
-    net = with_frames(policy, frames)
+    net = RecurrentPredictor(policy) if isinstance(policy, RecurrentActorCriticPolicy) else with_frames(policy, frames)
     if entry.get("residual"):
         base = entry.get("residual_base", BASE)  # manifests before residual_base had IBVS current
         net = ResidualPolicy(

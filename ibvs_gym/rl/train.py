@@ -1,4 +1,5 @@
-"""PPO and SAC training on the native vector env: run folders, checkpoints, resume, evaluation against IBVS.
+"""PPO, recurrent PPO and SAC training on the native vector env: run folders, checkpoints, resume,
+evaluation against IBVS.
 
 A run folder ``{env}__{algo}__{seed}__{time}`` holds ``config.yaml`` (the resolved config),
 ``command.txt``, ``git_commit.txt``, ``seed.txt``, ``learning_curve.csv`` (success on the fixed
@@ -26,6 +27,8 @@ import gymnasium as gym
 import numpy as np
 import torch
 from gymnasium.envs.registration import load_env_creator
+from sb3_contrib import RecurrentPPO
+from sb3_contrib.common.recurrent.policies import RecurrentActorCriticPolicy
 from stable_baselines3 import PPO, SAC
 from stable_baselines3.common.callbacks import BaseCallback, ProgressBarCallback
 from stable_baselines3.common.policies import ActorCriticPolicy
@@ -42,6 +45,7 @@ from ibvs_gym.rl.features import ErrorGainPolicy, FeatureErrorExtractor
 from ibvs_gym.rl.frames import with_frames
 from ibvs_gym.rl.imitation import Imitation
 from ibvs_gym.rl.mixture import ConcatVecEnv
+from ibvs_gym.rl.recurrent import RecurrentPredictor
 from ibvs_gym.rl.residual import ResidualPolicy, ResidualVecEnv
 from ibvs_gym.rl.sac import ErrorGainSACPolicy
 
@@ -112,7 +116,7 @@ def learning_rate(p: Any) -> float | Callable[[float], float]:
 def predictor(model: PPO | SAC, cfg: TrainConfig) -> Any:
     """What the benchmark evaluates: the model itself, or IBVS plus the model's residual; the model on its
     stacked frames if it stacks them (``FrameStackPolicy``)."""
-    net = with_frames(model, cfg.hyper.frames)
+    net = RecurrentPredictor(model) if isinstance(model, RecurrentPPO) else with_frames(model, cfg.hyper.frames)
     if not cfg.residual:
         return net
     return ResidualPolicy(net, cfg.residual_scale, cfg.env_kwargs, cfg.residual_base, cfg.residual_gain)
@@ -294,6 +298,8 @@ class ProgressLines(BaseCallback):
 def policy_class(cfg: TrainConfig) -> type[ActorCriticPolicy] | type[ErrorGainSACPolicy] | str:
     """The policy the model is built with: ErrorGainPolicy (ErrorGainSACPolicy for SAC), or SB3's
     ``"MlpPolicy"``."""
+    if cfg.algo == "recurrent_ppo":
+        return RecurrentActorCriticPolicy
     if cfg.hyper.policy == "mlp":
         return "MlpPolicy"
     return ErrorGainPolicy if cfg.sac is None else ErrorGainSACPolicy
@@ -302,16 +308,18 @@ def policy_class(cfg: TrainConfig) -> type[ActorCriticPolicy] | type[ErrorGainSA
 def policy_kwargs(cfg: TrainConfig) -> dict[str, Any]:
     """The policy's constructor arguments (also rl-zoo3's ``policy_kwargs``, ``ibvs_gym.rl.zoo``)."""
     p = cfg.hyper
+    lstm = {"lstm_hidden_size": cfg.ppo.lstm_hidden_size, "n_lstm_layers": cfg.ppo.n_lstm_layers}
     return {
         "net_arch": list(p.net_arch),
         "log_std_init": p.log_std_init,
         "features_extractor_class": FeatureErrorExtractor,
         # frames only where stacked: the single-frame networks' descriptions stay as they were
         "features_extractor_kwargs": {"error_scale": p.error_scale, **({"frames": p.frames} if p.frames > 1 else {})},
+        **(lstm if cfg.algo == "recurrent_ppo" else {}),
     }
 
 
-def build_model(cfg: TrainConfig, seed: int, venv: VecNormalize, tb: str | None) -> PPO | SAC:
+def build_model(cfg: TrainConfig, seed: int, venv: VecNormalize, tb: str | None) -> PPO | SAC | RecurrentPPO:
     """A new PPO (or SAC, for a config with a sac section) of the configuration on ``venv`` (seeded with ``seed``)."""
     if cfg.sac is not None:
         s = cfg.sac
@@ -333,7 +341,7 @@ def build_model(cfg: TrainConfig, seed: int, venv: VecNormalize, tb: str | None)
             policy_kwargs=policy_kwargs(cfg),
         )
     p = cfg.ppo
-    return PPO(
+    return (RecurrentPPO if cfg.algo == "recurrent_ppo" else PPO)(
         policy_class(cfg),
         venv,
         n_steps=p.n_steps,

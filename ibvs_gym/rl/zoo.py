@@ -52,8 +52,8 @@ def zoo_hyperparams(cfg: TrainConfig) -> dict[str, Any]:
         raise ValueError("cfg.residual: residual PPO wraps the vector env (ibvs_gym.rl.train), not in rl-zoo3")
     if cfg.imitation is not None:
         raise ValueError("cfg.imitation: DAgger steps the training env itself (ibvs_gym.rl.train), not in rl-zoo3")
-    if cfg.sac is not None:
-        raise ValueError("cfg.sac: this converts PPO configs; train SAC with agents/train_ppo.py")
+    if cfg.algo != "ppo":
+        raise ValueError(f"cfg: this converts PPO configs, not {cfg.algo}; train it with agents/train_ppo.py")
     p = cfg.ppo
     out: dict[str, Any] = {
         "n_envs": p.n_envs,
