@@ -60,6 +60,7 @@ readme-tables: $(STAMP)
 speed: $(STAMP)
 	$(PY) benchmarks/speed.py
 	$(PY) benchmarks/env_speed.py
+	$(PY) benchmarks/keypoint_speed.py
 
 # the default suite's and --quick's wall times on a fresh clone of this commit (about four minutes)
 speed-suite: $(STAMP)

@@ -96,6 +96,15 @@ class MujocoPlaneRenderer:
 
     def render(self, T_c_o: np.ndarray) -> np.ndarray:
         """The image (height, width) float64 of the plane seen from T_c_o (4, 4)."""
+        return self.render_rgb(T_c_o)[..., 0].astype(np.float64)
+
+    def render_gray(self, T_c_o: np.ndarray) -> np.ndarray:
+        """The image (height, width) uint8 of the plane seen from T_c_o (4, 4): ``render``'s gray levels as the
+        GPU wrote them, for a front end that reads bytes (no float conversion and back)."""
+        return self.render_rgb(T_c_o)[..., 0].copy()
+
+    def render_rgb(self, T_c_o: np.ndarray) -> np.ndarray:
+        """The renderer's own (height, width, 3) uint8 image of the plane seen from T_c_o (4, 4)."""
         if self._renderer is None:
             raise RuntimeError("the renderer is closed")
         T = np.asarray(T_c_o, dtype=np.float64)
@@ -105,7 +114,7 @@ class MujocoPlaneRenderer:
         self.data.mocap_quat[0] = _quat(T[:3, :3])
         mujoco.mj_kinematics(self.model, self.data)
         self._renderer.update_scene(self.data, camera=0)
-        return self._renderer.render()[..., 0].astype(np.float64)
+        return self._renderer.render()
 
     def close(self) -> None:
         if self._renderer is not None:
