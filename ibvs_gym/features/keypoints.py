@@ -19,6 +19,7 @@ centre of pixel (i, j) at u = j, v = i), the one the MuJoCo renderers' intrinsic
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -32,7 +33,7 @@ MODELS = ("homography", "essential", "fundamental")
 MIN_MATCHES = {"homography": 4, "essential": 5, "fundamental": 8}
 
 
-def _cv2():  # type: ignore[no-untyped-def]
+def _cv2() -> Any:
     try:
         import cv2
     except ImportError as exc:  # pragma: no cover - the photometric extra installs OpenCV
