@@ -38,14 +38,17 @@ def small_config(tmp_path, total=512, residual=False):
 
 
 def test_shipped_yaml_configs_load():
+    import yaml
+
     for path in sorted((ROOT / "configs").glob("*.yaml")):
-        cfg = load_config(path, "ibvs_gym/PointServo-v0")
+        env_id = next(iter(yaml.safe_load(path.read_text())))  # PointServo-v0, or the goal env (HER)
+        cfg = load_config(path, env_id)
         assert cfg.total_timesteps <= 2_000_000
         assert cfg.ppo.n_envs * cfg.ppo.n_steps % cfg.ppo.batch_size == 0
         again = dump_config(cfg)
         (path.parent / ".roundtrip.yaml").write_text(again)
         try:
-            assert load_config(path.parent / ".roundtrip.yaml", "ibvs_gym/PointServo-v0") == cfg
+            assert load_config(path.parent / ".roundtrip.yaml", env_id) == cfg
         finally:
             (path.parent / ".roundtrip.yaml").unlink()
 

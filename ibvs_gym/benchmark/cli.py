@@ -147,7 +147,7 @@ def own_policies(specs: list[str], taken: set[str]) -> dict[str, list[tuple[int,
             raise ValueError(f"--policy: the name {name!r} is taken (give another: --policy NAME=PATH)")
         policy = load_shipped(path)
         env_id = getattr(policy, "env_id", None)
-        if env_id != "ibvs_gym/PointServo-v0":
+        if env_id not in ("ibvs_gym/PointServo-v0", "ibvs_gym/PointServoGoal-v0"):  # a goal policy reads it too
             raise ValueError(f"--policy: {path} was trained on {env_id}; the benchmark's parts evaluate PointServo-v0")
         out[name] = [(0, policy)]
     return out

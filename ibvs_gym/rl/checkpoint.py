@@ -23,6 +23,7 @@ import json
 import math
 import os
 import time
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -66,9 +67,25 @@ def _optimizers(model: PPO | SAC) -> dict[str, torch.optim.Optimizer]:
     return {"adam": model.policy.optimizer}
 
 
-#: A SAC checkpoint's extra optimizers (``_optimizers``) and the replay buffer's arrays it holds.
+#: A SAC checkpoint's extra optimizers (``_optimizers``) and the replay buffer's arrays it holds: SB3's
+#: ReplayBuffer's (the observations a dict of arrays in a DictReplayBuffer), and HerReplayBuffer's episode
+#: bookkeeping (``ep_start`` and ``ep_length`` per transition, ``_current_ep_start`` per row; its info dicts
+#: are empty, ``copy_info_dict`` being off).
 SAC_OPTIMIZERS = ("critic_adam", "ent_adam")
 BUFFER_ARRAYS = ("observations", "next_observations", "actions", "rewards", "dones", "timeouts")
+HER_ARRAYS = ("ep_start", "ep_length")
+
+
+def _buffer_arrays(buffer: Any) -> dict[str, np.ndarray]:
+    """{name: array (buffer_size, n_envs, ...)} of a replay buffer, a dict's arrays as ``name.key``."""
+    out = {}
+    for name in BUFFER_ARRAYS + (HER_ARRAYS if hasattr(buffer, "ep_length") else ()):
+        value = getattr(buffer, name)
+        if isinstance(value, dict):
+            out.update({f"{name}.{key}": v for key, v in value.items()})
+        else:
+            out[name] = value
+    return out
 
 
 def save_checkpoint(folder: Path, model: PPO | SAC, curve: list[dict[str, Any]], wall_s: float) -> Path:
@@ -92,8 +109,10 @@ def save_checkpoint(folder: Path, model: PPO | SAC, curve: list[dict[str, Any]],
         buffer = model.replay_buffer
         assert buffer is not None
         filled = buffer.buffer_size if buffer.full else buffer.pos
-        for name in BUFFER_ARRAYS:
-            tensors[f"buffer.{name}"] = torch.from_numpy(np.ascontiguousarray(getattr(buffer, name)[:filled]))
+        for name, array in _buffer_arrays(buffer).items():
+            tensors[f"buffer.{name}"] = torch.from_numpy(np.ascontiguousarray(array[:filled]))
+        if hasattr(buffer, "_current_ep_start"):
+            tensors["her._current_ep_start"] = torch.from_numpy(buffer._current_ep_start.copy())
         if model.log_ent_coef is not None:
             tensors["sac.log_ent_coef"] = model.log_ent_coef.detach().cpu().contiguous()
         state["algo"] = "sac"
@@ -209,12 +228,15 @@ def check_state(state: Any, tensors: dict[str, torch.Tensor], where: object) -> 
         if not isinstance(buffer, dict) or set(buffer) != {"pos", "full"} or not isinstance(buffer["full"], bool):
             raise ValueError(f"{where}: buffer must be {{pos, full}}, got {buffer!r:.80}")
         _count(buffer["pos"], f"{where}: buffer['pos']")
-        lengths = {len(tensors[f"buffer.{n}"]) if f"buffer.{n}" in tensors else -1 for n in BUFFER_ARRAYS}
-        if len(lengths) != 1 or -1 in lengths:
+        names = [k for k in tensors if k.startswith("buffer.")]
+        bases = {k.removeprefix("buffer.").split(".")[0] for k in names}
+        if not set(BUFFER_ARRAYS) <= bases or len({len(tensors[k]) for k in names}) != 1:
             raise ValueError(f"{where}: the replay buffer's tensors {list(BUFFER_ARRAYS)} must all be there, as long")
         if "critic_adam_state_keys" not in state:
             raise ValueError(f"{where}: a SAC checkpoint needs critic_adam_param_groups and critic_adam_state_keys")
         check_finite({k: v for k, v in tensors.items() if k.startswith(("buffer.", "sac."))}, where)
+        if any(k.startswith("buffer.ep_length") for k in tensors) and "her._current_ep_start" not in tensors:
+            raise ValueError(f"{where}: a HER buffer's checkpoint needs her._current_ep_start")
     check_description(state.get("policy"))
     check_finite({k: v for k, v in tensors.items() if k.startswith("policy.")}, where)
     return state
@@ -264,11 +286,16 @@ def restore(model: PPO | SAC, tensors: dict[str, torch.Tensor], state: dict[str,
     if sac:
         buffer = model.replay_buffer
         assert buffer is not None
-        for name in BUFFER_ARRAYS:
-            stored, array = tensors[f"buffer.{name}"].numpy(), getattr(buffer, name)
+        arrays = _buffer_arrays(buffer)
+        if {f"buffer.{k}" for k in arrays} != {k for k in tensors if k.startswith("buffer.")}:
+            raise ValueError("checkpoint: its replay buffer's arrays are not the configuration's (HER or not)")
+        for name, array in arrays.items():
+            stored = tensors[f"buffer.{name}"].numpy()
             if len(stored) > len(array) or stored.shape[1:] != array.shape[1:] or stored.dtype != array.dtype:
                 raise ValueError(f"checkpoint: the replay buffer's {name} do not fit the configuration's buffer")
             array[: len(stored)] = stored
+        if hasattr(buffer, "_current_ep_start"):
+            buffer._current_ep_start[:] = tensors["her._current_ep_start"].numpy()
         buffer.pos, buffer.full = int(state["buffer"]["pos"]), bool(state["buffer"]["full"])
         if model.log_ent_coef is not None:
             model.log_ent_coef.data.copy_(tensors["sac.log_ent_coef"])
@@ -309,5 +336,12 @@ def restart_point(model: PPO | SAC, seed: int) -> None:
     model._last_episode_starts = np.ones((model.env.num_envs,), dtype=bool)  # type: ignore[union-attr]
     if model._vec_normalize_env is not None:  # what SAC stores in its buffer (SB3's _setup_learn does the same)
         model._last_original_obs = model._vec_normalize_env.get_original_obs()
+    buffer = getattr(model, "replay_buffer", None)
+    if buffer is not None and hasattr(buffer, "truncate_last_trajectory"):
+        # HER's episodes end where the envs were reset: their hindsight goals come from their own episode
+        # (its last transition then bootstraps, as a time limit's); SB3 warns that it truncates, as it should
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)
+            buffer.truncate_last_trajectory()
     # RecurrentPPO's LSTM states need no reset: the episode starts above zero them at the next step, in the
     # uninterrupted run as in the resumed one (tests/test_recurrent.py compares the two bitwise)

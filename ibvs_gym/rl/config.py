@@ -124,11 +124,23 @@ class SACHyperparams:
     #: "error_gain": the actor's mean f(obs) - f(obs at e = 0) (ErrorGainSACPolicy); "mlp": SB3's SACPolicy
     policy: str = "error_gain"
     frames: int = 1
+    #: hindsight experience replay (SB3's HerReplayBuffer, the "future" strategy) with this many relabelled
+    #: goals per transition: the run trains on PointServoGoal-v0's goals and sparse reward
+    #: (``ibvs_gym.rl.goal``); 0: none
+    her_goals: int = 0
 
     def __post_init__(self) -> None:
         _check_positive_ints(
             self, ("n_envs", "buffer_size", "learning_starts", "batch_size", "train_freq", "gradient_steps"), "sac."
         )
+        k = self.her_goals
+        if isinstance(k, bool) or not isinstance(k, int) or not 0 <= k <= 64:
+            raise ValueError(f"sac.her_goals must be an integer in [0, 64] (0: no HER), got {k!r}")
+        if k and (self.frames != 1 or self.normalize_reward):
+            raise ValueError(
+                "sac.her_goals: HER relabels single observations with PointServoGoal-v0's sparse reward; "
+                "give frames 1 and normalize_reward false"
+            )
         for name in ("learning_rate", "tau", "ent_coef_init", "error_scale"):
             v = getattr(self, name)
             if isinstance(v, bool) or not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
@@ -247,6 +259,16 @@ class TrainConfig:
                 raise ValueError("env_kwargs: give either a 'tier' or a 'tiers' mixture, not both")
         if not isinstance(self.env_kwargs, dict):
             raise ValueError(f"env_kwargs must be a mapping, got {type(self.env_kwargs).__name__}")
+        from ibvs_gym.rl.goal import GOAL_ENV
+
+        her = self.sac is not None and self.sac.her_goals > 0
+        if her != (self.env_id == GOAL_ENV):
+            raise ValueError(
+                f"env_id {self.env_id!r}: sac.her_goals > 0 trains on {GOAL_ENV}, and {GOAL_ENV} needs it "
+                "(its sparse reward is learnt with hindsight goals)"
+            )
+        if her and self.residual:
+            raise ValueError("residual with sac.her_goals: the residual acts on flat observations, not goals")
         if self.imitation is not None:
             if self.imitation.timesteps > self.total_timesteps:
                 raise ValueError(

@@ -31,6 +31,7 @@ from torch import nn
 from ibvs_gym._io import write_atomic, write_text
 from ibvs_gym.rl.config import MAX_FRAMES  # a description stacks at most what a config may
 from ibvs_gym.rl.features import ErrorGainPolicy, FeatureErrorExtractor
+from ibvs_gym.rl.goal import GoalErrorExtractor
 from ibvs_gym.rl.sac import ErrorGainSACPolicy
 
 FORMAT = "ibvs-gym-policy/1"
@@ -48,6 +49,7 @@ POLICY_CLASSES: dict[str, type[BasePolicy]] = {
 MAX_CRITICS = 10
 EXTRACTORS: dict[str, type] = {
     "FeatureErrorExtractor": FeatureErrorExtractor,
+    "GoalErrorExtractor": GoalErrorExtractor,  # PointServoGoal-v0's Dict observations (SAC + HER)
     "FlattenExtractor": FlattenExtractor,
     "NatureCNN": NatureCNN,
 }
@@ -73,6 +75,7 @@ MAX_ABS_WEIGHT = 1e6
 #: The keyword arguments each feature extractor takes from a description, with their checks.
 EXTRACTOR_KWARGS: dict[str, dict[str, str]] = {
     "FeatureErrorExtractor": {"error_scale": "positive", "frames": "frames"},
+    "GoalErrorExtractor": {"error_scale": "positive"},
     "FlattenExtractor": {},
     "NatureCNN": {"features_dim": "width"},
 }
@@ -161,6 +164,34 @@ def _vector_bounds(d: Any, what: str) -> tuple[np.ndarray, np.ndarray]:
     return low, high
 
 
+#: The keys of a goal env's Dict observation space, the only Dict space a description holds.
+GOAL_KEYS = ("observation", "achieved_goal", "desired_goal")
+
+
+def _space(space: Any, what: str) -> dict[str, Any]:
+    """A Box's description, or a goal env's Dict space as {"dict": {key: its Box's description}}."""
+    if isinstance(space, spaces.Dict):
+        if set(space.spaces) != set(GOAL_KEYS):
+            raise ValueError(f"{what}: only a goal env's Dict space {GOAL_KEYS} is saved, got {list(space.spaces)}")
+        return {"dict": {k: _box(space.spaces[k], f"{what}[{k!r}]") for k in GOAL_KEYS}}
+    return _box(space, what)
+
+
+def _is_dict(d: Any) -> bool:
+    return isinstance(d, dict) and set(d) == {"dict"}
+
+
+def _observation_box(d: dict[str, Any]) -> Any:
+    """The flat observation's description inside a (Dict or Box) observation space's."""
+    return d["dict"]["observation"] if _is_dict(d) else d
+
+
+def _unspace(d: Any, what: str) -> spaces.Space:
+    if _is_dict(d):
+        return spaces.Dict({k: _unbox(d["dict"][k], f"{what}[{k!r}]") for k in GOAL_KEYS})
+    return _unbox(d, what)
+
+
 def _unbox(d: Any, what: str) -> spaces.Box:
     shape = _image_shape(d, what)
     if shape is not None:
@@ -181,7 +212,7 @@ def describe(policy: BasePolicy) -> dict[str, Any]:
     d = {
         "format": FORMAT,
         "class": _name_of(POLICY_CLASSES, type(policy), "policy"),
-        "observation_space": _box(p["observation_space"], "observation_space"),
+        "observation_space": _space(p["observation_space"], "observation_space"),
         "action_space": _box(p["action_space"], "action_space"),
         "net_arch": p["net_arch"],
         "activation_fn": _name_of(ACTIVATIONS, p["activation_fn"], "activation_fn"),
@@ -299,12 +330,22 @@ def check_description(description: Any) -> dict[str, Any]:
                     f"description['features_extractor_kwargs'][{k!r}] must be an integer in [1, {MAX_FRAMES}] that "
                     f"divides the observation's size, got {v!r}"
                 )
-    image = _image_shape(d["observation_space"], "observation_space")
-    if (image is not None) != (d["features_extractor"] == "NatureCNN"):
-        raise ValueError("description['features_extractor']: NatureCNN takes an image space, the others a vector")
+    obs = d["observation_space"]
+    if _is_dict(obs) != (d["features_extractor"] == "GoalErrorExtractor"):
+        raise ValueError("description['features_extractor']: GoalErrorExtractor takes a goal env's Dict space, alone")
+    if _is_dict(obs):
+        if not isinstance(obs["dict"], dict) or set(obs["dict"]) != set(GOAL_KEYS):
+            raise ValueError(f"description['observation_space']['dict'] must hold {GOAL_KEYS}")
+        for k in GOAL_KEYS:
+            _vector_bounds(obs["dict"][k], f"observation_space {k}")
+        image = None
+    else:
+        image = _image_shape(obs, "observation_space")
+        if (image is not None) != (d["features_extractor"] == "NatureCNN"):
+            raise ValueError("description['features_extractor']: NatureCNN takes an image space, the others a vector")
+        if image is None:
+            _vector_bounds(obs, "observation_space")
     _vector_bounds(d["action_space"], "action_space")
-    if image is None:
-        _vector_bounds(d["observation_space"], "observation_space")
     count = parameter_count(d)
     if count > MAX_PARAMETERS:
         raise ValueError(f"description: the network has {count:,} parameters, more than {MAX_PARAMETERS:,}")
@@ -319,7 +360,7 @@ def parameter_count(d: dict[str, Any]) -> int:
     ``tests/test_policy_io.py`` checks it equals the built network's count."""
     arch = d["net_arch"]
     pi, vf = (arch, arch) if isinstance(arch, list) else (arch.get("pi", []), arch.get("vf", []))
-    obs = d["observation_space"]["shape"]
+    obs = _observation_box(d["observation_space"])["shape"]
     act = math.prod(d["action_space"]["shape"])
     kwargs = d["features_extractor_kwargs"]
     extractor = 0
@@ -332,7 +373,7 @@ def parameter_count(d: dict[str, Any]) -> int:
         features = int(kwargs.get("features_dim", 512))
         extractor = (c * 64 + 1) * 32 + (32 * 16 + 1) * 64 + (64 * 9 + 1) * 64 + (64 * h * w + 1) * features
         extractor *= 1 if d["share_features_extractor"] else 2
-    elif d["features_extractor"] == "FeatureErrorExtractor":
+    elif d["features_extractor"] in ("FeatureErrorExtractor", "GoalErrorExtractor"):
         frames = int(kwargs.get("frames", 1))
         features = frames * (11 * ((obs[0] // frames - 6) // 7) + 6)
     else:
@@ -373,7 +414,7 @@ def build(description: dict[str, Any]) -> BasePolicy:
     if is_sac(cls):
         with torch.device("cpu"):
             return cls(
-                _unbox(d["observation_space"], "observation_space"),
+                _unspace(d["observation_space"], "observation_space"),
                 _unbox(d["action_space"], "action_space"),
                 lambda _: 0.0,
                 net_arch=arch,
@@ -389,7 +430,7 @@ def build(description: dict[str, Any]) -> BasePolicy:
     lstm = {k: int(d[k]) for k in ("lstm_hidden_size", "n_lstm_layers") if k in d}
     with torch.device("cpu"):
         policy = cls(
-            _unbox(d["observation_space"], "observation_space"),
+            _unspace(d["observation_space"], "observation_space"),
             _unbox(d["action_space"], "action_space"),
             lambda _: 0.0,
             **lstm,

@@ -17,12 +17,14 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from gymnasium import spaces
 from sb3_contrib.common.recurrent.policies import RecurrentActorCriticPolicy
 
 from ibvs_gym._io import resolve_inside, shipped_path
 from ibvs_gym.baselines import get_point
 from ibvs_gym.rl.checkpoint import TRAIN_SEED_BAND
 from ibvs_gym.rl.frames import with_frames
+from ibvs_gym.rl.goal import GOAL_ENV, GoalPredictor
 from ibvs_gym.rl.policy_io import load_policy_files
 from ibvs_gym.rl.recurrent import RecurrentPredictor
 from ibvs_gym.rl.residual import BASE, ResidualPolicy
@@ -43,6 +45,7 @@ ALGOS = {
     "dagger_sluggish": "DAgger of 2.5D hybrid",
     "sac_assumptions": "SAC assumption tiers",
     "recurrent_ppo_tracking": "Recurrent PPO on the moving target",
+    "sac_her": "SAC with HER",
 }
 
 
@@ -162,7 +165,14 @@ def predictor(policy: Any, entry: dict[str, Any]) -> Any:
     stacked, its residual base law added, its ``env_id``, the ``tiers`` it trained on and one observation's
     shape set."""
     frames = int(getattr(extractor_of(policy), "frames", 1))  # the observations it stacks
-    net = RecurrentPredictor(policy) if isinstance(policy, RecurrentActorCriticPolicy) else with_frames(policy, frames)
+    space = policy.observation_space
+    if isinstance(space, spaces.Dict):  # trained on PointServoGoal-v0: it reads PointServo's observation
+        net: Any = GoalPredictor(policy)
+        space = space.spaces["observation"]
+    elif isinstance(policy, RecurrentActorCriticPolicy):
+        net = RecurrentPredictor(policy)
+    else:
+        net = with_frames(policy, frames)
     if entry.get("residual"):
         base = entry.get("residual_base", BASE)  # manifests before residual_base had IBVS current
         net = ResidualPolicy(
@@ -170,7 +180,7 @@ def predictor(policy: Any, entry: dict[str, Any]) -> Any:
         )
     # what check_env reads: where it was trained (manifests without it: PointServo-v0), one observation's shape
     net.env_id = entry.get("env_id") or "ibvs_gym/PointServo-v0"
-    net.observation_shape = (int(np.prod(policy.observation_space.shape)) // frames,)
+    net.observation_shape = (int(np.prod(space.shape)) // frames,)
     net.tiers = sorted(entry.get("tiers") or {}) or [(entry.get("env_kwargs") or {}).get("tier", "nominal")]
     return net
 
@@ -210,7 +220,7 @@ def acts_on(trained_on: str) -> tuple[str, ...]:
     its own observation only."""
     from ibvs_gym.baselines import POINT_ENVS
 
-    return POINT_ENVS if trained_on in POINT_ENVS else (trained_on,)
+    return POINT_ENVS if trained_on in (*POINT_ENVS, GOAL_ENV) else (trained_on,)
 
 
 def check_env(policy: Any, env: Any) -> None:

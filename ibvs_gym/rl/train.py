@@ -29,7 +29,7 @@ import torch
 from gymnasium.envs.registration import load_env_creator
 from sb3_contrib import RecurrentPPO
 from sb3_contrib.common.recurrent.policies import RecurrentActorCriticPolicy
-from stable_baselines3 import PPO, SAC
+from stable_baselines3 import PPO, SAC, HerReplayBuffer
 from stable_baselines3.common.callbacks import BaseCallback, ProgressBarCallback
 from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.vec_env import VecEnv, VecFrameStack, VecMonitor, VecNormalize
@@ -43,6 +43,7 @@ from ibvs_gym.rl.checkpoint import latest, read_checkpoint, restart_point, resto
 from ibvs_gym.rl.config import TrainConfig, dump_config
 from ibvs_gym.rl.features import ErrorGainPolicy, FeatureErrorExtractor
 from ibvs_gym.rl.frames import with_frames
+from ibvs_gym.rl.goal import GOAL_ENV, GoalErrorExtractor, GoalPredictor, GoalVecEnv
 from ibvs_gym.rl.imitation import Imitation
 from ibvs_gym.rl.mixture import ConcatVecEnv
 from ibvs_gym.rl.recurrent import RecurrentPredictor
@@ -60,23 +61,26 @@ TRAINABLE = ("ibvs_gym/PointServo-v0", "ibvs_gym/PointTracking-v0", "ibvs_gym/Ar
 
 
 def vector_env_class(env_id: str) -> type[PointServoVectorEnv]:
-    """The native vector env class of a trainable env: its registration's ``vector_entry_point``."""
-    if env_id not in TRAINABLE:
+    """The native vector env class of a trainable env: its registration's ``vector_entry_point``
+    (PointServoGoal-v0's: PointServo's, turned into goals by ``goal.GoalVecEnv``)."""
+    if env_id not in (*TRAINABLE, GOAL_ENV):
         raise ValueError(f"env_id must be one of {sorted(TRAINABLE)} (the natively batched envs), got {env_id!r}")
+    if env_id == GOAL_ENV:
+        return PointServoVectorEnv
     return load_env_creator(gym.spec(env_id).vector_entry_point)  # type: ignore[no-any-return]
 
 
 def evaluation_env_id(env_id: str) -> str | None:
     """``evaluate``'s env_id for a trained env: None for PointServo and PointTracking (its default picks
     by tier), the id itself for the others."""
-    return None if env_id in ("ibvs_gym/PointServo-v0", "ibvs_gym/PointTracking-v0") else env_id
+    return None if env_id in ("ibvs_gym/PointServo-v0", "ibvs_gym/PointTracking-v0", GOAL_ENV) else env_id
 
 
 def tracks(env_id: str, tier: str) -> bool:
     """Whether PointServo's ``tier`` is a tracking one, whose episodes never end on success."""
     from ibvs_gym.envs.scenarios import get_tier
 
-    return env_id == "ibvs_gym/PointServo-v0" and get_tier(tier).tracking
+    return env_id in ("ibvs_gym/PointServo-v0", GOAL_ENV) and get_tier(tier).tracking
 
 
 def make_training_env(cfg: TrainConfig) -> VecNormalize:
@@ -100,6 +104,14 @@ def make_training_env(cfg: TrainConfig) -> VecNormalize:
     venv: VecEnv = VecMonitor(base)
     if cfg.residual:
         venv = ResidualVecEnv(venv, cfg.residual_scale, cfg.env_kwargs, cfg.residual_base, cfg.residual_gain)
+    if cfg.env_id == GOAL_ENV:  # PointServoGoal-v0's goals and sparse reward (the tiers share the camera)
+        configs = [cls(1, tier=t, **cfg.env_kwargs).config for t in cfg.tiers] or [cls(1, **cfg.env_kwargs).config]
+        cams = {(c.camera.fx, c.camera.fy, c.success_tolerance_px) for c in configs}
+        if len(cams) != 1:
+            raise ValueError(
+                f"tiers: {GOAL_ENV}'s reward needs one camera and tolerance, the tiers have {sorted(cams)}"
+            )
+        venv = GoalVecEnv(venv, *cams.pop())
     if h.frames > 1:  # after the residual: its IBVS acts on the latest observation, as at evaluation
         venv = VecFrameStack(venv, h.frames, channels_order="last")
     return VecNormalize(venv, norm_obs=False, norm_reward=h.normalize_reward, gamma=h.gamma, clip_reward=10.0)
@@ -116,6 +128,8 @@ def learning_rate(p: Any) -> float | Callable[[float], float]:
 def predictor(model: PPO | SAC, cfg: TrainConfig) -> Any:
     """What the benchmark evaluates: the model itself, or IBVS plus the model's residual; the model on its
     stacked frames if it stacks them (``FrameStackPolicy``)."""
+    if cfg.env_id == GOAL_ENV:
+        return GoalPredictor(model)
     net = RecurrentPredictor(model) if isinstance(model, RecurrentPPO) else with_frames(model, cfg.hyper.frames)
     if not cfg.residual:
         return net
@@ -312,7 +326,7 @@ def policy_kwargs(cfg: TrainConfig) -> dict[str, Any]:
     return {
         "net_arch": list(p.net_arch),
         "log_std_init": p.log_std_init,
-        "features_extractor_class": FeatureErrorExtractor,
+        "features_extractor_class": GoalErrorExtractor if cfg.env_id == GOAL_ENV else FeatureErrorExtractor,
         # frames only where stacked: the single-frame networks' descriptions stay as they were
         "features_extractor_kwargs": {"error_scale": p.error_scale, **({"frames": p.frames} if p.frames > 1 else {})},
         **(lstm if cfg.algo == "recurrent_ppo" else {}),
@@ -335,6 +349,14 @@ def build_model(cfg: TrainConfig, seed: int, venv: VecNormalize, tb: str | None)
             train_freq=(s.train_freq, "step"),
             gradient_steps=s.gradient_steps,
             ent_coef=f"auto_{s.ent_coef_init}",
+            **(
+                {
+                    "replay_buffer_class": HerReplayBuffer,
+                    "replay_buffer_kwargs": {"n_sampled_goal": s.her_goals, "goal_selection_strategy": "future"},
+                }
+                if s.her_goals
+                else {}
+            ),
             seed=seed,
             device="cpu",
             tensorboard_log=tb,
