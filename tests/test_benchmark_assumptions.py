@@ -49,12 +49,13 @@ def tuned(tmp_path, monkeypatch):
 
 def test_the_part_reports_each_tier_with_its_verdict_and_skips_learned_policies_of_another_target(tmp_path, tuned):
     learned = {"Forward": [(0, Forward()), (1, Forward())]}
-    trained = {"Forward": {"sluggish_noisy"}}
+    trained = {"Forward": {"nominal", "sluggish_noisy"}}
     report, summary = assumptions.assumptions_part(
         6, 0, tmp_path, learned, TIERS, severity_episodes=3, trained=trained, goal_episodes=7
     )
     assert "7 on sluggish_noisy, cube_noisy" in summary  # the made-up tuning scores leave room on both
-    assert "Forward (trained on it)" in summary and "Forward trained on sluggish_noisy (zero-shot elsewhere)" in report
+    assert "Forward (trained on it)" in summary
+    assert "Forward trained on nominal, sluggish_noisy (zero-shot elsewhere)" in report
     assert "no learned policy meets it on any of these tiers" in summary
     assert summary == (tmp_path / "assumptions" / "summary.md").read_text()
     assert all(f"| {tier} " in summary for tier in TIERS)
@@ -84,6 +85,34 @@ def test_the_part_reports_each_tier_with_its_verdict_and_skips_learned_policies_
         assert f"### {axis.label}" in report and (tmp_path / "assumptions" / "plots" / f"{name}.png").exists()
         assert all(f"{axis.kwarg} = {lv:g}" in report for lv in axis.levels)
     assert "| Forward seed 0 " in report and "| PBVS camera (tuned on noisy) " in report
+
+
+def test_a_learner_trained_on_one_tier_runs_there_only(tmp_path, monkeypatch):
+    """A specialist (its config trained on one tier alone) runs on that tier and not on the others, nor in the
+    severity curves; a learner trained on several runs everywhere (zero-shot where it did not train)."""
+    monkeypatch.setattr(baselines, "TUNED_PATH", tmp_path / "tuned_baselines.json")
+    tiers = ["sluggish_noisy", "occluded_noisy"]
+    _tuned_table(baselines.TUNED_PATH, [*tiers, "noisy"])
+    baselines._tuned_table.cache_clear()
+    try:
+        learned = {"Forward": [(0, Forward())], "Clone": [(0, Forward()), (1, Forward())]}
+        trained = {"Forward": {"nominal", "sluggish_noisy"}, "Clone": {"occluded_noisy"}}
+        assert assumptions.specialists(learned, trained) == {"Clone": {"occluded_noisy"}}
+        report, _ = assumptions.assumptions_part(
+            4, 0, tmp_path, learned, tiers, severity_episodes=2, trained=trained, goal_episodes=4
+        )
+    finally:
+        baselines._tuned_table.cache_clear()
+    rows = {
+        (t.strip(), p.strip())
+        for t, p in (line.split("|")[1:3] for line in report.splitlines() if line.startswith("| "))
+    }
+    assert {("sluggish_noisy", "Forward"), ("occluded_noisy", "Forward"), ("occluded_noisy", "Clone")} <= rows
+    assert ("sluggish_noisy", "Clone") not in rows
+    assert "Clone, trained on one tier alone, run on that tier only" in report
+    assert "| Forward seed 0 " in report and "| Clone seed 0 " not in report  # the severity curves
+    csv = (tmp_path / "assumptions" / "episodes.csv").read_text()
+    assert "Clone seed 1" in csv and all("sluggish" not in line for line in csv.splitlines() if "Clone" in line)
 
 
 def test_the_part_refuses_tiers_without_tuned_gains(tmp_path, tuned):

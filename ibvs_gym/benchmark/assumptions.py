@@ -6,8 +6,9 @@ that breaks the best of them. Every env baseline runs at the gains tuned for the
 (``agents/tune_baselines.py``), the do-nothing reference beside them, the shipped learned policies trained
 on the separating tiers zero-shot (the strongest shipped ones off nominal: the command line leaves out those
 trained on nominal alone, which the env part evaluates), and those trained on these tiers
-(``checkpoints/PointServo-v0/assumptions``, ``configs/ppo_assumptions.yaml``); on the cube's eight points the
-learned policies have no input and are not run. The goal check is the separating tiers' rule
+(``checkpoints/PointServo-v0/assumptions``, ``configs/ppo_assumptions.yaml`` and the others), a learner
+trained on one tier alone on that tier only (``specialists``); on the cube's eight points the learned
+policies have no input and are not run. The goal check is the separating tiers' rule
 (``goal.GOAL_RULE``) on every tier; a verdict per tier comes with the table that supports it.
 """
 
@@ -39,6 +40,13 @@ BROKEN = {
     "sluggish_noisy": "first-order plant (3 steps of latency, acceleration limits)",
     "relief_miscalibrated_noisy": "planar target and known intrinsics together",
 }
+
+
+def specialists(learned: Learned, trained: dict[str, set[str]]) -> dict[str, set[str]]:
+    """{algorithm: its one tier} of the learned algorithms whose config trained on a single tier: the
+    assumptions part runs them on that tier only (their zero-shot results elsewhere answer no question
+    the part asks, and cost the full suite its time)."""
+    return {a: set(trained[a]) for a in learned if len(trained.get(a, ())) == 1}
 
 
 def assumptions_part(
@@ -77,7 +85,12 @@ def assumptions_part(
     # those tiers get the goal's episodes (the rule that chose the env part's separating tiers)
     open_tiers = [t for t in tiers if scores[(t, pick_baseline(t, tuned, scores))][0] < SEPARATES]
     count = {t: max(episodes, goal_episodes) if t in open_tiers else episodes for t in tiers}
-    records, _ = evaluate_rows(rows, learned, tiers, count, seed, runner or Runner(), desc="assumptions part")
+    # a learner trained on one tier alone (a specialist: the imitations of a tier's best law, the recurrent
+    # policy of the moving target) runs there only; the others run on every tier, zero-shot where untrained
+    only = specialists(learned, trained or {})
+    records, _ = evaluate_rows(
+        rows, learned, tiers, count, seed, runner or Runner(), desc="assumptions part", only=only
+    )
     tables = aggregate(records, rows.labels, learned, tiers)
     goal, results = goal_check(tables.best, tables.outcomes, tuned, list(learned), tiers, scores, tuple(tiers))
     answer = []
@@ -125,7 +138,9 @@ def assumptions_part(
         from ibvs_gym.benchmark.robust import SEVERITY_ANALYTIC, curve_sections, robust_policies
         from ibvs_gym.robustness import SEVERITY_AXES, sweep
 
-        results_by_axis = sweep(robust_policies(learned, SEVERITY_ANALYTIC), severity_episodes, EVAL_SEED_BASE + seed,
+        generalists = {a: seeds for a, seeds in learned.items() if a not in only}  # the specialists' one tier
+        results_by_axis = sweep(robust_policies(generalists, SEVERITY_ANALYTIC), severity_episodes,
+                                EVAL_SEED_BASE + seed,
                                 list(SEVERITY_AXES), live_only=True, run=(runner or Runner()).map,
                                 desc="assumptions part, severity")  # fmt: skip
         sections = curve_sections(results_by_axis, out / "assumptions" / "plots")
@@ -150,7 +165,14 @@ def assumptions_part(
         + "; ".join(
             f"{a} trained on {', '.join(sorted((trained or {}).get(a, ()))) or 'unknown tiers'}" for a in learned
         )
-        + " (zero-shot elsewhere). Statistics as in the env part.\n\n"
+        + " (zero-shot elsewhere"
+        + (
+            f"; {', '.join(sorted(only))}, trained on one tier alone, run on that tier only and are left out of the "
+            "severity curves"
+            if only
+            else ""
+        )
+        + "). Statistics as in the env part.\n\n"
         f"{answer_table}\n\n{main_table}\n\n{goal}\n\nPlots in `assumptions/plots/`: "
         "time_to_success_*.png (none for a tracking tier, judged at its last step).\n"
         + (f"\n{severity}" if severity else "")

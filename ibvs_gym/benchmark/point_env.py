@@ -119,6 +119,7 @@ def evaluate_rows(
     runner: Runner,
     extra: Sequence[tuple[str, Callable[..., Any], tuple[Any, ...]]] = (),
     desc: str = "env part",
+    only: dict[str, set[str]] | None = None,
 ) -> tuple[list[Episode], list[Any]]:
     """Every analytic row's and every learned seed's episodes (``count[tier]`` each, seeds
     ``EVAL_SEED_BASE + seed + i``: paired across policies), each row one job of ``runner``. A stateless
@@ -127,7 +128,7 @@ def evaluate_rows(
     on ViSP's square) run on the tiers whose observation has that target's size only. ``extra``: more jobs
     (label, function, arguments) for the same workers, whose results come second, in order (the plots'
     rollouts: run beside the rows, they are not left to this process after them). ``desc``: the progress bar's
-    name."""
+    name. ``only``: {learned algorithm: the tiers it runs on} for those that run on some of ``tiers`` only."""
     jobs: list[tuple] = []
     labels: list[str] = []
     for (label, _), (policy, on) in rows.groups.items():
@@ -138,9 +139,12 @@ def evaluate_rows(
     square = PointServoVectorEnv(1).config.n_points
     runs = [(tier, None) for tier in tiers if learned_fits(tier, square)]
     for algo, seeds in learned.items():
+        on = [r for r in runs if only is None or algo not in only or r[0] in only[algo]]
+        if not on:
+            continue
         for s, policy in seeds:
             live = stateless(policy)  # a network on stacked frames keeps its rows in place
-            args = (policy, f"{algo} seed {s}", runs, [count[t] for t, _ in runs], EVAL_SEED_BASE + seed, live)
+            args = (policy, f"{algo} seed {s}", on, [count[t] for t, _ in on], EVAL_SEED_BASE + seed, live)
             jobs.append((evaluate_job, *args))
             labels.append(f"{algo} seed {s}")
     n_rows = len(jobs)
