@@ -98,6 +98,13 @@ def test_a_learner_trained_on_one_tier_runs_there_only(tmp_path, monkeypatch):
         learned = {"Forward": [(0, Forward())], "Clone": [(0, Forward()), (1, Forward())]}
         trained = {"Forward": {"nominal", "sluggish_noisy"}, "Clone": {"occluded_noisy"}}
         assert assumptions.specialists(learned, trained) == {"Clone": {"occluded_noisy"}}
+        # the severity curves' policies, as the part hands them to the sweep (not run: the test above runs them)
+        import ibvs_gym.benchmark.robust as robust
+        import ibvs_gym.robustness as robustness
+
+        swept = []
+        monkeypatch.setattr(robustness, "sweep", lambda policies, *a, **k: swept.append(set(policies)) or {})
+        monkeypatch.setattr(robust, "curve_sections", lambda results, plots: [])
         report, _ = assumptions.assumptions_part(
             4, 0, tmp_path, learned, tiers, severity_episodes=2, trained=trained, goal_episodes=4
         )
@@ -110,7 +117,8 @@ def test_a_learner_trained_on_one_tier_runs_there_only(tmp_path, monkeypatch):
     assert {("sluggish_noisy", "Forward"), ("occluded_noisy", "Forward"), ("occluded_noisy", "Clone")} <= rows
     assert ("sluggish_noisy", "Clone") not in rows
     assert "Clone, trained on one tier alone, run on that tier only" in report
-    assert "| Forward seed 0 " in report and "| Clone seed 0 " not in report  # the severity curves
+    (policies,) = swept
+    assert "Forward seed 0" in policies and not any(p.startswith("Clone") for p in policies)
     csv = (tmp_path / "assumptions" / "episodes.csv").read_text()
     assert "Clone seed 1" in csv and all("sluggish" not in line for line in csv.splitlines() if "Clone" in line)
 

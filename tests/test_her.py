@@ -22,7 +22,7 @@ ROOT = Path(__file__).parent.parent
 SMALL = {
     "n_envs": 4,
     "buffer_size": 4096,
-    "learning_starts": 1024,  # past the first episodes' end (HER samples whole episodes)
+    "learning_starts": 256,  # past the first episodes' end (HER samples whole episodes; random actions fail fast)
     "batch_size": 32,
     "gradient_steps": 1,
     "net_arch": [32, 32],
@@ -31,14 +31,14 @@ SMALL = {
 }
 
 
-def small_config(total=1536, **sac):
+def small_config(total=768, **sac):
     return config_from_dict(
         GOAL_ENV,
         {
             "total_timesteps": total,
-            "eval_every": 768,
+            "eval_every": 384,
             "eval_episodes": 4,
-            "checkpoint_every": 768,
+            "checkpoint_every": 384,
             "sac": {**SMALL, **sac},
         },
     )
@@ -131,21 +131,21 @@ def test_sac_with_her_trains_and_resumes_bitwise(tmp_path):
     assert isinstance(model.replay_buffer, HerReplayBuffer) and model._n_updates > 0
     buf = model.replay_buffer
     assert (buf.ep_length > 0).any()  # whole episodes to relabel
-    # the restart point at step 768 reset the envs: every row's episode ends there (its hindsight goals are
+    # the restart point at step 384 reset the envs: every row's episode ends there (its hindsight goals are
     # its own episode's), the transition before it the last of its episode
-    last = 768 // 4 - 1
+    last = 384 // 4 - 1
     np.testing.assert_array_equal(buf.ep_start[last] + buf.ep_length[last], last + 1)
-    final = _tensors(run / "checkpoints" / "step_1536.safetensors")
+    final = _tensors(run / "checkpoints" / "step_768.safetensors")
     assert {"buffer.observations.desired_goal", "buffer.ep_length", "her._current_ep_start"} <= set(final)
     copy = tmp_path / "b" / run.name
     shutil.copytree(run, copy)
     for suffix in (".safetensors", ".json"):
-        (copy / "checkpoints" / f"step_1536{suffix}").unlink()
+        (copy / "checkpoints" / f"step_768{suffix}").unlink()
     (copy / "checkpoints" / "last.json").write_text(
-        json.dumps({"step": 768, "weights": "step_768.safetensors", "state": "step_768.json"})
+        json.dumps({"step": 384, "weights": "step_384.safetensors", "state": "step_384.json"})
     )
     assert train(cfg, 1, tmp_path / "b", resume=copy, progress_bar=False, tensorboard=False) == copy
-    resumed = _tensors(copy / "checkpoints" / "step_1536.safetensors")
+    resumed = _tensors(copy / "checkpoints" / "step_768.safetensors")
     assert set(resumed) == set(final)
     for k in final:
         assert torch.equal(resumed[k], final[k]), k
@@ -158,7 +158,7 @@ def test_a_shipped_her_policy_acts_on_point_servo_as_the_trained_model(tmp_path)
     sys.path.insert(0, str(ROOT / "agents"))
     import ship_checkpoints
 
-    cfg = replace(small_config(total=1280), eval_every=10**6, checkpoint_every=10**6)
+    cfg = replace(small_config(total=512), eval_every=10**6, checkpoint_every=10**6)
     run = train(cfg, 5, tmp_path / "runs", progress_bar=False, tensorboard=False)
     (run / "git_commit.txt").write_text("0123456789ab\n")
     results = tmp_path / "results.json"
