@@ -212,7 +212,7 @@ def test_the_parameter_count_of_a_cnn_description_is_the_built_networks(shape, s
 def test_a_description_out_of_bounds_is_refused_before_anything_is_built(tmp_path, monkeypatch, change, field):
     """A 200-byte edit of the JSON (400 layers of 4096: 27 GB of parameters; a 4096^3 image space) is refused
     from the description and the file's header, naming the field, before any network or space exists."""
-    from ibvs_gym.rl import policy_io
+    from ibvs_gym.rl import description, policy_io
 
     save_policy(_policy(), tmp_path / "p.safetensors", tmp_path / "p.json")
     desc = json.loads((tmp_path / "p.json").read_text())
@@ -220,7 +220,7 @@ def test_a_description_out_of_bounds_is_refused_before_anything_is_built(tmp_pat
     (tmp_path / "p.json").write_text(json.dumps(desc))
     built = []
     monkeypatch.setattr(policy_io, "build", lambda d: built.append(d))
-    monkeypatch.setattr(policy_io.spaces, "Box", lambda *a, **k: built.append(a))
+    monkeypatch.setattr(description.spaces, "Box", lambda *a, **k: built.append(a))
     with pytest.raises(ValueError, match=field):
         load_policy_files(tmp_path / "p.safetensors", tmp_path / "p.json")
     assert not built

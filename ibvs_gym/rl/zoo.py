@@ -10,7 +10,7 @@ is the zoo's config::
         -conf ibvs_gym.rl.zoo --seed 0
 
 Its ``hyperparams`` are made from ``configs/ppo.yaml`` when first read (``zoo_hyperparams``), with the
-same policy constructor arguments as ``ibvs_gym.rl.train.build_model``, so the two cannot drift. What
+same policy constructor arguments as ``ibvs_gym.rl.models.build_model``, so the two cannot drift. What
 differs is the env: the zoo steps a DummyVecEnv of ``n_envs`` single envs (each in a Monitor), the
 project the natively batched one (the same episodes; a DummyVecEnv step of 512 envs costs about 23 ms,
 about 45 s a million steps). The zoo saves an SB3 ``.zip``; ``load_zoo_policy`` reads only its weights
@@ -32,8 +32,8 @@ from stable_baselines3.common.policies import ActorCriticPolicy
 
 from ibvs_gym._io import shipped_path
 from ibvs_gym.rl.config import TrainConfig, load_config
+from ibvs_gym.rl.models import policy_class, policy_kwargs
 from ibvs_gym.rl.policy_io import InferenceOnly, check_finite
-from ibvs_gym.rl.train import policy_class, policy_kwargs
 
 #: The config the zoo module serves (the wheel's copy, or the checkout's configs/ppo.yaml).
 CONFIG = shipped_path("configs", "ppo.yaml")
@@ -63,7 +63,7 @@ def zoo_hyperparams(cfg: TrainConfig) -> dict[str, Any]:
         "n_steps": p.n_steps,
         "batch_size": p.batch_size,
         "n_epochs": p.n_epochs,
-        # the zoo's "lin_X" is X * progress_remaining, as ibvs_gym.rl.train.learning_rate
+        # the zoo's "lin_X" is X * progress_remaining, as ibvs_gym.rl.models.learning_rate
         "learning_rate": f"lin_{p.learning_rate!r}" if p.learning_rate_schedule == "linear" else p.learning_rate,
         "gamma": p.gamma,
         "gae_lambda": p.gae_lambda,
