@@ -1,0 +1,294 @@
+"""KeypointServo-v0: PointServo's task seen through a keypoint front end (pattern matching).
+
+The target plane (its z_o = 0 plane) carries scikit-image's ``camera`` texture on a 1.2 x 0.9 m rectangle
+around the target; MuJoCo renders it (``arm.textured_plane.MujocoPlaneRenderer``, the camera's intrinsics set
+exactly) with a 60-degree horizontal field of view, f = 0.866 W px, the principal point at the image's centre
+(OpenCV's pixel convention). Each step the current image is matched against the desired view's by
+``features.keypoints.KeypointFrontEnd`` (ORB or SIFT, the ratio test, a RANSAC homography): the observation
+is the fixed-size set of correspondences it returns, outliers and all, the RANSAC inliers first, then the
+surest matches, padded with zeros. The task's camera is the images' (PointServo's ``camera`` argument, built
+from ``image_width`` and ``image_height`` when not given): success is PointServo's, the target points' true
+pixel error within the tolerance, in these images' pixels (``info["camera_displacement"]`` holds the
+camera's distance to its desired pose). The plant, the tiers and the action are PointServo-v0's; the tiers'
+point noises do not reach the images (``image_noise`` adds Gaussian gray-level noise, drawn from a generator
+seeded from the episode's), the action latency does.
+
+Observation: ``Box(7 M + 2)``, M = ``max_matches``: for each of the M rows, the current point (x, y) and its
+match in the desired image (x*, y*) in normalized coordinates, the match's score (1 - the ratio test's
+ratio), RANSAC's inlier flag and the row's valid flag; then the number of valid rows over M and the
+desired-depth prior Z*, the plane's depth on the desired camera's optical axis (what a controller knows of
+the scene's depth, as CNS's classical baseline uses).
+
+``KeypointServoVectorEnv`` is its native vector form (``gym.make_vec``): PointServoVectorEnv's one batched
+core, each row's correspondences computed after the step (and, under SAME_STEP autoreset, a finished row's
+last ones into ``info["final_obs"]``).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+from gymnasium.vector.utils import batch_space
+
+from ibvs_gym._checks import as_float, as_int
+from ibvs_gym.envs.core import TaskConfig
+from ibvs_gym.envs.point_servo import PointServoEnv
+from ibvs_gym.envs.vector import PointServoVectorEnv
+
+#: The textured rectangle, m: larger than the field of view at the desired depth, so the texture fills it.
+PLANE_SIZE = (1.2, 0.9)
+#: The focal length over the image width: a 60-degree horizontal field of view.
+FOCAL_PER_WIDTH = 0.5 / np.tan(np.deg2rad(30.0))
+#: The per-row entries of the observation.
+ROW = ("x", "y", "x*", "y*", "score", "inlier", "valid")
+
+
+class KeypointViews:
+    """The keypoint envs' camera, renderer, front end and desired view.
+
+    Args:
+        config: the env's task configuration (its desired pose T_cd_o, its camera: the images' intrinsics
+            and size, at least 64 x 64 and at most 640 x 640).
+        detector: the front end's detector ("orb" or "sift").
+        max_matches: M, the rows of the observation (in [4, 256]).
+        n_features: the keypoints an image keeps.
+        image_noise: sigma of the Gaussian gray-level noise of the current image (in [0, 100]).
+    """
+
+    def __init__(
+        self,
+        config: TaskConfig,
+        detector: str,
+        max_matches: int,
+        n_features: int,
+        image_noise: float,
+    ) -> None:
+        from ibvs_gym.arm.textured_plane import MujocoPlaneRenderer
+        from ibvs_gym.features.keypoints import KeypointFrontEnd
+        from ibvs_gym.features.photometric import camera_texture
+
+        cam = config.camera
+        w = as_int(cam.width, "camera.width", low=64, high=640)
+        h = as_int(cam.height, "camera.height", low=64, high=640)
+        self.max_matches = as_int(max_matches, "max_matches", low=4, high=256)
+        self.image_noise = as_float(image_noise, "image_noise", low=0.0, high=100.0)
+        self.image_size = (w, h)
+        self.K = np.array([[cam.fx, 0.0, cam.cx], [0.0, cam.fy, cam.cy], [0.0, 0.0, 1.0]])
+        f = min(cam.fx, cam.fy)
+        T = config.T_cd_o
+        #: the plane's depth on the desired camera's optical axis, m: the observation's Z* prior
+        self.plane_depth = float((T[:3, 2] @ T[:3, 3]) / T[2, 2])
+        self.front_end = KeypointFrontEnd(self.K, detector=detector, n_features=n_features)
+        self.renderer: Any = MujocoPlaneRenderer(self.K, w, h, camera_texture(), PLANE_SIZE)
+        self.desired_image = self.renderer.render_gray(T)
+        self.front_end.set_desired(self.desired_image)
+        m = self.max_matches
+        bound = max(w, h) / f  # beyond any normalized coordinate of the image
+        low = np.concatenate([np.tile([-bound, -bound, -bound, -bound, 0, 0, 0], m), [0.0, 0.0]])
+        high = np.concatenate([np.tile([bound, bound, bound, bound, 1, 1, 1], m), [1.0, 10.0]])
+        self.space = spaces.Box(low.astype(np.float32), high.astype(np.float32), dtype=np.float32)
+
+    def noise_rng(self, episode_rng: np.random.Generator) -> np.random.Generator | None:
+        """The image noise's generator of an episode, seeded from the episode's (None without noise)."""
+        return None if self.image_noise == 0 else np.random.default_rng(int(episode_rng.integers(2**63)))
+
+    def image(self, T_c_o: np.ndarray, rng: np.random.Generator | None) -> np.ndarray:
+        """uint8 (H, W): the plane seen from T_c_o, with the image noise drawn from ``rng``."""
+        img = self.renderer.render_gray(T_c_o)
+        if rng is None:
+            return img
+        return np.clip(np.rint(img + rng.normal(0.0, self.image_noise, img.shape)), 0, 255).astype(np.uint8)
+
+    def observation(self, T_c_o: np.ndarray, rng: np.random.Generator | None) -> np.ndarray:
+        """The flat observation (7 M + 2) of the view from T_c_o (see the module docstring)."""
+        c = self.front_end.match(self.image(T_c_o, rng))
+        p = self.front_end.padded(c, self.max_matches)
+        rows = np.column_stack([p["current"], p["desired"], p["score"], p["inlier"], p["valid"]])
+        tail = [float(p["count"]) / self.max_matches, self.plane_depth]
+        return np.concatenate([rows.reshape(-1), tail]).astype(np.float32)
+
+    def close(self) -> None:
+        self.renderer.close()
+
+
+def keypoint_camera(kwargs: dict[str, Any], width: int, height: int) -> dict[str, Any]:
+    """The env's keyword arguments with the images' camera as the task's: ``camera`` if given (then
+    ``image_width`` and ``image_height`` must be left at their defaults), else a 60-degree one of that size."""
+    from ibvs_gym.camera import PinholeCamera
+
+    w = as_int(width, "image_width", low=64, high=640)
+    h = as_int(height, "image_height", low=64, high=640)
+    if kwargs.get("camera") is not None:
+        if (w, h) != (160, 120):
+            raise ValueError("give camera or image_width / image_height, not both (the camera has its size)")
+        return kwargs
+    f = FOCAL_PER_WIDTH * w
+    return {**kwargs, "camera": PinholeCamera(f, f, (w - 1) / 2, (h - 1) / 2, w, h)}
+
+
+def rows_of(observation: np.ndarray, max_matches: int) -> dict[str, np.ndarray]:
+    """The named blocks of KeypointServo observations (..., 7 M + 2): ``current`` and ``desired`` (..., M, 2),
+    ``score``, ``inlier``, ``valid`` (..., M), ``count`` and ``depth`` (...,)."""
+    obs = np.asarray(observation)
+    m = max_matches
+    if obs.shape[-1] != 7 * m + 2:
+        raise ValueError(f"observation must have 7 * {m} + 2 = {7 * m + 2} entries, got {obs.shape[-1]}")
+    r = obs[..., : 7 * m].reshape(*obs.shape[:-1], m, 7)
+    return {
+        "current": r[..., 0:2],
+        "desired": r[..., 2:4],
+        "score": r[..., 4],
+        "inlier": r[..., 5] > 0.5,
+        "valid": r[..., 6] > 0.5,
+        "count": np.rint(obs[..., 7 * m] * m).astype(np.int64),
+        "depth": obs[..., 7 * m + 1],
+    }
+
+
+class _ViewsAttributes:
+    """The keypoint envs' accessors, from ``self.views``."""
+
+    views: KeypointViews
+
+    @property
+    def K(self) -> np.ndarray:
+        """The camera matrix (3, 3) of the images, pixels."""
+        return self.views.K
+
+    @property
+    def max_matches(self) -> int:
+        """M, the observation's rows of correspondences."""
+        return self.views.max_matches
+
+    @property
+    def desired_image(self) -> np.ndarray:
+        """The desired view's image (H, W), uint8, with no noise."""
+        return self.views.desired_image
+
+
+class KeypointServoEnv(_ViewsAttributes, PointServoEnv):
+    r"""Servo a camera from the keypoint correspondences of its image with the desired one (see the module
+    docstring, ``ibvs_gym.envs.keypoint_servo``).
+
+    ## Arguments
+    PointServoEnv's (its table), and:
+
+    | Parameter      | Type  | Default | Description |
+    |----------------|-------|---------|-------------|
+    | `image_width`  | int   | `160`   | image width, px, in [64, 640] (the task's camera when `camera` is None) |
+    | `image_height` | int   | `120`   | image height, px, in [64, 640] (the task's camera when `camera` is None) |
+    | `detector`     | str   | `"orb"` | the front end's keypoints: `"orb"` or `"sift"` |
+    | `max_matches`  | int   | `32`    | M, the observation's rows of correspondences, in [4, 256] |
+    | `n_features`   | int   | `500`   | keypoints an image keeps |
+    | `image_noise`  | float | `0.0`   | Gaussian image noise sigma, gray levels (>= 0) |
+
+    ## Version History
+    - v0: initial release.
+    """
+
+    def __init__(
+        self,
+        *args: Any,
+        image_width: int = 160,
+        image_height: int = 120,
+        detector: str = "orb",
+        max_matches: int = 32,
+        n_features: int = 500,
+        image_noise: float = 0.0,
+        **kwargs: Any,
+    ) -> None:
+        self._view_args = (detector, max_matches, n_features, image_noise)
+        self._noise: np.random.Generator | None = None
+        self._new_episode = False
+        super().__init__(*args, **keypoint_camera(kwargs, image_width, image_height))
+
+    def _make_observation_space(self, low: np.ndarray, high: np.ndarray) -> spaces.Space:
+        self.views = KeypointViews(self._config, *self._view_args)
+        return self.views.space
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
+        self._new_episode = True  # the noise generator is drawn after the start (in _obs), as the vector form
+        return super().reset(seed=seed, options=options)
+
+    def _obs(self) -> Any:
+        if self._new_episode:
+            self._noise, self._new_episode = self.views.noise_rng(self.np_random), False
+        return self.views.observation(self._core.T_c_o()[0], self._noise)
+
+    def close(self) -> None:
+        self.views.close()
+        super().close()
+
+
+class KeypointServoVectorEnv(_ViewsAttributes, PointServoVectorEnv):
+    """KeypointServo-v0 natively vectorized (see the module docstring).
+
+    ## Arguments
+    PointServoVectorEnv's (its table), and:
+
+    | Parameter      | Type  | Default | Description |
+    |----------------|-------|---------|-------------|
+    | `image_width`  | int   | `160`   | image width, px, in [64, 640] (the task's camera when `camera` is None) |
+    | `image_height` | int   | `120`   | image height, px, in [64, 640] (the task's camera when `camera` is None) |
+    | `detector`     | str   | `"orb"` | the front end's keypoints: `"orb"` or `"sift"` |
+    | `max_matches`  | int   | `32`    | M, the observation's rows of correspondences, in [4, 256] |
+    | `n_features`   | int   | `500`   | keypoints an image keeps |
+    | `image_noise`  | float | `0.0`   | Gaussian image noise sigma, gray levels (>= 0) |
+    """
+
+    def __init__(
+        self,
+        num_envs: int = 1,
+        *args: Any,
+        image_width: int = 160,
+        image_height: int = 120,
+        detector: str = "orb",
+        max_matches: int = 32,
+        n_features: int = 500,
+        image_noise: float = 0.0,
+        **kwargs: Any,
+    ) -> None:
+        super().__init__(num_envs, *args, **keypoint_camera(kwargs, image_width, image_height))
+        self.views = KeypointViews(self.config, detector, max_matches, n_features, image_noise)
+        self._noise: list[np.random.Generator | None] = [None] * self.num_envs
+        self._final_noise: list[np.random.Generator | None] = [None] * self.num_envs
+        self._final_T = np.zeros((self.num_envs, 4, 4))
+        self._last_reset = np.zeros(0, dtype=np.int64)
+        self.single_observation_space = self.views.space
+        self._frames = np.zeros((self.num_envs, *self.single_observation_space.shape), dtype=np.float32)
+        self.observation_space = batch_space(self.single_observation_space, self.num_envs)
+
+    def _reset_rows(self, rows: np.ndarray, options: dict[str, Any] | None = None) -> None:
+        self._final_T[rows] = self.core.T_c_o()[rows]  # a finished row's last pose and noise (SAME_STEP)
+        super()._reset_rows(rows, options)
+        assert self._rngs is not None
+        for i in rows:
+            self._final_noise[i], self._noise[i] = self._noise[i], self.views.noise_rng(self._rngs[i])
+        self._last_reset = rows
+
+    def _views(self, rows: np.ndarray) -> np.ndarray:
+        T = self.core.T_c_o()
+        for i in rows:
+            self._frames[i] = self.views.observation(T[i], self._noise[i])
+        return self._frames.copy()
+
+    def reset(self, *, seed: Any = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
+        _, infos = super().reset(seed=seed, options=options)
+        return self._views(self._last_reset), infos
+
+    def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+        _, rewards, terminated, truncated, infos = super().step(actions)
+        if "final_obs" in infos:
+            final = infos["final_obs"]
+            for i in np.flatnonzero(infos["_final_obs"]):
+                final[i] = self.views.observation(self._final_T[i], self._final_noise[i])
+        return self._views(self._all), rewards, terminated, truncated, infos
+
+    def close(self, **kwargs: Any) -> None:
+        self.views.close()
+        super().close(**kwargs)
+
+
+__all__ = ["KeypointServoEnv", "KeypointServoVectorEnv", "KeypointViews", "rows_of"]
