@@ -5,8 +5,9 @@ describe its keypoints, match them against the desired image's with the ratio te
 Each stage is timed on its own (best of several repeats over a sequence of poses: the machine is shared,
 the minimum is the least noisy estimate) at 160x120 and 320x240, with ORB and SIFT, and the steps per
 second of one core follow from their sum; the 2-core figure runs two processes side by side and adds their
-rates (what a vector env split over the two cores would reach). Issue 25's target: >= 300 env-steps/s at
-160x120 on 2 cores with ORB (the env's own work comes on top of these stages).
+rates (what a vector env split over the two cores would reach). Then KeypointServo-v0's whole env step (its
+native vector env) on one core and on two. Issue 25's target: >= 300 env-steps/s at 160x120 on 2 cores with
+ORB.
 
 Usage: ``.venv/bin/python benchmarks/keypoint_speed.py [--repeats 5]`` (also ``make speed``).
 """
@@ -76,6 +77,30 @@ def _rate(args: tuple[int, int, str, int]) -> float:
     return 1.0 / sum(stages(*args).values())
 
 
+def env_rate(args: tuple[int, str, int]) -> float:
+    """KeypointServo-v0's env-steps per second in one process: its native vector env of ``n`` rows at 160x120
+    stepped with zero actions (best of ``repeats`` passes of 20 steps), the whole step (the plant, the task,
+    render, detect, match, RANSAC, the observation)."""
+    import gymnasium as gym
+
+    import ibvs_gym  # noqa: F401  (registers the envs)
+
+    n, detector, repeats = args
+    venv = gym.make_vec(
+        "ibvs_gym/KeypointServo-v0", num_envs=n, vectorization_mode="vector_entry_point", detector=detector
+    )
+    venv.reset(seed=0)
+    zero = np.zeros((n, 6), np.float32)
+    best = np.inf
+    for _ in range(repeats):
+        t = time.perf_counter()
+        for _ in range(20):
+            venv.step(zero)
+        best = min(best, (time.perf_counter() - t) / (20 * n))
+    venv.close()
+    return 1.0 / best
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--repeats", type=int, default=5)
@@ -94,7 +119,15 @@ def main() -> None:
                 f"{ms['match + ratio test']:18.2f} | {ms['RANSAC']:6.2f} | {1 / sum(s.values()):15,.0f} | "
                 f"{two:16,.0f} |"
             )
-    print("\ntarget (issue 25): >= 300 env-steps/s at 160x120 on 2 cores with ORB, the env's own work on top")
+    print("\nKeypointServo-v0 at 160x120, 16 rows, zero actions (the whole env step)\n")
+    print("| detector | env-steps/s, 1 core | env-steps/s, 2 cores |")
+    print("|----------|---------------------|----------------------|")
+    for detector in ("orb", "sift"):
+        one = env_rate((16, detector, args.repeats))
+        with mp.get_context("spawn").Pool(2) as pool:
+            two = sum(pool.map(env_rate, [(16, detector, args.repeats)] * 2))
+        print(f"| {detector:8} | {one:19,.0f} | {two:20,.0f} |")
+    print("\ntarget (issue 25): >= 300 env-steps/s at 160x120 on 2 cores with ORB")
 
 
 if __name__ == "__main__":
