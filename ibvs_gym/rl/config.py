@@ -30,6 +30,27 @@ def _check_gain(g: object, name: str) -> None:
         raise ValueError(f"{name} must be a number in (0, 1000) or null, got {g!r}")
 
 
+def _check_shared(obj: Any, prefix: str, positive: tuple[str, ...], fractions: tuple[str, ...]) -> None:
+    """The checks the ppo and sac sections share: ``positive`` fields finite and > 0, ``fractions`` in (0, 1],
+    the frames, the policy's form and the learning-rate schedule; a ValueError naming the field."""
+    for name in positive:
+        v = getattr(obj, name)
+        if isinstance(v, bool) or not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
+            raise ValueError(f"{prefix}{name} must be a finite number > 0, got {v!r}")
+    for name in fractions:
+        v = getattr(obj, name)
+        if isinstance(v, bool) or not (isinstance(v, int | float) and 0 < v <= 1):
+            raise ValueError(f"{prefix}{name} must be in (0, 1], got {v!r}")
+    frames = obj.frames
+    if isinstance(frames, bool) or not isinstance(frames, int) or not 1 <= frames <= MAX_FRAMES:
+        raise ValueError(f"{prefix}frames must be an integer in [1, {MAX_FRAMES}], got {frames!r}")
+    if obj.policy not in ("error_gain", "mlp"):
+        raise ValueError(f"{prefix}policy must be 'error_gain' or 'mlp', got {obj.policy!r}")
+    schedule = obj.learning_rate_schedule
+    if schedule not in ("constant", "linear"):
+        raise ValueError(f"{prefix}learning_rate_schedule must be 'constant' or 'linear', got {schedule!r}")
+
+
 @dataclass(frozen=True)
 class PPOHyperparams:
     """stable-baselines3 PPO's hyperparameters, and the policy network's."""
@@ -74,22 +95,8 @@ class PPOHyperparams:
             raise ValueError("ppo.frames must be 1 with an LSTM (ppo.lstm_hidden_size > 0): the LSTM holds the memory")
         if h and self.policy != "mlp":
             raise ValueError("ppo.policy must be 'mlp' with an LSTM: the error-gain mean needs the features at e = 0")
-        for name in ("learning_rate", "clip_range", "vf_coef", "max_grad_norm", "error_scale"):
-            v = getattr(self, name)
-            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
-                raise ValueError(f"ppo.{name} must be a finite number > 0, got {v!r}")
-        for name in ("gamma", "gae_lambda"):
-            v = getattr(self, name)
-            if not (isinstance(v, int | float) and 0 < v <= 1):
-                raise ValueError(f"ppo.{name} must be in (0, 1], got {v!r}")
-        if isinstance(self.frames, bool) or not isinstance(self.frames, int) or not 1 <= self.frames <= MAX_FRAMES:
-            raise ValueError(f"ppo.frames must be an integer in [1, {MAX_FRAMES}], got {self.frames!r}")
-        if self.policy not in ("error_gain", "mlp"):
-            raise ValueError(f"ppo.policy must be 'error_gain' or 'mlp', got {self.policy!r}")
-        if self.learning_rate_schedule not in ("constant", "linear"):
-            raise ValueError(
-                f"ppo.learning_rate_schedule must be 'constant' or 'linear', got {self.learning_rate_schedule!r}"
-            )
+        positive = ("learning_rate", "clip_range", "vf_coef", "max_grad_norm", "error_scale")
+        _check_shared(self, "ppo.", positive, ("gamma", "gae_lambda"))
         if (self.n_envs * self.n_steps) % self.batch_size:
             raise ValueError(
                 f"ppo.batch_size ({self.batch_size}) must divide n_envs * n_steps ({self.n_envs * self.n_steps})"
@@ -141,28 +148,13 @@ class SACHyperparams:
                 "sac.her_goals: HER relabels single observations with PointServoGoal-v0's sparse reward; "
                 "give frames 1 and normalize_reward false"
             )
-        for name in ("learning_rate", "tau", "ent_coef_init", "error_scale"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
-                raise ValueError(f"sac.{name} must be a finite number > 0, got {v!r}")
-        if not (isinstance(self.gamma, int | float) and 0 < self.gamma <= 1):
-            raise ValueError(f"sac.gamma must be in (0, 1], got {self.gamma!r}")
-        if self.tau > 1:
-            raise ValueError(f"sac.tau must be in (0, 1], got {self.tau!r}")
+        _check_shared(self, "sac.", ("learning_rate", "ent_coef_init", "error_scale"), ("gamma", "tau"))
         arch = self.net_arch
         sizes_ok = all(isinstance(k, int) and not isinstance(k, bool) and 0 < k <= 4096 for k in arch)
         if not (isinstance(arch, tuple) and arch and sizes_ok):
             raise ValueError(f"sac.net_arch must be a list of layer sizes in [1, 4096], got {arch!r}")
         if self.buffer_size % self.n_envs:
             raise ValueError(f"sac.buffer_size ({self.buffer_size}) must be a multiple of sac.n_envs ({self.n_envs})")
-        if isinstance(self.frames, bool) or not isinstance(self.frames, int) or not 1 <= self.frames <= MAX_FRAMES:
-            raise ValueError(f"sac.frames must be an integer in [1, {MAX_FRAMES}], got {self.frames!r}")
-        if self.policy not in ("error_gain", "mlp"):
-            raise ValueError(f"sac.policy must be 'error_gain' or 'mlp', got {self.policy!r}")
-        if self.learning_rate_schedule not in ("constant", "linear"):
-            raise ValueError(
-                f"sac.learning_rate_schedule must be 'constant' or 'linear', got {self.learning_rate_schedule!r}"
-            )
         if not (isinstance(self.log_std_init, int | float) and -20 <= self.log_std_init <= 2):
             raise ValueError(f"sac.log_std_init must be a number in [-20, 2], got {self.log_std_init!r}")
 

@@ -38,12 +38,7 @@ class FrameStackPolicy:
     def stacked(self, observation: np.ndarray, episode_start: Any = None) -> np.ndarray:
         """The stacked observations (B, frames * obs_dim) after taking in ``observation`` (B, obs_dim): rows
         with ``episode_start`` (or all, on the first call or a change of batch size) start from zeros."""
-        obs = np.asarray(observation, dtype=np.float32)
-        if obs.ndim != 2:
-            raise ValueError(f"observation must be a batch (B, obs_dim), got shape {obs.shape}")
-        start = np.zeros(len(obs), dtype=bool) if episode_start is None else np.asarray(episode_start, dtype=bool)
-        if start.shape != (len(obs),):
-            raise ValueError(f"episode_start must have one flag per row ({len(obs)}), got shape {start.shape}")
+        obs, start = batch_and_starts(observation, episode_start)
         if self._stack is None or self._stack.shape[0] != len(obs) or self._stack.shape[2] != obs.shape[1]:
             self._stack = np.zeros((len(obs), self.frames, obs.shape[1]), dtype=np.float32)
             start = np.ones(len(obs), dtype=bool)
@@ -57,6 +52,18 @@ class FrameStackPolicy:
     ) -> tuple[np.ndarray, Any]:
         action, _ = self.model.predict(self.stacked(observation, episode_start), deterministic=deterministic)
         return action, state
+
+
+def batch_and_starts(observation: Any, episode_start: Any) -> tuple[np.ndarray, np.ndarray]:
+    """A stateful predictor's inputs checked: the batch (B, obs_dim) float32 and its episode starts (B,) bool
+    (none given: none start)."""
+    obs = np.asarray(observation, dtype=np.float32)
+    if obs.ndim != 2:
+        raise ValueError(f"observation must be a batch (B, obs_dim), got shape {obs.shape}")
+    start = np.zeros(len(obs), dtype=bool) if episode_start is None else np.asarray(episode_start, dtype=bool)
+    if start.shape != (len(obs),):
+        raise ValueError(f"episode_start must have one flag per row ({len(obs)}), got shape {start.shape}")
+    return obs, start
 
 
 def with_frames(model: Any, frames: int) -> Any:

@@ -59,40 +59,31 @@ def build(description: dict[str, Any]) -> BasePolicy:
     d = check_description(description)
     arch, kwargs = d["net_arch"], d["features_extractor_kwargs"]
     cls = POLICY_CLASSES[d["class"]]
-    if is_sac(cls):
-        with torch.device("cpu"):
-            return cls(
-                unspace(d["observation_space"], "observation_space"),
-                unspace(d["action_space"], "action_space"),
-                lambda _: 0.0,
-                net_arch=arch,
-                activation_fn=ACTIVATIONS[d["activation_fn"]],
-                log_std_init=float(d["log_std_init"]),
-                normalize_images=bool(d["normalize_images"]),
-                share_features_extractor=bool(d["share_features_extractor"]),
-                n_critics=int(d["n_critics"]),
-                features_extractor_class=EXTRACTORS[d["features_extractor"]],
-                features_extractor_kwargs=dict(kwargs),
-                optimizer_class=InferenceOnly,
-            )
-    lstm = {k: int(d[k]) for k in ("lstm_hidden_size", "n_lstm_layers") if k in d}
+    # what one kind of policy takes that the others do not: SAC's critics, the others' orthogonal init and
+    # a recurrent one's LSTM
+    own: dict[str, Any] = (
+        {"n_critics": int(d["n_critics"])}
+        if is_sac(cls)
+        else {
+            "ortho_init": bool(d["ortho_init"]),
+            **{k: int(d[k]) for k in ("lstm_hidden_size", "n_lstm_layers") if k in d},
+        }
+    )
     with torch.device("cpu"):
-        policy = cls(
+        return cls(
             unspace(d["observation_space"], "observation_space"),
             unspace(d["action_space"], "action_space"),
             lambda _: 0.0,
-            **lstm,
             net_arch=arch,
             activation_fn=ACTIVATIONS[d["activation_fn"]],
             log_std_init=float(d["log_std_init"]),
-            ortho_init=bool(d["ortho_init"]),
             normalize_images=bool(d["normalize_images"]),
             share_features_extractor=bool(d["share_features_extractor"]),
             features_extractor_class=EXTRACTORS[d["features_extractor"]],
             features_extractor_kwargs=dict(kwargs),
             optimizer_class=InferenceOnly,
+            **own,
         )
-    return policy
 
 
 def aliases(state: dict[str, torch.Tensor]) -> set[str]:

@@ -15,6 +15,8 @@ from typing import Any
 
 import numpy as np
 
+from ibvs_gym.rl.frames import batch_and_starts
+
 
 class RecurrentPredictor:
     """An SB3 predictor for a recurrent network (see the module docstring).
@@ -35,12 +37,7 @@ class RecurrentPredictor:
     def predict(
         self, observation: np.ndarray, state: Any = None, episode_start: Any = None, deterministic: bool = True
     ) -> tuple[np.ndarray, Any]:
-        obs = np.asarray(observation, dtype=np.float32)
-        if obs.ndim != 2:
-            raise ValueError(f"observation must be a batch (B, obs_dim), got shape {obs.shape}")
-        start = np.zeros(len(obs), dtype=bool) if episode_start is None else np.asarray(episode_start, dtype=bool)
-        if start.shape != (len(obs),):
-            raise ValueError(f"episode_start must have one flag per row ({len(obs)}), got shape {start.shape}")
+        obs, start = batch_and_starts(observation, episode_start)
         if self._state is None or self._rows != len(obs):  # a new batch: every row starts from zeros
             self._state, self._rows = None, len(obs)
             start = np.ones(len(obs), dtype=bool)
