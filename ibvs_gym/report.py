@@ -23,8 +23,9 @@ PLOT_LOCK = threading.RLock()
 #: colour of PALETTE, which it keeps (``colour``); the benchmark names every policy first
 #: (``colour_order``), so that a run's plots agree with each other and with another run's.
 _COLOURS: dict[str, int] = {}
-#: matplotlib's tab20, Dark2, Set1 and Set2: 45 colours, for the registry's laws and the learned algorithms
-PALETTE = ("tab20", "Dark2", "Set1", "Set2")
+#: matplotlib's tab20, Dark2, Set1, Set2 and tab20b: 65 distinct colours, for the registry's laws, the learned
+#: algorithms (44 policies in all) and the labels a process's other plots add
+PALETTE = ("tab20", "Dark2", "Set1", "Set2", "tab20b")
 #: Colours alone do not keep 45 policies apart (tab20's blue and Set1's are alike): each policy also has a
 #: marker (the next of MARKERS, with its colour) and the learned ones a dashed line (``colour_order``'s
 #: ``learned``), so that two policies of like colour still differ in a plot.
