@@ -3,7 +3,6 @@ training that resumes bitwise (the HER buffer's episodes included), shipping."""
 
 import json
 import shutil
-import sys
 from dataclasses import replace
 from pathlib import Path
 
@@ -12,6 +11,7 @@ import numpy as np
 import pytest
 import torch
 from stable_baselines3 import HerReplayBuffer
+from vector_check import ship_one
 
 from ibvs_gym.envs import PointServoVectorEnv
 from ibvs_gym.envs.sb3 import SB3VecEnvAdapter
@@ -152,21 +152,13 @@ def test_sac_with_her_trains_and_resumes_bitwise(tmp_path):
 
 
 def test_a_shipped_her_policy_acts_on_point_servo_as_the_trained_model(tmp_path):
-    from ibvs_gym.rl.shipped import check_env, load_policy, read_manifest
+    from ibvs_gym.rl.shipped import check_env
     from ibvs_gym.rl.train import load_run, predictor, train
-
-    sys.path.insert(0, str(ROOT / "agents"))
-    import ship_checkpoints
 
     cfg = replace(small_config(total=512), eval_every=10**6, checkpoint_every=10**6)
     run = train(cfg, 5, tmp_path / "runs", progress_bar=False, tensorboard=False)
-    (run / "git_commit.txt").write_text("0123456789ab\n")
-    results = tmp_path / "results.json"
-    results.write_text(json.dumps([{"config": "sac_her.yaml", "seed": 5, "run": str(run), "success": 0.0}]))
-    assert ship_checkpoints.main(["--results", str(results), "--dest", str(tmp_path / "ck")]) == 0
-    entry = read_manifest(tmp_path / "ck")[0]
+    entry, shipped = ship_one(run, "sac_her.yaml", tmp_path / "ck")
     assert entry["env_id"] == GOAL_ENV and entry["policy_class"] == "ErrorGainSACPolicy"
-    shipped = load_policy(tmp_path / "ck", entry)
     assert isinstance(shipped, GoalPredictor) and shipped.observation_shape == (34,)
     check_env(shipped, gym.make("ibvs_gym/PointServo-v0"))  # it reads PointServo's observation
     model, cfg = load_run(run)

@@ -3,7 +3,6 @@ checkpoints that resume bitwise, shipping."""
 
 import json
 import shutil
-import sys
 from dataclasses import replace
 from pathlib import Path
 
@@ -12,6 +11,7 @@ import pytest
 import torch
 from sb3_contrib import RecurrentPPO
 from sb3_contrib.common.recurrent.policies import RecurrentActorCriticPolicy
+from vector_check import ship_one
 
 from ibvs_gym.envs import PointServoVectorEnv
 from ibvs_gym.rl.config import config_from_dict, dump_config, load_config
@@ -188,23 +188,12 @@ def test_recurrent_ppo_trains_and_resumes_bitwise(tmp_path):
 
 
 def test_a_shipped_recurrent_policy_acts_as_the_trained_model(tmp_path):
-    from ibvs_gym.rl.shipped import load_policy, read_manifest
     from ibvs_gym.rl.train import load_run, predictor, train
-
-    sys.path.insert(0, str(ROOT / "agents"))
-    import ship_checkpoints
 
     cfg = replace(small_config(total=128), eval_every=10**6, checkpoint_every=10**6)
     run = train(cfg, 5, tmp_path / "runs", progress_bar=False, tensorboard=False)
-    (run / "git_commit.txt").write_text("0123456789ab\n")
-    results = tmp_path / "results.json"
-    results.write_text(
-        json.dumps([{"config": "recurrent_ppo_tracking.yaml", "seed": 5, "run": str(run), "success": 0}])
-    )
-    assert ship_checkpoints.main(["--results", str(results), "--dest", str(tmp_path / "ck")]) == 0
-    entry = read_manifest(tmp_path / "ck")[0]
+    entry, shipped = ship_one(run, "recurrent_ppo_tracking.yaml", tmp_path / "ck")
     assert entry["policy_class"] == "RecurrentActorCriticPolicy"
-    shipped = load_policy(tmp_path / "ck", entry)
     assert isinstance(shipped, RecurrentPredictor) and not shipped.stateless
     model, cfg = load_run(run)
     env = PointServoVectorEnv(8, tier="tracking_noisy")

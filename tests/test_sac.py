@@ -2,7 +2,6 @@
 
 import json
 import shutil
-import sys
 from dataclasses import replace
 from pathlib import Path
 
@@ -11,6 +10,7 @@ import pytest
 import torch
 from stable_baselines3 import SAC
 from stable_baselines3.sac.policies import SACPolicy
+from vector_check import ship_one
 
 from ibvs_gym.envs import PointServoVectorEnv
 from ibvs_gym.rl.config import config_from_dict, dump_config, load_config
@@ -223,21 +223,12 @@ def test_a_ppo_checkpoint_does_not_load_into_a_sac_run(tmp_path):
 
 
 def test_a_shipped_sac_policy_acts_as_the_trained_model(tmp_path):
-    from ibvs_gym.rl.shipped import load_policy, read_manifest
     from ibvs_gym.rl.train import load_run, predictor, train
-
-    sys.path.insert(0, str(ROOT / "agents"))
-    import ship_checkpoints
 
     cfg = replace(small_config(total=128, frames=2), eval_every=10**6, checkpoint_every=10**6)
     run = train(cfg, 5, tmp_path / "runs", progress_bar=False, tensorboard=False)
-    (run / "git_commit.txt").write_text("0123456789ab\n")
-    results = tmp_path / "results.json"
-    results.write_text(json.dumps([{"config": "sac_assumptions.yaml", "seed": 5, "run": str(run), "success": 0.0}]))
-    assert ship_checkpoints.main(["--results", str(results), "--dest", str(tmp_path / "ck")]) == 0
-    entry = read_manifest(tmp_path / "ck")[0]
+    entry, shipped = ship_one(run, "sac_assumptions.yaml", tmp_path / "ck")
     assert entry["policy_class"] == "ErrorGainSACPolicy" and entry["algo"] == "sac_assumptions"
-    shipped = load_policy(tmp_path / "ck", entry)
     model, cfg = load_run(run)
     env = PointServoVectorEnv(8)
     obs, _ = env.reset(seed=9)

@@ -62,3 +62,23 @@ def assert_registered_vector_equals_singles(env_id, n, seed, steps, rng, scale, 
         venv.close()
         for env in singles:
             env.close()
+
+
+def ship_one(run, config_name, dest):
+    """``agents/ship_checkpoints.py`` on one training run (seed 5, recorded as made at a clean commit) into
+    ``dest``: (its manifest entry, the predictor ``load_policy`` builds from it)."""
+    import json
+    import sys
+    from pathlib import Path
+
+    from ibvs_gym.rl.shipped import load_policy, read_manifest
+
+    sys.path.insert(0, str(Path(__file__).parent.parent / "agents"))
+    import ship_checkpoints
+
+    (run / "git_commit.txt").write_text("0123456789ab\n")
+    results = dest.parent / "results.json"
+    results.write_text(json.dumps([{"config": config_name, "seed": 5, "run": str(run), "success": 0.0}]))
+    assert ship_checkpoints.main(["--results", str(results), "--dest", str(dest)]) == 0
+    entry = read_manifest(dest)[0]
+    return entry, load_policy(dest, entry)

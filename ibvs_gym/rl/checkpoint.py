@@ -270,9 +270,9 @@ def _load_optimizer(
 def restore(model: PPO | SAC, tensors: dict[str, torch.Tensor], state: dict[str, Any]) -> None:
     """Load a checkpoint into a freshly built ``model`` of the same configuration (strict shapes)."""
     sac = isinstance(model, SAC)
-    if state.get("algo", "ppo") != ("sac" if sac else "ppo"):
-        wanted = "sac" if sac else "ppo"
-        raise ValueError(f"checkpoint: of a {state.get('algo', 'ppo')} run, the configuration trains {wanted}")
+    algo, wanted = state.get("algo", "ppo"), "sac" if sac else "ppo"
+    if algo != wanted:
+        raise ValueError(f"checkpoint: of a {algo} run, the configuration trains {wanted}")
     policy = {k[len("policy.") :]: v for k, v in tensors.items() if k.startswith("policy.")}
     expected = model.policy.state_dict()
     if set(policy) != set(expected) or any(policy[k].shape != expected[k].shape for k in expected):
