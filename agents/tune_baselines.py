@@ -44,11 +44,18 @@ def _tune_tier(tier: str, names: list[str] | None, episodes: int, env_id: str | 
 
 
 def main(argv: list[str] | None = None) -> int:
-    from ibvs_gym.benchmark.features import FEATURE_ENVS, FEATURE_TUNING_EPISODES, suite_entries, tier_label
+    from ibvs_gym.benchmark.features import (
+        FEATURE_ENVS,
+        FEATURE_TUNING_EPISODES,
+        episodes_of,
+        suite_entries,
+        tier_label,
+    )
 
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--episodes", type=int, default=None,
-                        help=f"episodes per tier and grid point (200; features {FEATURE_TUNING_EPISODES})")  # fmt: skip
+                        help=f"episodes per tier and grid point (200; features {FEATURE_TUNING_EPISODES}, "
+                             "at most the env's features.EPISODE_CAPS)")  # fmt: skip
     parser.add_argument("--tiers", default=None, help="comma-separated tiers (default all of the part's)")
     parser.add_argument("--env", default=None, help="another env id (e.g. ibvs_gym/ArmServo-v0): its own table")
     parser.add_argument("--part", default="env", choices=PARTS, help="the benchmark part whose baselines to tune")
@@ -84,6 +91,8 @@ def main(argv: list[str] | None = None) -> int:
     episodes = (
         args.episodes if args.episodes is not None else (FEATURE_TUNING_EPISODES if args.part == "features" else 200)
     )
+    if args.episodes is None and args.part == "features":
+        episodes = episodes_of(env_id, episodes)  # the envs whose step costs a render and a front end
     if episodes < 10:
         parser.error("--episodes must be >= 10")
     t0 = time.perf_counter()

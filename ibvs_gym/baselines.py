@@ -333,6 +333,22 @@ register_law(
     )
 )
 
+# pattern matching's laws, on KeypointServo-v0's correspondences (the RANSAC inliers of a keypoint front end)
+for _kind, _cls, _doc in (
+    ("keypoint_ibvs", "KeypointIBVSPolicy", "IBVS on a keypoint front end's RANSAC inliers"),
+    ("keypoint_homography", "KeypointHomographyPolicy", "a homography law on a keypoint front end's RANSAC inliers"),
+):
+    register_law(
+        Law(
+            _kind,
+            _feature_policy(_cls),
+            doc=f"{_doc}; policies.{_cls}",
+            grid="keypoint_gain",
+            envs=("ibvs_gym/KeypointServo-v0",),
+            part="features",
+        )
+    )
+
 register("IBVS current", "ibvs", interaction="current")
 register("IBVS desired", "ibvs", interaction="desired")
 register("IBVS mean", "ibvs", interaction="mean")
@@ -362,6 +378,11 @@ register("homography VS (no depth)", "homography")
 register("stereo IBVS current (disparity depth)", "stereo", interaction="current")
 register("stereo IBVS mean (disparity depth)", "stereo", interaction="mean")
 register("photometric VS (Levenberg-Marquardt)", "photometric")
+register("keypoint IBVS current (depth prior)", "keypoint_ibvs", interaction="current")
+register("keypoint IBVS mean (homography depths)", "keypoint_ibvs", interaction="mean", depth="homography")
+register("keypoint homography VS (no depth)", "keypoint_homography", law="homography")
+register("keypoint 2.5D hybrid (homography)", "keypoint_homography", law="hybrid")
+register("keypoint PBVS (decomposed homography)", "keypoint_homography", law="pbvs")
 
 
 def get(name: str) -> Baseline:

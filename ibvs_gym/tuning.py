@@ -42,6 +42,9 @@ GRIDS: dict[str, Any] = {
     # mu 0.01 its optimum lies near 40-50 and 64 fails, at mu 1 64 is best (tried up to 128 on the `near`
     # and nominal tiers' tuning episodes)
     "photometric_gain": [16.0, 25.0, 40.0, 64.0, 100.0],
+    # the keypoint laws (KeypointServo-v0, whose front end costs ~3 ms a step): a coarser grid than the
+    # point laws', each step of it doubling the gain
+    "keypoint_gain": [0.5, 1.0, 2.0, 4.0, 8.0],
     "adaptive": {
         "gain_at_zero": [4.0, 8.0, 16.0, 25.0, 40.0],
         "gain_at_inf": [0.5, 1.0, 2.0, 4.0],

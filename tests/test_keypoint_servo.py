@@ -7,7 +7,7 @@ from vector_check import assert_registered_vector_equals_singles, check_env_both
 
 import ibvs_gym  # noqa: F401  (registers the envs)
 from ibvs_gym.envs.keypoint_servo import rows_of
-from ibvs_gym.policies.keypoints import KeypointIBVSPolicy
+from ibvs_gym.policies.keypoints import KeypointHomographyPolicy, KeypointIBVSPolicy
 
 ENV = "ibvs_gym/KeypointServo-v0"
 
@@ -115,3 +115,151 @@ def test_the_policy_uses_the_inliers_at_the_depth_prior():
     few = rows.copy()
     few[3:, 5] = 0.0
     assert not pol.twist(np.r_[few.reshape(-1), 1.0, 0.8][None]).any()
+
+
+# --- the homography laws on the correspondences ---------------------------------------------------------------
+
+M = 12
+SPACE = gym.spaces.Box(-10, 10, (7 * M + 2,), np.float32)
+ACT = gym.spaces.Box(-1, 1, (6,), np.float32)
+
+
+def plane_views(T_w_c, T_w_cd, rng, n=10, tilt_deg=0.0):
+    """Exact normalized views (xy, xy*), depths (Z, Z*) and the prior (the plane's depth on the desired
+    optical axis) of n points of a plane tilted by ``tilt_deg``, seen from two camera poses in the world
+    (the plane through (0, 0, 0.75), written here apart from the package)."""
+    from expm_reference import pose
+
+    T_w_o = pose((tilt_deg, 0.0, 0.0), (0.0, 0.0, 0.75))
+    P_o = np.c_[rng.uniform(-0.15, 0.15, (n, 2)), np.zeros(n), np.ones(n)]
+    views = []
+    for T in (T_w_c, T_w_cd):
+        P = (np.linalg.inv(T) @ T_w_o @ P_o.T).T[:, :3]
+        views.append((P[:, :2] / P[:, 2:], P[:, 2]))
+    T_cd_o = np.linalg.inv(T_w_cd) @ T_w_o
+    normal, point = T_cd_o[:3, 2], T_cd_o[:3, 3]
+    prior = (normal @ point) / normal[2]  # the plane meets the desired optical axis (0, 0, s) at s
+    return views, prior
+
+
+def observation(xy, xy_star, prior, inlier=None):
+    rows = np.zeros((M, 7))
+    n = len(xy)
+    rows[:n, 0:2], rows[:n, 2:4], rows[:n, 4], rows[:n, 6] = xy, xy_star, 0.5, 1.0
+    rows[:n, 5] = 1.0 if inlier is None else inlier
+    return np.r_[rows.reshape(-1), n / M, prior]
+
+
+def test_homography_depths_are_the_true_depths():
+    """Z and Z* from the decomposed homography and the axis-depth prior alone equal the true depths, with the
+    desired view fronto-parallel (every tier's); the prior is not the current points' depth. With the plane
+    tilted 10 deg in the desired view (so the prior is no point's depth either) they are exact where the
+    decomposition's two solutions are told apart right (the normal nearest the desired optical axis,
+    hybrid.py): the other solution's normal comes near the axis too when the translation runs along it, and
+    the rule then picks it in 10 of these 200 views (measured)."""
+    from expm_reference import pose
+
+    from ibvs_gym.policies.keypoints import homography_depths
+
+    def views(rng, tilt):
+        T_c = pose(rng.uniform(-20, 20, 3), (*rng.uniform(-0.1, 0.1, 2), rng.uniform(-0.2, 0.2)))
+        return plane_views(T_c, np.eye(4), rng, tilt_deg=tilt)
+
+    rng = np.random.default_rng(3)
+    spread = []
+    for k in range(50):
+        ((xy, z), (xy_star, z_star)), prior = views(rng, 0.0)
+        got_z, got_star = homography_depths(xy, xy_star, prior)
+        # OpenCV's decomposition is good to about 1e-6 here (test_hybrid.py: 1e-5 rad near the identity)
+        np.testing.assert_allclose(got_star, z_star, rtol=1e-5, err_msg=f"view {k}")
+        np.testing.assert_allclose(got_z, z, rtol=1e-5, err_msg=f"view {k}")
+        spread.append(np.abs(z / prior - 1).max())
+    assert np.median(spread) > 0.05  # the prior is far from the current depths
+    exact = 0
+    for _ in range(200):
+        ((xy, z), (xy_star, z_star)), prior = views(rng, 10.0)
+        assert np.abs(z_star / prior - 1).max() > 1e-3
+        got_z, got_star = homography_depths(xy, xy_star, prior)
+        exact += np.allclose(got_star, z_star, rtol=1e-5) and np.allclose(got_z, z, rtol=1e-5)
+    assert exact >= 185, exact
+
+
+def test_ibvs_at_the_homography_depths_is_the_law_at_the_true_depths():
+    from expm_reference import pose
+
+    rng = np.random.default_rng(4)
+    ((xy, z), (xy_star, z_star)), prior = plane_views(pose((5, -8, 12), (0.05, -0.03, 0.1)), np.eye(4), rng)
+    for interaction in ("current", "desired", "mean"):
+        got = KeypointIBVSPolicy(SPACE, ACT, M, 100.0, 100.0, 0.7, interaction, depth="homography")
+        L = {"current": [(xy, z)], "desired": [(xy_star, z_star)], "mean": [(xy, z), (xy_star, z_star)]}[interaction]
+        Ls = []
+        for p, d in L:  # the point interaction matrix written here
+            x, y = p[:, 0], p[:, 1]
+            Li = np.zeros((2 * len(x), 6))
+            Li[0::2] = np.c_[-1 / d, np.zeros_like(x), x / d, x * y, -(1 + x**2), y]
+            Li[1::2] = np.c_[np.zeros_like(x), -1 / d, y / d, 1 + y**2, -x * y, -x]
+            Ls.append(Li)
+        expected = -0.7 * np.linalg.pinv(sum(Ls) / len(Ls)) @ (xy - xy_star).reshape(-1)
+        obs = observation(xy, xy_star, prior)[None]
+        np.testing.assert_allclose(got.twist(obs)[0], expected, rtol=1e-5, atol=1e-6, err_msg=interaction)
+
+
+def test_pbvs_on_the_decomposed_homography_is_pbvs_on_the_true_pose():
+    """v = lambda t, w = -lambda theta u(c*Rc) of the true (R, t) of the desired camera in the current one
+    (rotation vectors from scipy), from the correspondences and the axis-depth prior alone."""
+    from expm_reference import pose
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(5)
+    pol = KeypointHomographyPolicy(SPACE, ACT, M, 100.0, 100.0, gain=0.6, law="pbvs")
+    for _ in range(20):
+        T_w_c = pose(rng.uniform(-30, 30, 3), (*rng.uniform(-0.1, 0.1, 2), rng.uniform(-0.2, 0.2)))
+        ((xy, _), (xy_star, _)), prior = plane_views(T_w_c, np.eye(4), rng)
+        T_c_cd = np.linalg.inv(T_w_c)
+        expected = np.r_[0.6 * T_c_cd[:3, 3], -0.6 * Rotation.from_matrix(T_w_c[:3, :3]).as_rotvec()]
+        # OpenCV's decomposition is good to about 1e-6 here (test_hybrid.py: 1e-5 rad near the identity)
+        np.testing.assert_allclose(pol.twist(observation(xy, xy_star, prior)[None])[0], expected, atol=1e-5)
+
+
+def test_the_homography_laws_use_the_inliers_only_and_stop_below_four():
+    from expm_reference import pose
+
+    from ibvs_gym.controllers import HybridVS
+    from ibvs_gym.controllers.homography import HomographyVS
+
+    rng = np.random.default_rng(6)
+    ((xy, _), (xy_star, _)), prior = plane_views(pose((4, 6, 30), (0.04, 0.02, 0.1)), np.eye(4), rng)
+    inlier = np.r_[np.ones(8), 0.0, 0.0]
+    wrong = xy.copy()
+    wrong[8:] += 0.3  # the two outliers: wrong matches
+    for law, ctrl in (("homography", HomographyVS(0.8)), ("hybrid", HybridVS(0.8))):
+        pol = KeypointHomographyPolicy(SPACE, ACT, M, 100.0, 100.0, gain=0.8, law=law)
+        got = pol.twist(observation(wrong, xy_star, prior, inlier)[None])[0]
+        np.testing.assert_allclose(got, ctrl.control(xy[:8], None, xy_star[:8], prior), atol=1e-10, err_msg=law)
+        assert not pol.twist(observation(xy, xy_star, prior, np.r_[np.ones(3), np.zeros(7)])[None]).any()
+        everything = KeypointHomographyPolicy(SPACE, ACT, M, 100.0, 100.0, gain=0.8, law=law, inliers_only=False)
+        assert np.abs(everything.twist(observation(wrong, xy_star, prior, inlier)[None])[0] - got).max() > 1e-3
+
+
+@pytest.mark.parametrize(
+    ("make", "kwargs"),
+    [
+        (KeypointIBVSPolicy, {"depth": "homography"}),
+        (KeypointHomographyPolicy, {"law": "homography"}),
+        (KeypointHomographyPolicy, {"law": "hybrid"}),
+        (KeypointHomographyPolicy, {"law": "pbvs"}),
+    ],
+)
+def test_the_homography_laws_servo_the_nominal_tier(make, kwargs):
+    venv = gym.make_vec(ENV, num_envs=8, vectorization_mode="vector_entry_point")
+    policy = make.from_env(venv, gain=1.0, **kwargs)
+    obs, _ = venv.reset(seed=100)
+    done, success = np.zeros(8, bool), np.zeros(8, bool)
+    for _ in range(250):
+        obs, _, te, tr, info = venv.step(policy.predict(obs)[0])
+        success |= te & info["is_success"] & ~done
+        done |= te | tr
+        if done.all():
+            break
+    venv.close()
+    assert success.mean() >= 0.75

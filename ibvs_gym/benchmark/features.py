@@ -38,7 +38,19 @@ FEATURE_ENVS: dict[str, tuple[str | tuple[str, dict], ...]] = {
         ("near", {"image_noise": 5.0}),
         ("near", {"renderer": "mujoco"}),
     ),
+    # pattern matching: the point task seen through a keypoint front end (ORB at 160 x 120), the nominal
+    # starts and the large rotations about the optical axis
+    "ibvs_gym/KeypointServo-v0": ("nominal", "large_rotation"),
 }
+
+#: The most episodes a row (and a tuning grid point) of these envs gets: their observation costs a render and
+#: a keypoint front end (~3 ms a step on one core, ``make speed``), so the full suite keeps its time.
+EPISODE_CAPS = {"ibvs_gym/KeypointServo-v0": 40}
+
+
+def episodes_of(env_id: str, episodes: int) -> int:
+    """The episodes a row of ``env_id`` gets when the part asks ``episodes`` (``EPISODE_CAPS``)."""
+    return min(episodes, EPISODE_CAPS.get(env_id, episodes))
 
 
 #: The tuning episodes of the features part's tables (``agents/tune_baselines.py --env``'s default there).
@@ -113,7 +125,8 @@ def features_part(
                     gain, extra = b.gain, {}
                     label = f"{name} (untuned, gain {gain:g})"
                 policy = b.policy(template, gain, **extra)
-                jobs.append((policy, label, [(tier, env_kwargs)], episodes, EVAL_SEED_BASE + seed, False, env_id))
+                n = episodes_of(env_id, episodes)
+                jobs.append((policy, label, [(tier, env_kwargs)], n, EVAL_SEED_BASE + seed, False, env_id))
                 shown_of.append((env_id, shown, label))
             templates.append(template)
     try:  # the templates stay open until their policies have run
@@ -138,12 +151,14 @@ def features_part(
     table = markdown(
         ["env", "tier", "policy", "success % [95 % Wilson]", "steps p50", "final error p50 (px)", "failures"], rows
     )
+    capped = [f"{e[9:]}'s {episodes_of(e, episodes)}" for e in FEATURE_ENVS if episodes_of(e, episodes) < episodes]
+    caps = f" ({', '.join(capped)}: a render and a keypoint front end a step)" if capped else ""
     report = "\n".join(
         [
             "# The other visual features",
             "",
-            f"{episodes} episodes per row, seeds {EVAL_SEED_BASE + seed} + i (the env part's starts); each baseline "
-            "at the gain tuned for its env and tier by `agents/tune_baselines.py --env <env>` (the tables "
+            f"{episodes} episodes per row{caps}, seeds {EVAL_SEED_BASE + seed} + i (the env part's starts); each "
+            "baseline at the gain tuned for its env and tier by `agents/tune_baselines.py --env <env>` (the tables "
             "`ibvs_gym/data/tuned_baselines_<env>.json`: each law's grid, with its options, on tuning episodes of "
             "their own; the photometric law's gain is tuned with its damping mu). Success is the corners' pixel "
             "error within tolerance, as PointServo's. The photometric rows' `near` tier (LOCAL_TIERS: +-5 cm, "

@@ -75,6 +75,19 @@ def homography_motion(xy: np.ndarray, xy_star: np.ndarray) -> tuple[np.ndarray, 
     Raises:
         ValueError: if the points give no homography (fewer than 4, or degenerate).
     """
+    R, t, n = homography_decomposition(xy, xy_star)
+    return R.T, R + np.outer(t, n)
+
+
+def homography_decomposition(xy: np.ndarray, xy_star: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(R (3, 3), t / d* (3,), n* (3,)) of the plane seen in a desired and a current view (N >= 4 normalized
+    points): the desired camera frame in the current one, X = R X* + t, and the plane n*^T X* = d* in the
+    desired frame, so that H = R + t n*^T / d* (x ~ H x*); the solution chosen as the module docstring says.
+    A pure rotation (H a rotation up to scale) gives t = 0 and n* = e_z (any normal fits it).
+
+    Raises:
+        ValueError: if the points give no homography (fewer than 4, or degenerate).
+    """
     H, _ = cv2.findHomography(xy_star, xy, 0)
     if H is None or not np.isfinite(H).all():
         raise ValueError("xy: no homography between the current and desired points (collinear or too few)")
@@ -86,8 +99,7 @@ def homography_motion(xy: np.ndarray, xy_star: np.ndarray) -> tuple[np.ndarray, 
         # OpenCV's decomposition divides by the spread of H's singular values, which vanishes for a pure
         # rotation (H = R up to scale, every singular value equal): then R is H's nearest rotation, t = 0
         U, _, Vt = np.linalg.svd(H)
-        R = U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt
-        return R.T, R
+        return U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt, np.zeros(3), np.array([0.0, 0.0, 1.0])
     Rs, ts, ns = [Rs[k] for k in finite], [ts[k] for k in finite], [ns[k] for k in finite]
     before = np.ascontiguousarray(xy_star.reshape(-1, 1, 2), dtype=np.float32)  # the type OpenCV asks
     after = np.ascontiguousarray(xy.reshape(-1, 1, 2), dtype=np.float32)
@@ -97,8 +109,7 @@ def homography_motion(xy: np.ndarray, xy_star: np.ndarray) -> tuple[np.ndarray, 
     # in float64 as well: every point in front of the current camera (Z / Z* = (H m*)_z > 0)
     idx = [k for k in idx if ((Rs[k] + ts[k] @ ns[k].T) @ m_star)[2].min() > 0] or idx
     best = max(idx, key=lambda k: float(ns[k][2, 0]))  # the normal nearest the desired optical axis
-    R, t, n = Rs[best], ts[best].reshape(3), ns[best].reshape(3)
-    return R.T, R + np.outer(t, n)
+    return Rs[best], ts[best].reshape(3), ns[best].reshape(3)
 
 
 def check_on_failure(on_failure: str) -> str:

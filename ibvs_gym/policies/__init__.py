@@ -8,12 +8,14 @@ Nothing privileged is used; PBVS uses the target's geometry, which any PBVS impl
 
 Anything with ``predict`` works with SB3's ``evaluate_policy`` and the ibvs-gym benchmark, IBVS and
 PPO alike. The package: ``base`` (the shared bases and the env accessors every policy reads its env
-through), ``points`` (the point laws), ``features`` (the other features' laws), ``photometric``.
+through), ``points`` (the point laws), ``features`` (the other features' laws), ``photometric``,
+``keypoints`` (the laws on a keypoint front end's correspondences).
 """
 
 from ibvs_gym.envs.layout import ObservationLayout
 from ibvs_gym.policies.base import DEPTH_FLOOR, accel_limits_of, env_config, env_spaces, eye_to_hand_of
 from ibvs_gym.policies.features import EllipseIBVSPolicy, LineIBVSPolicy, MomentIBVSPolicy, StereoIBVSPolicy
+from ibvs_gym.policies.keypoints import KeypointHomographyPolicy, KeypointIBVSPolicy
 from ibvs_gym.policies.photometric import PhotometricVSPolicy
 from ibvs_gym.policies.points import (
     BoundaryIBVSPolicy,
@@ -36,6 +38,8 @@ __all__ = [
     "HomographyVSPolicy",
     "HybridVSPolicy",
     "IBVSPolicy",
+    "KeypointHomographyPolicy",
+    "KeypointIBVSPolicy",
     "LineIBVSPolicy",
     "MomentIBVSPolicy",
     "ObservationLayout",

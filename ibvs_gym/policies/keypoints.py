@@ -1,12 +1,21 @@
-"""IBVS on a keypoint front end's RANSAC inliers (KeypointServo-v0): the classical baseline of pattern matching.
+"""The analytic laws on a keypoint front end's correspondences (KeypointServo-v0): pattern matching's baselines.
 
-Each step the policy reads the correspondences of the observation (``envs.keypoint_servo``), keeps the RANSAC
-inliers (or every valid match), and servoes their current normalized points to their matches in the desired
-image with the point law v = -lambda L^+ (s - s*), every point at the observation's desired-depth prior Z*
-(the depth a controller knows of the scene: CNS's classical baseline uses the median depth so); L at the
-current points ("current"), at the desired ones ("desired") or their mean ("mean"). With fewer than
-``min_points`` points it stops (a zero twist). The twist becomes the action as every analytic policy's does
-(divided by the twist limits, scaled into [-1, 1] keeping its direction).
+Each step a policy reads the correspondences of the observation (``envs.keypoint_servo``), keeps the RANSAC
+inliers (or every valid match) and servoes their current normalized points to their matches in the desired
+image. What a controller knows of the scene's depth is the observation's desired-depth prior Z*, the plane's
+depth on the desired camera's optical axis. With fewer than ``min_points`` points a policy stops (a zero
+twist), and so does a homography law on a row whose points give no homography. The twist becomes the action
+as every analytic policy's does (divided by the twist limits, scaled into [-1, 1] keeping its direction).
+
+- ``KeypointIBVSPolicy``: the point law v = -lambda L^+ (s - s*), L at the current points ("current"), the
+  desired ones ("desired") or their mean ("mean"), every point at the prior depth (``depth="prior"``: CNS's
+  classical baseline uses the median depth so) or at its depth from the decomposed homography
+  (``depth="homography"``: Z_i* = d* / (n*^T m_i*) with d* = n*_z Z*, and Z_i = Z_i* (H m_i*)_z).
+- ``KeypointHomographyPolicy``: the laws built on the homography of the inliers (least squares on them, as the
+  point envs' laws fit theirs): Benhimane & Malis's homography-based law ("homography", no depth at all),
+  2 1/2 D ("hybrid", the reference point's desired depth at the prior), and PBVS on the pose decomposed from
+  it ("pbvs": X = R X* + t with t = (t / d*) d*, d* = n*_z Z*; the straight camera path of PBVS camera, v =
+  lambda t, w = -lambda theta u(R^T)).
 """
 
 from __future__ import annotations
@@ -20,20 +29,14 @@ from ibvs_gym.features.points import point_interaction_matrix
 from ibvs_gym.policies.base import DEPTH_FLOOR, env_config, env_spaces
 
 INTERACTIONS = ("current", "desired", "mean")
+#: KeypointIBVSPolicy's depths: the prior Z* for every point, or each point's from the decomposed homography.
+DEPTHS = ("prior", "homography")
+#: KeypointHomographyPolicy's laws.
+LAWS = ("homography", "hybrid", "pbvs")
 
 
-class KeypointIBVSPolicy:
-    """IBVS on the correspondences of KeypointServo-v0's observations (see the module docstring).
-
-    Args:
-        observation_space, action_space: the env's (one env's for a vector env).
-        max_matches: M, the observation's rows of correspondences.
-        max_linear, max_angular: the env's twist limits, m/s and rad/s.
-        gain: lambda, 1/s.
-        interaction: "current", "desired" or "mean".
-        inliers_only: servo the RANSAC inliers only (else every valid match, outliers too).
-        min_points: the fewest points it servoes on.
-    """
+class _KeypointPolicy:
+    """The shared part of the keypoint policies: the spaces, the limits, the rows used and ``predict``."""
 
     stateless = True
 
@@ -44,15 +47,12 @@ class KeypointIBVSPolicy:
         max_matches: int,
         max_linear: float,
         max_angular: float,
-        gain: float = 1.0,
-        interaction: str = "current",
-        inliers_only: bool = True,
-        min_points: int = 4,
+        gain: float,
+        inliers_only: bool,
+        min_points: int,
     ) -> None:
         if getattr(action_space, "shape", None) != (6,):
             raise ValueError(f"action_space must have shape (6,), got {getattr(action_space, 'shape', None)}")
-        if interaction not in INTERACTIONS:
-            raise ValueError(f"interaction must be one of {INTERACTIONS}, got {interaction!r}")
         self.max_matches = as_int(max_matches, "max_matches", low=4, high=256)
         if getattr(observation_space, "shape", None) != (7 * self.max_matches + 2,):
             raise ValueError(
@@ -61,41 +61,32 @@ class KeypointIBVSPolicy:
             )
         self.observation_space, self.action_space = observation_space, action_space
         self.gain = as_float(gain, "gain", low=1e-6, high=1e3, unit="1/s")
-        self.interaction, self.inliers_only = interaction, bool(inliers_only)
-        self.min_points = as_int(min_points, "min_points", low=3, high=self.max_matches)
+        self.inliers_only = bool(inliers_only)
+        self.min_points = as_int(min_points, "min_points", low=4, high=self.max_matches)
         self.limits = np.r_[
             np.full(3, as_float(max_linear, "max_linear")), np.full(3, as_float(max_angular, "max_angular"))
         ]
 
     @classmethod
-    def from_env(cls, env: Any, gain: float = 1.0, interaction: str = "current", **kwargs: Any) -> KeypointIBVSPolicy:
+    def from_env(cls, env: Any, gain: float = 1.0, **kwargs: Any) -> Any:
         """The policy for a KeypointServo-v0 env (single or vector), its limits and rows read from it."""
         cfg = env_config(env)
         m = getattr(getattr(env, "unwrapped", env), "max_matches", None)
         if m is None:
             raise TypeError(f"env must be a KeypointServo-v0 env, got {type(env).__name__}")
-        return cls(*env_spaces(env), m, cfg.max_linear, cfg.max_angular, gain, interaction, **kwargs)
+        return cls(*env_spaces(env), m, cfg.max_linear, cfg.max_angular, gain, **kwargs)
 
-    def twist(self, observation: np.ndarray) -> np.ndarray:
-        """The law's twists (B, 6) for observations (B, 7 M + 2)."""
+    def rows(self, observation: np.ndarray) -> tuple[dict[str, np.ndarray], np.ndarray]:
+        """(the observation's blocks, float64 points, and the (B, M) mask of the rows the law uses)."""
         from ibvs_gym.envs.keypoint_servo import rows_of
 
         r = rows_of(observation, self.max_matches)
-        use = r["valid"] & (r["inlier"] if self.inliers_only else True)  # (B, M)
-        z = np.maximum(r["depth"], DEPTH_FLOOR)[:, None] * np.ones(self.max_matches)
-        xy, xy_star = r["current"].astype(np.float64), r["desired"].astype(np.float64)
-        if self.interaction == "current":
-            L = point_interaction_matrix(xy, z)
-        elif self.interaction == "desired":
-            L = point_interaction_matrix(xy_star, z)
-        else:
-            L = 0.5 * (point_interaction_matrix(xy, z) + point_interaction_matrix(xy_star, z))
-        mask = np.repeat(use, 2, axis=1)  # (B, 2M): each point's two rows
-        L = L * mask[..., None]  # an unused point's rows are zero: it adds nothing to the least squares
-        e = (xy - xy_star).reshape(len(xy), -1) * mask
-        v = -self.gain * np.einsum("bij,bj->bi", np.linalg.pinv(L), e)
-        v[use.sum(axis=1) < self.min_points] = 0.0
-        return v
+        r = {**r, "current": r["current"].astype(np.float64), "desired": r["desired"].astype(np.float64)}
+        return r, r["valid"] & (r["inlier"] if self.inliers_only else True)
+
+    def twist(self, observation: np.ndarray) -> np.ndarray:
+        """The law's twists (B, 6) for observations (B, 7 M + 2)."""
+        raise NotImplementedError
 
     def predict(
         self, observation: np.ndarray, state: Any = None, episode_start: Any = None, deterministic: bool = True
@@ -111,4 +102,146 @@ class KeypointIBVSPolicy:
         return (action[0] if single else action), state
 
 
-__all__ = ["INTERACTIONS", "KeypointIBVSPolicy"]
+def homography_depths(xy: np.ndarray, xy_star: np.ndarray, depth: float) -> tuple[np.ndarray, np.ndarray]:
+    """(Z (N,), Z* (N,)) of planar points from their homography's decomposition and the plane's depth ``depth``
+    on the desired optical axis (see the module docstring).
+
+    Raises:
+        ValueError: if the points give no homography, or it puts a point behind either camera.
+    """
+    from ibvs_gym.controllers.hybrid import homography_decomposition
+
+    R, t, n = homography_decomposition(xy, xy_star)
+    m_star = np.c_[xy_star, np.ones(len(xy_star))]
+    z_star = n[2] * depth / (m_star @ n)
+    z = z_star * (m_star @ (R + np.outer(t, n)).T)[:, 2]
+    if not (z_star > 0).all() or not (z > 0).all():
+        raise ValueError("xy: the homography puts a point behind a camera")
+    return z, z_star
+
+
+class KeypointIBVSPolicy(_KeypointPolicy):
+    """IBVS on the correspondences of KeypointServo-v0's observations (see the module docstring).
+
+    Args:
+        observation_space, action_space: the env's (one env's for a vector env).
+        max_matches: M, the observation's rows of correspondences.
+        max_linear, max_angular: the env's twist limits, m/s and rad/s.
+        gain: lambda, 1/s.
+        interaction: "current", "desired" or "mean".
+        depth: "prior" (every point at Z*) or "homography" (each point's from the decomposed homography; a row
+            whose points give none falls back to the prior).
+        inliers_only: servo the RANSAC inliers only (else every valid match, outliers too).
+        min_points: the fewest points it servoes on (at least 4).
+    """
+
+    def __init__(
+        self,
+        observation_space: Any,
+        action_space: Any,
+        max_matches: int,
+        max_linear: float,
+        max_angular: float,
+        gain: float = 1.0,
+        interaction: str = "current",
+        depth: str = "prior",
+        inliers_only: bool = True,
+        min_points: int = 4,
+    ) -> None:
+        if interaction not in INTERACTIONS:
+            raise ValueError(f"interaction must be one of {INTERACTIONS}, got {interaction!r}")
+        if depth not in DEPTHS:
+            raise ValueError(f"depth must be one of {DEPTHS}, got {depth!r}")
+        super().__init__(
+            observation_space, action_space, max_matches, max_linear, max_angular, gain, inliers_only, min_points
+        )
+        self.interaction, self.depth = interaction, depth
+
+    def depths(self, r: dict[str, np.ndarray], use: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(Z, Z*) (B, M) of the rows: the prior everywhere, or the homography's depths at the used rows."""
+        z = np.maximum(r["depth"], DEPTH_FLOOR)[:, None] * np.ones(self.max_matches)
+        z_star = z.copy()
+        if self.depth == "homography":
+            for i in np.flatnonzero(use.sum(axis=1) >= self.min_points):
+                k = use[i]
+                try:
+                    z[i, k], z_star[i, k] = homography_depths(r["current"][i, k], r["desired"][i, k], z[i, 0])
+                except ValueError:  # no homography, or a point behind: this row keeps the prior
+                    pass
+        return np.maximum(z, DEPTH_FLOOR), np.maximum(z_star, DEPTH_FLOOR)
+
+    def twist(self, observation: np.ndarray) -> np.ndarray:
+        r, use = self.rows(observation)
+        z, z_star = self.depths(r, use)
+        xy, xy_star = r["current"], r["desired"]
+        if self.interaction == "current":
+            L = point_interaction_matrix(xy, z)
+        elif self.interaction == "desired":
+            L = point_interaction_matrix(xy_star, z_star)
+        else:
+            L = 0.5 * (point_interaction_matrix(xy, z) + point_interaction_matrix(xy_star, z_star))
+        mask = np.repeat(use, 2, axis=1)  # (B, 2M): each point's two rows
+        L = L * mask[..., None]  # an unused point's rows are zero: it adds nothing to the least squares
+        e = (xy - xy_star).reshape(len(xy), -1) * mask
+        v = -self.gain * np.einsum("bij,bj->bi", np.linalg.pinv(L), e)
+        v[use.sum(axis=1) < self.min_points] = 0.0
+        return v
+
+
+class KeypointHomographyPolicy(_KeypointPolicy):
+    """A homography law on the correspondences of KeypointServo-v0's observations (see the module docstring).
+
+    Args:
+        observation_space, action_space, max_matches, max_linear, max_angular, gain, inliers_only,
+            min_points: as KeypointIBVSPolicy's.
+        law: "homography" (Benhimane & Malis, ``controllers.HomographyVS``), "hybrid" (2 1/2 D,
+            ``controllers.HybridVS``) or "pbvs" (PBVS on the decomposed homography's pose).
+    """
+
+    def __init__(
+        self,
+        observation_space: Any,
+        action_space: Any,
+        max_matches: int,
+        max_linear: float,
+        max_angular: float,
+        gain: float = 1.0,
+        law: str = "hybrid",
+        inliers_only: bool = True,
+        min_points: int = 4,
+    ) -> None:
+        from ibvs_gym.controllers import HybridVS
+        from ibvs_gym.controllers.homography import HomographyVS
+
+        if law not in LAWS:
+            raise ValueError(f"law must be one of {LAWS}, got {law!r}")
+        super().__init__(
+            observation_space, action_space, max_matches, max_linear, max_angular, gain, inliers_only, min_points
+        )
+        self.law = law
+        self.controller: Any = {"homography": HomographyVS, "hybrid": HybridVS}.get(law, lambda g: None)(self.gain)
+
+    def _pbvs(self, xy: np.ndarray, xy_star: np.ndarray, depth: float) -> np.ndarray:
+        from ibvs_gym.controllers.hybrid import homography_decomposition, thetau
+
+        R, t, n = homography_decomposition(xy, xy_star)
+        return np.r_[self.gain * t * n[2] * depth, -self.gain * thetau(R.T)]
+
+    def _one(self, xy: np.ndarray, xy_star: np.ndarray, depth: float) -> np.ndarray:
+        if self.law == "pbvs":
+            return self._pbvs(xy, xy_star, depth)
+        return self.controller.control(xy, None, xy_star, depth)
+
+    def twist(self, observation: np.ndarray) -> np.ndarray:
+        r, use = self.rows(observation)
+        v = np.zeros((len(use), 6))
+        for i in np.flatnonzero(use.sum(axis=1) >= self.min_points):
+            k = use[i]
+            try:
+                v[i] = self._one(r["current"][i, k], r["desired"][i, k], max(float(r["depth"][i]), DEPTH_FLOOR))
+            except ValueError:  # no homography from this row's points: it stops for this step
+                pass
+        return v
+
+
+__all__ = ["DEPTHS", "INTERACTIONS", "LAWS", "KeypointHomographyPolicy", "KeypointIBVSPolicy", "homography_depths"]
