@@ -12,6 +12,10 @@ from typing import Any
 
 import yaml
 
+#: The policies' forms: the error-gain mean, SB3's free mean, the set policy over correspondences (rl.sets).
+POLICIES = ("error_gain", "mlp", "set")
+#: The env whose observation is a set of correspondences: it trains the "set" policy, and only it.
+SET_ENV = "ibvs_gym/KeypointServo-v0"
 #: The most frames a policy may stack (a description's bound too: ``ibvs_gym.rl.policy_io``).
 MAX_FRAMES = 64
 
@@ -44,8 +48,8 @@ def _check_shared(obj: Any, prefix: str, positive: tuple[str, ...], fractions: t
     frames = obj.frames
     if isinstance(frames, bool) or not isinstance(frames, int) or not 1 <= frames <= MAX_FRAMES:
         raise ValueError(f"{prefix}frames must be an integer in [1, {MAX_FRAMES}], got {frames!r}")
-    if obj.policy not in ("error_gain", "mlp"):
-        raise ValueError(f"{prefix}policy must be 'error_gain' or 'mlp', got {obj.policy!r}")
+    if obj.policy not in POLICIES:
+        raise ValueError(f"{prefix}policy must be one of {POLICIES}, got {obj.policy!r}")
     schedule = obj.learning_rate_schedule
     if schedule not in ("constant", "linear"):
         raise ValueError(f"{prefix}learning_rate_schedule must be 'constant' or 'linear', got {schedule!r}")
@@ -74,7 +78,8 @@ class PPOHyperparams:
     error_scale: float = 800.0
     normalize_reward: bool = True
     #: "error_gain": mean action f(obs) - f(obs at e = 0) (ErrorGainPolicy, no steady-state offset);
-    #: "mlp": SB3's free mean
+    #: "mlp": SB3's free mean; "set": KeypointServo-v0's, a learned gain on each correspondence's error
+    #: (SetGainPolicy, ``ibvs_gym.rl.sets``)
     policy: str = "error_gain"
     #: the policy sees the last ``frames`` observations, oldest first (SB3's VecFrameStack; zeros before
     #: the episode's first): memory for a moving target, a delayed plant or a hidden point
@@ -164,8 +169,9 @@ class ImitationConfig:
     """Imitation of an analytic law before (or instead of) PPO: DAgger on the training env
     (``ibvs_gym.rl.imitation``). Its env-steps count in the run's ``total_timesteps``, as PPO's do."""
 
-    #: the teacher: a registered point baseline (``ibvs_gym.baselines``), at ``teacher_gain`` (the gain tuned
-    #: for the tier it trains on; null: its registry gain)
+    #: the teacher: a registered baseline whose law acts on the training env (``ibvs_gym.baselines``: a point
+    #: law on PointServo, a keypoint law on KeypointServo), at ``teacher_gain`` (the gain tuned for the tier it
+    #: trains on; null: its registry gain)
     teacher: str = "IBVS current"
     teacher_gain: float | None = None
     #: env-steps collected over all rounds (whole vector steps: rounded up to a multiple of n_envs a round)
@@ -183,7 +189,8 @@ class ImitationConfig:
     def __post_init__(self) -> None:
         from ibvs_gym import baselines
 
-        baselines.get_point(self.teacher, "imitation.teacher")
+        if self.teacher not in baselines.BASELINES:  # a law of the training env (TrainConfig checks which)
+            raise ValueError(f"imitation.teacher must be a registered baseline, got {self.teacher!r}")
         _check_gain(self.teacher_gain, "imitation.teacher_gain")
         _check_positive_ints(self, ("timesteps", "rounds", "epochs", "batch_size"), "imitation.")
         b = self.beta_decay
@@ -261,7 +268,23 @@ class TrainConfig:
             )
         if her and self.residual:
             raise ValueError("residual with sac.her_goals: the residual acts on flat observations, not goals")
+        if self.sac is not None and self.sac.policy == "set":
+            raise ValueError("sac.policy 'set': the set policy over correspondences trains with PPO (ppo.policy)")
+        sets = self.sac is None and self.ppo.policy == "set"
+        if sets != (self.env_id == SET_ENV):
+            raise ValueError(
+                f"env_id {self.env_id!r}: ppo.policy 'set' (SetGainPolicy over correspondences) trains on {SET_ENV}, "
+                f"and {SET_ENV} needs it (the other policies read PointServo's observation)"
+            )
+        if sets and (self.residual or self.ppo.frames != 1 or self.ppo.lstm_hidden_size):
+            raise ValueError("ppo.policy 'set': no residual, frames 1 and no LSTM (it reads one observation)")
         if self.imitation is not None:
+            envs = baselines.get(self.imitation.teacher).law.envs
+            if self.env_id not in envs:
+                raise ValueError(
+                    f"imitation.teacher: {self.imitation.teacher!r} does not act on {self.env_id}'s observation "
+                    f"(its law's envs: {list(envs)})"
+                )
             if self.imitation.timesteps > self.total_timesteps:
                 raise ValueError(
                     f"imitation.timesteps ({self.imitation.timesteps}) must be at most total_timesteps "

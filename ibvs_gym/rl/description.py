@@ -25,6 +25,7 @@ from ibvs_gym.rl.config import MAX_FRAMES  # a description stacks at most what a
 from ibvs_gym.rl.features import ErrorGainPolicy, FeatureErrorExtractor
 from ibvs_gym.rl.goal import GoalErrorExtractor
 from ibvs_gym.rl.sac import ErrorGainSACPolicy
+from ibvs_gym.rl.sets import CorrespondenceExtractor, SetGainPolicy, set_parameter_count, set_size
 
 FORMAT = "ibvs-gym-policy/1"
 POLICY_CLASSES: dict[str, type[BasePolicy]] = {
@@ -36,12 +37,15 @@ POLICY_CLASSES: dict[str, type[BasePolicy]] = {
     # SAC's (actor, twin critics and their targets), on vector observations
     "ErrorGainSACPolicy": ErrorGainSACPolicy,
     "SACPolicy": SACPolicy,
+    # the permutation-invariant policy over KeypointServo-v0's correspondences (rl.sets)
+    "SetGainPolicy": SetGainPolicy,
 }
 #: The most critics a SAC description may have (SB3's default: 2).
 MAX_CRITICS = 10
 EXTRACTORS: dict[str, type] = {
     "FeatureErrorExtractor": FeatureErrorExtractor,
     "GoalErrorExtractor": GoalErrorExtractor,  # PointServoGoal-v0's Dict observations (SAC + HER)
+    "CorrespondenceExtractor": CorrespondenceExtractor,  # KeypointServo-v0's correspondences (SetGainPolicy)
     "FlattenExtractor": FlattenExtractor,
     "NatureCNN": NatureCNN,
 }
@@ -68,6 +72,7 @@ MAX_ABS_WEIGHT = 1e6
 EXTRACTOR_KWARGS: dict[str, dict[str, str]] = {
     "FeatureErrorExtractor": {"error_scale": "positive", "frames": "frames"},
     "GoalErrorExtractor": {"error_scale": "positive"},
+    "CorrespondenceExtractor": {"error_scale": "positive"},
     "FlattenExtractor": {},
     "NatureCNN": {"features_dim": "width"},
 }
@@ -321,6 +326,12 @@ def check_description(description: Any) -> dict[str, Any]:
         if image is None:
             _vector_bounds(obs, "observation_space")
     _vector_bounds(d["action_space"], "action_space")
+    if (cls == "SetGainPolicy") != (d["features_extractor"] == "CorrespondenceExtractor"):
+        raise ValueError("description['features_extractor']: SetGainPolicy takes CorrespondenceExtractor, alone")
+    if cls == "SetGainPolicy":
+        if not isinstance(arch, list) or not arch:
+            raise ValueError("description['net_arch']: SetGainPolicy takes a non-empty list of layer sizes")
+        set_size(int(np.prod(_shape(obs, "observation_space"))), "description['observation_space']")
     count = parameter_count(d)
     if count > MAX_PARAMETERS:
         raise ValueError(f"description: the network has {count:,} parameters, more than {MAX_PARAMETERS:,}")
@@ -336,6 +347,8 @@ def parameter_count(d: dict[str, Any]) -> int:
     arch = d["net_arch"]
     pi, vf = (arch, arch) if isinstance(arch, list) else (arch.get("pi", []), arch.get("vf", []))
     obs = _observation_box(d["observation_space"])["shape"]
+    if d["class"] == "SetGainPolicy":
+        return set_parameter_count(set_size(math.prod(obs)), arch)
     act = math.prod(d["action_space"]["shape"])
     kwargs = d["features_extractor_kwargs"]
     extractor = 0

@@ -1,6 +1,7 @@
 """Imitation of an analytic law: DAgger on the native vector env, then (optionally) PPO from the clone.
 
-Round 0 is behaviour cloning: the teacher (a registered point law at the gain tuned for the tier) drives
+Round 0 is behaviour cloning: the teacher (a registered law of the training env, a point law on PointServo or
+a keypoint law on KeypointServo, at the gain tuned for the tier) drives
 every sub-env and each observation is labelled with its action. In round k a sub-env follows the teacher
 at a step with probability ``beta_decay ** k`` and the learner (its deterministic action) otherwise, and
 every observation visited is again labelled with the teacher's action there, so that the learner learns
@@ -30,8 +31,24 @@ import numpy as np
 import torch
 from stable_baselines3.common.callbacks import BaseCallback
 
-from ibvs_gym.rl.config import ImitationConfig
+from ibvs_gym.rl.config import SET_ENV, ImitationConfig
 from ibvs_gym.rl.residual import base_policy
+
+
+def teacher_policy(env_id: str, env_kwargs: dict[str, Any], name: str, gain: float | None) -> Any:
+    """The baseline ``name``'s policy (at ``gain``, or its registry gain) of the training env ``env_id`` made
+    with ``env_kwargs``: PointServo's point laws as the residual's base is built, KeypointServo's on its own
+    vector env (its spaces, twist limits and correspondence rows)."""
+    if env_id != SET_ENV:
+        return base_policy(env_kwargs, name, gain)
+    from ibvs_gym import baselines
+    from ibvs_gym.rl.models import vector_env_class
+
+    env = vector_env_class(env_id)(1, **env_kwargs)
+    try:
+        return baselines.get(name).policy(env, gain)
+    finally:
+        env.close()
 
 
 def mixed_actions(
@@ -102,6 +119,7 @@ class Imitation(BaseCallback):
         gamma: the critic's discount (PPO's).
         seed: the rounds' sampling and shuffling seed.
         during: callbacks stepped with the collection.
+        env_id: the training env (which baseline family the teacher is built from).
     """
 
     def __init__(
@@ -112,8 +130,10 @@ class Imitation(BaseCallback):
         gamma: float,
         seed: int,
         during: list[BaseCallback] | None = None,
+        env_id: str = "ibvs_gym/PointServo-v0",
     ) -> None:
         super().__init__()
+        self.env_id = env_id
         self.cfg, self.env_kwargs, self.frame_dim, self.gamma = cfg, env_kwargs, frame_dim, gamma
         self.seed, self.during = seed, list(during or [])
         #: whether the imitation is over (or was not needed: a resumed run past it)
@@ -132,7 +152,7 @@ class Imitation(BaseCallback):
         env = model.get_env()
         n = env.num_envs
         per_round = -(-cfg.timesteps // (cfg.rounds * n))  # vector steps a round, rounded up
-        teacher = base_policy(self.env_kwargs, cfg.teacher, cfg.teacher_gain)
+        teacher = teacher_policy(self.env_id, self.env_kwargs, cfg.teacher, cfg.teacher_gain)
         rng = np.random.default_rng(self.seed)
         data_obs: list[np.ndarray] = []
         data_act: list[np.ndarray] = []

@@ -25,9 +25,17 @@ from ibvs_gym.rl.mixture import ConcatVecEnv
 from ibvs_gym.rl.recurrent import RecurrentPredictor
 from ibvs_gym.rl.residual import ResidualPolicy, ResidualVecEnv
 from ibvs_gym.rl.sac import ErrorGainSACPolicy
+from ibvs_gym.rl.sets import CorrespondenceExtractor, SetGainPolicy
 
-#: The natively batched envs PPO trains on (the arm's are imported when asked for: they need mujoco).
-TRAINABLE = ("ibvs_gym/PointServo-v0", "ibvs_gym/PointTracking-v0", "ibvs_gym/ArmServo-v0", "ibvs_gym/EyeToHand-v0")
+#: The natively batched envs PPO trains on (the arm's and KeypointServo's are imported when asked for: they need
+#: mujoco, and KeypointServo OpenCV; KeypointServo trains the set policy, ``rl.sets``).
+TRAINABLE = (
+    "ibvs_gym/PointServo-v0",
+    "ibvs_gym/PointTracking-v0",
+    "ibvs_gym/ArmServo-v0",
+    "ibvs_gym/EyeToHand-v0",
+    "ibvs_gym/KeypointServo-v0",
+)
 
 
 def vector_env_class(env_id: str) -> type[PointServoVectorEnv]:
@@ -107,12 +115,14 @@ def predictor(model: PPO | SAC, cfg: TrainConfig) -> Any:
 
 
 def policy_class(cfg: TrainConfig) -> type[ActorCriticPolicy] | type[ErrorGainSACPolicy] | str:
-    """The policy the model is built with: ErrorGainPolicy (ErrorGainSACPolicy for SAC), or SB3's
-    ``"MlpPolicy"``."""
+    """The policy the model is built with: ErrorGainPolicy (ErrorGainSACPolicy for SAC), SB3's
+    ``"MlpPolicy"``, or SetGainPolicy over KeypointServo's correspondences."""
     if cfg.algo == "recurrent_ppo":
         return RecurrentActorCriticPolicy
     if cfg.hyper.policy == "mlp":
         return "MlpPolicy"
+    if cfg.hyper.policy == "set":
+        return SetGainPolicy
     return ErrorGainPolicy if cfg.sac is None else ErrorGainSACPolicy
 
 
@@ -123,7 +133,13 @@ def policy_kwargs(cfg: TrainConfig) -> dict[str, Any]:
     return {
         "net_arch": list(p.net_arch),
         "log_std_init": p.log_std_init,
-        "features_extractor_class": GoalErrorExtractor if cfg.env_id == GOAL_ENV else FeatureErrorExtractor,
+        "features_extractor_class": (
+            GoalErrorExtractor
+            if cfg.env_id == GOAL_ENV
+            else CorrespondenceExtractor
+            if p.policy == "set"
+            else FeatureErrorExtractor
+        ),
         # frames only where stacked: the single-frame networks' descriptions stay as they were
         "features_extractor_kwargs": {"error_scale": p.error_scale, **({"frames": p.frames} if p.frames > 1 else {})},
         **(lstm if cfg.algo == "recurrent_ppo" else {}),

@@ -31,7 +31,7 @@ from ibvs_gym import baselines
 from ibvs_gym._io import default_mode, git_commit, write_text
 from ibvs_gym.evaluation import evaluate
 from ibvs_gym.rl.checkpoint import latest, read_checkpoint, restart_point, restore, save_checkpoint
-from ibvs_gym.rl.config import TrainConfig, dump_config
+from ibvs_gym.rl.config import SET_ENV, TrainConfig, dump_config
 from ibvs_gym.rl.imitation import Imitation
 from ibvs_gym.rl.models import (  # what a run builds (build_model, predictor, ...: also reached from here)
     build_model,
@@ -124,7 +124,12 @@ class EvalAgainstIBVS(BaseCallback):
     def _on_training_start(self) -> None:
         self._next = (self.num_timesteps // self.every + 1) * self.every
         venv = vector_env_class(self.cfg.env_id)(1, **self.cfg.env_kwargs)
-        ibvs = baselines.policy("IBVS current", venv)
+        # the validation's reference: IBVS current on the env's observation (on KeypointServo's RANSAC inliers)
+        reference = "keypoint IBVS current (depth prior)" if self.cfg.env_id == SET_ENV else "IBVS current"
+        try:
+            ibvs = baselines.policy(reference, venv)
+        finally:
+            venv.close()  # the policy keeps the env's spaces and limits, not the env (a renderer, for some)
         self.ibvs_success = self._success(ibvs)
         self._t0 = time.perf_counter()
         self._write()
@@ -306,7 +311,7 @@ def train(
     if cfg.imitation is not None:  # last: the others have started when it steps them
         frame_dim = int(np.prod(venv.observation_space.shape)) // cfg.ppo.frames
         during = [c for c in callbacks if not isinstance(c, Checkpoints)]  # PPO's checkpoints at its rollouts
-        imitating = Imitation(cfg.imitation, cfg.env_kwargs, frame_dim, cfg.ppo.gamma, seed, during)
+        imitating = Imitation(cfg.imitation, cfg.env_kwargs, frame_dim, cfg.ppo.gamma, seed, during, cfg.env_id)
         callbacks.append(imitating)
     if remaining > 0:
         try:

@@ -1,0 +1,198 @@
+"""The permutation-invariant policy over KeypointServo-v0's correspondences (ibvs_gym.rl.sets)."""
+
+import copy
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+from ibvs_gym.rl.policy_io import describe, load_policy_files, save_policy
+from ibvs_gym.rl.sets import CorrespondenceExtractor, SetGainPolicy
+
+M = 16
+SPACE = gym.spaces.Box(-10, 10, (7 * M + 2,), np.float32)
+ACT = gym.spaces.Box(-1, 1, (6,), np.float32)
+
+
+def policy(net_arch=(32, 32)):
+    torch.manual_seed(0)
+    return SetGainPolicy(
+        SPACE,
+        ACT,
+        lambda _: 3e-4,
+        net_arch=list(net_arch),
+        features_extractor_class=CorrespondenceExtractor,
+        features_extractor_kwargs={"error_scale": 138.6},
+        ortho_init=False,  # random gains of a useful size: the checks below compare non-zero actions
+    )
+
+
+def observations(rng, b=8, valid=11):
+    """(B, 7 M + 2): ``valid`` rows of random correspondences (a few outliers), the rest padding."""
+    rows = np.zeros((b, M, 7))
+    rows[:, :valid, :4] = rng.uniform(-0.4, 0.4, (b, valid, 4))
+    rows[:, :valid, 4] = rng.uniform(0, 1, (b, valid))
+    rows[:, :valid, 5] = rng.random((b, valid)) < 0.8
+    rows[:, :valid, 6] = 1.0
+    return np.concatenate([rows.reshape(b, -1), np.full((b, 1), valid / M), np.full((b, 1), 0.75)], axis=1)
+
+
+def act_and_value(p, obs):
+    """(the actor's [mean action, worst pixel error], the critic's latent) of the network in float64 (the
+    weighted IBVS term's 6 x 6 solve of random rows is ill-conditioned enough for float32's rounding to
+    depend on the order of the sum; SB3's own path casts observations to float32)."""
+    net = copy.deepcopy(p.mlp_extractor).double()
+    with torch.no_grad():
+        t = torch.as_tensor(obs, dtype=torch.float64)
+        return net.forward_actor(t).numpy(), net.forward_critic(t).numpy()
+
+
+def distribution(p, obs):
+    """(mean, std) of the policy's action distribution, SB3's float32 path."""
+    with torch.no_grad():
+        d = p.get_distribution(torch.as_tensor(obs, dtype=torch.float32)).distribution
+        return d.mean.numpy(), d.stddev.numpy()
+
+
+def shuffled(obs, rng):
+    out = obs.copy()
+    for i in range(len(obs)):
+        rows = out[i, : 7 * M].reshape(M, 7)
+        out[i, : 7 * M] = rows[rng.permutation(M)].reshape(-1)
+    return out
+
+
+def test_the_rows_order_and_the_padding_change_nothing():
+    rng = np.random.default_rng(0)
+    p = policy()
+    obs = observations(rng)
+    actor, critic = act_and_value(p, obs)
+    assert np.abs(actor[:, :6]).max() > 1e-3 and np.ptp(critic) > 1e-4  # the outputs depend on the rows
+    for got, want in zip(act_and_value(p, shuffled(obs, rng)), (actor, critic), strict=True):
+        np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-10)
+    padded = obs.copy()
+    rows = padded[:, : 7 * M].reshape(len(obs), M, 7)
+    rows[:, 11:, :6] = rng.uniform(-1, 1, (len(obs), M - 11, 6))  # what an invalid row holds is ignored
+    for got, want in zip(act_and_value(p, padded), (actor, critic), strict=True):
+        np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-10)
+    moved = obs.copy()
+    moved[:, 0:2] += 0.05  # a valid row's current point: the action changes
+    assert np.abs(act_and_value(p, moved)[0] - actor).max() > 1e-4
+
+
+def test_the_action_is_zero_at_the_goal_and_the_noise_shrinks_there():
+    rng = np.random.default_rng(1)
+    p = policy()
+    obs = observations(rng)
+    at_goal = obs.copy()
+    rows = at_goal[:, : 7 * M].reshape(len(obs), M, 7)
+    rows[..., 0:2] = rows[..., 2:4]
+    mean, std = distribution(p, at_goal)
+    assert not mean.any()
+    far_std = distribution(p, obs)[1]
+    np.testing.assert_allclose(std, np.exp(-0.0) * 0.02, rtol=1e-5)  # log_std_init 0, NOISE_FLOOR at e = 0
+    assert (far_std > 10 * std).all()
+
+
+def test_the_set_policy_saves_as_tensors_and_its_size_is_the_descriptions(tmp_path):
+    from ibvs_gym.rl.description import check_description, parameter_count
+
+    for arch in ((32, 32), (16,), (64, 32, 16)):
+        p = policy(arch)
+        d = check_description(describe(p))
+        assert d["class"] == "SetGainPolicy" and d["features_extractor"] == "CorrespondenceExtractor"
+        assert parameter_count(d) == sum(t.numel() for t in p.state_dict().values()), arch
+    p = policy()
+    save_policy(p, tmp_path / "p.safetensors", tmp_path / "p.json")
+    loaded = load_policy_files(tmp_path / "p.safetensors", tmp_path / "p.json")
+    obs = observations(np.random.default_rng(2))
+    np.testing.assert_array_equal(loaded.predict(obs, deterministic=True)[0], p.predict(obs, deterministic=True)[0])
+
+
+@pytest.mark.parametrize(
+    ("change", "match"),
+    [
+        ({"features_extractor": "FeatureErrorExtractor"}, "SetGainPolicy takes CorrespondenceExtractor"),
+        ({"net_arch": {"pi": [8], "vf": [8]}}, "a non-empty list"),
+        ({"observation_space": {"shape": [7 * 5 + 3], "low": [0.0] * 38, "high": [1.0] * 38}}, "7 M \\+ 2"),
+    ],
+)
+def test_a_set_description_out_of_its_form_is_refused(change, match):
+    from ibvs_gym.rl.description import check_description
+
+    d = {**describe(policy()), **change}
+    with pytest.raises(ValueError, match=match):
+        check_description(d)
+
+
+def test_the_extractor_refuses_another_observation():
+    with pytest.raises(ValueError, match="7 M \\+ 2"):
+        CorrespondenceExtractor(gym.spaces.Box(-1, 1, (40,), np.float32))
+    with pytest.raises(ValueError, match="error_scale"):
+        CorrespondenceExtractor(SPACE, error_scale=0.0)
+
+
+def test_the_weighted_ibvs_term_is_ibvs_on_the_inliers():
+    """With the inliers' weights 1 and the others' 0, the blend at 0 (L at the current points) and lambda the
+    gain, the term is KeypointIBVSPolicy's twist (IBVS current at the prior depth, the law's pseudo-inverse),
+    within the ridge's effect; at the blend 1 it is IBVS desired."""
+    from ibvs_gym.policies.keypoints import KeypointIBVSPolicy
+    from ibvs_gym.rl.sets import weighted_ibvs
+
+    rng = np.random.default_rng(3)
+    obs = observations(rng, b=16, valid=12)
+    rows = torch.as_tensor(obs[:, : 7 * M].reshape(16, M, 7))
+    z = torch.full((16, M), 0.75, dtype=torch.float64)
+    w = rows[..., 5] * rows[..., 6]
+    for blend, interaction in ((0.0, "current"), (1.0, "desired")):
+        law = KeypointIBVSPolicy(SPACE, ACT, M, 100.0, 100.0, gain=1.7, interaction=interaction)
+        got = weighted_ibvs(rows, z, w, torch.tensor(blend, dtype=torch.float64), torch.full((16, 1), 1.7))
+        np.testing.assert_allclose(got.numpy(), law.twist(obs), rtol=2e-3, atol=1e-6, err_msg=interaction)
+
+
+def test_the_configs_train_the_set_policy_on_keypointservo_alone():
+    from ibvs_gym.rl.config import config_from_dict
+
+    ppo = {"n_envs": 4, "n_steps": 8, "batch_size": 32}
+    with pytest.raises(ValueError, match="needs it"):
+        config_from_dict("ibvs_gym/KeypointServo-v0", {"ppo": ppo})
+    with pytest.raises(ValueError, match="trains on ibvs_gym/KeypointServo-v0"):
+        config_from_dict("ibvs_gym/PointServo-v0", {"ppo": {**ppo, "policy": "set"}})
+    with pytest.raises(ValueError, match="does not act on"):
+        config_from_dict(
+            "ibvs_gym/KeypointServo-v0", {"ppo": {**ppo, "policy": "set"}, "imitation": {"teacher": "IBVS mean"}}
+        )
+    with pytest.raises(ValueError, match="frames 1"):
+        config_from_dict("ibvs_gym/KeypointServo-v0", {"ppo": {**ppo, "policy": "set", "frames": 2}})
+
+
+def test_dagger_then_ppo_trains_the_set_policy_on_keypointservo(tmp_path):
+    """A small run end to end: the keypoint law labels the observations, PPO goes on from the clone, the run's
+    checkpoint loads as a SetGainPolicy whose learning curve has the keypoint IBVS reference."""
+    from ibvs_gym.rl.config import config_from_dict
+    from ibvs_gym.rl.train import load_run, train
+
+    cfg = config_from_dict(
+        "ibvs_gym/KeypointServo-v0",
+        {
+            "total_timesteps": 512,
+            "eval_every": 10**6,
+            "eval_episodes": 2,
+            "checkpoint_every": 10**6,
+            "imitation": {
+                "teacher": "keypoint IBVS current (depth prior)",
+                "teacher_gain": 2.0,
+                "timesteps": 256,
+                "rounds": 2,
+                "epochs": 2,
+                "batch_size": 64,
+            },
+            "ppo": {"n_envs": 8, "n_steps": 32, "batch_size": 64, "n_epochs": 1, "net_arch": [16], "policy": "set"},
+        },
+    )
+    run = train(cfg, 1, tmp_path, progress_bar=False, tensorboard=False)
+    model, loaded = load_run(run)
+    assert isinstance(model.policy, SetGainPolicy) and model.num_timesteps == 512 and loaded.ppo.policy == "set"
+    curve = (run / "learning_curve.csv").read_text().splitlines()
+    assert curve[0].startswith("timesteps") and len(curve) == 2
