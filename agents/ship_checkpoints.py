@@ -56,6 +56,7 @@ def main(argv: list[str] | None = None) -> int:
         expected = {
             ("ppo", "error_gain"): "ErrorGainPolicy",
             ("ppo", "mlp"): "ActorCriticPolicy",
+            ("ppo", "set"): "SetGainPolicy",
             ("recurrent_ppo", "mlp"): "RecurrentActorCriticPolicy",
             ("sac", "error_gain"): "ErrorGainSACPolicy",
             ("sac", "mlp"): "SACPolicy",

@@ -167,9 +167,13 @@ def test_the_configs_train_the_set_policy_on_keypointservo_alone():
         config_from_dict("ibvs_gym/KeypointServo-v0", {"ppo": {**ppo, "policy": "set", "frames": 2}})
 
 
-def test_dagger_then_ppo_trains_the_set_policy_on_keypointservo(tmp_path):
+def test_dagger_then_ppo_trains_the_set_policy_on_keypointservo(tmp_path, monkeypatch):
     """A small run end to end: the keypoint law labels the observations, PPO goes on from the clone, the run's
-    checkpoint loads as a SetGainPolicy whose learning curve has the keypoint IBVS reference."""
+    checkpoint loads as a SetGainPolicy whose learning curve has the keypoint IBVS reference; shipped, it acts
+    as the trained model, and the features part runs it on KeypointServo's tiers beside the baselines."""
+    from vector_check import ship_one
+
+    from ibvs_gym.benchmark import features
     from ibvs_gym.rl.config import config_from_dict
     from ibvs_gym.rl.train import load_run, train
 
@@ -196,3 +200,18 @@ def test_dagger_then_ppo_trains_the_set_policy_on_keypointservo(tmp_path):
     assert isinstance(model.policy, SetGainPolicy) and model.num_timesteps == 512 and loaded.ppo.policy == "set"
     curve = (run / "learning_curve.csv").read_text().splitlines()
     assert curve[0].startswith("timesteps") and len(curve) == 2
+    dest = tmp_path / "checkpoints" / "KeypointServo-v0"
+    dest.parent.mkdir()
+    entry, shipped = ship_one(run, "dagger_keypoints.yaml", dest)
+    assert entry["env_id"] == "ibvs_gym/KeypointServo-v0" and entry["policy_class"] == "SetGainPolicy"
+    obs = observations(np.random.default_rng(4))
+    obs = np.concatenate([obs[:, :-2].reshape(8, M, 7), np.zeros((8, 32 - M, 7))], axis=1)  # the env's M = 32
+    obs = np.concatenate([obs.reshape(8, -1), np.full((8, 1), 11 / 32), np.full((8, 1), 0.75)], axis=1)
+    mine, theirs = shipped.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0]
+    np.testing.assert_array_equal(mine, theirs)
+    monkeypatch.setattr(features, "LEARNED_CHECKPOINTS", {"ibvs_gym/KeypointServo-v0": dest})
+    monkeypatch.setattr(features, "FEATURE_ENVS", {"ibvs_gym/KeypointServo-v0": ("nominal",)})
+    monkeypatch.setattr(features, "reference_cases", list)
+    report = features.features_part(2, 0, tmp_path / "out")
+    rows = [line for line in report.splitlines() if line.startswith("| KeypointServo-v0 ")]
+    assert len(rows) == 5 + 1 and "DAgger set policy on keypoints seed 5 (trained on KeypointServo-v0)" in rows[-1]

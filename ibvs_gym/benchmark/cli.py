@@ -376,7 +376,9 @@ def main(argv: list[str] | None = None) -> int:
 
         def features() -> None:
             feature_tiers = None if args.feature_tiers is None else [t for t in args.feature_tiers.split(",") if t]
-            reports["features"] = features_part(args.episodes, args.seed, stage, feature_tiers, runner)
+            reports["features"] = features_part(
+                args.episodes, args.seed, stage, feature_tiers, runner, not args.no_learned, 1 if args.quick else None
+            )
 
         def analytic() -> None:
             reports["analytic"] = analytic_part(args.episodes, args.seed, stage, runner)

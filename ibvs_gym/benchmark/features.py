@@ -9,11 +9,11 @@ from pathlib import Path
 
 import numpy as np
 
-from ibvs_gym._io import write_text
+from ibvs_gym._io import shipped_path, write_text
 from ibvs_gym.baselines import BASELINES, benchmarked
 from ibvs_gym.benchmark.common import EVAL_SEED_BASE, episodes_csv, fmt, markdown
 from ibvs_gym.benchmark.runner import Runner
-from ibvs_gym.evaluation import evaluate_job, summarize
+from ibvs_gym.evaluation import evaluate_job, stateless, summarize
 from ibvs_gym.geometry import se3
 from ibvs_gym.sim import desired_features
 
@@ -46,6 +46,21 @@ FEATURE_ENVS: dict[str, tuple[str | tuple[str, dict], ...]] = {
 #: The most episodes a row (and a tuning grid point) of these envs gets: their observation costs a render and
 #: a keypoint front end (~3 ms a step on one core, ``make speed``), so the full suite keeps its time.
 EPISODE_CAPS = {"ibvs_gym/KeypointServo-v0": 40}
+
+
+#: The shipped policies trained on a features-part env (their folder of ``checkpoints/``, with its manifest): the
+#: part runs them on that env's tiers beside its baselines.
+LEARNED_CHECKPOINTS = {"ibvs_gym/KeypointServo-v0": shipped_path("checkpoints", "KeypointServo-v0")}
+
+
+def learned_of(env_id: str, max_seeds: int | None = None) -> dict[str, list[tuple[int, object]]]:
+    """{algorithm: [(seed, predictor), ...]} of the policies shipped for ``env_id`` (none without a folder)."""
+    from ibvs_gym.rl.shipped import load_policies
+
+    folder = LEARNED_CHECKPOINTS.get(env_id)
+    if folder is None or not (folder / "manifest.json").exists():
+        return {}
+    return {algo: seeds[:max_seeds] for algo, seeds in load_policies(folder).items()}
 
 
 def episodes_of(env_id: str, episodes: int) -> int:
@@ -94,12 +109,19 @@ def table_note(env_id: str) -> str:
 
 
 def features_part(
-    episodes: int, seed: int, out: Path, tiers: list[str] | None = None, runner: Runner | None = None
+    episodes: int,
+    seed: int,
+    out: Path,
+    tiers: list[str] | None = None,
+    runner: Runner | None = None,
+    learned: bool = True,
+    max_seeds: int | None = None,
 ) -> str:
     """The other visual features' envs: each baseline at the gain (and options) tuned for its env and tier
     entry by ``agents/tune_baselines.py --env <env>`` (``ibvs_gym/data/tuned_baselines_<env>.json``; an entry
     with none runs untuned, at the registry's gain), evaluated on the evaluation seeds, on each env's tiers
-    (or ``tiers``); returns the markdown report. No tuning runs here."""
+    (or ``tiers``), and with ``learned`` the policies shipped for an env (``LEARNED_CHECKPOINTS``, at most
+    ``max_seeds`` each) on the same starts; returns the markdown report. No tuning runs here."""
     from ibvs_gym.baselines import has_tuned, tuned_row
     from ibvs_gym.controllers.gains import gain_from_json
     from ibvs_gym.evaluation import vector_env
@@ -110,6 +132,7 @@ def features_part(
     shown_of: list[tuple[str, str, str]] = []  # (env, tier as shown, label) of each job
     for env_id in FEATURE_ENVS:
         notes.append(table_note(env_id))
+        mine = learned_of(env_id, max_seeds) if learned else {}
         entries = suite_entries(env_id) if tiers is None else [(t, None) for t in tiers]
         for tier, env_kwargs in entries:
             shown = tier_label(tier, env_kwargs)
@@ -128,6 +151,14 @@ def features_part(
                 n = episodes_of(env_id, episodes)
                 jobs.append((policy, label, [(tier, env_kwargs)], n, EVAL_SEED_BASE + seed, False, env_id))
                 shown_of.append((env_id, shown, label))
+            for algo, seeds in mine.items():
+                for k, policy in seeds:
+                    label = f"{algo} seed {k} (trained on {env_id[9:]})"
+                    n = episodes_of(env_id, episodes)
+                    jobs.append(
+                        (policy, label, [(tier, env_kwargs)], n, EVAL_SEED_BASE + seed, stateless(policy), env_id)
+                    )
+                    shown_of.append((env_id, shown, label))
             templates.append(template)
     try:  # the templates stay open until their policies have run
         batches = (runner or Runner()).map(
@@ -160,7 +191,8 @@ def features_part(
             f"{episodes} episodes per row{caps}, seeds {EVAL_SEED_BASE + seed} + i (the env part's starts); each "
             "baseline at the gain tuned for its env and tier by `agents/tune_baselines.py --env <env>` (the tables "
             "`ibvs_gym/data/tuned_baselines_<env>.json`: each law's grid, with its options, on tuning episodes of "
-            "their own; the photometric law's gain is tuned with its damping mu). Success is the corners' pixel "
+            "their own; the photometric law's gain is tuned with its damping mu), and the policies shipped for an env "
+            "(`checkpoints/<env>`), a row per seed. Success is the corners' pixel "
             "error within tolerance, as PointServo's. The photometric rows' `near` tier (LOCAL_TIERS: +-5 cm, "
             "+-20 deg about the optical axis, +-5 deg tilt) is a direct method's basin; the nominal tier's starts "
             "mostly lie outside it. The tables:",

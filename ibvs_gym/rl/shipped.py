@@ -46,6 +46,7 @@ ALGOS = {
     "sac_assumptions": "SAC assumption tiers",
     "recurrent_ppo_tracking": "Recurrent PPO on the moving target",
     "sac_her": "SAC with HER",
+    "dagger_keypoints": "DAgger set policy on keypoints",
 }
 
 
