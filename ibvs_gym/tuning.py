@@ -43,8 +43,9 @@ GRIDS: dict[str, Any] = {
     # and nominal tiers' tuning episodes)
     "photometric_gain": [16.0, 25.0, 40.0, 64.0, 100.0],
     # the keypoint laws (KeypointServo-v0, whose front end costs ~3 ms a step): a coarser grid than the
-    # point laws', each step of it doubling the gain
-    "keypoint_gain": [0.5, 1.0, 2.0, 4.0, 8.0],
+    # point laws', each step of it doubling the gain; on [0.5 .. 8] every law but IBVS current solved both
+    # tiers' tuning episodes at every gain from 1 on, fastest at 8, the grid's edge: it goes on to 32
+    "keypoint_gain": [1.0, 2.0, 4.0, 8.0, 16.0, 32.0],
     "adaptive": {
         "gain_at_zero": [4.0, 8.0, 16.0, 25.0, 40.0],
         "gain_at_inf": [0.5, 1.0, 2.0, 4.0],
