@@ -68,7 +68,7 @@ speed-suite: $(STAMP)
 
 # the feature laws' tuned tables, one env after the other; each records the commit the recipe started
 # at (the tables it has written by then do not make the tree dirty for the next)
-FEATURE_ENVS = LineServo-v0 EllipseServo-v0 MomentServo-v0 PointServo-v0 StereoServo-v0 PhotometricServo-v0 KeypointServo-v0
+FEATURE_ENVS = LineServo-v0 EllipseServo-v0 MomentServo-v0 PointServo-v0 StereoServo-v0 PhotometricServo-v0 KeypointServo-v0 KeypointServoImages-v0
 tune-features: $(STAMP)
 	c=$$(git describe --always --dirty --abbrev=12); \
 	for e in $(FEATURE_ENVS); do \

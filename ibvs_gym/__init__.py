@@ -80,6 +80,7 @@ _PAIRED_ENTRY_POINTS = {
     "ibvs_gym/StereoServo-v0": ("stereo_servo", "StereoServo"),
     "ibvs_gym/PhotometricServo-v0": ("photometric_servo", "PhotometricServo"),
     "ibvs_gym/KeypointServo-v0": ("keypoint_servo", "KeypointServo"),
+    "ibvs_gym/KeypointServoImages-v0": ("keypoint_servo", "KeypointServoImages"),
 }
 #: The envs of the other visual features (issue 13): the same task observed through other features.
 FEATURE_ENV_IDS = tuple(k for k in _PAIRED_ENTRY_POINTS if k not in ARM_ENV_IDS)

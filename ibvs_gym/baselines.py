@@ -328,7 +328,7 @@ register_law(
         "gain (ViSP's example: 0.01; on the tuning episodes 1.0 was best on near, 0.001 on nominal)",
         grid="photometric_gain",
         option_grids={"mu": (0.001, 0.01, 0.1, 1.0)},
-        envs=("ibvs_gym/PhotometricServo-v0",),
+        envs=("ibvs_gym/PhotometricServo-v0", "ibvs_gym/KeypointServoImages-v0"),
         part="features",
     )
 )

@@ -263,3 +263,51 @@ def test_the_homography_laws_servo_the_nominal_tier(make, kwargs):
             break
     venv.close()
     assert success.mean() >= 0.75
+
+
+# --- the image variant ----------------------------------------------------------------------------------------
+
+IMAGES = "ibvs_gym/KeypointServoImages-v0"
+
+
+def test_the_image_variant_observes_the_renders_of_the_same_scene():
+    """Both checkers; channel 0 is the current view rendered from the current pose (with its seeded noise),
+    channel 1 the desired image; the same start as KeypointServo-v0's; no front end arguments."""
+    check_env_both(IMAGES)
+    env, ref = gym.make(IMAGES, image_noise=0.0), gym.make(ENV)
+    obs, _ = env.reset(seed=7)
+    ref.reset(seed=7)
+    u = env.unwrapped
+    assert obs.shape == (120, 160, 2) and obs.dtype == np.uint8
+    np.testing.assert_array_equal(u.core.T_c_o(), ref.unwrapped.core.T_c_o())  # the task's start
+    np.testing.assert_array_equal(obs[..., 1], u.desired_image)
+    np.testing.assert_array_equal(obs[..., 0], u.views.renderer.render_gray(u.core.T_c_o()[0]))
+    assert np.abs(obs[..., 0].astype(int) - obs[..., 1]).mean() > 5  # the start is not the goal
+    assert (u.image_size, u.plane_depth) == ((160, 120), pytest.approx(0.75))
+    env.close()
+    ref.close()
+    with pytest.raises(TypeError, match="max_matches: KeypointServoImages-v0 observes the images"):
+        gym.make(IMAGES, max_matches=8)
+
+
+def test_the_image_variants_vector_form_equals_single_envs():
+    kw = {"max_episode_steps": 15, "image_noise": 1.0}
+    assert_registered_vector_equals_singles(IMAGES, 3, 7, 40, np.random.default_rng(2), 0.3, **kw)
+
+
+def test_the_photometric_law_servoes_the_image_variant_near_its_goal():
+    """Photometric servoing (ViSP's law) on the image variant's `near` tier, the direct method's basin."""
+    from ibvs_gym.policies import PhotometricVSPolicy
+
+    venv = gym.make_vec(IMAGES, num_envs=8, vectorization_mode="vector_entry_point", tier="near")
+    policy = PhotometricVSPolicy.from_env(venv, gain=40.0, mu=0.01)
+    obs, _ = venv.reset(seed=100)
+    done, success = np.zeros(8, bool), np.zeros(8, bool)
+    for _ in range(250):
+        obs, _, te, tr, info = venv.step(policy.predict(obs)[0])
+        success |= te & info["is_success"] & ~done
+        done |= te | tr
+        if done.all():
+            break
+    venv.close()
+    assert success.mean() >= 0.75

@@ -41,11 +41,13 @@ FEATURE_ENVS: dict[str, tuple[str | tuple[str, dict], ...]] = {
     # pattern matching: the point task seen through a keypoint front end (ORB at 160 x 120), the nominal
     # starts and the large rotations about the optical axis
     "ibvs_gym/KeypointServo-v0": ("nominal", "large_rotation"),
+    # its image variant: the photometric law on the same scene and camera (a direct method: nominal and near)
+    "ibvs_gym/KeypointServoImages-v0": ("nominal", "near"),
 }
 
-#: The most episodes a row (and a tuning grid point) of these envs gets: their observation costs a render and
-#: a keypoint front end (~3 ms a step on one core, ``make speed``), so the full suite keeps its time.
-EPISODE_CAPS = {"ibvs_gym/KeypointServo-v0": 40}
+#: The most episodes a row (and a tuning grid point) of these envs gets: their observation costs a render (and
+#: a keypoint front end: ~3 ms a step on one core, ``make speed``), so the full suite keeps its time.
+EPISODE_CAPS = {"ibvs_gym/KeypointServo-v0": 40, "ibvs_gym/KeypointServoImages-v0": 40}
 
 
 #: The shipped policies trained on a features-part env (their folder of ``checkpoints/``, with its manifest): the
@@ -183,7 +185,7 @@ def features_part(
         ["env", "tier", "policy", "success % [95 % Wilson]", "steps p50", "final error p50 (px)", "failures"], rows
     )
     capped = [f"{e[9:]}'s {episodes_of(e, episodes)}" for e in FEATURE_ENVS if episodes_of(e, episodes) < episodes]
-    caps = f" ({', '.join(capped)}: a render and a keypoint front end a step)" if capped else ""
+    caps = f" ({', '.join(capped)}: a render a step, and for the keypoints a front end)" if capped else ""
     report = "\n".join(
         [
             "# The other visual features",

@@ -22,6 +22,11 @@ the scene's depth, as CNS's classical baseline uses).
 ``KeypointServoVectorEnv`` is its native vector form (``gym.make_vec``): PointServoVectorEnv's one batched
 core, each row's correspondences computed after the step (and, under SAME_STEP autoreset, a finished row's
 last ones into ``info["final_obs"]``).
+
+KeypointServoImages-v0 is its image variant (``KeypointServoImagesEnv``, ``KeypointServoImagesVectorEnv``):
+the same scene, camera, task and tiers, the observation the images themselves, ``Box(0, 255, (H, W, 2),
+uint8)`` channel-last as SB3's CnnPolicy expects (channel 0 the current image with its noise, channel 1 the
+desired one), no front end: what the photometric law and a policy learned from pixels read.
 """
 
 from __future__ import annotations
@@ -43,6 +48,9 @@ PLANE_SIZE = (1.2, 0.9)
 FOCAL_PER_WIDTH = 0.5 / np.tan(np.deg2rad(30.0))
 #: The per-row entries of the observation.
 ROW = ("x", "y", "x*", "y*", "score", "inlier", "valid")
+#: What the observation holds: the front end's correspondences (KeypointServo-v0), or the current and desired
+#: images (KeypointServoImages-v0).
+OBSERVATIONS = ("correspondences", "images")
 
 
 class KeypointViews:
@@ -55,6 +63,7 @@ class KeypointViews:
         max_matches: M, the rows of the observation (in [4, 256]).
         n_features: the keypoints an image keeps.
         image_noise: sigma of the Gaussian gray-level noise of the current image (in [0, 100]).
+        observation: "correspondences" or "images" (``OBSERVATIONS``; the images need no front end).
     """
 
     def __init__(
@@ -64,6 +73,7 @@ class KeypointViews:
         max_matches: int,
         n_features: int,
         image_noise: float,
+        observation: str = "correspondences",
     ) -> None:
         from ibvs_gym.arm.textured_plane import MujocoPlaneRenderer
         from ibvs_gym.features.keypoints import KeypointFrontEnd
@@ -74,15 +84,22 @@ class KeypointViews:
         h = as_int(cam.height, "camera.height", low=64, high=640)
         self.max_matches = as_int(max_matches, "max_matches", low=4, high=256)
         self.image_noise = as_float(image_noise, "image_noise", low=0.0, high=100.0)
+        if observation not in OBSERVATIONS:
+            raise ValueError(f"observation must be one of {OBSERVATIONS}, got {observation!r}")
+        self.kind = observation
         self.image_size = (w, h)
         self.K = np.array([[cam.fx, 0.0, cam.cx], [0.0, cam.fy, cam.cy], [0.0, 0.0, 1.0]])
         f = min(cam.fx, cam.fy)
         T = config.T_cd_o
         #: the plane's depth on the desired camera's optical axis, m: the observation's Z* prior
         self.plane_depth = float((T[:3, 2] @ T[:3, 3]) / T[2, 2])
-        self.front_end = KeypointFrontEnd(self.K, detector=detector, n_features=n_features)
         self.renderer: Any = MujocoPlaneRenderer(self.K, w, h, camera_texture(), PLANE_SIZE)
         self.desired_image = self.renderer.render_gray(T)
+        if observation == "images":
+            self.front_end = None
+            self.space = spaces.Box(0, 255, (h, w, 2), dtype=np.uint8)
+            return
+        self.front_end = KeypointFrontEnd(self.K, detector=detector, n_features=n_features)
         self.front_end.set_desired(self.desired_image)
         m = self.max_matches
         bound = max(w, h) / f  # beyond any normalized coordinate of the image
@@ -102,7 +119,10 @@ class KeypointViews:
         return np.clip(np.rint(img + rng.normal(0.0, self.image_noise, img.shape)), 0, 255).astype(np.uint8)
 
     def observation(self, T_c_o: np.ndarray, rng: np.random.Generator | None) -> np.ndarray:
-        """The flat observation (7 M + 2) of the view from T_c_o (see the module docstring)."""
+        """The observation of the view from T_c_o: the flat correspondences (7 M + 2), or the images (H, W, 2)
+        (see the module docstring)."""
+        if self.front_end is None:
+            return np.stack([self.image(T_c_o, rng), self.desired_image], axis=-1)
         c = self.front_end.match(self.image(T_c_o, rng))
         p = self.front_end.padded(c, self.max_matches)
         rows = np.column_stack([p["current"], p["desired"], p["score"], p["inlier"], p["valid"]])
@@ -167,6 +187,16 @@ class _ViewsAttributes:
         """The desired view's image (H, W), uint8, with no noise."""
         return self.views.desired_image
 
+    @property
+    def image_size(self) -> tuple[int, int]:
+        """(width, height) of the images, px."""
+        return self.views.image_size
+
+    @property
+    def plane_depth(self) -> float:
+        """The plane's depth on the desired camera's optical axis, m (the correspondences' depth prior)."""
+        return self.views.plane_depth
+
 
 class KeypointServoEnv(_ViewsAttributes, PointServoEnv):
     r"""Servo a camera from the keypoint correspondences of its image with the desired one (see the module
@@ -188,6 +218,9 @@ class KeypointServoEnv(_ViewsAttributes, PointServoEnv):
     - v0: initial release.
     """
 
+    #: what the observation holds (``OBSERVATIONS``): the image variant's subclass says "images"
+    _kind = "correspondences"
+
     def __init__(
         self,
         *args: Any,
@@ -199,7 +232,7 @@ class KeypointServoEnv(_ViewsAttributes, PointServoEnv):
         image_noise: float = 0.0,
         **kwargs: Any,
     ) -> None:
-        self._view_args = (detector, max_matches, n_features, image_noise)
+        self._view_args = (detector, max_matches, n_features, image_noise, self._kind)
         self._noise: np.random.Generator | None = None
         self._new_episode = False
         super().__init__(*args, **keypoint_camera(kwargs, image_width, image_height))
@@ -238,6 +271,8 @@ class KeypointServoVectorEnv(_ViewsAttributes, PointServoVectorEnv):
     | `image_noise`  | float | `0.0`   | Gaussian image noise sigma, gray levels (>= 0) |
     """
 
+    _kind = "correspondences"
+
     def __init__(
         self,
         num_envs: int = 1,
@@ -251,13 +286,15 @@ class KeypointServoVectorEnv(_ViewsAttributes, PointServoVectorEnv):
         **kwargs: Any,
     ) -> None:
         super().__init__(num_envs, *args, **keypoint_camera(kwargs, image_width, image_height))
-        self.views = KeypointViews(self.config, detector, max_matches, n_features, image_noise)
+        kind = self._kind
+        self.views = KeypointViews(self.config, detector, max_matches, n_features, image_noise, kind)
         self._noise: list[np.random.Generator | None] = [None] * self.num_envs
         self._final_noise: list[np.random.Generator | None] = [None] * self.num_envs
         self._final_T = np.zeros((self.num_envs, 4, 4))
         self._last_reset = np.zeros(0, dtype=np.int64)
         self.single_observation_space = self.views.space
-        self._frames = np.zeros((self.num_envs, *self.single_observation_space.shape), dtype=np.float32)
+        space = self.single_observation_space
+        self._frames = np.zeros((self.num_envs, *space.shape), dtype=space.dtype)
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
 
     def _reset_rows(self, rows: np.ndarray, options: dict[str, Any] | None = None) -> None:
@@ -291,4 +328,54 @@ class KeypointServoVectorEnv(_ViewsAttributes, PointServoVectorEnv):
         super().close(**kwargs)
 
 
-__all__ = ["KeypointServoEnv", "KeypointServoVectorEnv", "KeypointViews", "rows_of"]
+#: The front end's arguments, which the image variant has no use for.
+_FRONT_END_ARGS = ("detector", "max_matches", "n_features")
+
+
+def _no_front_end(kwargs: dict[str, Any]) -> None:
+    given = sorted(set(kwargs) & set(_FRONT_END_ARGS))
+    if given:
+        raise TypeError(f"{', '.join(given)}: KeypointServoImages-v0 observes the images, it has no front end")
+
+
+class KeypointServoImagesEnv(KeypointServoEnv):
+    """KeypointServo-v0's scene and task observed as the current and desired images (see the module
+    docstring): ``Box(0, 255, (H, W, 2), uint8)``.
+
+    ## Arguments
+    KeypointServoEnv's (its table) except `detector`, `max_matches` and `n_features`.
+
+    ## Version History
+    - v0: initial release.
+    """
+
+    _kind = "images"
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        _no_front_end(kwargs)
+        super().__init__(*args, **kwargs)
+
+
+class KeypointServoImagesVectorEnv(KeypointServoVectorEnv):
+    """KeypointServoImages-v0 natively vectorized (see the module docstring).
+
+    ## Arguments
+    KeypointServoVectorEnv's (its table) except `detector`, `max_matches` and `n_features`.
+    """
+
+    _kind = "images"
+
+    def __init__(self, num_envs: int = 1, *args: Any, **kwargs: Any) -> None:
+        _no_front_end(kwargs)
+        super().__init__(num_envs, *args, **kwargs)
+
+
+__all__ = [
+    "OBSERVATIONS",
+    "KeypointServoEnv",
+    "KeypointServoImagesEnv",
+    "KeypointServoImagesVectorEnv",
+    "KeypointServoVectorEnv",
+    "KeypointViews",
+    "rows_of",
+]
