@@ -19,6 +19,21 @@ def project(T, points, K):
     return uv * (K[0, 0], K[1, 1]) + (K[0, 2], K[1, 2])
 
 
+def served(venv, policy, seed=100):
+    """The share of the vector env's first episodes (from ``seed``) that ``policy`` ends in success; the env
+    is closed."""
+    obs, _ = venv.reset(seed=seed)
+    done, success = np.zeros(venv.num_envs, bool), np.zeros(venv.num_envs, bool)
+    for _ in range(250):
+        obs, _, te, tr, info = venv.step(policy.predict(obs)[0])
+        success |= te & info["is_success"] & ~done
+        done |= te | tr
+        if done.all():
+            break
+    venv.close()
+    return success.mean()
+
+
 def test_checkers_determinism_and_the_correspondences_are_the_views():
     check_env_both(ENV)
     runs = []
@@ -74,16 +89,7 @@ def test_the_task_is_judged_in_the_images_pixels():
 def test_ibvs_on_the_inliers_servoes_the_nominal_tier():
     venv = gym.make_vec(ENV, num_envs=8, vectorization_mode="vector_entry_point")
     policy = KeypointIBVSPolicy.from_env(venv, gain=1.0)
-    obs, _ = venv.reset(seed=100)
-    done, success = np.zeros(8, bool), np.zeros(8, bool)
-    for _ in range(250):
-        obs, _, te, tr, info = venv.step(policy.predict(obs)[0])
-        success |= te & info["is_success"] & ~done
-        done |= te | tr
-        if done.all():
-            break
-    venv.close()
-    assert success.mean() >= 0.75
+    assert served(venv, policy) >= 0.75
 
 
 def test_the_policy_uses_the_inliers_at_the_depth_prior():
@@ -253,16 +259,7 @@ def test_the_homography_laws_use_the_inliers_only_and_stop_below_four():
 def test_the_homography_laws_servo_the_nominal_tier(make, kwargs):
     venv = gym.make_vec(ENV, num_envs=8, vectorization_mode="vector_entry_point")
     policy = make.from_env(venv, gain=1.0, **kwargs)
-    obs, _ = venv.reset(seed=100)
-    done, success = np.zeros(8, bool), np.zeros(8, bool)
-    for _ in range(250):
-        obs, _, te, tr, info = venv.step(policy.predict(obs)[0])
-        success |= te & info["is_success"] & ~done
-        done |= te | tr
-        if done.all():
-            break
-    venv.close()
-    assert success.mean() >= 0.75
+    assert served(venv, policy) >= 0.75
 
 
 # --- the image variant ----------------------------------------------------------------------------------------
@@ -301,13 +298,4 @@ def test_the_photometric_law_servoes_the_image_variant_near_its_goal():
 
     venv = gym.make_vec(IMAGES, num_envs=8, vectorization_mode="vector_entry_point", tier="near")
     policy = PhotometricVSPolicy.from_env(venv, gain=40.0, mu=0.01)
-    obs, _ = venv.reset(seed=100)
-    done, success = np.zeros(8, bool), np.zeros(8, bool)
-    for _ in range(250):
-        obs, _, te, tr, info = venv.step(policy.predict(obs)[0])
-        success |= te & info["is_success"] & ~done
-        done |= te | tr
-        if done.all():
-            break
-    venv.close()
-    assert success.mean() >= 0.75
+    assert served(venv, policy) >= 0.75
