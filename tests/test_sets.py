@@ -215,3 +215,44 @@ def test_dagger_then_ppo_trains_the_set_policy_on_keypointservo(tmp_path, monkey
     report = features.features_part(2, 0, tmp_path / "out")
     rows = [line for line in report.splitlines() if line.startswith("| KeypointServo-v0 ")]
     assert len(rows) == 5 + 1 and "DAgger set policy on keypoints seed 5 (trained on KeypointServo-v0)" in rows[-1]
+
+
+def test_the_learned_rows_meet_the_best_tuned_baseline_by_paired_tests(monkeypatch):
+    """learned_versus_best picks the baseline the tuning ranks first (success, then fewer steps), pairs each seed's
+    episodes with its episodes, and says "ahead" only with +10 points and every seed's one-sided p < 0.01."""
+    from types import SimpleNamespace
+
+    from ibvs_gym import baselines
+    from ibvs_gym.benchmark.features import learned_versus_best
+
+    scores = {"A": (0.9, 50.0), "B": (0.9, 40.0), "C": (0.5, 10.0)}  # B: as good as A, faster
+    monkeypatch.setattr(baselines, "has_tuned", lambda n, t, e: True)
+    monkeypatch.setattr(baselines, "tuned_row", lambda n, t, e: {"success": scores[n][0], "steps_mean": scores[n][1]})
+
+    def recs(success):
+        return [SimpleNamespace(success=bool(x), seed=1000 + i) for i, x in enumerate(success)]
+
+    rng = np.random.default_rng(0)
+    base = rng.random(200) < 0.5
+    strong = [base | (rng.random(200) < 0.6) for _ in range(3)]  # every seed well ahead
+    mixed = [strong[0], strong[1], base.copy()]  # one seed level with the baseline
+    outcomes = {
+        ("ibvs_gym/KeypointServo-v0", "nominal"): {
+            ("baseline", "A"): [recs(np.ones(200))],  # A would win on the test episodes: it is not chosen on them
+            ("baseline", "B"): [recs(base)],
+            ("baseline", "C"): [recs(np.zeros(200))],
+            ("learned", "strong"): [recs(s) for s in strong],
+            ("learned", "mixed"): [recs(s) for s in mixed],
+        }
+    }
+    table = learned_versus_best(outcomes)
+    cells = [[c.strip() for c in line.split("|")[1:-1]] for line in table.splitlines()[2:]]
+    rows = {c[2]: c for c in cells}
+    assert rows["strong"][3] == "B (90 % tuning)" and rows["strong"][-1] == "ahead"
+    assert rows["mixed"][3] == "B (90 % tuning)" and rows["mixed"][-1] == "not ahead"
+    shifted = dict(outcomes[("ibvs_gym/KeypointServo-v0", "nominal")])
+    shifted[("learned", "strong")] = [
+        [SimpleNamespace(success=r.success, seed=r.seed + 1) for r in recs(s)] for s in strong
+    ]
+    with pytest.raises(RuntimeError, match="not the baseline's"):
+        learned_versus_best({("ibvs_gym/KeypointServo-v0", "nominal"): shifted})

@@ -130,6 +130,7 @@ def features_part(
 
     rows, records, notes = [], [], []
     jobs: list[tuple] = []  # evaluate_job's arguments
+    kinds: list[tuple[str, str]] = []  # each job's ("baseline", name) or ("learned", algo)
     templates = []
     shown_of: list[tuple[str, str, str]] = []  # (env, tier as shown, label) of each job
     for env_id in FEATURE_ENVS:
@@ -153,6 +154,7 @@ def features_part(
                 n = episodes_of(env_id, episodes)
                 jobs.append((policy, label, [(tier, env_kwargs)], n, EVAL_SEED_BASE + seed, False, env_id))
                 shown_of.append((env_id, shown, label))
+                kinds.append(("baseline", name))
             for algo, seeds in mine.items():
                 for k, policy in seeds:
                     label = f"{algo} seed {k} (trained on {env_id[9:]})"
@@ -161,6 +163,7 @@ def features_part(
                         (policy, label, [(tier, env_kwargs)], n, EVAL_SEED_BASE + seed, stateless(policy), env_id)
                     )
                     shown_of.append((env_id, shown, label))
+                    kinds.append(("learned", algo))
             templates.append(template)
     try:  # the templates stay open until their policies have run
         batches = (runner or Runner()).map(
@@ -169,8 +172,10 @@ def features_part(
     finally:
         for template in templates:
             template.close()
-    for (env_id, shown, label), batch in zip(shown_of, batches, strict=True):
+    outcomes: dict[tuple[str, str], dict[tuple[str, str], list]] = {}  # (env, tier) -> {kind: [records, ...]}
+    for (env_id, shown, label), kind, batch in zip(shown_of, kinds, batches, strict=True):
         recs = batch[0]
+        outcomes.setdefault((env_id, shown), {}).setdefault(kind, []).append(recs)
         records += [replace(r, tier=f"{env_id[9:]}:{shown}") for r in recs]
         m = summarize(recs)
         failures = ", ".join(f"{k} {v}" for k, v in sorted(m["failures"].items(), key=lambda kv: -kv[1]))
@@ -181,6 +186,7 @@ def features_part(
     write_text(out / "features" / "episodes.csv", episodes_csv(records))
     cases = reference_cases()
     write_text(out / "features" / "reference_cases.json", json.dumps(cases, indent=1) + "\n")
+    versus = learned_versus_best(outcomes)
     table = markdown(
         ["env", "tier", "policy", "success % [95 % Wilson]", "steps p50", "final error p50 (px)", "failures"], rows
     )
@@ -202,6 +208,7 @@ def features_part(
             *notes,
             "",
             table,
+            *(["", "## Learned against the best tuned baseline", "", versus] if versus else []),
             "",
             "## Reference cases",
             "",
@@ -213,6 +220,49 @@ def features_part(
     )
     write_text(out / "features" / "report.md", report + "\n")
     return report
+
+
+#: The margin and the per-seed p-value a learned algorithm must beat the best tuned baseline by (the goal's).
+AHEAD_POINTS, AHEAD_P = 10.0, 0.01
+
+
+def learned_versus_best(outcomes: dict[tuple[str, str], dict[tuple[str, str], list]]) -> str:
+    """The markdown table of each learned algorithm against the best tuned baseline of its env and tier (chosen
+    on the tuning episodes by the tuning's rule: max success, then min mean steps), on the same test
+    episodes: the success of both, and per training seed the exact one-sided McNemar test that the seed
+    solves more episodes than the baseline; "ahead" needs the mean over seeds AHEAD_POINTS ahead and every
+    seed's p below AHEAD_P. Empty when no env has learned policies."""
+    from ibvs_gym.baselines import has_tuned, tuned_row
+    from ibvs_gym.stats import per_seed_mcnemar
+
+    lines = []
+    for (env_id, shown), kinds in outcomes.items():
+        names = [k[1] for k in kinds if k[0] == "baseline" and has_tuned(k[1], shown, env_id)]
+        learned = [k[1] for k in kinds if k[0] == "learned"]
+        if not names or not learned:
+            continue
+        scores = {n: tuned_row(n, shown, env_id) for n in names}
+        best = max(names, key=lambda n: (scores[n]["success"], -scores[n]["steps_mean"]))
+        base_recs = kinds[("baseline", best)][0]
+        base = np.array([r.success for r in base_recs], dtype=float)
+        for algo in learned:
+            if any([r.seed for r in recs] != [r.seed for r in base_recs] for recs in kinds[("learned", algo)]):
+                raise RuntimeError(f"{env_id} {shown}: {algo}'s episodes are not the baseline's: no paired test")
+            S = np.array([[r.success for r in recs] for recs in kinds[("learned", algo)]], dtype=float)
+            tests = per_seed_mcnemar(S, base, alternative="greater")
+            diff = 100 * (S.mean() - base.mean())
+            ahead = diff >= AHEAD_POINTS and all(p < AHEAD_P for _, _, p in tests)
+            lines.append([
+                env_id[9:], shown, algo, f"{best} ({100 * scores[best]['success']:.0f} % tuning)",
+                f"{len(S)} x {S.shape[1]}", f"{100 * S.mean():.1f}", f"{100 * base.mean():.1f}", f"{diff:+.1f}",
+                f"{max(p for _, _, p in tests):.3g}", "ahead" if ahead else "not ahead",
+            ])  # fmt: skip
+    if not lines:
+        return ""
+    head = ["env", "tier", "learned", "best tuned baseline", "seeds x episodes", "learned success %",
+            "baseline success %", "difference (points)", "largest per-seed p (McNemar, one-sided)",
+            f"verdict (+{AHEAD_POINTS:g} points, every seed p < {AHEAD_P:g})"]  # fmt: skip
+    return markdown(head, lines)
 
 
 def reference_cases() -> list[dict[str, object]]:
