@@ -1,7 +1,9 @@
 # DAgger of the best tuned keypoint law (ibvs_gym.rl.imitation) into the set policy over KeypointServo-v0's
 # correspondences (ppo.policy: set, ibvs_gym.rl.sets): the features part's two keypoint tiers side by side,
-# the teacher the law tuned best on both, keypoint IBVS mean at the homography's depths, at its tuned gain 8
-# (ibvs_gym/data/tuned_baselines_KeypointServo-v0.json). Round 0 clones the law, rounds 1-4 let the learner
+# the teacher keypoint IBVS mean at the homography's depths, the law tuned best on nominal and 0.1 step behind
+# the best on large_rotation (PBVS on the decomposed homography), at 16: its tuned gain on large_rotation, the
+# validation tier, and within 0.1 step of its tuned gain's (32) on nominal
+# (ibvs_gym/data/tuned_baselines_KeypointServo-v0.json, every one of these laws at 100 % there). Round 0 clones the law, rounds 1-4 let the learner
 # drive with probability 1 - 0.5 ** k, every observation labelled with the law's action. The budget rule of the
 # keypoint learners: 100 k env-steps a seed (a render and a keypoint front end a step: about ten minutes of one
 # core here), 5 seeds, all of it imitation.
@@ -14,7 +16,7 @@ ibvs_gym/KeypointServo-v0:
   checkpoint_every: 50000
   imitation:
     teacher: keypoint IBVS mean (homography depths)
-    teacher_gain: 8.0
+    teacher_gain: 16.0
     timesteps: 100000
     rounds: 5
     beta_decay: 0.5
