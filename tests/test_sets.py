@@ -213,8 +213,13 @@ def test_dagger_then_ppo_trains_the_set_policy_on_keypointservo(tmp_path, monkey
     monkeypatch.setattr(features, "FEATURE_ENVS", {"ibvs_gym/KeypointServo-v0": ("nominal",)})
     monkeypatch.setattr(features, "reference_cases", list)
     report = features.features_part(2, 0, tmp_path / "out")
-    rows = [line for line in report.splitlines() if line.startswith("| KeypointServo-v0 ")]
+    main = report.split("## Learned against the best tuned baseline", 1)[0]
+    rows = [line for line in main.splitlines() if line.startswith("| KeypointServo-v0 ")]
     assert len(rows) == 5 + 1 and "DAgger set policy on keypoints seed 5 (trained on KeypointServo-v0)" in rows[-1]
+    # against the best tuned law of the tier (the shipped table's choice on nominal), by the paired test
+    versus = report.split("## Learned against the best tuned baseline", 1)[1].split("##", 1)[0]
+    row = next(line for line in versus.splitlines() if "DAgger set policy on keypoints" in line)
+    assert "keypoint IBVS mean (homography depths) (100 % tuning)" in row and "1 x 2" in row, row
 
 
 def test_the_learned_rows_meet_the_best_tuned_baseline_by_paired_tests(monkeypatch):
