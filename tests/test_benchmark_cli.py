@@ -530,6 +530,12 @@ def test_the_budget_rule_is_checked_on_every_assumption_learner():
     longer = [{**e, "timesteps": 2_100_000} if e is entries[0] else e for e in entries]
     text = budget_check(longer)
     assert "**not met**" in text and "2,015,232 - 2,100,000" in text
+    # the keypoint learners' own rule: 5 seeds of 100 k env-steps (their folder beside PointServo-v0's)
+    from ibvs_gym.benchmark.learning import KEYPOINT_BUDGET_STEPS
+
+    kp = [{"algo": "dagger_keypoints", "seed": k, "timesteps": 100_016, "wall_s": 600.0} for k in range(5)]
+    assert "**met**" in budget_check(kp, KEYPOINT_BUDGET_STEPS, "The keypoint learners")
+    assert "**not met**" in budget_check(kp[:4], KEYPOINT_BUDGET_STEPS) and "**not met**" in budget_check(kp)
 
 
 def test_every_policy_keeps_one_colour_in_every_plot(tmp_path):

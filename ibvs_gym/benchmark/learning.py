@@ -101,11 +101,16 @@ ASSUMPTION_FOLDER = "assumptions"
 BUDGET_STEPS = 2_000_000
 BUDGET_SEEDS = 5
 BUDGET_SLACK = 0.01
+#: The keypoint learners (``checkpoints/KeypointServo-v0``, beside PointServo-v0's folder) and their rule: a
+#: render and a keypoint front end a step make an env-step cost ~40 of PointServo's, so fewer steps a seed.
+KEYPOINT_FOLDER = "KeypointServo-v0"
+KEYPOINT_BUDGET_STEPS = 100_000
 
 
-def budget_check(entries: list[dict]) -> str:
-    """Per algorithm of the assumption tiers' folder (its manifest ``entries``): the seeds, env-steps a seed and
-    training wall time, and whether every algorithm keeps the budget rule: the verdict with its table."""
+def budget_check(entries: list[dict], budget: int = BUDGET_STEPS, who: str = "The assumption tiers' learners") -> str:
+    """Per algorithm of a learners' folder (its manifest ``entries``, by default the assumption tiers'): the
+    seeds, env-steps a seed and training wall time, and whether every algorithm keeps the budget rule (
+    BUDGET_SEEDS seeds of ``budget`` env-steps each): the verdict with its table."""
     from ibvs_gym.rl.shipped import ALGOS
 
     by_algo: dict[str, list[dict]] = {}
@@ -115,7 +120,7 @@ def budget_check(entries: list[dict]) -> str:
     for algo, es in by_algo.items():
         steps = [int(e["timesteps"]) for e in es]
         walls = [float(e.get("wall_s", math.nan)) for e in es]
-        keeps = len(es) == BUDGET_SEEDS and all(BUDGET_STEPS <= n <= BUDGET_STEPS * (1 + BUDGET_SLACK) for n in steps)
+        keeps = len(es) == BUDGET_SEEDS and all(budget <= n <= budget * (1 + BUDGET_SLACK) for n in steps)
         met &= keeps
         rows.append(
             [
@@ -132,8 +137,8 @@ def budget_check(entries: list[dict]) -> str:
         rows,
     )
     return (
-        f"The assumption tiers' learners and their budget (one rule for every learner: {BUDGET_SEEDS} seeds of "
-        f"{BUDGET_STEPS:,} env-steps each, PPO stopping at the end of the rollout that passes it; the wall times "
+        f"{who} and their budget (one rule for every learner: {BUDGET_SEEDS} seeds of "
+        f"{budget:,} env-steps each, PPO stopping at the end of the rollout that passes it; the wall times "
         f"are those of 2 runs at a time on the 2 cores):\n\n{table}\n\n"
         f"Every learner keeps the rule: **{'met' if met else 'not met'}**."
     )
@@ -157,6 +162,9 @@ def learning_part(checkpoints: Path, out: Path) -> str:
     broken = checkpoints / ASSUMPTION_FOLDER
     broken_entries = read_manifest(broken) if (broken / "manifest.json").exists() else []
     entries += [(broken, e) for e in broken_entries]
+    keypoints = checkpoints.parent / KEYPOINT_FOLDER
+    keypoint_entries = read_manifest(keypoints) if (keypoints / "manifest.json").exists() else []
+    entries += [(keypoints, e) for e in keypoint_entries]
     for folder, entry in entries:
         algo = ALGOS[entry["algo"]]
         with open(folder / entry["learning_curve"]) as f:
@@ -213,6 +221,11 @@ def learning_part(checkpoints: Path, out: Path) -> str:
         f"evaluations included):\n\n{wall_table}\n\n"
         + (f"{fast_verdict(fast_runs)}\n\n" if fast_runs else "")
         + (f"{budget_check(broken_entries)}\n\n" if broken_entries else "")
+        + (
+            f"{budget_check(keypoint_entries, KEYPOINT_BUDGET_STEPS, 'The keypoint learners (KeypointServo-v0)')}\n\n"
+            if keypoint_entries
+            else ""
+        )
         + f"{others}\n"
     )
     print(report, flush=True)
