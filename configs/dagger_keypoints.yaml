@@ -5,8 +5,9 @@
 # validation tier, and within 0.1 step of its tuned gain's (32) on nominal
 # (ibvs_gym/data/tuned_baselines_KeypointServo-v0.json, every one of these laws at 100 % there). Round 0 clones the law, rounds 1-4 let the learner
 # drive with probability 1 - 0.5 ** k, every observation labelled with the law's action. The budget rule of the
-# keypoint learners: 100 k env-steps a seed (a render and a keypoint front end a step: about ten minutes of one
-# core here), 5 seeds, all of it imitation.
+# keypoint learners: 100 k env-steps a seed (a render and a keypoint front end a step; the first two seeds took
+# 1623 and 1640 s of wall time, side by side with two other processes on the two cores), 5 seeds, all of it
+# imitation.
 ibvs_gym/KeypointServo-v0:
   total_timesteps: 100000
   tiers: {nominal: 1, large_rotation: 1}
