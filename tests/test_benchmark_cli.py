@@ -317,7 +317,8 @@ def test_the_features_part_reads_the_tuned_tables_and_reports_every_env_tier_and
         chosen[env_id] = results
     calls = []
     monkeypatch.setattr(tuning, "tune_gain", lambda *a, **k: calls.append(1))  # nothing is tuned inside the part
-    report = features.features_part(3, 0, tmp_path)
+    # the baselines alone (the shipped keypoint learners' rows: tests/test_sets.py)
+    report = features.features_part(3, 0, tmp_path, learned=False)
     assert not calls
     table, cases = report.split("## Reference cases")
     rows = [line.split("|")[1:-1] for line in table.splitlines() if line.startswith("| ") and "---" not in line][1:]
