@@ -89,7 +89,7 @@ def test_the_teacher_sees_each_latest_frame_in_order_and_labels_every_step(tmp_p
     from ibvs_gym.rl import train as train_mod
 
     teacher = _Recording()
-    monkeypatch.setattr(imitation, "base_policy", lambda *a, **k: teacher)
+    monkeypatch.setattr(imitation, "teacher_policy", lambda *a, **k: teacher)
     fitted = {}
 
     def fake_fit(policy, obs, actions, returns, cfg, rng):
@@ -154,7 +154,7 @@ def test_dagger_labels_the_states_the_learner_drives_to_with_the_teachers_action
     from ibvs_gym.rl import train as train_mod
 
     teacher = _Recording()
-    monkeypatch.setattr(imitation, "base_policy", lambda *a, **k: teacher)
+    monkeypatch.setattr(imitation, "teacher_policy", lambda *a, **k: teacher)
     fitted, applied = [], []
     monkeypatch.setattr(imitation, "fit", lambda policy, obs, actions, *a: (fitted.append(actions), (0.0, 0.0))[1])
     original = imitation.mixed_actions

@@ -136,6 +136,7 @@ def features_part(
     for env_id in FEATURE_ENVS:
         notes.append(table_note(env_id))
         mine = learned_of(env_id, max_seeds) if learned else {}
+        n = episodes_of(env_id, episodes)
         entries = suite_entries(env_id) if tiers is None else [(t, None) for t in tiers]
         for tier, env_kwargs in entries:
             shown = tier_label(tier, env_kwargs)
@@ -151,14 +152,12 @@ def features_part(
                     gain, extra = b.gain, {}
                     label = f"{name} (untuned, gain {gain:g})"
                 policy = b.policy(template, gain, **extra)
-                n = episodes_of(env_id, episodes)
                 jobs.append((policy, label, [(tier, env_kwargs)], n, EVAL_SEED_BASE + seed, False, env_id))
                 shown_of.append((env_id, shown, label))
                 kinds.append(("baseline", name))
             for algo, seeds in mine.items():
                 for k, policy in seeds:
                     label = f"{algo} seed {k} (trained on {env_id[9:]})"
-                    n = episodes_of(env_id, episodes)
                     jobs.append(
                         (policy, label, [(tier, env_kwargs)], n, EVAL_SEED_BASE + seed, stateless(policy), env_id)
                     )

@@ -31,16 +31,13 @@ import numpy as np
 import torch
 from stable_baselines3.common.callbacks import BaseCallback
 
-from ibvs_gym.rl.config import SET_ENV, ImitationConfig
-from ibvs_gym.rl.residual import base_policy
+from ibvs_gym.rl.config import ImitationConfig
 
 
 def teacher_policy(env_id: str, env_kwargs: dict[str, Any], name: str, gain: float | None) -> Any:
     """The baseline ``name``'s policy (at ``gain``, or its registry gain) of the training env ``env_id`` made
-    with ``env_kwargs``: PointServo's point laws as the residual's base is built, KeypointServo's on its own
-    vector env (its spaces, twist limits and correspondence rows)."""
-    if env_id != SET_ENV:
-        return base_policy(env_kwargs, name, gain)
+    with ``env_kwargs`` (one row of its native vector env: its spaces, twist limits and dt; a keypoint law's
+    correspondence rows). The env is closed once the policy is built: a policy keeps its values, not the env."""
     from ibvs_gym import baselines
     from ibvs_gym.rl.models import vector_env_class
 

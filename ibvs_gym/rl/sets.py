@@ -150,10 +150,17 @@ class SetNetwork(nn.Module):
         return rows, e, phi, valid, inlier, context
 
     def forward(self, features: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        return self.forward_actor(features), self.forward_critic(features)
+        parts = self._parts(features)  # the rows' embeddings once, for the actor and the critic (PPO's rollouts)
+        return self._actor(features, parts), self._critic(parts)
 
     def forward_actor(self, features: torch.Tensor) -> torch.Tensor:
-        rows, e, phi, valid, inlier, context = self._parts(features)
+        return self._actor(features, self._parts(features))
+
+    def forward_critic(self, features: torch.Tensor) -> torch.Tensor:
+        return self._critic(self._parts(features))
+
+    def _actor(self, features: torch.Tensor, parts: tuple[torch.Tensor, ...]) -> torch.Tensor:
+        rows, e, phi, valid, inlier, context = parts
         b = features.shape[0]
         out = self.row_head(self.row_hidden(torch.cat([phi, context[:, None].expand(b, self.m, -1)], dim=-1)))
         gains, w = out[..., :12].reshape(b, self.m, 6, 2), torch.sigmoid(out[..., 12:13]) * valid  # (B, M, 1)
@@ -169,8 +176,8 @@ class SetNetwork(nn.Module):
         worst = (e.norm(dim=-1, keepdim=True) * inlier).amax(dim=1)  # (B, 1) px
         return torch.cat([mean, worst], dim=1)
 
-    def forward_critic(self, features: torch.Tensor) -> torch.Tensor:
-        _, _, phi, _, inlier, context = self._parts(features)
+    def _critic(self, parts: tuple[torch.Tensor, ...]) -> torch.Tensor:
+        _, _, phi, _, inlier, context = parts
         inliers = (phi * inlier).sum(dim=1) / inlier.sum(dim=1).clamp(min=1.0)
         return self.critic(torch.cat([context[:, : phi.shape[-1]], inliers, context[:, -2:]], dim=1))
 
