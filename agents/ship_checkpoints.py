@@ -57,6 +57,7 @@ def main(argv: list[str] | None = None) -> int:
             ("ppo", "error_gain"): "ErrorGainPolicy",
             ("ppo", "mlp"): "ActorCriticPolicy",
             ("ppo", "set"): "SetGainPolicy",
+            ("ppo", "pixels"): "PixelPointPolicy",
             ("recurrent_ppo", "mlp"): "RecurrentActorCriticPolicy",
             ("sac", "error_gain"): "ErrorGainSACPolicy",
             ("sac", "mlp"): "SACPolicy",

@@ -92,7 +92,8 @@ def test_the_teacher_sees_each_latest_frame_in_order_and_labels_every_step(tmp_p
     monkeypatch.setattr(imitation, "teacher_policy", lambda *a, **k: teacher)
     fitted = {}
 
-    def fake_fit(policy, obs, actions, returns, cfg, rng):
+    def fake_fit(policy, obs, actions, returns, cfg, rng, labels=None):
+        assert labels is None  # a point policy has no privileged labels
         fitted.update(obs=obs, actions=actions, returns=returns)
         return 0.0, 0.0
 

@@ -52,7 +52,10 @@ EPISODE_CAPS = {"ibvs_gym/KeypointServo-v0": 40, "ibvs_gym/KeypointServoImages-v
 
 #: The shipped policies trained on a features-part env (their folder of ``checkpoints/``, with its manifest): the
 #: part runs them on that env's tiers beside its baselines.
-LEARNED_CHECKPOINTS = {"ibvs_gym/KeypointServo-v0": shipped_path("checkpoints", "KeypointServo-v0")}
+LEARNED_CHECKPOINTS = {
+    "ibvs_gym/KeypointServo-v0": shipped_path("checkpoints", "KeypointServo-v0"),
+    "ibvs_gym/KeypointServoImages-v0": shipped_path("checkpoints", "KeypointServoImages-v0"),
+}
 
 
 def learned_of(env_id: str, max_seeds: int | None = None) -> dict[str, list[tuple[int, object]]]:

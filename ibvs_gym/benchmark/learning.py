@@ -101,9 +101,10 @@ ASSUMPTION_FOLDER = "assumptions"
 BUDGET_STEPS = 2_000_000
 BUDGET_SEEDS = 5
 BUDGET_SLACK = 0.01
-#: The keypoint learners (``checkpoints/KeypointServo-v0``, beside PointServo-v0's folder) and their rule: a
-#: render and a keypoint front end a step make an env-step cost ~40 of PointServo's, so fewer steps a seed.
-KEYPOINT_FOLDER = "KeypointServo-v0"
+#: The keypoint learners (``checkpoints/KeypointServo-v0`` and ``checkpoints/KeypointServoImages-v0``, beside
+#: PointServo-v0's folder) and their rule: a render (and a keypoint front end) a step make an env-step cost ~40 of
+#: PointServo's, so fewer steps a seed.
+KEYPOINT_FOLDERS = ("KeypointServo-v0", "KeypointServoImages-v0")
 KEYPOINT_BUDGET_STEPS = 100_000
 
 
@@ -162,9 +163,12 @@ def learning_part(checkpoints: Path, out: Path) -> str:
     broken = checkpoints / ASSUMPTION_FOLDER
     broken_entries = read_manifest(broken) if (broken / "manifest.json").exists() else []
     entries += [(broken, e) for e in broken_entries]
-    keypoints = checkpoints.parent / KEYPOINT_FOLDER
-    keypoint_entries = read_manifest(keypoints) if (keypoints / "manifest.json").exists() else []
-    entries += [(keypoints, e) for e in keypoint_entries]
+    keypoint_entries: dict[str, list[dict]] = {}
+    for name in KEYPOINT_FOLDERS:
+        keypoints = checkpoints.parent / name
+        if (keypoints / "manifest.json").exists():
+            keypoint_entries[name] = read_manifest(keypoints)
+            entries += [(keypoints, e) for e in keypoint_entries[name]]
     for folder, entry in entries:
         algo = ALGOS[entry["algo"]]
         with open(folder / entry["learning_curve"]) as f:
@@ -200,7 +204,7 @@ def learning_part(checkpoints: Path, out: Path) -> str:
             "worst seed",
             "best seed",
             "wall s (slowest seed)",
-            "IBVS current, gain 1",
+            "reference law on the same episodes",
         ],
         rows,
     )
@@ -215,16 +219,16 @@ def learning_part(checkpoints: Path, out: Path) -> str:
         f"# Learning curves of the shipped runs\n\n{sum(len(r) for r in curves.values())} runs from "
         f"`agents/sweep.py` (2 jobs at a time on the 2 cores, so the wall times are those of a shared "
         f"machine, but for the fast config's, one at a time); success on the 500 validation episodes of "
-        f"each config's validation tier (seeds 2 000 000 + i), next to IBVS current at its registry gain 1 on "
-        f"the same episodes.\n\n{table}\n\n"
+        f"each config's validation tier (seeds 2 000 000 + i), next to a reference law at its registry gain on the "
+        f"same episodes: IBVS current (gain 1) on the point envs, keypoint IBVS current at the depth prior on "
+        f"KeypointServo-v0, the photometric law on KeypointServoImages-v0.\n\n{table}\n\n"
         f"Training wall time per config (the manifest's `wall_s`: the run's time at its last evaluation, "
         f"evaluations included):\n\n{wall_table}\n\n"
         + (f"{fast_verdict(fast_runs)}\n\n" if fast_runs else "")
         + (f"{budget_check(broken_entries)}\n\n" if broken_entries else "")
-        + (
-            f"{budget_check(keypoint_entries, KEYPOINT_BUDGET_STEPS, 'The keypoint learners (KeypointServo-v0)')}\n\n"
-            if keypoint_entries
-            else ""
+        + "".join(
+            f"{budget_check(kept, KEYPOINT_BUDGET_STEPS, f'The keypoint learners ({name})')}\n\n"
+            for name, kept in keypoint_entries.items()
         )
         + f"{others}\n"
     )

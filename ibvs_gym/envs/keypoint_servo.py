@@ -148,6 +148,15 @@ def keypoint_camera(kwargs: dict[str, Any], width: int, height: int) -> dict[str
     return {**kwargs, "camera": PinholeCamera(f, f, (w - 1) / 2, (h - 1) / 2, w, h)}
 
 
+def point_task_kwargs(kwargs: dict[str, Any]) -> dict[str, Any]:
+    """PointServo-v0's keyword arguments for a keypoint env's task (its tier, plant and the images' camera; the
+    image and front-end arguments dropped): the env a privileged teacher's point law is built on."""
+    rest = {
+        k: v for k, v in kwargs.items() if k not in (*_FRONT_END_ARGS, "image_noise", "image_width", "image_height")
+    }
+    return keypoint_camera(rest, kwargs.get("image_width", 160), kwargs.get("image_height", 120))
+
+
 def rows_of(observation: np.ndarray, max_matches: int) -> dict[str, np.ndarray]:
     """The named blocks of KeypointServo observations (..., 7 M + 2): ``current`` and ``desired`` (..., M, 2),
     ``score``, ``inlier``, ``valid`` (..., M), ``count`` and ``depth`` (...,)."""
@@ -292,6 +301,7 @@ class KeypointServoVectorEnv(_ViewsAttributes, PointServoVectorEnv):
         self._final_noise: list[np.random.Generator | None] = [None] * self.num_envs
         self._final_T = np.zeros((self.num_envs, 4, 4))
         self._last_reset = np.zeros(0, dtype=np.int64)
+        self._point_obs = np.zeros((self.num_envs, *self.single_observation_space.shape), dtype=np.float32)
         self.single_observation_space = self.views.space
         space = self.single_observation_space
         self._frames = np.zeros((self.num_envs, *space.shape), dtype=space.dtype)
@@ -311,12 +321,24 @@ class KeypointServoVectorEnv(_ViewsAttributes, PointServoVectorEnv):
             self._frames[i] = self.views.observation(T[i], self._noise[i])
         return self._frames.copy()
 
+    @property
+    def point_observation(self) -> np.ndarray:
+        """Privileged: (B, 7 n + 6) PointServo-v0's observation of the target's points at the same step (with
+        the tier's point noise), never part of this env's observation; what a privileged teacher reads."""
+        return self._point_obs.copy()
+
+    def true_points(self) -> np.ndarray:
+        """Privileged: (B, n, 3) the target points' true normalized coordinates (x, y) and depths Z, m, in
+        the current cameras (a learned front end's labels)."""
+        p = self.core.true_state().points_c
+        return np.concatenate([p[..., :2] / p[..., 2:3], p[..., 2:3]], axis=-1)
+
     def reset(self, *, seed: Any = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
-        _, infos = super().reset(seed=seed, options=options)
+        self._point_obs[:], infos = super().reset(seed=seed, options=options)
         return self._views(self._last_reset), infos
 
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
-        _, rewards, terminated, truncated, infos = super().step(actions)
+        self._point_obs[:], rewards, terminated, truncated, infos = super().step(actions)
         if "final_obs" in infos:
             final = infos["final_obs"]
             for i in np.flatnonzero(infos["_final_obs"]):
@@ -377,5 +399,6 @@ __all__ = [
     "KeypointServoImagesVectorEnv",
     "KeypointServoVectorEnv",
     "KeypointViews",
+    "point_task_kwargs",
     "rows_of",
 ]

@@ -34,7 +34,7 @@ from stable_baselines3 import PPO, SAC
 from stable_baselines3.common.vec_env import VecNormalize
 
 from ibvs_gym._io import resolve_inside, write_atomic, write_text
-from ibvs_gym.rl.policy_io import check_description, check_finite, describe
+from ibvs_gym.rl.policy_io import aliases, check_description, check_finite, describe
 
 FORMAT = "ibvs-gym-checkpoint/1"
 #: a test hook: seconds to sleep between the tensors and last.json of a checkpoint (kill tests)
@@ -95,7 +95,9 @@ def save_checkpoint(folder: Path, model: PPO | SAC, curve: list[dict[str, Any]],
     env = model.get_env()
     if not isinstance(env, VecNormalize):
         raise TypeError("save_checkpoint: the model's env must be a VecNormalize")
-    tensors = {f"policy.{k}": v.detach().cpu().contiguous() for k, v in model.policy.state_dict().items()}
+    full = model.policy.state_dict()
+    shared = aliases(full)  # a shared extractor's tensor once (the pixel policy's): safetensors refuses aliases
+    tensors = {f"policy.{k}": v.detach().cpu().contiguous() for k, v in full.items() if k not in shared}
     state: dict[str, Any] = {"format": FORMAT, "step": step, "n_updates": int(model._n_updates)}
     for prefix, optimizer in _optimizers(model).items():
         optim = optimizer.state_dict()
@@ -274,10 +276,13 @@ def restore(model: PPO | SAC, tensors: dict[str, torch.Tensor], state: dict[str,
     if algo != wanted:
         raise ValueError(f"checkpoint: of a {algo} run, the configuration trains {wanted}")
     policy = {k[len("policy.") :]: v for k, v in tensors.items() if k.startswith("policy.")}
-    expected = model.policy.state_dict()
+    full = model.policy.state_dict()
+    shared = aliases(full)  # saved once, under their first key
+    expected = {k: v for k, v in full.items() if k not in shared}
     if set(policy) != set(expected) or any(policy[k].shape != expected[k].shape for k in expected):
         raise ValueError("checkpoint: its policy tensors do not match the configuration's network")
-    model.policy.load_state_dict(policy, strict=True)
+    missing, unexpected = model.policy.load_state_dict(policy, strict=False)
+    assert set(missing) == shared and not unexpected  # the check above leaves nothing else
     optimizers = _optimizers(model)
     if set(optimizers) != {"adam", *(k for k in SAC_OPTIMIZERS if f"{k}_state_keys" in state)}:
         raise ValueError("checkpoint: its optimizers do not match the configuration's (a tuned or a fixed entropy)")

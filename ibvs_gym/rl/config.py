@@ -12,10 +12,13 @@ from typing import Any
 
 import yaml
 
-#: The policies' forms: the error-gain mean, SB3's free mean, the set policy over correspondences (rl.sets).
-POLICIES = ("error_gain", "mlp", "set")
+#: The policies' forms: the error-gain mean, SB3's free mean, the set policy over correspondences (rl.sets), the
+#: pixel policy's learned front end under IBVS (rl.pixels).
+POLICIES = ("error_gain", "mlp", "set", "pixels")
 #: The env whose observation is a set of correspondences: it trains the "set" policy, and only it.
 SET_ENV = "ibvs_gym/KeypointServo-v0"
+#: The env whose observation is an image pair: it trains the "pixels" policy, and only it.
+PIXEL_ENV = "ibvs_gym/KeypointServoImages-v0"
 #: The most frames a policy may stack (a description's bound too: ``ibvs_gym.rl.policy_io``).
 MAX_FRAMES = 64
 
@@ -79,7 +82,8 @@ class PPOHyperparams:
     normalize_reward: bool = True
     #: "error_gain": mean action f(obs) - f(obs at e = 0) (ErrorGainPolicy, no steady-state offset);
     #: "mlp": SB3's free mean; "set": KeypointServo-v0's, a learned gain on each correspondence's error
-    #: (SetGainPolicy, ``ibvs_gym.rl.sets``)
+    #: (SetGainPolicy, ``ibvs_gym.rl.sets``); "pixels": KeypointServoImages-v0's, IBVS on the points a CNN finds
+    #: in the two images (PixelPointPolicy, ``ibvs_gym.rl.pixels``)
     policy: str = "error_gain"
     #: the policy sees the last ``frames`` observations, oldest first (SB3's VecFrameStack; zeros before
     #: the episode's first): memory for a moving target, a delayed plant or a hidden point
@@ -278,9 +282,28 @@ class TrainConfig:
             )
         if sets and (self.residual or self.ppo.frames != 1 or self.ppo.lstm_hidden_size):
             raise ValueError("ppo.policy 'set': no residual, frames 1 and no LSTM (it reads one observation)")
+        if self.sac is not None and self.sac.policy == "pixels":
+            raise ValueError("sac.policy 'pixels': the pixel policy trains with PPO (ppo.policy)")
+        pixels = self.sac is None and self.ppo.policy == "pixels"
+        if pixels != (self.env_id == PIXEL_ENV):
+            raise ValueError(
+                f"env_id {self.env_id!r}: ppo.policy 'pixels' (PixelPointPolicy on image pairs) trains on {PIXEL_ENV}, "
+                f"and {PIXEL_ENV} needs it"
+            )
+        if pixels and (self.residual or self.ppo.frames != 1 or self.ppo.lstm_hidden_size or self.imitation is None):
+            raise ValueError(
+                "ppo.policy 'pixels': no residual, frames 1, no LSTM, and an imitation section (its front end learns "
+                "from the privileged teacher's labels)"
+            )
         if self.imitation is not None:
             envs = baselines.get(self.imitation.teacher).law.envs
-            if self.env_id not in envs:
+            # the pixel policy's teacher is privileged: a point law on the true points (PointServo's observation)
+            if pixels and "ibvs_gym/PointServo-v0" not in envs:
+                raise ValueError(
+                    f"imitation.teacher: {self.imitation.teacher!r} is no point law; the pixel policy's teacher reads "
+                    "PointServo-v0's observation of the true points"
+                )
+            if not pixels and self.env_id not in envs:
                 raise ValueError(
                     f"imitation.teacher: {self.imitation.teacher!r} does not act on {self.env_id}'s observation "
                     f"(its law's envs: {list(envs)})"

@@ -24,6 +24,7 @@ from torch import nn
 from ibvs_gym.rl.config import MAX_FRAMES  # a description stacks at most what a config may
 from ibvs_gym.rl.features import ErrorGainPolicy, FeatureErrorExtractor
 from ibvs_gym.rl.goal import GoalErrorExtractor
+from ibvs_gym.rl.pixels import CHANNELS, ImagePointsExtractor, PixelPointPolicy, pixel_parameter_count
 from ibvs_gym.rl.sac import ErrorGainSACPolicy
 from ibvs_gym.rl.sets import CorrespondenceExtractor, SetGainPolicy, set_parameter_count, set_size
 
@@ -39,6 +40,7 @@ POLICY_CLASSES: dict[str, type[BasePolicy]] = {
     "SACPolicy": SACPolicy,
     # the permutation-invariant policy over KeypointServo-v0's correspondences (rl.sets)
     "SetGainPolicy": SetGainPolicy,
+    "PixelPointPolicy": PixelPointPolicy,
 }
 #: The most critics a SAC description may have (SB3's default: 2).
 MAX_CRITICS = 10
@@ -46,6 +48,7 @@ EXTRACTORS: dict[str, type] = {
     "FeatureErrorExtractor": FeatureErrorExtractor,
     "GoalErrorExtractor": GoalErrorExtractor,  # PointServoGoal-v0's Dict observations (SAC + HER)
     "CorrespondenceExtractor": CorrespondenceExtractor,  # KeypointServo-v0's correspondences (SetGainPolicy)
+    "ImagePointsExtractor": ImagePointsExtractor,  # KeypointServoImages-v0's image pairs (PixelPointPolicy)
     "FlattenExtractor": FlattenExtractor,
     "NatureCNN": NatureCNN,
 }
@@ -66,6 +69,9 @@ MAX_VECTOR_DIM = 65_536
 MAX_IMAGE_SIDE = 1024
 MAX_IMAGE_CHANNELS = 4
 MAX_PARAMETERS = 50_000_000  # 200 MB of float32
+#: A pixel front end's bounds: the target's points, a convolution's channels.
+MAX_POINTS = 64
+MAX_CHANNELS = 512
 #: Larger weights than any trained policy's: a forward pass through a few of them overflows float32.
 MAX_ABS_WEIGHT = 1e6
 #: The keyword arguments each feature extractor takes from a description, with their checks.
@@ -73,6 +79,15 @@ EXTRACTOR_KWARGS: dict[str, dict[str, str]] = {
     "FeatureErrorExtractor": {"error_scale": "positive", "frames": "frames"},
     "GoalErrorExtractor": {"error_scale": "positive"},
     "CorrespondenceExtractor": {"error_scale": "positive"},
+    "ImagePointsExtractor": {
+        "n_points": "points",
+        "channels": "channels",
+        "hidden": "width",
+        "gain": "positive",
+        "max_linear": "positive",
+        "max_angular": "positive",
+        "focal": "positive",
+    },
     "FlattenExtractor": {},
     "NatureCNN": {"features_dim": "width"},
 }
@@ -204,8 +219,11 @@ def describe(policy: BasePolicy) -> dict[str, Any]:
         raise ValueError("policy: gSDE policies are not supported by the tensor format")
     kwargs = dict(p.get("features_extractor_kwargs") or {})
     for k, v in kwargs.items():
-        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
-            raise ValueError(f"features_extractor_kwargs[{k!r}]: only finite numbers are saved, got {v!r}")
+        if isinstance(v, list | tuple) and all(isinstance(c, int) and not isinstance(c, bool) for c in v):
+            kwargs[k] = [int(c) for c in v]  # a list of sizes (the pixel front end's channels)
+        elif isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+            raise ValueError(f"features_extractor_kwargs[{k!r}]: only finite numbers (or lists of sizes) are saved, "
+                             f"got {v!r}")  # fmt: skip
     d = {
         "format": FORMAT,
         "class": _name_of(POLICY_CLASSES, type(policy), "policy"),
@@ -303,6 +321,19 @@ def check_description(description: Any) -> dict[str, Any]:
             raise ValueError(
                 f"description['features_extractor_kwargs'][{k!r}] must be an integer in [1, {MAX_WIDTH}], got {v!r}"
             )
+        if allowed[k] == "points" and not (isinstance(v, int) and not isinstance(v, bool) and 1 <= v <= MAX_POINTS):
+            raise ValueError(
+                f"description['features_extractor_kwargs'][{k!r}] must be an integer in [1, {MAX_POINTS}], got {v!r}"
+            )
+        if allowed[k] == "channels" and not (
+            isinstance(v, list)
+            and 0 < len(v) <= MAX_LAYERS
+            and all(isinstance(c, int) and not isinstance(c, bool) and 0 < c <= MAX_CHANNELS for c in v)
+        ):
+            raise ValueError(
+                f"description['features_extractor_kwargs'][{k!r}] must be a list of at most {MAX_LAYERS} channel "
+                f"counts in [1, {MAX_CHANNELS}], got {v!r:.80}"
+            )
         if allowed[k] == "frames":
             dim = d["observation_space"].get("shape", [0])[0] if isinstance(d["observation_space"], dict) else 0
             if not (isinstance(v, int) and not isinstance(v, bool) and 0 < v <= MAX_FRAMES and dim % v == 0):
@@ -321,13 +352,32 @@ def check_description(description: Any) -> dict[str, Any]:
         image = None
     else:
         image = _image_shape(obs, "observation_space")
-        if (image is not None) != (d["features_extractor"] == "NatureCNN"):
-            raise ValueError("description['features_extractor']: NatureCNN takes an image space, the others a vector")
+        if (image is not None) != (d["features_extractor"] in ("NatureCNN", "ImagePointsExtractor")):
+            raise ValueError(
+                "description['features_extractor']: NatureCNN and ImagePointsExtractor take an image space, the others "
+                "a vector"
+            )
         if image is None:
             _vector_bounds(obs, "observation_space")
     _vector_bounds(d["action_space"], "action_space")
     if (cls == "SetGainPolicy") != (d["features_extractor"] == "CorrespondenceExtractor"):
         raise ValueError("description['features_extractor']: SetGainPolicy takes CorrespondenceExtractor, alone")
+    if (cls == "PixelPointPolicy") != (d["features_extractor"] == "ImagePointsExtractor"):
+        raise ValueError("description['features_extractor']: PixelPointPolicy takes ImagePointsExtractor, alone")
+    if cls == "PixelPointPolicy":
+        if not isinstance(arch, list) or not arch or not d["share_features_extractor"]:
+            raise ValueError(
+                "description: PixelPointPolicy takes a non-empty list of layer sizes (net_arch) and a shared extractor"
+            )
+        shape = _shape(obs, "observation_space")
+        if len(shape) != 3 or shape[0] != 2:
+            raise ValueError(f"description['observation_space']: PixelPointPolicy reads a (2, H, W) pair, got {shape}")
+        layers = len(kwargs.get("channels", CHANNELS))
+        if min(shape[1:]) < 2 ** (layers + 1):  # the pooling and each stride-2 convolution halve it
+            raise ValueError(
+                f"description['observation_space']: {shape} is too small for the front end's pooling and {layers} "
+                f"convolutions (sides >= {2 ** (layers + 1)})"
+            )
     if cls == "SetGainPolicy":
         if not isinstance(arch, list) or not arch:
             raise ValueError("description['net_arch']: SetGainPolicy takes a non-empty list of layer sizes")
@@ -349,6 +399,8 @@ def parameter_count(d: dict[str, Any]) -> int:
     obs = _observation_box(d["observation_space"])["shape"]
     if d["class"] == "SetGainPolicy":
         return set_parameter_count(set_size(math.prod(obs)), arch)
+    if d["class"] == "PixelPointPolicy":
+        return pixel_parameter_count(tuple(obs), d["features_extractor_kwargs"], arch)
     act = math.prod(d["action_space"]["shape"])
     kwargs = d["features_extractor_kwargs"]
     extractor = 0

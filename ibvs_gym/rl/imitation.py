@@ -81,11 +81,14 @@ def fit(
     returns: np.ndarray,
     cfg: ImitationConfig,
     rng: np.random.Generator,
+    labels: np.ndarray | None = None,
 ) -> tuple[float, float]:
     """``cfg.epochs`` passes of Adam over (obs, actions, returns) in shuffled minibatches: the actor's mean
-    action to ``actions``, the critic's value to ``returns``; the last pass's mean losses (actor, critic)."""
+    action to ``actions`` (with ``labels``, the privileged points, the policy's ``supervised_loss`` on them
+    instead), the critic's value to ``returns``; the last pass's mean losses (actor, critic)."""
     optimizer = torch.optim.Adam(policy.parameters(), lr=cfg.learning_rate)
     x, y, g = (torch.as_tensor(a) for a in (obs, actions, returns))
+    z = None if labels is None else torch.as_tensor(labels)
     actor = critic = float("nan")
     for _ in range(cfg.epochs):
         order = torch.as_tensor(rng.permutation(len(x)))
@@ -93,7 +96,10 @@ def fit(
         for start in range(0, len(x), cfg.batch_size):
             idx = order[start : start + cfg.batch_size]
             xb = x[idx]
-            a_loss = torch.mean((_mean_action(policy, xb) - y[idx]) ** 2)
+            if z is None:
+                a_loss = torch.mean((_mean_action(policy, xb) - y[idx]) ** 2)
+            else:
+                a_loss = policy.supervised_loss(xb, z[idx])
             v_loss = torch.mean((policy.predict_values(xb).squeeze(-1) - g[idx]) ** 2)
             optimizer.zero_grad()
             (a_loss + v_loss).backward()
@@ -149,22 +155,35 @@ class Imitation(BaseCallback):
         env = model.get_env()
         n = env.num_envs
         per_round = -(-cfg.timesteps // (cfg.rounds * n))  # vector steps a round, rounded up
-        teacher = teacher_policy(self.env_id, self.env_kwargs, cfg.teacher, cfg.teacher_gain)
+        # a privileged teacher (the pixel policy's, ``rl.pixels``): a point law on the true points the env
+        # knows, and the points themselves as the learner's labels
+        privileged = hasattr(model.policy, "supervised_loss")
+        if privileged:
+            from ibvs_gym.envs.keypoint_servo import point_task_kwargs
+
+            teacher = teacher_policy("ibvs_gym/PointServo-v0", point_task_kwargs(self.env_kwargs), cfg.teacher,
+                                     cfg.teacher_gain)  # fmt: skip
+        else:
+            teacher = teacher_policy(self.env_id, self.env_kwargs, cfg.teacher, cfg.teacher_gain)
         rng = np.random.default_rng(self.seed)
-        data_obs: list[np.ndarray] = []
-        data_act: list[np.ndarray] = []
-        data_ret: list[np.ndarray] = []
         obs = model._last_obs  # learn() has just reset the env
+        total = cfg.rounds * per_round * n
+        # every round's data in one array each, filled in place (images stay uint8: 100 k pairs of 160 x 120
+        # are 3.8 GB, four times that as float32)
+        data_obs = np.empty((total, *obs.shape[1:]), dtype=obs.dtype)
+        data_act = np.empty((total, 6), dtype=np.float32)
+        data_ret = np.empty(total, dtype=np.float32)
+        data_lab = np.empty((total, *native_rows(env, "true_points").shape[1:]), np.float32) if privileged else None
         starts = np.ones(n, dtype=bool)
         for k in range(cfg.rounds):
             beta = cfg.beta_decay**k
-            obs_k = np.empty((per_round, n, obs.shape[1]), dtype=np.float32)
-            act_k = np.empty((per_round, n, 6), dtype=np.float32)
             rew_k = np.empty((per_round, n), dtype=np.float32)
             done_k = np.empty((per_round, n), dtype=np.float32)
             followed = 0.0
             for t in range(per_round):
-                label, _ = teacher.predict(obs[:, -self.frame_dim :], episode_start=starts)
+                at = slice((k * per_round + t) * n, (k * per_round + t + 1) * n)
+                seen = native_rows(env, "point_observation") if privileged else obs[:, -self.frame_dim :]
+                label, _ = teacher.predict(seen, episode_start=starts)
                 label = np.clip(label, -1.0, 1.0)
                 if beta >= 1.0:  # behaviour cloning: the learner's action is not needed
                     action = label.astype(np.float32)
@@ -173,20 +192,21 @@ class Imitation(BaseCallback):
                     mine, _ = model.predict(obs, deterministic=True)
                     action, pick = mixed_actions(label, mine, beta, rng)
                     followed += float(np.mean(pick))
-                obs_k[t], act_k[t] = obs, label
+                data_obs[at], data_act[at] = obs, label
+                if data_lab is not None:
+                    data_lab[at] = native_rows(env, "true_points")
                 obs, rewards, dones, _ = env.step(action)
                 rew_k[t], done_k[t] = rewards, dones
                 starts = np.asarray(dones, dtype=bool)
                 model.num_timesteps += n
                 for callback in self.during:
                     callback.on_step()
-            returns = discounted_returns(rew_k, done_k, self.gamma)
-            data_obs.append(obs_k.reshape(-1, obs.shape[1]))
-            data_act.append(act_k.reshape(-1, 6))
-            data_ret.append(returns.reshape(-1))
+            end = (k + 1) * per_round * n
+            data_ret[k * per_round * n : end] = discounted_returns(rew_k, done_k, self.gamma).reshape(-1)
             losses = fit(
-                model.policy, np.concatenate(data_obs), np.concatenate(data_act), np.concatenate(data_ret), cfg, rng
-            )
+                model.policy, data_obs[:end], data_act[:end], data_ret[:end], cfg, rng,
+                None if data_lab is None else data_lab[:end],
+            )  # fmt: skip
             share = followed / per_round
             self.logger.record("imitation/actor_loss", losses[0])
             self.logger.record("imitation/critic_loss", losses[1])
@@ -195,3 +215,17 @@ class Imitation(BaseCallback):
         # PPO goes on from here: the env's current observations and which rows have just started
         model._last_obs = obs
         model._last_episode_starts = starts
+
+
+def native_rows(venv: Any, name: str) -> np.ndarray:
+    """The native vector envs' per-row attribute ``name`` (called if a method), their rows in the SB3 VecEnv's
+    order, through SB3's wrappers and a tier mixture (``mixture.ConcatVecEnv``)."""
+    from ibvs_gym.envs.sb3 import SB3VecEnvAdapter
+    from ibvs_gym.rl.mixture import ConcatVecEnv
+
+    while not isinstance(venv, SB3VecEnvAdapter | ConcatVecEnv):
+        venv = venv.venv  # an SB3 VecEnvWrapper
+    if isinstance(venv, ConcatVecEnv):
+        return np.concatenate([native_rows(part, name) for part in venv.parts])
+    value = getattr(venv.venv, name)
+    return np.asarray(value() if callable(value) else value)

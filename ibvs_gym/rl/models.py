@@ -13,7 +13,8 @@ from sb3_contrib import RecurrentPPO
 from sb3_contrib.common.recurrent.policies import RecurrentActorCriticPolicy
 from stable_baselines3 import PPO, SAC, HerReplayBuffer
 from stable_baselines3.common.policies import ActorCriticPolicy
-from stable_baselines3.common.vec_env import VecEnv, VecFrameStack, VecMonitor, VecNormalize
+from stable_baselines3.common.preprocessing import is_image_space, is_image_space_channels_first
+from stable_baselines3.common.vec_env import VecEnv, VecFrameStack, VecMonitor, VecNormalize, VecTransposeImage
 
 from ibvs_gym.envs.sb3 import SB3VecEnvAdapter
 from ibvs_gym.envs.vector import PointServoVectorEnv
@@ -22,19 +23,22 @@ from ibvs_gym.rl.features import ErrorGainPolicy, FeatureErrorExtractor
 from ibvs_gym.rl.frames import with_frames
 from ibvs_gym.rl.goal import GOAL_ENV, GoalErrorExtractor, GoalPredictor, GoalVecEnv
 from ibvs_gym.rl.mixture import ConcatVecEnv
+from ibvs_gym.rl.pixels import ImagePointsExtractor, PixelPointPolicy
 from ibvs_gym.rl.recurrent import RecurrentPredictor
 from ibvs_gym.rl.residual import ResidualPolicy, ResidualVecEnv
 from ibvs_gym.rl.sac import ErrorGainSACPolicy
 from ibvs_gym.rl.sets import CorrespondenceExtractor, SetGainPolicy
 
 #: The natively batched envs PPO trains on (the arm's and KeypointServo's are imported when asked for: they need
-#: mujoco, and KeypointServo OpenCV; KeypointServo trains the set policy, ``rl.sets``).
+#: mujoco, and KeypointServo OpenCV; KeypointServo trains the set policy, ``rl.sets``, KeypointServoImages the
+#: pixel policy, ``rl.pixels``).
 TRAINABLE = (
     "ibvs_gym/PointServo-v0",
     "ibvs_gym/PointTracking-v0",
     "ibvs_gym/ArmServo-v0",
     "ibvs_gym/EyeToHand-v0",
     "ibvs_gym/KeypointServo-v0",
+    "ibvs_gym/KeypointServoImages-v0",
 )
 
 
@@ -92,6 +96,10 @@ def make_training_env(cfg: TrainConfig) -> VecNormalize:
         venv = GoalVecEnv(venv, *cams.pop())
     if h.frames > 1:  # after the residual: its IBVS acts on the latest observation, as at evaluation
         venv = VecFrameStack(venv, h.frames, channels_order="last")
+    space = venv.observation_space
+    if is_image_space(space) and not is_image_space_channels_first(space):  # type: ignore[arg-type]
+        # channel-first images, as SB3 would wrap them itself, but under the VecNormalize the checkpoints save
+        venv = VecTransposeImage(venv)
     return VecNormalize(venv, norm_obs=False, norm_reward=h.normalize_reward, gamma=h.gamma, clip_reward=10.0)
 
 
@@ -123,12 +131,43 @@ def policy_class(cfg: TrainConfig) -> type[ActorCriticPolicy] | type[ErrorGainSA
         return "MlpPolicy"
     if cfg.hyper.policy == "set":
         return SetGainPolicy
+    if cfg.hyper.policy == "pixels":
+        return PixelPointPolicy
     return ErrorGainPolicy if cfg.sac is None else ErrorGainSACPolicy
+
+
+def pixel_extractor_kwargs(cfg: TrainConfig) -> dict[str, Any]:
+    """ImagePointsExtractor's arguments for a pixel-policy run: the target's points, the law's gain (the
+    teacher's), the env's twist limits and focal length (from a one-row env of the config)."""
+    from ibvs_gym import baselines
+
+    env = vector_env_class(cfg.env_id)(1, **cfg.env_kwargs)
+    try:
+        c = env.config
+    finally:
+        env.close()
+    assert cfg.imitation is not None  # TrainConfig requires it for the pixel policy
+    gain = cfg.imitation.teacher_gain
+    gain = float(baselines.get(cfg.imitation.teacher).gain) if gain is None else float(gain)  # type: ignore[arg-type]
+    return {
+        "n_points": len(c.object_points),
+        "gain": gain,
+        "max_linear": float(c.max_linear),
+        "max_angular": float(c.max_angular),
+        "focal": float(min(c.camera.fx, c.camera.fy)),
+    }
 
 
 def policy_kwargs(cfg: TrainConfig) -> dict[str, Any]:
     """The policy's constructor arguments (also rl-zoo3's ``policy_kwargs``, ``ibvs_gym.rl.zoo``)."""
     p = cfg.hyper
+    if p.policy == "pixels":
+        return {
+            "net_arch": list(p.net_arch),
+            "log_std_init": p.log_std_init,
+            "features_extractor_class": ImagePointsExtractor,
+            "features_extractor_kwargs": pixel_extractor_kwargs(cfg),
+        }
     lstm = {"lstm_hidden_size": cfg.ppo.lstm_hidden_size, "n_lstm_layers": cfg.ppo.n_lstm_layers}
     return {
         "net_arch": list(p.net_arch),

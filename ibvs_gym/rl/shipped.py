@@ -47,6 +47,7 @@ ALGOS = {
     "recurrent_ppo_tracking": "Recurrent PPO on the moving target",
     "sac_her": "SAC with HER",
     "dagger_keypoints": "DAgger set policy on keypoints",
+    "dagger_pixels": "DAgger pixel front end under IBVS",
 }
 
 
@@ -181,7 +182,11 @@ def predictor(policy: Any, entry: dict[str, Any]) -> Any:
         )
     # what check_env reads: where it was trained (manifests without it: PointServo-v0), one observation's shape
     net.env_id = entry.get("env_id") or "ibvs_gym/PointServo-v0"
-    net.observation_shape = (int(np.prod(space.shape)) // frames,)
+    if len(space.shape) == 3:  # images, channel-first as SB3 sees them: the env's are channel-last
+        c, h, w = space.shape
+        net.observation_shape = (h, w, c)
+    else:
+        net.observation_shape = (int(np.prod(space.shape)) // frames,)
     net.tiers = sorted(entry.get("tiers") or {}) or [(entry.get("env_kwargs") or {}).get("tier", "nominal")]
     return net
 

@@ -31,7 +31,7 @@ from ibvs_gym import baselines
 from ibvs_gym._io import default_mode, git_commit, write_text
 from ibvs_gym.evaluation import evaluate
 from ibvs_gym.rl.checkpoint import latest, read_checkpoint, restart_point, restore, save_checkpoint
-from ibvs_gym.rl.config import SET_ENV, TrainConfig, dump_config
+from ibvs_gym.rl.config import PIXEL_ENV, SET_ENV, TrainConfig, dump_config
 from ibvs_gym.rl.imitation import Imitation
 from ibvs_gym.rl.models import (  # what a run builds (build_model, predictor, ...: also reached from here)
     build_model,
@@ -124,8 +124,10 @@ class EvalAgainstIBVS(BaseCallback):
     def _on_training_start(self) -> None:
         self._next = (self.num_timesteps // self.every + 1) * self.every
         venv = vector_env_class(self.cfg.env_id)(1, **self.cfg.env_kwargs)
-        # the validation's reference: IBVS current on the env's observation (on KeypointServo's RANSAC inliers)
-        reference = "keypoint IBVS current (depth prior)" if self.cfg.env_id == SET_ENV else "IBVS current"
+        # the validation's reference: IBVS current on the env's observation (on KeypointServo's RANSAC inliers), the
+        # photometric law on KeypointServoImages' images
+        reference = {SET_ENV: "keypoint IBVS current (depth prior)", PIXEL_ENV: "photometric VS (Levenberg-Marquardt)"}
+        reference = reference.get(self.cfg.env_id, "IBVS current")
         try:
             ibvs = baselines.policy(reference, venv)
         finally:
