@@ -35,6 +35,7 @@ class MujocoPlaneRenderer:
         width, height: the image size, px (at most 4096).
         texture: (h, w) gray levels in [0, 255] (default ``features.photometric.camera_texture()``).
         size: the rectangle (sx, sy), m (default ViSP's 0.6 x 0.43).
+        more_textures: other textures (h, w) the plane may carry instead (``use_texture``), each uploaded once.
 
     Call ``close()`` to free the OpenGL context (the envs do in their ``close``).
     """
@@ -46,14 +47,17 @@ class MujocoPlaneRenderer:
         height: int,
         texture: np.ndarray | None = None,
         size: tuple[float, float] = VISP_PLANE_SIZE,
+        more_textures: tuple[np.ndarray, ...] = (),
     ) -> None:
         self.K = np.asarray(K, dtype=np.float64)
         self.width, self.height = int(width), int(height)
         if not (1 <= self.width <= 4096 and 1 <= self.height <= 4096):
             raise ValueError(f"width, height must be in [1, 4096], got {width!r}, {height!r}")
-        tex = np.asarray(camera_texture() if texture is None else texture, dtype=np.float64)
-        if tex.ndim != 2 or min(tex.shape) < 1 or not np.isfinite(tex).all():
-            raise ValueError(f"texture must be a finite (h, w) gray image, got shape {tex.shape}")
+        textures = [np.asarray(camera_texture() if texture is None else texture, dtype=np.float64)]
+        textures += [np.asarray(t, dtype=np.float64) for t in more_textures]
+        for tex in textures:
+            if tex.ndim != 2 or min(tex.shape) < 1 or not np.isfinite(tex).all():
+                raise ValueError(f"texture must be a finite (h, w) gray image, got shape {tex.shape}")
         sx, sy = (float(v) for v in size)
         if not (sx > 0 and sy > 0):
             raise ValueError(f"size must be two positive lengths, got {size!r}")
@@ -62,21 +66,23 @@ class MujocoPlaneRenderer:
         for name in ("ambient", "diffuse", "specular"):
             setattr(spec.visual.headlight, name, [0.0, 0.0, 0.0])
         spec.visual.global_.offwidth, spec.visual.global_.offheight = self.width, self.height
-        texture_spec = spec.add_texture(
-            name="texture", type=mujoco.mjtTexture.mjTEXTURE_2D, width=tex.shape[1], height=tex.shape[0], nchannel=3
-        )
-        gray = np.clip(np.rint(tex), 0, 255).astype(np.uint8)
-        texture_spec.data = np.repeat(gray[..., None], 3, axis=-1).tobytes()  # row 0 first, as the texture
-        material = spec.add_material(name="plane", emission=1.0, specular=0.0, shininess=0.0, rgba=[1, 1, 1, 1])
-        material.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = "texture"
-        material.texrepeat, material.texuniform = [1.0, 1.0], False  # the texture once over the rectangle
+        for k, tex in enumerate(textures):  # a material each: use_texture switches the plane's (all are uploaded)
+            texture_spec = spec.add_texture(
+                name=f"texture{k}", type=mujoco.mjtTexture.mjTEXTURE_2D, width=tex.shape[1], height=tex.shape[0],
+                nchannel=3,
+            )  # fmt: skip
+            gray = np.clip(np.rint(tex), 0, 255).astype(np.uint8)
+            texture_spec.data = np.repeat(gray[..., None], 3, axis=-1).tobytes()  # row 0 first, as the texture
+            material = spec.add_material(name=f"plane{k}", emission=1.0, specular=0.0, shininess=0.0, rgba=[1, 1, 1, 1])
+            material.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = f"texture{k}"
+            material.texrepeat, material.texuniform = [1.0, 1.0], False  # the texture once over the rectangle
         body = spec.worldbody.add_body(name="target", mocap=True)
         # the plane geom faces its +z: turned by pi about x, it faces the target frame's -z (the camera)
         body.add_geom(
             name="plane",
             type=mujoco.mjtGeom.mjGEOM_PLANE,
             size=[sx / 2, sy / 2, 0.01],
-            material="plane",
+            material="plane0",
             quat=[0.0, 1.0, 0.0, 0.0],
             contype=0,
             conaffinity=0,
@@ -93,6 +99,20 @@ class MujocoPlaneRenderer:
         self.data = mujoco.MjData(self.model)
         mujoco.mj_forward(self.model, self.data)  # the camera's pose (mj_camlight), fixed from now on
         self._renderer: mujoco.Renderer | None = make_renderer(self.model, self.height, self.width)
+        self._plane = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_GEOM, "plane")
+        self._materials = [mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_MATERIAL, f"plane{k}") for k in
+                           range(len(textures))]  # fmt: skip
+
+    @property
+    def n_textures(self) -> int:
+        """How many textures the plane can carry (``texture`` and ``more_textures``)."""
+        return len(self._materials)
+
+    def use_texture(self, k: int) -> None:
+        """Render the plane with texture k from now on (0: ``texture``, 1..: ``more_textures``)."""
+        if isinstance(k, bool) or not isinstance(k, int | np.integer) or not 0 <= k < len(self._materials):
+            raise ValueError(f"k must be an integer in [0, {len(self._materials)}), got {k!r}")
+        self.model.geom_matid[self._plane] = self._materials[int(k)]
 
     def render(self, T_c_o: np.ndarray) -> np.ndarray:
         """The image (height, width) float64 of the plane seen from T_c_o (4, 4)."""

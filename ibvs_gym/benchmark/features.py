@@ -13,6 +13,7 @@ from ibvs_gym._io import shipped_path, write_text
 from ibvs_gym.baselines import BASELINES, benchmarked
 from ibvs_gym.benchmark.common import EVAL_SEED_BASE, episodes_csv, fmt, markdown
 from ibvs_gym.benchmark.runner import Runner
+from ibvs_gym.envs.appearance import HELD_OUT_TEXTURES
 from ibvs_gym.evaluation import evaluate_job, stateless, summarize
 from ibvs_gym.geometry import se3
 from ibvs_gym.sim import desired_features
@@ -24,6 +25,14 @@ from ibvs_gym.sim import desired_features
 FEATURE_TIERS = ("nominal", "large_rotation", "fov_critical", "noisy")
 
 
+#: The keypoint envs' appearance tiers (``envs.appearance``), on the nominal starts: textures no shipped learner
+#: trained on (they saw the ``camera`` image alone), a lighting change, and PointServo's occluder painted into
+#: the image (the occluded_noisy tier's disc).
+APPEARANCE_TIERS: tuple[tuple[str, dict], ...] = (
+    ("nominal", {"texture": HELD_OUT_TEXTURES}),
+    ("nominal", {"lighting": 0.5}),
+    ("nominal", {"occluder": 0.15}),
+)
 FEATURE_ENVS: dict[str, tuple[str | tuple[str, dict], ...]] = {
     "ibvs_gym/LineServo-v0": FEATURE_TIERS,
     "ibvs_gym/EllipseServo-v0": FEATURE_TIERS,
@@ -39,10 +48,12 @@ FEATURE_ENVS: dict[str, tuple[str | tuple[str, dict], ...]] = {
         ("near", {"renderer": "mujoco"}),
     ),
     # pattern matching: the point task seen through a keypoint front end (ORB at 160 x 120), the nominal
-    # starts and the large rotations about the optical axis
-    "ibvs_gym/KeypointServo-v0": ("nominal", "large_rotation"),
-    # its image variant: the photometric law on the same scene and camera (a direct method: nominal and near)
-    "ibvs_gym/KeypointServoImages-v0": ("nominal", "near"),
+    # starts and the large rotations about the optical axis, then the nominal starts under appearance changes
+    # (APPEARANCE_TIERS)
+    "ibvs_gym/KeypointServo-v0": ("nominal", "large_rotation", *APPEARANCE_TIERS),
+    # its image variant: the photometric law on the same scene and camera (a direct method: nominal and near),
+    # and the same appearance changes
+    "ibvs_gym/KeypointServoImages-v0": ("nominal", "near", *APPEARANCE_TIERS),
 }
 
 #: The most episodes a row (and a tuning grid point) of these envs gets: their observation costs a render (and
@@ -87,7 +98,11 @@ TUNING_INPUTS = ("ibvs_gym/controllers", "ibvs_gym/features", "ibvs_gym/envs", "
 def tier_label(tier: str, env_kwargs: dict | None) -> str:
     """The name of a features-part tier entry in the tables: the tier, then its env kwargs ("near, image
     noise 5.0")."""
-    return ", ".join([tier, *(f"{k.replace('_', ' ')} {v}" for k, v in (env_kwargs or {}).items())])
+
+    def value(v: object) -> str:
+        return "/".join(str(x) for x in v) if isinstance(v, tuple | list) else str(v)
+
+    return ", ".join([tier, *(f"{k.replace('_', ' ')} {value(v)}" for k, v in (env_kwargs or {}).items())])
 
 
 def suite_entries(env_id: str) -> list[tuple[str, dict | None]]:

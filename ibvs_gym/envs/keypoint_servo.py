@@ -11,7 +11,10 @@ from ``image_width`` and ``image_height`` when not given): success is PointServo
 pixel error within the tolerance, in these images' pixels (``info["camera_displacement"]`` holds the
 camera's distance to its desired pose). The plant, the tiers and the action are PointServo-v0's; the tiers'
 point noises do not reach the images (``image_noise`` adds Gaussian gray-level noise, drawn from a generator
-seeded from the episode's), the action latency does.
+seeded from the episode's), the action latency does, and so does PointServo's occluder (``occluder``: its disc
+is painted black into the current image). What the images look like besides the pose (``envs.appearance``):
+``texture``, the plane's texture or a tuple of textures one of which each episode draws, and ``lighting``, a
+change of the current image's lighting drawn per episode.
 
 Observation: ``Box(7 M + 2)``, M = ``max_matches``: for each of the M rows, the current point (x, y) and its
 match in the desired image (x*, y*) in normalized coordinates, the match's score (1 - the ratio test's
@@ -31,6 +34,7 @@ desired one), no front end: what the photometric law and a policy learned from p
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -38,6 +42,8 @@ from gymnasium import spaces
 from gymnasium.vector.utils import batch_space
 
 from ibvs_gym._checks import as_float, as_int
+from ibvs_gym.envs.appearance import Lighting, paint_disc, texture_names
+from ibvs_gym.envs.appearance import texture as appearance_texture
 from ibvs_gym.envs.core import TaskConfig
 from ibvs_gym.envs.point_servo import PointServoEnv
 from ibvs_gym.envs.vector import PointServoVectorEnv
@@ -53,8 +59,18 @@ ROW = ("x", "y", "x*", "y*", "score", "inlier", "valid")
 OBSERVATIONS = ("correspondences", "images")
 
 
+@dataclass(frozen=True)
+class ViewEpisode:
+    """What an episode's images draw besides the poses (``envs.appearance``): the image noise's generator (None
+    without noise), the plane's texture (an index into the env's ``texture`` tuple) and the lighting change."""
+
+    noise: np.random.Generator | None = None
+    texture: int = 0
+    lighting: Lighting | None = None
+
+
 class KeypointViews:
-    """The keypoint envs' camera, renderer, front end and desired view.
+    """The keypoint envs' camera, renderer, front end and desired views.
 
     Args:
         config: the env's task configuration (its desired pose T_cd_o, its camera: the images' intrinsics
@@ -64,6 +80,8 @@ class KeypointViews:
         n_features: the keypoints an image keeps.
         image_noise: sigma of the Gaussian gray-level noise of the current image (in [0, 100]).
         observation: "correspondences" or "images" (``OBSERVATIONS``; the images need no front end).
+        texture: the plane's texture, a name of ``appearance.TEXTURES`` or a tuple of them (one drawn per episode).
+        lighting: the lighting change's level l in [0, 1] (``appearance.Lighting``; 0: none).
     """
 
     def __init__(
@@ -74,16 +92,19 @@ class KeypointViews:
         n_features: int,
         image_noise: float,
         observation: str = "correspondences",
+        texture: str | tuple[str, ...] = "camera",
+        lighting: float = 0.0,
     ) -> None:
         from ibvs_gym.arm.textured_plane import MujocoPlaneRenderer
         from ibvs_gym.features.keypoints import KeypointFrontEnd
-        from ibvs_gym.features.photometric import camera_texture
 
         cam = config.camera
         w = as_int(cam.width, "camera.width", low=64, high=640)
         h = as_int(cam.height, "camera.height", low=64, high=640)
         self.max_matches = as_int(max_matches, "max_matches", low=4, high=256)
         self.image_noise = as_float(image_noise, "image_noise", low=0.0, high=100.0)
+        self.lighting = as_float(lighting, "lighting", low=0.0, high=1.0)
+        self.textures = texture_names(texture)
         if observation not in OBSERVATIONS:
             raise ValueError(f"observation must be one of {OBSERVATIONS}, got {observation!r}")
         self.kind = observation
@@ -93,38 +114,66 @@ class KeypointViews:
         T = config.T_cd_o
         #: the plane's depth on the desired camera's optical axis, m: the observation's Z* prior
         self.plane_depth = float((T[:3, 2] @ T[:3, 3]) / T[2, 2])
-        self.renderer: Any = MujocoPlaneRenderer(self.K, w, h, camera_texture(), PLANE_SIZE)
-        self.desired_image = self.renderer.render_gray(T)
+        first, *more = (appearance_texture(name) for name in self.textures)
+        self.renderer: Any = MujocoPlaneRenderer(self.K, w, h, first, PLANE_SIZE, tuple(more))
+        #: the desired view of each texture, uint8 (H, W), with no noise and the desired view's lighting
+        self.desired_images = []
+        for k in range(len(self.textures)):
+            self.renderer.use_texture(k)
+            self.desired_images.append(self.renderer.render_gray(T))
+        self.desired_image = self.desired_images[0]
+        self.front_ends: list[Any] = []
         if observation == "images":
-            self.front_end = None
             self.space = spaces.Box(0, 255, (h, w, 2), dtype=np.uint8)
             return
-        self.front_end = KeypointFrontEnd(self.K, detector=detector, n_features=n_features)
-        self.front_end.set_desired(self.desired_image)
+        for img in self.desired_images:
+            self.front_ends.append(KeypointFrontEnd(self.K, detector=detector, n_features=n_features))
+            self.front_ends[-1].set_desired(img)
         m = self.max_matches
         bound = max(w, h) / f  # beyond any normalized coordinate of the image
         low = np.concatenate([np.tile([-bound, -bound, -bound, -bound, 0, 0, 0], m), [0.0, 0.0]])
         high = np.concatenate([np.tile([bound, bound, bound, bound, 1, 1, 1], m), [1.0, 10.0]])
         self.space = spaces.Box(low.astype(np.float32), high.astype(np.float32), dtype=np.float32)
 
-    def noise_rng(self, episode_rng: np.random.Generator) -> np.random.Generator | None:
-        """The image noise's generator of an episode, seeded from the episode's (None without noise)."""
-        return None if self.image_noise == 0 else np.random.default_rng(int(episode_rng.integers(2**63)))
+    @property
+    def front_end(self) -> Any:
+        """The front end matched against the first texture's desired view (None for the images)."""
+        return self.front_ends[0] if self.front_ends else None
 
-    def image(self, T_c_o: np.ndarray, rng: np.random.Generator | None) -> np.ndarray:
-        """uint8 (H, W): the plane seen from T_c_o, with the image noise drawn from ``rng``."""
+    def episode(self, episode_rng: np.random.Generator) -> ViewEpisode:
+        """An episode's appearance drawn from its generator: the image noise's own generator (seeded from it),
+        then the texture and the lighting, each drawn only when the env has more than one texture or a lighting
+        level (the other episodes draw what they did before)."""
+        noise = None if self.image_noise == 0 else np.random.default_rng(int(episode_rng.integers(2**63)))
+        k = int(episode_rng.integers(len(self.textures))) if len(self.textures) > 1 else 0
+        light = Lighting.draw(self.lighting, episode_rng) if self.lighting > 0 else None
+        return ViewEpisode(noise, k, light)
+
+    def image(self, T_c_o: np.ndarray, episode: ViewEpisode, disc: np.ndarray | None = None) -> np.ndarray:
+        """uint8 (H, W): the plane seen from T_c_o with the episode's texture, lighting and image noise, and the
+        occluder's ``disc`` (u, v, radius px) painted black."""
+        if len(self.textures) > 1:
+            self.renderer.use_texture(episode.texture)
         img = self.renderer.render_gray(T_c_o)
-        if rng is None:
-            return img
-        return np.clip(np.rint(img + rng.normal(0.0, self.image_noise, img.shape)), 0, 255).astype(np.uint8)
+        if episode.noise is not None or episode.lighting is not None:
+            out = img.astype(np.float64)
+            if episode.lighting is not None:
+                out = episode.lighting.apply(out, self.K[0, 2], self.K[1, 2])
+            if episode.noise is not None:
+                out = out + episode.noise.normal(0.0, self.image_noise, out.shape)
+            img = np.clip(np.rint(out), 0, 255).astype(np.uint8)
+        if disc is not None:
+            paint_disc(img, disc[:2], float(disc[2]))
+        return img
 
-    def observation(self, T_c_o: np.ndarray, rng: np.random.Generator | None) -> np.ndarray:
+    def observation(self, T_c_o: np.ndarray, episode: ViewEpisode, disc: np.ndarray | None = None) -> np.ndarray:
         """The observation of the view from T_c_o: the flat correspondences (7 M + 2), or the images (H, W, 2)
         (see the module docstring)."""
-        if self.front_end is None:
-            return np.stack([self.image(T_c_o, rng), self.desired_image], axis=-1)
-        c = self.front_end.match(self.image(T_c_o, rng))
-        p = self.front_end.padded(c, self.max_matches)
+        current = self.image(T_c_o, episode, disc)
+        if not self.front_ends:
+            return np.stack([current, self.desired_images[episode.texture]], axis=-1)
+        front_end = self.front_ends[episode.texture]
+        p = front_end.padded(front_end.match(current), self.max_matches)
         rows = np.column_stack([p["current"], p["desired"], p["score"], p["inlier"], p["valid"]])
         tail = [float(p["count"]) / self.max_matches, self.plane_depth]
         return np.concatenate([rows.reshape(-1), tail]).astype(np.float32)
@@ -148,12 +197,17 @@ def keypoint_camera(kwargs: dict[str, Any], width: int, height: int) -> dict[str
     return {**kwargs, "camera": PinholeCamera(f, f, (w - 1) / 2, (h - 1) / 2, w, h)}
 
 
+def occluder_discs(core: Any) -> np.ndarray:
+    """(B, 3) the occluder disc (u, v, radius px) of each row of a ServoCore at its step: the disc that hides
+    the points from PointServo's sensor, painted into the keypoint envs' images (radius 0: no occluder)."""
+    return core.sensor.occluder_discs(core.plant.step_count)  # type: ignore[no-any-return]
+
+
 def point_task_kwargs(kwargs: dict[str, Any]) -> dict[str, Any]:
     """PointServo-v0's keyword arguments for a keypoint env's task (its tier, plant and the images' camera; the
     image and front-end arguments dropped): the env a privileged teacher's point law is built on."""
-    rest = {
-        k: v for k, v in kwargs.items() if k not in (*_FRONT_END_ARGS, "image_noise", "image_width", "image_height")
-    }
+    images = ("image_noise", "image_width", "image_height", "texture", "lighting")
+    rest = {k: v for k, v in kwargs.items() if k not in (*_FRONT_END_ARGS, *images)}
     return keypoint_camera(rest, kwargs.get("image_width", 160), kwargs.get("image_height", 120))
 
 
@@ -222,6 +276,8 @@ class KeypointServoEnv(_ViewsAttributes, PointServoEnv):
     | `max_matches`  | int   | `32`    | M, the observation's rows of correspondences, in [4, 256] |
     | `n_features`   | int   | `500`   | keypoints an image keeps |
     | `image_noise`  | float | `0.0`   | Gaussian image noise sigma, gray levels (>= 0) |
+    | `texture`      | str \| tuple | `"camera"` | the texture (``appearance.TEXTURES``), or a tuple: one per episode |
+    | `lighting`     | float | `0.0`   | the current image's lighting change, in [0, 1] (``appearance.Lighting``) |
 
     ## Version History
     - v0: initial release.
@@ -239,10 +295,12 @@ class KeypointServoEnv(_ViewsAttributes, PointServoEnv):
         max_matches: int = 32,
         n_features: int = 500,
         image_noise: float = 0.0,
+        texture: str | tuple[str, ...] = "camera",
+        lighting: float = 0.0,
         **kwargs: Any,
     ) -> None:
-        self._view_args = (detector, max_matches, n_features, image_noise, self._kind)
-        self._noise: np.random.Generator | None = None
+        self._view_args = (detector, max_matches, n_features, image_noise, self._kind, texture, lighting)
+        self._episode = ViewEpisode()
         self._new_episode = False
         super().__init__(*args, **keypoint_camera(kwargs, image_width, image_height))
 
@@ -256,8 +314,8 @@ class KeypointServoEnv(_ViewsAttributes, PointServoEnv):
 
     def _obs(self) -> Any:
         if self._new_episode:
-            self._noise, self._new_episode = self.views.noise_rng(self.np_random), False
-        return self.views.observation(self._core.T_c_o()[0], self._noise)
+            self._episode, self._new_episode = self.views.episode(self.np_random), False
+        return self.views.observation(self._core.T_c_o()[0], self._episode, occluder_discs(self._core)[0])
 
     def close(self) -> None:
         self.views.close()
@@ -265,7 +323,7 @@ class KeypointServoEnv(_ViewsAttributes, PointServoEnv):
 
 
 class KeypointServoVectorEnv(_ViewsAttributes, PointServoVectorEnv):
-    """KeypointServo-v0 natively vectorized (see the module docstring).
+    r"""KeypointServo-v0 natively vectorized (see the module docstring).
 
     ## Arguments
     PointServoVectorEnv's (its table), and:
@@ -278,6 +336,8 @@ class KeypointServoVectorEnv(_ViewsAttributes, PointServoVectorEnv):
     | `max_matches`  | int   | `32`    | M, the observation's rows of correspondences, in [4, 256] |
     | `n_features`   | int   | `500`   | keypoints an image keeps |
     | `image_noise`  | float | `0.0`   | Gaussian image noise sigma, gray levels (>= 0) |
+    | `texture`      | str \| tuple | `"camera"` | the texture (``appearance.TEXTURES``), or a tuple: one per episode |
+    | `lighting`     | float | `0.0`   | the current image's lighting change, in [0, 1] (``appearance.Lighting``) |
     """
 
     _kind = "correspondences"
@@ -292,14 +352,17 @@ class KeypointServoVectorEnv(_ViewsAttributes, PointServoVectorEnv):
         max_matches: int = 32,
         n_features: int = 500,
         image_noise: float = 0.0,
+        texture: str | tuple[str, ...] = "camera",
+        lighting: float = 0.0,
         **kwargs: Any,
     ) -> None:
         super().__init__(num_envs, *args, **keypoint_camera(kwargs, image_width, image_height))
         kind = self._kind
-        self.views = KeypointViews(self.config, detector, max_matches, n_features, image_noise, kind)
-        self._noise: list[np.random.Generator | None] = [None] * self.num_envs
-        self._final_noise: list[np.random.Generator | None] = [None] * self.num_envs
+        self.views = KeypointViews(self.config, detector, max_matches, n_features, image_noise, kind, texture, lighting)
+        self._episode = [ViewEpisode()] * self.num_envs
+        self._final_episode = [ViewEpisode()] * self.num_envs
         self._final_T = np.zeros((self.num_envs, 4, 4))
+        self._final_disc = np.zeros((self.num_envs, 3))
         self._last_reset = np.zeros(0, dtype=np.int64)
         self._point_obs = np.zeros((self.num_envs, *self.single_observation_space.shape), dtype=np.float32)
         self.single_observation_space = self.views.space
@@ -308,17 +371,19 @@ class KeypointServoVectorEnv(_ViewsAttributes, PointServoVectorEnv):
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
 
     def _reset_rows(self, rows: np.ndarray, options: dict[str, Any] | None = None) -> None:
-        self._final_T[rows] = self.core.T_c_o()[rows]  # a finished row's last pose and noise (SAME_STEP)
+        # a finished row's last pose, occluder and appearance (SAME_STEP)
+        self._final_T[rows] = self.core.T_c_o()[rows]
+        self._final_disc[rows] = occluder_discs(self.core)[rows]
         super()._reset_rows(rows, options)
         assert self._rngs is not None
         for i in rows:
-            self._final_noise[i], self._noise[i] = self._noise[i], self.views.noise_rng(self._rngs[i])
+            self._final_episode[i], self._episode[i] = self._episode[i], self.views.episode(self._rngs[i])
         self._last_reset = rows
 
     def _views(self, rows: np.ndarray) -> np.ndarray:
-        T = self.core.T_c_o()
+        T, discs = self.core.T_c_o(), occluder_discs(self.core)
         for i in rows:
-            self._frames[i] = self.views.observation(T[i], self._noise[i])
+            self._frames[i] = self.views.observation(T[i], self._episode[i], discs[i])
         return self._frames.copy()
 
     @property
@@ -342,7 +407,7 @@ class KeypointServoVectorEnv(_ViewsAttributes, PointServoVectorEnv):
         if "final_obs" in infos:
             final = infos["final_obs"]
             for i in np.flatnonzero(infos["_final_obs"]):
-                final[i] = self.views.observation(self._final_T[i], self._final_noise[i])
+                final[i] = self.views.observation(self._final_T[i], self._final_episode[i], self._final_disc[i])
         return self._views(self._all), rewards, terminated, truncated, infos
 
     def close(self, **kwargs: Any) -> None:

@@ -287,6 +287,14 @@ class PointSensor:
             measured_depths(rows, self.seed, self.z_star, self.depth_bias, self.noise.depth_noise, self.z_star_obs)
         self.visible[rows] = 1.0
 
+    def occluder_discs(self, step: np.ndarray) -> np.ndarray:
+        """(B, 3) each row's occluder disc at its ``step`` (B,): centre (u, v) and radius, px (radius 0: none),
+        the disc that hides the points (``observe``)."""
+        out = np.zeros((self.occluder.shape[0], 3))
+        out[:, :2] = self.occluder[:, :2] + np.asarray(step)[:, None] * self.occluder[:, 2:4]
+        out[:, 2] = self._noise[4]
+        return out
+
     def _occluder_paths(self, u: np.ndarray) -> np.ndarray:
         """(k, 4) occluder paths from uniforms (k, 3): a direction theta ~ U(0, 2 pi), an offset of the line
         from the image's centre ~ U(-1/4, 1/4) of its height, and a wait ~ U(0, OCCLUDER_WAIT) steps before
