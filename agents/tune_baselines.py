@@ -10,6 +10,7 @@ The tiers are tuned side by side, one per worker process (``--workers``, default
 each tier's result is that of a serial run (its episodes are seeded), so the table does not depend on it.
 
 Usage: .venv/bin/python agents/tune_baselines.py [--episodes 200] [--tiers nominal,noisy] [--workers 2]
+       (--tiers "nominal;nominal, lighting 0.5": ";" between labels that hold commas)
        .venv/bin/python agents/tune_baselines.py --part features --env ibvs_gym/LineServo-v0
 """
 
@@ -72,7 +73,9 @@ def main(argv: list[str] | None = None) -> int:
         entries = {tier_label(t, kw): (t, kw) for t, kw in suite_entries(env_id)}
     else:
         entries = {t: (t, None) for t in (*TIERS, *ASSUMPTION_TIERS)}
-    tiers = list(entries) if args.tiers is None else [t for t in args.tiers.split(",") if t]
+    # the features part's labels hold commas ("nominal, lighting 0.5"): a list of them is separated by ";"
+    sep = ";" if args.tiers is not None and ";" in args.tiers else ","
+    tiers = list(entries) if args.tiers is None else [t.strip() for t in args.tiers.split(sep) if t.strip()]
     unknown = set(tiers) - set(entries)
     if unknown or not tiers:
         parser.error(f"--tiers: unknown {sorted(unknown)}; choose from {list(entries)}")

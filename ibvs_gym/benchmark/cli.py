@@ -41,6 +41,23 @@ from ibvs_gym.envs.scenarios import ASSUMPTION_TIERS
 from ibvs_gym.report import colour_order
 
 
+#: The features part's section that the README shows (``features_versus``).
+VERSUS_HEADING = "## Learned against the best tuned baseline"
+
+
+def features_versus(report: str) -> str:
+    """The features part's learned-against-best section as a report of its own (the README's
+    ``features_summary`` block), or "" when the part ran no learned policy."""
+    if VERSUS_HEADING not in report:
+        return ""
+    body = report.split(VERSUS_HEADING, 1)[1].split("\n## ", 1)[0].strip()
+    return (
+        "# Learned against the best tuned law on the other features\n\n"
+        "The features part's shipped learners against the best tuned baseline of their env and tier, on the same "
+        f"test episodes (the features page gives every row):\n\n{body}\n"
+    )
+
+
 def update_readme(path: Path, reports: dict[str, str]) -> None:
     """Replace the text between ``<!-- benchmark:NAME -->`` and ``<!-- /benchmark:NAME -->`` in the README
     ``path`` and the docs pages beside it with the report NAME, its top-level heading dropped (each page
@@ -168,10 +185,14 @@ def write_summary(
         + ".",
         "",
     ]
-    for name in ("summary", "assumptions_summary"):
+    titles = {
+        "summary": "The result in brief",
+        "assumptions_summary": "Where the assumptions break",
+        "features_summary": "Learned against the best tuned law on the other features",
+    }
+    for name, title in titles.items():
         if name in reports:
             body = "\n".join(line for line in reports[name].splitlines() if not line.startswith("# ")).strip()
-            title = "The result in brief" if name == "summary" else "Where the assumptions break"
             lines += [f"## {title}", "", body, ""]
     lines += ["## The parts", ""]
     lines += [f"- `{p}/report.md`: {laps[p]:.1f} s" for p in ran if (stage / p / "report.md").exists()]
@@ -379,6 +400,9 @@ def main(argv: list[str] | None = None) -> int:
             reports["features"] = features_part(
                 args.episodes, args.seed, stage, feature_tiers, runner, not args.no_learned, 1 if args.quick else None
             )
+            versus = features_versus(reports["features"])
+            if versus:
+                reports["features_summary"] = versus
 
         def analytic() -> None:
             reports["analytic"] = analytic_part(args.episodes, args.seed, stage, runner)
