@@ -795,7 +795,10 @@ def test_the_rotation_plot_takes_the_noisy_tier_when_its_noise_free_one_did_not_
 def test_the_readme_shows_the_features_parts_learned_against_best_section():
     from ibvs_gym.benchmark.cli import features_versus
 
-    report = "# The other visual features\n\nrows\n\n## Learned against the best tuned baseline\n\n| a |\n\n## Reference cases\n\nx"
+    report = (
+        "# The other visual features\n\nrows\n\n## Learned against the best tuned baseline\n\n| a |\n\n"
+        "## Reference cases\n\nx"
+    )
     out = features_versus(report)
     assert out.startswith("# Learned against the best tuned law") and "| a |" in out and "Reference" not in out
     assert features_versus("# The other visual features\n\nrows\n\n## Reference cases\n\nx") == ""

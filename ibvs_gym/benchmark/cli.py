@@ -40,7 +40,6 @@ from ibvs_gym.envs import TIERS
 from ibvs_gym.envs.scenarios import ASSUMPTION_TIERS
 from ibvs_gym.report import colour_order
 
-
 #: The features part's section that the README shows (``features_versus``).
 VERSUS_HEADING = "## Learned against the best tuned baseline"
 
