@@ -51,6 +51,7 @@ def main(argv: list[str] | None = None) -> int:
         episodes_of,
         suite_entries,
         tier_label,
+        tuned_on,
     )
 
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
@@ -70,7 +71,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.part == "features":
         if env_id not in FEATURE_ENVS:
             parser.error(f"--env: the features part runs on {sorted(FEATURE_ENVS)}, got {env_id!r}")
-        entries = {tier_label(t, kw): (t, kw) for t, kw in suite_entries(env_id)}
+        # the entries tuned on their own (the keypoint envs' appearance tiers run at their nominal tier's gains)
+        entries = {tier_label(t, kw): (t, kw) for t, kw in suite_entries(env_id) if tuned_on(env_id, t, kw) ==
+                   tier_label(t, kw)}  # fmt: skip
     else:
         entries = {t: (t, None) for t in (*TIERS, *ASSUMPTION_TIERS)}
     # the features part's labels hold commas ("nominal, lighting 0.5"): a list of them is separated by ";"

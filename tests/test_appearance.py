@@ -137,3 +137,19 @@ def test_the_occluder_paints_the_disc_that_hides_the_points():
     assert seen > 0  # the disc crossed some points in these episodes
     env.close()
     plain.close()
+
+
+def test_the_appearance_tiers_run_at_the_nominal_tiers_gains():
+    """The keypoint envs' appearance tiers take the gains tuned on nominal (zero-shot, as the learners), every
+    other entry its own; the tuning script leaves them out."""
+    from ibvs_gym.benchmark.features import APPEARANCE_TIERS, FEATURE_ENVS, suite_entries, tier_label, tuned_on
+
+    for env_id in ("ibvs_gym/KeypointServo-v0", "ibvs_gym/KeypointServoImages-v0"):
+        entries = suite_entries(env_id)
+        assert all(e in entries for e in APPEARANCE_TIERS)
+        for tier, kw in entries:
+            want = "nominal" if (tier, kw) in APPEARANCE_TIERS else tier_label(tier, kw)
+            assert tuned_on(env_id, tier, kw) == want
+    near_noise = ("near", {"image_noise": 5.0})
+    assert near_noise in FEATURE_ENVS["ibvs_gym/PhotometricServo-v0"]
+    assert tuned_on("ibvs_gym/PhotometricServo-v0", *near_noise) == "near, image noise 5.0"

@@ -105,6 +105,16 @@ def tier_label(tier: str, env_kwargs: dict | None) -> str:
     return ", ".join([tier, *(f"{k.replace('_', ' ')} {value(v)}" for k, v in (env_kwargs or {}).items())])
 
 
+def tuned_on(env_id: str, tier: str, env_kwargs: dict | None) -> str:
+    """The tier label whose tuned gains a features-part entry runs at: its own, but for the keypoint envs'
+    appearance tiers (``APPEARANCE_TIERS``), whose laws keep the gains tuned on their tier's nominal appearance,
+    zero-shot as the shipped learners, which trained on it too."""
+    entry = (tier, env_kwargs)
+    if env_id in ("ibvs_gym/KeypointServo-v0", "ibvs_gym/KeypointServoImages-v0") and entry in APPEARANCE_TIERS:
+        return tier_label(tier, None)
+    return tier_label(tier, env_kwargs)
+
+
 def suite_entries(env_id: str) -> list[tuple[str, dict | None]]:
     """The features part's (tier, env kwargs) entries of ``env_id`` (``FEATURE_ENVS``)."""
     return [(e, None) if isinstance(e, str) else e for e in FEATURE_ENVS[env_id]]
@@ -151,6 +161,7 @@ def features_part(
     kinds: list[tuple[str, str]] = []  # each job's ("baseline", name) or ("learned", algo)
     templates = []
     shown_of: list[tuple[str, str, str]] = []  # (env, tier as shown, label) of each job
+    sources: dict[tuple[str, str], str] = {}  # (env, tier as shown) -> the tier whose tuned gains it runs at
     for env_id in FEATURE_ENVS:
         notes.append(table_note(env_id))
         mine = learned_of(env_id, max_seeds) if learned else {}
@@ -158,14 +169,16 @@ def features_part(
         entries = suite_entries(env_id) if tiers is None else [(t, None) for t in tiers]
         for tier, env_kwargs in entries:
             shown = tier_label(tier, env_kwargs)
+            source = sources[(env_id, shown)] = tuned_on(env_id, tier, env_kwargs)
+            where = "tuned" if source == shown else f"tuned on {source}"
             template = vector_env(1, tier, 250, env_kwargs, env_id=env_id)
             for name in benchmarked(env_id, "features"):
                 b = BASELINES[name]
-                if has_tuned(name, shown, env_id):
-                    tuned = tuned_row(name, shown, env_id)
+                if has_tuned(name, source, env_id):
+                    tuned = tuned_row(name, source, env_id)
                     gain, extra = gain_from_json(tuned["gain"]), tuned["options"]
                     shown_extra = "".join(f", {k} {v:g}" for k, v in extra.items())
-                    label = f"{name} (gain {gain:g}{shown_extra}, tuned: {100 * tuned['success']:.0f} %)"
+                    label = f"{name} (gain {gain:g}{shown_extra}, {where}: {100 * tuned['success']:.0f} %)"
                 else:
                     gain, extra = b.gain, {}
                     label = f"{name} (untuned, gain {gain:g})"
@@ -203,7 +216,7 @@ def features_part(
     write_text(out / "features" / "episodes.csv", episodes_csv(records))
     cases = reference_cases()
     write_text(out / "features" / "reference_cases.json", json.dumps(cases, indent=1) + "\n")
-    versus = learned_versus_best(outcomes)
+    versus = learned_versus_best(outcomes, sources)
     table = markdown(
         ["env", "tier", "policy", "success % [95 % Wilson]", "steps p50", "final error p50 (px)", "failures"], rows
     )
@@ -220,7 +233,9 @@ def features_part(
             "(`checkpoints/<env>`), a row per seed. Success is the corners' pixel "
             "error within tolerance, as PointServo's. The photometric rows' `near` tier (LOCAL_TIERS: +-5 cm, "
             "+-20 deg about the optical axis, +-5 deg tilt) is a direct method's basin; the nominal tier's starts "
-            "mostly lie outside it. The tables:",
+            "mostly lie outside it. The keypoint envs' appearance tiers (held-out textures, lighting, occluder) run "
+            'every law at the gains tuned on the nominal tier\'s appearance ("tuned on nominal"), zero-shot as the '
+            "shipped learners, which trained on it too. The tables:",
             "",
             *notes,
             "",
@@ -243,22 +258,26 @@ def features_part(
 AHEAD_POINTS, AHEAD_P = 10.0, 0.01
 
 
-def learned_versus_best(outcomes: dict[tuple[str, str], dict[tuple[str, str], list]]) -> str:
+def learned_versus_best(
+    outcomes: dict[tuple[str, str], dict[tuple[str, str], list]], sources: dict[tuple[str, str], str] | None = None
+) -> str:
     """The markdown table of each learned algorithm against the best tuned baseline of its env and tier (chosen
-    on the tuning episodes by the tuning's rule: max success, then min mean steps), on the same test
-    episodes: the success of both, and per training seed the exact one-sided McNemar test that the seed
-    solves more episodes than the baseline; "ahead" needs the mean over seeds AHEAD_POINTS ahead and every
-    seed's p below AHEAD_P. Empty when no env has learned policies."""
+    on the tuning episodes by the tuning's rule: max success, then min mean steps; on the tier ``sources`` names
+    for it, ``tuned_on``'s, by default its own), on the same test episodes: the success of both, and per
+    training seed the exact one-sided McNemar test that the seed solves more episodes than the baseline;
+    "ahead" needs the mean over seeds AHEAD_POINTS ahead and every seed's p below AHEAD_P. Empty when no env
+    has learned policies."""
     from ibvs_gym.baselines import has_tuned, tuned_row
     from ibvs_gym.stats import per_seed_mcnemar
 
     lines = []
     for (env_id, shown), kinds in outcomes.items():
-        names = [k[1] for k in kinds if k[0] == "baseline" and has_tuned(k[1], shown, env_id)]
+        source = (sources or {}).get((env_id, shown), shown)
+        names = [k[1] for k in kinds if k[0] == "baseline" and has_tuned(k[1], source, env_id)]
         learned = [k[1] for k in kinds if k[0] == "learned"]
         if not names or not learned:
             continue
-        scores = {n: tuned_row(n, shown, env_id) for n in names}
+        scores = {n: tuned_row(n, source, env_id) for n in names}
         best = max(names, key=lambda n: (scores[n]["success"], -scores[n]["steps_mean"]))
         base_recs = kinds[("baseline", best)][0]
         base = np.array([r.success for r in base_recs], dtype=float)
@@ -270,7 +289,8 @@ def learned_versus_best(outcomes: dict[tuple[str, str], dict[tuple[str, str], li
             diff = 100 * (S.mean() - base.mean())
             ahead = diff >= AHEAD_POINTS and all(p < AHEAD_P for _, _, p in tests)
             lines.append([
-                env_id[9:], shown, algo, f"{best} ({100 * scores[best]['success']:.0f} % tuning)",
+                env_id[9:], shown, algo,
+                f"{best} ({100 * scores[best]['success']:.0f} % tuning{'' if source == shown else ' on ' + source})",
                 f"{len(S)} x {S.shape[1]}", f"{100 * S.mean():.1f}", f"{100 * base.mean():.1f}", f"{diff:+.1f}",
                 f"{max(p for _, _, p in tests):.3g}", "ahead" if ahead else "not ahead",
             ])  # fmt: skip
