@@ -276,7 +276,7 @@ class KeypointServoEnv(_ViewsAttributes, PointServoEnv):
     | `max_matches`  | int   | `32`    | M, the observation's rows of correspondences, in [4, 256] |
     | `n_features`   | int   | `500`   | keypoints an image keeps |
     | `image_noise`  | float | `0.0`   | Gaussian image noise sigma, gray levels (>= 0) |
-    | `texture`      | str \| tuple | `"camera"` | the texture (``appearance.TEXTURES``), or a tuple: one per episode |
+    | `texture`      | str \| tuple[str, ...] | `"camera"` | a texture (appearance.TEXTURES); a tuple: one an episode |
     | `lighting`     | float | `0.0`   | the current image's lighting change, in [0, 1] (``appearance.Lighting``) |
 
     ## Version History
@@ -336,7 +336,7 @@ class KeypointServoVectorEnv(_ViewsAttributes, PointServoVectorEnv):
     | `max_matches`  | int   | `32`    | M, the observation's rows of correspondences, in [4, 256] |
     | `n_features`   | int   | `500`   | keypoints an image keeps |
     | `image_noise`  | float | `0.0`   | Gaussian image noise sigma, gray levels (>= 0) |
-    | `texture`      | str \| tuple | `"camera"` | the texture (``appearance.TEXTURES``), or a tuple: one per episode |
+    | `texture`      | str \| tuple[str, ...] | `"camera"` | a texture (appearance.TEXTURES); a tuple: one an episode |
     | `lighting`     | float | `0.0`   | the current image's lighting change, in [0, 1] (``appearance.Lighting``) |
     """
 
