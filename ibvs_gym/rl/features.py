@@ -149,6 +149,20 @@ class ErrorGainPolicy(ActorCriticPolicy):
         k = ext.hidden_dim_pi
         h, h0, worst = latent_pi[:, :k], latent_pi[:, k : 2 * k], latent_pi[:, 2 * k :]
         mean = self.action_net(h) - self.action_net(h0)  # the bias cancels: a = W (h - h0)
-        # exploration shrinks near the goal: std = exp(log_std) * (w / (w + NOISE_PX) + NOISE_FLOOR)
-        log_std = self.log_std + torch.log(worst / (worst + NOISE_PX) + NOISE_FLOOR)
-        return self.action_dist.proba_distribution(mean, log_std)
+        return self.action_dist.proba_distribution(mean, near_goal_log_std(self.log_std, worst))
+
+
+def near_goal_log_std(log_std: torch.Tensor, worst: torch.Tensor) -> torch.Tensor:
+    """The exploration's log std, shrunk near the goal: std = exp(log_std) * (w / (w + NOISE_PX) + NOISE_FLOOR),
+    w (B, 1) the largest pixel error (ErrorGainPolicy's, the set and the pixel policies')."""
+    return log_std + torch.log(worst / (worst + NOISE_PX) + NOISE_FLOOR)
+
+
+class MeanAndWorstPolicy(ActorCriticPolicy):
+    """An actor-critic whose actor latent is [mean action (6), largest pixel error (1)] (the set and the pixel
+    policies): the Gaussian at that mean, its std shrunk near the goal (``near_goal_log_std``)."""
+
+    def _get_action_dist_from_latent(self, latent_pi: torch.Tensor) -> Distribution:
+        assert isinstance(self.action_dist, DiagGaussianDistribution)
+        mean, worst = latent_pi[:, :6], latent_pi[:, 6:]
+        return self.action_dist.proba_distribution(mean, near_goal_log_std(self.log_std, worst))

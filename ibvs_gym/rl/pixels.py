@@ -41,14 +41,12 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import torch
-from stable_baselines3.common.distributions import DiagGaussianDistribution, Distribution
-from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.preprocessing import preprocess_obs
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from stable_baselines3.common.type_aliases import Schedule
 from torch import nn
 
-from ibvs_gym.rl.features import NOISE_FLOOR, NOISE_PX
+from ibvs_gym.rl.features import MeanAndWorstPolicy
 from ibvs_gym.rl.sets import interaction_rows
 
 #: f's convolutions' channels by default: 2.5 times the training throughput of (32, 64, 64, 64) on this CPU
@@ -195,7 +193,7 @@ class PixelLaw(nn.Module):
         return self.critic(features.detach())  # type: ignore[no-any-return]
 
 
-class PixelPointPolicy(ActorCriticPolicy):
+class PixelPointPolicy(MeanAndWorstPolicy):
     """The actor-critic from the image pair (see the module docstring). Needs ImagePointsExtractor, shared."""
 
     def _build_mlp_extractor(self) -> None:
@@ -212,12 +210,6 @@ class PixelPointPolicy(ActorCriticPolicy):
         super()._build(lr_schedule)
         self.action_net = nn.Identity()  # the mean is the law's own output
         self.optimizer = self.optimizer_class(self.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)
-
-    def _get_action_dist_from_latent(self, latent_pi: torch.Tensor) -> Distribution:
-        assert isinstance(self.action_dist, DiagGaussianDistribution)
-        mean, worst = latent_pi[:, :6], latent_pi[:, 6:]
-        log_std = self.log_std + torch.log(worst / (worst + NOISE_PX) + NOISE_FLOOR)
-        return self.action_dist.proba_distribution(mean, log_std)
 
     def estimated_points(self, obs: torch.Tensor) -> torch.Tensor:
         """f on the current images of raw observations (B, 2, H, W) uint8: (B, n, 3), x, y and log Z."""

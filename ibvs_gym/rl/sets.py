@@ -34,13 +34,11 @@ import itertools
 import gymnasium as gym
 import numpy as np
 import torch
-from stable_baselines3.common.distributions import DiagGaussianDistribution, Distribution
-from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from stable_baselines3.common.type_aliases import Schedule
 from torch import nn
 
-from ibvs_gym.rl.features import NOISE_FLOOR, NOISE_PX
+from ibvs_gym.rl.features import MeanAndWorstPolicy
 
 #: A row's entries in the observation (``envs.keypoint_servo.ROW``) and the inputs phi reads of it.
 ROW_ENTRIES = 7
@@ -182,7 +180,7 @@ class SetNetwork(nn.Module):
         return self.critic(torch.cat([context[:, : phi.shape[-1]], inliers, context[:, -2:]], dim=1))
 
 
-class SetGainPolicy(ActorCriticPolicy):
+class SetGainPolicy(MeanAndWorstPolicy):
     """The actor-critic over the correspondence set (see the module docstring). Needs CorrespondenceExtractor."""
 
     def _build_mlp_extractor(self) -> None:
@@ -202,12 +200,6 @@ class SetGainPolicy(ActorCriticPolicy):
             nn.init.orthogonal_(net.row_head.weight, gain=0.01)
             nn.init.zeros_(net.row_head.bias)
         self.optimizer = self.optimizer_class(self.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)
-
-    def _get_action_dist_from_latent(self, latent_pi: torch.Tensor) -> Distribution:
-        assert isinstance(self.action_dist, DiagGaussianDistribution)
-        mean, worst = latent_pi[:, :6], latent_pi[:, 6:]
-        log_std = self.log_std + torch.log(worst / (worst + NOISE_PX) + NOISE_FLOOR)
-        return self.action_dist.proba_distribution(mean, log_std)
 
 
 def set_parameter_count(m: int, net_arch: list[int]) -> int:
