@@ -285,6 +285,7 @@ def test_the_arm_part_reports_every_env_tier_and_baseline(tmp_path):
     assert len(lines) == 1 + 2 * expected
 
 
+@pytest.mark.slow  # 150 s: every feature env's tiers end to end (make test-slow runs it)
 def test_the_features_part_reads_the_tuned_tables_and_reports_every_env_tier_and_baseline(tmp_path, monkeypatch):
     """Tables tuned here (10 episodes over two gains, the photometric law with two mu) on two tiers of every
     env (the photometric env's second with env kwargs), then three episodes a row: one row per (env, tier,
