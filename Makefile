@@ -61,6 +61,7 @@ speed: $(STAMP)
 	$(PY) benchmarks/speed.py
 	$(PY) benchmarks/env_speed.py
 	$(PY) benchmarks/keypoint_speed.py
+	$(PY) benchmarks/impedance_speed.py
 
 # the default suite's and --quick's wall times on a fresh clone of this commit (about four minutes)
 speed-suite: $(STAMP)

@@ -93,5 +93,16 @@ for _id, (_module, _prefix) in _PAIRED_ENTRY_POINTS.items():
             max_episode_steps=MAX_EPISODE_STEPS,
         )
 
-#: Every registered environment id: the point envs, the MuJoCo arm's, the other features'.
-ENV_IDS = (*POINT_ENV_IDS, *ARM_ENV_IDS, *FEATURE_ENV_IDS)
+#: The contact envs on the torque-driven arm (``ibvs_gym.envs.impedance_servo``): servo, touch and press.
+CONTACT_ENV_IDS = ("ibvs_gym/ImpedanceServo-v0",)
+CONTACT_EPISODE_STEPS = 400  # 8 s at 50 Hz
+if "ibvs_gym/ImpedanceServo-v0" not in registry:
+    register(
+        id="ibvs_gym/ImpedanceServo-v0",
+        entry_point="ibvs_gym.envs.impedance_servo:ImpedanceServoEnv",
+        vector_entry_point="ibvs_gym.envs.impedance_servo:ImpedanceServoVectorEnv",
+        max_episode_steps=CONTACT_EPISODE_STEPS,
+    )
+
+#: Every registered environment id: the point envs, the MuJoCo arm's, the other features', the contact envs.
+ENV_IDS = (*POINT_ENV_IDS, *ARM_ENV_IDS, *FEATURE_ENV_IDS, *CONTACT_ENV_IDS)

@@ -51,8 +51,9 @@ def solve_ik(
     site = scene.camera_site if site is None else site
     J = np.empty((6, m.nv))
     q = np.array(q0, dtype=np.float64)
+    n = q.size  # the arm's joints, the model's first (a later joint, as the contact scene's pad, stays put)
     for _ in range(iterations):
-        data.qpos[:] = q
+        data.qpos[:n] = q
         refresh_kinematics(m, data)
         T = site_pose(data, site)
         err_body = se3.log(se3.inverse(T) @ T_w_c)  # the body twist from the current to the goal pose
@@ -61,11 +62,12 @@ def solve_ik(
         if err_body @ err_body < tol:
             break
         camera_jacobian(m, data, site, J)
-        q = q + J.T @ np.linalg.solve(J @ J.T + 1e-6 * np.eye(6), err)
+        Ja = J[:, :n]
+        q = q + Ja.T @ np.linalg.solve(Ja @ Ja.T + 1e-6 * np.eye(6), err)
     else:
         raise IKFailed("the camera pose is out of the arm's reach")
     q = q0 + (q - q0 + np.pi) % (2 * np.pi) - np.pi  # the same pose, each joint within pi of its start
-    lo, hi = m.jnt_range[:, 0] + LIMIT_MARGIN, m.jnt_range[:, 1] - LIMIT_MARGIN
+    lo, hi = m.jnt_range[:n, 0] + LIMIT_MARGIN, m.jnt_range[:n, 1] - LIMIT_MARGIN
     if (q < lo).any() or (q > hi).any():
         raise IKFailed("the camera pose needs a joint beyond its range")
     return q

@@ -20,11 +20,13 @@ from __future__ import annotations
 
 import ctypes
 import glob
+import math
 import os
 
 import numba as nb
 import numpy as np
 
+from ibvs_gym.arm.impedance import external_wrench, impedance_torque, move_reference
 from ibvs_gym.arm.kernels import dls_joint_velocities
 from ibvs_gym.arm.scene import mujoco
 
@@ -105,3 +107,85 @@ if _LIBS is not None:
                 else:
                     for _ in range(per):
                         mj_step(model, d)
+
+
+if _LIBS is not None:
+    mj_jac_dot = _bind(_mj, "mj_jacDot", [_U, _U, _U, _U, _U, ctypes.c_int])
+    mj_solve_m = _bind(_mj, "mj_solveM", [_U, _U, _U, _U, ctypes.c_int])
+    mj_kinematics = _bind(_mj, "mj_kinematics", [_U, _U])
+
+    @nb.njit(cache=False, nogil=False, error_model="numpy")
+    def contact_substeps(
+        model: int,
+        rows: np.ndarray,
+        p_ref: np.ndarray,
+        R_ref: np.ndarray,
+        steps: np.ndarray,
+        v_body: np.ndarray,
+        push: np.ndarray,
+        gains: np.ndarray,
+        limits: np.ndarray,
+        probe_mass: float,
+        nv: int,
+        substeps: int,
+        tool_site: int,
+        probe_body: int,
+        wrench: np.ndarray,
+        peak: np.ndarray,
+    ) -> None:
+        """``arm.contact_plant.ContactPlant.advance``'s MuJoCo steps for every row, in one compiled call: the
+        same operations as its bindings' loop (``step_through_bindings``). rows (B, 11) the addresses of each
+        row's MjData, qvel, qfrc_bias, ctrl, the tool site's xpos and xmat, the mount site's xpos and xmat,
+        the probe's xipos, its force and torque sensordata; gains (3, 6) the diagonals
+        M, D, K; wrench (B, 6) and peak (B,) written (the last estimate of the external wrench and the
+        largest force of the step); nv the model's degrees of freedom (the arm's nu first)."""
+        nu = limits.shape[0]
+        J = np.empty((6, nv))
+        Jd = np.empty((6, nv))
+        X = np.empty((6, nv))
+        qvel = np.empty(nv)
+        bias = np.empty(nv)
+        tau = np.empty(nu)
+        p, R = np.empty(3), np.empty((3, 3))
+        p_ft, R_ft, p_com = np.empty(3), np.empty((3, 3)), np.empty(3)
+        f_s, t_s = np.empty(3), np.empty(3)
+        h_e, v_ref = np.empty(6), np.empty(6)
+        M, D, K = gains[0], gains[1], gains[2]
+        for b in range(rows.shape[0]):
+            a = rows[b]
+            d = a[0]
+            top = 0.0
+            for _ in range(substeps):
+                mj_step1(model, d)
+                memcpy(qvel.ctypes.data, a[1], nv * 8)
+                memcpy(bias.ctypes.data, a[2], nv * 8)
+                memcpy(p.ctypes.data, a[4], 24)
+                memcpy(R.ctypes.data, a[5], 72)
+                memcpy(p_ft.ctypes.data, a[6], 24)
+                memcpy(R_ft.ctypes.data, a[7], 72)
+                memcpy(p_com.ctypes.data, a[8], 24)
+                memcpy(f_s.ctypes.data, a[9], 24)
+                memcpy(t_s.ctypes.data, a[10], 24)
+                mj_jac_site(model, d, J.ctypes.data, J.ctypes.data + 3 * nv * 8, tool_site)
+                mj_jac_dot(model, d, Jd.ctypes.data, Jd.ctypes.data + 3 * nv * 8, a[4], probe_body)
+                mj_solve_m(model, d, X.ctypes.data, J.ctypes.data, 6)
+                external_wrench(f_s, t_s, R_ft, p_ft, p_com, p, probe_mass, h_e)
+                Rr = R_ref[b]
+                v_ref[:3] = Rr @ v_body[b, :3]
+                v_ref[3:] = Rr @ v_body[b, 3:]
+                impedance_torque(
+                    J, X, Jd @ qvel, qvel, bias, p, R, p_ref[b], Rr, v_ref, h_e, push[b], M, D, K, limits, tau
+                )
+                memcpy(a[3], tau.ctypes.data, nu * 8)
+                mj_step2(model, d)
+                move_reference(p_ref[b], R_ref[b], steps[b])
+                top = max(top, math.sqrt(h_e[0] ** 2 + h_e[1] ** 2 + h_e[2] ** 2))
+            mj_kinematics(model, d)
+            memcpy(p.ctypes.data, a[4], 24)
+            memcpy(p_ft.ctypes.data, a[6], 24)
+            memcpy(R_ft.ctypes.data, a[7], 72)
+            memcpy(p_com.ctypes.data, a[8], 24)
+            memcpy(f_s.ctypes.data, a[9], 24)
+            memcpy(t_s.ctypes.data, a[10], 24)
+            external_wrench(f_s, t_s, R_ft, p_ft, p_com, p, probe_mass, wrench[b])
+            peak[b] = max(top, math.sqrt(wrench[b, 0] ** 2 + wrench[b, 1] ** 2 + wrench[b, 2] ** 2))
