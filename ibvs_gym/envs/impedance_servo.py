@@ -268,6 +268,7 @@ class ImpedanceServoVectorEnv(VectorEnv):
         self._ended = np.zeros(self.num_envs, dtype=bool)  # DISABLED: held until reset
         self._flags = np.zeros((2, self.num_envs), dtype=bool)
         self._all = np.arange(self.num_envs)
+        self._started = np.zeros(self.num_envs, dtype=bool)
 
     def reset(
         self, *, seed: int | list[int | None] | None = None, options: dict[str, Any] | None = None
@@ -277,8 +278,15 @@ class ImpedanceServoVectorEnv(VectorEnv):
         if options:
             raise ValueError(f"options: unknown keys {sorted(options)} (only 'reset_mask')")
         rows = self._all if mask is None else np.flatnonzero(np.asarray(mask, dtype=bool))
-        if mask is not None and (np.shape(mask) != (self.num_envs,) or self._rngs is None):
-            raise ValueError(f"options['reset_mask'] must have shape ({self.num_envs},), after a first reset()")
+        if mask is not None and np.shape(mask) != (self.num_envs,):
+            raise ValueError(f"options['reset_mask'] must have shape ({self.num_envs},), got {np.shape(mask)}")
+        if mask is not None:
+            never = np.flatnonzero(~self._started & ~np.asarray(mask, dtype=bool))
+            if never.size:
+                raise ValueError(
+                    f"options['reset_mask']: sub-envs {never[:8].tolist()}{' ...' if never.size > 8 else ''} have "
+                    "never been reset and would be left without a state; reset every sub-env first (no mask)"
+                )
         if seed is None:
             seeds: list[int | None] = [None] * self.num_envs
         elif isinstance(seed, int | np.integer) and not isinstance(seed, bool):
@@ -294,6 +302,7 @@ class ImpedanceServoVectorEnv(VectorEnv):
                 if s is not None:
                     self._rngs[i] = seeding.np_random(s)[0]
         self._reset_rows(rows)
+        self._started[rows] = True
         return self.core.obs.copy(), self._infos()
 
     def _reset_rows(self, rows: np.ndarray) -> None:
