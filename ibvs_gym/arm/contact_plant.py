@@ -182,11 +182,6 @@ class ContactPlant:
         picked = [views[r] for r in np.asarray(rows).tolist()]
         return np.array([v[0] for v in picked]), np.array([v[1] for v in picked])
 
-    def site_pose(self, r: int, site: int) -> np.ndarray:
-        """(4, 4) the world pose of a site of row r (positions as the last step left them)."""
-        d = self.datas[r]
-        return se3.from_rt(d.site_xmat[site].reshape(3, 3).copy(), d.site_xpos[site].copy())
-
     def contact_force(self, r: int) -> tuple[np.ndarray, bool]:
         """Row r's true force of the plate on the probe (3,) world frame, N, summed over their contacts
         (``mj_contactForce``), and whether any other pair (an arm link) is in contact."""

@@ -26,8 +26,9 @@ from typing import Any
 import numpy as np
 
 from ibvs_gym._checks import as_array, as_float
-from ibvs_gym.envs.impedance_servo import DESIRED_FORCE, WRENCH, XY, XY_STAR, Z_STAR, Z
-from ibvs_gym.features.points import point_interaction_matrix
+from ibvs_gym.controllers.ibvs import IBVS
+from ibvs_gym.envs.impedance_task import DESIRED_FORCE, WRENCH, XY, XY_STAR, Z_STAR, Z
+from ibvs_gym.policies.base import DEPTH_FLOOR
 
 
 class VisionImpedancePolicy:
@@ -59,6 +60,7 @@ class VisionImpedancePolicy:
         ]
         self.max_push = as_float(max_push, "max_push", low=1e-6)
         self.gain = as_float(gain, "gain", low=0.0, high=100.0)
+        self._ibvs = IBVS("mean", self.gain)
         self.force_gain = as_float(force_gain, "force_gain", low=0.0, high=1.0, unit="m/s per N")
         self.approach_speed = as_float(approach_speed, "approach_speed", low=0.0, high=1.0, unit="m/s")
         self.creep_speed = as_float(creep_speed, "creep_speed", low=0.0, high=1.0, unit="m/s")
@@ -90,10 +92,8 @@ class VisionImpedancePolicy:
         if episode_start is not None:
             self._touched[np.asarray(episode_start, dtype=bool).reshape(b)] = False
         xy, xy_star = o[:, XY:XY_STAR].reshape(b, 4, 2), o[:, XY_STAR:Z].reshape(b, 4, 2)
-        z, z_star = np.maximum(o[:, Z:Z_STAR], 1e-3), o[:, Z_STAR : Z_STAR + 4]
-        L = 0.5 * (point_interaction_matrix(xy, z) + point_interaction_matrix(xy_star, z_star))
-        error = (xy - xy_star).reshape(b, 8, 1)
-        twist = -self.gain * (np.linalg.pinv(L) @ error)[..., 0]
+        z, z_star = np.maximum(o[:, Z:Z_STAR], DEPTH_FLOOR), o[:, Z_STAR : Z_STAR + 4]
+        twist = self._ibvs.control(xy, z, xy_star, z_star)  # the package's IBVS law, mean interaction matrix
         fn = -o[:, WRENCH + 2]
         fd = o[:, DESIRED_FORCE]
         self._touched |= fn > self.contact_force
