@@ -34,7 +34,6 @@ from typing import TYPE_CHECKING, Any, ClassVar
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
-from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
@@ -55,6 +54,7 @@ from ibvs_gym.envs.impedance_task import (
     env_options,
     observation_bounds,
 )
+from ibvs_gym.envs.vector import autoreset_mode_of, reseeded, reset_rows, reset_seeds
 
 if TYPE_CHECKING:
     from ibvs_gym.arm.impedance import Impedance
@@ -230,14 +230,7 @@ class ImpedanceServoVectorEnv(VectorEnv):
         self.max_episode_steps = (
             None if max_episode_steps is None else as_int(max_episode_steps, "max_episode_steps", low=1)
         )
-        name = autoreset_mode.upper() if isinstance(autoreset_mode, str) else None
-        try:
-            members = AutoresetMode.__members__
-            self.autoreset_mode = members[name] if name in members else AutoresetMode(autoreset_mode)
-        except ValueError:
-            raise ValueError(
-                f"autoreset_mode must be NEXT_STEP, SAME_STEP or DISABLED, got {autoreset_mode!r}"
-            ) from None
+        self.autoreset_mode = autoreset_mode_of(autoreset_mode)
         self.metadata = {**self.metadata, "autoreset_mode": self.autoreset_mode}
         self.core = ImpedanceCore(
             self.num_envs,
@@ -267,40 +260,15 @@ class ImpedanceServoVectorEnv(VectorEnv):
         self._pending = np.zeros(self.num_envs, dtype=bool)  # NEXT_STEP: reset at the next step
         self._ended = np.zeros(self.num_envs, dtype=bool)  # DISABLED: held until reset
         self._flags = np.zeros((2, self.num_envs), dtype=bool)
-        self._all = np.arange(self.num_envs)
         self._started = np.zeros(self.num_envs, dtype=bool)
 
     def reset(
         self, *, seed: int | list[int | None] | None = None, options: dict[str, Any] | None = None
     ) -> tuple[np.ndarray, dict[str, Any]]:
-        options = dict(options or {})
-        mask = options.pop("reset_mask", None)
+        rows, options = reset_rows(options, self._started)
         if options:
             raise ValueError(f"options: unknown keys {sorted(options)} (only 'reset_mask')")
-        rows = self._all if mask is None else np.flatnonzero(np.asarray(mask, dtype=bool))
-        if mask is not None and np.shape(mask) != (self.num_envs,):
-            raise ValueError(f"options['reset_mask'] must have shape ({self.num_envs},), got {np.shape(mask)}")
-        if mask is not None:
-            never = np.flatnonzero(~self._started & ~np.asarray(mask, dtype=bool))
-            if never.size:
-                raise ValueError(
-                    f"options['reset_mask']: sub-envs {never[:8].tolist()}{' ...' if never.size > 8 else ''} have "
-                    "never been reset and would be left without a state; reset every sub-env first (no mask)"
-                )
-        if seed is None:
-            seeds: list[int | None] = [None] * self.num_envs
-        elif isinstance(seed, int | np.integer) and not isinstance(seed, bool):
-            seeds = [as_int(seed, "seed", low=0) + i for i in range(self.num_envs)]
-        elif isinstance(seed, list | tuple) and len(seed) == self.num_envs:
-            seeds = [None if s is None else as_int(s, "seed", low=0) for s in seed]
-        else:
-            raise ValueError(f"seed must be an int, None or a list of {self.num_envs} ints or None, got {seed!r:.80}")
-        if self._rngs is None:
-            self._rngs = [seeding.np_random(s)[0] for s in seeds]
-        else:
-            for i, s in enumerate(seeds):
-                if s is not None:
-                    self._rngs[i] = seeding.np_random(s)[0]
+        self._rngs = reseeded(self._rngs, reset_seeds(seed, self.num_envs))
         self._reset_rows(rows)
         self._started[rows] = True
         return self.core.obs.copy(), self._infos()

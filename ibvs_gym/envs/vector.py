@@ -28,6 +28,65 @@ from ibvs_gym.plants import REASONS
 _REASONS = np.array(REASONS, dtype=object)
 
 
+def autoreset_mode_of(value: AutoresetMode | str) -> AutoresetMode:
+    """A native vector env's ``autoreset_mode``: the enum, its value ("NextStep") or its name ("NEXT_STEP", as
+    the error names them)."""
+    name = value.upper() if isinstance(value, str) else None
+    members = AutoresetMode.__members__
+    try:
+        return members[name] if name in members else AutoresetMode(value)
+    except ValueError:
+        raise ValueError(f"autoreset_mode must be NEXT_STEP, SAME_STEP or DISABLED, got {value!r}") from None
+
+
+def reset_rows(options: dict[str, Any] | None, started: np.ndarray) -> tuple[np.ndarray, dict[str, Any]]:
+    """A native vector env's reset options: (the rows to reset, the other options). ``options["reset_mask"]``
+    (num_envs,) picks the rows (default every one); refused when a row it leaves out has never been reset
+    (``started`` (num_envs,) False), which would leave that row without a state."""
+    if options is not None and not isinstance(options, dict):
+        raise TypeError(f"options must be a dict or None, got {type(options).__name__}")
+    options = dict(options or {})
+    mask = options.pop("reset_mask", None)
+    n = started.shape[0]
+    if mask is None:
+        return np.arange(n), options
+    if np.shape(mask) != (n,):
+        raise ValueError(f"options['reset_mask'] must have shape ({n},), got {np.shape(mask)}")
+    keep = np.asarray(mask, dtype=bool)
+    never = np.flatnonzero(~started & ~keep)
+    if never.size:
+        raise ValueError(
+            f"options['reset_mask']: sub-envs {never[:8].tolist()}{' ...' if never.size > 8 else ''} have never "
+            "been reset and would be left without a state; reset every sub-env first (reset() without a mask)"
+        )
+    return np.flatnonzero(keep), options
+
+
+def reset_seeds(seed: int | list[int | None] | None, num_envs: int) -> list[int | None]:
+    """A native vector env's ``reset(seed=...)`` as one seed per sub-env: an int s gives s, s + 1, ...; a list
+    gives its entries (None: keep that sub-env's generator); None keeps them all."""
+    if seed is None:
+        return [None] * num_envs
+    if isinstance(seed, int | np.integer) and not isinstance(seed, bool):
+        return [as_int(seed, "seed", low=0) + i for i in range(num_envs)]
+    if isinstance(seed, list | tuple):
+        seeds = list(seed)
+        if len(seeds) != num_envs or not all(
+            s is None or (isinstance(s, int | np.integer) and not isinstance(s, bool) and s >= 0) for s in seeds
+        ):
+            raise ValueError(f"seed must be an int, None or a list of {num_envs} ints or None, got {seed!r:.80}")
+        return seeds
+    raise TypeError(f"seed must be an int, None or a list of {num_envs} ints, got {type(seed).__name__}")
+
+
+def reseeded(rngs: list[np.random.Generator] | None, seeds: list[int | None]) -> list[np.random.Generator]:
+    """The sub-envs' generators after ``reset_seeds``'s seeds: new ones for the seeded (all of them on the
+    first reset, ``rngs`` None), the others kept."""
+    if rngs is None:
+        return [seeding.np_random(s)[0] for s in seeds]
+    return [r if s is None else seeding.np_random(s)[0] for r, s in zip(rngs, seeds, strict=True)]
+
+
 class PointServoVectorEnv(VectorEnv):
     r"""``num_envs`` PointServo episodes stepped together (see PointServoEnv for the task).
 
@@ -102,13 +161,7 @@ class PointServoVectorEnv(VectorEnv):
         num_envs = as_int(num_envs, "num_envs", low=1, high=100_000)  # ~2 kB of state a sub-env
         if max_episode_steps is not None:
             max_episode_steps = as_int(max_episode_steps, "max_episode_steps", low=1)
-        try:  # the enum, its value ("NextStep") or its name ("NEXT_STEP", as the error below names them)
-            name = autoreset_mode.upper() if isinstance(autoreset_mode, str) else None
-            members = AutoresetMode.__members__
-            self.autoreset_mode = members[name] if name in members else AutoresetMode(autoreset_mode)
-        except ValueError:
-            modes = "NEXT_STEP, SAME_STEP or DISABLED"
-            raise ValueError(f"autoreset_mode must be {modes}, got {autoreset_mode!r}") from None
+        self.autoreset_mode = autoreset_mode_of(autoreset_mode)
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         self.config = TaskConfig.build(
@@ -188,39 +241,8 @@ class PointServoVectorEnv(VectorEnv):
 
         ``options["T_c_o"]``: (4, 4) or (num_envs or mask-count, 4, 4) initial object poses.
         """
-        if options is not None and not isinstance(options, dict):
-            raise TypeError(f"options must be a dict or None, got {type(options).__name__}")
-        options = dict(options or {})
-        mask = options.pop("reset_mask", None)
-        rows = self._all if mask is None else np.flatnonzero(np.asarray(mask, dtype=bool))
-        if mask is not None and np.shape(mask) != (self.num_envs,):
-            raise ValueError(f"options['reset_mask'] must have shape ({self.num_envs},), got {np.shape(mask)}")
-        if mask is not None and not self._started[np.flatnonzero(~np.asarray(mask, dtype=bool))].all():
-            never = np.flatnonzero(~self._started & ~np.asarray(mask, dtype=bool))
-            raise ValueError(
-                f"options['reset_mask']: sub-envs {never[:8].tolist()}{' ...' if never.size > 8 else ''} have never "
-                "been reset and would be left without a state; reset every sub-env first (reset() without a mask)"
-            )
-        if seed is None:
-            seeds: list[int | None] = [None] * self.num_envs
-        elif isinstance(seed, int | np.integer) and not isinstance(seed, bool):
-            seeds = [as_int(seed, "seed", low=0) + i for i in range(self.num_envs)]
-        elif isinstance(seed, list | tuple):
-            seeds = list(seed)
-            if len(seeds) != self.num_envs or not all(
-                s is None or (isinstance(s, int | np.integer) and not isinstance(s, bool) and s >= 0) for s in seeds
-            ):
-                raise ValueError(
-                    f"seed must be an int, None or a list of {self.num_envs} ints or None, got {seed!r:.80}"
-                )
-        else:
-            raise TypeError(f"seed must be an int, None or a list of {self.num_envs} ints, got {type(seed).__name__}")
-        if self._rngs is None:
-            self._rngs = [seeding.np_random(s)[0] for s in seeds]
-        else:
-            for i, s in enumerate(seeds):
-                if s is not None:
-                    self._rngs[i] = seeding.np_random(s)[0]
+        rows, options = reset_rows(options, self._started)
+        self._rngs = reseeded(self._rngs, reset_seeds(seed, self.num_envs))
         self._reset_rows(rows, options)
         self._started[rows] = True
         self._autoreset[rows] = False
