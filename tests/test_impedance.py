@@ -244,3 +244,22 @@ def test_the_observed_wrench_is_the_sensors_in_the_tool_frame():
     R = env.core.plant.datas[0].site_xmat[env.core.scene.tool_site].reshape(3, 3)
     assert -obs[WRENCH + 2] == pytest.approx(-(R[:, 2] @ force), abs=0.1)
     env.close()
+
+
+def test_the_single_and_vector_envs_take_the_same_task_arguments():
+    """Both envs spell the task's keywords out (explicit signatures, for help() and the documentation check)
+    and pass them to ``env_options`` unchanged: the same names, types and defaults in both."""
+    import inspect
+
+    from ibvs_gym.envs.impedance_servo import ImpedanceServoEnv, ImpedanceServoVectorEnv
+    from ibvs_gym.envs.impedance_task import TASK_ARGUMENTS
+
+    single = inspect.signature(ImpedanceServoEnv.__init__).parameters
+    vector = inspect.signature(ImpedanceServoVectorEnv.__init__).parameters
+    assert set(single) - set(TASK_ARGUMENTS) == {"self", "render_mode"}
+    assert set(vector) - set(TASK_ARGUMENTS) == {"self", "num_envs", "max_episode_steps", "autoreset_mode"}
+    for k in TASK_ARGUMENTS:
+        assert (single[k].annotation, single[k].default) == (vector[k].annotation, vector[k].default), k
+    env = gym.make("ibvs_gym/ImpedanceServo-v0", desired_force=4.0, hold_time=0.3).unwrapped
+    assert (env.core.o["desired_force"], env.core.o["hold_time"]) == (4.0, 0.3)  # passed on by name
+    env.close()

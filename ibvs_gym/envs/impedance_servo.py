@@ -53,6 +53,7 @@ from ibvs_gym.envs.impedance_task import (
     Z,
     env_options,
     observation_bounds,
+    task_arguments,
 )
 from ibvs_gym.envs.vector import autoreset_mode_of, reseeded, reset_rows, reset_seeds
 
@@ -126,23 +127,7 @@ class ImpedanceServoEnv(gym.Env):
         self.render_mode = render_mode
         self.core = ImpedanceCore(
             1,
-            env_options(
-                tier,
-                camera,
-                dt,
-                max_linear,
-                max_angular,
-                max_push,
-                desired_force,
-                force_tolerance,
-                position_tolerance,
-                hold_time,
-                force_limit,
-                impedance,
-                success_bonus,
-                failure_penalty,
-                action_cost,
-            ),
+            env_options(**task_arguments(locals())),
         )
         self.observation_space, self.action_space = _spaces()
         self._renderer: Any = None
@@ -234,23 +219,7 @@ class ImpedanceServoVectorEnv(VectorEnv):
         self.metadata = {**self.metadata, "autoreset_mode": self.autoreset_mode}
         self.core = ImpedanceCore(
             self.num_envs,
-            env_options(
-                tier,
-                camera,
-                dt,
-                max_linear,
-                max_angular,
-                max_push,
-                desired_force,
-                force_tolerance,
-                position_tolerance,
-                hold_time,
-                force_limit,
-                impedance,
-                success_bonus,
-                failure_penalty,
-                action_cost,
-            ),
+            env_options(**task_arguments(locals())),
         )
         self.single_observation_space, self.single_action_space = _spaces()
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)

@@ -4,6 +4,7 @@ the endings that the single and the vector env share."""
 
 from __future__ import annotations
 
+import inspect
 import math
 from dataclasses import dataclass
 from typing import Any
@@ -252,23 +253,25 @@ class ImpedanceCore:
 
 
 def env_options(
-    tier: str = "nominal",
-    camera: PinholeCamera | None = None,
-    dt: float = 0.02,
-    max_linear: float = 0.05,
-    max_angular: float = 0.5,
-    max_push: float = 10.0,
-    desired_force: float = 5.0,
-    force_tolerance: float = 1.0,
-    position_tolerance: float = 0.002,
-    hold_time: float = 0.5,
-    force_limit: float = 30.0,
-    impedance: Any = None,
-    success_bonus: float = 10.0,
-    failure_penalty: float = 10.0,
-    action_cost: float = 0.001,
+    *,
+    tier: str,
+    camera: PinholeCamera | None,
+    dt: float,
+    max_linear: float,
+    max_angular: float,
+    max_push: float,
+    desired_force: float,
+    force_tolerance: float,
+    position_tolerance: float,
+    hold_time: float,
+    force_limit: float,
+    impedance: Any,
+    success_bonus: float,
+    failure_penalty: float,
+    action_cost: float,
 ) -> dict[str, Any]:
-    """The env's arguments, checked (each error names its parameter)."""
+    """The env's arguments, checked (each error names its parameter). The defaults are the envs' signatures'
+    (``ImpedanceServoEnv``'s table; both envs spell the arguments out, and ``task_arguments`` passes them on)."""
     from ibvs_gym.arm.impedance import Impedance
 
     if tier not in TIERS:
@@ -303,6 +306,15 @@ def env_options(
     return out
 
 
+def task_arguments(values: dict[str, Any]) -> dict[str, Any]:
+    """``env_options``'s keyword arguments picked from an env constructor's ``locals()``."""
+    return {k: values[k] for k in TASK_ARGUMENTS}
+
+
+#: The task's arguments, the same in the single and the vector env: ``env_options``' parameters.
+TASK_ARGUMENTS = tuple(inspect.signature(env_options).parameters)
+
+
 def observation_bounds() -> tuple[np.ndarray, np.ndarray]:
     """(low, high) of the observation, float32: normalized coordinates within 10, depths within 10 m, forces
     within 1000 N and torques within 100 N m (the observation is clipped to them; the force limit ends an
@@ -319,6 +331,7 @@ __all__ = [
     "DESIRED_FORCE",
     "OBS_DIM",
     "REASONS",
+    "TASK_ARGUMENTS",
     "TIERS",
     "WRENCH",
     "XY",
@@ -329,4 +342,5 @@ __all__ = [
     "Z",
     "env_options",
     "observation_bounds",
+    "task_arguments",
 ]
