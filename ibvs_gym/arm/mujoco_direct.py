@@ -115,6 +115,24 @@ if _LIBS is not None:
     mj_kinematics = _bind(_mj, "mj_kinematics", [_U, _U])
 
     @nb.njit(cache=False, nogil=False, error_model="numpy")
+    def read_row(
+        a: np.ndarray, qvel: np.ndarray, bias: np.ndarray, p: np.ndarray, R: np.ndarray, p_ft: np.ndarray,
+        R_ft: np.ndarray, p_com: np.ndarray, f_s: np.ndarray, t_s: np.ndarray,
+    ) -> None:  # fmt: skip
+        """Copy what the impedance law reads of one row (``contact_substeps``' addresses ``a``) into the buffers:
+        qvel and qfrc_bias (nv,), the tool site's position and frame, the mount's, the probe's centre of mass,
+        the sensor's force and torque."""
+        memcpy(qvel.ctypes.data, a[1], qvel.size * 8)
+        memcpy(bias.ctypes.data, a[2], bias.size * 8)
+        memcpy(p.ctypes.data, a[4], 24)
+        memcpy(R.ctypes.data, a[5], 72)
+        memcpy(p_ft.ctypes.data, a[6], 24)
+        memcpy(R_ft.ctypes.data, a[7], 72)
+        memcpy(p_com.ctypes.data, a[8], 24)
+        memcpy(f_s.ctypes.data, a[9], 24)
+        memcpy(t_s.ctypes.data, a[10], 24)
+
+    @nb.njit(cache=False, nogil=False, error_model="numpy")
     def contact_substeps(
         model: int,
         rows: np.ndarray,
@@ -157,15 +175,7 @@ if _LIBS is not None:
             top = 0.0
             for _ in range(substeps):
                 mj_step1(model, d)
-                memcpy(qvel.ctypes.data, a[1], nv * 8)
-                memcpy(bias.ctypes.data, a[2], nv * 8)
-                memcpy(p.ctypes.data, a[4], 24)
-                memcpy(R.ctypes.data, a[5], 72)
-                memcpy(p_ft.ctypes.data, a[6], 24)
-                memcpy(R_ft.ctypes.data, a[7], 72)
-                memcpy(p_com.ctypes.data, a[8], 24)
-                memcpy(f_s.ctypes.data, a[9], 24)
-                memcpy(t_s.ctypes.data, a[10], 24)
+                read_row(a, qvel, bias, p, R, p_ft, R_ft, p_com, f_s, t_s)
                 mj_jac_site(model, d, J.ctypes.data, J.ctypes.data + 3 * nv * 8, tool_site)
                 mj_jac_dot(model, d, Jd.ctypes.data, Jd.ctypes.data + 3 * nv * 8, a[4], probe_body)
                 mj_solve_m(model, d, X.ctypes.data, J.ctypes.data, 6)
@@ -181,11 +191,6 @@ if _LIBS is not None:
                 move_reference(p_ref[b], R_ref[b], steps[b])
                 top = max(top, math.sqrt(h_e[0] ** 2 + h_e[1] ** 2 + h_e[2] ** 2))
             mj_kinematics(model, d)
-            memcpy(p.ctypes.data, a[4], 24)
-            memcpy(p_ft.ctypes.data, a[6], 24)
-            memcpy(R_ft.ctypes.data, a[7], 72)
-            memcpy(p_com.ctypes.data, a[8], 24)
-            memcpy(f_s.ctypes.data, a[9], 24)
-            memcpy(t_s.ctypes.data, a[10], 24)
+            read_row(a, qvel, bias, p, R, p_ft, R_ft, p_com, f_s, t_s)
             external_wrench(f_s, t_s, R_ft, p_ft, p_com, p, probe_mass, wrench[b])
             peak[b] = max(top, math.sqrt(wrench[b, 0] ** 2 + wrench[b, 1] ** 2 + wrench[b, 2] ** 2))
