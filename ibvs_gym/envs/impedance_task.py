@@ -12,6 +12,7 @@ from typing import Any
 import numpy as np
 
 from ibvs_gym._checks import as_float
+from ibvs_gym.arm.kernels import outside  # numba only: no MuJoCo import
 from ibvs_gym.camera import PinholeCamera
 from ibvs_gym.geometry import se3, so3
 
@@ -59,25 +60,24 @@ class ImpedanceCore:
     def __init__(self, batch: int, options: dict[str, Any]) -> None:
         from ibvs_gym.arm.contact_plant import ContactPlant
         from ibvs_gym.arm.contact_scene import MARK_POINTS, T_C_TOOL, T_W_SPOT, build_contact_scene
+        from ibvs_gym.arm.ik import LIMIT_MARGIN
         from ibvs_gym.arm.plant import HOME
 
         o = options
-        self.tier_name = o["tier"]
         self.tier = TIERS[o["tier"]]
         self.camera: PinholeCamera = o["camera"]
         cam = self.camera
         self.scene = build_contact_scene(self.camera, self.tier.stiffness)
         self.plant = ContactPlant(batch, self.scene, o["impedance"], o["dt"])
-        self.b = batch
         self.o = o
         self.points = MARK_POINTS
         self.T_c_tool = T_C_TOOL
         self.T_w_spot = T_W_SPOT
-        self.T_w_c_star = T_W_SPOT @ se3.inverse(T_C_TOOL)
         self.q_star = self.plant.configuration_for(
             T_W_SPOT @ se3.from_rt(np.eye(3), np.array([0.0, 0.0, -0.002])) @ se3.inverse(T_C_TOOL), HOME
         )  # 2 mm above the contact pose: the arm's configuration branch for every start
-        P = self._camera_points(se3.inverse(self.T_w_c_star) @ T_W_SPOT)
+        # at the desired pose the tool's frame is the spot's, so the spot is at T_C_TOOL in the camera frame
+        P = MARK_POINTS @ T_C_TOOL[:3, :3].T + T_C_TOOL[:3, 3]
         self.xy_star, self.z_star = P[:, :2] / P[:, 2:], P[:, 2].copy()
         self._uv_star = np.c_[cam.fx * self.xy_star[:, 0] + cam.cx, cam.fy * self.xy_star[:, 1] + cam.cy]
         self.limits = np.r_[[o["max_linear"]] * 3, [o["max_angular"]] * 3]
@@ -100,11 +100,8 @@ class ImpedanceCore:
         self.contact = np.zeros(batch, dtype=bool)
         self._noise_rngs: list[np.random.Generator] = [np.random.default_rng(0) for _ in range(batch)]
         self._hold_steps = max(1, round(o["hold_time"] / o["dt"]))
-        self._lo = self.scene.model.jnt_range[:6, 0] + 0.01
-        self._hi = self.scene.model.jnt_range[:6, 1] - 0.01
-
-    def _camera_points(self, T_c_o: np.ndarray) -> np.ndarray:
-        return self.points @ T_c_o[:3, :3].T + T_c_o[:3, 3]
+        arm = self.scene.model.jnt_range[: self.scene.model.nu]  # the arm's joints (the pad's slide is later)
+        self._lo, self._hi = arm[:, 0] + LIMIT_MARGIN, arm[:, 1] - LIMIT_MARGIN
 
     def start_pose(self, rng: np.random.Generator) -> np.ndarray:
         """A start's camera pose in the world (4, 4), drawn from ``rng`` (see ``START_*``)."""
@@ -213,13 +210,13 @@ class ImpedanceCore:
                 and self.lateral_error[r] <= o["position_tolerance"]
             )
             self.held[r] = self.held[r] + 1 if good else 0
-            q = pl.datas[r].qpos[:6]
+            q = pl.datas[r].qpos[: self._lo.size]
             reason = int(self.reason[r])  # out_of_view, from _observe
             if pl.peak[r] > o["force_limit"]:
                 reason = REASONS.index("force_limit")
             elif other:
                 reason = REASONS.index("collision")
-            elif ((q < self._lo) | (q > self._hi)).any():
+            elif outside(q, self._lo, self._hi):
                 reason = REASONS.index("joint_limit")
             elif self.touched[r] and self.since_contact[r] >= LOST_STEPS:
                 reason = REASONS.index("contact_lost")
