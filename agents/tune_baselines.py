@@ -12,6 +12,8 @@ each tier's result is that of a serial run (its episodes are seeded), so the tab
 Usage: .venv/bin/python agents/tune_baselines.py [--episodes 200] [--tiers nominal,noisy] [--workers 2]
        (--tiers "nominal;nominal, lighting 0.5": ";" between labels that hold commas)
        .venv/bin/python agents/tune_baselines.py --part features --env ibvs_gym/LineServo-v0
+       .venv/bin/python agents/tune_baselines.py --part impedance   (ImpedanceServo-v0's vision-impedance law,
+       ``ibvs_gym.contact_evaluation``: ``ibvs_gym/data/tuned_impedance.json``)
 """
 
 from __future__ import annotations
@@ -44,6 +46,48 @@ def _tune_tier(tier: str, names: list[str] | None, episodes: int, env_id: str | 
     return out, loaded_sources()
 
 
+def _tune_contact_tier(tier: str, episodes: int) -> tuple[dict[str, Any], list[str]]:
+    """One ImpedanceServo tier's tuning (``contact_evaluation.tune``), as a worker's job, with the loaded sources."""
+    from ibvs_gym import contact_evaluation
+
+    return contact_evaluation.tune(tier, episodes, progress=_progress), loaded_sources()
+
+
+def tune_contact(args: argparse.Namespace, argv: list[str] | None, parser: argparse.ArgumentParser) -> int:
+    """``--part impedance``: the vision-impedance law per ImpedanceServo tier (``contact_evaluation.TUNED_PATH``)."""
+    from ibvs_gym import contact_evaluation
+    from ibvs_gym.envs.impedance_task import TIERS as CONTACT_TIERS
+
+    if args.env not in (None, contact_evaluation.ENV_ID) or args.baselines or args.merge:
+        parser.error("--part impedance: tunes ImpedanceServo-v0's one law per tier (no --env, --baselines, --merge)")
+    tiers = list(CONTACT_TIERS) if args.tiers is None else [t.strip() for t in args.tiers.split(",") if t.strip()]
+    if not tiers or set(tiers) - set(CONTACT_TIERS):
+        parser.error(f"--tiers: unknown {sorted(set(tiers) - set(CONTACT_TIERS))}; choose from {list(CONTACT_TIERS)}")
+    episodes = 100 if args.episodes is None else args.episodes
+    if episodes < 10:
+        parser.error("--episodes must be >= 10")
+    t0, commit = time.perf_counter(), git_commit()
+    workers = len(os.sched_getaffinity(0)) if args.workers is None else args.workers
+    if workers < 1:
+        parser.error("--workers must be >= 1")
+    with Runner(min(workers, len(tiers))) as runner:
+        done = runner.map(_tune_contact_tier, [(t, episodes) for t in tiers], "tuning", tiers)
+    results = {t: r for t, (r, _) in zip(tiers, done, strict=True)}
+    sources = sorted(set(loaded_sources()).union(*(loaded for _, loaded in done)))
+    command = "agents/tune_baselines.py " + " ".join(argv if argv is not None else sys.argv[1:])
+    table = contact_evaluation.table(results, episodes, command, commit, sources)
+    print("| tier | stage | parameters | success % | mean steps | mean peak force (N) |\n|---|---|---|---|---|---|")
+    for tier, res in results.items():
+        for stage, rows in res["stages"].items():
+            for r in rows:
+                mark = " (chosen)" if all(res["params"][k] == v for k, v in r["params"].items()) else ""
+                print(f"| {tier} | {stage} | {json.dumps(r['params'])}{mark} | {100 * r['success']:.1f} | "
+                      f"{r['steps_mean']:.1f} | {r['peak_force_mean']:.2f} |")  # fmt: skip
+    write_text(contact_evaluation.TUNED_PATH, json.dumps(table, indent=1) + "\n")
+    print(f"wrote {contact_evaluation.TUNED_PATH} in {time.perf_counter() - t0:.0f} s", file=sys.stderr)
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     from ibvs_gym.benchmark.features import (
         FEATURE_ENVS,
@@ -60,13 +104,16 @@ def main(argv: list[str] | None = None) -> int:
                              "at most the env's features.EPISODE_CAPS)")  # fmt: skip
     parser.add_argument("--tiers", default=None, help="comma-separated tiers (default all of the part's)")
     parser.add_argument("--env", default=None, help="another env id (e.g. ibvs_gym/ArmServo-v0): its own table")
-    parser.add_argument("--part", default="env", choices=PARTS, help="the benchmark part whose baselines to tune")
+    parser.add_argument("--part", default="env", choices=(*PARTS, "impedance"),
+                        help="the benchmark part whose baselines to tune")  # fmt: skip
     parser.add_argument("--baselines", default=None, help="comma-separated baselines (default every one of the part)")
     parser.add_argument("--merge", action="store_true",
                         help="replace only the rows this run tunes in the table (each says which run)")  # fmt: skip
     parser.add_argument("--workers", type=int, default=None,
                         help="processes tuning tiers side by side (default: one per usable core; 1: here)")  # fmt: skip
     args = parser.parse_args(argv)
+    if args.part == "impedance":
+        return tune_contact(args, argv, parser)
     env_id = args.env or "ibvs_gym/PointServo-v0"
     if args.part == "features":
         if env_id not in FEATURE_ENVS:

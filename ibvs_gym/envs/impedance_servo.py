@@ -16,6 +16,10 @@ touches the spot with the probe along the plate's normal.
 Action ``Box(-1, 1, (7,))``: the reference's camera twist (v, w) over ``max_linear`` m/s and
 ``max_angular`` rad/s, and the push, (a + 1) / 2 * ``max_push`` N along the reference's axis.
 
+Reward: minus a bounded cost per step (``impedance_task.STEP_COST`` times the mean of the pixel error, the force
+error once touched and the tip's lateral error, each saturating as x / (x + scale), ``REWARD_SCALES``), minus
+``action_cost`` times the squared action, plus ``success_bonus`` on success, minus ``failure_penalty`` on a failure.
+
 Episode end (``info["failure_reason"]``): ``force_limit`` (the sensor's force above ``force_limit`` N at any
 2 ms step), ``contact_lost`` (no contact for ``LOST_STEPS`` steps after the first), ``joint_limit``,
 ``collision`` (an arm link in contact), ``out_of_view`` (a point left the image); success when the contact
@@ -95,7 +99,7 @@ class ImpedanceServoEnv(gym.Env):
     | `force_limit`        | float                 | `30.0`      | the safety limit on the force, N |
     | `impedance`          | Impedance \| None     | `None`      | the inner loop's M, D, K (default mass 10 kg, 1000 N/m, inertia 1 kg m^2, 50 N m/rad, critically damped) |
     | `success_bonus`      | float                 | `10.0`      | reward on success |
-    | `failure_penalty`    | float                 | `10.0`      | reward subtracted on a failure |
+    | `failure_penalty`    | float                 | `20.0`      | reward subtracted on a failure |
     | `action_cost`        | float                 | `0.001`     | weight of the squared action in the reward |
     | `render_mode`        | str \| None           | `None`      | `"rgb_array"`: an external view of the arm |
     """
@@ -119,7 +123,7 @@ class ImpedanceServoEnv(gym.Env):
         force_limit: float = 30.0,
         impedance: Impedance | None = None,
         success_bonus: float = 10.0,
-        failure_penalty: float = 10.0,
+        failure_penalty: float = 20.0,
         action_cost: float = 0.001,
     ) -> None:
         if render_mode not in (None, "rgb_array"):
@@ -208,7 +212,7 @@ class ImpedanceServoVectorEnv(VectorEnv):
         force_limit: float = 30.0,
         impedance: Impedance | None = None,
         success_bonus: float = 10.0,
-        failure_penalty: float = 10.0,
+        failure_penalty: float = 20.0,
         action_cost: float = 0.001,
     ) -> None:
         self.num_envs = as_int(num_envs, "num_envs", low=1, high=10_000)

@@ -22,6 +22,13 @@ REASONS = ("", "force_limit", "contact_lost", "joint_limit", "collision", "out_o
 LOST_STEPS = 5
 #: The normal force above which the probe counts as in contact, N.
 CONTACT_FORCE = 0.5
+#: The reward's per-step cost: three terms, each saturating in [0, 1) as x / (x + scale), the pixel error (scale 10
+#: px), the force error once touched (1 N; 1 before the first contact) and the tip's lateral error (2 mm), their mean
+#: times STEP_COST. Bounded so that a whole 400-step episode costs at most 12, below the failure penalty's default
+#: (20): ending an episode on purpose never pays (with an unbounded cost PPO learned to touch and lose contact,
+#: measured).
+REWARD_SCALES = (10.0, 1.0, 0.002)
+STEP_COST = 0.03
 #: The observation's size: 7 n for n = 4 points, the action (7), the wrench (6), the desired force (1).
 N_POINTS = 4
 OBS_DIM = 7 * N_POINTS + 7 + 6 + 1
@@ -223,11 +230,14 @@ class ImpedanceCore:
             self.reason[r] = reason
             self.success[r] = reason == 0 and self.held[r] >= self._hold_steps
             self.terminated[r] = self.success[r] or reason != 0
-            force_term = abs(fn - o["desired_force"]) / o["desired_force"] if self.touched[r] else 1.0
+            d = abs(fn - o["desired_force"])
+            cost = (
+                self.pixel_error[r] / (self.pixel_error[r] + REWARD_SCALES[0])
+                + (d / (d + REWARD_SCALES[1]) if self.touched[r] else 1.0)
+                + self.lateral_error[r] / (self.lateral_error[r] + REWARD_SCALES[2])
+            )
             self.reward[r] = (
-                -self.pixel_error[r] / 100.0
-                - 0.1 * force_term
-                - 10.0 * self.lateral_error[r]
+                -STEP_COST / 3.0 * cost
                 - o["action_cost"] * float(a[r] @ a[r])
                 + (o["success_bonus"] if self.success[r] else 0.0)
                 - (o["failure_penalty"] if reason else 0.0)

@@ -8,11 +8,13 @@ import numpy as np
 from gymnasium.vector import AutoresetMode
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv as SB3VecEnv
 
+from ibvs_gym.envs.impedance_servo import ImpedanceServoVectorEnv  # its module imports MuJoCo when an env is built
 from ibvs_gym.envs.vector import PointServoVectorEnv
 
 
 class SB3VecEnvAdapter(SB3VecEnv):
-    """A PointServoVectorEnv seen as a stable-baselines3 ``VecEnv``, so PPO trains on it directly.
+    """A native vector env (PointServoVectorEnv or ImpedanceServoVectorEnv) seen as a stable-baselines3
+    ``VecEnv``, so PPO trains on it directly.
 
     It runs the native env in SAME_STEP autoreset mode and converts each step to SB3's conventions:
     ``dones = terminated | truncated``, and for each finished sub-env ``infos[i]`` holds
@@ -20,12 +22,14 @@ class SB3VecEnvAdapter(SB3VecEnv):
     callbacks and ``evaluate_policy`` read). Seeds set by ``seed()`` apply at the next ``reset()``.
 
     Args:
-        venv: a PointServoVectorEnv (or subclass); it is switched to SAME_STEP.
+        venv: a PointServoVectorEnv (or subclass) or an ImpedanceServoVectorEnv; it is switched to SAME_STEP.
     """
 
-    def __init__(self, venv: PointServoVectorEnv) -> None:
-        if not isinstance(venv, PointServoVectorEnv):
-            raise ValueError(f"venv must be a PointServoVectorEnv, got {type(venv).__name__}")
+    def __init__(self, venv: PointServoVectorEnv | ImpedanceServoVectorEnv) -> None:
+        if not isinstance(venv, PointServoVectorEnv | ImpedanceServoVectorEnv):
+            raise ValueError(
+                f"venv must be a PointServoVectorEnv or an ImpedanceServoVectorEnv, got {type(venv).__name__}"
+            )
         venv.autoreset_mode = AutoresetMode.SAME_STEP
         venv.metadata = {**venv.metadata, "autoreset_mode": AutoresetMode.SAME_STEP}
         self.venv = venv
