@@ -58,6 +58,7 @@ def main(argv: list[str] | None = None) -> int:
             ("ppo", "mlp"): "ActorCriticPolicy",
             ("ppo", "set"): "SetGainPolicy",
             ("ppo", "pixels"): "PixelPointPolicy",
+            ("ppo", "contact"): "ActorCriticPolicy",
             ("recurrent_ppo", "mlp"): "RecurrentActorCriticPolicy",
             ("sac", "error_gain"): "ErrorGainSACPolicy",
             ("sac", "mlp"): "SACPolicy",

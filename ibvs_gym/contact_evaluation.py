@@ -16,8 +16,9 @@ peak force over the 2 ms physics steps), never from the reward:
 
 The law (``policies.impedance.VisionImpedancePolicy``) is tuned per tier on ``TUNING_SEED`` + i (seeds no test,
 validation or training episode uses), in two stated stages (``GRID``): the visual gain with the approach speed,
-then the force loop's gain with the creep speed at the stage-one choice. Each stage keeps the best point by
-``preference``: max success, then min mean steps (a failure counts the episode limit), then min mean peak force.
+then the force loop's gain with the creep speed at the stage-one choice, and both again (``ROUNDS``). Each stage
+keeps the best point by ``preference``: max success, then min mean steps (a failure counts the episode limit),
+then min mean peak force.
 ``ibvs_gym/data/tuned_impedance.json`` keeps every tier's choice and both stages' grids with their provenance
 (``agents/tune_baselines.py --part impedance`` writes it), ``tuned_law`` reads it.
 """
@@ -48,6 +49,10 @@ GRID: dict[str, dict[str, list[float]]] = {
     "visual": {"gain": [0.5, 1.0, 2.0, 4.0, 8.0], "approach_speed": [0.01, 0.02, 0.03, 0.05]},
     "force": {"force_gain": [0.002, 0.005, 0.01, 0.02], "creep_speed": [0.002, 0.005, 0.01]},
 }
+#: Rounds of the two stages (coordinate descent): the first round's visual stage runs at the law's default force
+#: loop, which the force stage then changes (on the noisy tier from 83 % to 100 % success, measured), so the visual
+#: stage runs again at that choice.
+ROUNDS = 2
 TUNED_PATH = Path(__file__).resolve().parent / "data" / "tuned_impedance.json"
 SELECTION = "max success, then min mean steps (failures count 400), then min mean peak force"
 
@@ -187,28 +192,41 @@ def tune(
     env_kwargs: dict[str, Any] | None = None,
     progress: Callable[[str], None] | None = None,
 ) -> dict[str, Any]:
-    """The law's parameters tuned on one tier (the module docstring's two stages) on ``episodes`` tuning
-    episodes: {"params", "success", "steps_mean", "peak_force_mean", "stages": {stage: [rows]}}."""
+    """The law's parameters tuned on one tier on ``episodes`` tuning episodes: the module docstring's two stages,
+    in ``ROUNDS`` rounds of coordinate descent (the second round's visual stage runs at the force stage's choice; a
+    point already scored is not run again). {"params", "success", "steps_mean", "peak_force_mean", "stages":
+    {"visual", "force", "visual 2", "force 2": [rows]}}."""
+    import inspect
+
+    from ibvs_gym.policies.impedance import VisionImpedancePolicy
+
     limits = env_limits(env_kwargs)
-    chosen: dict[str, Any] = {}
+    defaults = {k: p.default for k, p in inspect.signature(VisionImpedancePolicy).parameters.items()}
+    chosen: dict[str, Any] = {k: defaults[k] for grid in GRID.values() for k in grid}  # the law's own to start
     stages: dict[str, list[dict[str, Any]]] = {}
+    scored: dict[tuple[tuple[str, float], ...], dict[str, float]] = {}
     best: dict[str, Any] = {}
-    for stage, grid in GRID.items():
-        rows: list[dict[str, Any]] = []
-        for values in itertools.product(*grid.values()):
-            point = dict(zip(grid, values, strict=True))
-            params = {**chosen, **point}
-            if params.get("creep_speed", 0.0) > params.get("approach_speed", math.inf):
-                continue  # the law refuses a creep faster than its approach
-            recs = evaluate_contact(law(limits, **params), "tuning", tier, episodes, TUNING_SEED, env_kwargs=env_kwargs)
-            rows.append({"params": point, **score(recs)})
-            if progress is not None:
-                r = rows[-1]
-                progress(f"{tier} {stage} {json.dumps(point)}: success {100 * r['success']:.1f} %, "
-                         f"steps {r['steps_mean']:.1f}, peak {r['peak_force_mean']:.2f} N")  # fmt: skip
-        best = max(rows, key=preference)
-        chosen.update(best["params"])
-        stages[stage] = rows
+    for k in range(ROUNDS):
+        for stage, grid in GRID.items():
+            rows: list[dict[str, Any]] = []
+            for values in itertools.product(*grid.values()):
+                point = dict(zip(grid, values, strict=True))
+                params = {**chosen, **point}
+                if params.get("creep_speed", 0.0) > params.get("approach_speed", math.inf):
+                    continue  # the law refuses a creep faster than its approach
+                key = tuple(sorted(params.items()))
+                if key not in scored:
+                    recs = evaluate_contact(law(limits, **params), "tuning", tier, episodes, TUNING_SEED,
+                                            env_kwargs=env_kwargs)  # fmt: skip
+                    scored[key] = score(recs)
+                    if progress is not None:
+                        r = scored[key]
+                        progress(f"{tier} {stage} {json.dumps(params)}: success {100 * r['success']:.1f} %, "
+                                 f"steps {r['steps_mean']:.1f}, peak {r['peak_force_mean']:.2f} N")  # fmt: skip
+                rows.append({"params": point, **scored[key]})
+            best = max(rows, key=preference)
+            chosen.update(best["params"])
+            stages[stage if k == 0 else f"{stage} {k + 1}"] = rows
     return {"params": chosen, **{k: best[k] for k in ("success", "steps_mean", "peak_force_mean")}, "stages": stages}
 
 

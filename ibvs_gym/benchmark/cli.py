@@ -221,7 +221,7 @@ def mark_quick(stage: Path) -> None:
 
 
 #: Every part, in the order they run.
-ALL_PARTS = ("analytic", "env", "robustness", "assumptions", "arm", "features")
+ALL_PARTS = ("analytic", "env", "robustness", "assumptions", "arm", "features", "contact")
 #: The default suite (``make benchmark``): the learned-vs-analytic question on PointServo-v0, with the
 #: analytic laws' reference runs and the robustness curves. The MuJoCo arm and the other features' envs
 #: are in the full suite (``make benchmark-full``, ``--parts all``).
@@ -403,6 +403,12 @@ def main(argv: list[str] | None = None) -> int:
             if versus:
                 reports["features_summary"] = versus
 
+        def contact() -> None:
+            from ibvs_gym.benchmark.contact import CONTACT_CHECKPOINTS, contact_part
+
+            where = None if args.no_learned else CONTACT_CHECKPOINTS
+            reports["contact"] = contact_part(args.episodes, args.seed, stage, where, runner)
+
         def analytic() -> None:
             reports["analytic"] = analytic_part(args.episodes, args.seed, stage, runner)
 
@@ -432,8 +438,8 @@ def main(argv: list[str] | None = None) -> int:
             reports["robustness"] = robustness_part(args.robust_episodes, args.seed, stage, learned, runner)
 
         # the biggest parts first: their jobs go to the workers first
-        bodies = {"arm": arm, "features": features, "env": env, "assumptions": assumptions, "analytic": analytic,
-                  "robustness": robustness}  # fmt: skip
+        bodies = {"arm": arm, "features": features, "contact": contact, "env": env, "assumptions": assumptions,
+                  "analytic": analytic, "robustness": robustness}  # fmt: skip
 
         def timed(part: str) -> None:
             began = time.perf_counter()

@@ -13,8 +13,12 @@ from typing import Any
 import yaml
 
 #: The policies' forms: the error-gain mean, SB3's free mean, the set policy over correspondences (rl.sets), the
-#: pixel policy's learned front end under IBVS (rl.pixels).
-POLICIES = ("error_gain", "mlp", "set", "pixels")
+#: pixel policy's learned front end under IBVS (rl.pixels), an MLP on ImpedanceServo's re-expressed observation
+#: (rl.contact).
+POLICIES = ("error_gain", "mlp", "set", "pixels", "contact")
+#: The contact task: it trains the "contact" policy, and only it, with PPO, its own tiers and its own law under a
+#: residual (``rl.residual.CONTACT_BASE``).
+CONTACT_ENV = "ibvs_gym/ImpedanceServo-v0"
 #: The env whose observation is a set of correspondences: it trains the "set" policy, and only it.
 SET_ENV = "ibvs_gym/KeypointServo-v0"
 #: The env whose observation is an image pair: it trains the "pixels" policy, and only it.
@@ -250,6 +254,11 @@ class TrainConfig:
         from ibvs_gym import baselines
         from ibvs_gym.envs.scenarios import get_tier
 
+        if self.env_id == CONTACT_ENV:
+            self._check_contact()
+            return
+        if self.sac is None and self.ppo.policy == "contact":
+            raise ValueError(f"env_id {self.env_id!r}: ppo.policy 'contact' reads {CONTACT_ENV}'s observation only")
         baselines.get_point(self.residual_base, "residual_base")
         _check_gain(self.residual_gain, "residual_gain")
         get_tier(self.validation_tier)
@@ -320,6 +329,27 @@ class TrainConfig:
                     f"imitation with {self.algo}: the imitation fits PPO's feed-forward actor-critic; "
                     "give one or the other"
                 )
+
+    def _check_contact(self) -> None:
+        """ImpedanceServo-v0's config: PPO with the contact policy, one observation, its own tiers, and under a
+        residual its law (``rl.residual.CONTACT_BASE``, at the gains tuned on its nominal tier)."""
+        from ibvs_gym.envs.impedance_task import TIERS
+        from ibvs_gym.rl.residual import CONTACT_BASE
+
+        if self.sac is not None or self.imitation is not None or self.ppo.lstm_hidden_size or self.ppo.frames != 1:
+            raise ValueError(f"env_id {CONTACT_ENV!r}: PPO on one observation (no sac, imitation, LSTM or frames)")
+        if self.ppo.policy != "contact":
+            raise ValueError(f"env_id {CONTACT_ENV!r}: ppo.policy must be 'contact', got {self.ppo.policy!r}")
+        if self.residual and (self.residual_base != CONTACT_BASE or self.residual_gain is not None):
+            raise ValueError(f"residual_base: {CONTACT_ENV}'s residual is on {CONTACT_BASE!r} (residual_gain null)")
+        if not isinstance(self.env_kwargs, dict) or ("tier" in self.env_kwargs and self.tiers):
+            raise ValueError("env_kwargs: a mapping, with either a 'tier' or a 'tiers' mixture, not both")
+        for name in (self.validation_tier, *self.tiers, self.env_kwargs.get("tier", "nominal")):
+            if name not in TIERS:
+                raise ValueError(f"tier {name!r}: {CONTACT_ENV}'s tiers are {tuple(TIERS)}")
+        for name, share in self.tiers.items():
+            if not (isinstance(share, int | float) and share > 0):
+                raise ValueError(f"tiers: the share of {name!r} must be > 0, got {share!r}")
 
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)

@@ -21,7 +21,9 @@ from stable_baselines3.common.torch_layers import FlattenExtractor, NatureCNN
 from stable_baselines3.sac.policies import SACPolicy
 from torch import nn
 
+from ibvs_gym.envs.impedance_task import OBS_DIM
 from ibvs_gym.rl.config import MAX_FRAMES  # a description stacks at most what a config may
+from ibvs_gym.rl.contact import CONTACT_FEATURES, ContactErrorExtractor
 from ibvs_gym.rl.features import ErrorGainPolicy, FeatureErrorExtractor
 from ibvs_gym.rl.goal import GoalErrorExtractor
 from ibvs_gym.rl.pixels import CHANNELS, ImagePointsExtractor, PixelPointPolicy, pixel_parameter_count
@@ -49,6 +51,7 @@ EXTRACTORS: dict[str, type] = {
     "GoalErrorExtractor": GoalErrorExtractor,  # PointServoGoal-v0's Dict observations (SAC + HER)
     "CorrespondenceExtractor": CorrespondenceExtractor,  # KeypointServo-v0's correspondences (SetGainPolicy)
     "ImagePointsExtractor": ImagePointsExtractor,  # KeypointServoImages-v0's image pairs (PixelPointPolicy)
+    "ContactErrorExtractor": ContactErrorExtractor,  # ImpedanceServo-v0's observation (an MLP over it)
     "FlattenExtractor": FlattenExtractor,
     "NatureCNN": NatureCNN,
 }
@@ -88,6 +91,7 @@ EXTRACTOR_KWARGS: dict[str, dict[str, str]] = {
         "max_angular": "positive",
         "focal": "positive",
     },
+    "ContactErrorExtractor": {"error_scale": "positive"},
     "FlattenExtractor": {},
     "NatureCNN": {"features_dim": "width"},
 }
@@ -416,6 +420,10 @@ def parameter_count(d: dict[str, Any]) -> int:
     elif d["features_extractor"] in ("FeatureErrorExtractor", "GoalErrorExtractor"):
         frames = int(kwargs.get("frames", 1))
         features = frames * (11 * ((obs[0] // frames - 6) // 7) + 6)
+    elif d["features_extractor"] == "ContactErrorExtractor":
+        if tuple(obs) != (OBS_DIM,):
+            raise ValueError(f"description['observation_space']: ContactErrorExtractor reads Box({OBS_DIM}), got {obs}")
+        features = CONTACT_FEATURES
     else:
         features = math.prod(obs)
 

@@ -19,6 +19,7 @@ from stable_baselines3.common.vec_env import VecEnv, VecFrameStack, VecMonitor, 
 from ibvs_gym.envs.sb3 import SB3VecEnvAdapter
 from ibvs_gym.envs.vector import PointServoVectorEnv
 from ibvs_gym.rl.config import TrainConfig
+from ibvs_gym.rl.contact import ContactErrorExtractor
 from ibvs_gym.rl.features import ErrorGainPolicy, FeatureErrorExtractor
 from ibvs_gym.rl.frames import with_frames
 from ibvs_gym.rl.goal import GOAL_ENV, GoalErrorExtractor, GoalPredictor, GoalVecEnv
@@ -31,7 +32,7 @@ from ibvs_gym.rl.sets import CorrespondenceExtractor, SetGainPolicy
 
 #: The natively batched envs PPO trains on (the arm's and KeypointServo's are imported when asked for: they need
 #: mujoco, and KeypointServo OpenCV; KeypointServo trains the set policy, ``rl.sets``, KeypointServoImages the
-#: pixel policy, ``rl.pixels``).
+#: pixel policy, ``rl.pixels``, ImpedanceServo the contact policy, ``rl.contact``).
 TRAINABLE = (
     "ibvs_gym/PointServo-v0",
     "ibvs_gym/PointTracking-v0",
@@ -39,6 +40,7 @@ TRAINABLE = (
     "ibvs_gym/EyeToHand-v0",
     "ibvs_gym/KeypointServo-v0",
     "ibvs_gym/KeypointServoImages-v0",
+    "ibvs_gym/ImpedanceServo-v0",
 )
 
 
@@ -127,7 +129,7 @@ def policy_class(cfg: TrainConfig) -> type[ActorCriticPolicy] | type[ErrorGainSA
     ``"MlpPolicy"``, or SetGainPolicy over KeypointServo's correspondences."""
     if cfg.algo == "recurrent_ppo":
         return RecurrentActorCriticPolicy
-    if cfg.hyper.policy == "mlp":
+    if cfg.hyper.policy in ("mlp", "contact"):  # contact: SB3's MLP on ContactErrorExtractor (policy_kwargs)
         return "MlpPolicy"
     if cfg.hyper.policy == "set":
         return SetGainPolicy
@@ -175,6 +177,8 @@ def policy_kwargs(cfg: TrainConfig) -> dict[str, Any]:
         "features_extractor_class": (
             GoalErrorExtractor
             if cfg.env_id == GOAL_ENV
+            else ContactErrorExtractor
+            if p.policy == "contact"
             else CorrespondenceExtractor
             if p.policy == "set"
             else FeatureErrorExtractor

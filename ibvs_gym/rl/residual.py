@@ -26,17 +26,23 @@ from ibvs_gym.envs.vector import PointServoVectorEnv
 
 
 def residual_action(base: np.ndarray, agent: np.ndarray, scale: float) -> np.ndarray:
-    """clip(base + scale * agent, -1, 1) in float32 (base and agent: (B, 6) or (6,) finite actions)."""
+    """clip(base + scale * agent, -1, 1) in float32 (base and agent: finite actions of one shape (..., k), k = 6
+    for the point envs, 7 for ImpedanceServo's twist and push)."""
     b, a = as_array(base, "base"), as_array(agent, "agent")
     for name, x in (("base", b), ("agent", a)):
-        if x.shape[-1:] != (6,) or not np.isfinite(x).all():
-            raise ValueError(f"{name} must be finite actions of shape (..., 6), got shape {x.shape}")
+        if x.shape[-1:] not in ((6,), (7,)) or not np.isfinite(x).all():
+            raise ValueError(f"{name} must be finite actions of shape (..., 6) or (..., 7), got shape {x.shape}")
+    if a.shape[-1] != b.shape[-1]:
+        raise ValueError(f"agent: actions of the base's size {b.shape[-1]}, got shape {a.shape}")
     scale = as_float(scale, "scale", low=0.0, high=1e3)
     return np.clip(b + scale * np.clip(a, -1, 1), -1.0, 1.0).astype(np.float32)
 
 
 #: The registered baseline under the residual unless a config names another.
 BASE = "IBVS current"
+#: ImpedanceServo-v0's base: the vision-impedance law (``policies.impedance``) at the parameters tuned on its
+#: nominal tier (``contact_evaluation.tuned_law``), on every tier the residual trains or runs on.
+CONTACT_BASE = "vision-impedance (tuned on nominal)"
 
 
 def base_policy(env_kwargs: dict[str, Any] | None = None, base: str = BASE, gain: float | None = None) -> Any:
@@ -45,8 +51,14 @@ def base_policy(env_kwargs: dict[str, Any] | None = None, base: str = BASE, gain
     ``env_kwargs`` leave out).
 
     Raises:
-        ValueError: if ``base`` is not a registered baseline of PointServo-v0, or ``gain`` is not finite and > 0.
+        ValueError: if ``base`` is not a registered baseline of PointServo-v0 (or ``CONTACT_BASE``), or ``gain`` is
+            not finite and > 0.
     """
+    if base == CONTACT_BASE:
+        from ibvs_gym import contact_evaluation
+
+        kwargs = {k: v for k, v in (env_kwargs or {}).items() if k != "tier"}
+        return contact_evaluation.tuned_law(contact_evaluation.env_limits(kwargs), "nominal")
     entry = baselines.get_point(base, "base")
     if gain is not None:
         gain = as_float(gain, "gain", low=0.0, high=1e3, low_open=True)

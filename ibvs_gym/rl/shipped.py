@@ -48,6 +48,8 @@ ALGOS = {
     "sac_her": "SAC with HER",
     "dagger_keypoints": "DAgger set policy on keypoints",
     "dagger_pixels": "DAgger pixel front end under IBVS",
+    "ppo_impedance": "PPO",
+    "residual_ppo_impedance": "Residual PPO on the tuned law",
 }
 
 

@@ -150,9 +150,8 @@ def _train_and_evaluate(job: Job) -> dict[str, Any]:
     from dataclasses import replace
 
     from ibvs_gym._io import write_text
-    from ibvs_gym.evaluation import evaluate
     from ibvs_gym.rl.config import load_config
-    from ibvs_gym.rl.train import VALIDATION_SEED, Interrupted, evaluation_env_id, load_run, predictor, train
+    from ibvs_gym.rl.train import Interrupted, load_run, predictor, train, validation
 
     cfg = load_config(job.config, job.env_id)
     if job.total_timesteps is not None:
@@ -192,15 +191,7 @@ def _train_and_evaluate(job: Job) -> dict[str, Any]:
         return {**stopped, "run": str(stop.run)}
     try:
         model, cfg = load_run(run)
-        recs = evaluate(
-            predictor(model, cfg),
-            "final",
-            cfg.validation_tier,
-            job.eval_episodes,
-            VALIDATION_SEED,
-            env_kwargs=cfg.env_kwargs,
-            env_id=evaluation_env_id(cfg.env_id),
-        )
+        recs = validation(predictor(model, cfg), cfg, job.eval_episodes)
     except KeyboardInterrupt:  # trained to the end: resuming only re-evaluates
         return {**stopped, "run": str(run)}
     result = {

@@ -31,7 +31,7 @@ from ibvs_gym import baselines
 from ibvs_gym._io import default_mode, git_commit, write_text
 from ibvs_gym.evaluation import evaluate
 from ibvs_gym.rl.checkpoint import latest, read_checkpoint, restart_point, restore, save_checkpoint
-from ibvs_gym.rl.config import PIXEL_ENV, SET_ENV, TrainConfig, dump_config
+from ibvs_gym.rl.config import CONTACT_ENV, PIXEL_ENV, SET_ENV, TrainConfig, dump_config
 from ibvs_gym.rl.imitation import Imitation
 from ibvs_gym.rl.models import (  # what a run builds (build_model, predictor, ...: also reached from here)
     build_model,
@@ -101,6 +101,41 @@ class Checkpoints(BaseCallback):
         return path
 
 
+def validation(policy: Any, cfg: TrainConfig, episodes: int) -> list[Any]:
+    """``policy``'s records on the config's validation episodes (seeds VALIDATION_SEED + i of its validation
+    tier): ``evaluation.evaluate``'s, or ``contact_evaluation.evaluate_contact``'s on ImpedanceServo-v0."""
+    if cfg.env_id == CONTACT_ENV:
+        from ibvs_gym.contact_evaluation import evaluate_contact
+
+        kwargs = {k: v for k, v in cfg.env_kwargs.items() if k != "tier"}
+        return evaluate_contact(policy, "eval", cfg.validation_tier, episodes, VALIDATION_SEED, env_kwargs=kwargs)
+    return evaluate(
+        policy,
+        "eval",
+        cfg.validation_tier,
+        episodes,
+        VALIDATION_SEED,
+        env_kwargs=cfg.env_kwargs,
+        env_id=evaluation_env_id(cfg.env_id),
+    )
+
+
+def reference_policy(cfg: TrainConfig) -> Any:
+    """The validation's reference law: IBVS current on the env's observation (on KeypointServo's RANSAC inliers),
+    the photometric law on KeypointServoImages' images, the vision-impedance law tuned on the validation tier on
+    ImpedanceServo-v0."""
+    if cfg.env_id == CONTACT_ENV:
+        from ibvs_gym import contact_evaluation
+
+        return contact_evaluation.tuned_law(contact_evaluation.env_limits(cfg.env_kwargs), cfg.validation_tier)
+    venv = vector_env_class(cfg.env_id)(1, **cfg.env_kwargs)
+    reference = {SET_ENV: "keypoint IBVS current (depth prior)", PIXEL_ENV: "photometric VS (Levenberg-Marquardt)"}
+    try:
+        return baselines.policy(reference.get(cfg.env_id, "IBVS current"), venv)
+    finally:
+        venv.close()  # the policy keeps the env's spaces and limits, not the env (a renderer, for some)
+
+
 class EvalAgainstIBVS(BaseCallback):
     """Every ``every`` steps: success on the fixed validation set (the config's validation tier), logged next to the
     IBVS baseline's success on the same episodes; the rows are kept (``rows``, restored on resume) and
@@ -123,29 +158,12 @@ class EvalAgainstIBVS(BaseCallback):
 
     def _on_training_start(self) -> None:
         self._next = (self.num_timesteps // self.every + 1) * self.every
-        venv = vector_env_class(self.cfg.env_id)(1, **self.cfg.env_kwargs)
-        # the validation's reference: IBVS current on the env's observation (on KeypointServo's RANSAC inliers), the
-        # photometric law on KeypointServoImages' images
-        reference = {SET_ENV: "keypoint IBVS current (depth prior)", PIXEL_ENV: "photometric VS (Levenberg-Marquardt)"}
-        reference = reference.get(self.cfg.env_id, "IBVS current")
-        try:
-            ibvs = baselines.policy(reference, venv)
-        finally:
-            venv.close()  # the policy keeps the env's spaces and limits, not the env (a renderer, for some)
-        self.ibvs_success = self._success(ibvs)
+        self.ibvs_success = self._success(reference_policy(self.cfg))
         self._t0 = time.perf_counter()
         self._write()
 
     def _success(self, policy: Any) -> float:
-        recs = evaluate(
-            policy,
-            "eval",
-            self.cfg.validation_tier,
-            self.episodes,
-            VALIDATION_SEED,
-            env_kwargs=self.cfg.env_kwargs,
-            env_id=evaluation_env_id(self.cfg.env_id),
-        )
+        recs = validation(policy, self.cfg, self.episodes)
         self._last_error = float(np.median([r.final_pixel_error for r in recs]))
         return float(np.mean([r.success for r in recs]))
 
