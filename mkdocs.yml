@@ -51,6 +51,7 @@ nav:
       - Robustness curves: robustness.md
       - Where the assumptions break: assumptions.md
       - The MuJoCo arm envs: arm.md
+      - Vision-impedance control: contact.md
       - The other visual features: features.md
       - Reference cases: analytic.md
   - Conventions: conventions.md

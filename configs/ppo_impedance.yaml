@@ -3,12 +3,12 @@
 # (ibvs_gym.benchmark.contact: CONTACT_BUDGET_STEPS env-steps a seed, 5 seeds), the same for every learner of it.
 # 128 envs x 64 steps a rollout: the arm with its 500 Hz impedance steps at about 4,000 env-steps/s on one core.
 ibvs_gym/ImpedanceServo-v0:
-  total_timesteps: 500000
+  total_timesteps: 1000000
   tiers: {nominal: 1, noisy: 1, compliant: 1, compliant_noisy: 1}
   validation_tier: noisy
-  eval_every: 100000
+  eval_every: 200000
   eval_episodes: 100
-  checkpoint_every: 100000
+  checkpoint_every: 200000
   ppo:
     policy: contact
     n_envs: 128

@@ -165,7 +165,7 @@ FLOORS = (
     ("envs",),
     ("policies",),
     ("baselines", "evaluation", "stats", "report"),
-    ("tuning", "robustness"),
+    ("tuning", "robustness", "contact_evaluation"),
     ("rl",),
     ("benchmark",),
 )

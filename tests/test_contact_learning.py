@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import json
 import sys
-from dataclasses import replace
 from pathlib import Path
 
 import gymnasium as gym
@@ -15,6 +14,7 @@ import torch
 
 import ibvs_gym  # noqa: F401  (registers the envs)
 from ibvs_gym import contact_evaluation as ce
+from ibvs_gym.benchmark.contact import CONTACT_BUDGET_STEPS
 from ibvs_gym.envs.impedance_servo import ImpedanceServoVectorEnv
 from ibvs_gym.envs.impedance_task import DESIRED_FORCE, PREV_ACTION, VISIBLE, WRENCH, XY, XY_STAR, Z_STAR, Z
 from ibvs_gym.rl.config import config_from_dict, load_config
@@ -41,8 +41,9 @@ def _obs(seed=3, rows=5):
 def test_the_shipped_contact_configs_load_and_others_are_refused_by_name():
     for name, residual in (("ppo_impedance.yaml", False), ("residual_ppo_impedance.yaml", True)):
         cfg = load_config(ROOT / "configs" / name, ENV)
-        assert cfg.ppo.policy == "contact" and cfg.residual == residual and set(cfg.tiers) == set(ce.GRID) | {
-            "nominal", "noisy", "compliant", "compliant_noisy"} - set(ce.GRID)  # fmt: skip
+        assert cfg.ppo.policy == "contact" and cfg.residual == residual
+        assert set(cfg.tiers) == {"nominal", "noisy", "compliant", "compliant_noisy"}
+        assert cfg.total_timesteps == CONTACT_BUDGET_STEPS  # the part's budget rule
     for bad, match in (
         ({"ppo": {**SMALL, "policy": "mlp"}}, "ppo.policy must be 'contact'"),
         ({"ppo": SMALL, "validation_tier": "large_rotation"}, "tier 'large_rotation'"),
@@ -139,5 +140,3 @@ def test_a_tiny_contact_run_trains_ships_and_loads_as_the_trained_model(tmp_path
     )
     d = describe(model.policy)
     assert parameter_count(d) == sum(p.numel() for p in model.policy.state_dict().values())
-    cfg2 = replace(cfg, residual=False)
-    assert cfg2.ppo.policy == "contact"

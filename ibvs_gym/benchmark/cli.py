@@ -29,7 +29,7 @@ from ibvs_gym._io import (
 from ibvs_gym.benchmark.analytic import analytic_part
 from ibvs_gym.benchmark.arm import ARM_CHECKPOINTS, arm_part
 from ibvs_gym.benchmark.assumptions import assumptions_part
-from ibvs_gym.benchmark.common import load_learned, trained_tiers
+from ibvs_gym.benchmark.common import load_learned, report_section, trained_tiers
 from ibvs_gym.benchmark.features import FEATURE_TIERS, features_part
 from ibvs_gym.benchmark.goal import SEPARATING_TIERS, summary_report
 from ibvs_gym.benchmark.learning import learning_part
@@ -47,9 +47,9 @@ VERSUS_HEADING = "## Learned against the best tuned baseline"
 def features_versus(report: str) -> str:
     """The features part's learned-against-best section as a report of its own (the README's
     ``features_summary`` block), or "" when the part ran no learned policy."""
-    if VERSUS_HEADING not in report:
+    body = report_section(report, VERSUS_HEADING)
+    if not body:
         return ""
-    body = report.split(VERSUS_HEADING, 1)[1].split("\n## ", 1)[0].strip()
     return (
         "# Learned against the best tuned law on the other features\n\n"
         "The features part's shipped learners against the best tuned baseline of their env and tier, on the same "
@@ -188,6 +188,7 @@ def write_summary(
         "summary": "The result in brief",
         "assumptions_summary": "Where the assumptions break",
         "features_summary": "Learned against the best tuned law on the other features",
+        "contact_summary": "Learned against the tuned vision-impedance law",
     }
     for name, title in titles.items():
         if name in reports:
@@ -404,10 +405,13 @@ def main(argv: list[str] | None = None) -> int:
                 reports["features_summary"] = versus
 
         def contact() -> None:
-            from ibvs_gym.benchmark.contact import CONTACT_CHECKPOINTS, contact_part
+            from ibvs_gym.benchmark.contact import CONTACT_CHECKPOINTS, contact_part, contact_versus
 
             where = None if args.no_learned else CONTACT_CHECKPOINTS
             reports["contact"] = contact_part(args.episodes, args.seed, stage, where, runner)
+            versus = contact_versus(reports["contact"])
+            if versus:
+                reports["contact_summary"] = versus
 
         def analytic() -> None:
             reports["analytic"] = analytic_part(args.episodes, args.seed, stage, runner)

@@ -83,6 +83,13 @@ def pool_seeds(records: list[Episode], algos: list[str]) -> list[Episode]:
     return out
 
 
+def report_section(report: str, heading: str) -> str:
+    """The body of a report's section ``heading`` (to the next section), or "" when the report has none."""
+    if heading not in report:
+        return ""
+    return report.split(heading, 1)[1].split("\n## ", 1)[0].strip()
+
+
 def fmt(x: float, spec: str = ".3g") -> str:
     return "-" if not math.isfinite(x) else format(x, spec)
 

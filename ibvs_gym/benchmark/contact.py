@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from ibvs_gym._io import shipped_path, write_text
-from ibvs_gym.benchmark.common import EVAL_SEED_BASE, episodes_csv, fmt, markdown
+from ibvs_gym.benchmark.common import EVAL_SEED_BASE, episodes_csv, fmt, markdown, report_section
 from ibvs_gym.benchmark.runner import Runner
 from ibvs_gym.contact_evaluation import ContactEpisode, env_limits, evaluate_contact, tuned_law, tuned_table
 
@@ -28,6 +28,7 @@ CONTACT_BUDGET_STEPS = 1_000_000
 #: The goal check's rule (``benchmark.goal``'s): 10 points ahead, every seed with one-sided p < 0.01.
 GOAL_MARGIN = 0.10
 GOAL_P = 0.01
+VERSUS_HEADING = "## Learned against the tuned law"
 VERSUS_HEADERS = [
     "tier",
     "learner",
@@ -167,7 +168,7 @@ def contact_part(episodes: int, seed: int, out: Path, checkpoints: Path | None, 
     ]
     if vs_rows:
         lines += [
-            "## Learned against the tuned law",
+            VERSUS_HEADING,
             "",
             f"Ahead: the mean success over the seeds at least {100 * GOAL_MARGIN:.0f} points above the law's, and "
             f"every seed ahead on its own (one-sided exact McNemar p < {GOAL_P}; the largest p is shown). The time "
@@ -187,4 +188,25 @@ def contact_part(episodes: int, seed: int, out: Path, checkpoints: Path | None, 
     return report
 
 
-__all__ = ["CONTACT_BUDGET_STEPS", "CONTACT_CHECKPOINTS", "contact_job", "contact_part", "row_metrics", "versus"]
+def contact_versus(report: str) -> str:
+    """The part's learned-against-law section as a report of its own (the README's ``contact_summary`` block), or ""
+    when the part ran no learned policy."""
+    body = report_section(report, VERSUS_HEADING)
+    if not body:
+        return ""
+    return (
+        "# Learned against the tuned vision-impedance law\n\n"
+        "ImpedanceServo-v0's shipped learners against the law tuned on each tier, on the same test episodes (the "
+        f"vision-impedance page gives every row):\n\n{body}\n"
+    )
+
+
+__all__ = [
+    "CONTACT_BUDGET_STEPS",
+    "CONTACT_CHECKPOINTS",
+    "contact_job",
+    "contact_part",
+    "contact_versus",
+    "row_metrics",
+    "versus",
+]
