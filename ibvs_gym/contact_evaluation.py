@@ -42,12 +42,13 @@ ENV_ID = "ibvs_gym/ImpedanceServo-v0"
 #: The episode limit of the evaluation (the registration's).
 MAX_STEPS = 400
 #: The two tuning stages: (gain 1/s, approach_speed m/s), then (force_gain m/s per N, creep_speed m/s). The visual
-#: gain at dt = 0.02 s moves a feature error to zero in one step at 50 1/s; max_linear is 0.05 m/s, the approach's
-#: ceiling; the force gains give the outer loop's time constant with the 1000 N/m impedance, 1 / (K force_gain):
-#: 0.5 s at 0.002 down to 50 ms at 0.02.
+#: gain at dt = 0.02 s moves a feature error to zero in one step at 50 1/s, and the grid goes to 32 (at first it
+#: stopped at 8, which the nominal tier chose: a grid's edge); max_linear is 0.05 m/s, the approach's ceiling; the
+#: force gains give the outer loop's time constant with the 1000 N/m impedance, 1 / (K force_gain): 0.5 s at 0.002
+#: down to 20 ms at 0.05.
 GRID: dict[str, dict[str, list[float]]] = {
-    "visual": {"gain": [0.5, 1.0, 2.0, 4.0, 8.0], "approach_speed": [0.01, 0.02, 0.03, 0.05]},
-    "force": {"force_gain": [0.002, 0.005, 0.01, 0.02], "creep_speed": [0.002, 0.005, 0.01]},
+    "visual": {"gain": [0.5, 1.0, 2.0, 4.0, 8.0, 16.0, 32.0], "approach_speed": [0.01, 0.02, 0.03, 0.05]},
+    "force": {"force_gain": [0.002, 0.005, 0.01, 0.02, 0.05], "creep_speed": [0.001, 0.002, 0.005, 0.01]},
 }
 #: Rounds of the two stages (coordinate descent): the first round's visual stage runs at the law's default force
 #: loop, which the force stage then changes (on the noisy tier from 83 % to 100 % success, measured), so the visual

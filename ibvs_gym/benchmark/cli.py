@@ -77,6 +77,7 @@ PLOT_BLOCKS: dict[str, tuple[str, Callable[[str], bool]]] = {
     "learning": ("env", lambda f: f.startswith("learning_curve")),
     "robustness": ("robustness", lambda f: True),
     "assumptions": ("assumptions", lambda f: True),
+    "contact": ("contact", lambda f: True),
 }
 #: Where the docs keep the plots of the last ``--readme`` run, one folder per part (beside the pages).
 DOCS_PLOTS = Path("docs") / "plots"
