@@ -497,7 +497,7 @@ def test_the_default_suite_shows_the_tuned_baselines_and_the_full_one_adds_the_r
         return "# env\n", []
 
     monkeypatch.setattr(cli, "env_part", spy)
-    for name in ("analytic", "robustness", "arm", "features", "assumptions"):
+    for name in ("analytic", "robustness", "arm", "features", "assumptions", "contact"):
         monkeypatch.setattr(cli, f"{name}_part", _fake_part(name))
     monkeypatch.setattr(cli, "assumptions_part", lambda *a, **k: ("# assumptions\n", "summary"))
     monkeypatch.setattr(cli, "learning_part", lambda *a, **k: "# learning\n")

@@ -131,7 +131,7 @@ def test_a_tiny_contact_run_trains_ships_and_loads_as_the_trained_model(tmp_path
     entry = read_manifest(tmp_path / "ck")[0]
     assert entry["env_id"] == ENV and entry["residual_base"] == CONTACT_BASE
     ((algo, [(seed, shipped)]),) = load_policies(tmp_path / "ck").items()
-    assert algo == "Residual PPO on the tuned law" and seed == 2
+    assert algo == "Residual PPO on the vision-impedance law" and seed == 2
     model, cfg = load_run(run)
     obs = _obs(seed=4)
     start = np.ones(len(obs), dtype=bool)

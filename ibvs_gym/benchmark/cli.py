@@ -30,6 +30,7 @@ from ibvs_gym.benchmark.analytic import analytic_part
 from ibvs_gym.benchmark.arm import ARM_CHECKPOINTS, arm_part
 from ibvs_gym.benchmark.assumptions import assumptions_part
 from ibvs_gym.benchmark.common import load_learned, report_section, trained_tiers
+from ibvs_gym.benchmark.contact import CONTACT_CHECKPOINTS, contact_part, contact_versus
 from ibvs_gym.benchmark.features import FEATURE_TIERS, features_part
 from ibvs_gym.benchmark.goal import SEPARATING_TIERS, summary_report
 from ibvs_gym.benchmark.learning import learning_part
@@ -406,8 +407,6 @@ def main(argv: list[str] | None = None) -> int:
                 reports["features_summary"] = versus
 
         def contact() -> None:
-            from ibvs_gym.benchmark.contact import CONTACT_CHECKPOINTS, contact_part, contact_versus
-
             where = None if args.no_learned else CONTACT_CHECKPOINTS
             reports["contact"] = contact_part(args.episodes, args.seed, stage, where, runner)
             versus = contact_versus(reports["contact"])

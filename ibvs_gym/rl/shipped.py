@@ -48,8 +48,8 @@ ALGOS = {
     "sac_her": "SAC with HER",
     "dagger_keypoints": "DAgger set policy on keypoints",
     "dagger_pixels": "DAgger pixel front end under IBVS",
-    "ppo_impedance": "PPO",
-    "residual_ppo_impedance": "Residual PPO on the tuned law",
+    "ppo_impedance": "PPO on the contact task",
+    "residual_ppo_impedance": "Residual PPO on the vision-impedance law",
 }
 
 
