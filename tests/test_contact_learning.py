@@ -118,7 +118,7 @@ def test_a_tiny_contact_run_trains_ships_and_loads_as_the_trained_model(tmp_path
     )  # fmt: skip
     run = train(cfg, 2, tmp_path / "runs", progress_bar=False, tensorboard=False)
     rows = (run / "learning_curve.csv").read_text().strip().splitlines()
-    assert rows[0].startswith("timesteps,") and len(rows) == 3  # the law's row, then one at 128 steps
+    assert rows[0].startswith("timesteps,") and len(rows) == 2  # one evaluation, at 128 steps, with the law beside
     law_success = float(rows[1].split(",")[-1])
     want = np.mean([r.success for r in ce.evaluate_contact(ce.tuned_law(ce.env_limits(), "noisy"), "x", "noisy", 4,
                                                            2 * 10**6)])  # fmt: skip

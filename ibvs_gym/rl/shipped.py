@@ -23,11 +23,12 @@ from sb3_contrib.common.recurrent.policies import RecurrentActorCriticPolicy
 from ibvs_gym._io import resolve_inside, shipped_path
 from ibvs_gym.baselines import get_point
 from ibvs_gym.rl.checkpoint import TRAIN_SEED_BAND
+from ibvs_gym.rl.config import CONTACT_ENV
 from ibvs_gym.rl.frames import with_frames
 from ibvs_gym.rl.goal import GOAL_ENV, GoalPredictor
 from ibvs_gym.rl.policy_io import load_policy_files
 from ibvs_gym.rl.recurrent import RecurrentPredictor
-from ibvs_gym.rl.residual import BASE, ResidualPolicy
+from ibvs_gym.rl.residual import BASE, CONTACT_BASE, ResidualPolicy
 from ibvs_gym.rl.sac import extractor_of
 
 ALGOS = {
@@ -75,7 +76,11 @@ def _check_entry(e: dict[str, Any], where: str) -> None:
         scale = e.get("residual_scale")
         if isinstance(scale, bool) or not isinstance(scale, int | float) or not 0 < scale <= 10:
             raise ValueError(f"{where}['residual_scale'] must be a number in (0, 10], got {scale!r:.40}")
-        get_point(e.get("residual_base", BASE), f"{where}['residual_base']")
+        if e.get("env_id") == CONTACT_ENV:  # the contact task's residual is on its own law
+            if e.get("residual_base") != CONTACT_BASE:
+                raise ValueError(f"{where}['residual_base'] must be {CONTACT_BASE!r} on {CONTACT_ENV}")
+        else:
+            get_point(e.get("residual_base", BASE), f"{where}['residual_base']")
         gain = e.get("residual_gain")
         if gain is not None and (isinstance(gain, bool) or not isinstance(gain, int | float) or not 0 < gain <= 1e3):
             raise ValueError(f"{where}['residual_gain'] must be null or a number in (0, 1000], got {gain!r:.40}")
