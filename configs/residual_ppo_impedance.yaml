@@ -1,5 +1,5 @@
 # Residual PPO on ImpedanceServo-v0: the applied action is clip(a_law + 0.3 a_agent, -1, 1), the vision-impedance
-# law at its parameters tuned on the nominal tier underneath (ibvs_gym.rl.residual.CONTACT_BASE), on the four tiers
+# law at its parameters tuned on the noisy tier underneath (ibvs_gym.rl.residual.CONTACT_BASE), on the four tiers
 # mixed; otherwise configs/ppo_impedance.yaml: an MLP over the re-expressed observation (ppo.policy contact,
 # ibvs_gym.rl.contact). The budget rule of the contact task
 # (ibvs_gym.benchmark.contact: CONTACT_BUDGET_STEPS env-steps a seed, 5 seeds), the same for every learner of it.
@@ -8,7 +8,7 @@ ibvs_gym/ImpedanceServo-v0:
   total_timesteps: 1000000
   residual: true
   residual_scale: 0.3
-  residual_base: vision-impedance (tuned on nominal)
+  residual_base: vision-impedance (tuned on noisy)
   tiers: {nominal: 1, noisy: 1, compliant: 1, compliant_noisy: 1}
   validation_tier: noisy
   eval_every: 200000

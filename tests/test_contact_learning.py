@@ -20,7 +20,7 @@ from ibvs_gym.envs.impedance_task import DESIRED_FORCE, PREV_ACTION, VISIBLE, WR
 from ibvs_gym.rl.config import config_from_dict, load_config
 from ibvs_gym.rl.contact import CONTACT_FEATURES, ContactErrorExtractor
 from ibvs_gym.rl.description import describe, parameter_count
-from ibvs_gym.rl.residual import CONTACT_BASE, ResidualPolicy
+from ibvs_gym.rl.residual import CONTACT_BASE, CONTACT_BASE_TIER, ResidualPolicy
 
 ROOT = Path(__file__).resolve().parents[1]
 ENV = "ibvs_gym/ImpedanceServo-v0"
@@ -83,9 +83,9 @@ def test_the_contact_extractor_is_the_observation_re_expressed_as_stated():
         ContactErrorExtractor(gym.spaces.Box(-1, 1, (34,), np.float32))
 
 
-def test_the_residual_base_is_the_law_tuned_on_nominal_and_a_zero_residual_leaves_it():
+def test_the_residual_base_is_the_law_tuned_on_noisy_and_a_zero_residual_leaves_it():
     obs = _obs(seed=8)
-    law = ce.tuned_law(ce.env_limits(), "nominal")
+    law = ce.tuned_law(ce.env_limits(), CONTACT_BASE_TIER)
 
     class Zero:
         def predict(self, observation, state=None, episode_start=None, deterministic=True):
@@ -96,7 +96,7 @@ def test_the_residual_base_is_the_law_tuned_on_nominal_and_a_zero_residual_leave
     np.testing.assert_array_equal(
         residual.predict(obs, episode_start=start)[0], law.predict(obs, episode_start=start)[0]
     )
-    params = ce.tuned_table()["tiers"]["nominal"]["params"]
+    params = ce.tuned_table()["tiers"]["noisy"]["params"]
     assert residual.base.gain == params["gain"] and residual.base.force_gain == params["force_gain"]
 
 

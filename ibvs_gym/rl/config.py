@@ -332,7 +332,7 @@ class TrainConfig:
 
     def _check_contact(self) -> None:
         """ImpedanceServo-v0's config: PPO with the contact policy, one observation, its own tiers, and under a
-        residual its law (``rl.residual.CONTACT_BASE``, at the gains tuned on its nominal tier)."""
+        residual its law (``rl.residual.CONTACT_BASE``, at the parameters tuned on its noisy tier)."""
         from ibvs_gym.envs.impedance_task import TIERS
         from ibvs_gym.rl.residual import CONTACT_BASE
 

@@ -40,9 +40,13 @@ def residual_action(base: np.ndarray, agent: np.ndarray, scale: float) -> np.nda
 
 #: The registered baseline under the residual unless a config names another.
 BASE = "IBVS current"
-#: ImpedanceServo-v0's base: the vision-impedance law (``policies.impedance``) at the parameters tuned on its
-#: nominal tier (``contact_evaluation.tuned_law``), on every tier the residual trains or runs on.
-CONTACT_BASE = "vision-impedance (tuned on nominal)"
+#: ImpedanceServo-v0's base: the vision-impedance law (``policies.impedance``) at the parameters tuned on its noisy
+#: tier (``contact_evaluation.tuned_law``), on every tier the residual trains or runs on. One law for all the rows
+#: of a mixture, so the one whose parameters carry over: the nominal tier's (its visual gain 16) solves none of the
+#: noisy tier's tuning episodes (tuned_impedance.json's grid), the noisy tier's solves all four tiers' validation
+#: episodes (measured; the first residual runs, on the nominal tier's law, never succeeded on the noisy tier).
+CONTACT_BASE = "vision-impedance (tuned on noisy)"
+CONTACT_BASE_TIER = "noisy"
 
 
 def base_policy(env_kwargs: dict[str, Any] | None = None, base: str = BASE, gain: float | None = None) -> Any:
@@ -58,7 +62,7 @@ def base_policy(env_kwargs: dict[str, Any] | None = None, base: str = BASE, gain
         from ibvs_gym import contact_evaluation
 
         kwargs = {k: v for k, v in (env_kwargs or {}).items() if k != "tier"}
-        return contact_evaluation.tuned_law(contact_evaluation.env_limits(kwargs), "nominal")
+        return contact_evaluation.tuned_law(contact_evaluation.env_limits(kwargs), CONTACT_BASE_TIER)
     entry = baselines.get_point(base, "base")
     if gain is not None:
         gain = as_float(gain, "gain", low=0.0, high=1e3, low_open=True)
