@@ -14,7 +14,7 @@ import torch
 
 import ibvs_gym  # noqa: F401  (registers the envs)
 from ibvs_gym import contact_evaluation as ce
-from ibvs_gym.benchmark.contact import CONTACT_BUDGET_STEPS
+from ibvs_gym.benchmark.contact import CONTACT_BUDGET_STEPS, contact_part, contact_versus
 from ibvs_gym.envs.impedance_servo import ImpedanceServoVectorEnv
 from ibvs_gym.envs.impedance_task import DESIRED_FORCE, PREV_ACTION, VISIBLE, WRENCH, XY, XY_STAR, Z_STAR, Z
 from ibvs_gym.rl.config import config_from_dict, load_config
@@ -140,3 +140,11 @@ def test_a_tiny_contact_run_trains_ships_and_loads_as_the_trained_model(tmp_path
     )
     d = describe(model.policy)
     assert parameter_count(d) == sum(p.numel() for p in model.policy.state_dict().values())
+    # the contact part runs it on every tier beside the law, says it is not ahead, and that it breaks the budget
+    report = contact_part(2, 0, tmp_path / "bench", tmp_path / "ck")
+    learner = [r for r in report.splitlines() if r.startswith("| ") and "Residual PPO on the vision-impedance law" in r]
+    assert len([r for r in learner if " seed 2 " in r]) == 4  # its row on each tier
+    versus = contact_versus(report)
+    assert versus.count("not ahead") == 4 and "1 x 2" in versus
+    assert "**not met**" in report  # one seed of 128 env-steps, not the rule's five of CONTACT_BUDGET_STEPS
+    assert (tmp_path / "bench" / "contact" / "plots" / "learning_curve.png").stat().st_size > 0
