@@ -100,6 +100,7 @@ def test_the_residual_base_is_the_law_tuned_on_noisy_and_a_zero_residual_leaves_
     assert residual.base.gain == params["gain"] and residual.base.force_gain == params["force_gain"]
 
 
+@pytest.mark.slow  # about 25 s: the default run was at 593 s of its 10-minute budget with it
 def test_a_tiny_contact_run_trains_ships_and_loads_as_the_trained_model(tmp_path):
     """train() on the contact mixture with the residual, its validation rows from evaluate_contact, shipped as
     tensors and JSON, loaded back: the same actions as the run's model; the description's parameter count is the
