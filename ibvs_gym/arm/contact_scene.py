@@ -31,7 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ibvs_gym._checks import as_float
-from ibvs_gym.arm.scene import _PIXEL_PITCH, MJCF_PATH, T_F_C, T_W_O, _quat, mujoco
+from ibvs_gym.arm.scene import MJCF_PATH, T_F_C, T_W_O, _quat, mujoco, set_intrinsics
 from ibvs_gym.camera import PinholeCamera
 from ibvs_gym.geometry import se3
 
@@ -143,12 +143,7 @@ def build_contact_scene(
     spec.add_sensor(
         name="ft_torque", type=mujoco.mjtSensor.mjSENS_TORQUE, objtype=mujoco.mjtObj.mjOBJ_SITE, objname="ft"
     )
-    eye = spec.camera("eye")
-    w, h = camera.width, camera.height
-    eye.resolution = [w, h]
-    eye.sensor_size = [w * _PIXEL_PITCH, h * _PIXEL_PITCH]
-    eye.focal_pixel = [camera.fx, camera.fy]
-    eye.principal_pixel = [w / 2 - camera.cx, h / 2 - camera.cy]
+    set_intrinsics(spec.camera("eye"), camera)
     model = spec.compile()
 
     def ident(kind: mujoco.mjtObj, name: str) -> int:

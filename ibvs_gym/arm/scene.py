@@ -68,6 +68,16 @@ T_F_C = np.array([[1.0, 0, 0, 0], [0, 1.0, 0, 0], [0, 0, 1.0, 0.05], [0, 0, 0, 1
 _PIXEL_PITCH = 1e-5  # m, the sensor size per pixel (any value: MuJoCo uses it with focal_pixel together)
 
 
+def set_intrinsics(eye: mujoco.MjsCamera, camera: PinholeCamera) -> None:
+    """Give an MjSpec camera ``camera``'s exact intrinsics: its resolution, ``focal_pixel`` (fx, fy),
+    ``principal_pixel`` (W/2 - cx, H/2 - cy) and a ``sensor_size`` of ``_PIXEL_PITCH`` per pixel."""
+    w, h = camera.width, camera.height
+    eye.resolution = [w, h]
+    eye.sensor_size = [w * _PIXEL_PITCH, h * _PIXEL_PITCH]
+    eye.focal_pixel = [camera.fx, camera.fy]
+    eye.principal_pixel = [w / 2 - camera.cx, h / 2 - camera.cy]
+
+
 def gl_backend() -> str:
     """The OpenGL backend MuJoCo's renderers use in this process ("egl", "osmesa", "glfw", ...): the one
     ``MUJOCO_GL`` named when mujoco was first imported."""
@@ -220,12 +230,8 @@ def build_scene(
             conaffinity=0,
         )
         target.add_site(name=f"marker{i}", pos=[p[0], p[1], 0.0], size=[0.002, 0, 0], group=4)  # not drawn
-    eye = spec.camera("eye")
+    set_intrinsics(spec.camera("eye"), camera)
     w, h = camera.width, camera.height
-    eye.resolution = [w, h]
-    eye.sensor_size = [w * _PIXEL_PITCH, h * _PIXEL_PITCH]
-    eye.focal_pixel = [camera.fx, camera.fy]
-    eye.principal_pixel = [w / 2 - camera.cx, h / 2 - camera.cy]
     spec.visual.global_.offwidth = max(640, w)
     spec.visual.global_.offheight = max(480, h)
     model = spec.compile()

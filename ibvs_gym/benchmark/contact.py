@@ -18,9 +18,10 @@ from typing import Any
 import numpy as np
 
 from ibvs_gym._io import git_commit, shipped_path, write_text
-from ibvs_gym.benchmark.common import EVAL_SEED_BASE, episodes_csv, fmt, markdown, report_section
+from ibvs_gym.benchmark.common import EVAL_SEED_BASE, episodes_csv, fmt, markdown, median, report_section
 from ibvs_gym.benchmark.runner import Runner
-from ibvs_gym.contact_evaluation import ContactEpisode, env_limits, evaluate_contact, tuned_law, tuned_table
+from ibvs_gym.contact_evaluation import ContactEpisode, env_limits, evaluate_contact, tuned_table
+from ibvs_gym.contact_evaluation import law as tuned_at
 
 CONTACT_CHECKPOINTS = shipped_path("checkpoints", "ImpedanceServo-v0")
 #: The learners' budget on the contact task: a step of the arm with its 500 Hz impedance costs about 600 of
@@ -50,8 +51,8 @@ def contact_job(policy: Any, label: str, tier: str, episodes: int, seed: int) ->
 
 
 def _p50(xs: list[float]) -> float:
-    xs = [x for x in xs if math.isfinite(x)]
-    return float(np.median(xs)) if xs else math.nan
+    """The median of the finite values (NaN if none)."""
+    return median([x for x in xs if math.isfinite(x)])
 
 
 def row_metrics(recs: list[ContactEpisode]) -> dict[str, Any]:
@@ -100,8 +101,9 @@ def contact_part(episodes: int, seed: int, out: Path, checkpoints: Path | None, 
     table = tuned_table()
     learned = {} if checkpoints is None or not (checkpoints / "manifest.json").exists() else load_policies(checkpoints)
     jobs: list[tuple[str, str, Any]] = []  # (tier, row, policy)
+    limits = env_limits()
     for tier in TIERS:
-        jobs.append((tier, "vision-impedance law (tuned)", tuned_law(env_limits(), tier)))
+        jobs.append((tier, "vision-impedance law (tuned)", tuned_at(limits, **table["tiers"][tier]["params"])))
         for algo, runs in learned.items():
             jobs += [(tier, f"{algo} seed {s}", p) for s, p in runs]
     base = EVAL_SEED_BASE + seed

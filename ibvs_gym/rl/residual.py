@@ -61,8 +61,7 @@ def base_policy(env_kwargs: dict[str, Any] | None = None, base: str = BASE, gain
     if base == CONTACT_BASE:
         from ibvs_gym import contact_evaluation
 
-        kwargs = {k: v for k, v in (env_kwargs or {}).items() if k != "tier"}
-        return contact_evaluation.tuned_law(contact_evaluation.env_limits(kwargs), CONTACT_BASE_TIER)
+        return contact_evaluation.tuned_law(contact_evaluation.env_limits(env_kwargs), CONTACT_BASE_TIER)
     entry = baselines.get_point(base, "base")
     if gain is not None:
         gain = as_float(gain, "gain", low=0.0, high=1e3, low_open=True)
