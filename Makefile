@@ -46,7 +46,8 @@ docs: $(STAMP)
 benchmark: $(STAMP)
 	$(PY) agents/benchmark.py
 
-# every part: the default suite, the MuJoCo arm envs and the other features' envs
+# every part: the default suite, the assumption-breaking tiers, the MuJoCo arm envs, the other features' envs and
+# vision-impedance control (the contact part)
 benchmark-full: $(STAMP)
 	$(PY) agents/benchmark.py --parts all
 
