@@ -337,6 +337,7 @@ register_law(
 for _kind, _cls, _doc in (
     ("keypoint_ibvs", "KeypointIBVSPolicy", "IBVS on a keypoint front end's RANSAC inliers"),
     ("keypoint_homography", "KeypointHomographyPolicy", "a homography law on a keypoint front end's RANSAC inliers"),
+    ("keypoint_essential", "KeypointEssentialPolicy", "PBVS on the essential matrix of a keypoint front end's inliers"),
 ):
     register_law(
         Law(
@@ -383,6 +384,8 @@ register("keypoint IBVS mean (homography depths)", "keypoint_ibvs", interaction=
 register("keypoint homography VS (no depth)", "keypoint_homography", law="homography")
 register("keypoint 2.5D hybrid (homography)", "keypoint_homography", law="hybrid")
 register("keypoint PBVS (decomposed homography)", "keypoint_homography", law="pbvs")
+register("keypoint IBVS mean (essential depths)", "keypoint_ibvs", interaction="mean", depth="essential")
+register("keypoint PBVS (essential matrix)", "keypoint_essential")
 
 
 def get(name: str) -> Baseline:

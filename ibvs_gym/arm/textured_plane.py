@@ -17,12 +17,21 @@ multisampling are off. Outside the rectangle the image is 0 (no skybox).
 ``tests/test_photometric_mujoco.py`` compares its images with the warping's (mean absolute difference
 below 3 gray levels from three poses; half a pixel of principal-point error gives 8) and servoes ViSP's
 photometric case on them.
+
+With ``relief`` > 0 the rectangle is a textured relief instead of a plane (``steps_mesh``): square tiles of
+side ``tile`` (edges at the multiples of ``tile``, cut at the rectangle's border), tile (i, j) at
+z_o = relief (-1)^(i + j) (i, j = floor(X_o / tile), floor(Y_o / tile)), so the tiles around the origin are a
+checkerboard of steps and ``envs.scenarios.relief_target(relief, tile / 2)``'s corners sit at the centres of the
+four tiles around it. The texture keeps its place in (X_o, Y_o) on the tiles' tops; the vertical walls between
+two tiles carry the texture too, the band of it across their edge as wide as the wall is high (no smear). Both
+sides of each face are drawn. ``tests/test_keypoints.py`` checks its images against a ray cast written there.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from ibvs_gym._checks import as_float
 from ibvs_gym.arm.scene import _PIXEL_PITCH, _quat, make_renderer, mujoco
 from ibvs_gym.features.photometric import VISP_PLANE_SIZE, camera_texture
 
@@ -36,6 +45,8 @@ class MujocoPlaneRenderer:
         texture: (h, w) gray levels in [0, 255] (default ``features.photometric.camera_texture()``).
         size: the rectangle (sx, sy), m (default ViSP's 0.6 x 0.43).
         more_textures: other textures (h, w) the plane may carry instead (``use_texture``), each uploaded once.
+        relief: the tiles' heights, m (0: a plane; see the module docstring), below 1 m.
+        tile: the tiles' side, m (with relief > 0), in (0, the rectangle's shorter side].
 
     Call ``close()`` to free the OpenGL context (the envs do in their ``close``).
     """
@@ -48,6 +59,8 @@ class MujocoPlaneRenderer:
         texture: np.ndarray | None = None,
         size: tuple[float, float] = VISP_PLANE_SIZE,
         more_textures: tuple[np.ndarray, ...] = (),
+        relief: float = 0.0,
+        tile: float = 0.2,
     ) -> None:
         self.K = np.asarray(K, dtype=np.float64)
         self.width, self.height = int(width), int(height)
@@ -61,6 +74,7 @@ class MujocoPlaneRenderer:
         sx, sy = (float(v) for v in size)
         if not (sx > 0 and sy > 0):
             raise ValueError(f"size must be two positive lengths, got {size!r}")
+        relief = as_float(relief, "relief", low=0.0, high=1.0, unit="m")
         spec = mujoco.MjSpec()
         spec.visual.quality.shadowsize, spec.visual.quality.offsamples = 0, 0
         for name in ("ambient", "diffuse", "specular"):
@@ -77,16 +91,25 @@ class MujocoPlaneRenderer:
             material.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = f"texture{k}"
             material.texrepeat, material.texuniform = [1.0, 1.0], False  # the texture once over the rectangle
         body = spec.worldbody.add_body(name="target", mocap=True)
-        # the plane geom faces its +z: turned by pi about x, it faces the target frame's -z (the camera)
-        body.add_geom(
-            name="plane",
-            type=mujoco.mjtGeom.mjGEOM_PLANE,
-            size=[sx / 2, sy / 2, 0.01],
-            material="plane0",
-            quat=[0.0, 1.0, 0.0, 0.0],
-            contype=0,
-            conaffinity=0,
-        )
+        if relief == 0:
+            # the plane geom faces its +z: turned by pi about x, it faces the target frame's -z (the camera)
+            body.add_geom(
+                name="plane",
+                type=mujoco.mjtGeom.mjGEOM_PLANE,
+                size=[sx / 2, sy / 2, 0.01],
+                material="plane0",
+                quat=[0.0, 1.0, 0.0, 0.0],
+                contype=0,
+                conaffinity=0,
+            )
+        else:
+            tile = as_float(tile, "tile", low=1e-3, high=min(sx, sy), unit="m")
+            vertices, faces, texcoords = steps_mesh((sx, sy), tile, relief)
+            mesh = spec.add_mesh(name="steps", inertia=mujoco.mjtMeshInertia.mjMESH_INERTIA_SHELL)
+            mesh.uservert, mesh.userface = vertices.ravel().tolist(), faces.ravel().tolist()
+            mesh.usertexcoord = texcoords.ravel().tolist()
+            body.add_geom(name="plane", type=mujoco.mjtGeom.mjGEOM_MESH, meshname="steps", material="plane0",
+                          contype=0, conaffinity=0)  # fmt: skip
         # MuJoCo's camera looks along its -z with y up: the OpenCV frame turned by pi about x
         camera = spec.worldbody.add_camera(name="eye", quat=[0.0, 1.0, 0.0, 0.0])
         fx, fy, cx, cy = self.K[0, 0], self.K[1, 1], self.K[0, 2], self.K[1, 2]
@@ -142,10 +165,61 @@ class MujocoPlaneRenderer:
             self._renderer = None
 
 
+def steps_heights(x: np.ndarray, y: np.ndarray, tile: float, relief: float) -> np.ndarray:
+    """z_o (...) of the relief's tile holding (x, y), m: relief (-1)^(floor(x / tile) + floor(y / tile))."""
+    parity = np.floor(np.asarray(x) / tile) + np.floor(np.asarray(y) / tile)
+    return relief * (1.0 - 2.0 * (parity % 2))
+
+
+def _edges(half: float, tile: float) -> np.ndarray:
+    inner = np.arange(np.ceil(-half / tile), np.floor(half / tile) + 1) * tile
+    return np.unique(np.r_[-half, inner[(inner > -half + 1e-9) & (inner < half - 1e-9)], half])
+
+
+def steps_mesh(size: tuple[float, float], tile: float, relief: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The relief of the module docstring as a mesh in the target frame: (vertices (V, 3) m, faces (F, 3)
+    vertex indices, texcoords (V, 2)), each face listed with both windings (drawn from both sides).
+
+    A texture coordinate is ((X_o + sx/2) / sx, (Y_o + sy/2) / sy), the plane geom's own mapping (the same
+    image to 3e-4 gray levels at zero relief: checked); a wall's vertex at height z on the edge x = x0 takes
+    X_o = x0 + (z - z_mid) (and likewise for an edge y = y0), so the wall shows the texture's band across its
+    edge, z_mid the wall's mid-height."""
+    sx, sy = size
+    xs, ys = _edges(sx / 2, tile), _edges(sy / 2, tile)
+    verts: list[list[float]] = []
+    tex: list[list[float]] = []
+    quads: list[int] = []  # each quad's first vertex
+
+    def quad(corners: list[tuple[float, float, float]], texture_xy: list[tuple[float, float]]) -> None:
+        base = len(verts)
+        verts.extend([list(c) for c in corners])
+        tex.extend([[(u + sx / 2) / sx, (v + sy / 2) / sy] for u, v in texture_xy])
+        quads.append(base)
+
+    cx, cy = (xs[:-1] + xs[1:]) / 2, (ys[:-1] + ys[1:]) / 2
+    h = steps_heights(cx[:, None], cy[None, :], tile, relief)  # (nx, ny)
+    for i in range(len(cx)):
+        for j in range(len(cy)):
+            x0, x1, y0, y1, z = xs[i], xs[i + 1], ys[j], ys[j + 1], float(h[i, j])
+            quad([(x0, y0, z), (x1, y0, z), (x1, y1, z), (x0, y1, z)], [(x0, y0), (x1, y0), (x1, y1), (x0, y1)])
+            if i + 1 < len(cx) and h[i + 1, j] != z:  # the wall on the edge x = x1
+                za, zb = z, float(h[i + 1, j])
+                m = (za + zb) / 2
+                quad([(x1, y0, za), (x1, y1, za), (x1, y1, zb), (x1, y0, zb)],
+                     [(x1 + za - m, y0), (x1 + za - m, y1), (x1 + zb - m, y1), (x1 + zb - m, y0)])  # fmt: skip
+            if j + 1 < len(cy) and h[i, j + 1] != z:  # the wall on the edge y = y1
+                za, zb = z, float(h[i, j + 1])
+                m = (za + zb) / 2
+                quad([(x0, y1, za), (x1, y1, za), (x1, y1, zb), (x0, y1, zb)],
+                     [(x0, y1 + za - m), (x1, y1 + za - m), (x1, y1 + zb - m), (x0, y1 + zb - m)])  # fmt: skip
+    faces = [[b, b + 1, b + 2, b, b + 2, b + 3, b, b + 2, b + 1, b, b + 3, b + 2] for b in quads]
+    return np.array(verts), np.array(faces).reshape(-1, 3), np.array(tex)
+
+
 def region_renderer(K: np.ndarray, width: int, height: int, size: tuple[float, float]) -> MujocoPlaneRenderer:
     """A renderer of the binary image of the ``size`` rectangle (white, 255) on black: the region of the
     image moments (``features.moments.image_moments(render(T) > 127, K, order)``)."""
     return MujocoPlaneRenderer(K, width, height, np.full((2, 2), 255.0), size)
 
 
-__all__ = ["MujocoPlaneRenderer", "region_renderer"]
+__all__ = ["MujocoPlaneRenderer", "region_renderer", "steps_heights", "steps_mesh"]

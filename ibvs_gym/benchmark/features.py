@@ -33,6 +33,13 @@ APPEARANCE_TIERS: tuple[tuple[str, dict], ...] = (
     ("nominal", {"lighting": 0.5}),
     ("nominal", {"occluder": 0.15}),
 )
+#: KeypointServo-v0 on the textured steps (``envs.keypoint_servo``'s ``scene="steps"``), the relief_noisy
+#: tier's target, on the nominal starts: the front end fitting the essential matrix (the scene's own model),
+#: and a homography (one level's matches), each tuned as its own tier.
+STEPS_TIERS: tuple[tuple[str, dict], ...] = (
+    ("nominal", {"scene": "steps", "model": "essential"}),
+    ("nominal", {"scene": "steps"}),
+)
 FEATURE_ENVS: dict[str, tuple[str | tuple[str, dict], ...]] = {
     "ibvs_gym/LineServo-v0": FEATURE_TIERS,
     "ibvs_gym/EllipseServo-v0": FEATURE_TIERS,
@@ -49,8 +56,8 @@ FEATURE_ENVS: dict[str, tuple[str | tuple[str, dict], ...]] = {
     ),
     # pattern matching: the point task seen through a keypoint front end (ORB at 160 x 120), the nominal
     # starts and the large rotations about the optical axis, then the nominal starts under appearance changes
-    # (APPEARANCE_TIERS)
-    "ibvs_gym/KeypointServo-v0": ("nominal", "large_rotation", *APPEARANCE_TIERS),
+    # (APPEARANCE_TIERS), and on the steps, a relief no plane holds (STEPS_TIERS)
+    "ibvs_gym/KeypointServo-v0": ("nominal", "large_rotation", *APPEARANCE_TIERS, *STEPS_TIERS),
     # its image variant: the photometric law on the same scene and camera (a direct method: nominal and near),
     # and the same appearance changes
     "ibvs_gym/KeypointServoImages-v0": ("nominal", "near", *APPEARANCE_TIERS),

@@ -14,7 +14,12 @@ point noises do not reach the images (``image_noise`` adds Gaussian gray-level n
 seeded from the episode's), the action latency does, and so does PointServo's occluder (``occluder``: its disc
 is painted black into the current image). What the images look like besides the pose (``envs.appearance``):
 ``texture``, the plane's texture or a tuple of textures one of which each episode draws, and ``lighting``, a
-change of the current image's lighting drawn per episode.
+change of the current image's lighting drawn per episode. ``scene="steps"`` replaces the plane by a textured
+relief that no plane holds (``arm.textured_plane``'s checkerboard of 0.2 m tiles at z_o = +-8 cm, walls and
+all), whose tiles carry ``envs.scenarios.relief_target(0.08)``'s corners (the target's points unless
+``object_points`` says otherwise): the relief_noisy tier's target, seen through the images. ``model`` is what
+the front end's RANSAC fits: the plane's homography, or for the relief the essential matrix (the intrinsics
+known). The depth prior Z* stays the z_o = 0 plane's, the tiles' mean depth.
 
 Observation: ``Box(7 M + 2)``, M = ``max_matches``: for each of the M rows, the current point (x, y) and its
 match in the desired image (x*, y*) in normalized coordinates, the match's score (1 - the ratio test's
@@ -34,158 +39,36 @@ desired one), no front end: what the photometric law and a policy learned from p
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 from gymnasium import spaces
 from gymnasium.vector.utils import batch_space
 
-from ibvs_gym._checks import as_float, as_int
-from ibvs_gym.envs.appearance import Lighting, paint_disc, texture_names
-from ibvs_gym.envs.appearance import texture as appearance_texture
-from ibvs_gym.envs.core import TaskConfig
+from ibvs_gym._checks import as_int
+from ibvs_gym.envs.keypoint_views import (
+    FOCAL_PER_WIDTH,
+    OBSERVATIONS,
+    SCENES,
+    STEPS_RELIEF,
+    STEPS_TILE,
+    KeypointViews,
+    ViewEpisode,
+    check_scene,
+)
 from ibvs_gym.envs.point_servo import PointServoEnv
 from ibvs_gym.envs.vector import PointServoVectorEnv
 
-#: The textured rectangle, m: larger than the field of view at the desired depth, so the texture fills it.
-PLANE_SIZE = (1.2, 0.9)
-#: The focal length over the image width: a 60-degree horizontal field of view.
-FOCAL_PER_WIDTH = 0.5 / np.tan(np.deg2rad(30.0))
-#: The per-row entries of the observation.
-ROW = ("x", "y", "x*", "y*", "score", "inlier", "valid")
-#: What the observation holds: the front end's correspondences (KeypointServo-v0), or the current and desired
-#: images (KeypointServoImages-v0).
-OBSERVATIONS = ("correspondences", "images")
 
-
-@dataclass(frozen=True)
-class ViewEpisode:
-    """What an episode's images draw besides the poses (``envs.appearance``): the image noise's generator (None
-    without noise), the plane's texture (an index into the env's ``texture`` tuple) and the lighting change."""
-
-    noise: np.random.Generator | None = None
-    texture: int = 0
-    lighting: Lighting | None = None
-
-
-class KeypointViews:
-    """The keypoint envs' camera, renderer, front end and desired views.
-
-    Args:
-        config: the env's task configuration (its desired pose T_cd_o, its camera: the images' intrinsics
-            and size, at least 64 x 64 and at most 640 x 640).
-        detector: the front end's detector ("orb" or "sift").
-        max_matches: M, the rows of the observation (in [4, 256]).
-        n_features: the keypoints an image keeps.
-        image_noise: sigma of the Gaussian gray-level noise of the current image (in [0, 100]).
-        observation: "correspondences" or "images" (``OBSERVATIONS``; the images need no front end).
-        texture: the plane's texture, a name of ``appearance.TEXTURES`` or a tuple of them (one drawn per episode).
-        lighting: the lighting change's level l in [0, 1] (``appearance.Lighting``; 0: none).
-    """
-
-    def __init__(
-        self,
-        config: TaskConfig,
-        detector: str,
-        max_matches: int,
-        n_features: int,
-        image_noise: float,
-        observation: str = "correspondences",
-        texture: str | tuple[str, ...] = "camera",
-        lighting: float = 0.0,
-    ) -> None:
-        from ibvs_gym.arm.textured_plane import MujocoPlaneRenderer
-        from ibvs_gym.features.keypoints import KeypointFrontEnd
-
-        cam = config.camera
-        w = as_int(cam.width, "camera.width", low=64, high=640)
-        h = as_int(cam.height, "camera.height", low=64, high=640)
-        self.max_matches = as_int(max_matches, "max_matches", low=4, high=256)
-        self.image_noise = as_float(image_noise, "image_noise", low=0.0, high=100.0)
-        self.lighting = as_float(lighting, "lighting", low=0.0, high=1.0)
-        self.textures = texture_names(texture)
-        if observation not in OBSERVATIONS:
-            raise ValueError(f"observation must be one of {OBSERVATIONS}, got {observation!r}")
-        self.kind = observation
-        self.image_size = (w, h)
-        self.K = np.array([[cam.fx, 0.0, cam.cx], [0.0, cam.fy, cam.cy], [0.0, 0.0, 1.0]])
-        f = min(cam.fx, cam.fy)
-        T = config.T_cd_o
-        #: the plane's depth on the desired camera's optical axis, m: the observation's Z* prior
-        self.plane_depth = float((T[:3, 2] @ T[:3, 3]) / T[2, 2])
-        first, *more = (appearance_texture(name) for name in self.textures)
-        self.renderer: Any = MujocoPlaneRenderer(self.K, w, h, first, PLANE_SIZE, tuple(more))
-        #: the desired view of each texture, uint8 (H, W), with no noise and the desired view's lighting
-        self.desired_images = []
-        for k in range(len(self.textures)):
-            self.renderer.use_texture(k)
-            self.desired_images.append(self.renderer.render_gray(T))
-        self.desired_image = self.desired_images[0]
-        self.front_ends: list[Any] = []
-        if observation == "images":
-            self.space = spaces.Box(0, 255, (h, w, 2), dtype=np.uint8)
-            return
-        for img in self.desired_images:
-            self.front_ends.append(KeypointFrontEnd(self.K, detector=detector, n_features=n_features))
-            self.front_ends[-1].set_desired(img)
-        m = self.max_matches
-        bound = max(w, h) / f  # beyond any normalized coordinate of the image
-        low = np.concatenate([np.tile([-bound, -bound, -bound, -bound, 0, 0, 0], m), [0.0, 0.0]])
-        high = np.concatenate([np.tile([bound, bound, bound, bound, 1, 1, 1], m), [1.0, 10.0]])
-        self.space = spaces.Box(low.astype(np.float32), high.astype(np.float32), dtype=np.float32)
-
-    @property
-    def front_end(self) -> Any:
-        """The front end matched against the first texture's desired view (None for the images)."""
-        return self.front_ends[0] if self.front_ends else None
-
-    def episode(self, episode_rng: np.random.Generator) -> ViewEpisode:
-        """An episode's appearance drawn from its generator: the image noise's own generator (seeded from it),
-        then the texture and the lighting, each drawn only when the env has more than one texture or a lighting
-        level (the other episodes draw what they did before)."""
-        noise = None if self.image_noise == 0 else np.random.default_rng(int(episode_rng.integers(2**63)))
-        k = int(episode_rng.integers(len(self.textures))) if len(self.textures) > 1 else 0
-        light = Lighting.draw(self.lighting, episode_rng) if self.lighting > 0 else None
-        return ViewEpisode(noise, k, light)
-
-    def image(self, T_c_o: np.ndarray, episode: ViewEpisode, disc: np.ndarray | None = None) -> np.ndarray:
-        """uint8 (H, W): the plane seen from T_c_o with the episode's texture, lighting and image noise, and the
-        occluder's ``disc`` (u, v, radius px) painted black."""
-        if len(self.textures) > 1:
-            self.renderer.use_texture(episode.texture)
-        img = self.renderer.render_gray(T_c_o)
-        if episode.noise is not None or episode.lighting is not None:
-            out = img.astype(np.float64)
-            if episode.lighting is not None:
-                out = episode.lighting.apply(out, self.K[0, 2], self.K[1, 2])
-            if episode.noise is not None:
-                out = out + episode.noise.normal(0.0, self.image_noise, out.shape)
-            img = np.clip(np.rint(out), 0, 255).astype(np.uint8)
-        if disc is not None:
-            paint_disc(img, disc[:2], float(disc[2]))
-        return img
-
-    def observation(self, T_c_o: np.ndarray, episode: ViewEpisode, disc: np.ndarray | None = None) -> np.ndarray:
-        """The observation of the view from T_c_o: the flat correspondences (7 M + 2), or the images (H, W, 2)
-        (see the module docstring)."""
-        current = self.image(T_c_o, episode, disc)
-        if not self.front_ends:
-            return np.stack([current, self.desired_images[episode.texture]], axis=-1)
-        front_end = self.front_ends[episode.texture]
-        p = front_end.padded(front_end.match(current), self.max_matches)
-        rows = np.column_stack([p["current"], p["desired"], p["score"], p["inlier"], p["valid"]])
-        tail = [float(p["count"]) / self.max_matches, self.plane_depth]
-        return np.concatenate([rows.reshape(-1), tail]).astype(np.float32)
-
-    def close(self) -> None:
-        self.renderer.close()
-
-
-def keypoint_camera(kwargs: dict[str, Any], width: int, height: int) -> dict[str, Any]:
+def keypoint_camera(kwargs: dict[str, Any], width: int, height: int, scene: str = "plane") -> dict[str, Any]:
     """The env's keyword arguments with the images' camera as the task's: ``camera`` if given (then
-    ``image_width`` and ``image_height`` must be left at their defaults), else a 60-degree one of that size."""
+    ``image_width`` and ``image_height`` must be left at their defaults), else a 60-degree one of that size;
+    and for the steps scene, its target's points unless ``object_points`` is given."""
     from ibvs_gym.camera import PinholeCamera
+    from ibvs_gym.envs.scenarios import relief_target
+
+    if check_scene(scene) == "steps" and kwargs.get("object_points") is None:
+        kwargs = {**kwargs, "object_points": relief_target(STEPS_RELIEF, STEPS_TILE / 2)}
 
     w = as_int(width, "image_width", low=64, high=640)
     h = as_int(height, "image_height", low=64, high=640)
@@ -206,9 +89,10 @@ def occluder_discs(core: Any) -> np.ndarray:
 def point_task_kwargs(kwargs: dict[str, Any]) -> dict[str, Any]:
     """PointServo-v0's keyword arguments for a keypoint env's task (its tier, plant and the images' camera; the
     image and front-end arguments dropped): the env a privileged teacher's point law is built on."""
-    images = ("image_noise", "image_width", "image_height", "texture", "lighting")
+    images = ("image_noise", "image_width", "image_height", "texture", "lighting", "scene")
     rest = {k: v for k, v in kwargs.items() if k not in (*_FRONT_END_ARGS, *images)}
-    return keypoint_camera(rest, kwargs.get("image_width", 160), kwargs.get("image_height", 120))
+    w, h = kwargs.get("image_width", 160), kwargs.get("image_height", 120)
+    return keypoint_camera(rest, w, h, kwargs.get("scene", "plane"))
 
 
 def rows_of(observation: np.ndarray, max_matches: int) -> dict[str, np.ndarray]:
@@ -278,6 +162,8 @@ class KeypointServoEnv(_ViewsAttributes, PointServoEnv):
     | `image_noise`  | float | `0.0`   | Gaussian image noise sigma, gray levels (>= 0) |
     | `texture`      | str \| tuple[str, ...] | `"camera"` | a texture (appearance.TEXTURES); a tuple: one an episode |
     | `lighting`     | float | `0.0`   | the current image's lighting change, in [0, 1] (``appearance.Lighting``) |
+    | `scene`        | str   | `"plane"` | the textured scene: `"plane"` or `"steps"` (a relief; its target's points) |
+    | `model`        | str   | `"homography"` | what RANSAC fits: `"homography"`, `"essential"` or `"fundamental"` |
 
     ## Version History
     - v0: initial release.
@@ -297,12 +183,14 @@ class KeypointServoEnv(_ViewsAttributes, PointServoEnv):
         image_noise: float = 0.0,
         texture: str | tuple[str, ...] = "camera",
         lighting: float = 0.0,
+        scene: str = "plane",
+        model: str = "homography",
         **kwargs: Any,
     ) -> None:
-        self._view_args = (detector, max_matches, n_features, image_noise, self._kind, texture, lighting)
+        self._view_args = (detector, max_matches, n_features, image_noise, self._kind, texture, lighting, scene, model)
         self._episode = ViewEpisode()
         self._new_episode = False
-        super().__init__(*args, **keypoint_camera(kwargs, image_width, image_height))
+        super().__init__(*args, **keypoint_camera(kwargs, image_width, image_height, scene))
 
     def _make_observation_space(self, low: np.ndarray, high: np.ndarray) -> spaces.Space:
         self.views = KeypointViews(self._config, *self._view_args)
@@ -338,6 +226,8 @@ class KeypointServoVectorEnv(_ViewsAttributes, PointServoVectorEnv):
     | `image_noise`  | float | `0.0`   | Gaussian image noise sigma, gray levels (>= 0) |
     | `texture`      | str \| tuple[str, ...] | `"camera"` | a texture (appearance.TEXTURES); a tuple: one an episode |
     | `lighting`     | float | `0.0`   | the current image's lighting change, in [0, 1] (``appearance.Lighting``) |
+    | `scene`        | str   | `"plane"` | the textured scene: `"plane"` or `"steps"` (a relief; its target's points) |
+    | `model`        | str   | `"homography"` | what RANSAC fits: `"homography"`, `"essential"` or `"fundamental"` |
     """
 
     _kind = "correspondences"
@@ -354,11 +244,13 @@ class KeypointServoVectorEnv(_ViewsAttributes, PointServoVectorEnv):
         image_noise: float = 0.0,
         texture: str | tuple[str, ...] = "camera",
         lighting: float = 0.0,
+        scene: str = "plane",
+        model: str = "homography",
         **kwargs: Any,
     ) -> None:
-        super().__init__(num_envs, *args, **keypoint_camera(kwargs, image_width, image_height))
-        kind = self._kind
-        self.views = KeypointViews(self.config, detector, max_matches, n_features, image_noise, kind, texture, lighting)
+        super().__init__(num_envs, *args, **keypoint_camera(kwargs, image_width, image_height, scene))
+        view_args = (detector, max_matches, n_features, image_noise, self._kind, texture, lighting, scene, model)
+        self.views = KeypointViews(self.config, *view_args)
         self._episode = [ViewEpisode()] * self.num_envs
         self._final_episode = [ViewEpisode()] * self.num_envs
         self._final_T = np.zeros((self.num_envs, 4, 4))
@@ -416,7 +308,7 @@ class KeypointServoVectorEnv(_ViewsAttributes, PointServoVectorEnv):
 
 
 #: The front end's arguments, which the image variant has no use for.
-_FRONT_END_ARGS = ("detector", "max_matches", "n_features")
+_FRONT_END_ARGS = ("detector", "max_matches", "n_features", "model")
 
 
 def _no_front_end(kwargs: dict[str, Any]) -> None:
@@ -430,7 +322,7 @@ class KeypointServoImagesEnv(KeypointServoEnv):
     docstring): ``Box(0, 255, (H, W, 2), uint8)``.
 
     ## Arguments
-    KeypointServoEnv's (its table) except `detector`, `max_matches` and `n_features`.
+    KeypointServoEnv's (its table) except `detector`, `max_matches`, `n_features` and `model`.
 
     ## Version History
     - v0: initial release.
@@ -447,7 +339,7 @@ class KeypointServoImagesVectorEnv(KeypointServoVectorEnv):
     """KeypointServoImages-v0 natively vectorized (see the module docstring).
 
     ## Arguments
-    KeypointServoVectorEnv's (its table) except `detector`, `max_matches` and `n_features`.
+    KeypointServoVectorEnv's (its table) except `detector`, `max_matches`, `n_features` and `model`.
     """
 
     _kind = "images"
@@ -459,6 +351,7 @@ class KeypointServoImagesVectorEnv(KeypointServoVectorEnv):
 
 __all__ = [
     "OBSERVATIONS",
+    "SCENES",
     "KeypointServoEnv",
     "KeypointServoImagesEnv",
     "KeypointServoImagesVectorEnv",

@@ -176,16 +176,19 @@ class KeypointFrontEnd:
             return inlier, None
         cv2.setRNGSeed(self.seed)
         src, dst = desired.astype(np.float32), current.astype(np.float32)
-        if self.model == "homography":
-            model, mask = cv2.findHomography(
-                src, dst, cv2.RANSAC, self.ransac_px, None, self.max_iters, self.confidence
-            )
-        elif self.model == "essential":
-            model, mask = cv2.findEssentialMat(src, dst, self.K, cv2.RANSAC, self.confidence, self.ransac_px)
-        else:
-            model, mask = cv2.findFundamentalMat(
-                src, dst, cv2.FM_RANSAC, self.ransac_px, self.confidence, self.max_iters
-            )
+        try:
+            if self.model == "homography":
+                model, mask = cv2.findHomography(
+                    src, dst, cv2.RANSAC, self.ransac_px, None, self.max_iters, self.confidence
+                )
+            elif self.model == "essential":  # USAC: RANSAC with a local optimisation (controllers.essential)
+                model, mask = cv2.findEssentialMat(src, dst, self.K, cv2.USAC_ACCURATE, self.confidence, self.ransac_px)
+            else:
+                model, mask = cv2.findFundamentalMat(
+                    src, dst, cv2.FM_RANSAC, self.ransac_px, self.confidence, self.max_iters
+                )
+        except cv2.error:  # a degenerate sample OpenCV's solvers assert on (seen: the five-point's solvePoly)
+            return inlier, None
         if model is None or mask is None:
             return inlier, None
         # the essential and fundamental fits may stack several solutions: the first (its mask is theirs)

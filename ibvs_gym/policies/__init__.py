@@ -15,7 +15,7 @@ through), ``points`` (the point laws), ``features`` (the other features' laws), 
 from ibvs_gym.envs.layout import ObservationLayout
 from ibvs_gym.policies.base import DEPTH_FLOOR, accel_limits_of, env_config, env_spaces, eye_to_hand_of
 from ibvs_gym.policies.features import EllipseIBVSPolicy, LineIBVSPolicy, MomentIBVSPolicy, StereoIBVSPolicy
-from ibvs_gym.policies.keypoints import KeypointHomographyPolicy, KeypointIBVSPolicy
+from ibvs_gym.policies.keypoints import KeypointEssentialPolicy, KeypointHomographyPolicy, KeypointIBVSPolicy
 from ibvs_gym.policies.photometric import PhotometricVSPolicy
 from ibvs_gym.policies.points import (
     BoundaryIBVSPolicy,
@@ -38,6 +38,7 @@ __all__ = [
     "HomographyVSPolicy",
     "HybridVSPolicy",
     "IBVSPolicy",
+    "KeypointEssentialPolicy",
     "KeypointHomographyPolicy",
     "KeypointIBVSPolicy",
     "LineIBVSPolicy",

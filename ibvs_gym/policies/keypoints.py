@@ -10,12 +10,17 @@ as every analytic policy's does (divided by the twist limits, scaled into [-1, 1
 - ``KeypointIBVSPolicy``: the point law v = -lambda L^+ (s - s*), L at the current points ("current"), the
   desired ones ("desired") or their mean ("mean"), every point at the prior depth (``depth="prior"``: CNS's
   classical baseline uses the median depth so) or at its depth from the decomposed homography
-  (``depth="homography"``: Z_i* = d* / (n*^T m_i*) with d* = n*_z Z*, and Z_i = Z_i* (H m_i*)_z).
+  (``depth="homography"``: Z_i* = d* / (n*^T m_i*) with d* = n*_z Z*, and Z_i = Z_i* (H m_i*)_z), or at its
+  depth triangulated from the essential matrix (``depth="essential"``, ``controllers.essential``: a scene no
+  plane holds).
 - ``KeypointHomographyPolicy``: the laws built on the homography of the inliers (least squares on them, as the
   point envs' laws fit theirs): Benhimane & Malis's homography-based law ("homography", no depth at all),
   2 1/2 D ("hybrid", the reference point's desired depth at the prior), and PBVS on the pose decomposed from
   it ("pbvs": X = R X* + t with t = (t / d*) d*, d* = n*_z Z*; the straight camera path of PBVS camera, v =
   lambda t, w = -lambda theta u(R^T)).
+- ``KeypointEssentialPolicy``: PBVS on the displacement of ``controllers.essential.displacement``: the
+  essential matrix's pose, its translation scaled by the prior, or the decomposed homography's when one
+  homography explains the points (a plane, or no parallax left near the goal); the same twist as PBVS's.
 """
 
 from __future__ import annotations
@@ -30,7 +35,7 @@ from ibvs_gym.policies.base import DEPTH_FLOOR, env_config, env_spaces
 
 INTERACTIONS = ("current", "desired", "mean")
 #: KeypointIBVSPolicy's depths: the prior Z* for every point, or each point's from the decomposed homography.
-DEPTHS = ("prior", "homography")
+DEPTHS = ("prior", "homography", "essential")
 #: KeypointHomographyPolicy's laws.
 LAWS = ("homography", "hybrid", "pbvs")
 
@@ -129,8 +134,9 @@ class KeypointIBVSPolicy(_KeypointPolicy):
         max_linear, max_angular: the env's twist limits, m/s and rad/s.
         gain: lambda, 1/s.
         interaction: "current", "desired" or "mean".
-        depth: "prior" (every point at Z*) or "homography" (each point's from the decomposed homography; a row
-            whose points give none falls back to the prior).
+        depth: "prior" (every point at Z*), "homography" (each point's from the decomposed homography) or
+            "essential" (each point's triangulated, ``controllers.essential``); a row whose points give no model
+            falls back to the prior.
         inliers_only: servo the RANSAC inliers only (else every valid match, outliers too).
         min_points: the fewest points it servoes on (at least 4).
     """
@@ -161,12 +167,18 @@ class KeypointIBVSPolicy(_KeypointPolicy):
         """(Z, Z*) (B, M) of the rows: the prior everywhere, or the homography's depths at the used rows."""
         z = np.maximum(r["depth"], DEPTH_FLOOR)[:, None] * np.ones(self.max_matches)
         z_star = z.copy()
-        if self.depth == "homography":
-            for i in np.flatnonzero(use.sum(axis=1) >= self.min_points):
-                k = use[i]
+        if self.depth != "prior":
+            from ibvs_gym.controllers.essential import displacement
+
+            for i in np.flatnonzero(use.sum(axis=1) >= max(self.min_points, 5 if self.depth == "essential" else 4)):
+                k, xy, xy_star = use[i], r["current"][i, use[i]], r["desired"][i, use[i]]
                 try:
-                    z[i, k], z_star[i, k] = homography_depths(r["current"][i, k], r["desired"][i, k], z[i, 0])
-                except ValueError:  # no homography, or a point behind: this row keeps the prior
+                    if self.depth == "homography":
+                        z[i, k], z_star[i, k] = homography_depths(xy, xy_star, z[i, 0])
+                    else:
+                        d = displacement(xy, xy_star, z[i, 0])
+                        z[i, k], z_star[i, k] = d.z, d.z_star
+                except ValueError:  # no model, or a point behind: this row keeps the prior
                     pass
         return np.maximum(z, DEPTH_FLOOR), np.maximum(z_star, DEPTH_FLOOR)
 
@@ -244,4 +256,58 @@ class KeypointHomographyPolicy(_KeypointPolicy):
         return v
 
 
-__all__ = ["DEPTHS", "INTERACTIONS", "LAWS", "KeypointHomographyPolicy", "KeypointIBVSPolicy", "homography_depths"]
+class KeypointEssentialPolicy(_KeypointPolicy):
+    """PBVS on the essential matrix of KeypointServo-v0's correspondences (see the module docstring): v = lambda t,
+    w = -lambda theta u(R^T), (R, t) the desired camera in the current one.
+
+    Args:
+        observation_space, action_space, max_matches, max_linear, max_angular, gain, inliers_only: as
+            KeypointIBVSPolicy's.
+        min_points: the fewest points it servoes on (at least 5, the five-point solver's).
+        threshold: the essential fit's and the homography test's distance, normalized (``essential.displacement``).
+    """
+
+    def __init__(
+        self,
+        observation_space: Any,
+        action_space: Any,
+        max_matches: int,
+        max_linear: float,
+        max_angular: float,
+        gain: float = 1.0,
+        inliers_only: bool = True,
+        min_points: int = 5,
+        threshold: float = 0.01,
+    ) -> None:
+        as_int(min_points, "min_points", low=5, high=256)  # the five-point solver's fewest
+        super().__init__(
+            observation_space, action_space, max_matches, max_linear, max_angular, gain, inliers_only, min_points
+        )
+        self.threshold = as_float(threshold, "threshold", low=1e-6, high=1.0)
+
+    def twist(self, observation: np.ndarray) -> np.ndarray:
+        from ibvs_gym.controllers.essential import displacement
+        from ibvs_gym.controllers.hybrid import thetau
+
+        r, use = self.rows(observation)
+        v = np.zeros((len(use), 6))
+        for i in np.flatnonzero(use.sum(axis=1) >= self.min_points):
+            k = use[i]
+            depth = max(float(r["depth"][i]), DEPTH_FLOOR)
+            try:
+                d = displacement(r["current"][i, k], r["desired"][i, k], depth, self.threshold)
+            except ValueError:  # no model explains this row's points: it stops for this step
+                continue
+            v[i] = np.r_[self.gain * d.t, -self.gain * thetau(d.R.T)]
+        return v
+
+
+__all__ = [
+    "DEPTHS",
+    "INTERACTIONS",
+    "LAWS",
+    "KeypointEssentialPolicy",
+    "KeypointHomographyPolicy",
+    "KeypointIBVSPolicy",
+    "homography_depths",
+]
