@@ -148,12 +148,13 @@ def plane_views(T_w_c, T_w_cd, rng, n=10, tilt_deg=0.0):
     return views, prior
 
 
-def observation(xy, xy_star, prior, inlier=None):
-    rows = np.zeros((M, 7))
+def observation(xy, xy_star, prior, inlier=None, m=M):
+    """A KeypointServo observation of m rows holding these correspondences (all inliers unless ``inlier``)."""
+    rows = np.zeros((m, 7))
     n = len(xy)
     rows[:n, 0:2], rows[:n, 2:4], rows[:n, 4], rows[:n, 6] = xy, xy_star, 0.5, 1.0
     rows[:n, 5] = 1.0 if inlier is None else inlier
-    return np.r_[rows.reshape(-1), n / M, prior]
+    return np.r_[rows.reshape(-1), n / m, prior]
 
 
 def test_homography_depths_are_the_true_depths():

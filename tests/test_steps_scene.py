@@ -235,11 +235,9 @@ ACT = gym.spaces.Box(-1, 1, (6,), np.float32)
 
 
 def observation(xy, xy_star, prior, inlier=None):
-    rows = np.zeros((M, 7))
-    n = len(xy)
-    rows[:n, 0:2], rows[:n, 2:4], rows[:n, 4], rows[:n, 6] = xy, xy_star, 0.5, 1.0
-    rows[:n, 5] = 1.0 if inlier is None else inlier
-    return np.r_[rows.reshape(-1), n / M, prior]
+    from test_keypoint_servo import observation as rows
+
+    return rows(xy, xy_star, prior, inlier, m=M)
 
 
 def test_the_essential_laws_are_pbvs_and_ibvs_on_the_true_pose_and_depths():
