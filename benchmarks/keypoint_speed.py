@@ -6,8 +6,9 @@ Each stage is timed on its own (best of several repeats over a sequence of poses
 the minimum is the least noisy estimate) at 160x120 and 320x240, with ORB and SIFT, and the steps per
 second of one core follow from their sum; the 2-core figure runs two processes side by side and adds their
 rates (what a vector env split over the two cores would reach). Then KeypointServo-v0's whole env step (its
-native vector env) on one core and on two. Issue 25's target: >= 300 env-steps/s at 160x120 on 2 cores with
-ORB.
+native vector env) on one core and on two, on the plane and on the steps scene with the essential matrix
+(``scene="steps", model="essential"``: a relief mesh to render, USAC's five-point fit). Issue 25's target:
+>= 300 env-steps/s at 160x120 on 2 cores with ORB.
 
 Usage: ``.venv/bin/python benchmarks/keypoint_speed.py [--repeats 5]`` (also ``make speed``).
 """
@@ -77,7 +78,7 @@ def _rate(args: tuple[int, int, str, int]) -> float:
     return 1.0 / sum(stages(*args).values())
 
 
-def env_rate(args: tuple[int, str, int]) -> float:
+def env_rate(args: tuple[int, str, int, dict]) -> float:
     """KeypointServo-v0's env-steps per second in one process: its native vector env of ``n`` rows at 160x120
     stepped with zero actions (best of ``repeats`` passes of 20 steps), the whole step (the plant, the task,
     render, detect, match, RANSAC, the observation)."""
@@ -85,9 +86,9 @@ def env_rate(args: tuple[int, str, int]) -> float:
 
     import ibvs_gym  # noqa: F401  (registers the envs)
 
-    n, detector, repeats = args
+    n, detector, repeats, kwargs = args
     venv = gym.make_vec(
-        "ibvs_gym/KeypointServo-v0", num_envs=n, vectorization_mode="vector_entry_point", detector=detector
+        "ibvs_gym/KeypointServo-v0", num_envs=n, vectorization_mode="vector_entry_point", detector=detector, **kwargs
     )
     venv.reset(seed=0)
     zero = np.zeros((n, 6), np.float32)
@@ -120,13 +121,14 @@ def main() -> None:
                 f"{two:16,.0f} |"
             )
     print("\nKeypointServo-v0 at 160x120, 16 rows, zero actions (the whole env step)\n")
-    print("| detector | env-steps/s, 1 core | env-steps/s, 2 cores |")
-    print("|----------|---------------------|----------------------|")
-    for detector in ("orb", "sift"):
-        one = env_rate((16, detector, args.repeats))
+    print("| detector | scene                  | env-steps/s, 1 core | env-steps/s, 2 cores |")
+    print("|----------|------------------------|---------------------|----------------------|")
+    steps = {"scene": "steps", "model": "essential"}
+    for detector, kwargs, scene in (("orb", {}, "plane"), ("sift", {}, "plane"), ("orb", steps, "steps, essential")):
+        one = env_rate((16, detector, args.repeats, kwargs))
         with mp.get_context("spawn").Pool(2) as pool:
-            two = sum(pool.map(env_rate, [(16, detector, args.repeats)] * 2))
-        print(f"| {detector:8} | {one:19,.0f} | {two:20,.0f} |")
+            two = sum(pool.map(env_rate, [(16, detector, args.repeats, kwargs)] * 2))
+        print(f"| {detector:8} | {scene:22} | {one:19,.0f} | {two:20,.0f} |")
     print("\ntarget (issue 25): >= 300 env-steps/s at 160x120 on 2 cores with ORB")
 
 
