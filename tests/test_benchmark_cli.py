@@ -802,6 +802,9 @@ def test_the_readme_shows_the_features_parts_learned_against_best_section():
     )
     out = features_versus(report)
     assert out.startswith("# Learned against the best tuned law") and "| a |" in out and "Reference" not in out
+    from ibvs_gym._io import git_commit
+
+    assert f"at commit {git_commit()}" in out  # the README's block names the commit it came from
     assert features_versus("# The other visual features\n\nrows\n\n## Reference cases\n\nx") == ""
     readme = (ROOT / "README.md").read_text()
     assert "<!-- benchmark:features_summary -->" in readme and "<!-- /benchmark:features_summary -->" in readme
