@@ -34,12 +34,9 @@ APPEARANCE_TIERS: tuple[tuple[str, dict], ...] = (
     ("nominal", {"occluder": 0.15}),
 )
 #: KeypointServo-v0 on the textured steps (``envs.keypoint_servo``'s ``scene="steps"``), the relief_noisy
-#: tier's target, on the nominal starts: the front end fitting the essential matrix (the scene's own model),
-#: and a homography (one level's matches), each tuned as its own tier.
-STEPS_TIERS: tuple[tuple[str, dict], ...] = (
-    ("nominal", {"scene": "steps", "model": "essential"}),
-    ("nominal", {"scene": "steps"}),
-)
+#: tier's target, on the nominal starts, the front end fitting the essential matrix (the scene's own model; a
+#: homography keeps about one level's matches there, tests/test_steps_scene.py), tuned as a tier of its own.
+STEPS_TIERS: tuple[tuple[str, dict], ...] = (("nominal", {"scene": "steps", "model": "essential"}),)
 FEATURE_ENVS: dict[str, tuple[str | tuple[str, dict], ...]] = {
     "ibvs_gym/LineServo-v0": FEATURE_TIERS,
     "ibvs_gym/EllipseServo-v0": FEATURE_TIERS,
