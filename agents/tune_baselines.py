@@ -124,8 +124,11 @@ def main(argv: list[str] | None = None) -> int:
     else:
         entries = {t: (t, None) for t in (*TIERS, *ASSUMPTION_TIERS)}
     # the features part's labels hold commas ("nominal, lighting 0.5"): a list of them is separated by ";"
+    # (one label alone, commas and all, is taken as it is)
     sep = ";" if args.tiers is not None and ";" in args.tiers else ","
     tiers = list(entries) if args.tiers is None else [t.strip() for t in args.tiers.split(sep) if t.strip()]
+    if args.tiers is not None and args.tiers.strip() in entries:
+        tiers = [args.tiers.strip()]
     unknown = set(tiers) - set(entries)
     if unknown or not tiers:
         parser.error(f"--tiers: unknown {sorted(unknown)}; choose from {list(entries)}")
