@@ -10,7 +10,6 @@ A learner is *ahead* on a tier by the goal check's rule: its mean success over t
 
 from __future__ import annotations
 
-import csv
 import math
 from pathlib import Path
 from typing import Any
@@ -199,23 +198,12 @@ def learning_table(checkpoints: Path, out: Path) -> str:
     """The shipped learners' validation rows (their ``learning_curve.csv``: success on the validation tier's
     episodes, next to the law tuned on it), the mean and range over the seeds at each evaluation, and their plot
     (``out/contact/plots/learning_curve.png``)."""
+    from ibvs_gym.benchmark.learning import read_curves, validation_rows
     from ibvs_gym.report import learning_curves
-    from ibvs_gym.rl.shipped import ALGOS, read_manifest
+    from ibvs_gym.rl.shipped import read_manifest
 
-    curves: dict[str, list[list[dict[str, str]]]] = {}
-    tiers: dict[str, str] = {}
-    for entry in read_manifest(checkpoints):
-        with open(checkpoints / entry["learning_curve"]) as f:
-            curves.setdefault(ALGOS[entry["algo"]], []).append(list(csv.DictReader(f)))
-        tiers[ALGOS[entry["algo"]]] = entry.get("validation_tier", "nominal")
-    rows = []
-    for algo, runs in curves.items():
-        for k in range(min(len(r) for r in runs)):
-            vals = [100 * float(run[k]["success"]) for run in runs]
-            law = 100 * float(runs[0][k]["ibvs_success"])
-            step = int(runs[0][k]["timesteps"])
-            rows.append([algo, tiers[algo], f"{step:,}", f"{np.mean(vals):.1f}", f"{min(vals):.1f}",
-                         f"{max(vals):.1f}", f"{law:.1f}"])  # fmt: skip
+    curves, tiers = read_curves([(checkpoints, e) for e in read_manifest(checkpoints)])
+    rows = validation_rows(curves, tiers, wall=False)
     learning_curves(curves, out / "contact" / "plots" / "learning_curve.png")
     head = ["learner", "validation tier", "env-steps", "validation success % (mean of seeds)", "worst seed",
             "best seed", "the law tuned on the tier, same episodes %"]  # fmt: skip

@@ -145,15 +145,47 @@ def budget_check(entries: list[dict], budget: int = BUDGET_STEPS, who: str = "Th
     )
 
 
-def learning_part(checkpoints: Path, out: Path) -> str:
-    """The shipped runs' learning curves: validation success against steps, per seed and on average."""
+def read_curves(
+    entries: list[tuple[Path, dict]],
+) -> tuple[dict[str, list[list[dict[str, str]]]], dict[str, str]]:
+    """({algorithm: each seed's ``learning_curve.csv`` rows}, {algorithm: its validation tier}) of manifest
+    entries (each with the folder it is listed in)."""
     import csv as csv_
 
-    from ibvs_gym.report import learning_curves
-    from ibvs_gym.rl.shipped import ALGOS, read_manifest
+    from ibvs_gym.rl.shipped import ALGOS
 
     curves: dict[str, list[list[dict[str, str]]]] = {}
     validation: dict[str, str] = {}
+    for folder, entry in entries:
+        algo = ALGOS[entry["algo"]]
+        with open(folder / entry["learning_curve"]) as f:
+            curves.setdefault(algo, []).append(list(csv_.DictReader(f)))
+        validation[algo] = entry.get("validation_tier", "nominal")
+    return curves, validation
+
+
+def validation_rows(
+    curves: dict[str, list[list[dict[str, str]]]], validation: dict[str, str], wall: bool = True
+) -> list[list[str]]:
+    """A row per algorithm and evaluation of its first seed: the algorithm, its validation tier, the env-steps,
+    the seeds' mean, worst and best validation success %, (with ``wall``) the slowest seed's wall s there, and the
+    reference law's success % on the same episodes (the seeds that evaluated that far)."""
+    rows = []
+    for algo, runs in curves.items():
+        for k, row in enumerate(runs[0]):
+            vals = [float(run[k]["success"]) for run in runs if len(run) > k]
+            walls = [f"{max(float(run[k]['wall_s']) for run in runs if len(run) > k):.0f}"] if wall else []
+            ibvs = 100 * float(row["ibvs_success"])
+            rows.append([algo, validation[algo], f"{int(row['timesteps']):,}", f"{100 * np.mean(vals):.1f}",
+                         f"{100 * min(vals):.1f}", f"{100 * max(vals):.1f}", *walls, f"{ibvs:.1f}"])  # fmt: skip
+    return rows
+
+
+def learning_part(checkpoints: Path, out: Path) -> str:
+    """The shipped runs' learning curves: validation success against steps, per seed and on average."""
+    from ibvs_gym.report import learning_curves
+    from ibvs_gym.rl.shipped import ALGOS, read_manifest
+
     trained_s: dict[str, list[float]] = {}
     seeds: dict[str, list[int]] = {}
     fast = checkpoints / FAST_FOLDER
@@ -169,32 +201,12 @@ def learning_part(checkpoints: Path, out: Path) -> str:
         if (keypoints / "manifest.json").exists():
             keypoint_entries[name] = read_manifest(keypoints)
             entries += [(keypoints, e) for e in keypoint_entries[name]]
-    for folder, entry in entries:
+    curves, validation = read_curves(entries)
+    for _, entry in entries:
         algo = ALGOS[entry["algo"]]
-        with open(folder / entry["learning_curve"]) as f:
-            curves.setdefault(algo, []).append(list(csv_.DictReader(f)))
         seeds.setdefault(algo, []).append(int(entry["seed"]))
-        validation[algo] = entry.get("validation_tier", "nominal")
         trained_s.setdefault(algo, []).append(float(entry.get("wall_s", math.nan)))
-    rows = []
-    for algo, runs in curves.items():
-        steps = [int(r["timesteps"]) for r in runs[0]]
-        for k, step in enumerate(steps):
-            vals = [float(run[k]["success"]) for run in runs if len(run) > k]
-            walls = [float(run[k]["wall_s"]) for run in runs if len(run) > k]
-            ibvs = 100 * float(runs[0][k]["ibvs_success"])
-            rows.append(
-                [
-                    algo,
-                    validation[algo],
-                    f"{step:,}",
-                    f"{100 * np.mean(vals):.1f}",
-                    f"{100 * min(vals):.1f}",
-                    f"{100 * max(vals):.1f}",
-                    f"{max(walls):.0f}",
-                    f"{ibvs:.1f}",
-                ]
-            )
+    rows = validation_rows(curves, validation)
     table = markdown(
         [
             "algorithm",
