@@ -215,7 +215,11 @@ def test_dagger_then_ppo_trains_the_set_policy_on_keypointservo(tmp_path, monkey
     report = features.features_part(2, 0, tmp_path / "out")
     main = report.split("## Learned against the best tuned baseline", 1)[0]
     rows = [line for line in main.splitlines() if line.startswith("| KeypointServo-v0 ")]
-    assert len(rows) == 5 + 1 and "DAgger set policy on keypoints seed 5 (trained on KeypointServo-v0)" in rows[-1]
+    from ibvs_gym.baselines import benchmarked
+
+    laws = benchmarked("ibvs_gym/KeypointServo-v0", "features")
+    assert len(rows) == len(laws) + 1
+    assert "DAgger set policy on keypoints seed 5 (trained on KeypointServo-v0)" in rows[-1]
     # against the best tuned law of the tier (the shipped table's choice on nominal), by the paired test
     versus = report.split("## Learned against the best tuned baseline", 1)[1].split("##", 1)[0]
     row = next(line for line in versus.splitlines() if "DAgger set policy on keypoints" in line)
