@@ -327,8 +327,8 @@ def test_the_features_part_reads_the_tuned_tables_and_reports_every_env_tier_and
     assert len(case_rows) == 4 and "| 553 " in case_rows[0], case_rows  # the moment-polygon case's updates
     assert "binary image" in case_rows[1] and "MuJoCo's textured plane" in case_rows[3]
     expected = sum(len(tiers) * len(baselines.benchmarked(k, "features")) for k, tiers in small.items())
-    # every feature env's baselines: 2 lines, 2 ellipses, 2 moments, 1, 2 stereo, 1, 5 keypoint laws, 1
-    assert expected == 2 * 16
+    # every feature env's baselines: 2 lines, 2 ellipses, 2 moments, 1, 2 stereo, 1, 7 keypoint laws, 1
+    assert expected == 2 * 18
     assert len(rows) == expected
     for row in rows:
         env, tier, label = (c.strip() for c in row[:3])
