@@ -118,8 +118,9 @@ def homography_depths(xy: np.ndarray, xy_star: np.ndarray, depth: float) -> tupl
 
     R, t, n = homography_decomposition(xy, xy_star)
     m_star = np.c_[xy_star, np.ones(len(xy_star))]
-    z_star = n[2] * depth / (m_star @ n)
-    z = z_star * (m_star @ (R + np.outer(t, n)).T)[:, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):  # OpenCV's n = 0 of a pure rotation: NaN, refused below
+        z_star = n[2] * depth / (m_star @ n)
+        z = z_star * (m_star @ (R + np.outer(t, n)).T)[:, 2]
     if not (z_star > 0).all() or not (z > 0).all():
         raise ValueError("xy: the homography puts a point behind a camera")
     return z, z_star
