@@ -9,6 +9,7 @@ pixel, its scene point, whose projection in the current camera is where its matc
 import gymnasium as gym
 import numpy as np
 import pytest
+from expm_reference import pose
 from scipy.ndimage import map_coordinates, maximum_filter, minimum_filter
 from scipy.spatial.transform import Rotation
 
@@ -18,13 +19,6 @@ from ibvs_gym.features.keypoints import KeypointFrontEnd
 from ibvs_gym.features.photometric import camera_texture
 
 SIZE, TILE, RELIEF = (1.2, 0.9), 0.2, 0.08
-
-
-def pose(degrees, t):
-    T = np.eye(4)
-    T[:3, :3] = Rotation.from_rotvec(np.deg2rad(degrees)).as_matrix()
-    T[:3, 3] = t
-    return T
 
 
 def height(x, y):

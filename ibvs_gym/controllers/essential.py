@@ -83,7 +83,7 @@ def displacement(xy: np.ndarray, xy_star: np.ndarray, depth: float, threshold: f
         ValueError: with fewer than 5 points, when no model explains them, or no point is in front of both
             cameras.
     """
-    from ibvs_gym.controllers.hybrid import homography_decomposition
+    from ibvs_gym.controllers.hybrid import homography_decomposition, plane_depths
 
     xy = np.ascontiguousarray(xy, dtype=np.float64).reshape(-1, 2)
     xy_star = np.ascontiguousarray(xy_star, dtype=np.float64).reshape(-1, 2)
@@ -91,17 +91,12 @@ def displacement(xy: np.ndarray, xy_star: np.ndarray, depth: float, threshold: f
     threshold = as_float(threshold, "threshold", low=0.0, low_open=True)
     if len(xy) < 5 or xy.shape != xy_star.shape:
         raise ValueError(f"xy, xy_star: need the same N >= 5 points, got {xy.shape} and {xy_star.shape}")
-    m_star = np.c_[xy_star, np.ones(len(xy_star))]
     if np.percentile(homography_residuals(xy, xy_star), 90) <= threshold:
         R, t_d, n = homography_decomposition(xy, xy_star)
         if not np.linalg.norm(n) > 0.5:  # OpenCV's n = 0 of a pure rotation: any plane fits, the prior's
             t_d, n = np.zeros(3), np.array([0.0, 0.0, 1.0])
-        d = n[2] * depth  # the virtual plane's distance to the desired camera
-        z_star = d / (m_star @ n)
-        z = z_star * (m_star @ (R + np.outer(t_d, n)).T)[:, 2]
-        if not ((z_star > 0).all() and (z > 0).all()):
-            raise ValueError("xy: the homography puts a point behind a camera")
-        return Displacement(R, t_d * d, z, z_star, "homography")
+        z, z_star = plane_depths(xy_star, R, t_d, n, depth)  # the virtual plane's, at d* = n*_z depth
+        return Displacement(R, t_d * n[2] * depth, z, z_star, "homography")
     try:
         E, mask = cv2.findEssentialMat(xy_star, xy, np.eye(3), cv2.USAC_ACCURATE, 0.999, threshold)
         if E is None or E.shape[0] < 3 or not np.isfinite(E).all():
@@ -121,6 +116,7 @@ def displacement(xy: np.ndarray, xy_star: np.ndarray, depth: float, threshold: f
     t = t.reshape(3) * scale
     # every point's depths from its own triangulation (an outlier of E gets the prior)
     z_star = np.where(keep, z_unit * scale, depth)
+    m_star = np.c_[xy_star, np.ones(len(xy_star))]
     z = np.where(keep, (z_star[:, None] * m_star @ R.T + t)[:, 2], depth)
     return Displacement(R, t, np.maximum(z, 1e-6), z_star, "essential")
 

@@ -112,6 +112,26 @@ def homography_decomposition(xy: np.ndarray, xy_star: np.ndarray) -> tuple[np.nd
     return Rs[best], ts[best].reshape(3), ns[best].reshape(3)
 
 
+def plane_depths(
+    xy_star: np.ndarray, R: np.ndarray, t_d: np.ndarray, n: np.ndarray, depth: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """(Z (N,), Z* (N,)) of the points of a decomposed homography's plane (``homography_decomposition``'s R,
+    t / d* and n*), seen at xy_star (N, 2) in the desired view, the plane at depth ``depth`` on the desired
+    optical axis: d* = n*_z depth, Z_i* = d* / (n*^T m_i*), Z_i = Z_i* ((R + t n*^T / d*) m_i*)_z.
+
+    Raises:
+        ValueError: if a point falls behind either camera (or the normal gives none: OpenCV's n* = 0 of a
+            pure rotation).
+    """
+    m_star = np.c_[xy_star, np.ones(len(xy_star))]
+    with np.errstate(divide="ignore", invalid="ignore"):  # n* = 0 gives NaN depths, refused below
+        z_star = n[2] * depth / (m_star @ n)
+        z = z_star * (m_star @ (R + np.outer(t_d, n)).T)[:, 2]
+    if not (z_star > 0).all() or not (z > 0).all():
+        raise ValueError("xy: the homography puts a point behind a camera")
+    return z, z_star
+
+
 def check_on_failure(on_failure: str) -> str:
     """The ``on_failure`` of the homography laws and PBVS ("raise" or "zero")."""
     if on_failure not in ("raise", "zero"):

@@ -107,6 +107,14 @@ class _KeypointPolicy:
         return (action[0] if single else action), state
 
 
+def pbvs_twist(gain: float, R: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """PBVS camera's twist (6,) toward the desired camera at (R, t) in the current one (X = R X* + t):
+    v = lambda t, w = -lambda theta u(R^T)."""
+    from ibvs_gym.controllers.hybrid import thetau
+
+    return np.r_[gain * t, -gain * thetau(R.T)]
+
+
 def homography_depths(xy: np.ndarray, xy_star: np.ndarray, depth: float) -> tuple[np.ndarray, np.ndarray]:
     """(Z (N,), Z* (N,)) of planar points from their homography's decomposition and the plane's depth ``depth``
     on the desired optical axis (see the module docstring).
@@ -114,16 +122,9 @@ def homography_depths(xy: np.ndarray, xy_star: np.ndarray, depth: float) -> tupl
     Raises:
         ValueError: if the points give no homography, or it puts a point behind either camera.
     """
-    from ibvs_gym.controllers.hybrid import homography_decomposition
+    from ibvs_gym.controllers.hybrid import homography_decomposition, plane_depths
 
-    R, t, n = homography_decomposition(xy, xy_star)
-    m_star = np.c_[xy_star, np.ones(len(xy_star))]
-    with np.errstate(divide="ignore", invalid="ignore"):  # OpenCV's n = 0 of a pure rotation: NaN, refused below
-        z_star = n[2] * depth / (m_star @ n)
-        z = z_star * (m_star @ (R + np.outer(t, n)).T)[:, 2]
-    if not (z_star > 0).all() or not (z > 0).all():
-        raise ValueError("xy: the homography puts a point behind a camera")
-    return z, z_star
+    return plane_depths(xy_star, *homography_decomposition(xy, xy_star), depth)
 
 
 class KeypointIBVSPolicy(_KeypointPolicy):
@@ -165,7 +166,8 @@ class KeypointIBVSPolicy(_KeypointPolicy):
         self.interaction, self.depth = interaction, depth
 
     def depths(self, r: dict[str, np.ndarray], use: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(Z, Z*) (B, M) of the rows: the prior everywhere, or the homography's depths at the used rows."""
+        """(Z, Z*) (B, M) of the rows: the prior everywhere, or the homography's (or the essential matrix's)
+        depths at the used rows."""
         z = np.maximum(r["depth"], DEPTH_FLOOR)[:, None] * np.ones(self.max_matches)
         z_star = z.copy()
         if self.depth != "prior":
@@ -235,10 +237,10 @@ class KeypointHomographyPolicy(_KeypointPolicy):
         self.controller: Any = {"homography": HomographyVS, "hybrid": HybridVS}.get(law, lambda g: None)(self.gain)
 
     def _pbvs(self, xy: np.ndarray, xy_star: np.ndarray, depth: float) -> np.ndarray:
-        from ibvs_gym.controllers.hybrid import homography_decomposition, thetau
+        from ibvs_gym.controllers.hybrid import homography_decomposition
 
         R, t, n = homography_decomposition(xy, xy_star)
-        return np.r_[self.gain * t * n[2] * depth, -self.gain * thetau(R.T)]
+        return pbvs_twist(self.gain, R, t * n[2] * depth)
 
     def _one(self, xy: np.ndarray, xy_star: np.ndarray, depth: float) -> np.ndarray:
         if self.law == "pbvs":
@@ -288,7 +290,6 @@ class KeypointEssentialPolicy(_KeypointPolicy):
 
     def twist(self, observation: np.ndarray) -> np.ndarray:
         from ibvs_gym.controllers.essential import displacement
-        from ibvs_gym.controllers.hybrid import thetau
 
         r, use = self.rows(observation)
         v = np.zeros((len(use), 6))
@@ -299,7 +300,7 @@ class KeypointEssentialPolicy(_KeypointPolicy):
                 d = displacement(r["current"][i, k], r["desired"][i, k], depth, self.threshold)
             except ValueError:  # no model explains this row's points: it stops for this step
                 continue
-            v[i] = np.r_[self.gain * d.t, -self.gain * thetau(d.R.T)]
+            v[i] = pbvs_twist(self.gain, d.R, d.t)
         return v
 
 
@@ -311,4 +312,5 @@ __all__ = [
     "KeypointHomographyPolicy",
     "KeypointIBVSPolicy",
     "homography_depths",
+    "pbvs_twist",
 ]
