@@ -567,6 +567,48 @@ def test_ctrl_c_stops_training_and_sweeps_at_a_checkpoint_with_the_resume_comman
     assert len(list(sweep_runs.glob("PointServo*"))) == 2
 
 
+def test_a_sigint_during_learn_is_raised_at_the_next_step_not_where_it_lands(tmp_path, monkeypatch):
+    """The SIGINT handler during learn only takes note: the code the signal interrupts (here the rest of
+    a callback; in a run, a numba call, which once turned the interrupt into a SystemError) runs to its
+    end, and train stops at the next step with a checkpoint, raising Interrupted; a second SIGINT while
+    the checkpoint is written is noted only; the caller's handler is back afterwards."""
+    import signal
+
+    from ibvs_gym.rl import train as train_mod
+    from ibvs_gym.rl.checkpoint import latest
+
+    seen: list[str] = []
+    original = train_mod.EvalAgainstIBVS._on_step
+    calls = {"n": 0}
+
+    def interrupting(self):
+        calls["n"] += 1
+        if calls["n"] == 20:
+            os.kill(os.getpid(), signal.SIGINT)
+            seen.append("after the signal")  # the default handler raises before this line
+        return original(self)
+
+    saves = {"n": 0}
+    save = train_mod.Checkpoints.save
+
+    def save_interrupted(self):
+        saves["n"] += 1
+        os.kill(os.getpid(), signal.SIGINT)  # a second Ctrl-C while the checkpoint is written
+        seen.append("saved")
+        return save(self)
+
+    monkeypatch.setattr(train_mod.EvalAgainstIBVS, "_on_step", interrupting)
+    monkeypatch.setattr(train_mod.Checkpoints, "save", save_interrupted)
+    before = signal.getsignal(signal.SIGINT)
+    cfg = replace(small_config(tmp_path), total_timesteps=10**6, eval_every=10**6, checkpoint_every=10**6)
+    with pytest.raises(train_mod.Interrupted) as stopped:
+        train_mod.train(cfg, 0, tmp_path / "runs", progress_bar=False, tensorboard=False)
+    assert seen == ["after the signal", "saved"]
+    assert calls["n"] == 20  # stopped at the next step: the evaluation's callback was not stepped again
+    assert saves["n"] == 1 and latest(stopped.value.run / "checkpoints") is not None
+    assert signal.getsignal(signal.SIGINT) is before
+
+
 def test_an_interrupt_before_training_counts_as_not_started(monkeypatch):
     """Ctrl-C while a worker still builds its env and model (before model.learn, where train turns it
     into Interrupted) leaves no checkpoint: the job is reported as not started, not as a traceback."""

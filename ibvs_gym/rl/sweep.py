@@ -188,6 +188,8 @@ def _train_and_evaluate(job: Job) -> dict[str, Any]:
             argv=command,
         )
     except Interrupted as stop:
+        global _busy
+        _busy = False  # train took this job's SIGINT (noted during learn): a second one changes nothing
         return {**stopped, "run": str(stop.run)}
     try:
         model, cfg = load_run(run)

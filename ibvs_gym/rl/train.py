@@ -16,8 +16,10 @@ from __future__ import annotations
 
 import os
 import shlex
+import signal
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -201,6 +203,27 @@ class EvalAgainstIBVS(BaseCallback):
         write_text(self.curve, self.HEADER + "".join(line + "\n" for line in lines))
 
 
+class StopAtStep(BaseCallback):
+    """Ctrl-C during ``learn`` stops it at the next env step: the SIGINT handler only takes note, and this
+    callback raises the KeyboardInterrupt from its own Python code. Raised by the handler wherever the main
+    thread was, the interrupt could land inside a compiled call that mangles it (numba's dispatcher, in
+    ``se3.exp`` during a rollout, turned one into a SystemError), and a second Ctrl-C could break the
+    checkpoint being written; here both are noted only. The imitation steps this callback too."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.pending = False
+
+    def request(self, signum: int, frame: Any) -> None:
+        self.pending = True
+
+    def _on_step(self) -> bool:
+        if self.pending:
+            self.pending = False
+            raise KeyboardInterrupt
+        return True
+
+
 class ProgressBar(ProgressBarCallback):
     """SB3's progress bar, whose count stops at its total: PPO collects whole rollouts, so its last one passes
     the budget, and SB3's own bar then ends at, e.g., 311,296 / 300,000."""
@@ -320,7 +343,8 @@ def train(
     checkpoints.model = model
     evaluation.model = model
     remaining = cfg.total_timesteps - model.num_timesteps
-    callbacks: list[BaseCallback] = [evaluation, checkpoints]
+    stop = StopAtStep()
+    callbacks: list[BaseCallback] = [stop, evaluation, checkpoints]
     if progress_every is not None:
         callbacks.append(ProgressLines(run, cfg.total_timesteps, progress_every, evaluation))
     elif progress_bar:  # a terminal: where the run goes, for TensorBoard, before the bar
@@ -334,6 +358,9 @@ def train(
         imitating = Imitation(cfg.imitation, cfg.env_kwargs, frame_dim, cfg.ppo.gamma, seed, during, cfg.env_id)
         callbacks.append(imitating)
     if remaining > 0:
+        # signal handlers can only be set from the main thread (a Ray task or a thread keeps its own)
+        main = threading.current_thread() is threading.main_thread()
+        previous = signal.signal(signal.SIGINT, stop.request) if main else None
         try:
             model.learn(remaining, callback=callbacks, reset_num_timesteps=False, tb_log_name=cfg.algo)
         except KeyboardInterrupt:
@@ -343,6 +370,9 @@ def train(
             if imitating is None or imitating.done:
                 checkpoints.save()
             raise Interrupted(run) from None
+        finally:
+            if main:
+                signal.signal(signal.SIGINT, previous)
     if not evaluation.rows or evaluation.rows[-1]["timesteps"] != model.num_timesteps:
         evaluation.evaluate_now()  # a final row: a run shorter than eval_every still has a curve
     if not (ckpt_dir / f"step_{model.num_timesteps}.json").exists():
