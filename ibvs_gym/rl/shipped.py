@@ -48,6 +48,7 @@ ALGOS = {
     "recurrent_ppo_tracking": "Recurrent PPO on the moving target",
     "sac_her": "SAC with HER",
     "dagger_keypoints": "DAgger set policy on keypoints",
+    "dagger_keypoints_steps": "DAgger set policy on keypoints, trained on the steps",
     "dagger_pixels": "DAgger pixel front end under IBVS",
     "ppo_impedance": "PPO on the contact task",
     "residual_ppo_impedance": "Residual PPO on the vision-impedance law",
