@@ -609,6 +609,31 @@ def test_a_sigint_during_learn_is_raised_at_the_next_step_not_where_it_lands(tmp
     assert signal.getsignal(signal.SIGINT) is before
 
 
+def test_a_sigint_while_the_env_is_built_stops_before_anything_is_written(tmp_path, monkeypatch):
+    """Ctrl-C while train builds the env (numba compiling, in a first run) is noted and raised once the env is
+    built: the build runs to its end, no run folder is written, and it is a KeyboardInterrupt, not Interrupted
+    (there is no checkpoint to resume from)."""
+    import signal
+
+    from ibvs_gym.rl import train as train_mod
+
+    built = []
+    make = train_mod.make_training_env
+
+    def interrupted_build(cfg):
+        os.kill(os.getpid(), signal.SIGINT)
+        built.append(make(cfg))  # the default handler raises before the env is made
+        return built[-1]
+
+    monkeypatch.setattr(train_mod, "make_training_env", interrupted_build)
+    runs = tmp_path / "runs"
+    with pytest.raises(KeyboardInterrupt) as stopped:
+        train_mod.train(small_config(tmp_path), 0, runs, progress_bar=False, tensorboard=False)
+    assert not isinstance(stopped.value, train_mod.Interrupted)
+    assert len(built) == 1 and not runs.exists()
+    built[0].close()
+
+
 def test_an_interrupt_before_training_counts_as_not_started(monkeypatch):
     """Ctrl-C while a worker still builds its env and model (before model.learn, where train turns it
     into Interrupted) leaves no checkpoint: the job is reported as not started, not as a traceback."""

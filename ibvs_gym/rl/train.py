@@ -14,6 +14,7 @@ curve rows (the curve up to the checkpoint is restored from it, later rows recom
 
 from __future__ import annotations
 
+import contextlib
 import os
 import shlex
 import signal
@@ -21,6 +22,7 @@ import sys
 import tempfile
 import threading
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -217,11 +219,28 @@ class StopAtStep(BaseCallback):
     def request(self, signum: int, frame: Any) -> None:
         self.pending = True
 
-    def _on_step(self) -> bool:
+    def check(self) -> None:
+        """Raise the noted interrupt here (between the steps that build a run)."""
         if self.pending:
             self.pending = False
             raise KeyboardInterrupt
+
+    def _on_step(self) -> bool:
+        self.check()
         return True
+
+
+@contextlib.contextmanager
+def _sigint_noted(stop: StopAtStep) -> Iterator[None]:
+    """SIGINT only notes an interrupt in ``stop`` within the block (from the main thread: signal handlers can only
+    be set there, and a Ray task or a thread keeps its own); the caller's handler is back afterwards."""
+    main = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGINT, stop.request) if main else None
+    try:
+        yield
+    finally:
+        if main:
+            signal.signal(signal.SIGINT, previous)
 
 
 class ProgressBar(ProgressBarCallback):
@@ -301,6 +320,10 @@ def train(
         progress_every: seconds between one-line progress reports on stderr (``ProgressLines``); None: none.
         tensorboard: TensorBoard logging into the run's ``tb/``.
         argv: the command line to record (default sys.argv).
+
+    Ctrl-C (SIGINT, in the main thread) is taken where the run can stop: before anything is written or before
+    learning begins, a KeyboardInterrupt; during learning, at the next env step, ``Interrupted`` with the run
+    folder, which then holds a complete checkpoint (``StopAtStep``).
     """
     if isinstance(seed, bool) or not isinstance(seed, int) or not (0 <= seed < MAX_TRAIN_SEED):
         raise ValueError(
@@ -308,15 +331,34 @@ def train(
         )
     torch.set_num_threads(1)
     if resume is not None:
-        run = Path(resume)
         for name in ("config.yaml", "seed.txt"):
-            if not (run / name).is_file():
-                raise ValueError(f"resume: {run} is not a run folder (no {name})")
-        recorded = read_seed(run)
+            if not (Path(resume) / name).is_file():
+                raise ValueError(f"resume: {resume} is not a run folder (no {name})")
+        recorded = read_seed(Path(resume))
         if recorded != seed:
-            raise ValueError(f"resume: the run {run} was trained with seed {recorded}, not {seed}")
+            raise ValueError(f"resume: the run {resume} was trained with seed {recorded}, not {seed}")
+    # Ctrl-C from here on is noted, and raised where the build can stop (before anything is written, and before
+    # learning) or at the next env step (StopAtStep)
+    stop = StopAtStep()
+    with _sigint_noted(stop):
+        return _build_and_learn(cfg, seed, runs_dir, resume, progress_bar, progress_every, tensorboard, argv, stop)
+
+
+def _build_and_learn(
+    cfg: TrainConfig,
+    seed: int,
+    runs_dir: Path,
+    resume: Path | None,
+    progress_bar: bool,
+    progress_every: float | None,
+    tensorboard: bool,
+    argv: list[str] | None,
+    stop: StopAtStep,
+) -> Path:
+    """``train``'s work once its arguments are checked, ``stop`` taking the interrupts."""
     # everything is built, so every argument is checked, before anything is written
     venv = make_training_env(cfg)
+    stop.check()
     if resume is None:
         runs_dir.mkdir(parents=True, exist_ok=True)
         stage = Path(tempfile.mkdtemp(dir=runs_dir, prefix=".new-run-"))
@@ -326,6 +368,8 @@ def train(
         write_text(stage / "seed.txt", f"{seed}\n")
         os.chmod(stage, default_mode(directory=True))
         run = publish_folder(stage, runs_dir / run_name(cfg, seed))
+    else:
+        run = Path(resume)
     ckpt_dir = run / "checkpoints"
     _remove_stale_temporaries(run)
     model = build_model(cfg, seed, venv, str(run / "tb") if tensorboard else None)
@@ -343,7 +387,7 @@ def train(
     checkpoints.model = model
     evaluation.model = model
     remaining = cfg.total_timesteps - model.num_timesteps
-    stop = StopAtStep()
+    stop.check()  # the run folder holds no checkpoint yet (a resumed one: the one it had)
     callbacks: list[BaseCallback] = [stop, evaluation, checkpoints]
     if progress_every is not None:
         callbacks.append(ProgressLines(run, cfg.total_timesteps, progress_every, evaluation))
@@ -358,9 +402,6 @@ def train(
         imitating = Imitation(cfg.imitation, cfg.env_kwargs, frame_dim, cfg.ppo.gamma, seed, during, cfg.env_id)
         callbacks.append(imitating)
     if remaining > 0:
-        # signal handlers can only be set from the main thread (a Ray task or a thread keeps its own)
-        main = threading.current_thread() is threading.main_thread()
-        previous = signal.signal(signal.SIGINT, stop.request) if main else None
         try:
             model.learn(remaining, callback=callbacks, reset_num_timesteps=False, tb_log_name=cfg.algo)
         except KeyboardInterrupt:
@@ -370,13 +411,12 @@ def train(
             if imitating is None or imitating.done:
                 checkpoints.save()
             raise Interrupted(run) from None
-        finally:
-            if main:
-                signal.signal(signal.SIGINT, previous)
     if not evaluation.rows or evaluation.rows[-1]["timesteps"] != model.num_timesteps:
         evaluation.evaluate_now()  # a final row: a run shorter than eval_every still has a curve
     if not (ckpt_dir / f"step_{model.num_timesteps}.json").exists():
         checkpoints.save()
+    if stop.pending:  # Ctrl-C during the last evaluation or checkpoint: the run is whole, a resume returns it
+        raise Interrupted(run)
     return run
 
 
