@@ -317,3 +317,39 @@ def test_the_essential_laws_servo_the_steps(name):
 
     venv = gym.make_vec(ENV, num_envs=8, vectorization_mode="vector_entry_point", scene="steps", model="essential")
     assert served(venv, baselines.get(name).policy(venv, 4.0)) >= 0.75
+
+
+IMAGES = "ibvs_gym/KeypointServoImages-v0"
+
+
+def test_the_image_variant_sees_the_steps_and_the_photometric_law_servoes_them():
+    """KeypointServoImages-v0 with scene="steps": both checkers; its observation's desired image is the steps'
+    render at the desired pose (``MujocoPlaneRenderer`` with the relief, whose pixels the ray cast checks above),
+    not the plane's, which differs by more than 10 gray levels on average; its target is the relief's corners;
+    and the photometric law (the features part's image law, at its tuned gain on near, 100) brings 6 of 8
+    near starts within tolerance on the steps (measured: 9 of 10)."""
+    from test_keypoint_servo import served
+    from vector_check import check_env_both
+
+    from ibvs_gym import baselines
+    from ibvs_gym.envs.appearance import texture as appearance_texture
+    from ibvs_gym.envs.keypoint_views import PLANE_SIZE, STEPS_TILE
+
+    check_env_both(IMAGES, scene="steps")
+    env = gym.make(IMAGES, scene="steps", tier="near")
+    u = env.unwrapped
+    obs, _ = env.reset(seed=3)
+    desired = obs[..., 1].astype(float)
+    h, w = desired.shape
+    pts = u.config.object_points
+    np.testing.assert_allclose(pts[:, 2], height(pts[:, 0], pts[:, 1]))
+    for relief, close in ((RELIEF, True), (0.0, False)):
+        r = MujocoPlaneRenderer(u.K, w, h, appearance_texture("camera"), PLANE_SIZE, relief=relief, tile=STEPS_TILE)
+        try:
+            diff = np.abs(r.render_gray(u.config.T_cd_o).astype(float) - desired).mean()
+        finally:
+            r.close()
+        assert (diff < 0.5) if close else (diff > 10.0), (relief, diff)
+    env.close()
+    venv = gym.make_vec(IMAGES, num_envs=8, vectorization_mode="vector_entry_point", scene="steps", tier="near")
+    assert served(venv, baselines.get("photometric VS (Levenberg-Marquardt)").policy(venv, 100.0)) >= 0.75

@@ -37,6 +37,9 @@ APPEARANCE_TIERS: tuple[tuple[str, dict], ...] = (
 #: tier's target, on the nominal starts, the front end fitting the essential matrix (the scene's own model; a
 #: homography keeps about one level's matches there, tests/test_steps_scene.py), tuned as a tier of its own.
 STEPS_TIERS: tuple[tuple[str, dict], ...] = (("nominal", {"scene": "steps", "model": "essential"}),)
+#: Its image variant on the same steps (no front end, so no model), from the near starts, its direct law's basin:
+#: the photometric law's interaction matrix takes every pixel at the plane's depth, which the relief breaks.
+IMAGE_STEPS_TIERS: tuple[tuple[str, dict], ...] = (("near", {"scene": "steps"}),)
 FEATURE_ENVS: dict[str, tuple[str | tuple[str, dict], ...]] = {
     "ibvs_gym/LineServo-v0": FEATURE_TIERS,
     "ibvs_gym/EllipseServo-v0": FEATURE_TIERS,
@@ -56,8 +59,8 @@ FEATURE_ENVS: dict[str, tuple[str | tuple[str, dict], ...]] = {
     # (APPEARANCE_TIERS), and on the steps, a relief no plane holds (STEPS_TIERS)
     "ibvs_gym/KeypointServo-v0": ("nominal", "large_rotation", *APPEARANCE_TIERS, *STEPS_TIERS),
     # its image variant: the photometric law on the same scene and camera (a direct method: nominal and near),
-    # and the same appearance changes
-    "ibvs_gym/KeypointServoImages-v0": ("nominal", "near", *APPEARANCE_TIERS),
+    # the same appearance changes, and the steps (IMAGE_STEPS_TIERS)
+    "ibvs_gym/KeypointServoImages-v0": ("nominal", "near", *APPEARANCE_TIERS, *IMAGE_STEPS_TIERS),
 }
 
 #: The most episodes a row (and a tuning grid point) of these envs gets: their observation costs a render (and
