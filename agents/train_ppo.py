@@ -70,9 +70,13 @@ def main(argv: list[str] | None = None) -> int:
             argv=command,
         )
     except Interrupted as stop:
+        where = (
+            f"a checkpoint is in {stop.run}"
+            if stop.checkpointed
+            else f"stopped during the imitation, so {stop.run} holds no checkpoint (a resume starts it from step 0)"
+        )
         print(
-            f"\ninterrupted; a checkpoint is in {stop.run}\nresume with: {sys.executable} agents/train_ppo.py "
-            f"--resume {stop.run}",
+            f"\ninterrupted; {where}\nresume with: {sys.executable} agents/train_ppo.py --resume {stop.run}",
             file=sys.stderr,
         )
         return 130

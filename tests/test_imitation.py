@@ -198,7 +198,11 @@ def test_a_run_stopped_during_the_imitation_starts_it_again_and_ends_as_the_unin
     with pytest.raises(train_mod.Interrupted) as stopped:
         train_mod.train(cfg, 4, tmp_path / "run", progress_bar=False, tensorboard=False)
     run = stopped.value.run
-    assert not list((run / "checkpoints").glob("step_*.json"))
+    assert not list((run / "checkpoints").glob("step_*.json")) and not stopped.value.checkpointed
+    from ibvs_gym.rl.sweep import summary  # what a sweep says of it: no checkpoint, the resume from step 0
+
+    line = summary({"config": "c.yaml", "seed": 4, "interrupted": True, "run": str(run), "checkpointed": False})
+    assert "during the imitation (no checkpoint: from step 0)" in line and f"--resume {run}" in line
     monkeypatch.setattr(imitation, "fit", original)
     train_mod.train(cfg, 4, tmp_path / "run", resume=run, progress_bar=False, tensorboard=False)
     resumed, _ = train_mod.load_run(run)

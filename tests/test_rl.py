@@ -605,7 +605,7 @@ def test_a_sigint_during_learn_is_raised_at_the_next_step_not_where_it_lands(tmp
         train_mod.train(cfg, 0, tmp_path / "runs", progress_bar=False, tensorboard=False)
     assert seen == ["after the signal", "saved"]
     assert calls["n"] == 20  # stopped at the next step: the evaluation's callback was not stepped again
-    assert saves["n"] == 1 and latest(stopped.value.run / "checkpoints") is not None
+    assert saves["n"] == 1 and stopped.value.checkpointed and latest(stopped.value.run / "checkpoints") is not None
     assert signal.getsignal(signal.SIGINT) is before
 
 

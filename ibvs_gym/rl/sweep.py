@@ -190,7 +190,7 @@ def _train_and_evaluate(job: Job) -> dict[str, Any]:
     except Interrupted as stop:
         global _busy
         _busy = False  # train took this job's SIGINT (noted during learn): a second one changes nothing
-        return {**stopped, "run": str(stop.run)}
+        return {**stopped, "run": str(stop.run), "checkpointed": stop.checkpointed}
     try:
         model, cfg = load_run(run)
         recs = validation(predictor(model, cfg), cfg, job.eval_episodes)
@@ -211,8 +211,9 @@ def _train_and_evaluate(job: Job) -> dict[str, Any]:
 def summary(result: dict[str, Any]) -> str:
     """One line about a finished (or interrupted) job."""
     if result.get("interrupted"):
+        during = "" if result.get("checkpointed", True) else " during the imitation (no checkpoint: from step 0)"
         return (
-            f"{result['config']} seed {result['seed']}: interrupted, resume with "
+            f"{result['config']} seed {result['seed']}: interrupted{during}, resume with "
             f".venv/bin/python agents/train_ppo.py --resume {result['run']}"
         )
     if result.get("reused"):
@@ -242,10 +243,13 @@ def _interrupted(results: list[dict[str, Any] | None], report: Callable[[str], N
     for r in done:
         if r.get("interrupted"):
             report(summary(r))
+    stopped = [r for r in done if r.get("interrupted")]
+    imitating = sum(not r.get("checkpointed", True) for r in stopped)
     report(
-        f"sweep interrupted: {sum(not r.get('interrupted') for r in done)} jobs finished, "
-        f"{sum(bool(r.get('interrupted')) for r in done)} stopped at a checkpoint, "
-        f"{len(results) - len(done)} not started"
+        f"sweep interrupted: {len(done) - len(stopped)} jobs finished, "
+        f"{len(stopped) - imitating} stopped at a checkpoint, "
+        + (f"{imitating} stopped during the imitation (no checkpoint), " if imitating else "")
+        + f"{len(results) - len(done)} not started"
     )
     return SweepInterrupted(done)
 

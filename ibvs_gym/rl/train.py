@@ -408,9 +408,10 @@ def _build_and_learn(
             # a complete checkpoint at the step reached (mid-rollout: a resume from it is valid but
             # not bitwise the uninterrupted run, whose next restart point comes later); none during the
             # imitation, which a resume starts again
-            if imitating is None or imitating.done:
+            checkpointed = imitating is None or imitating.done
+            if checkpointed:
                 checkpoints.save()
-            raise Interrupted(run) from None
+            raise Interrupted(run, checkpointed) from None
     if not evaluation.rows or evaluation.rows[-1]["timesteps"] != model.num_timesteps:
         evaluation.evaluate_now()  # a final row: a run shorter than eval_every still has a curve
     if not (ckpt_dir / f"step_{model.num_timesteps}.json").exists():
@@ -421,11 +422,13 @@ def _build_and_learn(
 
 
 class Interrupted(KeyboardInterrupt):
-    """Ctrl-C during ``train``: the run folder ``run`` holds a complete checkpoint to resume from."""
+    """Ctrl-C during ``train``'s learning: the run folder ``run`` to resume, which holds a complete checkpoint
+    at the step reached (``checkpointed``), or none when the imitation was stopped (a resume starts the run
+    again from step 0, as ``train`` says)."""
 
-    def __init__(self, run: Path) -> None:
+    def __init__(self, run: Path, checkpointed: bool = True) -> None:
         super().__init__(str(run))
-        self.run = run
+        self.run, self.checkpointed = run, checkpointed
 
 
 def load_run_config(run: Path) -> tuple[TrainConfig, int]:
