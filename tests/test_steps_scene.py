@@ -333,7 +333,7 @@ def test_the_image_variant_sees_the_steps_and_the_photometric_law_servoes_them()
 
     from ibvs_gym import baselines
     from ibvs_gym.envs.appearance import texture as appearance_texture
-    from ibvs_gym.envs.keypoint_views import PLANE_SIZE, STEPS_TILE
+    from ibvs_gym.envs.keypoint_views import PLANE_SIZE
 
     check_env_both(IMAGES, scene="steps")
     env = gym.make(IMAGES, scene="steps", tier="near")
@@ -344,7 +344,7 @@ def test_the_image_variant_sees_the_steps_and_the_photometric_law_servoes_them()
     pts = u.config.object_points
     np.testing.assert_allclose(pts[:, 2], height(pts[:, 0], pts[:, 1]))
     for relief, close in ((RELIEF, True), (0.0, False)):
-        r = MujocoPlaneRenderer(u.K, w, h, appearance_texture("camera"), PLANE_SIZE, relief=relief, tile=STEPS_TILE)
+        r = MujocoPlaneRenderer(u.K, w, h, appearance_texture("camera"), PLANE_SIZE, relief=relief, tile=TILE)
         try:
             diff = np.abs(r.render_gray(u.config.T_cd_o).astype(float) - desired).mean()
         finally:

@@ -240,10 +240,9 @@ def sweep(
 
 def _interrupted(results: list[dict[str, Any] | None], report: Callable[[str], None]) -> SweepInterrupted:
     done = [r for r in results if r is not None]
-    for r in done:
-        if r.get("interrupted"):
-            report(summary(r))
     stopped = [r for r in done if r.get("interrupted")]
+    for r in stopped:
+        report(summary(r))
     imitating = sum(not r.get("checkpointed", True) for r in stopped)
     report(
         f"sweep interrupted: {len(done) - len(stopped)} jobs finished, "

@@ -323,7 +323,8 @@ def train(
 
     Ctrl-C (SIGINT, in the main thread) is taken where the run can stop: before anything is written or before
     learning begins, a KeyboardInterrupt; during learning, at the next env step, ``Interrupted`` with the run
-    folder, which then holds a complete checkpoint (``StopAtStep``).
+    folder, which then holds a complete checkpoint unless the imitation was stopped (``Interrupted.checkpointed``;
+    ``StopAtStep``).
     """
     if isinstance(seed, bool) or not isinstance(seed, int) or not (0 <= seed < MAX_TRAIN_SEED):
         raise ValueError(
@@ -331,10 +332,11 @@ def train(
         )
     torch.set_num_threads(1)
     if resume is not None:
+        resume = Path(resume)
         for name in ("config.yaml", "seed.txt"):
-            if not (Path(resume) / name).is_file():
+            if not (resume / name).is_file():
                 raise ValueError(f"resume: {resume} is not a run folder (no {name})")
-        recorded = read_seed(Path(resume))
+        recorded = read_seed(resume)
         if recorded != seed:
             raise ValueError(f"resume: the run {resume} was trained with seed {recorded}, not {seed}")
     # Ctrl-C from here on is noted, and raised where the build can stop (before anything is written, and before
@@ -369,7 +371,7 @@ def _build_and_learn(
         os.chmod(stage, default_mode(directory=True))
         run = publish_folder(stage, runs_dir / run_name(cfg, seed))
     else:
-        run = Path(resume)
+        run = resume
     ckpt_dir = run / "checkpoints"
     _remove_stale_temporaries(run)
     model = build_model(cfg, seed, venv, str(run / "tb") if tensorboard else None)
