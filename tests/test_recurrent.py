@@ -50,7 +50,8 @@ def test_an_lstm_makes_a_recurrent_ppo_config_that_round_trips(tmp_path):
         ({"policy": "error_gain"}, {}, "ppo.policy must be 'mlp' with an LSTM"),
         ({"lstm_hidden_size": -1}, {}, r"ppo.lstm_hidden_size must be an integer in \[0, 4096\]"),
         ({"n_lstm_layers": 5}, {}, "ppo.n_lstm_layers must be at most 4"),
-        ({}, {"imitation": {"timesteps": 128}}, "imitation with recurrent_ppo"),
+        ({}, {"imitation": {"timesteps": 128, "sequence_length": 0}}, "imitation.sequence_length must be an integer"),
+        ({}, {"imitation": {"timesteps": 128, "sequence_length": 2000}}, "imitation.sequence_length must be at most"),
     ],
 )
 def test_bad_recurrent_configs_are_refused_naming_the_key(ppo, extra, match):

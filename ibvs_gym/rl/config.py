@@ -193,6 +193,10 @@ class ImitationConfig:
     epochs: int = 2
     batch_size: int = 4096
     learning_rate: float = 1.0e-3
+    #: with an LSTM (``ppo.lstm_hidden_size`` > 0): the steps of each chunk the recurrent network is fitted on
+    #: by truncated backpropagation through time (``rl.recurrent.fit_sequences``), from the state the network
+    #: reaches there over the row's whole history
+    sequence_length: int = 32
 
     def __post_init__(self) -> None:
         from ibvs_gym import baselines
@@ -200,7 +204,9 @@ class ImitationConfig:
         if self.teacher not in baselines.BASELINES:  # a law of the training env (TrainConfig checks which)
             raise ValueError(f"imitation.teacher must be a registered baseline, got {self.teacher!r}")
         _check_gain(self.teacher_gain, "imitation.teacher_gain")
-        _check_positive_ints(self, ("timesteps", "rounds", "epochs", "batch_size"), "imitation.")
+        _check_positive_ints(self, ("timesteps", "rounds", "epochs", "batch_size", "sequence_length"), "imitation.")
+        if self.sequence_length > 1024:
+            raise ValueError(f"imitation.sequence_length must be at most 1024, got {self.sequence_length!r}")
         b = self.beta_decay
         if isinstance(b, bool) or not (isinstance(b, int | float) and 0 <= b <= 1):
             raise ValueError(f"imitation.beta_decay must be a number in [0, 1], got {b!r}")
@@ -324,9 +330,9 @@ class TrainConfig:
                 )
             if self.residual:
                 raise ValueError("imitation with residual: the network imitates a law, it is not a residual on one")
-            if self.sac is not None or self.ppo.lstm_hidden_size:
+            if self.sac is not None:
                 raise ValueError(
-                    f"imitation with {self.algo}: the imitation fits PPO's feed-forward actor-critic; "
+                    "imitation with sac: the imitation fits PPO's actor-critic (feed-forward or recurrent); "
                     "give one or the other"
                 )
 

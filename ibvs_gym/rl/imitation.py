@@ -11,6 +11,11 @@ network is fitted on everything collected so far: the actor's deterministic acti
 squared error), the critic to the discounted return the rollouts got (what PPO then starts from, so that
 its first updates do not undo the clone with a random critic's advantages).
 
+A recurrent learner (a config with ``ppo.lstm_hidden_size``: RecurrentPPO) drives from its LSTM state,
+restarted where an episode starts, and is fitted on every row's history in time order by truncated
+backpropagation through time (``rl.recurrent.fit_sequences``); after each fit it drives on, and PPO goes
+on, from the states the fitted network reaches over that history.
+
 A stateful teacher (the tracking laws' estimates) sees every observation of every sub-env, in order, and
 restarts its rows where an episode starts (as the residual's base does), so its label is what the law
 would do having seen that history. With frames stacked, the teacher reads the latest frame, the learner
@@ -32,6 +37,7 @@ import torch
 from stable_baselines3.common.callbacks import BaseCallback
 
 from ibvs_gym.rl.config import ImitationConfig
+from ibvs_gym.rl.recurrent import fit_sequences
 
 
 def teacher_policy(env_id: str, env_kwargs: dict[str, Any], name: str, gain: float | None) -> Any:
@@ -167,6 +173,9 @@ class Imitation(BaseCallback):
             teacher = teacher_policy(self.env_id, self.env_kwargs, cfg.teacher, cfg.teacher_gain)
         rng = np.random.default_rng(self.seed)
         obs = model._last_obs  # learn() has just reset the env
+        # a recurrent learner (RecurrentPPO) acts from its LSTM state and is fitted on sequences
+        recurrent = hasattr(model, "_last_lstm_states")
+        memory: Any = None  # the learner's actor state (hidden, cell) while it drives
         total = cfg.rounds * per_round * n
         # every round's data in one array each, filled in place (images stay uint8: 100 k pairs of 160 x 120
         # are 3.8 GB, four times that as float32)
@@ -174,6 +183,7 @@ class Imitation(BaseCallback):
         data_act = np.empty((total, 6), dtype=np.float32)
         data_ret = np.empty(total, dtype=np.float32)
         data_lab = np.empty((total, *native_rows(env, "true_points").shape[1:]), np.float32) if privileged else None
+        data_start = np.empty(total, dtype=bool)  # which observations open an episode (the LSTM's restarts)
         starts = np.ones(n, dtype=bool)
         for k in range(cfg.rounds):
             beta = cfg.beta_decay**k
@@ -189,10 +199,10 @@ class Imitation(BaseCallback):
                     action = label.astype(np.float32)
                     followed += 1.0
                 else:
-                    mine, _ = model.predict(obs, deterministic=True)
+                    mine, memory = model.predict(obs, state=memory, episode_start=starts, deterministic=True)
                     action, pick = mixed_actions(label, mine, beta, rng)
                     followed += float(np.mean(pick))
-                data_obs[at], data_act[at] = obs, label
+                data_obs[at], data_act[at], data_start[at] = obs, label, starts
                 if data_lab is not None:
                     data_lab[at] = native_rows(env, "true_points")
                 obs, rewards, dones, _ = env.step(action)
@@ -203,10 +213,21 @@ class Imitation(BaseCallback):
                     callback.on_step()
             end = (k + 1) * per_round * n
             data_ret[k * per_round * n : end] = discounted_returns(rew_k, done_k, self.gamma).reshape(-1)
-            losses = fit(
-                model.policy, data_obs[:end], data_act[:end], data_ret[:end], cfg, rng,
-                None if data_lab is None else data_lab[:end],
-            )  # fmt: skip
+            if recurrent:  # every row's history in time order: (steps, rows, ...)
+                steps = (k + 1) * per_round
+                losses, reached = fit_sequences(
+                    model.policy, data_obs[:end].reshape(steps, n, *obs.shape[1:]),
+                    data_act[:end].reshape(steps, n, 6), data_ret[:end].reshape(steps, n),
+                    data_start[:end].reshape(steps, n), cfg, rng,
+                )  # fmt: skip
+                # the fitted network's states after each row's history: it drives on from them, and PPO too
+                memory = tuple(h.numpy() for h in reached.pi)
+                model._last_lstm_states = reached
+            else:
+                losses = fit(
+                    model.policy, data_obs[:end], data_act[:end], data_ret[:end], cfg, rng,
+                    None if data_lab is None else data_lab[:end],
+                )  # fmt: skip
             share = followed / per_round
             self.logger.record("imitation/actor_loss", losses[0])
             self.logger.record("imitation/critic_loss", losses[1])

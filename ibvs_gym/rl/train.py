@@ -54,7 +54,9 @@ MAX_TRAIN_SEED = 10**6 - 10**5
 def run_name(cfg: TrainConfig, seed: int) -> str:
     algo = ("residual_" if cfg.residual else "") + cfg.algo + ("_mixed" if cfg.tiers else "")
     if cfg.imitation is not None:  # DAgger alone, or DAgger then PPO
-        algo = "dagger" + ("" if cfg.imitation.timesteps >= cfg.total_timesteps else "_ppo") + algo.removeprefix("ppo")
+        rest = algo.removeprefix("recurrent_").removeprefix("ppo")
+        algo = "dagger" + ("" if cfg.imitation.timesteps >= cfg.total_timesteps else "_ppo") + rest
+        algo += "_recurrent" if cfg.algo == "recurrent_ppo" else ""
     algo += f"_frames{cfg.hyper.frames}" if cfg.hyper.frames > 1 else ""
     return f"{cfg.env_id.split('/')[-1]}__{algo}__{seed}__{time.strftime('%Y%m%d-%H%M%S')}"
 
