@@ -14,10 +14,11 @@ from sb3_contrib.common.recurrent.policies import RecurrentActorCriticPolicy
 from vector_check import ship_one
 
 from ibvs_gym.envs import PointServoVectorEnv
+from ibvs_gym.envs.layout import ObservationLayout
 from ibvs_gym.rl.config import config_from_dict, dump_config, load_config
 from ibvs_gym.rl.features import FeatureErrorExtractor
 from ibvs_gym.rl.policy_io import build, check_description, describe, load_policy_files, parameter_count, save_policy
-from ibvs_gym.rl.recurrent import RecurrentPredictor
+from ibvs_gym.rl.recurrent import ErrorGainRecurrentPolicy, RecurrentPredictor
 
 ROOT = Path(__file__).parent.parent
 SMALL = {"n_envs": 8, "n_steps": 16, "batch_size": 64, "n_epochs": 1, "net_arch": [32, 32], "policy": "mlp"}
@@ -47,7 +48,7 @@ def test_an_lstm_makes_a_recurrent_ppo_config_that_round_trips(tmp_path):
     ("ppo", "extra", "match"),
     [
         ({"frames": 4}, {}, "ppo.frames must be 1 with an LSTM"),
-        ({"policy": "error_gain"}, {}, "ppo.policy must be 'mlp' with an LSTM"),
+        ({"policy": "set"}, {}, "ppo.policy must be 'mlp' or 'error_gain' with an LSTM"),
         ({"lstm_hidden_size": -1}, {}, r"ppo.lstm_hidden_size must be an integer in \[0, 4096\]"),
         ({"n_lstm_layers": 5}, {}, "ppo.n_lstm_layers must be at most 4"),
         ({}, {"imitation": {"timesteps": 128, "sequence_length": 0}}, "imitation.sequence_length must be an integer"),
@@ -62,10 +63,10 @@ def test_bad_recurrent_configs_are_refused_naming_the_key(ppo, extra, match):
         )
 
 
-def _policy(layers=1, size=16):
+def _policy(layers=1, size=16, cls=RecurrentActorCriticPolicy):
     env = PointServoVectorEnv(1)
     torch.manual_seed(0)
-    policy = RecurrentActorCriticPolicy(
+    policy = cls(
         env.single_observation_space,
         env.single_action_space,
         lambda _: 1e-3,
@@ -124,15 +125,16 @@ def test_the_predictor_keeps_each_rows_lstm_state_and_restarts_rows_at_episode_s
         predictor.predict(observations[0], episode_start=np.ones(3, bool))
 
 
+@pytest.mark.parametrize("cls", [RecurrentActorCriticPolicy, ErrorGainRecurrentPolicy])
 @pytest.mark.parametrize("layers", [1, 2])
-def test_a_recurrent_policy_saves_as_tensors_and_loads_to_the_same_actions(tmp_path, layers):
-    policy = _policy(layers)
+def test_a_recurrent_policy_saves_as_tensors_and_loads_to_the_same_actions(tmp_path, layers, cls):
+    policy = _policy(layers, cls=cls)
     d = describe(policy)
-    assert d["class"] == "RecurrentActorCriticPolicy" and (d["lstm_hidden_size"], d["n_lstm_layers"]) == (16, layers)
+    assert d["class"] == cls.__name__ and (d["lstm_hidden_size"], d["n_lstm_layers"]) == (16, layers)
     assert parameter_count(check_description(d)) == sum(v.numel() for v in policy.state_dict().values())
     save_policy(policy, tmp_path / "p.safetensors", tmp_path / "p.json")
     loaded = load_policy_files(tmp_path / "p.safetensors", tmp_path / "p.json")
-    assert type(loaded) is RecurrentActorCriticPolicy
+    assert type(loaded) is cls
     env = PointServoVectorEnv(4)
     obs, _ = env.reset(seed=1)
     ours, theirs = RecurrentPredictor(loaded), RecurrentPredictor(policy)
@@ -153,6 +155,44 @@ def test_a_recurrent_policy_saves_as_tensors_and_loads_to_the_same_actions(tmp_p
 def test_a_crafted_recurrent_description_is_refused_naming_the_field(edit, match):
     with pytest.raises(ValueError, match=match):
         build({**describe(_policy()), **edit})
+    with pytest.raises(ValueError, match="ErrorGainRecurrentPolicy takes FeatureErrorExtractor"):
+        build({**describe(_policy(cls=ErrorGainRecurrentPolicy)), "features_extractor": "FlattenExtractor",
+               "features_extractor_kwargs": {}})  # fmt: skip
+
+
+def test_the_recurrent_error_gain_mean_vanishes_at_the_goal_but_for_what_its_memory_asks():
+    """ErrorGainRecurrentPolicy's mean is A (f(z) - f(z0)) + B f(z0): with B zeroed, an observation at its
+    goal (s = s*) gets exactly the zero action whatever history the LSTM holds; with B, the action there is
+    B f(z0), which changes with that history."""
+    env = PointServoVectorEnv(4, tier="tracking_noisy")
+    obs, _ = env.reset(seed=3)
+    n = env.single_observation_space.shape[0]
+    layout = ObservationLayout.from_dim(n)
+    s, s_star = layout.slice("xy"), layout.slice("xy_star")
+    policy = _policy(cls=ErrorGainRecurrentPolicy)
+    at_goal = obs.copy()
+    at_goal[:, s] = at_goal[:, s_star]
+
+    def after(history, final, p):
+        predictor = RecurrentPredictor(p)
+        for k, o in enumerate(history):
+            predictor.predict(o, episode_start=np.full(len(o), k == 0))
+        with torch.no_grad():
+            dist, _ = p.get_distribution(
+                torch.as_tensor(final), tuple(torch.as_tensor(h) for h in predictor._state), torch.zeros(len(final))
+            )
+        return dist.distribution.mean.numpy()
+
+    walked = [obs]
+    for _ in range(5):
+        walked.append(env.step(np.full((4, 6), 0.3, np.float32))[0])
+    with_memory = after(walked, at_goal, policy), after(walked[:2], at_goal, policy)
+    assert np.abs(with_memory[0] - with_memory[1]).max() > 1e-4  # B f(z0) reads the history
+    with torch.no_grad():
+        policy.memory_net.weight.zero_()
+        policy.memory_net.bias.zero_()
+    np.testing.assert_array_equal(after(walked, at_goal, policy), 0.0)
+    assert np.abs(after(walked, obs, policy)).max() > 1e-3  # away from the goal it acts
 
 
 def _tensors(path):

@@ -106,8 +106,10 @@ class PPOHyperparams:
             raise ValueError(f"ppo.n_lstm_layers must be at most 4, got {self.n_lstm_layers!r}")
         if h and self.frames != 1:
             raise ValueError("ppo.frames must be 1 with an LSTM (ppo.lstm_hidden_size > 0): the LSTM holds the memory")
-        if h and self.policy != "mlp":
-            raise ValueError("ppo.policy must be 'mlp' with an LSTM: the error-gain mean needs the features at e = 0")
+        if h and self.policy not in ("mlp", "error_gain"):
+            raise ValueError(
+                f"ppo.policy must be 'mlp' or 'error_gain' with an LSTM (rl.recurrent), got {self.policy!r}"
+            )
         positive = ("learning_rate", "clip_range", "vf_coef", "max_grad_norm", "error_scale")
         _check_shared(self, "ppo.", positive, ("gamma", "gae_lambda"))
         if (self.n_envs * self.n_steps) % self.batch_size:

@@ -27,6 +27,7 @@ from ibvs_gym.rl.contact import CONTACT_FEATURES, ContactErrorExtractor
 from ibvs_gym.rl.features import ErrorGainPolicy, FeatureErrorExtractor
 from ibvs_gym.rl.goal import GoalErrorExtractor
 from ibvs_gym.rl.pixels import CHANNELS, ImagePointsExtractor, PixelPointPolicy, pixel_parameter_count
+from ibvs_gym.rl.recurrent import ErrorGainRecurrentPolicy
 from ibvs_gym.rl.sac import ErrorGainSACPolicy
 from ibvs_gym.rl.sets import CorrespondenceExtractor, SetGainPolicy, set_parameter_count, set_size
 
@@ -37,6 +38,8 @@ POLICY_CLASSES: dict[str, type[BasePolicy]] = {
     "ActorCriticCnnPolicy": ActorCriticCnnPolicy,  # SB3's CnnPolicy, for ArmServoPixels-v0
     # sb3-contrib's RecurrentPPO policy: an LSTM before the actor's and one before the critic's MLP
     "RecurrentActorCriticPolicy": RecurrentActorCriticPolicy,
+    # its error-gain form: the MLPs see the features beside the LSTM's output, a second head acts at e = 0
+    "ErrorGainRecurrentPolicy": ErrorGainRecurrentPolicy,
     # SAC's (actor, twin critics and their targets), on vector observations
     "ErrorGainSACPolicy": ErrorGainSACPolicy,
     "SACPolicy": SACPolicy,
@@ -267,7 +270,7 @@ def check_description(description: Any) -> dict[str, Any]:
     if not isinstance(cls, str) or cls not in POLICY_CLASSES:
         raise ValueError(f"description['class'] must be one of {sorted(POLICY_CLASSES)}, got {cls!r:.80}")
     sac = is_sac(POLICY_CLASSES[cls])
-    recurrent = POLICY_CLASSES[cls] is RecurrentActorCriticPolicy
+    recurrent = issubclass(POLICY_CLASSES[cls], RecurrentActorCriticPolicy)
     keys = _SAC_KEYS if sac else _RECURRENT_KEYS if recurrent else _KEYS
     unknown, missing = set(d) - keys, keys - set(d)
     if unknown or missing:
@@ -368,6 +371,8 @@ def check_description(description: Any) -> dict[str, Any]:
         raise ValueError("description['features_extractor']: SetGainPolicy takes CorrespondenceExtractor, alone")
     if (cls == "PixelPointPolicy") != (d["features_extractor"] == "ImagePointsExtractor"):
         raise ValueError("description['features_extractor']: PixelPointPolicy takes ImagePointsExtractor, alone")
+    if cls == "ErrorGainRecurrentPolicy" and d["features_extractor"] != "FeatureErrorExtractor":
+        raise ValueError("description['features_extractor']: ErrorGainRecurrentPolicy takes FeatureErrorExtractor")
     if cls == "PixelPointPolicy":
         if not isinstance(arch, list) or not arch or not d["share_features_extractor"]:
             raise ValueError(
@@ -447,8 +452,11 @@ def parameter_count(d: dict[str, Any]) -> int:
         h = d["lstm_hidden_size"]
         for layer in range(d["n_lstm_layers"]):
             lstms += 2 * 4 * h * ((features if layer == 0 else h) + h + 2)
-        features = h
+        # the MLPs after the LSTMs: on their output, or (the error-gain form) on the features beside it
+        features = h + (features if d["class"] == "ErrorGainRecurrentPolicy" else 0)
     n_pi, last_pi = mlp(pi)
     n_vf, last_vf = mlp(vf)
     heads = (last_pi + 1) * act + act + (last_vf + 1)  # action_net, log_std, value_net
+    if d["class"] == "ErrorGainRecurrentPolicy":
+        heads += (last_pi + 1) * act  # memory_net, the action at e = 0
     return extractor + lstms + n_pi + n_vf + heads

@@ -25,7 +25,7 @@ from ibvs_gym.rl.frames import with_frames
 from ibvs_gym.rl.goal import GOAL_ENV, GoalErrorExtractor, GoalPredictor, GoalVecEnv
 from ibvs_gym.rl.mixture import ConcatVecEnv
 from ibvs_gym.rl.pixels import ImagePointsExtractor, PixelPointPolicy
-from ibvs_gym.rl.recurrent import RecurrentPredictor
+from ibvs_gym.rl.recurrent import ErrorGainRecurrentPolicy, RecurrentPredictor
 from ibvs_gym.rl.residual import ResidualPolicy, ResidualVecEnv
 from ibvs_gym.rl.sac import ErrorGainSACPolicy
 from ibvs_gym.rl.sets import CorrespondenceExtractor, SetGainPolicy
@@ -126,9 +126,10 @@ def predictor(model: PPO | SAC, cfg: TrainConfig) -> Any:
 
 def policy_class(cfg: TrainConfig) -> type[ActorCriticPolicy] | type[ErrorGainSACPolicy] | str:
     """The policy the model is built with: ErrorGainPolicy (ErrorGainSACPolicy for SAC), SB3's
-    ``"MlpPolicy"``, or SetGainPolicy over KeypointServo's correspondences."""
+    ``"MlpPolicy"``, SetGainPolicy over KeypointServo's correspondences, or with an LSTM sb3-contrib's
+    RecurrentActorCriticPolicy (``mlp``) or ErrorGainRecurrentPolicy (``error_gain``)."""
     if cfg.algo == "recurrent_ppo":
-        return RecurrentActorCriticPolicy
+        return ErrorGainRecurrentPolicy if cfg.hyper.policy == "error_gain" else RecurrentActorCriticPolicy
     if cfg.hyper.policy in ("mlp", "contact"):  # contact: SB3's MLP on ContactErrorExtractor (policy_kwargs)
         return "MlpPolicy"
     if cfg.hyper.policy == "set":

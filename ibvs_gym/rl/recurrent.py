@@ -20,10 +20,15 @@ from typing import Any
 
 import numpy as np
 import torch
+from sb3_contrib.common.recurrent.policies import RecurrentActorCriticPolicy
 from sb3_contrib.common.recurrent.type_aliases import RNNStates
+from stable_baselines3.common.distributions import DiagGaussianDistribution, Distribution
 from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.type_aliases import Schedule
+from torch import nn
 
 from ibvs_gym.rl.config import ImitationConfig
+from ibvs_gym.rl.features import FeatureErrorExtractor, _PairedExtractor, near_goal_log_std
 from ibvs_gym.rl.frames import batch_and_starts
 
 
@@ -151,3 +156,61 @@ def fit_sequences(
         actor, critic = sums / max(batches, 1)
     _, final = chunk_states(policy, x, s, length)
     return (actor, critic), final
+
+
+class ErrorGainRecurrentPolicy(RecurrentActorCriticPolicy):
+    """ErrorGainPolicy's precision near the goal with an LSTM's memory (``ppo.policy: error_gain`` with an LSTM).
+
+    The MLPs after the LSTMs see z = [features, LSTM output], the features (FeatureErrorExtractor's, their error
+    blocks first) passed round the LSTM, so that the actor's MLP f can be run again on z0, z with the error
+    zeroed and the LSTM output kept. The mean action is
+
+        A (f(z) - f(z0)) + B f(z0)
+
+    the first term ErrorGainPolicy's (it vanishes at e = 0 whatever the network's error elsewhere, A's bias
+    cancels), the second what the memory asks for at e = 0: a tracking law's -L^+ d^, its estimate of the
+    target's own motion, which no function of the current error gives. B starts near zero (as the action
+    head, orthogonal with gain 0.01), so the untrained network acts as ErrorGainPolicy's. The exploration
+    noise shrinks near the goal as ErrorGainPolicy's; the critic's MLP sees its own LSTM's output beside the
+    features. Needs FeatureErrorExtractor and separate actor and critic LSTMs (RecurrentPPO's default).
+    """
+
+    def _process_sequence(  # type: ignore[override]
+        self, features: torch.Tensor, lstm_states: tuple[torch.Tensor, torch.Tensor], episode_starts: torch.Tensor,
+        lstm: torch.nn.LSTM,
+    ) -> tuple[torch.Tensor, tuple[torch.Tensor, torch.Tensor]]:  # fmt: skip
+        out, states = RecurrentActorCriticPolicy._process_sequence(features, lstm_states, episode_starts, lstm)
+        return torch.cat([features, out], dim=1), states
+
+    def _build_mlp_extractor(self) -> None:
+        extractor = self.features_extractor
+        if not isinstance(extractor, FeatureErrorExtractor):
+            raise ValueError("ErrorGainRecurrentPolicy needs features_extractor_class=FeatureErrorExtractor")
+        self.mlp_extractor = _PairedExtractor(
+            2 * extractor.n,
+            self.features_dim + self.lstm_output_dim,
+            net_arch=self.net_arch,
+            activation_fn=self.activation_fn,
+            device=self.device,
+            frames=extractor.frames,
+        )
+
+    def _build(self, lr_schedule: Schedule) -> None:
+        super()._build(lr_schedule)
+        ext = self.mlp_extractor
+        assert isinstance(ext, _PairedExtractor)
+        self.action_net = nn.Linear(ext.hidden_dim_pi, 6)
+        self.memory_net = nn.Linear(ext.hidden_dim_pi, 6)
+        if self.ortho_init:
+            for head in (self.action_net, self.memory_net):
+                nn.init.orthogonal_(head.weight, gain=0.01)
+                nn.init.zeros_(head.bias)
+        # the base class builds its LSTMs and the optimizer after this; the heads are in its parameters
+
+    def _get_action_dist_from_latent(self, latent_pi: torch.Tensor) -> Distribution:
+        ext = self.mlp_extractor
+        assert isinstance(ext, _PairedExtractor) and isinstance(self.action_dist, DiagGaussianDistribution)
+        k = ext.hidden_dim_pi
+        h, h0, worst = latent_pi[:, :k], latent_pi[:, k : 2 * k], latent_pi[:, 2 * k :]
+        mean = self.action_net(h) - self.action_net(h0) + self.memory_net(h0)
+        return self.action_dist.proba_distribution(mean, near_goal_log_std(self.log_std, worst))
