@@ -60,6 +60,7 @@ def main(argv: list[str] | None = None) -> int:
             ("ppo", "pixels"): "PixelPointPolicy",
             ("ppo", "contact"): "ActorCriticPolicy",
             ("recurrent_ppo", "mlp"): "RecurrentActorCriticPolicy",
+            ("recurrent_ppo", "error_gain"): "ErrorGainRecurrentPolicy",
             ("sac", "error_gain"): "ErrorGainSACPolicy",
             ("sac", "mlp"): "SACPolicy",
         }[(cfg.algo, cfg.hyper.policy)]

@@ -148,6 +148,14 @@ def test_a_recurrent_dagger_run_fits_each_rows_history_in_time_order_and_ppo_goe
         calls.append((None if state is None else [np.copy(h) for h in state], [np.copy(h) for h in out]))
         return action, out
 
+    rollouts = []
+    real_collect = RecurrentPPO.collect_rollouts
+
+    def recording_collect(self, *args, **kwargs):
+        rollouts.append([h.numpy().copy() for h in self._last_lstm_states.pi])
+        return real_collect(self, *args, **kwargs)
+
+    monkeypatch.setattr(RecurrentPPO, "collect_rollouts", recording_collect)
     monkeypatch.setattr(imitation, "fit_sequences", recording_fit)
     monkeypatch.setattr(imitation, "mixed_actions", recording_mix)
     monkeypatch.setattr(RecurrentPPO, "predict", recording_predict)
@@ -172,6 +180,10 @@ def test_a_recurrent_dagger_run_fits_each_rows_history_in_time_order_and_ppo_goe
     assert [f[0].shape for f in fits] == [(24, 8, 34), (48, 8, 34)]
     obs, labels, starts, _ = fits[-1]
     np.testing.assert_array_equal(fits[0][0], obs[:24])  # round 1's data extend round 0's, in order
+    # PPO's first rollout starts from the states the last fit reached over each row's history
+    assert len(rollouts) == 1
+    for got, want in zip(rollouts[0], fits[-1][3], strict=True):
+        np.testing.assert_array_equal(got, want)
     assert len(taken) == 24 and 0 < np.mean([p.mean() for _, p in taken]) < 1  # round 1 mixed the two
     # round 1's learner: from round 0's fitted states, then each step's state the one the step before returned
     np.testing.assert_array_equal(calls[0][0][0], fits[0][3][0])

@@ -44,6 +44,7 @@ ALGOS = {
     "residual_ppo_tracking": "Residual PPO on the tracking law",
     "dagger_tracking": "DAgger of the tracking law",
     "dagger_recurrent_tracking": "DAgger of the tracking law into an LSTM",
+    "dagger_ppo_recurrent_tracking": "DAgger into an LSTM, then recurrent PPO",
     "dagger_sluggish": "DAgger of 2.5D hybrid",
     "sac_assumptions": "SAC assumption tiers",
     "recurrent_ppo_tracking": "Recurrent PPO on the moving target",
