@@ -201,12 +201,14 @@ def _tensors(path):
     return load_file(str(path))
 
 
-def test_recurrent_ppo_trains_and_resumes_bitwise(tmp_path):
+@pytest.mark.parametrize("policy", ["mlp", "error_gain"])
+def test_recurrent_ppo_trains_and_resumes_bitwise(tmp_path, policy):
     """A run resumed from its checkpoint at step 128 (the later files removed) ends with the uninterrupted
-    run's weights and Adam state, bit for bit, and the same validation rows."""
+    run's weights and Adam state, bit for bit, and the same validation rows (the free mean, and the error-gain
+    form with its memory head)."""
     from ibvs_gym.rl.train import load_run, train
 
-    cfg = small_config(total=256)
+    cfg = small_config(total=256, policy=policy)
     run = train(cfg, 2, tmp_path / "a", progress_bar=False, tensorboard=False, argv=["test"])
     model, _ = load_run(run)
     assert isinstance(model, RecurrentPPO) and model.num_timesteps == 256
@@ -228,13 +230,16 @@ def test_recurrent_ppo_trains_and_resumes_bitwise(tmp_path):
     assert curve(copy) == curve(run)
 
 
-def test_a_shipped_recurrent_policy_acts_as_the_trained_model(tmp_path):
+@pytest.mark.parametrize(
+    ("policy", "cls"), [("mlp", "RecurrentActorCriticPolicy"), ("error_gain", "ErrorGainRecurrentPolicy")]
+)
+def test_a_shipped_recurrent_policy_acts_as_the_trained_model(tmp_path, policy, cls):
     from ibvs_gym.rl.train import load_run, predictor, train
 
-    cfg = replace(small_config(total=128), eval_every=10**6, checkpoint_every=10**6)
+    cfg = replace(small_config(total=128, policy=policy), eval_every=10**6, checkpoint_every=10**6)
     run = train(cfg, 5, tmp_path / "runs", progress_bar=False, tensorboard=False)
     entry, shipped = ship_one(run, "recurrent_ppo_tracking.yaml", tmp_path / "ck")
-    assert entry["policy_class"] == "RecurrentActorCriticPolicy"
+    assert entry["policy_class"] == cls
     assert isinstance(shipped, RecurrentPredictor) and not shipped.stateless
     model, cfg = load_run(run)
     env = PointServoVectorEnv(8, tier="tracking_noisy")

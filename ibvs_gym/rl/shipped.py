@@ -42,6 +42,7 @@ ALGOS = {
     "ppo_assumptions": "PPO assumption tiers",
     "ppo_history": "PPO with history",
     "residual_ppo_tracking": "Residual PPO on the tracking law",
+    "residual_recurrent_ppo_tracking": "Recurrent residual PPO on the tracking law",
     "dagger_tracking": "DAgger of the tracking law",
     "dagger_recurrent_tracking": "DAgger of the tracking law into an LSTM",
     "dagger_ppo_recurrent_tracking": "DAgger into an LSTM, then recurrent PPO",
