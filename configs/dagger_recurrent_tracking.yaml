@@ -1,5 +1,5 @@
 # DAgger of the best tuned law of the moving-target tier into a recurrent network (ibvs_gym.rl.imitation,
-# ibvs_gym.rl.recurrent.fit_sequences): the assumption tiers' tracking_noisy, whose best tuned law is IBVS
+# ibvs_gym.rl.imitation.fit_sequences): the assumption tiers' tracking_noisy, whose best tuned law is IBVS
 # tracking integral at its tuned gain 4 (ibvs_gym/data/tuned_baselines.json). The law holds an integrator
 # over the episode, which the 4 stacked frames of configs/dagger_tracking.yaml do not let a feed-forward
 # clone rebuild; here the student has an LSTM of 128 units before the actor's and the critic's MLPs (as

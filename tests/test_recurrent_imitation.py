@@ -1,4 +1,4 @@
-"""DAgger into a recurrent network (``rl.recurrent.fit_sequences``): the stored states are an LSTM's stepped
+"""DAgger into a recurrent network (``rl.imitation.fit_sequences``): the stored states are an LSTM's stepped
 by hand, a fit learns a target only memory can give and the fitted network acts it at evaluation, and a
 run's sequences are the env's in time order."""
 
@@ -10,7 +10,8 @@ from sb3_contrib.common.recurrent.policies import RecurrentActorCriticPolicy
 
 from ibvs_gym.rl import imitation
 from ibvs_gym.rl.config import ImitationConfig, config_from_dict
-from ibvs_gym.rl.recurrent import RecurrentPredictor, chunk_states, fit_sequences
+from ibvs_gym.rl.imitation import chunk_states, fit_sequences
+from ibvs_gym.rl.recurrent import RecurrentPredictor
 
 
 def _policy(dim, size=8, seed=0):
@@ -111,14 +112,12 @@ def test_a_fit_on_sequences_learns_a_running_sum_and_the_predictor_acts_it():
     assert err < 0.15 * variance, (err, variance)  # about 0.04 here
     # the stored states matter: chunks from zero states cannot carry the sum across a chunk's start
     zeroed = _policy(2, size=16)
-    import ibvs_gym.rl.recurrent as rec
-
-    real = rec.chunk_states
+    real = imitation.chunk_states
     try:
-        rec.chunk_states = lambda p, o, s, n: ([rec.zero_states(p, s.shape[1])] * -(-s.shape[0] // n), None)
+        imitation.chunk_states = lambda p, o, s, n: ([imitation.zero_states(p, s.shape[1])] * -(-s.shape[0] // n), None)
         fit_sequences(zeroed, x, y, np.zeros(starts.shape, np.float32), starts, cfg, np.random.default_rng(1))
     finally:
-        rec.chunk_states = real
+        imitation.chunk_states = real
     blind = np.stack([RecurrentPredictor(zeroed).predict(xt[t], episode_start=st[t])[0] for t in range(len(xt))])
     assert np.mean((blind[..., 0] - yt[..., 0]) ** 2) > 3 * err  # about 9 times
 

@@ -196,7 +196,7 @@ class ImitationConfig:
     batch_size: int = 4096
     learning_rate: float = 1.0e-3
     #: with an LSTM (``ppo.lstm_hidden_size`` > 0): the steps of each chunk the recurrent network is fitted on
-    #: by truncated backpropagation through time (``rl.recurrent.fit_sequences``), from the state the network
+    #: by truncated backpropagation through time (``rl.imitation.fit_sequences``), from the state the network
     #: reaches there over the row's whole history
     sequence_length: int = 32
 

@@ -121,26 +121,11 @@ class ErrorGainPolicy(ActorCriticPolicy):
     """
 
     def _build_mlp_extractor(self) -> None:
-        extractor = self.features_extractor
-        if not isinstance(extractor, FeatureErrorExtractor):
-            raise ValueError("ErrorGainPolicy needs features_extractor_class=FeatureErrorExtractor")
-        self.mlp_extractor = _PairedExtractor(
-            2 * extractor.n,
-            self.features_dim,
-            net_arch=self.net_arch,
-            activation_fn=self.activation_fn,
-            device=self.device,
-            frames=extractor.frames,
-        )
+        self.mlp_extractor = paired_extractor(self, self.features_dim)
 
     def _build(self, lr_schedule: Schedule) -> None:
         super()._build(lr_schedule)
-        ext = self.mlp_extractor
-        assert isinstance(ext, _PairedExtractor)
-        self.action_net = nn.Linear(ext.hidden_dim_pi, 6)
-        if self.ortho_init:
-            nn.init.orthogonal_(self.action_net.weight, gain=0.01)
-            nn.init.zeros_(self.action_net.bias)
+        gain_heads(self, ("action_net",))
         self.optimizer = self.optimizer_class(self.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)
 
     def _get_action_dist_from_latent(self, latent_pi: torch.Tensor) -> Distribution:
@@ -150,6 +135,37 @@ class ErrorGainPolicy(ActorCriticPolicy):
         h, h0, worst = latent_pi[:, :k], latent_pi[:, k : 2 * k], latent_pi[:, 2 * k :]
         mean = self.action_net(h) - self.action_net(h0)  # the bias cancels: a = W (h - h0)
         return self.action_dist.proba_distribution(mean, near_goal_log_std(self.log_std, worst))
+
+
+def paired_extractor(policy: Any, input_dim: int) -> _PairedExtractor:
+    """The error-gain policies' MLPs (``policy``'s net_arch and activation) on ``input_dim`` features whose
+    leading blocks are FeatureErrorExtractor's errors (ErrorGainPolicy's, ErrorGainRecurrentPolicy's)."""
+    extractor = policy.features_extractor
+    if not isinstance(extractor, FeatureErrorExtractor):
+        raise ValueError(f"{type(policy).__name__} needs features_extractor_class=FeatureErrorExtractor")
+    return _PairedExtractor(
+        2 * extractor.n,
+        input_dim,
+        net_arch=policy.net_arch,
+        activation_fn=policy.activation_fn,
+        device=policy.device,
+        frames=extractor.frames,
+    )
+
+
+def gain_heads(policy: Any, names: tuple[str, ...]) -> None:
+    """Linear heads from the actor's hidden layer to the 6 twist components, set on ``policy`` as ``names``,
+    all made first and then (with ``ortho_init``) each orthogonal at gain 0.01 with a zero bias, as SB3 does
+    for its action head."""
+    ext = policy.mlp_extractor
+    assert isinstance(ext, _PairedExtractor)
+    heads = [nn.Linear(ext.hidden_dim_pi, 6) for _ in names]
+    for name, head in zip(names, heads, strict=True):
+        setattr(policy, name, head)
+    if policy.ortho_init:
+        for head in heads:
+            nn.init.orthogonal_(head.weight, gain=0.01)
+            nn.init.zeros_(head.bias)
 
 
 def near_goal_log_std(log_std: torch.Tensor, worst: torch.Tensor) -> torch.Tensor:
