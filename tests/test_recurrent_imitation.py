@@ -94,7 +94,14 @@ def _memory_task(rng, steps, rows):
     return x, y, starts
 
 
-def test_a_fit_on_sequences_learns_a_running_sum_and_the_predictor_acts_it():
+def _acted(policy, x, starts):
+    """The policy's actions on sequences (steps, rows, ...), stepped as the evaluation steps it: one
+    ``RecurrentPredictor``, its state carried from step to step and restarted at ``starts``."""
+    predictor = RecurrentPredictor(policy)
+    return np.stack([predictor.predict(x[t], episode_start=starts[t])[0] for t in range(len(x))])
+
+
+def test_a_fit_on_sequences_learns_a_running_sum_and_the_predictor_acts_it(monkeypatch):
     """Truncated BPTT on chunks of 16 steps from their stored states learns a target that is a running sum
     over the episode (40 steps, longer than a chunk): the fitted network, stepped as the evaluation steps it
     (``RecurrentPredictor``, its state carried from step to step), follows it on new sequences to a small
@@ -105,20 +112,16 @@ def test_a_fit_on_sequences_learns_a_running_sum_and_the_predictor_acts_it():
     policy = _policy(2, size=16)
     fit_sequences(policy, x, y, np.zeros(starts.shape, np.float32), starts, cfg, np.random.default_rng(1))
     xt, yt, st = _memory_task(np.random.default_rng(9), 200, 16)
-    predictor = RecurrentPredictor(policy)
-    acted = np.stack([predictor.predict(xt[t], episode_start=st[t])[0] for t in range(len(xt))])
+    acted = _acted(policy, xt, st)
     variance = np.var(yt[..., 0])
     err = np.mean((acted[..., 0] - yt[..., 0]) ** 2)
     assert err < 0.15 * variance, (err, variance)  # about 0.04 here
     # the stored states matter: chunks from zero states cannot carry the sum across a chunk's start
     zeroed = _policy(2, size=16)
-    real = imitation.chunk_states
-    try:
-        imitation.chunk_states = lambda p, o, s, n: ([imitation.zero_states(p, s.shape[1])] * -(-s.shape[0] // n), None)
-        fit_sequences(zeroed, x, y, np.zeros(starts.shape, np.float32), starts, cfg, np.random.default_rng(1))
-    finally:
-        imitation.chunk_states = real
-    blind = np.stack([RecurrentPredictor(zeroed).predict(xt[t], episode_start=st[t])[0] for t in range(len(xt))])
+    zero_chunks = lambda p, o, s, n: ([imitation.zero_states(p, s.shape[1])] * -(-s.shape[0] // n), None)  # noqa: E731
+    monkeypatch.setattr(imitation, "chunk_states", zero_chunks)
+    fit_sequences(zeroed, x, y, np.zeros(starts.shape, np.float32), starts, cfg, np.random.default_rng(1))
+    blind = _acted(zeroed, xt, st)
     assert np.mean((blind[..., 0] - yt[..., 0]) ** 2) > 3 * err  # about 9 times
 
 

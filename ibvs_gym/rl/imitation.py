@@ -34,6 +34,7 @@ from typing import Any
 
 import numpy as np
 import torch
+from sb3_contrib import RecurrentPPO
 from sb3_contrib.common.recurrent.type_aliases import RNNStates
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.policies import BasePolicy
@@ -207,7 +208,7 @@ def fit_sequences(
             ob, st = x[pick].reshape(-1, *x.shape[2:]), s[pick].reshape(-1)
             dist, _ = policy.get_distribution(ob, (h[0], h[1]), st)
             a_loss = torch.mean((dist.distribution.mean - y[pick].reshape(-1, y.shape[-1])) ** 2)
-            value = policy.predict_values(ob, (h[2], h[3]) if policy.lstm_critic is not None else (h[0], h[1]), st)
+            value = policy.predict_values(ob, (h[2], h[3]), st)  # the critic's states, as _states_after keeps them
             v_loss = torch.mean((value.squeeze(-1) - g[pick].reshape(-1)) ** 2)
             sums += _descend(optimizer, a_loss, v_loss)
             batches += 1
@@ -274,7 +275,7 @@ class Imitation(BaseCallback):
         rng = np.random.default_rng(self.seed)
         obs = model._last_obs  # learn() has just reset the env
         # a recurrent learner (RecurrentPPO) acts from its LSTM state and is fitted on sequences
-        recurrent = hasattr(model, "_last_lstm_states")
+        recurrent = isinstance(model, RecurrentPPO)
         memory: Any = None  # the learner's actor state (hidden, cell) while it drives
         total = cfg.rounds * per_round * n
         # every round's data in one array each, filled in place (images stay uint8: 100 k pairs of 160 x 120
