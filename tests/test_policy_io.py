@@ -207,6 +207,7 @@ def test_the_parameter_count_of_a_cnn_description_is_the_built_networks(shape, s
         ({"features_extractor_kwargs": {"error_scale": True}}, "error_scale"),
         ({"features_extractor_kwargs": {"error_scale": "800"}}, "error_scale"),
         ({"features_extractor_kwargs": {"features_dim": 5}}, "features_extractor_kwargs"),
+        ({"features_extractor": "FlattenExtractor", "features_extractor_kwargs": {}}, "ErrorGainPolicy takes Feature"),
     ],
 )
 def test_a_description_out_of_bounds_is_refused_before_anything_is_built(tmp_path, monkeypatch, change, field):

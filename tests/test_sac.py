@@ -164,6 +164,10 @@ def test_a_sac_policy_saves_as_tensors_and_loads_to_the_same_actions(tmp_path, c
         ({"ortho_init": True}, r"unknown keys \['ortho_init'\]"),
         ({"net_arch": {"pi": [8], "vf": [8]}}, "pi/qf dict"),
         ({"features_extractor": "NatureCNN"}, "a SAC policy is saved on vector observations only"),
+        (
+            {"features_extractor": "FlattenExtractor", "features_extractor_kwargs": {}},
+            "ErrorGainSACPolicy takes Feature",
+        ),
     ],
 )
 def test_a_crafted_sac_description_is_refused_naming_the_field(edit, match):

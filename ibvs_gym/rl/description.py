@@ -371,8 +371,13 @@ def check_description(description: Any) -> dict[str, Any]:
         raise ValueError("description['features_extractor']: SetGainPolicy takes CorrespondenceExtractor, alone")
     if (cls == "PixelPointPolicy") != (d["features_extractor"] == "ImagePointsExtractor"):
         raise ValueError("description['features_extractor']: PixelPointPolicy takes ImagePointsExtractor, alone")
-    if cls == "ErrorGainRecurrentPolicy" and d["features_extractor"] != "FeatureErrorExtractor":
-        raise ValueError("description['features_extractor']: ErrorGainRecurrentPolicy takes FeatureErrorExtractor")
+    # The error-gain means need FeatureErrorExtractor's error blocks (GoalErrorExtractor's too, for the feed-forward
+    # classes): refused here by name, before anything is built, for the three classes alike.
+    takes = {"ErrorGainPolicy": ("FeatureErrorExtractor", "GoalErrorExtractor"),
+             "ErrorGainSACPolicy": ("FeatureErrorExtractor", "GoalErrorExtractor"),
+             "ErrorGainRecurrentPolicy": ("FeatureErrorExtractor",)}.get(cls)  # fmt: skip
+    if takes is not None and d["features_extractor"] not in takes:
+        raise ValueError(f"description['features_extractor']: {cls} takes {' or '.join(takes)}")
     if cls == "PixelPointPolicy":
         if not isinstance(arch, list) or not arch or not d["share_features_extractor"]:
             raise ValueError(
