@@ -270,22 +270,32 @@ def learning_curves(curves: dict[str, list[list[dict[str, str]]]], path: Path, a
 
 @_one_at_a_time
 def robustness_curves(
-    curves: dict[str, tuple[np.ndarray, np.ndarray]], levels: Sequence[float], label: str, path: Path
+    curves: dict[str, tuple[np.ndarray, np.ndarray]],
+    levels: Sequence[float],
+    label: str,
+    path: Path,
+    steps: dict[str, np.ndarray | None] | None = None,
 ) -> None:
     """Success and median final pixel error against one noise level, one line per policy
-    (``curves[name] = (success per level, error per level)``, from ``ibvs_gym.robustness.curve``)."""
+    (``curves[name] = (success per level, error per level)``, from ``ibvs_gym.robustness.curve``); with
+    ``steps`` (``robustness.steps_to_success`` per policy), a third panel of the median steps to success."""
     plt = _plt()
-    fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 3.8))
+    fig, axes = plt.subplots(1, 3 if steps else 2, figsize=(15 if steps else 10, 3.8))
+    a1, a2 = axes[0], axes[1]
     x = np.asarray(levels, dtype=float)
     spacing = float(np.min(np.diff(np.sort(x)))) if x.size > 1 else 1.0
     for i, (name, (success, error)) in enumerate(curves.items()):
         # the success points shifted sideways a little per policy: policies at the same success stay visible
         a1.plot(x + _dodge(i, len(curves), spacing), 100 * np.asarray(success), label=name, **style(name))
         a2.semilogy(x, np.asarray(error), label=name, **style(name))
+        if steps and steps.get(name) is not None:
+            axes[2].plot(x, np.asarray(steps[name]), label=name, **style(name))
     a1.set_ylabel("success (%)")
     a1.set_ylim(-2, 102)
     a2.set_ylabel("final pixel error, median (px)")
-    for ax in (a1, a2):
+    if steps:
+        axes[2].set_ylabel("steps to success, median of the successes")
+    for ax in axes:
         ax.set_xlabel(label)
         ax.grid(alpha=0.3, which="both")
     a1.legend(fontsize=7)

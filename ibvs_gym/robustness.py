@@ -24,12 +24,15 @@ from ibvs_gym.evaluation import Episode, Predictor, evaluate_job, stateless
 @dataclass(frozen=True)
 class Axis:
     """One argument of the env and the levels it takes: a noise argument (``kwarg`` at each level), or,
-    with ``build``, the env arguments a level stands for (the relief axis: the target's points)."""
+    with ``build``, the env arguments a level stands for (the relief axis: the target's points). ``tier``:
+    the noise-free tier whose starts the axis runs on, when not the sweep's (the moving target's axis runs
+    on ``tracking``, nominal's starts with the target moving)."""
 
     kwarg: str
     label: str
     levels: tuple[float, ...]
     build: Callable[[float], dict[str, Any]] | None = None
+    tier: str | None = None
 
     def env_kwargs(self, level: float) -> dict[str, Any]:
         """The env's keyword arguments at ``level``."""
@@ -40,6 +43,14 @@ def relief_points(relief: float) -> dict[str, Any]:
     """The relief axis's env arguments: ViSP's square with its corners alternately ``relief`` m in front
     of and behind its plane (``scenarios.relief_target``, the relief tiers' target at 0.08 m)."""
     return {"object_points": relief_target(relief)}
+
+
+def acceleration_limits(seconds: float) -> dict[str, Any]:
+    """The plant axis's env arguments: acceleration limits that take ``seconds`` to bring the twist from rest
+    to 1 m/s and 2 rad/s (the sluggish tiers' 2 m/s^2 and 4 rad/s^2 at 0.5 s); 0: no limit."""
+    if seconds == 0:
+        return {}
+    return {"max_linear_accel": 1.0 / seconds, "max_angular_accel": 2.0 / seconds}
 
 
 #: The noise axes (the levels of the ``noisy`` tier, NOISY, lie inside each range).
@@ -60,7 +71,15 @@ SEVERITY_AXES: dict[str, Axis] = {
     "relief": Axis(
         "relief", "depth relief of the target, corners +- m off its plane", (0.0, 0.01, 0.02, 0.04, 0.08), relief_points
     ),
-}
+    "target_speed": Axis(
+        "target_speed", "target speed, fraction of the tracking tiers' motion", (0.0, 0.25, 0.5, 1.0, 2.0),
+        tier="tracking",
+    ),
+    "acceleration": Axis(
+        "accel_time", "acceleration limit, s from rest to 1 m/s and 2 rad/s", (0.0, 0.125, 0.25, 0.5, 1.0),
+        acceleration_limits,
+    ),
+}  # fmt: skip
 
 #: Every axis ``sweep`` knows.
 ALL_AXES: dict[str, Axis] = {**AXES, **SEVERITY_AXES}
@@ -99,7 +118,11 @@ def sweep(
     if base.noise != Noise():
         raise ValueError(f"tier: {tier!r} has noise of its own; the axes vary one noise from a noise-free tier")
     runs = [(name, level) for name in axes for level in ALL_AXES[name].levels]
-    env_runs: list[tuple[str, dict[str, Any] | None]] = [(tier, ALL_AXES[n].env_kwargs(lv)) for n, lv in runs]
+    on = {name: ALL_AXES[name].tier or tier for name in axes}  # each axis's tier: its own, else the sweep's
+    for name, own in on.items():
+        if get_tier(own).noise != Noise():
+            raise ValueError(f"axes: {name!r} runs on tier {own!r}, which has noise of its own")
+    env_runs: list[tuple[str, dict[str, Any] | None]] = [(on[n], ALL_AXES[n].env_kwargs(lv)) for n, lv in runs]
     out: dict[str, dict[str, list[list[Episode]]]] = {name: {p: [] for p in policies} for name in axes}
     jobs = [
         (policy, label, env_runs, episodes, seed, live_only and stateless(policy), None, max_episode_steps)
@@ -112,9 +135,15 @@ def sweep(
     for label, batch in zip(policies, batches, strict=True):
         for (name, level), recs in zip(runs, batch, strict=True):
             for r in recs:
-                r.tier = f"{tier} {ALL_AXES[name].kwarg}={level:g}"
+                r.tier = f"{on[name]} {ALL_AXES[name].kwarg}={level:g}"
             out[name][label].append(recs)
     return out
+
+
+def steps_to_success(levels: list[list[Episode]]) -> np.ndarray:
+    """The median steps to success over each level's successful episodes (NaN where none succeeded)."""
+    return np.array([float(np.median([r.steps for r in recs if r.success])) if any(r.success for r in recs)
+                     else np.nan for recs in levels])  # fmt: skip
 
 
 def curve(levels: list[list[Episode]]) -> tuple[np.ndarray, np.ndarray]:

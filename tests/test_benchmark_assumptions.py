@@ -41,7 +41,7 @@ def _tuned_table(path, tiers):
 @pytest.fixture
 def tuned(tmp_path, monkeypatch):
     monkeypatch.setattr(baselines, "TUNED_PATH", tmp_path / "tuned_baselines.json")
-    _tuned_table(baselines.TUNED_PATH, [*TIERS, "noisy"])  # noisy: the severity curves' gains
+    _tuned_table(baselines.TUNED_PATH, [*TIERS, "noisy", "tracking"])  # the severity curves' gains
     baselines._tuned_table.cache_clear()
     yield
     baselines._tuned_table.cache_clear()
@@ -85,6 +85,11 @@ def test_the_part_reports_each_tier_with_its_verdict_and_skips_learned_policies_
         assert f"### {axis.label}" in report and (tmp_path / "assumptions" / "plots" / f"{name}.png").exists()
         assert all(f"{axis.kwarg} = {lv:g}" in report for lv in axis.levels)
     assert "| Forward seed 0 " in report and "| PBVS camera (tuned on noisy) " in report
+    assert "| IBVS tracking integral (tuned on tracking) " in report
+    # the moving target's episodes are judged at their last step: no time to success there, every other axis has it
+    speed = report.split(f"### {SEVERITY_AXES['target_speed'].label}", 1)[1].split("###", 1)[0]
+    assert "success % / - (judged at the last step) / median final px error" in speed
+    assert report.count("success % / median steps to success / median final px error") == len(SEVERITY_AXES) - 1
 
 
 def test_a_learner_trained_on_one_tier_runs_there_only(tmp_path, monkeypatch):
@@ -92,7 +97,7 @@ def test_a_learner_trained_on_one_tier_runs_there_only(tmp_path, monkeypatch):
     severity curves; a learner trained on several runs everywhere (zero-shot where it did not train)."""
     monkeypatch.setattr(baselines, "TUNED_PATH", tmp_path / "tuned_baselines.json")
     tiers = ["sluggish_noisy", "occluded_noisy"]
-    _tuned_table(baselines.TUNED_PATH, [*tiers, "noisy"])
+    _tuned_table(baselines.TUNED_PATH, [*tiers, "noisy", "tracking"])
     baselines._tuned_table.cache_clear()
     try:
         learned = {"Forward": [(0, Forward())], "Clone": [(0, Forward()), (1, Forward())]}

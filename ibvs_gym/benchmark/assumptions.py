@@ -25,6 +25,10 @@ from ibvs_gym.benchmark.runner import Runner
 from ibvs_gym.envs import PointServoVectorEnv
 from ibvs_gym.envs.scenarios import ASSUMPTION_TIERS, get_tier
 
+#: The moving target's best law (the tuned tracking tiers' first), in the severity curves at its gain tuned on
+#: the noise-free `tracking` tier.
+TRACKING_LAW = "IBVS tracking integral"
+
 #: A tier leaves room for the goal (+10 points) when its best tuned law solves less than this fraction of its
 #: tuning episodes (the rule that chose the env part's separating tiers).
 SEPARATES = 0.9
@@ -135,21 +139,26 @@ def assumptions_part(
     )  # fmt: skip
     severity = ""
     if severity_episodes:
+        from ibvs_gym.baselines import tuned_policy
         from ibvs_gym.benchmark.robust import SEVERITY_ANALYTIC, curve_sections, robust_policies
         from ibvs_gym.robustness import SEVERITY_AXES, sweep
 
         generalists = {a: seeds for a, seeds in learned.items() if a not in only}  # the specialists' one tier
-        results_by_axis = sweep(robust_policies(generalists, SEVERITY_ANALYTIC), severity_episodes,
+        policies = robust_policies(generalists, SEVERITY_ANALYTIC)
+        # the moving target's axis has its own best law: the tracking law at its gain tuned on `tracking`
+        policies[f"{TRACKING_LAW} (tuned on tracking)"] = tuned_policy(TRACKING_LAW, PointServoVectorEnv(1), "tracking")
+        results_by_axis = sweep(policies, severity_episodes,
                                 EVAL_SEED_BASE + seed,
                                 list(SEVERITY_AXES), live_only=True, run=(runner or Runner()).map,
                                 desc="assumptions part, severity")  # fmt: skip
         sections = curve_sections(results_by_axis, out / "assumptions" / "plots")
         severity = (
             f"## Severity curves\n\n{severity_episodes} episodes per level and policy on the nominal tier's starts "
-            "(the same at every level), one assumption broken at a time with every noise at zero; the policies "
-            "of the robustness curves and 2.5D hybrid (the analytic ones at their gains tuned on noisy, each "
-            "learned algorithm's first seed). Plots: `assumptions/plots/<axis>.png`.\n\n"
-            + "\n".join(s_.replace("## ", "### ", 1) for s_ in sections)
+            "(the same at every level; the moving target's on the tracking tier's, which are nominal's with the "
+            "target moving), one assumption broken at a time with every noise at zero; the policies of the "
+            f"robustness curves, 2.5D hybrid (the analytic ones at their gains tuned on noisy) and {TRACKING_LAW} "
+            "at its gain tuned on tracking, and each learned algorithm's first seed. Plots: "
+            "`assumptions/plots/<axis>.png`.\n\n" + "\n".join(s_.replace("## ", "### ", 1) for s_ in sections)
         )
     report = (
         f"# Where the analytic laws' assumptions break\n\ncommit {git_commit()}, `agents/benchmark.py --parts "

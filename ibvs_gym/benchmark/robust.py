@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
+
 from ibvs_gym._io import git_commit, write_text
 from ibvs_gym.baselines import tuned_policy
 from ibvs_gym.benchmark.common import EVAL_SEED_BASE, fmt, markdown
@@ -32,21 +34,28 @@ def robust_policies(
 
 
 def curve_sections(results: dict, plots: Path) -> list[str]:
-    """One markdown section (success % / median final error per level) and one plot per axis of ``sweep``'s
-    results."""
+    """One markdown section (success % / median steps to success / median final error per level) and one plot per
+    axis of ``sweep``'s results. An axis on a tracking tier has no time to success (its episodes are judged at
+    their last step): "-" there."""
+    from ibvs_gym.envs.scenarios import get_tier
     from ibvs_gym.report import robustness_curves
-    from ibvs_gym.robustness import ALL_AXES, curve
+    from ibvs_gym.robustness import ALL_AXES, curve, steps_to_success
 
     sections = []
     for name, per_policy in results.items():
         axis = ALL_AXES[name]
+        timed = not (axis.tier is not None and get_tier(axis.tier).tracking)
         curves = {p: curve(levels) for p, levels in per_policy.items()}
-        rows = [
-            [p, *(f"{100 * s_:.0f} / {fmt(e_, '.2f')}" for s_, e_ in zip(*c, strict=True))] for p, c in curves.items()
-        ]
+        steps = {p: steps_to_success(levels) if timed else None for p, levels in per_policy.items()}
+        rows = []
+        for p, (success, error) in curves.items():
+            t = steps[p] if steps[p] is not None else np.full(len(success), np.nan)
+            rows.append([p, *(f"{100 * s_:.0f} / {fmt(t_, '.0f')} / {fmt(e_, '.2f')}"
+                              for s_, t_, e_ in zip(success, t, error, strict=True))])  # fmt: skip
         table = markdown(["policy", *(f"{axis.kwarg} = {lv:g}" for lv in axis.levels)], rows)
-        sections.append(f"## {axis.label}\n\nsuccess % / median final px error per level:\n\n{table}\n")
-        robustness_curves(curves, axis.levels, axis.label, plots / f"{name}.png")
+        what = "median steps to success" if timed else "- (judged at the last step)"
+        sections.append(f"## {axis.label}\n\nsuccess % / {what} / median final px error per level:\n\n{table}\n")
+        robustness_curves(curves, axis.levels, axis.label, plots / f"{name}.png", steps if timed else None)
     return sections
 
 

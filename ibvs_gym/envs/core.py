@@ -17,7 +17,7 @@ true state through ``true_state()`` (a ``TrueState``), never the parts' arrays.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -120,12 +120,17 @@ class TaskConfig:
         action_cost: float = 0.01,
         max_linear_accel: float | None = None,
         max_angular_accel: float | None = None,
+        target_speed: float | None = None,
     ) -> TaskConfig:
         cam = PinholeCamera() if camera is None else camera
         if not isinstance(cam, PinholeCamera):
             raise ValueError(f"camera must be a PinholeCamera, got {type(cam).__name__}")
         n_points = as_int(n_points, "n_points", low=4, high=1000)  # checked also when object_points decide
         t = get_tier(tier)
+        if target_speed is not None:
+            if not t.tracking:
+                raise ValueError(f"target_speed: tier {t.name!r} has a static target (a tracking tier has a motion)")
+            t = replace(t, target_speed=as_float(target_speed, "target_speed", low=0.0, high=10.0))
         given = object_points if object_points is not None else t.object_points  # the env's, else the tier's
         pts = polygon_target(n_points) if given is None else check_target_points(given)
         if given is not None and n_points not in (4, len(pts)):  # 4: the default, left as it is

@@ -127,6 +127,7 @@ class PointServoEnv(gym.Env):
     | `action_cost`          | float                  | `0.01`         | weight c of the action cost -c \|\|a\|\|^2 (>= 0) |
     | `max_linear_accel`     | float \| None          | `None`         | largest change of vx, vy, vz per second, m/s^2 (the twist follows the action at most this fast); None: none |
     | `max_angular_accel`    | float \| None          | `None`         | the same for wx, wy, wz, rad/s^2 |
+    | `target_speed`         | float \| None          | `None`         | a tracking tier's target motion scaled (its velocities; 0: static, 1: the tier's); None: the tier's; refused on a static tier |
     | `render_scale`         | float                  | `0.5`          | size of the rendered frame relative to the camera image |
 
     ## Version History
@@ -163,6 +164,7 @@ class PointServoEnv(gym.Env):
         action_cost: float = 0.01,
         max_linear_accel: float | None = None,
         max_angular_accel: float | None = None,
+        target_speed: float | None = None,
         render_scale: float = 0.5,
     ) -> None:
         self._config = TaskConfig.build(
@@ -192,6 +194,7 @@ class PointServoEnv(gym.Env):
             action_cost=action_cost,
             max_linear_accel=max_linear_accel,
             max_angular_accel=max_angular_accel,
+            target_speed=target_speed,
         )
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             human = " ('human': gym.make(..., render_mode='human') adds gymnasium's HumanRendering; needs pygame)"

@@ -30,7 +30,8 @@ of every static tier, so with it none separates (see the README).
 NOISY: pixel noise sigma 1 px, depth bias +-20 % per point and episode, depth noise 2 %, intrinsics
 error +-5 % (fx, fy, cx, cy each, per episode), one step of action latency, 2 % feature dropout.
 Tracking: a target twist drawn per episode, either constant (|v| <= 0.03 m/s, |w| <= 0.05 rad/s per
-axis) or sinusoidal (amplitude up to 0.05 m/s and 0.1 rad/s, period 4-10 s), half of each.
+axis) or sinusoidal (amplitude up to 0.05 m/s and 0.1 rad/s, period 4-10 s), half of each; the env's
+``target_speed`` scales both velocities (the periods and phases stay), 0 leaving the target static.
 """
 
 from __future__ import annotations
@@ -140,6 +141,9 @@ class Tier:
     tilt_deg: float
     noise: Noise = field(default_factory=Noise)
     tracking: bool = False
+    #: the target motion's scale on a tracking tier: 1 its own draws, 0 a static target (the env's
+    #: ``target_speed``; the assumptions part's severity axis of the moving target)
+    target_speed: float = 1.0
     border_px: tuple[float, float] | None = None  # fov_critical: the closest point's distance to the border
     #: the tier's own target (n, 3) in its frame, m (None: the env's, by default ViSP's square)
     object_points: np.ndarray | None = field(default=None, compare=False, repr=False)
@@ -196,7 +200,7 @@ class Tier:
         zero6, zero = np.zeros((k, 6)), np.zeros(k)
         if not self.tracking:
             return zero6, zero6, zero, zero
-        lim = np.r_[np.full(3, 0.03), np.full(3, 0.05)]
+        lim = self.target_speed * np.r_[np.full(3, 0.03), np.full(3, 0.05)]
         values = (2 * u[:, 1:7] - 1) * lim
         constant = u[:, 0] < 0.5
         period = 4.0 + 6.0 * u[:, 7]

@@ -155,6 +155,7 @@ class PointServoVectorEnv(VectorEnv):
         action_cost: float = 0.01,
         max_linear_accel: float | None = None,
         max_angular_accel: float | None = None,
+        target_speed: float | None = None,
         render_mode: str | None = None,
         render_scale: float = 0.5,
     ) -> None:
@@ -191,6 +192,7 @@ class PointServoVectorEnv(VectorEnv):
             action_cost=action_cost,
             max_linear_accel=max_linear_accel,
             max_angular_accel=max_angular_accel,
+            target_speed=target_speed,
         )
         render_scale = as_float(render_scale, "render_scale", low=0.0, high=4.0, low_open=True)
         if round(min(self.config.camera.width, self.config.camera.height) * render_scale) < 16:
