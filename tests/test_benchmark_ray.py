@@ -35,9 +35,18 @@ def cluster():
     env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0"}
     address = f"127.0.0.1:{port}"
     head = [RAY, "start", "--head", f"--port={port}", "--num-cpus=1", "--include-dashboard=false"]
-    subprocess.run(head, check=True, env=env, capture_output=True)
+
+    def start(cmd: list[str]) -> None:
+        """Run a ``ray start``; on failure raise with what Ray printed (``check=True`` alone hides it)."""
+        done = subprocess.run(cmd, env=env, capture_output=True, text=True)
+        if done.returncode:
+            raise RuntimeError(
+                f"{' '.join(cmd[1:])} failed ({done.returncode}):\n{done.stdout[-3000:]}{done.stderr[-3000:]}"
+            )
+
+    start(head)
     try:
-        subprocess.run([RAY, "start", f"--address={address}", "--num-cpus=1"], check=True, env=env, capture_output=True)
+        start([RAY, "start", f"--address={address}", "--num-cpus=1"])
         for _ in range(60):  # the second node registers with the head
             status = subprocess.run([RAY, "status", f"--address={address}"], env=env, capture_output=True, text=True)
             if "2.0 CPU" in status.stdout:
