@@ -57,6 +57,8 @@ def test_the_part_reports_each_tier_with_its_verdict_and_skips_learned_policies_
     assert "Forward (trained on it)" in summary
     assert "Forward trained on nominal, sluggish_noisy (zero-shot elsewhere)" in report
     assert "no learned policy meets it on any of these tiers" in summary
+    # the learners tried, with the budget rule (Forward trained on sluggish_noisy, an assumption tier)
+    assert "The learners trained on these tiers: Forward; each by one budget rule, 5 seeds of 2,000,000" in summary
     assert summary == (tmp_path / "assumptions" / "summary.md").read_text()
     assert all(f"| {tier} " in summary for tier in TIERS)
     # the answer table: one row per tier, what it breaks, the baselines' and the learned policies' best
