@@ -274,7 +274,7 @@ def robustness_curves(
     levels: Sequence[float],
     label: str,
     path: Path,
-    steps: dict[str, np.ndarray | None] | None = None,
+    steps: dict[str, np.ndarray] | None = None,
 ) -> None:
     """Success and median final pixel error against one noise level, one line per policy
     (``curves[name] = (success per level, error per level)``, from ``ibvs_gym.robustness.curve``); with
@@ -288,7 +288,7 @@ def robustness_curves(
         # the success points shifted sideways a little per policy: policies at the same success stay visible
         a1.plot(x + _dodge(i, len(curves), spacing), 100 * np.asarray(success), label=name, **style(name))
         a2.semilogy(x, np.asarray(error), label=name, **style(name))
-        if steps and steps.get(name) is not None:
+        if steps:
             axes[2].plot(x, np.asarray(steps[name]), label=name, **style(name))
     a1.set_ylabel("success (%)")
     a1.set_ylim(-2, 102)

@@ -119,8 +119,9 @@ def sweep(
         raise ValueError(f"tier: {tier!r} has noise of its own; the axes vary one noise from a noise-free tier")
     runs = [(name, level) for name in axes for level in ALL_AXES[name].levels]
     on = {name: ALL_AXES[name].tier or tier for name in axes}  # each axis's tier: its own, else the sweep's
-    for name, own in on.items():
-        if get_tier(own).noise != Noise():
+    for name in axes:  # an axis's own tier, noise-free as the sweep's
+        own = ALL_AXES[name].tier
+        if own is not None and get_tier(own).noise != Noise():
             raise ValueError(f"axes: {name!r} runs on tier {own!r}, which has noise of its own")
     env_runs: list[tuple[str, dict[str, Any] | None]] = [(on[n], ALL_AXES[n].env_kwargs(lv)) for n, lv in runs]
     out: dict[str, dict[str, list[list[Episode]]]] = {name: {p: [] for p in policies} for name in axes}

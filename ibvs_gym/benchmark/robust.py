@@ -46,12 +46,10 @@ def curve_sections(results: dict, plots: Path) -> list[str]:
         axis = ALL_AXES[name]
         timed = not (axis.tier is not None and get_tier(axis.tier).tracking)
         curves = {p: curve(levels) for p, levels in per_policy.items()}
-        steps = {p: steps_to_success(levels) if timed else None for p, levels in per_policy.items()}
-        rows = []
-        for p, (success, error) in curves.items():
-            t = steps[p] if steps[p] is not None else np.full(len(success), np.nan)
-            rows.append([p, *(f"{100 * s_:.0f} / {fmt(t_, '.0f')} / {fmt(e_, '.2f')}"
-                              for s_, t_, e_ in zip(success, t, error, strict=True))])  # fmt: skip
+        steps = {p: steps_to_success(lv) if timed else np.full(len(lv), np.nan) for p, lv in per_policy.items()}
+        rows = [[p, *(f"{100 * s_:.0f} / {fmt(t_, '.0f')} / {fmt(e_, '.2f')}"
+                      for s_, t_, e_ in zip(success, steps[p], error, strict=True))]
+                for p, (success, error) in curves.items()]  # fmt: skip
         table = markdown(["policy", *(f"{axis.kwarg} = {lv:g}" for lv in axis.levels)], rows)
         what = "median steps to success" if timed else "- (judged at the last step)"
         sections.append(f"## {axis.label}\n\nsuccess % / {what} / median final px error per level:\n\n{table}\n")

@@ -257,6 +257,15 @@ def describe(policy: BasePolicy) -> dict[str, Any]:
     return d
 
 
+#: The extractors each error-gain class takes: its mean needs FeatureErrorExtractor's error blocks
+#: (GoalErrorExtractor's too, for the feed-forward classes).
+ERROR_GAIN_EXTRACTORS: dict[str, tuple[str, ...]] = {
+    "ErrorGainPolicy": ("FeatureErrorExtractor", "GoalErrorExtractor"),
+    "ErrorGainSACPolicy": ("FeatureErrorExtractor", "GoalErrorExtractor"),
+    "ErrorGainRecurrentPolicy": ("FeatureErrorExtractor",),
+}
+
+
 def check_description(description: Any) -> dict[str, Any]:
     """The description, every key and value checked against the tables and bounds (nothing built).
 
@@ -371,11 +380,7 @@ def check_description(description: Any) -> dict[str, Any]:
         raise ValueError("description['features_extractor']: SetGainPolicy takes CorrespondenceExtractor, alone")
     if (cls == "PixelPointPolicy") != (d["features_extractor"] == "ImagePointsExtractor"):
         raise ValueError("description['features_extractor']: PixelPointPolicy takes ImagePointsExtractor, alone")
-    # The error-gain means need FeatureErrorExtractor's error blocks (GoalErrorExtractor's too, for the feed-forward
-    # classes): refused here by name, before anything is built, for the three classes alike.
-    takes = {"ErrorGainPolicy": ("FeatureErrorExtractor", "GoalErrorExtractor"),
-             "ErrorGainSACPolicy": ("FeatureErrorExtractor", "GoalErrorExtractor"),
-             "ErrorGainRecurrentPolicy": ("FeatureErrorExtractor",)}.get(cls)  # fmt: skip
+    takes = ERROR_GAIN_EXTRACTORS.get(cls)  # refused by name before anything is built, the three classes alike
     if takes is not None and d["features_extractor"] not in takes:
         raise ValueError(f"description['features_extractor']: {cls} takes {' or '.join(takes)}")
     if cls == "PixelPointPolicy":
